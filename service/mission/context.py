@@ -1,0 +1,52 @@
+"""What the mission logic needs from the world around it, and nothing more.
+
+The mission (seed slide 35) is written once against `MissionContext`: in a
+unit test or a benchmark the context wraps the simulator and an in-process
+estimator; in the service, the planner node provides a context whose
+`capture`/`move` travel over the Zenoh bus to the driver node and whose `add`
+publishes measurements to the estimator node. A context is also a
+`frontend.driver.Driver`, so the homing loop runs on it unchanged.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Protocol
+
+import numpy as np
+
+from factors.measurements import Measurement, NodeKey
+from frontend.camera import PinholeCamera
+from frontend.driver import MotionReport
+
+
+class MissionContext(Protocol):
+    camera: PinholeCamera
+    """The camera as calibrated (intrinsics, distortion, calibrated tilt); never the simulator's truth."""
+
+    target_images: Mapping[int, np.ndarray]
+    """The mission's input: target id -> grayscale image taken from that target pose."""
+
+    @property
+    def pose_key(self) -> NodeKey:
+        """The graph node X(k) of the robot's current pose (advances with every `move`)."""
+        ...
+
+    def capture(self) -> np.ndarray:
+        """A grayscale uint8 image taken at `pose_key`."""
+        ...
+
+    def move(self, beta_rad: float, dist_m: float) -> MotionReport:
+        """Rotate, then travel; records the odometry step X(k) -> X(k+1) with the estimator."""
+        ...
+
+    def add(self, measurement: Measurement) -> None:
+        """Hand a vision measurement (relative pose, range, coincidence, prior) to the estimator."""
+        ...
+
+    def estimate(self, key: NodeKey) -> tuple[np.ndarray, np.ndarray] | None:
+        """Current estimate of a node: ((3,) pose x, y, theta in the reference frame, (3, 3) covariance), or None."""
+        ...
+
+    def progress(self, phase: str, **info: object) -> None:
+        """Report mission progress (phase name, targets found, images taken, ...) to the operator."""
+        ...
