@@ -1,0 +1,205 @@
+"""Local features: SIFT keypoints and ratio-test matching (seed slide 15).
+
+The thesis matches SIFT features between images and feeds them to PROSAC
+(slide 15), which wants the correspondences ordered best-first. This module
+owns that stage:
+
+- `extract(gray)` runs SIFT once per image and returns an immutable
+  `Features`; callers keep it (the target images are extracted once, at load).
+  Features are stored strongest-first, so `Features.strongest(n)` is a cheap
+  coarse subset for fast screening without re-extracting.
+- `match(fa, fb)` is Lowe's ratio test (optionally mutual), returning a
+  `Matches` sorted by ascending ratio (most distinctive first) - the order
+  PROSAC samples in.
+
+Pixel convention: (N, 2) float64, x right, y down, of the image as delivered
+(distorted; undistortion happens in `PinholeCamera.pixels_to_ideal_rays`).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MAX_FEATURES = 1500
+DEFAULT_RATIO = 0.8
+DESCRIPTOR_DIM = 128
+
+
+class FeatureError(ValueError):
+    """Bad input to feature extraction or matching."""
+
+
+@dataclass(frozen=True, eq=False)
+class Features:
+    """SIFT features of one image, strongest first.
+
+    Attributes:
+        keypoints_px: (N, 2) float64 pixel coordinates, x right, y down.
+        descriptors: (N, 128) float32 SIFT descriptors.
+        responses: (N,) float64 detector responses, non-increasing.
+        sizes_px: (N,) float64 keypoint diameters.
+        image_shape: (height_px, width_px) of the source image.
+    """
+
+    keypoints_px: np.ndarray
+    descriptors: np.ndarray
+    responses: np.ndarray
+    sizes_px: np.ndarray
+    image_shape: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        n = self.keypoints_px.shape[0]
+        if self.keypoints_px.shape != (n, 2) or self.descriptors.shape != (n, DESCRIPTOR_DIM):
+            raise FeatureError(
+                f"inconsistent feature arrays: keypoints {self.keypoints_px.shape}, descriptors {self.descriptors.shape}")
+        if self.responses.shape != (n,) or self.sizes_px.shape != (n,):
+            raise FeatureError("responses and sizes must be (N,)")
+        for a in (self.keypoints_px, self.descriptors, self.responses, self.sizes_px):
+            a.setflags(write=False)
+
+    def __len__(self) -> int:
+        return int(self.keypoints_px.shape[0])
+
+    def strongest(self, n: int) -> "Features":
+        """The first `n` (strongest) features, as views: no copy, no re-extraction."""
+        n = max(0, min(int(n), len(self)))
+        if n == len(self):
+            return self
+        return Features(self.keypoints_px[:n], self.descriptors[:n], self.responses[:n], self.sizes_px[:n],
+                        self.image_shape)
+
+    @staticmethod
+    def empty(image_shape: tuple[int, int] = (0, 0)) -> "Features":
+        return Features(np.zeros((0, 2)), np.zeros((0, DESCRIPTOR_DIM), np.float32), np.zeros(0), np.zeros(0),
+                        image_shape)
+
+
+@dataclass(frozen=True, eq=False)
+class Matches:
+    """Ratio-test correspondences between features a and b, best (lowest ratio) first.
+
+    Attributes:
+        idx_a, idx_b: (M,) int64 indices into a's and b's feature arrays.
+        ratio: (M,) float64 best/second-best descriptor distance ratio (lower = more distinctive).
+        distance: (M,) float64 L2 descriptor distance of the match.
+    """
+
+    idx_a: np.ndarray
+    idx_b: np.ndarray
+    ratio: np.ndarray
+    distance: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.idx_a.shape[0])
+
+    def take(self, sel: np.ndarray) -> "Matches":
+        """A subset (boolean mask or indices), keeping the given order."""
+        return Matches(self.idx_a[sel], self.idx_b[sel], self.ratio[sel], self.distance[sel])
+
+    def points(self, fa: Features, fb: Features) -> tuple[np.ndarray, np.ndarray]:
+        """((M, 2), (M, 2)) matched pixel coordinates in a and b."""
+        return fa.keypoints_px[self.idx_a], fb.keypoints_px[self.idx_b]
+
+
+def _make_sift(max_features: int) -> cv2.SIFT:
+    return cv2.SIFT_create(nfeatures=int(max_features))
+
+
+def extract(gray: np.ndarray, max_features: int = DEFAULT_MAX_FEATURES) -> Features:
+    """SIFT features of one grayscale image, strongest first.
+
+    Args:
+        gray: (H, W) uint8 image (a float image in [0, 255] is accepted and rounded).
+        max_features: keep at most this many keypoints (by detector response).
+
+    Raises:
+        FeatureError: not a 2-D image, empty, or containing non-finite values.
+    """
+    img = np.asarray(gray)
+    if img.ndim != 2:
+        raise FeatureError(f"expected a 2-D grayscale image, got shape {img.shape}")
+    if img.size == 0:
+        raise FeatureError("empty image")
+    if max_features <= 0:
+        raise FeatureError(f"max_features must be positive, got {max_features}")
+    if img.dtype != np.uint8:
+        if not np.issubdtype(img.dtype, np.number):
+            raise FeatureError(f"image dtype {img.dtype} is not numeric")
+        if not np.all(np.isfinite(img)):
+            raise FeatureError("image contains NaN or infinite values")
+        img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    kps, desc = _make_sift(max_features).detectAndCompute(img, None)
+    shape = (int(img.shape[0]), int(img.shape[1]))
+    if desc is None or len(kps) == 0:
+        log.debug("no SIFT features in %s image", shape)
+        return Features.empty(shape)
+    pts = np.array([k.pt for k in kps], dtype=np.float64)
+    resp = np.array([k.response for k in kps], dtype=np.float64)
+    size = np.array([k.size for k in kps], dtype=np.float64)
+    order = np.argsort(-resp, kind="stable")[:max_features]
+    return Features(np.ascontiguousarray(pts[order]), np.ascontiguousarray(desc[order], dtype=np.float32),
+                    resp[order], size[order], shape)
+
+
+_MATCHER = None
+
+
+def _matcher() -> cv2.BFMatcher:
+    # A BFMatcher holds no per-call state for knnMatch; one instance is reused
+    # (OpenCV releases the GIL inside it).
+    global _MATCHER
+    if _MATCHER is None:
+        _MATCHER = cv2.BFMatcher(cv2.NORM_L2, crossCheck=False)
+    return _MATCHER
+
+
+def _knn2(da: np.ndarray, db: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each row of da: (best index in db, best distance, second-best distance)."""
+    res = _matcher().knnMatch(da, db, k=2)
+    n = len(res)
+    best = np.full(n, -1, np.int64)
+    d1 = np.full(n, np.inf)
+    d2 = np.full(n, np.inf)
+    for i, r in enumerate(res):
+        if len(r) >= 1:
+            best[i] = r[0].trainIdx
+            d1[i] = r[0].distance
+        if len(r) >= 2:
+            d2[i] = r[1].distance
+    return best, d1, d2
+
+
+def match(fa: Features, fb: Features, ratio: float = DEFAULT_RATIO, mutual: bool = False) -> Matches:
+    """Lowe ratio-test matches from a to b, sorted best-first (ascending ratio).
+
+    Args:
+        fa, fb: features of the two images.
+        ratio: keep a match when best/second-best distance < ratio (0 < ratio <= 1).
+        mutual: also require b's best match to be the same feature of a.
+
+    Returns empty `Matches` when either side has fewer than 2 features (the
+    ratio test needs a second neighbour).
+    """
+    if not (0.0 < ratio <= 1.0):
+        raise FeatureError(f"ratio must be in (0, 1], got {ratio}")
+    if len(fa) < 1 or len(fb) < 2:
+        z = np.zeros(0, np.int64)
+        return Matches(z, z.copy(), np.zeros(0), np.zeros(0))
+    best, d1, d2 = _knn2(fa.descriptors, fb.descriptors)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(d2 > 0, d1 / d2, 1.0)
+    keep = (best >= 0) & (r < ratio)
+    if mutual and np.any(keep):
+        back, _, _ = _knn2(fb.descriptors, fa.descriptors)
+        ia = np.nonzero(keep)[0]
+        keep[ia] = back[best[ia]] == ia
+    ia = np.nonzero(keep)[0]
+    order = np.lexsort((d1[ia], r[ia]))
+    ia = ia[order]
+    return Matches(ia.astype(np.int64), best[ia].astype(np.int64), r[ia].astype(np.float64), d1[ia].astype(np.float64))
