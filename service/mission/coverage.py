@@ -1,0 +1,266 @@
+"""Greedy coverage of the configuration space (seed slides 26-29).
+
+The configuration space (x, y, theta) is a 3-D grid of 10 cm x 5 degrees over
+the estimated free space. At every chosen position the robot takes 12 images
+(every 30 degrees, slide 27) and tries every not-yet-found target; each image
+covers its single image cover (SIC, `sic.py`) scaled by its distance to the
+scene. A position's score is the additional Yes volume its 12 SICs add, where
+two overlapping Maybes count as a Yes (slide 28, "minimum fragmentation").
+Candidates lie on a random grid and only the angle offsets 0 and 15 degrees
+are tried (slide 29); the choice is greedy (no lookahead) with the travel
+distance in the denominator, since travelling costs more than imaging
+(slide 27).
+
+Everything here is a pure function of the grid state; the mission drives it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from service.mission.roommap import RoomMap
+from service.mission.sic import MAYBE, YES, SingleImageCover
+
+log = logging.getLogger(__name__)
+
+ANGLE_RES_DEG = 5.0
+N_THETA = int(round(360.0 / ANGLE_RES_DEG))
+IMAGES_PER_STOP = 12
+HEADING_STEP_DEG = 30.0
+ANGLE_OFFSETS_DEG = (0.0, 15.0)
+
+
+@dataclass(frozen=True)
+class ConfigGrid:
+    """The (x, y, theta) grid: the room map's free cells times `N_THETA` heading bins.
+
+    Cell (i, j, k) is centred at (origin_x + (i + .5) res, origin_y + (j + .5) res, k * 5 deg).
+    """
+
+    origin_x_m: float
+    origin_y_m: float
+    resolution_m: float
+    free: np.ndarray  # (nx, ny) bool
+
+    @classmethod
+    def from_room(cls, room: RoomMap) -> "ConfigGrid":
+        return cls(room.origin_x_m, room.origin_y_m, room.resolution_m, room.free.copy())
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (self.free.shape[0], self.free.shape[1], N_THETA)
+
+    @property
+    def cell_volume(self) -> float:
+        """m^2 rad of one cell."""
+        return self.resolution_m ** 2 * math.radians(ANGLE_RES_DEG)
+
+    @property
+    def free_volume(self) -> float:
+        return float(np.count_nonzero(self.free)) * N_THETA * self.cell_volume
+
+    def cell_of(self, x_m: float, y_m: float) -> tuple[int, int]:
+        return (int(math.floor((x_m - self.origin_x_m) / self.resolution_m)),
+                int(math.floor((y_m - self.origin_y_m) / self.resolution_m)))
+
+
+@dataclass
+class CoverageState:
+    """Mutable coverage bookkeeping: Yes cells and Maybe counts over the config grid."""
+
+    grid: ConfigGrid
+    yes: np.ndarray  # (nx, ny, N_THETA) bool
+    maybe: np.ndarray  # (nx, ny, N_THETA) uint8
+
+    @classmethod
+    def empty(cls, grid: ConfigGrid) -> "CoverageState":
+        return cls(grid, np.zeros(grid.shape, bool), np.zeros(grid.shape, np.uint8))
+
+    def covered_fraction(self) -> float:
+        free3 = np.broadcast_to(self.grid.free[:, :, None], self.yes.shape)
+        n = np.count_nonzero(free3)
+        return float(np.count_nonzero(self.yes & free3)) / n if n else 1.0
+
+
+@dataclass(frozen=True)
+class Stencil:
+    """Config-grid cells one image covers, relative to the image's cell: (K, 3) int offsets and (K,) levels."""
+
+    offsets: np.ndarray
+    levels: np.ndarray
+
+
+class StencilCache:
+    """SICs precomputed at different scales and orientations (slide 29), keyed by (heading bin, distance bin)."""
+
+    def __init__(self, sic: SingleImageCover, resolution_m: float, dist_bin_m: float = 0.1):
+        self.sic = sic
+        self.res = resolution_m
+        self.dist_bin_m = dist_bin_m
+        self._cache: dict[tuple[int, int], Stencil] = {}
+
+    def get(self, heading_bin: int, dist_m: float) -> Stencil:
+        db = max(1, int(round(dist_m / self.dist_bin_m)))
+        key = (heading_bin % N_THETA, db)
+        st = self._cache.get(key)
+        if st is None:
+            st = self._build(key[0], db * self.dist_bin_m)
+            self._cache[key] = st
+        return st
+
+    def _build(self, heading_bin: int, dist_m: float) -> Stencil:
+        """Targets T whose image would match this image taken at P (heading phi, scene distance D).
+
+        T = P + (dx_w, dy_w), theta_T = phi + dth. Matching is judged by the
+        SIC of T's image evaluated at P: P in T's body frame is R(-theta_T) (-dx_w, -dy_w),
+        heading offset -dth (D of P stands in for D of T: the region is local).
+        """
+        sic = self.sic
+        d = float(np.clip(dist_m, sic.min_dist_m, sic.max_dist_m))
+        umax, vmax, tmax = sic.extent(MAYBE)
+        rmax = math.hypot(umax, vmax) * d + self.res
+        n = int(math.ceil(rmax / self.res))
+        kmax = int(math.ceil(tmax / math.radians(ANGLE_RES_DEG)))
+        di, dj, dk = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), np.arange(-kmax, kmax + 1), indexing="ij")
+        di, dj, dk = di.ravel(), dj.ravel(), dk.ravel()
+        phi = math.radians(heading_bin * ANGLE_RES_DEG)
+        dth = np.radians(dk * ANGLE_RES_DEG)
+        th_t = phi + dth
+        ex, ey = -di * self.res, -dj * self.res
+        c, s = np.cos(th_t), np.sin(th_t)
+        bx = c * ex + s * ey
+        by = -s * ex + c * ey
+        lv = sic.level(bx, by, -dth, d)
+        keep = lv >= MAYBE
+        return Stencil(np.stack([di[keep], dj[keep], dk[keep]], axis=1).astype(np.int32), lv[keep].astype(np.int8))
+
+
+@dataclass(frozen=True)
+class StopPlan:
+    """The images of one stop: position and the 12 headings (rad, reference frame)."""
+
+    x_m: float
+    y_m: float
+    headings_rad: tuple[float, ...]
+    dists_m: tuple[float, ...]
+
+
+def stop_plan(room: RoomMap, x_m: float, y_m: float, offset_deg: float) -> StopPlan:
+    heads = tuple(math.radians(offset_deg + HEADING_STEP_DEG * k) for k in range(IMAGES_PER_STOP))
+    dists = tuple(room.ray_distance(x_m, y_m, h) for h in heads)
+    return StopPlan(x_m, y_m, heads, dists)
+
+
+def _stop_cells(state: CoverageState, cache: StencilCache, plan: StopPlan):
+    """Linear indices of cells reached by the stop's SICs, split into Yes and Maybe (with multiplicity)."""
+    g = state.grid
+    nx, ny, nt = g.shape
+    i0, j0 = g.cell_of(plan.x_m, plan.y_m)
+    yes_idx, maybe_idx = [], []
+    for h, d in zip(plan.headings_rad, plan.dists_m):
+        k0 = int(round(math.degrees(h) / ANGLE_RES_DEG)) % nt
+        st = cache.get(k0, d)
+        if st.offsets.shape[0] == 0:
+            continue
+        i = i0 + st.offsets[:, 0]
+        j = j0 + st.offsets[:, 1]
+        k = (k0 + st.offsets[:, 2]) % nt
+        ok = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
+        i, j, k, lv = i[ok], j[ok], k[ok], st.levels[ok]
+        ok = g.free[i, j]
+        lin = (i[ok] * ny + j[ok]) * nt + k[ok]
+        lv = lv[ok]
+        yes_idx.append(lin[lv == YES])
+        maybe_idx.append(lin[lv == MAYBE])
+    cat = lambda a: np.concatenate(a) if a else np.zeros(0, np.int64)  # noqa: E731
+    return cat(yes_idx), cat(maybe_idx)
+
+
+def stop_gain(state: CoverageState, cache: StencilCache, plan: StopPlan) -> float:
+    """Additional Yes volume (m^2 rad) the stop's 12 SICs would add; two Maybes make a Yes (slide 28)."""
+    yes_idx, maybe_idx = _stop_cells(state, cache, plan)
+    yes = state.yes.ravel()
+    if yes_idx.size:
+        u = np.unique(yes_idx)
+        new_yes = u[~yes[u]]
+    else:
+        new_yes = np.zeros(0, np.int64)
+    if maybe_idx.size:
+        u, cnt = np.unique(maybe_idx, return_counts=True)
+        tot = state.maybe.ravel()[u].astype(int) + cnt
+        cand = u[(tot >= 2) & ~yes[u]]
+        n_new = np.union1d(new_yes, cand).size
+    else:
+        n_new = new_yes.size
+    return n_new * state.grid.cell_volume
+
+
+def apply_stop(state: CoverageState, cache: StencilCache, plan: StopPlan) -> float:
+    """Mark the stop's SICs as covered; returns the Yes volume added."""
+    yes_idx, maybe_idx = _stop_cells(state, cache, plan)
+    yes = state.yes.reshape(-1)
+    maybe = state.maybe.reshape(-1)
+    before = int(np.count_nonzero(yes))
+    if yes_idx.size:
+        yes[np.unique(yes_idx)] = True
+    if maybe_idx.size:
+        u, cnt = np.unique(maybe_idx, return_counts=True)
+        maybe[u] = np.minimum(255, maybe[u].astype(int) + cnt).astype(np.uint8)
+        yes[u[maybe[u] >= 2]] = True
+    return (int(np.count_nonzero(yes)) - before) * state.grid.cell_volume
+
+
+def candidate_positions(room: RoomMap, spacing_m: float, rng: np.random.Generator) -> np.ndarray:
+    """(C, 2) free positions on a grid of `spacing_m` with a random offset and jitter (slide 29's random grid)."""
+    xmin, ymin, xmax, ymax = room.bounds
+    ox, oy = rng.uniform(0, spacing_m, 2)
+    xs = np.arange(xmin + ox, xmax, spacing_m)
+    ys = np.arange(ymin + oy, ymax, spacing_m)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    pts = pts + rng.uniform(-0.25, 0.25, pts.shape) * spacing_m
+    keep = np.array([room.is_free(x, y) for x, y in pts], bool)
+    return pts[keep]
+
+
+@dataclass(frozen=True)
+class Choice:
+    """The greedy pick: the stop, its gain (m^2 rad), the travel to it (m) and the utility that won."""
+
+    plan: StopPlan
+    gain: float
+    travel_m: float
+    utility: float
+    candidates: int
+
+
+def choose_next_stop(state: CoverageState, cache: StencilCache, room: RoomMap, candidates: np.ndarray,
+                     travel_from: np.ndarray, stop_cost_m: float = 1.0,
+                     offsets_deg: tuple[float, ...] = ANGLE_OFFSETS_DEG, min_gain: float = 0.0) -> Choice | None:
+    """Greedy choice (no lookahead): maximise gain / (stop_cost_m + travel_m).
+
+    `travel_from` is the (nx, ny) geodesic distance field from the robot's
+    position (`RoomMap.geodesic_from`). Returns None when no candidate adds
+    more than `min_gain` Yes volume.
+    """
+    best: Choice | None = None
+    for x, y in np.asarray(candidates, float).reshape(-1, 2):
+        i, j = room.cell_of(x, y)
+        if not room.inside(i, j):
+            continue
+        t = float(travel_from[i, j])
+        if not math.isfinite(t):
+            continue
+        for off in offsets_deg:
+            plan = stop_plan(room, float(x), float(y), off)
+            g = stop_gain(state, cache, plan)
+            if g <= min_gain:
+                continue
+            u = g / (stop_cost_m + t)
+            if best is None or u > best.utility:
+                best = Choice(plan, g, t, u, len(candidates))
+    return best

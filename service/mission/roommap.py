@@ -1,0 +1,277 @@
+"""The estimated room (seed slides 23-25): walls, obstacles and the free space the planner works in.
+
+`RoomMap` is what room estimation produces and what coverage, the baselines
+and the report consume. All coordinates are in the reference frame (the world
+frame of the estimates, see `mission.py`), metres. The free-space grid is a
+boolean occupancy grid: `free[i, j]` is True when the cell centred at
+`(origin_x_m + (i + 0.5) * resolution_m, origin_y_m + (j + 0.5) * resolution_m)`
+is believed free for the robot's centre (already shrunk by the robot radius).
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+class RoomMapError(ValueError):
+    """A room map is malformed or a query falls outside it."""
+
+
+@dataclass(frozen=True)
+class RoomMap:
+    """Walls, obstacles and free space of the room, in the reference frame.
+
+    Attributes:
+        walls: (W, 4) wall segments (x0, y0, x1, y1), metres.
+        obstacle_points: (N, 2) triangulated points between the floor and 2 m, metres.
+        free: (nx, ny) bool grid, True = the robot's centre can be there.
+        occupied: (nx, ny) bool grid, True = wall or obstacle evidence in the cell.
+        origin_x_m, origin_y_m: corner of cell (0, 0).
+        resolution_m: cell size.
+        points: (M, 3) all triangulated points (x, y, z), for the report.
+    """
+
+    walls: np.ndarray
+    obstacle_points: np.ndarray
+    free: np.ndarray
+    occupied: np.ndarray
+    origin_x_m: float
+    origin_y_m: float
+    resolution_m: float
+    points: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.free.ndim != 2 or self.free.shape != self.occupied.shape:
+            raise RoomMapError(f"free {self.free.shape} and occupied {self.occupied.shape} must be equal 2-D grids")
+        if not self.resolution_m > 0:
+            raise RoomMapError(f"resolution_m must be > 0, got {self.resolution_m}")
+
+    # ---------------------------------------------------------------- geometry
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.free.shape)  # type: ignore[return-value]
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) of the grid, metres."""
+        nx, ny = self.shape
+        return (self.origin_x_m, self.origin_y_m,
+                self.origin_x_m + nx * self.resolution_m, self.origin_y_m + ny * self.resolution_m)
+
+    def cell_of(self, x_m: float, y_m: float) -> tuple[int, int]:
+        return (int(math.floor((x_m - self.origin_x_m) / self.resolution_m)),
+                int(math.floor((y_m - self.origin_y_m) / self.resolution_m)))
+
+    def centre_of(self, i: int, j: int) -> tuple[float, float]:
+        return (self.origin_x_m + (i + 0.5) * self.resolution_m, self.origin_y_m + (j + 0.5) * self.resolution_m)
+
+    def inside(self, i: int, j: int) -> bool:
+        nx, ny = self.shape
+        return 0 <= i < nx and 0 <= j < ny
+
+    def is_free(self, x_m: float, y_m: float) -> bool:
+        i, j = self.cell_of(x_m, y_m)
+        return self.inside(i, j) and bool(self.free[i, j])
+
+    def free_centres(self) -> np.ndarray:
+        """(F, 2) centres of the free cells."""
+        ii, jj = np.nonzero(self.free)
+        return np.stack([self.origin_x_m + (ii + 0.5) * self.resolution_m,
+                         self.origin_y_m + (jj + 0.5) * self.resolution_m], axis=1)
+
+    def nearest_free(self, x_m: float, y_m: float) -> tuple[float, float]:
+        c = self.free_centres()
+        if c.shape[0] == 0:
+            raise RoomMapError("the room map has no free cell")
+        k = int(np.argmin(np.hypot(c[:, 0] - x_m, c[:, 1] - y_m)))
+        return float(c[k, 0]), float(c[k, 1])
+
+    def ray_distance(self, x_m: float, y_m: float, theta_rad: float, max_m: float = 20.0) -> float:
+        """Distance from (x, y) along heading theta to the first occupied cell (or the grid edge), metres."""
+        step = self.resolution_m * 0.5
+        n = int(max_m / step)
+        s = np.arange(1, n + 1) * step
+        xs = x_m + s * math.cos(theta_rad)
+        ys = y_m + s * math.sin(theta_rad)
+        ii = np.floor((xs - self.origin_x_m) / self.resolution_m).astype(int)
+        jj = np.floor((ys - self.origin_y_m) / self.resolution_m).astype(int)
+        nx, ny = self.shape
+        out = (ii < 0) | (jj < 0) | (ii >= nx) | (jj >= ny)
+        hit = out.copy()
+        ok = ~out
+        hit[ok] = self.occupied[ii[ok], jj[ok]]
+        k = np.argmax(hit) if hit.any() else n - 1
+        return float(s[k])
+
+    # ------------------------------------------------------------ path planning
+    def geodesic_from(self, x_m: float, y_m: float) -> np.ndarray:
+        """(nx, ny) shortest 8-connected path length over free cells from (x, y), inf where unreachable."""
+        nx, ny = self.shape
+        dist = np.full((nx, ny), np.inf)
+        i0, j0 = self.cell_of(x_m, y_m)
+        if not self.inside(i0, j0) or not self.free[i0, j0]:
+            fx, fy = self.nearest_free(x_m, y_m)
+            i0, j0 = self.cell_of(fx, fy)
+        r = self.resolution_m
+        dist[i0, j0] = 0.0
+        heap = [(0.0, i0, j0)]
+        steps = [(di, dj, r * math.hypot(di, dj)) for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]
+        free = self.free
+        while heap:
+            d, i, j = heapq.heappop(heap)
+            if d > dist[i, j]:
+                continue
+            for di, dj, c in steps:
+                a, b = i + di, j + dj
+                if 0 <= a < nx and 0 <= b < ny and free[a, b]:
+                    nd = d + c
+                    if nd < dist[a, b]:
+                        dist[a, b] = nd
+                        heapq.heappush(heap, (nd, a, b))
+        return dist
+
+    def plan_path(self, start_xy: tuple[float, float], goal_xy: tuple[float, float]) -> list[tuple[float, float]] | None:
+        """Waypoints from start to goal over free cells (shortened by line of sight), or None if unreachable."""
+        gx, gy = goal_xy
+        if not self.is_free(gx, gy):
+            gx, gy = self.nearest_free(gx, gy)
+        dist = self.geodesic_from(gx, gy)  # distance-to-goal field, then descend it from the start
+        i, j = self.cell_of(*start_xy)
+        if not self.inside(i, j) or not np.isfinite(dist[i, j]):
+            sx, sy = self.nearest_free(*start_xy)
+            i, j = self.cell_of(sx, sy)
+            if not np.isfinite(dist[i, j]):
+                return None
+        cells = [(i, j)]
+        nx, ny = self.shape
+        guard = nx * ny
+        while dist[i, j] > 0 and guard > 0:
+            guard -= 1
+            best = None
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    a, b = i + di, j + dj
+                    if (di or dj) and 0 <= a < nx and 0 <= b < ny and dist[a, b] < dist[i, j]:
+                        if best is None or dist[a, b] < dist[best]:
+                            best = (a, b)
+            if best is None:
+                break
+            i, j = best
+            cells.append(best)
+        pts = [start_xy] + [self.centre_of(a, b) for a, b in cells[1:-1]] + [(gx, gy)]
+        return self._shortcut(pts)
+
+    def segment_free(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
+        n = max(2, int(math.hypot(b[0] - a[0], b[1] - a[1]) / (self.resolution_m * 0.5)) + 1)
+        for t in np.linspace(0.0, 1.0, n)[1:-1]:
+            if not self.is_free(a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])):
+                return False
+        return True
+
+    def _shortcut(self, pts: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        out = [pts[0]]
+        k = 0
+        while k < len(pts) - 1:
+            nxt = len(pts) - 1
+            while nxt > k + 1 and not self.segment_free(pts[k], pts[nxt]):
+                nxt -= 1
+            out.append(pts[nxt])
+            k = nxt
+        return out
+
+
+def path_length_m(path: list[tuple[float, float]]) -> float:
+    return float(sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(path[:-1], path[1:])))
+
+
+def grid_from_segments(walls: np.ndarray, obstacles: list[np.ndarray], bounds: tuple[float, float, float, float],
+                       resolution_m: float, robot_radius_m: float, inside_xy: tuple[float, float]) -> RoomMap:
+    """A RoomMap rasterised from wall segments and obstacle polygons (truth maps for tests and the report).
+
+    `obstacles` is a list of (K, 2) polygon vertex arrays; free space is the
+    connected component containing `inside_xy` after dilating the occupied
+    cells by the robot radius.
+    """
+    xmin, ymin, xmax, ymax = bounds
+    nx = int(math.ceil((xmax - xmin) / resolution_m))
+    ny = int(math.ceil((ymax - ymin) / resolution_m))
+    occ = np.zeros((nx, ny), bool)
+    walls = np.asarray(walls, float).reshape(-1, 4)
+    for x0, y0, x1, y1 in walls:
+        n = max(2, int(math.hypot(x1 - x0, y1 - y0) / (resolution_m * 0.25)) + 1)
+        t = np.linspace(0, 1, n)
+        ii = np.floor((x0 + t * (x1 - x0) - xmin) / resolution_m).astype(int)
+        jj = np.floor((y0 + t * (y1 - y0) - ymin) / resolution_m).astype(int)
+        ok = (ii >= 0) & (jj >= 0) & (ii < nx) & (jj < ny)
+        occ[ii[ok], jj[ok]] = True
+    cx = xmin + (np.arange(nx) + 0.5) * resolution_m
+    cy = ymin + (np.arange(ny) + 0.5) * resolution_m
+    gx, gy = np.meshgrid(cx, cy, indexing="ij")
+    for poly in obstacles:
+        occ |= _points_in_polygon(gx, gy, np.asarray(poly, float))
+    free = free_from_occupied(occ, resolution_m, robot_radius_m, (xmin, ymin), inside_xy)
+    return RoomMap(walls=walls, obstacle_points=np.zeros((0, 2)), free=free, occupied=occ,
+                   origin_x_m=xmin, origin_y_m=ymin, resolution_m=resolution_m, points=np.zeros((0, 3)))
+
+
+def _points_in_polygon(gx: np.ndarray, gy: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    inside = np.zeros(gx.shape, bool)
+    n = poly.shape[0]
+    for k in range(n):
+        x0, y0 = poly[k]
+        x1, y1 = poly[(k + 1) % n]
+        cond = (y0 > gy) != (y1 > gy)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xc = x0 + (gy - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= cond & (gx < xc)
+    return inside
+
+
+def dilate(mask: np.ndarray, radius_cells: int) -> np.ndarray:
+    """Binary dilation by a disc of `radius_cells`."""
+    if radius_cells <= 0:
+        return mask.copy()
+    out = mask.copy()
+    nx, ny = mask.shape
+    for di in range(-radius_cells, radius_cells + 1):
+        for dj in range(-radius_cells, radius_cells + 1):
+            if di * di + dj * dj > radius_cells * radius_cells:
+                continue
+            src = mask[max(0, -di):nx - max(0, di), max(0, -dj):ny - max(0, dj)]
+            out[max(0, di):nx - max(0, -di), max(0, dj):ny - max(0, -dj)] |= src
+    return out
+
+
+def free_from_occupied(occ: np.ndarray, resolution_m: float, robot_radius_m: float,
+                       origin_xy: tuple[float, float], inside_xy: tuple[float, float]) -> np.ndarray:
+    """Free cells for the robot centre: not within the robot radius of evidence, connected to `inside_xy`."""
+    blocked = dilate(occ, int(math.ceil(robot_radius_m / resolution_m)))
+    nx, ny = occ.shape
+    i0 = int(math.floor((inside_xy[0] - origin_xy[0]) / resolution_m))
+    j0 = int(math.floor((inside_xy[1] - origin_xy[1]) / resolution_m))
+    free = np.zeros_like(occ)
+    if not (0 <= i0 < nx and 0 <= j0 < ny):
+        return free
+    if blocked[i0, j0]:
+        # the start itself must be free: search the nearest unblocked cell
+        ii, jj = np.nonzero(~blocked)
+        if ii.size == 0:
+            return free
+        k = int(np.argmin((ii - i0) ** 2 + (jj - j0) ** 2))
+        i0, j0 = int(ii[k]), int(jj[k])
+    stack = [(i0, j0)]
+    free[i0, j0] = True
+    while stack:
+        i, j = stack.pop()
+        for a, b in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
+            if 0 <= a < nx and 0 <= b < ny and not free[a, b] and not blocked[a, b]:
+                free[a, b] = True
+                stack.append((a, b))
+    return free
