@@ -1,0 +1,278 @@
+"""Distance to the target from an image triplet (seed slides 16-18).
+
+Two images fix the direction to the target but not the distance (slide 16).
+The thesis takes a third image: the robot steps a known length lambda along
+the estimated direction (slide 17), features are matched across the current
+image a, the image after the step b, and the target image t, and each triple
+correspondence yields the distance once the rotations are removed. The
+rotations come from the two-view estimates; slide 18 refines them by
+searching small changes of the rotation pair (a->b, a->t) that minimise an
+error expression, then estimates the distance from all triples.
+
+Here, in a's level ideal camera frame (x right, y down, z forward; metres):
+- camera b's centre `C_b` is known metrically (odometry step), camera t's
+  centre is `D * w` with `w` the unit direction from the a->t relative pose
+  and `D` unknown;
+- each triple i is triangulated from a and b (midpoint of the two rays after
+  derotating b), giving `X_i`, and `D_i` is the least-squares solution of
+  `(X_i - D w) x v_i = 0` with `v_i` the derotated t ray;
+- the error expression of slide 18 is the relative robust spread of the
+  `D_i` (a wrong rotation bends distances of left and right points in
+  opposite directions), minimised over a grid of rotation changes;
+- the `D_i` are combined by a median followed by Huber IRLS, and the result
+  is reported as the remaining distance from b's centre to t's centre.
+
+All centres here are camera centres; the caller converts to robot centres
+with the camera's forward offset (`frontend.homing` does).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+MIN_TRIPLES = 6
+MIN_PARALLAX_RAD = math.radians(0.25)
+MIN_T_ANGLE_RAD = math.radians(1.5)
+HUBER_K = 1.5
+
+
+class TripletError(ValueError):
+    """Bad input to the triplet distance."""
+
+
+@dataclass(frozen=True)
+class TripletConfig:
+    """Search and robustness settings.
+
+    Attributes:
+        search_half_width_rad: half-width of the slide-18 grid over each rotation change.
+        search_steps: grid points per axis (odd, so the unperturbed pair is on the grid).
+        refine: also run a finer grid around the best coarse cell.
+        min_triples: fewer usable triples -> invalid.
+    """
+
+    search_half_width_rad: float = math.radians(0.6)
+    search_steps: int = 9
+    refine: bool = True
+    min_triples: int = MIN_TRIPLES
+
+    def __post_init__(self) -> None:
+        if self.search_steps < 1 or self.search_steps % 2 == 0:
+            raise TripletError(f"search_steps must be odd and >= 1, got {self.search_steps}")
+        if self.search_half_width_rad < 0:
+            raise TripletError("search_half_width_rad must be >= 0")
+
+
+@dataclass(frozen=True)
+class TripletDistance:
+    """Result of `distance_from_triplet`.
+
+    Attributes:
+        valid: False with `reason` when the distance could not be estimated.
+        dist_m: remaining distance from camera b's centre to camera t's centre.
+        sigma_m: standard deviation of `dist_m` (robust spread of the triples / sqrt(n)).
+        num_points: triples used in the final estimate.
+        dist_from_a_m: distance from camera a's centre to camera t's centre (`D`).
+        t_in_b: (dx_m, dy_m, dtheta_rad) of camera t in camera b's body-aligned frame
+            (x forward, y left), from the refined rotations.
+        delta_rot_rad: (d_ab, d_at) rotation changes chosen by the slide-18 search.
+        per_point_m: (num_points,) the per-triple distances D_i (from a).
+    """
+
+    valid: bool
+    reason: str
+    dist_m: float = math.nan
+    sigma_m: float = math.inf
+    num_points: int = 0
+    dist_from_a_m: float = math.nan
+    t_in_b: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    delta_rot_rad: tuple[float, float] = (0.0, 0.0)
+    per_point_m: np.ndarray | None = None
+
+
+def _yaw_cam(theta_rad: float) -> np.ndarray:
+    """(3, 3) rotation taking vectors of a camera yawed by theta (CCW seen from above) into the unyawed frame."""
+    c, s = math.cos(theta_rad), math.sin(theta_rad)
+    # about the camera's -y axis (up): R_y(-theta)
+    return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+
+
+def _body_to_cam(v_xy: np.ndarray) -> np.ndarray:
+    return np.array([-v_xy[1], 0.0, v_xy[0]])
+
+
+def _per_point(ra: np.ndarray, rb: np.ndarray, rt: np.ndarray, c_b: np.ndarray, w: np.ndarray,
+               th_ab: float, th_at: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-triple distances D_i and a usable mask for one rotation pair."""
+    q = rb @ _yaw_cam(th_ab).T
+    v = rt @ _yaw_cam(th_at).T
+    p = ra
+    # midpoint triangulation: s p - u q ~= c_b
+    pp = np.einsum("ij,ij->i", p, p)
+    qq = np.einsum("ij,ij->i", q, q)
+    pq = np.einsum("ij,ij->i", p, q)
+    pc = p @ c_b
+    qc = q @ c_b
+    den = pp * qq - pq * pq
+    ok = den > math.sin(MIN_PARALLAX_RAD) ** 2
+    den_s = np.where(ok, den, 1.0)
+    s = (qq * pc - pq * qc) / den_s
+    u = (pq * pc - pp * qc) / den_s
+    x = 0.5 * (s[:, None] * p + (c_b[None, :] + u[:, None] * q))
+    ok &= (s > 0) & (u > 0)
+    wv = np.cross(np.broadcast_to(w, v.shape), v)
+    xv = np.cross(x, v)
+    ww = np.einsum("ij,ij->i", wv, wv)
+    ok &= ww > math.sin(MIN_T_ANGLE_RAD) ** 2
+    d = np.einsum("ij,ij->i", xv, wv) / np.where(ww > 0, ww, 1.0)
+    ok &= np.isfinite(d) & (d > 0)
+    return d, ok
+
+
+def _robust_spread(d: np.ndarray) -> tuple[float, float]:
+    med = float(np.median(d))
+    mad = float(np.median(np.abs(d - med)))
+    return med, mad
+
+
+def _huber_mean(d: np.ndarray, med: float, scale: float) -> float:
+    if scale <= 0:
+        return med
+    mu = med
+    for _ in range(10):
+        r = np.abs(d - mu) / scale
+        wts = np.where(r <= HUBER_K, 1.0, HUBER_K / np.maximum(r, 1e-12))
+        new = float(np.sum(wts * d) / np.sum(wts))
+        if abs(new - mu) < 1e-9 * max(1.0, abs(mu)):
+            mu = new
+            break
+        mu = new
+    return mu
+
+
+def _check_rays(name: str, r: np.ndarray) -> np.ndarray:
+    r = np.asarray(r, dtype=float)
+    if r.ndim != 2 or r.shape[1] != 3:
+        raise TripletError(f"{name} must be (N, 3) rays, got shape {r.shape}")
+    if not np.all(np.isfinite(r)):
+        raise TripletError(f"{name} contains NaN or infinite values")
+    return r
+
+
+def distance_from_triplet(rays_a: np.ndarray, rays_b: np.ndarray, rays_t: np.ndarray,
+                          step_b_in_a_m: tuple[float, float], dtheta_ab_rad: float,
+                          bearing_at_rad: float, dtheta_at_rad: float,
+                          config: TripletConfig | None = None) -> TripletDistance:
+    """Remaining distance from camera b to camera t (slides 16-18).
+
+    Args:
+        rays_a, rays_b, rays_t: (N, 3) level ideal-frame rays of the same N scene points
+            in images a, b and t (row i is one triple correspondence).
+        step_b_in_a_m: (dx, dy) of camera b's centre in a's body-aligned frame (x forward,
+            y left), metres: the known step (length lambda) from odometry.
+        dtheta_ab_rad: heading of b minus heading of a (initial value for the search).
+        bearing_at_rad: direction from camera a's centre to t's, CCW from a's forward.
+        dtheta_at_rad: heading of t minus heading of a (initial value for the search).
+        config: search settings.
+
+    Raises:
+        TripletError: inconsistent shapes or non-finite inputs.
+    """
+    cfg = config or TripletConfig()
+    ra, rb, rt = (_check_rays(n, r) for n, r in (("rays_a", rays_a), ("rays_b", rays_b), ("rays_t", rays_t)))
+    if not (ra.shape == rb.shape == rt.shape):
+        raise TripletError(f"ray arrays differ in shape: {ra.shape}, {rb.shape}, {rt.shape}")
+    step = np.asarray(step_b_in_a_m, dtype=float).reshape(-1)
+    scalars = (dtheta_ab_rad, bearing_at_rad, dtheta_at_rad)
+    if step.shape != (2,) or not np.all(np.isfinite(step)) or not all(math.isfinite(float(v)) for v in scalars):
+        raise TripletError("step_b_in_a_m must be a finite (dx, dy) and the angles finite")
+    lam = float(np.hypot(*step))
+    if lam <= 1e-6:
+        return TripletDistance(False, "zero step length: no baseline between a and b")
+    n = ra.shape[0]
+    if n < cfg.min_triples:
+        return TripletDistance(False, f"too few triple correspondences ({n} < {cfg.min_triples})")
+    ra = ra / np.linalg.norm(ra, axis=1, keepdims=True)
+    rb = rb / np.linalg.norm(rb, axis=1, keepdims=True)
+    rt = rt / np.linalg.norm(rt, axis=1, keepdims=True)
+    c_b = _body_to_cam(step)
+    w = _body_to_cam(np.array([math.cos(bearing_at_rad), math.sin(bearing_at_rad)]))
+
+    def error(d_ab: float, d_at: float) -> tuple[float, np.ndarray, np.ndarray]:
+        d, ok = _per_point(ra, rb, rt, c_b, w, dtheta_ab_rad + d_ab, dtheta_at_rad + d_at)
+        if np.count_nonzero(ok) < cfg.min_triples:
+            return math.inf, d, ok
+        med, mad = _robust_spread(d[ok])
+        return (mad / med if med > 0 else math.inf), d, ok
+
+    def grid(c_ab: float, c_at: float, half: float, steps: int) -> tuple[float, float, float]:
+        offs = np.linspace(-half, half, steps) if steps > 1 else np.zeros(1)
+        best = (math.inf, c_ab, c_at)
+        for o1 in offs:
+            for o2 in offs:
+                e, _, _ = error(c_ab + o1, c_at + o2)
+                # ties keep the offset closest to the measured rotations
+                if e < best[0] - 1e-12:
+                    best = (e, c_ab + o1, c_at + o2)
+        return best
+
+    e0, _, _ = error(0.0, 0.0)
+    best = grid(0.0, 0.0, cfg.search_half_width_rad, cfg.search_steps)
+    if cfg.refine and cfg.search_steps > 1:
+        cell = 2 * cfg.search_half_width_rad / (cfg.search_steps - 1)
+        best = grid(best[1], best[2], cell, 5)
+    if not math.isfinite(best[0]):
+        return TripletDistance(False, f"fewer than {cfg.min_triples} triples with enough parallax")
+    e, d, ok = error(best[1], best[2])
+    if e0 < e:  # never worse than the measured rotations
+        e, d, ok = error(0.0, 0.0)
+        best = (e, 0.0, 0.0)
+    dd = d[ok]
+    med, mad = _robust_spread(dd)
+    scale = 1.4826 * mad
+    big_d = _huber_mean(dd, med, scale)
+    keep = np.abs(dd - big_d) <= 3.0 * max(scale, 1e-9) if scale > 0 else np.ones(dd.shape, bool)
+    nk = int(np.count_nonzero(keep))
+    sigma_d = 1.253 * scale / math.sqrt(max(nk, 1)) if scale > 0 else 0.0
+    c_t = big_d * w
+    diff = c_t - c_b  # in a's camera frame
+    dist = float(np.linalg.norm(diff))
+    # sigma of |C_t - C_b| from sigma of D along w, projected on the b->t direction
+    sigma = sigma_d * abs(float(np.dot(w, diff / dist))) if dist > 0 else sigma_d
+    th_ab = dtheta_ab_rad + best[1]
+    th_at = dtheta_at_rad + best[2]
+    # a-frame body vector -> b body frame
+    dx_a, dy_a = diff[2], -diff[0]
+    c, s = math.cos(th_ab), math.sin(th_ab)
+    t_in_b = (c * dx_a + s * dy_a, -s * dx_a + c * dy_a, th_at - th_ab)
+    log.debug("triplet: D=%.3f m from a, %.3f m from b, %d triples, rot changes %.3f/%.3f deg", big_d, dist, nk,
+              math.degrees(best[1]), math.degrees(best[2]))
+    return TripletDistance(True, "ok", dist, float(sigma), nk, float(big_d), tuple(float(v) for v in t_in_b),
+                           (float(best[1]), float(best[2])), dd[keep])
+
+
+def chain_triples(ab_idx_a: np.ndarray, ab_idx_b: np.ndarray, bt_idx_b: np.ndarray,
+                  bt_idx_t: np.ndarray, at_idx_a: np.ndarray | None = None,
+                  at_idx_t: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Triple correspondences (ia, ib, it) through image b's features.
+
+    `ab_*` and `bt_*` are matched feature indices (ideally only geometric
+    inliers). When a direct a->t matching is given, triples whose a and t
+    features disagree with it are dropped (a free consistency check).
+    """
+    b_to_a = {int(b): int(a) for a, b in zip(ab_idx_a, ab_idx_b)}
+    out = [(b_to_a[int(b)], int(b), int(t)) for b, t in zip(bt_idx_b, bt_idx_t) if int(b) in b_to_a]
+    if at_idx_a is not None and at_idx_t is not None:
+        a_to_t = {int(a): int(t) for a, t in zip(at_idx_a, at_idx_t)}
+        out = [tr for tr in out if a_to_t.get(tr[0], tr[2]) == tr[2]]
+    if not out:
+        z = np.zeros(0, np.int64)
+        return z, z.copy(), z.copy()
+    arr = np.array(out, dtype=np.int64)
+    return arr[:, 0], arr[:, 1], arr[:, 2]
