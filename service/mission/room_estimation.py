@@ -1,0 +1,329 @@
+"""Room estimation from twelve stereo pairs around the start pose (seed slides 23-25).
+
+Why (slide 23): the planner needs the space to cover and, for every image,
+the distance to the viewed scene that sizes its single image cover. How: at
+12 headings 30 degrees apart the robot takes an image, makes a measured
+sideways step of `baseline_m` (rotate +90, travel, rotate -90: same heading),
+takes a second image, and steps back. Features of the pair are matched,
+kept where they lie on the epipolar line of the pair's relative pose, and
+triangulated with the odometry's baseline length as scale. Points above the
+floor and below 2 m are obstacles (slide 25); walls are fitted to the
+outermost of them with sequential RANSAC lines, and the free space is the
+star-shaped region bounded by the farthest evidence around the start, minus
+the occupied cells dilated by the robot radius.
+
+`map_from_points` is the pure half (tested on synthetic points);
+`estimate_room` drives a `MissionContext`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from factors.measurements import NodeKey, RelativePose
+from frontend.features import Features, extract, match
+from service.mission.roommap import RoomMap, dilate, free_from_occupied
+
+log = logging.getLogger(__name__)
+
+FLOOR_MARGIN_M = 0.05
+OBSTACLE_TOP_M = 2.0
+
+
+class RoomEstimationError(RuntimeError):
+    """Room estimation could not produce a usable map (with the reason)."""
+
+
+@dataclass(frozen=True)
+class RoomEstimationConfig:
+    n_headings: int = 12
+    baseline_m: float = 0.30
+    resolution_m: float = 0.10
+    robot_radius_m: float = 0.20
+    epipolar_tol: float = 4e-3
+    """max |distance to the epipolar plane| of a unit ray pair (about pixels / f)."""
+    min_points_per_cell: int = 2
+    max_range_m: float = 12.0
+    min_parallax_rad: float = 0.004
+    angular_bins: int = 180
+    wall_ransac_tol_m: float = 0.06
+    wall_min_inliers: int = 25
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class StereoPair:
+    """One pair: keys, images and the triangulated points (M, 3) in the reference frame."""
+
+    key_a: NodeKey
+    key_b: NodeKey
+    heading_rad: float
+    points_w: np.ndarray
+    num_matches: int
+    num_features_a: int
+    image_a: np.ndarray = field(repr=False)
+    features_a: Features = field(repr=False)
+
+
+@dataclass(frozen=True)
+class RoomEstimate:
+    room: RoomMap
+    pairs: tuple[StereoPair, ...]
+    images_taken: int
+    travel_m: float
+
+
+# ----------------------------------------------------------------- pure geometry
+def triangulate_midpoint(rays_a: np.ndarray, rays_b: np.ndarray, R_ab: np.ndarray, t_ab: np.ndarray):
+    """Midpoint triangulation of ideal-frame rays.
+
+    Args:
+        rays_a, rays_b: (N, 3) unit rays in the ideal camera frames of a and b.
+        R_ab: (3, 3) rotation taking b-frame vectors into the a frame.
+        t_ab: (3,) centre of b in the a frame.
+    Returns:
+        ((N, 3) points in the a frame, (N,) parallax angle rad, (N,) depth along ray a).
+    """
+    da = rays_a
+    db = rays_b @ R_ab.T
+    w0 = -t_ab[None, :]
+    a = np.sum(da * da, 1)
+    b = np.sum(da * db, 1)
+    c = np.sum(db * db, 1)
+    d = np.sum(da * w0, 1)
+    e = np.sum(db * w0, 1)
+    den = a * c - b * b
+    den = np.where(np.abs(den) < 1e-12, 1e-12, den)
+    s = (b * e - c * d) / den
+    u = (a * e - b * d) / den
+    pa = s[:, None] * da
+    pb = t_ab[None, :] + u[:, None] * db
+    par = np.arccos(np.clip(np.sum(da * db, 1) / np.sqrt(a * c), -1, 1))
+    return 0.5 * (pa + pb), par, s
+
+
+def ideal_to_body(points_i: np.ndarray, height_m: float, forward_offset_m: float) -> np.ndarray:
+    """Inverse of `PinholeCamera.body_to_ideal`: (N, 3) ideal-camera points -> body (x fwd, y left, z up)."""
+    p = np.asarray(points_i, float).reshape(-1, 3)
+    return np.stack([p[:, 2] + forward_offset_m, -p[:, 0], height_m - p[:, 1]], axis=1)
+
+
+def body_to_world(points_b: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    out = points_b.copy()
+    out[:, 0] = x + c * points_b[:, 0] - s * points_b[:, 1]
+    out[:, 1] = y + s * points_b[:, 0] + c * points_b[:, 1]
+    return out
+
+
+def fit_walls(points_xy: np.ndarray, tol_m: float, min_inliers: int, rng: np.random.Generator,
+              max_walls: int = 12, iters: int = 300) -> np.ndarray:
+    """Sequential RANSAC line fits -> (W, 4) wall segments spanning their inliers (slide 25)."""
+    pts = np.asarray(points_xy, float).reshape(-1, 2)
+    walls = []
+    remaining = pts
+    for _ in range(max_walls):
+        n = remaining.shape[0]
+        if n < min_inliers:
+            break
+        best, best_cnt = None, 0
+        for _ in range(iters):
+            i, j = rng.choice(n, 2, replace=False)
+            d = remaining[j] - remaining[i]
+            L = math.hypot(*d)
+            if L < 0.3:
+                continue
+            nrm = np.array([-d[1], d[0]]) / L
+            dist = np.abs((remaining - remaining[i]) @ nrm)
+            cnt = int(np.count_nonzero(dist < tol_m))
+            if cnt > best_cnt:
+                best, best_cnt = (remaining[i], nrm), cnt
+        if best is None or best_cnt < min_inliers:
+            break
+        p0, nrm = best
+        inl = np.abs((remaining - p0) @ nrm) < tol_m
+        q = remaining[inl]
+        # least-squares refit (total least squares via PCA)
+        mu = q.mean(0)
+        _, _, vt = np.linalg.svd(q - mu)
+        direc = vt[0]
+        s = (q - mu) @ direc
+        # trim to the dense part of the inliers so gaps (doors) do not join walls
+        lo, hi = np.percentile(s, [1, 99])
+        walls.append([*(mu + lo * direc), *(mu + hi * direc)])
+        remaining = remaining[~inl]
+    return np.asarray(walls, float).reshape(-1, 4)
+
+
+def map_from_points(points_w: np.ndarray, start_xy: tuple[float, float], config: RoomEstimationConfig,
+                    rng: np.random.Generator | None = None) -> RoomMap:
+    """RoomMap from triangulated points (N, 3) in the reference frame, seen from around `start_xy`.
+
+    Points with floor < z < 2 m are obstacle evidence; cells with at least
+    `min_points_per_cell` of them are occupied. The free space is bounded by
+    the farthest evidence per angular bin around the start (a star-shaped
+    room estimate), minus occupied cells dilated by the robot radius.
+    """
+    rng = rng or np.random.default_rng(config.seed)
+    p = np.asarray(points_w, float).reshape(-1, 3)
+    sx, sy = start_xy
+    rng_xy = np.hypot(p[:, 0] - sx, p[:, 1] - sy)
+    band = (p[:, 2] > FLOOR_MARGIN_M) & (p[:, 2] < OBSTACLE_TOP_M) & (rng_xy < config.max_range_m)
+    q = p[band]
+    if q.shape[0] < 20:
+        raise RoomEstimationError(f"only {q.shape[0]} triangulated points between the floor and 2 m")
+    res = config.resolution_m
+    margin = 3 * res + config.robot_radius_m
+    xmin, ymin = q[:, 0].min() - margin, q[:, 1].min() - margin
+    xmax, ymax = q[:, 0].max() + margin, q[:, 1].max() + margin
+    xmin, ymin = math.floor(xmin / res) * res, math.floor(ymin / res) * res
+    nx = int(math.ceil((xmax - xmin) / res))
+    ny = int(math.ceil((ymax - ymin) / res))
+    ii = np.clip(((q[:, 0] - xmin) / res).astype(int), 0, nx - 1)
+    jj = np.clip(((q[:, 1] - ymin) / res).astype(int), 0, ny - 1)
+    counts = np.zeros((nx, ny), int)
+    np.add.at(counts, (ii, jj), 1)
+    occ = counts >= config.min_points_per_cell
+
+    # star-shaped room bound: farthest robust evidence per angular bin, gaps interpolated circularly
+    nb = config.angular_bins
+    ang = np.arctan2(q[:, 1] - sy, q[:, 0] - sx)
+    r = np.hypot(q[:, 0] - sx, q[:, 1] - sy)
+    b = ((ang + math.pi) / (2 * math.pi) * nb).astype(int) % nb
+    far = np.full(nb, np.nan)
+    for k in range(nb):
+        rk = r[b == k]
+        if rk.size >= 3:
+            far[k] = np.percentile(rk, 90)
+    good = np.isfinite(far)
+    if good.sum() < nb // 4:
+        raise RoomEstimationError(f"evidence in only {int(good.sum())} of {nb} directions around the start")
+    idx = np.arange(nb)
+    far = np.interp(idx, np.concatenate([idx[good] - nb, idx[good], idx[good] + nb]),
+                    np.concatenate([far[good]] * 3))
+    cx = xmin + (np.arange(nx) + 0.5) * res
+    cy = ymin + (np.arange(ny) + 0.5) * res
+    gx, gy = np.meshgrid(cx, cy, indexing="ij")
+    ga = np.arctan2(gy - sy, gx - sx)
+    gb = ((ga + math.pi) / (2 * math.pi) * nb).astype(int) % nb
+    inside = np.hypot(gx - sx, gy - sy) < far[gb]
+    # outside the bound counts as occupied for planning and ray casting
+    occ_plan = occ | ~inside
+    free = free_from_occupied(occ_plan, res, config.robot_radius_m, (xmin, ymin), start_xy)
+
+    walls = fit_walls(q[:, :2], config.wall_ransac_tol_m, config.wall_min_inliers, rng)
+    # obstacle points: evidence well inside the star bound (not on a wall)
+    inner = r < np.interp(b, idx, far) - 0.25
+    return RoomMap(walls=walls, obstacle_points=q[inner, :2], free=free, occupied=occ_plan,
+                   origin_x_m=xmin, origin_y_m=ymin, resolution_m=res, points=q)
+
+
+def triangulate_pair(camera, fa: Features, fb: Features, baseline_m: float, config: RoomEstimationConfig,
+                     side_sign: float = 1.0):
+    """Points (M, 3) in a's BODY frame from a sideways pair (b is `baseline_m` to the left of a).
+
+    The rotation between the two images comes from the images (planar
+    relative pose) when it can be estimated, else is taken as zero; the
+    baseline direction is the odometry's (left), its length the measured one.
+    Matches are kept when they lie on the pair's epipolar plane.
+    """
+    m = match(fa, fb, ratio=0.8)
+    if len(m) < 8:
+        return np.zeros((0, 3)), 0, None
+    pa, pb = m.points(fa, fb)
+    ra = camera.pixels_to_ideal_rays(pa)
+    rb = camera.pixels_to_ideal_rays(pb)
+    dtheta = 0.0
+    bearing = side_sign * math.pi / 2
+    rel = None
+    try:
+        from frontend.target_match import estimate_relpose
+        rel = estimate_relpose(ra, rb)
+        if rel.valid and abs(rel.dtheta_rad) < math.radians(10):
+            dtheta = float(rel.dtheta_rad)
+            if rel.bearing_valid and abs(abs(rel.bearing_rad) - math.pi / 2) < math.radians(25):
+                bearing = float(rel.bearing_rad)
+    except Exception as e:  # the relative pose only refines the rotation; odometry stands in
+        log.debug("stereo relpose failed: %s", e)
+    # ideal frame: x right (= -body y), y down, z forward. b's heading = a's + dtheta (CCW about up = -y).
+    c, s = math.cos(dtheta), math.sin(dtheta)
+    # body yaw by dtheta -> in ideal coords rotation about -y axis
+    R_ab = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+    # body direction of b from a: (cos bearing, sin bearing) -> ideal (x = -by, z = bx)
+    t_ab = baseline_m * np.array([-math.sin(bearing), 0.0, math.cos(bearing)])
+    # epipolar plane check: ray_a . (t x R ray_b) ~ 0
+    rb_a = rb @ R_ab.T
+    epi = np.abs(np.sum(ra * np.cross(t_ab / baseline_m, rb_a), 1))
+    keep = epi < config.epipolar_tol
+    X, par, depth = triangulate_midpoint(ra[keep], rb[keep], R_ab, t_ab)
+    ok = (par > config.min_parallax_rad) & (depth > 0.2) & (depth < config.max_range_m)
+    pts_b = ideal_to_body(X[ok], camera.height_m, camera.forward_offset_m)
+    return pts_b, int(np.count_nonzero(keep)), rel
+
+
+# ----------------------------------------------------------------- the mission step
+def estimate_room(ctx, config: RoomEstimationConfig | None = None) -> RoomEstimate:
+    """Drive the 12 stereo pairs (slide 24) and build the RoomMap in the reference frame.
+
+    The context's estimates must already be anchored (reference prior added);
+    every image A is taken at the start position, so the pairs' heading images
+    double as candidate reference images.
+    """
+    cfg = config or RoomEstimationConfig()
+    step = 2 * math.pi / cfg.n_headings
+    pairs: list[StereoPair] = []
+    all_pts = []
+    images = 0
+    travel = 0.0
+    start_est = ctx.estimate(ctx.pose_key)
+    start_xy = (float(start_est[0][0]), float(start_est[0][1])) if start_est else (0.0, 0.0)
+    for k in range(cfg.n_headings):
+        ctx.progress("room-estimation", pair=k + 1, of=cfg.n_headings)
+        key_a = ctx.pose_key
+        img_a = ctx.capture()
+        images += 1
+        rep1 = ctx.move(math.pi / 2, cfg.baseline_m)
+        ctx.move(-math.pi / 2, 0.0)
+        key_b = ctx.pose_key
+        img_b = ctx.capture()
+        images += 1
+        travel += abs(rep1.dist_m)
+        fa, fb = extract(img_a), extract(img_b)
+        baseline = rep1.dist_m if rep1.dist_m > 0.05 else 0.0
+        pts = np.zeros((0, 3))
+        n_m = 0
+        if baseline > 0:
+            pts_b, n_m, rel = triangulate_pair(ctx.camera, fa, fb, baseline, cfg)
+            if rel is not None and rel.valid:
+                try:
+                    ctx.add(RelativePose(key_a, key_b, float(rel.bearing_rad), float(rel.dtheta_rad),
+                                         max(float(rel.sigma_bearing_rad), 1e-3), max(float(rel.sigma_dtheta_rad), 1e-4),
+                                         float(np.clip(rel.correlation, -0.99, 0.99)), bool(rel.bearing_valid)))
+                except Exception as e:
+                    log.debug("stereo relative pose not added: %s", e)
+            est = ctx.estimate(key_a)
+            pose_a = est[0] if est else np.array([start_xy[0], start_xy[1], k * step])
+            pts = body_to_world(pts_b, np.asarray(pose_a, float)) if pts_b.shape[0] else pts_b
+        all_pts.append(pts)
+        log.info("stereo pair %d: %d features, %d epipolar matches, %d points", k, len(fa), n_m, pts.shape[0])
+        # step back and turn to the next heading
+        rep2 = ctx.move(-math.pi / 2, rep1.dist_m)
+        travel += abs(rep2.dist_m)
+        est_a = ctx.estimate(key_a)
+        head_a = float(est_a[0][2]) if est_a else k * step
+        est_now = ctx.estimate(ctx.pose_key)
+        head_now = float(est_now[0][2]) if est_now else head_a - math.pi / 2
+        ctx.move(_wrap(head_a + step - head_now), 0.0)
+        pairs.append(StereoPair(key_a, key_b, head_a, pts, n_m, len(fa), img_a, fa))
+    pts = np.concatenate(all_pts) if all_pts else np.zeros((0, 3))
+    room = map_from_points(pts, start_xy, cfg)
+    return RoomEstimate(room, tuple(pairs), images, travel)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
