@@ -83,6 +83,10 @@ class TripletDistance:
             (x forward, y left), from the refined rotations.
         delta_rot_rad: (d_ab, d_at) rotation changes chosen by the slide-18 search.
         per_point_m: (num_points,) the per-triple distances D_i (from a).
+        used: (N,) bool, the input triples that entered the final estimate.
+        points_a_m: (N, 3) each triple triangulated from all three views with the final
+            distance, in a's ideal camera frame (NaN where unusable).
+        rot_at_rad: refined heading of t minus heading of a.
     """
 
     valid: bool
@@ -94,6 +98,9 @@ class TripletDistance:
     t_in_b: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     delta_rot_rad: tuple[float, float] = (0.0, 0.0)
     per_point_m: np.ndarray | None = None
+    used: np.ndarray | None = None
+    points_a_m: np.ndarray | None = None
+    rot_at_rad: float = math.nan
 
 
 def _yaw_cam(theta_rad: float) -> np.ndarray:
@@ -251,10 +258,30 @@ def distance_from_triplet(rays_a: np.ndarray, rays_b: np.ndarray, rays_t: np.nda
     dx_a, dy_a = diff[2], -diff[0]
     c, s = math.cos(th_ab), math.sin(th_ab)
     t_in_b = (c * dx_a + s * dy_a, -s * dx_a + c * dy_a, th_at - th_ab)
+    used = np.zeros(n, bool)
+    used[np.nonzero(ok)[0][keep]] = True
+    pts = triangulate_rays(np.stack([ra, rb @ _yaw_cam(th_ab).T, rt @ _yaw_cam(th_at).T]),
+                           np.stack([np.zeros(3), c_b, c_t]))
+    pts[~used] = np.nan
     log.debug("triplet: D=%.3f m from a, %.3f m from b, %d triples, rot changes %.3f/%.3f deg", big_d, dist, nk,
               math.degrees(best[1]), math.degrees(best[2]))
     return TripletDistance(True, "ok", dist, float(sigma), nk, float(big_d), tuple(float(v) for v in t_in_b),
-                           (float(best[1]), float(best[2])), dd[keep])
+                           (float(best[1]), float(best[2])), dd[keep], used, pts, float(th_at))
+
+
+def triangulate_rays(rays: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Least-squares intersection of V views' rays per point.
+
+    Args:
+        rays: (V, N, 3) unit rays, all expressed in one frame.
+        centres: (V, 3) the views' centres in that frame.
+    Returns (N, 3) points minimising the summed squared distances to the rays.
+    """
+    eye = np.eye(3)
+    proj = eye[None, None] - rays[..., :, None] * rays[..., None, :]  # (V, N, 3, 3)
+    a = proj.sum(axis=0)
+    b = np.einsum("vnij,vj->ni", proj, centres)
+    return np.linalg.solve(a, b[..., None])[..., 0]
 
 
 def chain_triples(ab_idx_a: np.ndarray, ab_idx_b: np.ndarray, bt_idx_b: np.ndarray,

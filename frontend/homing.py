@@ -1,0 +1,422 @@
+"""Closed-loop homing onto the pose a target image was taken from (seed slide 10).
+
+Slide 10 (after Rivlin, Shimshoni and Smolyar): two stages called
+iteratively - find the direction to the target (two images, slides 11-15),
+find the distance to it (a step of known length and a third image, slides
+16-18). The loop here:
+
+1. capture image a; relative pose a -> target gives the bearing and the
+   heading change (slide 15);
+2. rotate towards the bearing, step `step_m`, capture b (slide 17);
+3. the triplet (a, b, t) gives the remaining distance and, with the refined
+   rotations, the target pose in b's frame (slide 18); the triple
+   correspondences, triangulated from all three views, become a small metric
+   map attached to the target image's features;
+4. rotate towards the target, travel the remaining distance (capped), turn
+   to the target's heading so the view overlaps the target image again;
+5. capture and localise against the target map (planar resection, 3 DOF);
+   while the residual exceeds the tolerance, correct by the same
+   rotate-travel-rotate move (no stepping near the goal, where a step of
+   lambda would overshoot); far away or when the map is lost, go back to 1.
+
+The result carries the final residual (dx, dy, dtheta) of the target pose in
+the robot's final body frame with its covariance, and a record per motion.
+Robot centres and camera centres differ by the camera's forward offset; the
+vision works on camera centres and the motions on robot centres.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from frontend.camera import PinholeCamera
+from frontend.driver import Driver, MotionReport
+from frontend.features import Features, extract, match
+from frontend.target_match import relpose_between
+from frontend.triplet import TripletConfig, TripletDistance, _yaw_cam, chain_triples, distance_from_triplet
+
+log = logging.getLogger(__name__)
+
+
+class HomingError(ValueError):
+    """Bad homing input or configuration."""
+
+
+@dataclass(frozen=True)
+class HomingConfig:
+    """Homing settings (metres, radians).
+
+    Attributes:
+        step_m: lambda, the known step taken for the triplet distance (slide 17).
+        max_travel_m: cap on one travel towards the target.
+        near_goal_m: below this estimated distance the loop corrects from the map and
+            takes no further triplet steps.
+        pos_tol_m, yaw_tol_rad: success when the measured residual is inside both.
+        max_moves: give up after this many motion commands.
+        max_features: SIFT features per captured image.
+        ratio: ratio test for all matching.
+        min_map_points: fewer matched map points -> the map localisation is not trusted.
+        triplet: slide-18 search settings.
+        relpose_config: passed to the two-view estimator.
+    """
+
+    step_m: float = 0.3
+    max_travel_m: float = 1.5
+    near_goal_m: float = 0.6
+    pos_tol_m: float = 0.012
+    yaw_tol_rad: float = math.radians(0.25)
+    max_moves: int = 14
+    max_features: int = 1500
+    ratio: float = 0.8
+    min_map_points: int = 12
+    triplet: TripletConfig = field(default_factory=TripletConfig)
+    relpose_config: Any = None
+
+    def __post_init__(self) -> None:
+        for name in ("step_m", "max_travel_m", "pos_tol_m", "yaw_tol_rad"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise HomingError(f"{name} must be finite and > 0, got {v}")
+        if self.max_moves < 1:
+            raise HomingError("max_moves must be >= 1")
+
+
+@dataclass(frozen=True)
+class MapLocalization:
+    """Planar resection of the current camera against the target map.
+
+    `t_in_c` = (dx_m, dy_m, dtheta_rad) of the target camera in the current camera's
+    body-aligned frame, `cov` its 3x3 covariance, `rms_px` the residual RMS in pixels.
+    """
+
+    valid: bool
+    reason: str
+    t_in_c: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    cov: np.ndarray | None = None
+    num_points: int = 0
+    rms_px: float = math.nan
+
+
+@dataclass(frozen=True)
+class HomingStep:
+    """One iteration's evidence and command.
+
+    Attributes:
+        kind: "triplet" (direction + step + distance), "correct" (map-based move) or "final".
+        relpose: relative pose image -> target used for the direction (triplet steps).
+        triplet: the triplet distance (triplet steps).
+        localization: the map localisation that drove the move (correct steps).
+        target_in_body: (dx, dy, dtheta) target robot pose in the body frame the command starts from.
+        commands: the (beta_rad, dist_m) motions sent.
+        reports: the odometry reports received.
+    """
+
+    kind: str
+    relpose: Any = None
+    triplet: TripletDistance | None = None
+    localization: MapLocalization | None = None
+    target_in_body: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    commands: tuple[tuple[float, float], ...] = ()
+    reports: tuple[MotionReport, ...] = ()
+
+
+@dataclass(frozen=True)
+class HomingResult:
+    """Outcome of `home`.
+
+    Attributes:
+        success: residual inside the tolerances at the end.
+        reason: why it stopped.
+        steps: motion commands sent.
+        residual: (dx_m, dy_m, dtheta_rad) of the target robot pose in the final body frame
+            (the remaining error as last measured); NaN when never measured.
+        residual_cov: (3, 3) covariance of `residual`.
+        records: per-iteration records.
+        images_taken: captures made.
+    """
+
+    success: bool
+    reason: str
+    steps: int
+    residual: tuple[float, float, float]
+    residual_cov: np.ndarray
+    records: tuple[HomingStep, ...]
+    images_taken: int
+
+
+# --------------------------------------------------------------------------- SE(2) helpers
+def _compose(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float, float]:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], _wrap(a[2] + b[2]))
+
+
+def _inverse(a: tuple[float, float, float]) -> tuple[float, float, float]:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (-c * a[0] - s * a[1], s * a[0] - c * a[1], _wrap(-a[2]))
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def camera_to_robot(t_cam: tuple[float, float, float], forward_offset_m: float) -> tuple[float, float, float]:
+    """Relative pose between camera centres -> between robot centres (both in the 'from' body frame)."""
+    off = (forward_offset_m, 0.0, 0.0)
+    return _compose(_compose(off, t_cam), _inverse(off))
+
+
+# --------------------------------------------------------------------------- map resection
+def _project(points_t: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Normalised (x/z, y/z) of target-frame points seen from the current camera.
+
+    pose = (x, z, psi): current camera centre in t's camera frame (x right, z forward) and
+    its heading minus t's.
+    """
+    c = np.array([pose[0], 0.0, pose[1]])
+    xc = (points_t - c) @ _yaw_cam(pose[2])  # cRt = tRc^T; row form x @ tRc
+    z = np.where(np.abs(xc[:, 2]) > 1e-9, xc[:, 2], 1e-9)
+    return np.stack([xc[:, 0] / z, xc[:, 1] / z], axis=1)
+
+
+def localize_against_map(camera: PinholeCamera, fc: Features, ft: Features, map_t: dict[int, np.ndarray],
+                         init_t_in_c: tuple[float, float, float], ratio: float = 0.8,
+                         min_points: int = 12) -> MapLocalization:
+    """Planar resection of image c against target-map points (3 DOF Gauss-Newton, Huber + outlier cut).
+
+    Args:
+        map_t: target feature index -> (3,) point in t's ideal camera frame (metres).
+        init_t_in_c: initial (dx, dy, dtheta) of camera t in c's body-aligned frame.
+    """
+    m = match(fc, ft, ratio=ratio)
+    sel = [i for i, j in enumerate(m.idx_b) if int(j) in map_t]
+    if len(sel) < min_points:
+        return MapLocalization(False, f"only {len(sel)} map points matched (< {min_points})", num_points=len(sel))
+    sel = np.array(sel)
+    pts = np.array([map_t[int(j)] for j in m.idx_b[sel]])
+    obs = camera.pixels_to_ideal_normalized(fc.keypoints_px[m.idx_a[sel]])
+    # init: c in t = inverse(t in c), in body axes -> t's camera axes (x = -y_body, z = x_body)
+    ci = _inverse(init_t_in_c)
+    pose = np.array([-ci[1], ci[0], ci[2]])
+    f = camera.fx_px
+    keep = np.ones(len(sel), bool)
+    huber = 2.0 / f
+    for outer in range(3):
+        for _ in range(15):
+            r = (_project(pts[keep], pose) - obs[keep]).ravel()
+            jac = np.empty((r.size, 3))
+            for k in range(3):
+                dp = np.zeros(3)
+                dp[k] = 1e-6
+                jac[:, k] = ((_project(pts[keep], pose + dp) - obs[keep]).ravel() - r) / 1e-6
+            a = np.abs(r)
+            w = np.where(a <= huber, 1.0, huber / np.maximum(a, 1e-15))
+            h = jac.T @ (w[:, None] * jac)
+            try:
+                delta = -np.linalg.solve(h, jac.T @ (w * r))
+            except np.linalg.LinAlgError:
+                return MapLocalization(False, "singular resection", num_points=int(keep.sum()))
+            pose = pose + delta
+            if np.max(np.abs(delta)) < 1e-9:
+                break
+        res = np.linalg.norm(_project(pts, pose) - obs, axis=1)
+        new_keep = res < max(3.0 * 1.4826 * np.median(res[keep]), 1.0 / f)
+        if np.array_equal(new_keep, keep) or new_keep.sum() < min_points:
+            break
+        keep = new_keep
+    r = (_project(pts[keep], pose) - obs[keep]).ravel()
+    n = int(keep.sum())
+    if n < min_points:
+        return MapLocalization(False, f"only {n} map points consistent", num_points=n)
+    jac = np.empty((r.size, 3))
+    for k in range(3):
+        dp = np.zeros(3)
+        dp[k] = 1e-6
+        jac[:, k] = ((_project(pts[keep], pose + dp) - obs[keep]).ravel() - r) / 1e-6
+    sigma2 = float(np.sum(r * r) / max(r.size - 3, 1))
+    try:
+        cov_p = sigma2 * np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return MapLocalization(False, "singular resection covariance", num_points=n)
+    # c in t (t camera axes) -> c in t (t body axes) -> t in c
+    c_in_t = (float(pose[1]), float(-pose[0]), float(pose[2]))
+    t_in_c = _inverse(c_in_t)
+    # Jacobian of t_in_c wrt pose (x, z, psi), numerically
+    jt = np.empty((3, 3))
+    for k in range(3):
+        dp = np.zeros(3)
+        dp[k] = 1e-7
+        p2 = pose + dp
+        t2 = _inverse((float(p2[1]), float(-p2[0]), float(p2[2])))
+        jt[:, k] = [(t2[0] - t_in_c[0]) / 1e-7, (t2[1] - t_in_c[1]) / 1e-7, _wrap(t2[2] - t_in_c[2]) / 1e-7]
+    cov = jt @ cov_p @ jt.T
+    rms_px = float(math.sqrt(np.mean(r * r)) * f)
+    return MapLocalization(True, "ok", t_in_c, cov, n, rms_px)
+
+
+# --------------------------------------------------------------------------- the loop
+class _Session:
+    def __init__(self, driver: Driver, camera: PinholeCamera, target: Features, cfg: HomingConfig) -> None:
+        self.driver, self.camera, self.target, self.cfg = driver, camera, target, cfg
+        self.images = 0
+        self.moves = 0
+        self.records: list[HomingStep] = []
+        self.map_t: dict[int, np.ndarray] = {}
+
+    def capture(self) -> Features:
+        img = self.driver.capture()
+        self.images += 1
+        return extract(img, self.cfg.max_features)
+
+    def move(self, beta: float, dist: float) -> MotionReport:
+        self.moves += 1
+        return self.driver.move(float(beta), float(dist))
+
+    def triplet_step(self, fa: Features):
+        """Slides 10-18: direction, step, distance. Returns (fb, target robot pose in b) or (None, reason)."""
+        cfg, cam, ft = self.cfg, self.camera, self.target
+        m_at, rel_at = relpose_between(cam, fa, ft, ratio=cfg.ratio, config=cfg.relpose_config)
+        if not rel_at.valid:
+            return None, f"no relative pose to the target: {rel_at.reason}"
+        if not getattr(rel_at, "bearing_valid", True):
+            return None, "target direction unobservable (zero baseline)"
+        beta = float(rel_at.bearing_rad)
+        rep = self.move(beta, cfg.step_m)
+        fb = self.capture()
+        m_ab, rel_ab = relpose_between(cam, fa, fb, ratio=cfg.ratio, config=cfg.relpose_config)
+        m_bt, rel_bt = relpose_between(cam, fb, ft, ratio=cfg.ratio, config=cfg.relpose_config)
+        o = cam.forward_offset_m
+        d, b = rep.dist_m, rep.beta_rad
+        step = ((d + o) * math.cos(b) - o, (d + o) * math.sin(b))
+        dth_ab = float(rel_ab.dtheta_rad) if rel_ab.valid else b
+        if not rel_bt.valid or not rel_ab.valid:
+            tri = TripletDistance(False, f"two-view failure: a->b {rel_ab.reason}, b->t {rel_bt.reason}")
+        else:
+            ia, ib, it = chain_triples(m_ab.idx_a[rel_ab.inliers], m_ab.idx_b[rel_ab.inliers],
+                                       m_bt.idx_a[rel_bt.inliers], m_bt.idx_b[rel_bt.inliers],
+                                       m_at.idx_a[rel_at.inliers], m_at.idx_b[rel_at.inliers])
+            tri = distance_from_triplet(cam.pixels_to_ideal_rays(fa.keypoints_px[ia]),
+                                        cam.pixels_to_ideal_rays(fb.keypoints_px[ib]),
+                                        cam.pixels_to_ideal_rays(ft.keypoints_px[it]),
+                                        step, dth_ab, beta, float(rel_at.dtheta_rad), cfg.triplet)
+        if not tri.valid:
+            self.records.append(HomingStep("triplet", rel_at, tri, None, commands=((beta, cfg.step_m),),
+                                           reports=(rep,)))
+            return fb, None
+        t_in_b = camera_to_robot(tri.t_in_b, o)
+        # map: triangulated triples into t's camera frame
+        c_t = tri.dist_from_a_m * np.array([-math.sin(beta), 0.0, math.cos(beta)])
+        pts_t = (tri.points_a_m - c_t) @ _yaw_cam(tri.rot_at_rad)
+        for k in np.nonzero(tri.used)[0]:
+            if np.all(np.isfinite(pts_t[k])) and pts_t[k, 2] > 0.05:
+                self.map_t[int(it[k])] = pts_t[k]
+        self.records.append(HomingStep("triplet", rel_at, tri, None, t_in_b, ((beta, cfg.step_m),), (rep,)))
+        return fb, t_in_b
+
+    def drive_to(self, t_in_body: tuple[float, float, float], kind: str,
+                 loc: MapLocalization | None) -> tuple[float, float, float]:
+        """Rotate to the target, travel (capped), rotate to its heading. Returns the predicted target pose after."""
+        cfg = self.cfg
+        dx, dy, dth = t_in_body
+        r = math.hypot(dx, dy)
+        cmds, reps = [], []
+        pred = t_in_body
+        if r > 1e-4:
+            beta = math.atan2(dy, dx)
+            d = min(r, cfg.max_travel_m)
+            # a short correction behind the robot: reverse instead of turning away
+            if r < cfg.near_goal_m and abs(beta) > math.pi / 2:
+                beta = _wrap(beta + math.pi)
+                d = -d
+            rep = self.move(beta, d)
+            cmds.append((beta, d))
+            reps.append(rep)
+            pred = _compose(_inverse((rep.dist_m * math.cos(rep.beta_rad), rep.dist_m * math.sin(rep.beta_rad),
+                                      rep.beta_rad)), pred)
+        if abs(pred[2]) > 1e-6:
+            rep = self.move(pred[2], 0.0)
+            cmds.append((pred[2], 0.0))
+            reps.append(rep)
+            pred = _compose((0.0, 0.0, -rep.beta_rad), pred)
+        self.records.append(HomingStep(kind, None, None, loc, t_in_body, tuple(cmds), tuple(reps)))
+        return pred
+
+    def localize(self, fc: Features, pred_robot: tuple[float, float, float]) -> MapLocalization:
+        o = self.camera.forward_offset_m
+        off = (o, 0.0, 0.0)
+        init_cam = _compose(_compose(_inverse(off), pred_robot), off)
+        return localize_against_map(self.camera, fc, self.target, self.map_t, init_cam, self.cfg.ratio,
+                                    self.cfg.min_map_points)
+
+
+def _cov_to_robot(cov_cam: np.ndarray, t_cam: tuple[float, float, float], o: float) -> np.ndarray:
+    j = np.empty((3, 3))
+    base = camera_to_robot(t_cam, o)
+    for k in range(3):
+        d = [0.0, 0.0, 0.0]
+        d[k] = 1e-7
+        p = camera_to_robot(tuple(t_cam[i] + d[i] for i in range(3)), o)
+        j[:, k] = [(p[0] - base[0]) / 1e-7, (p[1] - base[1]) / 1e-7, _wrap(p[2] - base[2]) / 1e-7]
+    return j @ cov_cam @ j.T
+
+
+def home(driver: Driver, camera: PinholeCamera, target: Features, config: HomingConfig | None = None) -> HomingResult:
+    """Drive until the robot is at the pose the target image was taken from (slide 10).
+
+    Args:
+        driver: captures images and executes (rotate beta, travel d) motions.
+        camera: the calibrated camera of the driver.
+        target: features of the target image (extracted once by the caller).
+        config: homing settings.
+    """
+    cfg = config or HomingConfig()
+    if not isinstance(target, Features):
+        raise HomingError(f"target must be Features, got {type(target).__name__}")
+    if len(target) < 8:
+        raise HomingError(f"target image has only {len(target)} features")
+    s = _Session(driver, camera, target, cfg)
+    o = camera.forward_offset_m
+    nan3 = (math.nan, math.nan, math.nan)
+    residual, residual_cov = nan3, np.full((3, 3), np.nan)
+
+    def result(ok: bool, why: str) -> HomingResult:
+        return HomingResult(ok, why, s.moves, residual, residual_cov, tuple(s.records), s.images)
+
+    fc = s.capture()
+    pred: tuple[float, float, float] | None = None
+    failures = 0
+    while s.moves < cfg.max_moves:
+        est = None
+        if s.map_t and pred is not None:
+            loc = s.localize(fc, pred)
+            if loc.valid:
+                est = camera_to_robot(loc.t_in_c, o)
+                residual, residual_cov = est, _cov_to_robot(loc.cov, loc.t_in_c, o)
+                if math.hypot(est[0], est[1]) <= cfg.pos_tol_m and abs(est[2]) <= cfg.yaw_tol_rad:
+                    return result(True, "within tolerance")
+                if math.hypot(est[0], est[1]) <= cfg.near_goal_m or pred is not None and \
+                        math.hypot(pred[0], pred[1]) <= cfg.near_goal_m:
+                    pred = s.drive_to(est, "correct", loc)
+                    fc = s.capture()
+                    continue
+            else:
+                log.debug("map localisation failed: %s", loc.reason)
+        if pred is not None and math.hypot(pred[0], pred[1]) < cfg.near_goal_m and est is None:
+            return result(False, "lost the target map near the goal")
+        fb, t_in_b = s.triplet_step(fc)
+        if fb is None:
+            return result(False, t_in_b if isinstance(t_in_b, str) else "triplet step failed")
+        if t_in_b is None:
+            failures += 1
+            fc = fb
+            if failures >= 3:
+                return result(False, "triplet distance failed repeatedly: " + s.records[-1].triplet.reason)
+            continue
+        residual = t_in_b
+        pred = s.drive_to(t_in_b, "approach", None)
+        fc = s.capture()
+    return result(False, f"no convergence within {cfg.max_moves} motions")

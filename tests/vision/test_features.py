@@ -1,0 +1,84 @@
+"""Features: SIFT extraction and ratio-test matching (seed slide 15)."""
+
+import cv2
+import numpy as np
+import pytest
+
+import frontend.features as features
+from frontend.features import FeatureError, extract, match
+
+SHIFT_PX = (12.0, 7.0)
+SHIFT_TOL_PX = 0.05
+
+
+def _texture(seed: int = 0, shape=(240, 320)) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), 2.0)
+    img = (img - img.min()) / (img.max() - img.min())
+    return (img * 255).astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def pair():
+    img = _texture()
+    m = np.float32([[1, 0, SHIFT_PX[0]], [0, 1, SHIFT_PX[1]]])
+    img2 = cv2.warpAffine(img, m, (img.shape[1], img.shape[0]), borderMode=cv2.BORDER_REFLECT)
+    return extract(img, 500), extract(img2, 500)
+
+
+def test_extract_is_strongest_first_and_immutable(pair):
+    fa, _ = pair
+    assert 100 < len(fa) <= 500
+    assert fa.keypoints_px.dtype == np.float64 and fa.descriptors.dtype == np.float32
+    assert np.all(np.diff(fa.responses) <= 0)
+    with pytest.raises(ValueError):
+        fa.keypoints_px[0, 0] = 1.0
+    sub = fa.strongest(50)
+    assert len(sub) == 50 and np.shares_memory(sub.descriptors, fa.descriptors)
+
+
+def test_matches_sorted_best_first_and_geometrically_right(pair):
+    fa, fb = pair
+    m = match(fa, fb, ratio=0.8)
+    assert len(m) > 50
+    assert np.all(np.diff(m.ratio) >= 0), "PROSAC needs the best matches first"
+    pa, pb = m.points(fa, fb)
+    best = slice(0, 30)
+    np.testing.assert_allclose(np.median(pb[best] - pa[best], axis=0), SHIFT_PX, atol=SHIFT_TOL_PX)
+
+
+def test_mutual_is_a_subset(pair):
+    fa, fb = pair
+    plain = match(fa, fb)
+    mutual = match(fa, fb, mutual=True)
+    assert 0 < len(mutual) <= len(plain)
+    assert set(zip(mutual.idx_a.tolist(), mutual.idx_b.tolist())) <= set(zip(plain.idx_a.tolist(), plain.idx_b.tolist()))
+
+
+def test_unrelated_images_give_few_matches(pair):
+    fa, _ = pair
+    fc = extract(_texture(seed=5), 500)
+    assert len(match(fa, fc, ratio=0.7)) < 0.05 * len(fa)
+
+
+def test_degenerate_inputs():
+    blank = np.full((100, 100), 128, np.uint8)
+    f = extract(blank)
+    assert len(f) == 0
+    assert len(match(f, f)) == 0
+    with pytest.raises(FeatureError, match="NaN"):
+        extract(np.full((50, 50), np.nan))
+    with pytest.raises(FeatureError, match="2-D"):
+        extract(np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(FeatureError, match="ratio"):
+        match(f, f, ratio=1.5)
+
+
+def test_matching_does_not_reextract(pair, monkeypatch):
+    fa, fb = pair
+    calls = []
+    monkeypatch.setattr(features, "_make_sift", lambda n: calls.append(n) or cv2.SIFT_create(n))
+    for _ in range(3):
+        match(fa, fb)
+        match(fa.strongest(100), fb.strongest(100))
+    assert calls == []
