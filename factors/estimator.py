@@ -67,6 +67,7 @@ class AddStatus(enum.Enum):
     ACCEPTED = "accepted"
     DEFERRED = "deferred"
     REJECTED = "rejected"
+    IGNORED = "ignored"  # valid, but the consumer has no use for it (the thesis EKF, factors/ekf.py)
 
 
 @dataclass(frozen=True)
@@ -196,47 +197,7 @@ class Estimator(PoseQueries):
         return (time.perf_counter() - t0) * 1e3
 
     def _plan(self, m: Measurement):
-        """(factors, new Values, note) for m, or None if it must wait for a node. Raises MeasurementError."""
-        cfg = self.config.factors
-        new = gtsam.Values()
-        note = ""
-        if isinstance(m, PosePrior):
-            g = to_gtsam(m.key)
-            if g not in self._nodes:
-                new.insert(g, gtsam.Pose2(m.x_m, m.y_m, m.theta_rad))
-            return _graph_of(build_factors(m, cfg)), new, note
-        a, b = to_gtsam(m.from_key), to_gtsam(m.to_key)
-        has_a, has_b = a in self._nodes, b in self._nodes
-        if isinstance(m, (OdometryStep, PoseCoincidence)):
-            if isinstance(m, OdometryStep):
-                odometry.check_step(m.beta_rad, m.dist_m, m.sigma_beta_rad, m.sigma_dist_m)
-                rel = odometry.relative_pose(m.beta_rad, m.dist_m)
-            else:
-                rel = gtsam.Pose2(m.dx_m, m.dy_m, m.dtheta_rad)
-            if not has_a and not has_b:
-                return None
-            if has_a and not has_b:
-                new.insert(b, self._pose2(a).compose(rel))
-            elif has_b and not has_a:
-                new.insert(a, self._pose2(b).compose(rel.inverse()))
-            for k in new.keys():
-                if not _pose_finite(new.atPose2(k)):
-                    raise MeasurementError(f"initial value of {from_gtsam(k)} is not finite")
-            return _graph_of(build_factors(m, cfg)), new, note
-        # RelativePose / Range need both ends
-        if not (has_a and has_b):
-            return None
-        use_bearing = True
-        if isinstance(m, RelativePose) and m.bearing_valid:
-            pa, pb = self._pose2(a), self._pose2(b)
-            gap = math.hypot(pb.x() - pa.x(), pb.y() - pa.y())
-            if gap < self.config.min_bearing_dist_m:
-                use_bearing = False
-                note = (
-                    f"bearing not used: {m.from_key} and {m.to_key} are {gap:.3g} m apart "
-                    f"(< {self.config.min_bearing_dist_m} m); heading only"
-                )
-        return _graph_of(build_factors(m, cfg, use_bearing=use_bearing)), new, note
+        return plan_measurement(m, self._nodes.__contains__, self._pose2, self.config)
 
     def _update(self, factors: gtsam.NonlinearFactorGraph, new_values: gtsam.Values, check_keys) -> None:
         """One iSAM2 update; on failure rebuild without these factors and raise UpdateFailed."""
@@ -368,6 +329,55 @@ class Estimator(PoseQueries):
             c = np.asarray(self._isam.jointMarginalCovariance(list(gkeys)).fullMatrix())
             self._joint_cache[key] = c
         return c
+
+
+def plan_measurement(m: Measurement, exists, pose_of, config: EstimatorConfig):
+    """(factors graph, new Values, note) for m, or None if it must wait for a node.
+
+    `exists(gkey) -> bool` and `pose_of(gkey) -> gtsam.Pose2` give the current
+    nodes and their estimates (iSAM2's in the Estimator, the initial values in
+    batch). Raises MeasurementError for values GTSAM must not see.
+    """
+    cfg = config.factors
+    new = gtsam.Values()
+    note = ""
+    if isinstance(m, PosePrior):
+        g = to_gtsam(m.key)
+        if not exists(g):
+            new.insert(g, gtsam.Pose2(m.x_m, m.y_m, m.theta_rad))
+        return _graph_of(build_factors(m, cfg)), new, note
+    a, b = to_gtsam(m.from_key), to_gtsam(m.to_key)
+    has_a, has_b = exists(a), exists(b)
+    if isinstance(m, (OdometryStep, PoseCoincidence)):
+        if isinstance(m, OdometryStep):
+            odometry.check_step(m.beta_rad, m.dist_m, m.sigma_beta_rad, m.sigma_dist_m)
+            rel = odometry.relative_pose(m.beta_rad, m.dist_m)
+        else:
+            rel = gtsam.Pose2(m.dx_m, m.dy_m, m.dtheta_rad)
+        if not has_a and not has_b:
+            return None
+        if has_a and not has_b:
+            new.insert(b, pose_of(a).compose(rel))
+        elif has_b and not has_a:
+            new.insert(a, pose_of(b).compose(rel.inverse()))
+        for k in new.keys():
+            if not _pose_finite(new.atPose2(k)):
+                raise MeasurementError(f"initial value of {from_gtsam(k)} is not finite")
+        return _graph_of(build_factors(m, cfg)), new, note
+    # RelativePose / Range need both ends: no scale (or no direction) to initialise a node from
+    if not (has_a and has_b):
+        return None
+    use_bearing = True
+    if isinstance(m, RelativePose) and m.bearing_valid:
+        pa, pb = pose_of(a), pose_of(b)
+        gap = math.hypot(pb.x() - pa.x(), pb.y() - pa.y())
+        if gap < config.min_bearing_dist_m:
+            use_bearing = False
+            note = (
+                f"bearing not used: {m.from_key} and {m.to_key} are {gap:.3g} m apart "
+                f"(< {config.min_bearing_dist_m} m); heading only"
+            )
+    return _graph_of(build_factors(m, cfg, use_bearing=use_bearing)), new, note
 
 
 def measurement_keys_g(m: Measurement) -> list[int]:
