@@ -1,0 +1,575 @@
+"""The thesis' mission, end to end (seed slides 9, 19-36), written once against `MissionContext`.
+
+Stage 1 (slide 9): locate all the target poses.
+- Anchor: the start pose X0 coincides with the reference node R, which the
+  estimator holds at the origin: the reference frame IS the world frame of
+  every estimate, map and graph here (slide 30).
+- Room estimation (slides 23-25, `room_estimation.py`): 12 stereo pairs around
+  the start; the reference image is the richest of the pairs' first images
+  (taken at the start position), saved with the result.
+- Coverage (slides 26-29, `coverage.py`): greedy stops of 12 images each,
+  every not-yet-found target tried on every image. On a Yes: home onto the
+  target (`frontend.homing`), add the target-reached `PoseCoincidence`
+  (slide 33), return to the reference and home onto its image, add the
+  back-at-reference coincidence (slides 30, 34). An excursion that finds
+  nothing also ends at the reference after `max_stops_per_excursion` stops.
+Stage 2 (slide 35): for every pair of found targets drive from one to the
+other and back, homing onto each target image; on failure return to the
+reference and mark the edge N/A. The back end estimates each edge from both
+ways; the result carries the `TargetGraph` (slide 39).
+Application (slide 36): `navigate_to` from an unknown pose.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from factors.measurements import REFERENCE, NodeKey, PoseCoincidence, PosePrior, target
+from frontend.features import Features, extract
+from frontend.target_match import MatchLevel, TargetMatcher
+from service.mission.baselines import GreedyCoveragePlanner, LawnmowerPlanner, RandomWalkPlanner
+from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, StopPlan, apply_stop
+from service.mission.room_estimation import RoomEstimationConfig, estimate_room
+from service.mission.roommap import RoomMap, path_length_m
+from service.mission.sic import SingleImageCover, load_sic_or_default
+
+log = logging.getLogger(__name__)
+
+COINCIDENCE_MIN_VAR = (1e-6, 1e-6, 1e-7)
+
+
+class MissionError(RuntimeError):
+    """The mission cannot go on (with the stage and the reason)."""
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """Everything the mission decides with; defaults are the shipped behaviour.
+
+    planner: "ours" (greedy SIC coverage), "lawnmower" or "random".
+    home_on_targets: False runs the search only (detections, no homing, no graph): the coverage bench.
+    """
+
+    seed: int = 0
+    planner: str = "ours"
+    room: RoomEstimationConfig = field(default_factory=RoomEstimationConfig)
+    homing: Any = None
+    sic_path: str | None = None
+    candidate_spacing_m: float = 0.4
+    stop_cost_m: float = 1.5
+    lawnmower_spacing_m: float = 1.0
+    random_max_step_m: float = 1.5
+    max_stops: int = 80
+    max_stops_per_excursion: int = 6
+    fallback_sic_scale: float = 0.6
+    home_on_targets: bool = True
+    build_graph: bool = True
+    homing_retries: int = 2
+
+    def __post_init__(self) -> None:
+        if self.planner not in ("ours", "lawnmower", "random"):
+            raise MissionError(f"planner must be 'ours', 'lawnmower' or 'random', got {self.planner!r}")
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A target recognised on an image of a stop."""
+
+    target_id: int
+    stop_index: int
+    heading_rad: float
+    score: float
+    level: str
+    images_so_far: int
+    travel_so_far_m: float
+
+
+@dataclass(frozen=True)
+class HomingEvent:
+    kind: str  # "target" | "reference" | "graph"
+    target_id: int | None
+    success: bool
+    reason: str
+    images: int
+    residual: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class MissionResult:
+    """What the mission did and found. Poses in the reference frame (x, y, theta)."""
+
+    ok: bool
+    reason: str
+    targets_total: int
+    targets_found: tuple[int, ...]
+    images_taken: int
+    travel_m: float
+    search_images: int
+    """images until the last target was detected (room estimation included)."""
+    search_travel_m: float
+    room: RoomMap | None
+    reference_key: NodeKey
+    reference_image: np.ndarray | None
+    stops: tuple[StopPlan, ...]
+    detections: tuple[Detection, ...]
+    homings: tuple[HomingEvent, ...]
+    coverage_xy_fraction: np.ndarray | None
+    """(nx, ny) fraction of headings covered Yes per cell, for the report."""
+    coverage_fraction: float
+    graph: Any = None
+    connected_pairs: tuple[tuple[int, int], ...] = ()
+    failed_pairs: tuple[tuple[int, int], ...] = ()
+    target_estimates: dict = field(default_factory=dict)
+    room_images: int = 0
+    wall_s: float = 0.0
+
+
+# ============================================================ context helpers
+class _Counter:
+    """A Driver proxy over the context that counts images and metres (what homing drives)."""
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+        self.images = 0
+        self.travel_m = 0.0
+
+    def capture(self) -> np.ndarray:
+        self.images += 1
+        return self.ctx.capture()
+
+    def move(self, beta_rad: float, dist_m: float):
+        rep = self.ctx.move(beta_rad, dist_m)
+        self.travel_m += abs(rep.dist_m)
+        return rep
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _pose_est(ctx) -> np.ndarray:
+    est = ctx.estimate(ctx.pose_key)
+    if est is None:
+        raise MissionError(f"no estimate for the robot pose {ctx.pose_key}: is the reference anchored?")
+    return np.asarray(est[0], float)
+
+
+def _pd_cov(cov) -> np.ndarray:
+    c = np.asarray(cov, float).reshape(3, 3)
+    if not np.all(np.isfinite(c)):
+        c = np.diag([1e-4, 1e-4, 1e-5])
+    c = 0.5 * (c + c.T) + np.diag(COINCIDENCE_MIN_VAR)
+    w, v = np.linalg.eigh(c)
+    return (v * np.maximum(w, 1e-9)) @ v.T
+
+
+def _home(drv: _Counter, ctx, features: Features, config):
+    from frontend.homing import home
+
+    return home(drv, ctx.camera, features, config)
+
+
+class _Mission:
+    def __init__(self, ctx, config: MissionConfig):
+        self.ctx = ctx
+        self.cfg = config
+        self.drv = _Counter(ctx)
+        self.rng = np.random.default_rng(config.seed)
+        self.room: RoomMap | None = None
+        self.ref_key: NodeKey = REFERENCE
+        self.ref_features: Features | None = None
+        self.ref_image: np.ndarray | None = None
+        self.target_features = {int(k): extract(v) for k, v in ctx.target_images.items()}
+        self.matcher = TargetMatcher(self.target_features, ctx.camera)
+        self.homings: list[HomingEvent] = []
+        self.detections: list[Detection] = []
+        self.stops: list[StopPlan] = []
+
+    # ------------------------------------------------------------ motion
+    def turn_to(self, heading_rad: float) -> None:
+        th = _pose_est(self.ctx)[2]
+        b = _wrap(heading_rad - th)
+        if abs(b) > 1e-4:
+            self.drv.move(b, 0.0)
+
+    def drive_to(self, goal_xy: tuple[float, float], heading_rad: float | None = None, tol_m: float = 0.15) -> bool:
+        """Follow a planned path over the room map's free space to goal (estimated frame)."""
+        room = self.room
+        for attempt in range(4):
+            p = _pose_est(self.ctx)
+            if math.hypot(goal_xy[0] - p[0], goal_xy[1] - p[1]) < tol_m:
+                break
+            path = room.plan_path((p[0], p[1]), goal_xy) if room is not None else [(p[0], p[1]), goal_xy]
+            if path is None:
+                log.info("no path from (%.2f, %.2f) to (%.2f, %.2f)", p[0], p[1], *goal_xy)
+                return False
+            blocked = False
+            for wp in path[1:]:
+                p = _pose_est(self.ctx)
+                d = math.hypot(wp[0] - p[0], wp[1] - p[1])
+                if d < 1e-3:
+                    continue
+                beta = _wrap(math.atan2(wp[1] - p[1], wp[0] - p[0]) - p[2])
+                rep = self.drv.move(beta, d)
+                if rep.blocked:
+                    self._mark_blocked(wp)
+                    blocked = True
+                    break
+            if not blocked:
+                break
+        if heading_rad is not None:
+            self.turn_to(heading_rad)
+        return True
+
+    def _mark_blocked(self, wp) -> None:
+        """An obstacle the stereo pairs did not see: close the cells ahead of the robot in the map."""
+        if self.room is None:
+            return
+        p = _pose_est(self.ctx)
+        th = math.atan2(wp[1] - p[1], wp[0] - p[0])
+        r = self.room.resolution_m
+        for s in np.arange(0.15, 0.45, r * 0.5):
+            cx, cy = p[0] + s * math.cos(th), p[1] + s * math.sin(th)
+            i, j = self.room.cell_of(cx, cy)
+            for di in (-2, -1, 0, 1, 2):
+                for dj in (-2, -1, 0, 1, 2):
+                    if self.room.inside(i + di, j + dj) and di * di + dj * dj <= 5:
+                        self.room.free[i + di, j + dj] = False
+        log.info("blocked near (%.2f, %.2f): map updated", p[0], p[1])
+
+    # ----------------------------------------------------------- homing
+    def home_onto(self, kind: str, tid: int | None, features: Features, node: NodeKey) -> bool:
+        before = self.drv.images
+        try:
+            res = _home(self.drv, self.ctx, features, self.cfg.homing)
+        except Exception as e:  # a homing crash is an unsuccessful homing, never a crashed mission
+            log.warning("homing onto %s raised %s: %s", node, type(e).__name__, e)
+            self.homings.append(HomingEvent(kind, tid, False, f"{type(e).__name__}: {e}", self.drv.images - before,
+                                            (math.nan,) * 3))
+            return False
+        self.homings.append(HomingEvent(kind, tid, bool(res.success), str(res.reason), self.drv.images - before,
+                                        tuple(float(v) for v in res.residual)))
+        if not res.success:
+            log.info("homing onto %s failed: %s", node, res.reason)
+            return False
+        dx, dy, dth = (float(v) for v in res.residual)
+        self.ctx.add(PoseCoincidence(self.ctx.pose_key, node, dx, dy, dth, _pd_cov(res.residual_cov)))
+        return True
+
+    def return_to_reference(self) -> bool:
+        est = self.ctx.estimate(self.ref_key)
+        ref = np.asarray(est[0], float) if est else np.zeros(3)
+        self.ctx.progress("return-to-reference")
+        for _ in range(self.cfg.homing_retries):
+            self.drive_to((ref[0], ref[1]), ref[2])
+            if self.home_onto("reference", None, self.ref_features, self.ref_key):
+                return True
+        return False
+
+    def go_to_target(self, tid: int) -> bool:
+        est = self.ctx.estimate(target(tid))
+        if est is None:
+            return False
+        t = np.asarray(est[0], float)
+        for _ in range(self.cfg.homing_retries):
+            # stop short of the target pose, facing it, so the view overlaps its image
+            self.drive_to((t[0], t[1]), t[2])
+            if self.home_onto("graph", tid, self.target_features[tid], target(tid)):
+                return True
+        return False
+
+    # ------------------------------------------------------------ stages
+    def anchor(self) -> None:
+        if self.ctx.estimate(REFERENCE) is None:
+            self.ctx.add(PosePrior(REFERENCE, 0.0, 0.0, 0.0, np.diag([1e-6, 1e-6, 1e-8])))
+        self.ctx.add(PoseCoincidence(self.ctx.pose_key, REFERENCE, 0.0, 0.0, 0.0, np.diag([1e-8, 1e-8, 1e-10])))
+
+    def estimate_room(self):
+        est = estimate_room(_CtxView(self.ctx, self.drv), self.cfg.room)
+        self.room = est.room
+        # reference image: the pair-0 image (X0 = R) unless another start-position image is much richer
+        best = max(est.pairs, key=lambda p: p.num_features_a)
+        first = est.pairs[0]
+        pick = first if first.num_features_a >= 0.7 * best.num_features_a else best
+        self.ref_key = REFERENCE if pick is first else pick.key_a
+        self.ref_features = pick.features_a
+        self.ref_image = pick.image_a
+        log.info("room: %d walls, %d obstacle points, %d free cells; reference %s (%d features)",
+                 est.room.walls.shape[0], est.room.obstacle_points.shape[0], int(est.room.free.sum()),
+                 self.ref_key, pick.num_features_a)
+        return est
+
+    def planner(self, sic: SingleImageCover):
+        c = self.cfg
+        if c.planner == "ours":
+            return GreedyCoveragePlanner(StencilCache(sic, self.room.resolution_m), self.rng,
+                                         c.candidate_spacing_m, c.stop_cost_m)
+        if c.planner == "lawnmower":
+            return LawnmowerPlanner(c.lawnmower_spacing_m)
+        return RandomWalkPlanner(self.rng, c.random_max_step_m, c.max_stops)
+
+    def search(self, sic: SingleImageCover):
+        """Stops until every target is found (or the planner and its fallback give up)."""
+        ctx, cfg = self.ctx, self.cfg
+        room = self.room
+        grid = ConfigGrid.from_room(room)
+        state = CoverageState.empty(grid)
+        cache = StencilCache(sic, room.resolution_m)
+        planner = self.planner(sic)
+        not_found = set(self.target_features)
+        found: list[int] = []
+        last_find = (self.drv.images, self.drv.travel_m)
+        since_ref = 0
+        fallback = 0
+        while not_found and len(self.stops) < cfg.max_stops:
+            p = _pose_est(ctx)
+            plan = planner.next_stop((p[0], p[1]), room, state)
+            if plan is None:
+                if fallback >= 2 or cfg.planner != "ours":
+                    log.info("planner %s has no stop left; %d targets not found", planner.name, len(not_found))
+                    break
+                # the SIC was optimistic here: re-cover with a smaller one (same shape, scaled)
+                fallback += 1
+                small = _scaled_sic(sic, cfg.fallback_sic_scale ** fallback)
+                state = CoverageState.empty(grid)
+                planner = GreedyCoveragePlanner(StencilCache(small, room.resolution_m), self.rng,
+                                                cfg.candidate_spacing_m, cfg.stop_cost_m)
+                cache = StencilCache(small, room.resolution_m)
+                log.info("coverage exhausted with %d targets missing: fallback pass %d", len(not_found), fallback)
+                continue
+            if not self.drive_to((plan.x_m, plan.y_m)):
+                room.free[room.cell_of(plan.x_m, plan.y_m)] = False
+                continue
+            p = _pose_est(ctx)
+            plan = replace(plan, x_m=float(p[0]), y_m=float(p[1]))
+            self.stops.append(plan)
+            since_ref += 1
+            hit = self.run_stop(plan, not_found, len(self.stops) - 1)
+            apply_stop(state, cache, plan)
+            ctx.progress("coverage", stop=len(self.stops), targets_found=len(found), targets_total=len(self.target_features),
+                         images_taken=self.drv.images, covered=round(state.covered_fraction(), 3))
+            for tid in hit:
+                if cfg.home_on_targets:
+                    if not self.home_onto("target", tid, self.target_features[tid], target(tid)):
+                        continue  # seen but not reached: keep searching for it
+                not_found.discard(tid)
+                found.append(tid)
+                last_find = (self.drv.images, self.drv.travel_m)
+                ctx.progress("target-found", target_id=tid, targets_found=len(found),
+                             targets_total=len(self.target_features), images_taken=self.drv.images)
+            if cfg.home_on_targets and (hit or since_ref >= cfg.max_stops_per_excursion) and not_found:
+                self.return_to_reference()
+                since_ref = 0
+        return found, state, last_find
+
+    def run_stop(self, plan: StopPlan, not_found: set[int], stop_index: int) -> list[int]:
+        """12 images at the stop; returns the targets recognised Yes (homing stops the stop at the first)."""
+        hits: list[int] = []
+        for h in plan.headings_rad:
+            self.turn_to(h)
+            f = extract(self.drv.capture())
+            for tid in sorted(not_found - set(hits)):
+                m = self.matcher.score_one(f, tid)
+                if m.level is MatchLevel.YES:
+                    hits.append(tid)
+                    self.detections.append(Detection(tid, stop_index, h, float(m.score), m.level.name,
+                                                     self.drv.images, self.drv.travel_m))
+            if hits and self.cfg.home_on_targets:
+                return hits[:1]
+        return hits
+
+    def build_graph(self, found: list[int]):
+        """Slide 35: every pair forth and back; failure -> back to the reference, edge N/A."""
+        ids = sorted(found)
+        connected, failed = set(), set()
+        for a, i in enumerate(ids):
+            for j in ids[a + 1:]:
+                self.ctx.progress("graph", edge=f"{i}-{j}", edges_done=len(connected) + len(failed))
+                ok = self.go_to_target(i) and self.go_to_target(j) and self.go_to_target(i)
+                if ok:
+                    connected.add((i, j))
+                else:
+                    failed.add((i, j))
+                    self.return_to_reference()
+        self.return_to_reference()
+        return connected, failed
+
+
+class _CtxView:
+    """The context with motion and capture routed through the counter (room estimation uses it)."""
+
+    def __init__(self, ctx, drv: _Counter):
+        self._ctx, self._drv = ctx, drv
+
+    def __getattr__(self, name):
+        return getattr(self._ctx, name)
+
+    def capture(self):
+        return self._drv.capture()
+
+    def move(self, beta_rad, dist_m):
+        return self._drv.move(beta_rad, dist_m)
+
+
+def _scaled_sic(sic: SingleImageCover, s: float) -> SingleImageCover:
+    return replace(sic, u_axis=sic.u_axis * s, v_axis=sic.v_axis * s)
+
+
+def graph_from_estimates(ctx, ids, connected, failed):
+    """TargetGraph from the context: the back end's joint estimate when offered, else marginals."""
+    from factors.graph import TargetEdge, TargetGraph, TargetNode
+
+    fn = getattr(ctx, "target_graph", None)
+    if fn is not None:
+        try:
+            return fn(set(connected), set(failed))
+        except Exception as e:
+            log.warning("context target_graph failed (%s); composing marginals", e)
+    nodes, edges = [], []
+    est = {i: ctx.estimate(target(i)) for i in ids}
+    for i in ids:
+        if est[i] is not None:
+            p, c = est[i]
+            nodes.append(TargetNode(int(i), float(p[0]), float(p[1]), float(p[2]), tuple(map(tuple, np.asarray(c)))))
+    for a, i in enumerate(ids):
+        for j in ids[a + 1:]:
+            if (i, j) in failed or est[i] is None or est[j] is None:
+                edges.append(TargetEdge.failed(i, j))
+            elif (i, j) in connected:
+                pi, ci = est[i]
+                pj, cj = est[j]
+                c, s = math.cos(pi[2]), math.sin(pi[2])
+                R = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1.0]])
+                d = R @ (np.asarray(pj) - np.asarray(pi))
+                d[2] = _wrap(d[2])
+                edges.append(TargetEdge.from_pose_cov(i, j, d, R @ (np.asarray(ci) + np.asarray(cj)) @ R.T))
+    return TargetGraph(nodes=tuple(nodes), edges=tuple(edges))
+
+
+# ================================================================ entry points
+def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
+    """The whole of stage 1 and stage 2 on `ctx` (see the module docstring)."""
+    cfg = config or MissionConfig()
+    t0 = time.perf_counter()
+    m = _Mission(ctx, cfg)
+    total = len(m.target_features)
+    if total == 0:
+        raise MissionError("the mission needs at least one target image")
+    ctx.progress("start", targets_total=total)
+    m.anchor()
+    ctx.progress("room-estimation")
+    room_est = m.estimate_room()
+    room_images = m.drv.images
+    sic = load_sic_or_default(cfg.sic_path)
+    found, state, (search_images, search_travel) = m.search(sic)
+    if len(found) < total:
+        search_images, search_travel = m.drv.images, m.drv.travel_m
+    connected, failed, graph = set(), set(), None
+    if cfg.home_on_targets and cfg.build_graph and len(found) >= 1:
+        if len(found) >= 2:
+            connected, failed = m.build_graph(found)
+        graph = graph_from_estimates(ctx, sorted(found), connected, failed)
+    tgt_est = {}
+    for tid in found:
+        e = ctx.estimate(target(tid))
+        if e is not None:
+            tgt_est[tid] = (np.asarray(e[0], float), np.asarray(e[1], float))
+    free3 = state.grid.free
+    cov_xy = np.where(free3, state.yes.mean(axis=2), np.nan)
+    ok = len(found) == total
+    ctx.progress("done", targets_found=len(found), targets_total=total, images_taken=m.drv.images)
+    return MissionResult(
+        ok=ok, reason="all targets found" if ok else f"{total - len(found)} of {total} targets not found",
+        targets_total=total, targets_found=tuple(found), images_taken=m.drv.images, travel_m=m.drv.travel_m,
+        search_images=search_images, search_travel_m=search_travel, room=m.room, reference_key=m.ref_key,
+        reference_image=m.ref_image, stops=tuple(m.stops), detections=tuple(m.detections),
+        homings=tuple(m.homings), coverage_xy_fraction=cov_xy, coverage_fraction=state.covered_fraction(),
+        graph=graph, connected_pairs=tuple(sorted(connected)), failed_pairs=tuple(sorted(failed)),
+        target_estimates=tgt_est, room_images=room_images, wall_s=time.perf_counter() - t0)
+
+
+@dataclass(frozen=True)
+class NavResult:
+    """Navigation from an unknown pose (slide 36)."""
+
+    success: bool
+    reason: str
+    goal_id: int
+    start_id: int | None
+    path: tuple[int, ...]
+    final_pose: tuple[float, float, float] | None
+    final_cov: np.ndarray | None
+    images: int
+    travel_m: float
+    random_moves: int
+
+
+def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_config: Any = None,
+                max_random_moves: int = 8, seed: int = 0) -> NavResult:
+    """Slide 36: rotate until a graph target is recognised (else a random move and retry), home onto it,
+    then follow the lowest-cost path, homing onto each target on the way."""
+    drv = _Counter(ctx)
+    rng = np.random.default_rng(seed)
+    ids = [n.target_id for n in graph.nodes]
+    if target_id not in ids:
+        return NavResult(False, f"target {target_id} is not in the graph", target_id, None, (), None, None, 0, 0.0, 0)
+    feats = {i: extract(ctx.target_images[i]) for i in ids if i in ctx.target_images}
+    matcher = TargetMatcher(feats, ctx.camera)
+    m = _Mission.__new__(_Mission)
+    m.ctx, m.drv, m.room, m.homings = ctx, drv, room, []
+    m.cfg = MissionConfig(homing=homing_config)
+    start = None
+    moves = 0
+    for attempt in range(max_random_moves + 1):
+        ctx.progress("nav-scan", attempt=attempt)
+        for k in range(12):
+            f = extract(drv.capture())
+            res = [r for r in matcher.match(f) if r.level is MatchLevel.YES]
+            if res:
+                cand = res[0].target_id
+                if m.home_onto("nav", cand, feats[cand], target(cand)):
+                    start = cand
+                break
+            drv.move(math.radians(30.0), 0.0)
+        if start is not None:
+            break
+        moves += 1
+        drv.move(float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(0.3, 1.0)))
+    if start is None:
+        return NavResult(False, "no graph target recognised", target_id, None, (), None, None, drv.images,
+                         drv.travel_m, moves)
+    path = graph.shortest_path(start, target_id)
+    if not path.ok:
+        return NavResult(False, path.reason, target_id, start, (start,), None, None, drv.images, drv.travel_m, moves)
+    ctx.progress("nav-path", path=list(path.target_ids))
+    for nxt in path.target_ids[1:]:
+        est = ctx.estimate(target(nxt))
+        if est is not None:
+            t = np.asarray(est[0], float)
+        else:
+            n = graph.node(nxt)
+            t = np.array([n.x_m, n.y_m, n.theta_rad])
+        ok = False
+        for _ in range(2):
+            m.drive_to((t[0], t[1]), t[2])
+            if m.home_onto("nav", nxt, feats[nxt], target(nxt)):
+                ok = True
+                break
+        if not ok:
+            e = ctx.estimate(ctx.pose_key)
+            return NavResult(False, f"homing onto target {nxt} failed", target_id, start, path.target_ids,
+                             tuple(map(float, e[0])) if e else None, e[1] if e else None, drv.images,
+                             drv.travel_m, moves)
+    e = ctx.estimate(ctx.pose_key)
+    return NavResult(True, "reached", target_id, start, path.target_ids, tuple(map(float, e[0])) if e else None,
+                     e[1] if e else None, drv.images, drv.travel_m, moves)
+
+
+__all__ = ["MissionConfig", "MissionResult", "MissionError", "NavResult", "run_mission", "navigate_to",
+           "path_length_m"]
