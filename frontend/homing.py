@@ -63,6 +63,7 @@ class HomingConfig:
         min_map_points: fewer matched map points -> the map localisation is not trusted.
         triplet: slide-18 search settings.
         relpose_config: passed to the two-view estimator.
+        use_geometry: planar relative pose (GEOM stage); False = OpenCV 5-point (a peer).
     """
 
     step_m: float = 0.3
@@ -76,6 +77,7 @@ class HomingConfig:
     min_map_points: int = 12
     triplet: TripletConfig = field(default_factory=TripletConfig)
     relpose_config: Any = None
+    use_geometry: bool = True
 
     def __post_init__(self) -> None:
         for name in ("step_m", "max_travel_m", "pos_tol_m", "yaw_tol_rad"):
@@ -279,7 +281,8 @@ class _Session:
     def triplet_step(self, fa: Features):
         """Slides 10-18: direction, step, distance. Returns (fb, target robot pose in b) or (None, reason)."""
         cfg, cam, ft = self.cfg, self.camera, self.target
-        m_at, rel_at = relpose_between(cam, fa, ft, ratio=cfg.ratio, config=cfg.relpose_config)
+        m_at, rel_at = relpose_between(cam, fa, ft, ratio=cfg.ratio, config=cfg.relpose_config,
+                                          use_geometry=cfg.use_geometry)
         if not rel_at.valid:
             return None, f"no relative pose to the target: {rel_at.reason}"
         if not getattr(rel_at, "bearing_valid", True):
@@ -287,8 +290,10 @@ class _Session:
         beta = float(rel_at.bearing_rad)
         rep = self.move(beta, cfg.step_m)
         fb = self.capture()
-        m_ab, rel_ab = relpose_between(cam, fa, fb, ratio=cfg.ratio, config=cfg.relpose_config)
-        m_bt, rel_bt = relpose_between(cam, fb, ft, ratio=cfg.ratio, config=cfg.relpose_config)
+        m_ab, rel_ab = relpose_between(cam, fa, fb, ratio=cfg.ratio, config=cfg.relpose_config,
+                                          use_geometry=cfg.use_geometry)
+        m_bt, rel_bt = relpose_between(cam, fb, ft, ratio=cfg.ratio, config=cfg.relpose_config,
+                                          use_geometry=cfg.use_geometry)
         o = cam.forward_offset_m
         d, b = rep.dist_m, rep.beta_rad
         step = ((d + o) * math.cos(b) - o, (d + o) * math.sin(b))
@@ -311,9 +316,14 @@ class _Session:
         # map: triangulated triples into t's camera frame
         c_t = tri.dist_from_a_m * np.array([-math.sin(beta), 0.0, math.cos(beta)])
         pts_t = (tri.points_a_m - c_t) @ _yaw_cam(tri.rot_at_rad)
+        # Each point is put exactly on its target-image ray (depth from the 3-view
+        # triangulation): the map then reproduces the target image exactly at the
+        # target pose, so depth errors only scale the residual, never bias the goal.
+        rt = cam.pixels_to_ideal_rays(ft.keypoints_px[it])
+        depth = np.einsum("ij,ij->i", pts_t, rt)
         for k in np.nonzero(tri.used)[0]:
-            if np.all(np.isfinite(pts_t[k])) and pts_t[k, 2] > 0.05:
-                self.map_t[int(it[k])] = pts_t[k]
+            if np.isfinite(depth[k]) and depth[k] > 0.05:
+                self.map_t[int(it[k])] = depth[k] * rt[k]
         self.records.append(HomingStep("triplet", rel_at, tri, None, t_in_b, ((beta, cfg.step_m),), (rep,)))
         return fb, t_in_b
 
@@ -325,7 +335,7 @@ class _Session:
         r = math.hypot(dx, dy)
         cmds, reps = [], []
         pred = t_in_body
-        if r > 1e-4:
+        if r > cfg.pos_tol_m or (kind == "approach" and r > 1e-4):
             beta = math.atan2(dy, dx)
             d = min(r, cfg.max_travel_m)
             # a short correction behind the robot: reverse instead of turning away

@@ -15,9 +15,10 @@ Two stages keep one image against 20 targets well under 150 ms:
    matched with all features and verified geometrically.
 
 `estimate_relpose` is the single seam to the two-view geometry: it uses
-`frontend.geometry.estimate_planar_relative_pose` (the GEOM stage) when that
-package is present and falls back to OpenCV's 5-point essential matrix
-otherwise, so homing and the triplet code do not care which one runs.
+`frontend.geometry.relpose.estimate_planar_relative_pose` (the GEOM stage)
+and falls back to OpenCV's 5-point essential matrix only if that package is
+absent (or `use_geometry=False`, for comparisons), so homing and the triplet
+code do not care which one runs.
 
 Thresholds: YES/MAYBE come from measured ROC curves on simulated views with
 the true overlap known (see the constants below and `bench/target_roc.py`).
@@ -105,12 +106,13 @@ class LocalRelativePose:
     model: str = "opencv5pt"
 
 
-def _geometry_fn():
+def _geometry():
+    """(estimate_planar_relative_pose, RelPoseConfig) of the GEOM stage, or None if absent."""
     try:
-        from frontend.geometry import estimate_planar_relative_pose  # type: ignore[attr-defined]
+        from frontend.geometry.relpose import RelPoseConfig, estimate_planar_relative_pose
     except ImportError:
         return None
-    return estimate_planar_relative_pose
+    return estimate_planar_relative_pose, RelPoseConfig
 
 
 def _opencv_relpose(rays_a: np.ndarray, rays_b: np.ndarray, threshold_rad: float) -> LocalRelativePose:
@@ -119,10 +121,15 @@ def _opencv_relpose(rays_a: np.ndarray, rays_b: np.ndarray, threshold_rad: float
         return LocalRelativePose(False, f"too few matches ({n} < 5)")
     xa = rays_a[:, :2] / rays_a[:, 2:3]
     xb = rays_b[:, :2] / rays_b[:, 2:3]
-    E, mask = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=threshold_rad)
-    if E is None or E.shape != (3, 3):
-        return LocalRelativePose(False, "essential matrix estimation failed")
-    _, R, t, mask2 = cv2.recoverPose(E, xa, xb, np.eye(3), mask=mask.copy())
+    try:
+        E, mask = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=threshold_rad)
+        if E is None or E.shape != (3, 3):  # None or several stacked solutions (opencv#24482)
+            if E is None or E.shape[0] < 3:
+                return LocalRelativePose(False, "essential matrix estimation failed")
+            E = E[:3]
+        _, R, t, mask2 = cv2.recoverPose(E, xa, xb, np.eye(3), mask=mask.copy())
+    except cv2.error as exc:
+        return LocalRelativePose(False, f"essential matrix estimation failed: {exc.msg if hasattr(exc, 'msg') else exc}")
     inl = np.nonzero(mask2.ravel() > 0)[0]
     if inl.size < 5:
         return LocalRelativePose(False, f"too few inliers ({inl.size})")
@@ -134,7 +141,8 @@ def _opencv_relpose(rays_a: np.ndarray, rays_b: np.ndarray, threshold_rad: float
     return LocalRelativePose(True, "ok", bearing, dtheta, sig * 5, sig, 0.0, True, inl.astype(np.int64), int(inl.size))
 
 
-def estimate_relpose(rays_a: np.ndarray, rays_b: np.ndarray, config: Any = None, threshold_rad: float = 1.5e-3):
+def estimate_relpose(rays_a: np.ndarray, rays_b: np.ndarray, config: Any = None, focal_px: float = 500.0,
+                     use_geometry: bool = True):
     """Planar relative pose a -> b from (N, 3) ideal-frame rays ordered best-first.
 
     Returns a `frontend.geometry.RelativePoseResult` when the GEOM stage is
@@ -148,15 +156,17 @@ def estimate_relpose(rays_a: np.ndarray, rays_b: np.ndarray, config: Any = None,
         raise TargetMatchError(f"rays must be matching (N, 3) arrays, got {ra.shape} and {rb.shape}")
     if not (np.all(np.isfinite(ra)) and np.all(np.isfinite(rb))):
         raise TargetMatchError("rays contain NaN or infinite values")
-    fn = _geometry_fn()
-    if fn is not None:
-        order = np.arange(ra.shape[0])
-        return fn(ra, rb, order=order, config=config) if config is not None else fn(ra, rb, order=order)
-    return _opencv_relpose(ra, rb, threshold_rad)
+    geo = _geometry() if use_geometry else None
+    if geo is not None:
+        fn, cfg_cls = geo
+        if config is None:
+            config = cfg_cls(focal_px=float(focal_px))
+        return fn(ra, rb, order=np.arange(ra.shape[0]), config=config)
+    return _opencv_relpose(ra, rb, 1.5 / float(focal_px))
 
 
 def relpose_between(camera: PinholeCamera, fa: Features, fb: Features, matches: Matches | None = None,
-                    ratio: float = 0.8, config: Any = None):
+                    ratio: float = 0.8, config: Any = None, use_geometry: bool = True):
     """Match (unless `matches` given) and estimate the planar relative pose a -> b.
 
     Returns (matches, result); `result.inliers` index `matches`.
@@ -165,7 +175,8 @@ def relpose_between(camera: PinholeCamera, fa: Features, fb: Features, matches: 
     if len(m) == 0:
         return m, LocalRelativePose(False, "no matches")
     pa, pb = m.points(fa, fb)
-    return m, estimate_relpose(camera.pixels_to_ideal_rays(pa), camera.pixels_to_ideal_rays(pb), config=config)
+    return m, estimate_relpose(camera.pixels_to_ideal_rays(pa), camera.pixels_to_ideal_rays(pb), config=config,
+                               focal_px=camera.fx_px, use_geometry=use_geometry)
 
 
 # --------------------------------------------------------------------------- target matcher
