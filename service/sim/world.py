@@ -1,0 +1,722 @@
+"""World files for the simulated robot: rooms, box obstacles, textures, cameras, odometry.
+
+A world is data (TOML, read with `tomllib`): vertical textured walls given as
+closed polylines (rooms; doorways cut gaps into them), box obstacles, the
+textures of every face, camera profiles (`ideal`, `realistic`: mount tilt,
+floor-unevenness jitter and lens distortion, issue 7), the thesis' odometry
+noise (rotate beta then travel d, seed slide 32), the start pose, the target
+poses (the mission's input images are taken there, seed slides 5 and 9) and
+optional changes applied after the target images are taken (seed slide 5:
+"robust to small changes in the environment").
+
+Validation is strict: every problem raises one `WorldError` naming the file,
+the key path and what was expected. The format reference is in the README
+("World files") and in `docs_format()` below.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from frontend.camera import PinholeCamera
+from service.sim.textures import PROCEDURAL_KINDS
+
+log = logging.getLogger(__name__)
+
+WORLDS_DIR = Path(__file__).resolve().parent.parent / "worlds"
+SHIPPED_WORLDS = ("room", "two_rooms", "small")
+CLOSE_TOL_M = 1e-9
+DOOR_ON_WALL_TOL_M = 1e-6
+
+
+class WorldError(ValueError):
+    """A world file is invalid; the message names the file, the key path and what was expected."""
+
+    def __init__(self, path: Path | str, key: str, problem: str):
+        self.path, self.key, self.problem = str(path), key, problem
+        super().__init__(f"{path}: {key}: {problem}")
+
+
+# ----------------------------------------------------------------- records
+@dataclass(frozen=True)
+class TextureSpec:
+    """One texture of the world's library.
+
+    `size_m` = (width, height) in metres covered by one tile (tiles repeat);
+    `px_per_m` the resolution a procedural texture is generated at.
+    """
+
+    name: str
+    size_m: tuple[float, float]
+    file: Path | None = None
+    procedural: str | None = None
+    seed: int = 0
+    px_per_m: float = 200.0
+
+    @property
+    def key(self) -> tuple:
+        """Hashable identity (for caching the decoded image)."""
+        return (str(self.file) if self.file else None, self.procedural, self.seed, self.size_m, self.px_per_m)
+
+
+@dataclass(frozen=True)
+class Face:
+    """One vertical textured rectangle, visible from its front only.
+
+    Seen from the front, `a` is the left end and `b` the right end (so the
+    front normal is (b - a) turned clockwise). Spans z in [0, height_m].
+    Texture u runs from a (u=0) to b, v from the top; tiles anchor at a and the floor.
+    """
+
+    a: tuple[float, float]
+    b: tuple[float, float]
+    height_m: float
+    texture: str
+    owner: str  # "room:<name>:<segment>" or "obstacle:<name>:<face>"
+    u0_m: float = 0.0  # texture u offset at a (continuity across door cuts)
+
+
+@dataclass(frozen=True)
+class Room:
+    name: str
+    points: tuple[tuple[float, float], ...]  # closed: last == first
+    wall_textures: tuple[str, ...]  # one per segment
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A box standing on the floor: centre (x, y), size (length along yaw, width, height), yaw."""
+
+    name: str
+    center: tuple[float, float]
+    size_m: tuple[float, float, float]
+    yaw_rad: float
+    textures: tuple[str, str, str, str]
+
+    def corners(self) -> np.ndarray:
+        """(4, 2) footprint corners, counter-clockwise."""
+        lx, ly = self.size_m[0] / 2.0, self.size_m[1] / 2.0
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        local = np.array([[-lx, -ly], [lx, -ly], [lx, ly], [-lx, ly]])
+        return local @ np.array([[c, s], [-s, c]]) + np.asarray(self.center)
+
+
+@dataclass(frozen=True)
+class Doorway:
+    center: tuple[float, float]
+    width_m: float
+
+
+class Target(NamedTuple):
+    target_id: int
+    x: float
+    y: float
+    theta: float
+
+
+@dataclass(frozen=True)
+class CameraProfile:
+    """A camera as it really is (`camera`: with true mount tilt and lens) plus its sensor behaviour.
+
+    `jitter_sigma_rad`: standard deviation of the extra pitch/roll from floor
+    unevenness (a smooth seeded field over the floor); `noise_sigma_dn`: sensor
+    noise in grey levels; `exposure_sigma`: relative per-image gain change.
+    """
+
+    name: str
+    camera: PinholeCamera
+    jitter_sigma_rad: float = 0.0
+    noise_sigma_dn: float = 0.0
+    exposure_sigma: float = 0.0
+
+    @property
+    def calibrated(self) -> PinholeCamera:
+        """The calibration the robot ships with: intrinsics and distortion, tilt unknown (zero)."""
+        return self.camera.with_tilt(0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class OdometryNoise:
+    """Thesis motion model noise (seed slide 32): sigma grows with |beta| and d.
+
+    sigma_beta = rot_floor_rad + rot_per_rad * |beta| + rot_per_m * |d|   (if the motion is not zero)
+    sigma_d    = dist_floor_m + dist_per_m * |d|                          (if d is not zero)
+    """
+
+    rot_per_rad: float = 0.02
+    rot_per_m: float = 0.01
+    rot_floor_rad: float = 0.002
+    dist_per_m: float = 0.02
+    dist_floor_m: float = 0.002
+
+    def sigmas(self, beta_rad: float, dist_m: float) -> tuple[float, float]:
+        """(sigma_beta_rad, sigma_dist_m) for a motion rotate beta, travel d."""
+        moving = beta_rad != 0.0 or dist_m != 0.0
+        sb = (self.rot_floor_rad + self.rot_per_rad * abs(beta_rad) + self.rot_per_m * abs(dist_m)) if moving else 0.0
+        sd = (self.dist_floor_m + self.dist_per_m * abs(dist_m)) if dist_m != 0.0 else 0.0
+        return sb, sd
+
+
+@dataclass(frozen=True)
+class Change:
+    """One change applied after the target images are taken.
+
+    kind "move_obstacle": `obstacle`, new `center` and/or `yaw_rad`;
+    kind "retexture": `room`+`segment` or `obstacle` (all faces), new `texture`;
+    kind "lighting": global `gain` and `offset` (grey levels).
+    """
+
+    kind: str
+    obstacle: str | None = None
+    room: str | None = None
+    segment: int | None = None
+    center: tuple[float, float] | None = None
+    yaw_rad: float | None = None
+    texture: str | None = None
+    gain: float = 1.0
+    offset: float = 0.0
+
+
+@dataclass(frozen=True)
+class FreeSpaceGrid:
+    """Boolean occupancy of the world: mask[iy, ix] is True where a robot centre may be.
+
+    Cell (iy, ix) has centre (origin_xy_m[0] + (ix + 0.5) * resolution_m, origin_xy_m[1] + (iy + 0.5) * resolution_m).
+    """
+
+    mask: np.ndarray
+    origin_xy_m: tuple[float, float]
+    resolution_m: float
+
+    def cell_centers(self) -> tuple[np.ndarray, np.ndarray]:
+        ny, nx = self.mask.shape
+        xs = self.origin_xy_m[0] + (np.arange(nx) + 0.5) * self.resolution_m
+        ys = self.origin_xy_m[1] + (np.arange(ny) + 0.5) * self.resolution_m
+        return xs, ys
+
+
+@dataclass(frozen=True, eq=False)
+class World:
+    """A loaded, validated world. Geometry in metres, world frame, z up, floor at z = 0."""
+
+    path: Path
+    name: str
+    wall_height_m: float
+    textures: dict[str, TextureSpec]
+    floor_texture: str
+    ceiling_texture: str
+    rooms: tuple[Room, ...]
+    obstacles: tuple[Obstacle, ...]
+    doorways: tuple[Doorway, ...]
+    cameras: dict[str, CameraProfile]
+    odometry: OdometryNoise
+    clearance_m: float
+    start_pose: tuple[float, float, float]
+    targets: tuple[Target, ...]
+    changes: tuple[Change, ...] = ()
+    lighting_gain: float = 1.0
+    lighting_offset: float = 0.0
+    seed: int = 0
+    changed: bool = False
+    _faces: list = field(default_factory=list, repr=False)
+
+    # -------------------------------------------------------------- geometry
+    def faces(self) -> list[Face]:
+        """All visible faces: room walls (cut by doorways, facing inwards) and obstacle sides (facing out)."""
+        if not self._faces:
+            self._faces.extend(_build_faces(self))
+        return list(self._faces)
+
+    def wall_segments(self) -> np.ndarray:
+        """(N, 2, 2) wall segments (after doorway cuts), [i, 0] and [i, 1] the end points (x, y)."""
+        segs = [(f.a, f.b) for f in self.faces() if f.owner.startswith("room:")]
+        return np.asarray(segs, dtype=float).reshape(-1, 2, 2)
+
+    def obstacle_segments(self) -> np.ndarray:
+        """(M, 2, 2) obstacle footprint edges."""
+        segs = [(f.a, f.b) for f in self.faces() if f.owner.startswith("obstacle:")]
+        return np.asarray(segs, dtype=float).reshape(-1, 2, 2)
+
+    def obstacle_footprints(self) -> list[np.ndarray]:
+        """One (4, 2) CCW footprint per obstacle."""
+        return [o.corners() for o in self.obstacles]
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(x_min, y_min, x_max, y_max) of all walls, metres."""
+        pts = np.concatenate([np.asarray(r.points) for r in self.rooms])
+        return (float(pts[:, 0].min()), float(pts[:, 1].min()), float(pts[:, 0].max()), float(pts[:, 1].max()))
+
+    def distance_to_nearest(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) distance from (N, 2) points to the nearest wall or obstacle edge (0 inside an obstacle)."""
+        p = np.asarray(xy, dtype=float).reshape(-1, 2)
+        segs = np.concatenate([self.wall_segments(), self.obstacle_segments()])
+        d = _point_segment_distance(p, segs).min(axis=1)
+        for fp in self.obstacle_footprints():
+            d[_points_in_polygon(p, fp)] = 0.0
+        return d
+
+    def inside_rooms(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) bool: point inside at least one room polygon."""
+        p = np.asarray(xy, dtype=float).reshape(-1, 2)
+        inside = np.zeros(p.shape[0], bool)
+        for r in self.rooms:
+            inside |= _points_in_polygon(p, np.asarray(r.points[:-1]))
+        return inside
+
+    def is_free(self, x: float, y: float, clearance_m: float | None = None) -> bool:
+        """True when a robot centred at (x, y) is inside a room and at least `clearance_m` from walls/obstacles."""
+        c = self.clearance_m if clearance_m is None else clearance_m
+        p = np.array([[x, y]])
+        return bool(self.inside_rooms(p)[0] and self.distance_to_nearest(p)[0] >= c)
+
+    def free_space_mask(self, resolution_m: float, clearance_m: float | None = None) -> FreeSpaceGrid:
+        """Grid of free robot-centre positions over `bounds` (see `is_free`)."""
+        if resolution_m <= 0:
+            raise ValueError("resolution_m must be positive")
+        c = self.clearance_m if clearance_m is None else clearance_m
+        x0, y0, x1, y1 = self.bounds
+        nx, ny = int(math.ceil((x1 - x0) / resolution_m)), int(math.ceil((y1 - y0) / resolution_m))
+        xs = x0 + (np.arange(nx) + 0.5) * resolution_m
+        ys = y0 + (np.arange(ny) + 0.5) * resolution_m
+        gx, gy = np.meshgrid(xs, ys)
+        p = np.stack([gx.ravel(), gy.ravel()], axis=1)
+        free = self.inside_rooms(p) & (self.distance_to_nearest(p) >= c)
+        return FreeSpaceGrid(free.reshape(ny, nx), (x0, y0), float(resolution_m))
+
+    def target(self, target_id: int) -> Target:
+        for t in self.targets:
+            if t.target_id == target_id:
+                return t
+        raise KeyError(f"world {self.name} has no target {target_id}")
+
+    # --------------------------------------------------------------- changes
+    def with_changes(self) -> "World":
+        """The world after its `[[changes]]` (moved obstacles, new textures, lighting)."""
+        obstacles = {o.name: o for o in self.obstacles}
+        rooms = {r.name: r for r in self.rooms}
+        gain, offset = self.lighting_gain, self.lighting_offset
+        for ch in self.changes:
+            if ch.kind == "move_obstacle":
+                o = obstacles[ch.obstacle]
+                obstacles[o.name] = dataclasses.replace(
+                    o, center=ch.center if ch.center is not None else o.center,
+                    yaw_rad=ch.yaw_rad if ch.yaw_rad is not None else o.yaw_rad)
+            elif ch.kind == "retexture":
+                if ch.obstacle is not None:
+                    o = obstacles[ch.obstacle]
+                    obstacles[o.name] = dataclasses.replace(o, textures=(ch.texture,) * 4)
+                else:
+                    r = rooms[ch.room]
+                    tex = list(r.wall_textures)
+                    tex[ch.segment] = ch.texture
+                    rooms[r.name] = dataclasses.replace(r, wall_textures=tuple(tex))
+            elif ch.kind == "lighting":
+                gain, offset = gain * ch.gain, offset + ch.offset
+        return dataclasses.replace(
+            self, rooms=tuple(rooms[r.name] for r in self.rooms),
+            obstacles=tuple(obstacles[o.name] for o in self.obstacles),
+            lighting_gain=gain, lighting_offset=offset, changes=(), changed=True, _faces=[])
+
+
+# ------------------------------------------------------------ geometry utils
+def _point_segment_distance(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    """(N, 2) points, (S, 2, 2) segments -> (N, S) distances."""
+    if segs.shape[0] == 0:
+        return np.full((p.shape[0], 1), np.inf)
+    a, b = segs[None, :, 0, :], segs[None, :, 1, :]
+    e = b - a
+    ee = np.maximum((e * e).sum(-1), 1e-18)
+    t = np.clip(((p[:, None, :] - a) * e).sum(-1) / ee, 0.0, 1.0)
+    q = a + t[..., None] * e
+    return np.linalg.norm(p[:, None, :] - q, axis=-1)
+
+
+def _points_in_polygon(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Even-odd rule; (N, 2) points, (M, 2) open polygon -> (N,) bool."""
+    x, y = p[:, 0:1], p[:, 1:2]
+    a = poly
+    b = np.roll(poly, -1, axis=0)
+    cond = (a[None, :, 1] > y) != (b[None, :, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xint = a[None, :, 0] + (y - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / (b[None, :, 1] - a[None, :, 1])
+    return ((cond & (x < xint)).sum(axis=1) % 2) == 1
+
+
+def _signed_area(pts: np.ndarray) -> float:
+    x, y = pts[:, 0], pts[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def _build_faces(world: World) -> list[Face]:
+    faces: list[Face] = []
+    for room in world.rooms:
+        pts = np.asarray(room.points[:-1], dtype=float)
+        ccw = _signed_area(pts) > 0
+        n = len(pts)
+        for i in range(n):
+            p, q = pts[i], pts[(i + 1) % n]
+            # interior on the left of p->q for CCW rooms: the front (right-hand side) of q->p
+            a, b = (q, p) if ccw else (p, q)
+            for a2, b2, u0 in _cut_doorways(a, b, world.doorways):
+                faces.append(Face(tuple(a2), tuple(b2), world.wall_height_m, room.wall_textures[i],
+                                  f"room:{room.name}:{i}", u0))
+    for ob in world.obstacles:
+        c = ob.corners()
+        for i in range(4):
+            faces.append(Face(tuple(c[i]), tuple(c[(i + 1) % 4]), ob.size_m[2], ob.textures[i],
+                              f"obstacle:{ob.name}:{i}"))
+    return faces
+
+
+def _cut_doorways(a: np.ndarray, b: np.ndarray, doors: tuple[Doorway, ...]):
+    """Split segment a->b by the doorways lying on it -> list of (a', b', u offset of a' in metres)."""
+    e = b - a
+    length = float(np.linalg.norm(e))
+    intervals = []
+    for d in doors:
+        c = np.asarray(d.center)
+        t = float(np.dot(c - a, e) / (length * length))
+        off = np.linalg.norm(a + t * e - c)
+        if off <= DOOR_ON_WALL_TOL_M and -1e-9 <= t <= 1 + 1e-9:
+            s = t * length
+            intervals.append((s - d.width_m / 2, s + d.width_m / 2))
+    pieces, cur = [], 0.0
+    for lo, hi in sorted(intervals):
+        if lo > cur + 1e-9:
+            pieces.append((cur, min(lo, length)))
+        cur = max(cur, hi)
+    if cur < length - 1e-9:
+        pieces.append((cur, length))
+    u = e / length
+    return [(a + s0 * u, a + s1 * u, s0) for s0, s1 in pieces if s1 - s0 > 1e-6]
+
+
+# ------------------------------------------------------------------ loading
+class _Reader:
+    """Typed access to a TOML table with key paths for error messages and unknown-key detection."""
+
+    def __init__(self, path: Path, table: dict, prefix: str):
+        self.path, self.t, self.prefix = path, table, prefix
+        self.used: set[str] = set()
+
+    def k(self, key: str) -> str:
+        return f"{self.prefix}.{key}" if self.prefix else key
+
+    def err(self, key: str, problem: str) -> WorldError:
+        return WorldError(self.path, self.k(key), problem)
+
+    def get(self, key: str, types, what: str, default: Any = ..., *, required: bool = False):
+        self.used.add(key)
+        if key not in self.t:
+            if default is ... or required:
+                raise self.err(key, f"missing key; expected {what}")
+            return default
+        v = self.t[key]
+        if isinstance(v, bool) and bool not in (types if isinstance(types, tuple) else (types,)):
+            raise self.err(key, f"expected {what}, got {type(v).__name__} {v!r}")
+        if not isinstance(v, types):
+            raise self.err(key, f"expected {what}, got {type(v).__name__} {v!r}")
+        return v
+
+    def num(self, key: str, default: Any = ..., *, positive: bool = False, nonneg: bool = False) -> float:
+        what = "a positive number" if positive else ("a non-negative number" if nonneg else "a number")
+        v = self.get(key, (int, float), what, default)
+        if v is None and default is None:
+            return None
+        v = float(v)
+        if not math.isfinite(v) or (positive and v <= 0) or (nonneg and v < 0):
+            raise self.err(key, f"expected {what}, got {v!r}")
+        return v
+
+    def vec(self, key: str, n: int, default: Any = ..., *, positive: bool = False) -> tuple[float, ...]:
+        what = f"an array of {n} {'positive ' if positive else ''}numbers"
+        v = self.get(key, list, what, default)
+        if v is default and default is not ...:
+            return default
+        if len(v) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            raise self.err(key, f"expected {what}, got {v!r}")
+        out = tuple(float(x) for x in v)
+        if positive and any(x <= 0 for x in out):
+            raise self.err(key, f"expected {what}, got {v!r}")
+        return out
+
+    def str_(self, key: str, default: Any = ...) -> str:
+        return self.get(key, str, "a string", default)
+
+    def table(self, key: str, default: Any = ...) -> "_Reader":
+        v = self.get(key, dict, "a table", {} if default is not ... else ...)
+        return _Reader(self.path, v, self.k(key))
+
+    def done(self) -> None:
+        extra = sorted(set(self.t) - self.used)
+        if extra:
+            raise self.err(extra[0], f"unknown key (known here: {', '.join(sorted(self.used))})")
+
+
+def _pose(r: _Reader, key: str) -> tuple[float, float, float]:
+    """A pose table {x, y, theta_deg} -> (x, y, theta_rad)."""
+    t = r.table(key)
+    x, y = t.num("x"), t.num("y")
+    th = math.radians(t.num("theta_deg", 0.0))
+    t.done()
+    return (x, y, th)
+
+
+def _load_texture(path: Path, name: str, t: _Reader) -> TextureSpec:
+    size = t.vec("size_m", 2, positive=True)
+    has_file, has_proc = "file" in t.t, "procedural" in t.t
+    if has_file == has_proc:
+        raise t.err("file" if has_file else "procedural", "expected exactly one of `file` (PNG/JPEG path) or `procedural` (kind)")
+    spec: TextureSpec
+    if has_file:
+        rel = t.str_("file")
+        fpath = (path.parent / rel).resolve()
+        if fpath.suffix.lower() not in (".png", ".jpg", ".jpeg"):
+            raise t.err("file", f"expected a PNG or JPEG file, got {rel!r}")
+        if not fpath.is_file():
+            raise t.err("file", f"texture file not found: {fpath}")
+        spec = TextureSpec(name, size, file=fpath)
+    else:
+        kind = t.str_("procedural")
+        if kind not in PROCEDURAL_KINDS:
+            raise t.err("procedural", f"expected one of {', '.join(PROCEDURAL_KINDS)}, got {kind!r}")
+        seed = t.get("seed", int, "an integer", 0)
+        ppm = t.num("px_per_m", 200.0, positive=True)
+        if max(size) * ppm > 4096:
+            raise t.err("px_per_m", f"texture would be {max(size) * ppm:.0f} px wide; expected at most 4096")
+        spec = TextureSpec(name, size, procedural=kind, seed=seed, px_per_m=ppm)
+    t.done()
+    return spec
+
+
+_CAMERA_DEFAULTS = dict(width_px=640, height_px=480, fx_px=500.0, fy_px=500.0, height_m=0.5, forward_offset_m=0.0,
+                        pitch_deg=0.0, roll_deg=0.0, jitter_sigma_deg=0.0, k1=0.0, k2=0.0, p1=0.0, p2=0.0, k3=0.0,
+                        noise_sigma_dn=0.0, exposure_sigma=0.0)
+
+
+def _load_camera(name: str, t: _Reader) -> CameraProfile:
+    w = t.get("width_px", int, "a positive integer", _CAMERA_DEFAULTS["width_px"])
+    h = t.get("height_px", int, "a positive integer", _CAMERA_DEFAULTS["height_px"])
+    if w <= 0 or h <= 0:
+        raise t.err("width_px", f"expected positive image size, got {w}x{h}")
+    fx, fy = t.num("fx_px", 500.0, positive=True), t.num("fy_px", 500.0, positive=True)
+    cx, cy = t.num("cx_px", (w - 1) / 2.0), t.num("cy_px", (h - 1) / 2.0)
+    cam = PinholeCamera(
+        width_px=w, height_px=h, fx_px=fx, fy_px=fy, cx_px=cx, cy_px=cy,
+        height_m=t.num("height_m", 0.5, positive=True), forward_offset_m=t.num("forward_offset_m", 0.0),
+        dist_coeffs=(t.num("k1", 0.0), t.num("k2", 0.0), t.num("p1", 0.0), t.num("p2", 0.0), t.num("k3", 0.0)),
+        pitch_rad=math.radians(t.num("pitch_deg", 0.0)), roll_rad=math.radians(t.num("roll_deg", 0.0)))
+    prof = CameraProfile(name, cam, jitter_sigma_rad=math.radians(t.num("jitter_sigma_deg", 0.0, nonneg=True)),
+                         noise_sigma_dn=t.num("noise_sigma_dn", 0.0, nonneg=True),
+                         exposure_sigma=t.num("exposure_sigma", 0.0, nonneg=True))
+    t.done()
+    return prof
+
+
+def load_world(path: str | Path) -> World:
+    """Load and validate a world file. Raises `WorldError` (file, key path, expectation) on any problem."""
+    path = Path(path).resolve()
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise WorldError(path, "<file>", "world file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise WorldError(path, "<toml>", f"not valid TOML: {e}") from None
+    r = _Reader(path, raw, "")
+    name = r.str_("name", path.stem)
+    r.str_("description", "")
+    seed = r.get("seed", int, "an integer", 0)
+    wall_h = r.num("wall_height_m", 2.5, positive=True)
+    clearance = r.num("clearance_m", 0.25, nonneg=True)
+
+    tex_r = r.table("textures")
+    textures: dict[str, TextureSpec] = {}
+    for tname in tex_r.t:
+        textures[tname] = _load_texture(path, tname, tex_r.table(tname))
+    tex_r.done()
+    if not textures:
+        raise r.err("textures", "expected at least one texture table [textures.<name>]")
+
+    def tex_ref(rd: _Reader, key: str, default: Any = ...) -> str:
+        v = rd.str_(key, default)
+        if v not in textures:
+            raise rd.err(key, f"unknown texture {v!r}; defined: {', '.join(textures)}")
+        return v
+
+    floor_tex = tex_ref(r, "floor_texture")
+    ceiling_tex = tex_ref(r, "ceiling_texture")
+
+    rooms_raw = r.get("rooms", list, "an array of tables [[rooms]]", required=True)
+    if not rooms_raw:
+        raise r.err("rooms", "expected at least one [[rooms]] entry")
+    rooms = []
+    for i, rr in enumerate(rooms_raw):
+        if not isinstance(rr, dict):
+            raise r.err(f"rooms[{i}]", "expected a table")
+        t = _Reader(path, rr, f"rooms[{i}]")
+        rname = t.str_("name", f"room{i}")
+        pts = t.get("points", list, "an array of [x, y] points", required=True)
+        if len(pts) < 4:
+            raise t.err("points", f"expected a closed polyline of at least 4 points (last = first), got {len(pts)}")
+        for j, p in enumerate(pts):
+            if (not isinstance(p, list) or len(p) != 2
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)):
+                raise t.err(f"points[{j}]", f"expected [x, y] numbers, got {p!r}")
+        pts_t = tuple((float(p[0]), float(p[1])) for p in pts)
+        if math.dist(pts_t[0], pts_t[-1]) > CLOSE_TOL_M:
+            raise t.err("points", f"open polyline: last point {list(pts_t[-1])} must equal the first {list(pts_t[0])}")
+        if abs(_signed_area(np.asarray(pts_t[:-1]))) < 1e-6:
+            raise t.err("points", "polyline encloses no area")
+        for j in range(len(pts_t) - 1):
+            if math.dist(pts_t[j], pts_t[j + 1]) < 1e-6:
+                raise t.err(f"points[{j + 1}]", "repeated point: wall segments must have positive length")
+        nseg = len(pts_t) - 1
+        wt = t.get("wall_textures", (str, list), "a texture name or one texture name per segment", required=True)
+        if isinstance(wt, str):
+            wt = [wt] * nseg
+        if len(wt) != nseg:
+            raise t.err("wall_textures", f"expected {nseg} texture names (one per segment), got {len(wt)}")
+        for j, w_ in enumerate(wt):
+            if w_ not in textures:
+                raise t.err(f"wall_textures[{j}]", f"unknown texture {w_!r}; defined: {', '.join(textures)}")
+        t.done()
+        rooms.append(Room(rname, pts_t, tuple(wt)))
+    if len({rm.name for rm in rooms}) != len(rooms):
+        raise r.err("rooms", "room names must be unique")
+
+    obstacles = []
+    for i, orr in enumerate(r.get("obstacles", list, "an array of tables [[obstacles]]", [])):
+        t = _Reader(path, orr, f"obstacles[{i}]")
+        oname = t.str_("name", f"box{i}")
+        center = t.vec("center", 2)
+        size = t.vec("size_m", 3, positive=True)
+        yaw = math.radians(t.num("yaw_deg", 0.0))
+        ot = t.get("textures", (str, list), "a texture name or 4 texture names", required=True)
+        if isinstance(ot, str):
+            ot = [ot] * 4
+        if len(ot) != 4:
+            raise t.err("textures", f"expected 4 texture names (one per side), got {len(ot)}")
+        for j, w_ in enumerate(ot):
+            if w_ not in textures:
+                raise t.err(f"textures[{j}]", f"unknown texture {w_!r}; defined: {', '.join(textures)}")
+        if size[2] > wall_h:
+            raise t.err("size_m", f"obstacle height {size[2]} m exceeds wall_height_m {wall_h}")
+        t.done()
+        obstacles.append(Obstacle(oname, center, size, yaw, tuple(ot)))
+    if len({o.name for o in obstacles}) != len(obstacles):
+        raise r.err("obstacles", "obstacle names must be unique")
+
+    doorways = []
+    for i, dr in enumerate(r.get("doorways", list, "an array of tables [[doorways]]", [])):
+        t = _Reader(path, dr, f"doorways[{i}]")
+        d = Doorway(t.vec("center", 2), t.num("width_m", positive=True))
+        t.done()
+        on_wall = any(
+            _point_segment_distance(np.asarray([d.center]), np.asarray([[rm.points[j], rm.points[j + 1]]]))[0, 0]
+            <= DOOR_ON_WALL_TOL_M for rm in rooms for j in range(len(rm.points) - 1))
+        if not on_wall:
+            raise WorldError(path, f"doorways[{i}].center", f"{list(d.center)} does not lie on any wall segment")
+        doorways.append(d)
+
+    cam_r = r.table("camera")
+    cameras = {}
+    for cname in cam_r.t:
+        cameras[cname] = _load_camera(cname, cam_r.table(cname))
+    cam_r.done()
+    if "ideal" not in cameras:
+        raise r.err("camera.ideal", "missing key; expected a table [camera.ideal]")
+    for cname, prof in cameras.items():
+        for o in obstacles:
+            if o.size_m[2] <= prof.camera.height_m + 0.05:
+                raise WorldError(path, f"obstacles.{o.name}.size_m", f"obstacle height {o.size_m[2]} m must exceed "
+                                 f"camera.{cname}.height_m + 0.05 (box tops are not rendered)")
+
+    o_r = r.table("odometry", {})
+    odo = OdometryNoise(
+        rot_per_rad=o_r.num("rot_sigma_per_rad", OdometryNoise.rot_per_rad, nonneg=True),
+        rot_per_m=o_r.num("rot_sigma_per_m", OdometryNoise.rot_per_m, nonneg=True),
+        rot_floor_rad=math.radians(o_r.num("rot_sigma_floor_deg", math.degrees(OdometryNoise.rot_floor_rad), nonneg=True)),
+        dist_per_m=o_r.num("dist_sigma_per_m", OdometryNoise.dist_per_m, nonneg=True),
+        dist_floor_m=o_r.num("dist_sigma_floor_m", OdometryNoise.dist_floor_m, nonneg=True))
+    o_r.done()
+
+    start = _pose(r, "start")
+    targets = []
+    for i, tr in enumerate(r.get("targets", list, "an array of tables [[targets]]", required=True)):
+        t = _Reader(path, tr, f"targets[{i}]")
+        tid = t.get("id", int, "an integer target id", required=True)
+        x, y = t.num("x"), t.num("y")
+        th = math.radians(t.num("theta_deg"))
+        t.done()
+        targets.append(Target(tid, x, y, th))
+    if len({t.target_id for t in targets}) != len(targets):
+        raise r.err("targets", "target ids must be unique")
+
+    changes = []
+    obs_names = {o.name for o in obstacles}
+    room_by_name = {rm.name: rm for rm in rooms}
+    for i, cr in enumerate(r.get("changes", list, "an array of tables [[changes]]", [])):
+        t = _Reader(path, cr, f"changes[{i}]")
+        kind = t.str_("kind")
+        if kind == "move_obstacle":
+            ob = t.str_("obstacle")
+            if ob not in obs_names:
+                raise t.err("obstacle", f"unknown obstacle {ob!r}; defined: {', '.join(sorted(obs_names))}")
+            yaw = t.num("yaw_deg", None)
+            ch = Change(kind, obstacle=ob, center=t.vec("center", 2, None),
+                        yaw_rad=None if yaw is None else math.radians(yaw))
+        elif kind == "retexture":
+            tex = tex_ref(t, "texture")
+            if "obstacle" in t.t:
+                ob = t.str_("obstacle")
+                if ob not in obs_names:
+                    raise t.err("obstacle", f"unknown obstacle {ob!r}")
+                ch = Change(kind, obstacle=ob, texture=tex)
+            else:
+                rn = t.str_("room")
+                if rn not in room_by_name:
+                    raise t.err("room", f"unknown room {rn!r}")
+                seg = t.get("segment", int, "a segment index", required=True)
+                if not 0 <= seg < len(room_by_name[rn].wall_textures):
+                    raise t.err("segment", f"expected 0..{len(room_by_name[rn].wall_textures) - 1}, got {seg}")
+                ch = Change(kind, room=rn, segment=seg, texture=tex)
+        elif kind == "lighting":
+            ch = Change(kind, gain=t.num("gain", 1.0, positive=True), offset=t.num("offset", 0.0))
+        else:
+            raise t.err("kind", f"expected one of move_obstacle, retexture, lighting; got {kind!r}")
+        t.done()
+        changes.append(ch)
+    r.done()
+
+    world = World(path=path, name=name, wall_height_m=wall_h, textures=textures, floor_texture=floor_tex,
+                  ceiling_texture=ceiling_tex, rooms=tuple(rooms), obstacles=tuple(obstacles),
+                  doorways=tuple(doorways), cameras=cameras, odometry=odo, clearance_m=clearance,
+                  start_pose=start, targets=tuple(targets), changes=tuple(changes), seed=seed)
+    # poses must be free: a target inside a wall or a box is a typo
+    for i, tg in enumerate(world.targets):
+        if not world.is_free(tg.x, tg.y, 0.0):
+            raise WorldError(path, f"targets[{i}]", f"target {tg.target_id} at ({tg.x}, {tg.y}) is not inside a room / is inside an obstacle")
+    if not world.is_free(start[0], start[1], 0.0):
+        raise WorldError(path, "start", f"start ({start[0]}, {start[1]}) is not inside a room / is inside an obstacle")
+    log.debug("loaded world %s: %d faces, %d targets", name, len(world.faces()), len(targets))
+    return world
+
+
+def shipped_world_path(name: str) -> Path:
+    """Path of a world shipped with the package: one of `SHIPPED_WORLDS` ("room", "two_rooms", "small")."""
+    if name not in SHIPPED_WORLDS:
+        raise ValueError(f"unknown shipped world {name!r}; expected one of {', '.join(SHIPPED_WORLDS)}")
+    return WORLDS_DIR / f"{name}.toml"
+
+
+def load_shipped_world(name: str) -> World:
+    return load_world(shipped_world_path(name))
