@@ -224,14 +224,14 @@ def _posters(rng, h, w):
     wall = _plain(rng, h, w).astype(np.float32)
     wall *= (1.0 + 0.10 * _value_noise(rng, h, w, cells=w / 15.0, octaves=5, persistence=0.75))[..., None]
     img = np.clip(wall, 0, 255).astype(np.uint8)
-    n_cols = max(2, int(round(w / (0.32 * h))))
+    n_cols = max(2, int(round(w / (0.26 * h))))
     slot = w / n_cols
     for k in range(n_cols):
         for _ in range(3):
             ph = int(h * rng.uniform(0.14, 0.36))
             pw = int(min(slot * 0.9, ph * rng.uniform(0.65, 1.5)))
             x0 = int(k * slot + rng.uniform(0.0, 1.0) * max(1.0, slot - pw))
-            y0 = int(rng.uniform(0.15, 0.9) * (h - ph))
+            y0 = int(rng.uniform(0.2, 1.0) * (h - ph))  # most posters below 1.6 m, where the camera looks
             if rng.random() < 0.9:
                 img[y0:y0 + ph, x0:x0 + pw] = _poster(rng, ph, pw)
     # small notices and sockets low on the wall
