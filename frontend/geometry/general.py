@@ -1,0 +1,140 @@
+"""General (5-point) relative pose as the fallback when the planar model does not hold (issue 7).
+
+PoseLib's `estimate_relative_pose` (5-point minimal solver in LO-RANSAC plus
+bundle refinement) on the same rays, reduced to the planar quantities the
+product consumes: dtheta = angle of the rotation about the vertical closest
+to R, bearing = direction of the other centre projected on the floor plane
+(`planar_essential.Rt_to_planar`). Its covariance comes from our own
+Gauss-Newton on the Sampson errors of the general E over the 5 degrees of
+freedom (rotation 3, translation direction 2), propagated through the
+reduction by a numerical Jacobian.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .planar_essential import Rt_to_planar
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class GeneralFit:
+    """A general relative pose X_b = R X_a + t (ideal frames, |t| = 1) with its planar reduction."""
+
+    valid: bool
+    reason: str
+    R: np.ndarray
+    t: np.ndarray
+    inlier_mask: np.ndarray
+    num_inliers: int
+    bearing_rad: float
+    dtheta_rad: float
+    cov: np.ndarray          # (2, 2) of (bearing, dtheta)
+    noise: float             # normalised-coordinate noise sigma from the residuals
+    residuals: np.ndarray    # (N,) Sampson errors of all correspondences, normalised units
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _expm_so3(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    K = _skew(w)
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * (K @ K)
+
+
+def general_sampson(R: np.ndarray, t: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """Signed Sampson errors (N,) of E = [t]x R on (N, 2) normalised correspondences."""
+    E = _skew(t) @ R
+    ha = np.concatenate([xa, np.ones((xa.shape[0], 1))], axis=1)
+    hb = np.concatenate([xb, np.ones((xb.shape[0], 1))], axis=1)
+    Ea = ha @ E.T
+    Eb = hb @ E
+    num = np.einsum("ij,ij->i", hb, Ea)
+    den = Ea[:, 0] ** 2 + Ea[:, 1] ** 2 + Eb[:, 0] ** 2 + Eb[:, 1] ** 2
+    return num / np.sqrt(np.maximum(den, 1e-300))
+
+
+def _tangent_basis(t: np.ndarray) -> np.ndarray:
+    a = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(t, a)
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(t, u)], axis=1)  # (3, 2)
+
+
+def _perturb(R: np.ndarray, t: np.ndarray, B: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    R2 = _expm_so3(p[:3]) @ R
+    t2 = t + B @ p[3:]
+    return R2, t2 / np.linalg.norm(t2)
+
+
+def general_covariance(R: np.ndarray, t: np.ndarray, xa: np.ndarray, xb: np.ndarray, min_sigma: float
+                       ) -> tuple[np.ndarray, float]:
+    """(2, 2) covariance of the (bearing, dtheta) reduction of (R, t) from inliers xa, xb; and sigma."""
+    B = _tangent_basis(t)
+    r0 = general_sampson(R, t, xa, xb)
+    eps = 1e-7
+    J = np.empty((r0.shape[0], 5))
+    for k in range(5):
+        p = np.zeros(5)
+        p[k] = eps
+        J[:, k] = (general_sampson(*_perturb(R, t, B, p), xa, xb) - r0) / eps
+    dof = max(r0.shape[0] - 5, 1)
+    sigma = max(math.sqrt(float(r0 @ r0) / dof), float(min_sigma))
+    cov5 = sigma * sigma * np.linalg.pinv(J.T @ J)
+    b0, d0 = Rt_to_planar(R, t)
+    G = np.empty((2, 5))
+    for k in range(5):
+        p = np.zeros(5)
+        p[k] = eps
+        b1, d1 = Rt_to_planar(*_perturb(R, t, B, p))
+        G[0, k] = math.remainder(b1 - b0, 2 * math.pi) / eps
+        G[1, k] = math.remainder(d1 - d0, 2 * math.pi) / eps
+    return G @ cov5 @ G.T, sigma
+
+
+def estimate_general(xa: np.ndarray, xb: np.ndarray, threshold: float, *, focal_px: float, seed: int = 0,
+                     min_iterations: int = 100, max_iterations: int = 10000, min_sigma: float = 1e-5
+                     ) -> GeneralFit:
+    """PoseLib 5-point LO-RANSAC on (N, 2) normalised ideal-frame coordinates; threshold in normalised units.
+
+    The points are handed to PoseLib as pixels of a pinhole camera with focal
+    `focal_px` and principal point 0, so its pixel threshold matches ours.
+    """
+    import poselib  # runtime dependency of the fallback only
+
+    n = xa.shape[0]
+    empty = np.zeros(n, dtype=bool)
+    nan2 = np.full((2, 2), np.nan)
+    if n < 5:
+        return GeneralFit(False, f"too few matches for the 5-point model ({n} < 5)", np.eye(3), np.zeros(3), empty,
+                          0, math.nan, math.nan, nan2, math.nan, np.full(n, np.inf))
+    cam = {"model": "PINHOLE", "width": 2, "height": 2, "params": [focal_px, focal_px, 0.0, 0.0]}
+    ransac = {"max_epipolar_error": threshold * focal_px, "min_iterations": int(min_iterations),
+              "max_iterations": int(max_iterations), "seed": int(seed)}
+    pose, info = poselib.estimate_relative_pose(xa * focal_px, xb * focal_px, cam, cam, ransac, {})
+    R = np.asarray(pose.R, dtype=float)
+    t = np.asarray(pose.t, dtype=float)
+    tn = float(np.linalg.norm(t))
+    if not np.all(np.isfinite(R)) or tn < 1e-12:
+        return GeneralFit(False, "5-point estimate failed", np.eye(3), np.zeros(3), empty, 0, math.nan, math.nan,
+                          nan2, math.nan, np.full(n, np.inf))
+    t = t / tn
+    r = general_sampson(R, t, xa, xb)
+    mask = np.abs(r) < threshold
+    k = int(mask.sum())
+    if k < 6:
+        return GeneralFit(False, f"too few 5-point inliers ({k} < 6)", R, t, mask, k, math.nan, math.nan, nan2,
+                          math.nan, r)
+    b, d = Rt_to_planar(R, t)
+    cov, sigma = general_covariance(R, t, xa[mask], xb[mask], min_sigma)
+    return GeneralFit(True, "", R, t, mask, k, b, d, cov, sigma, r)

@@ -1,0 +1,274 @@
+"""The planar essential matrix: model, minimal 2-point and linear 3-point solvers (seed slides 13-15).
+
+Under planar motion the level ("ideal") camera rotates about its vertical axis
+(camera y, pointing down; "up" is camera -y) and translates in its x-z plane,
+so E = [t]x R has only four non-zero entries (slide 14).
+
+Conventions (verified by tests/geometry against `PinholeCamera.world_to_ideal`):
+- Points of image a and b are ideal-frame vectors; X_b = R X_a + t with
+  R = Ry(dtheta) (rotation about camera +y by dtheta = heading_b - heading_a,
+  CCW positive seen from above) and t = -R M c, where c = (cos b, sin b, 0) is
+  the unit direction of centre b in body frame a (bearing b CCW from forward)
+  and M maps body to camera axes (cam x = -body y, cam y = -body z, cam z = body x).
+- With those, E(bearing, dtheta) =
+      [[0,        cos(g), 0      ],
+       [-cos(b),  0,      -sin(b)],
+       [0,       -sin(g), 0      ]]      g = dtheta - bearing,
+  and the epipolar constraint x_b^T E x_a = 0 for normalised x = (x/z, y/z, 1) reads
+      ya * (xb cos g - sin g) - yb * (xa cos b + sin b) = 0.
+  It is linear in w = (cos g, sin g, cos b, sin b): row (ya xb, -ya, -yb xa, -yb).
+  E and -E are the same constraint: (b, g) ~ (b + pi, g + pi) keeps dtheta and
+  flips the bearing; positive depths (cheirality) pick one.
+
+Solvers are batched (K samples at once, numpy) so PROSAC evaluates many
+hypotheses per Python call. Each returns candidate models as rows
+(bearing_rad, dtheta_rad) and the sample each came from.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+# body -> ideal camera axes (cam x = -body y, cam y = -body z, cam z = body x)
+M_CAM_FROM_BODY = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+
+
+def wrap_angle(a):
+    """Wrap angle(s) to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+
+
+def rot_y(a: float) -> np.ndarray:
+    """(3, 3) rotation about camera +y by `a` radians."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def planar_E(bearing_rad: float, dtheta_rad: float) -> np.ndarray:
+    """(3, 3) planar essential matrix for (bearing, dtheta), unit baseline."""
+    g = dtheta_rad - bearing_rad
+    return np.array([[0.0, math.cos(g), 0.0],
+                     [-math.cos(bearing_rad), 0.0, -math.sin(bearing_rad)],
+                     [0.0, -math.sin(g), 0.0]])
+
+
+def planar_pose_to_Rt(bearing_rad: float, dtheta_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """(R, t) with X_b = R X_a + t (ideal camera frames, unit baseline) for (bearing, dtheta)."""
+    R = rot_y(dtheta_rad)
+    c_cam = np.array([-math.sin(bearing_rad), 0.0, math.cos(bearing_rad)])
+    return R, -R @ c_cam
+
+
+def Rt_to_planar(R: np.ndarray, t: np.ndarray) -> tuple[float, float]:
+    """Reduce a general (R, t) (X_b = R X_a + t, ideal frames) to (bearing_rad, dtheta_rad).
+
+    dtheta is the angle of the rotation about the vertical axis closest to R;
+    bearing is the direction of centre b (= -R^T t) projected on the floor plane.
+    """
+    dtheta = math.atan2(R[0, 2] - R[2, 0], R[0, 0] + R[2, 2])
+    c = -R.T @ np.asarray(t, dtype=float)
+    return math.atan2(-c[0], c[2]), dtheta
+
+
+def normalise_rays(rays: np.ndarray) -> np.ndarray:
+    """(N, 3) rays with z > 0 -> (N, 2) normalised coordinates (x/z, y/z)."""
+    return rays[:, :2] / rays[:, 2:3]
+
+
+def design_rows(xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """(..., N, 2) normalised coords of a and b -> (..., N, 4) rows of the linear constraint on w."""
+    ya, yb = xa[..., 1], xb[..., 1]
+    return np.stack([ya * xb[..., 0], -ya, -yb * xa[..., 0], -yb], axis=-1)
+
+
+def _w_to_models(w: np.ndarray) -> np.ndarray:
+    """(K, 4) w = (cos g, sin g, cos b, sin b) up to scale -> (K, 2) (bearing, dtheta)."""
+    b = np.arctan2(w[:, 3], w[:, 2])
+    g = np.arctan2(w[:, 1], w[:, 0])
+    return np.stack([b, wrap_angle(g + b)], axis=1)
+
+
+def solve_3pt_linear(xa: np.ndarray, xb: np.ndarray, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Linear solver (slide 15): the null vector of the (K, m>=3, 4) design matrices.
+
+    Args:
+        xa, xb: (N, 2) normalised coordinates in the ideal frames of a and b.
+        samples: (K, m) indices, m >= 3.
+    Returns:
+        models (K', 2) (bearing_rad, dtheta_rad) and owner (K',) index of the sample.
+    The linear solution ignores |(cos g, sin g)| = |(cos b, sin b)|; the angles of
+    its two halves are taken, which is exact on exact data and the seed of the refinement.
+    """
+    A = design_rows(xa[samples], xb[samples])  # (K, m, 4)
+    _, s, vt = np.linalg.svd(A)
+    w = vt[:, -1, :]
+    nu, nv = np.hypot(w[:, 0], w[:, 1]), np.hypot(w[:, 2], w[:, 3])
+    ok = (nu > 1e-9) & (nv > 1e-9) & (s[:, min(2, s.shape[1] - 1)] > 1e-12 * np.maximum(s[:, 0], 1e-300))
+    idx = np.nonzero(ok)[0]
+    return _w_to_models(w[idx]), idx
+
+
+def solve_2pt_minimal(xa: np.ndarray, xb: np.ndarray, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Minimal 2-point solver: the model has 2 DOF (direction and rotation).
+
+    Two rows constrain w in R^4 to a 2-D null space w = l n1 + m n2; the
+    quadratic |w[:2]|^2 = |w[2:]|^2 in (l, m) has up to two real roots, each a
+    candidate (sign of w is the bearing's pi ambiguity, settled by cheirality).
+
+    Args:
+        xa, xb: (N, 2) normalised coordinates; samples: (K, 2) indices.
+    Returns:
+        models (K', 2) (bearing_rad, dtheta_rad), owner (K',) sample index; K' <= 2K.
+    """
+    A = design_rows(xa[samples], xb[samples])  # (K, 2, 4)
+    _, s, vt = np.linalg.svd(A, full_matrices=True)
+    n1, n2 = vt[:, 2, :], vt[:, 3, :]
+    # q(l, m) = c0 l^2 + 2 c1 l m + c2 m^2 with q = |u|^2 - |v|^2
+    def d(p, q):
+        return p[:, 0] * q[:, 0] + p[:, 1] * q[:, 1] - p[:, 2] * q[:, 2] - p[:, 3] * q[:, 3]
+    c0, c1, c2 = d(n1, n1), d(n1, n2), d(n2, n2)
+    # (l, m) = (cos tau, sin tau): m0 + A cos 2tau + B sin 2tau = 0
+    m0, a, b = 0.5 * (c0 + c2), 0.5 * (c0 - c2), c1
+    rho = np.hypot(a, b)
+    good = (rho > 1e-15) & (np.abs(m0) <= rho) & (s[:, 1] > 1e-12 * np.maximum(s[:, 0], 1e-300))
+    phi = np.arctan2(b, a)
+    delta = np.arccos(np.clip(-m0 / np.where(rho > 0, rho, 1.0), -1.0, 1.0))
+    taus = np.stack([0.5 * (phi + delta), 0.5 * (phi - delta)], axis=1)  # (K, 2)
+    w = np.cos(taus)[..., None] * n1[:, None, :] + np.sin(taus)[..., None] * n2[:, None, :]  # (K, 2, 4)
+    owner = np.repeat(np.arange(samples.shape[0]), 2)
+    w = w.reshape(-1, 4)
+    keep = np.repeat(good, 2)
+    # a double root (delta = 0) gives one model twice; harmless for scoring
+    return _w_to_models(w[keep]), owner[keep]
+
+
+def sampson_residuals(models: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """Signed Sampson errors (normalised units) of (M, 2) models on (N, 2) correspondences -> (M, N)."""
+    b = models[:, 0:1]
+    g = models[:, 1:2] - b
+    cb, sb, cg, sg = np.cos(b), np.sin(b), np.cos(g), np.sin(g)
+    xa0, ya, xb0, yb = xa[None, :, 0], xa[None, :, 1], xb[None, :, 0], xb[None, :, 1]
+    p = xb0 * cg - sg          # (E^T xb)_1
+    q = xa0 * cb + sb          # -(E xa)_1
+    num = ya * p - yb * q
+    den = (cg * ya) ** 2 + q * q + (cb * yb) ** 2 + p * p
+    return num / np.sqrt(np.maximum(den, 1e-300))
+
+
+def sampson_and_jacobian(bearing_rad: float, dtheta_rad: float, xa: np.ndarray, xb: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Sampson residuals (N,) and their Jacobian (N, 2) w.r.t. (bearing, dtheta), analytic."""
+    b, g = bearing_rad, dtheta_rad - bearing_rad
+    cb, sb, cg, sg = math.cos(b), math.sin(b), math.cos(g), math.sin(g)
+    xa0, ya, xb0, yb = xa[:, 0], xa[:, 1], xb[:, 0], xb[:, 1]
+    p = xb0 * cg - sg
+    q = xa0 * cb + sb
+    num = ya * p - yb * q
+    den = (cg * ya) ** 2 + q * q + (cb * yb) ** 2 + p * p
+    # derivatives w.r.t. b (with g fixed) and g
+    dp_dg = -xb0 * sg - cg
+    dq_db = -xa0 * sb + cb
+    dnum_db, dnum_dg = -yb * dq_db, ya * dp_dg
+    dden_db = 2.0 * q * dq_db - 2.0 * cb * sb * yb * yb
+    dden_dg = -2.0 * cg * sg * ya * ya + 2.0 * p * dp_dg
+    sq = np.sqrt(np.maximum(den, 1e-300))
+    r = num / sq
+    dr_db = dnum_db / sq - 0.5 * num * dden_db / (den * sq)
+    dr_dg = dnum_dg / sq - 0.5 * num * dden_dg / (den * sq)
+    # (bearing, dtheta): g = dtheta - bearing
+    J = np.stack([dr_db - dr_dg, dr_dg], axis=1)
+    return r, J
+
+
+def triangulate_depths(bearing_rad: float, dtheta_rad: float, rays_a: np.ndarray, rays_b: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Depths (N,), (N,) of each correspondence along ray a and ray b (midpoint method, unit baseline)."""
+    R, _ = planar_pose_to_Rt(bearing_rad, dtheta_rad)
+    c = np.array([-math.sin(bearing_rad), 0.0, math.cos(bearing_rad)])  # centre b in frame a
+    da = rays_a
+    db = rays_b @ R  # R^T x_b, row-wise
+    # la da - lb db = c  (least squares)
+    aa = np.einsum("ij,ij->i", da, da)
+    bb = np.einsum("ij,ij->i", db, db)
+    ab = np.einsum("ij,ij->i", da, db)
+    ac = da @ c
+    bc = db @ c
+    det = aa * bb - ab * ab
+    det = np.where(np.abs(det) < 1e-15, 1e-15, det)
+    la = (bb * ac - ab * bc) / det
+    lb = (ab * ac - aa * bc) / det
+    return la, lb
+
+
+def parallax_px(dtheta_rad: float, rays_a: np.ndarray, rays_b: np.ndarray, focal_px: float) -> np.ndarray:
+    """(N,) angle between ray a and the de-rotated ray b, in pixels at `focal_px` (0 for pure rotation)."""
+    db = rays_b @ rot_y(dtheta_rad)
+    cosang = np.clip(np.einsum("ij,ij->i", rays_a, db), -1.0, 1.0)
+    return np.arccos(cosang) * focal_px
+
+
+def fit_planar_homography(xa: np.ndarray, xb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Homography of a vertical plane under planar motion, H = Ry + t n^T / d with y row (0, 1, 0).
+
+    Linear fit of h = (h00, h02, h11, h20, h22) to (N, 2) normalised correspondences.
+    Returns H (3, 3) scaled so that H[1, 1] = 1, and the (N,) transfer errors
+    |x_b - H x_a| in normalised units of image b.
+    """
+    n = xa.shape[0]
+    A = np.zeros((2 * n, 5))
+    A[0::2, 0] = xa[:, 0]
+    A[0::2, 1] = 1.0
+    A[0::2, 3] = -xb[:, 0] * xa[:, 0]
+    A[0::2, 4] = -xb[:, 0]
+    A[1::2, 2] = xa[:, 1]
+    A[1::2, 3] = -xb[:, 1] * xa[:, 0]
+    A[1::2, 4] = -xb[:, 1]
+    h = np.linalg.svd(A)[2][-1]
+    if abs(h[2]) < 1e-12:
+        return np.full((3, 3), np.nan), np.full(n, np.inf)
+    h = h / h[2]
+    H = np.array([[h[0], 0.0, h[1]], [0.0, 1.0, 0.0], [h[3], 0.0, h[4]]])
+    return H, transfer_errors(H, xa, xb)
+
+
+def transfer_errors(H: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """(N,) |x_b - H x_a| in normalised units of image b (inf where H x_a is at infinity)."""
+    n = xa.shape[0]
+    ha = np.concatenate([xa, np.ones((n, 1))], axis=1) @ H.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        proj = ha[:, :2] / ha[:, 2:3]
+    err = np.linalg.norm(proj - xb, axis=1)
+    return np.where(np.isfinite(err), err, np.inf)
+
+
+def homography_planar_poses(H: np.ndarray) -> list[tuple[float, float]]:
+    """The (up to two) planar poses (bearing_rad, dtheta_rad) whose plane induces H (H[1, 1] = 1).
+
+    H = Ry(dtheta) + t n^T on the x-z block: det(A - R2(theta)) = 0 gives
+    cos(th) (a + e) + sin(th) (b - f) = det(A) + 1; t is the column space of A - R2.
+    The bearing's sign (pi ambiguity) is left to cheirality.
+    """
+    a, b, f, e = H[0, 0], H[0, 2], H[2, 0], H[2, 2]
+    p, q, r = a + e, b - f, a * e - b * f + 1.0
+    rho = math.hypot(p, q)
+    if not np.isfinite(rho) or rho < 1e-12 or abs(r) > rho * 1.05:  # noise can push a double root past 1
+        return []
+    base = math.atan2(q, p)
+    dl = math.acos(max(-1.0, min(1.0, r / rho)))
+    out = []
+    for th in (base + dl, base - dl):
+        c, s = math.cos(th), math.sin(th)
+        D = np.array([[a - c, b - s], [f + s, e - c]])  # (x, z) block minus Ry's block
+        U, sv, _ = np.linalg.svd(D)
+        if sv[0] < 1e-12:
+            continue  # H is a pure rotation: no translation direction
+        tx, tz = U[0, 0], U[1, 0]
+        R = rot_y(th)
+        cc = -R.T @ np.array([tx, 0.0, tz])
+        out.append((math.atan2(-cc[0], cc[2]), float(wrap_angle(th))))
+    return out

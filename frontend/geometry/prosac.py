@@ -1,0 +1,220 @@
+"""PROSAC (Chum & Matas, CVPR 2005) and plain RANSAC, generic over a batched minimal solver (seed slide 15).
+
+The thesis selects its samples with PROSAC because SIFT matches come with a
+quality order. This module knows nothing about geometry: a `SacProblem` gives
+the sample size, a batched solver (K samples -> candidate models and the
+sample each came from) and a residual function (M models -> (M, N) residuals).
+The data are assumed sorted best-first (index 0 = best match).
+
+PROSAC details as in the paper:
+- growth function: T_N samples of RANSAC drawn from the top-n subsets, T_{n+1} =
+  T_n (n + 1) / (n + 1 - m), T'_{n+1} = T'_n + ceil(T_{n+1} - T_n); sample t
+  draws u_n plus m-1 points of the top n-1 while t <= T'_n, else m of the top n.
+- termination: the smallest-k_n subset size n* among those whose inlier count
+  passes the non-randomness test (binomial tail, normal approximation, with
+  probability `nonrandom_beta` that an outlier supports a wrong model and
+  significance `nonrandom_psi`), where k_n = log(1-eta)/log(1-P_n) is the
+  maximality bound with P_n = prod_j (I_n - j)/(n - j).
+Hypotheses are generated and scored in batches of `batch_size` (numpy); the
+termination test runs after each batch, so up to one batch more than the
+sequential algorithm may be drawn.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+class Sampler(enum.Enum):
+    PROSAC = "prosac"
+    RANSAC = "ransac"
+
+
+class SacProblem(Protocol):
+    sample_size: int
+    num_data: int
+
+    def solve(self, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(K, m) sample indices -> (models (M, P), owner (M,) sample row of each model)."""
+        ...
+
+    def residuals(self, models: np.ndarray) -> np.ndarray:
+        """(M, P) models -> (M, N) residuals (same units as the threshold; sign ignored)."""
+        ...
+
+
+@dataclass(frozen=True)
+class SacConfig:
+    """Sampling consensus options.
+
+    threshold: inlier threshold on |residual| (problem units).
+    confidence: eta, probability of having drawn an all-inlier sample at termination.
+    """
+
+    threshold: float
+    sampler: Sampler = Sampler.PROSAC
+    max_iterations: int = 1000
+    min_iterations: int = 0
+    confidence: float = 0.999
+    batch_size: int = 32
+    prosac_t_n: int = 200000
+    nonrandom_beta: float = 0.05
+    nonrandom_psi_z: float = 1.645   # one-sided normal quantile of the significance psi = 0.05
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class SacResult:
+    """Best model found (None when no hypothesis was valid) and its inliers."""
+
+    model: np.ndarray | None
+    inlier_mask: np.ndarray
+    num_inliers: int
+    iterations: int
+    num_hypotheses: int
+    subset_size: int
+    reason: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+def _draw(rng: np.random.Generator, lims: np.ndarray, forced: np.ndarray, m: int) -> np.ndarray:
+    """(K, m) distinct indices: row k draws from [0, lims[k]); forced[k] >= 0 fixes the last column."""
+    K = lims.shape[0]
+    lim_rand = np.where(forced >= 0, lims - 1, lims)
+    out = np.empty((K, m), dtype=np.int64)
+    n_rand = np.where(forced >= 0, m - 1, m)
+    rows = np.arange(K)
+    for _ in range(100):
+        u = (rng.random((rows.size, m)) * lim_rand[rows, None]).astype(np.int64)
+        u[:, -1] = np.where(forced[rows] >= 0, forced[rows], u[:, -1])
+        out[rows] = u
+        s = np.sort(u, axis=1)
+        dup = np.any(s[:, 1:] == s[:, :-1], axis=1)
+        rows = rows[dup]
+        if rows.size == 0:
+            break
+    del n_rand
+    return out
+
+
+def _nonrandom_min(n: np.ndarray, m: int, beta: float, z: float) -> np.ndarray:
+    mu = (n - m) * beta
+    sd = np.sqrt(np.maximum((n - m) * beta * (1.0 - beta), 0.0))
+    return m + mu + z * sd
+
+
+def _k_for(p: np.ndarray, eta: float) -> np.ndarray:
+    p = np.clip(p, 0.0, 1.0)
+    with np.errstate(divide="ignore"):
+        k = np.where(p >= 1.0, 1.0, np.where(p <= 0.0, np.inf, math.log(1.0 - eta) / np.log1p(-p)))
+    return k
+
+
+def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
+    """Run PROSAC or RANSAC on `problem` (data sorted best-first for PROSAC)."""
+    N, m = int(problem.num_data), int(problem.sample_size)
+    empty = np.zeros(N, dtype=bool)
+    if N < m:
+        return SacResult(None, empty, 0, 0, 0, N, reason=f"too few data ({N} < {m})")
+    rng = np.random.default_rng(config.seed)
+    thr = float(config.threshold)
+    eta = float(config.confidence)
+    prosac = config.sampler is Sampler.PROSAC
+
+    # PROSAC growth state
+    n = m
+    Tn = float(config.prosac_t_n)
+    for i in range(m):
+        Tn *= (m - i) / (N - i)
+    Tn_prime = 1
+    n_star = N
+    k_max = float(config.max_iterations)
+
+    ns = np.arange(m, N + 1)
+    i_min = _nonrandom_min(ns, m, config.nonrandom_beta, config.nonrandom_psi_z)
+
+    best_key = -np.inf
+    best_model = None
+    best_mask = empty
+    best_count = 0
+    t = 0
+    hyps = 0
+    while t < min(k_max, config.max_iterations) or t < config.min_iterations:
+        K = int(min(config.batch_size, max(1, config.max_iterations - t)))
+        lims = np.empty(K, dtype=np.int64)
+        forced = np.full(K, -1, dtype=np.int64)
+        if prosac:
+            for j in range(K):
+                t_j = t + j + 1
+                while t_j > Tn_prime and n < n_star:
+                    Tn1 = Tn * (n + 1) / (n + 1 - m)
+                    n += 1
+                    Tn_prime += int(math.ceil(Tn1 - Tn))
+                    Tn = Tn1
+                lims[j] = n
+                if t_j <= Tn_prime:
+                    forced[j] = n - 1
+        else:
+            lims[:] = N
+        samples = _draw(rng, lims, forced, m)
+        t += K
+        models, _owner = problem.solve(samples)
+        if models.shape[0] == 0:
+            if t >= config.max_iterations:
+                break
+            continue
+        hyps += models.shape[0]
+        r = np.abs(problem.residuals(models))
+        inl = r < thr
+        counts = inl.sum(axis=1)
+        soft = np.where(inl, 1.0 - (r / thr) ** 2, 0.0).sum(axis=1)
+        key = counts + soft / (N + 1.0)
+        j = int(np.argmax(key))
+        if key[j] > best_key:
+            best_key = float(key[j])
+            best_model = models[j].copy()
+            best_mask = inl[j].copy()
+            best_count = int(counts[j])
+            # termination bounds from the new best
+            if prosac:
+                I_n = np.cumsum(best_mask)[m - 1:]  # inliers among the top n, n = m..N
+                P = np.ones_like(ns, dtype=float)
+                for q in range(m):
+                    P *= np.clip((I_n - q) / (ns - q), 0.0, 1.0)
+                k_n = _k_for(P, eta)
+                valid = I_n >= i_min
+                if np.any(valid):
+                    kv = np.where(valid, k_n, np.inf)
+                    idx = int(np.argmin(kv))
+                    n_star = int(ns[idx])
+                    k_max = min(float(config.max_iterations), float(kv[idx]))
+            else:
+                w = best_count / N
+                k_max = min(float(config.max_iterations), float(_k_for(np.array(w ** m), eta)))
+    if best_model is None:
+        return SacResult(None, empty, 0, t, hyps, n, reason="no valid hypothesis from any sample")
+    return SacResult(best_model, best_mask, best_count, t, hyps, n_star if prosac else N)
+
+
+@dataclass
+class CallableProblem:
+    """Adapter: a `SacProblem` from two callables."""
+
+    sample_size: int
+    num_data: int
+    solve_fn: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+    residual_fn: Callable[[np.ndarray], np.ndarray]
+
+    def solve(self, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.solve_fn(samples)
+
+    def residuals(self, models: np.ndarray) -> np.ndarray:
+        return self.residual_fn(models)

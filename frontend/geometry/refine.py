@@ -1,0 +1,115 @@
+"""Nonlinear refinement of the planar pose over its two unknowns (seed slide 15).
+
+The thesis refines the linear solution "with two unknowns: t_x/t_z and theta";
+here the unknowns are (bearing_rad, dtheta_rad) (the direction angle is
+bearing up to a sign/offset) and the cost is the Sampson error of the planar
+essential matrix, summed over the inliers, minimised by Levenberg-Marquardt
+with the analytic Jacobian (`planar_essential.sampson_and_jacobian`).
+
+The covariance is the Gauss-Newton one, sigma^2 (J^T J)^-1, where sigma is the
+noise of the (normalised) image coordinates estimated from the residuals
+(sum r^2 / (n - 2)); the Sampson error of an exact model has the variance of
+the pixel noise, so this is also the Cramer-Rao bound at the estimate (`crlb.py`).
+For a pure rotation the bearing is unobservable: `refine_rotation_only` fits
+dtheta alone to the de-rotated rays.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .planar_essential import rot_y, sampson_and_jacobian, wrap_angle
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    """Refined (bearing_rad, dtheta_rad); residuals (N,) normalised units; JtJ (2, 2) at the optimum."""
+
+    bearing_rad: float
+    dtheta_rad: float
+    residuals: np.ndarray
+    JtJ: np.ndarray
+    iterations: int
+    converged: bool
+
+
+def refine_planar(bearing_rad: float, dtheta_rad: float, xa: np.ndarray, xb: np.ndarray, *,
+                  max_iterations: int = 20, tol: float = 1e-12) -> RefineResult:
+    """Levenberg-Marquardt on the Sampson errors of (N, 2) normalised correspondences."""
+    b, d = float(bearing_rad), float(dtheta_rad)
+    r, J = sampson_and_jacobian(b, d, xa, xb)
+    cost = float(r @ r)
+    lam = 1e-6
+    it = 0
+    converged = False
+    for it in range(1, max_iterations + 1):
+        H = J.T @ J
+        g = J.T @ r
+        step_ok = False
+        for _ in range(10):
+            A = H + lam * np.diag(np.maximum(np.diag(H), 1e-12))
+            try:
+                delta = -np.linalg.solve(A, g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            r2, J2 = sampson_and_jacobian(b + delta[0], d + delta[1], xa, xb)
+            c2 = float(r2 @ r2)
+            if c2 <= cost:
+                b, d = b + float(delta[0]), d + float(delta[1])
+                improvement = cost - c2
+                r, J, cost = r2, J2, c2
+                lam = max(lam * 0.1, 1e-12)
+                step_ok = True
+                break
+            lam *= 10.0
+        if not step_ok or improvement <= tol * max(cost, 1e-30) or float(np.abs(delta).max()) < 1e-13:
+            converged = True
+            break
+    return RefineResult(float(wrap_angle(b)), float(wrap_angle(d)), r, J.T @ J, it, converged)
+
+
+def refine_rotation_only(dtheta_rad: float, rays_a: np.ndarray, rays_b: np.ndarray, *,
+                         max_iterations: int = 10) -> tuple[float, np.ndarray, float]:
+    """Fit dtheta of a pure rotation: x_b ~ Ry(dtheta) x_a. Returns (dtheta, residuals (2N,), information J^T J).
+
+    Residuals are differences of normalised image coordinates of image b.
+    """
+    d = float(dtheta_rad)
+    info = 0.0
+    r = np.zeros(2 * rays_a.shape[0])
+    for _ in range(max_iterations):
+        R = rot_y(d)
+        p = rays_a @ R.T
+        dR = np.array([[-math.sin(d), 0.0, math.cos(d)], [0.0, 0.0, 0.0], [-math.cos(d), 0.0, -math.sin(d)]])
+        dp = rays_a @ dR.T
+        z = p[:, 2]
+        proj = p[:, :2] / z[:, None]
+        dproj = (dp[:, :2] * z[:, None] - p[:, :2] * dp[:, 2:3]) / (z * z)[:, None]
+        obs = rays_b[:, :2] / rays_b[:, 2:3]
+        r = (proj - obs).ravel()
+        J = dproj.ravel()
+        info = float(J @ J)
+        if info <= 0.0:
+            break
+        step = -float(J @ r) / info
+        d += step
+        if abs(step) < 1e-14:
+            break
+    return float(wrap_angle(d)), r, info
+
+
+def covariance_from_fit(JtJ: np.ndarray, residuals: np.ndarray, num_params: int, min_sigma: float
+                        ) -> tuple[np.ndarray, float]:
+    """(cov (P, P), sigma) with sigma^2 = max(sum r^2 / (n - P), min_sigma^2) and cov = sigma^2 (J^T J)^-1."""
+    n = residuals.shape[0]
+    dof = max(n - num_params, 1)
+    sigma = max(math.sqrt(float(residuals @ residuals) / dof), float(min_sigma))
+    cov = sigma * sigma * np.linalg.pinv(JtJ)
+    return cov, sigma
