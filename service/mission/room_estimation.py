@@ -52,6 +52,8 @@ class RoomEstimationConfig:
     angular_bins: int = 180
     wall_ransac_tol_m: float = 0.06
     wall_min_inliers: int = 25
+    shadow_fill_deg: float = 36.0
+    shadow_fill_max_m: float = 3.0
     seed: int = 0
 
 
@@ -122,10 +124,14 @@ def body_to_world(points_b: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 
 def fit_walls(points_xy: np.ndarray, tol_m: float, min_inliers: int, rng: np.random.Generator,
-              max_walls: int = 12, iters: int = 300) -> np.ndarray:
-    """Sequential RANSAC line fits -> (W, 4) wall segments spanning their inliers (slide 25)."""
+              max_walls: int = 12, iters: int = 300, max_gap_m: float = 0.8, min_len_m: float = 0.6) -> np.ndarray:
+    """Sequential RANSAC line fits -> (W, 4) wall segments spanning their inliers (slide 25).
+
+    Each wall is the longest contiguous run (gaps below `max_gap_m`) of a line's inliers.
+    """
     pts = np.asarray(points_xy, float).reshape(-1, 2)
     walls = []
+    failures = 0
     remaining = pts
     for _ in range(max_walls):
         n = remaining.shape[0]
@@ -147,16 +153,32 @@ def fit_walls(points_xy: np.ndarray, tol_m: float, min_inliers: int, rng: np.ran
             break
         p0, nrm = best
         inl = np.abs((remaining - p0) @ nrm) < tol_m
-        q = remaining[inl]
+        # a wall is a contiguous run of inliers: points scattered along a line across the room are not
+        idx = np.nonzero(inl)[0]
+        d = np.array([nrm[1], -nrm[0]])
+        s = (remaining[idx] - p0) @ d
+        order = np.argsort(s)
+        idx, s = idx[order], s[order]
+        cuts = np.nonzero(np.diff(s) > max_gap_m)[0]
+        runs = np.split(np.arange(idx.size), cuts + 1)
+        run = max(runs, key=len)
+        sel = idx[run]
+        if sel.size < min_inliers or s[run[-1]] - s[run[0]] < min_len_m:
+            failures += 1
+            if failures > 3:
+                break
+            # drop this line's scattered inliers from the pool so the search moves on
+            remaining = remaining[~inl] if sel.size < min_inliers else np.delete(remaining, sel, axis=0)
+            continue
+        q = remaining[sel]
         # least-squares refit (total least squares via PCA)
         mu = q.mean(0)
         _, _, vt = np.linalg.svd(q - mu)
         direc = vt[0]
-        s = (q - mu) @ direc
-        # trim to the dense part of the inliers so gaps (doors) do not join walls
-        lo, hi = np.percentile(s, [1, 99])
+        sq = (q - mu) @ direc
+        lo, hi = np.percentile(sq, [1, 99])
         walls.append([*(mu + lo * direc), *(mu + hi * direc)])
-        remaining = remaining[~inl]
+        remaining = np.delete(remaining, sel, axis=0)
     return np.asarray(walls, float).reshape(-1, 4)
 
 
@@ -206,6 +228,13 @@ def map_from_points(points_w: np.ndarray, start_xy: tuple[float, float], config:
     idx = np.arange(nb)
     far = np.interp(idx, np.concatenate([idx[good] - nb, idx[good], idx[good] + nb]),
                     np.concatenate([far[good]] * 3))
+    # shadows behind obstacles are dips of the bound: an angular closing fills those narrower than the window
+    w = max(1, int(round(config.shadow_fill_deg / 360.0 * nb)) // 2)
+    ext = np.concatenate([far[-w:], far, far[:w]])
+    dil = np.array([ext[k:k + 2 * w + 1].max() for k in range(nb)])
+    ext = np.concatenate([dil[-w:], dil, dil[:w]])
+    closed = np.array([ext[k:k + 2 * w + 1].min() for k in range(nb)])
+    far = np.minimum(np.maximum(far, closed), far + config.shadow_fill_max_m)
     cx = xmin + (np.arange(nx) + 0.5) * res
     cy = ymin + (np.arange(ny) + 0.5) * res
     gx, gy = np.meshgrid(cx, cy, indexing="ij")
@@ -244,9 +273,10 @@ def triangulate_pair(camera, fa: Features, fb: Features, baseline_m: float, conf
     try:
         from frontend.target_match import estimate_relpose
         rel = estimate_relpose(ra, rb)
-        if rel.valid and abs(rel.dtheta_rad) < math.radians(10):
+        # "ambiguous" (one wall plane, two near-identical planar motions) still fixes the rotation
+        if _usable(rel) and abs(rel.dtheta_rad) < math.radians(10):
             dtheta = float(rel.dtheta_rad)
-            if rel.bearing_valid and abs(abs(rel.bearing_rad) - math.pi / 2) < math.radians(25):
+            if abs(abs(rel.bearing_rad) - math.pi / 2) < math.radians(25):
                 bearing = float(rel.bearing_rad)
     except Exception as e:  # the relative pose only refines the rotation; odometry stands in
         log.debug("stereo relpose failed: %s", e)
@@ -266,51 +296,82 @@ def triangulate_pair(camera, fa: Features, fb: Features, baseline_m: float, conf
     return pts_b, int(np.count_nonzero(keep)), rel
 
 
+def _usable(rel) -> bool:
+    return rel is not None and int(getattr(rel, "num_inliers", 0)) >= 20 and math.isfinite(rel.dtheta_rad) \
+        and math.isfinite(rel.bearing_rad)
+
+
+def _add_relpose(ctx, a: NodeKey, b: NodeKey, rel, use_bearing: bool) -> None:
+    try:
+        ctx.add(RelativePose(a, b, float(rel.bearing_rad) if use_bearing else 0.0, float(rel.dtheta_rad),
+                             max(float(rel.sigma_bearing_rad), 2e-3) if use_bearing else 1.0,
+                             max(float(rel.sigma_dtheta_rad), 2e-4),
+                             float(np.clip(rel.correlation, -0.99, 0.99)) if use_bearing else 0.0, use_bearing))
+    except Exception as e:  # noqa: BLE001 - an unusable measurement is dropped, odometry stands
+        log.debug("relative pose %s->%s not added: %s", a, b, e)
+
+
+def _rotation_only(camera, fa: Features, fb: Features):
+    """Relative rotation between two images from the same position (consecutive headings), or None."""
+    from frontend.target_match import relpose_between
+
+    try:
+        _, rel = relpose_between(camera, fa, fb)
+    except Exception as e:  # noqa: BLE001
+        log.debug("rotation estimate failed: %s", e)
+        return None
+    return rel if _usable(rel) else None
+
+
 # ----------------------------------------------------------------- the mission step
 def estimate_room(ctx, config: RoomEstimationConfig | None = None) -> RoomEstimate:
     """Drive the 12 stereo pairs (slide 24) and build the RoomMap in the reference frame.
 
-    The context's estimates must already be anchored (reference prior added);
-    every image A is taken at the start position, so the pairs' heading images
-    double as candidate reference images.
+    The context's estimates must already be anchored (reference prior added).
+    Every image A is taken at the start position: consecutive A images (30
+    degrees apart) give the rotation between headings and the last one closes
+    the loop onto the first, so the heading stays consistent around the
+    circle; points are placed with the final estimates of the A poses.
     """
     cfg = config or RoomEstimationConfig()
     step = 2 * math.pi / cfg.n_headings
     pairs: list[StereoPair] = []
-    all_pts = []
+    body_pts = []
     images = 0
     travel = 0.0
     start_est = ctx.estimate(ctx.pose_key)
     start_xy = (float(start_est[0][0]), float(start_est[0][1])) if start_est else (0.0, 0.0)
+    prev = None
+    first = None
     for k in range(cfg.n_headings):
         ctx.progress("room-estimation", pair=k + 1, of=cfg.n_headings)
         key_a = ctx.pose_key
         img_a = ctx.capture()
         images += 1
+        fa = extract(img_a)
+        if prev is not None:
+            rel = _rotation_only(ctx.camera, prev[1], fa)
+            if rel is not None and abs(_wrap(rel.dtheta_rad - step)) < math.radians(8):
+                _add_relpose(ctx, prev[0], key_a, rel, use_bearing=False)
+        if first is None:
+            first = (key_a, fa)
+        prev = (key_a, fa)
         rep1 = ctx.move(math.pi / 2, cfg.baseline_m)
         ctx.move(-math.pi / 2, 0.0)
         key_b = ctx.pose_key
         img_b = ctx.capture()
         images += 1
         travel += abs(rep1.dist_m)
-        fa, fb = extract(img_a), extract(img_b)
+        fb = extract(img_b)
         baseline = rep1.dist_m if rep1.dist_m > 0.05 else 0.0
-        pts = np.zeros((0, 3))
+        pts_b = np.zeros((0, 3))
         n_m = 0
         if baseline > 0:
             pts_b, n_m, rel = triangulate_pair(ctx.camera, fa, fb, baseline, cfg)
-            if rel is not None and rel.valid:
-                try:
-                    ctx.add(RelativePose(key_a, key_b, float(rel.bearing_rad), float(rel.dtheta_rad),
-                                         max(float(rel.sigma_bearing_rad), 1e-3), max(float(rel.sigma_dtheta_rad), 1e-4),
-                                         float(np.clip(rel.correlation, -0.99, 0.99)), bool(rel.bearing_valid)))
-                except Exception as e:
-                    log.debug("stereo relative pose not added: %s", e)
-            est = ctx.estimate(key_a)
-            pose_a = est[0] if est else np.array([start_xy[0], start_xy[1], k * step])
-            pts = body_to_world(pts_b, np.asarray(pose_a, float)) if pts_b.shape[0] else pts_b
-        all_pts.append(pts)
-        log.info("stereo pair %d: %d features, %d epipolar matches, %d points", k, len(fa), n_m, pts.shape[0])
+            if _usable(rel) and abs(abs(rel.bearing_rad) - math.pi / 2) < math.radians(25):
+                _add_relpose(ctx, key_a, key_b, rel, use_bearing=True)
+        body_pts.append(pts_b)
+        log.info("stereo pair %d: %d features, %d epipolar matches, %d points", k, len(fa), n_m, pts_b.shape[0])
         # step back and turn to the next heading
         rep2 = ctx.move(-math.pi / 2, rep1.dist_m)
         travel += abs(rep2.dist_m)
@@ -319,10 +380,24 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None) -> RoomEstima
         est_now = ctx.estimate(ctx.pose_key)
         head_now = float(est_now[0][2]) if est_now else head_a - math.pi / 2
         ctx.move(_wrap(head_a + step - head_now), 0.0)
-        pairs.append(StereoPair(key_a, key_b, head_a, pts, n_m, len(fa), img_a, fa))
-    pts = np.concatenate(all_pts) if all_pts else np.zeros((0, 3))
+        pairs.append(StereoPair(key_a, key_b, head_a, pts_b, n_m, len(fa), img_a, fa))
+    # close the circle: the last heading image against the first
+    if prev is not None and first is not None and prev[0] != first[0]:
+        rel = _rotation_only(ctx.camera, prev[1], first[1])
+        if rel is not None and abs(_wrap(rel.dtheta_rad - step)) < math.radians(8):
+            _add_relpose(ctx, prev[0], first[0], rel, use_bearing=False)
+    world_pts = []
+    out_pairs = []
+    for pr, pb in zip(pairs, body_pts):
+        est = ctx.estimate(pr.key_a)
+        pose_a = np.asarray(est[0], float) if est else np.array([start_xy[0], start_xy[1], pr.heading_rad])
+        pw = body_to_world(pb, pose_a) if pb.shape[0] else pb
+        world_pts.append(pw)
+        out_pairs.append(StereoPair(pr.key_a, pr.key_b, float(pose_a[2]), pw, pr.num_matches, pr.num_features_a,
+                                    pr.image_a, pr.features_a))
+    pts = np.concatenate(world_pts) if world_pts else np.zeros((0, 3))
     room = map_from_points(pts, start_xy, cfg)
-    return RoomEstimate(room, tuple(pairs), images, travel)
+    return RoomEstimate(room, tuple(out_pairs), images, travel)
 
 
 def _wrap(a: float) -> float:
