@@ -256,12 +256,13 @@ class World:
         return (float(pts[:, 0].min()), float(pts[:, 1].min()), float(pts[:, 0].max()), float(pts[:, 1].max()))
 
     def distance_to_nearest(self, xy: np.ndarray) -> np.ndarray:
-        """(N,) distance from (N, 2) points to the nearest wall or obstacle edge (0 inside an obstacle)."""
+        """(N,) distance from (N, 2) points to the nearest wall or obstacle edge; negative inside an obstacle."""
         p = np.asarray(xy, dtype=float).reshape(-1, 2)
         segs = np.concatenate([self.wall_segments(), self.obstacle_segments()])
         d = _point_segment_distance(p, segs).min(axis=1)
         for fp in self.obstacle_footprints():
-            d[_points_in_polygon(p, fp)] = 0.0
+            inside = _points_in_polygon(p, fp)
+            d[inside] = -np.maximum(d[inside], 1e-12)
         return d
 
     def inside_rooms(self, xy: np.ndarray) -> np.ndarray:
@@ -276,7 +277,8 @@ class World:
         """True when a robot centred at (x, y) is inside a room and at least `clearance_m` from walls/obstacles."""
         c = self.clearance_m if clearance_m is None else clearance_m
         p = np.array([[x, y]])
-        return bool(self.inside_rooms(p)[0] and self.distance_to_nearest(p)[0] >= c)
+        d = self.distance_to_nearest(p)[0]
+        return bool(self.inside_rooms(p)[0] and d >= c and d > 0.0)
 
     def free_space_mask(self, resolution_m: float, clearance_m: float | None = None) -> FreeSpaceGrid:
         """Grid of free robot-centre positions over `bounds` (see `is_free`)."""
@@ -289,7 +291,8 @@ class World:
         ys = y0 + (np.arange(ny) + 0.5) * resolution_m
         gx, gy = np.meshgrid(xs, ys)
         p = np.stack([gx.ravel(), gy.ravel()], axis=1)
-        free = self.inside_rooms(p) & (self.distance_to_nearest(p) >= c)
+        d = self.distance_to_nearest(p)
+        free = self.inside_rooms(p) & (d >= c) & (d > 0.0)
         return FreeSpaceGrid(free.reshape(ny, nx), (x0, y0), float(resolution_m))
 
     def target(self, target_id: int) -> Target:
