@@ -61,9 +61,14 @@ class HomingConfig:
         max_features: SIFT features per captured image.
         ratio: ratio test for all matching.
         min_map_points: fewer matched map points -> the map localisation is not trusted.
+        max_failures: consecutive failed direction/distance attempts before giving up.
         triplet: slide-18 search settings.
         relpose_config: passed to the two-view estimator.
         use_geometry: planar relative pose (GEOM stage); False = OpenCV 5-point (a peer).
+        allow_reverse: the driver accepts negative travel (short corrections behind the robot
+            then need no half turn); `SimRobot` does not.
+        closed_loop: False = stop after the first approach (odometry alone from the first
+            triplet estimate; a peer for the benchmark).
     """
 
     step_m: float = 0.3
@@ -78,6 +83,9 @@ class HomingConfig:
     triplet: TripletConfig = field(default_factory=TripletConfig)
     relpose_config: Any = None
     use_geometry: bool = True
+    allow_reverse: bool = False
+    closed_loop: bool = True
+    max_failures: int = 3
 
     def __post_init__(self) -> None:
         for name in ("step_m", "max_travel_m", "pos_tol_m", "yaw_tol_rad"):
@@ -170,6 +178,21 @@ def camera_to_robot(t_cam: tuple[float, float, float], forward_offset_m: float) 
     """Relative pose between camera centres -> between robot centres (both in the 'from' body frame)."""
     off = (forward_offset_m, 0.0, 0.0)
     return _compose(_compose(off, t_cam), _inverse(off))
+
+
+def pose_hypotheses(rel: Any) -> list[tuple[float, float]]:
+    """(bearing_rad, dtheta_rad) candidates of a relative pose result, best first.
+
+    A valid result gives one; the GEOM stage's single-plane ambiguity (invalid, with
+    `diagnostics["alternatives"]`) gives both planar decompositions; otherwise none.
+    """
+    if rel.valid:
+        return [(float(rel.bearing_rad), float(rel.dtheta_rad))]
+    alts = getattr(rel, "diagnostics", {}) or {}
+    alts = alts.get("alternatives") if isinstance(alts, dict) else None
+    if alts:
+        return [(float(b), float(d)) for b, d in alts]
+    return []
 
 
 # --------------------------------------------------------------------------- map resection
@@ -279,42 +302,63 @@ class _Session:
         return self.driver.move(float(beta), float(dist))
 
     def triplet_step(self, fa: Features):
-        """Slides 10-18: direction, step, distance. Returns (fb, target robot pose in b) or (None, reason)."""
+        """Slides 10-18: direction, step, distance.
+
+        Returns (status, obj, info): ("ok", features b, target robot pose in b),
+        ("at_goal", relpose, why), ("no_pose", None, why) before any motion, or
+        ("no_distance", features b, why) after the step.
+        """
         cfg, cam, ft = self.cfg, self.camera, self.target
         m_at, rel_at = relpose_between(cam, fa, ft, ratio=cfg.ratio, config=cfg.relpose_config,
-                                          use_geometry=cfg.use_geometry)
-        if not rel_at.valid:
-            return None, f"no relative pose to the target: {rel_at.reason}"
-        if not getattr(rel_at, "bearing_valid", True):
-            return None, "target direction unobservable (zero baseline)"
-        beta = float(rel_at.bearing_rad)
+                                       use_geometry=cfg.use_geometry)
+        hyps_at = pose_hypotheses(rel_at)
+        if not hyps_at:
+            self.records.append(HomingStep("triplet", rel_at))
+            return "no_pose", None, f"no relative pose to the target: {rel_at.reason}"
+        if rel_at.valid and not getattr(rel_at, "bearing_valid", True):
+            # zero baseline: the camera centres coincide (within the parallax threshold)
+            self.records.append(HomingStep("triplet", rel_at))
+            return "at_goal", rel_at, "no parallax to the target image"
+        beta = hyps_at[0][0]
         rep = self.move(beta, cfg.step_m)
         fb = self.capture()
         m_ab, rel_ab = relpose_between(cam, fa, fb, ratio=cfg.ratio, config=cfg.relpose_config,
-                                          use_geometry=cfg.use_geometry)
+                                       use_geometry=cfg.use_geometry)
         m_bt, rel_bt = relpose_between(cam, fb, ft, ratio=cfg.ratio, config=cfg.relpose_config,
-                                          use_geometry=cfg.use_geometry)
+                                       use_geometry=cfg.use_geometry)
         o = cam.forward_offset_m
         d, b = rep.dist_m, rep.beta_rad
         step = ((d + o) * math.cos(b) - o, (d + o) * math.sin(b))
-        dth_ab = float(rel_ab.dtheta_rad) if rel_ab.valid else b
-        if not rel_bt.valid or not rel_ab.valid:
-            tri = TripletDistance(False, f"two-view failure: a->b {rel_ab.reason}, b->t {rel_bt.reason}")
-        else:
+        hyps_ab = pose_hypotheses(rel_ab)
+        tri = TripletDistance(False, f"two-view failure: a->b {rel_ab.reason}, b->t {rel_bt.reason}")
+        it = np.zeros(0, np.int64)
+        chosen = hyps_at[0]
+        if hyps_ab and rel_bt.num_inliers > 0:
+            # a->b: the hypothesis whose bearing agrees with the executed motion (an
+            # odometry check that also resolves the single-plane ambiguity)
+            step_bearing = math.atan2(step[1], step[0])
+            dth_ab = min(hyps_ab, key=lambda h: abs(_wrap(h[0] - step_bearing)))[1]
             ia, ib, it = chain_triples(m_ab.idx_a[rel_ab.inliers], m_ab.idx_b[rel_ab.inliers],
                                        m_bt.idx_a[rel_bt.inliers], m_bt.idx_b[rel_bt.inliers],
                                        m_at.idx_a[rel_at.inliers], m_at.idx_b[rel_at.inliers])
-            tri = distance_from_triplet(cam.pixels_to_ideal_rays(fa.keypoints_px[ia]),
-                                        cam.pixels_to_ideal_rays(fb.keypoints_px[ib]),
-                                        cam.pixels_to_ideal_rays(ft.keypoints_px[it]),
-                                        step, dth_ab, beta, float(rel_at.dtheta_rad), cfg.triplet)
+            rays = (cam.pixels_to_ideal_rays(fa.keypoints_px[ia]), cam.pixels_to_ideal_rays(fb.keypoints_px[ib]),
+                    cam.pixels_to_ideal_rays(ft.keypoints_px[it]))
+            # a->t: every hypothesis (two when the scene is one plane); the slide-18
+            # error expression of the triplet picks the consistent one
+            cands = [(distance_from_triplet(*rays, step, dth_ab, h[0], h[1], cfg.triplet), h) for h in hyps_at]
+            good = [c for c in cands if c[0].valid]
+            if good:
+                tri, chosen = min(good, key=lambda c: c[0].error)
+            else:
+                tri = cands[0][0]
         if not tri.valid:
             self.records.append(HomingStep("triplet", rel_at, tri, None, commands=((beta, cfg.step_m),),
                                            reports=(rep,)))
-            return fb, None
+            return "no_distance", fb, tri.reason
+        beta_t = chosen[0]
         t_in_b = camera_to_robot(tri.t_in_b, o)
         # map: triangulated triples into t's camera frame
-        c_t = tri.dist_from_a_m * np.array([-math.sin(beta), 0.0, math.cos(beta)])
+        c_t = tri.dist_from_a_m * np.array([-math.sin(beta_t), 0.0, math.cos(beta_t)])
         pts_t = (tri.points_a_m - c_t) @ _yaw_cam(tri.rot_at_rad)
         # Each point is put exactly on its target-image ray (depth from the 3-view
         # triangulation): the map then reproduces the target image exactly at the
@@ -325,7 +369,7 @@ class _Session:
             if np.isfinite(depth[k]) and depth[k] > 0.05:
                 self.map_t[int(it[k])] = depth[k] * rt[k]
         self.records.append(HomingStep("triplet", rel_at, tri, None, t_in_b, ((beta, cfg.step_m),), (rep,)))
-        return fb, t_in_b
+        return "ok", fb, t_in_b
 
     def drive_to(self, t_in_body: tuple[float, float, float], kind: str,
                  loc: MapLocalization | None) -> tuple[float, float, float]:
@@ -339,7 +383,7 @@ class _Session:
             beta = math.atan2(dy, dx)
             d = min(r, cfg.max_travel_m)
             # a short correction behind the robot: reverse instead of turning away
-            if r < cfg.near_goal_m and abs(beta) > math.pi / 2:
+            if cfg.allow_reverse and r < cfg.near_goal_m and abs(beta) > math.pi / 2:
                 beta = _wrap(beta + math.pi)
                 d = -d
             rep = self.move(beta, d)
@@ -400,7 +444,6 @@ def home(driver: Driver, camera: PinholeCamera, target: Features, config: Homing
     pred: tuple[float, float, float] | None = None
     failures = 0
     while s.moves < cfg.max_moves:
-        est = None
         if s.map_t and pred is not None:
             loc = s.localize(fc, pred)
             if loc.valid:
@@ -408,25 +451,37 @@ def home(driver: Driver, camera: PinholeCamera, target: Features, config: Homing
                 residual, residual_cov = est, _cov_to_robot(loc.cov, loc.t_in_c, o)
                 if math.hypot(est[0], est[1]) <= cfg.pos_tol_m and abs(est[2]) <= cfg.yaw_tol_rad:
                     return result(True, "within tolerance")
-                if math.hypot(est[0], est[1]) <= cfg.near_goal_m or pred is not None and \
-                        math.hypot(pred[0], pred[1]) <= cfg.near_goal_m:
+                if math.hypot(est[0], est[1]) <= cfg.near_goal_m:
                     pred = s.drive_to(est, "correct", loc)
                     fc = s.capture()
+                    failures = 0
                     continue
             else:
                 log.debug("map localisation failed: %s", loc.reason)
-        if pred is not None and math.hypot(pred[0], pred[1]) < cfg.near_goal_m and est is None:
-            return result(False, "lost the target map near the goal")
-        fb, t_in_b = s.triplet_step(fc)
-        if fb is None:
-            return result(False, t_in_b if isinstance(t_in_b, str) else "triplet step failed")
-        if t_in_b is None:
-            failures += 1
-            fc = fb
-            if failures >= 3:
-                return result(False, "triplet distance failed repeatedly: " + s.records[-1].triplet.reason)
+        status, obj, info = s.triplet_step(fc)
+        if status == "at_goal":
+            rel = obj
+            sd = float(rel.sigma_dtheta_rad)
+            residual = (0.0, 0.0, float(rel.dtheta_rad))
+            residual_cov = np.diag([cfg.pos_tol_m ** 2, cfg.pos_tol_m ** 2, sd * sd])
+            if abs(rel.dtheta_rad) <= cfg.yaw_tol_rad:
+                return result(True, "within tolerance (no parallax left to the target image)")
+            pred = s.drive_to(residual, "correct", None)
+            fc = s.capture()
             continue
+        if status != "ok":
+            failures += 1
+            if failures >= cfg.max_failures:
+                return result(False, f"{failures} failed attempts, last: {info}")
+            # another image (fresh noise, or the pose after the step) and try again
+            fc = obj if obj is not None else s.capture()
+            continue
+        failures = 0
+        fb, t_in_b = obj, info
         residual = t_in_b
         pred = s.drive_to(t_in_b, "approach", None)
+        if not cfg.closed_loop:
+            residual = pred
+            return result(math.hypot(pred[0], pred[1]) <= cfg.pos_tol_m, "open loop: drove to the first estimate")
         fc = s.capture()
     return result(False, f"no convergence within {cfg.max_moves} motions")

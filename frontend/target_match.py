@@ -7,12 +7,12 @@ geometric verification with the planar relative pose (slides 13-15): a
 random texture coincidence rarely produces many matches consistent with one
 planar motion, a true overlap does.
 
-Two stages keep one image against 20 targets well under 150 ms:
-1. coarse: ratio-test matches between the `coarse_features` strongest
-   features of the image and of each target (no re-extraction:
-   `Features.strongest` is a view);
-2. fine: only targets with at least `min_coarse_matches` coarse matches are
-   matched with all features and verified geometrically.
+Two stages keep one image against 20 targets near 150 ms (see `TargetMatcher`):
+1. coarse: one k-NN query of the image's strongest features against the
+   stacked strongest descriptors of all targets, votes per target (no
+   re-extraction: `Features.strongest` is a view);
+2. fine: only the few most voted targets are matched with more features and
+   verified geometrically.
 
 `estimate_relpose` is the single seam to the two-view geometry: it uses
 `frontend.geometry.relpose.estimate_planar_relative_pose` (the GEOM stage)
@@ -46,8 +46,11 @@ log = logging.getLogger(__name__)
 # knee of the ROC curve (high TPR, FPR a few percent).
 YES_MIN_INLIERS = 40
 MAYBE_MIN_INLIERS = 15
-COARSE_FEATURES = 400
-MIN_COARSE_MATCHES = 6
+COARSE_FEATURES = 300
+FINE_FEATURES = 800
+MAX_VERIFY = 4
+COARSE_KNN = 6
+MIN_COARSE_MATCHES = 5
 MIN_VERIFY_MATCHES = 8
 
 
@@ -65,20 +68,23 @@ class MatchLevel(enum.Enum):
 
 @dataclass(frozen=True)
 class TargetThresholds:
-    """Score thresholds (verified inliers) and the coarse-stage gate."""
+    """Score thresholds (verified inliers) and the sizes of the two stages."""
 
     yes_min_inliers: int = YES_MIN_INLIERS
     maybe_min_inliers: int = MAYBE_MIN_INLIERS
     coarse_features: int = COARSE_FEATURES
     min_coarse_matches: int = MIN_COARSE_MATCHES
+    fine_features: int = FINE_FEATURES
+    max_verify: int = MAX_VERIFY
     ratio: float = 0.8
 
     def __post_init__(self) -> None:
         if not (0 < self.maybe_min_inliers <= self.yes_min_inliers):
             raise TargetMatchError(
                 f"need 0 < maybe ({self.maybe_min_inliers}) <= yes ({self.yes_min_inliers})")
-        if self.coarse_features <= 0 or self.min_coarse_matches < 0:
-            raise TargetMatchError("coarse_features must be > 0 and min_coarse_matches >= 0")
+        if self.coarse_features <= 0 or self.fine_features <= 0 or self.min_coarse_matches < 0 or self.max_verify < 1:
+            raise TargetMatchError("need coarse_features > 0, fine_features > 0, min_coarse_matches >= 0, "
+                                   "max_verify >= 1")
 
     def level(self, score: float) -> MatchLevel:
         if score >= self.yes_min_inliers:
@@ -121,15 +127,21 @@ def _opencv_relpose(rays_a: np.ndarray, rays_b: np.ndarray, threshold_rad: float
         return LocalRelativePose(False, f"too few matches ({n} < 5)")
     xa = rays_a[:, :2] / rays_a[:, 2:3]
     xb = rays_b[:, :2] / rays_b[:, 2:3]
-    try:
-        E, mask = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=threshold_rad)
-        if E is None or E.shape != (3, 3):  # None or several stacked solutions (opencv#24482)
-            if E is None or E.shape[0] < 3:
-                return LocalRelativePose(False, "essential matrix estimation failed")
-            E = E[:3]
-        _, R, t, mask2 = cv2.recoverPose(E, xa, xb, np.eye(3), mask=mask.copy())
-    except cv2.error as exc:
-        return LocalRelativePose(False, f"essential matrix estimation failed: {exc.msg if hasattr(exc, 'msg') else exc}")
+    R = t = mask2 = None
+    why = "essential matrix estimation failed"
+    # OpenCV's 5-point solver can assert on near-degenerate samples (solvePoly) or
+    # return None (opencv#24482): retry with another robust method before giving up.
+    for method in (cv2.RANSAC, cv2.LMEDS):
+        try:
+            E, mask = cv2.findEssentialMat(xa, xb, np.eye(3), method=method, prob=0.999, threshold=threshold_rad)
+            if E is None or E.shape[0] < 3 or E.shape[1] != 3:
+                continue
+            _, R, t, mask2 = cv2.recoverPose(E[:3], xa, xb, np.eye(3), mask=mask.copy())
+            break
+        except cv2.error as exc:
+            why = f"essential matrix estimation failed ({str(exc).strip().splitlines()[-1][:80]})"
+    if R is None:
+        return LocalRelativePose(False, why)
     inl = np.nonzero(mask2.ravel() > 0)[0]
     if inl.size < 5:
         return LocalRelativePose(False, f"too few inliers ({inl.size})")
@@ -186,10 +198,14 @@ class TargetMatch:
 
     Attributes:
         target_id: the target's id.
-        score: geometrically verified inliers (0 when the coarse stage rejected it).
+        score: geometrically verified inliers (0 when not verified).
         level: YES / MAYBE / NO from the thresholds.
         num_inliers: same as score (kept for readability at call sites).
-        num_matches: ratio-test matches that went into verification (coarse count if not verified).
+        num_matches: fine ratio-test matches that went into verification, or coarse votes
+            when not verified.
+        verified: the pair went through fine matching and geometric verification (False: the
+            coarse stage ranked it out - below `min_coarse_matches` votes or not among the
+            `max_verify` best).
         relpose: relative pose image -> target when verified, else None.
         matches: the fine-stage matches (image -> target) when verified, else None.
     """
@@ -199,6 +215,7 @@ class TargetMatch:
     level: MatchLevel
     num_inliers: int
     num_matches: int
+    verified: bool = False
     relpose: Any = None
     matches: Matches | None = None
 
@@ -206,10 +223,19 @@ class TargetMatch:
 class TargetMatcher:
     """Scores one image's features against a fixed set of target images' features.
 
+    Coarse stage: the image's `coarse_features` strongest descriptors are matched
+    once against the stacked coarse descriptors of all targets (one k-NN call);
+    a feature votes for the target of its nearest neighbour when it passes the
+    ratio test against the nearest neighbour *of the same target* (so two
+    targets showing the same wall do not cancel each other's votes). Fine
+    stage: the `max_verify` targets with the most votes (and at least
+    `min_coarse_matches`) are matched with `fine_features` features and
+    verified with the planar relative pose.
+
     Args:
         targets: target_id -> Features of the target image (extracted once by the caller).
         camera: the calibrated camera (the same for image and targets).
-        thresholds: score thresholds and coarse gate.
+        thresholds: score thresholds and stage sizes.
         relpose_config: passed to the two-view estimator.
     """
 
@@ -222,32 +248,77 @@ class TargetMatcher:
         for k, v in self._targets.items():
             if not isinstance(v, Features):
                 raise TargetMatchError(f"target {k}: expected Features, got {type(v).__name__}")
-        self._coarse = {k: v.strongest(self.thresholds.coarse_features) for k, v in self._targets.items()}
+        th = self.thresholds
+        ids = sorted(self._targets)
+        coarse = [self._targets[k].strongest(th.coarse_features) for k in ids]
+        self._ids = np.array(ids, dtype=np.int64)
+        self._stack = (np.concatenate([c.descriptors for c in coarse]) if coarse
+                       else np.zeros((0, 128), np.float32))
+        self._owner = np.concatenate([np.full(len(c), i, np.int64) for i, c in enumerate(coarse)]) if coarse \
+            else np.zeros(0, np.int64)
+        self._fine = {k: v.strongest(th.fine_features) for k, v in self._targets.items()}
+        self._bf = cv2.BFMatcher(cv2.NORM_L2)
 
     @property
     def target_ids(self) -> list[int]:
-        return sorted(self._targets)
+        return [int(k) for k in self._ids]
+
+    def coarse_votes(self, features: Features) -> dict[int, int]:
+        """target_id -> ratio-test votes of the image's strongest features (stacked k-NN)."""
+        th = self.thresholds
+        votes = np.zeros(len(self._ids), np.int64)
+        q = features.strongest(th.coarse_features)
+        if len(q) == 0 or self._stack.shape[0] < 2:
+            return {int(k): 0 for k in self._ids}
+        k = int(min(COARSE_KNN, self._stack.shape[0]))
+        res = self._bf.knnMatch(q.descriptors, self._stack, k=k)
+        for r in res:
+            if not r:
+                continue
+            own = self._owner[r[0].trainIdx]
+            d2 = None
+            for m in r[1:]:
+                if self._owner[m.trainIdx] == own:
+                    d2 = m.distance
+                    break
+            if d2 is None:
+                # the same-target second neighbour is further than the k-th overall one
+                d2 = r[-1].distance if len(r) == k else math.inf
+            if d2 > 0 and r[0].distance < th.ratio * d2:
+                votes[own] += 1
+        return {int(t): int(v) for t, v in zip(self._ids, votes)}
+
+    def verify(self, features: Features, target_id: int) -> TargetMatch:
+        """Fine matching and geometric verification against one target."""
+        th = self.thresholds
+        tf = self._fine[target_id]
+        fine = match(features.strongest(th.fine_features), tf, ratio=th.ratio)
+        if len(fine) < MIN_VERIFY_MATCHES:
+            return TargetMatch(target_id, 0.0, MatchLevel.NO, 0, len(fine), True)
+        _, rel = relpose_between(self.camera, features.strongest(th.fine_features), tf, matches=fine,
+                                 config=self.relpose_config)
+        # An "ambiguous" or rotation-only planar fit still counts its inliers: the
+        # views match even when the motion is not determined.
+        n_in = int(rel.num_inliers) if (rel.valid or rel.num_inliers) else 0
+        score = float(n_in)
+        return TargetMatch(target_id, score, th.level(score), n_in, len(fine), True, rel if n_in else None, fine)
 
     def score_one(self, features: Features, target_id: int) -> TargetMatch:
-        """Coarse gate, then fine matching and verification against one target."""
-        th = self.thresholds
-        tf = self._targets[target_id]
-        coarse = match(features.strongest(th.coarse_features), self._coarse[target_id], ratio=th.ratio)
-        if len(coarse) < th.min_coarse_matches:
-            return TargetMatch(target_id, 0.0, MatchLevel.NO, 0, len(coarse))
-        fine = match(features, tf, ratio=th.ratio)
-        if len(fine) < MIN_VERIFY_MATCHES:
-            return TargetMatch(target_id, 0.0, MatchLevel.NO, 0, len(fine))
-        _, rel = relpose_between(self.camera, features, tf, matches=fine, config=self.relpose_config)
-        n_in = int(rel.num_inliers) if rel.valid or rel.num_inliers else 0
-        # A rotation-only (zero baseline) result is still a genuine view match.
-        score = float(n_in)
-        return TargetMatch(target_id, score, th.level(score), n_in, len(fine), rel if n_in else None, fine)
+        """Coarse gate, then verification, for one target."""
+        votes = self.coarse_votes(features)[target_id]
+        if votes < self.thresholds.min_coarse_matches:
+            return TargetMatch(target_id, 0.0, MatchLevel.NO, 0, votes, False)
+        return self.verify(features, target_id)
 
     def match(self, features: Features) -> list[TargetMatch]:
         """All targets scored, best first (descending score, then target id)."""
         if not isinstance(features, Features):
             raise TargetMatchError(f"expected Features, got {type(features).__name__}")
-        out = [self.score_one(features, tid) for tid in self.target_ids]
+        th = self.thresholds
+        votes = self.coarse_votes(features)
+        ranked = sorted(votes, key=lambda t: (-votes[t], t))
+        chosen = [t for t in ranked[:th.max_verify] if votes[t] >= th.min_coarse_matches]
+        out = [self.verify(features, t) for t in chosen]
+        out += [TargetMatch(t, 0.0, MatchLevel.NO, 0, votes[t], False) for t in ranked if t not in chosen]
         out.sort(key=lambda m: (-m.score, m.target_id))
         return out

@@ -87,6 +87,8 @@ class TripletDistance:
         points_a_m: (N, 3) each triple triangulated from all three views with the final
             distance, in a's ideal camera frame (NaN where unusable).
         rot_at_rad: refined heading of t minus heading of a.
+        error: the slide-18 error expression at the chosen rotations (relative robust
+            spread of the per-triple distances; lower = more consistent).
     """
 
     valid: bool
@@ -101,6 +103,7 @@ class TripletDistance:
     used: np.ndarray | None = None
     points_a_m: np.ndarray | None = None
     rot_at_rad: float = math.nan
+    error: float = math.inf
 
 
 def _yaw_cam(theta_rad: float) -> np.ndarray:
@@ -266,7 +269,7 @@ def distance_from_triplet(rays_a: np.ndarray, rays_b: np.ndarray, rays_t: np.nda
     log.debug("triplet: D=%.3f m from a, %.3f m from b, %d triples, rot changes %.3f/%.3f deg", big_d, dist, nk,
               math.degrees(best[1]), math.degrees(best[2]))
     return TripletDistance(True, "ok", dist, float(sigma), nk, float(big_d), tuple(float(v) for v in t_in_b),
-                           (float(best[1]), float(best[2])), dd[keep], used, pts, float(th_at))
+                           (float(best[1]), float(best[2])), dd[keep], used, pts, float(th_at), float(e))
 
 
 def triangulate_rays(rays: np.ndarray, centres: np.ndarray) -> np.ndarray:
