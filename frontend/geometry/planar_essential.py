@@ -168,41 +168,41 @@ def sampson_and_jacobian(bearing_rad: float, dtheta_rad: float, xa: np.ndarray, 
     xa0, ya, xb0, yb = xa[:, 0], xa[:, 1], xb[:, 0], xb[:, 1]
     p = xb0 * cg - sg
     q = xa0 * cb + sb
+    ya2, yb2 = ya * ya, yb * yb
     num = ya * p - yb * q
-    den = (cg * ya) ** 2 + q * q + (cb * yb) ** 2 + p * p
-    # derivatives w.r.t. b (with g fixed) and g
+    den = (cg * cg) * ya2 + q * q + (cb * cb) * yb2 + p * p
+    inv = 1.0 / np.sqrt(np.maximum(den, 1e-300))
+    r = num * inv
+    # derivatives w.r.t. b (g fixed) and g
     dp_dg = -xb0 * sg - cg
-    dq_db = -xa0 * sb + cb
-    dnum_db, dnum_dg = -yb * dq_db, ya * dp_dg
-    dden_db = 2.0 * q * dq_db - 2.0 * cb * sb * yb * yb
-    dden_dg = -2.0 * cg * sg * ya * ya + 2.0 * p * dp_dg
-    sq = np.sqrt(np.maximum(den, 1e-300))
-    r = num / sq
-    dr_db = dnum_db / sq - 0.5 * num * dden_db / (den * sq)
-    dr_dg = dnum_dg / sq - 0.5 * num * dden_dg / (den * sq)
-    # (bearing, dtheta): g = dtheta - bearing
-    J = np.stack([dr_db - dr_dg, dr_dg], axis=1)
+    dq_db = cb - xa0 * sb
+    half_r_over_den = 0.5 * r * inv * inv
+    dr_db = (-yb * dq_db) * inv - half_r_over_den * (2.0 * q * dq_db - (2.0 * cb * sb) * yb2)
+    dr_dg = (ya * dp_dg) * inv - half_r_over_den * (2.0 * p * dp_dg - (2.0 * cg * sg) * ya2)
+    J = np.empty((r.shape[0], 2))
+    J[:, 0] = dr_db - dr_dg   # (bearing, dtheta): g = dtheta - bearing
+    J[:, 1] = dr_dg
     return r, J
 
 
 def triangulate_depths(bearing_rad: float, dtheta_rad: float, rays_a: np.ndarray, rays_b: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray]:
     """Depths (N,), (N,) of each correspondence along ray a and ray b (midpoint method, unit baseline)."""
-    R, _ = planar_pose_to_Rt(bearing_rad, dtheta_rad)
-    c = np.array([-math.sin(bearing_rad), 0.0, math.cos(bearing_rad)])  # centre b in frame a
-    da = rays_a
-    db = rays_b @ R  # R^T x_b, row-wise
-    # la da - lb db = c  (least squares)
-    aa = np.einsum("ij,ij->i", da, da)
-    bb = np.einsum("ij,ij->i", db, db)
-    ab = np.einsum("ij,ij->i", da, db)
-    ac = da @ c
-    bc = db @ c
+    cd, sd = math.cos(dtheta_rad), math.sin(dtheta_rad)
+    c0, c2 = -math.sin(bearing_rad), math.cos(bearing_rad)  # centre b in frame a (y = 0)
+    a0, a1, a2 = rays_a[:, 0], rays_a[:, 1], rays_a[:, 2]
+    # R^T x_b with R = Ry(dtheta)
+    b0 = cd * rays_b[:, 0] - sd * rays_b[:, 2]
+    b1 = rays_b[:, 1]
+    b2 = sd * rays_b[:, 0] + cd * rays_b[:, 2]
+    aa = a0 * a0 + a1 * a1 + a2 * a2
+    bb = b0 * b0 + b1 * b1 + b2 * b2
+    ab = a0 * b0 + a1 * b1 + a2 * b2
+    ac = a0 * c0 + a2 * c2
+    bc = b0 * c0 + b2 * c2
     det = aa * bb - ab * ab
     det = np.where(np.abs(det) < 1e-15, 1e-15, det)
-    la = (bb * ac - ab * bc) / det
-    lb = (ab * ac - aa * bc) / det
-    return la, lb
+    return (bb * ac - ab * bc) / det, (ab * ac - aa * bc) / det
 
 
 def parallax_px(dtheta_rad: float, rays_a: np.ndarray, rays_b: np.ndarray, focal_px: float) -> np.ndarray:
@@ -228,7 +228,7 @@ def fit_planar_homography(xa: np.ndarray, xb: np.ndarray) -> tuple[np.ndarray, n
     A[1::2, 2] = xa[:, 1]
     A[1::2, 3] = -xb[:, 1] * xa[:, 0]
     A[1::2, 4] = -xb[:, 1]
-    h = np.linalg.svd(A)[2][-1]
+    h = np.linalg.eigh(A.T @ A)[1][:, 0]
     if abs(h[2]) < 1e-12:
         return np.full((3, 3), np.nan), np.full(n, np.inf)
     h = h / h[2]

@@ -15,7 +15,7 @@ PROSAC details as in the paper:
   probability `nonrandom_beta` that an outlier supports a wrong model and
   significance `nonrandom_psi`), where k_n = log(1-eta)/log(1-P_n) is the
   maximality bound with P_n = prod_j (I_n - j)/(n - j).
-Hypotheses are generated and scored in batches of `batch_size` (numpy); the
+Hypotheses are generated and scored in batches (8, 16, ... up to `batch_size`; numpy); the
 termination test runs after each batch, so up to one batch more than the
 sequential algorithm may be drawn.
 """
@@ -64,7 +64,7 @@ class SacConfig:
     max_iterations: int = 1000
     min_iterations: int = 0
     confidence: float = 0.999
-    batch_size: int = 32
+    batch_size: int = 64
     prosac_t_n: int = 200000
     nonrandom_beta: float = 0.05
     nonrandom_psi_z: float = 1.645   # one-sided normal quantile of the significance psi = 0.05
@@ -90,7 +90,6 @@ def _draw(rng: np.random.Generator, lims: np.ndarray, forced: np.ndarray, m: int
     K = lims.shape[0]
     lim_rand = np.where(forced >= 0, lims - 1, lims)
     out = np.empty((K, m), dtype=np.int64)
-    n_rand = np.where(forced >= 0, m - 1, m)
     rows = np.arange(K)
     for _ in range(100):
         u = (rng.random((rows.size, m)) * lim_rand[rows, None]).astype(np.int64)
@@ -101,7 +100,6 @@ def _draw(rng: np.random.Generator, lims: np.ndarray, forced: np.ndarray, m: int
         rows = rows[dup]
         if rows.size == 0:
             break
-    del n_rand
     return out
 
 
@@ -147,8 +145,11 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
     best_count = 0
     t = 0
     hyps = 0
+    batches = 0
     while t < min(k_max, config.max_iterations) or t < config.min_iterations:
-        K = int(min(config.batch_size, max(1, config.max_iterations - t)))
+        # small first batches: with a good quality order PROSAC often terminates after a few samples
+        K = int(min(config.batch_size, 8 << min(batches, 10), max(1, config.max_iterations - t)))
+        batches += 1
         lims = np.empty(K, dtype=np.int64)
         forced = np.full(K, -1, dtype=np.int64)
         if prosac:

@@ -40,36 +40,43 @@ class RefineResult:
 
 
 def refine_planar(bearing_rad: float, dtheta_rad: float, xa: np.ndarray, xb: np.ndarray, *,
-                  max_iterations: int = 20, tol: float = 1e-12) -> RefineResult:
-    """Levenberg-Marquardt on the Sampson errors of (N, 2) normalised correspondences."""
+                  max_iterations: int = 15, step_tol_rad: float = 1e-8) -> RefineResult:
+    """Damped Gauss-Newton (Levenberg-Marquardt) on the Sampson errors of (N, 2) normalised correspondences.
+
+    A step that does not lower the cost is retried with more damping (at most
+    6 times); iteration stops when the step is below `step_tol_rad`.
+    """
     b, d = float(bearing_rad), float(dtheta_rad)
     r, J = sampson_and_jacobian(b, d, xa, xb)
     cost = float(r @ r)
-    lam = 1e-6
+    lam = 1e-8
     it = 0
     converged = False
     for it in range(1, max_iterations + 1):
         H = J.T @ J
         g = J.T @ r
-        step_ok = False
-        for _ in range(10):
-            A = H + lam * np.diag(np.maximum(np.diag(H), 1e-12))
-            try:
-                delta = -np.linalg.solve(A, g)
-            except np.linalg.LinAlgError:
-                lam *= 10.0
+        accepted = False
+        for _ in range(6):
+            h00, h01, h11 = H[0, 0] * (1 + lam), H[0, 1], H[1, 1] * (1 + lam)
+            det = h00 * h11 - h01 * h01
+            if not det > 0:
+                lam = max(lam * 100.0, 1e-6)
                 continue
-            r2, J2 = sampson_and_jacobian(b + delta[0], d + delta[1], xa, xb)
-            c2 = float(r2 @ r2)
-            if c2 <= cost:
-                b, d = b + float(delta[0]), d + float(delta[1])
-                improvement = cost - c2
-                r, J, cost = r2, J2, c2
-                lam = max(lam * 0.1, 1e-12)
-                step_ok = True
+            db = -(h11 * g[0] - h01 * g[1]) / det
+            dd = -(h00 * g[1] - h01 * g[0]) / det
+            step = max(abs(db), abs(dd))
+            if step < step_tol_rad:
+                converged = True
                 break
-            lam *= 10.0
-        if not step_ok or improvement <= tol * max(cost, 1e-30) or float(np.abs(delta).max()) < 1e-13:
+            r2, J2 = sampson_and_jacobian(b + db, d + dd, xa, xb)
+            c2 = float(r2 @ r2)
+            if c2 <= cost * (1.0 + 1e-12):
+                b, d, r, J, cost = b + db, d + dd, r2, J2, c2
+                lam = max(lam * 0.1, 1e-12)
+                accepted = True
+                break
+            lam = max(lam * 100.0, 1e-6)
+        if converged or not accepted:
             converged = True
             break
     return RefineResult(float(wrap_angle(b)), float(wrap_angle(d)), r, J.T @ J, it, converged)

@@ -32,7 +32,7 @@ from .general import estimate_general
 from .planar_essential import (fit_planar_homography, transfer_errors, homography_planar_poses, normalise_rays, parallax_px, sampson_residuals, solve_2pt_minimal,
                                solve_3pt_linear, triangulate_depths, wrap_angle)
 from .prosac import CallableProblem, SacConfig, Sampler, run_sac
-from .refine import covariance_from_fit, refine_planar, refine_rotation_only
+from .refine import RefineResult, covariance_from_fit, refine_planar, refine_rotation_only
 
 log = logging.getLogger(__name__)
 
@@ -200,7 +200,7 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
     par = parallax_px(d, ra[mask], rb[mask], f)
     pure_rotation = float(np.median(par)) < config.min_parallax_px
 
-    b, d, mask = _refine_rounds(b, d, mask, ra, rb, xa, xb, thr, pure_rotation, config, m)
+    b, d, mask, ref = _refine_rounds(b, d, mask, ra, rb, xa, xb, thr, pure_rotation, config, m)
     ambiguous_alt = None
     if not pure_rotation and mask.sum() >= max(config.min_inliers, m):
         H, herr = fit_planar_homography(xa[mask], xb[mask])
@@ -216,14 +216,14 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
                 if _angle_close(ab, b) and _angle_close(ad, d) or _angle_close(ab + math.pi, b) and _angle_close(ad, d):
                     continue
                 m_alt = mask | (np.abs(sampson_residuals(np.array([[ab, ad]]), xa, xb)[0]) < thr)
-                b2, d2, mask2 = _refine_rounds(ab, ad, m_alt, ra, rb, xa, xb, thr, False, config, m, rounds=4)
+                b2, d2, mask2, ref2 = _refine_rounds(ab, ad, m_alt, ra, rb, xa, xb, thr, False, config, m, rounds=3)
                 if _angle_close(b2, b, math.radians(0.2)) and _angle_close(d2, d, math.radians(0.2)):
                     continue  # converged back to the current solution
                 k1, k2 = int(mask.sum()), int(mask2.sum())
                 log.debug("plane alternative (%.1f, %.1f) deg: %d vs %d inliers of (%.1f, %.1f)", math.degrees(b2),
                           math.degrees(d2), k2, k1, math.degrees(b), math.degrees(d))
                 if k2 > k1 * config.plane_ambiguity_ratio ** -1:
-                    b, d, mask = b2, d2, mask2
+                    b, d, mask, ref = b2, d2, mask2, ref2
                 elif k2 >= k1 * config.plane_ambiguity_ratio:
                     ambiguous_alt = (b2, d2, k2)
     k = int(mask.sum())
@@ -232,7 +232,9 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
                         sac_iterations=sac.iterations)
     r_all = sampson_residuals(np.array([[b, d]]), xa, xb)[0]
     r_in = r_all[mask]
-    ref = refine_planar(b, d, xa[mask], xb[mask], max_iterations=3)
+    if ref is None or not ref.converged or ref.residuals.shape[0] != k or not np.array_equal(ref.mask, mask):
+        ref = _Fit(refine_planar(b, d, xa[mask], xb[mask], max_iterations=5), mask)
+    ref = ref.result
     b, d = ref.bearing_rad, ref.dtheta_rad
     cov, sigma = covariance_from_fit(ref.JtJ, ref.residuals, 2, config.min_noise_px / f)
     band = np.count_nonzero((np.abs(r_all) >= thr) & (np.abs(r_all) < config.mismatch_band_factor * thr)) / k
@@ -281,32 +283,50 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
     return result
 
 
+@dataclass(frozen=True)
+class _Fit:
+    result: "RefineResult"
+    mask: np.ndarray
+
+    @property
+    def converged(self) -> bool:
+        return self.result.converged
+
+    @property
+    def residuals(self) -> np.ndarray:
+        return self.result.residuals
+
+
 def _angle_close(a: float, b: float, tol_rad: float = math.radians(0.5)) -> bool:
     return abs(math.remainder(a - b, 2 * math.pi)) < tol_rad
 
 
 def _refine_rounds(b: float, d: float, mask: np.ndarray, ra, rb, xa, xb, thr: float, pure_rotation: bool,
-                   config: RelPoseConfig, m: int, rounds: int | None = None) -> tuple[float, float, np.ndarray]:
+                   config: RelPoseConfig, m: int, rounds: int | None = None) -> tuple[float, float, np.ndarray, "_Fit | None"]:
     """Alternate cheirality (bearing sign), LM refinement and inlier re-selection (Sampson + positive depths)."""
+    fit = None
+    depths = None
     for _ in range(max(1, config.refine_rounds if rounds is None else rounds)):
         if not pure_rotation:
-            la, lb = triangulate_depths(b, d, ra[mask], rb[mask])
+            la, lb = depths if depths is not None else triangulate_depths(b, d, ra, rb)
+            la, lb = la[mask], lb[mask]
             if np.count_nonzero((la < 0) & (lb < 0)) > np.count_nonzero((la > 0) & (lb > 0)):
                 b = float(wrap_angle(b + math.pi))
         ref = refine_planar(b, d, xa[mask], xb[mask])
+        fit = _Fit(ref, mask)
         b, d = ref.bearing_rad, ref.dtheta_rad
         r_all = sampson_residuals(np.array([[b, d]]), xa, xb)[0]
         new_mask = np.abs(r_all) < thr
         if not pure_rotation:
-            la, lb = triangulate_depths(b, d, ra, rb)
-            new_mask &= (la > 0) & (lb > 0)
+            depths = triangulate_depths(b, d, ra, rb)
+            new_mask &= (depths[0] > 0) & (depths[1] > 0)
         if new_mask.sum() < max(config.min_inliers, m):
             break
         done = np.array_equal(new_mask, mask)
         mask = new_mask
         if done:
             break
-    return b, d, mask
+    return b, d, mask, fit
 
 
 def _maybe_general(planar: RelativePoseResult, xa: np.ndarray, xb: np.ndarray, order: np.ndarray, thr: float,
