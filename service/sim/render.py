@@ -139,15 +139,14 @@ class ColumnHits:
 _UNDISTORT_CACHE: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
 
 
-def _physical_rays(camera: PinholeCamera) -> np.ndarray:
-    """(H*W, 3) float32 rays (x_n, y_n, 1) of every physical pixel centre, undistorted (cached per lens)."""
+def _physical_normalized(camera: PinholeCamera) -> np.ndarray:
+    """(H*W, 1, 2) float32 undistorted normalised coordinates of every physical pixel centre (cached per lens)."""
     key = (camera.width_px, camera.height_px, camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px,
            camera.dist_coeffs)
     if key not in _UNDISTORT_CACHE:
         u, v = np.meshgrid(np.arange(camera.width_px, dtype=np.float64), np.arange(camera.height_px, dtype=np.float64))
         xn = camera.undistort_pixels(np.stack([u.ravel(), v.ravel()], axis=1))
-        rays = np.concatenate([xn, np.ones((xn.shape[0], 1))], axis=1).astype(np.float32)
-        _UNDISTORT_CACHE[key] = rays
+        _UNDISTORT_CACHE[key] = xn.astype(np.float32).reshape(-1, 1, 2)
         while len(_UNDISTORT_CACHE) > 4:
             _UNDISTORT_CACHE.popitem(last=False)
     return _UNDISTORT_CACHE[key]
@@ -365,32 +364,32 @@ class Renderer:
                 map_y[r0:r1, cols] = sub_y
         return map_x, map_y
 
-    def _warp_maps(self, pitch_rad: float, roll_rad: float) -> tuple[np.ndarray, np.ndarray]:
-        """Physical pixel -> canvas pixel maps for a total tilt (cached)."""
+    def _warp_maps(self, pitch_rad: float, roll_rad: float) -> np.ndarray:
+        """(H, W, 2) float32 map physical pixel -> canvas pixel for a total tilt (cached).
+
+        Physical pixel -> `undistort_pixels` -> ray (x_n, y_n, 1) -> `iRc` -> level ray -> canvas K:
+        the last two steps are one homography K_canvas iRc applied by `cv2.perspectiveTransform`.
+        """
         key = (round(pitch_rad, 9), round(roll_rad, 9))
         hit = self._warp_cache.get(key)
         if hit is not None:
             self._warp_cache.move_to_end(key)
             return hit
         cam = self.camera.with_tilt(pitch_rad, roll_rad)
-        rays = _physical_rays(cam)
-        ri = rays @ cam.iRc.T.astype(np.float32)
-        inv_z = 1.0 / ri[:, 2]
-        cv_ = self.canvas
-        mx = (ri[:, 0] * inv_z * cv_.fx_px + cv_.cx_px).reshape(cam.height_px, cam.width_px).astype(np.float32)
-        my = (ri[:, 1] * inv_z * cv_.fy_px + cv_.cy_px).reshape(cam.height_px, cam.width_px).astype(np.float32)
-        self._warp_cache[key] = (mx, my)
+        H = self.canvas.K @ cam.iRc
+        m = cv2.perspectiveTransform(_physical_normalized(cam), H).reshape(cam.height_px, cam.width_px, 2)
+        self._warp_cache[key] = m
         while len(self._warp_cache) > 16:
             self._warp_cache.popitem(last=False)
-        return mx, my
+        return m
 
     # --------------------------------------------------------------- render
     def _render(self, src: np.ndarray, wTb, rng, extra_tilt_rad) -> np.ndarray:
         map_x, map_y = self.atlas_maps(wTb)
         img = cv2.remap(src, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         if not self._direct:
-            mx, my = self._warp_maps(self.camera.pitch_rad + extra_tilt_rad[0], self.camera.roll_rad + extra_tilt_rad[1])
-            img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            m = self._warp_maps(self.camera.pitch_rad + extra_tilt_rad[0], self.camera.roll_rad + extra_tilt_rad[1])
+            img = cv2.remap(img, m, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         gain, offset = self.world.lighting_gain, self.world.lighting_offset
         if rng is not None and self.exposure_sigma > 0:
             gain *= float(np.exp(rng.normal(0.0, self.exposure_sigma)))
