@@ -297,21 +297,23 @@ class Renderer:
         c, a = self.canvas, self.atlas
         ct, st = math.cos(th), math.sin(th)
         ox, oy = x + c.forward_offset_m * ct, y + c.forward_offset_m * st
-        # floor / ceiling: world point = o + s (f + x_n r), f = (cos, sin), r = (sin, -cos)
-        ux = self._fc_sx_tw * np.float32(st)
-        ux += (ox + self._fc_s * ct) * self._fc_inv_tw
-        vy = self._fc_sx_th * np.float32(ct)
-        vy -= (oy + self._fc_s * st) * self._fc_inv_th  # texture v runs against world y (v = -y / th)
-        map_x = ux
-        map_x -= np.floor(ux)
-        map_x *= self._fc_w
-        map_x += self._fc_offx
-        map_y = vy
-        map_y -= np.floor(vy)
-        map_y *= self._fc_h
-        map_y += self._fc_offy
-
         sk, fk, tk = self.cast_columns(wTb)
+        # rows every column's first full-height face covers need no floor/ceiling coordinates
+        hc = c.height_m
+        full = self._fh[fk] >= self.world.wall_height_m - 1e-9
+        s_full = np.where(full & np.isfinite(sk), sk, np.inf).min(axis=1)
+        if np.all(np.isfinite(s_full)):
+            s_far = float(s_full.max())
+            r_ceil = min(c.height_px, max(0, int(math.ceil(c.cy_px + c.fy_px * (hc - self.world.wall_height_m) / s_far))))
+            r_floor = min(c.height_px, max(r_ceil, int(math.floor(c.cy_px + c.fy_px * hc / s_far)) + 1))
+        else:
+            r_ceil = r_floor = c.height_px
+        map_x = np.empty((c.height_px, c.width_px), np.float32)
+        map_y = np.empty((c.height_px, c.width_px), np.float32)
+        for r0, r1 in ((0, r_ceil), (r_floor, c.height_px)):
+            if r1 > r0:
+                self._floor_ceiling_maps(map_x[r0:r1], map_y[r0:r1], r0, r1, ox, oy, ct, st)
+
         hc = c.height_m
         for k in range(sk.shape[1] - 1, -1, -1):
             s = sk[:, k]
@@ -363,6 +365,23 @@ class Renderer:
                 map_x[r0:r1, cols] = sub_x
                 map_y[r0:r1, cols] = sub_y
         return map_x, map_y
+
+    def _floor_ceiling_maps(self, mx, my, r0, r1, ox, oy, ct, st) -> None:
+        """Fill rows r0:r1 of the maps with floor (below the horizon) / ceiling texture coordinates.
+
+        World point of pixel (u, v) on the plane: o + s_v (f + x_n r), f = (cos, sin), r = (sin, -cos).
+        """
+        sl = slice(r0, r1)
+        np.multiply(self._fc_sx_tw[sl], np.float32(st), out=mx)
+        mx += (ox + self._fc_s[sl] * ct) * self._fc_inv_tw[sl]
+        np.multiply(self._fc_sx_th[sl], np.float32(ct), out=my)
+        my -= (oy + self._fc_s[sl] * st) * self._fc_inv_th[sl]  # texture v runs against world y
+        mx -= np.floor(mx)
+        mx *= self._fc_w[sl]
+        mx += self._fc_offx[sl]
+        my -= np.floor(my)
+        my *= self._fc_h[sl]
+        my += self._fc_offy[sl]
 
     def _warp_maps(self, pitch_rad: float, roll_rad: float) -> np.ndarray:
         """(H, W, 2) float32 map physical pixel -> canvas pixel for a total tilt (cached).

@@ -11,7 +11,7 @@ optional changes applied after the target images are taken (seed slide 5:
 
 Validation is strict: every problem raises one `WorldError` naming the file,
 the key path and what was expected. The format reference is in the README
-("World files") and in `docs_format()` below.
+("World files"); the shipped worlds in `service/worlds/` are annotated examples.
 """
 
 from __future__ import annotations
