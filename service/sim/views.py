@@ -27,11 +27,15 @@ log = logging.getLogger(__name__)
 
 MAP_PX_PER_M = 80
 MAP_MARGIN_PX = 30
+# wall colour by texture kind: failure-mode walls (plain, stripes, tiles, brick) stand out
+_KIND_COLOURS = {"posters": (160, 0, 160), "noise": (0, 110, 0), "brick": (30, 60, 150), "plain": (170, 170, 170),
+                 "stripes": (0, 150, 255), "tiles": (160, 160, 0), "wood": (40, 80, 140), "checker": (0, 0, 0),
+                 "file": (200, 0, 0)}
 
 
 def draw_map(world: World, show_changes: bool = True) -> np.ndarray:
-    """BGR top-down map: free space (light green), walls (black), obstacles (grey; moved: orange outline),
-    targets (blue arrows with ids), start (red arrow). 1 m grid lines."""
+    """BGR top-down map: free space (light green), walls coloured and labelled by texture, obstacles (grey;
+    after the changes: orange outline), targets (blue arrows with ids), start (red arrow). 1 m grid lines."""
     x0, y0, x1, y1 = world.bounds
     s = MAP_PX_PER_M
     w = int((x1 - x0) * s) + 2 * MAP_MARGIN_PX
@@ -50,8 +54,20 @@ def draw_map(world: World, show_changes: bool = True) -> np.ndarray:
         cv2.line(img, px((gx, y0)), px((gx, y1)), (230, 230, 230), 1)
     for gy in range(int(math.floor(y0)), int(math.ceil(y1)) + 1):
         cv2.line(img, px((x0, gy)), px((x1, gy)), (230, 230, 230), 1)
-    for seg in world.wall_segments():
-        cv2.line(img, px(seg[0]), px(seg[1]), (0, 0, 0), 3)
+    for f in world.faces():
+        if not f.owner.startswith("room:"):
+            continue
+        spec = world.textures[f.texture]
+        colour = _KIND_COLOURS.get(spec.procedural or "file", (0, 0, 0))
+        cv2.line(img, px(f.a), px(f.b), colour, 4)
+        mid = (0.5 * (f.a[0] + f.b[0]), 0.5 * (f.a[1] + f.b[1]))
+        # label on the room side of the wall (the face's front is to the right of a -> b)
+        nx, ny = f.b[1] - f.a[1], -(f.b[0] - f.a[0])
+        nn = math.hypot(nx, ny) or 1.0
+        lp = px((mid[0] + 0.2 * nx / nn, mid[1] + 0.2 * ny / nn))
+        (tw, th), _ = cv2.getTextSize(f.texture, cv2.FONT_HERSHEY_SIMPLEX, 0.33, 1)
+        org = (int(lp[0] - tw / 2 + (tw / 2 + 2) * nx / nn), int(lp[1] + th / 2 - (th / 2 + 2) * ny / nn))
+        cv2.putText(img, f.texture, org, cv2.FONT_HERSHEY_SIMPLEX, 0.33, colour, 1, cv2.LINE_AA)
     for ob in world.obstacles:
         cv2.fillPoly(img, [np.array([px(p) for p in ob.corners()], np.int32)], (150, 150, 150))
         cv2.putText(img, ob.name, px(ob.center), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)

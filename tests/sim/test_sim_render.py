@@ -156,3 +156,15 @@ def test_changes_alter_the_scene_but_not_target_images(room_world):
     after = rb.target_images()
     for k in before:
         assert np.array_equal(before[k], after[k])
+
+
+def test_save_world_views_writes_pngs(tmp_path):
+    from service.sim.views import save_world_views
+    from service.sim.world import load_world, shipped_world_path
+
+    paths = save_world_views(load_world(shipped_world_path("small")), tmp_path)
+    names = {p.name for p in paths}
+    assert {"small_map.png", "small_target1.png", "small_start_realistic.png", "small_start_changed.png"} <= names
+    for p in paths:
+        img = cv2.imread(str(p))
+        assert img is not None and img.std() > 5
