@@ -168,3 +168,38 @@ def test_save_world_views_writes_pngs(tmp_path):
     for p in paths:
         img = cv2.imread(str(p))
         assert img is not None and img.std() > 5
+
+
+def test_wall_texture_is_not_mirrored_or_flipped(write_world, minimal_world_text, tmp_path):
+    """A texture's left/top must appear left/top on the wall seen from the room (u from a to b, v from the top)."""
+    ramp = np.zeros((250, 400, 3), np.uint8)
+    ramp[:, :, :] = np.linspace(0, 250, 400, dtype=np.uint8)[None, :, None]  # dark left -> bright right
+    ramp[:25] = 255  # a white band along the top of the tile (z 2.25..2.5 m)
+    cv2.imwrite(str(tmp_path / "ramp.png"), ramp)
+    text = minimal_world_text.replace('procedural = "noise"\nseed = 3\nsize_m = [4.0, 2.5]',
+                                      'file = "ramp.png"\nsize_m = [4.0, 2.5]')
+    from service.sim.world import load_world
+
+    w = load_world(write_world(text))
+    cam = w.cameras["ideal"].camera.with_tilt(0.0, 0.0)
+    from dataclasses import replace
+
+    low = replace(cam, height_m=2.0)  # eye at 2 m, looking at the north wall (y = 4, texture "wall")
+    r = Renderer(w, low)
+    img = r.render((2.6, 1.0, math.pi / 2)).astype(float)  # the box stays left of column 40
+    row = img[300]
+    assert row[100] < row[320] < row[540]  # left of the wall darker than the right
+    z_top_px, _ = low.project_world(np.array([[2.6, 4.0, 2.4]]), (2.6, 1.0, math.pi / 2))
+    z_mid_px, _ = low.project_world(np.array([[2.6, 4.0, 2.0]]), (2.6, 1.0, math.pi / 2))
+    assert img[int(z_top_px[0, 1]), 320] > 240 and img[int(z_mid_px[0, 1]), 320] < 200
+
+
+@pytest.mark.parametrize("height_m, offset_m", [(0.35, 0.2), (0.8, -0.1)])
+def test_projection_with_camera_height_and_forward_offset(test_world, height_m, offset_m):
+    from dataclasses import replace
+
+    cam = replace(test_world.cameras["ideal"].camera, height_m=height_m, forward_offset_m=offset_m)
+    wTb = (2.3, 1.6, -math.pi / 2 + 0.3)
+    img = Renderer(test_world, cam).render(wTb)
+    _, _, err = _detected_vs_projected(test_world, img, cam, wTb)
+    assert err.size >= 30 and np.max(err) <= PROJECTION_TOL_PX
