@@ -161,10 +161,12 @@ class Renderer:
         camera: the TRUE physical camera (intrinsics, lens, mount tilt), or a `CameraProfile`
             (then its sensor noise / exposure settings are used when `render` gets an rng).
         atlas: share a texture atlas between renderers of the same texture library.
+        jitter_sigma_rad: extra-tilt sigma the canvas must have margin for (default: the profile's).
+        noise_seed: seeds the bank of sensor noise (per-image crops of it are drawn from `render`'s rng).
     """
 
     def __init__(self, world: World, camera: PinholeCamera | CameraProfile, atlas: TextureAtlas | None = None,
-                 jitter_sigma_rad: float | None = None):
+                 jitter_sigma_rad: float | None = None, noise_seed: int = 0):
         if isinstance(camera, CameraProfile):
             self.profile = camera
             camera = camera.camera
@@ -182,6 +184,7 @@ class Renderer:
         self._setup_faces()
         self._setup_canvas()
         self._noise_bank: tuple[np.ndarray, np.ndarray] | None = None
+        self._noise_seed = int(noise_seed)
 
     # ---------------------------------------------------------------- setup
     @staticmethod
@@ -423,7 +426,7 @@ class Renderer:
         if self._noise_bank is None:
             # a bank of seeded noise, cropped at a random offset per image: cheap and still seeded;
             # kept as positive and negative uint8 parts for saturating OpenCV add/subtract
-            bank_rng = np.random.default_rng(int(rng.integers(1 << 31)))
+            bank_rng = np.random.default_rng([self._noise_seed, 977])
             n = np.clip(np.round(bank_rng.normal(0.0, self.noise_sigma_dn, (h + 64, w + 64))), -255, 255)
             self._noise_bank = (np.maximum(n, 0).astype(np.uint8), np.maximum(-n, 0).astype(np.uint8))
         oy, ox = int(rng.integers(0, 64)), int(rng.integers(0, 64))

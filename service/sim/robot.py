@@ -84,7 +84,8 @@ class SimRobot:
         self.camera: PinholeCamera = self.profile.calibrated
         self._rng_motion = np.random.default_rng([seed, 1])
         self._rng_image = np.random.default_rng([seed, 2])
-        self._renderer = Renderer(world, self.profile)
+        self._seed = int(seed)
+        self._renderer = Renderer(world, self.profile, noise_seed=seed)
         self._floor = FloorUnevenness(self.profile.jitter_sigma_rad, world.seed)
         self._pose = tuple(float(v) for v in world.start_pose)
         self.images_taken = 0
@@ -129,8 +130,8 @@ class SimRobot:
     def target_images(self) -> dict[int, np.ndarray]:
         """Target id -> image taken at each target pose, always of the world BEFORE its changes."""
         if self._target_images is None:
-            r = self._renderer if not self.changes_applied else Renderer(self.world_initial, self.profile,
-                                                                          atlas=self._renderer.atlas)
+            r = self._renderer if not self.changes_applied else Renderer(
+                self.world_initial, self.profile, atlas=self._renderer.atlas, noise_seed=self._seed)
             rng = np.random.default_rng([self.world.seed, 4242])
             self._target_images = {
                 t.target_id: r.render((t.x, t.y, t.theta), rng, self._floor.tilt(t.x, t.y, t.theta))
@@ -143,7 +144,7 @@ class SimRobot:
             return
         self.target_images()
         self.world = self.world_initial.with_changes()
-        self._renderer = Renderer(self.world, self.profile, atlas=self._renderer.atlas)
+        self._renderer = Renderer(self.world, self.profile, atlas=self._renderer.atlas, noise_seed=self._seed)
         self.changes_applied = True
         log.info("applied %d world changes", len(self.world_initial.changes))
 

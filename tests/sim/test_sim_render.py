@@ -203,3 +203,14 @@ def test_projection_with_camera_height_and_forward_offset(test_world, height_m, 
     img = Renderer(test_world, cam).render(wTb)
     _, _, err = _detected_vs_projected(test_world, img, cam, wTb)
     assert err.size >= 30 and np.max(err) <= PROJECTION_TOL_PX
+
+
+def test_images_do_not_depend_on_call_order(room_world):
+    a = SimRobot(room_world, "realistic", seed=9)
+    b = SimRobot(room_world, "realistic", seed=9)
+    ta = a.target_images()
+    ca = a.capture()
+    cb = b.capture()
+    tb = b.target_images()
+    assert np.array_equal(ca, cb)
+    assert all(np.array_equal(ta[k], tb[k]) for k in ta)
