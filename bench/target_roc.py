@@ -146,7 +146,7 @@ def collect(world_names, views_per_world: int, camera_profile: str, seed: int):
             view_feats.append(fv)
             for m in matcher.match(fv):
                 ov = overlap(cam, faces, tpts[m.target_id], pose)
-                rows.append((name, k, m.target_id, m.score, ov, m.num_matches))
+                rows.append((name, k, m.target_id, m.score, ov, m.num_matches, pose))
         timing_sets.append((cam, tfeat, view_feats))
     return rows, timing_sets
 

@@ -175,13 +175,18 @@ def _knn2(da: np.ndarray, db: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return best, d1, d2
 
 
-def match(fa: Features, fb: Features, ratio: float = DEFAULT_RATIO, mutual: bool = False) -> Matches:
+def match(fa: Features, fb: Features, ratio: float = DEFAULT_RATIO, mutual: bool = False,
+          one_to_one: bool = True) -> Matches:
     """Lowe ratio-test matches from a to b, sorted best-first (ascending ratio).
 
     Args:
         fa, fb: features of the two images.
         ratio: keep a match when best/second-best distance < ratio (0 < ratio <= 1).
         mutual: also require b's best match to be the same feature of a.
+        one_to_one: keep only the best match of every feature of b. Repetitive texture
+            (brick) otherwise sends dozens of a's features to one feature of b, and a
+            planar motion whose epipole sits on that point "explains" all of them
+            (measured: 150 verified inliers on a pair with no overlap).
 
     Returns empty `Matches` when either side has fewer than 2 features (the
     ratio test needs a second neighbour).
@@ -202,4 +207,7 @@ def match(fa: Features, fb: Features, ratio: float = DEFAULT_RATIO, mutual: bool
     ia = np.nonzero(keep)[0]
     order = np.lexsort((d1[ia], r[ia]))
     ia = ia[order]
+    if one_to_one and ia.size:
+        _, first = np.unique(best[ia], return_index=True)
+        ia = ia[np.sort(first)]
     return Matches(ia.astype(np.int64), best[ia].astype(np.int64), r[ia].astype(np.float64), d1[ia].astype(np.float64))

@@ -52,6 +52,7 @@ MAX_VERIFY = 4
 COARSE_KNN = 6
 MIN_COARSE_MATCHES = 5
 MIN_VERIFY_MATCHES = 8
+HORIZON_MARGIN = 0.02  # ray y (down) below -0.02: at least ~1 degree above the horizon
 
 
 class TargetMatchError(ValueError):
@@ -198,9 +199,10 @@ class TargetMatch:
 
     Attributes:
         target_id: the target's id.
-        score: geometrically verified inliers (0 when not verified).
+        score: geometrically verified inliers above the horizon in both images (0 when not
+            verified); floor matches do not count (see `TargetMatcher._above_horizon`).
         level: YES / MAYBE / NO from the thresholds.
-        num_inliers: same as score (kept for readability at call sites).
+        num_inliers: all verified inliers (floor included).
         num_matches: fine ratio-test matches that went into verification, or coarse votes
             when not verified.
         verified: the pair went through fine matching and geometric verification (False: the
@@ -300,8 +302,23 @@ class TargetMatcher:
         # An "ambiguous" or rotation-only planar fit still counts its inliers: the
         # views match even when the motion is not determined.
         n_in = int(rel.num_inliers) if (rel.valid or rel.num_inliers) else 0
-        score = float(n_in)
+        score = float(self._above_horizon(features.strongest(th.fine_features), tf, fine, rel.inliers)) if n_in else 0.0
         return TargetMatch(target_id, score, th.level(score), n_in, len(fine), True, rel if n_in else None, fine)
+
+    def _above_horizon(self, fa: Features, fb: Features, m: Matches, inliers: np.ndarray) -> int:
+        """Inliers whose rays point above the horizon in both images (wall points above the camera).
+
+        Floor features are excluded from the score: floors are often repetitive (tiles,
+        planks) and a floor patch matches a different floor patch with a perfectly
+        consistent planar motion - measured as the dominant source of false positives
+        (`bench/target_roc.py`).
+        """
+        if len(inliers) == 0:
+            return 0
+        pa, pb = m.take(np.asarray(inliers)).points(fa, fb)
+        ya = self.camera.pixels_to_ideal_rays(pa)[:, 1]
+        yb = self.camera.pixels_to_ideal_rays(pb)[:, 1]
+        return int(np.count_nonzero((ya < -HORIZON_MARGIN) & (yb < -HORIZON_MARGIN)))
 
     def score_one(self, features: Features, target_id: int) -> TargetMatch:
         """Coarse gate, then verification, for one target."""

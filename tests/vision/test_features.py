@@ -82,3 +82,11 @@ def test_matching_does_not_reextract(pair, monkeypatch):
         match(fa, fb)
         match(fa.strongest(100), fb.strongest(100))
     assert calls == []
+
+
+def test_one_to_one_keeps_the_best_match_per_feature_of_b(pair):
+    fa, fb = pair
+    many = match(fa, fb, ratio=0.95, one_to_one=False)
+    uniq = match(fa, fb, ratio=0.95)
+    assert len(np.unique(uniq.idx_b)) == len(uniq) <= len(many)
+    assert np.all(np.diff(uniq.ratio) >= 0)
