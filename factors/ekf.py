@@ -16,10 +16,12 @@ robot returns to the reference pose after each exploration).
   joins the state; observation I: the angle from J to the target (bearing and
   heading between image J and the target image) updates T (and P) with the
   covariance relative to P_J; J is dropped.
-- Observation II (slide 34-35): a PoseCoincidence current -> R (back at the
-  reference) or current -> a saved target (revisit, the way back of an edge) is
-  a relative-pose observation; through the cross-covariances it improves the
-  saved target poses along the path.
+- Observation II (slides 34-35): a PoseCoincidence current -> R (back at the
+  reference) is a relative-pose observation; through the cross-covariances it
+  improves the saved target poses the path started from.
+- A target reached again (graph building, slide 35) re-localises the robot on
+  the saved target (`RevisitMode.RELOCALIZE`, the thesis) or, as a stronger
+  variant, updates both jointly (`RevisitMode.JOINT`, EKF-SLAM).
 
 What the thesis' filter has no observation for is IGNORED with a reason:
 relative poses to known targets or between images that are not the current
@@ -29,6 +31,7 @@ the single linearisation, is what iSAM2 is measured against (bench/backend.py).
 
 from __future__ import annotations
 
+import enum
 import logging
 import math
 from dataclasses import dataclass, field
@@ -56,9 +59,24 @@ from factors.results import PoseQueries
 log = logging.getLogger(__name__)
 
 
+class RevisitMode(enum.Enum):
+    """What a 'target reached' on a target already saved does.
+
+    RELOCALIZE (the thesis): the robot is at the saved target, so its pose is
+    re-set from P_T (keeping the correlation); the target itself is only
+    improved by observation II, the path back to the reference (slide 34).
+    JOINT: a full EKF update of robot and target (EKF-SLAM over the targets),
+    a stronger filter than the thesis describes, reported beside it.
+    """
+
+    RELOCALIZE = "relocalize"
+    JOINT = "joint"
+
+
 @dataclass(frozen=True)
 class EkfConfig:
     odometry_model: odometry.OdometryModel = field(default_factory=odometry.OdometryModel)
+    revisit: RevisitMode = RevisitMode.RELOCALIZE
 
 
 def _rot(th: float) -> np.ndarray:
@@ -220,6 +238,16 @@ class ThesisEKF(PoseQueries):
             H[:, bc] = Ha
             self._update(r - h, H, Rm, (2,))
             return self._ok(m, "observation II (back at the reference)")
+        if node in self._slots and self.config.revisit is RevisitMode.RELOCALIZE:
+            # at the saved target: P = P_T * residual^-1 (correlated with P_T), the target is unchanged
+            self._drop(self.CURRENT)
+            bt = self._block(node)
+            inv_r, J_inv = inverse_coords(r)
+            value, Ja, Jr = compose_coords(self.x[bt], inv_r)
+            J_state = np.zeros((3, self.x.size))
+            J_state[:, bt] = Ja
+            self._augment(self.CURRENT, value, J_state, Jr @ J_inv @ Rm @ J_inv.T @ Jr.T)
+            return self._ok(m, f"relocalised on {node}")
         if node in self._slots:
             bt = self._block(node)
             h, Ha, Hb = between_coords(self.x[bc], self.x[bt])

@@ -92,7 +92,11 @@ class EstimatorConfig:
 
     anchor_reference: put R at the origin with a prior of `reference_sigma_m` /
       `reference_sigma_rad` at construction, so every estimate is in R's frame.
-    relinearize_threshold / relinearize_skip: iSAM2's (GTSAM defaults 0.1 / 10).
+    relinearize_threshold / relinearize_skip: iSAM2's. GTSAM's defaults (0.1 / 10) left target
+      errors 2-6 % above batch LM on simulated missions; 0.05 / 1 is within 0.2 %, and 0.01 / 1
+      doubled the p95 update time at 10k poses for no gain (bench/backend.py).
+    partial_relinearization_check: only check the cliques an update touched for
+      relinearization (GTSAM's default checks every variable: O(n) per update).
     max_deferred: how many measurements may wait for a missing node.
     min_bearing_dist_m: closer than this, a relative pose adds only its heading.
     """
@@ -101,8 +105,9 @@ class EstimatorConfig:
     anchor_reference: bool = True
     reference_sigma_m: float = 1e-3
     reference_sigma_rad: float = 1e-4
-    relinearize_threshold: float = 0.1
-    relinearize_skip: int = 10
+    relinearize_threshold: float = 0.05
+    relinearize_skip: int = 1
+    partial_relinearization_check: bool = True
     max_deferred: int = 10000
     min_bearing_dist_m: float = 0.02
 
@@ -119,6 +124,7 @@ class EstimatorConfig:
         p = gtsam.ISAM2Params()
         p.setRelinearizeThreshold(self.relinearize_threshold)
         p.relinearizeSkip = int(self.relinearize_skip)
+        p.enablePartialRelinearizationCheck = bool(self.partial_relinearization_check)
         return p
 
 

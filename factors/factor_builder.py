@@ -68,19 +68,23 @@ class RobustKind(enum.Enum):
 class FactorConfig:
     """How measurements become factors.
 
-    robust: M-estimator on vision factors; robust_k: its threshold in
-    whitened units (Huber 1.345 gives 95 % efficiency on Gaussian noise).
+    robust: M-estimator on vision factors. robust_k: its threshold on the
+    whitened error norm for factors of dimension 1, 2, 3. GTSAM applies the
+    loss to the norm of the whole whitened error, so one threshold for all
+    dimensions would down-weight most inliers of a 3-D factor (the mean norm
+    of a 3-D standard normal is 1.6); the defaults are sqrt(chi2_d(0.95)):
+    95 % of Gaussian inliers keep full weight in every dimension.
     """
 
     odometry_model: odometry.OdometryModel = field(default_factory=odometry.OdometryModel)
     robust: RobustKind = RobustKind.HUBER
-    robust_k: float = 1.345
+    robust_k: tuple[float, float, float] = (1.960, 2.448, 2.795)
 
     def __post_init__(self) -> None:
         if not isinstance(self.robust, RobustKind):
             raise MeasurementError(f"FactorConfig.robust must be a RobustKind, got {self.robust!r}")
-        if not (math.isfinite(self.robust_k) and self.robust_k > 0):
-            raise MeasurementError(f"FactorConfig.robust_k must be > 0, got {self.robust_k!r}")
+        if len(self.robust_k) != 3 or not all(math.isfinite(k) and k > 0 for k in self.robust_k):
+            raise MeasurementError(f"FactorConfig.robust_k must be three thresholds > 0, got {self.robust_k!r}")
 
 
 # ------------------------------------------------------------------ helpers
@@ -102,13 +106,15 @@ def gaussian(cov: np.ndarray, name: str) -> gtsam.noiseModel.Base:
     return gtsam.noiseModel.Gaussian.Covariance(c)
 
 
-def robustify(model: gtsam.noiseModel.Base, config: FactorConfig) -> gtsam.noiseModel.Base:
+def robustify(model: gtsam.noiseModel.Base, config: FactorConfig, dim: int | None = None) -> gtsam.noiseModel.Base:
+    """Wrap `model` in the configured M-estimator; `dim`: effective error dimension (default model.dim())."""
     if config.robust is RobustKind.NONE:
         return model
+    k = config.robust_k[min(max(dim or model.dim(), 1), 3) - 1]
     if config.robust is RobustKind.HUBER:
-        est = gtsam.noiseModel.mEstimator.Huber.Create(config.robust_k)
+        est = gtsam.noiseModel.mEstimator.Huber.Create(k)
     else:
-        est = gtsam.noiseModel.mEstimator.Cauchy.Create(config.robust_k)
+        est = gtsam.noiseModel.mEstimator.Cauchy.Create(k)
     return gtsam.noiseModel.Robust.Create(est, model)
 
 
@@ -147,7 +153,7 @@ def split_bearing_heading_information(cov: np.ndarray) -> tuple[float, float, fl
 def heading_factor(a: int, b: int, dtheta_rad: float, sigma_rad: float, config: FactorConfig) -> gtsam.NonlinearFactor:
     """BetweenFactorPose2 constraining only theta_b - theta_a (zero precision on x, y)."""
     model = gtsam.noiseModel.Diagonal.Precisions(np.array([0.0, 0.0, 1.0 / sigma_rad**2]))
-    return gtsam.BetweenFactorPose2(a, b, gtsam.Pose2(0.0, 0.0, dtheta_rad), robustify(model, config))
+    return gtsam.BetweenFactorPose2(a, b, gtsam.Pose2(0.0, 0.0, dtheta_rad), robustify(model, config, dim=1))
 
 
 def bearing_factor(a: int, b: int, bearing_rad: float, sigma_rad: float, config: FactorConfig) -> gtsam.NonlinearFactor:
