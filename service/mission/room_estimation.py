@@ -296,9 +296,22 @@ def triangulate_pair(camera, fa: Features, fb: Features, baseline_m: float, conf
     return pts_b, int(np.count_nonzero(keep)), rel
 
 
+AMBIGUITY_AGREE_RAD = math.radians(0.3)
+
+
 def _usable(rel) -> bool:
-    return rel is not None and int(getattr(rel, "num_inliers", 0)) >= 20 and math.isfinite(rel.dtheta_rad) \
-        and math.isfinite(rel.bearing_rad)
+    """Valid, or "ambiguous" with both plane solutions agreeing (then either is the motion)."""
+    if rel is None or int(getattr(rel, "num_inliers", 0)) < 20:
+        return False
+    if not (math.isfinite(rel.dtheta_rad) and math.isfinite(rel.bearing_rad)):
+        return False
+    if rel.valid:
+        return True
+    alts = (getattr(rel, "diagnostics", None) or {}).get("alternatives")
+    if not alts:
+        return False
+    (b1, d1), (b2, d2) = alts
+    return abs(_wrap(d1 - d2)) < AMBIGUITY_AGREE_RAD and abs(_wrap(b1 - b2)) < 3 * AMBIGUITY_AGREE_RAD
 
 
 def _add_relpose(ctx, a: NodeKey, b: NodeKey, rel, use_bearing: bool) -> None:
@@ -351,8 +364,9 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None) -> RoomEstima
         fa = extract(img_a)
         if prev is not None:
             rel = _rotation_only(ctx.camera, prev[1], fa)
-            if rel is not None and abs(_wrap(rel.dtheta_rad - step)) < math.radians(8):
-                _add_relpose(ctx, prev[0], key_a, rel, use_bearing=False)
+            if rel is not None and abs(_wrap(rel.dtheta_rad - step)) < math.radians(15):
+                # the two views are a few cm apart: the full planar motion, so the rotation is not biased
+                _add_relpose(ctx, prev[0], key_a, rel, use_bearing=bool(rel.bearing_valid))
         if first is None:
             first = (key_a, fa)
         prev = (key_a, fa)
@@ -384,8 +398,15 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None) -> RoomEstima
     # close the circle: the last heading image against the first
     if prev is not None and first is not None and prev[0] != first[0]:
         rel = _rotation_only(ctx.camera, prev[1], first[1])
-        if rel is not None and abs(_wrap(rel.dtheta_rad - step)) < math.radians(8):
-            _add_relpose(ctx, prev[0], first[0], rel, use_bearing=False)
+        if rel is not None and abs(_wrap(rel.dtheta_rad - step)) < math.radians(25):
+            _add_relpose(ctx, prev[0], first[0], rel, use_bearing=bool(rel.bearing_valid))
+    # and the pose the circle ends at against the first image: its heading is then known as well
+    if first is not None:
+        f_end = extract(ctx.capture())
+        images += 1
+        rel = _rotation_only(ctx.camera, f_end, first[1])
+        if rel is not None and abs(_wrap(rel.dtheta_rad)) < math.radians(45):
+            _add_relpose(ctx, ctx.pose_key, first[0], rel, use_bearing=bool(rel.bearing_valid))
     world_pts = []
     out_pairs = []
     for pr, pb in zip(pairs, body_pts):
