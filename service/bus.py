@@ -29,6 +29,7 @@ from __future__ import annotations
 import collections
 import json
 import logging
+import struct
 import threading
 import time
 import uuid
@@ -126,7 +127,8 @@ class Bus:
             selector += "?" + ";".join(f"{k}={v}" for k, v in params.items())
         out: list[bytes] = []
         errors: list[str] = []
-        kwargs: dict[str, Any] = {"timeout": timeout_s}
+        # No consolidation: several replies on one key (setup: camera + targets) must all arrive.
+        kwargs: dict[str, Any] = {"timeout": timeout_s, "consolidation": zenoh.ConsolidationMode.NONE}
         if payload is not None:
             kwargs["payload"] = payload
         for reply in self.session.get(selector, **kwargs):
@@ -171,6 +173,17 @@ class Bus:
 
 Handler = Callable[[str, Message], None]
 
+KEEP_QUERY = object()
+"""A queryable handler returns this to answer later (it must then call `finish_query(query)`)."""
+
+
+def finish_query(query: zenoh.Query) -> None:
+    """Send the final reply of a query answered outside its handler."""
+    try:
+        query.drop()
+    except Exception:
+        pass
+
 
 class TypedPublisher:
     """Publishes one topic for one node instance, filling robot_id, publisher, seq and stamp_ns."""
@@ -191,7 +204,11 @@ class TypedPublisher:
             msg = cls(robot_id=self.node.bus.robot_id, publisher=self.node.publisher_id, seq=self._seq,
                       stamp_ns=fields.pop("stamp_ns", None) or now_ns(), **fields)
             self._seq += 1
-            self._pub.put(encode(msg))
+            if self.node._closed:
+                log.debug("%s: not sent on %s, the node is closed", self.node.name, self.key)
+                return msg
+            # The attachment repeats stamp_ns so a receiver can measure latency without parsing JSON.
+            self._pub.put(encode(msg), attachment=struct.pack("<q", msg.stamp_ns))
         self.node._count_published(self.key)
         return msg
 
@@ -215,6 +232,7 @@ class NodeBus:
         self.name = name
         self.publisher_id = f"{name}-{uuid.uuid4().hex[:6]}"
         self.counters = Counters()
+        self.latencies_ms: dict[str, list[float]] = {}
         self._seq = SequenceTracker()
         self._lock = threading.Condition()
         self._reliable: collections.deque = collections.deque()
@@ -241,15 +259,23 @@ class NodeBus:
 
     # ------------------------------------------------------------ subscribing
     def subscribe(self, suffix: str, handler: Handler, cls: type[Message] | None = None,
-                  validate: bool = True) -> None:
+                  validate: bool = True, with_payload: bool = False, track_latency: bool = False) -> None:
         """Call `handler(key, msg)` on this node's worker for every valid message on `visnav/<robot>/<suffix>`
-        (wildcards allowed). `cls`: the expected type (None: from the topic table, per key). With
-        `validate=False` the handler gets `(key, raw_bytes)` instead (the recorder)."""
+        (wildcards allowed). `cls`: the expected type (None: from the topic table, per key).
+        `with_payload`: the handler is `handler(key, msg, payload_bytes)` (the recorder writes the bytes).
+        `validate=False`: the handler gets `(key, raw_bytes)` unchecked.
+        `track_latency`: append receive-time minus publish stamp (ms, measured in the Zenoh callback) to
+        `self.latencies_ms[key]`."""
         def on_sample(sample: zenoh.Sample) -> None:
+            recv_ns = time.time_ns()
             key = str(sample.key_expr)
+            if track_latency and sample.attachment is not None:
+                att = sample.attachment.to_bytes()
+                if len(att) == 8:
+                    self.latencies_ms.setdefault(key, []).append((recv_ns - struct.unpack("<q", att)[0]) / 1e6)
             spec = spec_for_key(key)
             lossy = spec is not None and not spec.reliable
-            item = (key, sample.payload.to_bytes(), handler, cls, validate, spec)
+            item = (key, sample.payload.to_bytes(), handler, cls, (validate, with_payload), spec)
             with self._lock:
                 if self._closed:
                     return
@@ -264,13 +290,14 @@ class NodeBus:
 
         self._handles.append(self.bus.session.declare_subscriber(self.bus.key(suffix), on_sample))
 
-    def queryable(self, suffix: str, handler: Callable[[zenoh.Query], None]) -> None:
-        """Queries on `visnav/<robot>/<suffix>` are answered on the worker, in order with the messages."""
+    def queryable(self, suffix: str, handler: Callable[[zenoh.Query], Any]) -> None:
+        """Queries on `visnav/<robot>/<suffix>` are answered on the worker, in order with the messages. The
+        query is finished when the handler returns, unless it returns `KEEP_QUERY`."""
         def on_query(query: zenoh.Query) -> None:
             with self._lock:
                 if self._closed:
                     return
-                self._reliable.append(("__query__", query, handler, None, False, None))
+                self._reliable.append(("__query__", query, handler, None, (False, False), None))
                 self._lock.notify()
 
         self._handles.append(self.bus.session.declare_queryable(self.bus.key(suffix), on_query))
@@ -278,7 +305,7 @@ class NodeBus:
     def call_soon(self, fn: Callable[[], None]) -> None:
         """Run `fn` on this node's worker thread (after what is already queued)."""
         with self._lock:
-            self._reliable.append(("__call__", fn, None, None, False, None))
+            self._reliable.append(("__call__", fn, None, None, (False, False), None))
             self._lock.notify()
 
     def _run(self) -> None:
@@ -291,14 +318,20 @@ class NodeBus:
                 item = self._reliable.popleft() if self._reliable else self._lossy.popleft()
             self._process(*item)
 
-    def _process(self, key: str, payload: Any, handler: Any, cls: Any, validate: bool, spec: Any) -> None:
+    def _process(self, key: str, payload: Any, handler: Any, cls: Any, flags: Any, spec: Any) -> None:
         try:
             if key == "__call__":
                 payload()
                 return
             if key == "__query__":
-                handler(payload)
+                keep = False
+                try:
+                    keep = handler(payload) is KEEP_QUERY
+                finally:
+                    if not keep:
+                        payload.drop()  # sends the final reply now, not when the object is collected
                 return
+            validate, with_payload = flags
             self.counters.received += 1
             if not validate:
                 handler(key, payload)
@@ -307,7 +340,10 @@ class NodeBus:
             msg = self.decode_checked(key, payload, cls, spec)
             if msg is None:
                 return
-            handler(key, msg)
+            if with_payload:
+                handler(key, msg, payload)
+            else:
+                handler(key, msg)
         except Exception:
             self.counters.handler_errors += 1
             log.exception("%s: handler failed on %s", self.name, key)

@@ -75,6 +75,8 @@ class CommandKind(enum.Enum):
     MOVE = "move"
     CAPTURE = "capture"
     STOP = "stop"
+    RELOCATE = "relocate"
+    """Simulator only (evaluation: navigation from an unknown pose): put the robot at (x_m, y_m, theta_rad)."""
 
 
 class MatchVerdict(enum.Enum):
@@ -311,6 +313,63 @@ class CameraImage(Message):
 
 
 @dataclass(frozen=True, kw_only=True)
+class CameraInfo(Message):
+    """The camera model as calibrated (a `frontend.camera.PinholeCamera`), published by the driver so the
+    planner and front end never need the simulator's truth. Logged as `foxglove.CameraCalibration`."""
+
+    SCHEMA: ClassVar[str] = "visnav.CameraInfo.v1"
+    FOXGLOVE: ClassVar[str | None] = "foxglove.CameraCalibration"
+
+    camera_id: str
+    width_px: int
+    height_px: int
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    height_m: float
+    forward_offset_m: float
+    dist_coeffs: tuple[float, ...]
+    pitch_rad: float = 0.0
+    roll_rad: float = 0.0
+
+    def _validate(self) -> None:
+        _ident("camera_id", self.camera_id)
+        for n in ("width_px", "height_px"):
+            _nonneg_int(n, getattr(self, n))
+        for n in ("fx_px", "fy_px"):
+            _positive(n, getattr(self, n))
+        for n in ("cx_px", "cy_px", "height_m", "forward_offset_m", "pitch_rad", "roll_rad"):
+            _finite(n, getattr(self, n))
+        object.__setattr__(self, "dist_coeffs", tuple(self.dist_coeffs))
+        if len(self.dist_coeffs) != 5:
+            raise MessageError("bad_field", f"dist_coeffs must have 5 entries, got {len(self.dist_coeffs)}")
+        for v in self.dist_coeffs:
+            _finite("dist_coeffs", v)
+
+    @classmethod
+    def camera_fields(cls, camera: Any) -> dict[str, Any]:
+        return {n: getattr(camera, n) for n in ("width_px", "height_px", "fx_px", "fy_px", "cx_px", "cy_px",
+                                                 "height_m", "forward_offset_m", "pitch_rad", "roll_rad")} | {
+            "dist_coeffs": tuple(float(v) for v in camera.dist_coeffs)}
+
+    def to_camera(self) -> Any:
+        from frontend.camera import PinholeCamera
+
+        return PinholeCamera(width_px=self.width_px, height_px=self.height_px, fx_px=self.fx_px, fy_px=self.fy_px,
+                             cx_px=self.cx_px, cy_px=self.cy_px, height_m=self.height_m,
+                             forward_offset_m=self.forward_offset_m, dist_coeffs=tuple(self.dist_coeffs),
+                             pitch_rad=self.pitch_rad, roll_rad=self.roll_rad)
+
+    def foxglove_fields(self) -> dict[str, Any]:
+        fx, fy, cx, cy = self.fx_px, self.fy_px, self.cx_px, self.cy_px
+        return {"timestamp": _fox_time(self.stamp_ns), "frame_id": self.camera_id, "width": self.width_px,
+                "height": self.height_px, "distortion_model": "plumb_bob", "D": list(self.dist_coeffs),
+                "K": [fx, 0, cx, 0, fy, cy, 0, 0, 1], "R": [1, 0, 0, 0, 1, 0, 0, 0, 1],
+                "P": [fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0]}
+
+
+@dataclass(frozen=True, kw_only=True)
 class TargetRegistration(Message):
     """A target image and its id: the mission's input (seed slide 9)."""
 
@@ -347,10 +406,14 @@ class Odometry(Message):
     sigma_beta_rad: float
     sigma_dist_m: float
     blocked: bool = False
+    kidnapped: bool = False
+    """True: the robot was relocated (X(from_index+1) is NOT connected to X(from_index); no factor)."""
 
     def _validate(self) -> None:
         _nonneg_int("command_id", self.command_id)
         _nonneg_int("from_index", self.from_index)
+        if not isinstance(self.kidnapped, bool):
+            raise MessageError("bad_field", "kidnapped must be a boolean")
         _finite("beta_rad", self.beta_rad)
         _finite("dist_m", self.dist_m)
         _positive("sigma_beta_rad", self.sigma_beta_rad)
@@ -377,9 +440,14 @@ class Command(Message):
     beta_rad: float = 0.0
     dist_m: float = 0.0
     meas_seq: int = -1
+    x_m: float = 0.0
+    y_m: float = 0.0
+    theta_rad: float = 0.0
 
     def _validate(self) -> None:
         _nonneg_int("command_id", self.command_id)
+        for n in ("x_m", "y_m", "theta_rad"):
+            _finite(n, getattr(self, n))
         if self.command_id == 0:
             raise MessageError("bad_field", "command_id must be > 0 (0 marks unsolicited replies)")
         if not isinstance(self.kind, CommandKind):
@@ -598,7 +666,7 @@ def _check_numbers(name: str, obj: Any, depth: int = 0) -> None:
             _check_numbers(name, v, depth + 1)
 
 
-MESSAGE_TYPES: tuple[type[Message], ...] = (CameraImage, TargetRegistration, Odometry, Command, MeasurementMsg,
+MESSAGE_TYPES: tuple[type[Message], ...] = (CameraImage, CameraInfo, TargetRegistration, Odometry, Command, MeasurementMsg,
                                             TargetMatch, PoseEstimate, TruthPose, TargetGraphMsg, NodeStatus,
                                             GotoResult)
 _BY_SCHEMA = {cls.SCHEMA: cls for cls in MESSAGE_TYPES}
@@ -742,6 +810,10 @@ _FOX_EXTRA: dict[str, dict[str, Any]] = {
     "foxglove.PoseInFrame": {"timestamp": _FOX_TIME, "frame_id": {"type": "string"},
                              "pose": {"type": "object", "properties": {"position": _FOX_VEC,
                                                                        "orientation": _FOX_QUAT}}},
+    "foxglove.CameraCalibration": {"timestamp": _FOX_TIME, "frame_id": {"type": "string"},
+                                   "width": {"type": "integer"}, "height": {"type": "integer"},
+                                   "distortion_model": {"type": "string"},
+                                   **{k: {"type": "array", "items": {"type": "number"}} for k in "DKRP"}},
     "foxglove.SceneUpdate": {"deletions": {"type": "array", "items": {"type": "object"}},
                              "entities": {"type": "array", "items": {"type": "object"}}},
 }
@@ -812,10 +884,13 @@ class TopicSpec:
 
 TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("camera/image", CameraImage, reliable=False),
+    TopicSpec("camera/capture", CameraImage),
+    TopicSpec("camera/info", CameraInfo),
     TopicSpec("targets/image", TargetRegistration),
     TopicSpec("odometry", Odometry),
     TopicSpec("cmd", Command),
     TopicSpec("meas/*", MeasurementMsg),
+    TopicSpec("estimator/applied", MeasurementMsg),
     TopicSpec("frontend/match", TargetMatch),
     TopicSpec("estimate/pose", PoseEstimate),
     TopicSpec("truth/pose", TruthPose),
@@ -823,6 +898,7 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("status/*", NodeStatus),
     TopicSpec("goto/result", GotoResult),
 )
+SETUP_QUERYABLE = "driver/setup"
 GRAPH_QUERYABLE = "graph"
 ESTIMATE_QUERYABLE = "estimate"
 GOTO_QUERYABLE = "goto"

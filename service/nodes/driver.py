@@ -1,0 +1,138 @@
+"""Driver node: executes commands on a robot and reports images, odometry and (sim only) truth.
+
+Commands (`visnav/<robot>/cmd`): MOVE/ROTATE/TRAVEL -> `robot.move` (the
+thesis' rotate-then-travel step, seed slide 32) -> `Odometry` with the same
+command id on `odometry`, and the simulator's true pose on `truth/pose`
+(evaluation only: no node but the recorder and the evaluation reads it);
+CAPTURE -> `robot.capture()` -> `CameraImage` on `camera/capture` (reliable:
+the planner waits for it); `stream()` publishes unsolicited images on
+`camera/image` (best effort, may drop under load, drops counted).
+The queryable `driver/setup` answers the calibrated camera (`CameraInfo`) and
+the target registrations (the mission's input, slide 9), and publishes them
+too so the log has them.
+
+Any object with `camera`, `capture()`, `move(beta, d) -> MotionReport` and
+`target_images()` is a robot here (`service.sim.robot.SimRobot` by default).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+from service.bus import NodeBus, reply_error
+from service.messages import (SETUP_QUERYABLE, CameraImage, CameraInfo, Command, CommandKind, ImageFormat,
+                              NodeState, NodeStatus, Odometry, TargetRegistration, TruthPose, encode,
+                              encode_image)
+
+log = logging.getLogger(__name__)
+
+MIN_SIGMA = 1e-5
+"""Odometry sigmas below this (a zero motion reports 0) are raised to it: the wire refuses sigma <= 0."""
+
+
+def make_sim_robot(world: str = "small", camera: str = "ideal", seed: int = 0):
+    """The default robot: `service.sim.robot.SimRobot` on a shipped world name or a world file path."""
+    from pathlib import Path
+
+    from service.sim.robot import SimRobot
+    from service.sim.world import load_world, shipped_world_path
+
+    path = Path(world) if (world.endswith(".toml") or Path(world).exists()) else shipped_world_path(world)
+    return SimRobot(load_world(path), camera, seed)
+
+
+class DriverNode:
+    def __init__(self, node: NodeBus, robot, camera_id: str = "cam0", image_format: ImageFormat = ImageFormat.PNG,
+                 jpeg_quality: int = 90, publish_truth: bool = True):
+        self.node = node
+        self.robot = robot
+        self.camera_id = camera_id
+        self.image_format = image_format
+        self.jpeg_quality = jpeg_quality
+        self.publish_truth = publish_truth
+        self.pose_index = 0
+        self.stopped = False
+        self._lock = threading.Lock()
+        self._img = node.publisher("camera/image")  # streamed, may drop
+        self._cap = node.publisher("camera/capture")  # answers to CAPTURE commands, reliable
+        self._odo = node.publisher("odometry")
+        self._truth = node.publisher("truth/pose")
+        self._info = node.publisher("camera/info")
+        self._targets = node.publisher("targets/image")
+        self._status = node.publisher(f"status/{node.name}")
+        node.subscribe("cmd", self._on_command, Command)
+        node.queryable(SETUP_QUERYABLE, self._on_setup)
+        self._send_truth()
+        self.status(NodeState.RUNNING)
+
+    def status(self, state: NodeState, phase: str = "") -> None:
+        self._status.send(NodeStatus, node=self.node.name, state=state, phase=phase,
+                          info={"pose_index": self.pose_index}, counters=self.node.counters.as_dict())
+
+    def _send_truth(self) -> None:
+        if self.publish_truth and hasattr(self.robot, "true_pose"):
+            x, y, th = (float(v) for v in self.robot.true_pose)
+            self._truth.send(TruthPose, pose_index=self.pose_index, x_m=x, y_m=y, theta_rad=th)
+
+    def _on_setup(self, query) -> None:
+        try:
+            info = self._info.send(CameraInfo, camera_id=self.camera_id, **CameraInfo.camera_fields(self.robot.camera))
+            query.reply(query.key_expr, encode(info))
+            for tid, img in sorted(self.robot.target_images().items()):
+                reg = self._targets.send(TargetRegistration, target_id=int(tid), format=ImageFormat.PNG,
+                                         width_px=int(img.shape[1]), height_px=int(img.shape[0]),
+                                         data=encode_image(img, ImageFormat.PNG))
+                query.reply(query.key_expr, encode(reg))
+        except Exception as e:
+            log.exception("driver setup failed")
+            reply_error(query, f"driver setup failed: {e}")
+
+    def capture_and_publish(self, command_id: int = 0, fmt: ImageFormat | None = None) -> CameraImage:
+        img = self.robot.capture()
+        fmt = fmt or self.image_format
+        pub = self._cap if command_id else self._img
+        return pub.send(CameraImage, camera_id=self.camera_id, pose_index=self.pose_index,
+                              command_id=command_id, format=fmt, width_px=int(img.shape[1]),
+                              height_px=int(img.shape[0]), data=encode_image(img, fmt, self.jpeg_quality))
+
+    def _on_command(self, key: str, cmd: Command) -> None:
+        if cmd.kind is CommandKind.STOP:
+            self.stopped = True
+            self.status(NodeState.IDLE, "stopped")
+            return
+        if cmd.kind is CommandKind.CAPTURE:
+            self.capture_and_publish(cmd.command_id)
+            return
+        if cmd.kind is CommandKind.RELOCATE:
+            if not hasattr(self.robot, "teleport"):
+                log.warning("relocate refused: this robot cannot be relocated")
+                return
+            self.robot.teleport((cmd.x_m, cmd.y_m, cmd.theta_rad))
+            k = self.pose_index
+            self.pose_index += 1
+            self._odo.send(Odometry, command_id=cmd.command_id, from_index=k, beta_rad=0.0, dist_m=0.0,
+                           sigma_beta_rad=MIN_SIGMA, sigma_dist_m=MIN_SIGMA, kidnapped=True)
+            self._send_truth()
+            return
+        beta = cmd.beta_rad if cmd.kind in (CommandKind.MOVE, CommandKind.ROTATE) else 0.0
+        dist = cmd.dist_m if cmd.kind in (CommandKind.MOVE, CommandKind.TRAVEL) else 0.0
+        self.stopped = False
+        rep = self.robot.move(float(beta), float(dist))
+        k = self.pose_index
+        self.pose_index += 1
+        self._odo.send(Odometry, command_id=cmd.command_id, from_index=k, beta_rad=float(rep.beta_rad),
+                       dist_m=float(rep.dist_m), sigma_beta_rad=max(float(rep.sigma_beta_rad), MIN_SIGMA),
+                       sigma_dist_m=max(float(rep.sigma_dist_m), MIN_SIGMA), blocked=bool(rep.blocked))
+        self._send_truth()
+
+    def stream(self, rate_hz: float, duration_s: float, fmt: ImageFormat = ImageFormat.JPEG) -> int:
+        """Publish unsolicited images at `rate_hz` for `duration_s` (benchmarks); returns how many."""
+        n, t0 = 0, time.perf_counter()
+        period = 1.0 / rate_hz
+        while (t := time.perf_counter() - t0) < duration_s:
+            self.capture_and_publish(0, fmt)
+            n += 1
+            time.sleep(max(0.0, n * period - (time.perf_counter() - t0)))
+        return n

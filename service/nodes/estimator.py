@@ -1,0 +1,332 @@
+"""Estimator node: bus measurements -> `factors.estimator.Estimator` (iSAM2) -> estimates and the graph.
+
+Inputs: the driver's `odometry` (converted into `OdometryStep(X(k), X(k+1))`,
+seed slide 32) and measurements on `meas/*` (relative pose, range, pose
+coincidence, prior; slides 11-18, 33-34). Outputs: `estimate/pose` after each
+accepted measurement, every applied measurement in order on
+`estimator/applied` (the node's own log: `--resume LOG` replays exactly that
+sequence, so the graph after a restart is the graph before it), and the target
+graph on `map/target_graph` (slide 39) when the mission states its edges.
+
+Deterministic order. Odometry comes from the driver, measurements from the
+planner: two publishers, so arrival order could differ between a one-process
+and a multi-process run, and iSAM2's result depends on the order. Each
+`Command` carries `meas_seq`, the seq of the last measurement its publisher
+sent before it; odometry for that command is applied only after those
+measurements (and in `from_index` order). With that barrier a run applies the
+same sequence whatever the transport. If a barrier is never met (a lost
+planner), the odometry goes in after `BARRIER_TIMEOUT_S` with a warning.
+
+Queryables (answered on the node's worker, in order with the messages):
+- `visnav/<robot>/graph[?from=A;to=B][;connected=1-2,1-3;failed=2-3]`:
+  `{"graph": TargetGraph JSON, "table": slide-39 text, "edge": .., "path": ..}`;
+  `connected`/`failed` set the mission's edge sets (kept for later queries).
+- `visnav/<robot>/estimate?key=x12` or `?relative=t1,t2`: `{"found", "pose", "covariance"}`.
+Both accept `publisher=P;seq=S` (wait until P's measurement S is applied) so a
+query made right after a publish sees it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from factors.measurements import NodeKey, NodeKind, OdometryStep, PosePrior
+from service.bus import KEEP_QUERY, NodeBus, finish_query, query_params, reply_error, reply_json
+from service.messages import (ESTIMATE_QUERYABLE, GRAPH_QUERYABLE, Command, MeasurementMsg, NodeState, NodeStatus,
+                              Odometry, PoseEstimate, TargetGraphMsg, measurement_to_dict)
+
+log = logging.getLogger(__name__)
+
+BARRIER_TIMEOUT_S = 3.0
+QUERY_WAIT_S = 10.0
+
+
+def make_estimator():
+    """The back end (one seam: tests may pass another factory)."""
+    from factors.estimator import Estimator
+
+    return Estimator()
+
+
+def parse_pairs(text: str | None) -> set[tuple[int, int]] | None:
+    """'1-2,1-3' -> {(1, 2), (1, 3)}; None or absent -> None; '' -> empty set."""
+    if text is None:
+        return None
+    out = set()
+    for part in text.split(","):
+        part = part.strip()
+        if part:
+            a, _, b = part.partition("-")
+            out.add((min(int(a), int(b)), max(int(a), int(b))))
+    return out
+
+
+def format_pairs(pairs) -> str:
+    return ",".join(f"{a}-{b}" for a, b in sorted((min(p), max(p)) for p in pairs))
+
+
+def _cov_list(c: np.ndarray) -> list[list[float]]:
+    c = np.asarray(c, dtype=float)
+    return [[float(v) for v in row] for row in 0.5 * (c + c.T)]
+
+
+class EstimatorNode:
+    def __init__(self, node: NodeBus, estimator_factory: Callable[[], Any] = make_estimator,
+                 resume_log: str | None = None, publish_estimates: bool = True):
+        self.node = node
+        self.est = estimator_factory()
+        self.publish_estimates = publish_estimates
+        self.applied: list[Any] = []
+        self.results: list[Any] = []
+        self.processed_seq: dict[str, int] = {}
+        self.commands: dict[int, Command] = {}
+        self.pending_odo: dict[int, tuple[Odometry, float]] = {}
+        self.next_odo_index = 0
+        self.connected: set[tuple[int, int]] | None = None
+        self.failed: set[tuple[int, int]] = set()
+        self.last_source_stamp_ns = 0
+        self._pending_queries: list[tuple[Any, Callable[[], bool], float, Callable[[Any, bool], None]]] = []
+        self._applied_pub = node.publisher("estimator/applied")
+        self._estimate_pub = node.publisher("estimate/pose")
+        self._graph_pub = node.publisher("map/target_graph")
+        self._status_pub = node.publisher(f"status/{node.name}")
+        if resume_log:
+            self.resume(resume_log)
+        node.subscribe("odometry", self._on_odometry, Odometry)
+        node.subscribe("meas/*", self._on_measurement, MeasurementMsg)
+        node.subscribe("cmd", self._on_command, Command)
+        node.queryable(GRAPH_QUERYABLE, self._on_graph_query)
+        node.queryable(ESTIMATE_QUERYABLE, self._on_estimate_query)
+        self._stop = threading.Event()
+        self._ticker = threading.Thread(target=self._tick_loop, name="estimator-tick", daemon=True)
+        self._ticker.start()
+        self.status(NodeState.RUNNING)
+
+    # ---------------------------------------------------------------- state
+    def status(self, state: NodeState, phase: str = "") -> None:
+        self._status_pub.send(NodeStatus, node=self.node.name, state=state, phase=phase,
+                              info={"applied": len(self.applied), "next_odo_index": self.next_odo_index,
+                                    "targets": len(self.est.targets()) if self.est.has(NodeKey.parse("r0")) else 0},
+                              counters=self.node.counters.as_dict())
+
+    def resume(self, path: str) -> int:
+        """Rebuild from a log's `estimator/applied` sequence (and its last stated edge sets)."""
+        from service.mcap_log import read_log
+
+        contents = read_log(path)
+        applied = [(m.stamp_ns, m.seq, m) for _, m in contents.messages("/estimator/applied")]
+        applied.sort(key=lambda t: (t[0], t[1]))
+        for _, _, msg in applied:
+            self._apply(msg.measurement, msg.stamp_ns, publish=True)
+        for _, g in contents.messages("/map/target_graph"):
+            self._pairs_from_graph(g.graph)
+        log.info("resumed %d measurements from %s (truncated=%s); next odometry index %d", len(applied), path,
+                 contents.truncated, self.next_odo_index)
+        return len(applied)
+
+    def _pairs_from_graph(self, d: dict) -> None:
+        edges = d.get("edges", []) if isinstance(d, dict) else []
+        pair = lambda e: (min(int(e["from"]), int(e["to"])), max(int(e["from"]), int(e["to"])))  # noqa: E731
+        self.connected = {pair(e) for e in edges if e.get("status") == "ok"}
+        self.failed = {pair(e) for e in edges if e.get("status") != "ok"}
+
+    # ---------------------------------------------------------------- inputs
+    def _on_command(self, key: str, cmd: Command) -> None:
+        self.commands[cmd.command_id] = cmd
+        self._pump()
+
+    def _on_odometry(self, key: str, odo: Odometry) -> None:
+        if odo.from_index < self.next_odo_index:
+            log.warning("odometry from X(%d) arrived after X(%d) was applied: ignored", odo.from_index,
+                        self.next_odo_index)
+            return
+        self.pending_odo[odo.from_index] = (odo, time.monotonic())
+        self._pump()
+
+    def _on_measurement(self, key: str, msg: MeasurementMsg) -> None:
+        self._apply(msg.measurement, msg.stamp_ns)
+        self.processed_seq[msg.publisher] = msg.seq
+        self._pump()
+
+    def _apply(self, m: Any, source_stamp_ns: int, publish: bool = True) -> None:
+        res = self.est.add(m)
+        self.applied.append(m)
+        self.results.append(res)
+        self.last_source_stamp_ns = max(self.last_source_stamp_ns, int(source_stamp_ns))
+        if isinstance(m, OdometryStep):
+            self.next_odo_index = max(self.next_odo_index, m.to_key.index)
+        if publish:
+            k = m.key if isinstance(m, PosePrior) else m.to_key
+            self._applied_pub.send(MeasurementMsg, pose_index=k.index if k.kind is NodeKind.ROBOT else 0,
+                                   measurement=m)
+        status = getattr(res.status, "value", str(res.status))
+        if status == "rejected":
+            log.warning("estimator rejected %s: %s", type(m).__name__, res.reason)
+        if self.publish_estimates and res.ok:
+            key = m.key if isinstance(m, PosePrior) else m.to_key
+            self.publish_estimate(key, source_stamp_ns)
+
+    def publish_estimate(self, key: NodeKey, source_stamp_ns: int = 0) -> PoseEstimate | None:
+        try:
+            if not self.est.has(key):
+                return None
+            pose, cov = self.est.pose(key)
+        except (KeyError, RuntimeError) as e:
+            log.debug("no estimate for %s: %s", key, e)
+            return None
+        return self._estimate_pub.send(PoseEstimate, key=key, x_m=float(pose[0]), y_m=float(pose[1]),
+                                       theta_rad=float(pose[2]), covariance=_cov_list(cov),
+                                       source_stamp_ns=int(source_stamp_ns))
+
+    def _pump(self) -> None:
+        now = time.monotonic()
+        while True:
+            if self.next_odo_index not in self.pending_odo:
+                if self.pending_odo:
+                    first = min(self.pending_odo)
+                    if now - self.pending_odo[first][1] > BARRIER_TIMEOUT_S:
+                        log.warning("odometry X(%d)..X(%d) never arrived; continuing from X(%d)",
+                                    self.next_odo_index, first - 1, first)
+                        self.next_odo_index = first
+                        continue
+                break
+            odo, t_arr = self.pending_odo[self.next_odo_index]
+            cmd = self.commands.get(odo.command_id)
+            ready = cmd is not None and self.processed_seq.get(cmd.publisher, -1) >= cmd.meas_seq
+            if not ready and now - t_arr <= BARRIER_TIMEOUT_S:
+                break
+            if not ready:
+                log.warning("odometry for command %d applied without its barrier (command %s)", odo.command_id,
+                            "seen" if cmd else "never seen")
+            del self.pending_odo[self.next_odo_index]
+            if odo.kidnapped:
+                log.info("robot relocated after X(%d): X(%d) starts unconnected", odo.from_index, odo.from_index + 1)
+            else:
+                self._apply(odo.to_measurement(), odo.stamp_ns)
+            self.next_odo_index = odo.from_index + 1
+        self._answer_pending(now)
+
+    def _tick_loop(self) -> None:
+        while not self._stop.wait(0.2):
+            if self.pending_odo or self._pending_queries:
+                self.node.call_soon(self._pump)
+
+    # --------------------------------------------------------------- queries
+    def _answer_pending(self, now: float) -> None:
+        still = []
+        for q, cond, deadline, answer in self._pending_queries:
+            ok = cond()
+            if ok or now > deadline:
+                try:
+                    answer(q, ok)
+                except Exception as e:
+                    log.exception("answering a query failed")
+                    reply_error(q, str(e))
+                finally:
+                    finish_query(q)
+            else:
+                still.append((q, cond, deadline, answer))
+        self._pending_queries = still
+
+    def _barrier(self, params: dict[str, str], keys: list[NodeKey]) -> Callable[[], bool]:
+        pub, seq = params.get("publisher"), int(params.get("seq", "-1"))
+        robot_max = max((k.index for k in keys if k.kind is NodeKind.ROBOT), default=-1)
+
+        def cond() -> bool:
+            if pub and self.processed_seq.get(pub, -1) < seq:
+                return False
+            return robot_max <= self.next_odo_index
+        return cond
+
+    def _defer(self, query, cond, answer) -> object:
+        self._pending_queries.append((query, cond, time.monotonic() + QUERY_WAIT_S, answer))
+        self._answer_pending(time.monotonic())
+        return KEEP_QUERY
+
+    def _on_estimate_query(self, query) -> None:
+        params = query_params(query)
+        try:
+            if "relative" in params:
+                a, b = (NodeKey.parse(s) for s in params["relative"].split(","))
+                keys = [a, b]
+            else:
+                keys = [NodeKey.parse(params.get("key", ""))]
+        except Exception as e:
+            reply_error(query, f"bad estimate query {params}: {e}")
+            return
+
+        def answer(q, ok: bool) -> None:
+            out: dict[str, Any] = {"found": False, "barrier_met": ok}
+            if all(self.est.has(k) for k in keys):
+                try:
+                    if len(keys) == 2:
+                        r = self.est.relative(keys[0], keys[1])
+                        pose, cov = r.pose_xyt, r.covariance
+                    else:
+                        pose, cov = self.est.pose(keys[0])
+                    out.update(found=True, pose=[float(v) for v in pose], covariance=_cov_list(cov))
+                except (KeyError, RuntimeError) as e:
+                    out["reason"] = str(e)
+            reply_json(q, out)
+
+        return self._defer(query, self._barrier(params, keys), answer)
+
+    def current_graph(self):
+        from factors.measurements import REFERENCE
+
+        if not self.est.has(REFERENCE):
+            from factors.graph import TargetGraph
+
+            return TargetGraph(nodes=(), edges=())
+        return self.est.target_graph(self.connected, self.failed)
+
+    def _on_graph_query(self, query) -> None:
+        params = query_params(query)
+        try:
+            connected, failed = parse_pairs(params.get("connected")), parse_pairs(params.get("failed"))
+            a = int(params["from"]) if "from" in params else None
+            b = int(params["to"]) if "to" in params else None
+        except ValueError as e:
+            reply_error(query, f"bad graph query {params}: {e}")
+            return
+
+        def answer(q, ok: bool) -> None:
+            if connected is not None:
+                self.connected = connected
+            if failed is not None:
+                self.failed = failed
+            g = self.current_graph()
+            out: dict[str, Any] = {"graph": g.to_dict(), "table": g.table(), "barrier_met": ok}
+            if a is not None and b is not None:
+                e = g.edge(a, b)
+                out["edge"] = e.to_dict() if e is not None else None
+                p = g.shortest_path(a, b)
+                out["path"] = {"ok": p.ok, "target_ids": list(p.target_ids), "cost": p.cost if p.ok else None,
+                               "reason": p.reason, "edges": [x.to_dict() for x in p.edges]}
+            if connected is not None or failed is not None:
+                self.publish_graph(g)
+            reply_json(q, out)
+
+        return self._defer(query, self._barrier(params, []), answer)
+
+    def publish_graph(self, g=None) -> TargetGraphMsg:
+        g = g or self.current_graph()
+        return self._graph_pub.send(TargetGraphMsg, graph=g.to_dict(),
+                                    target_poses=[(n.target_id, n.x_m, n.y_m, n.theta_rad) for n in g.nodes],
+                                    edges=[(e.from_id, e.to_id) for e in g.edges if e.ok])
+
+    def close(self) -> None:
+        self._stop.set()
+
+
+def applied_measurements_dicts(node: EstimatorNode) -> list[dict]:
+    return [measurement_to_dict(m) for m in node.applied]
+
+
+__all__ = ["EstimatorNode", "make_estimator", "parse_pairs", "format_pairs", "json"]

@@ -1,0 +1,272 @@
+"""Planner node: the mission over the bus, then navigation requests (seed slides 9, 35-36).
+
+`BusMissionContext` is the bus-backed `service.mission.context.MissionContext`:
+`capture`/`move` publish a `Command` with a fresh id and wait for the driver's
+reply carrying that id (`CameraImage` on `camera/capture`, `Odometry` on
+`odometry`); `add` publishes the measurement on `meas/mission`; `estimate`,
+`relative` and `target_graph` ask the estimator node's queryables with a
+barrier (this publisher's last measurement seq) so the answer includes what
+was just added. The mission logic itself (`service.mission.mission`) is the
+same code that runs in-process on `LocalMissionContext`.
+
+After the mission the node keeps serving `visnav/<robot>/goto?target=ID`
+(slide 36, `navigate_to`): the answer is a `GotoResult` (success, target path,
+final estimated pose), also published on `goto/result` so the log has it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import math
+import threading
+import time
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from factors.measurements import REFERENCE, Measurement, NodeKey, PoseCoincidence, robot, target
+from frontend.driver import MotionReport
+from service.bus import KEEP_QUERY, BusError, NodeBus, finish_query, query_params, reply_error
+from service.messages import (ESTIMATE_QUERYABLE, GOTO_QUERYABLE, GRAPH_QUERYABLE, SETUP_QUERYABLE, CameraImage,
+                              CameraInfo, Command, CommandKind, GotoResult, MeasurementMsg, NodeState, NodeStatus,
+                              Odometry, TargetRegistration, decode)
+from service.nodes.estimator import format_pairs
+
+log = logging.getLogger(__name__)
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, float):
+        return v if math.isfinite(v) else str(v)
+    if isinstance(v, (str, int, bool)) or v is None:
+        return v
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_jsonable(x) for x in list(v)]
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    return str(v)
+
+
+class BusMissionContext:
+    """MissionContext whose robot is the driver node and whose back end is the estimator node."""
+
+    def __init__(self, node: NodeBus, timeout_s: float = 10.0,
+                 on_progress: Callable[[str, dict], None] | None = None):
+        self.node = node
+        self.timeout_s = timeout_s
+        self.on_progress = on_progress
+        self._ids = itertools.count(1)
+        self._waiters: dict[int, list] = {}
+        self._wlock = threading.Lock()
+        self._cmd = node.publisher("cmd")
+        self._meas = node.publisher("meas/mission")
+        self._status = node.publisher(f"status/{node.name}")
+        node.subscribe("odometry", self._on_reply, Odometry)
+        node.subscribe("camera/capture", self._on_reply, CameraImage)
+        self._k = 0
+        self.images_taken = 0
+        self.travel_m = 0.0
+        self.camera, self.target_images = self._setup()
+
+    # ------------------------------------------------------------- plumbing
+    def _setup(self):
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            try:
+                replies = self.node.bus.query(SETUP_QUERYABLE, timeout_s=self.timeout_s)
+            except BusError:
+                replies = []
+            camera, targets = None, {}
+            for payload in replies:
+                msg = decode(payload, None, self.node.bus.robot_id)
+                if isinstance(msg, CameraInfo):
+                    camera = msg.to_camera()
+                elif isinstance(msg, TargetRegistration):
+                    targets[msg.target_id] = msg.to_array()
+            if camera is not None:
+                log.info("driver setup: camera %dx%d, %d targets", camera.width_px, camera.height_px, len(targets))
+                return camera, targets
+            if time.monotonic() > deadline:
+                raise BusError(f"no driver answered {SETUP_QUERYABLE} within {self.timeout_s} s")
+            time.sleep(0.1)
+
+    def _on_reply(self, key: str, msg) -> None:
+        with self._wlock:
+            w = self._waiters.get(msg.command_id)
+        if w is not None:
+            w[1] = msg
+            w[0].set()
+
+    def _command(self, kind: CommandKind, beta_rad: float = 0.0, dist_m: float = 0.0, **pose: float):
+        cid = next(self._ids)
+        w = [threading.Event(), None]
+        with self._wlock:
+            self._waiters[cid] = w
+        self._cmd.send(Command, command_id=cid, kind=kind, beta_rad=float(beta_rad), dist_m=float(dist_m),
+                       meas_seq=self._meas.last_seq, **pose)
+        if not w[0].wait(self.timeout_s):
+            with self._wlock:
+                self._waiters.pop(cid, None)
+            raise BusError(f"driver did not answer {kind.value} command {cid} within {self.timeout_s} s")
+        with self._wlock:
+            self._waiters.pop(cid, None)
+        return w[1]
+
+    # ------------------------------------------------------------- protocol
+    @property
+    def pose_key(self) -> NodeKey:
+        return robot(self._k)
+
+    def capture(self) -> np.ndarray:
+        img: CameraImage = self._command(CommandKind.CAPTURE)
+        self.images_taken += 1
+        return img.to_array()
+
+    def move(self, beta_rad: float, dist_m: float) -> MotionReport:
+        odo: Odometry = self._command(CommandKind.MOVE, beta_rad, dist_m)
+        self._k = odo.from_index + 1
+        self.travel_m += abs(odo.dist_m)
+        return MotionReport(odo.beta_rad, odo.dist_m, odo.sigma_beta_rad, odo.sigma_dist_m, odo.blocked)
+
+    def relocate(self, x_m: float, y_m: float, theta_rad: float) -> None:
+        """Evaluation only (simulator): kidnap the robot to a pose; the next node is unconnected (slide 36)."""
+        odo: Odometry = self._command(CommandKind.RELOCATE, x_m=x_m, y_m=y_m, theta_rad=theta_rad)
+        self._k = odo.from_index + 1
+
+    def add(self, measurement: Measurement) -> None:
+        self._meas.send(MeasurementMsg, pose_index=self._k, measurement=measurement)
+
+    def _barrier(self) -> dict[str, Any]:
+        return {"publisher": self.node.publisher_id, "seq": self._meas.last_seq}
+
+    def _ask(self, suffix: str, params: dict[str, Any]) -> dict:
+        replies = self.node.bus.query(suffix, {**params, **self._barrier()}, timeout_s=self.timeout_s)
+        if not replies:
+            raise BusError(f"no estimator answered {suffix} {params}")
+        return json.loads(replies[0])
+
+    def estimate(self, key: NodeKey):
+        r = self._ask(ESTIMATE_QUERYABLE, {"key": str(key)})
+        if not r.get("found"):
+            return None
+        return np.asarray(r["pose"], float), np.asarray(r["covariance"], float)
+
+    def relative(self, a: NodeKey, b: NodeKey):
+        r = self._ask(ESTIMATE_QUERYABLE, {"relative": f"{a},{b}"})
+        if not r.get("found"):
+            return None
+        return np.asarray(r["pose"], float), np.asarray(r["covariance"], float)
+
+    def target_graph(self, connected_pairs=None, failed_pairs=None):
+        from factors.graph import TargetGraph
+
+        params: dict[str, Any] = {}
+        if connected_pairs is not None:
+            params["connected"] = format_pairs(connected_pairs)
+        if failed_pairs is not None:
+            params["failed"] = format_pairs(failed_pairs)
+        return TargetGraph.from_dict(self._ask(GRAPH_QUERYABLE, params)["graph"])
+
+    def progress(self, phase: str, **info: object) -> None:
+        info = _jsonable(dict(info))
+        self._status.send(NodeStatus, node=self.node.name, state=NodeState.RUNNING, phase=phase[:200],
+                          info=info, counters=self.node.counters.as_dict())
+        if self.on_progress is not None:
+            self.on_progress(phase, info)
+
+
+# ------------------------------------------------------------------ missions
+def scripted_excursion(ctx) -> dict:
+    """A thin stand-in mission that exercises every path of the pipeline in a few seconds: anchor X0 = R,
+    drive a square loop taking images, state two synthetic 'target reached' coincidences (targets 1 and 2
+    at the poses where they are declared) and the back-at-reference coincidence, ask for the graph.
+    The coincidences are synthetic (no vision): this checks the plumbing, not the estimates."""
+    cov = np.diag([1e-6, 1e-6, 1e-7])
+    ctx.progress("start", mission="scripted")
+    ctx.add(PoseCoincidence(ctx.pose_key, REFERENCE, 0.0, 0.0, 0.0, cov))
+    ctx.capture()
+    declared = {}
+    tcov = np.diag([4e-4, 4e-4, 1e-4])
+    for i, (beta, d) in enumerate([(0.0, 0.5), (math.pi / 2, 0.5), (math.pi / 2, 0.5), (math.pi / 2, 0.5)]):
+        ctx.move(beta, d)
+        ctx.capture()
+        if i in (0, 2):
+            tid = 1 + len(declared)
+            ctx.add(PoseCoincidence(ctx.pose_key, target(tid), 0.0, 0.0, 0.0, tcov))
+            declared[tid] = ctx.pose_key
+        ctx.progress("excursion", step=i, images_taken=ctx.images_taken)
+    ctx.move(math.pi / 2, 0.0)
+    ctx.add(PoseCoincidence(ctx.pose_key, REFERENCE, 0.0, 0.0, 0.0, np.diag([1e-3, 1e-3, 1e-3])))
+    graph = ctx.target_graph({(1, 2)}, set())
+    ctx.progress("done", targets_found=len(declared), images_taken=ctx.images_taken)
+    return {"graph": graph, "targets": sorted(declared), "images_taken": ctx.images_taken,
+            "travel_m": ctx.travel_m}
+
+
+class PlannerNode:
+    """Runs a mission on a `BusMissionContext` and then answers navigation requests."""
+
+    def __init__(self, node: NodeBus, timeout_s: float = 10.0, on_progress: Callable[[str, dict], None] | None = None,
+                 wait_for: tuple[str, ...] = ("driver", "estimator")):
+        self.node = node
+        if wait_for and not node.bus.wait_alive(set(wait_for), timeout_s):
+            raise BusError(f"nodes {sorted(set(wait_for) - node.bus.alive())} are not up after {timeout_s} s")
+        self.ctx = BusMissionContext(node, timeout_s, on_progress)
+        self.mission_result = None
+        self.room = None
+        self._nav_lock = threading.Lock()
+        self._goto_pub = node.publisher("goto/result")
+        node.queryable(GOTO_QUERYABLE, self._on_goto)
+
+    def run(self, mission: str = "full", mission_config: Any = None) -> Any:
+        """mission: "full" (`service.mission.mission.run_mission`) or "scripted" (`scripted_excursion`)."""
+        with self._nav_lock:
+            if mission == "scripted":
+                self.mission_result = scripted_excursion(self.ctx)
+                return self.mission_result
+            from service.mission.mission import MissionConfig, run_mission
+
+            self.mission_result = run_mission(self.ctx, mission_config or MissionConfig())
+            self.room = getattr(self.mission_result, "room", None)
+            return self.mission_result
+
+    def goto(self, target_id: int, seed: int = 0) -> GotoResult:
+        """Navigate to a target of the current graph (slide 36) and publish the result."""
+        from service.mission.mission import navigate_to
+
+        with self._nav_lock:
+            try:
+                graph = self.ctx.target_graph()
+                res = navigate_to(self.ctx, graph, int(target_id), room=self.room, seed=seed)
+                pose = res.final_pose or (0.0, 0.0, 0.0)
+                fields = dict(target_id=int(target_id), success=bool(res.success), path=tuple(res.path),
+                              x_m=float(pose[0]), y_m=float(pose[1]), theta_rad=float(pose[2]), reason=res.reason)
+            except Exception as e:
+                log.exception("navigation to %s failed", target_id)
+                fields = dict(target_id=int(target_id), success=False, reason=f"{type(e).__name__}: {e}"[:500])
+        return self._goto_pub.send(GotoResult, **fields)
+
+    def _on_goto(self, query) -> None:
+        params = query_params(query)
+        try:
+            tid = int(params["target"])
+        except (KeyError, ValueError):
+            reply_error(query, f"goto needs target=<id>, got {params}")
+            return
+        seed = int(params.get("seed", "0"))
+
+        def work() -> None:  # navigation waits for bus replies: never on the node's worker
+            from service.messages import encode
+
+            try:
+                res = self.goto(tid, seed)
+                query.reply(query.key_expr, encode(res))
+            finally:
+                finish_query(query)
+
+        threading.Thread(target=work, name=f"goto-{tid}", daemon=True).start()
+        return KEEP_QUERY

@@ -1,0 +1,37 @@
+"""Recorder node: every valid message on `visnav/**` into the run's MCAP log (see `service.recorder`).
+
+Payloads are validated like any node would (so a fuzzed payload is counted,
+not logged) and written byte-for-byte. Images arrive through the bounded lossy
+queue (drops counted in `counters.dropped`); every other topic is reliable.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from service.bus import NodeBus
+from service.messages import Message
+from service.recorder import McapRecorder
+
+log = logging.getLogger(__name__)
+
+
+class RecorderNode:
+    def __init__(self, node: NodeBus, path: str | Path, flush_period_s: float = 0.5,
+                 chunk_size_bytes: int = 1 << 20, metadata: dict[str, str] | None = None):
+        self.node = node
+        self.recorder = McapRecorder(path, flush_period_s, chunk_size_bytes, metadata)
+        self.path = self.recorder.path
+        node.subscribe("**", self._on_message, with_payload=True)
+
+    def _on_message(self, key: str, msg: Message, payload: bytes) -> None:
+        self.recorder.write_message(key, msg, payload)
+
+    @property
+    def logged(self) -> dict[str, int]:
+        return dict(self.recorder.logged)
+
+    def close(self) -> None:
+        self.node.drain(2.0)
+        self.recorder.close()

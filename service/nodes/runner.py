@@ -1,0 +1,262 @@
+"""Composing nodes: all in one process (`run_all`) or one node per process (`node_main`, `spawn_node`).
+
+The same node classes run either way; only the Zenoh session differs (one
+shared session in-process, one per process joined over tcp/127.0.0.1 or
+whatever `--listen`/`--connect`/`--zenoh-config` say). Child processes use the
+spawn start method (GOTCHAS: a forked child of a process holding a Zenoh
+session hangs).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import multiprocessing as mp
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from service.bus import Bus
+from service.config import ServiceConfig, config_from_dict
+from service.messages import ImageFormat, TruthPose
+
+log = logging.getLogger(__name__)
+
+NODE_NAMES = ("recorder", "driver", "estimator", "frontend", "planner")
+
+
+def run_dir_for(config: ServiceConfig, label: str = "") -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    name = f"{stamp}-{Path(config.sim.world).stem}-s{config.sim.seed}{('-' + label) if label else ''}"
+    return Path(config.log_dir) / name
+
+
+def config_to_dict(config: ServiceConfig) -> dict:
+    return dataclasses.asdict(config)
+
+
+@dataclass
+class Nodes:
+    """The nodes started in this process (any may be None)."""
+
+    bus: Bus
+    recorder: Any = None
+    driver: Any = None
+    estimator: Any = None
+    frontend: Any = None
+    planner: Any = None
+    robot: Any = None
+    truth: list = field(default_factory=list)
+
+    def close(self) -> None:
+        for n in (self.frontend, self.estimator):
+            if n is not None and hasattr(n, "close"):
+                n.close()
+        if self.recorder is not None:
+            time.sleep(0.2)  # let the last messages arrive before the log is finished
+            self.recorder.close()
+        self.bus.close()
+
+
+def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_path: Path | None = None,
+                resume_log: str | None = None, frontend_compute: str = "thread", robot: Any = None,
+                on_progress: Callable[[str, dict], None] | None = None, collect_truth: bool = False) -> Nodes:
+    """Start `names` (subset of NODE_NAMES; the planner last, it waits for the driver and the estimator)."""
+    from service.nodes.driver import DriverNode, make_sim_robot
+    from service.nodes.estimator import EstimatorNode
+    from service.nodes.frontend import FrontendNode
+    from service.nodes.planner import PlannerNode
+    from service.nodes.recorder import RecorderNode
+
+    unknown = set(names) - set(NODE_NAMES)
+    if unknown:
+        raise ValueError(f"unknown node(s) {sorted(unknown)}; known: {', '.join(NODE_NAMES)}")
+    nodes = Nodes(bus)
+    if collect_truth:
+        ev = bus.node("evaluation")
+        ev.subscribe("truth/pose", lambda k, m: nodes.truth.append((m.x_m, m.y_m, m.theta_rad)), TruthPose)
+    if "recorder" in names:
+        path = log_path or (run_dir_for(config) / "run.mcap")
+        nodes.recorder = RecorderNode(bus.node("recorder"), path, config.recorder.flush_period_s,
+                                      config.recorder.chunk_size_bytes,
+                                      metadata={"config": json.dumps(config_to_dict(config))})
+        time.sleep(0.05)
+    if "estimator" in names:
+        nodes.estimator = EstimatorNode(bus.node("estimator"), resume_log=resume_log)
+    if "frontend" in names:
+        nodes.frontend = FrontendNode(bus.node("frontend"), compute=frontend_compute)
+    if "driver" in names:
+        nodes.robot = robot or make_sim_robot(config.sim.world, config.sim.camera, config.sim.seed)
+        nodes.driver = DriverNode(bus.node("driver"), nodes.robot, image_format=ImageFormat(config.planner.image_format),
+                                  jpeg_quality=config.planner.jpeg_quality)
+    if "planner" in names:
+        nodes.planner = PlannerNode(bus.node("planner"), config.planner.reply_timeout_s, on_progress)
+    return nodes
+
+
+def _wait_for_signal(stop: threading.Event | None = None) -> None:
+    ev = stop or threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(sig, lambda *_: ev.set())
+        except ValueError:  # not the main thread
+            pass
+    while not ev.wait(0.2):
+        pass
+
+
+def node_main(name: str, config_dict: dict, log_path: str | None = None, resume_log: str | None = None,
+              mission: str = "none", ready: Any = None, stop: Any = None, result_path: str | None = None) -> int:
+    """Run one node in this process until SIGINT/SIGTERM (or `stop` is set). The planner runs `mission`
+    ("full", "scripted" or "none") first, writes a summary to `result_path`, then serves `goto`."""
+    config = config_from_dict(config_dict) if isinstance(config_dict, dict) else config_dict
+    bus = Bus(config.robot_id, config.bus)
+    nodes = start_nodes(bus, config, (name,), Path(log_path) if log_path else None, resume_log,
+                        frontend_compute="process" if name == "frontend" else "thread")
+    try:
+        if ready is not None:
+            ready.set()
+        if name == "planner" and mission != "none":
+            result = nodes.planner.run(mission)
+            if result_path:
+                Path(result_path).write_text(json.dumps(mission_summary(result), indent=2))
+        _wait_for_signal(stop)
+    finally:
+        nodes.close()
+    return 0
+
+
+def spawn_node(name: str, config: ServiceConfig, **kwargs: Any) -> tuple[mp.Process, Any, Any]:
+    """Start `node_main(name, ...)` in a spawned child; returns (process, ready event, stop event)."""
+    ctx = mp.get_context("spawn")
+    ready, stop = ctx.Event(), ctx.Event()
+    p = ctx.Process(target=node_main, name=f"visnav-{name}", args=(name, config_to_dict(config)),
+                    kwargs={**kwargs, "ready": ready, "stop": stop}, daemon=False)
+    p.start()
+    return p, ready, stop
+
+
+def mission_summary(result: Any) -> dict:
+    """A JSON summary of a mission result (scripted dict or `MissionResult`) with the graph JSON."""
+    if isinstance(result, dict):
+        g = result.get("graph")
+        return {"targets": result.get("targets"), "images_taken": result.get("images_taken"),
+                "travel_m": result.get("travel_m"), "graph": g.to_dict() if g is not None else None}
+    g = getattr(result, "graph", None)
+    return {"ok": bool(result.ok), "reason": result.reason, "targets": list(result.targets_found),
+            "images_taken": int(result.images_taken), "travel_m": float(result.travel_m),
+            "graph": g.to_dict() if g is not None else None}
+
+
+@dataclass
+class RunOutcome:
+    run_dir: Path
+    log_path: Path
+    result: Any
+    summary: dict
+    metrics: dict
+    nodes: Nodes | None = None
+
+
+def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, run_dir: Path | None = None,
+            on_progress: Callable[[str, dict], None] | None = None, serve: bool = False, keep_open: bool = False,
+            report: bool = True) -> RunOutcome:
+    """`visnav run`: every node in this process on one embedded session; mission, optional navigation
+    trials (the robot relocated to random free poses: evaluation only), report, then (serve) keep serving
+    the graph and goto requests until SIGINT."""
+    run_dir = Path(run_dir or run_dir_for(config))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    bus = Bus(config.robot_id, config.bus)
+    nodes = start_nodes(bus, config, NODE_NAMES, run_dir / "run.mcap", on_progress=on_progress,
+                        collect_truth=True)
+    try:
+        result = nodes.planner.run(mission, _mission_config(config))
+        nav = _nav_trials(nodes, config, nav_trials) if nav_trials and mission == "full" else []
+        wall_s = time.perf_counter() - t0
+        summary = mission_summary(result)
+        metrics: dict = {}
+        if mission == "full" and report:
+            metrics = _write_report(run_dir, nodes, result, nav, wall_s, config)
+        summary["metrics"] = metrics
+        summary["log"] = str(run_dir / "run.mcap")
+        summary["bus"] = {n: getattr(nodes, n).node.counters.as_dict() for n in
+                          ("recorder", "driver", "estimator", "frontend", "planner") if getattr(nodes, n) is not None}
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+        if serve:
+            log.info("serving graph and goto on robot %s until interrupted", config.robot_id)
+            _wait_for_signal()
+    finally:
+        if not keep_open:
+            nodes.close()
+    return RunOutcome(run_dir, run_dir / "run.mcap", result, summary, metrics, nodes if keep_open else None)
+
+
+def _mission_config(config: ServiceConfig):
+    try:
+        from service.mission.mission import MissionConfig
+    except ImportError:
+        return None
+    return MissionConfig(seed=config.sim.seed)
+
+
+def _free_pose(robot: Any, rng) -> tuple[float, float, float]:
+    """A random pose with clearance in the simulator's world (evaluation only)."""
+    w = robot.world
+    segs = w.wall_segments()
+    import numpy as np
+
+    pts = np.asarray(segs, float).reshape(-1, 2)
+    lo, hi = pts.min(0) + 0.5, pts.max(0) - 0.5
+    for _ in range(500):
+        x, y = rng.uniform(lo, hi)
+        th = rng.uniform(-math.pi, math.pi)
+        ok = all(robot.free_travel_m(x, y, a, 0.3) >= 0.29 for a in (0.0, math.pi / 2, math.pi, -math.pi / 2))
+        if ok:
+            return float(x), float(y), float(th)
+    return tuple(float(v) for v in w.start_pose)  # type: ignore[return-value]
+
+
+def _nav_trials(nodes: Nodes, config: ServiceConfig, n: int) -> list:
+    """Navigation from unknown poses (slide 36): relocate, ask for a random graph target, compare truth."""
+    import numpy as np
+
+    rng = np.random.default_rng([config.sim.seed, 36])
+    graph = nodes.planner.ctx.target_graph()
+    ids = [nd.target_id for nd in graph.nodes]
+    out = []
+    if not ids:
+        return out
+    world_targets = {int(t.target_id): (t.x, t.y, t.theta) for t in nodes.robot.world.targets}
+    for i in range(n):
+        tid = int(rng.choice(ids))
+        nodes.planner.ctx.relocate(*_free_pose(nodes.robot, rng))
+        res = nodes.planner.goto(tid, seed=int(config.sim.seed) * 1000 + i)
+        out.append((tid, res, tuple(nodes.robot.true_pose), world_targets.get(tid)))
+        nodes.planner.ctx.progress("nav-trial", trial=i, target=tid, success=res.success)
+    return out
+
+
+def _write_report(run_dir: Path, nodes: Nodes, result: Any, nav: list, wall_s: float, config: ServiceConfig) -> dict:
+    import numpy as np
+
+    from service.mission.report import pose_to_frame, truth_from_world, write_report
+
+    world = nodes.robot.world
+    ref_wTb = tuple(float(v) for v in world.start_pose)
+    traj = np.asarray(nodes.truth, float) if nodes.truth else None
+    truth = truth_from_world(world, ref_wTb, traj)
+    nav_truth = [(pose_to_frame(ref_wTb, got), pose_to_frame(ref_wTb, want)) if want is not None else (None, None)
+                 for _, _, got, want in nav]
+    extra = {"mode": "bus, single process", "log": str(run_dir / "run.mcap"), "wall_s": round(wall_s, 2)}
+    try:
+        return write_report(run_dir, result, truth=truth, nav_truth=nav_truth, extra=extra,
+                            command=f"visnav run --world {config.sim.world} --seed {config.sim.seed}")
+    except Exception as e:
+        log.exception("report failed")
+        return {"report_error": str(e)}
