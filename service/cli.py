@@ -1,16 +1,277 @@
-"""The `visnav` command line: thin parsers over importable functions (evo style)."""
+"""The `visnav` command line: thin parsers over importable functions (evo style).
+
+Commands (all accept `--config FILE`, `--robot ID` and the bus options
+`--listen EP`, `--connect EP`, `--zenoh-config FILE`):
+  run         every node in one process: mission, report, log (`logs/<run>/run.mcap`)
+  node NAME   one node (recorder, driver, estimator, frontend, planner) as its own process
+  graph       ask the running service for the target graph (slide-39 table) or a path
+  goto ID     ask the running service to navigate to a target (slide 36)
+  replay LOG  republish a log on the bus
+  reoptimize LOG  batch-solve the logged measurements; refined graph next to the online one
+  calibrate-sic, calibrate-camera  calibration hooks (mission helper / camera tilt)
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
+from pathlib import Path
+from typing import Any
+
+from service.config import DEFAULT_HUB_ENDPOINT, ConfigError, ServiceConfig, load_config
+
+log = logging.getLogger(__name__)
 
 
+# ------------------------------------------------------------------ helpers
+def _bus_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("bus")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on (repeatable)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help=f"Zenoh endpoint to connect to (repeatable; clients default to {DEFAULT_HUB_ENDPOINT})")
+    g.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (routers, TLS, access control)")
+    p.add_argument("--config", metavar="FILE", help="visnav TOML config (see service/config.py for keys)")
+    p.add_argument("--robot", metavar="ID", help="robot id: key expressions visnav/<ID>/... (default r1)")
+
+
+def make_config(args: argparse.Namespace, default_listen: tuple[str, ...] = (),
+                default_connect: tuple[str, ...] = ()) -> ServiceConfig:
+    """Config file, then command-line overrides; bus endpoints default per command."""
+    cfg = load_config(getattr(args, "config", None))
+    listen = getattr(args, "listen", None)
+    connect = getattr(args, "connect", None)
+    zcfg = getattr(args, "zenoh_config", None)
+    if not listen and not cfg.bus.listen and not zcfg:
+        listen = list(default_listen)
+    if not connect and not cfg.bus.connect and not zcfg:
+        connect = list(default_connect)
+    return cfg.with_overrides(**{
+        "robot_id": getattr(args, "robot", None),
+        "log_dir": getattr(args, "log_dir", None),
+        "bus.listen": listen or None, "bus.connect": connect or None, "bus.zenoh_config": zcfg,
+        "sim.world": getattr(args, "world", None), "sim.seed": getattr(args, "seed", None),
+        "sim.camera": getattr(args, "camera", None),
+    })
+
+
+def _print_progress(phase: str, info: dict) -> None:
+    bits = " ".join(f"{k}={v}" for k, v in info.items() if not isinstance(v, (list, dict)))
+    print(f"[{phase}] {bits}", flush=True)
+
+
+# ------------------------------------------------------------------ commands
+def cmd_run(args: argparse.Namespace) -> int:
+    from service.nodes.runner import run_all
+
+    cfg = make_config(args, default_listen=(DEFAULT_HUB_ENDPOINT,))
+    out = run_all(cfg, mission=args.mission, nav_trials=args.nav_trials,
+                  run_dir=Path(args.run_dir) if args.run_dir else None, on_progress=_print_progress,
+                  serve=args.serve)
+    g = out.summary.get("graph")
+    if g:
+        from factors.graph import TargetGraph
+
+        print(TargetGraph.from_dict(g).table())
+    print(f"log: {out.log_path}")
+    if out.metrics:
+        print(json.dumps(out.metrics, indent=2))
+    if args.json:
+        Path(args.json).write_text(json.dumps(out.metrics or out.summary, indent=2, default=str))
+    return 0
+
+
+def cmd_node(args: argparse.Namespace) -> int:
+    from service.nodes.runner import node_main
+
+    listen = (args.listen or []) or ["tcp/127.0.0.1:0"]
+    cfg = make_config(args, default_listen=tuple(listen), default_connect=(DEFAULT_HUB_ENDPOINT,))
+    if args.listen:
+        cfg = cfg.with_overrides(**{"bus.listen": args.listen})
+    return node_main(args.name, cfg, log_path=args.log, resume_log=args.resume, mission=args.mission,
+                     result_path=args.result)
+
+
+def query_graph(cfg: ServiceConfig, a: int | None = None, b: int | None = None, timeout_s: float = 5.0) -> dict:
+    """Ask the estimator's `graph` queryable; returns its JSON answer."""
+    from service.bus import Bus, BusError
+    from service.messages import GRAPH_QUERYABLE
+
+    with Bus(cfg.robot_id, cfg.bus) as bus:
+        params = {"from": a, "to": b} if a is not None and b is not None else None
+        replies = []
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while not replies and time.monotonic() < deadline:  # the link may need a moment to come up
+            try:
+                replies = bus.query(GRAPH_QUERYABLE, params, timeout_s=max(0.5, deadline - time.monotonic()))
+            except BusError as e:
+                raise SystemExit(f"visnav graph: {e}")
+            if not replies:
+                time.sleep(0.2)
+        if not replies:
+            raise SystemExit(f"visnav graph: no estimator answered on visnav/{cfg.robot_id}/graph "
+                             f"(connect: {list(cfg.bus.connect)})")
+        return json.loads(replies[0])
+
+
+def cmd_graph(args: argparse.Namespace) -> int:
+    cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
+    if (args.from_id is None) != (args.to_id is None):
+        raise SystemExit("visnav graph: --from and --to go together")
+    ans = query_graph(cfg, args.from_id, args.to_id, args.timeout)
+    if args.json:
+        print(json.dumps(ans, indent=2))
+        return 0
+    print(ans["table"])
+    if "path" in ans:
+        p = ans["path"]
+        if p["ok"]:
+            print(f"path {' -> '.join(map(str, p['target_ids']))}  cost {p['cost']:.3f}")
+        else:
+            print(f"no path {args.from_id} -> {args.to_id}: {p['reason']}")
+    return 0
+
+
+def cmd_goto(args: argparse.Namespace) -> int:
+    from service.bus import Bus
+    from service.messages import GOTO_QUERYABLE, GotoResult, decode
+
+    cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
+    with Bus(cfg.robot_id, cfg.bus) as bus:
+        replies = bus.query(GOTO_QUERYABLE, {"target": args.target_id}, timeout_s=args.timeout)
+    if not replies:
+        raise SystemExit(f"visnav goto: no planner answered on visnav/{cfg.robot_id}/goto within {args.timeout} s")
+    res = decode(replies[0], GotoResult)
+    print(json.dumps({"success": res.success, "target_id": res.target_id, "path": list(res.path),
+                      "final_pose": [res.x_m, res.y_m, res.theta_rad], "reason": res.reason}))
+    return 0 if res.success else 1
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from service.bus import Bus
+    from service.nodes.offline import replay_log
+
+    cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
+    with Bus(cfg.robot_id, cfg.bus) as bus:
+        n = replay_log(args.log, bus, speed=args.speed)
+    print(f"replayed {n} messages from {args.log}")
+    return 0
+
+
+def cmd_reoptimize(args: argparse.Namespace) -> int:
+    from service.nodes.offline import reoptimize_log, side_by_side
+
+    r = reoptimize_log(args.log)
+    online = r.online or r.isam2
+    title = "online (logged)" if r.online is not None else "online (iSAM2 replay; no graph in the log)"
+    print(f"{r.n_measurements} measurements{' (log truncated)' if r.truncated else ''}")
+    print(side_by_side(online.table(), r.batch.table(), (title, "batch LM")))
+    print(f"largest target shift: {r.max_target_shift_sigma():.2f} sigma")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"online": online.to_dict(), "batch": r.batch.to_dict(),
+                                               "n_measurements": r.n_measurements, "truncated": r.truncated,
+                                               "max_target_shift_sigma": r.max_target_shift_sigma()}, indent=2))
+    return 0
+
+
+def cmd_calibrate_sic(args: argparse.Namespace) -> int:
+    try:
+        from service.mission.sic import calibrate_sic_main  # type: ignore[attr-defined]
+    except ImportError:
+        raise SystemExit("visnav calibrate-sic: service.mission.sic.calibrate_sic_main is not available yet")
+    return int(calibrate_sic_main(args) or 0)
+
+
+def calibrate_camera(world: str = "small", camera: str = "realistic", seed: int = 0):
+    """Tilt calibration (frontend.calibration) driven on a simulated robot; returns the TiltCalibration."""
+    from frontend.calibration import calibrate_tilt
+    from service.nodes.driver import make_sim_robot
+
+    robot = make_sim_robot(world, camera, seed)
+    return calibrate_tilt(robot, robot.camera), robot
+
+
+def cmd_calibrate_camera(args: argparse.Namespace) -> int:
+    cal, robot = calibrate_camera(args.world or "small", args.camera or "realistic", args.seed or 0)
+    import math
+
+    true = getattr(robot.profile, "true", None) or getattr(robot, "true_camera", lambda: None)()
+    print(f"valid={cal.valid} ({cal.reason}) pitch={math.degrees(cal.pitch_rad):.3f} deg "
+          f"roll={math.degrees(cal.roll_rad):.3f} deg residual={cal.residual_rad:.2e} rad")
+    if true is not None and hasattr(true, "pitch_rad"):
+        print(f"simulator truth (mount, incl. floor jitter): pitch={math.degrees(true.pitch_rad):.3f} deg "
+              f"roll={math.degrees(true.roll_rad):.3f} deg")
+    return 0 if cal.valid else 1
+
+
+# ------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="visnav", description="Image-based robot navigation back end.")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    p.add_subparsers(dest="command", metavar="COMMAND")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    r = sub.add_parser("run", help="run every node in one process: mission, report, MCAP log")
+    r.add_argument("--world", help="shipped world name or world TOML (default small)")
+    r.add_argument("--seed", type=int, help="simulator seed (default 0)")
+    r.add_argument("--camera", choices=["ideal", "realistic"], help="camera profile (default ideal)")
+    r.add_argument("--nav-trials", type=int, default=0, help="navigation trials from random poses after the mission")
+    r.add_argument("--mission", choices=["full", "scripted"], default="full",
+                   help="full thesis mission (default) or a short scripted excursion (pipeline check)")
+    r.add_argument("--json", metavar="OUT", help="write the result keys as JSON")
+    r.add_argument("--log-dir", help="parent of the run directory (default logs)")
+    r.add_argument("--run-dir", help="exact run directory (default <log-dir>/<stamp>-<world>-s<seed>)")
+    r.add_argument("--serve", action="store_true", help="keep serving graph and goto after the mission (Ctrl-C ends)")
+    _bus_args(r)
+    r.set_defaults(func=cmd_run)
+
+    n = sub.add_parser("node", help="run one node as its own process")
+    n.add_argument("name", choices=["recorder", "driver", "estimator", "frontend", "planner"])
+    n.add_argument("--world"), n.add_argument("--seed", type=int), n.add_argument("--camera")
+    n.add_argument("--log", metavar="MCAP", help="recorder: output file")
+    n.add_argument("--resume", metavar="LOG", help="estimator: rebuild from this run log first")
+    n.add_argument("--mission", choices=["full", "scripted", "none"], default="full",
+                   help="planner: mission to run before serving goto (default full)")
+    n.add_argument("--result", metavar="JSON", help="planner: write the mission summary here")
+    _bus_args(n)
+    n.set_defaults(func=cmd_node)
+
+    g = sub.add_parser("graph", help="print the running service's target graph (slide 39) or a path")
+    g.add_argument("--from", dest="from_id", type=int, metavar="A")
+    g.add_argument("--to", dest="to_id", type=int, metavar="B")
+    g.add_argument("--json", action="store_true", help="print the raw JSON answer")
+    g.add_argument("--timeout", type=float, default=5.0)
+    _bus_args(g)
+    g.set_defaults(func=cmd_graph)
+
+    t = sub.add_parser("goto", help="ask the running service to drive to a target")
+    t.add_argument("target_id", type=int)
+    t.add_argument("--timeout", type=float, default=600.0)
+    _bus_args(t)
+    t.set_defaults(func=cmd_goto)
+
+    rp = sub.add_parser("replay", help="republish a run log on the bus")
+    rp.add_argument("log")
+    rp.add_argument("--speed", type=float, default=1.0, help="pace factor (0: as fast as possible)")
+    _bus_args(rp)
+    rp.set_defaults(func=cmd_replay)
+
+    ro = sub.add_parser("reoptimize", help="batch re-optimise a run log; refined graph next to the online one")
+    ro.add_argument("log")
+    ro.add_argument("--json", metavar="OUT")
+    ro.set_defaults(func=cmd_reoptimize)
+
+    cs = sub.add_parser("calibrate-sic", help="regenerate the single image cover table (mission helper)")
+    cs.add_argument("--world"), cs.add_argument("--seed", type=int), cs.add_argument("--out")
+    cs.add_argument("--quick", action="store_true")
+    cs.set_defaults(func=cmd_calibrate_sic)
+
+    cc = sub.add_parser("calibrate-camera", help="estimate the camera mount tilt on the simulated robot")
+    cc.add_argument("--world"), cc.add_argument("--seed", type=int)
+    cc.add_argument("--camera", choices=["ideal", "realistic"])
+    cc.set_defaults(func=cmd_calibrate_camera)
     return p
 
 
@@ -19,10 +280,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if not args.verbose:
+        logging.getLogger("matplotlib").setLevel(logging.WARNING)
     if not args.command:
         parser.print_help()
         return 0
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as e:
+        print(f"visnav: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -260,3 +260,56 @@ def _write_report(run_dir: Path, nodes: Nodes, result: Any, nav: list, wall_s: f
     except Exception as e:
         log.exception("report failed")
         return {"report_error": str(e)}
+
+
+def run_multiprocess(config: ServiceConfig, mission: str = "scripted", hub: str = "tcp/127.0.0.1:7447",
+                     run_dir: Path | None = None, timeout_s: float = 600.0,
+                     names: tuple[str, ...] = NODE_NAMES) -> dict:
+    """Every node in its own spawned process over TCP on loopback: the estimator listens on `hub`, the
+    others listen on an ephemeral loopback port and connect to it (Zenoh gossip links the rest).
+    The planner runs `mission`, writes its summary; then all nodes are stopped. Returns the summary
+    with `log` (the recorder's MCAP path)."""
+    run_dir = Path(run_dir or run_dir_for(config, "mp"))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    log_path, result_path = run_dir / "run.mcap", run_dir / "planner.json"
+    if result_path.exists():
+        result_path.unlink()
+
+    def cfg_for(name: str) -> ServiceConfig:
+        if name == "estimator":
+            return config.with_overrides(**{"bus.listen": [hub], "bus.connect": []})
+        return config.with_overrides(**{"bus.listen": ["tcp/127.0.0.1:0"], "bus.connect": [hub]})
+
+    procs: dict[str, tuple] = {}
+    try:
+        for name in [n for n in NODE_NAMES if n in names and n != "planner"]:
+            procs[name] = spawn_node(name, cfg_for(name), log_path=str(log_path) if name == "recorder" else None)
+        for name, (p, ready, _) in procs.items():
+            if not ready.wait(60):
+                raise RuntimeError(f"node {name} did not start within 60 s (exit code {p.exitcode})")
+        time.sleep(0.3)  # let the recorder's subscription propagate before the planner speaks
+        if "planner" in names:
+            procs["planner"] = spawn_node("planner", cfg_for("planner"), mission=mission,
+                                          result_path=str(result_path))
+            deadline = time.monotonic() + timeout_s
+            while not result_path.exists():
+                p = procs["planner"][0]
+                if not p.is_alive():
+                    raise RuntimeError(f"planner exited with code {p.exitcode} before finishing")
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"mission did not finish within {timeout_s} s")
+                time.sleep(0.1)
+            time.sleep(0.3)
+        summary = json.loads(result_path.read_text()) if result_path.exists() else {}
+    finally:
+        for name in ("planner", "frontend", "driver", "estimator", "recorder"):
+            if name in procs:
+                p, _, stop = procs[name]
+                stop.set()
+                p.join(10)
+                if p.is_alive():
+                    log.warning("node %s did not stop; terminating pid %s", name, p.pid)
+                    p.terminate()
+                    p.join(5)
+    summary["log"] = str(log_path)
+    return summary

@@ -1,0 +1,133 @@
+"""Offline tools on run logs: batch re-optimisation and replay (DESIGN.md "Data flow", last sentence).
+
+`reoptimize_log(path)`: the measurements the estimator applied, in its order
+(`estimator/applied`), rebuilt into one factor graph and solved by batch
+Levenberg-Marquardt (`factors.batch.BatchSolution`); the refined target graph
+(slide 39) next to the online one (the last `map/target_graph` in the log, or
+the iSAM2 replay of the same measurements when the log was cut before one).
+Works on truncated logs (`service.mcap_log` keeps the complete chunks).
+
+`replay_log(path, bus)`: republishes every logged payload on its key at the
+logged pace (scaled by `speed`), so nodes can be run against a recorded run.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.mcap_log import read_log
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ReoptimizeResult:
+    online: Any
+    """TargetGraph as the service published it last (None if the log has none)."""
+    isam2: Any
+    """TargetGraph of an iSAM2 replay of the logged measurements (what the service had at the cut)."""
+    batch: Any
+    """TargetGraph after batch LM over the same measurements."""
+    n_measurements: int
+    truncated: bool
+    connected: tuple[tuple[int, int], ...]
+    failed: tuple[tuple[int, int], ...]
+
+    def max_target_shift_sigma(self, reference: Any = None) -> float:
+        """Largest |batch - reference| target coordinate in units of the reference's marginal sigma."""
+        ref = reference or self.online or self.isam2
+        worst = 0.0
+        for n in self.batch.nodes:
+            try:
+                r = ref.node(n.target_id)
+            except Exception:
+                continue
+            sig = np.sqrt(np.clip(np.diag(np.asarray(r.covariance, float)), 1e-18, None))
+            d = np.array([n.x_m - r.x_m, n.y_m - r.y_m, math.remainder(n.theta_rad - r.theta_rad, 2 * math.pi)])
+            worst = max(worst, float(np.max(np.abs(d) / sig)))
+        return worst
+
+
+def applied_measurements(contents) -> list:
+    rows = [(m.stamp_ns, m.seq, m.measurement) for _, m in contents.messages("/estimator/applied")]
+    rows.sort(key=lambda t: (t[0], t[1]))
+    return [m for _, _, m in rows]
+
+
+def _last_graph(contents):
+    from factors.graph import TargetGraph
+
+    last = None
+    for _, g in contents.messages("/map/target_graph"):
+        last = g
+    return TargetGraph.from_dict(last.graph) if last is not None else None
+
+
+def reoptimize_log(path: str | Path) -> ReoptimizeResult:
+    from factors.batch import BatchSolution
+    from factors.estimator import Estimator
+
+    contents = read_log(path)
+    ms = applied_measurements(contents)
+    if not ms:
+        raise ValueError(f"log {path} has no applied measurements (topic visnav/<robot>/estimator/applied)")
+    online = _last_graph(contents)
+    if online is not None:
+        connected = {(min(e.from_id, e.to_id), max(e.from_id, e.to_id)) for e in online.edges if e.ok}
+        failed = {(min(e.from_id, e.to_id), max(e.from_id, e.to_id)) for e in online.edges if not e.ok}
+        pairs: tuple[Any, Any] = (connected, failed)
+    else:
+        connected, failed = set(), set()
+        pairs = (None, set())
+    est = Estimator()
+    for m in ms:
+        est.add(m)
+    isam2 = est.target_graph(*pairs)
+    sol, _ = BatchSolution.from_measurements(ms)
+    batch = sol.target_graph(*pairs)
+    return ReoptimizeResult(online, isam2, batch, len(ms), contents.truncated, tuple(sorted(connected)),
+                            tuple(sorted(failed)))
+
+
+def side_by_side(left: str, right: str, titles: tuple[str, str]) -> str:
+    a, b = left.splitlines(), right.splitlines()
+    w = max((len(x) for x in a), default=0) + 4
+    out = [f"{titles[0]:<{w}}{titles[1]}"]
+    for i in range(max(len(a), len(b))):
+        out.append(f"{(a[i] if i < len(a) else ''):<{w}}{b[i] if i < len(b) else ''}")
+    return "\n".join(out)
+
+
+def replay_log(path: str | Path, bus, speed: float = 1.0, topics_prefix: str | None = None) -> int:
+    """Republish the log's payloads (raw, as logged) on their keys; returns how many were sent.
+    `speed` > 0 scales the pace (2 = twice as fast); 0 sends as fast as possible."""
+    contents = read_log(path)
+    pubs: dict[str, Any] = {}
+    t_log0 = contents.records[0].log_time_ns if contents.records else 0
+    t0 = time.perf_counter()
+    n = 0
+    for r in contents.records:
+        if topics_prefix and not r.topic.startswith(topics_prefix):
+            continue
+        if speed > 0:
+            due = (r.log_time_ns - t_log0) / 1e9 / speed
+            wait = due - (time.perf_counter() - t0)
+            if wait > 0:
+                time.sleep(wait)
+        if r.topic not in pubs:
+            import zenoh
+
+            pubs[r.topic] = bus.session.declare_publisher(r.topic, congestion_control=zenoh.CongestionControl.BLOCK)
+        pubs[r.topic].put(r.payload)
+        n += 1
+    for p in pubs.values():
+        p.undeclare()
+    log.info("replayed %d messages from %s (truncated=%s)", n, path, contents.truncated)
+    return n
