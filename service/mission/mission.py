@@ -71,6 +71,8 @@ class MissionConfig:
     home_on_targets: bool = True
     build_graph: bool = True
     homing_retries: int = 2
+    approach_m: float = 0.5
+    """homing starts this far behind a known goal pose, facing it."""
 
     def __post_init__(self) -> None:
         if self.planner not in ("ours", "lawnmower", "random"):
@@ -227,6 +229,15 @@ class _Mission:
             self.turn_to(heading_rad)
         return True
 
+    def approach(self, goal: np.ndarray) -> None:
+        """Stand `approach_m` behind a pose, facing its heading, so homing sees the goal ahead (slide 17)."""
+        back = self.cfg.approach_m
+        for d in (back, 0.6 * back, 0.0):
+            x, y = goal[0] - d * math.cos(goal[2]), goal[1] - d * math.sin(goal[2])
+            if self.room is None or self.room.is_free(x, y) or d == 0.0:
+                self.drive_to((x, y), float(goal[2]), tol_m=0.08)
+                return
+
     def _mark_blocked(self, wp) -> None:
         """An obstacle the stereo pairs did not see: close the cells ahead of the robot in the map."""
         if self.room is None:
@@ -267,7 +278,7 @@ class _Mission:
         ref = np.asarray(est[0], float) if est else np.zeros(3)
         self.ctx.progress("return-to-reference")
         for _ in range(self.cfg.homing_retries):
-            self.drive_to((ref[0], ref[1]), ref[2])
+            self.approach(ref)
             if self.home_onto("reference", None, self.ref_features, self.ref_key):
                 return True
         return False
@@ -278,8 +289,7 @@ class _Mission:
             return False
         t = np.asarray(est[0], float)
         for _ in range(self.cfg.homing_retries):
-            # stop short of the target pose, facing it, so the view overlaps its image
-            self.drive_to((t[0], t[1]), t[2])
+            self.approach(t)
             if self.home_onto("graph", tid, self.target_features[tid], target(tid)):
                 return True
         return False
@@ -557,7 +567,7 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
             t = np.array([n.x_m, n.y_m, n.theta_rad])
         ok = False
         for _ in range(2):
-            m.drive_to((t[0], t[1]), t[2])
+            m.approach(t)
             if m.home_onto("nav", nxt, feats[nxt], target(nxt)):
                 ok = True
                 break
