@@ -36,7 +36,8 @@ from factors.ekf import EkfConfig, RevisitMode, ThesisEKF  # noqa: E402
 from factors.estimator import Estimator, EstimatorConfig  # noqa: E402
 from factors.measurements import REFERENCE, OdometryStep, PoseCoincidence, robot  # noqa: E402
 from factors.odometry import wrap_angle  # noqa: E402
-from factors.simulate import simulate_mission  # noqa: E402
+from factors.factor_builder import FactorConfig, RobustKind  # noqa: E402
+from factors.simulate import MissionSimConfig, simulate_mission  # noqa: E402
 
 
 # ------------------------------------------------------------------ 1 + 2
@@ -54,6 +55,29 @@ def target_errors(solver, sim) -> tuple[list[np.ndarray], list[float]]:
 def rmse(errs: list[np.ndarray]) -> tuple[float, float]:
     e = np.array(errs)
     return float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))), float(np.degrees(np.sqrt(np.mean(e[:, 2] ** 2))))
+
+
+def bench_outliers(n_seeds: int, probability: float = 0.05) -> dict:
+    """Vision outliers (uniform +-0.5 rad on bearing and heading): Huber vs plain Gaussian factors."""
+    cfg = MissionSimConfig(outlier_probability=probability)
+    errs = {"huber": [], "gauss": [], "ekf": []}
+    for seed in range(n_seeds):
+        sim = simulate_mission(1000 + seed, cfg)
+        for name, fc in (("huber", FactorConfig()), ("gauss", FactorConfig(robust=RobustKind.NONE))):
+            est = Estimator(EstimatorConfig(factors=fc))
+            for m in sim.measurements:
+                est.add(m)
+            errs[name] += target_errors(est, sim)[0]
+        ekf = ThesisEKF()
+        for m in sim.measurements:
+            ekf.add(m)
+        errs["ekf"] += target_errors(ekf, sim)[0]
+    return {
+        "outlier_probability": probability,
+        "outliers_isam2_huber_rmse_m": rmse(errs["huber"])[0],
+        "outliers_isam2_gauss_rmse_m": rmse(errs["gauss"])[0],
+        "outliers_ekf_rmse_m": rmse(errs["ekf"])[0],
+    }
 
 
 def bench_accuracy(n_seeds: int) -> dict:
@@ -192,32 +216,35 @@ def w10000_steps(max_poses: int | None):
     return steps, full, init
 
 
-def bench_w10000(max_poses: int | None) -> dict:
+def bench_w10000(max_poses: int | None, rounds: int = 3) -> dict:
+    """Alternate plain / ours `rounds` times (the machine is shared: medians), then batch LM once."""
     steps, full, init = w10000_steps(max_poses)
     cfg = EstimatorConfig(anchor_reference=False)
-    params = cfg.isam2_params()
-    # plain ISAM2 loop
-    t0 = time.perf_counter()
-    isam = gtsam.ISAM2(params)
-    for g, v in steps:
-        isam.update(g, v)
-    plain_est = isam.calculateEstimate()
-    plain_s = time.perf_counter() - t0
-    # ours, same factors, same params, same update path as Estimator.add
-    t0 = time.perf_counter()
-    est = Estimator(cfg)
-    for g, v in steps:
-        est.add_factors(g, v)
-    ours_est = est.estimate()
-    ours_s = time.perf_counter() - t0
+    plain_s, ours_s = [], []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        isam = gtsam.ISAM2(cfg.isam2_params())  # plain ISAM2 loop, same params
+        for g, v in steps:
+            isam.update(g, v)
+        plain_est = isam.calculateEstimate()
+        plain_s.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        est = Estimator(cfg)  # ours: the same update path as Estimator.add
+        for g, v in steps:
+            est.add_factors(g, v)
+        ours_est = est.estimate()
+        ours_s.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
     batch = gtsam.LevenbergMarquardtOptimizer(full, init).optimize()
     batch_s = time.perf_counter() - t0
     return {
         "w10000_poses": len(steps),
         "w10000_factors": int(full.size()),
-        "w10000_ours_s": ours_s,
-        "w10000_plain_isam2_s": plain_s,
+        "w10000_rounds": rounds,
+        "w10000_ours_s": float(np.median(ours_s)),
+        "w10000_plain_isam2_s": float(np.median(plain_s)),
+        "w10000_ours_runs_s": ours_s,
+        "w10000_plain_runs_s": plain_s,
         "w10000_batch_s": batch_s,
         "w10000_final_error_ours": float(full.error(ours_est)),
         "w10000_final_error_plain": float(full.error(plain_est)),
@@ -243,6 +270,10 @@ def main(argv: list[str] | None = None) -> int:
           f"isam2/batch {acc['isam2_rmse_m'] / acc['batch_rmse_m']:.4f} (target <= 1.02)")
     print(f"[2] NEES mean {acc['nees_mean']:.3f} band [{acc['nees_lo']:.3f}, {acc['nees_hi']:.3f}] "
           f"(batch {acc['nees_batch_mean']:.3f}, ekf {acc['nees_ekf_mean']:.3f}, ekf_joint {acc['nees_ekf_joint_mean']:.3f})")
+    outl = bench_outliers(6 if args.quick else 20)
+    out.update(outl)
+    print(f"[1b] {outl['outlier_probability']:.0%} vision outliers: iSAM2 Huber {outl['outliers_isam2_huber_rmse_m'] * 100:.2f} cm, "
+          f"Gaussian {outl['outliers_isam2_gauss_rmse_m'] * 100:.2f} cm, thesis EKF {outl['outliers_ekf_rmse_m'] * 100:.2f} cm")
     lat = bench_latency()
     out.update(lat)
     print("[3] iSAM2 latency, return to the reference every 100 poses (last 500 updates before each mark)")
@@ -250,14 +281,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"    {tag:>3}: update p50 {lat[f'update_ms_p50_{tag}']:.3f} ms  p95 {lat[f'update_ms_p95_{tag}']:.3f} ms  "
               f"max {lat[f'update_ms_max_{tag}']:.2f} ms  closure p50 {lat[f'closure_update_ms_p50_{tag}']:.2f} ms  "
               f"marginal p50 {lat[f'marginal_ms_p50_{tag}']:.3f} ms  relative(R, x) p50 {lat[f'relative_ms_p50_{tag}']:.3f} ms")
-    w = bench_w10000(2500 if args.quick else None)
+        print(f"         thread CPU time: update p50 {lat[f'update_cpu_ms_p50_{tag}']:.3f} ms  p95 {lat[f'update_cpu_ms_p95_{tag}']:.3f} ms")
+    w = bench_w10000(2000 if args.quick else None)
     out.update(w)
     ratio = w["w10000_ours_s"] / w["w10000_plain_isam2_s"]
     err_ratio = w["w10000_final_error_ours"] / w["w10000_final_error_batch"]
     out["w10000_overhead_ratio"] = ratio
     out["w10000_error_ratio_vs_batch"] = err_ratio
-    print(f"[4] w10000 ({w['w10000_poses']} poses, {w['w10000_factors']} factors): ours {w['w10000_ours_s']:.2f} s, "
-          f"plain ISAM2 {w['w10000_plain_isam2_s']:.2f} s, ratio {ratio:.3f} (target <= 1.2); batch LM {w['w10000_batch_s']:.2f} s")
+    print(f"[4] w10000 ({w['w10000_poses']} poses, {w['w10000_factors']} factors, median of {w['w10000_rounds']} "
+          f"alternating runs): ours {w['w10000_ours_s']:.2f} s, plain ISAM2 {w['w10000_plain_isam2_s']:.2f} s, "
+          f"ratio {ratio:.3f} (target <= 1.2); batch LM {w['w10000_batch_s']:.2f} s")
     print(f"    final error ours {w['w10000_final_error_ours']:.4f} plain {w['w10000_final_error_plain']:.4f} "
           f"batch {w['w10000_final_error_batch']:.4f}  ours/batch {err_ratio:.4f} (target <= 1.01)")
     out["bench_s"] = time.perf_counter() - t0

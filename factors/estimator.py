@@ -20,8 +20,10 @@ Adding a measurement (`add`):
 3. One `ISAM2.update` per measurement. iSAM2 is not exception-safe: on an
    exception (indeterminate system arrives as RuntimeError) or a non-finite
    estimate afterwards, the measurement is REJECTED with the logged reason,
-   the solver is rebuilt from the accepted factors (batch LM from the last
-   good estimate, then one iSAM2 update) and later measurements go on.
+   the solver is rebuilt from the accepted factors (batch LM from the nodes'
+   initial values, then one iSAM2 update with the LM solution) and later
+   measurements go on. A rebuild costs a batch solve; it happens only on
+   failure (`Estimator.rebuilds` counts them).
 
 A bearing needs the two nodes apart: if their current estimates are closer
 than `min_bearing_dist_m`, only the heading part of a relative pose is used
@@ -137,7 +139,7 @@ def _pose_finite(p: gtsam.Pose2) -> bool:
 
 
 class Estimator(PoseQueries):
-    """iSAM2 over X(k), R, T(i). See the module docstring; all public methods are cheap except rebuilds."""
+    """iSAM2 over X(k), R, T(i). See the module docstring. Not thread-safe: one owner calls it."""
 
     def __init__(self, config: EstimatorConfig | None = None) -> None:
         self.config = config or EstimatorConfig()
@@ -235,7 +237,11 @@ class Estimator(PoseQueries):
         except RuntimeError as e:  # pragma: no cover - the accepted graph was solvable before
             log.error("rebuild: batch LM failed (%s); using initial values", e)
             values = self._initial
-        self._isam.update(self._graph, values)
+        try:
+            self._isam.update(self._graph, values)
+        except RuntimeError as e:  # pragma: no cover - same graph as before the failure
+            log.error("rebuild: iSAM2 refused the accepted graph: %s", e)
+            raise RuntimeError(f"estimator cannot be rebuilt from its accepted factors: {e}") from e
 
     def _defer(self, m: Measurement) -> AddResult:
         missing = [k for k in measurement_keys_g(m) if k not in self._nodes]
