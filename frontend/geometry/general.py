@@ -103,7 +103,7 @@ def general_covariance(R: np.ndarray, t: np.ndarray, xa: np.ndarray, xb: np.ndar
 
 
 def estimate_general(xa: np.ndarray, xb: np.ndarray, threshold: float, *, focal_px: float, seed: int = 0,
-                     min_iterations: int = 100, max_iterations: int = 10000, min_sigma: float = 1e-5
+                     min_iterations: int = 100, max_iterations: int = 2000, min_sigma: float = 1e-5
                      ) -> GeneralFit:
     """PoseLib 5-point LO-RANSAC on (N, 2) normalised ideal-frame coordinates; threshold in normalised units.
 
@@ -138,3 +138,53 @@ def estimate_general(xa: np.ndarray, xb: np.ndarray, threshold: float, *, focal_
     b, d = Rt_to_planar(R, t)
     cov, sigma = general_covariance(R, t, xa[mask], xb[mask], min_sigma)
     return GeneralFit(True, "", R, t, mask, k, b, d, cov, sigma, r)
+
+
+def _poselib_camera(focal_px: float) -> dict:
+    return {"model": "PINHOLE", "width": 2, "height": 2, "params": [focal_px, focal_px, 0.0, 0.0]}
+
+
+def refine_general(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: np.ndarray, mask: np.ndarray,
+                   threshold: float, *, focal_px: float, rounds: int = 2, min_sigma: float = 1e-5,
+                   with_covariance: bool = False) -> GeneralFit:
+    """5-DOF refinement of (R, t) started at a planar estimate (PoseLib bundle, truncated Sampson loss).
+
+    Alternates PoseLib's `refine_relative_pose` on the current inliers with
+    re-selection of the inliers (|general Sampson| < threshold) over all
+    correspondences. No sampling: it is the cheap "general fit on the same
+    matches" that the mismatch test compares with the planar fit.
+    """
+    import poselib
+
+    cam = _poselib_camera(focal_px)
+    pose = poselib.CameraPose()
+    pose.R = np.asarray(R0, dtype=float)
+    pose.t = np.asarray(t0, dtype=float)
+    opts = {"loss_type": "TRUNCATED", "loss_scale": threshold * focal_px, "max_iterations": 30}
+    m = mask.copy()
+    r = None
+    for _ in range(max(1, rounds)):
+        if m.sum() < 6:
+            break
+        pose, _ = poselib.refine_relative_pose(xa[m] * focal_px, xb[m] * focal_px, pose, cam, cam, opts)
+        R, t = np.asarray(pose.R, dtype=float), np.asarray(pose.t, dtype=float)
+        t = t / max(float(np.linalg.norm(t)), 1e-300)
+        r = general_sampson(R, t, xa, xb)
+        new = np.abs(r) < threshold
+        done = np.array_equal(new, m)
+        m = new
+        if done:
+            break
+    R, t = np.asarray(pose.R, dtype=float), np.asarray(pose.t, dtype=float)
+    t = t / max(float(np.linalg.norm(t)), 1e-300)
+    if r is None:
+        r = general_sampson(R, t, xa, xb)
+    k = int(m.sum())
+    b, d = Rt_to_planar(R, t)
+    if k < 6:
+        return GeneralFit(False, f"too few general inliers ({k} < 6)", R, t, m, k, b, d, np.full((2, 2), np.nan),
+                          math.nan, r)
+    rin = r[m]
+    sigma = max(math.sqrt(float(rin @ rin) / max(k - 5, 1)), float(min_sigma))
+    cov = general_covariance(R, t, xa[m], xb[m], min_sigma)[0] if with_covariance else np.full((2, 2), np.nan)
+    return GeneralFit(True, "", R, t, m, k, b, d, cov, sigma, r)

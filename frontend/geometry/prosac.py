@@ -15,6 +15,8 @@ PROSAC details as in the paper:
   probability `nonrandom_beta` that an outlier supports a wrong model and
   significance `nonrandom_psi`), where k_n = log(1-eta)/log(1-P_n) is the
   maximality bound with P_n = prod_j (I_n - j)/(n - j).
+Added guard (`full_set_confidence`): never stop before the plain-RANSAC sample
+count for the best model's inlier ratio over all data at a lower confidence.
 Hypotheses are generated and scored in batches (8, 16, ... up to `batch_size`; numpy); the
 termination test runs after each batch, so up to one batch more than the
 sequential algorithm may be drawn.
@@ -46,8 +48,8 @@ class SacProblem(Protocol):
         """(K, m) sample indices -> (models (M, P), owner (M,) sample row of each model)."""
         ...
 
-    def residuals(self, models: np.ndarray) -> np.ndarray:
-        """(M, P) models -> (M, N) residuals (same units as the threshold; sign ignored)."""
+    def residuals(self, models: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+        """(M, P) models -> (M, N) residuals (or (M, len(idx)) on data `idx`; threshold units; sign ignored)."""
         ...
 
 
@@ -65,9 +67,17 @@ class SacConfig:
     min_iterations: int = 0
     confidence: float = 0.999
     batch_size: int = 64
-    prosac_t_n: int = 200000
+    prosac_t_n: int = 0          # T_N of the growth function; 0 = max_iterations (reaches all data by then)
     nonrandom_beta: float = 0.05
     nonrandom_psi_z: float = 1.645   # one-sided normal quantile of the significance psi = 0.05
+    # PROSAC guard: also draw at least the RANSAC number of samples for the best model's inlier ratio
+    # over ALL data at this (lower) confidence; protects against a structured wrong consensus at the
+    # top of the quality order (measured on rendered views: n* = 7 stopped on a 22 % wrong model)
+    full_set_confidence: float = 0.95
+    # preemptive scoring: hypotheses are first scored on `preempt_size` random data, the best
+    # `preempt_keep` of each batch on all (0 = off); a speed-up only when N > 2 * preempt_size
+    preempt_size: int = 200
+    preempt_keep: int = 4
     seed: int = 0
 
 
@@ -129,11 +139,12 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
 
     # PROSAC growth state
     n = m
-    Tn = float(config.prosac_t_n)
+    Tn = float(config.prosac_t_n or config.max_iterations)
     for i in range(m):
         Tn *= (m - i) / (N - i)
     Tn_prime = 1
     n_star = N
+    grow_cap = N  # the sampling set grows up to n* (paper), or to N while the guard is what runs
     k_max = float(config.max_iterations)
 
     ns = np.arange(m, N + 1)
@@ -146,6 +157,9 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
     t = 0
     hyps = 0
     batches = 0
+    preempt_idx = None
+    if config.preempt_size and N > 2 * config.preempt_size:
+        preempt_idx = np.sort(rng.choice(N, config.preempt_size, replace=False))
     while t < min(k_max, config.max_iterations) or t < config.min_iterations:
         # small first batches: with a good quality order PROSAC often terminates after a few samples
         K = int(min(config.batch_size, 8 << min(batches, 10), max(1, config.max_iterations - t)))
@@ -155,7 +169,7 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
         if prosac:
             for j in range(K):
                 t_j = t + j + 1
-                while t_j > Tn_prime and n < n_star:
+                while t_j > Tn_prime and n < grow_cap:
                     Tn1 = Tn * (n + 1) / (n + 1 - m)
                     n += 1
                     Tn_prime += int(math.ceil(Tn1 - Tn))
@@ -173,6 +187,12 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
                 break
             continue
         hyps += models.shape[0]
+        if preempt_idx is not None and models.shape[0] > config.preempt_keep:
+            # score every hypothesis on a fixed random subset, only the most promising on all data
+            rs = np.abs(problem.residuals(models, preempt_idx))
+            cs = (rs < thr).sum(axis=1)
+            keep = np.argpartition(-cs, config.preempt_keep - 1)[:config.preempt_keep]
+            models = models[keep]
         r = np.abs(problem.residuals(models))
         inl = r < thr
         counts = inl.sum(axis=1)
@@ -196,7 +216,11 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
                     kv = np.where(valid, k_n, np.inf)
                     idx = int(np.argmin(kv))
                     n_star = int(ns[idx])
-                    k_max = min(float(config.max_iterations), float(kv[idx]))
+                    k_full = 0.0
+                    if config.full_set_confidence > 0:
+                        k_full = float(_k_for(np.array((best_count / N) ** m), config.full_set_confidence))
+                    k_max = min(float(config.max_iterations), max(float(kv[idx]), k_full))
+                    grow_cap = N if k_full > kv[idx] else n_star
             else:
                 w = best_count / N
                 k_max = min(float(config.max_iterations), float(_k_for(np.array(w ** m), eta)))
@@ -212,10 +236,10 @@ class CallableProblem:
     sample_size: int
     num_data: int
     solve_fn: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
-    residual_fn: Callable[[np.ndarray], np.ndarray]
+    residual_fn: Callable[[np.ndarray, np.ndarray | None], np.ndarray]
 
     def solve(self, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.solve_fn(samples)
 
-    def residuals(self, models: np.ndarray) -> np.ndarray:
-        return self.residual_fn(models)
+    def residuals(self, models: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+        return self.residual_fn(models, idx)

@@ -11,12 +11,18 @@ direction from optical centre a to optical centre b, CCW from forward;
 `dtheta_rad` = heading_b - heading_a. Scale is unobservable.
 
 Mismatch rule (issue 7; numbers measured by `bench/relpose.py --mismatch-curve`):
-after the planar fit, the fraction of correspondences whose Sampson error lies
-in the band [thr, `mismatch_band_factor` thr) relative to the inlier count is
-small for a correct model (the noise tail plus a few outliers) and grows fast
-when the camera is not level (residuals spread over the band). Only when it
-exceeds `mismatch_band_trigger` does the general fit run; it is used when it
-explains `mismatch_inlier_margin` times more inliers than the planar fit.
+after a valid planar fit, a 5-DOF fit is refined from it on the same matches
+(`general.refine_general`: PoseLib bundle adjustment, truncated Sampson loss,
+inliers re-selected; no sampling, so it is cheap). The statistic is the drop
+of the truncated (MSAC) Sampson cost over all matches, in units of the noise
+variance: llr = (C_planar - C_general) / sigma^2. For a correct planar model it
+is chi-square-like with 3 degrees of freedom plus the simulator's small
+systematic errors; a camera that is not level makes it grow fast. Above
+`mismatch_llr_threshold` the general estimate, reduced to (bearing, dtheta)
+with its covariance, is returned with model="general"; when it also explains
+`general_resample_ratio` times the planar inliers, PoseLib's 5-point
+LO-RANSAC runs too (the planar inlier set was poor). When the planar model
+finds (almost) no inliers, the 5-point RANSAC is tried from scratch.
 """
 
 from __future__ import annotations
@@ -24,12 +30,13 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .general import estimate_general
-from .planar_essential import (fit_planar_homography, transfer_errors, homography_planar_poses, normalise_rays, parallax_px, sampson_residuals, solve_2pt_minimal,
+from .general import estimate_general, general_covariance, refine_general
+from .planar_essential import (fit_planar_homography, homography_planar_poses, normalise_rays, planar_pose_to_Rt,
+                               transfer_errors, parallax_px, sampson_residuals, solve_2pt_minimal,
                                solve_3pt_linear, triangulate_depths, wrap_angle)
 from .prosac import CallableProblem, SacConfig, Sampler, run_sac
 from .refine import RefineResult, covariance_from_fit, refine_planar, refine_rotation_only
@@ -55,6 +62,13 @@ class RelPoseConfig:
     max_sigma_bearing_rad: a bearing with a larger standard deviation is reported
         as unobservable too.
     min_noise_px: floor of the noise estimate used in the covariance.
+    plane_test_factor, plane_sign_test_z: when the inliers fit a vertical plane's homography (median
+        transfer error < factor * threshold), the homography's other planar decomposition is refined
+        too; one solution wins when the correspondences only it explains outnumber the other's by
+        z * sqrt(sum) + 2 (a sign test) or its truncated Sampson cost is lower by `plane_cost_test`
+        noise variances (a likelihood ratio; measured: exact single-plane scenes give |difference| up
+        to about 30, rendered room views with a few off-plane points 9-175 in favour of the truth),
+        else the result is "ambiguous" with both solutions in diagnostics["alternatives"].
     """
 
     solver: Solver = Solver.TWO_POINT
@@ -70,11 +84,11 @@ class RelPoseConfig:
     min_parallax_px: float = 1.0
     max_sigma_bearing_rad: float = 0.35
     mismatch_check: bool = True
-    mismatch_band_factor: float = 3.0
-    mismatch_band_trigger: float = 0.10
-    mismatch_inlier_margin: float = 1.10
+    mismatch_llr_threshold: float = 60.0
+    general_resample_ratio: float = 1.3
     general_min_iterations: int = 100
-    plane_ambiguity_ratio: float = 0.90
+    plane_sign_test_z: float = 3.0
+    plane_cost_test: float = 20.0
     plane_test_factor: float = 3.0
 
     def __post_init__(self) -> None:
@@ -103,7 +117,7 @@ class RelativePoseResult:
     inliers: indices into the input correspondences (input order, not `order`).
     model: "planar" or "general" (the 5-point fallback, issue 7).
     noise_px: pixel noise estimated from the inlier residuals.
-    mismatch_band: the mismatch statistic (see module docstring).
+    mismatch_llr: the mismatch statistic (see module docstring); NaN when not computed.
     """
 
     valid: bool
@@ -118,7 +132,7 @@ class RelativePoseResult:
     num_inliers: int
     model: str
     noise_px: float = math.nan
-    mismatch_band: float = math.nan
+    mismatch_llr: float = math.nan
     sac_iterations: int = 0
     diagnostics: dict = field(default_factory=dict, compare=False)
 
@@ -183,64 +197,46 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
     f = float(config.focal_px)
     thr = config.threshold_px / f
     xa, xb = normalise_rays(ra), normalise_rays(rb)
-
-    solver = solve_2pt_minimal if config.solver is Solver.TWO_POINT else solve_3pt_linear
     m = 2 if config.solver is Solver.TWO_POINT else 3
-    problem = CallableProblem(m, n_all, lambda s: solver(xa, xb, s), lambda mod: sampson_residuals(mod, xa, xb))
+    min_k = max(config.min_inliers, m)
+
+    planar = _planar_fit(ra, rb, xa, xb, order, thr, f, m, min_k, config)
+    if not config.mismatch_check:
+        return planar
+    if not planar.valid and planar.num_inliers < min_k and not planar.reason.startswith("too few matches"):
+        # the planar model explains (almost) nothing: maybe the camera is far from level
+        return _general_from_scratch(planar, xa, xb, order, thr, f, min_k, config)
+    if planar.valid and planar.bearing_valid:
+        return _mismatch_check(planar, ra, rb, xa, xb, order, thr, f, config)
+    return planar
+
+
+def _planar_fit(ra, rb, xa, xb, order, thr, f, m, min_k, config) -> RelativePoseResult:
+    solver = solve_2pt_minimal if config.solver is Solver.TWO_POINT else solve_3pt_linear
+    problem = CallableProblem(m, ra.shape[0], lambda s: solver(xa, xb, s), _residual_fn(xa, xb))
     sac = run_sac(problem, SacConfig(threshold=thr, sampler=config.sampler, max_iterations=config.max_iterations,
                                      confidence=config.confidence, seed=config.seed))
     if sac.model is None:
         return _invalid(f"no planar model: {sac.reason}", sac_iterations=sac.iterations)
     b, d = float(sac.model[0]), float(sac.model[1])
     mask = sac.inlier_mask
-    if int(mask.sum()) < max(config.min_inliers, m):
-        return _invalid(f"too few inliers ({int(mask.sum())} < {config.min_inliers})", sac_iterations=sac.iterations)
+    if int(mask.sum()) < min_k:
+        return _invalid(f"too few inliers ({int(mask.sum())} < {min_k})", sac_iterations=sac.iterations)
 
     # pure rotation / identical images: parallax after removing the rotation
-    par = parallax_px(d, ra[mask], rb[mask], f)
-    pure_rotation = float(np.median(par)) < config.min_parallax_px
-
-    b, d, mask, ref = _refine_rounds(b, d, mask, ra, rb, xa, xb, thr, pure_rotation, config, m)
+    pure_rotation = float(np.median(parallax_px(d, ra[mask], rb[mask], f))) < config.min_parallax_px
+    b, d, mask, fit = _refine_rounds(b, d, mask, ra, rb, xa, xb, thr, pure_rotation, config, m)
     ambiguous_alt = None
-    if not pure_rotation and mask.sum() >= max(config.min_inliers, m):
-        H, herr = fit_planar_homography(xa[mask], xb[mask])
-        for _ in range(2):  # the linear fit is not robust: refit on the points it transfers well
-            keep = herr * f < config.plane_test_factor * config.threshold_px
-            if keep.sum() < 8:
-                break
-            H, _ = fit_planar_homography(xa[mask][keep], xb[mask][keep])
-            herr = transfer_errors(H, xa[mask], xb[mask])
-        if float(np.median(herr)) * f < config.plane_test_factor * config.threshold_px:
-            # all inliers on one (vertical) plane: the homography's two planar decompositions both fit E
-            for ab, ad in homography_planar_poses(H):
-                if _angle_close(ab, b) and _angle_close(ad, d) or _angle_close(ab + math.pi, b) and _angle_close(ad, d):
-                    continue
-                m_alt = mask | (np.abs(sampson_residuals(np.array([[ab, ad]]), xa, xb)[0]) < thr)
-                b2, d2, mask2, ref2 = _refine_rounds(ab, ad, m_alt, ra, rb, xa, xb, thr, False, config, m, rounds=3)
-                if _angle_close(b2, b, math.radians(0.2)) and _angle_close(d2, d, math.radians(0.2)):
-                    continue  # converged back to the current solution
-                k1, k2 = int(mask.sum()), int(mask2.sum())
-                log.debug("plane alternative (%.1f, %.1f) deg: %d vs %d inliers of (%.1f, %.1f)", math.degrees(b2),
-                          math.degrees(d2), k2, k1, math.degrees(b), math.degrees(d))
-                if k2 > k1 * config.plane_ambiguity_ratio ** -1:
-                    b, d, mask, ref = b2, d2, mask2, ref2
-                elif k2 >= k1 * config.plane_ambiguity_ratio:
-                    ambiguous_alt = (b2, d2, k2)
+    if not pure_rotation and mask.sum() >= min_k:
+        b, d, mask, fit, ambiguous_alt = _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, thr, f, m,
+                                                                  config)
     k = int(mask.sum())
-    if k < max(config.min_inliers, m):
-        return _invalid(f"too few inliers after refinement ({k} < {config.min_inliers})",
-                        sac_iterations=sac.iterations)
-    r_all = sampson_residuals(np.array([[b, d]]), xa, xb)[0]
-    r_in = r_all[mask]
-    if ref is None or not ref.converged or ref.residuals.shape[0] != k or not np.array_equal(ref.mask, mask):
-        ref = _Fit(refine_planar(b, d, xa[mask], xb[mask], max_iterations=5), mask)
-    ref = ref.result
+    if k < min_k or fit is None:
+        return _invalid(f"too few inliers after refinement ({k} < {min_k})", sac_iterations=sac.iterations)
+    ref = fit.result
     b, d = ref.bearing_rad, ref.dtheta_rad
     cov, sigma = covariance_from_fit(ref.JtJ, ref.residuals, 2, config.min_noise_px / f)
-    band = np.count_nonzero((np.abs(r_all) >= thr) & (np.abs(r_all) < config.mismatch_band_factor * thr)) / k
     inliers = np.sort(order[mask])
-
-    # degeneracy: the 2x2 information must be well conditioned at least in dtheta
     ev = np.linalg.eigvalsh(ref.JtJ)
     if not np.all(np.isfinite(ev)) or ev[-1] <= 0:
         return _invalid("degenerate configuration: correspondences carry no information on the planar motion",
@@ -248,7 +244,8 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
     sb, sd, corr = _cov_terms(cov)
     par_med = float(np.median(parallax_px(d, ra[mask], rb[mask], f)))
     pure_rotation = par_med < config.min_parallax_px
-    diag = {"parallax_px_median": par_med, "sac_hypotheses": sac.num_hypotheses, "prosac_subset": sac.subset_size}
+    diag = {"parallax_px_median": par_med, "sac_hypotheses": sac.num_hypotheses, "prosac_subset": sac.subset_size,
+            "planar_mask": mask}
     if ambiguous_alt is not None and not pure_rotation:
         b2, d2, k2 = ambiguous_alt
         diag["alternatives"] = ((b, d), (b2, d2))
@@ -256,7 +253,7 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
             False, (f"ambiguous: the inliers lie on one plane and two planar motions fit "
                     f"(bearing {math.degrees(b):.1f} / {math.degrees(b2):.1f} deg, dtheta {math.degrees(d):.1f} / "
                     f"{math.degrees(d2):.1f} deg; {k} / {k2} inliers)"),
-            b, d, sb, sd, corr, False, inliers, k, "planar", noise_px=sigma * f, mismatch_band=band,
+            b, d, sb, sd, corr, False, inliers, k, "planar", noise_px=sigma * f,
             sac_iterations=sac.iterations, diagnostics=diag)
 
     if pure_rotation or sb > config.max_sigma_bearing_rad or ev[0] <= 1e-12 * ev[-1]:
@@ -273,14 +270,108 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
             why = (f"bearing unobservable: degenerate point configuration (sigma_bearing "
                    f"{math.degrees(sb):.1f} deg > {math.degrees(config.max_sigma_bearing_rad):.1f} deg)")
         return RelativePoseResult(True, why, 0.0, d_rot, math.pi, sd_rot, 0.0, False, inliers, k, "planar",
-                                  noise_px=s_rot * f, mismatch_band=band, sac_iterations=sac.iterations,
-                                  diagnostics=diag)
+                                  noise_px=s_rot * f, sac_iterations=sac.iterations, diagnostics=diag)
+    return RelativePoseResult(True, "", b, d, sb, sd, corr, True, inliers, k, "planar", noise_px=sigma * f,
+                              sac_iterations=sac.iterations, diagnostics=diag)
 
-    result = RelativePoseResult(True, "", b, d, sb, sd, corr, True, inliers, k, "planar", noise_px=sigma * f,
-                                mismatch_band=band, sac_iterations=sac.iterations, diagnostics=diag)
-    if config.mismatch_check and band > config.mismatch_band_trigger:
-        result = _maybe_general(result, xa, xb, order, thr, f, config)
-    return result
+
+def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, thr, f, m, config):
+    """If the inliers fit one vertical plane, refine the homography's other planar decomposition and decide."""
+    ambiguous_alt = None
+    H, herr = fit_planar_homography(xa[mask], xb[mask])
+    for _ in range(2):  # the linear fit is not robust: refit on the points it transfers well
+        keep = herr * f < config.plane_test_factor * config.threshold_px
+        if keep.sum() < 8:
+            break
+        H, _ = fit_planar_homography(xa[mask][keep], xb[mask][keep])
+        herr = transfer_errors(H, xa[mask], xb[mask])
+    if not float(np.median(herr)) * f < config.plane_test_factor * config.threshold_px:
+        return b, d, mask, fit, None
+    for ab, ad in homography_planar_poses(H):
+        if _angle_close(ad, d) and (_angle_close(ab, b) or _angle_close(ab + math.pi, b)):
+            continue
+        m_alt = mask | (np.abs(sampson_residuals(np.array([[ab, ad]]), xa, xb)[0]) < thr)
+        b2, d2, mask2, fit2 = _refine_rounds(ab, ad, m_alt, ra, rb, xa, xb, thr, False, config, m, rounds=3)
+        if fit2 is None or (_angle_close(b2, b, math.radians(0.2)) and _angle_close(d2, d, math.radians(0.2))):
+            continue  # converged back to the current solution
+        # sign test on the correspondences only one of the two explains (the off-plane points),
+        # then a likelihood ratio on the truncated Sampson costs (in units of the noise variance)
+        only1, only2 = int(np.count_nonzero(mask & ~mask2)), int(np.count_nonzero(mask2 & ~mask))
+        margin = config.plane_sign_test_z * math.sqrt(only1 + only2) + 2.0
+        c1, c2, s2 = _truncated_cost(b, d, xa, xb, thr), _truncated_cost(b2, d2, xa, xb, thr), _noise_var(fit)
+        llr = (c1 - c2) / s2  # > 0 favours the alternative
+        log.debug("plane alternative (%.1f, %.1f) deg vs (%.1f, %.1f): only-inliers %d vs %d, cost difference "
+                  "%.1f sigma^2", math.degrees(b2), math.degrees(d2), math.degrees(b), math.degrees(d), only2, only1,
+                  llr)
+        if only2 - only1 >= margin or (only1 - only2 < margin and llr > config.plane_cost_test):
+            b, d, mask, fit = b2, d2, mask2, fit2
+        elif only1 - only2 < margin and llr > -config.plane_cost_test:
+            ambiguous_alt = (b2, d2, int(mask2.sum()))
+    return b, d, mask, fit, ambiguous_alt
+
+
+def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, order, thr, f, config) -> RelativePoseResult:
+    """Compare the planar fit with a 5-DOF fit on the same matches; use the general one if clearly better."""
+    pmask = planar.diagnostics["planar_mask"]
+    R0, t0 = planar_pose_to_Rt(planar.bearing_rad, planar.dtheta_rad)
+    gen = refine_general(R0, t0, xa, xb, pmask, thr, focal_px=f, min_sigma=config.min_noise_px / f)
+    diag = dict(planar.diagnostics)
+    if not gen.valid:
+        diag["general_reason"] = gen.reason
+        return replace(planar, diagnostics=diag)
+    r_p = sampson_residuals(np.array([[planar.bearing_rad, planar.dtheta_rad]]), xa, xb)[0]
+    c_p = float(np.minimum(r_p * r_p, thr * thr).sum())
+    c_g = float(np.minimum(gen.residuals * gen.residuals, thr * thr).sum())
+    llr = (c_p - c_g) / (gen.noise * gen.noise)
+    ratio = gen.num_inliers / max(planar.num_inliers, 1)
+    diag.update(general_inliers=gen.num_inliers, general_inlier_ratio=ratio, mismatch_llr=llr)
+    if llr <= config.mismatch_llr_threshold:
+        return replace(planar, mismatch_llr=llr, diagnostics=diag)
+    if ratio > config.general_resample_ratio:
+        # the planar inlier set itself is poor: sample the general model from scratch too
+        full = estimate_general(xa, xb, thr, focal_px=f, seed=config.seed,
+                                min_iterations=config.general_min_iterations, min_sigma=config.min_noise_px / f)
+        if full.valid and float(np.minimum(full.residuals ** 2, thr * thr).sum()) < c_g:
+            gen = full
+            diag["general_resampled"] = True
+    cov, _ = general_covariance(gen.R, gen.t, xa[gen.inlier_mask], xb[gen.inlier_mask], config.min_noise_px / f)
+    sb, sd, corr = _cov_terms(cov)
+    log.debug("planar model mismatch (llr %.1f, general/planar inliers %.2f): using the 5-DOF estimate", llr, ratio)
+    return RelativePoseResult(True, "", gen.bearing_rad, gen.dtheta_rad, sb, sd, corr, True,
+                              np.sort(order[gen.inlier_mask]), gen.num_inliers, "general", noise_px=gen.noise * f,
+                              mismatch_llr=llr, sac_iterations=planar.sac_iterations, diagnostics=diag)
+
+
+def _general_from_scratch(planar: RelativePoseResult, xa, xb, order, thr, f, min_k, config) -> RelativePoseResult:
+    gen = estimate_general(xa, xb, thr, focal_px=f, seed=config.seed, min_iterations=config.general_min_iterations,
+                           min_sigma=config.min_noise_px / f)
+    if not gen.valid or gen.num_inliers < max(min_k, 2 * max(planar.num_inliers, 1)):
+        return planar
+    sb, sd, corr = _cov_terms(gen.cov)
+    return RelativePoseResult(True, "", gen.bearing_rad, gen.dtheta_rad, sb, sd, corr, True,
+                              np.sort(order[gen.inlier_mask]), gen.num_inliers, "general", noise_px=gen.noise * f,
+                              sac_iterations=planar.sac_iterations,
+                              diagnostics={"planar_reason": planar.reason})
+
+
+def _residual_fn(xa: np.ndarray, xb: np.ndarray):
+    def fn(models: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+        if idx is None:
+            return sampson_residuals(models, xa, xb)
+        return sampson_residuals(models, xa[idx], xb[idx])
+    return fn
+
+
+def _truncated_cost(b: float, d: float, xa: np.ndarray, xb: np.ndarray, thr: float) -> float:
+    r = sampson_residuals(np.array([[b, d]]), xa, xb)[0]
+    return float(np.minimum(r * r, thr * thr).sum())
+
+
+def _noise_var(fit: "_Fit | None") -> float:
+    if fit is None or fit.residuals.shape[0] < 3:
+        return 1e-12
+    r = fit.residuals
+    return max(float(r @ r) / (r.shape[0] - 2), 1e-16)
 
 
 @dataclass(frozen=True)
@@ -327,28 +418,6 @@ def _refine_rounds(b: float, d: float, mask: np.ndarray, ra, rb, xa, xb, thr: fl
         if done:
             break
     return b, d, mask, fit
-
-
-def _maybe_general(planar: RelativePoseResult, xa: np.ndarray, xb: np.ndarray, order: np.ndarray, thr: float,
-                   f: float, config: RelPoseConfig) -> RelativePoseResult:
-    """Run the 5-point fit on the same matches; use it if it explains clearly more inliers."""
-    gen = estimate_general(xa, xb, thr, focal_px=f, seed=config.seed, min_iterations=config.general_min_iterations,
-                           min_sigma=config.min_noise_px / f)
-    diag = dict(planar.diagnostics)
-    diag["general_inliers"] = gen.num_inliers
-    diag["general_reason"] = gen.reason
-    ratio = gen.num_inliers / max(planar.num_inliers, 1)
-    diag["general_inlier_ratio"] = ratio
-    if not gen.valid or ratio < config.mismatch_inlier_margin:
-        log.debug("planar model kept (band %.3f, general/planar inliers %.3f)", planar.mismatch_band, ratio)
-        return RelativePoseResult(**{**planar.__dict__, "diagnostics": diag})
-    sb, sd, corr = _cov_terms(gen.cov)
-    log.info("planar model mismatch (band %.3f, general explains %.2fx inliers): using the 5-point estimate",
-             planar.mismatch_band, ratio)
-    return RelativePoseResult(True, "", gen.bearing_rad, gen.dtheta_rad, sb, sd, corr, True,
-                              np.sort(order[gen.inlier_mask]), gen.num_inliers, "general", noise_px=gen.noise * f,
-                              mismatch_band=planar.mismatch_band, sac_iterations=planar.sac_iterations,
-                              diagnostics=diag)
 
 
 def relative_pose_from_pixels(camera, px_a: np.ndarray, px_b: np.ndarray, *, order: np.ndarray | None = None,

@@ -1,0 +1,392 @@
+"""Benchmark: planar relative pose (ours) against OpenCV and PoseLib on the same matches (issues 3 and 7).
+
+    python bench/relpose.py --json OUT [--quick] [--camera ideal|realistic] [--pairs N] [--mismatch-curve]
+
+Views are rendered by the simulator (`service.sim`, world "room") at random
+pose pairs with ground truth (distance 0.3-4 m, heading change up to 60 deg,
+enough overlap); SIFT matches (`frontend.features`, best-first) get extra
+random outliers at 0, 30 and 60 % (inserted at random places of the order, so
+the quality order does not flag them). Every estimator sees the same rays:
+ours directly, the peers as pixels of the level virtual camera (K applied to
+the same undistorted, levelled rays). Errors are of the planar quantities the
+product consumes: rotation error |dtheta - dtheta_true|, direction error
+|bearing - bearing_true| (general estimates reduced with
+`planar_essential.Rt_to_planar`); a failure (no estimate, invalid, None from
+OpenCV) counts as 180 deg in the medians and percentiles. Times are per call
+(median), estimators interleaved on each pair so machine load hits all alike.
+
+CRLB: for each evaluation, the true inliers (Sampson error at the true pose
+< 2 px) and their noise (RMS of those errors) give the bound
+(`geometry.crlb.planar_crlb`); `*_crlb_ratio` = sqrt(median(e^T C^-1 e) / 1.386)
+(1.0 = efficient; errors k times the bound give k).
+
+With `--camera realistic` the same pose pairs are also rendered through the
+realistic camera (3 deg pitch, 1 deg roll, 0.3 deg floor jitter, k1 = -0.25,
+k2 = 0.08); the tilt is first calibrated with `frontend.calibration.calibrate_tilt`
+on the simulated robot, and the realistic estimators use the calibrated camera.
+`--mismatch-curve` measures the planar-mismatch statistics against a deliberate
+tilt error (the curve behind `RelPoseConfig.mismatch_*`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import poselib
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from frontend import features  # noqa: E402
+from frontend.calibration import calibrate_tilt  # noqa: E402
+from frontend.camera import tilt_rotation  # noqa: E402
+from frontend.geometry.crlb import efficiency_ratio, normalised_error_sq, planar_crlb  # noqa: E402
+from frontend.geometry.planar_essential import Rt_to_planar, normalise_rays, sampson_residuals  # noqa: E402
+from frontend.geometry.relpose import RelPoseConfig, estimate_planar_relative_pose  # noqa: E402
+from frontend.geometry.general import estimate_general  # noqa: E402
+from frontend.geometry.synthetic import true_planar_pose  # noqa: E402
+from frontend.geometry.tilt import axis_from_tilt  # noqa: E402
+from service.sim.robot import SimRobot  # noqa: E402
+from service.sim.world import load_world, shipped_world_path  # noqa: E402
+
+OUTLIER_RATES = (0.0, 0.3, 0.6)
+FAIL_DEG = 180.0
+TRUE_INLIER_PX = 2.0
+MIN_TRUE_INLIERS = 30
+ESTIMATORS = ("ours", "ours_guess", "ours_3pt", "opencv_magsac", "opencv_prosac", "poselib", "poselib_min100")
+
+
+def wrap_deg(a: float) -> float:
+    return abs(math.degrees(math.remainder(a, 2 * math.pi)))
+
+
+# ------------------------------------------------------------------ views
+def random_pair(world, rng):
+    for _ in range(10000):
+        xa = rng.uniform(0.3, 7.7)
+        ya = rng.uniform(0.3, 7.7)
+        p = np.array([[xa, ya]])
+        if not world.inside_rooms(p)[0] or world.distance_to_nearest(p)[0] < 0.35:
+            continue
+        tha = rng.uniform(-math.pi, math.pi)
+        dist = rng.uniform(0.3, 4.0)
+        phi = tha + rng.uniform(-math.radians(70), math.radians(70)) + (math.pi if rng.random() < 0.25 else 0.0)
+        q = np.array([[xa + dist * math.cos(phi), ya + dist * math.sin(phi)]])
+        if not world.inside_rooms(q)[0] or world.distance_to_nearest(q)[0] < 0.35:
+            continue
+        thb = tha + rng.uniform(-math.radians(60), math.radians(60))
+        return (xa, ya, tha), (float(q[0, 0]), float(q[0, 1]), thb)
+    raise RuntimeError("no pose pair found")
+
+
+def matched_pixels(img_a, img_b):
+    fa, fb = features.extract(img_a), features.extract(img_b)
+    m = features.match(fa, fb)
+    return fa.keypoints_px[m.idx_a], fb.keypoints_px[m.idx_b]
+
+
+def with_outliers(rng, px_a, px_b, rate, w, h):
+    n = px_a.shape[0]
+    k = int(round(rate / (1.0 - rate) * n)) if rate > 0 else 0
+    oa = rng.uniform([0, 0], [w - 1, h - 1], (k, 2))
+    ob = rng.uniform([0, 0], [w - 1, h - 1], (k, 2))
+    pa, pb = np.concatenate([px_a, oa]), np.concatenate([px_b, ob])
+    # outliers inserted at random positions of the best-first order
+    pos = np.concatenate([np.arange(n) + 0.5, rng.uniform(0, n, k)])
+    o = np.argsort(pos, kind="stable")
+    return pa[o], pb[o]
+
+
+# ------------------------------------------------------------------ estimators
+def run_ours(ra, rb, f, solver):
+    r = estimate_planar_relative_pose(ra, rb, config=RelPoseConfig(solver=solver, focal_px=f))
+    if not r.valid:
+        return math.nan, math.nan, r
+    return (r.bearing_rad if r.bearing_valid else math.nan), r.dtheta_rad, r
+
+
+def guess_of(out):
+    """Our best single guess: the valid result, or the first alternative of an 'ambiguous' one."""
+    b, d, r = out
+    alts = r.diagnostics.get("alternatives")
+    if not r.valid and alts:
+        return alts[0][0], alts[0][1], r
+    return out
+
+
+def virtual_px(rays, K):
+    x = normalise_rays(rays)
+    return x * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+
+
+def run_opencv(pa, pb, K, method):
+    try:
+        E, mask = cv2.findEssentialMat(pa, pb, K, method=method, prob=0.999, threshold=1.0)
+    except cv2.error:
+        return None
+    if E is None or E.shape[0] < 3:
+        return None
+    E = E[:3]
+    try:
+        _, R, t, _ = cv2.recoverPose(E, pa, pb, K, mask=mask)
+    except cv2.error:
+        return None
+    b, d = Rt_to_planar(R, t.ravel())
+    return b, d, None
+
+
+def run_poselib(pa, pb, cam, opts):
+    pose, info = poselib.estimate_relative_pose(pa, pb, cam, cam, opts, {})
+    R, t = np.asarray(pose.R), np.asarray(pose.t)
+    if info.get("num_inliers", 0) < 5 or np.linalg.norm(t) < 1e-12:
+        return None
+    b, d = Rt_to_planar(R, t)
+    return b, d, None
+
+
+def evaluate(ra, rb, K, f, truth, timings, errors, crlb_d2, extra, tag=""):
+    pa, pb = virtual_px(ra, K), virtual_px(rb, K)
+    cam = {"model": "PINHOLE", "width": 640, "height": 480, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+    calls = {
+        "ours": lambda: run_ours(ra, rb, f, "2pt"),
+        "ours_3pt": lambda: run_ours(ra, rb, f, "3pt"),
+        "opencv_magsac": lambda: run_opencv(pa, pb, K, cv2.USAC_MAGSAC),
+        "opencv_prosac": lambda: run_opencv(pa, pb, K, cv2.USAC_PROSAC),
+        "poselib": lambda: run_poselib(pa, pb, cam, {}),
+        "poselib_min100": lambda: run_poselib(pa, pb, cam, {"min_iterations": 100}),
+    }
+    bt, dt = truth
+    # CRLB from the true inliers
+    xa, xb = normalise_rays(ra), normalise_rays(rb)
+    rt = sampson_residuals(np.array([[bt, dt]]), xa, xb)[0] * f
+    tin = np.abs(rt) < TRUE_INLIER_PX
+    sigma_px = max(float(np.sqrt(np.mean(rt[tin] ** 2))), 0.05) if tin.sum() >= 5 else math.nan
+    C = planar_crlb(bt, dt, ra[tin], rb[tin], sigma_px, f) if tin.sum() >= 5 else None
+    extra.setdefault(tag + "crlb_rot_deg", []).append(math.degrees(math.sqrt(C[1, 1])) if C is not None else math.nan)
+    extra.setdefault(tag + "crlb_dir_deg", []).append(math.degrees(math.sqrt(C[0, 0])) if C is not None else math.nan)
+    extra.setdefault(tag + "noise_px", []).append(sigma_px)
+    last_ours = None
+    for name in ESTIMATORS:
+        t0 = time.perf_counter()
+        try:
+            if name == "ours_guess":
+                out = guess_of(last_ours)
+            else:
+                out = calls[name]()
+        except Exception as exc:  # noqa: BLE001 - a peer crashing is a failure of that peer
+            out = None
+            extra.setdefault(tag + "exceptions", []).append(f"{name}: {exc}")
+        dt_ms = (time.perf_counter() - t0) * 1e3
+        if name == "ours":
+            last_ours, ours_ms = out, dt_ms
+        timings.setdefault(tag + name, []).append(ours_ms if name == "ours_guess" else dt_ms)
+        if out is not None and not math.isfinite(out[1]):
+            out = None
+        if out is None:
+            eb, ed = FAIL_DEG, FAIL_DEG
+        else:
+            b, d, res = out
+            ed = wrap_deg(d - dt)
+            eb = FAIL_DEG if not math.isfinite(b) else wrap_deg(b - bt)
+            if res is not None:
+                extra.setdefault(tag + name + "_general", []).append(res.model == "general")
+                extra.setdefault(tag + name + "_reasons", []).append(res.reason[:40])
+            if C is not None and math.isfinite(b):
+                crlb_d2.setdefault(tag + name, []).append(normalised_error_sq(np.array([b - bt, d - dt]), C))
+        errors.setdefault(tag + name, []).append((eb, ed))
+
+
+def summarise(timings, errors, crlb_d2, rates, tag=""):
+    out = {}
+    for name in ESTIMATORS:
+        e = np.array(errors[tag + name])
+        key = tag + name
+        out[key + "_ms"] = float(np.median(timings[tag + name]))
+        out[key + "_rot_err_deg"] = float(np.median(e[:, 1]))
+        out[key + "_rot_err_p90_deg"] = float(np.percentile(e[:, 1], 90))
+        out[key + "_dir_err_deg"] = float(np.median(e[:, 0]))
+        out[key + "_dir_err_p90_deg"] = float(np.percentile(e[:, 0], 90))
+        out[key + "_fail_rate"] = float(np.mean((e[:, 0] >= FAIL_DEG) | (e[:, 1] >= FAIL_DEG)))
+        out[key + "_crlb_ratio"] = efficiency_ratio(np.array(crlb_d2.get(tag + name, [])))
+        r = np.array(rates)
+        for rate in OUTLIER_RATES:
+            sel = r == rate
+            out[f"{key}_rot_err_deg_at_{int(rate * 100)}pct"] = float(np.median(e[sel, 1]))
+            out[f"{key}_dir_err_deg_at_{int(rate * 100)}pct"] = float(np.median(e[sel, 0]))
+    return out
+
+
+def print_table(summary, tag, title):
+    print(f"\n{title}")
+    print(f"{'estimator':16s} {'ms':>8s} {'rot med':>8s} {'rot p90':>8s} {'dir med':>8s} {'dir p90':>8s} {'fail':>6s} {'/CRLB':>6s}")
+    for name in ESTIMATORS:
+        k = tag + name
+        print(f"{name:16s} {summary[k + '_ms']:8.2f} {summary[k + '_rot_err_deg']:8.3f} "
+              f"{summary[k + '_rot_err_p90_deg']:8.3f} {summary[k + '_dir_err_deg']:8.3f} "
+              f"{summary[k + '_dir_err_p90_deg']:8.3f} {summary[k + '_fail_rate']:6.3f} {summary[k + '_crlb_ratio']:6.2f}")
+
+
+# ------------------------------------------------------------------ mismatch curve
+def mismatch_curve(samples, f, rng, tilts_deg=(0.0, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 3.0)):
+    """Planar fit vs the 5-DOF fit when the rays are levelled with a wrong tilt of `delta` degrees.
+
+    For each tilt error: the distribution of the mismatch statistic llr and the median direction and
+    rotation errors of the planar and of the general estimate, and of the rule with a few thresholds.
+    """
+    rows = []
+    thresholds = (20.0, 40.0, 60.0, 100.0, 200.0)
+    for delta in tilts_deg:
+        llr, e_pl, e_ge, r_pl, r_ge = [], [], [], [], []
+        for ra, rb, (bt, dt) in samples:
+            phi = rng.uniform(0, 2 * math.pi)
+            Rerr = tilt_rotation(math.radians(delta) * math.cos(phi), math.radians(delta) * math.sin(phi))
+            ra2, rb2 = ra @ Rerr.T, rb @ Rerr.T
+            ok = (ra2[:, 2] > 1e-6) & (rb2[:, 2] > 1e-6)
+            ra2, rb2 = ra2[ok], rb2[ok]
+            rp = estimate_planar_relative_pose(ra2, rb2, config=RelPoseConfig(focal_px=f, mismatch_llr_threshold=math.inf))
+            rg = estimate_planar_relative_pose(ra2, rb2, config=RelPoseConfig(focal_px=f, mismatch_llr_threshold=-math.inf,
+                                                                              general_resample_ratio=math.inf))
+            if not (rp.valid and rp.bearing_valid and rg.valid and rg.bearing_valid) or not math.isfinite(rp.mismatch_llr):
+                continue
+            llr.append(rp.mismatch_llr)
+            e_pl.append(wrap_deg(rp.bearing_rad - bt))
+            e_ge.append(wrap_deg(rg.bearing_rad - bt))
+            r_pl.append(wrap_deg(rp.dtheta_rad - dt))
+            r_ge.append(wrap_deg(rg.dtheta_rad - dt))
+        llr, e_pl, e_ge = np.array(llr), np.array(e_pl), np.array(e_ge)
+        row = {"tilt_err_deg": delta, "n": int(llr.size),
+               "llr_p10": float(np.percentile(llr, 10)), "llr_median": float(np.median(llr)),
+               "llr_p90": float(np.percentile(llr, 90)),
+               "planar_dir_err_deg": float(np.median(e_pl)), "general_dir_err_deg": float(np.median(e_ge)),
+               "planar_rot_err_deg": float(np.median(r_pl)), "general_rot_err_deg": float(np.median(r_ge))}
+        for th in thresholds:
+            sel = np.where(llr > th, e_ge, e_pl)
+            row[f"rule_dir_err_deg_at_{int(th)}"] = float(np.median(sel))
+            row[f"general_rate_at_{int(th)}"] = float(np.mean(llr > th))
+        rows.append(row)
+    return rows
+
+
+# ------------------------------------------------------------------ main
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", required=True, help="output JSON path")
+    ap.add_argument("--quick", action="store_true", help="30 pose pairs instead of 200")
+    ap.add_argument("--camera", choices=("ideal", "realistic"), default="ideal")
+    ap.add_argument("--pairs", type=int, default=None)
+    ap.add_argument("--world", default="room")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--mismatch-curve", action="store_true")
+    args = ap.parse_args(argv)
+    n_pairs = args.pairs or (30 if args.quick else 200)
+    world = load_world(shipped_world_path(args.world))
+    rng = np.random.default_rng(args.seed)
+    robots = {"ideal": SimRobot(world, "ideal", seed=args.seed)}
+    cams = {"ideal": robots["ideal"].camera}
+    summary: dict = {"pairs": n_pairs, "world": args.world, "camera": args.camera}
+    if args.camera == "realistic":
+        robots["realistic"] = SimRobot(world, "realistic", seed=args.seed)
+        rob = robots["realistic"]
+        t0 = time.perf_counter()
+        cal = calibrate_tilt(rob, rob.camera)
+        true_cam = rob.profile.camera
+        a_true = axis_from_tilt(true_cam.pitch_rad, true_cam.roll_rad)
+        summary["tilt_calib_err_deg"] = math.degrees(math.acos(min(1.0, abs(float(a_true @ cal.axis_c)))))
+        summary["tilt_calib_pitch_err_deg"] = math.degrees(cal.pitch_rad - true_cam.pitch_rad)
+        summary["tilt_calib_roll_err_deg"] = math.degrees(cal.roll_rad - true_cam.roll_rad)
+        summary["tilt_calib_s"] = time.perf_counter() - t0
+        cams["realistic"] = cal.apply(rob.camera)
+        print(f"tilt calibration: pitch {math.degrees(cal.pitch_rad):.3f} deg (true {math.degrees(true_cam.pitch_rad):.3f}), "
+              f"roll {math.degrees(cal.roll_rad):.3f} deg (true {math.degrees(true_cam.roll_rad):.3f}); "
+              f"axis error {summary['tilt_calib_err_deg']:.3f} deg, {cal.num_rotations} rotations, "
+              f"{cal.num_translations} moves, {summary['tilt_calib_s']:.1f} s")
+    timings, errors, crlb_d2, extra, rates = {}, {}, {}, {}, []
+    curve_samples = []
+    done = 0
+    t_start = time.perf_counter()
+    while done < n_pairs:
+        wTa, wTb = random_pair(world, rng)
+        truth = true_planar_pose(cams["ideal"], wTa, wTb)
+        per_cam = {}
+        ok = True
+        for cname, rob in robots.items():
+            cam = cams[cname]
+            img_a, img_b = rob.render_at(wTa), rob.render_at(wTb)
+            px_a, px_b = matched_pixels(img_a, img_b)
+            if px_a.shape[0] < MIN_TRUE_INLIERS:
+                ok = False
+                break
+            ra, rb = cam.pixels_to_ideal_rays(px_a), cam.pixels_to_ideal_rays(px_b)
+            rt = sampson_residuals(np.array([truth]), normalise_rays(ra), normalise_rays(rb))[0] * cam.fx_px
+            if np.count_nonzero(np.abs(rt) < TRUE_INLIER_PX) < MIN_TRUE_INLIERS:
+                ok = False
+                break
+            per_cam[cname] = (px_a, px_b)
+        if not ok:
+            continue
+        done += 1
+        for rate in OUTLIER_RATES:
+            seed_o = int(rng.integers(1 << 31))
+            rates.append(rate)
+            for cname in robots:
+                cam = cams[cname]
+                px_a, px_b = with_outliers(np.random.default_rng(seed_o), *per_cam[cname], rate, cam.width_px,
+                                           cam.height_px)
+                ra, rb = cam.pixels_to_ideal_rays(px_a), cam.pixels_to_ideal_rays(px_b)
+                tag = "" if cname == "ideal" else "realistic_"
+                evaluate(ra, rb, cam.ideal().K, cam.fx_px, truth, timings, errors, crlb_d2, extra, tag)
+                if args.mismatch_curve and cname == "ideal" and len(curve_samples) < 150:
+                    curve_samples.append((ra, rb, truth))
+        if done % 20 == 0:
+            print(f"  {done}/{n_pairs} pairs, {time.perf_counter() - t_start:.0f} s", flush=True)
+    summary.update(summarise(timings, errors, crlb_d2, rates))
+    summary["evaluations"] = len(rates)
+    summary["noise_px_median"] = float(np.nanmedian(extra["noise_px"]))
+    summary["crlb_rot_deg_median"] = float(np.nanmedian(extra["crlb_rot_deg"]))
+    summary["crlb_dir_deg_median"] = float(np.nanmedian(extra["crlb_dir_deg"]))
+    summary["ours_general_rate"] = float(np.mean(extra.get("ours_general", [0])))
+    summary["ours_ms_over_opencv_magsac"] = summary["ours_ms"] / summary["opencv_magsac_ms"]
+    summary["ours_ms_over_poselib"] = summary["ours_ms"] / summary["poselib_ms"]
+    summary["exceptions"] = extra.get("exceptions", [])[:10]
+    print_table(summary, "", f"ideal camera: {n_pairs} pose pairs x {len(OUTLIER_RATES)} outlier rates "
+                             f"(noise {summary['noise_px_median']:.2f} px; CRLB rot {summary['crlb_rot_deg_median']:.3f} "
+                             f"deg, dir {summary['crlb_dir_deg_median']:.3f} deg)")
+    if "realistic" in robots:
+        rs = summarise(timings, errors, crlb_d2, rates, "realistic_")
+        summary.update(rs)
+        summary["realistic_ours_general_rate"] = float(np.mean(extra.get("realistic_ours_general", [0])))
+        summary["realistic_ours_over_ideal_rot"] = summary["realistic_ours_rot_err_deg"] / summary["ours_rot_err_deg"]
+        summary["realistic_ours_over_ideal_dir"] = summary["realistic_ours_dir_err_deg"] / summary["ours_dir_err_deg"]
+        summary["realistic_ours_ms_over_poselib"] = summary["realistic_ours_ms"] / summary["realistic_poselib_ms"]
+        print_table(summary, "realistic_", "realistic camera (calibrated tilt):")
+        print(f"realistic/ideal ours: rot {summary['realistic_ours_over_ideal_rot']:.2f}x, dir "
+              f"{summary['realistic_ours_over_ideal_dir']:.2f}x; general model used in "
+              f"{100 * summary['realistic_ours_general_rate']:.1f} % of pairs")
+    print(f"\nours / opencv_magsac time: {summary['ours_ms_over_opencv_magsac']:.3f} (target <= 0.25); "
+          f"ours / poselib time: {summary['ours_ms_over_poselib']:.3f} (target <= 0.1)")
+    if args.mismatch_curve:
+        curve = mismatch_curve(curve_samples, cams["ideal"].fx_px, np.random.default_rng(args.seed + 1))
+        summary["mismatch_curve"] = curve
+        print("\nmismatch curve (rays levelled with a wrong tilt; llr = planar-vs-general cost drop / sigma^2):")
+        ths = (20, 40, 60, 100, 200)
+        print(f"{'tilt':>5s} {'n':>4s} {'llr p10/med/p90':>24s} {'dir planar':>10s} {'general':>8s} "
+              f"{'rot planar':>10s} {'general':>8s}  " + " ".join(f"rule@{t:<4d}" for t in ths))
+        for row in curve:
+            print(f"{row['tilt_err_deg']:5.2f} {row['n']:4d} {row['llr_p10']:7.1f}/{row['llr_median']:7.1f}/"
+                  f"{row['llr_p90']:8.1f} {row['planar_dir_err_deg']:10.3f} {row['general_dir_err_deg']:8.3f} "
+                  f"{row['planar_rot_err_deg']:10.3f} {row['general_rot_err_deg']:8.3f}  "
+                  + " ".join(f"{row[f'rule_dir_err_deg_at_{t}']:5.2f}/{row[f'general_rate_at_{t}']:.2f}" for t in ths))
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
