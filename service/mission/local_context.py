@@ -101,6 +101,12 @@ class LocalMissionContext:
         except (KeyError, RuntimeError):
             return None
 
+    def relocate(self, x_m: float, y_m: float, theta_rad: float) -> None:
+        """Evaluation only: kidnap the robot to a true pose; the next node has no odometry link (slide 36)."""
+        self.sim.teleport((float(x_m), float(y_m), float(theta_rad)))
+        self._k += 1
+        self.trajectory_true.append(np.asarray(self.truth_pose(), float))
+
     # ---------------------------------------------------------- evaluation
     def truth_pose(self) -> tuple[float, float, float]:
         """The simulator's true pose (evaluation only; the mission never calls this)."""
