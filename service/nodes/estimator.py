@@ -13,8 +13,9 @@ planner: two publishers, so arrival order could differ between a one-process
 and a multi-process run, and iSAM2's result depends on the order. Each
 `Command` carries `meas_seq`, the seq of the last measurement its publisher
 sent before it; odometry for that command is applied only after those
-measurements (and in `from_index` order). With that barrier a run applies the
-same sequence whatever the transport. If a barrier is never met (a lost
+measurements (and in `from_index` order); a measurement made at X(k)
+(`MeasurementMsg.pose_index`) waits until the odometry reaching X(k) is in.
+With these two barriers a run applies the same sequence whatever the transport. If a barrier is never met (a lost
 planner), the odometry goes in after `BARRIER_TIMEOUT_S` with a warning.
 
 Queryables (answered on the node's worker, in order with the messages):
@@ -28,6 +29,7 @@ query made right after a publish sees it.
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import threading
@@ -87,6 +89,7 @@ class EstimatorNode:
         self.processed_seq: dict[str, int] = {}
         self.commands: dict[int, Command] = {}
         self.pending_odo: dict[int, tuple[Odometry, float]] = {}
+        self.pending_meas: collections.deque = collections.deque()
         self.next_odo_index = 0
         self.connected: set[tuple[int, int]] | None = None
         self.failed: set[tuple[int, int]] = set()
@@ -150,8 +153,7 @@ class EstimatorNode:
         self._pump()
 
     def _on_measurement(self, key: str, msg: MeasurementMsg) -> None:
-        self._apply(msg.measurement, msg.stamp_ns)
-        self.processed_seq[msg.publisher] = msg.seq
+        self.pending_meas.append((msg, time.monotonic()))
         self._pump()
 
     def _apply(self, m: Any, source_stamp_ns: int, publish: bool = True) -> None:
@@ -186,6 +188,30 @@ class EstimatorNode:
 
     def _pump(self) -> None:
         now = time.monotonic()
+        progress = True
+        while progress:
+            progress = self._pump_measurements(now)
+            progress = self._pump_odometry(now) or progress
+        self._answer_pending(now)
+
+    def _pump_measurements(self, now: float) -> bool:
+        """Apply waiting measurements in arrival order; one made at X(k) waits for the odometry of X(k)."""
+        done = False
+        while self.pending_meas:
+            msg, t_arr = self.pending_meas[0]
+            if msg.pose_index > self.next_odo_index:
+                if now - t_arr <= BARRIER_TIMEOUT_S:
+                    break
+                log.warning("measurement at X(%d) applied before the odometry of X(%d) arrived", msg.pose_index,
+                            msg.pose_index)
+            self.pending_meas.popleft()
+            self._apply(msg.measurement, msg.stamp_ns)
+            self.processed_seq[msg.publisher] = msg.seq
+            done = True
+        return done
+
+    def _pump_odometry(self, now: float) -> bool:
+        done = False
         while True:
             if self.next_odo_index not in self.pending_odo:
                 if self.pending_odo:
@@ -210,11 +236,12 @@ class EstimatorNode:
             else:
                 self._apply(odo.to_measurement(), odo.stamp_ns)
             self.next_odo_index = odo.from_index + 1
-        self._answer_pending(now)
+            done = True
+        return done
 
     def _tick_loop(self) -> None:
         while not self._stop.wait(0.2):
-            if self.pending_odo or self._pending_queries:
+            if self.pending_odo or self.pending_meas or self._pending_queries:
                 self.node.call_soon(self._pump)
 
     # --------------------------------------------------------------- queries

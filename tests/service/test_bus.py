@@ -1,0 +1,172 @@
+"""Bus and nodes in one process: validation counters, fuzzing every topic, reliable delivery, barrier."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+
+from factors import measurements as fm
+from service import messages as m
+from service.bus import Bus, build_zenoh_config
+from service.config import BusSettings, ConfigError, ServiceConfig, config_from_dict, load_config
+from service.nodes.runner import start_nodes
+from service_samples import sample_messages
+
+WAIT_S = 5.0
+
+
+def wait_until(cond, timeout_s=WAIT_S):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+@pytest.fixture
+def bus():
+    b = Bus("r1")
+    yield b
+    b.close()
+
+
+def test_config_loader_defaults_and_errors(tmp_path):
+    assert load_config(None) == ServiceConfig()
+    p = tmp_path / "visnav.toml"
+    p.write_text('robot_id = "r7"\n[bus]\nconnect = ["tcp/127.0.0.1:9000"]\n[sim]\nseed = 4\n')
+    cfg = load_config(p)
+    assert (cfg.robot_id, cfg.bus.connect, cfg.sim.seed) == ("r7", ("tcp/127.0.0.1:9000",), 4)
+    with pytest.raises(ConfigError, match="sim.sede"):
+        config_from_dict({"sim": {"sede": 1}})
+    with pytest.raises(ConfigError, match="must be a number"):
+        config_from_dict({"sim": {"seed": "x"}})
+    build_zenoh_config(BusSettings(listen=("tcp/127.0.0.1:0",)))  # a valid Zenoh config
+
+
+def test_typed_round_trip_and_sequence_bookkeeping(bus):
+    a, b = bus.node("driver"), bus.node("estimator")
+    got = []
+    b.subscribe("odometry", lambda k, x: got.append(x), m.Odometry)
+    time.sleep(0.05)
+    pub = a.publisher("odometry")
+    odo = dict(command_id=1, from_index=0, beta_rad=0.1, dist_m=0.2, sigma_beta_rad=0.01, sigma_dist_m=0.01)
+    sent = [pub.send(m.Odometry, **odo) for _ in range(3)]
+    pub.put_raw(m.encode(sent[1]))  # a duplicate
+    assert wait_until(lambda: len(got) == 3 and b.counters.duplicates == 1)
+    assert got == sent
+    assert bus.alive() >= {"driver", "estimator"}
+
+
+def fuzz_payloads(valid: bytes, cls) -> list[bytes]:
+    import dataclasses
+
+    rng = np.random.default_rng(7)
+    d = json.loads(valid)
+    own = {f.name for f in dataclasses.fields(cls)}  # Foxglove's derived fields are ignored on decode
+    bad = [rng.bytes(64), b"", b"null", b'{"schema": 5}', json.dumps({**d, "schema": "visnav.Nope.v1"}).encode(),
+           b" " * (m.MAX_PAYLOAD_BYTES + 10)]
+    for k, v in d.items():
+        if k not in own:
+            continue
+        if isinstance(v, float):
+            bad.append(json.dumps({**d, k: float("nan")}).encode())
+            bad.append(json.dumps({**d, k: -1e308 * 10}).encode())
+            if k.startswith("sigma"):
+                bad.append(json.dumps({**d, k: -0.5}).encode())
+        elif isinstance(v, int) and not isinstance(v, bool):
+            bad.append(json.dumps({**d, k: -3}).encode())
+        elif isinstance(v, str) and k != "schema":
+            bad.append(json.dumps({**d, k: 12}).encode())
+    bad.append(json.dumps({**d, "robot_id": "intruder"}).encode())
+    return bad
+
+
+def test_fuzz_every_topic_never_crashes_a_node_and_is_counted(tmp_path):
+    """Random bytes, wrong schemas, NaN, negative sigmas, huge payloads on every topic into running nodes;
+    afterwards the nodes still run a mission and the log holds no invalid payload."""
+    cfg = ServiceConfig(log_dir=str(tmp_path))
+    bus = Bus("r1")
+    try:
+        nodes = start_nodes(bus, cfg, ("recorder", "driver", "estimator", "frontend"), tmp_path / "run.mcap",
+                            frontend_compute="none")
+        fuzzer = bus.node("fuzzer")
+        time.sleep(0.1)
+        samples = {type(x): x for x in sample_messages()}
+        sent = 0
+        for spec in m.TOPICS:
+            suffix = spec.suffix.replace("*", "fuzz")
+            pub = fuzzer.publisher(suffix)
+            for payload in fuzz_payloads(m.encode(samples[spec.message]), spec.message):
+                pub.put_raw(payload)
+                sent += 1
+        all_nodes = [nodes.recorder.node, nodes.driver.node, nodes.estimator.node, nodes.frontend.node]
+        assert wait_until(lambda: nodes.recorder.node.counters.rejected_total + nodes.recorder.node.counters.dropped
+                          >= sent - 10, 20)
+        for n in all_nodes:
+            assert n.counters.handler_errors == 0, n.name
+            assert n.counters.rejected_total > 0, n.name
+        nodes.recorder.recorder.flush()
+        from service.mcap_log import read_log
+
+        logged = list(read_log(tmp_path / "run.mcap").messages())
+        fuzz_logged = [(k, x) for k, x in logged if x.publisher == "test-000001"]
+        assert not fuzz_logged, fuzz_logged  # nothing invalid reached the log
+        # the nodes still work: a scripted mission over the same bus
+        from service.nodes.planner import PlannerNode
+
+        planner = PlannerNode(bus.node("planner"), timeout_s=10)
+        out = planner.run("scripted")
+        assert out["targets"] == [1, 2] and out["graph"].edge(1, 2).ok
+    finally:
+        nodes.close()
+
+
+def test_estimator_barrier_orders_odometry_after_measurements(bus):
+    """Odometry that overtakes the planner's measurements waits for them (deterministic iSAM2 order)."""
+    from service.nodes.estimator import EstimatorNode
+
+    est = EstimatorNode(bus.node("estimator"), publish_estimates=False)
+    drv, pln = bus.node("driver"), bus.node("planner")
+    time.sleep(0.05)
+    meas, cmd, odo = pln.publisher("meas/mission"), pln.publisher("cmd"), drv.publisher("odometry")
+    cov = np.diag([1e-6, 1e-6, 1e-7])
+    # the driver's odometry arrives before the command and before the measurement the command follows
+    odo.send(m.Odometry, command_id=1, from_index=0, beta_rad=0.0, dist_m=0.5, sigma_beta_rad=0.01, sigma_dist_m=0.01)
+    time.sleep(0.1)
+    assert est.applied == []
+    meas.send(m.MeasurementMsg, pose_index=0, measurement=fm.PoseCoincidence(fm.robot(0), fm.REFERENCE, 0, 0, 0, cov))
+    cmd.send(m.Command, command_id=1, kind=m.CommandKind.MOVE, dist_m=0.5, meas_seq=0)
+    assert wait_until(lambda: len(est.applied) == 2)
+    assert isinstance(est.applied[0], fm.PoseCoincidence) and isinstance(est.applied[1], fm.OdometryStep)
+    # an estimate query with a barrier sees the odometry's node
+    r = json.loads(bus.query("estimate", {"key": "x1", "publisher": pln.publisher_id, "seq": 0})[0])
+    assert r["found"] and math.isclose(r["pose"][0], 0.5, abs_tol=1e-6)
+    est.close()
+
+
+def test_images_may_drop_but_drops_are_counted(bus):
+    slow = bus.node("slow")
+    seen = []
+
+    def handler(k, x):
+        time.sleep(0.02)
+        seen.append(x.seq)
+
+    slow.subscribe("camera/image", handler, m.CameraImage)
+    time.sleep(0.05)
+    pub = bus.node("driver").publisher("camera/image")
+    img = sample_messages()[0]
+    fields = {f: getattr(img, f) for f in ("camera_id", "pose_index", "command_id", "format", "width_px",
+                                           "height_px", "data")}
+    n = 60
+    for _ in range(n):
+        pub.send(m.CameraImage, **fields)
+    # every image is either handled or counted as dropped (by this subscriber, or as a seq gap if the
+    # publisher's DROP congestion control discarded it first)
+    assert wait_until(lambda: len(seen) + max(slow.counters.dropped, slow.counters.missing) == n, 10)
+    assert slow.counters.dropped > 0 and seen == sorted(seen)

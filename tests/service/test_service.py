@@ -1,0 +1,130 @@
+"""The service end to end: one process vs one process per node, graph queries during a run, resume,
+re-optimisation of finished and truncated logs (scripted excursion: seconds, not minutes)."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.config import ServiceConfig
+from service.mcap_log import read_log
+from service.nodes.offline import reoptimize_log
+from service.nodes.runner import run_all, run_multiprocess
+
+SAME_GRAPH_TOL = 1e-9
+"""Two runs of the same seed apply the same measurements in the same order: equal up to float printing."""
+REOPT_SIGMA_TOL = 1.0
+"""Batch LM vs the online iSAM2 graph: every target coordinate within one stated (marginal) sigma."""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cfg(tmp_path: Path, **bus) -> ServiceConfig:
+    cfg = ServiceConfig(log_dir=str(tmp_path)).with_overrides(**{"recorder.flush_period_s": 0.1})
+    return cfg.with_overrides(**{f"bus.{k}": v for k, v in bus.items()})
+
+
+def _graph_arrays(g: dict) -> np.ndarray:
+    rows = [[n["target_id"], n["x_m"], n["y_m"], n["theta_rad"], *np.ravel(n["covariance"])] for n in g["nodes"]]
+    rows += [[e["from"], e["to"], e["dist_m"] or 0.0, e["angle1_rad"] or 0.0, e["angle2_rad"] or 0.0] + [0.0] * 8
+             for e in g["edges"]]
+    return np.asarray(rows, float)
+
+
+@pytest.fixture(scope="module")
+def single_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("single")
+    return run_all(_cfg(tmp), mission="scripted", run_dir=tmp / "run")
+
+
+def test_two_processes_over_tcp_give_the_single_process_graph(single_run, tmp_path):
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    mp_summary = run_multiprocess(_cfg(tmp_path), mission="scripted", hub=hub, run_dir=tmp_path / "mp", timeout_s=60)
+    a, b = _graph_arrays(single_run.summary["graph"]), _graph_arrays(mp_summary["graph"])
+    assert a.shape == b.shape and a.shape[0] == 3  # two targets, one edge
+    np.testing.assert_allclose(a, b, atol=SAME_GRAPH_TOL)
+    # the multi-process log holds the same applied measurements
+    la = [m for _, m in read_log(single_run.log_path).messages("/estimator/applied")]
+    lb = [m for _, m in read_log(mp_summary["log"]).messages("/estimator/applied")]
+    assert [x.measurement for x in la] == [x.measurement for x in lb]
+
+
+def test_logged_equals_published_for_reliable_topics(single_run):
+    counts = read_log(single_run.log_path).counts()
+    bus = single_run.summary["bus"]
+    assert bus["recorder"]["rejected_total"] == 0 and bus["recorder"]["dropped"] == 0
+    assert counts["visnav/r1/cmd"] == counts["visnav/r1/odometry"] + counts["visnav/r1/camera/capture"]
+    assert counts["visnav/r1/estimator/applied"] == counts["visnav/r1/meas/mission"] + counts["visnav/r1/odometry"]
+
+
+def test_reoptimize_reproduces_the_online_graph(single_run):
+    r = reoptimize_log(single_run.log_path)
+    assert not r.truncated and r.online is not None
+    assert r.max_target_shift_sigma() < REOPT_SIGMA_TOL
+    assert [n.target_id for n in r.batch.nodes] == [n.target_id for n in r.online.nodes]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_truncated_log_still_reoptimizes(single_run, tmp_path, seed):
+    data = Path(single_run.log_path).read_bytes()
+    contents = read_log(single_run.log_path)
+    # cut somewhere after the first applied measurements were flushed
+    cut = int(np.random.default_rng(seed).integers(len(data) // 2, len(data) - 1))
+    p = tmp_path / "cut.mcap"
+    p.write_bytes(data[:cut])
+    r = reoptimize_log(p)
+    assert r.truncated and 0 < r.n_measurements <= len(list(contents.messages("/estimator/applied")))
+    assert len(r.batch.nodes) >= 1
+
+
+def test_estimator_resumes_from_its_log_with_the_same_graph(single_run):
+    from service.bus import Bus
+    from service.nodes.estimator import EstimatorNode
+
+    with Bus("r1") as bus:
+        est = EstimatorNode(bus.node("estimator"), resume_log=str(single_run.log_path))
+        g = est.current_graph().to_dict()
+        est.close()
+    np.testing.assert_allclose(_graph_arrays(g), _graph_arrays(single_run.summary["graph"]), atol=SAME_GRAPH_TOL)
+
+
+def test_visnav_graph_answers_while_a_run_is_going(tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    cfg = _cfg(tmp_path, listen=[ep])
+    done = threading.Event()
+    box = {}
+
+    def run():
+        box["out"] = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", keep_open=True)
+        done.set()
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    try:
+        proc = subprocess.run([sys.executable, "-m", "service.cli", "graph", "--connect", ep, "--json",
+                               "--timeout", "20"], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        ans = json.loads(proc.stdout)
+        assert "table" in ans and ans["graph"]["version"] == 1
+        assert done.wait(60)
+        # after the mission the service keeps answering: the full graph, and a path
+        proc = subprocess.run([sys.executable, "-m", "service.cli", "graph", "--connect", ep, "--from", "1", "--to",
+                               "2"], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "1→2" in proc.stdout and "path 1 -> 2" in proc.stdout
+    finally:
+        done.wait(60)
+        if "out" in box and box["out"].nodes is not None:
+            box["out"].nodes.close()
