@@ -217,9 +217,15 @@ def w10000_steps(max_poses: int | None):
 
 
 def bench_w10000(max_poses: int | None, rounds: int = 3) -> dict:
-    """Alternate plain / ours `rounds` times (the machine is shared: medians), then batch LM once."""
+    """Alternate plain / ours `rounds` times (the machine is shared: medians), then batch LM once.
+
+    Both loops use GTSAM's default relinearisation (0.1 / every 10 updates) with the partial check:
+    w10000 closes ~5 loops per pose, and the mission default (0.05 / every update) made each run
+    several times slower without a better final error (0.46 % vs 0.22 % above batch at 2500 poses).
+    What is compared is the wrapper's overhead on identical iSAM2 work.
+    """
     steps, full, init = w10000_steps(max_poses)
-    cfg = EstimatorConfig(anchor_reference=False)
+    cfg = EstimatorConfig(anchor_reference=False, relinearize_threshold=0.1, relinearize_skip=10)
     plain_s, ours_s = [], []
     for _ in range(rounds):
         t0 = time.perf_counter()
@@ -252,12 +258,66 @@ def bench_w10000(max_poses: int | None, rounds: int = 3) -> dict:
     }
 
 
+def plot_mission(path: str, seed: int = 2) -> None:
+    """Truth, iSAM2 and thesis-EKF trajectory and targets (2-sigma ellipses, x10) of one simulated mission."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Ellipse
+
+    from factors.measurements import NodeKind
+
+    sim = simulate_mission(seed)
+    est, ekf = Estimator(), ThesisEKF()
+    for m in sim.measurements:
+        est.add(m)
+        ekf.add(m)
+    values = est.estimate()
+    robots = sorted(k for k in sim.truth if k.kind is NodeKind.ROBOT)
+    truth = np.array([sim.truth[k][:2] for k in robots])
+    from factors.keys import to_gtsam
+
+    smooth = np.array([[values.atPose2(to_gtsam(k)).x(), values.atPose2(to_gtsam(k)).y()] for k in robots])
+    fig, ax = plt.subplots(figsize=(7, 7))
+    ax.plot(truth[:, 0], truth[:, 1], "-", color="0.6", lw=0.8, label="true path")
+    ax.plot(smooth[:, 0], smooth[:, 1], "-", color="tab:blue", lw=0.8, alpha=0.7, label="iSAM2 path (smoothed)")
+
+    def ellipse(p, cov, color):
+        w, v = np.linalg.eigh(cov[:2, :2])
+        ang = math.degrees(math.atan2(v[1, 1], v[0, 1]))
+        ax.add_patch(Ellipse(p[:2], *(2 * 2 * 10 * np.sqrt(w[::-1])), angle=ang, fill=False, color=color))
+
+    for tid in est.targets():
+        t = sim.target_truth(tid)
+        ax.plot(*t[:2], "k*", ms=12)
+        ax.annotate(f"T{tid}", t[:2] + 0.1)
+        for solver, color in ((est, "tab:blue"), (ekf, "tab:red")):
+            r = solver.target_relative(tid)
+            ax.plot(*r.pose_xyt[:2], "o", color=color, ms=4)
+            ellipse(r.pose_xyt, r.covariance, color)
+    ax.plot(0, 0, "ks", ms=8, label="reference R")
+    ax.plot([], [], "o", color="tab:blue", label="iSAM2 target, 2σ x10")
+    ax.plot([], [], "o", color="tab:red", label="thesis EKF target, 2σ x10")
+    ax.set_aspect("equal")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title(f"simulated mission seed {seed}: {len(sim.measurements)} measurements")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", required=True, help="output JSON path")
     ap.add_argument("--quick", action="store_true", help="fewer poses on w10000 (~1-2 min total)")
     ap.add_argument("--seeds", type=int, default=None)
+    ap.add_argument("--plot", default=None, help="also draw one simulated mission to this PNG")
     args = ap.parse_args(argv)
+    if args.plot:
+        plot_mission(args.plot)
     out: dict = {"quick": bool(args.quick)}
     t0 = time.perf_counter()
     acc = bench_accuracy(args.seeds or (20 if args.quick else 40))

@@ -170,3 +170,33 @@ def test_target_graph_from_estimator_marks_failed_pairs():
         assert abs(wrap_angle(e.angle1_rad + e.angle2_rad - rel.pose_xyt[2])) < 1e-9
     for i, j in sim.failed_pairs:
         assert not g.edge(i, j).ok and g.edge(i, j).cost == float("inf")
+
+
+def test_ekf_observations_I_and_II_shrink_the_target_uncertainty():
+    rng = np.random.default_rng(4)
+    ekf = ThesisEKF()
+    ekf.add(PoseCoincidence(robot(0), REFERENCE, 0.0, 0.0, 0.0, SMALL_COV))
+    k = 0
+    for _ in range(5):
+        ekf.add(OdometryStep(robot(k), robot(k + 1), rng.uniform(-0.3, 0.3), 0.6, 0.03, 0.03))
+        k += 1
+    pose_J = gtsam.Pose2(*ekf.pose(robot(k))[0])
+    r = ekf.add(RelativePose(robot(k), target(0), 0.0, 0.0, 0.01, 0.01))
+    assert r.ok and "image J" in r.reason
+    for _ in range(2):
+        ekf.add(OdometryStep(robot(k), robot(k + 1), 0.0, 0.5, 0.03, 0.03))
+        k += 1
+    r = ekf.add(PoseCoincidence(robot(k), target(0), 0.0, 0.0, 0.0, SMALL_COV))
+    assert r.ok and "observation I" in r.reason
+    # observation I pulls the target towards the measured bearing/heading from J (both 0 here)
+    rel = pose_J.between(gtsam.Pose2(*ekf.target_relative(0).pose_xyt))
+    assert abs(rel.theta()) < 0.02 and abs(np.arctan2(rel.y(), rel.x())) < 0.02
+    before = np.trace(ekf.target_relative(0).covariance)
+    for _ in range(3):
+        ekf.add(OdometryStep(robot(k), robot(k + 1), 0.5, 0.7, 0.03, 0.03))
+        k += 1
+    x_est = gtsam.Pose2(*ekf.pose(robot(k))[0])
+    back = x_est.inverse()  # pretend the robot is exactly back at R: residual = what the EKF predicts
+    r = ekf.add(PoseCoincidence(robot(k), REFERENCE, back.x(), back.y(), back.theta(), SMALL_COV))
+    assert r.ok and "observation II" in r.reason
+    assert np.trace(ekf.target_relative(0).covariance) < 0.8 * before
