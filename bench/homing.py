@@ -136,7 +136,10 @@ def main(argv=None) -> int:
     n = a.runs or (10 if a.quick else 40)
     world = load_world(shipped_world_path(a.world))
     robot = SimRobot(world, camera_profile=a.camera, seed=a.seed)
-    cam = robot.camera
+    # The robot ships without its mount tilt (issue 7); homing runs after tilt
+    # calibration, so use the calibrated mount: intrinsics, lens and the true mount
+    # tilt (the per-pose floor jitter stays unknown).
+    cam = robot.camera if a.camera == "ideal" else robot.profile.camera
     tfeat = {tid: extract(img) for tid, img in robot.target_images().items()}
     matcher = TargetMatcher(tfeat, cam)
     rng = np.random.default_rng(a.seed)

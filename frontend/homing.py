@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from frontend.camera import PinholeCamera
+from frontend.camera import PinholeCamera, tilt_rotation
 from frontend.driver import Driver, MotionReport
 from frontend.features import Features, extract, match
 from frontend.target_match import relpose_between
@@ -62,6 +62,8 @@ class HomingConfig:
         ratio: ratio test for all matching.
         min_map_points: fewer matched map points -> the map localisation is not trusted.
         max_failures: consecutive failed direction/distance attempts before giving up.
+        tilt_sigma_rad: prior sigma of the per-image extra pitch/roll estimated in the map
+            resection (None: 3-DOF resection).
         triplet: slide-18 search settings.
         relpose_config: passed to the two-view estimator.
         use_geometry: planar relative pose (GEOM stage); False = OpenCV 5-point (a peer).
@@ -86,6 +88,7 @@ class HomingConfig:
     allow_reverse: bool = False
     closed_loop: bool = True
     max_failures: int = 3
+    tilt_sigma_rad: float | None = math.radians(1.0)
 
     def __post_init__(self) -> None:
         for name in ("step_m", "max_travel_m", "pos_tol_m", "yaw_tol_rad"):
@@ -195,23 +198,106 @@ def pose_hypotheses(rel: Any) -> list[tuple[float, float]]:
     return []
 
 
+@dataclass(frozen=True)
+class TripletMeasurement:
+    """The triplet distance with the a->t hypothesis it chose and the triples' target features.
+
+    `target_idx[k]` is the target-image feature of row k of `distance.used` / `points_a_m`.
+    """
+
+    distance: TripletDistance
+    bearing_at_rad: float
+    dtheta_at_rad: float
+    target_idx: np.ndarray
+
+
+def measure_triplet(camera: PinholeCamera, fa: Features, fb: Features, ft: Features,
+                    step_b_in_a_m: tuple[float, float], m_at: Any = None, rel_at: Any = None,
+                    config: HomingConfig | None = None) -> TripletMeasurement:
+    """Images a, b (after the known step) and target t -> remaining distance (slides 16-18).
+
+    Matches a-b and b-t, estimates both relative poses, chains the geometric inliers
+    into triples and runs `distance_from_triplet` once per a->t hypothesis (two when
+    the scene is a single plane), keeping the one with the lowest slide-18 error.
+
+    Args:
+        step_b_in_a_m: (dx, dy) of camera b's centre in a's body-aligned frame (odometry).
+        m_at, rel_at: the a->t matches and relative pose if already computed.
+    """
+    cfg = config or HomingConfig()
+    kw = dict(ratio=cfg.ratio, config=cfg.relpose_config, use_geometry=cfg.use_geometry)
+    if rel_at is None or m_at is None:
+        m_at, rel_at = relpose_between(camera, fa, ft, **kw)
+    hyps_at = pose_hypotheses(rel_at)
+    empty = np.zeros(0, np.int64)
+    if not hyps_at:
+        return TripletMeasurement(TripletDistance(False, f"no a->t relative pose: {rel_at.reason}"),
+                                  math.nan, math.nan, empty)
+    m_ab, rel_ab = relpose_between(camera, fa, fb, **kw)
+    m_bt, rel_bt = relpose_between(camera, fb, ft, **kw)
+    hyps_ab = pose_hypotheses(rel_ab)
+    if not hyps_ab or rel_bt.num_inliers == 0:
+        return TripletMeasurement(
+            TripletDistance(False, f"two-view failure: a->b {rel_ab.reason}, b->t {rel_bt.reason}"),
+            hyps_at[0][0], hyps_at[0][1], empty)
+    # a->b: the hypothesis whose bearing agrees with the executed motion (an
+    # odometry check that also resolves the single-plane ambiguity)
+    step_bearing = math.atan2(step_b_in_a_m[1], step_b_in_a_m[0])
+    dth_ab = min(hyps_ab, key=lambda h: abs(_wrap(h[0] - step_bearing)))[1]
+    ia, ib, it = chain_triples(m_ab.idx_a[rel_ab.inliers], m_ab.idx_b[rel_ab.inliers],
+                               m_bt.idx_a[rel_bt.inliers], m_bt.idx_b[rel_bt.inliers],
+                               m_at.idx_a[rel_at.inliers], m_at.idx_b[rel_at.inliers])
+    rays = (camera.pixels_to_ideal_rays(fa.keypoints_px[ia]), camera.pixels_to_ideal_rays(fb.keypoints_px[ib]),
+            camera.pixels_to_ideal_rays(ft.keypoints_px[it]))
+    # a->t: every hypothesis; the slide-18 error expression picks the consistent one
+    cands = [(distance_from_triplet(*rays, step_b_in_a_m, dth_ab, h[0], h[1], cfg.triplet), h) for h in hyps_at]
+    good = [c for c in cands if c[0].valid]
+    tri, chosen = min(good, key=lambda c: c[0].error) if good else cands[0]
+    return TripletMeasurement(tri, chosen[0], chosen[1], it)
+
+
 # --------------------------------------------------------------------------- map resection
 def _project(points_t: np.ndarray, pose: np.ndarray) -> np.ndarray:
     """Normalised (x/z, y/z) of target-frame points seen from the current camera.
 
-    pose = (x, z, psi): current camera centre in t's camera frame (x right, z forward) and
-    its heading minus t's.
+    pose = (x, z, psi[, pitch, roll]): current camera centre in t's camera frame (x right,
+    z forward), its heading minus t's, and optionally the current image's extra tilt
+    against the target image's (floor unevenness; `frontend.camera.tilt_rotation`).
     """
     c = np.array([pose[0], 0.0, pose[1]])
-    xc = (points_t - c) @ _yaw_cam(pose[2])  # cRt = tRc^T; row form x @ tRc
+    rot = _yaw_cam(pose[2])  # t <- c (level)
+    if pose.shape[0] == 5:
+        rot = rot @ tilt_rotation(pose[3], pose[4])
+    xc = (points_t - c) @ rot  # row form of rot^T (X - C)
     z = np.where(np.abs(xc[:, 2]) > 1e-9, xc[:, 2], 1e-9)
     return np.stack([xc[:, 0] / z, xc[:, 1] / z], axis=1)
 
 
+def _residuals(pts: np.ndarray, obs: np.ndarray, pose: np.ndarray, prior_w: np.ndarray) -> np.ndarray:
+    r = (_project(pts, pose) - obs).ravel()
+    if pose.shape[0] == 5:
+        r = np.concatenate([r, prior_w * pose[3:]])
+    return r
+
+
+def _jacobian(pts: np.ndarray, obs: np.ndarray, pose: np.ndarray, prior_w: np.ndarray, r: np.ndarray) -> np.ndarray:
+    jac = np.empty((r.size, pose.shape[0]))
+    for k in range(pose.shape[0]):
+        dp = np.zeros(pose.shape[0])
+        dp[k] = 1e-6
+        jac[:, k] = (_residuals(pts, obs, pose + dp, prior_w) - r) / 1e-6
+    return jac
+
+
 def localize_against_map(camera: PinholeCamera, fc: Features, ft: Features, map_t: dict[int, np.ndarray],
                          init_t_in_c: tuple[float, float, float], ratio: float = 0.8,
-                         min_points: int = 12) -> MapLocalization:
-    """Planar resection of image c against target-map points (3 DOF Gauss-Newton, Huber + outlier cut).
+                         min_points: int = 12, tilt_sigma_rad: float | None = None) -> MapLocalization:
+    """Planar resection of image c against target-map points (Gauss-Newton, Huber + outlier cut).
+
+    3 DOF (x, y, heading); with `tilt_sigma_rad` also the image's extra pitch and roll
+    against the target image (5 DOF, a Gaussian prior of that sigma on both): a tilt the
+    planar model cannot express would otherwise be absorbed by a wrong translation along
+    the ill-conditioned lateral/heading direction of a wall seen face on.
 
     Args:
         map_t: target feature index -> (3,) point in t's ideal camera frame (metres).
@@ -226,18 +312,15 @@ def localize_against_map(camera: PinholeCamera, fc: Features, ft: Features, map_
     obs = camera.pixels_to_ideal_normalized(fc.keypoints_px[m.idx_a[sel]])
     # init: c in t = inverse(t in c), in body axes -> t's camera axes (x = -y_body, z = x_body)
     ci = _inverse(init_t_in_c)
-    pose = np.array([-ci[1], ci[0], ci[2]])
+    pose = np.array([-ci[1], ci[0], ci[2]] + ([0.0, 0.0] if tilt_sigma_rad else []))
     f = camera.fx_px
+    prior_w = np.full(2, (1.0 / f) / tilt_sigma_rad) if tilt_sigma_rad else np.zeros(2)
     keep = np.ones(len(sel), bool)
     huber = 2.0 / f
-    for outer in range(3):
+    for _outer in range(3):
         for _ in range(15):
-            r = (_project(pts[keep], pose) - obs[keep]).ravel()
-            jac = np.empty((r.size, 3))
-            for k in range(3):
-                dp = np.zeros(3)
-                dp[k] = 1e-6
-                jac[:, k] = ((_project(pts[keep], pose + dp) - obs[keep]).ravel() - r) / 1e-6
+            r = _residuals(pts[keep], obs[keep], pose, prior_w)
+            jac = _jacobian(pts[keep], obs[keep], pose, prior_w, r)
             a = np.abs(r)
             w = np.where(a <= huber, 1.0, huber / np.maximum(a, 1e-15))
             h = jac.T @ (w[:, None] * jac)
@@ -253,33 +336,31 @@ def localize_against_map(camera: PinholeCamera, fc: Features, ft: Features, map_
         if np.array_equal(new_keep, keep) or new_keep.sum() < min_points:
             break
         keep = new_keep
-    r = (_project(pts[keep], pose) - obs[keep]).ravel()
     n = int(keep.sum())
     if n < min_points:
         return MapLocalization(False, f"only {n} map points consistent", num_points=n)
-    jac = np.empty((r.size, 3))
-    for k in range(3):
-        dp = np.zeros(3)
-        dp[k] = 1e-6
-        jac[:, k] = ((_project(pts[keep], pose + dp) - obs[keep]).ravel() - r) / 1e-6
-    sigma2 = float(np.sum(r * r) / max(r.size - 3, 1))
+    r = _residuals(pts[keep], obs[keep], pose, prior_w)
+    jac = _jacobian(pts[keep], obs[keep], pose, prior_w, r)
+    rp = r[:2 * n]
+    sigma2 = max(float(np.sum(rp * rp) / max(rp.size - pose.shape[0], 1)), (0.05 / f) ** 2)
     try:
-        cov_p = sigma2 * np.linalg.inv(jac.T @ jac)
+        cov_p = np.linalg.inv(jac.T @ jac / sigma2 if not tilt_sigma_rad else
+                              (jac[:2 * n].T @ jac[:2 * n]) / sigma2 + jac[2 * n:].T @ jac[2 * n:] / (1.0 / f) ** 2)
     except np.linalg.LinAlgError:
         return MapLocalization(False, "singular resection covariance", num_points=n)
+    cov_p = cov_p[:3, :3]
     # c in t (t camera axes) -> c in t (t body axes) -> t in c
     c_in_t = (float(pose[1]), float(-pose[0]), float(pose[2]))
     t_in_c = _inverse(c_in_t)
-    # Jacobian of t_in_c wrt pose (x, z, psi), numerically
     jt = np.empty((3, 3))
     for k in range(3):
         dp = np.zeros(3)
         dp[k] = 1e-7
-        p2 = pose + dp
+        p2 = pose[:3] + dp
         t2 = _inverse((float(p2[1]), float(-p2[0]), float(p2[2])))
         jt[:, k] = [(t2[0] - t_in_c[0]) / 1e-7, (t2[1] - t_in_c[1]) / 1e-7, _wrap(t2[2] - t_in_c[2]) / 1e-7]
     cov = jt @ cov_p @ jt.T
-    rms_px = float(math.sqrt(np.mean(r * r)) * f)
+    rms_px = float(math.sqrt(np.mean(rp * rp)) * f)
     return MapLocalization(True, "ok", t_in_c, cov, n, rms_px)
 
 
@@ -322,35 +403,11 @@ class _Session:
         beta = hyps_at[0][0]
         rep = self.move(beta, cfg.step_m)
         fb = self.capture()
-        m_ab, rel_ab = relpose_between(cam, fa, fb, ratio=cfg.ratio, config=cfg.relpose_config,
-                                       use_geometry=cfg.use_geometry)
-        m_bt, rel_bt = relpose_between(cam, fb, ft, ratio=cfg.ratio, config=cfg.relpose_config,
-                                       use_geometry=cfg.use_geometry)
         o = cam.forward_offset_m
         d, b = rep.dist_m, rep.beta_rad
         step = ((d + o) * math.cos(b) - o, (d + o) * math.sin(b))
-        hyps_ab = pose_hypotheses(rel_ab)
-        tri = TripletDistance(False, f"two-view failure: a->b {rel_ab.reason}, b->t {rel_bt.reason}")
-        it = np.zeros(0, np.int64)
-        chosen = hyps_at[0]
-        if hyps_ab and rel_bt.num_inliers > 0:
-            # a->b: the hypothesis whose bearing agrees with the executed motion (an
-            # odometry check that also resolves the single-plane ambiguity)
-            step_bearing = math.atan2(step[1], step[0])
-            dth_ab = min(hyps_ab, key=lambda h: abs(_wrap(h[0] - step_bearing)))[1]
-            ia, ib, it = chain_triples(m_ab.idx_a[rel_ab.inliers], m_ab.idx_b[rel_ab.inliers],
-                                       m_bt.idx_a[rel_bt.inliers], m_bt.idx_b[rel_bt.inliers],
-                                       m_at.idx_a[rel_at.inliers], m_at.idx_b[rel_at.inliers])
-            rays = (cam.pixels_to_ideal_rays(fa.keypoints_px[ia]), cam.pixels_to_ideal_rays(fb.keypoints_px[ib]),
-                    cam.pixels_to_ideal_rays(ft.keypoints_px[it]))
-            # a->t: every hypothesis (two when the scene is one plane); the slide-18
-            # error expression of the triplet picks the consistent one
-            cands = [(distance_from_triplet(*rays, step, dth_ab, h[0], h[1], cfg.triplet), h) for h in hyps_at]
-            good = [c for c in cands if c[0].valid]
-            if good:
-                tri, chosen = min(good, key=lambda c: c[0].error)
-            else:
-                tri = cands[0][0]
+        meas = measure_triplet(cam, fa, fb, ft, step, m_at, rel_at, cfg)
+        tri, chosen, it = meas.distance, (meas.bearing_at_rad, meas.dtheta_at_rad), meas.target_idx
         if not tri.valid:
             self.records.append(HomingStep("triplet", rel_at, tri, None, commands=((beta, cfg.step_m),),
                                            reports=(rep,)))
@@ -404,7 +461,7 @@ class _Session:
         off = (o, 0.0, 0.0)
         init_cam = _compose(_compose(_inverse(off), pred_robot), off)
         return localize_against_map(self.camera, fc, self.target, self.map_t, init_cam, self.cfg.ratio,
-                                    self.cfg.min_map_points)
+                                    self.cfg.min_map_points, self.cfg.tilt_sigma_rad)
 
 
 def _cov_to_robot(cov_cam: np.ndarray, t_cam: tuple[float, float, float], o: float) -> np.ndarray:

@@ -40,15 +40,17 @@ from frontend.features import Features, Matches, match
 
 log = logging.getLogger(__name__)
 
-# Produced by `python bench/target_roc.py --json /tmp/roc.json` (see the bench's
-# docstring for the definition of a "true" overlap). YES: FPR ~0 with margin
-# above the highest inlier count seen on a non-overlapping view; MAYBE: the
-# knee of the ROC curve (high TPR, FPR a few percent).
-YES_MIN_INLIERS = 40
-MAYBE_MIN_INLIERS = 15
+# Produced by `python bench/target_roc.py --json OUT` (3 shipped worlds, 360 views,
+# 1560 pairs, ideal camera; definitions in the bench's docstring): the largest
+# score of a non-overlapping pair was 20 (p99 9), so YES = 1.5 x 20 -> 30 (FPR 0,
+# TPR 0.66 of truly overlapping pairs) and MAYBE = 14 (FPR 0.25 %, TPR 0.79).
+YES_MIN_INLIERS = 30
+MAYBE_MIN_INLIERS = 14
 COARSE_FEATURES = 300
-FINE_FEATURES = 800
-MAX_VERIFY = 4
+FINE_FEATURES = 600
+MAX_VERIFY = 3
+FLANN_TREES = 4
+FLANN_CHECKS = 32
 COARSE_KNN = 6
 MIN_COARSE_MATCHES = 5
 MIN_VERIFY_MATCHES = 8
@@ -226,7 +228,8 @@ class TargetMatcher:
     """Scores one image's features against a fixed set of target images' features.
 
     Coarse stage: the image's `coarse_features` strongest descriptors are matched
-    once against the stacked coarse descriptors of all targets (one k-NN call);
+    once against the stacked coarse descriptors of all targets (one approximate
+    k-NN query of a kd-tree forest built at construction);
     a feature votes for the target of its nearest neighbour when it passes the
     ratio test against the nearest neighbour *of the same target* (so two
     targets showing the same wall do not cancel each other's votes). Fine
@@ -259,7 +262,13 @@ class TargetMatcher:
         self._owner = np.concatenate([np.full(len(c), i, np.int64) for i, c in enumerate(coarse)]) if coarse \
             else np.zeros(0, np.int64)
         self._fine = {k: v.strongest(th.fine_features) for k, v in self._targets.items()}
-        self._bf = cv2.BFMatcher(cv2.NORM_L2)
+        # Coarse votes need speed, not exactness: a randomised kd-tree forest over the
+        # stacked descriptors, built once (5x faster than brute force at 300 x 6000).
+        self._flann = None
+        if self._stack.shape[0] >= 2:
+            self._flann = cv2.FlannBasedMatcher(dict(algorithm=1, trees=FLANN_TREES), dict(checks=FLANN_CHECKS))
+            self._flann.add([self._stack])
+            self._flann.train()
 
     @property
     def target_ids(self) -> list[int]:
@@ -270,10 +279,10 @@ class TargetMatcher:
         th = self.thresholds
         votes = np.zeros(len(self._ids), np.int64)
         q = features.strongest(th.coarse_features)
-        if len(q) == 0 or self._stack.shape[0] < 2:
+        if len(q) == 0 or self._flann is None:
             return {int(k): 0 for k in self._ids}
         k = int(min(COARSE_KNN, self._stack.shape[0]))
-        res = self._bf.knnMatch(q.descriptors, self._stack, k=k)
+        res = self._flann.knnMatch(q.descriptors, k=k)
         for r in res:
             if not r:
                 continue

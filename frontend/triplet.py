@@ -16,9 +16,9 @@ Here, in a's level ideal camera frame (x right, y down, z forward; metres):
 - each triple i is triangulated from a and b (midpoint of the two rays after
   derotating b), giving `X_i`, and `D_i` is the least-squares solution of
   `(X_i - D w) x v_i = 0` with `v_i` the derotated t ray;
-- the error expression of slide 18 is the relative robust spread of the
-  `D_i` (a wrong rotation bends distances of left and right points in
-  opposite directions), minimised over a grid of rotation changes;
+- the error expression of slide 18 is how badly the median distance explains
+  all three views (median angular residual of the t rays plus the median a-b
+  ray gap), minimised over a grid of small rotation changes;
 - the `D_i` are combined by a median followed by Huber IRLS, and the result
   is reported as the remaining distance from b's centre to t's centre.
 
@@ -36,7 +36,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-MIN_TRIPLES = 6
+MIN_TRIPLES = 12
 MIN_PARALLAX_RAD = math.radians(0.25)
 MIN_T_ANGLE_RAD = math.radians(1.5)
 HUBER_K = 1.5
@@ -87,8 +87,8 @@ class TripletDistance:
         points_a_m: (N, 3) each triple triangulated from all three views with the final
             distance, in a's ideal camera frame (NaN where unusable).
         rot_at_rad: refined heading of t minus heading of a.
-        error: the slide-18 error expression at the chosen rotations (relative robust
-            spread of the per-triple distances; lower = more consistent).
+        error: the slide-18 error expression at the chosen rotations (radians; median
+            angular residuals, lower = more consistent).
     """
 
     valid: bool
@@ -142,7 +142,25 @@ def _per_point(ra: np.ndarray, rb: np.ndarray, rt: np.ndarray, c_b: np.ndarray, 
     ok &= ww > math.sin(MIN_T_ANGLE_RAD) ** 2
     d = np.einsum("ij,ij->i", xv, wv) / np.where(ww > 0, ww, 1.0)
     ok &= np.isfinite(d) & (d > 0)
-    return d, ok
+    # angular gap between the a and b rays at the triangulated point
+    gap = np.linalg.norm(s[:, None] * p - (c_b[None, :] + u[:, None] * q), axis=1) / np.maximum(np.abs(s), 1e-9)
+    return d, ok, x, v, gap
+
+
+def _error(d: np.ndarray, ok: np.ndarray, x: np.ndarray, v: np.ndarray, gap: np.ndarray, w: np.ndarray) -> float:
+    """Slide 18's error expression: how badly one distance explains all three views.
+
+    With D the median per-triple distance, the median angle between each t ray and
+    the direction from t's centre (D w) to the triangulated point, plus the median a-b
+    ray gap (radians). Unlike the spread of the D_i alone it cannot be lowered by
+    pulling every D_i towards a degenerate value.
+    """
+    big_d = float(np.median(d[ok]))
+    e = x[ok] - big_d * w
+    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-12)
+    t_res = np.linalg.norm(np.cross(e, v[ok]), axis=1)
+    t_res = np.where(np.einsum("ij,ij->i", e, v[ok]) > 0, t_res, 1.0)  # behind t: worst
+    return float(np.median(t_res) + np.median(gap[ok]))
 
 
 def _robust_spread(d: np.ndarray) -> tuple[float, float]:
@@ -215,11 +233,10 @@ def distance_from_triplet(rays_a: np.ndarray, rays_b: np.ndarray, rays_t: np.nda
     w = _body_to_cam(np.array([math.cos(bearing_at_rad), math.sin(bearing_at_rad)]))
 
     def error(d_ab: float, d_at: float) -> tuple[float, np.ndarray, np.ndarray]:
-        d, ok = _per_point(ra, rb, rt, c_b, w, dtheta_ab_rad + d_ab, dtheta_at_rad + d_at)
+        d, ok, x, v, gap = _per_point(ra, rb, rt, c_b, w, dtheta_ab_rad + d_ab, dtheta_at_rad + d_at)
         if np.count_nonzero(ok) < cfg.min_triples:
             return math.inf, d, ok
-        med, mad = _robust_spread(d[ok])
-        return (mad / med if med > 0 else math.inf), d, ok
+        return _error(d, ok, x, v, gap, w), d, ok
 
     def grid(c_ab: float, c_at: float, half: float, steps: int) -> tuple[float, float, float]:
         offs = np.linspace(-half, half, steps) if steps > 1 else np.zeros(1)

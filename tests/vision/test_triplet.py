@@ -98,3 +98,35 @@ def test_triangulation_and_chaining():
     ia, ib, it = chain_triples(np.array([0, 1, 2]), np.array([5, 6, 7]), np.array([6, 7, 9]), np.array([10, 11, 12]),
                                np.array([2]), np.array([99]))
     assert ia.tolist() == [1] and ib.tolist() == [6] and it.tolist() == [10]
+
+
+RENDERED_REL_TOL = 0.04
+
+
+@pytest.mark.parametrize("target_index, back_m, side_m, yaw_deg", [(0, 2.0, 0.3, 10.0), (1, 1.5, -0.2, -15.0)])
+def test_rendered_triplet_distance_against_truth(target_index, back_m, side_m, yaw_deg):
+    sim_world = pytest.importorskip("service.sim.world")
+    sim_robot = pytest.importorskip("service.sim.robot")
+    from frontend.features import extract
+    from frontend.homing import measure_triplet
+
+    world = sim_world.load_world(sim_world.shipped_world_path("room"))
+    robot = sim_robot.SimRobot(world, camera_profile="ideal", seed=2)
+    t = world.targets[target_index]
+    c, s = math.cos(t.theta), math.sin(t.theta)
+    a = (t.x - back_m * c - side_m * s, t.y - back_m * s + side_m * c, t.theta + math.radians(yaw_deg))
+    # the step: face the target centre, go 0.3 m (what homing does)
+    beta = math.atan2(t.y - a[1], t.x - a[0]) - a[2]
+    lam = 0.3
+    hb = a[2] + beta
+    b = (a[0] + lam * math.cos(hb), a[1] + lam * math.sin(hb), hb)
+    feats = []
+    for pose in (a, b):
+        robot.teleport(pose)
+        feats.append(extract(robot.capture()))
+    ft = extract(robot.target_images()[t.target_id])
+    meas = measure_triplet(robot.camera, feats[0], feats[1], ft, (lam * math.cos(beta), lam * math.sin(beta)))
+    truth = math.hypot(t.x - b[0], t.y - b[1])
+    assert meas.distance.valid, meas.distance.reason
+    assert abs(meas.distance.dist_m - truth) / truth < RENDERED_REL_TOL
+    assert meas.distance.num_points >= 20
