@@ -1,0 +1,170 @@
+"""Coverage bench (issue 6): images and metres until every target is found, ours vs lawnmower vs random.
+
+For every shipped world and seed, the room is estimated once (12 stereo
+pairs, `room_estimation.py`) and the same map is handed to the three stop
+planners, each on a fresh simulated robot with the same seed: ours (greedy
+SIC coverage, slides 26-29), boustrophedon (lawnmower) and a random walk,
+all taking 12 images per stop and trying every not-yet-found target with the
+real target matcher. Counted: search images and metres from the end of room
+estimation until the last target is recognised (no homing: detection only;
+the room-estimation images are the same for all planners and left out).
+
+The lawnmower's spacing is the largest of `SPACINGS_M` that finds every target
+in every seed on that world (tried from the largest down; a failing seed
+moves to the next spacing). Ours is also run with the world's post-capture
+changes switched on (`found_rate_changes`).
+
+    python bench/coverage.py --json OUT [--quick] [--worlds small,room] [--seeds N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from frontend.features import extract  # noqa: E402
+from service.mission.local_context import LocalMissionContext  # noqa: E402
+from service.mission.mission import MissionConfig, _Mission  # noqa: E402
+from service.mission.room_estimation import estimate_room  # noqa: E402
+from service.mission.sic import load_sic_or_default  # noqa: E402
+from service.sim.robot import SimRobot  # noqa: E402
+from service.sim.world import load_world, shipped_world_path  # noqa: E402
+
+log = logging.getLogger("bench.coverage")
+
+SPACINGS_M = (1.6, 1.2, 0.9, 0.7)
+RANDOM_MAX_STOPS = 30
+MAX_STOPS = 40
+
+
+def _fresh(world, seed: int, changes: bool):
+    sim = SimRobot(world, "ideal", seed=seed)
+    imgs = sim.target_images()
+    if changes:
+        sim.apply_changes()
+    return LocalMissionContext(sim, target_images=imgs)
+
+
+def estimate_room_once(world, seed: int):
+    ctx = _fresh(world, seed, False)
+    m = _Mission(ctx, MissionConfig(seed=seed))
+    m.anchor()
+    est = estimate_room(ctx, MissionConfig().room)
+    return est.room
+
+
+def search(world, seed: int, room, planner: str, spacing_m: float = 1.0, changes: bool = False) -> dict:
+    """One search-only run on a fresh robot with a given room map."""
+    ctx = _fresh(world, seed, changes)
+    cfg = MissionConfig(seed=seed, planner=planner, lawnmower_spacing_m=spacing_m, home_on_targets=False,
+                        build_graph=False, max_stops=RANDOM_MAX_STOPS if planner == "random" else MAX_STOPS)
+    m = _Mission(ctx, cfg)
+    m.anchor()
+    m.room = replace(room, free=room.free.copy(), occupied=room.occupied.copy())
+    m.ref_features = extract(ctx.capture())
+    m.drv.images = 0
+    t0 = time.perf_counter()
+    found, state, (imgs, travel) = m.search(load_sic_or_default())
+    total = len(m.target_features)
+    if len(found) < total:
+        imgs, travel = m.drv.images, m.drv.travel_m
+    return {"planner": planner, "seed": seed, "found": len(found), "total": total, "images": int(imgs),
+            "travel_m": round(float(travel), 3), "stops": len(m.stops), "wall_s": round(time.perf_counter() - t0, 1),
+            "spacing_m": spacing_m if planner == "lawnmower" else None, "changes": changes}
+
+
+def bench_world(name: str, seeds: list[int], do_random: bool) -> dict:
+    world = load_world(shipped_world_path(name))
+    rooms = {}
+    for s in seeds:
+        t0 = time.perf_counter()
+        rooms[s] = estimate_room_once(world, s)
+        log.info("%s seed %d: room estimated in %.1f s", name, s, time.perf_counter() - t0)
+    ours = [search(world, s, rooms[s], "ours") for s in seeds]
+    ours_ch = [search(world, s, rooms[s], "ours", changes=True) for s in seeds]
+    for r in ours:
+        log.info("%s ours seed %d: %d/%d found, %d images, %.1f m", name, r["seed"], r["found"], r["total"],
+                 r["images"], r["travel_m"])
+    lawn, spacing = None, None
+    for sp in SPACINGS_M:
+        runs = []
+        for s in seeds:
+            r = search(world, s, rooms[s], "lawnmower", spacing_m=sp)
+            runs.append(r)
+            log.info("%s lawnmower %.2f m seed %d: %d/%d found, %d images", name, sp, s, r["found"], r["total"],
+                     r["images"])
+            if r["found"] < r["total"]:
+                break
+        if len(runs) == len(seeds) and all(r["found"] == r["total"] for r in runs):
+            lawn, spacing = runs, sp
+            break
+        lawn, spacing = runs, sp
+    rnd = [search(world, s, rooms[s], "random") for s in seeds] if do_random else []
+    med = lambda rs, k: float(np.median([r[k] for r in rs])) if rs else None  # noqa: E731
+    rate = lambda rs: float(np.mean([r["found"] == r["total"] for r in rs])) if rs else None  # noqa: E731
+    return {"world": name, "seeds": seeds, "lawnmower_spacing_m": spacing,
+            "ours_images": med(ours, "images"), "lawnmower_images": med(lawn, "images"),
+            "random_images": med(rnd, "images"), "ours_travel_m": med(ours, "travel_m"),
+            "lawnmower_travel_m": med(lawn, "travel_m"), "random_travel_m": med(rnd, "travel_m"),
+            "found_rate": rate(ours), "found_rate_changes": rate(ours_ch), "lawnmower_found_rate": rate(lawn),
+            "random_found_rate": rate(rnd), "runs": {"ours": ours, "ours_changes": ours_ch, "lawnmower": lawn,
+                                                      "random": rnd}}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", required=True, metavar="OUT")
+    ap.add_argument("--quick", action="store_true", help="3 seeds, no random walk on room/two_rooms")
+    ap.add_argument("--worlds", default="small,room,two_rooms")
+    ap.add_argument("--seeds", type=int, default=None)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    for n in ("frontend", "factors", "service"):
+        logging.getLogger(n).setLevel(logging.WARNING)
+    n_seeds = args.seeds or (3 if args.quick else 10)
+    seeds = list(range(n_seeds))
+    t0 = time.perf_counter()
+    per = []
+    for w in args.worlds.split(","):
+        per.append(bench_world(w, seeds, do_random=not args.quick or w == "small"))
+    pool = lambda k: [r[k] for r in per if r[k] is not None]  # noqa: E731
+    out = {
+        "ours_images": float(np.median(pool("ours_images"))),
+        "lawnmower_images": float(np.median(pool("lawnmower_images"))),
+        "random_images": float(np.median(pool("random_images"))) if pool("random_images") else None,
+        "ours_travel_m": float(np.median(pool("ours_travel_m"))),
+        "lawnmower_travel_m": float(np.median(pool("lawnmower_travel_m"))),
+        "found_rate": float(np.mean(pool("found_rate"))),
+        "found_rate_changes": float(np.mean(pool("found_rate_changes"))),
+        "images_ratio_ours_over_lawnmower": None, "travel_ratio_ours_over_lawnmower": None,
+        "seeds_per_world": n_seeds, "worlds": per, "wall_s": round(time.perf_counter() - t0, 1),
+        "note": "search only (detection, no homing), from the end of room estimation; medians over seeds",
+    }
+    out["images_ratio_ours_over_lawnmower"] = round(out["ours_images"] / out["lawnmower_images"], 3)
+    out["travel_ratio_ours_over_lawnmower"] = round(out["ours_travel_m"] / max(out["lawnmower_travel_m"], 1e-9), 3)
+    Path(args.json).write_text(json.dumps(out, indent=2))
+    print(f"{'world':>10} {'spacing':>8} {'ours img':>9} {'lawn img':>9} {'rand img':>9} {'ours m':>7} "
+          f"{'lawn m':>7} {'found':>6} {'changes':>8}")
+    for r in per:
+        f = lambda v, p=0: "-" if v is None else f"{v:.{p}f}"  # noqa: E731
+        print(f"{r['world']:>10} {f(r['lawnmower_spacing_m'], 2):>8} {f(r['ours_images']):>9} "
+              f"{f(r['lawnmower_images']):>9} {f(r['random_images']):>9} {f(r['ours_travel_m'], 1):>7} "
+              f"{f(r['lawnmower_travel_m'], 1):>7} {f(r['found_rate'], 2):>6} {f(r['found_rate_changes'], 2):>8}")
+    print(f"medians: ours/lawnmower images {out['images_ratio_ours_over_lawnmower']} (target <= 0.6), "
+          f"travel {out['travel_ratio_ours_over_lawnmower']} (target <= 0.8); found rate {out['found_rate']:.2f}, "
+          f"with changes {out['found_rate_changes']:.2f}; {out['wall_s']} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
