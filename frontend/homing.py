@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -200,15 +200,28 @@ def pose_hypotheses(rel: Any) -> list[tuple[float, float]]:
 
 @dataclass(frozen=True)
 class TripletMeasurement:
-    """The triplet distance with the a->t hypothesis it chose and the triples' target features.
+    """The triplet distance with the hypothesis it chose and the triples' target features.
 
-    `target_idx[k]` is the target-image feature of row k of `distance.used` / `points_a_m`.
+    `distance.dist_m` is always the remaining distance from camera b and
+    `distance.t_in_b` camera t's pose in b's frame. The per-point data
+    (`distance.points_a_m`, `used`, `per_point_m`) are in the frame of `base`
+    ("a": the image before the step, or "b": after it, when the b->t pose explained
+    the triples better); `base_bearing_rad` / `base_dist_m` / `distance.rot_at_rad`
+    give camera t relative to that base. `target_idx[k]` is the target-image feature
+    of row k.
     """
 
     distance: TripletDistance
-    bearing_at_rad: float
-    dtheta_at_rad: float
+    base: str
+    base_bearing_rad: float
+    base_dtheta_rad: float
+    base_dist_m: float
     target_idx: np.ndarray
+
+
+def _rot2(v: tuple[float, float], th: float) -> tuple[float, float]:
+    c, s = math.cos(th), math.sin(th)
+    return (c * v[0] - s * v[1], s * v[0] + c * v[1])
 
 
 def measure_triplet(camera: PinholeCamera, fa: Features, fb: Features, ft: Features,
@@ -216,9 +229,12 @@ def measure_triplet(camera: PinholeCamera, fa: Features, fb: Features, ft: Featu
                     config: HomingConfig | None = None) -> TripletMeasurement:
     """Images a, b (after the known step) and target t -> remaining distance (slides 16-18).
 
-    Matches a-b and b-t, estimates both relative poses, chains the geometric inliers
-    into triples and runs `distance_from_triplet` once per a->t hypothesis (two when
-    the scene is a single plane), keeping the one with the lowest slide-18 error.
+    Matches a-b and b-t, estimates the relative poses, chains the geometric inliers
+    into triples and runs `distance_from_triplet` for every hypothesis of where t
+    lies: from a (each a->t hypothesis: two when the scene is one plane) and, with
+    the roles of a and b swapped, from b (each b->t hypothesis). The slide-18 error
+    expression picks the hypothesis that explains all three views best, so one
+    wrong two-view estimate does not decide the distance.
 
     Args:
         step_b_in_a_m: (dx, dy) of camera b's centre in a's body-aligned frame (odometry).
@@ -230,16 +246,17 @@ def measure_triplet(camera: PinholeCamera, fa: Features, fb: Features, ft: Featu
         m_at, rel_at = relpose_between(camera, fa, ft, **kw)
     hyps_at = pose_hypotheses(rel_at)
     empty = np.zeros(0, np.int64)
-    if not hyps_at:
-        return TripletMeasurement(TripletDistance(False, f"no a->t relative pose: {rel_at.reason}"),
-                                  math.nan, math.nan, empty)
+
+    def invalid(why: str) -> TripletMeasurement:
+        return TripletMeasurement(TripletDistance(False, why), "a", math.nan, math.nan, math.nan, empty)
+
     m_ab, rel_ab = relpose_between(camera, fa, fb, **kw)
     m_bt, rel_bt = relpose_between(camera, fb, ft, **kw)
     hyps_ab = pose_hypotheses(rel_ab)
-    if not hyps_ab or rel_bt.num_inliers == 0:
-        return TripletMeasurement(
-            TripletDistance(False, f"two-view failure: a->b {rel_ab.reason}, b->t {rel_bt.reason}"),
-            hyps_at[0][0], hyps_at[0][1], empty)
+    hyps_bt = pose_hypotheses(rel_bt)
+    if not hyps_ab or not (hyps_at or hyps_bt) or rel_bt.num_inliers == 0 or rel_at.num_inliers == 0:
+        return invalid(f"two-view failure: a->t {rel_at.reason or 'ok'}, a->b {rel_ab.reason or 'ok'}, "
+                       f"b->t {rel_bt.reason or 'ok'}")
     # a->b: the hypothesis whose bearing agrees with the executed motion (an
     # odometry check that also resolves the single-plane ambiguity)
     step_bearing = math.atan2(step_b_in_a_m[1], step_b_in_a_m[0])
@@ -247,13 +264,27 @@ def measure_triplet(camera: PinholeCamera, fa: Features, fb: Features, ft: Featu
     ia, ib, it = chain_triples(m_ab.idx_a[rel_ab.inliers], m_ab.idx_b[rel_ab.inliers],
                                m_bt.idx_a[rel_bt.inliers], m_bt.idx_b[rel_bt.inliers],
                                m_at.idx_a[rel_at.inliers], m_at.idx_b[rel_at.inliers])
-    rays = (camera.pixels_to_ideal_rays(fa.keypoints_px[ia]), camera.pixels_to_ideal_rays(fb.keypoints_px[ib]),
-            camera.pixels_to_ideal_rays(ft.keypoints_px[it]))
-    # a->t: every hypothesis; the slide-18 error expression picks the consistent one
-    cands = [(distance_from_triplet(*rays, step_b_in_a_m, dth_ab, h[0], h[1], cfg.triplet), h) for h in hyps_at]
-    good = [c for c in cands if c[0].valid]
-    tri, chosen = min(good, key=lambda c: c[0].error) if good else cands[0]
-    return TripletMeasurement(tri, chosen[0], chosen[1], it)
+    ra, rb, rt = (camera.pixels_to_ideal_rays(fa.keypoints_px[ia]), camera.pixels_to_ideal_rays(fb.keypoints_px[ib]),
+                  camera.pixels_to_ideal_rays(ft.keypoints_px[it]))
+    step_a_in_b = _rot2((-step_b_in_a_m[0], -step_b_in_a_m[1]), -dth_ab)
+    cands = []
+    for h in hyps_at:
+        cands.append(("a", h, distance_from_triplet(ra, rb, rt, step_b_in_a_m, dth_ab, h[0], h[1], cfg.triplet)))
+    for h in hyps_bt:
+        cands.append(("b", h, distance_from_triplet(rb, ra, rt, step_a_in_b, -dth_ab, h[0], h[1], cfg.triplet)))
+    good = [c for c in cands if c[2].valid]
+    if not good:
+        return invalid(cands[0][2].reason if cands else "no hypothesis")
+    base, h, tri = min(good, key=lambda c: c[2].error)
+    if base == "b":
+        d = tri.dist_from_a_m  # from the base, i.e. from b
+        t_in_b = (d * math.cos(h[0]), d * math.sin(h[0]), tri.rot_at_rad)
+        # refined rotation a->b of the swapped run is -(its a'->b')
+        tri = replace(tri, dist_m=d, t_in_b=tuple(float(v) for v in t_in_b))
+        base_dist = d
+    else:
+        base_dist = tri.dist_from_a_m
+    return TripletMeasurement(tri, base, h[0], h[1], float(base_dist), it)
 
 
 # --------------------------------------------------------------------------- map resection
@@ -407,15 +438,15 @@ class _Session:
         d, b = rep.dist_m, rep.beta_rad
         step = ((d + o) * math.cos(b) - o, (d + o) * math.sin(b))
         meas = measure_triplet(cam, fa, fb, ft, step, m_at, rel_at, cfg)
-        tri, chosen, it = meas.distance, (meas.bearing_at_rad, meas.dtheta_at_rad), meas.target_idx
+        tri, it = meas.distance, meas.target_idx
         if not tri.valid:
             self.records.append(HomingStep("triplet", rel_at, tri, None, commands=((beta, cfg.step_m),),
                                            reports=(rep,)))
             return "no_distance", fb, tri.reason
-        beta_t = chosen[0]
+        beta_t = meas.base_bearing_rad
         t_in_b = camera_to_robot(tri.t_in_b, o)
-        # map: triangulated triples into t's camera frame
-        c_t = tri.dist_from_a_m * np.array([-math.sin(beta_t), 0.0, math.cos(beta_t)])
+        # map: triangulated triples (in the base camera's frame) into t's camera frame
+        c_t = meas.base_dist_m * np.array([-math.sin(beta_t), 0.0, math.cos(beta_t)])
         pts_t = (tri.points_a_m - c_t) @ _yaw_cam(tri.rot_at_rad)
         # Each point is put exactly on its target-image ray (depth from the 3-view
         # triangulation): the map then reproduces the target image exactly at the
