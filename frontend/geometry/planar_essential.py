@@ -160,6 +160,18 @@ def sampson_residuals(models: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> np.
     return num / np.sqrt(np.maximum(den, 1e-300))
 
 
+def sampson_sq(models: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """Squared Sampson errors (normalised units^2) of (M, 2) models on (N, 2) correspondences -> (M, N)."""
+    b = models[:, 0:1]
+    g = models[:, 1:2] - b
+    cb, sb, cg, sg = np.cos(b), np.sin(b), np.cos(g), np.sin(g)
+    ya, yb = xa[None, :, 1], xb[None, :, 1]
+    p = xb[None, :, 0] * cg - sg
+    q = xa[None, :, 0] * cb + sb
+    num = ya * p - yb * q
+    return num * num / ((cg * cg) * (ya * ya) + q * q + (cb * cb) * (yb * yb) + p * p + 1e-300)
+
+
 def sampson_and_jacobian(bearing_rad: float, dtheta_rad: float, xa: np.ndarray, xb: np.ndarray
                          ) -> tuple[np.ndarray, np.ndarray]:
     """Sampson residuals (N,) and their Jacobian (N, 2) w.r.t. (bearing, dtheta), analytic."""
@@ -181,6 +193,29 @@ def sampson_and_jacobian(bearing_rad: float, dtheta_rad: float, xa: np.ndarray, 
     dr_dg = (ya * dp_dg) * inv - half_r_over_den * (2.0 * p * dp_dg - (2.0 * cg * sg) * ya2)
     J = np.empty((r.shape[0], 2))
     J[:, 0] = dr_db - dr_dg   # (bearing, dtheta): g = dtheta - bearing
+    J[:, 1] = dr_dg
+    return r, J
+
+
+def sampson_and_jacobian_gn(bearing_rad: float, dtheta_rad: float, xa: np.ndarray, xb: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """Sampson residuals (N,) and the Gauss-Newton Jacobian (N, 2) with the Sampson weight held fixed.
+
+    The weight 1/sqrt(den) varies slowly with the parameters; dropping its derivative
+    (iteratively reweighted algebraic least squares) changes the Jacobian by O(residual),
+    leaves the fixed point unchanged and costs half the operations of `sampson_and_jacobian`.
+    """
+    b, g = bearing_rad, dtheta_rad - bearing_rad
+    cb, sb, cg, sg = math.cos(b), math.sin(b), math.cos(g), math.sin(g)
+    xa0, ya, xb0, yb = xa[:, 0], xa[:, 1], xb[:, 0], xb[:, 1]
+    p = xb0 * cg - sg
+    q = xa0 * cb + sb
+    num = ya * p - yb * q
+    w = 1.0 / np.sqrt((cg * cg) * (ya * ya) + q * q + (cb * cb) * (yb * yb) + p * p)
+    r = num * w
+    J = np.empty((r.shape[0], 2))
+    dr_dg = (ya * w) * (-xb0 * sg - cg)
+    J[:, 0] = (yb * w) * (xa0 * sb - cb) - dr_dg
     J[:, 1] = dr_dg
     return r, J
 

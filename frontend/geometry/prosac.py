@@ -3,7 +3,7 @@
 The thesis selects its samples with PROSAC because SIFT matches come with a
 quality order. This module knows nothing about geometry: a `SacProblem` gives
 the sample size, a batched solver (K samples -> candidate models and the
-sample each came from) and a residual function (M models -> (M, N) residuals).
+sample each came from) and a squared-residual function (M models -> (M, N)).
 The data are assumed sorted best-first (index 0 = best match).
 
 PROSAC details as in the paper:
@@ -48,8 +48,8 @@ class SacProblem(Protocol):
         """(K, m) sample indices -> (models (M, P), owner (M,) sample row of each model)."""
         ...
 
-    def residuals(self, models: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
-        """(M, P) models -> (M, N) residuals (or (M, len(idx)) on data `idx`; threshold units; sign ignored)."""
+    def residuals_sq(self, models: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+        """(M, P) models -> (M, N) squared residuals (or (M, len(idx)) on data `idx`; threshold units squared)."""
         ...
 
 
@@ -76,7 +76,7 @@ class SacConfig:
     full_set_confidence: float = 0.95
     # preemptive scoring: hypotheses are first scored on `preempt_size` random data, the best
     # `preempt_keep` of each batch on all (0 = off); a speed-up only when N > 2 * preempt_size
-    preempt_size: int = 200
+    preempt_size: int = 128
     preempt_keep: int = 4
     seed: int = 0
 
@@ -134,15 +134,18 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
         return SacResult(None, empty, 0, 0, 0, N, reason=f"too few data ({N} < {m})")
     rng = np.random.default_rng(config.seed)
     thr = float(config.threshold)
+    thr2 = thr * thr
     eta = float(config.confidence)
     prosac = config.sampler is Sampler.PROSAC
 
-    # PROSAC growth state
-    n = m
-    Tn = float(config.prosac_t_n or config.max_iterations)
+    # PROSAC growth function, precomputed: T_n = T_N C(n, m) / C(N, m) for n = m..N and
+    # T'_m = 1, T'_{n+1} = T'_n + ceil(T_{n+1} - T_n); sample t uses the top n(t) = min{n : T'_n >= t}
+    ns_all = np.arange(m, N + 1, dtype=float)
+    Tn_all = float(config.prosac_t_n or config.max_iterations) * np.ones_like(ns_all)
     for i in range(m):
-        Tn *= (m - i) / (N - i)
-    Tn_prime = 1
+        Tn_all *= (ns_all - i) / (N - i)
+    Tp_all = np.concatenate([[1.0], 1.0 + np.cumsum(np.ceil(np.diff(Tn_all)))])
+    n = m
     n_star = N
     grow_cap = N  # the sampling set grows up to n* (paper), or to N while the guard is what runs
     k_max = float(config.max_iterations)
@@ -167,16 +170,11 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
         lims = np.empty(K, dtype=np.int64)
         forced = np.full(K, -1, dtype=np.int64)
         if prosac:
-            for j in range(K):
-                t_j = t + j + 1
-                while t_j > Tn_prime and n < grow_cap:
-                    Tn1 = Tn * (n + 1) / (n + 1 - m)
-                    n += 1
-                    Tn_prime += int(math.ceil(Tn1 - Tn))
-                    Tn = Tn1
-                lims[j] = n
-                if t_j <= Tn_prime:
-                    forced[j] = n - 1
+            t_j = np.arange(t + 1, t + K + 1, dtype=float)
+            k_idx = np.minimum(np.searchsorted(Tp_all, t_j, side="left"), grow_cap - m)
+            lims[:] = k_idx + m
+            forced[:] = np.where(t_j <= Tp_all[k_idx], k_idx + m - 1, -1)
+            n = int(lims[-1])
         else:
             lims[:] = N
         samples = _draw(rng, lims, forced, m)
@@ -189,14 +187,13 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
         hyps += models.shape[0]
         if preempt_idx is not None and models.shape[0] > config.preempt_keep:
             # score every hypothesis on a fixed random subset, only the most promising on all data
-            rs = np.abs(problem.residuals(models, preempt_idx))
-            cs = (rs < thr).sum(axis=1)
+            cs = (problem.residuals_sq(models, preempt_idx) < thr2).sum(axis=1)
             keep = np.argpartition(-cs, config.preempt_keep - 1)[:config.preempt_keep]
             models = models[keep]
-        r = np.abs(problem.residuals(models))
-        inl = r < thr
+        r2 = problem.residuals_sq(models)
+        inl = r2 < thr2
         counts = inl.sum(axis=1)
-        soft = np.where(inl, 1.0 - (r / thr) ** 2, 0.0).sum(axis=1)
+        soft = np.where(inl, 1.0 - r2 / thr2, 0.0).sum(axis=1)
         key = counts + soft / (N + 1.0)
         j = int(np.argmax(key))
         if key[j] > best_key:
@@ -241,5 +238,5 @@ class CallableProblem:
     def solve(self, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.solve_fn(samples)
 
-    def residuals(self, models: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+    def residuals_sq(self, models: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
         return self.residual_fn(models, idx)

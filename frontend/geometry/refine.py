@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .planar_essential import rot_y, sampson_and_jacobian, wrap_angle
+from .planar_essential import rot_y, sampson_and_jacobian_gn, wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -40,14 +40,16 @@ class RefineResult:
 
 
 def refine_planar(bearing_rad: float, dtheta_rad: float, xa: np.ndarray, xb: np.ndarray, *,
-                  max_iterations: int = 15, step_tol_rad: float = 1e-8) -> RefineResult:
+                  max_iterations: int = 15, step_tol_rad: float = 1e-6) -> RefineResult:
     """Damped Gauss-Newton (Levenberg-Marquardt) on the Sampson errors of (N, 2) normalised correspondences.
 
     A step that does not lower the cost is retried with more damping (at most
-    6 times); iteration stops when the step is below `step_tol_rad`.
+    6 times); iteration stops when the step is below `step_tol_rad` (that last
+    step is applied unevaluated). The Jacobian holds the Sampson weight fixed
+    (`sampson_and_jacobian_gn`).
     """
     b, d = float(bearing_rad), float(dtheta_rad)
-    r, J = sampson_and_jacobian(b, d, xa, xb)
+    r, J = sampson_and_jacobian_gn(b, d, xa, xb)
     cost = float(r @ r)
     lam = 1e-8
     it = 0
@@ -66,9 +68,11 @@ def refine_planar(bearing_rad: float, dtheta_rad: float, xa: np.ndarray, xb: np.
             dd = -(h00 * g[1] - h01 * g[0]) / det
             step = max(abs(db), abs(dd))
             if step < step_tol_rad:
+                # quadratic convergence: apply the last (tiny) step without another evaluation
+                b, d = b + db, d + dd
                 converged = True
                 break
-            r2, J2 = sampson_and_jacobian(b + db, d + dd, xa, xb)
+            r2, J2 = sampson_and_jacobian_gn(b + db, d + dd, xa, xb)
             c2 = float(r2 @ r2)
             if c2 <= cost * (1.0 + 1e-12):
                 b, d, r, J, cost = b + db, d + dd, r2, J2, c2

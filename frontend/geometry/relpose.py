@@ -35,7 +35,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .general import estimate_general, general_covariance, refine_general
-from .planar_essential import (fit_planar_homography, homography_planar_poses, normalise_rays, planar_pose_to_Rt,
+from .planar_essential import (fit_planar_homography, sampson_sq, homography_planar_poses, normalise_rays, planar_pose_to_Rt,
                                transfer_errors, parallax_px, sampson_residuals, solve_2pt_minimal,
                                solve_3pt_linear, triangulate_depths, wrap_angle)
 from .prosac import CallableProblem, SacConfig, Sampler, run_sac
@@ -84,8 +84,9 @@ class RelPoseConfig:
     min_parallax_px: float = 1.0
     max_sigma_bearing_rad: float = 0.35
     mismatch_check: bool = True
-    mismatch_llr_threshold: float = 60.0
+    mismatch_llr_threshold: float = 20.0
     general_resample_ratio: float = 1.3
+    candidate_factor: float = 4.0
     general_min_iterations: int = 100
     plane_sign_test_z: float = 3.0
     plane_cost_test: float = 20.0
@@ -222,6 +223,10 @@ def _planar_fit(ra, rb, xa, xb, order, thr, f, m, min_k, config) -> RelativePose
     mask = sac.inlier_mask
     if int(mask.sum()) < min_k:
         return _invalid(f"too few inliers ({int(mask.sum())} < {min_k})", sac_iterations=sac.iterations)
+    # everything after sampling works on the candidates near the model (the far outliers cannot
+    # become inliers of a refined or alternative model, and cost every later step their share)
+    cand = np.nonzero(sampson_sq(sac.model[None, :], xa, xb)[0] < (config.candidate_factor * thr) ** 2)[0]
+    ra, rb, xa, xb, order, mask = ra[cand], rb[cand], xa[cand], xb[cand], order[cand], mask[cand]
 
     # pure rotation / identical images: parallax after removing the rotation
     pure_rotation = float(np.median(parallax_px(d, ra[mask], rb[mask], f))) < config.min_parallax_px
@@ -245,7 +250,7 @@ def _planar_fit(ra, rb, xa, xb, order, thr, f, m, min_k, config) -> RelativePose
     par_med = float(np.median(parallax_px(d, ra[mask], rb[mask], f)))
     pure_rotation = par_med < config.min_parallax_px
     diag = {"parallax_px_median": par_med, "sac_hypotheses": sac.num_hypotheses, "prosac_subset": sac.subset_size,
-            "planar_mask": mask}
+            "planar_mask": mask, "_candidates": cand}
     if ambiguous_alt is not None and not pure_rotation:
         b2, d2, k2 = ambiguous_alt
         diag["alternatives"] = ((b, d), (b2, d2))
@@ -291,7 +296,7 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, thr, f, m, config)
         if _angle_close(ad, d) and (_angle_close(ab, b) or _angle_close(ab + math.pi, b)):
             continue
         m_alt = mask | (np.abs(sampson_residuals(np.array([[ab, ad]]), xa, xb)[0]) < thr)
-        b2, d2, mask2, fit2 = _refine_rounds(ab, ad, m_alt, ra, rb, xa, xb, thr, False, config, m, rounds=3)
+        b2, d2, mask2, fit2 = _refine_rounds(ab, ad, m_alt, ra, rb, xa, xb, thr, False, config, m, rounds=2)
         if fit2 is None or (_angle_close(b2, b, math.radians(0.2)) and _angle_close(d2, d, math.radians(0.2))):
             continue  # converged back to the current solution
         # sign test on the correspondences only one of the two explains (the off-plane points),
@@ -313,6 +318,9 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, thr, f, m, config)
 def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, order, thr, f, config) -> RelativePoseResult:
     """Compare the planar fit with a 5-DOF fit on the same matches; use the general one if clearly better."""
     pmask = planar.diagnostics["planar_mask"]
+    cand = planar.diagnostics["_candidates"]
+    xa_all, xb_all, order_all = xa, xb, order
+    ra, rb, xa, xb, order = ra[cand], rb[cand], xa[cand], xb[cand], order[cand]
     R0, t0 = planar_pose_to_Rt(planar.bearing_rad, planar.dtheta_rad)
     gen = refine_general(R0, t0, xa, xb, pmask, thr, focal_px=f, min_sigma=config.min_noise_px / f)
     diag = dict(planar.diagnostics)
@@ -329,10 +337,12 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, order, thr, f, c
         return replace(planar, mismatch_llr=llr, diagnostics=diag)
     if ratio > config.general_resample_ratio:
         # the planar inlier set itself is poor: sample the general model from scratch too
-        full = estimate_general(xa, xb, thr, focal_px=f, seed=config.seed,
+        full = estimate_general(xa_all, xb_all, thr, focal_px=f, seed=config.seed,
                                 min_iterations=config.general_min_iterations, min_sigma=config.min_noise_px / f)
-        if full.valid and float(np.minimum(full.residuals ** 2, thr * thr).sum()) < c_g:
+        c_full = float(np.minimum(full.residuals ** 2, thr * thr).sum()) - (xa_all.shape[0] - xa.shape[0]) * thr * thr
+        if full.valid and c_full < c_g:
             gen = full
+            xa, xb, order = xa_all, xb_all, order_all
             diag["general_resampled"] = True
     cov, _ = general_covariance(gen.R, gen.t, xa[gen.inlier_mask], xb[gen.inlier_mask], config.min_noise_px / f)
     sb, sd, corr = _cov_terms(cov)
@@ -357,8 +367,8 @@ def _general_from_scratch(planar: RelativePoseResult, xa, xb, order, thr, f, min
 def _residual_fn(xa: np.ndarray, xb: np.ndarray):
     def fn(models: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
         if idx is None:
-            return sampson_residuals(models, xa, xb)
-        return sampson_residuals(models, xa[idx], xb[idx])
+            return sampson_sq(models, xa, xb)
+        return sampson_sq(models, xa[idx], xb[idx])
     return fn
 
 
