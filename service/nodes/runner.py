@@ -165,16 +165,17 @@ class RunOutcome:
 
 def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, run_dir: Path | None = None,
             on_progress: Callable[[str, dict], None] | None = None, serve: bool = False, keep_open: bool = False,
-            report: bool = True) -> RunOutcome:
+            report: bool = True, frontend_compute: str = "process") -> RunOutcome:
     """`visnav run`: every node in this process on one embedded session; mission, optional navigation
     trials (the robot relocated to random free poses: evaluation only), report, then (serve) keep serving
-    the graph and goto requests until SIGINT."""
+    the graph and goto requests until SIGINT. `frontend_compute="process"` (default) puts the front end's
+    matching on the second core, away from the mission's own vision (GOTCHAS: the GIL)."""
     run_dir = Path(run_dir or run_dir_for(config))
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     bus = Bus(config.robot_id, config.bus)
     nodes = start_nodes(bus, config, NODE_NAMES, run_dir / "run.mcap", on_progress=on_progress,
-                        collect_truth=True)
+                        collect_truth=True, frontend_compute=frontend_compute)
     try:
         result = nodes.planner.run(mission, _mission_config(config))
         nav = _nav_trials(nodes, config, nav_trials) if nav_trials and mission == "full" else []

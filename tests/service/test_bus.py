@@ -48,6 +48,20 @@ def test_config_loader_defaults_and_errors(tmp_path):
     build_zenoh_config(BusSettings(listen=("tcp/127.0.0.1:0",)))  # a valid Zenoh config
 
 
+def test_zenoh_config_file_is_passed_through(tmp_path):
+    """A Zenoh JSON5 file (routers, TLS, ACL in real deployments) opens the session; endpoints go on top."""
+    f = tmp_path / "zenoh.json5"
+    f.write_text('{ mode: "peer", scouting: { multicast: { enabled: false } }, listen: { endpoints: [] } }')
+    with Bus("r1", BusSettings(zenoh_config=str(f), listen=("tcp/127.0.0.1:0",))) as b:
+        n = b.node("probe")
+        assert "probe" in b.alive()
+        n.close()
+    from service.bus import BusError
+
+    with pytest.raises(BusError, match="cannot read Zenoh config"):
+        build_zenoh_config(BusSettings(zenoh_config=str(tmp_path / "missing.json5")))
+
+
 def test_typed_round_trip_and_sequence_bookkeeping(bus):
     a, b = bus.node("driver"), bus.node("estimator")
     got = []

@@ -46,7 +46,7 @@ def _graph_arrays(g: dict) -> np.ndarray:
 @pytest.fixture(scope="module")
 def single_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("single")
-    return run_all(_cfg(tmp), mission="scripted", run_dir=tmp / "run")
+    return run_all(_cfg(tmp), mission="scripted", run_dir=tmp / "run", frontend_compute="thread")
 
 
 def test_two_processes_over_tcp_give_the_single_process_graph(single_run, tmp_path):
@@ -107,7 +107,8 @@ def test_visnav_graph_answers_while_a_run_is_going(tmp_path):
     box = {}
 
     def run():
-        box["out"] = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", keep_open=True)
+        box["out"] = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", keep_open=True,
+                             frontend_compute="thread")
         done.set()
 
     t = threading.Thread(target=run, daemon=True)
