@@ -59,18 +59,19 @@ def estimate_room_once(world, seed: int):
     ctx = _fresh(world, seed, False)
     m = _Mission(ctx, MissionConfig(seed=seed))
     m.anchor()
-    est = estimate_room(ctx, MissionConfig().room)
-    return est.room
+    return estimate_room(ctx, MissionConfig().room)
 
 
-def search(world, seed: int, room, planner: str, spacing_m: float = 1.0, changes: bool = False) -> dict:
-    """One search-only run on a fresh robot with a given room map."""
+def search(world, seed: int, est, planner: str, spacing_m: float = 1.0, changes: bool = False) -> dict:
+    """One search-only run on a fresh robot with a given room estimate."""
+    room = est.room
     ctx = _fresh(world, seed, changes)
     cfg = MissionConfig(seed=seed, planner=planner, lawnmower_spacing_m=spacing_m, home_on_targets=False,
                         build_graph=False, max_stops=RANDOM_MAX_STOPS if planner == "random" else MAX_STOPS)
     m = _Mission(ctx, cfg)
     m.anchor()
     m.room = replace(room, free=room.free.copy(), occupied=room.occupied.copy())
+    m.scans, m.scan_origins = [(est.origin_xy, est.points_w)], [est.origin_xy]
     m.ref_features = extract(ctx.capture())
     m.drv.images = 0
     t0 = time.perf_counter()

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from factors.measurements import REFERENCE, NodeKey, PoseCoincidence, PosePrior, target
+from factors.measurements import REFERENCE, NodeKey, PoseCoincidence, PosePrior, robot, target
 from frontend.features import Features, extract
 from frontend.target_match import MatchLevel, TargetMatcher
 from service.mission.baselines import GreedyCoveragePlanner, LawnmowerPlanner, RandomWalkPlanner
@@ -73,6 +73,11 @@ class MissionConfig:
     homing_retries: int = 2
     approach_m: float = 0.5
     """homing starts this far behind a known goal pose, facing it."""
+    report_trajectory_nodes: int = 150
+    max_scans: int = 2
+    """extra room-estimation scans at exploration frontiers when the known space is covered."""
+    frontier_radius_m: float = 1.0
+    frontier_min_unknown_cells: int = 40
 
     def __post_init__(self) -> None:
         if self.planner not in ("ours", "lawnmower", "random"):
@@ -129,6 +134,8 @@ class MissionResult:
     failed_pairs: tuple[tuple[int, int], ...] = ()
     target_estimates: dict = field(default_factory=dict)
     room_images: int = 0
+    trajectory_est: np.ndarray | None = None
+    """(K, 3) estimated robot poses of (a subsample of) the nodes X(k), for the report."""
     wall_s: float = 0.0
 
 
@@ -192,6 +199,9 @@ class _Mission:
         self.homings: list[HomingEvent] = []
         self.detections: list[Detection] = []
         self.stops: list[StopPlan] = []
+        self.scans: list = []
+        self.scan_origins: list = []
+        self.scans_done = 0
 
     # ------------------------------------------------------------ motion
     def turn_to(self, heading_rad: float) -> None:
@@ -303,6 +313,8 @@ class _Mission:
     def estimate_room(self):
         est = estimate_room(_CtxView(self.ctx, self.drv), self.cfg.room)
         self.room = est.room
+        self.scans.append((est.origin_xy, est.points_w))
+        self.scan_origins.append(est.origin_xy)
         # reference image: the pair-0 image (X0 = R) unless another start-position image is much richer
         best = max(est.pairs, key=lambda p: p.num_features_a)
         first = est.pairs[0]
@@ -314,6 +326,49 @@ class _Mission:
                  est.room.walls.shape[0], est.room.obstacle_points.shape[0], int(est.room.free.sum()),
                  self.ref_key, pick.num_features_a)
         return est
+
+    def explore(self) -> bool:
+        """Coverage of the known free space is exhausted: scan again (12 stereo pairs) at the best frontier.
+
+        A frontier is a free cell next to unknown space (outside every scan's
+        star bound, e.g. through a doorway); the one with most unknown cells
+        within `frontier_radius_m` wins. Returns False when there is none.
+        """
+        room = self.room
+        if room is None or room.unknown is None:
+            return False
+        self.scans_done += 1
+        r = max(1, int(round(self.cfg.frontier_radius_m / room.resolution_m)))
+        unk = room.unknown.astype(np.int32)
+        # unknown cells within r of every cell (box sum via cumulative sums)
+        c = np.pad(np.cumsum(np.cumsum(unk, 0), 1), ((1, 0), (1, 0)))
+        nx, ny = unk.shape
+        i0 = np.clip(np.arange(nx) - r, 0, nx)
+        i1 = np.clip(np.arange(nx) + r + 1, 0, nx)
+        j0 = np.clip(np.arange(ny) - r, 0, ny)
+        j1 = np.clip(np.arange(ny) + r + 1, 0, ny)
+        box = c[i1][:, j1] - c[i0][:, j1] - c[i1][:, j0] + c[i0][:, j0]
+        p = _pose_est(self.ctx)
+        reach = room.geodesic_from(p[0], p[1])
+        score = np.where(room.free & np.isfinite(reach), box, 0).astype(float)
+        for ox, oy in self.scan_origins:  # not where we already scanned
+            oi, oj = room.cell_of(ox, oy)
+            ii, jj = np.ogrid[:nx, :ny]
+            score[(ii - oi) ** 2 + (jj - oj) ** 2 < (1.0 / room.resolution_m) ** 2] = 0
+        if score.max() < self.cfg.frontier_min_unknown_cells:
+            log.info("no exploration frontier left")
+            return False
+        i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+        goal = room.centre_of(int(i), int(j))
+        self.ctx.progress("explore", x_m=round(goal[0], 2), y_m=round(goal[1], 2), scan=self.scans_done + 1)
+        log.info("exploring frontier at (%.2f, %.2f): %d unknown cells nearby", goal[0], goal[1], int(score.max()))
+        if not self.drive_to(goal):
+            return False
+        est = estimate_room(_CtxView(self.ctx, self.drv), self.cfg.room, previous_scans=self.scans)
+        self.scans.append((est.origin_xy, est.points_w))
+        self.scan_origins.append(est.origin_xy)
+        self.room = est.room
+        return True
 
     def planner(self, sic: SingleImageCover):
         c = self.cfg
@@ -340,6 +395,16 @@ class _Mission:
         while not_found and len(self.stops) < cfg.max_stops:
             p = _pose_est(ctx)
             plan = planner.next_stop((p[0], p[1]), room, state)
+            if plan is None and self.scans_done < cfg.max_scans and self.explore():
+                # a new scan grew the map: rebuild the grid, replay the coverage so far, go on
+                room = self.room
+                grid = ConfigGrid.from_room(room)
+                state = CoverageState.empty(grid)
+                cache = StencilCache(sic, room.resolution_m)
+                for st in self.stops:
+                    apply_stop(state, cache, st)
+                planner = self.planner(sic)
+                continue
             if plan is None:
                 if fallback >= 2 or cfg.planner != "ours":
                     log.info("planner %s has no stop left; %d targets not found", planner.name, len(not_found))
@@ -360,8 +425,11 @@ class _Mission:
             plan = replace(plan, x_m=float(p[0]), y_m=float(p[1]))
             self.stops.append(plan)
             since_ref += 1
-            hit = self.run_stop(plan, not_found, len(self.stops) - 1)
-            apply_stop(state, cache, plan)
+            hit, taken = self.run_stop(plan, not_found, len(self.stops) - 1)
+            # only the images actually taken cover anything (a find interrupts the stop)
+            done = replace(plan, headings_rad=plan.headings_rad[:taken], dists_m=plan.dists_m[:taken])
+            self.stops[-1] = done
+            apply_stop(state, cache, done)
             ctx.progress("coverage", stop=len(self.stops), targets_found=len(found), targets_total=len(self.target_features),
                          images_taken=self.drv.images, covered=round(state.covered_fraction(), 3))
             for tid in hit:
@@ -378,10 +446,10 @@ class _Mission:
                 since_ref = 0
         return found, state, last_find
 
-    def run_stop(self, plan: StopPlan, not_found: set[int], stop_index: int) -> list[int]:
-        """12 images at the stop; returns the targets recognised Yes (homing stops the stop at the first)."""
+    def run_stop(self, plan: StopPlan, not_found: set[int], stop_index: int) -> tuple[list[int], int]:
+        """12 images at the stop -> (targets recognised Yes, images taken); homing stops the stop at the first."""
         hits: list[int] = []
-        for h in plan.headings_rad:
+        for n, h in enumerate(plan.headings_rad):
             self.turn_to(h)
             f = extract(self.drv.capture())
             for tid in sorted(not_found - set(hits)):
@@ -391,8 +459,8 @@ class _Mission:
                     self.detections.append(Detection(tid, stop_index, h, float(m.score), m.level.name,
                                                      self.drv.images, self.drv.travel_m))
             if hits and self.cfg.home_on_targets:
-                return hits[:1]
-        return hits
+                return hits[:1], n + 1
+        return hits, len(plan.headings_rad)
 
     def build_graph(self, found: list[int]):
         """Slide 35: every pair forth and back; failure -> back to the reference, edge N/A."""
@@ -490,6 +558,13 @@ def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
         e = ctx.estimate(target(tid))
         if e is not None:
             tgt_est[tid] = (np.asarray(e[0], float), np.asarray(e[1], float))
+    last = ctx.pose_key.index
+    ks = np.unique(np.linspace(0, last, min(last + 1, cfg.report_trajectory_nodes)).astype(int))
+    traj = []
+    for k in ks:
+        e = ctx.estimate(robot(int(k)))
+        if e is not None:
+            traj.append(np.asarray(e[0], float))
     free3 = state.grid.free
     cov_xy = np.where(free3, state.yes.mean(axis=2), np.nan)
     ok = len(found) == total
@@ -501,7 +576,8 @@ def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
         reference_image=m.ref_image, stops=tuple(m.stops), detections=tuple(m.detections),
         homings=tuple(m.homings), coverage_xy_fraction=cov_xy, coverage_fraction=state.covered_fraction(),
         graph=graph, connected_pairs=tuple(sorted(connected)), failed_pairs=tuple(sorted(failed)),
-        target_estimates=tgt_est, room_images=room_images, wall_s=time.perf_counter() - t0)
+        target_estimates=tgt_est, room_images=room_images, trajectory_est=np.asarray(traj) if traj else None,
+        wall_s=time.perf_counter() - t0)
 
 
 @dataclass(frozen=True)

@@ -200,6 +200,8 @@ def write_report(run_dir: str | Path, result, truth: Truth | None = None, nav_tr
     if truth is not None and truth.trajectory.shape[0]:
         ax.plot(truth.trajectory[:, 0], truth.trajectory[:, 1], color="tab:orange", lw=0.8, alpha=0.8,
                 label="true trajectory")
+    if trajectory_est is None:
+        trajectory_est = getattr(result, "trajectory_est", None)
     if trajectory_est is not None and len(trajectory_est):
         te = np.asarray(trajectory_est)
         ax.plot(te[:, 0], te[:, 1], color="tab:blue", lw=0.8, ls="--", alpha=0.8, label="estimated trajectory")

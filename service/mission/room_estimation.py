@@ -77,6 +77,8 @@ class RoomEstimate:
     pairs: tuple[StereoPair, ...]
     images_taken: int
     travel_m: float
+    origin_xy: tuple[float, float] = (0.0, 0.0)
+    points_w: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
 
 
 # ----------------------------------------------------------------- pure geometry
@@ -182,21 +184,64 @@ def fit_walls(points_xy: np.ndarray, tol_m: float, min_inliers: int, rng: np.ran
     return np.asarray(walls, float).reshape(-1, 4)
 
 
+def _star_inside(q: np.ndarray, origin_xy, gx: np.ndarray, gy: np.ndarray, config: RoomEstimationConfig):
+    """(nx, ny) cells inside the star-shaped bound of the evidence `q` seen from `origin_xy`, and the bound.
+
+    The bound is the farthest robust evidence per angular bin (90th percentile
+    of the ranges), gaps interpolated circularly, dips narrower than
+    `shadow_fill_deg` (shadows behind obstacles) closed.
+    """
+    sx, sy = origin_xy
+    nb = config.angular_bins
+    ang = np.arctan2(q[:, 1] - sy, q[:, 0] - sx)
+    r = np.hypot(q[:, 0] - sx, q[:, 1] - sy)
+    b = ((ang + math.pi) / (2 * math.pi) * nb).astype(int) % nb
+    far = np.full(nb, np.nan)
+    for k in range(nb):
+        rk = r[b == k]
+        if rk.size >= 3:
+            far[k] = np.percentile(rk, 90)
+    good = np.isfinite(far)
+    if good.sum() < nb // 4:
+        raise RoomEstimationError(f"evidence in only {int(good.sum())} of {nb} directions around ({sx:.2f}, {sy:.2f})")
+    idx = np.arange(nb)
+    far = np.interp(idx, np.concatenate([idx[good] - nb, idx[good], idx[good] + nb]),
+                    np.concatenate([far[good]] * 3))
+    w = max(1, int(round(config.shadow_fill_deg / 360.0 * nb)) // 2)
+    ext = np.concatenate([far[-w:], far, far[:w]])
+    dil = np.array([ext[k:k + 2 * w + 1].max() for k in range(nb)])
+    ext = np.concatenate([dil[-w:], dil, dil[:w]])
+    closed = np.array([ext[k:k + 2 * w + 1].min() for k in range(nb)])
+    far = np.minimum(np.maximum(far, closed), far + config.shadow_fill_max_m)
+    ga = np.arctan2(gy - sy, gx - sx)
+    gb = ((ga + math.pi) / (2 * math.pi) * nb).astype(int) % nb
+    return np.hypot(gx - sx, gy - sy) < far[gb], (r, b, far)
+
+
 def map_from_points(points_w: np.ndarray, start_xy: tuple[float, float], config: RoomEstimationConfig,
                     rng: np.random.Generator | None = None) -> RoomMap:
-    """RoomMap from triangulated points (N, 3) in the reference frame, seen from around `start_xy`.
+    """RoomMap from triangulated points (N, 3) in the reference frame, seen from around `start_xy`."""
+    return map_from_scans([(start_xy, points_w)], config, rng)
 
-    Points with floor < z < 2 m are obstacle evidence; cells with at least
-    `min_points_per_cell` of them are occupied. The free space is bounded by
-    the farthest evidence per angular bin around the start (a star-shaped
-    room estimate), minus occupied cells dilated by the robot radius.
+
+def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator | None = None) -> RoomMap:
+    """RoomMap from one or more scans [(origin_xy, (N, 3) points in the reference frame)].
+
+    Points with floor < z < 2 m are obstacle evidence (slide 25); cells with
+    at least `min_points_per_cell` of them are occupied. The free space is the
+    union over scans of the star-shaped region bounded by the farthest
+    evidence around each scan's origin, minus occupied cells dilated by the
+    robot radius, connected to the first origin. Cells outside every star
+    bound and without evidence are `unknown` (exploration frontiers).
     """
     rng = rng or np.random.default_rng(config.seed)
-    p = np.asarray(points_w, float).reshape(-1, 3)
-    sx, sy = start_xy
-    rng_xy = np.hypot(p[:, 0] - sx, p[:, 1] - sy)
-    band = (p[:, 2] > FLOOR_MARGIN_M) & (p[:, 2] < OBSTACLE_TOP_M) & (rng_xy < config.max_range_m)
-    q = p[band]
+    qs = []
+    for origin, pts in scans:
+        p = np.asarray(pts, float).reshape(-1, 3)
+        rr = np.hypot(p[:, 0] - origin[0], p[:, 1] - origin[1])
+        band = (p[:, 2] > FLOOR_MARGIN_M) & (p[:, 2] < OBSTACLE_TOP_M) & (rr < config.max_range_m)
+        qs.append(p[band])
+    q = np.concatenate(qs) if qs else np.zeros((0, 3))
     if q.shape[0] < 20:
         raise RoomEstimationError(f"only {q.shape[0]} triangulated points between the floor and 2 m")
     res = config.resolution_m
@@ -211,45 +256,24 @@ def map_from_points(points_w: np.ndarray, start_xy: tuple[float, float], config:
     counts = np.zeros((nx, ny), int)
     np.add.at(counts, (ii, jj), 1)
     occ = counts >= config.min_points_per_cell
-
-    # star-shaped room bound: farthest robust evidence per angular bin, gaps interpolated circularly
-    nb = config.angular_bins
-    ang = np.arctan2(q[:, 1] - sy, q[:, 0] - sx)
-    r = np.hypot(q[:, 0] - sx, q[:, 1] - sy)
-    b = ((ang + math.pi) / (2 * math.pi) * nb).astype(int) % nb
-    far = np.full(nb, np.nan)
-    for k in range(nb):
-        rk = r[b == k]
-        if rk.size >= 3:
-            far[k] = np.percentile(rk, 90)
-    good = np.isfinite(far)
-    if good.sum() < nb // 4:
-        raise RoomEstimationError(f"evidence in only {int(good.sum())} of {nb} directions around the start")
-    idx = np.arange(nb)
-    far = np.interp(idx, np.concatenate([idx[good] - nb, idx[good], idx[good] + nb]),
-                    np.concatenate([far[good]] * 3))
-    # shadows behind obstacles are dips of the bound: an angular closing fills those narrower than the window
-    w = max(1, int(round(config.shadow_fill_deg / 360.0 * nb)) // 2)
-    ext = np.concatenate([far[-w:], far, far[:w]])
-    dil = np.array([ext[k:k + 2 * w + 1].max() for k in range(nb)])
-    ext = np.concatenate([dil[-w:], dil, dil[:w]])
-    closed = np.array([ext[k:k + 2 * w + 1].min() for k in range(nb)])
-    far = np.minimum(np.maximum(far, closed), far + config.shadow_fill_max_m)
     cx = xmin + (np.arange(nx) + 0.5) * res
     cy = ymin + (np.arange(ny) + 0.5) * res
     gx, gy = np.meshgrid(cx, cy, indexing="ij")
-    ga = np.arctan2(gy - sy, gx - sx)
-    gb = ((ga + math.pi) / (2 * math.pi) * nb).astype(int) % nb
-    inside = np.hypot(gx - sx, gy - sy) < far[gb]
-    # outside the bound counts as occupied for planning and ray casting
+    inside = np.zeros((nx, ny), bool)
+    inner_pts = []
+    for (origin, _), qk in zip(scans, qs):
+        if qk.shape[0] < 20:
+            continue
+        ins, (r, b, far) = _star_inside(qk, origin, gx, gy, config)
+        inside |= ins
+        # obstacle points: evidence well inside the star bound (not on a wall)
+        inner_pts.append(qk[r < far[b] - 0.25, :2])
     occ_plan = occ | ~inside
-    free = free_from_occupied(occ_plan, res, config.robot_radius_m, (xmin, ymin), start_xy)
-
+    free = free_from_occupied(occ_plan, res, config.robot_radius_m, (xmin, ymin), tuple(scans[0][0]))
     walls = fit_walls(q[:, :2], config.wall_ransac_tol_m, config.wall_min_inliers, rng)
-    # obstacle points: evidence well inside the star bound (not on a wall)
-    inner = r < np.interp(b, idx, far) - 0.25
-    return RoomMap(walls=walls, obstacle_points=q[inner, :2], free=free, occupied=occ_plan,
-                   origin_x_m=xmin, origin_y_m=ymin, resolution_m=res, points=q)
+    return RoomMap(walls=walls, obstacle_points=np.concatenate(inner_pts) if inner_pts else np.zeros((0, 2)),
+                   free=free, occupied=occ_plan, origin_x_m=xmin, origin_y_m=ymin, resolution_m=res, points=q,
+                   unknown=~inside & ~occ)
 
 
 def triangulate_pair(camera, fa: Features, fb: Features, baseline_m: float, config: RoomEstimationConfig,
@@ -337,7 +361,7 @@ def _rotation_only(camera, fa: Features, fb: Features):
 
 
 # ----------------------------------------------------------------- the mission step
-def estimate_room(ctx, config: RoomEstimationConfig | None = None) -> RoomEstimate:
+def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scans=()) -> RoomEstimate:
     """Drive the 12 stereo pairs (slide 24) and build the RoomMap in the reference frame.
 
     The context's estimates must already be anchored (reference prior added).
@@ -345,6 +369,7 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None) -> RoomEstima
     degrees apart) give the rotation between headings and the last one closes
     the loop onto the first, so the heading stays consistent around the
     circle; points are placed with the final estimates of the A poses.
+    `previous_scans` [(origin_xy, points)] are merged into the map (exploration).
     """
     cfg = config or RoomEstimationConfig()
     step = 2 * math.pi / cfg.n_headings
@@ -417,8 +442,8 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None) -> RoomEstima
         out_pairs.append(StereoPair(pr.key_a, pr.key_b, float(pose_a[2]), pw, pr.num_matches, pr.num_features_a,
                                     pr.image_a, pr.features_a))
     pts = np.concatenate(world_pts) if world_pts else np.zeros((0, 3))
-    room = map_from_points(pts, start_xy, cfg)
-    return RoomEstimate(room, tuple(out_pairs), images, travel)
+    room = map_from_scans(list(previous_scans) + [(start_xy, pts)], cfg)
+    return RoomEstimate(room, tuple(out_pairs), images, travel, start_xy, pts)
 
 
 def _wrap(a: float) -> float:

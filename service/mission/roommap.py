@@ -46,6 +46,8 @@ class RoomMap:
     origin_y_m: float
     resolution_m: float
     points: np.ndarray
+    unknown: np.ndarray | None = None
+    """(nx, ny) bool: neither free nor seen (outside every scan's bound, no evidence)."""
 
     def __post_init__(self) -> None:
         if self.free.ndim != 2 or self.free.shape != self.occupied.shape:

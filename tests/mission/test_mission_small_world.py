@@ -65,3 +65,27 @@ def test_navigates_from_a_kidnapped_pose(small_run, tmp_path):
         assert k in met
     assert met["nav_success_rate"] == 1.0
     assert (tmp_path / "report.md").exists() and (tmp_path / "map.png").exists()
+
+
+WALL_ERR_MEDIAN_TOL_M = 0.10
+
+
+def test_room_estimate_matches_the_simulator_walls(small_run):
+    """Slides 23-25: walls fitted to triangulated points lie on the true walls (reference frame)."""
+    from service.mission.report import wall_errors_m
+
+    world, sim, ctx, res = small_run
+    truth = truth_from_world(world, world.start_pose)
+    room = res.room
+    assert room.walls.shape[0] >= 3
+    err = wall_errors_m(room.walls, truth.walls)
+    assert np.median(err) < WALL_ERR_MEDIAN_TOL_M, err
+    # free space: most of it truly free, and it covers a good part of the true free space
+    fs = world.free_space_mask(0.1, 0.2)
+    c = room.free_centres()
+    cos, sin = math.cos(world.start_pose[2]), math.sin(world.start_pose[2])
+    wx = world.start_pose[0] + cos * c[:, 0] - sin * c[:, 1]
+    wy = world.start_pose[1] + sin * c[:, 0] + cos * c[:, 1]
+    truly_free = np.array([world.is_free(x, y, 0.05) for x, y in zip(wx, wy)])
+    assert truly_free.mean() > 0.95
+    assert len(c) * 0.01 > 0.5 * fs.mask.sum() * 0.01
