@@ -64,6 +64,8 @@ class HomingConfig:
         max_failures: consecutive failed direction/distance attempts before giving up.
         tilt_sigma_rad: prior sigma of the per-image extra pitch/roll estimated in the map
             resection (None: 3-DOF resection).
+        max_view_offset_rad: the triplet step's heading stays within this of the target's
+            view direction (the step is towards the target when that allows).
         triplet: slide-18 search settings.
         relpose_config: passed to the two-view estimator.
         use_geometry: planar relative pose (GEOM stage); False = OpenCV 5-point (a peer).
@@ -89,6 +91,7 @@ class HomingConfig:
     closed_loop: bool = True
     max_failures: int = 3
     tilt_sigma_rad: float | None = math.radians(1.0)
+    max_view_offset_rad: float = math.radians(25.0)
 
     def __post_init__(self) -> None:
         for name in ("step_m", "max_travel_m", "pos_tol_m", "yaw_tol_rad"):
@@ -431,7 +434,12 @@ class _Session:
             # zero baseline: the camera centres coincide (within the parallax threshold)
             self.records.append(HomingStep("triplet", rel_at))
             return "at_goal", rel_at, "no parallax to the target image"
-        beta = hyps_at[0][0]
+        bearing, dth = hyps_at[0]
+        # Step towards the target (slide 17), but keep the view within
+        # `max_view_offset_rad` of the target's view direction so that image b still
+        # overlaps the target image; the triplet does not need collinear centres.
+        off = max(-cfg.max_view_offset_rad, min(cfg.max_view_offset_rad, _wrap(bearing - dth)))
+        beta = _wrap(dth + off)
         rep = self.move(beta, cfg.step_m)
         fb = self.capture()
         o = cam.forward_offset_m
@@ -440,8 +448,14 @@ class _Session:
         meas = measure_triplet(cam, fa, fb, ft, step, m_at, rel_at, cfg)
         tri, it = meas.distance, meas.target_idx
         if not tri.valid:
-            self.records.append(HomingStep("triplet", rel_at, tri, None, commands=((beta, cfg.step_m),),
-                                           reports=(rep,)))
+            cmds, reps = [(beta, cfg.step_m)], [rep]
+            back = _wrap(dth - rep.beta_rad)
+            if abs(back) > cfg.yaw_tol_rad:
+                # face the target's view direction again before the next attempt
+                reps.append(self.move(back, 0.0))
+                cmds.append((back, 0.0))
+                fb = self.capture()
+            self.records.append(HomingStep("triplet", rel_at, tri, None, commands=tuple(cmds), reports=tuple(reps)))
             return "no_distance", fb, tri.reason
         beta_t = meas.base_bearing_rad
         t_in_b = camera_to_robot(tri.t_in_b, o)
