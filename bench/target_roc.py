@@ -15,10 +15,9 @@ occluded from it. A pair is
 - negative when overlap <= NEGATIVE_OVERLAP (0.05),
 - ambiguous in between (reported, not in the ROC).
 
-Thresholds: YES = the smallest score whose FPR is 0 on the negatives, plus a
-margin of YES_MARGIN (x1.5 the largest negative score, at least +5); MAYBE =
-the smallest score with FPR <= MAYBE_MAX_FPR (1 %), at least 1.5x the largest
-score of 99 % of negatives.
+Thresholds: YES = 1.5 x the largest score of any negative pair (at least +5
+above it): FPR 0 with margin; MAYBE = the smallest score with FPR <=
+MAYBE_MAX_FPR (1 %), at least 8.
 
 Also times `TargetMatcher.match` of one image against 20 target images.
 
@@ -158,14 +157,13 @@ def roc(scores_pos: np.ndarray, scores_neg: np.ndarray, thresholds: np.ndarray):
 
 
 def choose(scores_pos, scores_neg):
+    """(YES, MAYBE) thresholds from the measured scores (see the module docstring)."""
     neg_max = float(scores_neg.max()) if scores_neg.size else 0.0
     yes = int(max(math.ceil(1.5 * neg_max), neg_max + 5, 10))
-    ts = np.arange(1, int(max(scores_pos.max(initial=0), yes)) + 2)
+    ts = np.arange(1, yes + 1)
     _, fpr = roc(scores_pos, scores_neg, ts)
     ok = ts[fpr <= MAYBE_MAX_FPR]
-    maybe_fpr = int(ok[0]) if ok.size else yes
-    neg99 = float(np.quantile(scores_neg, 0.99)) if scores_neg.size else 0.0
-    maybe = int(min(max(maybe_fpr, math.ceil(1.5 * neg99), 8), yes))
+    maybe = int(min(max(int(ok[0]) if ok.size else yes, 8), yes))
     return yes, maybe
 
 
@@ -183,7 +181,8 @@ def time_matching(timing_sets, n_targets=20, repeats=10):
         m.match(fv)
         ts.append((time.perf_counter() - t0) * 1e3)
     # peer: no coarse gate (every target matched in full and verified)
-    brute = TargetMatcher(tg, cam, TargetThresholds(coarse_features=100000, min_coarse_matches=0))
+    brute = TargetMatcher(tg, cam, TargetThresholds(coarse_features=100000, min_coarse_matches=0,
+                                                    max_verify=100000))
     for fv in q:
         t0 = time.perf_counter()
         brute.match(fv)

@@ -42,10 +42,11 @@ log = logging.getLogger(__name__)
 
 # Produced by `python bench/target_roc.py --json OUT` (3 shipped worlds, 360 views,
 # 1560 pairs, ideal camera; definitions in the bench's docstring): the largest
-# score of a non-overlapping pair was 20 (p99 9), so YES = 1.5 x 20 -> 30 (FPR 0,
-# TPR 0.66 of truly overlapping pairs) and MAYBE = 14 (FPR 0.25 %, TPR 0.79).
-YES_MIN_INLIERS = 30
-MAYBE_MIN_INLIERS = 14
+# score of a non-overlapping pair was 15, so YES = 1.5 x 15 -> 23 (FPR 0, TPR 0.69
+# of truly overlapping pairs); MAYBE = the smallest score with FPR <= 1 %: 13
+# (FPR 0.4 %, TPR 0.77).
+YES_MIN_INLIERS = 23
+MAYBE_MIN_INLIERS = 13
 COARSE_FEATURES = 300
 FINE_FEATURES = 600
 MAX_VERIFY = 3
