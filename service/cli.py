@@ -126,6 +126,8 @@ def cmd_graph(args: argparse.Namespace) -> int:
         print(json.dumps(ans, indent=2))
         return 0
     print(ans["table"])
+    if not ans["graph"].get("nodes"):
+        print("(no targets in the graph yet)")
     if "path" in ans:
         p = ans["path"]
         if p["ok"]:

@@ -17,7 +17,7 @@ Example file (every key optional)::
     zenoh_config = ""          # a Zenoh JSON5 config file: routers, TLS, access control
 
     [sim]
-    world = "small"
+    world = "room"
     seed = 0
     camera = "ideal"
 
@@ -65,12 +65,12 @@ class BusSettings:
 class SimSettings:
     """The simulated robot behind the driver node.
 
-    world: shipped world name or path of a world TOML (default "small").
+    world: shipped world name or path of a world TOML (default "room"; "small" is the CI world).
     seed: simulator and odometry noise seed (default 0).
     camera: camera profile, "ideal" or "realistic" (default "ideal").
     """
 
-    world: str = "small"
+    world: str = "room"
     seed: int = 0
     camera: str = "ideal"
 

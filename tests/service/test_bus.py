@@ -103,7 +103,7 @@ def fuzz_payloads(valid: bytes, cls) -> list[bytes]:
 def test_fuzz_every_topic_never_crashes_a_node_and_is_counted(tmp_path):
     """Random bytes, wrong schemas, NaN, negative sigmas, huge payloads on every topic into running nodes;
     afterwards the nodes still run a mission and the log holds no invalid payload."""
-    cfg = ServiceConfig(log_dir=str(tmp_path))
+    cfg = ServiceConfig(log_dir=str(tmp_path)).with_overrides(**{"sim.world": "small"})
     bus = Bus("r1")
     try:
         nodes = start_nodes(bus, cfg, ("recorder", "driver", "estimator", "frontend"), tmp_path / "run.mcap",

@@ -32,7 +32,8 @@ def free_port() -> int:
 
 
 def _cfg(tmp_path: Path, **bus) -> ServiceConfig:
-    cfg = ServiceConfig(log_dir=str(tmp_path)).with_overrides(**{"recorder.flush_period_s": 0.1})
+    cfg = ServiceConfig(log_dir=str(tmp_path)).with_overrides(**{"recorder.flush_period_s": 0.1,
+                                                                 "sim.world": "small"})
     return cfg.with_overrides(**{f"bus.{k}": v for k, v in bus.items()})
 
 
