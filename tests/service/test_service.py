@@ -130,3 +130,32 @@ def test_visnav_graph_answers_while_a_run_is_going(tmp_path):
         done.wait(60)
         if "out" in box and box["out"].nodes is not None:
             box["out"].nodes.close()
+
+
+def test_goto_request_reaches_the_planner_and_answers(tmp_path, monkeypatch, capsys):
+    """`visnav goto ID` over the bus: the planner runs navigation (stubbed here: the real one is exercised
+    by `visnav run --nav-trials`) on the live graph and answers success, path and final pose."""
+    import service.mission.mission as mission
+    from service import cli
+
+    seen = {}
+
+    def fake_navigate_to(ctx, graph, target_id, room=None, seed=0, **kw):
+        seen["targets"] = [n.target_id for n in graph.nodes]
+        ctx.move(0.1, 0.0)  # it drives the robot through the bus
+        return mission.NavResult(True, "reached", target_id, 1, (1, target_id), (0.1, 0.2, 0.3), np.eye(3) * 1e-4,
+                                 0, 0.0, 0)
+
+    monkeypatch.setattr(mission, "navigate_to", fake_navigate_to)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    out = run_all(_cfg(tmp_path, listen=[ep]), mission="scripted", run_dir=tmp_path / "run", keep_open=True,
+                  frontend_compute="none")
+    try:
+        rc = cli.main(["goto", "2", "--connect", ep, "--timeout", "30"])
+        ans = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert rc == 0 and ans["success"] and ans["path"] == [1, 2] and ans["final_pose"] == [0.1, 0.2, 0.3]
+        assert seen["targets"] == [1, 2]
+    finally:
+        out.nodes.close()
+    results = [m for _, m in read_log(out.log_path).messages("/goto/result")]
+    assert len(results) == 1 and results[0].success
