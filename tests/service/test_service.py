@@ -159,3 +159,31 @@ def test_goto_request_reaches_the_planner_and_answers(tmp_path, monkeypatch, cap
         out.nodes.close()
     results = [m for _, m in read_log(out.log_path).messages("/goto/result")]
     assert len(results) == 1 and results[0].success
+
+
+def test_replay_into_a_fresh_estimator_rebuilds_the_graph(single_run):
+    """`visnav replay`: the logged odometry, commands and measurements, republished as fast as possible,
+    give a fresh estimator node the graph of the original run (the barriers fix the order)."""
+    from service.bus import Bus
+    from service.nodes.estimator import EstimatorNode
+    from service.nodes.offline import replay_log
+
+    with Bus("r1") as bus:
+        est = EstimatorNode(bus.node("estimator"), publish_estimates=False)
+        time.sleep(0.1)
+        n = replay_log(single_run.log_path, bus, speed=0)
+        assert n == len(read_log(single_run.log_path).records)
+        n_applied = len([1 for _ in read_log(single_run.log_path).messages("/estimator/applied")])
+        t0 = time.monotonic()
+        while len(est.applied) < n_applied and time.monotonic() - t0 < 10:
+            time.sleep(0.02)
+        est.node.drain()
+        g = est.current_graph()
+        est.close()
+    from factors.graph import TargetGraph
+
+    orig = TargetGraph.from_dict(single_run.summary["graph"])
+    for node in orig.nodes:
+        mine = g.node(node.target_id)
+        np.testing.assert_allclose([mine.x_m, mine.y_m, mine.theta_rad], [node.x_m, node.y_m, node.theta_rad],
+                                   atol=SAME_GRAPH_TOL)
