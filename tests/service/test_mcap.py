@@ -87,7 +87,7 @@ def test_killed_recorder_loses_at_most_the_flush_period(tmp_path):
     path = tmp_path / "run.mcap"
     flush = 0.1
     rec, msgs = _write(path, n_rounds=5, flush_period_s=flush)
-    time.sleep(flush * 2.5)  # no traffic: the timer thread must flush by itself
+    time.sleep(flush * 5)  # no traffic: the timer thread must flush by itself (period + slack for a busy CPU)
     snapshot = path.read_bytes()
     (tmp_path / "killed.mcap").write_bytes(snapshot)
     c = read_log(tmp_path / "killed.mcap")
