@@ -371,6 +371,17 @@ class NodeBus:
         self.counters.accepted += 1
         return msg
 
+    def heartbeat(self, period_s: float, send: Callable[[], None]) -> None:
+        """Call `send` (a NodeStatus publish) on the worker every `period_s` until the node closes, so the
+        bus and the log see each node's state and rejection counters while it runs."""
+        def loop() -> None:
+            while not self._closed:
+                time.sleep(period_s)
+                if not self._closed:
+                    self.call_soon(send)
+
+        threading.Thread(target=loop, name=f"heartbeat-{self.name}", daemon=True).start()
+
     def idle(self) -> bool:
         with self._lock:
             return not self._reliable and not self._lossy

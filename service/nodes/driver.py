@@ -28,6 +28,7 @@ from service.messages import (SETUP_QUERYABLE, CameraImage, CameraInfo, Command,
 
 log = logging.getLogger(__name__)
 
+HEARTBEAT_S = 2.0
 MIN_SIGMA = 1e-5
 """Odometry sigmas below this (a zero motion reports 0) are raised to it: the wire refuses sigma <= 0."""
 
@@ -66,6 +67,7 @@ class DriverNode:
         node.queryable(SETUP_QUERYABLE, self._on_setup)
         self._send_truth()
         self.status(NodeState.RUNNING)
+        node.heartbeat(HEARTBEAT_S, lambda: self.status(NodeState.IDLE if self.stopped else NodeState.RUNNING))
 
     def status(self, state: NodeState, phase: str = "") -> None:
         self._status.send(NodeStatus, node=self.node.name, state=state, phase=phase,

@@ -46,6 +46,7 @@ from service.messages import (ESTIMATE_QUERYABLE, GRAPH_QUERYABLE, Command, Meas
 log = logging.getLogger(__name__)
 
 BARRIER_TIMEOUT_S = 3.0
+HEARTBEAT_S = 2.0
 QUERY_WAIT_S = 10.0
 
 
@@ -110,6 +111,7 @@ class EstimatorNode:
         self._ticker = threading.Thread(target=self._tick_loop, name="estimator-tick", daemon=True)
         self._ticker.start()
         self.status(NodeState.RUNNING)
+        node.heartbeat(HEARTBEAT_S, lambda: self.status(NodeState.RUNNING))
 
     # ---------------------------------------------------------------- state
     def status(self, state: NodeState, phase: str = "") -> None:

@@ -28,6 +28,7 @@ from service.messages import (CameraImage, CameraInfo, MatchVerdict, NodeState, 
 
 log = logging.getLogger(__name__)
 
+HEARTBEAT_S = 2.0
 _VERDICT = {"YES": MatchVerdict.YES, "MAYBE": MatchVerdict.MAYBE, "NO": MatchVerdict.NO}
 
 
@@ -105,7 +106,13 @@ class FrontendNode:
         node.subscribe("targets/image", self._on_target, TargetRegistration)
         node.subscribe("camera/image", self._on_image, CameraImage, track_latency=True)
         node.subscribe("camera/capture", self._on_image, CameraImage, track_latency=True)
-        self._status.send(NodeStatus, node=node.name, state=NodeState.RUNNING)
+        self.status()
+        node.heartbeat(HEARTBEAT_S, self.status)
+
+    def status(self) -> None:
+        self._status.send(NodeStatus, node=self.node.name, state=NodeState.RUNNING,
+                          info={"images_processed": self.images_processed, "matches": self.matches_published},
+                          counters=self.node.counters.as_dict())
 
     def _on_camera(self, key: str, info: CameraInfo) -> None:
         if self.compute == "process":

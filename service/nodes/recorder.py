@@ -24,6 +24,14 @@ class RecorderNode:
         self.recorder = McapRecorder(path, flush_period_s, chunk_size_bytes, metadata)
         self.path = self.recorder.path
         node.subscribe("**", self._on_message, with_payload=True)
+        self._status = node.publisher(f"status/{node.name}")
+        node.heartbeat(2.0, self.status)
+
+    def status(self) -> None:
+        from service.messages import NodeState, NodeStatus
+
+        self._status.send(NodeStatus, node=self.node.name, state=NodeState.RUNNING,
+                          info={"logged": sum(self.recorder.logged.values())}, counters=self.node.counters.as_dict())
 
     def _on_message(self, key: str, msg: Message, payload: bytes) -> None:
         self.recorder.write_message(key, msg, payload)
