@@ -36,7 +36,7 @@ from frontend.target_match import MatchLevel, TargetMatcher
 from service.mission.baselines import GreedyCoveragePlanner, LawnmowerPlanner, RandomWalkPlanner
 from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, StopPlan, apply_stop
 from service.mission.room_estimation import RoomEstimationConfig, estimate_room
-from service.mission.roommap import RoomMap, path_length_m
+from service.mission.roommap import RoomMap, dilate, path_length_m
 from service.mission.sic import SingleImageCover, load_sic_or_default
 
 log = logging.getLogger(__name__)
@@ -76,7 +76,7 @@ class MissionConfig:
     report_trajectory_nodes: int = 150
     max_scans: int = 2
     """extra room-estimation scans at exploration frontiers when the known space is covered."""
-    frontier_radius_m: float = 1.0
+    frontier_radius_m: float = 1.5
     frontier_min_unknown_cells: int = 40
 
     def __post_init__(self) -> None:
@@ -350,7 +350,9 @@ class _Mission:
         box = c[i1][:, j1] - c[i0][:, j1] - c[i1][:, j0] + c[i0][:, j0]
         p = _pose_est(self.ctx)
         reach = room.geodesic_from(p[0], p[1])
-        score = np.where(room.free & np.isfinite(reach), box, 0).astype(float)
+        # a frontier touches unknown space directly (a free cell near a wall touches the wall's evidence first)
+        frontier = room.free & dilate(room.unknown, int(math.ceil(self.cfg.room.robot_radius_m / room.resolution_m)) + 2)
+        score = np.where(frontier & np.isfinite(reach), box, 0).astype(float)
         for ox, oy in self.scan_origins:  # not where we already scanned
             oi, oj = room.cell_of(ox, oy)
             ii, jj = np.ogrid[:nx, :ny]
@@ -631,10 +633,14 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
         return NavResult(False, "no graph target recognised", target_id, None, (), None, None, drv.images,
                          drv.travel_m, moves)
     path = graph.shortest_path(start, target_id)
-    if not path.ok:
-        return NavResult(False, path.reason, target_id, start, (start,), None, None, drv.images, drv.travel_m, moves)
-    ctx.progress("nav-path", path=list(path.target_ids))
-    for nxt in path.target_ids[1:]:
+    if path.ok:
+        ids_path = tuple(path.target_ids)
+    else:
+        # no connected way in the graph: go straight on the estimates (both poses are known to the back end)
+        log.info("graph has no path %s -> %s (%s): driving on the estimates", start, target_id, path.reason)
+        ids_path = (start, target_id)
+    ctx.progress("nav-path", path=list(ids_path))
+    for nxt in ids_path[1:]:
         est = ctx.estimate(target(nxt))
         if est is not None:
             t = np.asarray(est[0], float)
@@ -649,11 +655,11 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
                 break
         if not ok:
             e = ctx.estimate(ctx.pose_key)
-            return NavResult(False, f"homing onto target {nxt} failed", target_id, start, path.target_ids,
+            return NavResult(False, f"homing onto target {nxt} failed", target_id, start, ids_path,
                              tuple(map(float, e[0])) if e else None, e[1] if e else None, drv.images,
                              drv.travel_m, moves)
     e = ctx.estimate(ctx.pose_key)
-    return NavResult(True, "reached", target_id, start, path.target_ids, tuple(map(float, e[0])) if e else None,
+    return NavResult(True, "reached", target_id, start, ids_path, tuple(map(float, e[0])) if e else None,
                      e[1] if e else None, drv.images, drv.travel_m, moves)
 
 
