@@ -174,6 +174,7 @@ def evaluate(ra, rb, K, f, truth, timings, errors, crlb_d2, extra, tag=""):
     last_ours = None
     for name in ESTIMATORS:
         t0 = time.perf_counter()
+        c0 = time.process_time()
         try:
             if name == "ours_guess":
                 out = guess_of(last_ours)
@@ -183,9 +184,14 @@ def evaluate(ra, rb, K, f, truth, timings, errors, crlb_d2, extra, tag=""):
             out = None
             extra.setdefault(tag + "exceptions", []).append(f"{name}: {exc}")
         dt_ms = (time.perf_counter() - t0) * 1e3
+        cpu_ms = (time.process_time() - c0) * 1e3
         if name == "ours":
-            last_ours, ours_ms = out, dt_ms
+            last_ours, ours_ms, ours_cpu = out, dt_ms, cpu_ms
         timings.setdefault(tag + name, []).append(ours_ms if name == "ours_guess" else dt_ms)
+        timings.setdefault(tag + name + "_cpu", []).append(ours_cpu if name == "ours_guess" else cpu_ms)
+        if out is not None and out[2] is not None and name in ("ours", "ours_3pt"):
+            extra.setdefault(tag + name + "_reasons", []).append(out[2].reason.split(" (")[0][:60])
+            extra.setdefault(tag + name + "_general", []).append(out[2].model == "general")
         if out is not None and not math.isfinite(out[1]):
             out = None
         if out is None:
@@ -194,9 +200,6 @@ def evaluate(ra, rb, K, f, truth, timings, errors, crlb_d2, extra, tag=""):
             b, d, res = out
             ed = wrap_deg(d - dt)
             eb = FAIL_DEG if not math.isfinite(b) else wrap_deg(b - bt)
-            if res is not None:
-                extra.setdefault(tag + name + "_general", []).append(res.model == "general")
-                extra.setdefault(tag + name + "_reasons", []).append(res.reason[:40])
             if C is not None and math.isfinite(b):
                 crlb_d2.setdefault(tag + name, []).append(normalised_error_sq(np.array([b - bt, d - dt]), C))
         errors.setdefault(tag + name, []).append((eb, ed))
@@ -208,6 +211,7 @@ def summarise(timings, errors, crlb_d2, rates, tag=""):
         e = np.array(errors[tag + name])
         key = tag + name
         out[key + "_ms"] = float(np.median(timings[tag + name]))
+        out[key + "_cpu_ms"] = float(np.median(timings[tag + name + "_cpu"]))
         out[key + "_rot_err_deg"] = float(np.median(e[:, 1]))
         out[key + "_rot_err_p90_deg"] = float(np.percentile(e[:, 1], 90))
         out[key + "_dir_err_deg"] = float(np.median(e[:, 0]))
@@ -224,10 +228,10 @@ def summarise(timings, errors, crlb_d2, rates, tag=""):
 
 def print_table(summary, tag, title):
     print(f"\n{title}")
-    print(f"{'estimator':16s} {'ms':>8s} {'rot med':>8s} {'rot p90':>8s} {'dir med':>8s} {'dir p90':>8s} {'fail':>6s} {'/CRLB':>6s}")
+    print(f"{'estimator':16s} {'ms':>8s} {'cpu ms':>8s} {'rot med':>8s} {'rot p90':>8s} {'dir med':>8s} {'dir p90':>8s} {'fail':>6s} {'/CRLB':>6s}")
     for name in ESTIMATORS:
         k = tag + name
-        print(f"{name:16s} {summary[k + '_ms']:8.2f} {summary[k + '_rot_err_deg']:8.3f} "
+        print(f"{name:16s} {summary[k + '_ms']:8.2f} {summary[k + '_cpu_ms']:8.2f} {summary[k + '_rot_err_deg']:8.3f} "
               f"{summary[k + '_rot_err_p90_deg']:8.3f} {summary[k + '_dir_err_deg']:8.3f} "
               f"{summary[k + '_dir_err_p90_deg']:8.3f} {summary[k + '_fail_rate']:6.3f} {summary[k + '_crlb_ratio']:6.2f}")
 
@@ -353,7 +357,14 @@ def main(argv=None) -> int:
     summary["ours_general_rate"] = float(np.mean(extra.get("ours_general", [0])))
     summary["ours_ms_over_opencv_magsac"] = summary["ours_ms"] / summary["opencv_magsac_ms"]
     summary["ours_ms_over_poselib"] = summary["ours_ms"] / summary["poselib_ms"]
+    summary["ours_cpu_over_opencv_magsac"] = summary["ours_cpu_ms"] / summary["opencv_magsac_cpu_ms"]
+    summary["ours_cpu_over_poselib"] = summary["ours_cpu_ms"] / summary["poselib_cpu_ms"]
     summary["exceptions"] = extra.get("exceptions", [])[:10]
+    from collections import Counter
+    for tg in ("", "realistic_"):
+        for nm in ("ours", "ours_3pt"):
+            if tg + nm + "_reasons" in extra:
+                summary[tg + nm + "_reasons"] = dict(Counter(extra[tg + nm + "_reasons"]))
     print_table(summary, "", f"ideal camera: {n_pairs} pose pairs x {len(OUTLIER_RATES)} outlier rates "
                              f"(noise {summary['noise_px_median']:.2f} px; CRLB rot {summary['crlb_rot_deg_median']:.3f} "
                              f"deg, dir {summary['crlb_dir_deg_median']:.3f} deg)")
@@ -369,7 +380,8 @@ def main(argv=None) -> int:
               f"{summary['realistic_ours_over_ideal_dir']:.2f}x; general model used in "
               f"{100 * summary['realistic_ours_general_rate']:.1f} % of pairs")
     print(f"\nours / opencv_magsac time: {summary['ours_ms_over_opencv_magsac']:.3f} (target <= 0.25); "
-          f"ours / poselib time: {summary['ours_ms_over_poselib']:.3f} (target <= 0.1)")
+          f"ours / poselib time: {summary['ours_ms_over_poselib']:.3f} (target <= 0.1); CPU time ratios "
+          f"{summary['ours_cpu_over_opencv_magsac']:.3f} and {summary['ours_cpu_over_poselib']:.3f}")
     if args.mismatch_curve:
         curve = mismatch_curve(curve_samples, cams["ideal"].fx_px, np.random.default_rng(args.seed + 1))
         summary["mismatch_curve"] = curve

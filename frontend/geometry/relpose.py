@@ -34,7 +34,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .general import estimate_general, general_covariance, refine_general
+from .general import GeneralFit, estimate_general, general_covariance, refine_general
 from .planar_essential import (fit_planar_homography, sampson_sq, homography_planar_poses, normalise_rays, planar_pose_to_Rt,
                                transfer_errors, parallax_px, sampson_residuals, solve_2pt_minimal,
                                solve_3pt_linear, triangulate_depths, wrap_angle)
@@ -65,9 +65,10 @@ class RelPoseConfig:
     plane_test_factor, plane_sign_test_z: when the inliers fit a vertical plane's homography (median
         transfer error < factor * threshold), the homography's other planar decomposition is refined
         too; one solution wins when the correspondences only it explains outnumber the other's by
-        z * sqrt(sum) + 2 (a sign test) or its truncated Sampson cost is lower by `plane_cost_test`
-        noise variances (a likelihood ratio; measured: exact single-plane scenes give |difference| up
-        to about 30, rendered room views with a few off-plane points 9-175 in favour of the truth),
+        z * sqrt(sum) + 2 (a sign test), or the 5-DOF refinements started from both converge to one
+        solution, or the truncated Sampson cost of one 5-DOF refinement is lower by `plane_cost_test`
+        noise variances (measured: synthetic single-wall scenes give |difference| up to about 30,
+        rendered room views 15-125, always for the true solution),
         else the result is "ambiguous" with both solutions in diagnostics["alternatives"].
     """
 
@@ -84,12 +85,13 @@ class RelPoseConfig:
     min_parallax_px: float = 1.0
     max_sigma_bearing_rad: float = 0.35
     mismatch_check: bool = True
-    mismatch_llr_threshold: float = 20.0
+    mismatch_llr_threshold: float = 100.0
     general_resample_ratio: float = 1.3
     candidate_factor: float = 4.0
+    sac_threshold_factor: float = 3.0
     general_min_iterations: int = 100
     plane_sign_test_z: float = 3.0
-    plane_cost_test: float = 20.0
+    plane_cost_test: float = 40.0
     plane_test_factor: float = 3.0
 
     def __post_init__(self) -> None:
@@ -207,7 +209,7 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
     if not planar.valid and planar.num_inliers < min_k and not planar.reason.startswith("too few matches"):
         # the planar model explains (almost) nothing: maybe the camera is far from level
         return _general_from_scratch(planar, xa, xb, order, thr, f, min_k, config)
-    if planar.valid and planar.bearing_valid:
+    if (planar.valid and planar.bearing_valid) or planar.diagnostics.get("alternatives"):
         return _mismatch_check(planar, ra, rb, xa, xb, order, thr, f, config)
     return planar
 
@@ -215,7 +217,7 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
 def _planar_fit(ra, rb, xa, xb, order, thr, f, m, min_k, config) -> RelativePoseResult:
     solver = solve_2pt_minimal if config.solver is Solver.TWO_POINT else solve_3pt_linear
     problem = CallableProblem(m, ra.shape[0], lambda s: solver(xa, xb, s), _residual_fn(xa, xb))
-    sac = run_sac(problem, SacConfig(threshold=thr, sampler=config.sampler, max_iterations=config.max_iterations,
+    sac = run_sac(problem, SacConfig(threshold=thr * config.sac_threshold_factor, sampler=config.sampler, max_iterations=config.max_iterations,
                                      confidence=config.confidence, seed=config.seed))
     if sac.model is None:
         return _invalid(f"no planar model: {sac.reason}", sac_iterations=sac.iterations)
@@ -225,6 +227,7 @@ def _planar_fit(ra, rb, xa, xb, order, thr, f, m, min_k, config) -> RelativePose
         return _invalid(f"too few inliers ({int(mask.sum())} < {min_k})", sac_iterations=sac.iterations)
     # everything after sampling works on the candidates near the model (the far outliers cannot
     # become inliers of a refined or alternative model, and cost every later step their share)
+    full = (ra, rb, xa, xb, order)
     cand = np.nonzero(sampson_sq(sac.model[None, :], xa, xb)[0] < (config.candidate_factor * thr) ** 2)[0]
     ra, rb, xa, xb, order, mask = ra[cand], rb[cand], xa[cand], xb[cand], order[cand], mask[cand]
 
@@ -233,8 +236,17 @@ def _planar_fit(ra, rb, xa, xb, order, thr, f, m, min_k, config) -> RelativePose
     b, d, mask, fit = _refine_rounds(b, d, mask, ra, rb, xa, xb, thr, pure_rotation, config, m)
     ambiguous_alt = None
     if not pure_rotation and mask.sum() >= min_k:
-        b, d, mask, fit, ambiguous_alt = _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, thr, f, m,
-                                                                  config)
+        # the alternative of a plane may explain points outside the candidates: use all data here
+        mask_full = np.zeros(full[0].shape[0], dtype=bool)
+        mask_full[cand[mask]] = True
+        b2, d2, mask2, fit2, ambiguous_alt = _resolve_plane_ambiguity(b, d, mask_full, fit, *full[:4], thr, f, m,
+                                                                      config)
+        if fit2 is not fit:  # switched to the alternative: new candidates around it
+            b, d, fit = b2, d2, fit2
+            cand = np.nonzero(sampson_sq(np.array([[b, d]]), full[2], full[3])[0]
+                              < (config.candidate_factor * thr) ** 2)[0]
+            ra, rb, xa, xb, order = (a[cand] for a in full)
+            mask = mask2[cand]
     k = int(mask.sum())
     if k < min_k or fit is None:
         return _invalid(f"too few inliers after refinement ({k} < {min_k})", sac_iterations=sac.iterations)
@@ -254,6 +266,7 @@ def _planar_fit(ra, rb, xa, xb, order, thr, f, m, min_k, config) -> RelativePose
     if ambiguous_alt is not None and not pure_rotation:
         b2, d2, k2 = ambiguous_alt
         diag["alternatives"] = ((b, d), (b2, d2))
+        diag["_candidates"] = cand
         return RelativePoseResult(
             False, (f"ambiguous: the inliers lie on one plane and two planar motions fit "
                     f"(bearing {math.degrees(b):.1f} / {math.degrees(b2):.1f} deg, dtheta {math.degrees(d):.1f} / "
@@ -293,63 +306,116 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, thr, f, m, config)
     if not float(np.median(herr)) * f < config.plane_test_factor * config.threshold_px:
         return b, d, mask, fit, None
     for ab, ad in homography_planar_poses(H):
+        log.debug("plane: homography pose (%.2f, %.2f) deg, current (%.2f, %.2f)", math.degrees(ab), math.degrees(ad),
+                  math.degrees(b), math.degrees(d))
         if _angle_close(ad, d) and (_angle_close(ab, b) or _angle_close(ab + math.pi, b)):
             continue
         m_alt = mask | (np.abs(sampson_residuals(np.array([[ab, ad]]), xa, xb)[0]) < thr)
         b2, d2, mask2, fit2 = _refine_rounds(ab, ad, m_alt, ra, rb, xa, xb, thr, False, config, m, rounds=2)
         if fit2 is None or (_angle_close(b2, b, math.radians(0.2)) and _angle_close(d2, d, math.radians(0.2))):
             continue  # converged back to the current solution
-        # sign test on the correspondences only one of the two explains (the off-plane points),
-        # then a likelihood ratio on the truncated Sampson costs (in units of the noise variance)
+        # sign test on the correspondences only one of the two explains (the off-plane points)
         only1, only2 = int(np.count_nonzero(mask & ~mask2)), int(np.count_nonzero(mask2 & ~mask))
         margin = config.plane_sign_test_z * math.sqrt(only1 + only2) + 2.0
-        c1, c2, s2 = _truncated_cost(b, d, xa, xb, thr), _truncated_cost(b2, d2, xa, xb, thr), _noise_var(fit)
-        llr = (c1 - c2) / s2  # > 0 favours the alternative
-        log.debug("plane alternative (%.1f, %.1f) deg vs (%.1f, %.1f): only-inliers %d vs %d, cost difference "
-                  "%.1f sigma^2", math.degrees(b2), math.degrees(d2), math.degrees(b), math.degrees(d), only2, only1,
-                  llr)
-        if only2 - only1 >= margin or (only1 - only2 < margin and llr > config.plane_cost_test):
+        if only2 - only1 >= margin:
             b, d, mask, fit = b2, d2, mask2, fit2
-        elif only1 - only2 < margin and llr > -config.plane_cost_test:
+            continue
+        if only1 - only2 >= margin:
+            continue
+        # then the 5-DOF refinements of both: small non-planar errors (mount, floor, renderer) bias the
+        # planar costs, the general ones absorb them (measured: decides 9 of 9 rendered room views)
+        choice = _plane_choice_general(b, d, mask, b2, d2, mask2, xa, xb, thr, f, config)
+        log.debug("plane alternative (%.1f, %.1f) deg vs (%.1f, %.1f): only-inliers %d vs %d, general choice %s",
+                  math.degrees(b2), math.degrees(d2), math.degrees(b), math.degrees(d), only2, only1, choice)
+        if choice == 2:
+            b, d, mask, fit = b2, d2, mask2, fit2
+        elif choice == 0:
             ambiguous_alt = (b2, d2, int(mask2.sum()))
     return b, d, mask, fit, ambiguous_alt
 
 
-def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, order, thr, f, config) -> RelativePoseResult:
-    """Compare the planar fit with a 5-DOF fit on the same matches; use the general one if clearly better."""
-    pmask = planar.diagnostics["planar_mask"]
-    cand = planar.diagnostics["_candidates"]
-    xa_all, xb_all, order_all = xa, xb, order
-    ra, rb, xa, xb, order = ra[cand], rb[cand], xa[cand], xb[cand], order[cand]
-    R0, t0 = planar_pose_to_Rt(planar.bearing_rad, planar.dtheta_rad)
-    gen = refine_general(R0, t0, xa, xb, pmask, thr, focal_px=f, min_sigma=config.min_noise_px / f)
-    diag = dict(planar.diagnostics)
-    if not gen.valid:
-        diag["general_reason"] = gen.reason
-        return replace(planar, diagnostics=diag)
-    r_p = sampson_residuals(np.array([[planar.bearing_rad, planar.dtheta_rad]]), xa, xb)[0]
-    c_p = float(np.minimum(r_p * r_p, thr * thr).sum())
-    c_g = float(np.minimum(gen.residuals * gen.residuals, thr * thr).sum())
-    llr = (c_p - c_g) / (gen.noise * gen.noise)
-    ratio = gen.num_inliers / max(planar.num_inliers, 1)
-    diag.update(general_inliers=gen.num_inliers, general_inlier_ratio=ratio, mismatch_llr=llr)
-    if llr <= config.mismatch_llr_threshold:
-        return replace(planar, mismatch_llr=llr, diagnostics=diag)
-    if ratio > config.general_resample_ratio:
-        # the planar inlier set itself is poor: sample the general model from scratch too
-        full = estimate_general(xa_all, xb_all, thr, focal_px=f, seed=config.seed,
-                                min_iterations=config.general_min_iterations, min_sigma=config.min_noise_px / f)
-        c_full = float(np.minimum(full.residuals ** 2, thr * thr).sum()) - (xa_all.shape[0] - xa.shape[0]) * thr * thr
-        if full.valid and c_full < c_g:
-            gen = full
-            xa, xb, order = xa_all, xb_all, order_all
-            diag["general_resampled"] = True
+def _plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config) -> int:
+    """1 or 2: which planar solution the general refinements prefer; 0: undecided."""
+    fits = []
+    for b, d, m in ((b1, d1, m1), (b2, d2, m2)):
+        R, t = planar_pose_to_Rt(b, d)
+        fits.append(refine_general(R, t, xa, xb, m, thr, focal_px=f, min_sigma=config.min_noise_px / f))
+    g1, g2 = fits
+    if not (g1.valid and g2.valid):
+        return 0
+    if _angle_close(g1.bearing_rad, g2.bearing_rad, math.radians(1.0)) and _angle_close(g1.dtheta_rad, g2.dtheta_rad,
+                                                                                      math.radians(0.5)):
+        # both converge to one general solution: the planar one nearer to it
+        e1 = abs(math.remainder(g1.bearing_rad - b1, 2 * math.pi)) + abs(math.remainder(g1.dtheta_rad - d1, 2 * math.pi))
+        e2 = abs(math.remainder(g1.bearing_rad - b2, 2 * math.pi)) + abs(math.remainder(g1.dtheta_rad - d2, 2 * math.pi))
+        return 1 if e1 <= e2 else 2
+    c1 = float(np.minimum(g1.residuals ** 2, thr * thr).sum())
+    c2 = float(np.minimum(g2.residuals ** 2, thr * thr).sum())
+    llr = (c1 - c2) / (min(g1.noise, g2.noise) ** 2)
+    if llr > config.plane_cost_test:
+        return 2
+    if llr < -config.plane_cost_test:
+        return 1
+    return 0
+
+
+def _tcost(r: np.ndarray, thr: float) -> float:
+    return float(np.minimum(r * r, thr * thr).sum())
+
+
+def _general_result(gen: GeneralFit, xa, xb, order, llr: float, planar: RelativePoseResult, diag: dict,
+                    config: RelPoseConfig, f: float) -> RelativePoseResult:
     cov, _ = general_covariance(gen.R, gen.t, xa[gen.inlier_mask], xb[gen.inlier_mask], config.min_noise_px / f)
     sb, sd, corr = _cov_terms(cov)
-    log.debug("planar model mismatch (llr %.1f, general/planar inliers %.2f): using the 5-DOF estimate", llr, ratio)
     return RelativePoseResult(True, "", gen.bearing_rad, gen.dtheta_rad, sb, sd, corr, True,
                               np.sort(order[gen.inlier_mask]), gen.num_inliers, "general", noise_px=gen.noise * f,
                               mismatch_llr=llr, sac_iterations=planar.sac_iterations, diagnostics=diag)
+
+
+def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, order, thr, f, config) -> RelativePoseResult:
+    """Compare the planar fit with a 5-DOF fit on the same matches; use the general one if clearly better.
+
+    Works on all correspondences (a tilted camera's inliers may lie outside the planar candidates).
+    An "ambiguous" planar result is re-examined too: if the planar model does not hold, its
+    single-plane test is not trustworthy and the 5-point estimate decides.
+    """
+    cand = planar.diagnostics["_candidates"]
+    diag = dict(planar.diagnostics)
+    alts = diag.get("alternatives") if not planar.valid else None
+    starts = list(alts) if alts else [(planar.bearing_rad, planar.dtheta_rad)]
+    best = None
+    for b0, d0 in starts:
+        r_p = sampson_residuals(np.array([[b0, d0]]), xa, xb)[0]
+        m0 = np.abs(r_p) < thr
+        if not alts:
+            m0 = np.zeros(xa.shape[0], dtype=bool)
+            m0[cand[planar.diagnostics["planar_mask"]]] = True
+        R0, t0 = planar_pose_to_Rt(b0, d0)
+        gen = refine_general(R0, t0, xa, xb, m0, thr, focal_px=f, rounds=3, min_sigma=config.min_noise_px / f)
+        if not gen.valid:
+            continue
+        llr = (_tcost(r_p, thr) - _tcost(gen.residuals, thr)) / (gen.noise * gen.noise)
+        ratio = gen.num_inliers / max(int(m0.sum()), 1)
+        if best is None or _tcost(gen.residuals, thr) < best[3]:
+            best = (gen, llr, ratio, _tcost(gen.residuals, thr))
+    if best is None:
+        diag["general_reason"] = "5-DOF refinement failed"
+        return replace(planar, diagnostics=diag)
+    gen, llr, ratio, c_g = best
+    diag.update(general_inliers=gen.num_inliers, general_inlier_ratio=ratio, mismatch_llr=llr)
+    if llr <= config.mismatch_llr_threshold:
+        return replace(planar, mismatch_llr=llr, diagnostics=diag)
+    if alts or ratio > config.general_resample_ratio:
+        # the planar inlier set itself is poor (or ambiguous): sample the general model from scratch too
+        full = estimate_general(xa, xb, thr, focal_px=f, seed=config.seed,
+                                min_iterations=config.general_min_iterations, min_sigma=config.min_noise_px / f)
+        if full.valid and _tcost(full.residuals, thr) < c_g:
+            gen = full
+            diag["general_resampled"] = True
+        elif alts:
+            return replace(planar, mismatch_llr=llr, diagnostics=diag)
+    log.debug("planar model mismatch (llr %.1f, general/planar inliers %.2f): using the 5-DOF estimate", llr, ratio)
+    return _general_result(gen, xa, xb, order, llr, planar, diag, config, f)
 
 
 def _general_from_scratch(planar: RelativePoseResult, xa, xb, order, thr, f, min_k, config) -> RelativePoseResult:
