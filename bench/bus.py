@@ -228,10 +228,52 @@ def run_scenario(roles: list[str], params: dict, mode: str, duration_s: float) -
     return results
 
 
+def mission_compare(world: str, seed: int, tmp: str) -> dict:
+    """The same mission three ways: in-process `LocalMissionContext` (the peer: no bus), over the bus in one
+    process, over the bus with one process per node. Same seed: the graphs must agree."""
+    from service.config import ServiceConfig
+    from service.mission.local_context import LocalMissionContext
+    from service.mission.mission import MissionConfig, run_mission
+    from service.nodes.driver import make_sim_robot
+    from service.nodes.runner import run_all, run_multiprocess
+
+    out: dict = {}
+    t0 = time.perf_counter()
+    res = run_mission(LocalMissionContext(make_sim_robot(world, "ideal", seed)), MissionConfig(seed=seed))
+    out["mission_wall_s_local"] = round(time.perf_counter() - t0, 1)
+    graphs = {"local": res.graph.to_dict() if res.graph is not None else None}
+    cfg = ServiceConfig(log_dir=tmp).with_overrides(**{"sim.world": world, "sim.seed": seed})
+    t0 = time.perf_counter()
+    one = run_all(cfg, mission="full", run_dir=Path(tmp) / "single", report=False)
+    out["mission_wall_s_bus_single"] = round(time.perf_counter() - t0, 1)
+    graphs["bus_single"] = one.summary.get("graph")
+    t0 = time.perf_counter()
+    mp_sum = run_multiprocess(cfg, mission="full", hub=f"tcp/127.0.0.1:{free_port()}", run_dir=Path(tmp) / "mp")
+    out["mission_wall_s_bus_processes"] = round(time.perf_counter() - t0, 1)
+    graphs["bus_processes"] = mp_sum.get("graph")
+
+    def flat(g):
+        if not g:
+            return np.zeros(0)
+        return np.array([v for n in g["nodes"] for v in (n["x_m"], n["y_m"], n["theta_rad"])])
+
+    ref = flat(graphs["local"])
+    for k in ("bus_single", "bus_processes"):
+        f = flat(graphs[k])
+        out[f"graph_max_diff_{k}_vs_local"] = float(np.max(np.abs(f - ref))) if f.shape == ref.shape and len(f) \
+            else None
+    out["mission_bus_over_local_wall"] = round(out["mission_wall_s_bus_single"] / out["mission_wall_s_local"], 2)
+    out["mission_targets"] = [len(g["nodes"]) if g else 0 for g in graphs.values()]
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", metavar="OUT")
     ap.add_argument("--quick", action="store_true", help="short runs (CI smoke)")
+    ap.add_argument("--mission", metavar="WORLD", help="also run the full mission on WORLD locally, over the bus "
+                    "in one process and with one process per node (minutes), and compare the graphs")
+    ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     lat_s, est_s, run_s = (8.0, 5.0, 10.0) if args.quick else (20.0, 10.0, 60.0)
@@ -305,6 +347,14 @@ def main() -> int:
         print(f"  {k:40s} {v:6d} / {logged.get(k, 0):6d}")
     print(f"measurement_loss {out['measurement_loss']}  image_drops {out['image_drops']}  "
           f"(front end matched {res['frontend']['processed']} of {published.get(img_key, 0)} images)")
+    if args.mission:
+        with tempfile.TemporaryDirectory() as tmp:
+            mc = mission_compare(args.mission, args.seed, tmp)
+        out.update(mc)
+        print(f"mission on {args.mission} seed {args.seed}: wall local {mc['mission_wall_s_local']} s, bus one process "
+              f"{mc['mission_wall_s_bus_single']} s (x{mc['mission_bus_over_local_wall']}), bus processes "
+              f"{mc['mission_wall_s_bus_processes']} s; target poses max |bus - local|: "
+              f"{mc['graph_max_diff_bus_single_vs_local']} / {mc['graph_max_diff_bus_processes_vs_local']}")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2))
     return 0

@@ -63,9 +63,17 @@ class _Matcher:
 
 def _compute_main(inq: "mp.Queue", outq: "mp.Queue") -> None:
     """Child process: ('camera', CameraInfo fields) / ('target', id, bytes) / ('image', tag, bytes) / None."""
+    import os
+
+    parent = os.getppid()
     m = _Matcher()
     while True:
-        item = inq.get()
+        try:
+            item = inq.get(timeout=1.0)
+        except queue.Empty:
+            if os.getppid() != parent:  # the node was killed: do not linger as an orphan
+                return
+            continue
         if item is None:
             return
         try:
