@@ -19,6 +19,9 @@ Here, in a's level ideal camera frame (x right, y down, z forward; metres):
 - the error expression of slide 18 is how badly the median distance explains
   all three views (median angular residual of the t rays plus the median a-b
   ray gap), minimised over a grid of small rotation changes;
+- a continuous robust refinement then also estimates small pitch/roll tilts of
+  b and t against a (an uneven floor tilts each image by a fraction of a
+  degree, as large as the vertical parallax near the goal);
 - the `D_i` are combined by a median followed by Huber IRLS, and the result
   is reported as the remaining distance from b's centre to t's centre.
 
@@ -33,6 +36,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from frontend.camera import tilt_rotation
 
 log = logging.getLogger(__name__)
 
@@ -55,12 +60,17 @@ class TripletConfig:
         search_steps: grid points per axis (odd, so the unperturbed pair is on the grid).
         refine: also run a finer grid around the best coarse cell.
         min_triples: fewer usable triples -> invalid.
+        tilt_sigma_rad: prior sigma of the per-image pitch/roll of b and t against a,
+            estimated after the grid search (None: planar rotations only).
+        noise_rad: ray noise scale (about 1 px / focal) for the robust refinement.
     """
 
     search_half_width_rad: float = math.radians(0.6)
     search_steps: int = 9
     refine: bool = True
     min_triples: int = MIN_TRIPLES
+    tilt_sigma_rad: float | None = math.radians(0.5)
+    noise_rad: float = 1.0 / 500.0
 
     def __post_init__(self) -> None:
         if self.search_steps < 1 or self.search_steps % 2 == 0:
@@ -117,11 +127,18 @@ def _body_to_cam(v_xy: np.ndarray) -> np.ndarray:
     return np.array([-v_xy[1], 0.0, v_xy[0]])
 
 
+def _rot(yaw_rad: float, pitch_rad: float = 0.0, roll_rad: float = 0.0) -> np.ndarray:
+    r = _yaw_cam(yaw_rad)
+    if pitch_rad or roll_rad:
+        r = r @ tilt_rotation(pitch_rad, roll_rad)
+    return r
+
+
 def _per_point(ra: np.ndarray, rb: np.ndarray, rt: np.ndarray, c_b: np.ndarray, w: np.ndarray,
-               th_ab: float, th_at: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per-triple distances D_i and a usable mask for one rotation pair."""
-    q = rb @ _yaw_cam(th_ab).T
-    v = rt @ _yaw_cam(th_at).T
+               rot_b: np.ndarray, rot_t: np.ndarray):
+    """Per-triple distances D_i, a usable mask, points, derotated t rays, a-b gaps for one rotation pair."""
+    q = rb @ rot_b.T
+    v = rt @ rot_t.T
     p = ra
     # midpoint triangulation: s p - u q ~= c_b
     pp = np.einsum("ij,ij->i", p, p)
@@ -232,8 +249,9 @@ def distance_from_triplet(rays_a: np.ndarray, rays_b: np.ndarray, rays_t: np.nda
     c_b = _body_to_cam(step)
     w = _body_to_cam(np.array([math.cos(bearing_at_rad), math.sin(bearing_at_rad)]))
 
-    def error(d_ab: float, d_at: float) -> tuple[float, np.ndarray, np.ndarray]:
-        d, ok, x, v, gap = _per_point(ra, rb, rt, c_b, w, dtheta_ab_rad + d_ab, dtheta_at_rad + d_at)
+    def error(d_ab: float, d_at: float, tilt: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)):
+        d, ok, x, v, gap = _per_point(ra, rb, rt, c_b, w, _rot(dtheta_ab_rad + d_ab, tilt[0], tilt[1]),
+                                      _rot(dtheta_at_rad + d_at, tilt[2], tilt[3]))
         if np.count_nonzero(ok) < cfg.min_triples:
             return math.inf, d, ok
         return _error(d, ok, x, v, gap, w), d, ok
@@ -260,6 +278,16 @@ def distance_from_triplet(rays_a: np.ndarray, rays_b: np.ndarray, rays_t: np.nda
     if e0 < e:  # never worse than the measured rotations
         e, d, ok = error(0.0, 0.0)
         best = (e, 0.0, 0.0)
+    tilt = (0.0, 0.0, 0.0, 0.0)
+    if cfg.tilt_sigma_rad:
+        ref = _refine_with_tilt(ra, rb, rt, c_b, w, dtheta_ab_rad + best[1], dtheta_at_rad + best[2],
+                                float(np.median(d[ok])), cfg.tilt_sigma_rad, cfg.noise_rad)
+        if ref is not None:
+            e2, d2, ok2 = error(best[1] + ref[0], best[2] + ref[1], ref[2:6])
+            if e2 < e and np.count_nonzero(ok2) >= cfg.min_triples:
+                e, d, ok = e2, d2, ok2
+                best = (e2, best[1] + ref[0], best[2] + ref[1])
+                tilt = tuple(float(v) for v in ref[2:6])
     dd = d[ok]
     med, mad = _robust_spread(dd)
     scale = 1.4826 * mad
@@ -280,13 +308,53 @@ def distance_from_triplet(rays_a: np.ndarray, rays_b: np.ndarray, rays_t: np.nda
     t_in_b = (c * dx_a + s * dy_a, -s * dx_a + c * dy_a, th_at - th_ab)
     used = np.zeros(n, bool)
     used[np.nonzero(ok)[0][keep]] = True
-    pts = triangulate_rays(np.stack([ra, rb @ _yaw_cam(th_ab).T, rt @ _yaw_cam(th_at).T]),
+    pts = triangulate_rays(np.stack([ra, rb @ _rot(th_ab, tilt[0], tilt[1]).T, rt @ _rot(th_at, tilt[2], tilt[3]).T]),
                            np.stack([np.zeros(3), c_b, c_t]))
     pts[~used] = np.nan
     log.debug("triplet: D=%.3f m from a, %.3f m from b, %d triples, rot changes %.3f/%.3f deg", big_d, dist, nk,
               math.degrees(best[1]), math.degrees(best[2]))
     return TripletDistance(True, "ok", dist, float(sigma), nk, float(big_d), tuple(float(v) for v in t_in_b),
                            (float(best[1]), float(best[2])), dd[keep], used, pts, float(th_at), float(e))
+
+
+def _refine_with_tilt(ra, rb, rt, c_b, w, th_ab, th_at, d0, tilt_sigma_rad, noise_rad):
+    """Continuous refinement of (yaw_ab, yaw_at, pitch_b, roll_b, pitch_t, roll_t, D).
+
+    Images b and t may be tilted against a by a fraction of a degree (an uneven
+    floor); the vertical parallax that carries the distance is as small as that
+    near the goal, so the tilts are estimated with the distance (robust least
+    squares on the three-view residuals, Gaussian prior of `tilt_sigma_rad`).
+    Returns the changes (d_yaw_ab, d_yaw_at, pitch_b, roll_b, pitch_t, roll_t, D) or None.
+    """
+    from scipy.optimize import least_squares
+
+    prior = noise_rad / tilt_sigma_rad
+
+    def res(x):
+        q = rb @ _rot(th_ab + x[0], x[2], x[3]).T
+        v = rt @ _rot(th_at + x[1], x[4], x[5]).T
+        pq = np.einsum("ij,ij->i", ra, q)
+        pc, qc = ra @ c_b, q @ c_b
+        den = np.maximum(1.0 - pq * pq, 1e-9)
+        s_ = (pc - pq * qc) / den
+        u_ = (pq * pc - qc) / den
+        s_ = np.maximum(s_, 1e-3)
+        gap = (s_[:, None] * ra - (c_b + u_[:, None] * q)) / s_[:, None]
+        xpt = 0.5 * (s_[:, None] * ra + c_b + u_[:, None] * q)
+        e = xpt - x[6] * w
+        e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-9)
+        rt_ = np.cross(e, v)
+        return np.concatenate([gap.ravel(), rt_.ravel(), prior * x[2:6]])
+
+    try:
+        sol = least_squares(res, np.array([0, 0, 0, 0, 0, 0, d0], float), loss="soft_l1", f_scale=2.0 * noise_rad,
+                            max_nfev=100, x_scale=np.array([1e-3] * 6 + [max(d0, 0.1)]))
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    log.debug("tilt refinement: status %s, nfev %d, x %s", sol.status, sol.nfev, np.round(sol.x, 4))
+    if not np.all(np.isfinite(sol.x)) or np.any(np.abs(sol.x[:6]) > 0.05) or sol.x[6] <= 0:
+        return None
+    return sol.x
 
 
 def triangulate_rays(rays: np.ndarray, centres: np.ndarray) -> np.ndarray:
