@@ -219,14 +219,18 @@ def w10000_steps(max_poses: int | None):
 def bench_w10000(max_poses: int | None, rounds: int = 3) -> dict:
     """Alternate plain / ours `rounds` times (the machine is shared: medians), then batch LM once.
 
-    Both loops use GTSAM's default relinearisation (0.1 / every 10 updates) with the partial check:
-    w10000 closes ~5 loops per pose, and the mission default (0.05 / every update) made each run
-    several times slower without a better final error (0.46 % vs 0.22 % above batch at 2500 poses).
-    What is compared is the wrapper's overhead on identical iSAM2 work.
+    Both loops use the same ISAM2Params: the Estimator's (relinearise every update, partial check)
+    with GTSAM's default threshold 0.1 instead of the mission's 0.05, because w10000 closes ~5 loops
+    per pose and 0.05 made a run ~4x slower for no better final error. Relinearising every update
+    matters for the comparison: with GTSAM's relinearizeSkip=10 the plain loop skips the
+    back-substitution on 9 of 10 updates, while any online user (and our estimator, which reads
+    the touched poses to catch NaNs) pays it on every update; that cost alone was +43 % of the
+    update time at 3000 poses. `w10000_plain_with_estimate_s` is the plain loop that also reads
+    the newest pose each step.
     """
     steps, full, init = w10000_steps(max_poses)
-    cfg = EstimatorConfig(anchor_reference=False, relinearize_threshold=0.1, relinearize_skip=10)
-    plain_s, ours_s = [], []
+    cfg = EstimatorConfig(anchor_reference=False, relinearize_threshold=0.1, relinearize_skip=1)
+    plain_s, ours_s, plain_est_s = [], [], []
     for _ in range(rounds):
         t0 = time.perf_counter()
         isam = gtsam.ISAM2(cfg.isam2_params())  # plain ISAM2 loop, same params
@@ -234,6 +238,12 @@ def bench_w10000(max_poses: int | None, rounds: int = 3) -> dict:
             isam.update(g, v)
         plain_est = isam.calculateEstimate()
         plain_s.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        isam = gtsam.ISAM2(cfg.isam2_params())  # plain loop reading the newest pose, as an online user does
+        for g, v in steps:
+            isam.update(g, v)
+            isam.calculateEstimatePose2(v.keys()[0])
+        plain_est_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         est = Estimator(cfg)  # ours: the same update path as Estimator.add
         for g, v in steps:
@@ -249,6 +259,7 @@ def bench_w10000(max_poses: int | None, rounds: int = 3) -> dict:
         "w10000_rounds": rounds,
         "w10000_ours_s": float(np.median(ours_s)),
         "w10000_plain_isam2_s": float(np.median(plain_s)),
+        "w10000_plain_with_estimate_s": float(np.median(plain_est_s)),
         "w10000_ours_runs_s": ours_s,
         "w10000_plain_runs_s": plain_s,
         "w10000_batch_s": batch_s,
@@ -313,7 +324,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", required=True, help="output JSON path")
     ap.add_argument("--quick", action="store_true", help="fewer poses on w10000 (~1-2 min total)")
-    ap.add_argument("--seeds", type=int, default=None)
+    ap.add_argument("--seeds", type=int, default=None, help="accuracy seeds (default 20 quick, 40 full)")
+    ap.add_argument("--w10000-rounds", type=int, default=None, help="alternating timing rounds (3 quick, 1 full)")
     ap.add_argument("--plot", default=None, help="also draw one simulated mission to this PNG")
     args = ap.parse_args(argv)
     if args.plot:
@@ -342,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
               f"max {lat[f'update_ms_max_{tag}']:.2f} ms  closure p50 {lat[f'closure_update_ms_p50_{tag}']:.2f} ms  "
               f"marginal p50 {lat[f'marginal_ms_p50_{tag}']:.3f} ms  relative(R, x) p50 {lat[f'relative_ms_p50_{tag}']:.3f} ms")
         print(f"         thread CPU time: update p50 {lat[f'update_cpu_ms_p50_{tag}']:.3f} ms  p95 {lat[f'update_cpu_ms_p95_{tag}']:.3f} ms")
-    w = bench_w10000(2000 if args.quick else None)
+    w = bench_w10000(2000 if args.quick else None, rounds=args.w10000_rounds or (3 if args.quick else 1))
     out.update(w)
     ratio = w["w10000_ours_s"] / w["w10000_plain_isam2_s"]
     err_ratio = w["w10000_final_error_ours"] / w["w10000_final_error_batch"]
@@ -350,7 +362,8 @@ def main(argv: list[str] | None = None) -> int:
     out["w10000_error_ratio_vs_batch"] = err_ratio
     print(f"[4] w10000 ({w['w10000_poses']} poses, {w['w10000_factors']} factors, median of {w['w10000_rounds']} "
           f"alternating runs): ours {w['w10000_ours_s']:.2f} s, plain ISAM2 {w['w10000_plain_isam2_s']:.2f} s, "
-          f"ratio {ratio:.3f} (target <= 1.2); batch LM {w['w10000_batch_s']:.2f} s")
+          f"ratio {ratio:.3f} (target <= 1.2); plain reading the newest pose {w['w10000_plain_with_estimate_s']:.2f} s "
+          f"(ours/that {w['w10000_ours_s'] / w['w10000_plain_with_estimate_s']:.3f}); batch LM {w['w10000_batch_s']:.2f} s")
     print(f"    final error ours {w['w10000_final_error_ours']:.4f} plain {w['w10000_final_error_plain']:.4f} "
           f"batch {w['w10000_final_error_batch']:.4f}  ours/batch {err_ratio:.4f} (target <= 1.01)")
     out["bench_s"] = time.perf_counter() - t0

@@ -211,7 +211,9 @@ class Estimator(PoseQueries):
         """One iSAM2 update; on failure rebuild without these factors and raise UpdateFailed."""
         try:
             self._isam.update(factors, new_values)
-            bad = [k for k in check_keys if not _pose_finite(self._isam.calculateEstimatePose2(k))]
+            # reading the touched poses runs iSAM2's (lazy) back-substitution: a NaN shows here
+            fresh = {k: self._isam.calculateEstimatePose2(k) for k in check_keys}
+            bad = [k for k, p in fresh.items() if not _pose_finite(p)]
             if bad:
                 raise FloatingPointError(f"non-finite estimate for {[_key_name(k) for k in bad]} after the update")
         except (RuntimeError, ValueError, FloatingPointError) as e:
@@ -220,10 +222,11 @@ class Estimator(PoseQueries):
             self._rebuild()
             raise UpdateFailed(reason) from None
         self._graph.push_back(factors)
-        for k in new_values.keys():
-            self._initial.insert(k, new_values.atPose2(k))
-            self._nodes.add(k)
+        self._initial.insert(new_values)
+        self._nodes.update(new_values.keys())
         self._version += 1
+        self._fresh()
+        self._pose_cache.update(fresh)  # the caller's next pose() query needs no second read
 
     def _rebuild(self) -> None:
         """Fresh iSAM2 from the accepted factors: batch LM from the initial values, then one update."""
