@@ -147,21 +147,10 @@ def extract(gray: np.ndarray, max_features: int = DEFAULT_MAX_FEATURES) -> Featu
                     resp[order], size[order], shape)
 
 
-_MATCHER = None
-
-
-def _matcher() -> cv2.BFMatcher:
-    # A BFMatcher holds no per-call state for knnMatch; one instance is reused
-    # (OpenCV releases the GIL inside it).
-    global _MATCHER
-    if _MATCHER is None:
-        _MATCHER = cv2.BFMatcher(cv2.NORM_L2, crossCheck=False)
-    return _MATCHER
-
-
 def _knn2(da: np.ndarray, db: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each row of da: (best index in db, best distance, second-best distance)."""
-    res = _matcher().knnMatch(da, db, k=2)
+    # a BFMatcher is cheap to make; no module state (OpenCV releases the GIL inside)
+    res = cv2.BFMatcher(cv2.NORM_L2, crossCheck=False).knnMatch(da, db, k=2)
     n = len(res)
     best = np.full(n, -1, np.int64)
     d1 = np.full(n, np.inf)

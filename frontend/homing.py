@@ -38,7 +38,7 @@ from frontend.camera import PinholeCamera, tilt_rotation
 from frontend.driver import Driver, MotionReport
 from frontend.features import Features, extract, match
 from frontend.target_match import relpose_between
-from frontend.triplet import TripletConfig, TripletDistance, _yaw_cam, chain_triples, distance_from_triplet
+from frontend.triplet import TripletConfig, TripletDistance, yaw_cam, chain_triples, distance_from_triplet
 
 log = logging.getLogger(__name__)
 
@@ -299,7 +299,7 @@ def _project(points_t: np.ndarray, pose: np.ndarray) -> np.ndarray:
     against the target image's (floor unevenness; `frontend.camera.tilt_rotation`).
     """
     c = np.array([pose[0], 0.0, pose[1]])
-    rot = _yaw_cam(pose[2])  # t <- c (level)
+    rot = yaw_cam(pose[2])  # t <- c (level)
     if pose.shape[0] == 5:
         rot = rot @ tilt_rotation(pose[3], pose[4])
     xc = (points_t - c) @ rot  # row form of rot^T (X - C)
@@ -461,7 +461,7 @@ class _Session:
         t_in_b = camera_to_robot(tri.t_in_b, o)
         # map: triangulated triples (in the base camera's frame) into t's camera frame
         c_t = meas.base_dist_m * np.array([-math.sin(beta_t), 0.0, math.cos(beta_t)])
-        pts_t = (tri.points_a_m - c_t) @ _yaw_cam(tri.rot_at_rad)
+        pts_t = (tri.points_a_m - c_t) @ yaw_cam(tri.rot_at_rad)
         # Each point is put exactly on its target-image ray (depth from the 3-view
         # triangulation): the map then reproduces the target image exactly at the
         # target pose, so depth errors only scale the residual, never bias the goal.

@@ -116,7 +116,7 @@ class TripletDistance:
     error: float = math.inf
 
 
-def _yaw_cam(theta_rad: float) -> np.ndarray:
+def yaw_cam(theta_rad: float) -> np.ndarray:
     """(3, 3) rotation taking vectors of a camera yawed by theta (CCW seen from above) into the unyawed frame."""
     c, s = math.cos(theta_rad), math.sin(theta_rad)
     # about the camera's -y axis (up): R_y(-theta)
@@ -128,7 +128,7 @@ def _body_to_cam(v_xy: np.ndarray) -> np.ndarray:
 
 
 def _rot(yaw_rad: float, pitch_rad: float = 0.0, roll_rad: float = 0.0) -> np.ndarray:
-    r = _yaw_cam(yaw_rad)
+    r = yaw_cam(yaw_rad)
     if pitch_rad or roll_rad:
         r = r @ tilt_rotation(pitch_rad, roll_rad)
     return r
