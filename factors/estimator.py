@@ -201,13 +201,13 @@ class Estimator(PoseQueries):
         keys = list(new_values.keys())
         if not keys:
             keys = list(factors.at(factors.size() - 1).keys()) if factors.size() else []
-        self._update(factors, new_values, keys)
+        self._update(factors, new_values, keys, keys if new_values.size() else [])
         return (time.perf_counter() - t0) * 1e3
 
     def _plan(self, m: Measurement):
         return plan_measurement(m, self._nodes.__contains__, self._pose2, self.config)
 
-    def _update(self, factors: gtsam.NonlinearFactorGraph, new_values: gtsam.Values, check_keys) -> None:
+    def _update(self, factors: gtsam.NonlinearFactorGraph, new_values: gtsam.Values, check_keys, new_keys=None) -> None:
         """One iSAM2 update; on failure rebuild without these factors and raise UpdateFailed."""
         try:
             self._isam.update(factors, new_values)
@@ -223,7 +223,7 @@ class Estimator(PoseQueries):
             raise UpdateFailed(reason) from None
         self._graph.push_back(factors)
         self._initial.insert(new_values)
-        self._nodes.update(new_values.keys())
+        self._nodes.update(new_keys if new_keys is not None else new_values.keys())
         self._version += 1
         self._fresh()
         self._pose_cache.update(fresh)  # the caller's next pose() query needs no second read
