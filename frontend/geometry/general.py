@@ -103,12 +103,17 @@ def general_covariance(R: np.ndarray, t: np.ndarray, xa: np.ndarray, xb: np.ndar
 
 
 def estimate_general(xa: np.ndarray, xb: np.ndarray, threshold: float, *, focal_px: float, seed: int = 0,
-                     min_iterations: int = 100, max_iterations: int = 2000, min_sigma: float = 1e-5
-                     ) -> GeneralFit:
+                     min_iterations: int = 100, max_iterations: int = 2000, success_prob: float = 0.9999,
+                     initial: tuple[np.ndarray, np.ndarray] | None = None, min_sigma: float = 1e-5,
+                     with_covariance: bool = True) -> GeneralFit:
     """PoseLib 5-point LO-RANSAC on (N, 2) normalised ideal-frame coordinates; threshold in normalised units.
 
     The points are handed to PoseLib as pixels of a pinhole camera with focal
     `focal_px` and principal point 0, so its pixel threshold matches ours.
+    `initial` = (R, t) seeds the LO-RANSAC with a model (ours: the planar/5-DOF
+    refined estimate): it then only has to beat it, and a few iterations do
+    (measured on the realistic camera: 100 iterations, success 0.99 -> 1.8 ms,
+    more accurate than 1000 unseeded iterations).
     """
     import poselib  # runtime dependency of the fallback only
 
@@ -120,8 +125,13 @@ def estimate_general(xa: np.ndarray, xb: np.ndarray, threshold: float, *, focal_
                           0, math.nan, math.nan, nan2, math.nan, np.full(n, np.inf))
     cam = {"model": "PINHOLE", "width": 2, "height": 2, "params": [focal_px, focal_px, 0.0, 0.0]}
     ransac = {"max_epipolar_error": threshold * focal_px, "min_iterations": int(min_iterations),
-              "max_iterations": int(max_iterations), "seed": int(seed)}
-    pose, info = poselib.estimate_relative_pose(xa * focal_px, xb * focal_px, cam, cam, ransac, {})
+              "max_iterations": int(max_iterations), "seed": int(seed), "success_prob": float(success_prob)}
+    init = None
+    if initial is not None:
+        init = poselib.CameraPose()
+        init.R = np.asarray(initial[0], dtype=float)
+        init.t = np.asarray(initial[1], dtype=float)
+    pose, info = poselib.estimate_relative_pose(xa * focal_px, xb * focal_px, cam, cam, ransac, {}, init)
     R = np.asarray(pose.R, dtype=float)
     t = np.asarray(pose.t, dtype=float)
     tn = float(np.linalg.norm(t))
@@ -136,7 +146,11 @@ def estimate_general(xa: np.ndarray, xb: np.ndarray, threshold: float, *, focal_
         return GeneralFit(False, f"too few 5-point inliers ({k} < 6)", R, t, mask, k, math.nan, math.nan, nan2,
                           math.nan, r)
     b, d = Rt_to_planar(R, t)
-    cov, sigma = general_covariance(R, t, xa[mask], xb[mask], min_sigma)
+    if with_covariance:
+        cov, sigma = general_covariance(R, t, xa[mask], xb[mask], min_sigma)
+    else:
+        rin = r[mask]
+        cov, sigma = nan2, max(math.sqrt(float(rin @ rin) / max(k - 5, 1)), float(min_sigma))
     return GeneralFit(True, "", R, t, mask, k, b, d, cov, sigma, r)
 
 

@@ -10,19 +10,22 @@ Output (`RelativePoseResult`) in body frame a (DESIGN.md): `bearing_rad` is the
 direction from optical centre a to optical centre b, CCW from forward;
 `dtheta_rad` = heading_b - heading_a. Scale is unobservable.
 
-Mismatch rule (issue 7; numbers measured by `bench/relpose.py --mismatch-curve`):
-after a valid planar fit, a 5-DOF fit is refined from it on the same matches
-(`general.refine_general`: PoseLib bundle adjustment, truncated Sampson loss,
-inliers re-selected; no sampling, so it is cheap). The statistic is the drop
-of the truncated (MSAC) Sampson cost over all matches, in units of the noise
-variance: llr = (C_planar - C_general) / sigma^2. For a correct planar model it
-is chi-square-like with 3 degrees of freedom plus the simulator's small
-systematic errors; a camera that is not level makes it grow fast. Above
-`mismatch_llr_threshold` the general estimate, reduced to (bearing, dtheta)
-with its covariance, is returned with model="general"; when it also explains
-`general_resample_ratio` times the planar inliers, PoseLib's 5-point
-LO-RANSAC runs too (the planar inlier set was poor). When the planar model
-finds (almost) no inliers, the 5-point RANSAC is tried from scratch.
+Mismatch rule (issue 7; numbers measured by `bench/relpose.py --mismatch-curve` and on rendered
+views of the ideal and the realistic camera): after a planar fit, a 5-DOF fit is refined from it on
+the same matches (`general.refine_general`: PoseLib bundle adjustment, truncated Sampson loss,
+inliers re-selected over all matches; no sampling, so it is cheap). Two statistics compare them:
+the noise ratio sigma_planar / sigma_general of their inliers (ideal camera: median 1.01, p90 1.15;
+realistic camera after tilt calibration, 0.3 deg floor jitter: p10 1.12, median 2.6) and the drop
+of the truncated Sampson cost over all matches in noise variances, llr = (C_planar - C_general) /
+sigma^2 (ideal: median 43, p90 168; realistic: p10 106, median 1900). When the ratio exceeds
+`mismatch_sigma_ratio` (or llr exceeds `mismatch_llr_threshold`, off by default: with many outliers
+the 3 extra degrees of freedom capture outliers near the threshold, measured llr = 339 on an exactly
+planar synthetic pair with 50 % outliers), the planar model does not hold: a
+short PoseLib 5-point LO-RANSAC seeded with the planar estimate gives the general estimate,
+reduced to (bearing, dtheta) with its covariance, and the result says model="general". An
+"ambiguous" planar result goes through the same test (its single-plane test is not trustworthy
+when the model does not hold). When the planar model finds (almost) no inliers, the 5-point
+RANSAC runs from scratch.
 """
 
 from __future__ import annotations
@@ -85,10 +88,12 @@ class RelPoseConfig:
     min_parallax_px: float = 1.0
     max_sigma_bearing_rad: float = 0.35
     mismatch_check: bool = True
-    mismatch_llr_threshold: float = 100.0
-    general_resample_ratio: float = 1.3
+    mismatch_llr_threshold: float = math.inf  # off: 5-DOF models capture outliers near the threshold
+    mismatch_sigma_ratio: float = 1.1
+    general_max_iterations: int = 100
+    general_success_prob: float = 0.99
     candidate_factor: float = 4.0
-    sac_threshold_factor: float = 3.0
+    sac_threshold_factor: float = 1.0
     general_min_iterations: int = 100
     plane_sign_test_z: float = 3.0
     plane_cost_test: float = 40.0
@@ -397,23 +402,25 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, order, thr, f, c
         llr = (_tcost(r_p, thr) - _tcost(gen.residuals, thr)) / (gen.noise * gen.noise)
         ratio = gen.num_inliers / max(int(m0.sum()), 1)
         if best is None or _tcost(gen.residuals, thr) < best[3]:
-            best = (gen, llr, ratio, _tcost(gen.residuals, thr))
+            best = (gen, llr, ratio, _tcost(gen.residuals, thr), (R0, t0))
     if best is None:
         diag["general_reason"] = "5-DOF refinement failed"
         return replace(planar, diagnostics=diag)
-    gen, llr, ratio, c_g = best
-    diag.update(general_inliers=gen.num_inliers, general_inlier_ratio=ratio, mismatch_llr=llr)
-    if llr <= config.mismatch_llr_threshold:
+    gen, llr, ratio, c_g, planar_Rt = best
+    sigma_ratio = (planar.noise_px / f) / gen.noise if math.isfinite(planar.noise_px) else math.inf
+    diag.update(general_inliers=gen.num_inliers, general_inlier_ratio=ratio, mismatch_llr=llr,
+                mismatch_sigma_ratio=sigma_ratio)
+    if llr <= config.mismatch_llr_threshold and sigma_ratio <= config.mismatch_sigma_ratio:
         return replace(planar, mismatch_llr=llr, diagnostics=diag)
-    if alts or ratio > config.general_resample_ratio:
-        # the planar inlier set itself is poor (or ambiguous): sample the general model from scratch too
-        full = estimate_general(xa, xb, thr, focal_px=f, seed=config.seed,
-                                min_iterations=config.general_min_iterations, min_sigma=config.min_noise_px / f)
-        if full.valid and _tcost(full.residuals, thr) < c_g:
-            gen = full
-            diag["general_resampled"] = True
-        elif alts:
-            return replace(planar, mismatch_llr=llr, diagnostics=diag)
+    # the planar inlier set may be poor (a tilted camera's planar residuals exceed the threshold):
+    # a short 5-point LO-RANSAC seeded with the refined estimate
+    # (seeded with the planar estimate; its own LO scoring decides, as measured best on the realistic camera)
+    seeded = estimate_general(xa, xb, thr, focal_px=f, seed=config.seed, min_iterations=0,
+                              max_iterations=config.general_max_iterations, success_prob=config.general_success_prob,
+                              initial=planar_Rt, min_sigma=config.min_noise_px / f, with_covariance=False)
+    if seeded.valid:
+        gen = seeded
+        diag["general_resampled"] = True
     log.debug("planar model mismatch (llr %.1f, general/planar inliers %.2f): using the 5-DOF estimate", llr, ratio)
     return _general_result(gen, xa, xb, order, llr, planar, diag, config, f)
 

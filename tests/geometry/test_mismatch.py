@@ -34,7 +34,7 @@ def test_planar_pair_keeps_planar_model():
     ra, rb = _with_outliers(rng, ra, rb, 100)
     res = estimate_planar_relative_pose(ra, rb)
     assert res.valid and res.model == "planar"
-    assert res.mismatch_llr < RelPoseConfig().mismatch_llr_threshold
+    assert res.diagnostics["mismatch_sigma_ratio"] < RelPoseConfig().mismatch_sigma_ratio
     assert _err_deg(res.bearing_rad, bearing) < GENERAL_BEARING_TOL_DEG
 
 
@@ -49,7 +49,7 @@ def test_non_planar_pair_picks_general_model_and_says_so():
     res = estimate_planar_relative_pose(ra, rb)
     assert res.valid and res.bearing_valid
     assert res.model == "general"
-    assert res.mismatch_llr > RelPoseConfig().mismatch_llr_threshold
+    assert res.diagnostics["mismatch_sigma_ratio"] > RelPoseConfig().mismatch_sigma_ratio
     planar_only = estimate_planar_relative_pose(ra, rb, config=RelPoseConfig(mismatch_check=False))
     # the general estimate is the better one (in the tilted camera frame the motion is still nearly planar)
     assert _err_deg(res.dtheta_rad, dtheta) < GENERAL_DTHETA_TOL_DEG
