@@ -14,6 +14,11 @@ is homed by
 
     python bench/homing.py --json OUT [--quick] [--camera ideal|realistic] [--runs N]
 
+A run succeeds when `home` reports success AND the true final position is
+within 0.08 m of the target pose (`reported_success_rate` is the first part
+alone). With --camera realistic the front end uses the calibrated mount tilt
+(issue 7's calibration), not the per-pose floor jitter.
+
 JSON keys: success_rate, pos_err_m_median, pos_err_m_p95, yaw_err_deg_median,
 steps_median, dist_rel_err_median (every triplet's remaining distance vs the
 true camera-centre distance), plus the same with prefixes opencv_ / open_loop_
