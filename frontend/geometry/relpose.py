@@ -38,9 +38,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .general import GeneralFit, estimate_general, general_covariance, refine_general
-from .planar_essential import (fit_planar_homography, sampson_sq, homography_planar_poses, normalise_rays, planar_pose_to_Rt,
-                               transfer_errors, parallax_px, sampson_residuals, solve_2pt_minimal,
-                               solve_3pt_linear, triangulate_depths, wrap_angle)
+from .planar_essential import (fit_planar_homography, homography_planar_poses, normalise_rays, parallax_px,
+                               planar_pose_to_Rt, sampson_residuals, sampson_sq, solve_2pt_minimal,
+                               solve_3pt_linear, transfer_errors, triangulate_depths, wrap_angle)
 from .prosac import CallableProblem, SacConfig, Sampler, run_sac
 from .refine import RefineResult, covariance_from_fit, refine_planar, refine_rotation_only
 
@@ -65,6 +65,13 @@ class RelPoseConfig:
     max_sigma_bearing_rad: a bearing with a larger standard deviation is reported
         as unobservable too.
     min_noise_px: floor of the noise estimate used in the covariance.
+    refine_rounds: refinement / inlier re-selection rounds after sampling.
+    candidate_factor: after sampling, only matches with Sampson error < factor * threshold of the
+        sampled model are refined (speed; the plane and mismatch tests use all matches).
+    sac_threshold_factor: sampling threshold relative to `threshold_px`.
+    mismatch_check, mismatch_sigma_ratio, mismatch_llr_threshold: see the module docstring.
+    general_max_iterations, general_success_prob: the seeded 5-point LO-RANSAC of the general path;
+        general_min_iterations: the unseeded one when the planar model finds nothing.
     plane_test_factor, plane_sign_test_z: when the inliers fit a vertical plane's homography (median
         transfer error < factor * threshold), the homography's other planar decomposition is refined
         too; one solution wins when the correspondences only it explains outnumber the other's by
@@ -125,7 +132,8 @@ class RelativePoseResult:
     inliers: indices into the input correspondences (input order, not `order`).
     model: "planar" or "general" (the 5-point fallback, issue 7).
     noise_px: pixel noise estimated from the inlier residuals.
-    mismatch_llr: the mismatch statistic (see module docstring); NaN when not computed.
+    mismatch_llr: the cost-drop statistic (see module docstring); NaN when not computed;
+        diagnostics["mismatch_sigma_ratio"] is the deciding noise ratio.
     """
 
     valid: bool

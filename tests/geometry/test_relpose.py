@@ -159,3 +159,25 @@ def test_covariance_is_positive_definite_and_scales_with_noise(camera):
         sig.append(res.sigma_dtheta_rad)
     assert 2.5 < sig[1] / sig[0] < 6.0
     del rng
+
+
+def test_single_wall_is_reported_ambiguous_with_both_solutions():
+    """Only one vertical plane is seen: two planar motions explain every match; say so and give both."""
+    from frontend.geometry.synthetic import true_planar_pose, wall_points
+    cam = PinholeCamera()
+    rng = np.random.default_rng(17)
+    wTa, wTb = (4.0, 3.0, -math.pi / 2), (4.4, 2.2, -math.pi / 2 + 0.3)
+    pts = wall_points(rng, 4000)
+    pts = pts[pts[:, 1] == 0.0]
+    pa, va = cam.project_world(pts, wTa)
+    pb, vb = cam.project_world(pts, wTb)
+    ok = va & vb
+    pa = pa[ok] + rng.normal(0, 0.3, (ok.sum(), 2))
+    pb = pb[ok] + rng.normal(0, 0.3, (ok.sum(), 2))
+    res = relative_pose_from_pixels(cam, pa, pb)
+    assert not res.valid and res.reason.startswith("ambiguous")
+    assert res.num_inliers > 0.9 * ok.sum()
+    bearing, dtheta = true_planar_pose(cam, wTa, wTb)
+    alts = res.diagnostics["alternatives"]
+    assert len(alts) == 2
+    assert min(math.degrees(_err(b, bearing)) + math.degrees(_err(d, dtheta)) for b, d in alts) < 1.0
