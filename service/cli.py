@@ -18,7 +18,6 @@ import json
 import logging
 import sys
 from pathlib import Path
-from typing import Any
 
 from service.config import DEFAULT_HUB_ENDPOINT, ConfigError, ServiceConfig, load_config
 

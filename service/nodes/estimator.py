@@ -30,7 +30,6 @@ query made right after a publish sees it.
 from __future__ import annotations
 
 import collections
-import json
 import logging
 import threading
 import time
@@ -41,7 +40,7 @@ import numpy as np
 from factors.measurements import NodeKey, NodeKind, OdometryStep, PosePrior
 from service.bus import KEEP_QUERY, NodeBus, finish_query, query_params, reply_error, reply_json
 from service.messages import (ESTIMATE_QUERYABLE, GRAPH_QUERYABLE, Command, MeasurementMsg, NodeState, NodeStatus,
-                              Odometry, PoseEstimate, TargetGraphMsg, measurement_to_dict)
+                              Odometry, PoseEstimate, TargetGraphMsg)
 
 log = logging.getLogger(__name__)
 
@@ -354,8 +353,4 @@ class EstimatorNode:
         self._stop.set()
 
 
-def applied_measurements_dicts(node: EstimatorNode) -> list[dict]:
-    return [measurement_to_dict(m) for m in node.applied]
-
-
-__all__ = ["EstimatorNode", "make_estimator", "parse_pairs", "format_pairs", "json"]
+__all__ = ["EstimatorNode", "make_estimator", "parse_pairs", "format_pairs"]

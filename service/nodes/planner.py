@@ -22,7 +22,7 @@ import logging
 import math
 import threading
 import time
-from typing import Any, Callable, Mapping
+from typing import Any, Callable
 
 import numpy as np
 
