@@ -102,24 +102,32 @@ def test_estimator_resumes_from_its_log_with_the_same_graph(single_run):
 
 
 def test_visnav_graph_answers_while_a_run_is_going(tmp_path):
+    """The mission is held mid-excursion (after target 1, before target 2) while `visnav graph` asks."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     cfg = _cfg(tmp_path, listen=[ep])
-    done = threading.Event()
+    held, release, done = threading.Event(), threading.Event(), threading.Event()
     box = {}
+
+    def hold(phase, info):
+        if phase == "excursion" and info.get("step") == 1:
+            held.set()
+            release.wait(60)
 
     def run():
         box["out"] = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", keep_open=True,
-                             frontend_compute="thread")
+                             frontend_compute="thread", on_progress=hold)
         done.set()
 
     t = threading.Thread(target=run, daemon=True)
     t.start()
     try:
+        assert held.wait(60)
         proc = subprocess.run([sys.executable, "-m", "service.cli", "graph", "--connect", ep, "--json",
                                "--timeout", "20"], capture_output=True, text=True, timeout=60)
         assert proc.returncode == 0, proc.stderr[-2000:]
         ans = json.loads(proc.stdout)
-        assert "table" in ans and ans["graph"]["version"] == 1
+        assert [n["target_id"] for n in ans["graph"]["nodes"]] == [1]  # mid-run: only target 1 so far
+        release.set()
         assert done.wait(60)
         # after the mission the service keeps answering: the full graph, and a path
         proc = subprocess.run([sys.executable, "-m", "service.cli", "graph", "--connect", ep, "--from", "1", "--to",
@@ -127,6 +135,7 @@ def test_visnav_graph_answers_while_a_run_is_going(tmp_path):
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert "1→2" in proc.stdout and "path 1 -> 2" in proc.stdout
     finally:
+        release.set()
         done.wait(60)
         if "out" in box and box["out"].nodes is not None:
             box["out"].nodes.close()
