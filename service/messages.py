@@ -263,7 +263,11 @@ def encode_image(gray: np.ndarray, fmt: ImageFormat = ImageFormat.PNG, jpeg_qual
     """(H, W) uint8 grayscale (or (H, W, 3) BGR) -> JPEG/PNG bytes."""
     import cv2
 
-    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if fmt is ImageFormat.JPEG else [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    # PNG: Huffman-only deflate. On noisy 640x480 camera images it is smaller than zlib level 1 (149 vs 173 kB)
+    # and ~1.5x faster to encode and decode (20 + 10 ms vs 33 + 15 ms measured here): captures are on the
+    # mission's critical path.
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if fmt is ImageFormat.JPEG else \
+        [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
     ok, buf = cv2.imencode("." + ("jpg" if fmt is ImageFormat.JPEG else "png"), np.ascontiguousarray(gray), params)
     if not ok:
         raise MessageError("bad_image", f"OpenCV could not encode a {gray.shape} image as {fmt.value}")
