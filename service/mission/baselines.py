@@ -39,14 +39,18 @@ class GreedyCoveragePlanner:
 
     cache: StencilCache
     rng: np.random.Generator
-    spacing_m: float = 0.4
+    spacing_m: float = 0.5
     stop_cost_m: float = 1.5
     min_gain_fraction: float = 0.002
+    max_candidates: int = 40
     name: str = "ours"
 
     def next_stop(self, robot_xy, room, state):
         travel = room.geodesic_from(*robot_xy)
-        cands = candidate_positions(room, self.spacing_m, self.rng)
+        cands = candidate_positions(room, self.spacing_m, self.rng, self.max_candidates)
+        # the robot's own position is always a candidate (no travel)
+        if room.is_free(*robot_xy):
+            cands = np.vstack([cands, np.asarray(robot_xy, float)[None]])
         min_gain = self.min_gain_fraction * state.grid.free_volume
         ch = choose_next_stop(state, self.cache, room, cands, travel, self.stop_cost_m, min_gain=min_gain)
         if ch is None:

@@ -97,18 +97,22 @@ class Stencil:
 class StencilCache:
     """SICs precomputed at different scales and orientations (slide 29), keyed by (heading bin, distance bin)."""
 
-    def __init__(self, sic: SingleImageCover, resolution_m: float, dist_bin_m: float = 0.1):
+    def __init__(self, sic: SingleImageCover, resolution_m: float, dist_ratio: float = 1.12,
+                 max_radius_m: float = 2.0):
         self.sic = sic
         self.res = resolution_m
-        self.dist_bin_m = dist_bin_m
+        self.dist_ratio = dist_ratio
+        self.max_radius_m = max_radius_m
         self._cache: dict[tuple[int, int], Stencil] = {}
 
     def get(self, heading_bin: int, dist_m: float) -> Stencil:
-        db = max(1, int(round(dist_m / self.dist_bin_m)))
+        # geometric distance bins (the SIC scales with D, so equal ratios are equal shape errors)
+        d = float(np.clip(dist_m, self.sic.min_dist_m, self.sic.max_dist_m))
+        db = int(round(math.log(d / self.sic.min_dist_m) / math.log(self.dist_ratio)))
         key = (heading_bin % N_THETA, db)
         st = self._cache.get(key)
         if st is None:
-            st = self._build(key[0], db * self.dist_bin_m)
+            st = self._build(key[0], self.sic.min_dist_m * self.dist_ratio ** db)
             self._cache[key] = st
         return st
 
@@ -122,7 +126,8 @@ class StencilCache:
         sic = self.sic
         d = float(np.clip(dist_m, sic.min_dist_m, sic.max_dist_m))
         umax, vmax, tmax = sic.extent(MAYBE)
-        rmax = math.hypot(umax, vmax) * d + self.res
+        # a cap on the cover's reach: the measured table was sampled inside rooms of a few metres
+        rmax = min(math.hypot(umax, vmax) * d, self.max_radius_m) + self.res
         n = int(math.ceil(rmax / self.res))
         kmax = int(math.ceil(tmax / math.radians(ANGLE_RES_DEG)))
         di, dj, dk = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), np.arange(-kmax, kmax + 1), indexing="ij")
@@ -135,7 +140,7 @@ class StencilCache:
         bx = c * ex + s * ey
         by = -s * ex + c * ey
         lv = sic.level(bx, by, -dth, d)
-        keep = lv >= MAYBE
+        keep = (lv >= MAYBE) & (np.hypot(di, dj) * self.res <= self.max_radius_m)
         return Stencil(np.stack([di[keep], dj[keep], dk[keep]], axis=1).astype(np.int32), lv[keep].astype(np.int8))
 
 
@@ -214,8 +219,10 @@ def apply_stop(state: CoverageState, cache: StencilCache, plan: StopPlan) -> flo
     return (int(np.count_nonzero(yes)) - before) * state.grid.cell_volume
 
 
-def candidate_positions(room: RoomMap, spacing_m: float, rng: np.random.Generator) -> np.ndarray:
-    """(C, 2) free positions on a grid of `spacing_m` with a random offset and jitter (slide 29's random grid)."""
+def candidate_positions(room: RoomMap, spacing_m: float, rng: np.random.Generator,
+                        max_candidates: int | None = None) -> np.ndarray:
+    """(C, 2) free positions on a grid of `spacing_m` with a random offset and jitter (slide 29's random grid),
+    at most `max_candidates` of them (a random subset)."""
     xmin, ymin, xmax, ymax = room.bounds
     ox, oy = rng.uniform(0, spacing_m, 2)
     xs = np.arange(xmin + ox, xmax, spacing_m)
@@ -224,7 +231,10 @@ def candidate_positions(room: RoomMap, spacing_m: float, rng: np.random.Generato
     pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
     pts = pts + rng.uniform(-0.25, 0.25, pts.shape) * spacing_m
     keep = np.array([room.is_free(x, y) for x, y in pts], bool)
-    return pts[keep]
+    pts = pts[keep]
+    if max_candidates is not None and pts.shape[0] > max_candidates:
+        pts = pts[rng.choice(pts.shape[0], max_candidates, replace=False)]
+    return pts
 
 
 @dataclass(frozen=True)

@@ -61,12 +61,12 @@ class MissionConfig:
     room: RoomEstimationConfig = field(default_factory=RoomEstimationConfig)
     homing: Any = None
     sic_path: str | None = None
-    candidate_spacing_m: float = 0.4
+    candidate_spacing_m: float = 0.5
     stop_cost_m: float = 1.5
     lawnmower_spacing_m: float = 1.0
     random_max_step_m: float = 1.5
     max_stops: int = 80
-    max_stops_per_excursion: int = 6
+    max_stops_per_excursion: int = 5
     fallback_sic_scale: float = 0.6
     home_on_targets: bool = True
     build_graph: bool = True
@@ -443,7 +443,8 @@ class _Mission:
                 last_find = (self.drv.images, self.drv.travel_m)
                 ctx.progress("target-found", target_id=tid, targets_found=len(found),
                              targets_total=len(self.target_features), images_taken=self.drv.images)
-            if cfg.home_on_targets and (hit or since_ref >= cfg.max_stops_per_excursion) and not_found:
+            # back to the reference after a find, or after a long excursion (drift, slide 30), whatever the planner
+            if not_found and ((cfg.home_on_targets and hit) or since_ref >= cfg.max_stops_per_excursion):
                 self.return_to_reference()
                 since_ref = 0
         return found, state, last_find
