@@ -152,7 +152,7 @@ def main(argv=None) -> int:
     variants = {"ours": HomingConfig()}
     if not a.no_peers:
         variants["opencv"] = HomingConfig(use_geometry=False)
-        variants["open_loop"] = HomingConfig(closed_loop=False)
+        variants["open_loop"] = HomingConfig(closed_loop=False, undershoot_m=0.0, undershoot_frac=0.0)
     rows = {k: [] for k in variants}
     for i, (t, start, r) in enumerate(starts):
         for name, cfg in variants.items():

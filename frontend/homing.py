@@ -66,6 +66,8 @@ class HomingConfig:
             resection (None: 3-DOF resection).
         max_view_offset_rad: the triplet step's heading stays within this of the target's
             view direction (the step is towards the target when that allows).
+        undershoot_m, undershoot_frac: every travel stops this much short of the estimate
+            (about two odometry sigmas), so the residual is usually ahead of the robot.
         triplet: slide-18 search settings.
         relpose_config: passed to the two-view estimator.
         use_geometry: planar relative pose (GEOM stage); False = OpenCV 5-point (a peer).
@@ -80,7 +82,7 @@ class HomingConfig:
     near_goal_m: float = 0.6
     pos_tol_m: float = 0.012
     yaw_tol_rad: float = math.radians(0.25)
-    max_moves: int = 14
+    max_moves: int = 20
     max_features: int = 1500
     ratio: float = 0.8
     min_map_points: int = 12
@@ -92,6 +94,8 @@ class HomingConfig:
     max_failures: int = 3
     tilt_sigma_rad: float | None = math.radians(1.0)
     max_view_offset_rad: float = math.radians(25.0)
+    undershoot_m: float = 0.003
+    undershoot_frac: float = 0.04
 
     def __post_init__(self) -> None:
         for name in ("step_m", "max_travel_m", "pos_tol_m", "yaw_tol_rad"):
@@ -483,7 +487,10 @@ class _Session:
         pred = t_in_body
         if r > cfg.pos_tol_m or (kind == "approach" and r > 1e-4):
             beta = math.atan2(dy, dx)
+            # Stop a little short: a residual ahead is fixed by a small forward move,
+            # an overshoot needs two half turns (odometry noise grows with |beta|).
             d = min(r, cfg.max_travel_m)
+            d = max(d - (cfg.undershoot_m + cfg.undershoot_frac * d), 0.5 * d)
             # a short correction behind the robot: reverse instead of turning away
             if cfg.allow_reverse and r < cfg.near_goal_m and abs(beta) > math.pi / 2:
                 beta = _wrap(beta + math.pi)
