@@ -15,10 +15,16 @@ product consumes: rotation error |dtheta - dtheta_true|, direction error
 OpenCV) counts as 180 deg in the medians and percentiles. Times are per call
 (median), estimators interleaved on each pair so machine load hits all alike.
 
-CRLB: for each evaluation, the true inliers (Sampson error at the true pose
-< 2 px) and their noise (RMS of those errors) give the bound
-(`geometry.crlb.planar_crlb`); `*_crlb_ratio` = sqrt(median(e^T C^-1 e) / 1.386)
-(1.0 = efficient; errors k times the bound give k).
+Rows: `ours` is the product's answer (an "ambiguous" single-plane result
+counts as a failure); `ours_guess` takes the first alternative of an ambiguous
+result (what a caller without odometry would pick; same call, same time).
+
+CRLB: `*_crlb_ratio` = sqrt(median(e^T C^-1 e) / 1.386) (1.0 = efficient;
+errors k times the bound give k) on synthetic matches with exactly Gaussian
+0.5 px noise (the bound's assumptions hold); `*_crlb_ratio_rendered` is the
+same on the rendered views, with C from the true inliers (Sampson error at the
+true pose < 2 px) and their RMS noise: there the renderer/SIFT add systematic
+errors no estimator removes.
 
 With `--camera realistic` the same pose pairs are also rendered through the
 realistic camera (3 deg pitch, 1 deg roll, 0.3 deg floor jitter, k1 = -0.25,
@@ -237,13 +243,14 @@ def print_table(summary, tag, title):
 
 # ------------------------------------------------------------------ mismatch curve
 def mismatch_curve(samples, f, rng, tilts_deg=(0.0, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 3.0)):
-    """Planar fit vs the 5-DOF fit when the rays are levelled with a wrong tilt of `delta` degrees.
+    """Planar fit vs the general fit when the rays are levelled with a wrong tilt of `delta` degrees.
 
-    For each tilt error: the distribution of the mismatch statistic llr and the median direction and
-    rotation errors of the planar and of the general estimate, and of the rule with a few thresholds.
+    For each tilt error: the distribution of the mismatch statistic (sigma_planar / sigma_general)
+    and the median direction and rotation errors of the planar and of the general estimate, and of
+    the rule "general when the ratio exceeds t" for a few t.
     """
     rows = []
-    thresholds = (20.0, 40.0, 60.0, 100.0, 200.0)
+    thresholds = (1.05, 1.1, 1.2, 1.5, 2.0)
     for delta in tilts_deg:
         llr, e_pl, e_ge, r_pl, r_ge = [], [], [], [], []
         for ra, rb, (bt, dt) in samples:
@@ -252,26 +259,28 @@ def mismatch_curve(samples, f, rng, tilts_deg=(0.0, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0
             ra2, rb2 = ra @ Rerr.T, rb @ Rerr.T
             ok = (ra2[:, 2] > 1e-6) & (rb2[:, 2] > 1e-6)
             ra2, rb2 = ra2[ok], rb2[ok]
-            rp = estimate_planar_relative_pose(ra2, rb2, config=RelPoseConfig(focal_px=f, mismatch_llr_threshold=math.inf))
-            rg = estimate_planar_relative_pose(ra2, rb2, config=RelPoseConfig(focal_px=f, mismatch_llr_threshold=-math.inf,
-                                                                              general_resample_ratio=math.inf))
-            if not (rp.valid and rp.bearing_valid and rg.valid and rg.bearing_valid) or not math.isfinite(rp.mismatch_llr):
+            rp = estimate_planar_relative_pose(ra2, rb2, config=RelPoseConfig(focal_px=f, mismatch_sigma_ratio=math.inf))
+            rg = estimate_planar_relative_pose(ra2, rb2, config=RelPoseConfig(focal_px=f, mismatch_sigma_ratio=-math.inf))
+            if not (rp.valid and rp.bearing_valid and rg.valid and rg.bearing_valid):
                 continue
-            llr.append(rp.mismatch_llr)
+            q = rp.diagnostics.get("mismatch_sigma_ratio", math.nan)
+            if not math.isfinite(q):
+                continue
+            llr.append(q)
             e_pl.append(wrap_deg(rp.bearing_rad - bt))
             e_ge.append(wrap_deg(rg.bearing_rad - bt))
             r_pl.append(wrap_deg(rp.dtheta_rad - dt))
             r_ge.append(wrap_deg(rg.dtheta_rad - dt))
         llr, e_pl, e_ge = np.array(llr), np.array(e_pl), np.array(e_ge)
         row = {"tilt_err_deg": delta, "n": int(llr.size),
-               "llr_p10": float(np.percentile(llr, 10)), "llr_median": float(np.median(llr)),
-               "llr_p90": float(np.percentile(llr, 90)),
+               "sigma_ratio_p10": float(np.percentile(llr, 10)), "sigma_ratio_median": float(np.median(llr)),
+               "sigma_ratio_p90": float(np.percentile(llr, 90)),
                "planar_dir_err_deg": float(np.median(e_pl)), "general_dir_err_deg": float(np.median(e_ge)),
                "planar_rot_err_deg": float(np.median(r_pl)), "general_rot_err_deg": float(np.median(r_ge))}
         for th in thresholds:
             sel = np.where(llr > th, e_ge, e_pl)
-            row[f"rule_dir_err_deg_at_{int(th)}"] = float(np.median(sel))
-            row[f"general_rate_at_{int(th)}"] = float(np.mean(llr > th))
+            row[f"rule_dir_err_deg_at_{th:g}"] = float(np.median(sel))
+            row[f"general_rate_at_{th:g}"] = float(np.mean(llr > th))
         rows.append(row)
     return rows
 
@@ -422,18 +431,20 @@ def main(argv=None) -> int:
     print(f"\nours / opencv_magsac time: {summary['ours_ms_over_opencv_magsac']:.3f} (target <= 0.25); "
           f"ours / poselib time: {summary['ours_ms_over_poselib']:.3f} (target <= 0.1); CPU time ratios "
           f"{summary['ours_cpu_over_opencv_magsac']:.3f} and {summary['ours_cpu_over_poselib']:.3f}")
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
     if args.mismatch_curve:
         curve = mismatch_curve(curve_samples, cams["ideal"].fx_px, np.random.default_rng(args.seed + 1))
         summary["mismatch_curve"] = curve
-        print("\nmismatch curve (rays levelled with a wrong tilt; llr = planar-vs-general cost drop / sigma^2):")
-        ths = (20, 40, 60, 100, 200)
-        print(f"{'tilt':>5s} {'n':>4s} {'llr p10/med/p90':>24s} {'dir planar':>10s} {'general':>8s} "
-              f"{'rot planar':>10s} {'general':>8s}  " + " ".join(f"rule@{t:<4d}" for t in ths))
+        print("\nmismatch curve (rays levelled with a wrong tilt; q = sigma_planar / sigma_general):")
+        ths = (1.05, 1.1, 1.2, 1.5, 2.0)
+        print(f"{'tilt':>5s} {'n':>4s} {'q p10/med/p90':>20s} {'dir planar':>10s} {'general':>8s} "
+              f"{'rot planar':>10s} {'general':>8s}  " + " ".join(f"rule@{t:<5g}" for t in ths))
         for row in curve:
-            print(f"{row['tilt_err_deg']:5.2f} {row['n']:4d} {row['llr_p10']:7.1f}/{row['llr_median']:7.1f}/"
-                  f"{row['llr_p90']:8.1f} {row['planar_dir_err_deg']:10.3f} {row['general_dir_err_deg']:8.3f} "
+            print(f"{row['tilt_err_deg']:5.2f} {row['n']:4d} {row['sigma_ratio_p10']:6.3f}/{row['sigma_ratio_median']:6.3f}/"
+                  f"{row['sigma_ratio_p90']:6.3f} {row['planar_dir_err_deg']:10.3f} {row['general_dir_err_deg']:8.3f} "
                   f"{row['planar_rot_err_deg']:10.3f} {row['general_rot_err_deg']:8.3f}  "
-                  + " ".join(f"{row[f'rule_dir_err_deg_at_{t}']:5.2f}/{row[f'general_rate_at_{t}']:.2f}" for t in ths))
+                  + " ".join(f"{row[f'rule_dir_err_deg_at_{t:g}']:5.2f}/{row[f'general_rate_at_{t:g}']:.2f}" for t in ths))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
     print(f"wrote {args.json}")

@@ -18,7 +18,9 @@ the noise ratio sigma_planar / sigma_general of their inliers (ideal camera: med
 realistic camera after tilt calibration, 0.3 deg floor jitter: p10 1.12, median 2.6) and the drop
 of the truncated Sampson cost over all matches in noise variances, llr = (C_planar - C_general) /
 sigma^2 (ideal: median 43, p90 168; realistic: p10 106, median 1900). When the ratio exceeds
-`mismatch_sigma_ratio` (or llr exceeds `mismatch_llr_threshold`, off by default: with many outliers
+`mismatch_sigma_ratio`, or the general fit has `mismatch_inlier_ratio` times the planar inliers
+(gross tilt: the planar inliers are a small consistent subset; ideal camera p90 1.06, synthetic
+planar pair with 50 % outliers 1.18), (or llr exceeds `mismatch_llr_threshold`, off by default: with many outliers
 the 3 extra degrees of freedom capture outliers near the threshold, measured llr = 339 on an exactly
 planar synthetic pair with 50 % outliers), the planar model does not hold: a
 short PoseLib 5-point LO-RANSAC seeded with the planar estimate gives the general estimate,
@@ -97,6 +99,7 @@ class RelPoseConfig:
     mismatch_check: bool = True
     mismatch_llr_threshold: float = math.inf  # off: 5-DOF models capture outliers near the threshold
     mismatch_sigma_ratio: float = 1.1
+    mismatch_inlier_ratio: float = 1.3
     general_max_iterations: int = 100
     general_success_prob: float = 0.99
     candidate_factor: float = 4.0
@@ -418,7 +421,8 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, order, thr, f, c
     sigma_ratio = (planar.noise_px / f) / gen.noise if math.isfinite(planar.noise_px) else math.inf
     diag.update(general_inliers=gen.num_inliers, general_inlier_ratio=ratio, mismatch_llr=llr,
                 mismatch_sigma_ratio=sigma_ratio)
-    if llr <= config.mismatch_llr_threshold and sigma_ratio <= config.mismatch_sigma_ratio:
+    if (llr <= config.mismatch_llr_threshold and sigma_ratio <= config.mismatch_sigma_ratio
+            and ratio <= config.mismatch_inlier_ratio):
         return replace(planar, mismatch_llr=llr, diagnostics=diag)
     # the planar inlier set may be poor (a tilted camera's planar residuals exceed the threshold):
     # a short 5-point LO-RANSAC seeded with the refined estimate
