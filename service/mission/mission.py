@@ -617,17 +617,24 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
     moves = 0
     for attempt in range(max_random_moves + 1):
         ctx.progress("nav-scan", attempt=attempt)
+        # a full turn first: homing works best onto a target seen nearly straight ahead, so rank the Yes views
+        seen = []
         for k in range(12):
             f = extract(drv.capture())
-            res = [r for r in matcher.match(f) if r.level is MatchLevel.YES]
-            if res:
-                cand = res[0].target_id
-                if m.home_onto("nav", cand, feats[cand], target(cand)):
-                    start = cand
-                break
+            for r in matcher.match(f):
+                if r.level is MatchLevel.YES:
+                    b = float(getattr(r.relpose, "bearing_rad", 0.0)) if r.relpose is not None else 0.0
+                    bv = bool(getattr(r.relpose, "bearing_valid", False)) if r.relpose is not None else False
+                    seen.append((abs(b) if bv and math.isfinite(b) else 0.5, -r.score, k, r.target_id))
             drv.move(math.radians(30.0), 0.0)
-        if start is not None:
-            break
+        # the robot faces heading 12 * 30 deg = its start heading again
+        if seen:
+            # only the best view is tried: homing moves the robot, the other views are stale then
+            _, _, k, cand = min(seen)
+            drv.move(_wrap(math.radians(30.0 * k)), 0.0)
+            if m.home_onto("nav", cand, feats[cand], target(cand)):
+                start = cand
+                break
         moves += 1
         drv.move(float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(0.3, 1.0)))
     if start is None:
