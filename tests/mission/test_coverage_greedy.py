@@ -72,3 +72,28 @@ def test_travel_cost_trades_gain_for_distance():
     travel = room.geodesic_from(*near)
     choice = choose_next_stop(state, cache, room, np.array([near, far]), travel, stop_cost_m=0.5)
     assert (choice.plan.x_m, choice.plan.y_m) == tuple(near)
+
+
+def test_lawnmower_sweeps_rows_and_random_walk_stays_reachable():
+    from service.mission.baselines import LawnmowerPlanner, RandomWalkPlanner
+
+    room = _box_room()
+    state = CoverageState.empty(ConfigGrid.from_room(room))
+    lm = LawnmowerPlanner(1.0)
+    stops = []
+    while (p := lm.next_stop((2.0, 1.5), room, state)) is not None:
+        stops.append((p.x_m, p.y_m))
+        assert len(p.headings_rad) == 12 and room.is_free(p.x_m, p.y_m)
+    ys = sorted({round(y, 3) for _, y in stops})
+    assert len(ys) >= 2 and all(abs(b - a - 1.0) < 1e-6 for a, b in zip(ys, ys[1:]))
+    # boustrophedon: consecutive rows run in opposite directions
+    row0 = [x for x, y in stops if round(y, 3) == ys[0]]
+    row1 = [x for x, y in stops if round(y, 3) == ys[1]]
+    assert row0 == sorted(row0) and row1 == sorted(row1, reverse=True)
+    rw = RandomWalkPlanner(np.random.default_rng(0), max_step_m=1.5, max_stops=20)
+    at = (2.0, 1.5)
+    for _ in range(20):
+        p = rw.next_stop(at, room, state)
+        assert room.is_free(p.x_m, p.y_m) and math.hypot(p.x_m - at[0], p.y_m - at[1]) < 1.5 + 1e-9
+        at = (p.x_m, p.y_m)
+    assert rw.next_stop(at, room, state) is None
