@@ -11,7 +11,9 @@ GOTCHAS: a busy Python thread in the receiving process slows Zenoh's callback
 thread (the GIL: 0.1 -> 5 ms). With `compute="process"` the matching runs in a
 spawned child process and this process only receives, decodes and forwards
 (images go through a bounded queue; when the child is behind, the oldest
-waiting image is dropped and counted in `counters.dropped`).
+waiting image is dropped and counted in `counters.dropped`). The child runs at
+lower priority (`COMPUTE_NICE`): its answers are advisory, the planner's own
+vision is on the mission's critical path.
 """
 
 from __future__ import annotations
@@ -29,6 +31,9 @@ from service.messages import (CameraImage, CameraInfo, MatchVerdict, NodeState, 
 log = logging.getLogger(__name__)
 
 HEARTBEAT_S = 2.0
+COMPUTE_NICE = 10
+"""Niceness of the spawned matching process. Small-world mission, busy 2-core machine: 128 s with an un-niced
+matching child vs 78 s without a front end; niced, 53 s vs 44 s (local, no bus: 50 s)."""
 _VERDICT = {"YES": MatchVerdict.YES, "MAYBE": MatchVerdict.MAYBE, "NO": MatchVerdict.NO}
 
 
@@ -66,6 +71,10 @@ def _compute_main(inq: "mp.Queue", outq: "mp.Queue") -> None:
     import os
 
     parent = os.getppid()
+    try:  # recognition here is advisory: never take CPU from the mission's own vision on a 2-core machine
+        os.nice(COMPUTE_NICE)
+    except OSError:
+        pass
     m = _Matcher()
     while True:
         try:
