@@ -77,17 +77,29 @@ def test_reoptimize_reproduces_the_online_graph(single_run):
     assert [n.target_id for n in r.batch.nodes] == [n.target_id for n in r.online.nodes]
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", range(6))
 def test_truncated_log_still_reoptimizes(single_run, tmp_path, seed):
+    """Cut the finished log at a random byte: what survives re-optimises, and the batch graph holds exactly the
+    targets that the surviving measurements reach."""
+    from factors.measurements import NodeKind
+    from service.nodes.offline import applied_measurements
+
     data = Path(single_run.log_path).read_bytes()
-    contents = read_log(single_run.log_path)
-    # cut somewhere after the first applied measurements were flushed
-    cut = int(np.random.default_rng(seed).integers(len(data) // 2, len(data) - 1))
+    n_all = len(list(read_log(single_run.log_path).messages("/estimator/applied")))
+    cut = int(np.random.default_rng(seed).integers(1, len(data) - 1))
     p = tmp_path / "cut.mcap"
     p.write_bytes(data[:cut])
+    kept = read_log(p)
+    if not applied_measurements(kept):  # cut before the first complete chunk with a measurement: a clear error
+        with pytest.raises(ValueError, match="no applied measurements"):
+            reoptimize_log(p)
+        return
     r = reoptimize_log(p)
-    assert r.truncated and 0 < r.n_measurements <= len(list(contents.messages("/estimator/applied")))
-    assert len(r.batch.nodes) >= 1
+    assert r.truncated and 0 < r.n_measurements <= n_all
+    reached = {k.index for m in applied_measurements(kept) for k in (getattr(m, "from_key", None),
+                                                                      getattr(m, "to_key", None))
+               if k is not None and k.kind is NodeKind.TARGET}
+    assert {n.target_id for n in r.batch.nodes} == reached
 
 
 def test_estimator_resumes_from_its_log_with_the_same_graph(single_run):
