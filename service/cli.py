@@ -165,7 +165,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_reoptimize(args: argparse.Namespace) -> int:
     from service.nodes.offline import reoptimize_log, side_by_side
 
-    r = reoptimize_log(args.log)
+    try:
+        r = reoptimize_log(args.log)
+    except (ValueError, FileNotFoundError) as e:
+        raise SystemExit(f"visnav reoptimize: {e}")
     online = r.online or r.isam2
     title = "online (logged)" if r.online is not None else "online (iSAM2 replay; no graph in the log)"
     print(f"{r.n_measurements} measurements{' (log truncated)' if r.truncated else ''}")
