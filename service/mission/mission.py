@@ -95,6 +95,11 @@ class Detection:
     level: str
     images_so_far: int
     travel_so_far_m: float
+    pose_est: tuple[float, float, float] = (math.nan,) * 3
+    """robot pose estimate when the image was taken (reference frame)."""
+    bearing_rad: float = math.nan
+    """direction to the target's camera centre seen from the image (body frame), nan if unobservable."""
+    dtheta_rad: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -327,6 +332,30 @@ class _Mission:
                  self.ref_key, pick.num_features_a)
         return est
 
+    def home_via_ray(self, tid: int) -> bool:
+        """Homing from the detecting view failed: the target lies along the view's bearing (slides 11, 15).
+
+        Stand on that ray (half, then a quarter, then three quarters of its
+        free length), face the target's heading (the view's heading plus the
+        measured dtheta), and home again from there.
+        """
+        det = next((d for d in reversed(self.detections) if d.target_id == tid), None)
+        if det is None or self.room is None or not (math.isfinite(det.bearing_rad) and math.isfinite(det.dtheta_rad)):
+            return False
+        x, y, th = det.pose_est
+        phi, psi = th + det.bearing_rad, _wrap(th + det.dtheta_rad)
+        free_len = self.room.ray_distance(x, y, phi) - self.cfg.room.robot_radius_m
+        for frac in (0.5, 0.25, 0.75):
+            s = frac * free_len
+            px, py = x + s * math.cos(phi), y + s * math.sin(phi)
+            if s < 0.3 or not self.room.is_free(px, py):
+                continue
+            self.ctx.progress("target-approach", target_id=tid, x_m=round(px, 2), y_m=round(py, 2))
+            self.drive_to((px, py), psi, tol_m=0.1)
+            if self.home_onto("target", tid, self.target_features[tid], target(tid)):
+                return True
+        return False
+
     def explore(self) -> bool:
         """Coverage of the known free space is exhausted: scan again (12 stereo pairs) at the best frontier.
 
@@ -436,7 +465,8 @@ class _Mission:
                          images_taken=self.drv.images, covered=round(state.covered_fraction(), 3))
             for tid in hit:
                 if cfg.home_on_targets:
-                    if not self.home_onto("target", tid, self.target_features[tid], target(tid)):
+                    if not (self.home_onto("target", tid, self.target_features[tid], target(tid))
+                            or self.home_via_ray(tid)):
                         continue  # seen but not reached: keep searching for it
                 not_found.discard(tid)
                 found.append(tid)
@@ -459,8 +489,13 @@ class _Mission:
                 m = self.matcher.score_one(f, tid)
                 if m.level is MatchLevel.YES:
                     hits.append(tid)
-                    self.detections.append(Detection(tid, stop_index, h, float(m.score), m.level.name,
-                                                     self.drv.images, self.drv.travel_m))
+                    rp = m.relpose
+                    bv = rp is not None and bool(getattr(rp, "bearing_valid", False))
+                    self.detections.append(Detection(
+                        tid, stop_index, h, float(m.score), m.level.name, self.drv.images, self.drv.travel_m,
+                        tuple(float(v) for v in _pose_est(self.ctx)),
+                        float(rp.bearing_rad) if bv else math.nan,
+                        float(rp.dtheta_rad) if rp is not None and math.isfinite(rp.dtheta_rad) else math.nan))
             if hits and self.cfg.home_on_targets:
                 return hits[:1], n + 1
         return hits, len(plan.headings_rad)
