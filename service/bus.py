@@ -426,4 +426,13 @@ def reply_error(query: zenoh.Query, reason: str) -> None:
 
 
 def query_params(query: zenoh.Query) -> dict[str, str]:
-    return {str(k): str(v) for k, v in dict(query.parameters).items()}
+    """Selector parameters as a dict. Zenoh separates them with ';'; '&' (URL habit: `?from=1&to=2`) is
+    accepted too."""
+    out: dict[str, str] = {}
+    for k, v in dict(query.parameters).items():
+        parts = f"{k}={v}".split("&")
+        for part in parts:
+            key, _, val = part.partition("=")
+            if key:
+                out[key] = val
+    return out

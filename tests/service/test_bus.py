@@ -184,3 +184,15 @@ def test_images_may_drop_but_drops_are_counted(bus):
     # publisher's DROP congestion control discarded it first)
     assert wait_until(lambda: len(seen) + max(slow.counters.dropped, slow.counters.missing) == n, 10)
     assert slow.counters.dropped > 0 and seen == sorted(seen)
+
+
+def test_graph_query_parameters_accept_both_separators(bus):
+    from service.nodes.estimator import EstimatorNode
+
+    est = EstimatorNode(bus.node("estimator"))
+    time.sleep(0.05)
+    for sel in ("graph?from=1;to=2", "graph?from=1&to=2"):
+        replies = list(bus.session.get(bus.key(sel), timeout=5.0))
+        ans = json.loads(replies[0].ok.payload.to_bytes())
+        assert ans["path"]["ok"] is False and "table" in ans, sel
+    est.close()
