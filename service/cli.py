@@ -203,7 +203,7 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
     import math
 
     true = getattr(robot.profile, "true", None) or getattr(robot, "true_camera", lambda: None)()
-    print(f"valid={cal.valid} ({cal.reason}) pitch={math.degrees(cal.pitch_rad):.3f} deg "
+    print(f"valid={cal.valid}{f' ({cal.reason})' if cal.reason else ''} pitch={math.degrees(cal.pitch_rad):.3f} deg "
           f"roll={math.degrees(cal.roll_rad):.3f} deg residual={cal.residual_rad:.2e} rad")
     if true is not None and hasattr(true, "pitch_rad"):
         print(f"simulator truth (mount, incl. floor jitter): pitch={math.degrees(true.pitch_rad):.3f} deg "
