@@ -66,6 +66,7 @@ class HomingConfig:
             resection (None: 3-DOF resection).
         max_view_offset_rad: the triplet step's heading stays within this of the target's
             view direction (the step is towards the target when that allows).
+        max_abs_dtheta_rad: a relative pose to the target turning more than this is rejected.
         undershoot_m, undershoot_frac: every travel stops this much short of the estimate
             (about two odometry sigmas), so the residual is usually ahead of the robot.
         triplet: slide-18 search settings.
@@ -80,8 +81,8 @@ class HomingConfig:
     step_m: float = 0.3
     max_travel_m: float = 1.5
     near_goal_m: float = 0.6
-    pos_tol_m: float = 0.012
-    yaw_tol_rad: float = math.radians(0.25)
+    pos_tol_m: float = 0.02
+    yaw_tol_rad: float = math.radians(0.3)
     max_moves: int = 20
     max_features: int = 1500
     ratio: float = 0.8
@@ -95,6 +96,7 @@ class HomingConfig:
     tilt_sigma_rad: float | None = math.radians(1.0)
     max_view_offset_rad: float = math.radians(25.0)
     undershoot_m: float = 0.003
+    max_abs_dtheta_rad: float = math.radians(75.0)
     undershoot_frac: float = 0.04
 
     def __post_init__(self) -> None:
@@ -430,10 +432,13 @@ class _Session:
         cfg, cam, ft = self.cfg, self.camera, self.target
         m_at, rel_at = relpose_between(cam, fa, ft, ratio=cfg.ratio, config=cfg.relpose_config,
                                        use_geometry=cfg.use_geometry)
-        hyps_at = pose_hypotheses(rel_at)
+        # An image that overlaps the target image cannot be turned against it by much
+        # more than the field of view: such a solution is a wrong two-view fit.
+        hyps_at = [h for h in pose_hypotheses(rel_at) if abs(h[1]) <= cfg.max_abs_dtheta_rad]
         if not hyps_at:
             self.records.append(HomingStep("triplet", rel_at))
-            return "no_pose", None, f"no relative pose to the target: {rel_at.reason}"
+            why = rel_at.reason if not pose_hypotheses(rel_at) else "implausible heading change to the target"
+            return "no_pose", None, f"no relative pose to the target: {why}"
         if rel_at.valid and not getattr(rel_at, "bearing_valid", True):
             # zero baseline: the camera centres coincide (within the parallax threshold)
             self.records.append(HomingStep("triplet", rel_at))
