@@ -537,6 +537,11 @@ def _scaled_sic(sic: SingleImageCover, s: float) -> SingleImageCover:
     return replace(sic, u_axis=sic.u_axis * s, v_axis=sic.v_axis * s)
 
 
+def not_all_returned(m: "_Mission") -> bool:
+    """True when the last homing was not onto the reference (the robot is away from it)."""
+    return bool(m.homings) and m.homings[-1].kind != "reference"
+
+
 def graph_from_estimates(ctx, ids, connected, failed):
     """TargetGraph from the context: the back end's joint estimate when offered, else marginals."""
     from factors.graph import TargetEdge, TargetGraph, TargetNode
@@ -587,9 +592,12 @@ def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
     if len(found) < total:
         search_images, search_travel = m.drv.images, m.drv.travel_m
     connected, failed, graph = set(), set(), None
-    if cfg.home_on_targets and cfg.build_graph and len(found) >= 1:
-        if len(found) >= 2:
+    if cfg.home_on_targets and len(found) >= 1:
+        if cfg.build_graph and len(found) >= 2:
             connected, failed = m.build_graph(found)
+        elif not_all_returned(m):
+            m.return_to_reference()
+        # without graph building the graph still carries the target nodes (navigation then drives on them)
         graph = graph_from_estimates(ctx, sorted(found), connected, failed)
     tgt_est = {}
     for tid in found:
