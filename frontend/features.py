@@ -27,6 +27,12 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 DEFAULT_MAX_FEATURES = 1500
+# OpenCV's SIFT doubles the image first and maps keypoints back with x/2, not
+# (x + 0.5)/2 - 0.5: every keypoint sits +0.25 px right and down of the blob
+# it found (measured: 0.251, 0.248 px on 108 synthetic Gaussian blobs). A
+# constant shift in both images acts as a 0.03 degree camera tilt, which the
+# planar model cannot absorb, so it is removed here.
+SIFT_KEYPOINT_BIAS_PX = 0.25
 DEFAULT_RATIO = 0.8
 DESCRIPTOR_DIM = 128
 
@@ -139,7 +145,7 @@ def extract(gray: np.ndarray, max_features: int = DEFAULT_MAX_FEATURES) -> Featu
     if desc is None or len(kps) == 0:
         log.debug("no SIFT features in %s image", shape)
         return Features.empty(shape)
-    pts = np.array([k.pt for k in kps], dtype=np.float64)
+    pts = np.array([k.pt for k in kps], dtype=np.float64) - SIFT_KEYPOINT_BIAS_PX
     resp = np.array([k.response for k in kps], dtype=np.float64)
     size = np.array([k.size for k in kps], dtype=np.float64)
     order = np.argsort(-resp, kind="stable")[:max_features]
