@@ -41,11 +41,12 @@ from frontend.features import Features, Matches, match
 log = logging.getLogger(__name__)
 
 # Produced by `python bench/target_roc.py --json OUT` (3 shipped worlds, 360 views,
-# 1560 pairs, ideal camera; definitions in the bench's docstring): the largest
-# score of a non-overlapping pair was 15, so YES = 1.5 x 15 -> 23 (FPR 0, TPR 0.69
-# of truly overlapping pairs); MAYBE = the smallest score with FPR <= 1 %: 13
-# (FPR 0.4 %, TPR 0.77).
-YES_MIN_INLIERS = 23
+# 1560 pairs: 196 truly overlapping, 1208 not, ideal camera; definitions in the
+# bench's docstring): the largest score of a non-overlapping pair was 17 (p99 12),
+# so YES = 1.5 x 17 -> 26 (FPR 0, TPR 0.66); MAYBE = the smallest score with FPR
+# <= 1 %: 13 (FPR 0.4 %, TPR 0.78). An earlier run of the same code gave 23 / 13
+# (sensor noise differs run to run): the margin covers it.
+YES_MIN_INLIERS = 26
 MAYBE_MIN_INLIERS = 13
 COARSE_FEATURES = 300
 FINE_FEATURES = 600
