@@ -84,7 +84,7 @@ def search(world, seed: int, est, planner: str, spacing_m: float = 1.0, changes:
             "spacing_m": spacing_m if planner == "lawnmower" else None, "changes": changes}
 
 
-def bench_world(name: str, seeds: list[int], do_random: bool) -> dict:
+def bench_world(name: str, seeds: list[int], do_random: bool, only_ours: bool = False) -> dict:
     world = load_world(shipped_world_path(name))
     rooms = {}
     for s in seeds:
@@ -96,8 +96,8 @@ def bench_world(name: str, seeds: list[int], do_random: bool) -> dict:
     for r in ours:
         log.info("%s ours seed %d: %d/%d found, %d images, %.1f m", name, r["seed"], r["found"], r["total"],
                  r["images"], r["travel_m"])
-    lawn, spacing = None, None
-    for sp in SPACINGS_M:
+    lawn, spacing = [], None
+    for sp in (() if only_ours else SPACINGS_M):
         runs = []
         for s in seeds:
             r = search(world, s, rooms[s], "lawnmower", spacing_m=sp)
@@ -110,7 +110,7 @@ def bench_world(name: str, seeds: list[int], do_random: bool) -> dict:
             lawn, spacing = runs, sp
             break
         lawn, spacing = runs, sp
-    rnd = [search(world, s, rooms[s], "random") for s in seeds] if do_random else []
+    rnd = [search(world, s, rooms[s], "random") for s in seeds] if do_random and not only_ours else []
     med = lambda rs, k: float(np.median([r[k] for r in rs])) if rs else None  # noqa: E731
     rate = lambda rs: float(np.mean([r["found"] == r["total"] for r in rs])) if rs else None  # noqa: E731
     return {"world": name, "seeds": seeds, "lawnmower_spacing_m": spacing,
@@ -128,6 +128,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="3 seeds, no random walk on room/two_rooms")
     ap.add_argument("--worlds", default="small,room,two_rooms")
     ap.add_argument("--seeds", type=int, default=None)
+    ap.add_argument("--only-ours", action="store_true", help="skip the baselines (tuning runs)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     for n in ("frontend", "factors", "service"):
@@ -137,22 +138,23 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     per = []
     for w in args.worlds.split(","):
-        per.append(bench_world(w, seeds, do_random=not args.quick or w == "small"))
+        per.append(bench_world(w, seeds, do_random=not args.quick or w == "small", only_ours=args.only_ours))
     pool = lambda k: [r[k] for r in per if r[k] is not None]  # noqa: E731
     out = {
         "ours_images": float(np.median(pool("ours_images"))),
-        "lawnmower_images": float(np.median(pool("lawnmower_images"))),
+        "lawnmower_images": float(np.median(pool("lawnmower_images"))) if pool("lawnmower_images") else None,
         "random_images": float(np.median(pool("random_images"))) if pool("random_images") else None,
         "ours_travel_m": float(np.median(pool("ours_travel_m"))),
-        "lawnmower_travel_m": float(np.median(pool("lawnmower_travel_m"))),
+        "lawnmower_travel_m": float(np.median(pool("lawnmower_travel_m"))) if pool("lawnmower_travel_m") else None,
         "found_rate": float(np.mean(pool("found_rate"))),
         "found_rate_changes": float(np.mean(pool("found_rate_changes"))),
         "images_ratio_ours_over_lawnmower": None, "travel_ratio_ours_over_lawnmower": None,
         "seeds_per_world": n_seeds, "worlds": per, "wall_s": round(time.perf_counter() - t0, 1),
         "note": "search only (detection, no homing), from the end of room estimation; medians over seeds",
     }
-    out["images_ratio_ours_over_lawnmower"] = round(out["ours_images"] / out["lawnmower_images"], 3)
-    out["travel_ratio_ours_over_lawnmower"] = round(out["ours_travel_m"] / max(out["lawnmower_travel_m"], 1e-9), 3)
+    if out["lawnmower_images"]:
+        out["images_ratio_ours_over_lawnmower"] = round(out["ours_images"] / out["lawnmower_images"], 3)
+        out["travel_ratio_ours_over_lawnmower"] = round(out["ours_travel_m"] / max(out["lawnmower_travel_m"], 1e-9), 3)
     Path(args.json).write_text(json.dumps(out, indent=2))
     print(f"{'world':>10} {'spacing':>8} {'ours img':>9} {'lawn img':>9} {'rand img':>9} {'ours m':>7} "
           f"{'lawn m':>7} {'found':>6} {'changes':>8}")

@@ -98,7 +98,7 @@ class StencilCache:
     """SICs precomputed at different scales and orientations (slide 29), keyed by (heading bin, distance bin)."""
 
     def __init__(self, sic: SingleImageCover, resolution_m: float, dist_ratio: float = 1.12,
-                 max_radius_m: float = 2.0):
+                 max_radius_m: float = 3.5):
         self.sic = sic
         self.res = resolution_m
         self.dist_ratio = dist_ratio

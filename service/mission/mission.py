@@ -78,6 +78,8 @@ class MissionConfig:
     """extra room-estimation scans at exploration frontiers when the known space is covered."""
     frontier_radius_m: float = 1.5
     frontier_min_unknown_cells: int = 40
+    explore_at_coverage: float = 0.8
+    """ours explores a frontier once this fraction of the known configuration space is covered."""
 
     def __post_init__(self) -> None:
         if self.planner not in ("ours", "lawnmower", "random"):
@@ -425,7 +427,10 @@ class _Mission:
         fallback = 0
         while not_found and len(self.stops) < cfg.max_stops:
             p = _pose_est(ctx)
-            plan = planner.next_stop((p[0], p[1]), room, state)
+            # ours: most of the known space covered and targets still missing -> look beyond it first
+            early = (cfg.planner == "ours" and self.scans_done < cfg.max_scans
+                     and state.covered_fraction() >= cfg.explore_at_coverage)
+            plan = None if early else planner.next_stop((p[0], p[1]), room, state)
             if plan is None and self.scans_done < cfg.max_scans and self.explore():
                 # a new scan grew the map: rebuild the grid, replay the coverage so far, go on
                 room = self.room
