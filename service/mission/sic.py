@@ -345,10 +345,19 @@ def calibrate(worlds=("room", "small"), distances_m=(1.0, 1.5, 2.0, 3.0), refs_p
     prov = {"command": command or "visnav calibrate-sic", "seed": seed, "worlds": list(worlds),
             "distances_m": list(distances_m), "views": len(samples), "references": used,
             "matcher": "frontend.target_match.TargetMatcher (default thresholds)",
+            "thresholds": _thresholds(),
             "wall_s": round(time.perf_counter() - t0, 1),
             "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     return SingleImageCover(u, v, t, levels, min_dist_m=min(distances_m) * 0.5, max_dist_m=max(distances_m) * 2.0,
                             scaling=scaling, provenance=prov), samples
+
+
+def _thresholds() -> dict:
+    from dataclasses import asdict
+
+    from frontend.target_match import TargetThresholds
+
+    return {k: v for k, v in asdict(TargetThresholds()).items() if isinstance(v, (int, float))}
 
 
 def _group(samples, used):
