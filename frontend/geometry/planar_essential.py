@@ -307,3 +307,123 @@ def homography_planar_poses(H: np.ndarray) -> list[tuple[float, float]]:
         cc = -R.T @ np.array([tx, 0.0, tz])
         out.append((math.atan2(-cc[0], cc[2]), float(wrap_angle(th))))
     return out
+
+
+class SampsonData:
+    """Per-correspondence terms of the planar Sampson error, precomputed once (speed).
+
+    With w = (cos g, sin g, cos b, sin b) the epipolar numerator is D @ w (D = `design_rows`)
+    and the Sampson denominator is F @ v with v = (cos^2 g, cos g sin g, cos^2 b, cos b sin b,
+    sin^2 g + sin^2 b) and F rows (ya^2 + xb^2, -2 xb, yb^2 + xa^2, 2 xa, 1): scoring M models
+    on N correspondences is two (M, 4/5) x (4/5, N) matrix products instead of ~20 elementwise
+    (M, N) passes. Values equal `sampson_sq` / `sampson_residuals` to rounding.
+    """
+
+    __slots__ = ("D", "F", "DT", "FT", "n")
+
+    def __init__(self, xa: np.ndarray, xb: np.ndarray, *, D: np.ndarray | None = None, F: np.ndarray | None = None):
+        if D is None:
+            xa0, ya, xb0, yb = xa[:, 0], xa[:, 1], xb[:, 0], xb[:, 1]
+            D = np.stack([ya * xb0, -ya, -yb * xa0, -yb], axis=1)
+            F = np.stack([ya * ya + xb0 * xb0, -2.0 * xb0, yb * yb + xa0 * xa0, 2.0 * xa0, np.ones_like(xa0)], axis=1)
+        self.D, self.F = D, F
+        self.DT, self.FT = np.ascontiguousarray(D.T), np.ascontiguousarray(F.T)
+        self.n = D.shape[0]
+
+    def subset(self, idx: np.ndarray) -> "SampsonData":
+        """The terms of correspondences `idx` (indices or a boolean mask)."""
+        return SampsonData(None, None, D=self.D[idx], F=self.F[idx])
+
+    @staticmethod
+    def _wv(models: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        b = models[:, 0]
+        g = models[:, 1] - b
+        cb, sb, cg, sg = np.cos(b), np.sin(b), np.cos(g), np.sin(g)
+        W = np.stack([cg, sg, cb, sb], axis=1)
+        V = np.stack([cg * cg, cg * sg, cb * cb, cb * sb, sg * sg + sb * sb], axis=1)
+        return W, V
+
+    def sq(self, models: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+        """(M, N) squared Sampson errors of (M, 2) models (on `idx` only if given)."""
+        W, V = self._wv(models)
+        if idx is None:
+            num, den = W @ self.DT, V @ self.FT
+        else:
+            num, den = W @ self.D[idx].T, V @ self.F[idx].T
+        num *= num
+        den += 1e-300
+        num /= den
+        return num
+
+    def residuals(self, bearing_rad: float, dtheta_rad: float) -> np.ndarray:
+        """(N,) signed Sampson errors of one model."""
+        b, g = bearing_rad, dtheta_rad - bearing_rad
+        cb, sb, cg, sg = math.cos(b), math.sin(b), math.cos(g), math.sin(g)
+        num = self.D @ np.array([cg, sg, cb, sb])
+        den = self.F @ np.array([cg * cg, cg * sg, cb * cb, cb * sb, sg * sg + sb * sb])
+        return num / np.sqrt(np.maximum(den, 1e-300))
+
+    def residuals_jacobian_gn(self, bearing_rad: float, dtheta_rad: float) -> np.ndarray:
+        """(N, 3): column 0 the Sampson residuals, columns 1-2 the Gauss-Newton Jacobian (bearing, dtheta).
+
+        Same as `sampson_and_jacobian_gn` (Sampson weight held fixed). X.T @ X holds the cost,
+        the gradient and J^T J at once.
+        """
+        b, g = bearing_rad, dtheta_rad - bearing_rad
+        cb, sb, cg, sg = math.cos(b), math.sin(b), math.cos(g), math.sin(g)
+        # columns: w, dw/db - dw/dg (bearing with dtheta fixed), dw/dg (= d/d dtheta)
+        Wm = np.array([[cg, sg, -sg], [sg, -cg, cg], [cb, -sb, 0.0], [sb, cb, 0.0]])
+        X = self.D @ Wm
+        den = self.F @ np.array([cg * cg, cg * sg, cb * cb, cb * sb, sg * sg + sb * sb])
+        X *= (1.0 / np.sqrt(np.maximum(den, 1e-300)))[:, None]
+        return X
+
+
+def solve_2pt_closed(xa: np.ndarray, xb: np.ndarray, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Minimal 2-point solver in closed form (same solutions as `solve_2pt_minimal`, no SVD; speed).
+
+    With u = (cos g, sin g), v = (cos b, sin b) each correspondence reads P_i . u = Q_i . v,
+    P_i = ya_i (xb_i, -1), Q_i = yb_i (xa_i, 1). Solving the better-conditioned 2x2 system
+    (Q v = P u or P u = Q v) for one unit vector in terms of the other, |Y^-1 X x| = |x| is a
+    quadratic form in the angle of x with up to two roots (the sign of (u, v) together is the
+    bearing's pi ambiguity, left to cheirality).
+    """
+    s0, s1 = samples[:, 0], samples[:, 1]
+    ya1, ya2, yb1, yb2 = xa[s0, 1], xa[s1, 1], xb[s0, 1], xb[s1, 1]
+    P = np.stack([ya1 * xb[s0, 0], -ya1, ya2 * xb[s1, 0], -ya2])   # rows P00, P01, P10, P11
+    Q = np.stack([yb1 * xa[s0, 0], yb1, yb2 * xa[s1, 0], yb2])
+    detP = P[0] * P[3] - P[1] * P[2]
+    detQ = Q[0] * Q[3] - Q[1] * Q[2]
+    use_q = np.abs(detQ) >= np.abs(detP)  # solve v = Q^-1 P u, else u = P^-1 Q v
+    X00, X01, X10, X11 = np.where(use_q, P, Q)
+    Y00, Y01, Y10, Y11 = np.where(use_q, Q, P)
+    detY = np.where(use_q, detQ, detP)
+    # B = adj(Y) X, y = B x / detY; |B x|^2 = detY^2 |x|^2
+    B00 = Y11 * X00 - Y01 * X10
+    B01 = Y11 * X01 - Y01 * X11
+    B10 = -Y10 * X00 + Y00 * X10
+    B11 = -Y10 * X01 + Y00 * X11
+    dy2 = detY * detY
+    S00 = B00 * B00 + B10 * B10 - dy2
+    S11 = B01 * B01 + B11 * B11 - dy2
+    S01 = B00 * B01 + B10 * B11
+    m0, a, c = 0.5 * (S00 + S11), 0.5 * (S00 - S11), S01
+    rho = np.hypot(a, c)
+    scale = np.abs(Y00 * Y11) + np.abs(Y01 * Y10)
+    good = (np.abs(detY) > 1e-9 * scale) & (scale > 1e-300) & (rho > 1e-12 * dy2) & (np.abs(m0) <= rho)
+    idx = np.nonzero(good)[0]
+    phi = np.arctan2(c[idx], a[idx])
+    delta = np.arccos(np.clip(-m0[idx] / rho[idx], -1.0, 1.0))
+    tau = np.concatenate([0.5 * (phi + delta), 0.5 * (phi - delta)])
+    idx2 = np.concatenate([idx, idx])
+    cx, sx = np.cos(tau), np.sin(tau)
+    dY = detY[idx2]
+    yx = (B00[idx2] * cx + B01[idx2] * sx) / dY
+    yy = (B10[idx2] * cx + B11[idx2] * sx) / dY
+    ang_x = tau
+    ang_y = np.arctan2(yy, yx)
+    uq = use_q[idx2]
+    g = np.where(uq, ang_x, ang_y)
+    b = np.where(uq, ang_y, ang_x)
+    order = np.argsort(idx2, kind="stable")
+    return np.stack([b, wrap_angle(g + b)], axis=1)[order], idx2[order]

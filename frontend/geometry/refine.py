@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .planar_essential import rot_y, sampson_and_jacobian_gn, wrap_angle
+from .planar_essential import SampsonData, rot_y, wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -39,43 +39,49 @@ class RefineResult:
     converged: bool
 
 
-def refine_planar(bearing_rad: float, dtheta_rad: float, xa: np.ndarray, xb: np.ndarray, *,
-                  max_iterations: int = 15, step_tol_rad: float = 1e-6) -> RefineResult:
+def refine_planar(bearing_rad: float, dtheta_rad: float, xa: np.ndarray | None, xb: np.ndarray | None, *,
+                  max_iterations: int = 15, step_tol_rad: float = 1e-6, data: SampsonData | None = None
+                  ) -> RefineResult:
     """Damped Gauss-Newton (Levenberg-Marquardt) on the Sampson errors of (N, 2) normalised correspondences.
 
     A step that does not lower the cost is retried with more damping (at most
     6 times); iteration stops when the step is below `step_tol_rad` (that last
     step is applied unevaluated). The Jacobian holds the Sampson weight fixed
-    (`sampson_and_jacobian_gn`).
+    (`planar_essential.sampson_and_jacobian_gn`). `data`: the precomputed
+    `SampsonData` of (xa, xb) (then xa, xb are not used).
     """
+    if data is None:
+        data = SampsonData(xa, xb)
     b, d = float(bearing_rad), float(dtheta_rad)
-    r, J = sampson_and_jacobian_gn(b, d, xa, xb)
-    cost = float(r @ r)
+    X = data.residuals_jacobian_gn(b, d)
+    G = X.T @ X  # [[cost, g^T], [g, J^T J]]
+    cost = float(G[0, 0])
     lam = 1e-8
     it = 0
     converged = False
     for it in range(1, max_iterations + 1):
-        H = J.T @ J
-        g = J.T @ r
+        g0, g1 = float(G[1, 0]), float(G[2, 0])
+        H00, H01, H11 = float(G[1, 1]), float(G[1, 2]), float(G[2, 2])
         accepted = False
         for _ in range(6):
-            h00, h01, h11 = H[0, 0] * (1 + lam), H[0, 1], H[1, 1] * (1 + lam)
-            det = h00 * h11 - h01 * h01
+            h00, h11 = H00 * (1 + lam), H11 * (1 + lam)
+            det = h00 * h11 - H01 * H01
             if not det > 0:
                 lam = max(lam * 100.0, 1e-6)
                 continue
-            db = -(h11 * g[0] - h01 * g[1]) / det
-            dd = -(h00 * g[1] - h01 * g[0]) / det
+            db = -(h11 * g0 - H01 * g1) / det
+            dd = -(h00 * g1 - H01 * g0) / det
             step = max(abs(db), abs(dd))
             if step < step_tol_rad:
                 # quadratic convergence: apply the last (tiny) step without another evaluation
                 b, d = b + db, d + dd
                 converged = True
                 break
-            r2, J2 = sampson_and_jacobian_gn(b + db, d + dd, xa, xb)
-            c2 = float(r2 @ r2)
+            X2 = data.residuals_jacobian_gn(b + db, d + dd)
+            G2 = X2.T @ X2
+            c2 = float(G2[0, 0])
             if c2 <= cost * (1.0 + 1e-12):
-                b, d, r, J, cost = b + db, d + dd, r2, J2, c2
+                b, d, X, G, cost = b + db, d + dd, X2, G2, c2
                 lam = max(lam * 0.1, 1e-12)
                 accepted = True
                 break
@@ -83,7 +89,7 @@ def refine_planar(bearing_rad: float, dtheta_rad: float, xa: np.ndarray, xb: np.
         if converged or not accepted:
             converged = True
             break
-    return RefineResult(float(wrap_angle(b)), float(wrap_angle(d)), r, J.T @ J, it, converged)
+    return RefineResult(float(wrap_angle(b)), float(wrap_angle(d)), X[:, 0].copy(), G[1:, 1:].copy(), it, converged)
 
 
 def refine_rotation_only(dtheta_rad: float, rays_a: np.ndarray, rays_b: np.ndarray, *,

@@ -40,9 +40,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .general import GeneralFit, estimate_general, general_covariance, refine_general
-from .planar_essential import (fit_planar_homography, homography_planar_poses, normalise_rays, parallax_px,
-                               planar_pose_to_Rt, sampson_residuals, sampson_sq, solve_2pt_minimal,
-                               solve_3pt_linear, transfer_errors, triangulate_depths, wrap_angle)
+from .planar_essential import (SampsonData, fit_planar_homography, homography_planar_poses, normalise_rays,
+                               parallax_px, planar_pose_to_Rt, solve_2pt_closed, solve_3pt_linear, transfer_errors,
+                               triangulate_depths, wrap_angle)
 from .prosac import CallableProblem, SacConfig, Sampler, run_sac
 from .refine import RefineResult, covariance_from_fit, refine_planar, refine_rotation_only
 
@@ -219,20 +219,21 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
     m = 2 if config.solver is Solver.TWO_POINT else 3
     min_k = max(config.min_inliers, m)
 
-    planar = _planar_fit(ra, rb, xa, xb, order, thr, f, m, min_k, config)
+    data = SampsonData(xa, xb)
+    planar = _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config)
     if not config.mismatch_check:
         return planar
     if not planar.valid and planar.num_inliers < min_k and not planar.reason.startswith("too few matches"):
         # the planar model explains (almost) nothing: maybe the camera is far from level
         return _general_from_scratch(planar, xa, xb, order, thr, f, min_k, config)
     if (planar.valid and planar.bearing_valid) or planar.diagnostics.get("alternatives"):
-        return _mismatch_check(planar, ra, rb, xa, xb, order, thr, f, config)
+        return _mismatch_check(planar, ra, rb, xa, xb, data, order, thr, f, config)
     return planar
 
 
-def _planar_fit(ra, rb, xa, xb, order, thr, f, m, min_k, config) -> RelativePoseResult:
-    solver = solve_2pt_minimal if config.solver is Solver.TWO_POINT else solve_3pt_linear
-    problem = CallableProblem(m, ra.shape[0], lambda s: solver(xa, xb, s), _residual_fn(xa, xb))
+def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config) -> RelativePoseResult:
+    solver = solve_2pt_closed if config.solver is Solver.TWO_POINT else solve_3pt_linear
+    problem = CallableProblem(m, ra.shape[0], lambda s: solver(xa, xb, s), data.sq)
     sac = run_sac(problem, SacConfig(threshold=thr * config.sac_threshold_factor, sampler=config.sampler, max_iterations=config.max_iterations,
                                      confidence=config.confidence, seed=config.seed))
     if sac.model is None:
@@ -244,23 +245,23 @@ def _planar_fit(ra, rb, xa, xb, order, thr, f, m, min_k, config) -> RelativePose
     # everything after sampling works on the candidates near the model (the far outliers cannot
     # become inliers of a refined or alternative model, and cost every later step their share)
     full = (ra, rb, xa, xb, order)
-    cand = np.nonzero(sampson_sq(sac.model[None, :], xa, xb)[0] < (config.candidate_factor * thr) ** 2)[0]
+    cand = np.nonzero(data.sq(sac.model[None, :])[0] < (config.candidate_factor * thr) ** 2)[0]
     ra, rb, xa, xb, order, mask = ra[cand], rb[cand], xa[cand], xb[cand], order[cand], mask[cand]
+    data_c = data.subset(cand)
 
     # pure rotation / identical images: parallax after removing the rotation
     pure_rotation = float(np.median(parallax_px(d, ra[mask], rb[mask], f))) < config.min_parallax_px
-    b, d, mask, fit = _refine_rounds(b, d, mask, ra, rb, xa, xb, thr, pure_rotation, config, m)
+    b, d, mask, fit = _refine_rounds(b, d, mask, ra, rb, data_c, thr, pure_rotation, config, m)
     ambiguous_alt = None
     if not pure_rotation and mask.sum() >= min_k:
         # the alternative of a plane may explain points outside the candidates: use all data here
         mask_full = np.zeros(full[0].shape[0], dtype=bool)
         mask_full[cand[mask]] = True
-        b2, d2, mask2, fit2, ambiguous_alt = _resolve_plane_ambiguity(b, d, mask_full, fit, *full[:4], thr, f, m,
-                                                                      config)
+        b2, d2, mask2, fit2, ambiguous_alt = _resolve_plane_ambiguity(b, d, mask_full, fit, *full[:4], data, thr, f,
+                                                                      m, config)
         if fit2 is not fit:  # switched to the alternative: new candidates around it
             b, d, fit = b2, d2, fit2
-            cand = np.nonzero(sampson_sq(np.array([[b, d]]), full[2], full[3])[0]
-                              < (config.candidate_factor * thr) ** 2)[0]
+            cand = np.nonzero(np.abs(data.residuals(b, d)) < config.candidate_factor * thr)[0]
             ra, rb, xa, xb, order = (a[cand] for a in full)
             mask = mask2[cand]
     k = int(mask.sum())
@@ -309,7 +310,7 @@ def _planar_fit(ra, rb, xa, xb, order, thr, f, m, min_k, config) -> RelativePose
                               sac_iterations=sac.iterations, diagnostics=diag)
 
 
-def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, thr, f, m, config):
+def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, config):
     """If the inliers fit one vertical plane, refine the homography's other planar decomposition and decide."""
     ambiguous_alt = None
     H, herr = fit_planar_homography(xa[mask], xb[mask])
@@ -326,8 +327,8 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, thr, f, m, config)
                   math.degrees(b), math.degrees(d))
         if _angle_close(ad, d) and (_angle_close(ab, b) or _angle_close(ab + math.pi, b)):
             continue
-        m_alt = mask | (np.abs(sampson_residuals(np.array([[ab, ad]]), xa, xb)[0]) < thr)
-        b2, d2, mask2, fit2 = _refine_rounds(ab, ad, m_alt, ra, rb, xa, xb, thr, False, config, m, rounds=2)
+        m_alt = mask | (np.abs(data.residuals(ab, ad)) < thr)
+        b2, d2, mask2, fit2 = _refine_rounds(ab, ad, m_alt, ra, rb, data, thr, False, config, m, rounds=2)
         if fit2 is None or (_angle_close(b2, b, math.radians(0.2)) and _angle_close(d2, d, math.radians(0.2))):
             continue  # converged back to the current solution
         # sign test on the correspondences only one of the two explains (the off-plane points)
@@ -388,7 +389,7 @@ def _general_result(gen: GeneralFit, xa, xb, order, llr: float, planar: Relative
                               mismatch_llr=llr, sac_iterations=planar.sac_iterations, diagnostics=diag)
 
 
-def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, order, thr, f, config) -> RelativePoseResult:
+def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr, f, config) -> RelativePoseResult:
     """Compare the planar fit with a 5-DOF fit on the same matches; use the general one if clearly better.
 
     Works on all correspondences (a tilted camera's inliers may lie outside the planar candidates).
@@ -401,7 +402,7 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, order, thr, f, c
     starts = list(alts) if alts else [(planar.bearing_rad, planar.dtheta_rad)]
     best = None
     for b0, d0 in starts:
-        r_p = sampson_residuals(np.array([[b0, d0]]), xa, xb)[0]
+        r_p = data.residuals(b0, d0)
         m0 = np.abs(r_p) < thr
         if not alts:
             m0 = np.zeros(xa.shape[0], dtype=bool)
@@ -449,19 +450,6 @@ def _general_from_scratch(planar: RelativePoseResult, xa, xb, order, thr, f, min
                               diagnostics={"planar_reason": planar.reason})
 
 
-def _residual_fn(xa: np.ndarray, xb: np.ndarray):
-    def fn(models: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
-        if idx is None:
-            return sampson_sq(models, xa, xb)
-        return sampson_sq(models, xa[idx], xb[idx])
-    return fn
-
-
-def _truncated_cost(b: float, d: float, xa: np.ndarray, xb: np.ndarray, thr: float) -> float:
-    r = sampson_residuals(np.array([[b, d]]), xa, xb)[0]
-    return float(np.minimum(r * r, thr * thr).sum())
-
-
 def _noise_var(fit: "_Fit | None") -> float:
     if fit is None or fit.residuals.shape[0] < 3:
         return 1e-12
@@ -487,7 +475,7 @@ def _angle_close(a: float, b: float, tol_rad: float = math.radians(0.5)) -> bool
     return abs(math.remainder(a - b, 2 * math.pi)) < tol_rad
 
 
-def _refine_rounds(b: float, d: float, mask: np.ndarray, ra, rb, xa, xb, thr: float, pure_rotation: bool,
+def _refine_rounds(b: float, d: float, mask: np.ndarray, ra, rb, data: SampsonData, thr: float, pure_rotation: bool,
                    config: RelPoseConfig, m: int, rounds: int | None = None) -> tuple[float, float, np.ndarray, "_Fit | None"]:
     """Alternate cheirality (bearing sign), LM refinement and inlier re-selection (Sampson + positive depths)."""
     fit = None
@@ -498,11 +486,10 @@ def _refine_rounds(b: float, d: float, mask: np.ndarray, ra, rb, xa, xb, thr: fl
             la, lb = la[mask], lb[mask]
             if np.count_nonzero((la < 0) & (lb < 0)) > np.count_nonzero((la > 0) & (lb > 0)):
                 b = float(wrap_angle(b + math.pi))
-        ref = refine_planar(b, d, xa[mask], xb[mask])
+        ref = refine_planar(b, d, None, None, data=data.subset(mask))
         fit = _Fit(ref, mask)
         b, d = ref.bearing_rad, ref.dtheta_rad
-        r_all = sampson_residuals(np.array([[b, d]]), xa, xb)[0]
-        new_mask = np.abs(r_all) < thr
+        new_mask = np.abs(data.residuals(b, d)) < thr
         if not pure_rotation:
             depths = triangulate_depths(b, d, ra, rb)
             new_mask &= (depths[0] > 0) & (depths[1] > 0)

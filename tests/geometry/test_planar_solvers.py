@@ -7,8 +7,9 @@ import pytest
 
 from frontend.camera import PinholeCamera
 from frontend.geometry.planar_essential import (
-    Rt_to_planar, fit_planar_homography, homography_planar_poses, normalise_rays, planar_E, planar_pose_to_Rt,
-    sampson_and_jacobian, sampson_residuals, solve_2pt_minimal, solve_3pt_linear, triangulate_depths)
+    Rt_to_planar, SampsonData, fit_planar_homography, homography_planar_poses, normalise_rays, planar_E,
+    planar_pose_to_Rt, sampson_and_jacobian, sampson_and_jacobian_gn, sampson_residuals, sampson_sq, solve_2pt_closed,
+    solve_2pt_minimal, solve_3pt_linear, triangulate_depths)
 from frontend.geometry.synthetic import true_planar_pose, two_views, wall_points
 
 EXACT_RAD = 1e-9
@@ -46,7 +47,7 @@ def test_model_matches_world_geometry(wTa, wTb):
 
 
 @pytest.mark.parametrize("wTa,wTb", POSE_PAIRS)
-@pytest.mark.parametrize("solver,m", [(solve_2pt_minimal, 2), (solve_3pt_linear, 3)])
+@pytest.mark.parametrize("solver,m", [(solve_2pt_minimal, 2), (solve_2pt_closed, 2), (solve_3pt_linear, 3)])
 def test_solvers_known_answer(wTa, wTb, solver, m, camera):
     rng = np.random.default_rng(2)
     ra, rb, _, _, (bearing, dtheta) = two_views(rng, camera, wTa, wTb, n=50)
@@ -60,6 +61,43 @@ def test_solvers_known_answer(wTa, wTb, solver, m, camera):
         errs = [max(min(_angle_err(b, bearing), _angle_err(b + math.pi, bearing)), _angle_err(d, dtheta))
                 for b, d in cand]
         assert min(errs) < EXACT_RAD, (k, cand, bearing, dtheta)
+
+
+def test_closed_2pt_solver_gives_the_svd_solvers_models(camera):
+    """The closed-form 2-point solver returns the same candidate set as the SVD one on noisy samples."""
+    rng = np.random.default_rng(5)
+    ra, rb, *_ = two_views(rng, camera, *POSE_PAIRS[1], n=80, noise_px=1.0)
+    xa, xb = normalise_rays(ra), normalise_rays(rb)
+    samples = np.stack([rng.choice(len(xa), 2, replace=False) for _ in range(100)])
+    m1, o1 = solve_2pt_minimal(xa, xb, samples)
+    m2, o2 = solve_2pt_closed(xa, xb, samples)
+    assert m1.shape[0] == m2.shape[0] and m1.shape[0] >= 150
+
+    def canon(m):  # the (bearing + pi) twin is the same essential matrix
+        return np.stack([np.mod(m[:, 0], math.pi), np.mod(m[:, 1], 2 * math.pi)], axis=1)
+
+    c1, c2 = canon(m1), canon(m2)
+    for i in range(m1.shape[0]):
+        d = np.abs(c2[o2 == o1[i]] - c1[i])
+        d = np.minimum(d, np.array([math.pi, 2 * math.pi]) - d)
+        assert d.sum(axis=1).min() < EXACT_RAD
+
+
+def test_sampson_data_equals_elementwise_formulas(camera):
+    rng = np.random.default_rng(6)
+    ra, rb, *_ = two_views(rng, camera, *POSE_PAIRS[2], n=60, noise_px=1.0)
+    xa, xb = normalise_rays(ra), normalise_rays(rb)
+    models = rng.uniform(-math.pi, math.pi, (7, 2))
+    data = SampsonData(xa, xb)
+    ref = sampson_sq(models, xa, xb)
+    np.testing.assert_allclose(data.sq(models), ref, rtol=1e-9, atol=1e-18)
+    np.testing.assert_allclose(data.sq(models, np.arange(10, 20)), ref[:, 10:20], rtol=1e-9, atol=1e-18)
+    b, d = models[0]
+    np.testing.assert_allclose(data.residuals(b, d), sampson_residuals(models[:1], xa, xb)[0], atol=1e-14)
+    X = data.residuals_jacobian_gn(b, d)
+    r, J = sampson_and_jacobian_gn(b, d, xa, xb)
+    np.testing.assert_allclose(X[:, 0], r, atol=1e-14)
+    np.testing.assert_allclose(X[:, 1:], J, atol=1e-12)
 
 
 def test_sampson_jacobian_matches_numerical(camera):
