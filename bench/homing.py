@@ -1,6 +1,7 @@
 """Closed-loop homing on the simulator (seed slide 10), with peers in the same run.
 
-Runs from random starts where the target is recognisable: 0.5-3 m from the
+Runs from random starts where the target is recognisable: a straight free
+path to the target (homing drives straight; routing is the planner's), 0.5-3 m from the
 target pose, behind it within +-35 degrees of its view axis, heading up to
 45 degrees off the target's, and the start image matches the target at
 least at MAYBE level. Odometry noise is on (the world's model). Every start
@@ -73,6 +74,10 @@ def _starts(world, robot, tfeat, matcher, n, rng):
         x, y = t.x - r * math.cos(t.theta + psi), t.y - r * math.sin(t.theta + psi)
         th = _wrap(t.theta + rng.uniform(-math.radians(45), math.radians(45)))
         if not world.is_free(x, y):
+            continue
+        # homing drives straight at the target (slide 10); routing around walls is the planner's job
+        d_goal = math.hypot(t.x - x, t.y - y)
+        if robot.free_travel_m(x, y, math.atan2(t.y - y, t.x - x), d_goal) < d_goal - 1e-6:
             continue
         robot.teleport((x, y, th))
         fv = extract(robot.capture())

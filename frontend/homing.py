@@ -412,6 +412,7 @@ class _Session:
         self.moves = 0
         self.records: list[HomingStep] = []
         self.map_t: dict[int, np.ndarray] = {}
+        self.blocked_steps = 0
 
     def capture(self) -> Features:
         img = self.driver.capture()
@@ -448,9 +449,14 @@ class _Session:
         # `max_view_offset_rad` of the target's view direction so that image b still
         # overlaps the target image; the triplet does not need collinear centres.
         off = max(-cfg.max_view_offset_rad, min(cfg.max_view_offset_rad, _wrap(bearing - dth)))
+        if self.blocked_steps % 2 == 1:
+            # the last step was blocked (wall or obstacle ahead): try the other side
+            off = -math.copysign(cfg.max_view_offset_rad, off if off else 1.0)
         beta = _wrap(dth + off)
         rep = self.move(beta, cfg.step_m)
         fb = self.capture()
+        if rep.blocked and rep.dist_m < 0.5 * cfg.step_m:
+            self.blocked_steps += 1
         o = cam.forward_offset_m
         d, b = rep.dist_m, rep.beta_rad
         step = ((d + o) * math.cos(b) - o, (d + o) * math.sin(b))
@@ -465,7 +471,8 @@ class _Session:
                 cmds.append((back, 0.0))
                 fb = self.capture()
             self.records.append(HomingStep("triplet", rel_at, tri, None, commands=tuple(cmds), reports=tuple(reps)))
-            return "no_distance", fb, tri.reason
+            why = tri.reason if not rep.blocked else f"step blocked after {rep.dist_m:.2f} m (obstacle ahead)"
+            return "no_distance", fb, why
         beta_t = meas.base_bearing_rad
         t_in_b = camera_to_robot(tri.t_in_b, o)
         # map: triangulated triples (in the base camera's frame) into t's camera frame
