@@ -38,6 +38,7 @@ class GeneralFit:
     cov: np.ndarray          # (2, 2) of (bearing, dtheta)
     noise: float             # normalised-coordinate noise sigma from the residuals
     residuals: np.ndarray    # (N,) Sampson errors of all correspondences, normalised units
+    converged: bool = False  # refine_general: the last round re-selected the same inliers
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -177,6 +178,7 @@ def refine_general(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: np.ndarra
     opts = {"loss_type": "TRUNCATED", "loss_scale": threshold * focal_px, "max_iterations": 30}
     m = mask.copy()
     r = None
+    done = False
     for _ in range(max(1, rounds)):
         if m.sum() < 6:
             break
@@ -201,4 +203,4 @@ def refine_general(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: np.ndarra
     rin = r[m]
     sigma = max(math.sqrt(float(rin @ rin) / max(k - 5, 1)), float(min_sigma))
     cov = general_covariance(R, t, xa[m], xb[m], min_sigma)[0] if with_covariance else np.full((2, 2), np.nan)
-    return GeneralFit(True, "", R, t, m, k, b, d, cov, sigma, r)
+    return GeneralFit(True, "", R, t, m, k, b, d, cov, sigma, r, converged=done)

@@ -220,18 +220,19 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
     min_k = max(config.min_inliers, m)
 
     data = SampsonData(xa, xb)
-    planar = _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config)
+    gcache: dict = {}  # 5-DOF refinements by start (planar pose, inlier mask): shared by the plane and mismatch tests
+    planar = _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache)
     if not config.mismatch_check:
         return planar
     if not planar.valid and planar.num_inliers < min_k and not planar.reason.startswith("too few matches"):
         # the planar model explains (almost) nothing: maybe the camera is far from level
         return _general_from_scratch(planar, xa, xb, order, thr, f, min_k, config)
     if (planar.valid and planar.bearing_valid) or planar.diagnostics.get("alternatives"):
-        return _mismatch_check(planar, ra, rb, xa, xb, data, order, thr, f, config)
+        return _mismatch_check(planar, ra, rb, xa, xb, data, order, thr, f, config, gcache)
     return planar
 
 
-def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config) -> RelativePoseResult:
+def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -> RelativePoseResult:
     solver = solve_2pt_closed if config.solver is Solver.TWO_POINT else solve_3pt_linear
     problem = CallableProblem(m, ra.shape[0], lambda s: solver(xa, xb, s), data.sq)
     sac = run_sac(problem, SacConfig(threshold=thr * config.sac_threshold_factor, sampler=config.sampler, max_iterations=config.max_iterations,
@@ -258,7 +259,7 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config) -> Relati
         mask_full = np.zeros(full[0].shape[0], dtype=bool)
         mask_full[cand[mask]] = True
         b2, d2, mask2, fit2, ambiguous_alt = _resolve_plane_ambiguity(b, d, mask_full, fit, *full[:4], data, thr, f,
-                                                                      m, config)
+                                                                      m, config, gcache)
         if fit2 is not fit:  # switched to the alternative: new candidates around it
             b, d, fit = b2, d2, fit2
             cand = np.nonzero(np.abs(data.residuals(b, d)) < config.candidate_factor * thr)[0]
@@ -310,7 +311,7 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config) -> Relati
                               sac_iterations=sac.iterations, diagnostics=diag)
 
 
-def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, config):
+def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, config, gcache):
     """If the inliers fit one vertical plane, refine the homography's other planar decomposition and decide."""
     ambiguous_alt = None
     H, herr = fit_planar_homography(xa[mask], xb[mask])
@@ -341,7 +342,7 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, c
             continue
         # then the 5-DOF refinements of both: small non-planar errors (mount, floor, renderer) bias the
         # planar costs, the general ones absorb them (measured: decides 9 of 9 rendered room views)
-        choice = _plane_choice_general(b, d, mask, b2, d2, mask2, xa, xb, thr, f, config)
+        choice = _plane_choice_general(b, d, mask, b2, d2, mask2, xa, xb, thr, f, config, gcache)
         log.debug("plane alternative (%.1f, %.1f) deg vs (%.1f, %.1f): only-inliers %d vs %d, general choice %s",
                   math.degrees(b2), math.degrees(d2), math.degrees(b), math.degrees(d), only2, only1, choice)
         if choice == 2:
@@ -351,13 +352,30 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, c
     return b, d, mask, fit, ambiguous_alt
 
 
-def _plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config) -> int:
-    """1 or 2: which planar solution the general refinements prefer; 0: undecided."""
-    fits = []
-    for b, d, m in ((b1, d1, m1), (b2, d2, m2)):
+def _refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, rounds: int) -> GeneralFit:
+    """`refine_general` from the planar pose (b, d) and inliers m, computed once per start.
+
+    The plane test uses 2 rounds, the mismatch test 3 from the same start: the third continues the
+    cached 2-round fit (same iterations, not repeated).
+    """
+    key = (b, d, m.tobytes())
+    hit = gcache.get(key)
+    if hit is not None:
+        gen, done_rounds = hit
+        if done_rounds >= rounds or gen.converged or not gen.valid:
+            return gen
+        gen = refine_general(gen.R, gen.t, xa, xb, gen.inlier_mask, thr, focal_px=f, rounds=rounds - done_rounds,
+                             min_sigma=config.min_noise_px / f)
+    else:
         R, t = planar_pose_to_Rt(b, d)
-        fits.append(refine_general(R, t, xa, xb, m, thr, focal_px=f, min_sigma=config.min_noise_px / f))
-    g1, g2 = fits
+        gen = refine_general(R, t, xa, xb, m, thr, focal_px=f, rounds=rounds, min_sigma=config.min_noise_px / f)
+    gcache[key] = (gen, rounds)
+    return gen
+
+
+def _plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config, gcache) -> int:
+    """1 or 2: which planar solution the general refinements prefer; 0: undecided."""
+    g1, g2 = (_refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, 2) for b, d, m in ((b1, d1, m1), (b2, d2, m2)))
     if not (g1.valid and g2.valid):
         return 0
     if _angle_close(g1.bearing_rad, g2.bearing_rad, math.radians(1.0)) and _angle_close(g1.dtheta_rad, g2.dtheta_rad,
@@ -389,7 +407,8 @@ def _general_result(gen: GeneralFit, xa, xb, order, llr: float, planar: Relative
                               mismatch_llr=llr, sac_iterations=planar.sac_iterations, diagnostics=diag)
 
 
-def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr, f, config) -> RelativePoseResult:
+def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr, f, config, gcache
+                    ) -> RelativePoseResult:
     """Compare the planar fit with a 5-DOF fit on the same matches; use the general one if clearly better.
 
     Works on all correspondences (a tilted camera's inliers may lie outside the planar candidates).
@@ -408,7 +427,7 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr
             m0 = np.zeros(xa.shape[0], dtype=bool)
             m0[cand[planar.diagnostics["planar_mask"]]] = True
         R0, t0 = planar_pose_to_Rt(b0, d0)
-        gen = refine_general(R0, t0, xa, xb, m0, thr, focal_px=f, rounds=3, min_sigma=config.min_noise_px / f)
+        gen = _refine_general_cached(b0, d0, m0, xa, xb, thr, f, config, gcache, 3)
         if not gen.valid:
             continue
         llr = (_tcost(r_p, thr) - _tcost(gen.residuals, thr)) / (gen.noise * gen.noise)
