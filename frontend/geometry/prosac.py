@@ -126,6 +126,14 @@ def _k_for(p: np.ndarray, eta: float) -> np.ndarray:
     return k
 
 
+def _k_scalar(p: float, eta: float) -> float:
+    if p >= 1.0:
+        return 1.0
+    if p <= 0.0:
+        return math.inf
+    return math.log(1.0 - eta) / math.log1p(-p)
+
+
 def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
     """Run PROSAC or RANSAC on `problem` (data sorted best-first for PROSAC)."""
     N, m = int(problem.num_data), int(problem.sample_size)
@@ -136,22 +144,26 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
     thr = float(config.threshold)
     thr2 = thr * thr
     eta = float(config.confidence)
+    log_eta = math.log(1.0 - eta)
     prosac = config.sampler is Sampler.PROSAC
+    max_it = int(config.max_iterations)
 
     # PROSAC growth function, precomputed: T_n = T_N C(n, m) / C(N, m) for n = m..N and
     # T'_m = 1, T'_{n+1} = T'_n + ceil(T_{n+1} - T_n); sample t uses the top n(t) = min{n : T'_n >= t}
     ns_all = np.arange(m, N + 1, dtype=float)
-    Tn_all = float(config.prosac_t_n or config.max_iterations) * np.ones_like(ns_all)
+    Tn_all = float(config.prosac_t_n or max_it) * np.ones_like(ns_all)
     for i in range(m):
         Tn_all *= (ns_all - i) / (N - i)
     Tp_all = np.concatenate([[1.0], 1.0 + np.cumsum(np.ceil(np.diff(Tn_all)))])
     n = m
     n_star = N
     grow_cap = N  # the sampling set grows up to n* (paper), or to N while the guard is what runs
-    k_max = float(config.max_iterations)
+    k_max = float(max_it)
 
-    ns = np.arange(m, N + 1)
+    ns = ns_all
     i_min = _nonrandom_min(ns, m, config.nonrandom_beta, config.nonrandom_psi_z)
+    # (ns - q) for the maximality product P_n = prod_q (I_n - q) / (n - q)
+    inv_nsq = [1.0 / (ns - q) for q in range(m)]
 
     best_key = -np.inf
     best_model = None
@@ -163,25 +175,25 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
     preempt_idx = None
     if config.preempt_size and N > 2 * config.preempt_size:
         preempt_idx = np.sort(rng.choice(N, config.preempt_size, replace=False))
-    while t < min(k_max, config.max_iterations) or t < config.min_iterations:
+    inv_thr2 = 1.0 / thr2
+    while t < min(k_max, max_it) or t < config.min_iterations:
         # small first batches: with a good quality order PROSAC often terminates after a few samples
-        K = int(min(config.batch_size, 8 << min(batches, 10), max(1, config.max_iterations - t)))
+        K = int(min(config.batch_size, 8 << min(batches, 10), max(1, max_it - t)))
         batches += 1
-        lims = np.empty(K, dtype=np.int64)
-        forced = np.full(K, -1, dtype=np.int64)
         if prosac:
             t_j = np.arange(t + 1, t + K + 1, dtype=float)
             k_idx = np.minimum(np.searchsorted(Tp_all, t_j, side="left"), grow_cap - m)
-            lims[:] = k_idx + m
-            forced[:] = np.where(t_j <= Tp_all[k_idx], k_idx + m - 1, -1)
+            lims = k_idx + m
+            forced = np.where(t_j <= Tp_all[k_idx], lims - 1, -1)
             n = int(lims[-1])
         else:
-            lims[:] = N
+            lims = np.full(K, N, dtype=np.int64)
+            forced = np.full(K, -1, dtype=np.int64)
         samples = _draw(rng, lims, forced, m)
         t += K
         models, _owner = problem.solve(samples)
         if models.shape[0] == 0:
-            if t >= config.max_iterations:
+            if t >= max_it:
                 break
             continue
         hyps += models.shape[0]
@@ -190,37 +202,41 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
             cs = (problem.residuals_sq(models, preempt_idx) < thr2).sum(axis=1)
             keep = np.argpartition(-cs, config.preempt_keep - 1)[:config.preempt_keep]
             models = models[keep]
-        r2 = problem.residuals_sq(models)
-        inl = r2 < thr2
+        # soft score s = 1 - r^2 / thr^2 of the inliers (s > 0 <=> r^2 < thr^2); key = count + sum(s) / (N + 1)
+        sc = problem.residuals_sq(models)
+        sc *= -inv_thr2
+        sc += 1.0
+        np.maximum(sc, 0.0, out=sc)
+        inl = sc > 0.0
         counts = inl.sum(axis=1)
-        soft = np.where(inl, 1.0 - r2 / thr2, 0.0).sum(axis=1)
-        key = counts + soft / (N + 1.0)
+        key = counts + sc.sum(axis=1) / (N + 1.0)
         j = int(np.argmax(key))
         if key[j] > best_key:
             best_key = float(key[j])
             best_model = models[j].copy()
-            best_mask = inl[j].copy()
+            best_mask = inl[j]
             best_count = int(counts[j])
             # termination bounds from the new best
             if prosac:
-                I_n = np.cumsum(best_mask)[m - 1:]  # inliers among the top n, n = m..N
-                P = np.ones_like(ns, dtype=float)
-                for q in range(m):
-                    P *= np.clip((I_n - q) / (ns - q), 0.0, 1.0)
-                k_n = _k_for(P, eta)
+                I_n = np.cumsum(best_mask)[m - 1:].astype(float)  # inliers among the top n, n = m..N
+                P = np.clip((I_n - 0.0) * inv_nsq[0], 0.0, 1.0)
+                for q in range(1, m):
+                    P *= np.clip((I_n - q) * inv_nsq[q], 0.0, 1.0)
                 valid = I_n >= i_min
-                if np.any(valid):
-                    kv = np.where(valid, k_n, np.inf)
-                    idx = int(np.argmin(kv))
+                if valid.any():
+                    # k_n = log(1 - eta) / log(1 - P_n): smallest where P_n is largest (monotone)
+                    pv = np.where(valid, P, -1.0)
+                    idx = int(np.argmax(pv))
+                    kv_idx = _k_scalar(float(P[idx]), eta)
                     n_star = int(ns[idx])
                     k_full = 0.0
                     if config.full_set_confidence > 0:
-                        k_full = float(_k_for(np.array((best_count / N) ** m), config.full_set_confidence))
-                    k_max = min(float(config.max_iterations), max(float(kv[idx]), k_full))
-                    grow_cap = N if k_full > kv[idx] else n_star
+                        k_full = _k_scalar((best_count / N) ** m, config.full_set_confidence)
+                    k_max = min(float(max_it), max(kv_idx, k_full))
+                    grow_cap = N if k_full > kv_idx else n_star
             else:
                 w = best_count / N
-                k_max = min(float(config.max_iterations), float(_k_for(np.array(w ** m), eta)))
+                k_max = min(float(max_it), _k_scalar(w ** m, eta))
     if best_model is None:
         return SacResult(None, empty, 0, t, hyps, n, reason="no valid hypothesis from any sample")
     return SacResult(best_model, best_mask, best_count, t, hyps, n_star if prosac else N)
