@@ -56,11 +56,9 @@ def _expm_so3(w: np.ndarray) -> np.ndarray:
 def general_sampson(R: np.ndarray, t: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
     """Signed Sampson errors (N,) of E = [t]x R on (N, 2) normalised correspondences."""
     E = _skew(t) @ R
-    ha = np.concatenate([xa, np.ones((xa.shape[0], 1))], axis=1)
-    hb = np.concatenate([xb, np.ones((xb.shape[0], 1))], axis=1)
-    Ea = ha @ E.T
-    Eb = hb @ E
-    num = np.einsum("ij,ij->i", hb, Ea)
+    Ea = xa @ E[:, :2].T + E[:, 2]      # E (xa, 1)
+    Eb = xb @ E[:2, :2] + E[2, :2]      # first two entries of E^T (xb, 1)
+    num = xb[:, 0] * Ea[:, 0] + xb[:, 1] * Ea[:, 1] + Ea[:, 2]
     den = Ea[:, 0] ** 2 + Ea[:, 1] ** 2 + Eb[:, 0] ** 2 + Eb[:, 1] ** 2
     return num / np.sqrt(np.maximum(den, 1e-300))
 

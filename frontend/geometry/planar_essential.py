@@ -255,15 +255,15 @@ def fit_planar_homography(xa: np.ndarray, xb: np.ndarray) -> tuple[np.ndarray, n
     |x_b - H x_a| in normalised units of image b.
     """
     n = xa.shape[0]
-    A = np.zeros((2 * n, 5))
-    A[0::2, 0] = xa[:, 0]
-    A[0::2, 1] = 1.0
-    A[0::2, 3] = -xb[:, 0] * xa[:, 0]
-    A[0::2, 4] = -xb[:, 0]
-    A[1::2, 2] = xa[:, 1]
-    A[1::2, 3] = -xb[:, 1] * xa[:, 0]
-    A[1::2, 4] = -xb[:, 1]
-    h = np.linalg.eigh(A.T @ A)[1][:, 0]
+    # rows of the x equations (xa, 1, 0, -xb xa, -xb) and of the y equations (0, 0, ya, -yb xa, -yb)
+    xa0, xb0, yb = xa[:, 0], xb[:, 0], xb[:, 1]
+    Ax = np.stack([xa0, np.ones(n), -xb0 * xa0, -xb0], axis=1)    # columns 0, 1, 3, 4
+    Ay = np.stack([xa[:, 1], -yb * xa0, -yb], axis=1)              # columns 2, 3, 4
+    AtA = np.zeros((5, 5))
+    ix, iy = [0, 1, 3, 4], [2, 3, 4]
+    AtA[np.ix_(ix, ix)] = Ax.T @ Ax
+    AtA[np.ix_(iy, iy)] += Ay.T @ Ay
+    h = np.linalg.eigh(AtA)[1][:, 0]
     if abs(h[2]) < 1e-12:
         return np.full((3, 3), np.nan), np.full(n, np.inf)
     h = h / h[2]
@@ -273,11 +273,13 @@ def fit_planar_homography(xa: np.ndarray, xb: np.ndarray) -> tuple[np.ndarray, n
 
 def transfer_errors(H: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
     """(N,) |x_b - H x_a| in normalised units of image b (inf where H x_a is at infinity)."""
-    n = xa.shape[0]
-    ha = np.concatenate([xa, np.ones((n, 1))], axis=1) @ H.T
+    xa0, ya = xa[:, 0], xa[:, 1]
+    w = H[2, 0] * xa0 + H[2, 1] * ya + H[2, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        proj = ha[:, :2] / ha[:, 2:3]
-    err = np.linalg.norm(proj - xb, axis=1)
+        iw = 1.0 / w
+        ex = (H[0, 0] * xa0 + H[0, 1] * ya + H[0, 2]) * iw - xb[:, 0]
+        ey = (H[1, 0] * xa0 + H[1, 1] * ya + H[1, 2]) * iw - xb[:, 1]
+        err = np.sqrt(ex * ex + ey * ey)
     return np.where(np.isfinite(err), err, np.inf)
 
 
@@ -319,7 +321,7 @@ class SampsonData:
     (M, N) passes. Values equal `sampson_sq` / `sampson_residuals` to rounding.
     """
 
-    __slots__ = ("D", "F", "DT", "FT", "n")
+    __slots__ = ("D", "F", "_T", "n")
 
     def __init__(self, xa: np.ndarray, xb: np.ndarray, *, D: np.ndarray | None = None, F: np.ndarray | None = None):
         if D is None:
@@ -327,7 +329,7 @@ class SampsonData:
             D = np.stack([ya * xb0, -ya, -yb * xa0, -yb], axis=1)
             F = np.stack([ya * ya + xb0 * xb0, -2.0 * xb0, yb * yb + xa0 * xa0, 2.0 * xa0, np.ones_like(xa0)], axis=1)
         self.D, self.F = D, F
-        self.DT, self.FT = np.ascontiguousarray(D.T), np.ascontiguousarray(F.T)
+        self._T = None  # contiguous transposes for (M, 4) @ (4, N) scoring, made on first use
         self.n = D.shape[0]
 
     def subset(self, idx: np.ndarray) -> "SampsonData":
@@ -347,7 +349,9 @@ class SampsonData:
         """(M, N) squared Sampson errors of (M, 2) models (on `idx` only if given)."""
         W, V = self._wv(models)
         if idx is None:
-            num, den = W @ self.DT, V @ self.FT
+            if self._T is None:
+                self._T = (np.ascontiguousarray(self.D.T), np.ascontiguousarray(self.F.T))
+            num, den = W @ self._T[0], V @ self._T[1]
         else:
             num, den = W @ self.D[idx].T, V @ self.F[idx].T
         num *= num

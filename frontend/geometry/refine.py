@@ -40,13 +40,14 @@ class RefineResult:
 
 
 def refine_planar(bearing_rad: float, dtheta_rad: float, xa: np.ndarray | None, xb: np.ndarray | None, *,
-                  max_iterations: int = 15, step_tol_rad: float = 1e-6, data: SampsonData | None = None
-                  ) -> RefineResult:
+                  max_iterations: int = 15, step_tol_rad: float = 1e-6, small_step_rad: float = 1e-5,
+                  data: SampsonData | None = None) -> RefineResult:
     """Damped Gauss-Newton (Levenberg-Marquardt) on the Sampson errors of (N, 2) normalised correspondences.
 
     A step that does not lower the cost is retried with more damping (at most
-    6 times); iteration stops when the step is below `step_tol_rad` (that last
-    step is applied unevaluated). The Jacobian holds the Sampson weight fixed
+    6 times) unless it is below `small_step_rad` (then the current estimate is
+    kept: retries cost evaluations and move it by less than that); iteration
+    stops when the step is below `step_tol_rad` (that last step is applied unevaluated). The Jacobian holds the Sampson weight fixed
     (`planar_essential.sampson_and_jacobian_gn`). `data`: the precomputed
     `SampsonData` of (xa, xb) (then xa, xb are not used).
     """
@@ -84,6 +85,10 @@ def refine_planar(bearing_rad: float, dtheta_rad: float, xa: np.ndarray | None, 
                 b, d, X, G, cost = b + db, d + dd, X2, G2, c2
                 lam = max(lam * 0.1, 1e-12)
                 accepted = True
+                break
+            if step < small_step_rad:
+                # a tiny step that does not lower the cost: at the minimum to well below the noise
+                # (more damping would only shrink it further); stop without retrying
                 break
             lam = max(lam * 100.0, 1e-6)
         if converged or not accepted:
@@ -128,5 +133,11 @@ def covariance_from_fit(JtJ: np.ndarray, residuals: np.ndarray, num_params: int,
     n = residuals.shape[0]
     dof = max(n - num_params, 1)
     sigma = max(math.sqrt(float(residuals @ residuals) / dof), float(min_sigma))
+    if JtJ.shape == (2, 2):
+        a, b, d = float(JtJ[0, 0]), float(JtJ[0, 1]), float(JtJ[1, 1])
+        det = a * d - b * b
+        if det > 1e-12 * max(a * d, 1e-300):  # well-conditioned: closed-form inverse (pinv = inverse)
+            s2 = sigma * sigma / det
+            return np.array([[d * s2, -b * s2], [-b * s2, a * s2]]), sigma
     cov = sigma * sigma * np.linalg.pinv(JtJ)
     return cov, sigma

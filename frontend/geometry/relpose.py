@@ -180,6 +180,25 @@ def _check_rays(name: str, rays: np.ndarray) -> np.ndarray:
     return a
 
 
+def _eig2(S: np.ndarray) -> np.ndarray:
+    """Ascending eigenvalues of a symmetric 2x2 matrix (closed form; NaN in -> NaN out)."""
+    a, b, d = float(S[0, 0]), float(S[0, 1]), float(S[1, 1])
+    m, r = 0.5 * (a + d), math.hypot(0.5 * (a - d), b)
+    return np.array([m - r, m + r])
+
+
+def _median(a: np.ndarray) -> float:
+    """np.median of a 1-D array without its generic overhead (partition)."""
+    n = a.shape[0]
+    if n == 0:
+        return math.nan
+    k = n // 2
+    if n % 2:
+        return float(np.partition(a, k)[k])
+    p = np.partition(a, (k - 1, k))
+    return 0.5 * float(p[k - 1] + p[k])
+
+
 def _cov_terms(cov: np.ndarray) -> tuple[float, float, float]:
     sb = math.sqrt(max(float(cov[0, 0]), 0.0))
     sd = math.sqrt(max(float(cov[1, 1]), 0.0))
@@ -251,7 +270,7 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
     data_c = data.subset(cand)
 
     # pure rotation / identical images: parallax after removing the rotation
-    pure_rotation = float(np.median(parallax_px(d, ra[mask], rb[mask], f))) < config.min_parallax_px
+    pure_rotation = _median(parallax_px(d, ra[mask], rb[mask], f)) < config.min_parallax_px
     b, d, mask, fit = _refine_rounds(b, d, mask, ra, rb, data_c, thr, pure_rotation, config, m)
     ambiguous_alt = None
     if not pure_rotation and mask.sum() >= min_k:
@@ -272,12 +291,12 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
     b, d = ref.bearing_rad, ref.dtheta_rad
     cov, sigma = covariance_from_fit(ref.JtJ, ref.residuals, 2, config.min_noise_px / f)
     inliers = np.sort(order[mask])
-    ev = np.linalg.eigvalsh(ref.JtJ)
+    ev = _eig2(ref.JtJ)
     if not np.all(np.isfinite(ev)) or ev[-1] <= 0:
         return _invalid("degenerate configuration: correspondences carry no information on the planar motion",
                         sac_iterations=sac.iterations)
     sb, sd, corr = _cov_terms(cov)
-    par_med = float(np.median(parallax_px(d, ra[mask], rb[mask], f)))
+    par_med = _median(parallax_px(d, ra[mask], rb[mask], f))
     pure_rotation = par_med < config.min_parallax_px
     diag = {"parallax_px_median": par_med, "sac_hypotheses": sac.num_hypotheses, "prosac_subset": sac.subset_size,
             "planar_mask": mask, "_candidates": cand}
@@ -321,7 +340,7 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, c
             break
         H, _ = fit_planar_homography(xa[mask][keep], xb[mask][keep])
         herr = transfer_errors(H, xa[mask], xb[mask])
-    if not float(np.median(herr)) * f < config.plane_test_factor * config.threshold_px:
+    if not _median(herr) * f < config.plane_test_factor * config.threshold_px:
         return b, d, mask, fit, None
     for ab, ad in homography_planar_poses(H):
         log.debug("plane: homography pose (%.2f, %.2f) deg, current (%.2f, %.2f)", math.degrees(ab), math.degrees(ad),
