@@ -321,7 +321,7 @@ class SampsonData:
     (M, N) passes. Values equal `sampson_sq` / `sampson_residuals` to rounding.
     """
 
-    __slots__ = ("D", "F", "_T", "n")
+    __slots__ = ("D", "F", "_T", "_sub", "n")
 
     def __init__(self, xa: np.ndarray, xb: np.ndarray, *, D: np.ndarray | None = None, F: np.ndarray | None = None):
         if D is None:
@@ -330,6 +330,7 @@ class SampsonData:
             F = np.stack([ya * ya + xb0 * xb0, -2.0 * xb0, yb * yb + xa0 * xa0, 2.0 * xa0, np.ones_like(xa0)], axis=1)
         self.D, self.F = D, F
         self._T = None  # contiguous transposes for (M, 4) @ (4, N) scoring, made on first use
+        self._sub = None  # (idx, D[idx].T, F[idx].T) of the last `sq(..., idx)` (PROSAC's fixed preemption set)
         self.n = D.shape[0]
 
     def subset(self, idx: np.ndarray) -> "SampsonData":
@@ -353,7 +354,9 @@ class SampsonData:
                 self._T = (np.ascontiguousarray(self.D.T), np.ascontiguousarray(self.F.T))
             num, den = W @ self._T[0], V @ self._T[1]
         else:
-            num, den = W @ self.D[idx].T, V @ self.F[idx].T
+            if self._sub is None or self._sub[0] is not idx:
+                self._sub = (idx, np.ascontiguousarray(self.D[idx].T), np.ascontiguousarray(self.F[idx].T))
+            num, den = W @ self._sub[1], V @ self._sub[2]
         num *= num
         den += 1e-300
         num /= den

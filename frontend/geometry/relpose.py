@@ -529,8 +529,12 @@ def _refine_rounds(b: float, d: float, mask: np.ndarray, ra, rb, data: SampsonDa
         b, d = ref.bearing_rad, ref.dtheta_rad
         new_mask = np.abs(data.residuals(b, d)) < thr
         if not pure_rotation:
-            depths = triangulate_depths(b, d, ra, rb)
-            new_mask &= (depths[0] > 0) & (depths[1] > 0)
+            # depths of the Sampson inliers only (the others are out anyway); NaN elsewhere
+            sel = np.nonzero(new_mask)[0]
+            la, lb = triangulate_depths(b, d, ra[sel], rb[sel])
+            new_mask[sel] = (la > 0) & (lb > 0)
+            depths = (np.full(new_mask.shape[0], np.nan), np.full(new_mask.shape[0], np.nan))
+            depths[0][sel], depths[1][sel] = la, lb
         if new_mask.sum() < max(config.min_inliers, m):
             break
         done = np.array_equal(new_mask, mask)
