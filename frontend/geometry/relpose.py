@@ -28,6 +28,14 @@ reduced to (bearing, dtheta) with its covariance, and the result says model="gen
 "ambiguous" planar result goes through the same test (its single-plane test is not trustworthy
 when the model does not hold). When the planar model finds (almost) no inliers, the 5-point
 RANSAC runs from scratch.
+
+Speed (issue 3 asks for <= 0.25 x OpenCV USAC_MAGSAC): the Sampson terms of all matches are
+precomputed once (`planar_essential.SampsonData`: scoring M models is two matrix products), the
+2-point solver is closed-form, the Gauss-Newton gram comes from one product, and the 5-DOF
+refinement of the plane test is continued (not repeated) by the mismatch test. Measured on
+`bench/relpose.py --quick` (CPU ms per call): SAC + refinement about 1.1 ms, the single-plane test
+about 1.0 ms (it runs on most rendered room views: their inliers lie on one wall), the mismatch test
+about 0.4 ms.
 """
 
 from __future__ import annotations
@@ -333,13 +341,18 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
 def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, config, gcache):
     """If the inliers fit one vertical plane, refine the homography's other planar decomposition and decide."""
     ambiguous_alt = None
-    H, herr = fit_planar_homography(xa[mask], xb[mask])
+    xam, xbm = xa[mask], xb[mask]
+    H, herr = fit_planar_homography(xam, xbm)
+    used = None  # the points the current H was fitted on (None: all)
     for _ in range(2):  # the linear fit is not robust: refit on the points it transfers well
         keep = herr * f < config.plane_test_factor * config.threshold_px
         if keep.sum() < 8:
             break
-        H, _ = fit_planar_homography(xa[mask][keep], xb[mask][keep])
-        herr = transfer_errors(H, xa[mask], xb[mask])
+        if (used is None and keep.all()) or (used is not None and np.array_equal(keep, used)):
+            break  # the refit would use the same points: the same H
+        H, _ = fit_planar_homography(xam[keep], xbm[keep])
+        herr = transfer_errors(H, xam, xbm)
+        used = keep
     if not _median(herr) * f < config.plane_test_factor * config.threshold_px:
         return b, d, mask, fit, None
     for ab, ad in homography_planar_poses(H):
