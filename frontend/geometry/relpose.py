@@ -356,8 +356,9 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, c
     if not _median(herr) * f < config.plane_test_factor * config.threshold_px:
         return b, d, mask, fit, None
     for ab, ad in homography_planar_poses(H):
-        log.debug("plane: homography pose (%.2f, %.2f) deg, current (%.2f, %.2f)", math.degrees(ab), math.degrees(ad),
-                  math.degrees(b), math.degrees(d))
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("plane: homography pose (%.2f, %.2f) deg, current (%.2f, %.2f)", math.degrees(ab),
+                      math.degrees(ad), math.degrees(b), math.degrees(d))
         if _angle_close(ad, d) and (_angle_close(ab, b) or _angle_close(ab + math.pi, b)):
             continue
         m_alt = mask | (np.abs(data.residuals(ab, ad)) < thr)
@@ -375,8 +376,9 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, c
         # then the 5-DOF refinements of both: small non-planar errors (mount, floor, renderer) bias the
         # planar costs, the general ones absorb them (measured: decides 9 of 9 rendered room views)
         choice = _plane_choice_general(b, d, mask, b2, d2, mask2, xa, xb, thr, f, config, gcache)
-        log.debug("plane alternative (%.1f, %.1f) deg vs (%.1f, %.1f): only-inliers %d vs %d, general choice %s",
-                  math.degrees(b2), math.degrees(d2), math.degrees(b), math.degrees(d), only2, only1, choice)
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("plane alternative (%.1f, %.1f) deg vs (%.1f, %.1f): only-inliers %d vs %d, general choice %s",
+                      math.degrees(b2), math.degrees(d2), math.degrees(b), math.degrees(d), only2, only1, choice)
         if choice == 2:
             b, d, mask, fit = b2, d2, mask2, fit2
         elif choice == 0:
