@@ -52,6 +52,7 @@ def make_config(args: argparse.Namespace, default_listen: tuple[str, ...] = (),
         "bus.listen": listen or None, "bus.connect": connect or None, "bus.zenoh_config": zcfg,
         "sim.world": getattr(args, "world", None), "sim.seed": getattr(args, "seed", None),
         "sim.camera": getattr(args, "camera", None),
+        "planner.calibrate_tilt": True if getattr(args, "calibrate_tilt", False) else None,
     })
 
 
@@ -228,6 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--log-dir", help="parent of the run directory (default logs)")
     r.add_argument("--run-dir", help="exact run directory (default <log-dir>/<stamp>-<world>-s<seed>)")
     r.add_argument("--serve", action="store_true", help="keep serving graph and goto after the mission (Ctrl-C ends)")
+    r.add_argument("--calibrate-tilt", action="store_true",
+                   help="estimate the camera mount tilt from in-place turns before the mission (issue 7)")
     _bus_args(r)
     r.set_defaults(func=cmd_run)
 

@@ -27,6 +27,7 @@ Example file (every key optional)::
     [planner]
     reply_timeout_s = 10.0
     image_format = "png"
+    calibrate_tilt = false     # true: calibrate the mount tilt before the mission
 """
 
 from __future__ import annotations
@@ -88,11 +89,14 @@ class RecorderSettings:
 class PlannerSettings:
     """reply_timeout_s: how long the planner waits for the driver's reply to a command (default 10 s).
     image_format: "png" (lossless; default, so bus runs equal in-process runs) or "jpeg" for captures.
-    jpeg_quality: JPEG quality when image_format is "jpeg" (default 90)."""
+    jpeg_quality: JPEG quality when image_format is "jpeg" (default 90).
+    calibrate_tilt: before the mission, estimate the camera mount tilt from in-place turns
+        (`frontend.calibration.calibrate_tilt`, issue 7) and use the levelled camera (default false)."""
 
     reply_timeout_s: float = 10.0
     image_format: str = "png"
     jpeg_quality: int = 90
+    calibrate_tilt: bool = False
 
 
 @dataclass(frozen=True)

@@ -211,8 +211,10 @@ class PlannerNode:
     """Runs a mission on a `BusMissionContext` and then answers navigation requests."""
 
     def __init__(self, node: NodeBus, timeout_s: float = 10.0, on_progress: Callable[[str, dict], None] | None = None,
-                 wait_for: tuple[str, ...] = ("driver", "estimator")):
+                 wait_for: tuple[str, ...] = ("driver", "estimator"), calibrate_tilt: bool = False):
         self.node = node
+        self.calibrate_tilt = calibrate_tilt
+        self.tilt_calibration = None
         if wait_for and not node.bus.wait_alive(set(wait_for), timeout_s):
             raise BusError(f"nodes {sorted(set(wait_for) - node.bus.alive())} are not up after {timeout_s} s")
         self.ctx = BusMissionContext(node, timeout_s, on_progress)
@@ -225,6 +227,8 @@ class PlannerNode:
     def run(self, mission: str = "full", mission_config: Any = None) -> Any:
         """mission: "full" (`service.mission.mission.run_mission`) or "scripted" (`scripted_excursion`)."""
         with self._nav_lock:
+            if self.calibrate_tilt:
+                self._calibrate_tilt()
             if mission == "scripted":
                 self.mission_result = scripted_excursion(self.ctx)
                 return self.mission_result
@@ -233,6 +237,20 @@ class PlannerNode:
             self.mission_result = run_mission(self.ctx, mission_config or MissionConfig())
             self.room = getattr(self.mission_result, "room", None)
             return self.mission_result
+
+    def _calibrate_tilt(self) -> None:
+        """Level the camera before the mission (issue 7): the planar model needs the true vertical."""
+        from frontend.calibration import calibrate_tilt
+
+        self.ctx.progress("calibrate-tilt")
+        cal = calibrate_tilt(self.ctx, self.ctx.camera)
+        self.tilt_calibration = cal
+        if cal.valid:
+            self.ctx.camera = cal.apply(self.ctx.camera)
+            log.info("camera tilt calibrated: pitch %.3f deg, roll %.3f deg",
+                     math.degrees(cal.pitch_rad), math.degrees(cal.roll_rad))
+        else:
+            log.warning("tilt calibration failed (%s); keeping the camera as delivered", cal.reason)
 
     def goto(self, target_id: int, seed: int = 0) -> GotoResult:
         """Navigate to a target of the current graph (slide 36) and publish the result."""

@@ -95,7 +95,8 @@ def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_pat
         nodes.driver = DriverNode(bus.node("driver"), nodes.robot, image_format=ImageFormat(config.planner.image_format),
                                   jpeg_quality=config.planner.jpeg_quality)
     if "planner" in names:
-        nodes.planner = PlannerNode(bus.node("planner"), config.planner.reply_timeout_s, on_progress)
+        nodes.planner = PlannerNode(bus.node("planner"), config.planner.reply_timeout_s, on_progress,
+                                    calibrate_tilt=config.planner.calibrate_tilt)
     return nodes
 
 
