@@ -44,6 +44,7 @@ log = logging.getLogger("bench.coverage")
 
 SPACINGS_M = (1.6, 1.2, 0.9, 0.7)
 RANDOM_MAX_STOPS = 30
+OVERRIDES: dict = {}
 MAX_STOPS = 40
 
 
@@ -67,6 +68,7 @@ def search(world, seed: int, est, planner: str, spacing_m: float = 1.0, changes:
     room = est.room
     ctx = _fresh(world, seed, changes)
     cfg = MissionConfig(seed=seed, planner=planner, lawnmower_spacing_m=spacing_m, home_on_targets=False,
+                        **OVERRIDES,
                         build_graph=False, max_stops=RANDOM_MAX_STOPS if planner == "random" else MAX_STOPS)
     m = _Mission(ctx, cfg)
     m.anchor()
@@ -129,10 +131,15 @@ def main(argv=None) -> int:
     ap.add_argument("--worlds", default="small,room,two_rooms")
     ap.add_argument("--seeds", type=int, default=None)
     ap.add_argument("--only-ours", action="store_true", help="skip the baselines (tuning runs)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="MissionConfig override (float), e.g. --set explore_at_coverage=1.1")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     for n in ("frontend", "factors", "service"):
         logging.getLogger(n).setLevel(logging.WARNING)
+    for kv in args.set:
+        k, v = kv.split("=", 1)
+        OVERRIDES[k] = int(v) if k in ("max_scans", "max_stops_per_excursion") else float(v)
     n_seeds = args.seeds or (3 if args.quick else 10)
     seeds = list(range(n_seeds))
     t0 = time.perf_counter()

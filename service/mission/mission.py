@@ -79,6 +79,8 @@ class MissionConfig:
     frontier_radius_m: float = 1.5
     frontier_min_unknown_cells: int = 40
     explore_at_coverage: float = 0.8
+    sic_reach_m: float = 3.5
+    """cap on the distance a SIC reaches from its image (the table was measured in rooms of a few metres)."""
     """ours explores a frontier once this fraction of the known configuration space is covered."""
 
     def __post_init__(self) -> None:
@@ -406,7 +408,7 @@ class _Mission:
     def planner(self, sic: SingleImageCover):
         c = self.cfg
         if c.planner == "ours":
-            return GreedyCoveragePlanner(StencilCache(sic, self.room.resolution_m), self.rng,
+            return GreedyCoveragePlanner(StencilCache(sic, self.room.resolution_m, max_radius_m=self.cfg.sic_reach_m), self.rng,
                                          c.candidate_spacing_m, c.stop_cost_m)
         if c.planner == "lawnmower":
             return LawnmowerPlanner(c.lawnmower_spacing_m)
@@ -418,7 +420,7 @@ class _Mission:
         room = self.room
         grid = ConfigGrid.from_room(room)
         state = CoverageState.empty(grid)
-        cache = StencilCache(sic, room.resolution_m)
+        cache = StencilCache(sic, room.resolution_m, max_radius_m=cfg.sic_reach_m)
         planner = self.planner(sic)
         not_found = set(self.target_features)
         found: list[int] = []
@@ -436,7 +438,7 @@ class _Mission:
                 room = self.room
                 grid = ConfigGrid.from_room(room)
                 state = CoverageState.empty(grid)
-                cache = StencilCache(sic, room.resolution_m)
+                cache = StencilCache(sic, room.resolution_m, max_radius_m=cfg.sic_reach_m)
                 for st in self.stops:
                     apply_stop(state, cache, st)
                 planner = self.planner(sic)
@@ -449,9 +451,9 @@ class _Mission:
                 fallback += 1
                 small = _scaled_sic(sic, cfg.fallback_sic_scale ** fallback)
                 state = CoverageState.empty(grid)
-                planner = GreedyCoveragePlanner(StencilCache(small, room.resolution_m), self.rng,
+                planner = GreedyCoveragePlanner(StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m), self.rng,
                                                 cfg.candidate_spacing_m, cfg.stop_cost_m)
-                cache = StencilCache(small, room.resolution_m)
+                cache = StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m)
                 log.info("coverage exhausted with %d targets missing: fallback pass %d", len(not_found), fallback)
                 continue
             if not self.drive_to((plan.x_m, plan.y_m)):
