@@ -78,10 +78,11 @@ class MissionConfig:
     """extra room-estimation scans at exploration frontiers when the known space is covered."""
     frontier_radius_m: float = 1.5
     frontier_min_unknown_cells: int = 40
-    explore_at_coverage: float = 0.8
+    explore_at_coverage: float = 1.1
+    """ours explores a frontier once this fraction of the known configuration space is covered; > 1 = only
+    when the known space is exhausted (measured better on two_rooms: median 60 vs 129 images at 0.8)."""
     sic_reach_m: float = 3.5
     """cap on the distance a SIC reaches from its image (the table was measured in rooms of a few metres)."""
-    """ours explores a frontier once this fraction of the known configuration space is covered."""
 
     def __post_init__(self) -> None:
         if self.planner not in ("ours", "lawnmower", "random"):
