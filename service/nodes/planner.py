@@ -227,8 +227,8 @@ class PlannerNode:
     def run(self, mission: str = "full", mission_config: Any = None) -> Any:
         """mission: "full" (`service.mission.mission.run_mission`) or "scripted" (`scripted_excursion`)."""
         with self._nav_lock:
-            if self.calibrate_tilt:
-                self._calibrate_tilt()
+            if self.calibrate_tilt and self.tilt_calibration is None:
+                self.calibrate()
             if mission == "scripted":
                 self.mission_result = scripted_excursion(self.ctx)
                 return self.mission_result
@@ -238,7 +238,7 @@ class PlannerNode:
             self.room = getattr(self.mission_result, "room", None)
             return self.mission_result
 
-    def _calibrate_tilt(self) -> None:
+    def calibrate(self) -> None:
         """Level the camera before the mission (issue 7): the planar model needs the true vertical."""
         from frontend.calibration import calibrate_tilt
 

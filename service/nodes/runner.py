@@ -52,6 +52,7 @@ class Nodes:
     planner: Any = None
     robot: Any = None
     truth: list = field(default_factory=list)
+    reference_truth: tuple | None = None
 
     def close(self) -> None:
         for n in (self.frontend, self.estimator):
@@ -178,6 +179,10 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
     nodes = start_nodes(bus, config, NODE_NAMES, run_dir / "run.mcap", on_progress=on_progress,
                         collect_truth=True, frontend_compute=frontend_compute)
     try:
+        if config.planner.calibrate_tilt:
+            nodes.planner.calibrate()
+        # evaluation only: the reference is anchored where the mission starts, after any calibration turns
+        nodes.reference_truth = tuple(float(v) for v in nodes.robot.true_pose)
         result = nodes.planner.run(mission, _mission_config(config))
         nav = _nav_trials(nodes, config, nav_trials) if nav_trials and mission == "full" else []
         wall_s = time.perf_counter() - t0
@@ -250,7 +255,7 @@ def _write_report(run_dir: Path, nodes: Nodes, result: Any, nav: list, wall_s: f
     from service.mission.report import pose_to_frame, truth_from_world, write_report
 
     world = nodes.robot.world
-    ref_wTb = tuple(float(v) for v in world.start_pose)
+    ref_wTb = nodes.reference_truth or tuple(float(v) for v in world.start_pose)
     traj = np.asarray(nodes.truth, float) if nodes.truth else None
     truth = truth_from_world(world, ref_wTb, traj)
     nav_truth = [(pose_to_frame(ref_wTb, got), pose_to_frame(ref_wTb, want)) if want is not None else (None, None)
