@@ -219,10 +219,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     r = sub.add_parser("run", help="run every node in one process: mission, report, MCAP log")
-    r.add_argument("--world", help="shipped world name or world TOML (default small)")
+    r.add_argument("--world", help="shipped world name or world TOML (default room)")
     r.add_argument("--seed", type=int, help="simulator seed (default 0)")
     r.add_argument("--camera", choices=["ideal", "realistic"], help="camera profile (default ideal)")
-    r.add_argument("--nav-trials", type=int, default=0, help="navigation trials from random poses after the mission")
+    r.add_argument("--nav-trials", type=int, default=3,
+                   help="navigation trials from random unknown poses after the mission (default 3)")
     r.add_argument("--mission", choices=["full", "scripted"], default="full",
                    help="full thesis mission (default) or a short scripted excursion (pipeline check)")
     r.add_argument("--json", metavar="OUT", help="write the result keys as JSON")
