@@ -47,7 +47,7 @@ class ReoptimizeResult:
         for n in self.batch.nodes:
             try:
                 r = ref.node(n.target_id)
-            except Exception:
+            except KeyError:  # a target the reference graph does not have yet
                 continue
             sig = np.sqrt(np.clip(np.diag(np.asarray(r.covariance, float)), 1e-18, None))
             d = np.array([n.x_m - r.x_m, n.y_m - r.y_m, math.remainder(n.theta_rad - r.theta_rad, 2 * math.pi)])
