@@ -12,7 +12,9 @@ the room-estimation images are the same for all planners and left out).
 The lawnmower's spacing is the largest of `SPACINGS_M` that finds every target
 in every seed on that world (tried from the largest down; a failing seed
 moves to the next spacing). Ours is also run with the world's post-capture
-changes switched on (`found_rate_changes`).
+changes switched on (`found_rate_changes`; the room is then estimated again
+with the changes on). With `--set use_room_images=1` every planner first
+tries the targets on the room-estimation images (no new images counted).
 
     python bench/coverage.py --json OUT [--quick] [--worlds small,room] [--seeds N]
 """
@@ -56,8 +58,8 @@ def _fresh(world, seed: int, changes: bool):
     return LocalMissionContext(sim, target_images=imgs)
 
 
-def estimate_room_once(world, seed: int):
-    ctx = _fresh(world, seed, False)
+def estimate_room_once(world, seed: int, changes: bool = False):
+    ctx = _fresh(world, seed, changes)
     m = _Mission(ctx, MissionConfig(seed=seed))
     m.anchor()
     return estimate_room(ctx, MissionConfig().room)
@@ -74,6 +76,7 @@ def search(world, seed: int, est, planner: str, spacing_m: float = 1.0, changes:
     m.anchor()
     m.room = replace(room, free=room.free.copy(), occupied=room.occupied.copy())
     m.scans, m.scan_origins = [(est.origin_xy, est.points_w)], [est.origin_xy]
+    m.pending_room_pairs = [(est.origin_xy, est.pairs)]  # the scan's images, tried on the targets (no new images)
     m.ref_features = extract(ctx.capture())
     m.drv.images = 0
     t0 = time.perf_counter()
@@ -88,13 +91,14 @@ def search(world, seed: int, est, planner: str, spacing_m: float = 1.0, changes:
 
 def bench_world(name: str, seeds: list[int], do_random: bool, only_ours: bool = False) -> dict:
     world = load_world(shipped_world_path(name))
-    rooms = {}
+    rooms, rooms_ch = {}, {}
     for s in seeds:
         t0 = time.perf_counter()
         rooms[s] = estimate_room_once(world, s)
-        log.info("%s seed %d: room estimated in %.1f s", name, s, time.perf_counter() - t0)
+        rooms_ch[s] = estimate_room_once(world, s, changes=True)
+        log.info("%s seed %d: room estimated (without and with changes) in %.1f s", name, s, time.perf_counter() - t0)
     ours = [search(world, s, rooms[s], "ours") for s in seeds]
-    ours_ch = [search(world, s, rooms[s], "ours", changes=True) for s in seeds]
+    ours_ch = [search(world, s, rooms_ch[s], "ours", changes=True) for s in seeds]
     for r in ours:
         log.info("%s ours seed %d: %d/%d found, %d images, %.1f m", name, r["seed"], r["found"], r["total"],
                  r["images"], r["travel_m"])
@@ -139,7 +143,8 @@ def main(argv=None) -> int:
         logging.getLogger(n).setLevel(logging.WARNING)
     for kv in args.set:
         k, v = kv.split("=", 1)
-        OVERRIDES[k] = int(v) if k in ("max_scans", "max_stops_per_excursion") else float(v)
+        OVERRIDES[k] = (int(v) if k in ("max_scans", "max_stops_per_excursion")
+                        else v.lower() in ("1", "true") if k == "use_room_images" else float(v))
     n_seeds = args.seeds or (3 if args.quick else 10)
     seeds = list(range(n_seeds))
     t0 = time.perf_counter()

@@ -35,7 +35,7 @@ from frontend.features import Features, extract
 from frontend.target_match import MatchLevel, TargetMatcher
 from service.mission.baselines import GreedyCoveragePlanner, LawnmowerPlanner, RandomWalkPlanner
 from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, StopPlan, apply_stop
-from service.mission.room_estimation import RoomEstimationConfig, estimate_room
+from service.mission.room_estimation import RoomEstimationConfig, RoomEstimationError, estimate_room
 from service.mission.roommap import RoomMap, dilate, path_length_m
 from service.mission.sic import SingleImageCover, load_sic_or_default
 
@@ -83,6 +83,9 @@ class MissionConfig:
     when the known space is exhausted (measured better on two_rooms: median 60 vs 129 images at 0.8)."""
     sic_reach_m: float = 3.5
     """cap on the distance a SIC reaches from its image (the table was measured in rooms of a few metres)."""
+    use_room_images: bool = False
+    """try every target on the 12 first images of each room-estimation scan (taken at the scan position every
+    30 degrees, slide 24) and count them as a stop there: the scan position is then not imaged again."""
 
     def __post_init__(self) -> None:
         if self.planner not in ("ours", "lawnmower", "random"):
@@ -212,6 +215,8 @@ class _Mission:
         self.scans: list = []
         self.scan_origins: list = []
         self.scans_done = 0
+        self.pending_room_pairs: list = []
+        """stereo pairs of room-estimation scans not yet tried on the targets (`use_room_images`)."""
 
     # ------------------------------------------------------------ motion
     def turn_to(self, heading_rad: float) -> None:
@@ -323,6 +328,7 @@ class _Mission:
     def estimate_room(self):
         est = estimate_room(_CtxView(self.ctx, self.drv), self.cfg.room)
         self.room = est.room
+        self.pending_room_pairs.append((est.origin_xy, est.pairs))
         self.scans.append((est.origin_xy, est.points_w))
         self.scan_origins.append(est.origin_xy)
         # reference image: the pair-0 image (X0 = R) unless another start-position image is much richer
@@ -366,8 +372,18 @@ class _Mission:
 
         A frontier is a free cell next to unknown space (outside every scan's
         star bound, e.g. through a doorway); the one with most unknown cells
-        within `frontier_radius_m` wins. Returns False when there is none.
+        within `frontier_radius_m` wins. Returns False when there is none. A
+        scan that cannot be mapped (too little evidence around it, e.g. in a
+        corner) is no map update: the next frontier is tried while scans remain.
         """
+        while self.scans_done < self.cfg.max_scans:
+            try:
+                return self._explore_once()
+            except RoomEstimationError as e:
+                log.info("frontier scan gave no map (%s): trying the next frontier", e)
+        return False
+
+    def _explore_once(self) -> bool:
         room = self.room
         if room is None or room.unknown is None:
             return False
@@ -400,9 +416,12 @@ class _Mission:
         log.info("exploring frontier at (%.2f, %.2f): %d unknown cells nearby", goal[0], goal[1], int(score.max()))
         if not self.drive_to(goal):
             return False
+        p = _pose_est(self.ctx)
+        self.scan_origins.append((float(p[0]), float(p[1])))  # never this frontier again, mapped or not
         est = estimate_room(_CtxView(self.ctx, self.drv), self.cfg.room, previous_scans=self.scans)
+        self.scan_origins[-1] = est.origin_xy
+        self.pending_room_pairs.append((est.origin_xy, est.pairs))
         self.scans.append((est.origin_xy, est.points_w))
-        self.scan_origins.append(est.origin_xy)
         self.room = est.room
         return True
 
@@ -429,6 +448,26 @@ class _Mission:
         since_ref = 0
         fallback = 0
         while not_found and len(self.stops) < cfg.max_stops:
+            if self.pending_room_pairs:
+                origin, pairs = self.pending_room_pairs.pop(0)
+                if not cfg.use_room_images or not pairs:
+                    continue
+                done, hit = self.room_stop(origin, pairs, not_found, room)
+                apply_stop(state, cache, done)
+                for tid, heading in hit:
+                    if cfg.home_on_targets:
+                        self.turn_to(heading)  # face the target as the scan image did, then home (slide 17)
+                        ok = (self.home_onto("target", tid, self.target_features[tid], target(tid))
+                              or self.home_via_ray(tid))
+                        self.return_to_reference()
+                        if not ok:
+                            continue
+                    not_found.discard(tid)
+                    found.append(tid)
+                    last_find = (self.drv.images, self.drv.travel_m)
+                    ctx.progress("target-found", target_id=tid, targets_found=len(found),
+                                 targets_total=len(self.target_features), images_taken=self.drv.images)
+                continue
             p = _pose_est(ctx)
             # ours: most of the known space covered and targets still missing -> look beyond it first
             early = (cfg.planner == "ours" and self.scans_done < cfg.max_scans
@@ -486,6 +525,42 @@ class _Mission:
                 self.return_to_reference()
                 since_ref = 0
         return found, state, last_find
+
+    def room_stop(self, origin_xy, pairs, not_found: set[int], room: RoomMap):
+        """The scan's 12 first images (slide 24) tried on every missing target, as a stop at the scan position.
+
+        No image is taken: they were taken (and counted) by room estimation.
+        Returns the stop (for the coverage) and [(target id, heading of the
+        image that saw it)], one per target (its best-scoring view).
+        """
+        best: dict[int, tuple[float, float]] = {}
+        stop_index = len(self.stops)
+        for pr in pairs:
+            # the pair's first image: at the scan position, heading as estimated at the end of the scan
+            pose = np.array([origin_xy[0], origin_xy[1], pr.heading_rad])
+            for tid in sorted(not_found):
+                m = self.matcher.score_one(pr.features_a, tid)
+                if m.level is not MatchLevel.YES:
+                    continue
+                rp = m.relpose
+                bv = rp is not None and bool(getattr(rp, "bearing_valid", False))
+                det = Detection(tid, stop_index, float(pose[2]), float(m.score), m.level.name, self.drv.images,
+                                self.drv.travel_m, tuple(float(v) for v in pose),
+                                float(rp.bearing_rad) if bv else math.nan,
+                                float(rp.dtheta_rad) if rp is not None and math.isfinite(rp.dtheta_rad) else math.nan)
+                if tid not in best or m.score > best[tid][0]:
+                    best[tid] = (float(m.score), float(pose[2]))
+                    # home_via_ray uses the latest detection of a target: keep the best view last
+                    self.detections = [d for d in self.detections if not (d.target_id == tid
+                                                                          and d.stop_index == stop_index)]
+                    self.detections.append(det)
+        heads = tuple(float(pr.heading_rad) for pr in pairs)
+        plan = StopPlan(float(origin_xy[0]), float(origin_xy[1]), heads,
+                        tuple(room.ray_distance(origin_xy[0], origin_xy[1], h) for h in heads))
+        self.stops.append(plan)
+        log.info("room-estimation images at (%.2f, %.2f) recognise targets %s", origin_xy[0], origin_xy[1],
+                 sorted(best))
+        return plan, [(tid, best[tid][1]) for tid in sorted(best)]
 
     def run_stop(self, plan: StopPlan, not_found: set[int], stop_index: int) -> tuple[list[int], int]:
         """12 images at the stop -> (targets recognised Yes, images taken); homing stops the stop at the first."""
