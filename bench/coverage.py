@@ -119,7 +119,10 @@ def bench_world(name: str, seeds: list[int], do_random: bool, only_ours: bool = 
     rnd = [search(world, s, rooms[s], "random") for s in seeds] if do_random and not only_ours else []
     med = lambda rs, k: float(np.median([r[k] for r in rs])) if rs else None  # noqa: E731
     rate = lambda rs: float(np.mean([r["found"] == r["total"] for r in rs])) if rs else None  # noqa: E731
+    ratio = lambda a, b: round(a / b, 3) if a is not None and b else None  # noqa: E731
     return {"world": name, "seeds": seeds, "lawnmower_spacing_m": spacing,
+            "images_ratio_ours_over_lawnmower": ratio(med(ours, "images"), med(lawn, "images")),
+            "travel_ratio_ours_over_lawnmower": ratio(med(ours, "travel_m"), med(lawn, "travel_m")),
             "ours_images": med(ours, "images"), "lawnmower_images": med(lawn, "images"),
             "random_images": med(rnd, "images"), "ours_travel_m": med(ours, "travel_m"),
             "lawnmower_travel_m": med(lawn, "travel_m"), "random_travel_m": med(rnd, "travel_m"),
