@@ -43,6 +43,7 @@ class GreedyCoveragePlanner:
     stop_cost_m: float = 1.5
     min_gain_fraction: float = 0.002
     max_candidates: int = 40
+    min_revisit_m: float = 0.3
     name: str = "ours"
 
     def next_stop(self, robot_xy, room, state):
@@ -51,6 +52,11 @@ class GreedyCoveragePlanner:
         # the robot's own position is always a candidate (no travel)
         if room.is_free(*robot_xy):
             cands = np.vstack([cands, np.asarray(robot_xy, float)[None]])
+        if state.visited_xy:
+            # not where a stop already imaged: the same 12 views again would only count their Maybes twice
+            v = np.asarray(state.visited_xy, float)
+            d = np.hypot(cands[:, None, 0] - v[None, :, 0], cands[:, None, 1] - v[None, :, 1]).min(axis=1)
+            cands = cands[d >= self.min_revisit_m]
         min_gain = self.min_gain_fraction * state.grid.free_volume
         ch = choose_next_stop(state, self.cache, room, cands, travel, self.stop_cost_m, min_gain=min_gain)
         if ch is None:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -75,6 +75,8 @@ class CoverageState:
     grid: ConfigGrid
     yes: np.ndarray  # (nx, ny, N_THETA) bool
     maybe: np.ndarray  # (nx, ny, N_THETA) uint8
+    visited_xy: list = field(default_factory=list)
+    """(x, y) of the stops imaged so far: a position imaged again gives the same images (no new evidence)."""
 
     @classmethod
     def empty(cls, grid: ConfigGrid) -> "CoverageState":
@@ -206,6 +208,7 @@ def stop_gain(state: CoverageState, cache: StencilCache, plan: StopPlan) -> floa
 
 def apply_stop(state: CoverageState, cache: StencilCache, plan: StopPlan) -> float:
     """Mark the stop's SICs as covered; returns the Yes volume added."""
+    state.visited_xy.append((float(plan.x_m), float(plan.y_m)))
     yes_idx, maybe_idx = _stop_cells(state, cache, plan)
     yes = state.yes.reshape(-1)
     maybe = state.maybe.reshape(-1)

@@ -84,6 +84,8 @@ class MissionConfig:
     sic_reach_m: float = 3.5
     """cap on the distance a SIC reaches from its image (the table was measured in rooms of a few metres)."""
     use_room_images: bool = False
+    max_unreached_skips: int = 30
+    """stops not reached (robot left where it already imaged) skipped without imaging, at most this many."""
     """try every target on the 12 first images of each room-estimation scan (taken at the scan position every
     30 degrees, slide 24) and count them as a stop there: the scan position is then not imaged again."""
 
@@ -447,6 +449,7 @@ class _Mission:
         last_find = (self.drv.images, self.drv.travel_m)
         since_ref = 0
         fallback = 0
+        skips = 0
         while not_found and len(self.stops) < cfg.max_stops:
             if self.pending_room_pairs:
                 origin, pairs = self.pending_room_pairs.pop(0)
@@ -491,6 +494,7 @@ class _Mission:
                 fallback += 1
                 small = _scaled_sic(sic, cfg.fallback_sic_scale ** fallback)
                 state = CoverageState.empty(grid)
+                state.visited_xy.extend((st.x_m, st.y_m) for st in self.stops)
                 planner = GreedyCoveragePlanner(StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m), self.rng,
                                                 cfg.candidate_spacing_m, cfg.stop_cost_m)
                 cache = StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m)
@@ -500,6 +504,13 @@ class _Mission:
                 room.free[room.cell_of(plan.x_m, plan.y_m)] = False
                 continue
             p = _pose_est(ctx)
+            if (skips < cfg.max_unreached_skips and math.hypot(p[0] - plan.x_m, p[1] - plan.y_m) > 0.5
+                    and any(math.hypot(p[0] - st.x_m, p[1] - st.y_m) < 0.3 for st in self.stops)):
+                # the stop was not reached and the robot stands where it already imaged: 12 images would add
+                # nothing; the unreached position is dropped from the map instead
+                skips += 1
+                room.free[room.cell_of(plan.x_m, plan.y_m)] = False
+                continue
             plan = replace(plan, x_m=float(p[0]), y_m=float(p[1]))
             self.stops.append(plan)
             since_ref += 1
