@@ -36,8 +36,8 @@ def _values() -> gtsam.Values:
     return v
 
 
-def _numerical_jacobian(factor, values: gtsam.Values, key: int) -> np.ndarray:
-    """d whitened error / d tangent of `key`, central differences through Pose2.retract."""
+def _central_difference(fn, values: gtsam.Values, key: int) -> np.ndarray:
+    """d fn(values) / d tangent of `key`, central differences through Pose2.retract."""
     cols = []
     for i in range(3):
         d = np.zeros(3)
@@ -45,9 +45,13 @@ def _numerical_jacobian(factor, values: gtsam.Values, key: int) -> np.ndarray:
         vp, vm = gtsam.Values(values), gtsam.Values(values)
         vp.update(key, values.atPose2(key).retract(d))
         vm.update(key, values.atPose2(key).retract(-d))
-        ep, em = factor.whitenedError(vp), factor.whitenedError(vm)
-        cols.append((ep - em) / (2 * FD_STEP))
+        cols.append((np.asarray(fn(vp)) - np.asarray(fn(vm))) / (2 * FD_STEP))
     return np.column_stack(cols)
+
+
+def _numerical_jacobian(factor, values: gtsam.Values, key: int) -> np.ndarray:
+    """d whitened error / d tangent of `key`."""
+    return _central_difference(factor.whitenedError, values, key)
 
 
 MEASUREMENTS = [
@@ -96,15 +100,7 @@ def test_bearing_heading_factors_carry_the_joint_information(rho):
         for j, k in enumerate(f.keys()):
             full[:, 3 * keys.index(k):3 * keys.index(k) + 3] = Aj[:, 3 * j:3 * j + 3]
         info += full.T @ full
-    H = np.zeros((2, 6))
-    for j, k in enumerate(keys):
-        for i in range(3):
-            d = np.zeros(3)
-            d[i] = FD_STEP
-            vp, vm = gtsam.Values(values), gtsam.Values(values)
-            vp.update(k, values.atPose2(k).retract(d))
-            vm.update(k, values.atPose2(k).retract(-d))
-            H[:, 3 * j + i] = (_bearing_heading(vp) - _bearing_heading(vm)) / (2 * FD_STEP)
+    H = np.hstack([_central_difference(_bearing_heading, values, k) for k in keys])
     expected = H.T @ np.linalg.inv(m.covariance) @ H
     np.testing.assert_allclose(info, expected, rtol=INFO_RTOL, atol=1e-3)
 
