@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -55,6 +55,30 @@ class RoomEstimationConfig:
     shadow_fill_deg: float = 36.0
     shadow_fill_max_m: float = 3.0
     seed: int = 0
+    camera_height_m: float = 0.5
+    """height of the camera's centre over the floor (rays start there; `estimate_room` sets the camera's)."""
+    ray_check: bool = True
+    """drop points the rays of the others contradict (phantoms in free space, points behind walls)."""
+    carve_margin_m: float = 0.15
+    carve_margin_per_m: float = 0.04
+    """a ray proves free space up to this far short of its point: margin + per_m * range (depth noise)."""
+    pass_ratio: float = 1.0
+    """a cell stays occupied while rays passing below its points' top number at most this many per point."""
+    height_tol_m: float = 0.05
+    bound_chords: bool = True
+    """free-space bound across directions without evidence: the straight chord between the evidence at the
+    gap's ends (a flat wall) instead of interpolating the range (which bulges through the wall)."""
+    clip_at_walls: bool = True
+    """the free-space bound never reaches past the first fitted wall along a direction."""
+    clip_wall_min_len_m: float = 1.5
+    """only walls at least this long clip the bound (a box face fitted as a short wall must not cut its shadow)."""
+    unknown_reachable_only: bool = True
+    """unknown = only what the free space reaches without crossing walls or evidence (no frontiers behind walls)."""
+
+    @classmethod
+    def raw(cls, **kw) -> "RoomEstimationConfig":
+        """The session-1 map (no ray check, interpolated bound, no wall clipping, unknown behind walls): a peer."""
+        return cls(ray_check=False, bound_chords=False, clip_at_walls=False, unknown_reachable_only=False, **kw)
 
 
 @dataclass(frozen=True)
@@ -184,12 +208,15 @@ def fit_walls(points_xy: np.ndarray, tol_m: float, min_inliers: int, rng: np.ran
     return np.asarray(walls, float).reshape(-1, 4)
 
 
-def _star_inside(q: np.ndarray, origin_xy, gx: np.ndarray, gy: np.ndarray, config: RoomEstimationConfig):
+def _star_inside(q: np.ndarray, origin_xy, gx: np.ndarray, gy: np.ndarray, config: RoomEstimationConfig,
+                 walls: np.ndarray | None = None):
     """(nx, ny) cells inside the star-shaped bound of the evidence `q` seen from `origin_xy`, and the bound.
 
     The bound is the farthest robust evidence per angular bin (90th percentile
-    of the ranges), gaps interpolated circularly, dips narrower than
-    `shadow_fill_deg` (shadows behind obstacles) closed.
+    of the ranges), gaps bridged (circularly: by the chord between the
+    evidence at the gap's ends with `bound_chords`, else by interpolating the
+    range), dips narrower than `shadow_fill_deg` (shadows behind obstacles)
+    closed; with `walls` the bound stops at the first wall along each bin.
     """
     sx, sy = origin_xy
     nb = config.angular_bins
@@ -205,17 +232,132 @@ def _star_inside(q: np.ndarray, origin_xy, gx: np.ndarray, gy: np.ndarray, confi
     if good.sum() < nb // 4:
         raise RoomEstimationError(f"evidence in only {int(good.sum())} of {nb} directions around ({sx:.2f}, {sy:.2f})")
     idx = np.arange(nb)
-    far = np.interp(idx, np.concatenate([idx[good] - nb, idx[good], idx[good] + nb]),
-                    np.concatenate([far[good]] * 3))
+    if config.bound_chords:
+        far = _bridge_by_chords(far, nb)
+    else:
+        far = np.interp(idx, np.concatenate([idx[good] - nb, idx[good], idx[good] + nb]),
+                        np.concatenate([far[good]] * 3))
     w = max(1, int(round(config.shadow_fill_deg / 360.0 * nb)) // 2)
     ext = np.concatenate([far[-w:], far, far[:w]])
     dil = np.array([ext[k:k + 2 * w + 1].max() for k in range(nb)])
     ext = np.concatenate([dil[-w:], dil, dil[:w]])
     closed = np.array([ext[k:k + 2 * w + 1].min() for k in range(nb)])
     far = np.minimum(np.maximum(far, closed), far + config.shadow_fill_max_m)
+    if walls is not None and walls.shape[0]:
+        # the bin's edges and centre: the nearest wall any of them meets (a wall seen at grazing angle)
+        th = -math.pi + (idx + 0.5) * 2 * math.pi / nb
+        hit = np.full(nb, np.inf)
+        for dth in (-0.5, 0.0, 0.5):
+            hit = np.minimum(hit, _ray_segments_distance((sx, sy), th + dth * 2 * math.pi / nb, walls))
+        far = np.minimum(far, hit + 0.5 * config.resolution_m)
     ga = np.arctan2(gy - sy, gx - sx)
     gb = ((ga + math.pi) / (2 * math.pi) * nb).astype(int) % nb
     return np.hypot(gx - sx, gy - sy) < far[gb], (r, b, far)
+
+
+def _bridge_by_chords(far: np.ndarray, nb: int) -> np.ndarray:
+    """Fill NaN bins of a polar bound with the straight chord between the evidence at the gap's two ends."""
+    out = far.copy()
+    good = np.nonzero(np.isfinite(far))[0]
+    th = -math.pi + (np.arange(nb) + 0.5) * 2 * math.pi / nb
+    for a, b in zip(good, np.roll(good, -1)):
+        gap = (b - a) % nb
+        if gap <= 1:
+            continue
+        pa = far[a] * np.array([math.cos(th[a]), math.sin(th[a])])
+        pb = far[b] * np.array([math.cos(th[b]), math.sin(th[b])])
+        d = pb - pa
+        for k in range(1, gap):
+            m = (a + k) % nb
+            u = np.array([math.cos(th[m]), math.sin(th[m])])
+            # origin + t u = pa + s d  ->  t
+            den = u[0] * d[1] - u[1] * d[0]
+            t = (pa[0] * d[1] - pa[1] * d[0]) / den if abs(den) > 1e-12 else np.nan
+            lin = far[a] + (far[b] - far[a]) * k / gap
+            # a gap wider than half a turn has no chord in front of the origin: interpolate
+            out[m] = t if (np.isfinite(t) and t > 0 and gap * 2 < nb) else lin
+    return out
+
+
+def _ray_segments_distance(origin_xy, theta: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    """(B,) distance from origin along each heading to the first of the (W, 4) segments, inf if none."""
+    ox, oy = origin_xy
+    ux, uy = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    ax, ay = segs[None, :, 0] - ox, segs[None, :, 1] - oy
+    dx, dy = segs[None, :, 2] - segs[None, :, 0], segs[None, :, 3] - segs[None, :, 1]
+    den = ux * dy - uy * dx
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ax * dy - ay * dx) / den
+        s = (ax * uy - ay * ux) / den
+    ok = (np.abs(den) > 1e-12) & (t > 0) & (s >= 0) & (s <= 1)
+    return np.where(ok, t, np.inf).min(axis=1)
+
+
+def ray_consistency(points: np.ndarray, origins: np.ndarray, grid: tuple[float, float, int, int],
+                    config: RoomEstimationConfig):
+    """Which triangulated points the rays of all the others allow (free-space carving, slide 25).
+
+    Every point (x, y, z) was seen along a straight ray from its camera
+    (`origins` (N, 2), at `camera_height_m`), so the space along that ray, up
+    to a margin short of the point (its depth noise), is empty at the ray's
+    height. Obstacles stand on the floor: a cell with evidence up to a top
+    height z_top is contradicted by every ray crossing it below z_top (a
+    real box would have stopped the ray; a ray over a low box is no
+    contradiction). A cell is confirmed while such crossings number at most
+    `pass_ratio` per point in it and it holds `min_points_per_cell` points. A
+    point is kept when its cell is confirmed and its ray crosses no confirmed
+    cell below that cell's top (a point behind a wall is a mis-triangulation).
+
+    Args:
+        points: (N, 3) obstacle-band points in the reference frame.
+        origins: (N, 2) camera positions they were seen from.
+        grid: (xmin, ymin, nx, ny) of the map at `config.resolution_m`.
+    Returns:
+        ((N,) bool kept, (nx, ny) bool confirmed cells, (nx, ny) int points per cell).
+    """
+    xmin, ymin, nx, ny = grid
+    res = config.resolution_m
+    p = np.asarray(points, float).reshape(-1, 3)
+    o = np.asarray(origins, float).reshape(-1, 2)
+    n = p.shape[0]
+    ci = np.clip(((p[:, 0] - xmin) / res).astype(int), 0, nx - 1)
+    cj = np.clip(((p[:, 1] - ymin) / res).astype(int), 0, ny - 1)
+    cell = ci * ny + cj
+    hits = np.bincount(cell, minlength=nx * ny)
+    # top of the evidence per cell: 75th percentile of its points' heights
+    order = np.lexsort((p[:, 2], cell))
+    sc = cell[order]
+    first = np.searchsorted(sc, np.arange(nx * ny), side="left")
+    z_top = np.full(nx * ny, -np.inf)
+    has = hits > 0
+    k75 = first[has] + np.floor(0.75 * (hits[has] - 1)).astype(int)
+    z_top[has] = p[order[k75], 2]
+    # samples along every ray, stopping short of the point
+    d = p[:, :2] - o
+    r = np.hypot(d[:, 0], d[:, 1])
+    stop = r - (config.carve_margin_m + config.carve_margin_per_m * r)
+    step = 0.5 * res
+    ns = np.maximum(np.floor(stop / step).astype(int), 0)
+    ray = np.repeat(np.arange(n), ns)
+    k = np.arange(ray.size) - np.repeat(np.cumsum(ns) - ns, ns)
+    f = (k + 1) * step / np.maximum(r[ray], 1e-9)
+    sx = o[ray, 0] + f * d[ray, 0]
+    sy = o[ray, 1] + f * d[ray, 1]
+    h = config.camera_height_m + f * (p[ray, 2] - config.camera_height_m)
+    si = np.floor((sx - xmin) / res).astype(int)
+    sj = np.floor((sy - ymin) / res).astype(int)
+    inside = (si >= 0) & (sj >= 0) & (si < nx) & (sj < ny)
+    ray, h, scell = ray[inside], h[inside], (si * ny + sj)[inside]
+    below = h < z_top[scell] - config.height_tol_m
+    # one crossing per (ray, cell)
+    key = np.unique(ray[below].astype(np.int64) * (nx * ny) + scell[below])
+    crossings = np.bincount(key % (nx * ny), minlength=nx * ny)
+    confirmed = (hits >= config.min_points_per_cell) & (crossings <= config.pass_ratio * hits)
+    occluded = np.zeros(n, bool)
+    occ_ray = ray[below & confirmed[scell]]
+    occluded[occ_ray] = True
+    kept = confirmed[cell] & ~occluded
+    return kept, confirmed.reshape(nx, ny), hits.reshape(nx, ny)
 
 
 def map_from_points(points_w: np.ndarray, start_xy: tuple[float, float], config: RoomEstimationConfig,
@@ -227,12 +369,18 @@ def map_from_points(points_w: np.ndarray, start_xy: tuple[float, float], config:
 def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator | None = None) -> RoomMap:
     """RoomMap from one or more scans [(origin_xy, (N, 3) points in the reference frame)].
 
-    Points with floor < z < 2 m are obstacle evidence (slide 25); cells with
-    at least `min_points_per_cell` of them are occupied. The free space is the
-    union over scans of the star-shaped region bounded by the farthest
-    evidence around each scan's origin, minus occupied cells dilated by the
-    robot radius, connected to the first origin. Cells outside every star
-    bound and without evidence are `unknown` (exploration frontiers).
+    Points with floor < z < 2 m are obstacle evidence (slide 25). With
+    `ray_check` the points the other rays contradict are dropped first
+    (`ray_consistency`: phantoms in free space, points behind walls) and the
+    confirmed cells are the occupied ones; without it, cells with at least
+    `min_points_per_cell` points. Walls are fitted to the kept points. The
+    free space is the union over scans of the star-shaped region bounded by
+    the farthest evidence around each scan's origin (stopping at the fitted
+    walls with `clip_at_walls`), minus occupied cells dilated by the robot
+    radius, connected to the first origin. Cells outside every star bound and
+    without evidence are `unknown` (exploration frontiers); with
+    `unknown_reachable_only` only those the free space reaches without
+    crossing walls or evidence.
     """
     rng = rng or np.random.default_rng(config.seed)
     qs = []
@@ -251,11 +399,25 @@ def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator
     xmin, ymin = math.floor(xmin / res) * res, math.floor(ymin / res) * res
     nx = int(math.ceil((xmax - xmin) / res))
     ny = int(math.ceil((ymax - ymin) / res))
-    ii = np.clip(((q[:, 0] - xmin) / res).astype(int), 0, nx - 1)
-    jj = np.clip(((q[:, 1] - ymin) / res).astype(int), 0, ny - 1)
-    counts = np.zeros((nx, ny), int)
-    np.add.at(counts, (ii, jj), 1)
-    occ = counts >= config.min_points_per_cell
+    rejected = np.zeros((0, 3))
+    if config.ray_check:
+        origins = np.concatenate([np.broadcast_to(np.asarray(o, float), (qk.shape[0], 2))
+                                  for (o, _), qk in zip(scans, qs)])
+        kept, occ, _ = ray_consistency(q, origins, (xmin, ymin, nx, ny), config)
+        rejected = q[~kept]
+        bounds = np.cumsum([0] + [qk.shape[0] for qk in qs])
+        qs = [qk[kept[a:b]] for qk, a, b in zip(qs, bounds[:-1], bounds[1:])]
+        q = q[kept]
+        log.debug("ray check: %d of %d points kept, %d cells confirmed", q.shape[0], kept.size, int(occ.sum()))
+        if q.shape[0] < 20:
+            raise RoomEstimationError(f"only {q.shape[0]} triangulated points consistent with the others' rays")
+    else:
+        ii = np.clip(((q[:, 0] - xmin) / res).astype(int), 0, nx - 1)
+        jj = np.clip(((q[:, 1] - ymin) / res).astype(int), 0, ny - 1)
+        counts = np.zeros((nx, ny), int)
+        np.add.at(counts, (ii, jj), 1)
+        occ = counts >= config.min_points_per_cell
+    walls = fit_walls(q[:, :2], config.wall_ransac_tol_m, config.wall_min_inliers, rng)
     cx = xmin + (np.arange(nx) + 0.5) * res
     cy = ymin + (np.arange(ny) + 0.5) * res
     gx, gy = np.meshgrid(cx, cy, indexing="ij")
@@ -264,16 +426,53 @@ def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator
     for (origin, _), qk in zip(scans, qs):
         if qk.shape[0] < 20:
             continue
-        ins, (r, b, far) = _star_inside(qk, origin, gx, gy, config)
+        long_walls = walls[np.hypot(walls[:, 2] - walls[:, 0], walls[:, 3] - walls[:, 1]) >= config.clip_wall_min_len_m]
+        ins, (r, b, far) = _star_inside(qk, origin, gx, gy, config, long_walls if config.clip_at_walls else None)
         inside |= ins
         # obstacle points: evidence well inside the star bound (not on a wall)
         inner_pts.append(qk[r < far[b] - 0.25, :2])
     occ_plan = occ | ~inside
     free = free_from_occupied(occ_plan, res, config.robot_radius_m, (xmin, ymin), tuple(scans[0][0]))
-    walls = fit_walls(q[:, :2], config.wall_ransac_tol_m, config.wall_min_inliers, rng)
+    unknown = ~inside & ~occ
+    if config.unknown_reachable_only:
+        unknown = _reachable_unknown(unknown, free, occ, walls, (xmin, ymin), res)
     return RoomMap(walls=walls, obstacle_points=np.concatenate(inner_pts) if inner_pts else np.zeros((0, 2)),
                    free=free, occupied=occ_plan, origin_x_m=xmin, origin_y_m=ymin, resolution_m=res, points=q,
-                   unknown=~inside & ~occ)
+                   unknown=unknown, evidence=occ, rejected_points=rejected)
+
+
+def rasterise_segments(segs: np.ndarray, shape: tuple[int, int], origin_xy: tuple[float, float],
+                       resolution_m: float, extend_m: float = 0.0) -> np.ndarray:
+    """(nx, ny) bool: the cells the (W, 4) segments cross, each lengthened by `extend_m` at both ends."""
+    nx, ny = shape
+    out = np.zeros(shape, bool)
+    for x0, y0, x1, y1 in np.asarray(segs, float).reshape(-1, 4):
+        L = math.hypot(x1 - x0, y1 - y0)
+        if L <= 0:
+            continue
+        ux, uy = (x1 - x0) / L, (y1 - y0) / L
+        t = np.linspace(-extend_m, L + extend_m, max(2, int((L + 2 * extend_m) / (0.25 * resolution_m)) + 1))
+        ii = np.floor((x0 + t * ux - origin_xy[0]) / resolution_m).astype(int)
+        jj = np.floor((y0 + t * uy - origin_xy[1]) / resolution_m).astype(int)
+        ok = (ii >= 0) & (jj >= 0) & (ii < nx) & (jj < ny)
+        out[ii[ok], jj[ok]] = True
+    return out
+
+
+def _reachable_unknown(unknown: np.ndarray, free: np.ndarray, occ: np.ndarray, walls: np.ndarray,
+                       origin_xy: tuple[float, float], resolution_m: float) -> np.ndarray:
+    """Unknown cells connected to the free space without crossing evidence or fitted walls (4-connected).
+
+    The barrier is the evidence and the walls (lengthened by two cells, so corners close), grown by one
+    cell so a sparse wall has no gaps; a doorway (no evidence, no wall across it) stays open.
+    """
+    from scipy import ndimage
+
+    barrier = occ | rasterise_segments(walls, occ.shape, origin_xy, resolution_m, extend_m=2 * resolution_m)
+    barrier = dilate(barrier, 1)
+    lab, _ = ndimage.label(~barrier | free)
+    ids = np.unique(lab[free & (lab > 0)])
+    return unknown & np.isin(lab, ids[ids > 0])
 
 
 def triangulate_pair(camera, fa: Features, fb: Features, baseline_m: float, config: RoomEstimationConfig,
@@ -372,6 +571,9 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
     `previous_scans` [(origin_xy, points)] are merged into the map (exploration).
     """
     cfg = config or RoomEstimationConfig()
+    cam_h = getattr(ctx.camera, "height_m", None)
+    if cam_h is not None and math.isfinite(float(cam_h)):
+        cfg = replace(cfg, camera_height_m=float(cam_h))
     step = 2 * math.pi / cfg.n_headings
     pairs: list[StereoPair] = []
     body_pts = []

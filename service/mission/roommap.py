@@ -47,7 +47,13 @@ class RoomMap:
     resolution_m: float
     points: np.ndarray
     unknown: np.ndarray | None = None
-    """(nx, ny) bool: neither free nor seen (outside every scan's bound, no evidence)."""
+    """(nx, ny) bool: neither free nor seen, and reachable from the free space without crossing walls or
+    obstacle evidence (exploration frontiers; space behind a wall is not unknown, it is outside)."""
+    evidence: np.ndarray | None = None
+    """(nx, ny) bool: cells confirmed occupied by triangulated points (walls, obstacles), without the
+    outside-the-bound closure that `occupied` adds for planning."""
+    rejected_points: np.ndarray | None = None
+    """(R, 3) triangulated points dropped as inconsistent with the rays of the others (phantoms, too far)."""
 
     def __post_init__(self) -> None:
         if self.free.ndim != 2 or self.free.shape != self.occupied.shape:
@@ -111,6 +117,56 @@ class RoomMap:
         hit[ok] = self.occupied[ii[ok], jj[ok]]
         k = np.argmax(hit) if hit.any() else n - 1
         return float(s[k])
+
+    # --------------------------------------------------------- map updates
+    def frontier_mask(self, robot_radius_m: float = 0.20) -> np.ndarray:
+        """(nx, ny) free cells next to unknown space (exploration frontiers), False everywhere without `unknown`.
+
+        A free cell lies `robot_radius_m` off the evidence that bounds it, so "next to" means within the robot
+        radius plus two cells (the rule `mission.py` uses). Unknown space behind walls is not `unknown` (see the
+        field), so free cells along walls are no frontier.
+        """
+        if self.unknown is None:
+            return np.zeros(self.shape, bool)
+        return self.free & dilate(self.unknown, int(math.ceil(robot_radius_m / self.resolution_m)) + 2)
+
+    def mark_blocked(self, x_m: float, y_m: float, heading_rad: float, robot_radius_m: float = 0.20,
+                     min_component_cells: int = 4) -> int:
+        """The robot at (x, y) bumped into something the map does not have, driving along `heading_rad`.
+
+        The contact is about one robot radius ahead of the centre; robot-centre cells within the robot
+        radius of it are no longer free (in place, like the planner's other updates), and the contact cell
+        becomes occupied. The update never splits the free space: when closing the disc would cut a part of
+        the robot's free component off (a bumped door post must not shut the door), a smaller disc is closed
+        (contact cell and its 4 neighbours), and nothing when even that would split it. Returns the number of
+        cells closed.
+        """
+        c, s = math.cos(heading_rad), math.sin(heading_rad)
+        cx, cy = x_m + (robot_radius_m + 0.5 * self.resolution_m) * c, y_m + (robot_radius_m + 0.5 * self.resolution_m) * s
+        ci, cj = self.cell_of(cx, cy)
+        ri, rj = self.cell_of(x_m, y_m)
+        nx, ny = self.shape
+        ii, jj = np.ogrid[:nx, :ny]
+        gx = self.origin_x_m + (ii + 0.5) * self.resolution_m
+        gy = self.origin_y_m + (jj + 0.5) * self.resolution_m
+        disc = (gx - cx) ** 2 + (gy - cy) ** 2 <= robot_radius_m ** 2
+        small = (np.abs(ii - ci) + np.abs(jj - cj)) <= 1
+        closed = 0
+        for cand in (disc, small):
+            cand = cand & self.free
+            if self.inside(ri, rj):
+                cand[ri, rj] = False  # the robot stands there
+            if not cand.any():
+                break
+            if not _splits(self.free, cand, min_component_cells):
+                self.free[cand] = False
+                closed = int(cand.sum())
+                break
+        if self.inside(ci, cj) and not self.free[ci, cj]:
+            self.occupied[ci, cj] = True
+        log.info("bump at (%.2f, %.2f) heading %.0f deg: %d free cells closed", x_m, y_m, math.degrees(heading_rad),
+                 closed)
+        return closed
 
     # ------------------------------------------------------------ path planning
     def geodesic_from(self, x_m: float, y_m: float) -> np.ndarray:
@@ -187,6 +243,29 @@ class RoomMap:
             out.append(pts[nxt])
             k = nxt
         return out
+
+
+def _splits(free: np.ndarray, close: np.ndarray, min_component_cells: int) -> bool:
+    """True when removing `close` from `free` splits a free component into two parts of at least
+    `min_component_cells` cells each (8-connected, as the path planner moves)."""
+    from scipy import ndimage
+
+    eight = np.ones((3, 3), bool)
+    before, _ = ndimage.label(free, structure=eight)
+    after, n_after = ndimage.label(free & ~close, structure=eight)
+    if n_after == 0:
+        return False
+    sizes = np.bincount(after.ravel(), minlength=n_after + 1)
+    big = np.nonzero(sizes[1:] >= min_component_cells)[0] + 1
+    parents = before[np.isin(after, big)]
+    comps = after[np.isin(after, big)]
+    # two big components of the new free space that were one before = a split
+    seen: dict[int, int] = {}
+    for par, com in set(zip(parents.tolist(), comps.tolist())):
+        if par in seen and seen[par] != com:
+            return True
+        seen[par] = com
+    return False
 
 
 def path_length_m(path: list[tuple[float, float]]) -> float:

@@ -1,0 +1,337 @@
+"""Room-map bench (issue 6, seed slides 23-25): the estimated map against simulator truth.
+
+For every shipped world and seed the room is scanned once (12 stereo pairs
+around the start pose, `estimate_room` on a fresh simulated robot, ideal
+camera) and the same triangulated points are turned into a map twice: by the
+session-1 rules (`RoomEstimationConfig.raw()`: a cell with 2 points is
+occupied, free space = interpolated star bound) and by the current default
+(ray check, chord bound, wall clipping, unknown only where reachable). Scored
+against the world's geometry, in the reference frame (the start pose):
+
+- `wall_err_m_median`: fitted wall end/mid points to the nearest true wall;
+- `occ_precision`: evidence cells within 0.15 m of a true wall or box face;
+  `phantom_cells`: evidence cells inside the room more than 0.30 m from any;
+- `occ_recall`: true surface (every 5 cm of walls and box faces, visible from
+  the start within 8 m) with evidence within 0.15 m; `obstacles_seen`;
+- `free_outside_room`: free cells (robot centre) outside every true room;
+  `free_collide`: inside, but closer than robot radius - 0.10 m to a surface;
+  `free_recall`: the start room's true free cells (0.20 m clearance) also free;
+- `frontier_wasted`: frontier cells (`RoomMap.frontier_mask`) more than
+  1.0 m from every doorway (the shipped rooms are closed but for doorways);
+- `door_open_after_bumps` (two_rooms, on the truth map): three bumps on the
+  doorway's post at estimated offsets 0.25, 0.0, -0.25 m from the centre line,
+  then is the door passable? Old rule (`mission._mark_blocked`: cells within
+  about 0.22 m of 0.15-0.45 m ahead) vs `RoomMap.mark_blocked`.
+
+    python bench/roommap.py --json OUT [--quick] [--worlds room,small] [--seeds N] [--cache DIR]
+
+Figures are medians over seeds (sums for counts are in the per-run rows).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import pickle
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from service.mission.local_context import LocalMissionContext  # noqa: E402
+from service.mission.mission import MissionConfig, _Mission  # noqa: E402
+from service.mission.report import truth_from_world, wall_errors_m  # noqa: E402
+from service.mission.room_estimation import RoomEstimationConfig, estimate_room, map_from_scans  # noqa: E402
+from service.mission.roommap import RoomMap, grid_from_segments  # noqa: E402
+from service.sim.robot import SimRobot  # noqa: E402
+from service.sim.world import load_world, shipped_world_path  # noqa: E402
+
+log = logging.getLogger("bench.roommap")
+
+OCC_TOL_M = 0.15
+PHANTOM_M = 0.30
+COLLIDE_SLACK_M = 0.10
+VISIBLE_MAX_M = 8.0
+SURFACE_STEP_M = 0.05
+DOOR_NEAR_M = 1.0
+ROBOT_RADIUS_M = RoomEstimationConfig().robot_radius_m
+
+
+# ------------------------------------------------------------------ frames
+def ref_to_world(ref_wTb, xy: np.ndarray) -> np.ndarray:
+    x, y, th = ref_wTb
+    c, s = math.cos(th), math.sin(th)
+    p = np.asarray(xy, float).reshape(-1, 2)
+    return np.stack([x + c * p[:, 0] - s * p[:, 1], y + s * p[:, 0] + c * p[:, 1]], 1)
+
+
+def world_to_ref(ref_wTb, xy: np.ndarray) -> np.ndarray:
+    x, y, th = ref_wTb
+    c, s = math.cos(th), math.sin(th)
+    p = np.asarray(xy, float).reshape(-1, 2) - [x, y]
+    return np.stack([c * p[:, 0] + s * p[:, 1], -s * p[:, 0] + c * p[:, 1]], 1)
+
+
+def _cell_centres(room: RoomMap, mask: np.ndarray) -> np.ndarray:
+    ii, jj = np.nonzero(mask)
+    return np.stack([room.origin_x_m + (ii + 0.5) * room.resolution_m,
+                     room.origin_y_m + (jj + 0.5) * room.resolution_m], 1)
+
+
+def _crosses(p0: np.ndarray, p1: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    """(N, S) bool: segment p0-p1[n] properly crosses segs[s] ((S, 4))."""
+    def orient(ax, ay, bx, by, cx, cy):
+        return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    ax, ay = p0[0], p0[1]
+    bx, by = p1[:, 0:1], p1[:, 1:2]
+    cx, cy, dx, dy = (segs[None, :, k] for k in range(4))
+    o1 = orient(ax, ay, bx, by, cx, cy)
+    o2 = orient(ax, ay, bx, by, dx, dy)
+    o3 = orient(cx, cy, dx, dy, ax, ay)
+    o4 = orient(cx, cy, dx, dy, bx, by)
+    return (o1 * o2 < -1e-12) & (o3 * o4 < -1e-12)
+
+
+def visible_surface(world, origin_w) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 2) samples of walls and box faces visible from origin_w (world frame), (K,) owner index (-1 wall)."""
+    segs = np.concatenate([world.wall_segments().reshape(-1, 4), world.obstacle_segments().reshape(-1, 4)])
+    n_wall = world.wall_segments().shape[0]
+    face_owner = []
+    for k, o in enumerate(world.obstacles):
+        face_owner += [k] * (len(o.corners()))
+    owner_of_seg = np.array([-1] * n_wall + face_owner)
+    pts, own = [], []
+    for si, (x0, y0, x1, y1) in enumerate(segs):
+        L = math.hypot(x1 - x0, y1 - y0)
+        t = (np.arange(int(L / SURFACE_STEP_M)) + 0.5) / max(1, int(L / SURFACE_STEP_M))
+        p = np.stack([x0 + t * (x1 - x0), y0 + t * (y1 - y0)], 1)
+        # pull the sample 1 cm towards the origin so its own segment does not occlude it
+        v = np.asarray(origin_w) - p
+        p = p + 0.01 * v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-9)
+        others = np.delete(segs, si, axis=0)
+        vis = ~_crosses(np.asarray(origin_w, float), p, others).any(1)
+        vis &= np.linalg.norm(v, axis=1) < VISIBLE_MAX_M
+        pts.append(p[vis])
+        own.append(np.full(int(vis.sum()), owner_of_seg[si]))
+    return np.concatenate(pts), np.concatenate(own)
+
+
+# ------------------------------------------------------------------ scores
+def score_map(room: RoomMap, world, ref_wTb) -> dict:
+    from scipy import ndimage
+
+    truth = truth_from_world(world, ref_wTb)
+    res = room.resolution_m
+    out: dict = {}
+    werr = wall_errors_m(room.walls, truth.walls)
+    out["walls"] = int(room.walls.shape[0])
+    out["wall_err_m_median"] = round(float(np.median(werr)), 4) if werr.size else None
+    ev = room.evidence if room.evidence is not None else (room.occupied & ~(room.unknown if room.unknown is not None
+                                                                              else np.zeros_like(room.occupied)))
+    evw = ref_to_world(ref_wTb, _cell_centres(room, ev))
+    d = world.distance_to_nearest(evw) if evw.shape[0] else np.zeros(0)
+    out["evidence_cells"] = int(ev.sum())
+    out["occ_precision"] = round(float(np.mean(np.abs(d) < OCC_TOL_M) if d.size else 0.0), 4)
+    inside_room = world.inside_rooms(evw) if evw.shape[0] else np.zeros(0, bool)
+    out["phantom_cells"] = int(np.count_nonzero((d > PHANTOM_M) & inside_room))
+    out["obstacle_points"] = int(room.obstacle_points.shape[0])
+    if room.obstacle_points.shape[0]:
+        dp = world.distance_to_nearest(ref_to_world(ref_wTb, room.obstacle_points))
+        out["obstacle_points_phantom_frac"] = round(float(np.mean(dp > PHANTOM_M)), 4)
+    else:
+        out["obstacle_points_phantom_frac"] = 0.0
+    # recall over the visible truth
+    origin_w = ref_to_world(ref_wTb, np.zeros((1, 2)))[0]
+    surf_w, owner = visible_surface(world, origin_w)
+    dist_ev = ndimage.distance_transform_edt(~ev) * res
+    sp = world_to_ref(ref_wTb, surf_w)
+    si = np.floor((sp[:, 0] - room.origin_x_m) / res).astype(int)
+    sj = np.floor((sp[:, 1] - room.origin_y_m) / res).astype(int)
+    ok = (si >= 0) & (sj >= 0) & (si < ev.shape[0]) & (sj < ev.shape[1])
+    rec = np.zeros(sp.shape[0], bool)
+    rec[ok] = dist_ev[si[ok], sj[ok]] < OCC_TOL_M
+    out["occ_recall"] = round(float(rec.mean()), 4) if rec.size else None
+    seen = [k for k in range(len(world.obstacles)) if np.any(owner == k)]
+    out["obstacles_visible"] = len(seen)
+    out["obstacles_seen"] = int(sum(1 for k in seen if rec[owner == k].mean() >= 0.3))
+    # free space
+    fw = ref_to_world(ref_wTb, _cell_centres(room, room.free))
+    out["free_cells"] = int(room.free.sum())
+    ins = world.inside_rooms(fw)
+    df = world.distance_to_nearest(fw)
+    out["free_outside_room"] = int(np.count_nonzero(~ins))
+    out["free_collide"] = int(np.count_nonzero(ins & (df < ROBOT_RADIUS_M - COLLIDE_SLACK_M)))
+    start_room = next((r for r in world.rooms if world_polygon_contains(r, origin_w)), None)
+    g = world.free_space_mask(res, clearance_m=ROBOT_RADIUS_M)
+    xs, ys = g.cell_centers()
+    gx, gy = np.meshgrid(xs, ys)
+    tp = np.stack([gx[g.mask], gy[g.mask]], 1)
+    if start_room is not None:
+        tp = tp[_in_poly(tp, np.asarray(start_room.points[:-1], float))]
+    tr = world_to_ref(ref_wTb, tp)
+    out["free_recall"] = round(float(np.mean([room.is_free(x, y) for x, y in tr])), 4) if tr.shape[0] else None
+    # frontiers away from doorways
+    fr = room.frontier_mask(ROBOT_RADIUS_M)
+    frw = ref_to_world(ref_wTb, _cell_centres(room, fr))
+    if world.doorways and frw.shape[0]:
+        dd = np.min([np.hypot(frw[:, 0] - dw.center[0], frw[:, 1] - dw.center[1]) for dw in world.doorways], 0)
+    else:
+        dd = np.full(frw.shape[0], np.inf)
+    out["frontier_cells"] = int(fr.sum())
+    out["frontier_wasted"] = int(np.count_nonzero(dd > DOOR_NEAR_M))
+    return out
+
+
+def _in_poly(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    x, y = p[:, 0:1], p[:, 1:2]
+    a, b = poly, np.roll(poly, -1, axis=0)
+    cond = (a[None, :, 1] > y) != (b[None, :, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xint = a[None, :, 0] + (y - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / (b[None, :, 1] - a[None, :, 1])
+    return ((cond & (x < xint)).sum(axis=1) % 2) == 1
+
+
+def world_polygon_contains(room, xy) -> bool:
+    return bool(_in_poly(np.asarray(xy, float).reshape(1, 2), np.asarray(room.points[:-1], float))[0])
+
+
+# ------------------------------------------------------------- door bumps
+def legacy_mark_blocked(room: RoomMap, p, th: float) -> None:
+    """`mission._Mission._mark_blocked` of session 1 (copied): cells near 0.15-0.45 m ahead closed."""
+    r = room.resolution_m
+    for s in np.arange(0.15, 0.45, r * 0.5):
+        cx, cy = p[0] + s * math.cos(th), p[1] + s * math.sin(th)
+        i, j = room.cell_of(cx, cy)
+        for di in (-2, -1, 0, 1, 2):
+            for dj in (-2, -1, 0, 1, 2):
+                if room.inside(i + di, j + dj) and di * di + dj * dj <= 5:
+                    room.free[i + di, j + dj] = False
+
+
+def truth_room_map(world, ref_wTb, res: float = 0.10) -> RoomMap:
+    truth = truth_from_world(world, ref_wTb)
+    allp = np.concatenate([truth.walls[:, :2], truth.walls[:, 2:]])
+    b = (allp[:, 0].min() - 0.5, allp[:, 1].min() - 0.5, allp[:, 0].max() + 0.5, allp[:, 1].max() + 0.5)
+    return grid_from_segments(truth.walls, truth.obstacles, b, res, ROBOT_RADIUS_M, (0.0, 0.0))
+
+
+def door_bump_scenario(world, ref_wTb, rule: str) -> dict | None:
+    """Three bumps on a door post (estimated positions off the centre line), then: is the door passable?"""
+    if not world.doorways:
+        return None
+    dw = world.doorways[0]
+    segs = world.wall_segments().reshape(-1, 4)
+    c = np.asarray(dw.center, float)
+    # the wall the doorway cuts: the nearest segment's direction
+    dseg = [np.hypot(*(c - 0.5 * (s[:2] + s[2:]))) for s in segs]
+    s = segs[int(np.argmin(dseg))]
+    u = (s[2:] - s[:2]) / np.linalg.norm(s[2:] - s[:2])
+    n = np.array([-u[1], u[0]])
+    room = truth_room_map(world, ref_wTb)
+    th_w = math.atan2(n[1], n[0])
+    a_w, b_w = c - 0.8 * n, c + 0.8 * n
+    before = _passable(room, world_to_ref(ref_wTb, a_w)[0], world_to_ref(ref_wTb, b_w)[0])
+    for off in (0.25, 0.0, -0.25):
+        p_w = c + off * u - 0.25 * n  # where the robot believes it is when the bumper fires
+        p = world_to_ref(ref_wTb, p_w)[0]
+        th = th_w - ref_wTb[2]
+        if rule == "legacy":
+            legacy_mark_blocked(room, p, th)
+        else:
+            room.mark_blocked(float(p[0]), float(p[1]), th, ROBOT_RADIUS_M)
+    after = _passable(room, world_to_ref(ref_wTb, a_w)[0], world_to_ref(ref_wTb, b_w)[0])
+    return {"door_open_before": before, "door_open_after_bumps": after}
+
+
+def _passable(room: RoomMap, a, b) -> bool:
+    if not (room.is_free(*a) and room.is_free(*b)):
+        return False
+    dist = room.geodesic_from(*a)
+    return bool(np.isfinite(dist[room.cell_of(*b)]))
+
+
+# ------------------------------------------------------------------ runs
+def scan(world, seed: int, cache: Path | None):
+    path = cache / f"{world.name}_s{seed}.pkl" if cache else None
+    if path is not None and path.exists():
+        return pickle.loads(path.read_bytes())
+    sim = SimRobot(world, "ideal", seed=seed)
+    ctx = LocalMissionContext(sim)
+    m = _Mission(ctx, MissionConfig(seed=seed))
+    m.anchor()
+    ref_wTb = tuple(float(v) for v in ctx.truth_pose())
+    est = estimate_room(ctx, MissionConfig().room)
+    out = {"origin_xy": est.origin_xy, "points_w": est.points_w, "ref_wTb": ref_wTb}
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(pickle.dumps(out))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", required=True)
+    ap.add_argument("--quick", action="store_true", help="one seed per world")
+    ap.add_argument("--worlds", default="room,two_rooms,small")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--cache", default=None, help="directory to keep/reuse the scans (points) in")
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    seeds = list(range(1 if a.quick else a.seeds))
+    cache = Path(a.cache) if a.cache else None
+    peers = {"raw": RoomEstimationConfig.raw(), "ours": RoomEstimationConfig()}
+    rows = []
+    t_all = time.perf_counter()
+    for wname in a.worlds.split(","):
+        world = load_world(shipped_world_path(wname))
+        for seed in seeds:
+            sc = scan(world, seed, cache)
+            for peer, cfg in peers.items():
+                t0 = time.process_time()
+                room = map_from_scans([(sc["origin_xy"], sc["points_w"])], cfg)
+                cpu = time.process_time() - t0
+                row = {"world": wname, "seed": seed, "peer": peer, "map_cpu_s": round(cpu, 3),
+                       **score_map(room, world, sc["ref_wTb"])}
+                rows.append(row)
+        for peer, rule in (("raw", "legacy"), ("ours", "ours")):
+            db = door_bump_scenario(world, world.start_pose, rule)
+            if db is not None:
+                rows.append({"world": wname, "seed": None, "peer": peer, "scenario": "door_bumps", **db})
+    keys = ["wall_err_m_median", "occ_precision", "phantom_cells", "occ_recall", "obstacles_seen",
+            "obstacle_points_phantom_frac", "free_cells", "free_outside_room", "free_collide", "free_recall",
+            "frontier_wasted", "map_cpu_s"]
+    summary: dict = {}
+    for wname in a.worlds.split(","):
+        summary[wname] = {}
+        for peer in peers:
+            rs = [r for r in rows if r["world"] == wname and r["peer"] == peer and "scenario" not in r]
+            med = {k: (float(np.median([r[k] for r in rs if r.get(k) is not None]))
+                       if any(r.get(k) is not None for r in rs) else None) for k in keys}
+            db = next((r for r in rows if r["world"] == wname and r["peer"] == peer and "scenario" in r), None)
+            if db is not None:
+                med["door_open_after_bumps"] = db["door_open_after_bumps"]
+            summary[wname][peer] = med
+    print(f"room map vs simulator truth, medians over seeds {seeds} (raw = session-1 rules, ours = default)")
+    hdr = f"{'world':10s} {'peer':5s} " + " ".join(f"{k[:14]:>14s}" for k in keys + ["door_open_after_bumps"])
+    print(hdr)
+    for wname, per in summary.items():
+        for peer, med in per.items():
+            vals = [med.get(k) for k in keys + ["door_open_after_bumps"]]
+            print(f"{wname:10s} {peer:5s} " + " ".join(f"{'-' if v is None else (f'{v:.4g}' if not isinstance(v, bool) else str(v)):>14s}"
+                                                      for v in vals))
+    for wname, per in summary.items():
+        r, o = per["raw"], per["ours"]
+        if r["map_cpu_s"]:
+            print(f"{wname}: map CPU ours/raw = {o['map_cpu_s'] / max(r['map_cpu_s'], 1e-9):.2f}")
+    out = {"seeds": seeds, "summary": summary, "rows": rows, "wall_s": round(time.perf_counter() - t_all, 1)}
+    Path(a.json).write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
