@@ -329,11 +329,17 @@ def main(argv=None) -> int:
     ap.add_argument("--mismatch-curve", action="store_true")
     args = ap.parse_args(argv)
     n_pairs = args.pairs or (30 if args.quick else 200)
+    # compile (or load from numba's cache) the compiled kernels before anything is timed
+    from frontend.geometry import kernels
+    t0 = time.perf_counter()
+    kernels.warm_up()
+    warm_s = time.perf_counter() - t0
+    print(f"kernels ready in {warm_s:.2f} s (compile on the first run of a checkout, then numba's cache)")
     world = load_world(shipped_world_path(args.world))
     rng = np.random.default_rng(args.seed)
     robots = {"ideal": SimRobot(world, "ideal", seed=args.seed)}
     cams = {"ideal": robots["ideal"].camera}
-    summary: dict = {"pairs": n_pairs, "world": args.world, "camera": args.camera}
+    summary: dict = {"pairs": n_pairs, "world": args.world, "camera": args.camera, "kernels_warm_up_s": warm_s}
     if args.camera == "realistic":
         robots["realistic"] = SimRobot(world, "realistic", seed=args.seed)
         rob = robots["realistic"]

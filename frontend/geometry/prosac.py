@@ -134,6 +134,48 @@ def _k_scalar(p: float, eta: float) -> float:
     return math.log(1.0 - eta) / math.log1p(-p)
 
 
+def prosac_schedule(N: int, m: int, config: SacConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(n = m..N, growth function T'_n, non-randomness minima I_min(n)), all (N - m + 1,).
+
+    T_n = T_N C(n, m) / C(N, m) and T'_m = 1, T'_{n+1} = T'_n + ceil(T_{n+1} - T_n); sample t uses
+    the top n(t) = min{n : T'_n >= t} (Chum & Matas 2005).
+    """
+    ns_all = np.arange(m, N + 1, dtype=float)
+    Tn_all = float(config.prosac_t_n or config.max_iterations) * np.ones_like(ns_all)
+    for i in range(m):
+        Tn_all *= (ns_all - i) / (N - i)
+    Tp_all = np.concatenate([[1.0], 1.0 + np.cumsum(np.ceil(np.diff(Tn_all)))])
+    return ns_all, Tp_all, _nonrandom_min(ns_all, m, config.nonrandom_beta, config.nonrandom_psi_z)
+
+
+def run_sac_2pt_compiled(xa: np.ndarray, xb: np.ndarray, D: np.ndarray, F: np.ndarray, config: SacConfig) -> SacResult:
+    """`run_sac` of the closed-form planar 2-point solver as one compiled loop (`kernels.prosac_2pt`).
+
+    xa, xb: (N, 2) normalised coordinates; D, F: their `SampsonData` rows. Same sampling schedule,
+    termination and scoring as `run_sac` with `solve_2pt_closed`; one sample per step (no batches)
+    and preemption by a count margin on the fixed subset instead of the top-k of a batch.
+    """
+    from . import kernels
+
+    N, m = int(xa.shape[0]), 2
+    empty = np.zeros(N, dtype=bool)
+    if N < m:
+        return SacResult(None, empty, 0, 0, 0, N, reason=f"too few data ({N} < {m})")
+    _, Tp_all, i_min = prosac_schedule(N, m, config)
+    rng = np.random.default_rng(config.seed)
+    pre = np.zeros(0, dtype=np.int64)
+    if config.preempt_size and N > 2 * config.preempt_size:
+        pre = np.sort(rng.choice(N, config.preempt_size, replace=False)).astype(np.int64)
+    model, mask, count, it, hyps, n_star, found = kernels.prosac_2pt(
+        np.ascontiguousarray(xa), np.ascontiguousarray(xb), D, F, float(config.threshold),
+        config.sampler is Sampler.PROSAC, int(config.max_iterations), int(config.min_iterations),
+        float(config.confidence), float(config.full_set_confidence), Tp_all, i_min, pre, int(config.seed),
+        int(config.batch_size))
+    if not found:
+        return SacResult(None, empty, 0, it, hyps, N, reason="no valid hypothesis from any sample")
+    return SacResult(model, mask, int(count), int(it), int(hyps), int(n_star))
+
+
 def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
     """Run PROSAC or RANSAC on `problem` (data sorted best-first for PROSAC)."""
     N, m = int(problem.num_data), int(problem.sample_size)
@@ -148,20 +190,13 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
     prosac = config.sampler is Sampler.PROSAC
     max_it = int(config.max_iterations)
 
-    # PROSAC growth function, precomputed: T_n = T_N C(n, m) / C(N, m) for n = m..N and
-    # T'_m = 1, T'_{n+1} = T'_n + ceil(T_{n+1} - T_n); sample t uses the top n(t) = min{n : T'_n >= t}
-    ns_all = np.arange(m, N + 1, dtype=float)
-    Tn_all = float(config.prosac_t_n or max_it) * np.ones_like(ns_all)
-    for i in range(m):
-        Tn_all *= (ns_all - i) / (N - i)
-    Tp_all = np.concatenate([[1.0], 1.0 + np.cumsum(np.ceil(np.diff(Tn_all)))])
+    ns_all, Tp_all, i_min = prosac_schedule(N, m, config)
     n = m
     n_star = N
     grow_cap = N  # the sampling set grows up to n* (paper), or to N while the guard is what runs
     k_max = float(max_it)
 
     ns = ns_all
-    i_min = _nonrandom_min(ns, m, config.nonrandom_beta, config.nonrandom_psi_z)
     # (ns - q) for the maximality product P_n = prod_q (I_n - q) / (n - q)
     inv_nsq = [1.0 / (ns - q) for q in range(m)]
 

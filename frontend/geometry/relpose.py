@@ -51,7 +51,7 @@ from .general import GeneralFit, estimate_general, general_covariance, refine_ge
 from .planar_essential import (SampsonData, fit_planar_homography, homography_planar_poses, normalise_rays,
                                parallax_px, planar_pose_to_Rt, solve_2pt_closed, solve_3pt_linear, transfer_errors,
                                triangulate_depths, wrap_angle)
-from .prosac import CallableProblem, SacConfig, Sampler, run_sac
+from .prosac import CallableProblem, SacConfig, Sampler, run_sac, run_sac_2pt_compiled
 from .refine import RefineResult, covariance_from_fit, refine_planar, refine_rotation_only
 
 log = logging.getLogger(__name__)
@@ -113,9 +113,13 @@ class RelPoseConfig:
     candidate_factor: float = 4.0
     sac_threshold_factor: float = 1.0
     general_min_iterations: int = 100
-    plane_sign_test_z: float = 3.0
-    plane_cost_test: float = 40.0
+    plane_sign_test_z: float = 2.0
+    plane_sign_test_c: float = 1.0
+    plane_cost_test: float = 100.0
+    plane_merge_deg: float = 1.0
+    plane_cost_needs_counts: bool = True
     plane_test_factor: float = 3.0
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.solver, str):
@@ -260,10 +264,14 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
 
 
 def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -> RelativePoseResult:
-    solver = solve_2pt_closed if config.solver is Solver.TWO_POINT else solve_3pt_linear
-    problem = CallableProblem(m, ra.shape[0], lambda s: solver(xa, xb, s), data.sq)
-    sac = run_sac(problem, SacConfig(threshold=thr * config.sac_threshold_factor, sampler=config.sampler, max_iterations=config.max_iterations,
-                                     confidence=config.confidence, seed=config.seed))
+    sac_cfg = SacConfig(threshold=thr * config.sac_threshold_factor, sampler=config.sampler,
+                        max_iterations=config.max_iterations, confidence=config.confidence, seed=config.seed)
+    if config.solver is Solver.TWO_POINT and _use_kernels(config):
+        sac = run_sac_2pt_compiled(xa, xb, data.D, data.F, sac_cfg)
+    else:
+        solver = solve_2pt_closed if config.solver is Solver.TWO_POINT else solve_3pt_linear
+        problem = CallableProblem(m, ra.shape[0], lambda s: solver(xa, xb, s), data.sq)
+        sac = run_sac(problem, sac_cfg)
     if sac.model is None:
         return _invalid(f"no planar model: {sac.reason}", sac_iterations=sac.iterations)
     b, d = float(sac.model[0]), float(sac.model[1])
@@ -363,11 +371,12 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, c
             continue
         m_alt = mask | (np.abs(data.residuals(ab, ad)) < thr)
         b2, d2, mask2, fit2 = _refine_rounds(ab, ad, m_alt, ra, rb, data, thr, False, config, m, rounds=2)
-        if fit2 is None or (_angle_close(b2, b, math.radians(0.2)) and _angle_close(d2, d, math.radians(0.2))):
-            continue  # converged back to the current solution
+        merge = math.radians(config.plane_merge_deg)
+        if fit2 is None or (_angle_close(b2, b, merge) and _angle_close(d2, d, merge)):
+            continue  # converged back to (or within the noise of) the current solution: one answer
         # sign test on the correspondences only one of the two explains (the off-plane points)
         only1, only2 = int(np.count_nonzero(mask & ~mask2)), int(np.count_nonzero(mask2 & ~mask))
-        margin = config.plane_sign_test_z * math.sqrt(only1 + only2) + 2.0
+        margin = config.plane_sign_test_z * math.sqrt(only1 + only2) + config.plane_sign_test_c
         if only2 - only1 >= margin:
             b, d, mask, fit = b2, d2, mask2, fit2
             continue
@@ -375,7 +384,7 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, c
             continue
         # then the 5-DOF refinements of both: small non-planar errors (mount, floor, renderer) bias the
         # planar costs, the general ones absorb them (measured: decides 9 of 9 rendered room views)
-        choice = _plane_choice_general(b, d, mask, b2, d2, mask2, xa, xb, thr, f, config, gcache)
+        choice = _plane_choice_general(b, d, mask, b2, d2, mask2, xa, xb, thr, f, config, gcache, only2 - only1)
         if log.isEnabledFor(logging.DEBUG):
             log.debug("plane alternative (%.1f, %.1f) deg vs (%.1f, %.1f): only-inliers %d vs %d, general choice %s",
                       math.degrees(b2), math.degrees(d2), math.degrees(b), math.degrees(d), only2, only1, choice)
@@ -407,8 +416,14 @@ def _refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, rounds: int)
     return gen
 
 
-def _plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config, gcache) -> int:
-    """1 or 2: which planar solution the general refinements prefer; 0: undecided."""
+def _plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config, gcache, only_diff: int = 0) -> int:
+    """1 or 2: which planar solution the general refinements prefer; 0: undecided.
+
+    The cost test decides only when the off-plane counts (only_diff = only-2 minus only-1 inliers, below
+    the sign test's margin) lean the same way: measured on the ideal camera's rendered views (319
+    single-plane decisions with one right answer, `bench/relpose.py` pose stream), |llr| > 100 alone
+    was wrong in 19 of 183, with agreeing counts in 8 of 145, against the counts in 4 of 12.
+    """
     g1, g2 = (_refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, 2) for b, d, m in ((b1, d1, m1), (b2, d2, m2)))
     if not (g1.valid and g2.valid):
         return 0
@@ -421,9 +436,10 @@ def _plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config, gcache
     c1 = float(np.minimum(g1.residuals ** 2, thr * thr).sum())
     c2 = float(np.minimum(g2.residuals ** 2, thr * thr).sum())
     llr = (c1 - c2) / (min(g1.noise, g2.noise) ** 2)
-    if llr > config.plane_cost_test:
+    agree = not config.plane_cost_needs_counts
+    if llr > config.plane_cost_test and (agree or only_diff > 0):
         return 2
-    if llr < -config.plane_cost_test:
+    if llr < -config.plane_cost_test and (agree or only_diff < 0):
         return 1
     return 0
 
@@ -530,7 +546,41 @@ def _angle_close(a: float, b: float, tol_rad: float = math.radians(0.5)) -> bool
 
 def _refine_rounds(b: float, d: float, mask: np.ndarray, ra, rb, data: SampsonData, thr: float, pure_rotation: bool,
                    config: RelPoseConfig, m: int, rounds: int | None = None) -> tuple[float, float, np.ndarray, "_Fit | None"]:
-    """Alternate cheirality (bearing sign), LM refinement and inlier re-selection (Sampson + positive depths)."""
+    """Alternate cheirality (bearing sign), LM refinement and inlier re-selection (Sampson + positive depths).
+
+    Compiled (`kernels.refine_rounds`) unless config.compiled is off; `_refine_rounds_reference` is the numpy original.
+    """
+    if not _use_kernels(config):
+        return _refine_rounds_reference(b, d, mask, ra, rb, data, thr, pure_rotation, config, m, rounds)
+    from . import kernels
+
+    n_rounds = config.refine_rounds if rounds is None else rounds
+    b, d, mask, fit_mask, G, eb, ed, it, conv, have = kernels.refine_rounds(
+        data.D, data.F, ra, rb, mask, float(b), float(d), float(thr), bool(pure_rotation), int(n_rounds),
+        int(max(config.min_inliers, m)), 15, 1e-6, 1e-5)
+    if not have:
+        return b, d, mask, None
+    fi = np.nonzero(fit_mask)[0]
+    res = kernels.sampson_res(data.D[fi], data.F[fi], eb, ed)
+    ref = RefineResult(float(b), float(d), res, G[1:, 1:].copy(), int(it), bool(conv))
+    return float(b), float(d), mask, _Fit(ref, fit_mask)
+
+
+def _use_kernels(config: RelPoseConfig) -> bool:
+    return config.compiled and _KERNELS_OK
+
+
+try:  # numba is a dependency; without it (or with compiled=False) the numpy references run
+    from . import kernels as _kernels  # noqa: F401
+    _KERNELS_OK = True
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    _KERNELS_OK = False
+
+
+def _refine_rounds_reference(b: float, d: float, mask: np.ndarray, ra, rb, data: SampsonData, thr: float,
+                             pure_rotation: bool, config: RelPoseConfig, m: int, rounds: int | None = None
+                             ) -> tuple[float, float, np.ndarray, "_Fit | None"]:
+    """numpy reference of `_refine_rounds` (what `kernels.refine_rounds` computes)."""
     fit = None
     depths = None
     for _ in range(max(1, config.refine_rounds if rounds is None else rounds)):
