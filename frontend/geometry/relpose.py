@@ -82,13 +82,15 @@ class RelPoseConfig:
     mismatch_check, mismatch_sigma_ratio, mismatch_llr_threshold: see the module docstring.
     general_max_iterations, general_success_prob: the seeded 5-point LO-RANSAC of the general path;
         general_min_iterations: the unseeded one when the planar model finds nothing.
-    plane_test_factor, plane_sign_test_z: when the inliers fit a vertical plane's homography (median
-        transfer error < factor * threshold), the homography's other planar decomposition is refined
-        too; one solution wins when the correspondences only it explains outnumber the other's by
-        z * sqrt(sum) + 2 (a sign test), or the 5-DOF refinements started from both converge to one
-        solution, or the truncated Sampson cost of one 5-DOF refinement is lower by `plane_cost_test`
-        noise variances (measured: synthetic single-wall scenes give |difference| up to about 30,
-        rendered room views 15-125, always for the true solution),
+    plane_test_factor, plane_sign_test_z, plane_sign_test_c: when the inliers fit a vertical plane's
+        homography (median transfer error < factor * threshold), the homography's other planar
+        decomposition is refined too; a refined alternative within `plane_merge_deg` of the current
+        solution (bearing and dtheta) is the same answer; otherwise one solution wins when the
+        correspondences only it explains outnumber the other's by z * sqrt(sum) + c (a sign test;
+        measured on 319 one-right single-plane decisions of the bench's ideal-camera views: z = 2, c = 1
+        decides 28 % with none wrong, z = 1.5, c = 1 36 % with 1 wrong, z = 3, c = 2 21 %), or the
+        5-DOF refinements started from both converge to one solution, or the truncated Sampson cost of
+        one 5-DOF refinement is lower by `plane_cost_test` noise variances (see `_plane_choice_general`),
         else the result is "ambiguous" with both solutions in diagnostics["alternatives"].
     """
 
@@ -115,9 +117,9 @@ class RelPoseConfig:
     general_min_iterations: int = 100
     plane_sign_test_z: float = 2.0
     plane_sign_test_c: float = 1.0
-    plane_cost_test: float = 100.0
+    plane_cost_test: float = 40.0
     plane_merge_deg: float = 1.0
-    plane_cost_needs_counts: bool = True
+    plane_cost_needs_counts: bool = False
     plane_test_factor: float = 3.0
     compiled: bool = True
 
@@ -419,10 +421,12 @@ def _refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, rounds: int)
 def _plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config, gcache, only_diff: int = 0) -> int:
     """1 or 2: which planar solution the general refinements prefer; 0: undecided.
 
-    The cost test decides only when the off-plane counts (only_diff = only-2 minus only-1 inliers, below
-    the sign test's margin) lean the same way: measured on the ideal camera's rendered views (319
-    single-plane decisions with one right answer, `bench/relpose.py` pose stream), |llr| > 100 alone
-    was wrong in 19 of 183, with agreeing counts in 8 of 145, against the counts in 4 of 12.
+    Measured on the ideal camera's rendered views (319 single-plane decisions with exactly one right
+    answer, the `bench/relpose.py` pose stream): |llr| > 40 decides 77 % and is wrong in 15 % of those
+    (> 100: 57 %, 10 % wrong; > 100 with off-plane counts only_diff leaning the same way: 45 %, 5.5 %
+    wrong). The default decides at 40 (an undecided plane counts as a failure, a coin flip would be
+    wrong in half); `plane_cost_needs_counts` asks for agreeing counts too (measured: 20 % of the
+    bench's answers "ambiguous" at 100 instead of 11 %).
     """
     g1, g2 = (_refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, 2) for b, d, m in ((b1, d1, m1), (b2, d2, m2)))
     if not (g1.valid and g2.valid):
