@@ -27,14 +27,13 @@ import logging
 import math
 import sys
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from frontend.features import extract  # noqa: E402
 from service.mission.local_context import LocalMissionContext  # noqa: E402
 from service.mission.mission import MissionConfig, _Mission  # noqa: E402
 from service.mission.room_estimation import estimate_room  # noqa: E402
@@ -58,26 +57,43 @@ def _fresh(world, seed: int, changes: bool):
     return LocalMissionContext(sim, target_images=imgs)
 
 
-def estimate_room_once(world, seed: int, changes: bool = False):
+@dataclass(frozen=True)
+class RoomRun:
+    """A room estimate and how to resume right after it: the measurements made and the true end pose."""
+
+    est: object
+    measurements: tuple
+    pose_index: int
+    true_pose: tuple
+
+
+def estimate_room_once(world, seed: int, changes: bool = False) -> RoomRun:
     ctx = _fresh(world, seed, changes)
     m = _Mission(ctx, MissionConfig(seed=seed))
     m.anchor()
-    return estimate_room(ctx, MissionConfig().room)
+    est = estimate_room(ctx, MissionConfig().room)
+    return RoomRun(est, tuple(ctx.measurements), ctx.pose_key.index, tuple(ctx.truth_pose()))
 
 
-def search(world, seed: int, est, planner: str, spacing_m: float = 1.0, changes: bool = False) -> dict:
-    """One search-only run on a fresh robot with a given room estimate."""
+def search(world, seed: int, run: RoomRun, planner: str, spacing_m: float = 1.0, changes: bool = False) -> dict:
+    """One search-only run on a fresh robot, resumed where the room estimation ended.
+
+    The room estimation's measurements are replayed into the fresh estimator and the robot is put at the
+    scan's true end pose, so the search starts exactly as in the mission (its scan images are keyframes
+    with their pose nodes in the estimator).
+    """
+    est = run.est
     room = est.room
     ctx = _fresh(world, seed, changes)
+    for meas in run.measurements:
+        ctx.add(meas)
+    ctx._k = run.pose_index
+    ctx.sim.teleport(run.true_pose)
     cfg = MissionConfig(seed=seed, planner=planner, lawnmower_spacing_m=spacing_m, home_on_targets=False,
                         **OVERRIDES,
                         build_graph=False, max_stops=RANDOM_MAX_STOPS if planner == "random" else MAX_STOPS)
     m = _Mission(ctx, cfg)
-    m.anchor()
-    m.room = replace(room, free=room.free.copy(), occupied=room.occupied.copy())
-    m.scans, m.scan_origins = [(est.origin_xy, est.points_w)], [est.origin_xy]
-    m.pending_room_pairs = [(est.origin_xy, est.pairs)]  # the scan's images, tried on the targets (no new images)
-    m.ref_features = extract(ctx.capture())
+    m.adopt_room(replace(est, room=replace(room, free=room.free.copy(), occupied=room.occupied.copy())))
     m.drv.images = 0
     t0 = time.perf_counter()
     found, state, (imgs, travel) = m.search(load_sic_or_default())

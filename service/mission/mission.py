@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from factors.measurements import REFERENCE, NodeKey, PoseCoincidence, PosePrior, robot, target
+from factors.measurements import REFERENCE, NodeKey, PoseCoincidence, PosePrior, RelativePose, robot, target
 from frontend.features import Features, extract
 from frontend.target_match import MatchLevel, TargetMatcher
 from service.mission.baselines import GreedyCoveragePlanner, LawnmowerPlanner, RandomWalkPlanner
@@ -46,6 +46,218 @@ COINCIDENCE_MIN_VAR = (1e-6, 1e-6, 1e-7)
 
 class MissionError(RuntimeError):
     """The mission cannot go on (with the stage and the reason)."""
+
+
+@dataclass(frozen=True)
+class RelocConfig:
+    """Thresholds of the stop relocalisation (`StopRelocaliser`); measured on two_rooms (see `relocalise`)."""
+
+    min_inliers: int = 40
+    """a keyframe relative pose needs this many inliers (the target Yes level is 26; wrong poses seen up to ~14)."""
+    consensus_tol_deg: float = 2.0
+    """keyframe answers whose implied stop heading is further than this from their median are dropped."""
+    min_agree: int = 2
+    max_heading_diff_deg: float = 40.0
+    max_dist_m: float = 5.0
+    keyframes_per_image: int = 2
+    """keyframes tried per stop image, nearest first, until one answers."""
+    min_bearing_baseline_m: float = 0.5
+    bearing_gate_deg: float = 10.0
+    """bearing used when within this (plus 3 sigma of the predicted bearing) of the prediction."""
+    panorama_tol_deg: float = 3.0
+    """consecutive stop images (same position, 30 degrees apart): vision dtheta within this of odometry's."""
+    keyframe_sigma_m: float = 0.12
+    keyframe_sigma_deg: float = 1.0
+    """stop images become keyframes when their position / heading 1-sigma is below these."""
+    min_sigma_dtheta_deg: float = 0.1
+    min_sigma_bearing_deg: float = 0.5
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    """An image whose pose node the estimator holds: a room-estimation image or a well-localised stop image."""
+
+    key: NodeKey
+    features: Features = field(repr=False)
+
+
+@dataclass(frozen=True)
+class RelocReport:
+    """What one stop's relocalisation added: panorama links, keyframe links, the heading correction (rad)."""
+
+    panorama_links: int
+    keyframe_links: int
+    candidates: int
+    heading_correction_rad: float
+    reason: str
+
+
+def _heading_sigma(cov) -> float:
+    c = np.asarray(cov, float)
+    return math.sqrt(max(float(c[2, 2]), 0.0))
+
+
+def _position_sigma(cov) -> float:
+    c = np.asarray(cov, float)[:2, :2]
+    return math.sqrt(max(float(np.linalg.eigvalsh(0.5 * (c + c.T)).max()), 0.0))
+
+
+def _ambiguity_agrees(rel, tol_rad: float = math.radians(0.3)) -> bool:
+    alts = (getattr(rel, "diagnostics", None) or {}).get("alternatives")
+    if not alts:
+        return False
+    (b1, d1), (b2, d2) = alts
+    return abs(_wrap(d1 - d2)) < tol_rad and abs(_wrap(b1 - b2)) < 3 * tol_rad
+
+
+def heading_consensus(offsets_rad, tol_rad: float) -> tuple[float, np.ndarray]:
+    """(median offset, mask of the offsets within tol of it); offsets are small wrapped angles."""
+    o = np.asarray(offsets_rad, float)
+    if o.size == 0:
+        return math.nan, np.zeros(0, bool)
+    med = float(np.median(o))
+    return med, np.abs((o - med + math.pi) % (2 * math.pi) - math.pi) < tol_rad
+
+
+class StopRelocaliser:
+    """Bounds odometry drift during the search with relative poses between images (seed slides 11-15, 30).
+
+    Every 30-degree rotation at a stop costs heading (2 % of the angle, slide
+    32), so after a few stops the estimate can be a metre off and the coverage
+    marks the wrong part of the configuration space as searched (two_rooms
+    with the changes on, seed 0: stops 1.0-1.8 m off, target 6 never imaged
+    where the coverage believed). After each stop:
+    1. panorama: consecutive images at the stop are a pure rotation; their
+       dtheta from vision (gated against odometry) makes the stop rigid;
+    2. keyframes: every image is matched with the nearest keyframes of
+       similar heading (room-estimation images, earlier well-localised stop
+       images); each answer implies the stop's heading; only answers agreeing
+       with their median (a consensus, so one confident wrong pose cannot
+       pull the estimate) become `RelativePose` measurements, with the
+       bearing when it is within a gate of the prediction.
+    Stop images localised well enough become keyframes themselves.
+    """
+
+    def __init__(self, ctx, config: RelocConfig | None = None):
+        self.ctx = ctx
+        self.cfg = config or RelocConfig()
+        self.keyframes: list[Keyframe] = []
+        self.reports: list[RelocReport] = []
+
+    def add_keyframe(self, key: NodeKey, features: Features) -> None:
+        if len(features) >= 50:
+            self.keyframes.append(Keyframe(key, features))
+
+    def _est(self, key: NodeKey):
+        e = self.ctx.estimate(key)
+        return None if e is None else (np.asarray(e[0], float), np.asarray(e[1], float))
+
+    def _relpose(self, fa: Features, fb: Features):
+        from frontend.target_match import relpose_between
+
+        try:
+            _, rel = relpose_between(self.ctx.camera, fa, fb)
+        except Exception as e:  # noqa: BLE001 - no relative pose is no measurement, never a crashed mission
+            log.debug("relocalisation relpose failed: %s", e)
+            return None
+        if not (math.isfinite(getattr(rel, "dtheta_rad", math.nan))):
+            return None
+        return rel
+
+    def _add(self, a: NodeKey, b: NodeKey, rel, bearing: bool) -> bool:
+        c = self.cfg
+        try:
+            self.ctx.add(RelativePose(
+                a, b, float(rel.bearing_rad) if bearing else 0.0, float(rel.dtheta_rad),
+                max(float(rel.sigma_bearing_rad), math.radians(c.min_sigma_bearing_deg)) if bearing else 1.0,
+                max(float(rel.sigma_dtheta_rad), math.radians(c.min_sigma_dtheta_deg)),
+                float(np.clip(rel.correlation, -0.99, 0.99)) if bearing else 0.0, bool(bearing)))
+            return True
+        except Exception as e:  # noqa: BLE001 - an unusable measurement is dropped
+            log.debug("relative pose %s->%s not added: %s", a, b, e)
+            return False
+
+    def relocalise(self, shots: list[tuple[NodeKey, Features]]) -> RelocReport:
+        """Add the stop's measurements; `shots` are (pose key at capture, features), in capture order."""
+        c = self.cfg
+        pano = 0
+        for (ka, fa), (kb, fb) in zip(shots, shots[1:]):
+            ea, eb = self._est(ka), self._est(kb)
+            if ea is None or eb is None:
+                continue
+            rel = self._relpose(fa, fb)
+            if rel is None or int(getattr(rel, "num_inliers", 0)) < c.min_inliers // 2:
+                continue
+            if not (rel.valid or _ambiguity_agrees(rel)):
+                continue
+            if abs(_wrap(rel.dtheta_rad - (eb[0][2] - ea[0][2]))) < math.radians(c.panorama_tol_deg):
+                pano += self._add(ka, kb, rel, bearing=False)
+        cands = []
+        kf_est = {}
+        for key, f in shots:
+            e = self._est(key)
+            if e is None:
+                continue
+            p = e[0]
+            scored = []
+            for kf in self.keyframes:
+                if kf.key == key:
+                    continue
+                if kf.key not in kf_est:
+                    kf_est[kf.key] = self._est(kf.key)
+                ek = kf_est[kf.key]
+                if ek is None:
+                    continue
+                dh = abs(_wrap(ek[0][2] - p[2]))
+                d = math.hypot(ek[0][0] - p[0], ek[0][1] - p[1])
+                if dh < math.radians(c.max_heading_diff_deg) and d < c.max_dist_m:
+                    scored.append((d + 2.0 * dh, kf))
+            scored.sort(key=lambda t: t[0])
+            # nearest first; the next one only when the nearer gave no usable answer
+            for _, kf in scored[:c.keyframes_per_image]:
+                rel = self._relpose(f, kf.features)
+                if rel is None or int(getattr(rel, "num_inliers", 0)) < c.min_inliers:
+                    continue
+                if not (rel.valid or _ambiguity_agrees(rel)):
+                    continue
+                ek = kf_est[kf.key][0]
+                off = _wrap(ek[2] - float(rel.dtheta_rad) - p[2])
+                cands.append((key, kf.key, rel, off, e, ek))
+                break
+        pose_now = self._est(self.ctx.pose_key)
+        sig_th = _heading_sigma(pose_now[1]) if pose_now is not None else math.radians(5.0)
+        med, agree = heading_consensus([cd[3] for cd in cands], math.radians(c.consensus_tol_deg))
+        n_kf = 0
+        if len(cands) == 0:
+            reason = "no keyframe answer"
+        elif int(agree.sum()) < c.min_agree:
+            reason = f"no consensus ({int(agree.sum())} of {len(cands)} agree)"
+        elif abs(med) > 4.0 * sig_th + math.radians(3.0):
+            reason = f"correction {math.degrees(med):.1f} deg implausible (sigma {math.degrees(sig_th):.1f} deg)"
+        else:
+            for (key, kfk, rel, off, e, ek), ok in zip(cands, agree):
+                if not ok:
+                    continue
+                p, cov = e
+                d = math.hypot(ek[0] - p[0], ek[1] - p[1])
+                use_b = bool(getattr(rel, "bearing_valid", False)) and rel.valid and d >= c.min_bearing_baseline_m
+                if use_b:
+                    pred = _wrap(math.atan2(ek[1] - p[1], ek[0] - p[0]) - (p[2] + med))
+                    gate = math.radians(c.bearing_gate_deg) + 3.0 * math.atan2(_position_sigma(cov), d)
+                    use_b = abs(_wrap(float(rel.bearing_rad) - pred)) < gate
+                n_kf += self._add(key, kfk, rel, bearing=use_b)
+            reason = "ok"
+        # well-localised stop images serve the next stops
+        for key, f in shots:
+            e = self._est(key)
+            if e is not None and _position_sigma(e[1]) < c.keyframe_sigma_m \
+                    and _heading_sigma(e[1]) < math.radians(c.keyframe_sigma_deg):
+                self.add_keyframe(key, f)
+        rep = RelocReport(pano, n_kf, len(cands), med if n_kf else 0.0, reason)
+        self.reports.append(rep)
+        log.info("stop relocalised: %d panorama links, %d/%d keyframe links, heading %+.2f deg (%s)", pano, n_kf,
+                 len(cands), math.degrees(rep.heading_correction_rad), reason)
+        return rep
 
 
 @dataclass(frozen=True)
@@ -84,12 +296,23 @@ class MissionConfig:
     sic_reach_m: float = 3.5
     """cap on the distance a SIC reaches from its image (the table was measured in rooms of a few metres)."""
     use_room_images: bool = False
-    max_unreached_skips: int = 30
-    """stops not reached (robot left where it already imaged) skipped without imaging, at most this many."""
     """try every target on the 12 first images of each room-estimation scan (taken at the scan position every
     30 degrees, slide 24) and count them as a stop there: the scan position is then not imaged again."""
+    max_unreached_skips: int = 30
+    """stops not reached (robot left where it already imaged) skipped without imaging, at most this many."""
+    relocalise: bool = True
+    """tie every stop's images to the keyframes (room-estimation images, well-localised stop images) with
+    relative poses (slides 11-15), so odometry drift does not move the stops away from where the coverage
+    believes they are (see `StopRelocaliser`)."""
+    reloc: "RelocConfig" = None  # type: ignore[assignment]
+    lost_sigma_m: float = 0.35
+    """a position 1-sigma above this (or a heading one above `lost_sigma_deg`) ends the excursion: back to
+    the reference before the next stop (slide 30: the covariance decides, not only the stop count)."""
+    lost_sigma_deg: float = 8.0
 
     def __post_init__(self) -> None:
+        if self.reloc is None:
+            object.__setattr__(self, "reloc", RelocConfig())
         if self.planner not in ("ours", "lawnmower", "random"):
             raise MissionError(f"planner must be 'ours', 'lawnmower' or 'random', got {self.planner!r}")
 
@@ -219,6 +442,7 @@ class _Mission:
         self.scans_done = 0
         self.pending_room_pairs: list = []
         """stereo pairs of room-estimation scans not yet tried on the targets (`use_room_images`)."""
+        self.reloc = StopRelocaliser(ctx, config.reloc)
 
     # ------------------------------------------------------------ motion
     def turn_to(self, heading_rad: float) -> None:
@@ -269,6 +493,11 @@ class _Mission:
         """An obstacle the stereo pairs did not see: close the cells ahead of the robot in the map."""
         if self.room is None:
             return
+        e = self.ctx.estimate(self.ctx.pose_key)
+        if e is not None and _position_sigma(e[1]) > self.cfg.lost_sigma_m:
+            # the robot does not know well where it is: closing cells there would damage the map
+            log.info("blocked with a position sigma of %.2f m: map left as it is", _position_sigma(e[1]))
+            return
         p = _pose_est(self.ctx)
         th = math.atan2(wp[1] - p[1], wp[0] - p[0])
         r = self.room.resolution_m
@@ -300,6 +529,14 @@ class _Mission:
         self.ctx.add(PoseCoincidence(self.ctx.pose_key, node, dx, dy, dth, _pd_cov(res.residual_cov)))
         return True
 
+    def lost(self) -> bool:
+        """The pose estimate is too uncertain to place the next stop (slide 30: the covariance decides)."""
+        e = self.ctx.estimate(self.ctx.pose_key)
+        if e is None:
+            return True
+        return (_position_sigma(e[1]) > self.cfg.lost_sigma_m
+                or _heading_sigma(e[1]) > math.radians(self.cfg.lost_sigma_deg))
+
     def return_to_reference(self) -> bool:
         est = self.ctx.estimate(self.ref_key)
         ref = np.asarray(est[0], float) if est else np.zeros(3)
@@ -329,6 +566,10 @@ class _Mission:
 
     def estimate_room(self):
         est = estimate_room(_CtxView(self.ctx, self.drv), self.cfg.room)
+        return self.adopt_room(est)
+
+    def adopt_room(self, est):
+        """Take a room estimate made on this context: map, scan, keyframes and the reference image."""
         self.room = est.room
         self.pending_room_pairs.append((est.origin_xy, est.pairs))
         self.scans.append((est.origin_xy, est.points_w))
@@ -340,6 +581,8 @@ class _Mission:
         self.ref_key = REFERENCE if pick is first else pick.key_a
         self.ref_features = pick.features_a
         self.ref_image = pick.image_a
+        for pr in est.pairs:
+            self.reloc.add_keyframe(pr.key_a, pr.features_a)
         log.info("room: %d walls, %d obstacle points, %d free cells; reference %s (%d features)",
                  est.room.walls.shape[0], est.room.obstacle_points.shape[0], int(est.room.free.sum()),
                  self.ref_key, pick.num_features_a)
@@ -425,6 +668,8 @@ class _Mission:
         self.pending_room_pairs.append((est.origin_xy, est.pairs))
         self.scans.append((est.origin_xy, est.points_w))
         self.room = est.room
+        for pr in est.pairs:
+            self.reloc.add_keyframe(pr.key_a, pr.features_a)
         return True
 
     def planner(self, sic: SingleImageCover):
@@ -471,11 +716,19 @@ class _Mission:
                     ctx.progress("target-found", target_id=tid, targets_found=len(found),
                                  targets_total=len(self.target_features), images_taken=self.drv.images)
                 continue
+            if since_ref > 0 and self.lost():
+                self.return_to_reference()
+                since_ref = 0
             p = _pose_est(ctx)
             # ours: most of the known space covered and targets still missing -> look beyond it first
             early = (cfg.planner == "ours" and self.scans_done < cfg.max_scans
                      and state.covered_fraction() >= cfg.explore_at_coverage)
             plan = None if early else planner.next_stop((p[0], p[1]), room, state)
+            if plan is None and since_ref > 0:
+                # before a new scan or a fallback pass: back where the pose is known, then plan again
+                self.return_to_reference()
+                since_ref = 0
+                continue
             if plan is None and self.scans_done < cfg.max_scans and self.explore():
                 # a new scan grew the map: rebuild the grid, replay the coverage so far, go on
                 room = self.room
@@ -576,9 +829,12 @@ class _Mission:
     def run_stop(self, plan: StopPlan, not_found: set[int], stop_index: int) -> tuple[list[int], int]:
         """12 images at the stop -> (targets recognised Yes, images taken); homing stops the stop at the first."""
         hits: list[int] = []
+        shots: list[tuple[NodeKey, Features]] = []
+        n_taken = len(plan.headings_rad)
         for n, h in enumerate(plan.headings_rad):
             self.turn_to(h)
             f = extract(self.drv.capture())
+            shots.append((self.ctx.pose_key, f))
             for tid in sorted(not_found - set(hits)):
                 m = self.matcher.score_one(f, tid)
                 if m.level is MatchLevel.YES:
@@ -591,8 +847,11 @@ class _Mission:
                         float(rp.bearing_rad) if bv else math.nan,
                         float(rp.dtheta_rad) if rp is not None and math.isfinite(rp.dtheta_rad) else math.nan))
             if hits and self.cfg.home_on_targets:
-                return hits[:1], n + 1
-        return hits, len(plan.headings_rad)
+                hits, n_taken = hits[:1], n + 1
+                break
+        if self.cfg.relocalise:
+            self.reloc.relocalise(shots)
+        return hits, n_taken
 
     def build_graph(self, found: list[int]):
         """Slide 35: every pair forth and back; failure -> back to the reference, edge N/A."""

@@ -97,3 +97,60 @@ def test_lawnmower_sweeps_rows_and_random_walk_stays_reachable():
         assert room.is_free(p.x_m, p.y_m) and math.hypot(p.x_m - at[0], p.y_m - at[1]) < 1.5 + 1e-9
         at = (p.x_m, p.y_m)
     assert rw.next_stop(at, room, state) is None
+
+
+# ---------------------------------------------------------------- drift-bounded stops (StopRelocaliser)
+RELOC_SLIP_DEG = 8.0
+RELOC_HEADING_TOL_DEG = 1.0
+RELOC_POS_TOL_M = 0.10
+
+
+def test_heading_consensus_drops_one_confident_outlier():
+    from service.mission.mission import heading_consensus
+
+    offs = np.radians([4.1, 3.8, 4.3, 4.0, -9.0])  # one wrong relative pose (seen with 251 inliers)
+    med, ok = heading_consensus(offs, math.radians(2.0))
+    assert abs(math.degrees(med) - 4.0) < 0.2
+    assert ok.tolist() == [True, True, True, True, False]
+
+
+def test_stop_relocalisation_removes_an_unmeasured_heading_slip():
+    """A stop 0.8 m from the scan, after a heading slip odometry never saw: the keyframes put it right."""
+    from factors.measurements import REFERENCE, PoseCoincidence, PosePrior
+    from frontend.features import extract
+    from service.mission.local_context import LocalMissionContext, relative_pose_of
+    from service.mission.mission import StopRelocaliser
+    from service.sim.robot import SimRobot
+    from service.sim.world import load_world, shipped_world_path
+
+    world = load_world(shipped_world_path("small"))
+    sim = SimRobot(world, "ideal", seed=3)
+    ctx = LocalMissionContext(sim)
+    start = tuple(sim.true_pose)
+    ctx.add(PosePrior(REFERENCE, 0.0, 0.0, 0.0, np.diag([1e-6, 1e-6, 1e-8])))
+    ctx.add(PoseCoincidence(ctx.pose_key, REFERENCE, 0.0, 0.0, 0.0, np.diag([1e-8, 1e-8, 1e-10])))
+    reloc = StopRelocaliser(ctx)
+    step = math.radians(30.0)
+    for _ in range(12):  # the scan's first images, every 30 degrees (slide 24)
+        reloc.add_keyframe(ctx.pose_key, extract(ctx.capture()))
+        ctx.move(step, 0.0)
+    ctx.move(math.radians(-60.0), 0.8)
+    x, y, th = sim.true_pose
+    sim.teleport((x, y, th + math.radians(RELOC_SLIP_DEG)))  # a slip the odometry does not report
+
+    def heading_err_deg():
+        truth = relative_pose_of(start, tuple(sim.true_pose))
+        est = ctx.estimate(ctx.pose_key)[0]
+        return math.degrees((est[2] - truth[2] + math.pi) % (2 * math.pi) - math.pi), truth, est
+
+    before, _, _ = heading_err_deg()
+    assert abs(before) > RELOC_SLIP_DEG / 2
+    shots = []
+    for k in range(12):
+        shots.append((ctx.pose_key, extract(ctx.capture())))
+        ctx.move(step, 0.0)
+    rep = reloc.relocalise(shots)
+    after, truth, est = heading_err_deg()
+    assert rep.keyframe_links >= 2 and rep.panorama_links >= 8, rep
+    assert abs(after) < RELOC_HEADING_TOL_DEG, (before, after, rep)
+    assert math.hypot(est[0] - truth[0], est[1] - truth[1]) < RELOC_POS_TOL_M
