@@ -461,3 +461,344 @@ def warm_up() -> None:
     mask = np.ones(12, dtype=np.bool_)
     refine_rounds(D, F, ra, rb, mask, 0.1, 0.0, 0.01, False, 2, 3, 15, 1e-6, 1e-5)
     sampson_res(D, F, 0.1, 0.0)
+    R = np.eye(3)
+    tt = np.array([1.0, 0.0, 0.0])
+    refine_general_rounds(R, tt, xa, xb, mask, 0.01, 2, 5)
+    plane_fit(xa, xb, np.arange(12), 0.01, 2)
+
+
+# ------------------------------------------------------------------ general (5-DOF) refinement
+@njit(cache=True)
+def general_res(R, t, xa, xb, idx):
+    """Signed Sampson errors of E = [t]x R on rows idx (see `general.general_sampson`)."""
+    E = np.empty((3, 3))
+    for j in range(3):
+        # [t]x R: row 0 = t1 R2 - t2 R1, row 1 = t2 R0 - t0 R2, row 2 = t0 R1 - t1 R0
+        E[0, j] = t[1] * R[2, j] - t[2] * R[1, j]
+        E[1, j] = t[2] * R[0, j] - t[0] * R[2, j]
+        E[2, j] = t[0] * R[1, j] - t[1] * R[0, j]
+    n = idx.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        i = idx[k]
+        a0, a1 = xa[i, 0], xa[i, 1]
+        b0, b1 = xb[i, 0], xb[i, 1]
+        e0 = E[0, 0] * a0 + E[0, 1] * a1 + E[0, 2]
+        e1 = E[1, 0] * a0 + E[1, 1] * a1 + E[1, 2]
+        e2 = E[2, 0] * a0 + E[2, 1] * a1 + E[2, 2]
+        f0 = E[0, 0] * b0 + E[1, 0] * b1 + E[2, 0]
+        f1 = E[0, 1] * b0 + E[1, 1] * b1 + E[2, 1]
+        num = b0 * e0 + b1 * e1 + e2
+        den = e0 * e0 + e1 * e1 + f0 * f0 + f1 * f1
+        out[k] = num / math.sqrt(max(den, 1e-300))
+    return out
+
+
+@njit(cache=True)
+def _tangent(t):
+    if abs(t[0]) < 0.9:
+        a0, a1, a2 = 1.0, 0.0, 0.0
+    else:
+        a0, a1, a2 = 0.0, 1.0, 0.0
+    u0 = t[1] * a2 - t[2] * a1
+    u1 = t[2] * a0 - t[0] * a2
+    u2 = t[0] * a1 - t[1] * a0
+    nu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    u0, u1, u2 = u0 / nu, u1 / nu, u2 / nu
+    B = np.empty((3, 2))
+    B[0, 0], B[1, 0], B[2, 0] = u0, u1, u2
+    B[0, 1] = t[1] * u2 - t[2] * u1
+    B[1, 1] = t[2] * u0 - t[0] * u2
+    B[2, 1] = t[0] * u1 - t[1] * u0
+    return B
+
+
+@njit(cache=True)
+def _perturb(R, t, B, p):
+    """(expm(p[:3]) R, normalise(t + B p[3:])) as `general._perturb`."""
+    w0, w1, w2 = p[0], p[1], p[2]
+    th = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    K = np.array([[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]])
+    if th < 1e-12:
+        A = np.eye(3) + K
+    else:
+        A = np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / (th * th) * (K @ K)
+    R2 = A @ R
+    t2 = t + B[:, 0] * p[3] + B[:, 1] * p[4]
+    t2 = t2 / math.sqrt(t2[0] * t2[0] + t2[1] * t2[1] + t2[2] * t2[2])
+    return R2, t2
+
+
+@njit(cache=True)
+def _tcost(r, thr2):
+    c = 0.0
+    for k in range(r.shape[0]):
+        c += min(r[k] * r[k], thr2)
+    return c
+
+
+@njit(cache=True)
+def _essential(R, t):
+    E = np.empty((3, 3))
+    for j in range(3):
+        E[0, j] = t[1] * R[2, j] - t[2] * R[1, j]
+        E[1, j] = t[2] * R[0, j] - t[0] * R[2, j]
+        E[2, j] = t[0] * R[1, j] - t[1] * R[0, j]
+    return E
+
+
+@njit(cache=True)
+def _gen_cost(R, t, xa, xb, idx, thr2):
+    """Truncated cost sum min(r^2, thr^2) of the general Sampson errors on rows idx (no allocation per row)."""
+    E = _essential(R, t)
+    c = 0.0
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        a0, a1, b0, b1 = xa[i, 0], xa[i, 1], xb[i, 0], xb[i, 1]
+        e0 = E[0, 0] * a0 + E[0, 1] * a1 + E[0, 2]
+        e1 = E[1, 0] * a0 + E[1, 1] * a1 + E[1, 2]
+        e2 = E[2, 0] * a0 + E[2, 1] * a1 + E[2, 2]
+        f0 = E[0, 0] * b0 + E[1, 0] * b1 + E[2, 0]
+        f1 = E[0, 1] * b0 + E[1, 1] * b1 + E[2, 1]
+        num = b0 * e0 + b1 * e1 + e2
+        den = max(e0 * e0 + e1 * e1 + f0 * f0 + f1 * f1, 1e-300)
+        c += min(num * num / den, thr2)
+    return c
+
+
+@njit(cache=True)
+def _gen_normal_equations(R, t, B, xa, xb, idx, thr2):
+    """(J^T J (5, 5), J^T r (5,), cost) over the rows with r^2 < thr^2 (weights of the truncated loss).
+
+    Analytic Jacobian: dE/dw_k = [t]x [e_k]x R (rotation on the left), dE/dp_j = [B_j]x R.
+    """
+    E = _essential(R, t)
+    dE = np.empty((5, 3, 3))
+    for k in range(3):
+        # [e_k]x R rows, then [t]x of that
+        W = np.zeros((3, 3))
+        for j in range(3):
+            if k == 0:
+                W[1, j], W[2, j] = -R[2, j], R[1, j]
+            elif k == 1:
+                W[0, j], W[2, j] = R[2, j], -R[0, j]
+            else:
+                W[0, j], W[1, j] = -R[1, j], R[0, j]
+        for j in range(3):
+            dE[k, 0, j] = t[1] * W[2, j] - t[2] * W[1, j]
+            dE[k, 1, j] = t[2] * W[0, j] - t[0] * W[2, j]
+            dE[k, 2, j] = t[0] * W[1, j] - t[1] * W[0, j]
+    for q in range(2):
+        u0, u1, u2 = B[0, q], B[1, q], B[2, q]
+        for j in range(3):
+            dE[3 + q, 0, j] = u1 * R[2, j] - u2 * R[1, j]
+            dE[3 + q, 1, j] = u2 * R[0, j] - u0 * R[2, j]
+            dE[3 + q, 2, j] = u0 * R[1, j] - u1 * R[0, j]
+    H = np.zeros((5, 5))
+    g = np.zeros(5)
+    Jr = np.empty(5)
+    c = 0.0
+    for kk in range(idx.shape[0]):
+        i = idx[kk]
+        a0, a1, b0, b1 = xa[i, 0], xa[i, 1], xb[i, 0], xb[i, 1]
+        e0 = E[0, 0] * a0 + E[0, 1] * a1 + E[0, 2]
+        e1 = E[1, 0] * a0 + E[1, 1] * a1 + E[1, 2]
+        e2 = E[2, 0] * a0 + E[2, 1] * a1 + E[2, 2]
+        f0 = E[0, 0] * b0 + E[1, 0] * b1 + E[2, 0]
+        f1 = E[0, 1] * b0 + E[1, 1] * b1 + E[2, 1]
+        num = b0 * e0 + b1 * e1 + e2
+        den = max(e0 * e0 + e1 * e1 + f0 * f0 + f1 * f1, 1e-300)
+        r2 = num * num / den
+        if r2 >= thr2:
+            c += thr2
+            continue
+        c += r2
+        isd = 1.0 / math.sqrt(den)
+        r = num * isd
+        for k in range(5):
+            D = dE[k]
+            d0 = D[0, 0] * a0 + D[0, 1] * a1 + D[0, 2]
+            d1 = D[1, 0] * a0 + D[1, 1] * a1 + D[1, 2]
+            d2 = D[2, 0] * a0 + D[2, 1] * a1 + D[2, 2]
+            h0 = D[0, 0] * b0 + D[1, 0] * b1 + D[2, 0]
+            h1 = D[0, 1] * b0 + D[1, 1] * b1 + D[2, 1]
+            dnum = b0 * d0 + b1 * d1 + d2
+            dden = 2.0 * (e0 * d0 + e1 * d1 + f0 * h0 + f1 * h1)
+            Jr[k] = dnum * isd - 0.5 * r * dden / den
+        for a in range(5):
+            g[a] += Jr[a] * r
+            for b in range(a, 5):
+                H[a, b] += Jr[a] * Jr[b]
+    for a in range(5):
+        for b in range(a):
+            H[a, b] = H[b, a]
+    return H, g, c
+
+
+@njit(cache=True)
+def lm_general(R, t, xa, xb, idx, thr, max_iterations):
+    """Levenberg-Marquardt of the truncated Sampson cost sum min(r^2, thr^2) over rows idx, 5 DOF.
+
+    The cost PoseLib's `refine_relative_pose` minimises with loss TRUNCATED (the product's reference,
+    `general.refine_general`): inlier weights 1 below the threshold, 0 above, re-evaluated every
+    iteration; rotation updated on the left by the exponential map, translation on its tangent plane;
+    analytic Jacobian (`_gen_normal_equations`). Stops when a step is below 1e-9 or lowers the cost by
+    less than 1e-10 of it. Returns (R, t, iterations).
+    """
+    thr2 = thr * thr
+    lam = 1e-4
+    it = 0
+    for it in range(1, max_iterations + 1):
+        B = _tangent(t)
+        H, g, cost = _gen_normal_equations(R, t, B, xa, xb, idx, thr2)
+        gmax = 0.0
+        for a in range(5):
+            gmax = max(gmax, abs(g[a]))
+        if gmax < 1e-16:
+            break
+        accepted = False
+        stop = False
+        for _ in range(10):
+            A = H.copy()
+            for a in range(5):
+                A[a, a] += lam * H[a, a] + 1e-18
+            dp = np.linalg.solve(A, -g)
+            step = 0.0
+            for a in range(5):
+                step = max(step, abs(dp[a]))
+            R2, t2 = _perturb(R, t, B, dp)
+            c2 = _gen_cost(R2, t2, xa, xb, idx, thr2)
+            if c2 < cost:
+                stop = step < 1e-9 or cost - c2 < 1e-10 * cost
+                R, t = R2, t2
+                lam = max(lam * 0.1, 1e-10)
+                accepted = True
+                break
+            if step < 1e-9:
+                stop = True
+                break
+            lam = min(lam * 10.0, 1e10)
+        if not accepted or stop:
+            break
+    return R, t, it
+
+
+@njit(cache=True)
+def refine_general_rounds(R, t, xa, xb, mask, thr, rounds, max_iterations):
+    """`general.refine_general`'s loop: LM on the current inliers, re-selection over all rows.
+
+    Returns (R, t, mask, residuals of all rows, converged = the last round re-selected the same inliers).
+    """
+    N = xa.shape[0]
+    allidx = np.arange(N)
+    m = mask.copy()
+    r = general_res(R, t, xa, xb, allidx)
+    have = False
+    done = False
+    for _ in range(max(1, rounds)):
+        if m.sum() < 6:
+            break
+        idx = np.nonzero(m)[0]
+        R, t, _it = lm_general(R, t, xa, xb, idx, thr, max_iterations)
+        r = general_res(R, t, xa, xb, allidx)
+        have = True
+        new = np.abs(r) < thr
+        done = True
+        for i in range(N):
+            if new[i] != m[i]:
+                done = False
+                break
+        m = new
+        if done:
+            break
+    if not have:
+        r = general_res(R, t, xa, xb, allidx)
+    return R, t, m, r, done
+
+
+# ------------------------------------------------------------------ single-plane homography
+@njit(cache=True)
+def _homography_fit(xa, xb, idx):
+    """`planar_essential.fit_planar_homography` on rows idx: (H (3, 3), ok)."""
+    A = np.zeros((5, 5))
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        xa0, ya, xb0, yb = xa[i, 0], xa[i, 1], xb[i, 0], xb[i, 1]
+        # x equation on columns (0, 1, 3, 4), y equation on columns (2, 3, 4)
+        rx0, rx1, rx3, rx4 = xa0, 1.0, -xb0 * xa0, -xb0
+        ry2, ry3, ry4 = ya, -yb * xa0, -yb
+        A[0, 0] += rx0 * rx0
+        A[0, 1] += rx0 * rx1
+        A[0, 3] += rx0 * rx3
+        A[0, 4] += rx0 * rx4
+        A[1, 1] += rx1 * rx1
+        A[1, 3] += rx1 * rx3
+        A[1, 4] += rx1 * rx4
+        A[2, 2] += ry2 * ry2
+        A[2, 3] += ry2 * ry3
+        A[2, 4] += ry2 * ry4
+        A[3, 3] += rx3 * rx3 + ry3 * ry3
+        A[3, 4] += rx3 * rx4 + ry3 * ry4
+        A[4, 4] += rx4 * rx4 + ry4 * ry4
+    for a in range(5):
+        for b in range(a):
+            A[a, b] = A[b, a]
+    _, V = np.linalg.eigh(A)
+    h = V[:, 0]
+    H = np.zeros((3, 3))
+    if abs(h[2]) < 1e-12:
+        H[:, :] = np.nan
+        return H, False
+    h = h / h[2]
+    H[0, 0], H[0, 2], H[1, 1], H[2, 0], H[2, 2] = h[0], h[1], 1.0, h[3], h[4]
+    return H, True
+
+
+@njit(cache=True)
+def _transfer(H, xa, xb, idx, out):
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        a0, a1 = xa[i, 0], xa[i, 1]
+        w = H[2, 0] * a0 + H[2, 1] * a1 + H[2, 2]
+        ex = (H[0, 0] * a0 + H[0, 1] * a1 + H[0, 2]) / w - xb[i, 0]
+        ey = (H[1, 0] * a0 + H[1, 1] * a1 + H[1, 2]) / w - xb[i, 1]
+        e = math.sqrt(ex * ex + ey * ey)
+        out[k] = e if math.isfinite(e) else np.inf
+
+
+@njit(cache=True)
+def plane_fit(xa, xb, idx, keep_thr, refits):
+    """The plane test's homography: fit on rows idx, then up to `refits` refits on the rows it transfers
+    better than keep_thr (stopping when fewer than 8 or the same rows). Returns (H, transfer errors of idx).
+    Reference: the loop at the top of `relpose._resolve_plane_ambiguity` (`fit_planar_homography`)."""
+    n = idx.shape[0]
+    herr = np.empty(n)
+    H, ok = _homography_fit(xa, xb, idx)
+    if not ok:
+        herr[:] = np.inf
+        return H, herr
+    _transfer(H, xa, xb, idx, herr)
+    used = np.ones(n, dtype=np.bool_)
+    first = True
+    for _ in range(refits):
+        keep = herr < keep_thr
+        nk = keep.sum()
+        if nk < 8:
+            break
+        same = True
+        for k in range(n):
+            if keep[k] != used[k]:
+                same = False
+                break
+        if same:
+            break
+        H2, ok = _homography_fit(xa, xb, idx[keep])
+        if not ok:
+            H = H2
+            herr[:] = np.inf
+            break
+        H = H2
+        _transfer(H, xa, xb, idx, herr)
+        used = keep
+        first = False
+    return H, herr

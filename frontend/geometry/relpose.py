@@ -48,7 +48,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .general import GeneralFit, estimate_general, general_covariance, refine_general
-from .planar_essential import (SampsonData, fit_planar_homography, homography_planar_poses, normalise_rays,
+from .planar_essential import (Rt_to_planar, SampsonData, fit_planar_homography, homography_planar_poses, normalise_rays,
                                parallax_px, planar_pose_to_Rt, solve_2pt_closed, solve_3pt_linear, transfer_errors,
                                triangulate_depths, wrap_angle)
 from .prosac import CallableProblem, SacConfig, Sampler, run_sac, run_sac_2pt_compiled
@@ -351,19 +351,14 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
 def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, config, gcache):
     """If the inliers fit one vertical plane, refine the homography's other planar decomposition and decide."""
     ambiguous_alt = None
-    xam, xbm = xa[mask], xb[mask]
-    H, herr = fit_planar_homography(xam, xbm)
-    used = None  # the points the current H was fitted on (None: all)
-    for _ in range(2):  # the linear fit is not robust: refit on the points it transfers well
-        keep = herr * f < config.plane_test_factor * config.threshold_px
-        if keep.sum() < 8:
-            break
-        if (used is None and keep.all()) or (used is not None and np.array_equal(keep, used)):
-            break  # the refit would use the same points: the same H
-        H, _ = fit_planar_homography(xam[keep], xbm[keep])
-        herr = transfer_errors(H, xam, xbm)
-        used = keep
-    if not _median(herr) * f < config.plane_test_factor * config.threshold_px:
+    keep_thr = config.plane_test_factor * config.threshold_px / f
+    if _use_kernels(config):
+        from . import kernels
+
+        H, herr = kernels.plane_fit(xa, xb, np.nonzero(mask)[0], keep_thr, 2)
+    else:
+        H, herr = _plane_homography_reference(xa[mask], xb[mask], keep_thr)
+    if not _median(herr) < keep_thr:
         return b, d, mask, fit, None
     for ab, ad in homography_planar_poses(H):
         if log.isEnabledFor(logging.DEBUG):
@@ -397,6 +392,45 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, c
     return b, d, mask, fit, ambiguous_alt
 
 
+def refine_general_compiled(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: np.ndarray, mask: np.ndarray,
+                            threshold: float, *, rounds: int = 2, min_sigma: float = 1e-5,
+                            max_iterations: int = 30) -> GeneralFit:
+    """`general.refine_general` (PoseLib's truncated-loss bundle) with the compiled 5-DOF LM (`kernels.lm_general`).
+
+    Same cost, same rounds of re-selection, same outputs (no covariance); the optimiser's path differs
+    (Marquardt damping, numerical Jacobian), the minimum is the same (tests/geometry/test_kernels.py).
+    """
+    from . import kernels
+
+    R, t, m, r, done = kernels.refine_general_rounds(np.ascontiguousarray(R0, dtype=float),
+                                                     np.ascontiguousarray(t0, dtype=float), xa, xb, mask,
+                                                     float(threshold), int(rounds), int(max_iterations))
+    k = int(m.sum())
+    b, d = Rt_to_planar(R, t)
+    if k < 6:
+        return GeneralFit(False, f"too few general inliers ({k} < 6)", R, t, m, k, b, d, np.full((2, 2), np.nan),
+                          math.nan, r)
+    rin = r[m]
+    sigma = max(math.sqrt(float(rin @ rin) / max(k - 5, 1)), float(min_sigma))
+    return GeneralFit(True, "", R, t, m, k, b, d, np.full((2, 2), np.nan), sigma, r, converged=bool(done))
+
+
+def _plane_homography_reference(xam: np.ndarray, xbm: np.ndarray, keep_thr: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertical-plane homography of the inliers and its transfer errors (numpy reference of `kernels.plane_fit`)."""
+    H, herr = fit_planar_homography(xam, xbm)
+    used = None  # the points the current H was fitted on (None: all)
+    for _ in range(2):  # the linear fit is not robust: refit on the points it transfers well
+        keep = herr < keep_thr
+        if keep.sum() < 8:
+            break
+        if (used is None and keep.all()) or (used is not None and np.array_equal(keep, used)):
+            break  # the refit would use the same points: the same H
+        H, _ = fit_planar_homography(xam[keep], xbm[keep])
+        herr = transfer_errors(H, xam, xbm)
+        used = keep
+    return H, herr
+
+
 def _refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, rounds: int) -> GeneralFit:
     """`refine_general` from the planar pose (b, d) and inliers m, computed once per start.
 
@@ -409,11 +443,13 @@ def _refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, rounds: int)
         gen, done_rounds = hit
         if done_rounds >= rounds or gen.converged or not gen.valid:
             return gen
-        gen = refine_general(gen.R, gen.t, xa, xb, gen.inlier_mask, thr, focal_px=f, rounds=rounds - done_rounds,
-                             min_sigma=config.min_noise_px / f)
+        R, t, m, rounds_left = gen.R, gen.t, gen.inlier_mask, rounds - done_rounds
     else:
-        R, t = planar_pose_to_Rt(b, d)
-        gen = refine_general(R, t, xa, xb, m, thr, focal_px=f, rounds=rounds, min_sigma=config.min_noise_px / f)
+        (R, t), rounds_left = planar_pose_to_Rt(b, d), rounds
+    if _use_kernels(config):
+        gen = refine_general_compiled(R, t, xa, xb, m, thr, rounds=rounds_left, min_sigma=config.min_noise_px / f)
+    else:
+        gen = refine_general(R, t, xa, xb, m, thr, focal_px=f, rounds=rounds_left, min_sigma=config.min_noise_px / f)
     gcache[key] = (gen, rounds)
     return gen
 

@@ -135,3 +135,62 @@ def estimate_planar_relative_pose_both(ra, rb):
 
     return (estimate_planar_relative_pose(ra, rb, config=RelPoseConfig()),
             estimate_planar_relative_pose(ra, rb, config=RelPoseConfig(compiled=False)))
+
+
+def _tilted_scene(camera, seed=31, n=200, n_out=60, noise_px=NOISE_PX):
+    """A general (non-planar) motion: the planar rays of view b rotated by a small tilt."""
+    from frontend.camera import tilt_rotation
+
+    ra, rb, truth = _scene(camera, n=n, noise_px=0.0, n_out=0, seed=seed)
+    rng = np.random.default_rng(seed)
+    rb = rb @ tilt_rotation(math.radians(1.5), math.radians(-1.0)).T
+    xa, xb = normalise_rays(ra), normalise_rays(rb)
+    xa = xa + rng.normal(0, noise_px / 500.0, xa.shape)
+    xb = xb + rng.normal(0, noise_px / 500.0, xb.shape)
+    xa = np.concatenate([xa, rng.uniform(-0.6, 0.6, (n_out, 2))])
+    xb = np.concatenate([xb, rng.uniform(-0.6, 0.6, (n_out, 2))])
+    return xa, xb, truth
+
+
+def test_general_refinement_matches_poselib(camera):
+    """Same truncated Sampson cost as PoseLib's refine_relative_pose: the same minimum from the planar start."""
+    from frontend.geometry.general import refine_general
+    from frontend.geometry.planar_essential import planar_pose_to_Rt
+    from frontend.geometry.relpose import refine_general_compiled
+
+    xa, xb, (b, d) = _tilted_scene(camera)
+    thr = 1.5 / 500.0
+    R0, t0 = planar_pose_to_Rt(b, d)
+    mask = np.abs(kernels.general_res(R0, t0, xa, xb, np.arange(len(xa)))) < 3 * thr
+    ref = refine_general(R0, t0, xa, xb, mask, thr, focal_px=500.0, rounds=3)
+    got = refine_general_compiled(R0, t0, xa, xb, mask, thr, rounds=3)
+    assert got.valid and ref.valid
+    assert np.array_equal(got.inlier_mask, ref.inlier_mask)
+    assert _err(got.bearing_rad, ref.bearing_rad) < 1e-6 and _err(got.dtheta_rad, ref.dtheta_rad) < 1e-6
+    np.testing.assert_allclose(got.R, ref.R, atol=1e-7)
+    np.testing.assert_allclose(got.t, ref.t, atol=1e-7)
+    assert abs(got.noise / ref.noise - 1.0) < 1e-6
+    from frontend.geometry.general import general_sampson
+    np.testing.assert_allclose(kernels.general_res(got.R, got.t, xa, xb, np.arange(len(xa))),
+                               general_sampson(got.R, got.t, xa, xb), rtol=0, atol=SAME_TOL)
+
+
+def test_plane_homography_matches_the_reference(camera):
+    from frontend.geometry.relpose import _plane_homography_reference
+
+    rng = np.random.default_rng(32)
+    # points on one vertical plane (z = 4 m in view a) plus off-plane points, planar motion
+    from frontend.geometry.planar_essential import planar_pose_to_Rt
+    P = np.stack([rng.uniform(-2, 2, 150), rng.uniform(-1, 1, 150), np.full(150, 4.0)], axis=1)
+    P = np.concatenate([P, np.stack([rng.uniform(-2, 2, 40), rng.uniform(-1, 1, 40), rng.uniform(2, 8, 40)], axis=1)])
+    R, t = planar_pose_to_Rt(0.4, 0.2)
+    Pb = P @ R.T + 0.5 * t
+    xa = P[:, :2] / P[:, 2:] + rng.normal(0, 0.3 / 500, (190, 2))
+    xb = Pb[:, :2] / Pb[:, 2:] + rng.normal(0, 0.3 / 500, (190, 2))
+    mask = np.ones(190, dtype=bool)
+    mask[::7] = False
+    keep = 4.5 / 500.0
+    H_ref, e_ref = _plane_homography_reference(xa[mask], xb[mask], keep)
+    H, e = kernels.plane_fit(xa, xb, np.nonzero(mask)[0], keep, 2)
+    np.testing.assert_allclose(H, H_ref, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(e, e_ref, rtol=1e-8, atol=1e-12)
