@@ -1,14 +1,18 @@
 """Room-map bench (issue 6, seed slides 23-25): the estimated map against simulator truth.
 
-For every shipped world and seed the room is scanned once (12 stereo pairs
+For every shipped world and seed the room is scanned (12 stereo pairs
 around the start pose, `estimate_room` on a fresh simulated robot, ideal
-camera) and the same triangulated points are turned into a map twice: by the
-session-1 rules (`RoomEstimationConfig.raw()`: a cell with 2 points is
-occupied, free space = interpolated star bound) and by the current default
-(ray check, chord bound, wall clipping, unknown only where reachable). Scored
-against the world's geometry, in the reference frame (the start pose):
+camera, same seed so the same images) and mapped twice: by the session-1
+rules (`RoomEstimationConfig.raw()`: a pair whose images give no rotation is
+triangulated with zero rotation, a cell with 2 points is occupied, free space
+= interpolated star bound) and by the current default (rotation rescue, ray
+check, chord bound, wall clipping, unknown only where reachable). Scored
+against the world's geometry (the raw peer's scan is made with the raw
+config too: no rotation rescue of pairs whose images give no rotation), in the reference frame (the start pose):
 
-- `wall_err_m_median`: fitted wall end/mid points to the nearest true wall;
+- `wall_err_m_median`: fitted wall end/mid points to the nearest true wall
+  (the report's figure; box faces fitted as walls count as errors), and
+  `long_wall_err_m_median` for fitted walls of at least 1.5 m;
 - `occ_precision`: evidence cells within 0.15 m of a true wall or box face;
   `phantom_cells`: evidence cells inside the room more than 0.30 m from any;
 - `occ_recall`: true surface (every 5 cm of walls and box faces, visible from
@@ -59,6 +63,7 @@ COLLIDE_SLACK_M = 0.10
 VISIBLE_MAX_M = 8.0
 SURFACE_STEP_M = 0.05
 DOOR_NEAR_M = 1.0
+LONG_WALL_M = 1.5
 ROBOT_RADIUS_M = RoomEstimationConfig().robot_radius_m
 
 
@@ -131,6 +136,9 @@ def score_map(room: RoomMap, world, ref_wTb) -> dict:
     werr = wall_errors_m(room.walls, truth.walls)
     out["walls"] = int(room.walls.shape[0])
     out["wall_err_m_median"] = round(float(np.median(werr)), 4) if werr.size else None
+    long_w = room.walls[np.hypot(room.walls[:, 2] - room.walls[:, 0], room.walls[:, 3] - room.walls[:, 1]) >= LONG_WALL_M]
+    werr_l = wall_errors_m(long_w, truth.walls)
+    out["long_wall_err_m_median"] = round(float(np.median(werr_l)), 4) if werr_l.size else None
     ev = room.evidence if room.evidence is not None else (room.occupied & ~(room.unknown if room.unknown is not None
                                                                               else np.zeros_like(room.occupied)))
     evw = ref_to_world(ref_wTb, _cell_centres(room, ev))
@@ -256,8 +264,9 @@ def _passable(room: RoomMap, a, b) -> bool:
 
 
 # ------------------------------------------------------------------ runs
-def scan(world, seed: int, cache: Path | None):
-    path = cache / f"{world.name}_s{seed}.pkl" if cache else None
+def scan(world, seed: int, cache: Path | None, cfg: RoomEstimationConfig, tag: str):
+    """One 12-pair scan at the start pose with `cfg` (the rotation rescue acts while scanning)."""
+    path = cache / f"{world.name}_s{seed}_{tag}.pkl" if cache else None
     if path is not None and path.exists():
         return pickle.loads(path.read_bytes())
     sim = SimRobot(world, "ideal", seed=seed)
@@ -265,7 +274,7 @@ def scan(world, seed: int, cache: Path | None):
     m = _Mission(ctx, MissionConfig(seed=seed))
     m.anchor()
     ref_wTb = tuple(float(v) for v in ctx.truth_pose())
-    est = estimate_room(ctx, MissionConfig().room)
+    est = estimate_room(ctx, cfg)
     out = {"origin_xy": est.origin_xy, "points_w": est.points_w, "ref_wTb": ref_wTb}
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -290,8 +299,8 @@ def main(argv=None) -> int:
     for wname in a.worlds.split(","):
         world = load_world(shipped_world_path(wname))
         for seed in seeds:
-            sc = scan(world, seed, cache)
             for peer, cfg in peers.items():
+                sc = scan(world, seed, cache, cfg, peer)
                 t0 = time.process_time()
                 room = map_from_scans([(sc["origin_xy"], sc["points_w"])], cfg)
                 cpu = time.process_time() - t0
@@ -302,7 +311,7 @@ def main(argv=None) -> int:
             db = door_bump_scenario(world, world.start_pose, rule)
             if db is not None:
                 rows.append({"world": wname, "seed": None, "peer": peer, "scenario": "door_bumps", **db})
-    keys = ["wall_err_m_median", "occ_precision", "phantom_cells", "occ_recall", "obstacles_seen",
+    keys = ["wall_err_m_median", "long_wall_err_m_median", "occ_precision", "phantom_cells", "occ_recall", "obstacles_seen",
             "obstacle_points_phantom_frac", "free_cells", "free_outside_room", "free_collide", "free_recall",
             "frontier_wasted", "map_cpu_s"]
     summary: dict = {}

@@ -65,6 +65,8 @@ class RoomEstimationConfig:
     pass_ratio: float = 1.0
     """a cell stays occupied while rays passing below its points' top number at most this many per point."""
     height_tol_m: float = 0.05
+    top_quantile: float = 0.9
+    """a cell's evidence top: this quantile of its points' heights."""
     bound_chords: bool = True
     """free-space bound across directions without evidence: the straight chord between the evidence at the
     gap's ends (a flat wall) instead of interpolating the range (which bulges through the wall)."""
@@ -73,12 +75,19 @@ class RoomEstimationConfig:
     clip_wall_min_len_m: float = 1.5
     """only walls at least this long clip the bound (a box face fitted as a short wall must not cut its shadow)."""
     unknown_reachable_only: bool = True
+    rescue_rotation: bool = True
+    """a pair whose images give no rotation gets it from agreement with the other pairs, or is dropped."""
+    rescue_max_deg: float = 5.0
+    rescue_step_deg: float = 0.1
+    rescue_min_agree: float = 0.5
+    rescue_min_points: int = 30
     """unknown = only what the free space reaches without crossing walls or evidence (no frontiers behind walls)."""
 
     @classmethod
     def raw(cls, **kw) -> "RoomEstimationConfig":
         """The session-1 map (no ray check, interpolated bound, no wall clipping, unknown behind walls): a peer."""
-        return cls(ray_check=False, bound_chords=False, clip_at_walls=False, unknown_reachable_only=False, **kw)
+        return cls(ray_check=False, bound_chords=False, clip_at_walls=False, unknown_reachable_only=False,
+                   rescue_rotation=False, **kw)
 
 
 @dataclass(frozen=True)
@@ -210,7 +219,8 @@ def fit_walls(points_xy: np.ndarray, tol_m: float, min_inliers: int, rng: np.ran
 
 def _star_inside(q: np.ndarray, origin_xy, gx: np.ndarray, gy: np.ndarray, config: RoomEstimationConfig,
                  walls: np.ndarray | None = None):
-    """(nx, ny) cells inside the star-shaped bound of the evidence `q` seen from `origin_xy`, and the bound.
+    """(nx, ny) cells inside the star-shaped bound of the evidence `q` seen from `origin_xy`, the bound, and
+    the ring of cells just behind the bound where it is the evidence itself (a wall: behind it is walled off).
 
     The bound is the farthest robust evidence per angular bin (90th percentile
     of the ranges), gaps bridged (circularly: by the chord between the
@@ -232,6 +242,7 @@ def _star_inside(q: np.ndarray, origin_xy, gx: np.ndarray, gy: np.ndarray, confi
     if good.sum() < nb // 4:
         raise RoomEstimationError(f"evidence in only {int(good.sum())} of {nb} directions around ({sx:.2f}, {sy:.2f})")
     idx = np.arange(nb)
+    far_seen = far.copy()
     if config.bound_chords:
         far = _bridge_by_chords(far, nb)
     else:
@@ -252,7 +263,11 @@ def _star_inside(q: np.ndarray, origin_xy, gx: np.ndarray, gy: np.ndarray, confi
         far = np.minimum(far, hit + 0.5 * config.resolution_m)
     ga = np.arctan2(gy - sy, gx - sx)
     gb = ((ga + math.pi) / (2 * math.pi) * nb).astype(int) % nb
-    return np.hypot(gx - sx, gy - sy) < far[gb], (r, b, far)
+    gr = np.hypot(gx - sx, gy - sy)
+    # where the bound is the evidence itself (not bridged, not filled), the space right behind it is walled off
+    seen = np.isfinite(far_seen) & (np.abs(np.nan_to_num(far_seen, nan=np.inf) - far) < 2 * config.resolution_m)
+    wall_ring = seen[gb] & (gr >= far[gb]) & (gr < far[gb] + 3 * config.resolution_m)
+    return gr < far[gb], (r, b, far), wall_ring
 
 
 def _bridge_by_chords(far: np.ndarray, nb: int) -> np.ndarray:
@@ -303,10 +318,11 @@ def ray_consistency(points: np.ndarray, origins: np.ndarray, grid: tuple[float, 
     height. Obstacles stand on the floor: a cell with evidence up to a top
     height z_top is contradicted by every ray crossing it below z_top (a
     real box would have stopped the ray; a ray over a low box is no
-    contradiction). A cell is confirmed while such crossings number at most
-    `pass_ratio` per point in it and it holds `min_points_per_cell` points. A
-    point is kept when its cell is confirmed and its ray crosses no confirmed
-    cell below that cell's top (a point behind a wall is a mis-triangulation).
+    contradiction). A cell is consistent while such crossings number at most
+    `pass_ratio` per point in it, confirmed (occupied) when it also holds
+    `min_points_per_cell` points. A point is kept when its cell is consistent
+    and its ray crosses no confirmed cell below that cell's top (a point
+    behind a wall is a mis-triangulation).
 
     Args:
         points: (N, 3) obstacle-band points in the reference frame.
@@ -324,13 +340,13 @@ def ray_consistency(points: np.ndarray, origins: np.ndarray, grid: tuple[float, 
     cj = np.clip(((p[:, 1] - ymin) / res).astype(int), 0, ny - 1)
     cell = ci * ny + cj
     hits = np.bincount(cell, minlength=nx * ny)
-    # top of the evidence per cell: 75th percentile of its points' heights
+    # top of the evidence per cell: a high quantile of its points' heights
     order = np.lexsort((p[:, 2], cell))
     sc = cell[order]
     first = np.searchsorted(sc, np.arange(nx * ny), side="left")
     z_top = np.full(nx * ny, -np.inf)
     has = hits > 0
-    k75 = first[has] + np.floor(0.75 * (hits[has] - 1)).astype(int)
+    k75 = first[has] + np.ceil(config.top_quantile * (hits[has] - 1)).astype(int)
     z_top[has] = p[order[k75], 2]
     # samples along every ray, stopping short of the point
     d = p[:, :2] - o
@@ -352,11 +368,13 @@ def ray_consistency(points: np.ndarray, origins: np.ndarray, grid: tuple[float, 
     # one crossing per (ray, cell)
     key = np.unique(ray[below].astype(np.int64) * (nx * ny) + scell[below])
     crossings = np.bincount(key % (nx * ny), minlength=nx * ny)
-    confirmed = (hits >= config.min_points_per_cell) & (crossings <= config.pass_ratio * hits)
+    consistent = crossings <= config.pass_ratio * hits
+    confirmed = (hits >= config.min_points_per_cell) & consistent
     occluded = np.zeros(n, bool)
     occ_ray = ray[below & confirmed[scell]]
     occluded[occ_ray] = True
-    kept = confirmed[cell] & ~occluded
+    # a lone point (too few for a cell) no ray contradicts still bounds the free space
+    kept = consistent[cell] & ~occluded
     return kept, confirmed.reshape(nx, ny), hits.reshape(nx, ny)
 
 
@@ -422,20 +440,22 @@ def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator
     cy = ymin + (np.arange(ny) + 0.5) * res
     gx, gy = np.meshgrid(cx, cy, indexing="ij")
     inside = np.zeros((nx, ny), bool)
+    ring = np.zeros((nx, ny), bool)
     inner_pts = []
     for (origin, _), qk in zip(scans, qs):
         if qk.shape[0] < 20:
             continue
         long_walls = walls[np.hypot(walls[:, 2] - walls[:, 0], walls[:, 3] - walls[:, 1]) >= config.clip_wall_min_len_m]
-        ins, (r, b, far) = _star_inside(qk, origin, gx, gy, config, long_walls if config.clip_at_walls else None)
+        ins, (r, b, far), wall_ring = _star_inside(qk, origin, gx, gy, config, long_walls if config.clip_at_walls else None)
         inside |= ins
+        ring |= wall_ring
         # obstacle points: evidence well inside the star bound (not on a wall)
         inner_pts.append(qk[r < far[b] - 0.25, :2])
     occ_plan = occ | ~inside
     free = free_from_occupied(occ_plan, res, config.robot_radius_m, (xmin, ymin), tuple(scans[0][0]))
     unknown = ~inside & ~occ
     if config.unknown_reachable_only:
-        unknown = _reachable_unknown(unknown, free, occ, walls, (xmin, ymin), res)
+        unknown = _reachable_unknown(unknown, free, occ | (ring & ~inside), walls, (xmin, ymin), res)
     return RoomMap(walls=walls, obstacle_points=np.concatenate(inner_pts) if inner_pts else np.zeros((0, 2)),
                    free=free, occupied=occ_plan, origin_x_m=xmin, origin_y_m=ymin, resolution_m=res, points=q,
                    unknown=unknown, evidence=occ, rejected_points=rejected)
@@ -483,40 +503,102 @@ def triangulate_pair(camera, fa: Features, fb: Features, baseline_m: float, conf
     relative pose) when it can be estimated, else is taken as zero; the
     baseline direction is the odometry's (left), its length the measured one.
     Matches are kept when they lie on the pair's epipolar plane.
+    Returns (points, epipolar matches kept, relative pose or None).
     """
+    pts_b, n_keep, rel, _ = _triangulate_pair_full(camera, fa, fb, baseline_m, config, side_sign)
+    return pts_b, n_keep, rel
+
+
+def _triangulate_pair_full(camera, fa: Features, fb: Features, baseline_m: float, config: RoomEstimationConfig,
+                           side_sign: float = 1.0):
+    """`triangulate_pair` plus the matched rays and whether the image rotation was usable (for a rescue)."""
     m = match(fa, fb, ratio=0.8)
     if len(m) < 8:
-        return np.zeros((0, 3)), 0, None
+        return np.zeros((0, 3)), 0, None, None
     pa, pb = m.points(fa, fb)
     ra = camera.pixels_to_ideal_rays(pa)
     rb = camera.pixels_to_ideal_rays(pb)
     dtheta = 0.0
     bearing = side_sign * math.pi / 2
     rel = None
+    usable = False
     try:
         from frontend.target_match import estimate_relpose
         rel = estimate_relpose(ra, rb)
         # "ambiguous" (one wall plane, two near-identical planar motions) still fixes the rotation
         if _usable(rel) and abs(rel.dtheta_rad) < math.radians(10):
+            usable = True
             dtheta = float(rel.dtheta_rad)
             if abs(abs(rel.bearing_rad) - math.pi / 2) < math.radians(25):
                 bearing = float(rel.bearing_rad)
     except Exception as e:  # the relative pose only refines the rotation; odometry stands in
         log.debug("stereo relpose failed: %s", e)
+    pts_b, n_keep = triangulate_rays(ra, rb, dtheta, bearing, baseline_m, camera, config)
+    rays = {"ra": ra, "rb": rb, "bearing": bearing, "baseline_m": baseline_m, "rotation_known": usable}
+    return pts_b, n_keep, rel, rays
+
+
+def triangulate_rays(ra: np.ndarray, rb: np.ndarray, dtheta_rad: float, bearing_rad: float, baseline_m: float,
+                     camera, config: RoomEstimationConfig):
+    """Matched ideal rays of a pair -> ((M, 3) points in a's body frame, epipolar matches kept).
+
+    b's heading is a's plus `dtheta_rad` (CCW), b lies at `bearing_rad` (a's body frame) `baseline_m` away.
+    """
     # ideal frame: x right (= -body y), y down, z forward. b's heading = a's + dtheta (CCW about up = -y).
-    c, s = math.cos(dtheta), math.sin(dtheta)
-    # body yaw by dtheta -> in ideal coords rotation about -y axis
+    c, s = math.cos(dtheta_rad), math.sin(dtheta_rad)
     R_ab = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
     # body direction of b from a: (cos bearing, sin bearing) -> ideal (x = -by, z = bx)
-    t_ab = baseline_m * np.array([-math.sin(bearing), 0.0, math.cos(bearing)])
+    t_ab = baseline_m * np.array([-math.sin(bearing_rad), 0.0, math.cos(bearing_rad)])
     # epipolar plane check: ray_a . (t x R ray_b) ~ 0
     rb_a = rb @ R_ab.T
     epi = np.abs(np.sum(ra * np.cross(t_ab / baseline_m, rb_a), 1))
     keep = epi < config.epipolar_tol
     X, par, depth = triangulate_midpoint(ra[keep], rb[keep], R_ab, t_ab)
     ok = (par > config.min_parallax_rad) & (depth > 0.2) & (depth < config.max_range_m)
-    pts_b = ideal_to_body(X[ok], camera.height_m, camera.forward_offset_m)
-    return pts_b, int(np.count_nonzero(keep)), rel
+    return ideal_to_body(X[ok], camera.height_m, camera.forward_offset_m), int(np.count_nonzero(keep))
+
+
+def rescue_rotation(rays: dict, pose_a: np.ndarray, reference_pts_w: np.ndarray, camera,
+                    config: RoomEstimationConfig):
+    """The rotation of a pair the images could not give, from agreement with the other pairs' points.
+
+    With the rotation unknown it was taken as zero, but the +90/-90 turns of
+    the sideways step leave a few degrees (odometry noise, slide 32); for a
+    sideways baseline a yaw error shifts every disparity alike, so the whole
+    pair lands too near or too far (the phantom walls of the last session).
+    The neighbouring pairs see half of the same scene: the rotation is the one
+    (searched over +-`rescue_max_deg`) that puts most of this pair's points on
+    cells the others' points occupy. Returns ((M, 3) body-frame points,
+    dtheta rad) or None when no rotation agrees well enough (the pair is dropped).
+    """
+    ref = np.asarray(reference_pts_w, float).reshape(-1, 3)
+    ref = ref[(ref[:, 2] > FLOOR_MARGIN_M) & (ref[:, 2] < OBSTACLE_TOP_M)]
+    if ref.shape[0] < 50:
+        return None
+    res = config.resolution_m
+    xmin, ymin = ref[:, 0].min() - 1.0, ref[:, 1].min() - 1.0
+    nx = int((ref[:, 0].max() + 1.0 - xmin) / res) + 1
+    ny = int((ref[:, 1].max() + 1.0 - ymin) / res) + 1
+    counts = np.zeros((nx, ny), int)
+    np.add.at(counts, (((ref[:, 0] - xmin) / res).astype(int), ((ref[:, 1] - ymin) / res).astype(int)), 1)
+    occ = dilate(counts >= config.min_points_per_cell, 1)
+    best = (-1, None, 0.0, 0)
+    for dth in np.radians(np.arange(-config.rescue_max_deg, config.rescue_max_deg + 1e-9, config.rescue_step_deg)):
+        pb, _ = triangulate_rays(rays["ra"], rays["rb"], float(dth), rays["bearing"], rays["baseline_m"], camera, config)
+        if pb.shape[0] == 0:
+            continue
+        pw = body_to_world(pb, pose_a)
+        band = (pw[:, 2] > FLOOR_MARGIN_M) & (pw[:, 2] < OBSTACLE_TOP_M)
+        ii = ((pw[band, 0] - xmin) / res).astype(int)
+        jj = ((pw[band, 1] - ymin) / res).astype(int)
+        ok = (ii >= 0) & (jj >= 0) & (ii < nx) & (jj < ny)
+        agree = int(np.count_nonzero(occ[ii[ok], jj[ok]]))
+        if agree > best[0]:
+            best = (agree, pb, float(dth), int(band.sum()))
+    agree, pb, dth, n_band = best
+    if pb is None or agree < config.rescue_min_points or agree < config.rescue_min_agree * n_band:
+        return None
+    return pb, dth
 
 
 AMBIGUITY_AGREE_RAD = math.radians(0.3)
@@ -577,6 +659,7 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
     step = 2 * math.pi / cfg.n_headings
     pairs: list[StereoPair] = []
     body_pts = []
+    pair_rays: list = []
     images = 0
     travel = 0.0
     start_est = ctx.estimate(ctx.pose_key)
@@ -607,11 +690,13 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
         baseline = rep1.dist_m if rep1.dist_m > 0.05 else 0.0
         pts_b = np.zeros((0, 3))
         n_m = 0
+        rays = None
         if baseline > 0:
-            pts_b, n_m, rel = triangulate_pair(ctx.camera, fa, fb, baseline, cfg)
+            pts_b, n_m, rel, rays = _triangulate_pair_full(ctx.camera, fa, fb, baseline, cfg)
             if _usable(rel) and abs(abs(rel.bearing_rad) - math.pi / 2) < math.radians(25):
                 _add_relpose(ctx, key_a, key_b, rel, use_bearing=True)
         body_pts.append(pts_b)
+        pair_rays.append(rays)
         log.info("stereo pair %d: %d features, %d epipolar matches, %d points", k, len(fa), n_m, pts_b.shape[0])
         # step back and turn to the next heading
         rep2 = ctx.move(-math.pi / 2, rep1.dist_m)
@@ -636,9 +721,13 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
             _add_relpose(ctx, ctx.pose_key, first[0], rel, use_bearing=bool(rel.bearing_valid))
     world_pts = []
     out_pairs = []
-    for pr, pb in zip(pairs, body_pts):
+    poses_a = []
+    for pr in pairs:
         est = ctx.estimate(pr.key_a)
-        pose_a = np.asarray(est[0], float) if est else np.array([start_xy[0], start_xy[1], pr.heading_rad])
+        poses_a.append(np.asarray(est[0], float) if est else np.array([start_xy[0], start_xy[1], pr.heading_rad]))
+    if cfg.rescue_rotation:
+        body_pts = _rescue_pairs(body_pts, pair_rays, poses_a, ctx.camera, cfg)
+    for pr, pb, pose_a in zip(pairs, body_pts, poses_a):
         pw = body_to_world(pb, pose_a) if pb.shape[0] else pb
         world_pts.append(pw)
         out_pairs.append(StereoPair(pr.key_a, pr.key_b, float(pose_a[2]), pw, pr.num_matches, pr.num_features_a,
@@ -646,6 +735,28 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
     pts = np.concatenate(world_pts) if world_pts else np.zeros((0, 3))
     room = map_from_scans(list(previous_scans) + [(start_xy, pts)], cfg)
     return RoomEstimate(room, tuple(out_pairs), images, travel, start_xy, pts)
+
+
+def _rescue_pairs(body_pts: list, pair_rays: list, poses_a: list, camera, cfg: RoomEstimationConfig) -> list:
+    """Pairs without an image rotation: rotation from agreement with the pairs that had one, else dropped."""
+    known = [k for k, r in enumerate(pair_rays) if r is not None and r["rotation_known"] and body_pts[k].shape[0]]
+    ref = [body_to_world(body_pts[k], poses_a[k]) for k in known]
+    out = list(body_pts)
+    if not ref:
+        return out
+    ref_w = np.concatenate(ref)
+    for k, r in enumerate(pair_rays):
+        if r is None or r["rotation_known"] or body_pts[k].shape[0] == 0:
+            continue
+        got = rescue_rotation(r, poses_a[k], ref_w, camera, cfg)
+        if got is None:
+            log.info("stereo pair %d: no image rotation and none agrees with the other pairs: dropped", k)
+            out[k] = np.zeros((0, 3))
+        else:
+            out[k] = got[0]
+            log.info("stereo pair %d: rotation %.2f deg from agreement with the other pairs (%d points)", k,
+                     math.degrees(got[1]), got[0].shape[0])
+    return out
 
 
 def _wrap(a: float) -> float:

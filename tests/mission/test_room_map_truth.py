@@ -1,0 +1,212 @@
+"""The room map against truth (seed slides 23-25, issue 6): phantoms, free space outside, frontiers, door bumps.
+
+Synthetic scenes with known geometry, one real scan on the simulator, and
+the session-1 rules (`RoomEstimationConfig.raw()`, the copied bump rule) as
+the behaviour these tests were written to reject.
+"""
+
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from frontend.camera import PinholeCamera
+from service.mission.report import truth_from_world
+from service.mission.room_estimation import (RoomEstimationConfig, body_to_world, ideal_to_body, map_from_scans,
+                                             rescue_rotation, triangulate_rays)
+from service.mission.roommap import grid_from_segments
+from service.sim.world import load_world, shipped_world_path
+
+ROTATION_TOL_DEG = 0.25
+POINT_NOISE_M = 0.02
+PHANTOM_FREE_RADIUS_M = 0.15
+REAL_WALL_ERR_TOL_M = 0.10
+REAL_PRECISION_MIN = 0.85
+ROBOT_RADIUS_M = RoomEstimationConfig().robot_radius_m
+
+_BENCH = Path(__file__).resolve().parents[2] / "bench" / "roommap.py"
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_roommap", _BENCH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _room_points(rng, w=5.0, h=4.0, n=500, gap=None):
+    """Wall points of a w x h room (all heights 0.1-1.9 m), a box at (3.5, 2.0); `gap` = (y0, y1) door in x = w."""
+    walls = np.array([[0, 0, w, 0], [w, 0, w, h], [w, h, 0, h], [0, h, 0, 0]], float)
+    pts = []
+    for x0, y0, x1, y1 in walls:
+        t = rng.uniform(0, 1, n)
+        p = np.stack([x0 + t * (x1 - x0), y0 + t * (y1 - y0), rng.uniform(0.1, 1.9, n)], 1)
+        if gap is not None and x0 == w and x1 == w:
+            p = p[(p[:, 1] < gap[0]) | (p[:, 1] > gap[1])]
+        pts.append(p)
+    t = rng.uniform(-0.2, 0.2, 150)
+    pts.append(np.stack([np.full(150, 3.3), 2.0 + t, rng.uniform(0.1, 0.9, 150)], 1))
+    p = np.concatenate(pts)
+    return walls, p + rng.normal(0, POINT_NOISE_M, p.shape) * np.array([1, 1, 0.3])
+
+
+# ------------------------------------------------------------------ phantoms
+def test_ray_check_removes_a_phantom_in_free_space_and_keeps_the_box():
+    rng = np.random.default_rng(5)
+    _, pts = _room_points(rng)
+    # a mis-triangulated patch 1 m in front of the start, where rays to the east wall pass (slide 25 band)
+    phantom = np.stack([rng.normal(2.5, 0.05, 40), rng.normal(1.0, 0.05, 40), rng.uniform(0.5, 1.2, 40)], 1)
+    pts = np.concatenate([pts, phantom])
+    start = (1.5, 2.0)
+    ours = map_from_scans([(start, pts)], RoomEstimationConfig())
+    raw = map_from_scans([(start, pts)], RoomEstimationConfig.raw())
+    i, j = ours.cell_of(2.5, 1.0)
+    assert raw.evidence[i - 1:i + 2, j - 1:j + 2].any(), "the session-1 map keeps the phantom"
+    assert not ours.evidence[i - 1:i + 2, j - 1:j + 2].any()
+    assert ours.is_free(2.5, 1.0) and not raw.is_free(2.5, 1.0)
+    assert ours.rejected_points.shape[0] >= 30
+    # the box (rays to the wall behind it are hidden by it) stays
+    assert not ours.is_free(3.35, 2.0)
+    bi, bj = ours.cell_of(3.3, 2.0)
+    assert ours.evidence[bi - 1:bi + 2, bj - 1:bj + 2].any()
+
+
+def test_points_behind_a_wall_do_not_open_free_space_outside():
+    rng = np.random.default_rng(6)
+    _, pts = _room_points(rng)
+    # a textureless 0.6 m of the north wall, and mis-triangulated points 1-2 m behind it (too-far depths)
+    pts = pts[~((pts[:, 1] > 3.8) & (pts[:, 0] > 1.8) & (pts[:, 0] < 2.4))]
+    far = np.stack([rng.uniform(1.0, 3.0, 40), rng.uniform(5.0, 6.0, 40), rng.uniform(0.2, 1.8, 40)], 1)
+    pts = np.concatenate([pts, far])
+    start = (1.5, 2.0)
+    ours = map_from_scans([(start, pts)], RoomEstimationConfig())
+    raw = map_from_scans([(start, pts)], RoomEstimationConfig.raw())
+    c = raw.free_centres()
+    assert np.any(c[:, 1] > 4.0), "the session-1 map leaks free space behind the wall"
+    c = ours.free_centres()
+    assert c.shape[0] > 100
+    assert np.all((c[:, 0] > 0) & (c[:, 0] < 5.0) & (c[:, 1] > 0) & (c[:, 1] < 4.0))
+
+
+# ------------------------------------------------------------------ frontiers
+def test_closed_room_has_no_frontier_and_a_doorway_keeps_one():
+    rng = np.random.default_rng(7)
+    start = (1.5, 2.0)
+    _, pts = _room_points(rng, n=120)  # sparse walls: a cell or two of evidence, gaps between
+    ours = map_from_scans([(start, pts)], RoomEstimationConfig())
+    raw = map_from_scans([(start, pts)], RoomEstimationConfig.raw())
+    assert raw.frontier_mask(ROBOT_RADIUS_M).sum() > 20, "session 1: unknown behind walls made frontiers"
+    assert ours.frontier_mask(ROBOT_RADIUS_M).sum() == 0
+    # a 1.2 m doorway in the east wall with the next room's wall seen through it
+    _, pts = _room_points(rng, gap=(1.4, 2.6))
+    beyond = np.stack([np.full(120, 8.0), rng.uniform(1.0, 3.0, 120), rng.uniform(0.1, 1.9, 120)], 1)
+    door = map_from_scans([(start, np.concatenate([pts, beyond]))], RoomEstimationConfig())
+    fr = door.frontier_mask(ROBOT_RADIUS_M)
+    assert fr.sum() > 0
+    c = door.free_centres()
+    assert door.is_free(5.0, 2.0), "the doorway is free"
+    ii, jj = np.nonzero(fr)
+    fx = door.origin_x_m + (ii + 0.5) * door.resolution_m
+    assert np.all(fx > 4.5), "frontiers only through the doorway"
+    assert c.shape[0] > 100
+
+
+# ------------------------------------------------------------------ rotation rescue
+def _pair_rays(rng, dtheta_rad, baseline_m=0.3):
+    n = 400
+    X = np.stack([rng.uniform(-2.0, 2.0, n), rng.uniform(-1.3, 0.4, n), rng.uniform(3.0, 5.0, n)], 1)
+    c, s = math.cos(dtheta_rad), math.sin(dtheta_rad)
+    R_ab = np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])
+    t_ab = baseline_m * np.array([-1.0, 0.0, 0.0])
+    ra = X / np.linalg.norm(X, axis=1, keepdims=True)
+    Xb = (X - t_ab) @ R_ab
+    rb = Xb / np.linalg.norm(Xb, axis=1, keepdims=True)
+    return X, {"ra": ra, "rb": rb, "bearing": math.pi / 2, "baseline_m": baseline_m, "rotation_known": False}
+
+
+def test_rotation_rescue_recovers_a_pair_yaw_from_the_other_pairs():
+    rng = np.random.default_rng(8)
+    cam = PinholeCamera()
+    cfg = RoomEstimationConfig()
+    true_dth = math.radians(2.0)
+    X, rays = _pair_rays(rng, true_dth)
+    pose = np.array([0.0, 0.0, 0.0])
+    truth_w = body_to_world(ideal_to_body(X, cam.height_m, cam.forward_offset_m), pose)
+    # the zero rotation of session 1 puts the pair's points far off (a phantom wall)
+    p0, _ = triangulate_rays(rays["ra"], rays["rb"], 0.0, math.pi / 2, 0.3, cam, cfg)
+    assert p0.shape[0] < 0.5 * X.shape[0] or np.median(np.abs(p0[:, 0] - np.median(truth_w[:, 0]))) > 0.3
+    got = rescue_rotation(rays, pose, truth_w + rng.normal(0, POINT_NOISE_M, truth_w.shape), cam, cfg)
+    assert got is not None
+    pb, dth = got
+    assert abs(math.degrees(dth - true_dth)) < ROTATION_TOL_DEG
+    assert pb.shape[0] > 0.8 * X.shape[0]
+    # nothing agrees (the others saw another place): the pair is dropped, not guessed
+    assert rescue_rotation(rays, pose, truth_w + np.array([10.0, 10.0, 0.0]), cam, cfg) is None
+
+
+# ------------------------------------------------------------------ door bumps
+def _legacy_mark_blocked(room, p, th):
+    """session-1 `mission._mark_blocked` (copied): cells within ~0.22 m of 0.15-0.45 m ahead closed."""
+    for s in np.arange(0.15, 0.45, room.resolution_m * 0.5):
+        i, j = room.cell_of(p[0] + s * math.cos(th), p[1] + s * math.sin(th))
+        for di in (-2, -1, 0, 1, 2):
+            for dj in (-2, -1, 0, 1, 2):
+                if room.inside(i + di, j + dj) and di * di + dj * dj <= 5:
+                    room.free[i + di, j + dj] = False
+
+
+def _door_map():
+    world = load_world(shipped_world_path("two_rooms"))
+    truth = truth_from_world(world, (0.0, 0.0, 0.0))
+    room = grid_from_segments(truth.walls, truth.obstacles, (-0.5, -0.5, 11.5, 6.5), 0.1, ROBOT_RADIUS_M, (3.0, 3.0))
+    return world, room
+
+
+def _passable(room, a, b):
+    d = room.geodesic_from(*a)
+    return room.is_free(*b) and bool(np.isfinite(d[room.cell_of(*b)]))
+
+
+@pytest.mark.parametrize("rule", ["legacy", "mark_blocked"])
+def test_bumps_on_a_door_post_leave_the_door_open(rule):
+    world, room = _door_map()
+    (dx, dy), w = world.doorways[0].center, world.doorways[0].width_m  # door in the wall x = 6
+    a, b = (dx - 0.8, dy), (dx + 0.8, dy)
+    assert _passable(room, a, b)
+    for off in (0.25, 0.0, -0.25):  # the robot believes it is off the centre line when the bumper fires
+        p = (dx - 0.25, dy + off)
+        if rule == "legacy":
+            _legacy_mark_blocked(room, p, 0.0)
+        else:
+            room.mark_blocked(p[0], p[1], 0.0, ROBOT_RADIUS_M)
+    if rule == "legacy":
+        assert not _passable(room, a, b), "the session-1 rule shuts the door"
+    else:
+        assert _passable(room, a, b)
+
+
+def test_a_bump_in_open_space_closes_the_cells_ahead():
+    _, room = _door_map()
+    x, y = 3.0, 3.0
+    n = room.mark_blocked(x, y, math.pi / 2, ROBOT_RADIUS_M)
+    assert n > 5
+    assert not room.is_free(x, y + ROBOT_RADIUS_M + 0.05)
+    assert room.is_free(x, y), "the robot's own cell stays free"
+    assert room.is_free(x, y - 0.3) and room.is_free(x + 0.6, y + 0.3)
+
+
+# ------------------------------------------------------------------ simulator truth
+def test_real_scan_matches_simulator_truth():
+    """room seed 1: a pair whose images gave no rotation made a phantom room 5 m outside in session 1."""
+    bench = _bench()
+    world = load_world(shipped_world_path("room"))
+    sc = bench.scan(world, 1, None, RoomEstimationConfig(), "ours")
+    room = map_from_scans([(sc["origin_xy"], sc["points_w"])], RoomEstimationConfig())
+    s = bench.score_map(room, world, sc["ref_wTb"])
+    assert s["free_outside_room"] == 0, s
+    assert s["phantom_cells"] <= 2, s
+    assert s["long_wall_err_m_median"] < REAL_WALL_ERR_TOL_M, s
+    assert s["occ_precision"] > REAL_PRECISION_MIN, s
+    assert s["obstacles_seen"] == len(world.obstacles), s
