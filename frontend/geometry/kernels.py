@@ -465,6 +465,7 @@ def warm_up() -> None:
     tt = np.array([1.0, 0.0, 0.0])
     refine_general_rounds(R, tt, xa, xb, mask, 0.01, 2, 5)
     plane_fit(xa, xb, np.arange(12), 0.01, 2)
+    parallax_median_px(0.1, ra, rb, mask, 500.0)
 
 
 # ------------------------------------------------------------------ general (5-DOF) refinement
@@ -802,3 +803,22 @@ def plane_fit(xa, xb, idx, keep_thr, refits):
         used = keep
         first = False
     return H, herr
+
+
+@njit(cache=True)
+def parallax_median_px(d, ra, rb, mask, focal_px):
+    """Median over rows `mask` of `planar_essential.parallax_px` (angle between ray a and the de-rotated ray b)."""
+    cd, sd = math.cos(d), math.sin(d)
+    idx = np.nonzero(mask)[0]
+    n = idx.shape[0]
+    if n == 0:
+        return np.nan
+    out = np.empty(n)
+    for k in range(n):
+        i = idx[k]
+        # rb @ rot_y(d): row vector times Ry = (x c - z s, y, x s + z c)
+        b0 = rb[i, 0] * cd - rb[i, 2] * sd
+        b2 = rb[i, 0] * sd + rb[i, 2] * cd
+        cosang = ra[i, 0] * b0 + ra[i, 1] * rb[i, 1] + ra[i, 2] * b2
+        out[k] = math.acos(min(1.0, max(-1.0, cosang))) * focal_px
+    return np.median(out)

@@ -300,14 +300,22 @@ def homography_planar_poses(H: np.ndarray) -> list[tuple[float, float]]:
     out = []
     for th in (base + dl, base - dl):
         c, s = math.cos(th), math.sin(th)
-        D = np.array([[a - c, b - s], [f + s, e - c]])  # (x, z) block minus Ry's block
-        U, sv, _ = np.linalg.svd(D)
-        if sv[0] < 1e-12:
+        # (x, z) block minus Ry's block; t spans its column space: the top eigenvector of D D^T
+        d00, d01, d10, d11 = a - c, b - s, f + s, e - c
+        m00, m01, m11 = d00 * d00 + d01 * d01, d00 * d10 + d01 * d11, d10 * d10 + d11 * d11
+        lam = 0.5 * (m00 + m11) + math.hypot(0.5 * (m00 - m11), m01)
+        if not lam >= 1e-24:
             continue  # H is a pure rotation: no translation direction
-        tx, tz = U[0, 0], U[1, 0]
-        R = rot_y(th)
-        cc = -R.T @ np.array([tx, 0.0, tz])
-        out.append((math.atan2(-cc[0], cc[2]), float(wrap_angle(th))))
+        v1 = (m01, lam - m00)
+        v2 = (lam - m11, m01)
+        tx, tz = v1 if math.hypot(*v1) >= math.hypot(*v2) else v2
+        nv = math.hypot(tx, tz)
+        if not nv > 0:  # D D^T = lam I: any direction; take the first column of D
+            tx, tz, nv = d00, d10, math.hypot(d00, d10)
+        tx, tz = tx / nv, tz / nv
+        # centre of b in frame a: c = -Ry(th)^T (tx, 0, tz)
+        cc0, cc2 = -(c * tx - s * tz), -(s * tx + c * tz)
+        out.append((math.atan2(-cc0, cc2), math.remainder(th, 2 * math.pi)))
     return out
 
 

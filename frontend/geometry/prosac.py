@@ -25,6 +25,7 @@ sequential algorithm may be drawn.
 from __future__ import annotations
 
 import enum
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -135,17 +136,23 @@ def _k_scalar(p: float, eta: float) -> float:
 
 
 def prosac_schedule(N: int, m: int, config: SacConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(n = m..N, growth function T'_n, non-randomness minima I_min(n)), all (N - m + 1,).
+    """(n = m..N, growth function T'_n, non-randomness minima I_min(n)), all (N - m + 1,), shared (do not modify).
 
     T_n = T_N C(n, m) / C(N, m) and T'_m = 1, T'_{n+1} = T'_n + ceil(T_{n+1} - T_n); sample t uses
-    the top n(t) = min{n : T'_n >= t} (Chum & Matas 2005).
+    the top n(t) = min{n : T'_n >= t} (Chum & Matas 2005). Cached per (N, m, T_N, beta, z).
     """
+    return _schedule(int(N), int(m), float(config.prosac_t_n or config.max_iterations), float(config.nonrandom_beta),
+                     float(config.nonrandom_psi_z))
+
+
+@functools.lru_cache(maxsize=256)
+def _schedule(N: int, m: int, T_N: float, beta: float, z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ns_all = np.arange(m, N + 1, dtype=float)
-    Tn_all = float(config.prosac_t_n or config.max_iterations) * np.ones_like(ns_all)
+    Tn_all = T_N * np.ones_like(ns_all)
     for i in range(m):
         Tn_all *= (ns_all - i) / (N - i)
     Tp_all = np.concatenate([[1.0], 1.0 + np.cumsum(np.ceil(np.diff(Tn_all)))])
-    return ns_all, Tp_all, _nonrandom_min(ns_all, m, config.nonrandom_beta, config.nonrandom_psi_z)
+    return ns_all, Tp_all, _nonrandom_min(ns_all, m, beta, z)
 
 
 def run_sac_2pt_compiled(xa: np.ndarray, xb: np.ndarray, D: np.ndarray, F: np.ndarray, config: SacConfig) -> SacResult:

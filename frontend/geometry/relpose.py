@@ -288,7 +288,7 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
     data_c = data.subset(cand)
 
     # pure rotation / identical images: parallax after removing the rotation
-    pure_rotation = _median(parallax_px(d, ra[mask], rb[mask], f)) < config.min_parallax_px
+    pure_rotation = _parallax_median(d, ra, rb, mask, f, config) < config.min_parallax_px
     b, d, mask, fit = _refine_rounds(b, d, mask, ra, rb, data_c, thr, pure_rotation, config, m)
     ambiguous_alt = None
     if not pure_rotation and mask.sum() >= min_k:
@@ -314,7 +314,7 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
         return _invalid("degenerate configuration: correspondences carry no information on the planar motion",
                         sac_iterations=sac.iterations)
     sb, sd, corr = _cov_terms(cov)
-    par_med = _median(parallax_px(d, ra[mask], rb[mask], f))
+    par_med = _parallax_median(d, ra, rb, mask, f, config)
     pure_rotation = par_med < config.min_parallax_px
     diag = {"parallax_px_median": par_med, "sac_hypotheses": sac.num_hypotheses, "prosac_subset": sac.subset_size,
             "planar_mask": mask, "_candidates": cand}
@@ -604,6 +604,14 @@ def _refine_rounds(b: float, d: float, mask: np.ndarray, ra, rb, data: SampsonDa
     res = kernels.sampson_res(data.D[fi], data.F[fi], eb, ed)
     ref = RefineResult(float(b), float(d), res, G[1:, 1:].copy(), int(it), bool(conv))
     return float(b), float(d), mask, _Fit(ref, fit_mask)
+
+
+def _parallax_median(d: float, ra, rb, mask, f: float, config: RelPoseConfig) -> float:
+    if _use_kernels(config):
+        from . import kernels
+
+        return float(kernels.parallax_median_px(float(d), ra, rb, mask, float(f)))
+    return _median(parallax_px(d, ra[mask], rb[mask], f))
 
 
 def _use_kernels(config: RelPoseConfig) -> bool:

@@ -194,3 +194,13 @@ def test_plane_homography_matches_the_reference(camera):
     H, e = kernels.plane_fit(xa, xb, np.nonzero(mask)[0], keep, 2)
     np.testing.assert_allclose(H, H_ref, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(e, e_ref, rtol=1e-8, atol=1e-12)
+
+
+def test_parallax_median_matches(camera):
+    from frontend.geometry.planar_essential import parallax_px
+
+    ra, rb, (b, d) = _scene(camera, noise_px=NOISE_PX, n_out=30)
+    mask = np.zeros(len(ra), dtype=bool)
+    mask[::2] = True
+    ref = float(np.median(parallax_px(d, ra[mask], rb[mask], 500.0)))
+    assert abs(kernels.parallax_median_px(d, ra, rb, mask, 500.0) - ref) < 1e-9
