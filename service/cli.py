@@ -53,6 +53,7 @@ def make_config(args: argparse.Namespace, default_listen: tuple[str, ...] = (),
         "sim.world": getattr(args, "world", None), "sim.seed": getattr(args, "seed", None),
         "sim.camera": getattr(args, "camera", None),
         "planner.calibrate_tilt": True if getattr(args, "calibrate_tilt", False) else None,
+        "planner.camera_calibration": getattr(args, "camera_calibration", None),
     })
 
 
@@ -209,6 +210,12 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
     if true is not None and hasattr(true, "pitch_rad"):
         print(f"simulator truth (mount, incl. floor jitter): pitch={math.degrees(true.pitch_rad):.3f} deg "
               f"roll={math.degrees(true.roll_rad):.3f} deg")
+    if cal.valid and getattr(args, "out", None):
+        from service.calibration_store import save_tilt_calibration
+
+        world, camera, seed = args.world or "small", args.camera or "realistic", args.seed or 0
+        path = save_tilt_calibration(args.out, cal, source=f"simulator {world}/{camera} seed {seed}")
+        print(f"stored in {path} (use: visnav run --camera {camera} --camera-calibration {path})")
     return 0 if cal.valid else 1
 
 
@@ -232,6 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--serve", action="store_true", help="keep serving graph and goto after the mission (Ctrl-C ends)")
     r.add_argument("--calibrate-tilt", action="store_true",
                    help="estimate the camera mount tilt from in-place turns before the mission (issue 7)")
+    r.add_argument("--camera-calibration", metavar="FILE",
+                   help="level the camera with a stored tilt calibration (from `visnav calibrate-camera --out`)")
     _bus_args(r)
     r.set_defaults(func=cmd_run)
 
@@ -279,6 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
     cc = sub.add_parser("calibrate-camera", help="estimate the camera mount tilt on the simulated robot")
     cc.add_argument("--world"), cc.add_argument("--seed", type=int)
     cc.add_argument("--camera", choices=["ideal", "realistic"])
+    cc.add_argument("--out", metavar="FILE", help="store the calibration as JSON (for `visnav run --camera-calibration`)")
     cc.set_defaults(func=cmd_calibrate_camera)
     return p
 

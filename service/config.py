@@ -28,6 +28,7 @@ Example file (every key optional)::
     reply_timeout_s = 10.0
     image_format = "png"
     calibrate_tilt = false     # true: calibrate the mount tilt before the mission
+    camera_calibration = ""    # or level the camera with a stored calibration (visnav calibrate-camera --out)
 """
 
 from __future__ import annotations
@@ -91,12 +92,15 @@ class PlannerSettings:
     image_format: "png" (lossless; default, so bus runs equal in-process runs) or "jpeg" for captures.
     jpeg_quality: JPEG quality when image_format is "jpeg" (default 90).
     calibrate_tilt: before the mission, estimate the camera mount tilt from in-place turns
-        (`frontend.calibration.calibrate_tilt`, issue 7) and use the levelled camera (default false)."""
+        (`frontend.calibration.calibrate_tilt`, issue 7) and use the levelled camera (default false).
+    camera_calibration: path of a stored tilt calibration (`visnav calibrate-camera --out FILE`,
+        `service.calibration_store`) to level the camera with instead of calibrating (default "": none)."""
 
     reply_timeout_s: float = 10.0
     image_format: str = "png"
     jpeg_quality: int = 90
     calibrate_tilt: bool = False
+    camera_calibration: str = ""
 
 
 @dataclass(frozen=True)

@@ -890,6 +890,7 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("camera/image", CameraImage, reliable=False),
     TopicSpec("camera/capture", CameraImage),
     TopicSpec("camera/info", CameraInfo),
+    TopicSpec("camera/levelled", CameraInfo),
     TopicSpec("targets/image", TargetRegistration),
     TopicSpec("odometry", Odometry),
     TopicSpec("cmd", Command),

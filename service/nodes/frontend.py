@@ -111,6 +111,7 @@ class FrontendNode:
         self._backlog = 0
         self._max_backlog = max_backlog
         self._lock = threading.Lock()
+        self._levelled = False  # a planner's levelled camera (camera/levelled) has arrived
         if compute == "process":
             ctx = mp.get_context("spawn")  # GOTCHAS: a forked child of a Zenoh process hangs
             self._inq, self._outq = ctx.Queue(), ctx.Queue()
@@ -120,6 +121,7 @@ class FrontendNode:
             self._reader = threading.Thread(target=self._read_results, daemon=True, name="frontend-results")
             self._reader.start()
         node.subscribe("camera/info", self._on_camera, CameraInfo)
+        node.subscribe("camera/levelled", self._on_levelled, CameraInfo)
         node.subscribe("targets/image", self._on_target, TargetRegistration)
         node.subscribe("camera/image", self._on_image, CameraImage, track_latency=True)
         node.subscribe("camera/capture", self._on_image, CameraImage, track_latency=True)
@@ -131,7 +133,16 @@ class FrontendNode:
                           info={"images_processed": self.images_processed, "matches": self.matches_published},
                           counters=self.node.counters.as_dict())
 
+    def _on_levelled(self, key: str, info: CameraInfo) -> None:
+        """The planner's tilt-calibrated camera (issue 7): it replaces the driver's from now on."""
+        self._levelled = True
+        self._set_camera(info)
+
     def _on_camera(self, key: str, info: CameraInfo) -> None:
+        if not self._levelled:  # a driver re-announcing its camera must not undo the levelling
+            self._set_camera(info)
+
+    def _set_camera(self, info: CameraInfo) -> None:
         if self.compute == "process":
             fields = {f: getattr(info, f) for f in info.__dataclass_fields__}
             self._inq.put(("camera", fields))

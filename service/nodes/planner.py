@@ -85,6 +85,7 @@ class BusMissionContext:
                 msg = decode(payload, None, self.node.bus.robot_id)
                 if isinstance(msg, CameraInfo):
                     camera = msg.to_camera()
+                    self.camera_id = msg.camera_id
                 elif isinstance(msg, TargetRegistration):
                     targets[msg.target_id] = msg.to_array()
             if camera is not None:
@@ -211,9 +212,11 @@ class PlannerNode:
     """Runs a mission on a `BusMissionContext` and then answers navigation requests."""
 
     def __init__(self, node: NodeBus, timeout_s: float = 10.0, on_progress: Callable[[str, dict], None] | None = None,
-                 wait_for: tuple[str, ...] = ("driver", "estimator"), calibrate_tilt: bool = False):
+                 wait_for: tuple[str, ...] = ("driver", "estimator"), calibrate_tilt: bool = False,
+                 camera_calibration: str = ""):
         self.node = node
         self.calibrate_tilt = calibrate_tilt
+        self.camera_calibration = camera_calibration
         self.tilt_calibration = None
         if wait_for and not node.bus.wait_alive(set(wait_for), timeout_s):
             raise BusError(f"nodes {sorted(set(wait_for) - node.bus.alive())} are not up after {timeout_s} s")
@@ -222,12 +225,13 @@ class PlannerNode:
         self.room = None
         self._nav_lock = threading.Lock()
         self._goto_pub = node.publisher("goto/result")
+        self._levelled_pub = node.publisher("camera/levelled")
         node.queryable(GOTO_QUERYABLE, self._on_goto)
 
     def run(self, mission: str = "full", mission_config: Any = None) -> Any:
         """mission: "full" (`service.mission.mission.run_mission`) or "scripted" (`scripted_excursion`)."""
         with self._nav_lock:
-            if self.calibrate_tilt and self.tilt_calibration is None:
+            if (self.calibrate_tilt or self.camera_calibration) and self.tilt_calibration is None:
                 self.calibrate()
             if mission == "scripted":
                 self.mission_result = scripted_excursion(self.ctx)
@@ -239,15 +243,29 @@ class PlannerNode:
             return self.mission_result
 
     def calibrate(self) -> None:
-        """Level the camera before the mission (issue 7): the planar model needs the true vertical."""
-        from frontend.calibration import calibrate_tilt
+        """Level the camera before the mission (issue 7): the planar model needs the true vertical.
 
-        self.ctx.progress("calibrate-tilt")
-        cal = calibrate_tilt(self.ctx, self.ctx.camera)
+        With `camera_calibration` (a file from `visnav calibrate-camera --out`) the stored tilt is
+        used (a bad file raises `CalibrationFileError` before the robot moves); otherwise the tilt is
+        estimated from in-place turns. The levelled camera goes to `camera/levelled`, so the front-end
+        node matches with the same camera as the mission.
+        """
+        from frontend.calibration import calibrate_tilt
+        from service.calibration_store import load_tilt_calibration
+
+        if self.camera_calibration:
+            cal = load_tilt_calibration(self.camera_calibration)
+            source = self.camera_calibration
+        else:
+            self.ctx.progress("calibrate-tilt")
+            cal = calibrate_tilt(self.ctx, self.ctx.camera)
+            source = "in-place turns"
         self.tilt_calibration = cal
         if cal.valid:
             self.ctx.camera = cal.apply(self.ctx.camera)
-            log.info("camera tilt calibrated: pitch %.3f deg, roll %.3f deg",
+            self._levelled_pub.send(CameraInfo, camera_id=getattr(self.ctx, "camera_id", "camera"),
+                                    **CameraInfo.camera_fields(self.ctx.camera))
+            log.info("camera levelled (%s): pitch %.3f deg, roll %.3f deg", source,
                      math.degrees(cal.pitch_rad), math.degrees(cal.roll_rad))
         else:
             log.warning("tilt calibration failed (%s); keeping the camera as delivered", cal.reason)

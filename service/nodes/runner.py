@@ -97,7 +97,8 @@ def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_pat
                                   jpeg_quality=config.planner.jpeg_quality)
     if "planner" in names:
         nodes.planner = PlannerNode(bus.node("planner"), config.planner.reply_timeout_s, on_progress,
-                                    calibrate_tilt=config.planner.calibrate_tilt)
+                                    calibrate_tilt=config.planner.calibrate_tilt,
+                                    camera_calibration=config.planner.camera_calibration)
     return nodes
 
 
@@ -179,7 +180,7 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
     nodes = start_nodes(bus, config, NODE_NAMES, run_dir / "run.mcap", on_progress=on_progress,
                         collect_truth=True, frontend_compute=frontend_compute)
     try:
-        if config.planner.calibrate_tilt:
+        if config.planner.calibrate_tilt or config.planner.camera_calibration:
             nodes.planner.calibrate()
         # evaluation only: the reference is anchored where the mission starts, after any calibration turns
         nodes.reference_truth = tuple(float(v) for v in nodes.robot.true_pose)

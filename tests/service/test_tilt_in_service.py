@@ -26,3 +26,66 @@ def test_planner_calibrates_the_mount_tilt_over_the_bus(tmp_path):
         assert planner.ctx.camera.pitch_rad == cal.pitch_rad and planner.ctx.camera.roll_rad == cal.roll_rad
     finally:
         out.nodes.close()
+
+
+def test_stored_calibration_round_trip_and_refusals(tmp_path):
+    import json
+
+    import numpy as np
+    import pytest
+
+    from frontend.calibration import TiltCalibration
+    from service.calibration_store import CalibrationFileError, load_tilt_calibration, save_tilt_calibration
+
+    axis = np.array([0.0, -math.cos(math.radians(3.0)), math.sin(math.radians(3.0))])
+    cal = TiltCalibration(True, "", math.radians(3.0), math.radians(1.0), axis, 18, 3, 2e-4)
+    path = save_tilt_calibration(tmp_path / "cal.json", cal, source="test")
+    back = load_tilt_calibration(path)
+    assert back.valid and math.isclose(back.pitch_rad, cal.pitch_rad, abs_tol=1e-12)
+    assert math.isclose(back.roll_rad, cal.roll_rad, abs_tol=1e-12)
+    assert np.allclose(back.axis_c, axis) and back.num_rotations == 18
+
+    with pytest.raises(CalibrationFileError, match="invalid"):
+        save_tilt_calibration(tmp_path / "bad.json", TiltCalibration(False, "too few turns", 0.0, 0.0, axis, 0, 0, 0.0))
+    with pytest.raises(CalibrationFileError, match="no such calibration file"):
+        load_tilt_calibration(tmp_path / "missing.json")
+    doc = json.loads(path.read_text())
+    for change, message in (({"schema": "other"}, "schema"), ({"pitch_deg": float("nan")}, "pitch_deg"),
+                            ({"roll_deg": 45.0}, "roll_deg"), ({"axis_c": [0, 0, 2]}, "unit vector"),
+                            ({"axis_c": [0, 1]}, "axis_c")):
+        p = tmp_path / "edited.json"
+        p.write_text(json.dumps({**doc, **change}))
+        with pytest.raises(CalibrationFileError, match=message):
+            load_tilt_calibration(p)
+    (tmp_path / "garbage.json").write_text("{not json")
+    with pytest.raises(CalibrationFileError, match="not a readable JSON"):
+        load_tilt_calibration(tmp_path / "garbage.json")
+
+
+def test_stored_calibration_levels_the_mission_and_the_front_end(tmp_path):
+    import time
+
+    import numpy as np
+
+    from frontend.calibration import TiltCalibration
+    from service.calibration_store import save_tilt_calibration
+
+    pitch, roll = math.radians(2.5), math.radians(-0.7)
+    axis = np.array([0.0, -1.0, 0.0])  # not used by the mission: it applies pitch and roll
+    path = save_tilt_calibration(tmp_path / "cal.json", TiltCalibration(True, "", pitch, roll, axis, 9, 3, 1e-4))
+    cfg = ServiceConfig(log_dir=str(tmp_path)).with_overrides(**{
+        "sim.world": "small", "sim.camera": "realistic", "planner.camera_calibration": str(path)})
+    out = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", keep_open=True, frontend_compute="thread",
+                  report=False)
+    try:
+        planner = out.nodes.planner
+        assert planner.tilt_calibration is not None and planner.tilt_calibration.valid
+        assert math.isclose(planner.ctx.camera.pitch_rad, pitch) and math.isclose(planner.ctx.camera.roll_rad, roll)
+        deadline = time.monotonic() + 5.0
+        fe = out.nodes.frontend._matcher
+        while time.monotonic() < deadline and (fe.camera is None or fe.camera.pitch_rad != pitch):
+            time.sleep(0.05)
+        assert fe.camera is not None and math.isclose(fe.camera.pitch_rad, pitch)
+        assert math.isclose(fe.camera.roll_rad, roll)
+    finally:
+        out.nodes.close()
