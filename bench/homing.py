@@ -17,8 +17,9 @@ is homed by
 
 A run succeeds when `home` reports success AND the true final position is
 within 0.08 m of the target pose (`reported_success_rate` is the first part
-alone). With --camera realistic the front end uses the calibrated mount tilt
-(issue 7's calibration), not the per-pose floor jitter.
+alone). With --camera realistic the mount tilt is first calibrated from in-place
+turns (`frontend.calibration.calibrate_tilt`, issue 7) and the front end uses the
+calibrated camera; the per-pose floor jitter stays unknown.
 
 JSON keys: success_rate, pos_err_m_median, pos_err_m_p95, yaw_err_deg_median,
 steps_median, dist_rel_err_median (every triplet's remaining distance vs the
@@ -36,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from frontend.calibration import calibrate_tilt
 from frontend.features import extract
 from frontend.homing import HomingConfig, home
 from frontend.target_match import MatchLevel, TargetMatcher
@@ -146,10 +148,20 @@ def main(argv=None) -> int:
     n = a.runs or (10 if a.quick else 40)
     world = load_world(shipped_world_path(a.world))
     robot = SimRobot(world, camera_profile=a.camera, seed=a.seed)
-    # The robot ships without its mount tilt (issue 7); homing runs after tilt
-    # calibration, so use the calibrated mount: intrinsics, lens and the true mount
-    # tilt (the per-pose floor jitter stays unknown).
-    cam = robot.camera if a.camera == "ideal" else robot.profile.camera
+    # The robot ships without its mount tilt (issue 7): homing runs after tilt calibration
+    # (`frontend.calibration.calibrate_tilt`, in-place turns and short moves on a second robot
+    # of the same world and seed); the per-pose floor jitter stays unknown.
+    cam = robot.camera
+    calib = {}
+    if a.camera != "ideal":
+        cal_robot = SimRobot(world, camera_profile=a.camera, seed=a.seed)
+        cal = calibrate_tilt(cal_robot, cal_robot.camera)
+        cam = cal.apply(robot.camera)
+        true_cam = robot.profile.camera
+        calib = {"tilt_calib_pitch_err_deg": math.degrees(cal.pitch_rad - true_cam.pitch_rad),
+                 "tilt_calib_roll_err_deg": math.degrees(cal.roll_rad - true_cam.roll_rad)}
+        print(f"tilt calibration: pitch error {calib['tilt_calib_pitch_err_deg']:.3f} deg, "
+              f"roll error {calib['tilt_calib_roll_err_deg']:.3f} deg")
     tfeat = {tid: extract(img) for tid, img in robot.target_images().items()}
     matcher = TargetMatcher(tfeat, cam)
     rng = np.random.default_rng(a.seed)
@@ -167,7 +179,7 @@ def main(argv=None) -> int:
         o = rows["ours"][-1]
         print(f"run {i:2d} target {t.target_id} from {r:.2f} m: {'ok ' if o['success'] else 'FAIL'} "
               f"pos {100 * o['pos_err_m']:.1f} cm yaw {o['yaw_err_deg']:.2f} deg, {o['steps']} moves ({o['reason']})")
-    out = {"world": a.world, "camera": a.camera, "runs": len(starts)}
+    out = {"world": a.world, "camera": a.camera, "runs": len(starts), **calib}
     out.update(summarise(rows["ours"]))
     for name in variants:
         if name == "ours":
