@@ -221,7 +221,7 @@ def prosac_2pt(xa, xb, D, F, thr, prosac, max_it, min_it, eta, full_conf, Tp_all
                 for q in range(npre):
                     if _sq_one(D, F, pre_idx[q], cg, sg, cb, sb, v0, v1, v2, v3, v4) < thr2:
                         cp += 1
-                if cp < best_pre - 2 - 0.1 * best_pre:
+                if cp < 0.75 * best_pre - 3:
                     continue
             count = 0
             soft = 0.0
