@@ -7,7 +7,12 @@ SIC coverage, slides 26-29), boustrophedon (lawnmower) and a random walk,
 all taking 12 images per stop and trying every not-yet-found target with the
 real target matcher. Counted: search images and metres from the end of room
 estimation until the last target is recognised (no homing: detection only;
-the room-estimation images are the same for all planners and left out).
+the room-estimation images are the same for all planners and left out; the
+reference returns and their homing images are counted). Each search resumes
+from the room estimation (its measurements replayed, the robot at the scan's
+true end pose), so every planner has the scan images as keyframes.
+A world where both planners recognise every target at their first stop is
+flagged `search_trivial` (its ratios then say nothing about the planners).
 
 The lawnmower's spacing is the largest of `SPACINGS_M` that finds every target
 in every seed on that world (tried from the largest down; a failing seed
@@ -17,6 +22,7 @@ with the changes on). With `--set use_room_images=1` every planner first
 tries the targets on the room-estimation images (no new images counted).
 
     python bench/coverage.py --json OUT [--quick] [--worlds small,room] [--seeds N]
+    python bench/coverage.py --merge A.json,B.json --json OUT   (pool per-world runs)
 """
 
 from __future__ import annotations
@@ -136,7 +142,10 @@ def bench_world(name: str, seeds: list[int], do_random: bool, only_ours: bool = 
     med = lambda rs, k: float(np.median([r[k] for r in rs])) if rs else None  # noqa: E731
     rate = lambda rs: float(np.mean([r["found"] == r["total"] for r in rs])) if rs else None  # noqa: E731
     ratio = lambda a, b: round(a / b, 3) if a is not None and b else None  # noqa: E731
-    return {"world": name, "seeds": seeds, "lawnmower_spacing_m": spacing,
+    first_stop = 12  # images of one stop: every target recognised there by both planners = no search to compare
+    trivial = bool(ours and lawn and max(r["images"] for r in ours) <= first_stop
+                   and max(r["images"] for r in lawn) <= first_stop)
+    return {"world": name, "seeds": seeds, "lawnmower_spacing_m": spacing, "search_trivial": trivial,
             "images_ratio_ours_over_lawnmower": ratio(med(ours, "images"), med(lawn, "images")),
             "travel_ratio_ours_over_lawnmower": ratio(med(ours, "travel_m"), med(lawn, "travel_m")),
             "ours_images": med(ours, "images"), "lawnmower_images": med(lawn, "images"),
@@ -154,6 +163,8 @@ def main(argv=None) -> int:
     ap.add_argument("--worlds", default="small,room,two_rooms")
     ap.add_argument("--seeds", type=int, default=None)
     ap.add_argument("--only-ours", action="store_true", help="skip the baselines (tuning runs)")
+    ap.add_argument("--merge", default=None, metavar="JSON,JSON",
+                    help="no runs: pool the per-world results of earlier --json outputs (one world per run)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="MissionConfig override (float), e.g. --set explore_at_coverage=1.1")
     args = ap.parse_args(argv)
@@ -163,13 +174,19 @@ def main(argv=None) -> int:
     for kv in args.set:
         k, v = kv.split("=", 1)
         OVERRIDES[k] = (int(v) if k in ("max_scans", "max_stops_per_excursion")
-                        else v.lower() in ("1", "true") if k == "use_room_images" else float(v))
+                        else v.lower() in ("1", "true") if k in ("use_room_images", "relocalise") else float(v))
     n_seeds = args.seeds or (3 if args.quick else 10)
     seeds = list(range(n_seeds))
     t0 = time.perf_counter()
     per = []
-    for w in args.worlds.split(","):
-        per.append(bench_world(w, seeds, do_random=not args.quick or w == "small", only_ours=args.only_ours))
+    if args.merge:
+        for fn in args.merge.split(","):
+            d = json.loads(Path(fn).read_text())
+            per.extend(d["worlds"])
+            n_seeds = min(len(w["seeds"]) for w in per)
+    else:
+        for w in args.worlds.split(","):
+            per.append(bench_world(w, seeds, do_random=not args.quick or w == "small", only_ours=args.only_ours))
     pool = lambda k: [r[k] for r in per if r[k] is not None]  # noqa: E731
     out = {
         "ours_images": float(np.median(pool("ours_images"))),
@@ -193,7 +210,10 @@ def main(argv=None) -> int:
         f = lambda v, p=0: "-" if v is None else f"{v:.{p}f}"  # noqa: E731
         print(f"{r['world']:>10} {f(r['lawnmower_spacing_m'], 2):>8} {f(r['ours_images']):>9} "
               f"{f(r['lawnmower_images']):>9} {f(r['random_images']):>9} {f(r['ours_travel_m'], 1):>7} "
-              f"{f(r['lawnmower_travel_m'], 1):>7} {f(r['found_rate'], 2):>6} {f(r['found_rate_changes'], 2):>8}")
+              f"{f(r['lawnmower_travel_m'], 1):>7} {f(r['found_rate'], 2):>6} {f(r['found_rate_changes'], 2):>8}"
+              f"  ratios img {f(r['images_ratio_ours_over_lawnmower'], 2)} travel "
+              f"{f(r['travel_ratio_ours_over_lawnmower'], 2)}"
+              + ("  (trivial: every target recognised at the first stop)" if r.get("search_trivial") else ""))
     print(f"medians: ours/lawnmower images {out['images_ratio_ours_over_lawnmower']} (target <= 0.6), "
           f"travel {out['travel_ratio_ours_over_lawnmower']} (target <= 0.8); found rate {out['found_rate']:.2f}, "
           f"with changes {out['found_rate_changes']:.2f}; {out['wall_s']} s")

@@ -12,7 +12,13 @@ Stage 1 (slide 9): locate all the target poses.
   target (`frontend.homing`), add the target-reached `PoseCoincidence`
   (slide 33), return to the reference and home onto its image, add the
   back-at-reference coincidence (slides 30, 34). An excursion that finds
-  nothing also ends at the reference after `max_stops_per_excursion` stops.
+  nothing also ends at the reference after `max_stops_per_excursion` stops,
+  or as soon as the pose covariance is too large (`lost_sigma_m`, slide 30).
+- Drift between returns (`StopRelocaliser`): each stop's 12 images are tied
+  to each other (pure rotations) and to keyframes of similar heading (the
+  room-estimation images, well-localised stop images) by relative poses
+  (slides 11-15) that agree on one heading correction, so a stop is where
+  the coverage believes it is.
 Stage 2 (slide 35): for every pair of found targets drive from one to the
 other and back, homing onto each target image; on failure return to the
 reference and mark the edge N/A. The back end estimates each edge from both
