@@ -20,8 +20,10 @@ config too: no rotation rescue of pairs whose images give no rotation), in the r
 - `free_outside_room`: free cells (robot centre) outside every true room;
   `free_collide`: inside, but closer than robot radius - 0.10 m to a surface;
   `free_recall`: the start room's true free cells (0.20 m clearance) also free;
-- `frontier_wasted`: frontier cells (`RoomMap.frontier_mask`) more than
-  1.0 m from every doorway (the shipped rooms are closed but for doorways);
+- `frontier_wasted`: frontier cells (`RoomMap.frontier_mask`) whose every
+  nearby unknown cell lies outside the true rooms (unknown behind a wall);
+- `door_open_map_frac` (two_rooms): fraction of seeds whose map has a free
+  path through the doorway (0.8 m either side of it);
 - `door_open_after_bumps` (two_rooms, on the truth map): three bumps on the
   doorway's post at estimated offsets 0.25, 0.0, -0.25 m from the centre line,
   then is the door passable? Old rule (`mission._mark_blocked`: cells within
@@ -51,7 +53,7 @@ from service.mission.local_context import LocalMissionContext  # noqa: E402
 from service.mission.mission import MissionConfig, _Mission  # noqa: E402
 from service.mission.report import truth_from_world, wall_errors_m  # noqa: E402
 from service.mission.room_estimation import RoomEstimationConfig, estimate_room, map_from_scans  # noqa: E402
-from service.mission.roommap import RoomMap, grid_from_segments  # noqa: E402
+from service.mission.roommap import RoomMap, dilate, grid_from_segments  # noqa: E402
 from service.sim.robot import SimRobot  # noqa: E402
 from service.sim.world import load_world, shipped_world_path  # noqa: E402
 
@@ -62,7 +64,6 @@ PHANTOM_M = 0.30
 COLLIDE_SLACK_M = 0.10
 VISIBLE_MAX_M = 8.0
 SURFACE_STEP_M = 0.05
-DOOR_NEAR_M = 1.0
 LONG_WALL_M = 1.5
 ROBOT_RADIUS_M = RoomEstimationConfig().robot_radius_m
 
@@ -183,15 +184,21 @@ def score_map(room: RoomMap, world, ref_wTb) -> dict:
         tp = tp[_in_poly(tp, np.asarray(start_room.points[:-1], float))]
     tr = world_to_ref(ref_wTb, tp)
     out["free_recall"] = round(float(np.mean([room.is_free(x, y) for x, y in tr])), 4) if tr.shape[0] else None
-    # frontiers away from doorways
+    # frontiers: wasted when every unknown cell they touch lies outside the true rooms (behind a wall)
     fr = room.frontier_mask(ROBOT_RADIUS_M)
-    frw = ref_to_world(ref_wTb, _cell_centres(room, fr))
-    if world.doorways and frw.shape[0]:
-        dd = np.min([np.hypot(frw[:, 0] - dw.center[0], frw[:, 1] - dw.center[1]) for dw in world.doorways], 0)
-    else:
-        dd = np.full(frw.shape[0], np.inf)
     out["frontier_cells"] = int(fr.sum())
-    out["frontier_wasted"] = int(np.count_nonzero(dd > DOOR_NEAR_M))
+    if world.doorways:
+        _, _, _, a_w, b_w = _door_frame(world)
+        out["door_open_map"] = _passable(room, world_to_ref(ref_wTb, a_w)[0], world_to_ref(ref_wTb, b_w)[0])
+    if room.unknown is not None and room.unknown.any():
+        uc = _cell_centres(room, room.unknown)
+        u_in = np.zeros(room.shape, bool)
+        ii, jj = np.nonzero(room.unknown)
+        u_in[ii, jj] = world.inside_rooms(ref_to_world(ref_wTb, uc))
+        legit = dilate(u_in, int(math.ceil(ROBOT_RADIUS_M / res)) + 2)
+        out["frontier_wasted"] = int(np.count_nonzero(fr & ~legit))
+    else:
+        out["frontier_wasted"] = 0
     return out
 
 
@@ -228,10 +235,8 @@ def truth_room_map(world, ref_wTb, res: float = 0.10) -> RoomMap:
     return grid_from_segments(truth.walls, truth.obstacles, b, res, ROBOT_RADIUS_M, (0.0, 0.0))
 
 
-def door_bump_scenario(world, ref_wTb, rule: str) -> dict | None:
-    """Three bumps on a door post (estimated positions off the centre line), then: is the door passable?"""
-    if not world.doorways:
-        return None
+def _door_frame(world):
+    """First doorway (world frame): centre, wall direction u, normal n, and points 0.8 m either side."""
     dw = world.doorways[0]
     segs = world.wall_segments().reshape(-1, 4)
     c = np.asarray(dw.center, float)
@@ -240,9 +245,16 @@ def door_bump_scenario(world, ref_wTb, rule: str) -> dict | None:
     s = segs[int(np.argmin(dseg))]
     u = (s[2:] - s[:2]) / np.linalg.norm(s[2:] - s[:2])
     n = np.array([-u[1], u[0]])
+    return c, u, n, c - 0.8 * n, c + 0.8 * n
+
+
+def door_bump_scenario(world, ref_wTb, rule: str) -> dict | None:
+    """Three bumps on a door post (estimated positions off the centre line), then: is the door passable?"""
+    if not world.doorways:
+        return None
+    c, u, n, a_w, b_w = _door_frame(world)
     room = truth_room_map(world, ref_wTb)
     th_w = math.atan2(n[1], n[0])
-    a_w, b_w = c - 0.8 * n, c + 0.8 * n
     before = _passable(room, world_to_ref(ref_wTb, a_w)[0], world_to_ref(ref_wTb, b_w)[0])
     for off in (0.25, 0.0, -0.25):
         p_w = c + off * u - 0.25 * n  # where the robot believes it is when the bumper fires
@@ -324,13 +336,15 @@ def main(argv=None) -> int:
             db = next((r for r in rows if r["world"] == wname and r["peer"] == peer and "scenario" in r), None)
             if db is not None:
                 med["door_open_after_bumps"] = db["door_open_after_bumps"]
+            if any("door_open_map" in r for r in rs):
+                med["door_open_map_frac"] = float(np.mean([bool(r["door_open_map"]) for r in rs]))
             summary[wname][peer] = med
     print(f"room map vs simulator truth, medians over seeds {seeds} (raw = session-1 rules, ours = default)")
-    hdr = f"{'world':10s} {'peer':5s} " + " ".join(f"{k[:14]:>14s}" for k in keys + ["door_open_after_bumps"])
+    hdr = f"{'world':10s} {'peer':5s} " + " ".join(f"{k[:14]:>14s}" for k in keys + ["door_open_map_frac", "door_open_after_bumps"])
     print(hdr)
     for wname, per in summary.items():
         for peer, med in per.items():
-            vals = [med.get(k) for k in keys + ["door_open_after_bumps"]]
+            vals = [med.get(k) for k in keys + ["door_open_map_frac", "door_open_after_bumps"]]
             print(f"{wname:10s} {peer:5s} " + " ".join(f"{'-' if v is None else (f'{v:.4g}' if not isinstance(v, bool) else str(v)):>14s}"
                                                       for v in vals))
     for wname, per in summary.items():

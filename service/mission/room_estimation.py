@@ -75,6 +75,10 @@ class RoomEstimationConfig:
     clip_wall_min_len_m: float = 1.5
     """only walls at least this long clip the bound (a box face fitted as a short wall must not cut its shadow)."""
     unknown_reachable_only: bool = True
+    wall_extend_max_m: float = 3.0
+    """fitted walls are lengthened across blind stretches (nothing seen beyond) by at most this much."""
+    occlusion_depth_m: float = 0.5
+    """behind an obstacle's seen face this much is kept out of the free space (the box's unseen body)."""
     rescue_rotation: bool = True
     """a pair whose images give no rotation gets it from agreement with the other pairs, or is dropped."""
     rescue_max_deg: float = 5.0
@@ -87,7 +91,7 @@ class RoomEstimationConfig:
     def raw(cls, **kw) -> "RoomEstimationConfig":
         """The session-1 map (no ray check, interpolated bound, no wall clipping, unknown behind walls): a peer."""
         return cls(ray_check=False, bound_chords=False, clip_at_walls=False, unknown_reachable_only=False,
-                   rescue_rotation=False, **kw)
+                   rescue_rotation=False, occlusion_depth_m=0.0, wall_extend_max_m=0.0, **kw)
 
 
 @dataclass(frozen=True)
@@ -441,24 +445,110 @@ def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator
     gx, gy = np.meshgrid(cx, cy, indexing="ij")
     inside = np.zeros((nx, ny), bool)
     ring = np.zeros((nx, ny), bool)
+    hidden = np.zeros((nx, ny), bool)
     inner_pts = []
+    long_walls = walls[np.hypot(walls[:, 2] - walls[:, 0], walls[:, 3] - walls[:, 1]) >= config.clip_wall_min_len_m]
+    if config.wall_extend_max_m > 0 and long_walls.shape[0]:
+        seen = [(o, _bin_far(qk, o, config.angular_bins)) for (o, _), qk in zip(scans, qs) if qk.shape[0] >= 20]
+        long_walls = extend_walls(long_walls, seen, occ, (xmin, ymin), config)
     for (origin, _), qk in zip(scans, qs):
         if qk.shape[0] < 20:
             continue
-        long_walls = walls[np.hypot(walls[:, 2] - walls[:, 0], walls[:, 3] - walls[:, 1]) >= config.clip_wall_min_len_m]
         ins, (r, b, far), wall_ring = _star_inside(qk, origin, gx, gy, config, long_walls if config.clip_at_walls else None)
         inside |= ins
         ring |= wall_ring
         # obstacle points: evidence well inside the star bound (not on a wall)
         inner_pts.append(qk[r < far[b] - 0.25, :2])
-    occ_plan = occ | ~inside
+        if config.occlusion_depth_m > 0:
+            hidden |= _behind_obstacles(occ, inner_pts[-1], origin, (xmin, ymin), res, config.occlusion_depth_m)
+    occ_plan = occ | ~inside | hidden
     free = free_from_occupied(occ_plan, res, config.robot_radius_m, (xmin, ymin), tuple(scans[0][0]))
     unknown = ~inside & ~occ
     if config.unknown_reachable_only:
-        unknown = _reachable_unknown(unknown, free, occ | (ring & ~inside), walls, (xmin, ymin), res)
+        unknown = _reachable_unknown(unknown, free, occ | (ring & ~inside), np.concatenate([walls, long_walls]),
+                                     (xmin, ymin), res)
     return RoomMap(walls=walls, obstacle_points=np.concatenate(inner_pts) if inner_pts else np.zeros((0, 2)),
                    free=free, occupied=occ_plan, origin_x_m=xmin, origin_y_m=ymin, resolution_m=res, points=q,
                    unknown=unknown, evidence=occ, rejected_points=rejected)
+
+
+def _bin_far(q: np.ndarray, origin_xy, nb: int) -> np.ndarray:
+    """(nb,) 90th percentile range of the evidence per angular bin around origin_xy, NaN where fewer than 3 points."""
+    ang = np.arctan2(q[:, 1] - origin_xy[1], q[:, 0] - origin_xy[0])
+    r = np.hypot(q[:, 0] - origin_xy[0], q[:, 1] - origin_xy[1])
+    b = ((ang + math.pi) / (2 * math.pi) * nb).astype(int) % nb
+    far = np.full(nb, np.nan)
+    for k in range(nb):
+        rk = r[b == k]
+        if rk.size >= 3:
+            far[k] = np.percentile(rk, 90)
+    return far
+
+
+def extend_walls(walls: np.ndarray, seen, occ: np.ndarray, grid_origin, config: RoomEstimationConfig) -> np.ndarray:
+    """Fitted walls lengthened along their line across blind stretches (a textureless part of the wall).
+
+    Each end moves outwards, at most `wall_extend_max_m`, while no scan saw
+    anything clearly beyond the line there (`seen` = [(origin, per-bin far
+    range)]): through a doorway the next room is seen, so a door stays open;
+    it stops on reaching other evidence (a corner) or leaving the grid.
+    """
+    res = config.resolution_m
+    nx, ny = occ.shape
+    near_ev = dilate(occ, 1)
+    out = []
+    for seg in np.asarray(walls, float).reshape(-1, 4):
+        a, b = seg[:2].copy(), seg[2:].copy()
+        L = float(np.hypot(*(b - a)))
+        u = (b - a) / L
+        ends = []
+        for p0, d in ((a, -u), (b, u)):
+            end = p0
+            for t in np.arange(0.5 * res, config.wall_extend_max_m + 1e-9, 0.5 * res):
+                p = p0 + t * d
+                i, j = int(math.floor((p[0] - grid_origin[0]) / res)), int(math.floor((p[1] - grid_origin[1]) / res))
+                if not (0 <= i < nx and 0 <= j < ny):
+                    break
+                open_beyond = False
+                for o, far in seen:
+                    nb = far.shape[0]
+                    k = int((math.atan2(p[1] - o[1], p[0] - o[0]) + math.pi) / (2 * math.pi) * nb) % nb
+                    dp = math.hypot(p[0] - o[0], p[1] - o[1])
+                    if np.isfinite(far[k]) and far[k] > dp + 0.3:
+                        open_beyond = True
+                        break
+                if open_beyond:
+                    break
+                end = p
+                if t > 2 * res and near_ev[i, j]:
+                    break
+            ends.append(end)
+        out.append([*ends[0], *ends[1]])
+    return np.asarray(out, float).reshape(-1, 4)
+
+
+def _behind_obstacles(occ: np.ndarray, inner_xy: np.ndarray, origin_xy, grid_origin, res: float,
+                      depth_m: float) -> np.ndarray:
+    """(nx, ny) cells up to `depth_m` behind confirmed obstacle cells, seen from `origin_xy` (the box's unseen body)."""
+    out = np.zeros_like(occ)
+    if inner_xy.shape[0] == 0:
+        return out
+    nx, ny = occ.shape
+    ii = np.clip(((inner_xy[:, 0] - grid_origin[0]) / res).astype(int), 0, nx - 1)
+    jj = np.clip(((inner_xy[:, 1] - grid_origin[1]) / res).astype(int), 0, ny - 1)
+    cells = np.unique(np.stack([ii, jj], 1)[occ[ii, jj]], axis=0)
+    if cells.shape[0] == 0:
+        return out
+    c = np.stack([grid_origin[0] + (cells[:, 0] + 0.5) * res, grid_origin[1] + (cells[:, 1] + 0.5) * res], 1)
+    u = c - np.asarray(origin_xy, float)
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
+    for s in np.arange(0.5 * res, depth_m + 1e-9, 0.5 * res):
+        p = c + s * u
+        a = np.floor((p[:, 0] - grid_origin[0]) / res).astype(int)
+        b = np.floor((p[:, 1] - grid_origin[1]) / res).astype(int)
+        ok = (a >= 0) & (b >= 0) & (a < nx) & (b < ny)
+        out[a[ok], b[ok]] = True
+    return out
 
 
 def rasterise_segments(segs: np.ndarray, shape: tuple[int, int], origin_xy: tuple[float, float],

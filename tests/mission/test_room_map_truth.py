@@ -67,8 +67,10 @@ def test_ray_check_removes_a_phantom_in_free_space_and_keeps_the_box():
     assert not ours.evidence[i - 1:i + 2, j - 1:j + 2].any()
     assert ours.is_free(2.5, 1.0) and not raw.is_free(2.5, 1.0)
     assert ours.rejected_points.shape[0] >= 30
-    # the box (rays to the wall behind it are hidden by it) stays
+    # the box (rays to the wall behind it are hidden by it) stays, and its unseen body (x 3.3-3.7) is not free
     assert not ours.is_free(3.35, 2.0)
+    assert not ours.is_free(3.6, 2.0) and not ours.is_free(3.7, 2.0)
+    assert raw.is_free(3.7, 2.0), "session 1 filled the box's shadow, its body included"
     bi, bj = ours.cell_of(3.3, 2.0)
     assert ours.evidence[bi - 1:bi + 2, bj - 1:bj + 2].any()
 
