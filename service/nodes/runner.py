@@ -261,10 +261,20 @@ def _write_report(run_dir: Path, nodes: Nodes, result: Any, nav: list, wall_s: f
     truth = truth_from_world(world, ref_wTb, traj)
     nav_truth = [(pose_to_frame(ref_wTb, got), pose_to_frame(ref_wTb, want)) if want is not None else (None, None)
                  for _, _, got, want in nav]
-    extra = {"mode": "bus, single process", "log": str(run_dir / "run.mcap"), "wall_s": round(wall_s, 2)}
+    extra = {"mode": "bus, single process", "log": str(run_dir / "run.mcap"), "wall_s": round(wall_s, 2),
+             "camera": config.sim.camera}
+    command = f"visnav run --world {config.sim.world} --seed {config.sim.seed}"
+    if config.sim.camera != "ideal":
+        command += f" --camera {config.sim.camera}"
+    if config.planner.camera_calibration:
+        command += f" --camera-calibration {config.planner.camera_calibration}"
+    elif config.planner.calibrate_tilt:
+        command += " --calibrate-tilt"
+    cal = nodes.planner.tilt_calibration if nodes.planner is not None else None
+    if cal is not None and cal.valid:
+        extra["camera_tilt_deg"] = f"pitch {math.degrees(cal.pitch_rad):.3f}, roll {math.degrees(cal.roll_rad):.3f}"
     try:
-        return write_report(run_dir, result, truth=truth, nav_truth=nav_truth, extra=extra,
-                            command=f"visnav run --world {config.sim.world} --seed {config.sim.seed}")
+        return write_report(run_dir, result, truth=truth, nav_truth=nav_truth, extra=extra, command=command)
     except Exception as e:
         log.exception("report failed")
         return {"report_error": str(e)}

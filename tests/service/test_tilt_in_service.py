@@ -89,3 +89,17 @@ def test_stored_calibration_levels_the_mission_and_the_front_end(tmp_path):
         assert math.isclose(fe.camera.roll_rad, roll)
     finally:
         out.nodes.close()
+
+
+def test_calibrate_camera_command_stores_a_usable_file(tmp_path, capsys):
+    from service.calibration_store import load_tilt_calibration
+    from service.cli import main
+    from service.sim.world import load_world, shipped_world_path
+
+    out = tmp_path / "cam.json"
+    assert main(["calibrate-camera", "--world", "small", "--camera", "realistic", "--out", str(out)]) == 0
+    assert f"stored in {out}" in capsys.readouterr().out
+    cal = load_tilt_calibration(out)
+    true = load_world(shipped_world_path("small")).cameras["realistic"].camera
+    assert abs(math.degrees(cal.pitch_rad - true.pitch_rad)) < TILT_CALIB_TOL_DEG
+    assert abs(math.degrees(cal.roll_rad - true.roll_rad)) < TILT_CALIB_TOL_DEG
