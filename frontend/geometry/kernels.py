@@ -280,7 +280,7 @@ def prosac_2pt(xa, xb, D, F, thr, prosac, max_it, min_it, eta, full_conf, Tp_all
 
 @njit(cache=True)
 def _gram(D, F, idx, b, d):
-    """G = X^T X (3, 3) of X = residuals_jacobian_gn on rows idx (see `SampsonData`)."""
+    """G = X^T X (3, 3) of X = `SampsonData.residuals_jacobian` (residuals, exact Jacobian) on rows idx."""
     g = d - b
     cb, sb, cg, sg = math.cos(b), math.sin(b), math.cos(g), math.sin(g)
     v0, v1, v2, v3, v4 = cg * cg, cg * sg, cb * cb, cb * sb, sg * sg + sb * sb
@@ -289,10 +289,19 @@ def _gram(D, F, idx, b, d):
         i = idx[k]
         D0, D1, D2, D3 = D[i, 0], D[i, 1], D[i, 2], D[i, 3]
         den = F[i, 0] * v0 + F[i, 1] * v1 + F[i, 2] * v2 + F[i, 3] * v3 + F[i, 4] * v4
-        w = 1.0 / math.sqrt(max(den, 1e-300))
+        den = max(den, 1e-300)
+        w = 1.0 / math.sqrt(den)
         x0 = (D0 * cg + D1 * sg + D2 * cb + D3 * sb) * w
-        x1 = (D0 * sg - D1 * cg - D2 * sb + D3 * cb) * w
-        x2 = (-D0 * sg + D1 * cg) * w
+        # exact Jacobian (`SampsonData.residuals_jacobian`): d/db, d/dg of numerator and denominator
+        dnb = -D2 * sb + D3 * cb
+        dng = -D0 * sg + D1 * cg
+        ddb = F[i, 2] * (-2.0 * cb * sb) + F[i, 3] * (cb * cb - sb * sb) + F[i, 4] * (2.0 * sb * cb)
+        ddg = F[i, 0] * (-2.0 * cg * sg) + F[i, 1] * (cg * cg - sg * sg) + F[i, 4] * (2.0 * sg * cg)
+        half = 0.5 * x0 / den
+        rb_ = dnb * w - half * ddb
+        rg_ = dng * w - half * ddg
+        x1 = rb_ - rg_
+        x2 = rg_
         G[0, 0] += x0 * x0
         G[0, 1] += x0 * x1
         G[0, 2] += x0 * x2

@@ -378,6 +378,15 @@ class SampsonData:
         den = self.F @ np.array([cg * cg, cg * sg, cb * cb, cb * sb, sg * sg + sb * sb])
         return num / np.sqrt(np.maximum(den, 1e-300))
 
+    def residuals_jacobian(self, bearing_rad: float, dtheta_rad: float) -> np.ndarray:
+        """(N, 3): column 0 the Sampson residuals, columns 1-2 their exact Jacobian (bearing, dtheta).
+
+        Same as `sampson_and_jacobian`; Gauss-Newton with it converges to the minimum of the Sampson
+        cost (the fixed-weight Jacobian of `residuals_jacobian_gn` converges elsewhere: measured on
+        synthetic Gaussian noise, errors 1.31 x the CRLB against 1.11 x at the Sampson minimum).
+        """
+        return _sampson_exact_X(self.D, self.F, bearing_rad, dtheta_rad)
+
     def residuals_jacobian_gn(self, bearing_rad: float, dtheta_rad: float) -> np.ndarray:
         """(N, 3): column 0 the Sampson residuals, columns 1-2 the Gauss-Newton Jacobian (bearing, dtheta).
 
@@ -392,6 +401,29 @@ class SampsonData:
         den = self.F @ np.array([cg * cg, cg * sg, cb * cb, cb * sb, sg * sg + sb * sb])
         X *= (1.0 / np.sqrt(np.maximum(den, 1e-300)))[:, None]
         return X
+
+
+def _sampson_exact_X(D: np.ndarray, F: np.ndarray, bearing_rad: float, dtheta_rad: float) -> np.ndarray:
+    """(N, 3): Sampson residuals and their exact Jacobian w.r.t. (bearing, dtheta) from the rows D, F."""
+    b, g = bearing_rad, dtheta_rad - bearing_rad
+    cb, sb, cg, sg = math.cos(b), math.sin(b), math.cos(g), math.sin(g)
+    num = D @ np.array([cg, sg, cb, sb])
+    den = np.maximum(F @ np.array([cg * cg, cg * sg, cb * cb, cb * sb, sg * sg + sb * sb]), 1e-300)
+    isd = 1.0 / np.sqrt(den)
+    r = num * isd
+    # d/db and d/dg of the numerator and the denominator
+    dnum_b = D @ np.array([0.0, 0.0, -sb, cb])
+    dnum_g = D @ np.array([-sg, cg, 0.0, 0.0])
+    dden_b = F @ np.array([0.0, 0.0, -2.0 * cb * sb, cb * cb - sb * sb, 2.0 * sb * cb])
+    dden_g = F @ np.array([-2.0 * cg * sg, cg * cg - sg * sg, 0.0, 0.0, 2.0 * sg * cg])
+    half = 0.5 * r / den
+    dr_b = dnum_b * isd - half * dden_b
+    dr_g = dnum_g * isd - half * dden_g
+    X = np.empty((r.shape[0], 3))
+    X[:, 0] = r
+    X[:, 1] = dr_b - dr_g   # bearing with dtheta fixed (g = dtheta - bearing)
+    X[:, 2] = dr_g
+    return X
 
 
 def solve_2pt_closed(xa: np.ndarray, xb: np.ndarray, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

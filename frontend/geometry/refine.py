@@ -41,20 +41,24 @@ class RefineResult:
 
 def refine_planar(bearing_rad: float, dtheta_rad: float, xa: np.ndarray | None, xb: np.ndarray | None, *,
                   max_iterations: int = 15, step_tol_rad: float = 1e-6, small_step_rad: float = 1e-5,
-                  data: SampsonData | None = None) -> RefineResult:
+                  data: SampsonData | None = None, exact_jacobian: bool = True) -> RefineResult:
     """Damped Gauss-Newton (Levenberg-Marquardt) on the Sampson errors of (N, 2) normalised correspondences.
 
     A step that does not lower the cost is retried with more damping (at most
     6 times) unless it is below `small_step_rad` (then the current estimate is
     kept: retries cost evaluations and move it by less than that); iteration
-    stops when the step is below `step_tol_rad` (that last step is applied unevaluated). The Jacobian holds the Sampson weight fixed
-    (`planar_essential.sampson_and_jacobian_gn`). `data`: the precomputed
-    `SampsonData` of (xa, xb) (then xa, xb are not used).
+    stops when the step is below `step_tol_rad` (that last step is applied unevaluated). The Jacobian
+    is the exact one of the Sampson residuals (`SampsonData.residuals_jacobian`), so the fixed point is
+    the minimum of the Sampson cost; exact_jacobian=False holds the Sampson weight fixed
+    (`residuals_jacobian_gn`, iteratively reweighted algebraic error: a different fixed point, measured
+    1.31 x the CRLB against 1.11 x). `data`: the precomputed `SampsonData` of (xa, xb) (then xa, xb
+    are not used).
     """
     if data is None:
         data = SampsonData(xa, xb)
+    jac = data.residuals_jacobian if exact_jacobian else data.residuals_jacobian_gn
     b, d = float(bearing_rad), float(dtheta_rad)
-    X = data.residuals_jacobian_gn(b, d)
+    X = jac(b, d)
     G = X.T @ X  # [[cost, g^T], [g, J^T J]]
     cost = float(G[0, 0])
     lam = 1e-8
@@ -78,7 +82,7 @@ def refine_planar(bearing_rad: float, dtheta_rad: float, xa: np.ndarray | None, 
                 b, d = b + db, d + dd
                 converged = True
                 break
-            X2 = data.residuals_jacobian_gn(b + db, d + dd)
+            X2 = jac(b + db, d + dd)
             G2 = X2.T @ X2
             c2 = float(G2[0, 0])
             if c2 <= cost * (1.0 + 1e-12):

@@ -29,13 +29,17 @@ reduced to (bearing, dtheta) with its covariance, and the result says model="gen
 when the model does not hold). When the planar model finds (almost) no inliers, the 5-point
 RANSAC runs from scratch.
 
-Speed (issue 3 asks for <= 0.25 x OpenCV USAC_MAGSAC): the Sampson terms of all matches are
-precomputed once (`planar_essential.SampsonData`: scoring M models is two matrix products), the
-2-point solver is closed-form, the Gauss-Newton gram comes from one product, and the 5-DOF
-refinement of the plane test is continued (not repeated) by the mismatch test. Measured on
-`bench/relpose.py --quick` (CPU ms per call): SAC + refinement about 1.1 ms, the single-plane test
-about 1.0 ms (it runs on most rendered room views: their inliers lie on one wall), the mismatch test
-about 0.4 ms.
+Speed (issue 3 asks for <= 0.25 x OpenCV USAC_MAGSAC and <= 0.1 x PoseLib): the Sampson terms of
+all matches are precomputed once (`planar_essential.SampsonData`), the 2-point solver is
+closed-form, and the hot loops are compiled with numba (`kernels.py`: the PROSAC loop with solver
+and scoring, the refinement rounds with cheirality and re-selection, the 5-DOF truncated-Sampson
+refinement that replaces PoseLib's `refine_relative_pose` in the plane and mismatch tests, the
+plane homography, the parallax median); `RelPoseConfig.compiled=False` runs the numpy/PoseLib
+references (tests/geometry/test_kernels.py compares them). The 5-DOF refinement of the plane test
+is continued (not repeated) by the mismatch test. Measured on the 120 cached rendered evaluations
+(best of 3, ms per call, medians): whole call 3.1 (numpy) -> 1.0 (compiled); PROSAC 0.9 -> 0.15,
+refinement rounds 0.9 -> 0.1, plane test 1.4 -> 0.3, mismatch test 0.35 -> 0.15. First use in a
+fresh checkout compiles for about 20-40 s (numba's cache in __pycache__ then loads in about 1 s).
 """
 
 from __future__ import annotations
@@ -92,6 +96,9 @@ class RelPoseConfig:
         5-DOF refinements started from both converge to one solution, or the truncated Sampson cost of
         one 5-DOF refinement is lower by `plane_cost_test` noise variances (see `_plane_choice_general`),
         else the result is "ambiguous" with both solutions in diagnostics["alternatives"].
+    plane_cost_needs_counts: the cost test also needs the off-plane counts to lean its way (off).
+    compiled: run the numba kernels (`kernels.py`); False runs their numpy/PoseLib references
+        (same decisions; PROSAC draws from another random stream).
     """
 
     solver: Solver = Solver.TWO_POINT
@@ -381,14 +388,20 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, c
             continue
         # then the 5-DOF refinements of both: small non-planar errors (mount, floor, renderer) bias the
         # planar costs, the general ones absorb them (measured: decides 9 of 9 rendered room views)
-        choice = _plane_choice_general(b, d, mask, b2, d2, mask2, xa, xb, thr, f, config, gcache, only2 - only1)
+        choice, lean = _plane_choice_general(b, d, mask, b2, d2, mask2, xa, xb, thr, f, config, gcache, only2 - only1)
         if log.isEnabledFor(logging.DEBUG):
             log.debug("plane alternative (%.1f, %.1f) deg vs (%.1f, %.1f): only-inliers %d vs %d, general choice %s",
                       math.degrees(b2), math.degrees(d2), math.degrees(b), math.degrees(d), only2, only1, choice)
         if choice == 2:
             b, d, mask, fit = b2, d2, mask2, fit2
         elif choice == 0:
-            ambiguous_alt = (b2, d2, int(mask2.sum()))
+            # undecided: the solution the 5-DOF costs lean to goes first (measured: right in 77 % of the
+            # bench's one-right single-plane cases, see `_plane_choice_general`)
+            if lean == 2:
+                ambiguous_alt = (b, d, int(mask.sum()))
+                b, d, mask, fit = b2, d2, mask2, fit2
+            else:
+                ambiguous_alt = (b2, d2, int(mask2.sum()))
     return b, d, mask, fit, ambiguous_alt
 
 
@@ -454,8 +467,9 @@ def _refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, rounds: int)
     return gen
 
 
-def _plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config, gcache, only_diff: int = 0) -> int:
-    """1 or 2: which planar solution the general refinements prefer; 0: undecided.
+def _plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config, gcache, only_diff: int = 0) -> tuple[int, int]:
+    """(choice, lean): choice 1 or 2 is the planar solution the general refinements prefer, 0 undecided;
+    lean (1 or 2) is the one with the lower 5-DOF cost even when undecided.
 
     Measured on the ideal camera's rendered views (319 single-plane decisions with exactly one right
     answer, the `bench/relpose.py` pose stream): |llr| > 40 decides 77 % and is wrong in 15 % of those
@@ -466,22 +480,23 @@ def _plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config, gcache
     """
     g1, g2 = (_refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, 2) for b, d, m in ((b1, d1, m1), (b2, d2, m2)))
     if not (g1.valid and g2.valid):
-        return 0
+        return 0, 1
     if _angle_close(g1.bearing_rad, g2.bearing_rad, math.radians(1.0)) and _angle_close(g1.dtheta_rad, g2.dtheta_rad,
                                                                                       math.radians(0.5)):
         # both converge to one general solution: the planar one nearer to it
         e1 = abs(math.remainder(g1.bearing_rad - b1, 2 * math.pi)) + abs(math.remainder(g1.dtheta_rad - d1, 2 * math.pi))
         e2 = abs(math.remainder(g1.bearing_rad - b2, 2 * math.pi)) + abs(math.remainder(g1.dtheta_rad - d2, 2 * math.pi))
-        return 1 if e1 <= e2 else 2
+        return (1, 1) if e1 <= e2 else (2, 2)
     c1 = float(np.minimum(g1.residuals ** 2, thr * thr).sum())
     c2 = float(np.minimum(g2.residuals ** 2, thr * thr).sum())
     llr = (c1 - c2) / (min(g1.noise, g2.noise) ** 2)
     agree = not config.plane_cost_needs_counts
+    lean = 2 if llr > 0 else 1
     if llr > config.plane_cost_test and (agree or only_diff > 0):
-        return 2
+        return 2, lean
     if llr < -config.plane_cost_test and (agree or only_diff < 0):
-        return 1
-    return 0
+        return 1, lean
+    return 0, lean
 
 
 def _tcost(r: np.ndarray, thr: float) -> float:

@@ -204,3 +204,28 @@ def test_parallax_median_matches(camera):
     mask[::2] = True
     ref = float(np.median(parallax_px(d, ra[mask], rb[mask], 500.0)))
     assert abs(kernels.parallax_median_px(d, ra, rb, mask, 500.0) - ref) < 1e-9
+
+
+def test_refinement_reaches_the_sampson_minimum(camera):
+    """The exact Jacobian: the refined pose is a stationary point of the Sampson cost (numerical gradient)."""
+    from frontend.geometry.planar_essential import sampson_and_jacobian
+
+    ra, rb, (b, d) = _scene(camera, noise_px=NOISE_PX)
+    xa, xb = normalise_rays(ra), normalise_rays(rb)
+    data = SampsonData(xa, xb)
+    X = data.residuals_jacobian(b + 0.01, d - 0.02)
+    r_ref, J_ref = sampson_and_jacobian(b + 0.01, d - 0.02, xa, xb)
+    np.testing.assert_allclose(X[:, 0], r_ref, rtol=0, atol=SAME_TOL)
+    np.testing.assert_allclose(X[:, 1:], J_ref, rtol=1e-9, atol=1e-12)
+    ref = refine_planar(b + 0.05, d - 0.03, None, None, data=data)
+
+    def cost(p):
+        r = data.residuals(*p)
+        return float(r @ r)
+
+    h = 1e-6
+    p0 = np.array([ref.bearing_rad, ref.dtheta_rad])
+    grad = [(cost(p0 + h * e) - cost(p0 - h * e)) / (2 * h) for e in np.eye(2)]
+    curv = np.diag(2.0 * ref.JtJ)
+    # the step a Newton iteration would still take is far below the noise-limited precision
+    assert np.all(np.abs(np.array(grad) / curv) < 1e-7)
