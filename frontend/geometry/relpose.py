@@ -97,6 +97,15 @@ class RelPoseConfig:
         one 5-DOF refinement is lower by `plane_cost_test` noise variances (see `_plane_choice_general`),
         else the result is "ambiguous" with both solutions in diagnostics["alternatives"].
     plane_cost_needs_counts: the cost test also needs the off-plane counts to lean its way (off).
+    final_threshold_px: the sampling, the plane test and the mismatch test work at `threshold_px`
+        (their statistics are measured with it); the reported estimate is then refined again on the
+        inliers of this tighter threshold (None: off), the general one too if `general_final_refit`;
+        never below `final_threshold_sigmas` times the noise estimated at the wide threshold (nor above it).
+        Measured (medians, dir/rot deg; fixed 1.0 px): bench ideal-camera stream (600 evaluations)
+        0.386/0.189 -> 0.377/0.167 (0.8 px: 0.340/0.158); 120 cached realistic-camera evaluations
+        0.440/0.349 -> 0.327/0.243 (0.8 px: 0.422/0.265, 1.2 px: 0.338/0.286); with the noise floor
+        at 2 / 2.5 / 3 sigmas: ideal 0.382/0.167, 0.384/0.181, 0.385/0.181; realistic 0.327/0.243,
+        0.327/0.225, 0.327/0.225.
     compiled: run the numba kernels (`kernels.py`); False runs their numpy/PoseLib references
         (same decisions; PROSAC draws from another random stream).
     """
@@ -129,6 +138,9 @@ class RelPoseConfig:
     plane_cost_needs_counts: bool = False
     plane_test_factor: float = 3.0
     compiled: bool = True
+    final_threshold_px: float | None = 1.0
+    final_threshold_sigmas: float = 2.0
+    general_final_refit: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.solver, str):
@@ -336,6 +348,23 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
             b, d, sb, sd, corr, False, inliers, k, "planar", noise_px=sigma * f,
             sac_iterations=sac.iterations, diagnostics=diag)
 
+    if config.final_threshold_px is not None and not pure_rotation:
+        # the tests above and the mismatch test use the wide threshold (their statistics are measured
+        # with it); the reported estimate comes from the inliers of a tighter one
+        diag["_wide"] = (b, d, mask, sigma)
+        thr_f = min(max(config.final_threshold_px / f, config.final_threshold_sigmas * sigma), thr)
+        data_f = data.subset(cand)
+        m_f = np.abs(data_f.residuals(b, d)) < thr_f
+        if m_f.sum() >= min_k:
+            b_f, d_f, mask_f, fit_f = _refine_rounds(b, d, m_f, ra, rb, data_f, thr_f, False, config, m)
+            if fit_f is not None and mask_f.sum() >= min_k:
+                cov_f, sigma_f = covariance_from_fit(fit_f.result.JtJ, fit_f.residuals, 2, config.min_noise_px / f)
+                ev_f = _eig2(fit_f.result.JtJ)
+                if np.all(np.isfinite(ev_f)) and ev_f[-1] > 0:
+                    b, d, mask, sigma, ev = b_f, d_f, mask_f, sigma_f, ev_f
+                    sb, sd, corr = _cov_terms(cov_f)
+                    k = int(mask.sum())
+                    inliers = np.sort(order[mask])
     if pure_rotation or sb > config.max_sigma_bearing_rad or ev[0] <= 1e-12 * ev[-1]:
         # bearing unobservable: fit dtheta alone to the de-rotated rays
         d_rot, r_rot, info = refine_rotation_only(d, ra[mask], rb[mask])
@@ -505,6 +534,20 @@ def _tcost(r: np.ndarray, thr: float) -> float:
 
 def _general_result(gen: GeneralFit, xa, xb, order, llr: float, planar: RelativePoseResult, diag: dict,
                     config: RelPoseConfig, f: float) -> RelativePoseResult:
+    if config.final_threshold_px is not None and config.general_final_refit:
+        # like the planar estimate: the reported pose from the inliers of the tighter threshold
+        thr = config.threshold_px / f
+        thr_f = min(max(config.final_threshold_px / f, config.final_threshold_sigmas * gen.noise), thr)
+        m_f = np.abs(gen.residuals) < thr_f
+        if m_f.sum() >= max(config.min_inliers, 6):
+            if _use_kernels(config):
+                g_f = refine_general_compiled(gen.R, gen.t, xa, xb, m_f, thr_f, rounds=2,
+                                              min_sigma=config.min_noise_px / f)
+            else:
+                g_f = refine_general(gen.R, gen.t, xa, xb, m_f, thr_f, focal_px=f, rounds=2,
+                                     min_sigma=config.min_noise_px / f)
+            if g_f.valid:
+                gen = g_f
     cov, _ = general_covariance(gen.R, gen.t, xa[gen.inlier_mask], xb[gen.inlier_mask], config.min_noise_px / f)
     sb, sd, corr = _cov_terms(cov)
     return RelativePoseResult(True, "", gen.bearing_rad, gen.dtheta_rad, sb, sd, corr, True,
@@ -523,14 +566,15 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr
     cand = planar.diagnostics["_candidates"]
     diag = dict(planar.diagnostics)
     alts = diag.get("alternatives") if not planar.valid else None
-    starts = list(alts) if alts else [(planar.bearing_rad, planar.dtheta_rad)]
+    wide = diag.pop("_wide", None)  # (b, d, mask, sigma) at the wide threshold when the estimate is a tighter refit
+    starts = list(alts) if alts else [(planar.bearing_rad, planar.dtheta_rad) if wide is None else wide[:2]]
     best = None
     for b0, d0 in starts:
         r_p = data.residuals(b0, d0)
         m0 = np.abs(r_p) < thr
         if not alts:
             m0 = np.zeros(xa.shape[0], dtype=bool)
-            m0[cand[planar.diagnostics["planar_mask"]]] = True
+            m0[cand[planar.diagnostics["planar_mask"] if wide is None else wide[2]]] = True
         R0, t0 = planar_pose_to_Rt(b0, d0)
         gen = _refine_general_cached(b0, d0, m0, xa, xb, thr, f, config, gcache, 3)
         if not gen.valid:
@@ -543,7 +587,8 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr
         diag["general_reason"] = "5-DOF refinement failed"
         return replace(planar, diagnostics=diag)
     gen, llr, ratio, c_g, planar_Rt = best
-    sigma_ratio = (planar.noise_px / f) / gen.noise if math.isfinite(planar.noise_px) else math.inf
+    sigma_p = planar.noise_px / f if wide is None else wide[3]
+    sigma_ratio = sigma_p / gen.noise if math.isfinite(sigma_p) else math.inf
     diag.update(general_inliers=gen.num_inliers, general_inlier_ratio=ratio, mismatch_llr=llr,
                 mismatch_sigma_ratio=sigma_ratio)
     if (llr <= config.mismatch_llr_threshold and sigma_ratio <= config.mismatch_sigma_ratio
