@@ -6,11 +6,22 @@ the distance to the viewed scene that sizes its single image cover. How: at
 sideways step of `baseline_m` (rotate +90, travel, rotate -90: same heading),
 takes a second image, and steps back. Features of the pair are matched,
 kept where they lie on the epipolar line of the pair's relative pose, and
-triangulated with the odometry's baseline length as scale. Points above the
-floor and below 2 m are obstacles (slide 25); walls are fitted to the
-outermost of them with sequential RANSAC lines, and the free space is the
-star-shaped region bounded by the farthest evidence around the start, minus
-the occupied cells dilated by the robot radius.
+triangulated with the odometry's baseline length as scale. A pair whose
+images give no rotation is not triangulated with zero rotation (the turns
+leave a few degrees, which moves the whole pair's depths: phantom walls) but
+with the rotation that best agrees with the other pairs, or dropped.
+
+Points above the floor and below 2 m are obstacles (slide 25). The map is
+an occupancy grid with a free-space estimate: every point was seen along a
+ray from its camera, so points the others' rays pass through below their
+height are phantoms and points behind a confirmed wall are too far
+(`ray_consistency`); walls are fitted to the kept points with sequential
+RANSAC lines and lengthened across blind stretches; the free space is the
+star-shaped region bounded by the farthest evidence around each scan
+(stopping at the walls, a box's unseen body kept out), minus the occupied
+cells dilated by the robot radius. Unknown space (exploration frontiers) is
+only what the free space reaches without crossing walls. Measured against
+simulator truth by `bench/roommap.py`.
 
 `map_from_points` is the pure half (tested on synthetic points);
 `estimate_room` drives a `MissionContext`.

@@ -137,9 +137,9 @@ class RoomMap:
         The contact is about one robot radius ahead of the centre; robot-centre cells within the robot
         radius of it are no longer free (in place, like the planner's other updates), and the contact cell
         becomes occupied. The update never splits the free space: when closing the disc would cut a part of
-        the robot's free component off (a bumped door post must not shut the door), a smaller disc is closed
-        (contact cell and its 4 neighbours), and nothing when even that would split it. Returns the number of
-        cells closed.
+        the robot's free component off (a bumped door post must not shut the door), only the disc's cells that
+        do not are closed, nearest the contact first (the passage narrows, the next path keeps off the post).
+        Returns the number of cells closed.
         """
         c, s = math.cos(heading_rad), math.sin(heading_rad)
         cx, cy = x_m + (robot_radius_m + 0.5 * self.resolution_m) * c, y_m + (robot_radius_m + 0.5 * self.resolution_m) * s
@@ -149,19 +149,24 @@ class RoomMap:
         ii, jj = np.ogrid[:nx, :ny]
         gx = self.origin_x_m + (ii + 0.5) * self.resolution_m
         gy = self.origin_y_m + (jj + 0.5) * self.resolution_m
-        disc = (gx - cx) ** 2 + (gy - cy) ** 2 <= robot_radius_m ** 2
-        small = (np.abs(ii - ci) + np.abs(jj - cj)) <= 1
+        d2 = (gx - cx) ** 2 + (gy - cy) ** 2
+        cand = (d2 <= robot_radius_m ** 2) & self.free
+        if self.inside(ri, rj):
+            cand[ri, rj] = False  # the robot stands there
         closed = 0
-        for cand in (disc, small):
-            cand = cand & self.free
-            if self.inside(ri, rj):
-                cand[ri, rj] = False  # the robot stands there
-            if not cand.any():
-                break
-            if not _splits(self.free, cand, min_component_cells):
-                self.free[cand] = False
-                closed = int(cand.sum())
-                break
+        if cand.any() and not _splits(self.free, cand, min_component_cells):
+            self.free[cand] = False
+            closed = int(cand.sum())
+        elif cand.any():
+            # the whole disc would cut the free space: close what does not, nearest the contact first, so the
+            # next path keeps off the bumped post but the passage stays open
+            ii_c, jj_c = np.nonzero(cand)
+            for k in np.argsort(d2[ii_c, jj_c]):
+                one = np.zeros_like(self.free)
+                one[ii_c[k], jj_c[k]] = True
+                if not _splits(self.free, one, min_component_cells):
+                    self.free[ii_c[k], jj_c[k]] = False
+                    closed += 1
         if self.inside(ci, cj) and not self.free[ci, cj]:
             self.occupied[ci, cj] = True
         log.info("bump at (%.2f, %.2f) heading %.0f deg: %d free cells closed", x_m, y_m, math.degrees(heading_rad),
