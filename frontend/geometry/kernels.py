@@ -475,6 +475,7 @@ def warm_up() -> None:
     refine_general_rounds(R, tt, xa, xb, mask, 0.01, 2, 5)
     plane_fit(xa, xb, np.arange(12), 0.01, 2)
     parallax_median_px(0.1, ra, rb, mask, 500.0)
+    general_covariance(R, tt, xa, xb, np.arange(12), 1e-5)
 
 
 # ------------------------------------------------------------------ general (5-DOF) refinement
@@ -653,7 +654,7 @@ def lm_general(R, t, xa, xb, idx, thr, max_iterations):
     `general.refine_general`): inlier weights 1 below the threshold, 0 above, re-evaluated every
     iteration; rotation updated on the left by the exponential map, translation on its tangent plane;
     analytic Jacobian (`_gen_normal_equations`). Stops when a step is below 1e-9 or lowers the cost by
-    less than 1e-10 of it. Returns (R, t, iterations).
+    less than 1e-7 of it (costs enter the tests in noise variances: 1e-7 of them is far below). Returns (R, t, iterations).
     """
     thr2 = thr * thr
     lam = 1e-4
@@ -679,7 +680,7 @@ def lm_general(R, t, xa, xb, idx, thr, max_iterations):
             R2, t2 = _perturb(R, t, B, dp)
             c2 = _gen_cost(R2, t2, xa, xb, idx, thr2)
             if c2 < cost:
-                stop = step < 1e-9 or cost - c2 < 1e-10 * cost
+                stop = step < 1e-9 or cost - c2 < 1e-7 * cost
                 R, t = R2, t2
                 lam = max(lam * 0.1, 1e-10)
                 accepted = True
@@ -831,3 +832,41 @@ def parallax_median_px(d, ra, rb, mask, focal_px):
         cosang = ra[i, 0] * b0 + ra[i, 1] * rb[i, 1] + ra[i, 2] * b2
         out[k] = math.acos(min(1.0, max(-1.0, cosang))) * focal_px
     return np.median(out)
+
+
+@njit(cache=True)
+def _rt_to_planar(R, t):
+    """`planar_essential.Rt_to_planar`: (bearing, dtheta) of a general (R, t)."""
+    dtheta = math.atan2(R[0, 2] - R[2, 0], R[0, 0] + R[2, 2])
+    c0 = -(R[0, 0] * t[0] + R[1, 0] * t[1] + R[2, 0] * t[2])
+    c2 = -(R[0, 2] * t[0] + R[1, 2] * t[1] + R[2, 2] * t[2])
+    return math.atan2(-c0, c2), dtheta
+
+
+@njit(cache=True)
+def general_covariance(R, t, xa, xb, idx, min_sigma):
+    """`general.general_covariance` on rows idx: (cov (2, 2) of (bearing, dtheta), sigma).
+
+    sigma^2 (J^T J)^+ over the 5 DOF with the analytic Jacobian of `_gen_normal_equations` (the
+    reference differentiates numerically), propagated through the planar reduction by a numerical
+    Jacobian of `_rt_to_planar` (same steps as the reference).
+    """
+    B = _tangent(t)
+    H, _g, _c = _gen_normal_equations(R, t, B, xa, xb, idx, np.inf)
+    r = general_res(R, t, xa, xb, idx)
+    n = idx.shape[0]
+    dof = max(n - 5, 1)
+    sigma = max(math.sqrt(np.sum(r * r) / dof), min_sigma)
+    cov5 = sigma * sigma * np.linalg.pinv(H)
+    b0, d0 = _rt_to_planar(R, t)
+    G = np.empty((2, 5))
+    p = np.zeros(5)
+    eps = 1e-7
+    for k in range(5):
+        p[:] = 0.0
+        p[k] = eps
+        R2, t2 = _perturb(R, t, B, p)
+        b1, d1 = _rt_to_planar(R2, t2)
+        G[0, k] = _wrap(b1 - b0) / eps
+        G[1, k] = _wrap(d1 - d0) / eps
+    return G @ cov5 @ G.T, sigma

@@ -548,7 +548,13 @@ def _general_result(gen: GeneralFit, xa, xb, order, llr: float, planar: Relative
                                      min_sigma=config.min_noise_px / f)
             if g_f.valid:
                 gen = g_f
-    cov, _ = general_covariance(gen.R, gen.t, xa[gen.inlier_mask], xb[gen.inlier_mask], config.min_noise_px / f)
+    if _use_kernels(config):
+        from . import kernels
+
+        cov, _ = kernels.general_covariance(np.ascontiguousarray(gen.R), np.ascontiguousarray(gen.t), xa, xb,
+                                            np.nonzero(gen.inlier_mask)[0], config.min_noise_px / f)
+    else:
+        cov, _ = general_covariance(gen.R, gen.t, xa[gen.inlier_mask], xb[gen.inlier_mask], config.min_noise_px / f)
     sb, sd, corr = _cov_terms(cov)
     return RelativePoseResult(True, "", gen.bearing_rad, gen.dtheta_rad, sb, sd, corr, True,
                               np.sort(order[gen.inlier_mask]), gen.num_inliers, "general", noise_px=gen.noise * f,

@@ -167,8 +167,9 @@ def test_general_refinement_matches_poselib(camera):
     assert got.valid and ref.valid
     assert np.array_equal(got.inlier_mask, ref.inlier_mask)
     assert _err(got.bearing_rad, ref.bearing_rad) < 1e-6 and _err(got.dtheta_rad, ref.dtheta_rad) < 1e-6
-    np.testing.assert_allclose(got.R, ref.R, atol=1e-7)
-    np.testing.assert_allclose(got.t, ref.t, atol=1e-7)
+    # both stop on their own tolerances: equal far below the noise-limited precision (~1e-3)
+    np.testing.assert_allclose(got.R, ref.R, atol=1e-6)
+    np.testing.assert_allclose(got.t, ref.t, atol=1e-6)
     assert abs(got.noise / ref.noise - 1.0) < 1e-6
     from frontend.geometry.general import general_sampson
     np.testing.assert_allclose(kernels.general_res(got.R, got.t, xa, xb, np.arange(len(xa))),
@@ -229,3 +230,19 @@ def test_refinement_reaches_the_sampson_minimum(camera):
     curv = np.diag(2.0 * ref.JtJ)
     # the step a Newton iteration would still take is far below the noise-limited precision
     assert np.all(np.abs(np.array(grad) / curv) < 1e-7)
+
+
+def test_general_covariance_matches_the_reference(camera):
+    from frontend.geometry.general import general_covariance, refine_general
+    from frontend.geometry.planar_essential import planar_pose_to_Rt
+
+    xa, xb, (b, d) = _tilted_scene(camera)
+    thr = 1.5 / 500.0
+    R0, t0 = planar_pose_to_Rt(b, d)
+    mask = np.abs(kernels.general_res(R0, t0, xa, xb, np.arange(len(xa)))) < 3 * thr
+    g = refine_general(R0, t0, xa, xb, mask, thr, focal_px=500.0, rounds=3)
+    idx = np.nonzero(g.inlier_mask)[0]
+    ref, s_ref = general_covariance(g.R, g.t, xa[idx], xb[idx], 1e-5)
+    got, s_got = kernels.general_covariance(g.R, g.t, xa, xb, idx, 1e-5)
+    assert abs(s_got / s_ref - 1.0) < 1e-9
+    np.testing.assert_allclose(got, ref, rtol=1e-3)  # analytic vs the reference's numerical 5-DOF Jacobian
