@@ -49,7 +49,7 @@ from service.sim.world import load_world, shipped_world_path  # noqa: E402
 
 log = logging.getLogger("bench.coverage")
 
-SPACINGS_M = (1.6, 1.2, 0.9, 0.7)
+SPACINGS_M = (2.4, 2.0, 1.6, 1.2, 0.9, 0.7)
 RANDOM_MAX_STOPS = 30
 OVERRIDES: dict = {}
 MAX_STOPS = 40

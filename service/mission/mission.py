@@ -855,6 +855,9 @@ class _Mission:
             if hits and self.cfg.home_on_targets:
                 hits, n_taken = hits[:1], n + 1
                 break
+            if not (not_found - set(hits)):
+                n_taken = n + 1  # nothing left to find: the rest of the stop would image nothing new
+                break
         if self.cfg.relocalise:
             self.reloc.relocalise(shots)
         return hits, n_taken
