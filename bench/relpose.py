@@ -1,6 +1,7 @@
 """Benchmark: planar relative pose (ours) against OpenCV and PoseLib on the same matches (issues 3 and 7).
 
     python bench/relpose.py --json OUT [--quick] [--camera ideal|realistic] [--pairs N] [--mismatch-curve]
+                            [--plane-curve]
 
 Views are rendered by the simulator (`service.sim`, world "room") at random
 pose pairs with ground truth (distance 0.3-4 m, heading change up to 60 deg,
@@ -31,7 +32,10 @@ realistic camera (3 deg pitch, 1 deg roll, 0.3 deg floor jitter, k1 = -0.25,
 k2 = 0.08); the tilt is first calibrated with `frontend.calibration.calibrate_tilt`
 on the simulated robot, and the realistic estimators use the calibrated camera.
 `--mismatch-curve` measures the planar-mismatch statistics against a deliberate
-tilt error (the curve behind `RelPoseConfig.mismatch_*`).
+tilt error (the curve behind `RelPoseConfig.mismatch_*`); `--plane-curve` the
+single-plane decisions against the truth (the curves behind `RelPoseConfig.plane_*`).
+The compiled kernels are warmed up (compiled or loaded from numba's cache) before
+anything is timed; `kernels_warm_up_s` says how long that took.
 """
 
 from __future__ import annotations
@@ -194,6 +198,8 @@ def evaluate(ra, rb, K, f, truth, timings, errors, crlb_d2, extra, tag=""):
             last_ours, ours_ms, ours_cpu = out, dt_ms, cpu_ms
         timings.setdefault(tag + name, []).append(ours_ms if name == "ours_guess" else dt_ms)
         timings.setdefault(tag + name + "_cpu", []).append(ours_cpu if name == "ours_guess" else cpu_ms)
+        if out is not None and out[2] is not None and name == "ours" and out[2].diagnostics.get("plane_events"):
+            extra.setdefault(tag + "plane_events", []).append((out[2].diagnostics["plane_events"], truth))
         if out is not None and out[2] is not None and name in ("ours", "ours_3pt"):
             extra.setdefault(tag + name + "_reasons", []).append(out[2].reason.split(" (")[0][:60])
             extra.setdefault(tag + name + "_general", []).append(out[2].model == "general")
@@ -285,6 +291,42 @@ def mismatch_curve(samples, f, rng, tilts_deg=(0.0, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0
     return rows
 
 
+# ------------------------------------------------------------------ single-plane decision curve
+PLANE_RIGHT_DEG = 2.0
+
+
+def plane_curve(records):
+    """Decision curves of the single-plane test (the curves behind `RelPoseConfig.plane_*`).
+
+    records: (plane events of one `ours` call, truth). Only events where exactly one of the two
+    planar solutions is right (bearing and dtheta within PLANE_RIGHT_DEG) count. For the sign test
+    on the off-plane counts, |only2 - only1| >= z sqrt(only1 + only2) + c, and for the 5-DOF cost
+    test, |llr| > T (on the events the sign test left undecided, where it is computed): the fraction
+    of events decided and the number decided wrongly.
+    """
+    ev = []
+    for events, (bt, dt) in records:
+        for e in events:
+            ok = [max(wrap_deg(b - bt), wrap_deg(d - dt)) < PLANE_RIGHT_DEG for b, d in (e["pose1"], e["pose2"])]
+            if ok[0] != ok[1]:
+                ev.append((1 if ok[1] else -1, e["only2"] - e["only1"], e["only1"] + e["only2"], e["llr"]))
+    out = {"events": len(ev), "sign": [], "cost": []}
+    if not ev:
+        return out
+    a = np.array(ev, dtype=float)
+    y, dif, tot, llr = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
+    for z in (1.0, 1.5, 2.0, 3.0):
+        for c in (0.0, 1.0, 2.0):
+            dec = (np.abs(dif) >= z * np.sqrt(tot) + c) & (dif != 0)
+            out["sign"].append({"z": z, "c": c, "decided": float(dec.mean()), "wrong": int(np.sum(dec & (np.sign(dif) != y)))})
+    fin = np.isfinite(llr)
+    for t in (20.0, 40.0, 100.0, 200.0):
+        dec = fin & (np.abs(llr) > t)
+        out["cost"].append({"llr": t, "events": int(fin.sum()), "decided": float(np.mean(dec[fin])) if fin.any() else math.nan,
+                            "wrong": int(np.sum(dec & (np.sign(llr) != y)))})
+    return out
+
+
 # ------------------------------------------------------------------ synthetic CRLB check
 def synthetic_crlb(n_pairs, rng, noise_px=0.5):
     """Efficiency on synthetic matches with exactly Gaussian pixel noise (where the bound is the bound).
@@ -327,6 +369,8 @@ def main(argv=None) -> int:
     ap.add_argument("--world", default="room")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--mismatch-curve", action="store_true")
+    ap.add_argument("--plane-curve", action="store_true",
+                    help="print the single-plane decision curves (sign test, 5-DOF cost test) against the truth")
     args = ap.parse_args(argv)
     n_pairs = args.pairs or (30 if args.quick else 200)
     # compile (or load from numba's cache) the compiled kernels before anything is timed
@@ -437,6 +481,16 @@ def main(argv=None) -> int:
     print(f"\nours / opencv_magsac time: {summary['ours_ms_over_opencv_magsac']:.3f} (target <= 0.25); "
           f"ours / poselib time: {summary['ours_ms_over_poselib']:.3f} (target <= 0.1); CPU time ratios "
           f"{summary['ours_cpu_over_opencv_magsac']:.3f} and {summary['ours_cpu_over_poselib']:.3f}")
+    if args.plane_curve:
+        pc = plane_curve(extra.get("plane_events", []))
+        summary["plane_curve"] = pc
+        print(f"\nsingle-plane decisions with exactly one right solution: {pc['events']} "
+              f"(RelPoseConfig: sign z 2, c 1; cost 40)")
+        for row in pc["sign"]:
+            print(f"  sign test z {row['z']:.1f} c {row['c']:.0f}: decided {row['decided']:.2f}, wrong {row['wrong']}")
+        for row in pc["cost"]:
+            print(f"  cost test |llr| > {row['llr']:5.0f} ({row['events']} undecided by the sign test): "
+                  f"decided {row['decided']:.2f}, wrong {row['wrong']}")
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
     if args.mismatch_curve:

@@ -627,12 +627,11 @@ def _gen_normal_equations(R, t, B, xa, xb, idx, thr2):
         isd = 1.0 / math.sqrt(den)
         r = num * isd
         for k in range(5):
-            D = dE[k]
-            d0 = D[0, 0] * a0 + D[0, 1] * a1 + D[0, 2]
-            d1 = D[1, 0] * a0 + D[1, 1] * a1 + D[1, 2]
-            d2 = D[2, 0] * a0 + D[2, 1] * a1 + D[2, 2]
-            h0 = D[0, 0] * b0 + D[1, 0] * b1 + D[2, 0]
-            h1 = D[0, 1] * b0 + D[1, 1] * b1 + D[2, 1]
+            d0 = dE[k, 0, 0] * a0 + dE[k, 0, 1] * a1 + dE[k, 0, 2]
+            d1 = dE[k, 1, 0] * a0 + dE[k, 1, 1] * a1 + dE[k, 1, 2]
+            d2 = dE[k, 2, 0] * a0 + dE[k, 2, 1] * a1 + dE[k, 2, 2]
+            h0 = dE[k, 0, 0] * b0 + dE[k, 1, 0] * b1 + dE[k, 2, 0]
+            h1 = dE[k, 0, 1] * b0 + dE[k, 1, 1] * b1 + dE[k, 2, 1]
             dnum = b0 * d0 + b1 * d1 + d2
             dden = 2.0 * (e0 * d0 + e1 * d1 + f0 * h0 + f1 * h1)
             Jr[k] = dnum * isd - 0.5 * r * dden / den

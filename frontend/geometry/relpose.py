@@ -310,12 +310,13 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
     pure_rotation = _parallax_median(d, ra, rb, mask, f, config) < config.min_parallax_px
     b, d, mask, fit = _refine_rounds(b, d, mask, ra, rb, data_c, thr, pure_rotation, config, m)
     ambiguous_alt = None
+    plane_events: list = []
     if not pure_rotation and mask.sum() >= min_k:
         # the alternative of a plane may explain points outside the candidates: use all data here
         mask_full = np.zeros(full[0].shape[0], dtype=bool)
         mask_full[cand[mask]] = True
         b2, d2, mask2, fit2, ambiguous_alt = _resolve_plane_ambiguity(b, d, mask_full, fit, *full[:4], data, thr, f,
-                                                                      m, config, gcache)
+                                                                      m, config, gcache, plane_events)
         if fit2 is not fit:  # switched to the alternative: new candidates around it
             b, d, fit = b2, d2, fit2
             cand = np.nonzero(np.abs(data.residuals(b, d)) < config.candidate_factor * thr)[0]
@@ -336,7 +337,7 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
     par_med = _parallax_median(d, ra, rb, mask, f, config)
     pure_rotation = par_med < config.min_parallax_px
     diag = {"parallax_px_median": par_med, "sac_hypotheses": sac.num_hypotheses, "prosac_subset": sac.subset_size,
-            "planar_mask": mask, "_candidates": cand}
+            "planar_mask": mask, "_candidates": cand, "plane_events": plane_events}
     if ambiguous_alt is not None and not pure_rotation:
         b2, d2, k2 = ambiguous_alt
         diag["alternatives"] = ((b, d), (b2, d2))
@@ -384,9 +385,15 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
                               sac_iterations=sac.iterations, diagnostics=diag)
 
 
-def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, config, gcache):
-    """If the inliers fit one vertical plane, refine the homography's other planar decomposition and decide."""
+def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, config, gcache, events=None):
+    """If the inliers fit one vertical plane, refine the homography's other planar decomposition and decide.
+
+    events: a list that receives one record per refined alternative (the statistics the decision
+    used; `bench/relpose.py --plane-curve` turns them into decision curves against the truth).
+    """
     ambiguous_alt = None
+    if events is None:
+        events = []
     keep_thr = config.plane_test_factor * config.threshold_px / f
     if _use_kernels(config):
         from . import kernels
@@ -410,14 +417,20 @@ def _resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, c
         # sign test on the correspondences only one of the two explains (the off-plane points)
         only1, only2 = int(np.count_nonzero(mask & ~mask2)), int(np.count_nonzero(mask2 & ~mask))
         margin = config.plane_sign_test_z * math.sqrt(only1 + only2) + config.plane_sign_test_c
+        ev = {"pose1": (b, d), "pose2": (b2, d2), "only1": only1, "only2": only2, "llr": math.nan}
+        events.append(ev)
         if only2 - only1 >= margin:
+            ev["decision"] = "sign: 2"
             b, d, mask, fit = b2, d2, mask2, fit2
             continue
         if only1 - only2 >= margin:
+            ev["decision"] = "sign: 1"
             continue
         # then the 5-DOF refinements of both: small non-planar errors (mount, floor, renderer) bias the
         # planar costs, the general ones absorb them (measured: decides 9 of 9 rendered room views)
-        choice, lean = _plane_choice_general(b, d, mask, b2, d2, mask2, xa, xb, thr, f, config, gcache, only2 - only1)
+        choice, lean, ev["llr"] = _plane_choice_general(b, d, mask, b2, d2, mask2, xa, xb, thr, f, config, gcache,
+                                                        only2 - only1)
+        ev["decision"] = f"cost: {choice}"
         if log.isEnabledFor(logging.DEBUG):
             log.debug("plane alternative (%.1f, %.1f) deg vs (%.1f, %.1f): only-inliers %d vs %d, general choice %s",
                       math.degrees(b2), math.degrees(d2), math.degrees(b), math.degrees(d), only2, only1, choice)
@@ -496,9 +509,10 @@ def _refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, rounds: int)
     return gen
 
 
-def _plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config, gcache, only_diff: int = 0) -> tuple[int, int]:
+def _plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config, gcache, only_diff: int = 0) -> tuple[int, int, float]:
     """(choice, lean): choice 1 or 2 is the planar solution the general refinements prefer, 0 undecided;
-    lean (1 or 2) is the one with the lower 5-DOF cost even when undecided.
+    lean (1 or 2) is the one with the lower 5-DOF cost even when undecided; llr the cost difference
+    (C1 - C2) / sigma^2 (NaN when not computed).
 
     Measured on the ideal camera's rendered views (319 single-plane decisions with exactly one right
     answer, the `bench/relpose.py` pose stream): |llr| > 40 decides 77 % and is wrong in 15 % of those
@@ -509,23 +523,23 @@ def _plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config, gcache
     """
     g1, g2 = (_refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, 2) for b, d, m in ((b1, d1, m1), (b2, d2, m2)))
     if not (g1.valid and g2.valid):
-        return 0, 1
+        return 0, 1, math.nan
     if _angle_close(g1.bearing_rad, g2.bearing_rad, math.radians(1.0)) and _angle_close(g1.dtheta_rad, g2.dtheta_rad,
                                                                                       math.radians(0.5)):
         # both converge to one general solution: the planar one nearer to it
         e1 = abs(math.remainder(g1.bearing_rad - b1, 2 * math.pi)) + abs(math.remainder(g1.dtheta_rad - d1, 2 * math.pi))
         e2 = abs(math.remainder(g1.bearing_rad - b2, 2 * math.pi)) + abs(math.remainder(g1.dtheta_rad - d2, 2 * math.pi))
-        return (1, 1) if e1 <= e2 else (2, 2)
+        return (1, 1, math.nan) if e1 <= e2 else (2, 2, math.nan)
     c1 = float(np.minimum(g1.residuals ** 2, thr * thr).sum())
     c2 = float(np.minimum(g2.residuals ** 2, thr * thr).sum())
     llr = (c1 - c2) / (min(g1.noise, g2.noise) ** 2)
     agree = not config.plane_cost_needs_counts
     lean = 2 if llr > 0 else 1
     if llr > config.plane_cost_test and (agree or only_diff > 0):
-        return 2, lean
+        return 2, lean, llr
     if llr < -config.plane_cost_test and (agree or only_diff < 0):
-        return 1, lean
-    return 0, lean
+        return 1, lean, llr
+    return 0, lean, llr
 
 
 def _tcost(r: np.ndarray, thr: float) -> float:
