@@ -131,9 +131,13 @@ def test_stop_relocalisation_removes_an_unmeasured_heading_slip():
     ctx.add(PoseCoincidence(ctx.pose_key, REFERENCE, 0.0, 0.0, 0.0, np.diag([1e-8, 1e-8, 1e-10])))
     reloc = StopRelocaliser(ctx)
     step = math.radians(30.0)
-    for _ in range(12):  # the scan's first images, every 30 degrees (slide 24)
-        reloc.add_keyframe(ctx.pose_key, extract(ctx.capture()))
+    scan = []
+    for _ in range(12):  # the scan's first images, every 30 degrees (slide 24), X0 = R the first
+        scan.append((ctx.pose_key, extract(ctx.capture())))
         ctx.move(step, 0.0)
+    assert reloc.relocalise(scan).panorama_links >= 8  # no keyframes yet: the scan is tied by its rotations
+    for key, f in scan:
+        reloc.add_keyframe(key, f)
     ctx.move(math.radians(-60.0), 0.8)
     x, y, th = sim.true_pose
     sim.teleport((x, y, th + math.radians(RELOC_SLIP_DEG)))  # a slip the odometry does not report
