@@ -137,11 +137,11 @@ def score_map(room: RoomMap, world, ref_wTb) -> dict:
     werr = wall_errors_m(room.walls, truth.walls)
     out["walls"] = int(room.walls.shape[0])
     out["wall_err_m_median"] = round(float(np.median(werr)), 4) if werr.size else None
-    long_w = room.walls[np.hypot(room.walls[:, 2] - room.walls[:, 0], room.walls[:, 3] - room.walls[:, 1]) >= LONG_WALL_M]
+    wall_len = np.hypot(room.walls[:, 2] - room.walls[:, 0], room.walls[:, 3] - room.walls[:, 1])
+    long_w = room.walls[wall_len >= LONG_WALL_M]
     werr_l = wall_errors_m(long_w, truth.walls)
     out["long_wall_err_m_median"] = round(float(np.median(werr_l)), 4) if werr_l.size else None
-    ev = room.evidence if room.evidence is not None else (room.occupied & ~(room.unknown if room.unknown is not None
-                                                                              else np.zeros_like(room.occupied)))
+    ev = room.evidence if room.evidence is not None else room.occupied
     evw = ref_to_world(ref_wTb, _cell_centres(room, ev))
     d = world.distance_to_nearest(evw) if evw.shape[0] else np.zeros(0)
     out["evidence_cells"] = int(ev.sum())
@@ -294,6 +294,14 @@ def scan(world, seed: int, cache: Path | None, cfg: RoomEstimationConfig, tag: s
     return out
 
 
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return str(v)
+    return f"{v:.4g}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", required=True)
@@ -340,13 +348,13 @@ def main(argv=None) -> int:
                 med["door_open_map_frac"] = float(np.mean([bool(r["door_open_map"]) for r in rs]))
             summary[wname][peer] = med
     print(f"room map vs simulator truth, medians over seeds {seeds} (raw = session-1 rules, ours = default)")
-    hdr = f"{'world':10s} {'peer':5s} " + " ".join(f"{k[:14]:>14s}" for k in keys + ["door_open_map_frac", "door_open_after_bumps"])
-    print(hdr)
-    for wname, per in summary.items():
-        for peer, med in per.items():
-            vals = [med.get(k) for k in keys + ["door_open_map_frac", "door_open_after_bumps"]]
-            print(f"{wname:10s} {peer:5s} " + " ".join(f"{'-' if v is None else (f'{v:.4g}' if not isinstance(v, bool) else str(v)):>14s}"
-                                                      for v in vals))
+    cols = [(w, p) for w in summary for p in peers]
+    print(f"{'metric':28s}" + "".join(f"{w[:9] + '/' + p:>16s}" for w, p in cols))
+    for k in keys + ["door_open_map_frac", "door_open_after_bumps"]:
+        vals = [summary[w][p].get(k) for w, p in cols]
+        if all(v is None for v in vals):
+            continue
+        print(f"{k:28s}" + "".join(f"{_fmt(v):>16s}" for v in vals))
     for wname, per in summary.items():
         r, o = per["raw"], per["ours"]
         if r["map_cpu_s"]:

@@ -465,7 +465,8 @@ def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator
     for (origin, _), qk in zip(scans, qs):
         if qk.shape[0] < 20:
             continue
-        ins, (r, b, far), wall_ring = _star_inside(qk, origin, gx, gy, config, long_walls if config.clip_at_walls else None)
+        clip = long_walls if config.clip_at_walls else None
+        ins, (r, b, far), wall_ring = _star_inside(qk, origin, gx, gy, config, clip)
         inside |= ins
         ring |= wall_ring
         # obstacle points: evidence well inside the star bound (not on a wall)
@@ -685,7 +686,8 @@ def rescue_rotation(rays: dict, pose_a: np.ndarray, reference_pts_w: np.ndarray,
     occ = dilate(counts >= config.min_points_per_cell, 1)
     best = (-1, None, 0.0, 0)
     for dth in np.radians(np.arange(-config.rescue_max_deg, config.rescue_max_deg + 1e-9, config.rescue_step_deg)):
-        pb, _ = triangulate_rays(rays["ra"], rays["rb"], float(dth), rays["bearing"], rays["baseline_m"], camera, config)
+        pb, _ = triangulate_rays(rays["ra"], rays["rb"], float(dth), rays["bearing"], rays["baseline_m"], camera,
+                                 config)
         if pb.shape[0] == 0:
             continue
         pw = body_to_world(pb, pose_a)

@@ -142,7 +142,8 @@ class RoomMap:
         Returns the number of cells closed.
         """
         c, s = math.cos(heading_rad), math.sin(heading_rad)
-        cx, cy = x_m + (robot_radius_m + 0.5 * self.resolution_m) * c, y_m + (robot_radius_m + 0.5 * self.resolution_m) * s
+        ahead_m = robot_radius_m + 0.5 * self.resolution_m
+        cx, cy = x_m + ahead_m * c, y_m + ahead_m * s
         ci, cj = self.cell_of(cx, cy)
         ri, rj = self.cell_of(x_m, y_m)
         nx, ny = self.shape
