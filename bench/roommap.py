@@ -19,7 +19,9 @@ config too: no rotation rescue of pairs whose images give no rotation), in the r
   the start within 8 m) with evidence within 0.15 m; `obstacles_seen`;
 - `free_outside_room`: free cells (robot centre) outside every true room;
   `free_collide`: inside, but closer than robot radius - 0.10 m to a surface;
-  `free_recall`: the start room's true free cells (0.20 m clearance) also free;
+  `free_in_sim_clearance`: inside, but where the simulator stops the robot
+  (closer than the world's `clearance_m`, 0.25 m, to a surface; the map
+  plans with a 0.20 m radius); `free_recall`: the start room's true free cells (0.20 m clearance) also free;
 - `frontier_wasted`: frontier cells (`RoomMap.frontier_mask`) whose every
   nearby unknown cell lies outside the true rooms (unknown behind a wall);
 - `door_open_map_frac` (two_rooms): fraction of seeds whose map has a free
@@ -175,6 +177,7 @@ def score_map(room: RoomMap, world, ref_wTb) -> dict:
     df = world.distance_to_nearest(fw)
     out["free_outside_room"] = int(np.count_nonzero(~ins))
     out["free_collide"] = int(np.count_nonzero(ins & (df < ROBOT_RADIUS_M - COLLIDE_SLACK_M)))
+    out["free_in_sim_clearance"] = int(np.count_nonzero(ins & (df < world.clearance_m)))
     start_room = next((r for r in world.rooms if world_polygon_contains(r, origin_w)), None)
     g = world.free_space_mask(res, clearance_m=ROBOT_RADIUS_M)
     xs, ys = g.cell_centers()
@@ -332,7 +335,7 @@ def main(argv=None) -> int:
             if db is not None:
                 rows.append({"world": wname, "seed": None, "peer": peer, "scenario": "door_bumps", **db})
     keys = ["wall_err_m_median", "long_wall_err_m_median", "occ_precision", "phantom_cells", "occ_recall", "obstacles_seen",
-            "obstacle_points_phantom_frac", "free_cells", "free_outside_room", "free_collide", "free_recall",
+            "obstacle_points_phantom_frac", "free_cells", "free_outside_room", "free_collide", "free_in_sim_clearance", "free_recall",
             "frontier_wasted", "map_cpu_s"]
     summary: dict = {}
     for wname in a.worlds.split(","):
