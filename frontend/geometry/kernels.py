@@ -1,19 +1,27 @@
-"""Compiled (numba) hot loops of the planar relative-pose pipeline (issue 3: speed).
+"""Compiled (numba) hot loops of the planar relative-pose pipeline (seed slides 14-15; issue 3: speed).
 
-The pure-numpy reference of every kernel stays where it was and is what the tests compare against:
-- `prosac_2pt` = `prosac.run_sac` with `planar_essential.solve_2pt_closed` and `SampsonData.sq`
-  (same growth function, non-randomness/maximality termination, full-set guard and soft score;
-  one sample at a time instead of batches, its own random stream, so individual draws differ);
-- `solve_2pt_one` = one row of `planar_essential.solve_2pt_closed`;
-- `refine_lm` = `refine.refine_planar` (same damping schedule and stopping rules);
-- `refine_rounds` = `relpose._refine_rounds_reference` (cheirality, LM, re-selection of inliers);
-- `sampson_res` = `SampsonData.residuals`, `depths` = `planar_essential.triangulate_depths`.
+What each kernel computes is defined by its pure-numpy (or PoseLib) reference, which stays where it
+was and is what tests/geometry/test_kernels.py compares against:
+- `prosac_2pt`: `prosac.run_sac` (PROSAC, Chum & Matas 2005, or RANSAC) with
+  `planar_essential.solve_2pt_closed` and `SampsonData.sq`: same growth function, non-randomness /
+  maximality termination tested at the same batch ends, full-set guard and soft score; one sample at
+  a time and its own random stream, so individual draws differ;
+- `solve_2pt_one`: one row of `planar_essential.solve_2pt_closed`;
+- `refine_lm`: `refine.refine_planar` (same damping schedule, stopping rules, exact Jacobian);
+- `refine_rounds`: `relpose._refine_rounds_reference` (cheirality, LM, re-selection of inliers);
+- `sampson_res`: `SampsonData.residuals`; `sampson_rows`: the rows `SampsonData` precomputes;
+  `depths`: `planar_essential.triangulate_depths`;
+- `plane_fit`: `relpose._plane_homography_reference` (`fit_planar_homography`, `transfer_errors`);
+- `parallax_median_px`: the median of `planar_essential.parallax_px`;
+- `refine_general_rounds` / `lm_general`: `general.refine_general` (PoseLib's truncated-loss
+  `refine_relative_pose`; same cost, analytic Jacobian, own damping: the same minimum);
+- `general_res`: `general.general_sampson`; `general_covariance`: `general.general_covariance`.
 
-Why compiled: on rendered room views a call of the pipeline is thousands of tiny numpy calls
-(measured: PROSAC 0.9 ms, refinement rounds 0.9 ms per call of 3.9 ms); compiled, they cost a few
-percent of that. `cache=True` keeps the compiled code in `__pycache__` (first import in a fresh
-checkout compiles for about 10-20 s, later processes load it in well under a second);
-`warm_up()` compiles/loads explicitly (benchmarks call it before timing).
+Why compiled: on rendered room views a call of the pipeline was thousands of tiny numpy calls
+(PROSAC 0.9 ms, refinement rounds 0.9 ms, plane test 1.4 ms of 3.9 ms per call); compiled they
+cost a few percent of that. `cache=True` keeps the compiled code in numba's cache (`__pycache__`):
+the first import after this file changes compiles for about 20-40 s, later processes load it in
+about 1 s; `warm_up()` compiles/loads explicitly (benchmarks call it before timing).
 """
 
 from __future__ import annotations
@@ -476,6 +484,7 @@ def warm_up() -> None:
     plane_fit(xa, xb, np.arange(12), 0.01, 2)
     parallax_median_px(0.1, ra, rb, mask, 500.0)
     general_covariance(R, tt, xa, xb, np.arange(12), 1e-5)
+    sampson_rows(xa, xb)
 
 
 # ------------------------------------------------------------------ general (5-DOF) refinement
@@ -869,3 +878,23 @@ def general_covariance(R, t, xa, xb, idx, min_sigma):
         G[0, k] = _wrap(b1 - b0) / eps
         G[1, k] = _wrap(d1 - d0) / eps
     return G @ cov5 @ G.T, sigma
+
+
+@njit(cache=True)
+def sampson_rows(xa, xb):
+    """The rows D (N, 4), F (N, 5) of `planar_essential.SampsonData` from (N, 2) normalised coordinates."""
+    n = xa.shape[0]
+    D = np.empty((n, 4))
+    F = np.empty((n, 5))
+    for i in range(n):
+        xa0, ya, xb0, yb = xa[i, 0], xa[i, 1], xb[i, 0], xb[i, 1]
+        D[i, 0] = ya * xb0
+        D[i, 1] = -ya
+        D[i, 2] = -yb * xa0
+        D[i, 3] = -yb
+        F[i, 0] = ya * ya + xb0 * xb0
+        F[i, 1] = -2.0 * xb0
+        F[i, 2] = yb * yb + xa0 * xa0
+        F[i, 3] = 2.0 * xa0
+        F[i, 4] = 1.0
+    return D, F

@@ -331,7 +331,10 @@ class SampsonData:
 
     __slots__ = ("D", "F", "_T", "_sub", "n")
 
-    def __init__(self, xa: np.ndarray, xb: np.ndarray, *, D: np.ndarray | None = None, F: np.ndarray | None = None):
+    def __init__(self, xa: np.ndarray, xb: np.ndarray, *, D: np.ndarray | None = None, F: np.ndarray | None = None,
+                 DF: tuple[np.ndarray, np.ndarray] | None = None):
+        if DF is not None:  # (D, F) computed elsewhere (`kernels.sampson_rows`)
+            D, F = DF
         if D is None:
             xa0, ya, xb0, yb = xa[:, 0], xa[:, 1], xb[:, 0], xb[:, 1]
             D = np.stack([ya * xb0, -ya, -yb * xa0, -yb], axis=1)

@@ -100,12 +100,13 @@ class RelPoseConfig:
     final_threshold_px: the sampling, the plane test and the mismatch test work at `threshold_px`
         (their statistics are measured with it); the reported estimate is then refined again on the
         inliers of this tighter threshold (None: off), the general one too if `general_final_refit`;
-        never below `final_threshold_sigmas` times the noise estimated at the wide threshold (nor above it).
+        never below `final_threshold_sigmas` times the noise (1.4826 MAD of the wide fit's residuals),
+        nor above `threshold_px` (synthetic Gaussian 0.5 px noise: no tightening, so the estimate stays
+        efficient: a fixed 1.0 px gave 1.33 x the CRLB instead of 1.17).
         Measured (medians, dir/rot deg; fixed 1.0 px): bench ideal-camera stream (600 evaluations)
         0.386/0.189 -> 0.377/0.167 (0.8 px: 0.340/0.158); 120 cached realistic-camera evaluations
-        0.440/0.349 -> 0.327/0.243 (0.8 px: 0.422/0.265, 1.2 px: 0.338/0.286); with the noise floor
-        at 2 / 2.5 / 3 sigmas: ideal 0.382/0.167, 0.384/0.181, 0.385/0.181; realistic 0.327/0.243,
-        0.327/0.225, 0.327/0.225.
+        0.440/0.349 -> 0.327/0.243 (0.8 px: 0.422/0.265, 1.2 px: 0.338/0.286); with the 3-sigma
+        (MAD) floor: ideal 0.384/0.167, realistic 0.327/0.243, synthetic 1.10 x CRLB.
     compiled: run the numba kernels (`kernels.py`); False runs their numpy/PoseLib references
         (same decisions; PROSAC draws from another random stream).
     """
@@ -139,7 +140,7 @@ class RelPoseConfig:
     plane_test_factor: float = 3.0
     compiled: bool = True
     final_threshold_px: float | None = 1.0
-    final_threshold_sigmas: float = 2.0
+    final_threshold_sigmas: float = 3.0
     general_final_refit: bool = True
 
     def __post_init__(self) -> None:
@@ -271,7 +272,12 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
     m = 2 if config.solver is Solver.TWO_POINT else 3
     min_k = max(config.min_inliers, m)
 
-    data = SampsonData(xa, xb)
+    if _use_kernels(config):
+        from . import kernels
+
+        data = SampsonData(None, None, D=None, F=None, DF=kernels.sampson_rows(xa, xb))
+    else:
+        data = SampsonData(xa, xb)
     gcache: dict = {}  # 5-DOF refinements by start (planar pose, inlier mask): shared by the plane and mismatch tests
     planar = _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache)
     if not config.mismatch_check:
@@ -322,6 +328,7 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
             cand = np.nonzero(np.abs(data.residuals(b, d)) < config.candidate_factor * thr)[0]
             ra, rb, xa, xb, order = (a[cand] for a in full)
             mask = mask2[cand]
+            data_c = None
     k = int(mask.sum())
     if k < min_k or fit is None:
         return _invalid(f"too few inliers after refinement ({k} < {min_k})", sac_iterations=sac.iterations)
@@ -353,8 +360,8 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
         # the tests above and the mismatch test use the wide threshold (their statistics are measured
         # with it); the reported estimate comes from the inliers of a tighter one
         diag["_wide"] = (b, d, mask, sigma)
-        thr_f = min(max(config.final_threshold_px / f, config.final_threshold_sigmas * sigma), thr)
-        data_f = data.subset(cand)
+        thr_f = min(max(config.final_threshold_px / f, config.final_threshold_sigmas * _robust_sigma(fit.residuals)), thr)
+        data_f = data_c if data_c is not None else data.subset(cand)
         m_f = np.abs(data_f.residuals(b, d)) < thr_f
         if m_f.sum() >= min_k:
             b_f, d_f, mask_f, fit_f = _refine_rounds(b, d, m_f, ra, rb, data_f, thr_f, False, config, m)
@@ -551,7 +558,8 @@ def _general_result(gen: GeneralFit, xa, xb, order, llr: float, planar: Relative
     if config.final_threshold_px is not None and config.general_final_refit:
         # like the planar estimate: the reported pose from the inliers of the tighter threshold
         thr = config.threshold_px / f
-        thr_f = min(max(config.final_threshold_px / f, config.final_threshold_sigmas * gen.noise), thr)
+        thr_f = min(max(config.final_threshold_px / f,
+                        config.final_threshold_sigmas * _robust_sigma(gen.residuals[gen.inlier_mask])), thr)
         m_f = np.abs(gen.residuals) < thr_f
         if m_f.sum() >= max(config.min_inliers, 6):
             if _use_kernels(config):
@@ -692,6 +700,11 @@ def _parallax_median(d: float, ra, rb, mask, f: float, config: RelPoseConfig) ->
 
         return float(kernels.parallax_median_px(float(d), ra, rb, mask, float(f)))
     return _median(parallax_px(d, ra[mask], rb[mask], f))
+
+
+def _robust_sigma(r: np.ndarray) -> float:
+    """Noise sigma from residuals by the median absolute value (1.4826 MAD; outliers near the threshold barely move it)."""
+    return 1.4826 * _median(np.abs(r)) if r.shape[0] else 0.0
 
 
 def _use_kernels(config: RelPoseConfig) -> bool:

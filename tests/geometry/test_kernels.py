@@ -246,3 +246,12 @@ def test_general_covariance_matches_the_reference(camera):
     got, s_got = kernels.general_covariance(g.R, g.t, xa, xb, idx, 1e-5)
     assert abs(s_got / s_ref - 1.0) < 1e-9
     np.testing.assert_allclose(got, ref, rtol=1e-3)  # analytic vs the reference's numerical 5-DOF Jacobian
+
+
+def test_sampson_rows_match(camera):
+    ra, rb, _ = _scene(camera, noise_px=NOISE_PX)
+    xa, xb = normalise_rays(ra), normalise_rays(rb)
+    ref = SampsonData(xa, xb)
+    D, F = kernels.sampson_rows(xa, xb)
+    np.testing.assert_array_equal(D, ref.D)
+    np.testing.assert_array_equal(F, ref.F)
