@@ -19,11 +19,14 @@ Adding a measurement (`add`):
    measurements -> REJECTED with a reason.
 3. One `ISAM2.update` per measurement. iSAM2 is not exception-safe: on an
    exception (indeterminate system arrives as RuntimeError) or a non-finite
-   estimate afterwards, the measurement is REJECTED with the logged reason,
-   the solver is rebuilt from the accepted factors (batch LM from the nodes'
-   initial values, then one iSAM2 update with the LM solution) and later
-   measurements go on. A rebuild costs a batch solve; it happens only on
-   failure (`Estimator.rebuilds` counts them).
+   estimate afterwards, a fresh solver is built from the accepted factors
+   plus the new ones (batch LM from the nodes' initial values, then one
+   iSAM2 update with the LM solution): iSAM2's incremental state can fail
+   where the whole problem is well posed (measured in a two_rooms mission:
+   an odometry step after repeated bumps). Only if that fails too is the
+   measurement REJECTED with the logged reason and the solver rebuilt from
+   the accepted factors alone; later measurements go on. A rebuild costs a
+   batch solve; it happens only on failure (`Estimator.rebuilds` counts them).
 
 A bearing needs the two nodes apart: if their current estimates are closer
 than `min_bearing_dist_m`, only the heading part of a relative pose is used
@@ -208,7 +211,8 @@ class Estimator(PoseQueries):
         return plan_measurement(m, self._nodes.__contains__, self._pose2, self.config)
 
     def _update(self, factors: gtsam.NonlinearFactorGraph, new_values: gtsam.Values, check_keys, new_keys=None) -> None:
-        """One iSAM2 update; on failure rebuild without these factors and raise UpdateFailed."""
+        """One iSAM2 update; on failure a fresh solver with these factors, else rebuild without them and
+        raise UpdateFailed."""
         try:
             self._isam.update(factors, new_values)
             # reading the touched poses runs iSAM2's (lazy) back-substitution: a NaN shows here
@@ -217,16 +221,45 @@ class Estimator(PoseQueries):
             if bad:
                 raise FloatingPointError(f"non-finite estimate for {[_key_name(k) for k in bad]} after the update")
         except (RuntimeError, ValueError, FloatingPointError) as e:
-            reason = f"iSAM2 update failed ({type(e).__name__}: {str(e).strip()[:300]}); solver rebuilt without it"
-            log.warning("%s", reason)
-            self._rebuild()
-            raise UpdateFailed(reason) from None
+            why = f"{type(e).__name__}: {str(e).strip()[:300]}"
+            # iSAM2's incremental state can fail where the whole problem is fine (relinearisation
+            # history, GOTCHAS): first retry on a fresh solver built from everything, this included
+            fresh = self._rebuild_with(factors, new_values, check_keys)
+            if fresh is None:
+                reason = f"iSAM2 update failed ({why}); solver rebuilt without it"
+                log.warning("%s", reason)
+                self._rebuild()
+                raise UpdateFailed(reason) from None
+            log.warning("iSAM2 update failed (%s); accepted on a solver rebuilt with it", why)
         self._graph.push_back(factors)
         self._initial.insert(new_values)
         self._nodes.update(new_keys if new_keys is not None else new_values.keys())
         self._version += 1
         self._fresh()
         self._pose_cache.update(fresh)  # the caller's next pose() query needs no second read
+
+    def _rebuild_with(self, factors: gtsam.NonlinearFactorGraph, new_values: gtsam.Values, check_keys
+                      ) -> dict | None:
+        """Fresh iSAM2 from the accepted factors plus these (batch LM first); the touched poses, or None
+        (then the solver is unusable and the caller rebuilds without them)."""
+        self.rebuilds += 1
+        graph = gtsam.NonlinearFactorGraph()
+        graph.push_back(self._graph)
+        graph.push_back(factors)
+        initial = gtsam.Values(self._initial)
+        initial.insert(new_values)
+        self._isam = gtsam.ISAM2(self.config.isam2_params())
+        self._version += 1
+        try:
+            values = gtsam.LevenbergMarquardtOptimizer(graph, initial).optimize()
+            self._isam.update(graph, values)
+            fresh = {k: self._isam.calculateEstimatePose2(k) for k in check_keys}
+        except (RuntimeError, ValueError) as e:
+            log.info("fresh solver with the new factors failed too (%s)", str(e).strip()[:200])
+            return None
+        if not all(_pose_finite(p) for p in fresh.values()):
+            return None
+        return fresh
 
     def _rebuild(self) -> None:
         """Fresh iSAM2 from the accepted factors: batch LM from the initial values, then one update."""

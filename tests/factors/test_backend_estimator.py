@@ -98,7 +98,8 @@ def test_failing_update_is_survived_and_later_measurements_accepted(caplog):
     with caplog.at_level(logging.WARNING, logger="factors.estimator"):
         with pytest.raises(UpdateFailed, match="Indeterminate"):
             est.add_factors(g, v)
-    assert "rebuilt" in caplog.text and est.rebuilds == 1
+    # two rebuilds: a fresh solver with the factor (indeterminate again), then one without it
+    assert "rebuilt" in caplog.text and est.rebuilds == 2
     assert not est.has(robot(6))
     np.testing.assert_allclose(est.pose(robot(5))[0], before, atol=1e-6)
     r = est.add(OdometryStep(robot(5), robot(6), 0.1, 0.5, 0.02, 0.03))
@@ -118,16 +119,34 @@ class _Exploding:
         return getattr(self.real, name)
 
 
-def test_add_rejects_the_offending_measurement_and_rebuilds():
+def test_a_failing_incremental_update_is_accepted_on_a_fresh_solver(caplog):
+    est = Estimator()
+    for m in chain(5):
+        est.add(m)
+    before = est.pose(robot(5))[0]
+    est._isam = _Exploding(est._isam)
+    step = OdometryStep(robot(5), robot(6), 0.1, 0.5, 0.02, 0.03)
+    with caplog.at_level(logging.WARNING, logger="factors.estimator"):
+        r = est.add(step)
+    assert r.ok and "accepted on a solver rebuilt with it" in caplog.text and est.rebuilds == 1
+    assert step in est.accepted_measurements() and est.has(robot(6))
+    np.testing.assert_allclose(est.pose(robot(5))[0], before, atol=1e-6)
+    assert est.pose(robot(6))[1].shape == (3, 3)
+    assert est.add(OdometryStep(robot(6), robot(7), 0.0, 0.4, 0.02, 0.03)).ok  # the fresh solver goes on
+
+
+def test_add_rejects_a_measurement_no_solver_takes(monkeypatch):
     est = Estimator()
     for m in chain(5):
         est.add(m)
     est._isam = _Exploding(est._isam)
-    bad = OdometryStep(robot(5), robot(6), 0.1, 0.5, 0.02, 0.03)
-    r = est.add(bad)
+    monkeypatch.setattr(Estimator, "_rebuild_with", lambda self, *a: None)  # the fresh solver refuses it too
+    step = OdometryStep(robot(5), robot(6), 0.1, 0.5, 0.02, 0.03)
+    r = est.add(step)
+    monkeypatch.undo()
     assert r.status is AddStatus.REJECTED and "simulated failure" in r.reason
-    assert bad not in est.accepted_measurements() and not est.has(robot(6))
-    assert est.add(bad).ok  # the rebuilt solver takes it
+    assert step not in est.accepted_measurements() and not est.has(robot(6))
+    assert est.add(step).ok  # the rebuilt solver takes it
     assert est.pose(robot(6))[1].shape == (3, 3)
 
 
