@@ -155,16 +155,26 @@ def _k_scalar(p, eta):
 
 
 @njit(cache=True)
-def prosac_2pt(xa, xb, D, F, thr, prosac, max_it, min_it, eta, full_conf, Tp_all, i_min, pre_idx, seed, batch_size):
+def prosac_2pt(xa, xb, D, F, thr, prosac, max_it, min_it, eta, full_conf, Tp_all, i_min, pre_size, seed, batch_size):
     """PROSAC (prosac=True) or RANSAC over the closed-form 2-point solver; see `prosac.run_sac`.
 
     Tp_all (N - 1,): the growth function T'_n for n = 2..N; i_min (N - 1,): non-randomness minima.
-    pre_idx: fixed random subset for preemptive scoring (empty: off): a hypothesis is scored on all
-    data only when its inlier count on the subset reaches the best one's minus a margin.
+    pre_size: size of the fixed random subset of preemptive scoring (0, or N <= 2 pre_size: off): a
+    hypothesis is scored on all data only when its inlier count on the subset reaches the best one's
+    minus a margin.
     Returns (model (2,), mask (N,), count, iterations, hypotheses, subset size n*, found).
     """
     np.random.seed(seed)
     N = xa.shape[0]
+    # the fixed random subset of the preemptive scoring (partial Fisher-Yates, sorted)
+    if pre_size > 0 and N > 2 * pre_size:
+        perm = np.arange(N)
+        for q in range(pre_size):
+            j = q + int(np.random.random() * (N - q))
+            perm[q], perm[j] = perm[j], perm[q]
+        pre_idx = np.sort(perm[:pre_size])
+    else:
+        pre_idx = np.zeros(0, dtype=np.int64)
     m = 2
     thr2 = thr * thr
     inv_thr2 = 1.0 / thr2
@@ -474,7 +484,7 @@ def warm_up() -> None:
     Tp = np.arange(1.0, 12.0)
     imin = np.zeros(11)
     for pro in (True, False):
-        prosac_2pt(xa, xb, D, F, 0.01, pro, 20, 0, 0.99, 0.95, Tp, imin, np.arange(4, dtype=np.int64), 0, 64)
+        prosac_2pt(xa, xb, D, F, 0.01, pro, 20, 0, 0.99, 0.95, Tp, imin, 4, 0, 64)
     mask = np.ones(12, dtype=np.bool_)
     refine_rounds(D, F, ra, rb, mask, 0.1, 0.0, 0.01, False, 2, 3, 15, 1e-6, 1e-5)
     sampson_res(D, F, 0.1, 0.0)

@@ -169,15 +169,11 @@ def run_sac_2pt_compiled(xa: np.ndarray, xb: np.ndarray, D: np.ndarray, F: np.nd
     if N < m:
         return SacResult(None, empty, 0, 0, 0, N, reason=f"too few data ({N} < {m})")
     _, Tp_all, i_min = prosac_schedule(N, m, config)
-    rng = np.random.default_rng(config.seed)
-    pre = np.zeros(0, dtype=np.int64)
-    if config.preempt_size and N > 2 * config.preempt_size:
-        pre = np.sort(rng.choice(N, config.preempt_size, replace=False)).astype(np.int64)
     model, mask, count, it, hyps, n_star, found = kernels.prosac_2pt(
         np.ascontiguousarray(xa), np.ascontiguousarray(xb), D, F, float(config.threshold),
         config.sampler is Sampler.PROSAC, int(config.max_iterations), int(config.min_iterations),
-        float(config.confidence), float(config.full_set_confidence), Tp_all, i_min, pre, int(config.seed),
-        int(config.batch_size))
+        float(config.confidence), float(config.full_set_confidence), Tp_all, i_min, int(config.preempt_size or 0),
+        int(config.seed), int(config.batch_size))
     if not found:
         return SacResult(None, empty, 0, it, hyps, N, reason="no valid hypothesis from any sample")
     return SacResult(model, mask, int(count), int(it), int(hyps), int(n_star))

@@ -308,7 +308,13 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
     # everything after sampling works on the candidates near the model (the far outliers cannot
     # become inliers of a refined or alternative model, and cost every later step their share)
     full = (ra, rb, xa, xb, order)
-    cand = np.nonzero(data.sq(sac.model[None, :])[0] < (config.candidate_factor * thr) ** 2)[0]
+    if _use_kernels(config):
+        from . import kernels
+
+        r_sac = kernels.sampson_res(data.D, data.F, b, d)
+        cand = np.nonzero(np.abs(r_sac) < config.candidate_factor * thr)[0]
+    else:
+        cand = np.nonzero(data.sq(sac.model[None, :])[0] < (config.candidate_factor * thr) ** 2)[0]
     ra, rb, xa, xb, order, mask = ra[cand], rb[cand], xa[cand], xb[cand], order[cand], mask[cand]
     data_c = data.subset(cand)
 
