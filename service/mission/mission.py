@@ -116,6 +116,35 @@ def _ambiguity_agrees(rel, tol_rad: float = math.radians(0.3)) -> bool:
     return abs(_wrap(d1 - d2)) < tol_rad and abs(_wrap(b1 - b2)) < 3 * tol_rad
 
 
+def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, tol_rad: float = math.radians(0.5)):
+    """Heading change b - a of two images taken at one position (a pure rotation), or None.
+
+    For a rotation about the vertical axis every matched ray's azimuth in the
+    level ideal frame (atan2(x, z), x right) moves by the same angle:
+    dtheta = median(azimuth_b - azimuth_a), refined on the matches within
+    `tol_rad` of it. Exact for a pure rotation, where the planar two-view
+    model is degenerate (its dtheta was measured up to 1 deg off on such
+    pairs, 5 of its sigmas). Returns (dtheta_rad, sigma_rad, inliers).
+    """
+    from frontend.features import match
+
+    m = match(fa, fb)
+    if len(m) < min_inliers:
+        return None
+    pa, pb = m.points(fa, fb)
+    ra, rb = camera.pixels_to_ideal_rays(pa), camera.pixels_to_ideal_rays(pb)
+    d = np.arctan2(rb[:, 0], rb[:, 2]) - np.arctan2(ra[:, 0], ra[:, 2])
+    d = (d + math.pi) % (2 * math.pi) - math.pi
+    med = float(np.median(d))
+    inl = np.abs(d - med) < tol_rad
+    if int(inl.sum()) < min_inliers:
+        return None
+    di = d[inl]
+    med = float(np.median(di))
+    sig = 1.4826 * float(np.median(np.abs(di - med))) / math.sqrt(di.size)
+    return med, max(sig, 1e-4), int(di.size)
+
+
 def heading_consensus(offsets_rad, tol_rad: float) -> tuple[float, np.ndarray]:
     """(median offset, mask of the offsets within tol of it); offsets are small wrapped angles."""
     o = np.asarray(offsets_rad, float)
@@ -134,7 +163,8 @@ class StopRelocaliser:
     with the changes on, seed 0: stops 1.0-1.8 m off, target 6 never imaged
     where the coverage believed). After each stop:
     1. panorama: consecutive images at the stop are a pure rotation; their
-       dtheta from vision (gated against odometry) makes the stop rigid;
+       dtheta from vision (`rotation_between`, gated against odometry) makes
+       the stop rigid;
     2. keyframes: every image is matched with the nearest keyframes of
        similar heading (room-estimation images, earlier well-localised stop
        images); each answer implies the stop's heading; only answers agreeing
@@ -191,13 +221,21 @@ class StopRelocaliser:
             ea, eb = self._est(ka), self._est(kb)
             if ea is None or eb is None:
                 continue
-            rel = self._relpose(fa, fb)
-            if rel is None or int(getattr(rel, "num_inliers", 0)) < c.min_inliers // 2:
+            try:
+                rot = rotation_between(self.ctx.camera, fa, fb)
+            except Exception as e:  # noqa: BLE001 - no rotation is no measurement
+                log.debug("panorama rotation failed: %s", e)
+                rot = None
+            if rot is None:
                 continue
-            if not (rel.valid or _ambiguity_agrees(rel)):
-                continue
-            if abs(_wrap(rel.dtheta_rad - (eb[0][2] - ea[0][2]))) < math.radians(c.panorama_tol_deg):
-                pano += self._add(ka, kb, rel, bearing=False)
+            dth, sig, _ = rot
+            if abs(_wrap(dth - (eb[0][2] - ea[0][2]))) < math.radians(c.panorama_tol_deg):
+                try:
+                    self.ctx.add(RelativePose(ka, kb, 0.0, dth, 1.0, max(sig, math.radians(c.min_sigma_dtheta_deg)),
+                                              0.0, False))
+                    pano += 1
+                except Exception as e:  # noqa: BLE001 - an unusable measurement is dropped
+                    log.debug("panorama link %s->%s not added: %s", ka, kb, e)
         cands = []
         kf_est = {}
         for key, f in shots:
