@@ -106,7 +106,9 @@ class RelPoseConfig:
         Measured (medians, dir/rot deg; fixed 1.0 px): bench ideal-camera stream (600 evaluations)
         0.386/0.189 -> 0.377/0.167 (0.8 px: 0.340/0.158); 120 cached realistic-camera evaluations
         0.440/0.349 -> 0.327/0.243 (0.8 px: 0.422/0.265, 1.2 px: 0.338/0.286); with the 3-sigma
-        (MAD) floor: ideal 0.384/0.167, realistic 0.327/0.243, synthetic 1.10 x CRLB.
+        (MAD) floor, PROSAC seeds 0/1/2: ideal 1.0 px 0.350/0.166, 0.384/0.206, 0.381/0.183; 0.9 px
+        0.325/0.169, 0.358/0.185, 0.354/0.181 (realistic 0.341/0.217 -> 0.327/0.186); synthetic
+        1.10 x CRLB (the floor: no tightening).
     compiled: run the numba kernels (`kernels.py`); False runs their numpy/PoseLib references
         (same decisions; PROSAC draws from another random stream).
     """
@@ -139,7 +141,7 @@ class RelPoseConfig:
     plane_cost_needs_counts: bool = False
     plane_test_factor: float = 3.0
     compiled: bool = True
-    final_threshold_px: float | None = 1.0
+    final_threshold_px: float | None = 0.9
     final_threshold_sigmas: float = 3.0
     general_final_refit: bool = True
 
