@@ -544,15 +544,10 @@ class _Mission:
             return
         p = _pose_est(self.ctx)
         th = math.atan2(wp[1] - p[1], wp[0] - p[0])
-        r = self.room.resolution_m
-        for s in np.arange(0.15, 0.45, r * 0.5):
-            cx, cy = p[0] + s * math.cos(th), p[1] + s * math.sin(th)
-            i, j = self.room.cell_of(cx, cy)
-            for di in (-2, -1, 0, 1, 2):
-                for dj in (-2, -1, 0, 1, 2):
-                    if self.room.inside(i + di, j + dj) and di * di + dj * dj <= 5:
-                        self.room.free[i + di, j + dj] = False
-        log.info("blocked near (%.2f, %.2f): map updated", p[0], p[1])
+        # `RoomMap.mark_blocked` never splits the free space: a bumped door post narrows the door, it
+        # does not shut it (the old 0.45 m disc did, and every later plan through the door failed)
+        closed = self.room.mark_blocked(p[0], p[1], th, self.cfg.room.robot_radius_m)
+        log.info("blocked near (%.2f, %.2f): %d map cells closed", p[0], p[1], closed)
 
     # ----------------------------------------------------------- homing
     def home_onto(self, kind: str, tid: int | None, features: Features, node: NodeKey) -> bool:
