@@ -8,6 +8,8 @@
 - `general`: PoseLib 5-point fallback reduced to (bearing, dtheta) with covariance.
 - `crlb`: Cramer-Rao bound of (bearing, dtheta).
 - `tilt`: mount tilt (pitch, roll) from rotation axes seen in the camera frame.
+- `kernels`: the compiled (numba) hot loops of the above; each has its numpy/PoseLib reference
+  (`RelPoseConfig(compiled=False)` runs the references; tests compare both).
 """
 
 from .relpose import (RelativePoseResult, RelPoseConfig, Solver, estimate_planar_relative_pose,
