@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -193,12 +193,21 @@ def refine_general(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: np.ndarra
     t = t / max(float(np.linalg.norm(t)), 1e-300)
     if r is None:
         r = general_sampson(R, t, xa, xb)
-    k = int(m.sum())
+    fit = fit_from_refinement(R, t, m, r, min_sigma, converged=done)
+    if fit.valid and with_covariance:
+        fit = replace(fit, cov=general_covariance(R, t, xa[m], xb[m], min_sigma)[0])
+    return fit
+
+
+def fit_from_refinement(R: np.ndarray, t: np.ndarray, mask: np.ndarray, residuals: np.ndarray, min_sigma: float,
+                        *, converged: bool) -> GeneralFit:
+    """The `GeneralFit` of a refined (R, t) with its inlier mask and Sampson residuals (no covariance):
+    invalid below 6 inliers; sigma from the inlier residuals with 5 degrees of freedom removed."""
+    k = int(mask.sum())
     b, d = Rt_to_planar(R, t)
+    nan2 = np.full((2, 2), np.nan)
     if k < 6:
-        return GeneralFit(False, f"too few general inliers ({k} < 6)", R, t, m, k, b, d, np.full((2, 2), np.nan),
-                          math.nan, r)
-    rin = r[m]
+        return GeneralFit(False, f"too few general inliers ({k} < 6)", R, t, mask, k, b, d, nan2, math.nan, residuals)
+    rin = residuals[mask]
     sigma = max(math.sqrt(float(rin @ rin) / max(k - 5, 1)), float(min_sigma))
-    cov = general_covariance(R, t, xa[m], xb[m], min_sigma)[0] if with_covariance else np.full((2, 2), np.nan)
-    return GeneralFit(True, "", R, t, m, k, b, d, cov, sigma, r, converged=done)
+    return GeneralFit(True, "", R, t, mask, k, b, d, nan2, sigma, residuals, converged=converged)

@@ -51,8 +51,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .general import GeneralFit, estimate_general, general_covariance, refine_general
-from .planar_essential import (Rt_to_planar, SampsonData, fit_planar_homography, homography_planar_poses, normalise_rays,
+from .general import GeneralFit, estimate_general, fit_from_refinement, general_covariance, refine_general
+from .planar_essential import (SampsonData, fit_planar_homography, homography_planar_poses, normalise_rays,
                                parallax_px, planar_pose_to_Rt, solve_2pt_closed, solve_3pt_linear, transfer_errors,
                                triangulate_depths, wrap_angle)
 from .prosac import CallableProblem, SacConfig, Sampler, run_sac, run_sac_2pt_compiled
@@ -475,14 +475,7 @@ def refine_general_compiled(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: 
     R, t, m, r, done = kernels.refine_general_rounds(np.ascontiguousarray(R0, dtype=float),
                                                      np.ascontiguousarray(t0, dtype=float), xa, xb, mask,
                                                      float(threshold), int(rounds), int(max_iterations))
-    k = int(m.sum())
-    b, d = Rt_to_planar(R, t)
-    if k < 6:
-        return GeneralFit(False, f"too few general inliers ({k} < 6)", R, t, m, k, b, d, np.full((2, 2), np.nan),
-                          math.nan, r)
-    rin = r[m]
-    sigma = max(math.sqrt(float(rin @ rin) / max(k - 5, 1)), float(min_sigma))
-    return GeneralFit(True, "", R, t, m, k, b, d, np.full((2, 2), np.nan), sigma, r, converged=bool(done))
+    return fit_from_refinement(R, t, m, r, min_sigma, converged=bool(done))
 
 
 def _plane_homography_reference(xam: np.ndarray, xbm: np.ndarray, keep_thr: float) -> tuple[np.ndarray, np.ndarray]:
