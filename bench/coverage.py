@@ -12,7 +12,9 @@ reference returns and their homing images are counted). Each search resumes
 from the room estimation (its measurements replayed, the robot at the scan's
 true end pose), so every planner has the scan images as keyframes.
 A world where both planners recognise every target at their first stop is
-flagged `search_trivial` (its ratios then say nothing about the planners).
+flagged `search_trivial` (its ratios then say nothing about the planners). The top-level
+`images_ratio_ours_over_lawnmower` / `travel_ratio_ours_over_lawnmower` are the worst world's (the targets
+hold on every world), named by `*_worst_world`.
 
 The lawnmower's spacing is the largest of `SPACINGS_M` that finds every target
 in every seed on that world (tried from the largest down; a failing seed
@@ -200,9 +202,11 @@ def main(argv=None) -> int:
         "seeds_per_world": n_seeds, "worlds": per, "wall_s": round(time.perf_counter() - t0, 1),
         "note": "search only (detection, no homing), from the end of room estimation; medians over seeds",
     }
-    if out["lawnmower_images"]:
-        out["images_ratio_ours_over_lawnmower"] = round(out["ours_images"] / out["lawnmower_images"], 3)
-        out["travel_ratio_ours_over_lawnmower"] = round(out["ours_travel_m"] / max(out["lawnmower_travel_m"], 1e-9), 3)
+    # the targets hold on every world: the headline ratio is the worst world's (per-world medians' ratio)
+    for k in ("images_ratio_ours_over_lawnmower", "travel_ratio_ours_over_lawnmower"):
+        vals = [r[k] for r in per if r.get(k) is not None]
+        out[k] = max(vals) if vals else None
+        out[k + "_worst_world"] = per[int(np.argmax(vals))]["world"] if vals else None
     Path(args.json).write_text(json.dumps(out, indent=2))
     print(f"{'world':>10} {'spacing':>8} {'ours img':>9} {'lawn img':>9} {'rand img':>9} {'ours m':>7} "
           f"{'lawn m':>7} {'found':>6} {'changes':>8}")
@@ -214,8 +218,10 @@ def main(argv=None) -> int:
               f"  ratios img {f(r['images_ratio_ours_over_lawnmower'], 2)} travel "
               f"{f(r['travel_ratio_ours_over_lawnmower'], 2)}"
               + ("  (trivial: every target recognised at the first stop)" if r.get("search_trivial") else ""))
-    print(f"medians: ours/lawnmower images {out['images_ratio_ours_over_lawnmower']} (target <= 0.6), "
-          f"travel {out['travel_ratio_ours_over_lawnmower']} (target <= 0.8); found rate {out['found_rate']:.2f}, "
+    print(f"worst world: ours/lawnmower images {out['images_ratio_ours_over_lawnmower']} "
+          f"({out['images_ratio_ours_over_lawnmower_worst_world']}, target <= 0.6), "
+          f"travel {out['travel_ratio_ours_over_lawnmower']} ({out['travel_ratio_ours_over_lawnmower_worst_world']}, "
+          f"target <= 0.8); found rate {out['found_rate']:.2f}, "
           f"with changes {out['found_rate_changes']:.2f}; {out['wall_s']} s")
     return 0
 
