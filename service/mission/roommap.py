@@ -19,6 +19,10 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
+EDGE_CELL_WEIGHT = 3.0
+"""Path planning: a step into a free cell next to a non-free one costs this many times its length, so paths keep
+one cell (0.1 m) more off obstacles where there is room (the planning radius is bare: a driver stopping earlier bumps)."""
+
 
 class RoomMapError(ValueError):
     """A room map is malformed or a query falls outside it."""
@@ -175,8 +179,12 @@ class RoomMap:
         return closed
 
     # ------------------------------------------------------------ path planning
-    def geodesic_from(self, x_m: float, y_m: float) -> np.ndarray:
-        """(nx, ny) shortest 8-connected path length over free cells from (x, y), inf where unreachable."""
+    def geodesic_from(self, x_m: float, y_m: float, cell_weight: np.ndarray | None = None) -> np.ndarray:
+        """(nx, ny) shortest 8-connected path length over free cells from (x, y), inf where unreachable.
+
+        `cell_weight` (nx, ny) >= 1 multiplies the length of a step into a cell (path planning: cells at the
+        edge of the free space cost more); default: plain metres.
+        """
         nx, ny = self.shape
         dist = np.full((nx, ny), np.inf)
         i0, j0 = self.cell_of(x_m, y_m)
@@ -195,7 +203,7 @@ class RoomMap:
             for di, dj, c in steps:
                 a, b = i + di, j + dj
                 if 0 <= a < nx and 0 <= b < ny and free[a, b]:
-                    nd = d + c
+                    nd = d + (c if cell_weight is None else c * cell_weight[a, b])
                     if nd < dist[a, b]:
                         dist[a, b] = nd
                         heapq.heappush(heap, (nd, a, b))
@@ -206,7 +214,11 @@ class RoomMap:
         gx, gy = goal_xy
         if not self.is_free(gx, gy):
             gx, gy = self.nearest_free(gx, gy)
-        dist = self.geodesic_from(gx, gy)  # distance-to-goal field, then descend it from the start
+        # distance-to-goal field, then descend it from the start; cells on the edge of the free space lie at the
+        # bare planning radius from an obstacle, where a driver that stops a little earlier bumps (two_rooms: the
+        # same door post, again and again): they cost EDGE_CELL_WEIGHT times their length
+        edge = self.edge_cells()
+        dist = self.geodesic_from(gx, gy, np.where(edge, EDGE_CELL_WEIGHT, 1.0))
         i, j = self.cell_of(*start_xy)
         if not self.inside(i, j) or not np.isfinite(dist[i, j]):
             sx, sy = self.nearest_free(*start_xy)
@@ -230,21 +242,36 @@ class RoomMap:
             i, j = best
             cells.append(best)
         pts = [start_xy] + [self.centre_of(a, b) for a, b in cells[1:-1]] + [(gx, gy)]
-        return self._shortcut(pts)
+        return self._shortcut(pts, edge)
 
-    def segment_free(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
-        n = max(2, int(math.hypot(b[0] - a[0], b[1] - a[1]) / (self.resolution_m * 0.5)) + 1)
+    def edge_cells(self) -> np.ndarray:
+        """Free cells with a non-free 8-neighbour (or on the grid border)."""
+        blocked = np.pad(~self.free, 1, constant_values=True)
+        return self.free & dilate(blocked, 1)[1:-1, 1:-1]
+
+    def segment_free(self, a: tuple[float, float], b: tuple[float, float], avoid: np.ndarray | None = None,
+                     end_margin_m: float = 0.0) -> bool:
+        """Every point of the segment a-b on a free cell; with `avoid`, also off those cells except within
+        `end_margin_m` of either end."""
+        length = math.hypot(b[0] - a[0], b[1] - a[1])
+        n = max(2, int(length / (self.resolution_m * 0.5)) + 1)
         for t in np.linspace(0.0, 1.0, n)[1:-1]:
-            if not self.is_free(a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])):
+            x, y = a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])
+            if not self.is_free(x, y):
                 return False
+            if avoid is not None and min(t, 1.0 - t) * length > end_margin_m:
+                i, j = self.cell_of(x, y)
+                if avoid[i, j]:
+                    return False
         return True
 
-    def _shortcut(self, pts: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    def _shortcut(self, pts: list[tuple[float, float]], edge: np.ndarray) -> list[tuple[float, float]]:
+        """Line-of-sight shortening that keeps off the edge cells (but may start or end on one)."""
         out = [pts[0]]
         k = 0
         while k < len(pts) - 1:
             nxt = len(pts) - 1
-            while nxt > k + 1 and not self.segment_free(pts[k], pts[nxt]):
+            while nxt > k + 1 and not self.segment_free(pts[k], pts[nxt], edge, 1.5 * self.resolution_m):
                 nxt -= 1
             out.append(pts[nxt])
             k = nxt

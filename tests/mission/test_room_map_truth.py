@@ -25,6 +25,7 @@ PHANTOM_FREE_RADIUS_M = 0.15
 REAL_WALL_ERR_TOL_M = 0.10
 REAL_PRECISION_MIN = 0.85
 ROBOT_RADIUS_M = RoomEstimationConfig().robot_radius_m
+PATH_CLEARANCE_M = 0.12  # extra clearance of a planned path to the non-free cells through a 0.6 m door
 
 _BENCH = Path(__file__).resolve().parents[2] / "bench" / "roommap.py"
 
@@ -212,3 +213,35 @@ def test_real_scan_matches_simulator_truth():
     assert s["long_wall_err_m_median"] < REAL_WALL_ERR_TOL_M, s
     assert s["occ_precision"] > REAL_PRECISION_MIN, s
     assert s["obstacles_seen"] == len(world.obstacles), s
+
+
+# ------------------------------------------------------------------ path planning
+def test_paths_keep_off_the_edge_of_the_free_space_where_there_is_room():
+    from service.mission.roommap import RoomMap
+
+    # a 4 x 2 m room of free cells (already the robot-centre free space) split by a wall at x = 2 m with a
+    # 0.6 m door at y 0.4-1.0 m, off the straight line from start to goal: the path bends through it
+    res = 0.1
+    free = np.zeros((40, 20), bool)
+    free[1:39, 1:19] = True
+    free[19:21, :] = False
+    free[19:21, 4:10] = True
+    room = RoomMap(np.zeros((0, 4)), np.zeros((0, 3)), free, ~free, 0.0, 0.0, res, np.zeros((0, 3)))
+    ii, jj = np.nonzero(~free)
+    cx, cy = (ii + 0.5) * res, (jj + 0.5) * res
+
+    def clearance_m(path):
+        pts = np.array(path)
+        return min(float(np.min(np.hypot(cx - x, cy - y)))
+                   for a, b in zip(pts[:-1], pts[1:]) for x, y in (a + t * (b - a) for t in np.linspace(0, 1, 50)))
+
+    path = room.plan_path((0.5, 1.6), (3.5, 1.6))
+    assert path is not None
+    # measured: 0.13 m with the edge-cell cost, 0.092 m for the plain shortest path grazing the door post
+    assert clearance_m(path) >= PATH_CLEARANCE_M, path
+    # a one-cell passage (nothing but edge cells) is still planned through
+    free2 = free.copy()
+    free2[19:21, 4:10] = False
+    free2[19:21, 6] = True
+    room2 = RoomMap(np.zeros((0, 4)), np.zeros((0, 3)), free2, ~free2, 0.0, 0.0, res, np.zeros((0, 3)))
+    assert room2.plan_path((0.5, 1.6), (3.5, 1.6)) is not None
