@@ -67,6 +67,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     from service.nodes.runner import run_all
 
     cfg = make_config(args, default_listen=(DEFAULT_HUB_ENDPOINT,))
+    if cfg.planner.camera_calibration:
+        from service.calibration_store import CalibrationFileError, load_tilt_calibration
+
+        try:  # refuse a bad file before any node starts
+            load_tilt_calibration(cfg.planner.camera_calibration)
+        except CalibrationFileError as e:
+            print(f"visnav run: {e}", file=sys.stderr)
+            return 2
     out = run_all(cfg, mission=args.mission, nav_trials=args.nav_trials,
                   run_dir=Path(args.run_dir) if args.run_dir else None, on_progress=_print_progress,
                   serve=args.serve)

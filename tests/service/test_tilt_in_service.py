@@ -103,3 +103,15 @@ def test_calibrate_camera_command_stores_a_usable_file(tmp_path, capsys):
     true = load_world(shipped_world_path("small")).cameras["realistic"].camera
     assert abs(math.degrees(cal.pitch_rad - true.pitch_rad)) < TILT_CALIB_TOL_DEG
     assert abs(math.degrees(cal.roll_rad - true.roll_rad)) < TILT_CALIB_TOL_DEG
+
+
+def test_run_refuses_a_bad_calibration_file_before_starting(tmp_path, capsys):
+    from service.cli import main
+
+    bad = tmp_path / "cal.json"
+    bad.write_text('{"schema": "visnav.TiltCalibration.v1", "pitch_deg": "three"}')
+    assert main(["run", "--world", "small", "--mission", "scripted", "--camera-calibration", str(bad),
+                 "--log-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "pitch_deg: expected a finite number" in err and str(bad) in err
+    assert not any(tmp_path.glob("*/run.mcap")), "no run was started"
