@@ -86,6 +86,7 @@ class RoomEstimationConfig:
     clip_wall_min_len_m: float = 1.5
     """only walls at least this long clip the bound (a box face fitted as a short wall must not cut its shadow)."""
     unknown_reachable_only: bool = True
+    """unknown = only what the free space reaches without crossing walls or evidence (no frontiers behind walls)."""
     wall_extend_max_m: float = 3.0
     """fitted walls are lengthened across blind stretches (nothing seen beyond) by at most this much."""
     occlusion_depth_m: float = 0.5
@@ -96,7 +97,6 @@ class RoomEstimationConfig:
     rescue_step_deg: float = 0.1
     rescue_min_agree: float = 0.5
     rescue_min_points: int = 30
-    """unknown = only what the free space reaches without crossing walls or evidence (no frontiers behind walls)."""
 
     @classmethod
     def raw(cls, **kw) -> "RoomEstimationConfig":

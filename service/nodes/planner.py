@@ -231,7 +231,7 @@ class PlannerNode:
     def run(self, mission: str = "full", mission_config: Any = None) -> Any:
         """mission: "full" (`service.mission.mission.run_mission`) or "scripted" (`scripted_excursion`)."""
         with self._nav_lock:
-            if (self.calibrate_tilt or self.camera_calibration) and self.tilt_calibration is None:
+            if self.levels_camera and self.tilt_calibration is None:
                 self.calibrate()
             if mission == "scripted":
                 self.mission_result = scripted_excursion(self.ctx)
@@ -241,6 +241,11 @@ class PlannerNode:
             self.mission_result = run_mission(self.ctx, mission_config or MissionConfig())
             self.room = getattr(self.mission_result, "room", None)
             return self.mission_result
+
+    @property
+    def levels_camera(self) -> bool:
+        """The camera is levelled before the mission: from in-place turns or a stored calibration."""
+        return bool(self.calibrate_tilt or self.camera_calibration)
 
     def calibrate(self) -> None:
         """Level the camera before the mission (issue 7): the planar model needs the true vertical.

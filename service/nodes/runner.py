@@ -180,7 +180,7 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
     nodes = start_nodes(bus, config, NODE_NAMES, run_dir / "run.mcap", on_progress=on_progress,
                         collect_truth=True, frontend_compute=frontend_compute)
     try:
-        if config.planner.calibrate_tilt or config.planner.camera_calibration:
+        if nodes.planner.levels_camera:
             nodes.planner.calibrate()
         # evaluation only: the reference is anchored where the mission starts, after any calibration turns
         nodes.reference_truth = tuple(float(v) for v in nodes.robot.true_pose)
