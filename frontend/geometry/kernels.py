@@ -501,27 +501,28 @@ def warm_up() -> None:
 @njit(cache=True)
 def general_res(R, t, xa, xb, idx):
     """Signed Sampson errors of E = [t]x R on rows idx (see `general.general_sampson`)."""
-    E = np.empty((3, 3))
-    for j in range(3):
-        # [t]x R: row 0 = t1 R2 - t2 R1, row 1 = t2 R0 - t0 R2, row 2 = t0 R1 - t1 R0
-        E[0, j] = t[1] * R[2, j] - t[2] * R[1, j]
-        E[1, j] = t[2] * R[0, j] - t[0] * R[2, j]
-        E[2, j] = t[0] * R[1, j] - t[1] * R[0, j]
+    E = _essential(R, t)
     n = idx.shape[0]
     out = np.empty(n)
     for k in range(n):
         i = idx[k]
-        a0, a1 = xa[i, 0], xa[i, 1]
-        b0, b1 = xb[i, 0], xb[i, 1]
-        e0 = E[0, 0] * a0 + E[0, 1] * a1 + E[0, 2]
-        e1 = E[1, 0] * a0 + E[1, 1] * a1 + E[1, 2]
-        e2 = E[2, 0] * a0 + E[2, 1] * a1 + E[2, 2]
-        f0 = E[0, 0] * b0 + E[1, 0] * b1 + E[2, 0]
-        f1 = E[0, 1] * b0 + E[1, 1] * b1 + E[2, 1]
-        num = b0 * e0 + b1 * e1 + e2
-        den = e0 * e0 + e1 * e1 + f0 * f0 + f1 * f1
-        out[k] = num / math.sqrt(max(den, 1e-300))
+        num, den = _gen_row(E, xa[i, 0], xa[i, 1], xb[i, 0], xb[i, 1])[5:7]
+        out[k] = num / math.sqrt(den)
     return out
+
+
+@njit(cache=True, inline="always")
+def _gen_row(E, a0, a1, b0, b1):
+    """One correspondence under E: (e0, e1, e2) = E (a, 1), (f0, f1) = first two of E^T (b, 1), the epipolar
+    residual num = (b, 1)^T E (a, 1) and the Sampson denominator den (floored at 1e-300)."""
+    e0 = E[0, 0] * a0 + E[0, 1] * a1 + E[0, 2]
+    e1 = E[1, 0] * a0 + E[1, 1] * a1 + E[1, 2]
+    e2 = E[2, 0] * a0 + E[2, 1] * a1 + E[2, 2]
+    f0 = E[0, 0] * b0 + E[1, 0] * b1 + E[2, 0]
+    f1 = E[0, 1] * b0 + E[1, 1] * b1 + E[2, 1]
+    num = b0 * e0 + b1 * e1 + e2
+    den = max(e0 * e0 + e1 * e1 + f0 * f0 + f1 * f1, 1e-300)
+    return e0, e1, e2, f0, f1, num, den
 
 
 @njit(cache=True)
@@ -569,6 +570,7 @@ def _tcost(r, thr2):
 
 @njit(cache=True)
 def _essential(R, t):
+    """E = [t]x R: row 0 = t1 R2 - t2 R1, row 1 = t2 R0 - t0 R2, row 2 = t0 R1 - t1 R0."""
     E = np.empty((3, 3))
     for j in range(3):
         E[0, j] = t[1] * R[2, j] - t[2] * R[1, j]
@@ -585,13 +587,7 @@ def _gen_cost(R, t, xa, xb, idx, thr2):
     for k in range(idx.shape[0]):
         i = idx[k]
         a0, a1, b0, b1 = xa[i, 0], xa[i, 1], xb[i, 0], xb[i, 1]
-        e0 = E[0, 0] * a0 + E[0, 1] * a1 + E[0, 2]
-        e1 = E[1, 0] * a0 + E[1, 1] * a1 + E[1, 2]
-        e2 = E[2, 0] * a0 + E[2, 1] * a1 + E[2, 2]
-        f0 = E[0, 0] * b0 + E[1, 0] * b1 + E[2, 0]
-        f1 = E[0, 1] * b0 + E[1, 1] * b1 + E[2, 1]
-        num = b0 * e0 + b1 * e1 + e2
-        den = max(e0 * e0 + e1 * e1 + f0 * f0 + f1 * f1, 1e-300)
+        e0, e1, e2, f0, f1, num, den = _gen_row(E, a0, a1, b0, b1)
         c += min(num * num / den, thr2)
     return c
 
@@ -631,13 +627,7 @@ def _gen_normal_equations(R, t, B, xa, xb, idx, thr2):
     for kk in range(idx.shape[0]):
         i = idx[kk]
         a0, a1, b0, b1 = xa[i, 0], xa[i, 1], xb[i, 0], xb[i, 1]
-        e0 = E[0, 0] * a0 + E[0, 1] * a1 + E[0, 2]
-        e1 = E[1, 0] * a0 + E[1, 1] * a1 + E[1, 2]
-        e2 = E[2, 0] * a0 + E[2, 1] * a1 + E[2, 2]
-        f0 = E[0, 0] * b0 + E[1, 0] * b1 + E[2, 0]
-        f1 = E[0, 1] * b0 + E[1, 1] * b1 + E[2, 1]
-        num = b0 * e0 + b1 * e1 + e2
-        den = max(e0 * e0 + e1 * e1 + f0 * f0 + f1 * f1, 1e-300)
+        e0, e1, e2, f0, f1, num, den = _gen_row(E, a0, a1, b0, b1)
         r2 = num * num / den
         if r2 >= thr2:
             c += thr2
