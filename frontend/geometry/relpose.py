@@ -96,8 +96,9 @@ class RelPoseConfig:
         PoseLib defaults on the same matches 0.200 / 0.097, 24.6 ms): the previous 100 iterations at
         1.5 px, truncated final refit 0.254 / 0.140, 3.9 ms; Cauchy final bundle 0.243 / 0.131;
         threshold 1.0 px 0.222 / 0.132; 1000 iterations, trials x1 0.199 / 0.106, 4.4 ms; unseeded
-        0.226 / 0.121; subset 500, 2000 iterations, trials x2 0.193 / 0.102, 6.1 ms (0.25 x PoseLib);
-        subset 300, 3000 iterations 0.212 / 0.110. Where ours and PoseLib are both right (dir < 1 deg)
+        0.226 / 0.121; subset 500, 2000 iterations, trials x2 0.193 / 0.102, 6.1 ms (0.25 x PoseLib),
+        trials x1.5 0.192 / 0.105, 5.1 ms (0.21 x), trials x1 0.193 / 0.108, 4.7 ms; subset 300,
+        3000 iterations 0.212 / 0.110; subset 400 0.200 / 0.106. Where ours and PoseLib are both right (dir < 1 deg)
         their errors are the same (median difference 0.000 deg); the rest of the gap is PoseLib's
         longer search picking the right solution in a few more pairs (wrong 26.8 vs 24.3 %).
     general_final_refit, general_final_inlier_px, general_final_scale_px, general_final_rounds: the
@@ -149,7 +150,7 @@ class RelPoseConfig:
     mismatch_inlier_ratio: float = 1.3
     general_max_iterations: int = 2000
     general_success_prob: float = 0.99
-    general_trials_mult: float = 2.0
+    general_trials_mult: float = 1.5
     general_threshold_px: float = 1.0
     general_subset: int = 500
     candidate_factor: float = 4.0
