@@ -18,7 +18,13 @@ hold on every world), named by `*_worst_world`.
 
 The lawnmower's spacing is the largest of `SPACINGS_M` that finds every target
 in every seed on that world (tried from the largest down; a failing seed
-moves to the next spacing). Ours is also run with the world's post-capture
+moves to the next spacing; every spacing tried is kept in `lawnmower_spacings`).
+`SPACINGS_M` starts at 6.0 m, wider than a shipped room: a sweep whose rows
+and stops are a room apart is one stop near each room's centre, and on
+two_rooms that finds every target in every seed (22 images, session 3) while
+2.4 m, the widest tried before, needed 72. Success is not monotonic in the
+spacing (4.8 and 4.2 m miss targets where 6.0 and 3.6 m find all): the
+baseline is the best lawnmower in hindsight over all seeds of that world. Ours is also run with the world's post-capture
 changes switched on (`found_rate_changes`; the room is then estimated again
 with the changes on). With `--set use_room_images=1` every planner first
 tries the targets on the room-estimation images (no new images counted).
@@ -51,7 +57,7 @@ from service.sim.world import load_world, shipped_world_path  # noqa: E402
 
 log = logging.getLogger("bench.coverage")
 
-SPACINGS_M = (2.4, 2.0, 1.6, 1.2, 0.9, 0.7)
+SPACINGS_M = (6.0, 4.8, 4.2, 3.6, 3.0, 2.7, 2.4, 2.0, 1.6, 1.2, 0.9, 0.7)
 RANDOM_MAX_STOPS = 30
 OVERRIDES: dict = {}
 MAX_STOPS = 40
@@ -126,7 +132,7 @@ def bench_world(name: str, seeds: list[int], do_random: bool, only_ours: bool = 
     for r in ours:
         log.info("%s ours seed %d: %d/%d found, %d images, %.1f m", name, r["seed"], r["found"], r["total"],
                  r["images"], r["travel_m"])
-    lawn, spacing = [], None
+    lawn, spacing, tried = [], None, []
     for sp in (() if only_ours else SPACINGS_M):
         runs = []
         for s in seeds:
@@ -136,10 +142,13 @@ def bench_world(name: str, seeds: list[int], do_random: bool, only_ours: bool = 
                      r["images"])
             if r["found"] < r["total"]:
                 break
-        if len(runs) == len(seeds) and all(r["found"] == r["total"] for r in runs):
-            lawn, spacing = runs, sp
-            break
+        ok = len(runs) == len(seeds) and all(r["found"] == r["total"] for r in runs)
+        tried.append({"spacing_m": sp, "all_found": ok, "seeds_run": len(runs),
+                      "first_failing_seed": None if ok else runs[-1]["seed"],
+                      "images_median": float(np.median([r["images"] for r in runs]))})
         lawn, spacing = runs, sp
+        if ok:
+            break
     rnd = [search(world, s, rooms[s], "random") for s in seeds] if do_random and not only_ours else []
     med = lambda rs, k: float(np.median([r[k] for r in rs])) if rs else None  # noqa: E731
     rate = lambda rs: float(np.mean([r["found"] == r["total"] for r in rs])) if rs else None  # noqa: E731
@@ -147,7 +156,8 @@ def bench_world(name: str, seeds: list[int], do_random: bool, only_ours: bool = 
     first_stop = 12  # images of one stop: every target recognised there by both planners = no search to compare
     trivial = bool(ours and lawn and max(r["images"] for r in ours) <= first_stop
                    and max(r["images"] for r in lawn) <= first_stop)
-    return {"world": name, "seeds": seeds, "lawnmower_spacing_m": spacing, "search_trivial": trivial,
+    return {"world": name, "seeds": seeds, "lawnmower_spacing_m": spacing, "lawnmower_spacings": tried,
+            "search_trivial": trivial,
             "images_ratio_ours_over_lawnmower": ratio(med(ours, "images"), med(lawn, "images")),
             "travel_ratio_ours_over_lawnmower": ratio(med(ours, "travel_m"), med(lawn, "travel_m")),
             "ours_images": med(ours, "images"), "lawnmower_images": med(lawn, "images"),
@@ -176,7 +186,7 @@ def main(argv=None) -> int:
     for kv in args.set:
         k, v = kv.split("=", 1)
         OVERRIDES[k] = (int(v) if k in ("max_scans", "max_stops_per_excursion")
-                        else v.lower() in ("1", "true") if k in ("use_room_images", "relocalise") else float(v))
+                        else v.lower() in ("1", "true") if k in ("use_room_images", "relocalise", "search_unknown") else float(v))
     n_seeds = args.seeds or (3 if args.quick else 10)
     seeds = list(range(n_seeds))
     t0 = time.perf_counter()

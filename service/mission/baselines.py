@@ -19,7 +19,7 @@ from typing import Protocol
 import numpy as np
 
 from service.mission.coverage import (CoverageState, StencilCache, StopPlan, candidate_positions, choose_next_stop,
-                                      stop_plan)
+                                      rays_through_unknown, stop_plan)
 from service.mission.roommap import RoomMap
 
 log = logging.getLogger(__name__)
@@ -44,6 +44,9 @@ class GreedyCoveragePlanner:
     min_gain_fraction: float = 0.002
     max_candidates: int = 40
     min_revisit_m: float = 0.3
+    search_unknown: bool = False
+    """the search space holds the map's unknown cells (the state's grid must be built with them, see
+    `ConfigGrid.from_room`); the images' scene distances then reach through them (`rays_through_unknown`)."""
     name: str = "ours"
 
     def next_stop(self, robot_xy, room, state):
@@ -58,7 +61,9 @@ class GreedyCoveragePlanner:
             d = np.hypot(cands[:, None, 0] - v[None, :, 0], cands[:, None, 1] - v[None, :, 1]).min(axis=1)
             cands = cands[d >= self.min_revisit_m]
         min_gain = self.min_gain_fraction * state.grid.free_volume
-        ch = choose_next_stop(state, self.cache, room, cands, travel, self.stop_cost_m, min_gain=min_gain)
+        ray_room = rays_through_unknown(room) if self.search_unknown else room
+        ch = choose_next_stop(state, self.cache, room, cands, travel, self.stop_cost_m, min_gain=min_gain,
+                              ray_room=ray_room)
         if ch is None:
             return None
         log.debug("greedy stop (%.2f, %.2f) gain %.3f m^2rad travel %.2f m of %d candidates",

@@ -11,6 +11,12 @@ are tried (slide 29); the choice is greedy (no lookahead) with the travel
 distance in the denominator, since travelling costs more than imaging
 (slide 27).
 
+The search space may also hold the map's unknown reachable cells
+(`ConfigGrid.from_room(room, include_unknown=True)`, e.g. a second room seen
+only through a doorway), with the images' scene distances reaching through
+them (`rays_through_unknown`): a stop that looks into such space then scores
+for it, where a grid of the scanned free space alone gives it nothing.
+
 Everything here is a pure function of the grid state; the mission drives it.
 """
 
@@ -18,7 +24,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -47,8 +53,14 @@ class ConfigGrid:
     free: np.ndarray  # (nx, ny) bool
 
     @classmethod
-    def from_room(cls, room: RoomMap) -> "ConfigGrid":
-        return cls(room.origin_x_m, room.origin_y_m, room.resolution_m, room.free.copy())
+    def from_room(cls, room: RoomMap, include_unknown: bool = False) -> "ConfigGrid":
+        """The search space: the map's free cells, and with `include_unknown` also its unknown reachable cells
+        (`RoomMap.unknown`, e.g. a second room seen only through the doorway: a target may stand there, and
+        a stop whose images look into it covers it although no scan has mapped it yet)."""
+        free = room.free.copy()
+        if include_unknown and room.unknown is not None:
+            free |= room.unknown
+        return cls(room.origin_x_m, room.origin_y_m, room.resolution_m, free)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -156,6 +168,15 @@ class StopPlan:
     dists_m: tuple[float, ...]
 
 
+def rays_through_unknown(room: RoomMap) -> RoomMap:
+    """The map as the coverage's rays see it: unknown cells are no obstacle (`RoomMap.occupied` closes them for
+    path planning), so an image looking through a doorway into unscanned space has that space's depth, not
+    the closure's (the scene distance then reaches the next wall seen, or the grid's edge)."""
+    if room.unknown is None:
+        return room
+    return replace(room, occupied=room.occupied & ~room.unknown)
+
+
 def stop_plan(room: RoomMap, x_m: float, y_m: float, offset_deg: float) -> StopPlan:
     heads = tuple(math.radians(offset_deg + HEADING_STEP_DEG * k) for k in range(IMAGES_PER_STOP))
     dists = tuple(room.ray_distance(x_m, y_m, h) for h in heads)
@@ -253,13 +274,16 @@ class Choice:
 
 def choose_next_stop(state: CoverageState, cache: StencilCache, room: RoomMap, candidates: np.ndarray,
                      travel_from: np.ndarray, stop_cost_m: float = 1.0,
-                     offsets_deg: tuple[float, ...] = ANGLE_OFFSETS_DEG, min_gain: float = 0.0) -> Choice | None:
+                     offsets_deg: tuple[float, ...] = ANGLE_OFFSETS_DEG, min_gain: float = 0.0,
+                     ray_room: RoomMap | None = None) -> Choice | None:
     """Greedy choice (no lookahead): maximise gain / (stop_cost_m + travel_m).
 
     `travel_from` is the (nx, ny) geodesic distance field from the robot's
     position (`RoomMap.geodesic_from`). Returns None when no candidate adds
-    more than `min_gain` Yes volume.
+    more than `min_gain` Yes volume. The images' scene distances come from
+    `ray_room` (default `room`; see `rays_through_unknown`).
     """
+    ray_room = room if ray_room is None else ray_room
     best: Choice | None = None
     for x, y in np.asarray(candidates, float).reshape(-1, 2):
         i, j = room.cell_of(x, y)
@@ -269,7 +293,7 @@ def choose_next_stop(state: CoverageState, cache: StencilCache, room: RoomMap, c
         if not math.isfinite(t):
             continue
         for off in offsets_deg:
-            plan = stop_plan(room, float(x), float(y), off)
+            plan = stop_plan(ray_room, float(x), float(y), off)
             g = stop_gain(state, cache, plan)
             if g <= min_gain:
                 continue

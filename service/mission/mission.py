@@ -339,6 +339,9 @@ class MissionConfig:
     when the known space is exhausted (measured better on two_rooms: median 60 vs 129 images at 0.8)."""
     sic_reach_m: float = 3.5
     """cap on the distance a SIC reaches from its image (the table was measured in rooms of a few metres)."""
+    search_unknown: bool = False
+    """ours: the coverage's search space includes the map's unknown reachable cells (space seen through a
+    doorway but not scanned), so stops that look into it score for it (see `ConfigGrid.from_room`)."""
     use_room_images: bool = False
     """try every target on the 12 first images of each room-estimation scan (taken at the scan position every
     30 degrees, slide 24) and count them as a stop there: the scan position is then not imaged again."""
@@ -715,7 +718,7 @@ class _Mission:
         c = self.cfg
         if c.planner == "ours":
             return GreedyCoveragePlanner(StencilCache(sic, self.room.resolution_m, max_radius_m=self.cfg.sic_reach_m), self.rng,
-                                         c.candidate_spacing_m, c.stop_cost_m)
+                                         c.candidate_spacing_m, c.stop_cost_m, search_unknown=c.search_unknown)
         if c.planner == "lawnmower":
             return LawnmowerPlanner(c.lawnmower_spacing_m)
         return RandomWalkPlanner(self.rng, c.random_max_step_m, c.max_stops)
@@ -724,7 +727,7 @@ class _Mission:
         """Stops until every target is found (or the planner and its fallback give up)."""
         ctx, cfg = self.ctx, self.cfg
         room = self.room
-        grid = ConfigGrid.from_room(room)
+        grid = ConfigGrid.from_room(room, cfg.search_unknown)
         state = CoverageState.empty(grid)
         cache = StencilCache(sic, room.resolution_m, max_radius_m=cfg.sic_reach_m)
         planner = self.planner(sic)
@@ -771,7 +774,7 @@ class _Mission:
             if plan is None and self.scans_done < cfg.max_scans and self.explore():
                 # a new scan grew the map: rebuild the grid, replay the coverage so far, go on
                 room = self.room
-                grid = ConfigGrid.from_room(room)
+                grid = ConfigGrid.from_room(room, cfg.search_unknown)
                 state = CoverageState.empty(grid)
                 cache = StencilCache(sic, room.resolution_m, max_radius_m=cfg.sic_reach_m)
                 for st in self.stops:
@@ -788,7 +791,8 @@ class _Mission:
                 state = CoverageState.empty(grid)
                 state.visited_xy.extend((st.x_m, st.y_m) for st in self.stops)
                 planner = GreedyCoveragePlanner(StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m), self.rng,
-                                                cfg.candidate_spacing_m, cfg.stop_cost_m)
+                                                cfg.candidate_spacing_m, cfg.stop_cost_m,
+                                                search_unknown=cfg.search_unknown)
                 cache = StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m)
                 log.info("coverage exhausted with %d targets missing: fallback pass %d", len(not_found), fallback)
                 continue

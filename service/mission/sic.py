@@ -10,7 +10,17 @@ reference's body frame (x forward towards the scene, y left), the real target
 matcher scores them, and the results are pooled in distance-normalised
 coordinates (dx / D, dy / D, dtheta) after checking that the Yes extent
 scales linearly with D. The table is shipped as `service/data/sic.json`
-(with the command that made it) and loaded by the planner (`load_sic`).
+(with the command that made it and its raw views) and loaded by the planner
+(`load_sic`).
+
+Measured shape (2560 views, room + small): a cone from the scene. Views
+within about 30 degrees of the reference's viewing direction, seen from the
+scene centre, match with |dtheta| up to about 30 degrees, from close to the
+scene back to the far wall (Yes rate 0.95 within 10 degrees at 1-3 D behind,
+0.5 at 20-30 degrees); sideways of the cone they do not (0.03 at 50-70
+degrees). The first table sampled only |dx / D| <= 1, |dy / D| <= 0.8 and was
+cut there (`SAMPLE_BOX`); the fit smooths in viewing angle, log distance and
+dtheta (`_view_coords`), in which the cone is a box.
 """
 
 from __future__ import annotations
@@ -227,10 +237,14 @@ def reference_poses(world, distances_m, per_distance: int, rng: np.random.Genera
     return out
 
 
-SAMPLE_BOX = (1.0, 0.8, 60.0)
-"""half-extent of the sampled offsets: |dx| / D, |dy| / D, |dtheta| deg."""
-TABLE_U = (-1.0, 1.0, 0.04)
-TABLE_V = (-0.8, 0.8, 0.04)
+SAMPLE_BOX = (3.0, 1.0, 2.0, 60.0)
+"""extent of the sampled offsets: dx / D from -3.0 (backwards, away from the scene) to +1.0 (at the scene),
+|dy| / D <= 2.0, |dtheta| <= 60 deg. The first table (session 1) sampled |dx / D| <= 1, |dy / D| <= 0.8 and
+its Yes region touched that box on every side at dtheta = 0 (views from behind contain the reference's
+scene): it was cut by the experiment, not by the matcher. Targets were then recognised from offsets of
+(-1.7, -1.4) D (two_rooms, first stop), far outside the old box."""
+TABLE_U = (-3.0, 1.0, 0.05)
+TABLE_V = (-2.0, 2.0, 0.05)
 TABLE_T_DEG = (-60.0, 60.0, 5.0)
 
 
@@ -240,7 +254,10 @@ def _axis(lo, hi, step):
 
 def sample_views(world, ref_pose, dist_m: float, n: int, rng: np.random.Generator, box=SAMPLE_BOX,
                  camera_profile: str = "ideal", seed: int = 0) -> list[SicSample]:
-    """Views at random offsets around one reference pose, scored by the real target matcher."""
+    """Views at random offsets around one reference pose, scored by the real target matcher.
+
+    `box` is (u_back, u_fwd, |v|, |dtheta| deg) as `SAMPLE_BOX`, or a symmetric (|u|, |v|, |dtheta| deg).
+    """
     from frontend.features import extract
     from frontend.target_match import TargetMatcher
     from service.sim.robot import SimRobot
@@ -252,10 +269,14 @@ def sample_views(world, ref_pose, dist_m: float, n: int, rng: np.random.Generato
     x0, y0, t0 = ref_pose
     c, s = math.cos(t0), math.sin(t0)
     out = []
+    if len(box) == 3:  # symmetric (|u|, |v|, |t deg|)
+        box = (box[0], box[0], box[1], box[2])
+    back, fwd, vmax, tmax = box
     while len(out) < n:
-        # denser near the reference, where the Yes/Maybe boundary lies
+        # denser near the reference (the heading boundary lies close to it); u backwards and forwards alike
         u, v, t = rng.uniform(-1, 1, 3) ** 2 * np.sign(rng.uniform(-1, 1, 3))
-        dx, dy, dth = u * box[0] * dist_m, v * box[1] * dist_m, math.radians(t * box[2])
+        u = u * (back if u < 0 else fwd)
+        dx, dy, dth = u * dist_m, v * vmax * dist_m, math.radians(t * tmax)
         x, y = x0 + c * dx - s * dy, y0 + s * dx + c * dy
         if not world.is_free(x, y, 0.2):
             continue
@@ -265,32 +286,58 @@ def sample_views(world, ref_pose, dist_m: float, n: int, rng: np.random.Generato
     return out
 
 
+def _view_coords(u: np.ndarray, v: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(angle off the reference's axis seen from the scene centre, log distance to the scene over D, dtheta).
+
+    The coordinates the smoothing works in: the measured Yes region is a cone from the scene (views within
+    about 30 degrees of the reference's viewing direction match, from the scene up to the back of the room),
+    which these make a box of even width, so one kernel fits near and far views alike.
+    """
+    back = np.maximum(1.0 - u, 0.05)
+    return np.stack([np.arctan2(v, back), np.log(back), t], -1)
+
+
 def fit_table(samples: list[SicSample], yes_p: float = 0.7, maybe_p: float = 0.5,
-              kernel=(0.06, 0.06, math.radians(5.0))) -> np.ndarray:
-    """Kernel-smoothed P(Yes), P(>= Maybe) on the distance-normalised table grid -> levels."""
-    u_axis, v_axis = _axis(*TABLE_U), _axis(*TABLE_V)
-    t_axis = np.radians(_axis(*TABLE_T_DEG))
+              kernel=(math.radians(4.0), 0.12, math.radians(5.0)), min_evidence: float = 2.0,
+              axes=None) -> np.ndarray:
+    """Kernel-smoothed P(Yes), P(>= Maybe) on the distance-normalised table grid -> levels.
+
+    The kernel is Gaussian in `_view_coords` (viewing angle, log scene distance, dtheta); cells with less
+    than `min_evidence` kernel weight (about two views nearby) are No: no evidence, no cover. `axes` =
+    ((lo, hi, step) of u, of v, of dtheta deg) overrides the table's `TABLE_U`, `TABLE_V`, `TABLE_T_DEG`.
+    """
+    au, av, at = axes if axes is not None else (TABLE_U, TABLE_V, TABLE_T_DEG)
+    u_axis, v_axis = _axis(*au), _axis(*av)
+    t_axis = np.radians(_axis(*at))
     su = np.array([s.dx_m / s.dist_m for s in samples])
     sv = np.array([s.dy_m / s.dist_m for s in samples])
     st = np.array([s.dtheta_rad for s in samples])
     lv = np.array([s.level for s in samples])
     U, V, T = np.meshgrid(u_axis, v_axis, t_axis, indexing="ij")
-    g = np.stack([U.ravel(), V.ravel(), T.ravel()], 1)
+    g = _view_coords(U.ravel(), V.ravel(), T.ravel())
+    x = _view_coords(su, sv, st)
     py = np.zeros(g.shape[0])
     pm = np.zeros(g.shape[0])
     wsum = np.zeros(g.shape[0])
     k = np.asarray(kernel)
-    for a in range(0, len(samples), 256):
-        d = (g[:, None, :] - np.stack([su[a:a + 256], sv[a:a + 256], st[a:a + 256]], 1)[None]) / k
+    c = 48  # samples per chunk: (cells x chunk x 3) float64 stays near 200 MB on the wide table
+    for a in range(0, len(samples), c):
+        d = (g[:, None, :] - x[None, a:a + c]) / k
         w = np.exp(-0.5 * np.sum(d * d, axis=2))
         wsum += w.sum(1)
-        py += (w * (lv[a:a + 256] >= YES)).sum(1)
-        pm += (w * (lv[a:a + 256] >= MAYBE)).sum(1)
-    enough = wsum > 0.5  # no evidence -> No
+        py += (w * (lv[a:a + c] >= YES)).sum(1)
+        pm += (w * (lv[a:a + c] >= MAYBE)).sum(1)
+    enough = wsum >= min_evidence
     with np.errstate(invalid="ignore", divide="ignore"):
         py, pm = py / wsum, pm / wsum
     levels = np.where(enough & (py >= yes_p), YES, np.where(enough & (pm >= maybe_p), MAYBE, NO)).astype(np.int8)
     return u_axis, v_axis, t_axis, levels.reshape(U.shape)
+
+
+def samples_from_json(doc: dict) -> list[SicSample]:
+    """The raw calibration views stored with a table by `visnav calibrate-sic` (empty if none)."""
+    rows = doc.get("samples", {}).get("rows", [])
+    return [SicSample(r[0], r[1], math.radians(r[2]), r[3], math.nan, int(r[4])) for r in rows]
 
 
 def yes_extent_m(samples: list[SicSample], dist_m: float) -> float:
@@ -323,11 +370,13 @@ def calibrate(worlds=("room", "small"), distances_m=(1.0, 1.5, 2.0, 3.0), refs_p
                          "maybe": sum(x.level == MAYBE for x in s), "views": len(s)})
             log.info("SIC reference %s %s at %.2f m: %d Yes, %d Maybe of %d views (%.0f s)", wname,
                      np.round(pose, 2), d, used[-1]["yes"], used[-1]["maybe"], len(s), time.perf_counter() - t0)
-    # slide 21: the cover's size is linear in the distance. Check it: Yes extent per nominal distance.
+    # slide 21: the cover's size is linear in the distance. Check it: Yes extent per nominal distance, over
+    # the views of the core box |dx| <= D, |dy| <= 0.8 D that fits in the rooms at every distance (further
+    # back the room's own walls cut the offsets at 3 m, not the matcher)
     ext = []
     for D in distances_m:
         group = [s for s, u in zip(_group(samples, used), used) if u["nominal_m"] == D]
-        flat = [x for g in group for x in g]
+        flat = [x for g in group for x in g if abs(x.dx_m) <= x.dist_m and abs(x.dy_m) <= 0.8 * x.dist_m]
         if flat:
             ys = [x for x in flat if x.level >= YES]
             if len(ys) >= 3:
@@ -376,10 +425,15 @@ def calibrate_sic_main(args: argparse.Namespace) -> int:
     out = Path(getattr(args, "out", None) or DATA_PATH)
     cmd = "visnav calibrate-sic" + (f" --world {','.join(worlds)}" if getattr(args, "world", None) else "") + \
         (f" --seed {seed}" if getattr(args, "seed", None) else "") + (" --quick" if quick else "")
-    sic, samples = calibrate(worlds, refs_per_distance=1 if quick else 2, views_per_ref=40 if quick else 120,
+    sic, samples = calibrate(worlds, refs_per_distance=1 if quick else 2, views_per_ref=40 if quick else 160,
                              seed=seed, command=cmd)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(sic.to_json()))
+    doc = sic.to_json()
+    # the raw views ride along (not read by the planner): the table can be refitted or checked without rerunning
+    doc["samples"] = {"columns": ["dx_m", "dy_m", "dtheta_deg", "dist_m", "level"],
+                      "rows": [[round(x.dx_m, 3), round(x.dy_m, 3), round(math.degrees(x.dtheta_rad), 2),
+                                round(x.dist_m, 3), int(x.level)] for x in samples]}
+    out.write_text(json.dumps(doc))
     ux, vx, tx = sic.extent(YES)
     print(f"SIC from {len(samples)} views: Yes half-extent |dx/D| {ux:.2f}, |dy/D| {vx:.2f}, "
           f"|dtheta| {math.degrees(tx):.0f} deg; scaling {sic.scaling}; written to {out}")

@@ -10,6 +10,7 @@ from service.mission.roommap import grid_from_segments
 from service.mission.sic import MAYBE, YES, analytic_sic
 
 RES_M = 0.1
+DOOR_OVER_A_MIN = 3.0
 
 
 def _box_room(w=4.0, h=3.0):
@@ -182,3 +183,37 @@ def test_rotation_between_two_images_at_one_position_is_exact():
         got = rotation_between(sim.camera, a, b)
         assert got is not None
         assert abs(math.degrees(got[0]) - dth_deg) < ROTATION_TOL_DEG, got
+
+
+def test_search_space_with_unknown_space_draws_the_stop_to_the_doorway():
+    """A scanned room A and, through a doorway, unknown space (room B, never scanned). With the unknown cells
+    in the search space (rays reaching through them), a stop in the doorway looking into B beats a second
+    stop in the already imaged A; without them, B is worth nothing."""
+    from dataclasses import replace
+
+    from service.mission.coverage import rays_through_unknown
+
+    walls = np.array([[0, 0, 8, 0], [8, 0, 8, 3], [8, 3, 0, 3], [0, 3, 0, 0],
+                      [4, 0, 4, 1.0], [4, 2.0, 4, 3]], float)  # a door 1 m wide at x = 4
+    room = grid_from_segments(walls, [], (-0.2, -0.2, 8.2, 3.2), RES_M, 0.15, (2.0, 1.5))
+    xs = (np.arange(room.shape[0]) + 0.5) * RES_M + room.origin_x_m
+    east = (xs > 4.1)[:, None] & room.free
+    # what a scan in room A knows: room B is unknown (reachable, unseen), closed for path planning
+    known = replace(room, free=room.free & ~east, occupied=room.occupied | east, unknown=east.copy())
+    from service.mission.sic import load_sic
+
+    cache = StencilCache(load_sic(), RES_M)
+    a_stop, door_stop = np.array([1.2, 1.5]), np.array([3.6, 1.5])
+    picks = {}  # gain of the doorway stop over that of the second stop in A
+    for with_unknown in (False, True):
+        state = CoverageState.empty(ConfigGrid.from_room(known, with_unknown))
+        rays = rays_through_unknown(known) if with_unknown else known
+        apply_stop(state, cache, stop_plan(rays, 2.0, 1.5, 0.0))  # the first stop, at the scan position
+        gains = [stop_gain(state, cache, stop_plan(rays, x, y, 0.0)) for x, y in (a_stop, door_stop)]
+        picks[with_unknown] = gains[1] / gains[0]
+        if with_unknown:
+            # the doorway's images facing B see B's far wall, not the closure at the door
+            assert stop_plan(rays, 3.6, 1.5, 0.0).dists_m[0] > 4.0
+            assert stop_plan(known, 3.6, 1.5, 0.0).dists_m[0] < 1.0
+    # the doorway stop wins with the unknown space, by far more than without it (A's east-facing poses only)
+    assert picks[True] > DOOR_OVER_A_MIN and picks[True] > 2.0 * picks[False], picks

@@ -94,3 +94,62 @@ def test_experiment_scores_views_with_the_real_matcher():
     # facing the north wall (posters) from 2 m
     s = sample_views(world, (2.0, 2.5, math.pi / 2), 2.0, 4, rng, box=(0.05, 0.05, 2.0))
     assert len(s) == 4 and all(x.level == YES for x in s), [(x.score, x.level) for x in s]
+
+
+CONE_HALF_ANGLE_DEG = 30.0
+CONE_DTHETA_DEG = 20.0
+CONE_MIN_AGREEMENT = 0.9
+"""share of well-sampled table cells whose level is the synthetic truth's (the kernel blurs the boundary)."""
+
+
+def test_fit_recovers_a_cone_of_views_far_behind_the_reference():
+    """Synthetic views: Yes within 30 deg of the reference's axis seen from the scene centre (any distance
+    back), |dtheta| < 20 deg. The fit (kernel in viewing angle, log distance, dtheta) recovers the cone also
+    2.5 D behind the reference, where the views are sparse; where there are no views the table says No."""
+    from service.mission.sic import SicSample, fit_table
+
+    rng = np.random.default_rng(3)
+    n = 2500
+    D = 1.5
+    u = -3.0 * rng.uniform(0, 1, n) ** 1.5 + 0.5 * rng.uniform(0, 1, n)
+    v = rng.uniform(-1.5, 1.5, n)
+    t = np.radians(rng.uniform(-50, 50, n))
+    keep = u < -0.5 * np.abs(v) + 0.8  # nothing sampled in front of the scene corner region
+    u, v, t = u[keep], v[keep], t[keep]
+
+    def truth(uu, vv, tt):
+        ang = np.degrees(np.arctan2(np.abs(vv), 1.0 - uu))
+        return (ang < CONE_HALF_ANGLE_DEG) & (np.abs(np.degrees(tt)) < CONE_DTHETA_DEG)
+
+    lv = np.where(truth(u, v, t), YES, NO)
+    samples = [SicSample(a * D, b * D, c, D, 0.0, int(k)) for a, b, c, k in zip(u, v, t, lv)]
+    ua, va, ta, levels = fit_table(samples, axes=((-3.0, 1.0, 0.1), (-2.0, 2.0, 0.1), (-60.0, 60.0, 10.0)))
+    U, V, T = np.meshgrid(ua, va, ta, indexing="ij")
+    far = (U < -2.0) & (U > -2.8) & (np.abs(V) < 1.5) & (np.abs(np.degrees(T)) <= 45)
+    agree = np.mean((levels[far] == YES) == truth(U[far], V[far], T[far]))
+    assert agree >= CONE_MIN_AGREEMENT, agree
+    # on the axis far back it is Yes; beyond the cone (40 deg off) it is not
+    assert sic_level(ua, va, ta, levels, -2.5, 0.0, 0.0) == YES
+    assert sic_level(ua, va, ta, levels, -2.5, 3.5 * math.tan(math.radians(40.0)) * 0.9, 0.0) != YES
+    # no evidence (u = 0.9 is never sampled near |v| = 1.4): No
+    assert sic_level(ua, va, ta, levels, 0.9, 1.4, 0.0) == NO
+
+
+def sic_level(ua, va, ta, levels, u, v, t):
+    return SingleImageCover(ua, va, ta, levels).level(u, v, t, 1.0)
+
+
+def test_shipped_table_covers_views_from_behind_and_widens_with_distance_from_the_scene():
+    """The session-1 table stopped at |dx/D| <= 1, |dy/D| <= 0.8 because the experiment sampled no further;
+    the shipped one samples up to 3 D back and 2 D aside: straight behind is Yes up to 2.5 D, and the Yes
+    width grows with the distance from the scene (a cone, not a box)."""
+    sic = load_sic()
+    assert sic.provenance["views"] >= 2000
+    assert sic.level(-2.5, 0.0, 0.0, 1.0) == YES
+    k = int(np.argmin(np.abs(sic.dtheta_axis_rad)))
+
+    def width(u):
+        i = int(np.argmin(np.abs(sic.u_axis - u)))
+        return np.count_nonzero(sic.levels[i, :, k] == YES) * sic.dv
+
+    assert width(-2.0) > 1.3 * width(0.0), (width(-2.0), width(0.0))
