@@ -100,7 +100,17 @@ class RelPoseConfig:
         trials x1.5 0.192 / 0.105, 5.1 ms (0.21 x), trials x1 0.193 / 0.108, 4.7 ms; subset 300,
         3000 iterations 0.212 / 0.110; subset 400 0.200 / 0.106. Where ours and PoseLib are both right (dir < 1 deg)
         their errors are the same (median difference 0.000 deg); the rest of the gap is PoseLib's
-        longer search picking the right solution in a few more pairs (wrong 26.8 vs 24.3 %).
+        longer search picking the right solution in a few more pairs (wrong 26.8 vs 24.3 %); mostly
+        ties (at 60 % outliers the wrong and the right 5-DOF solutions have the same MSAC score over
+        all matches to 1 noise variance, and the wrong ones are as near-planar as the right ones).
+    general_marginal_inlier_ratio, general_marginal_sigma_ratio, general_marginal_iterations: a
+        mismatch found with general/planar inliers <= the first and noise ratio <= the second is
+        marginal (the ideal camera's false positives: 9-16 % of its pairs have noise ratio > 1.1, p90
+        1.08-1.22 by outlier rate, inlier ratio p90 1.02-1.04; realistic camera p10 1.10-1.27, inlier
+        ratio median 1.17-1.19): its LO-RANSAC gets this many iterations. Measured on 1560 ideal
+        evaluations (three bench-like sets): full search 0.244 / 0.130 deg, 1.65 ms; 200 iterations
+        0.247 / 0.129, 1.13 ms; none 0.257 / 0.131, 1.00 ms (PoseLib 0.260 / 0.144); on 960 realistic
+        ones none changed 0.218 / 0.131 -> 0.216 / 0.130 deg.
     general_final_refit, general_final_inlier_px, general_final_scale_px, general_final_rounds: the
         final Cauchy bundle of the general estimate (`general.refine_general_cauchy`: on the matches
         below the inlier threshold, loss scale as PoseLib's own, re-selected `rounds` times); off: the
@@ -153,6 +163,9 @@ class RelPoseConfig:
     general_trials_mult: float = 1.5
     general_threshold_px: float = 1.0
     general_subset: int = 500
+    general_marginal_inlier_ratio: float = 1.03
+    general_marginal_sigma_ratio: float = 1.2
+    general_marginal_iterations: int = 200
     candidate_factor: float = 4.0
     sac_threshold_factor: float = 1.0
     general_min_iterations: int = 100
@@ -595,8 +608,27 @@ def _general_result(gen: GeneralFit, xa, xb, order, llr: float, planar: Relative
     else:
         cov, _ = general_covariance(gen.R, gen.t, xa[gen.inlier_mask], xb[gen.inlier_mask], config.min_noise_px / f)
     sb, sd, corr = _cov_terms(cov)
+    # the planar path's observability checks, on the general estimate: parallax left after removing
+    # its rotation (a turn in place moves the camera only by its mount offset), and the bearing's sigma
+    m = gen.inlier_mask
+    rays_a = np.column_stack([xa[m], np.ones(int(m.sum()))])
+    rays_b = np.column_stack([xb[m], np.ones(int(m.sum()))])
+    rays_a /= np.linalg.norm(rays_a, axis=1, keepdims=True)
+    rays_b /= np.linalg.norm(rays_b, axis=1, keepdims=True)
+    par_med = _median(np.arccos(np.clip(np.einsum("ij,ij->i", rays_a @ gen.R.T, rays_b), -1.0, 1.0)) * f)
+    diag["parallax_px_median"] = par_med
+    why = ""
+    if par_med < config.min_parallax_px:
+        why = f"pure rotation: bearing unobservable (median parallax {par_med:.2f} px)"
+    elif not sb <= config.max_sigma_bearing_rad:
+        why = (f"bearing unobservable: degenerate point configuration (sigma_bearing {math.degrees(sb):.1f} deg > "
+               f"{math.degrees(config.max_sigma_bearing_rad):.1f} deg)")
+    if why:
+        return RelativePoseResult(True, why, 0.0, gen.dtheta_rad, math.pi, sd, 0.0, False,
+                                  np.sort(order[m]), gen.num_inliers, "general", noise_px=gen.noise * f,
+                                  mismatch_llr=llr, sac_iterations=planar.sac_iterations, diagnostics=diag)
     return RelativePoseResult(True, "", gen.bearing_rad, gen.dtheta_rad, sb, sd, corr, True,
-                              np.sort(order[gen.inlier_mask]), gen.num_inliers, "general", noise_px=gen.noise * f,
+                              np.sort(order[m]), gen.num_inliers, "general", noise_px=gen.noise * f,
                               mismatch_llr=llr, sac_iterations=planar.sac_iterations, diagnostics=diag)
 
 
@@ -643,13 +675,21 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr
     # a 5-point LO-RANSAC seeded with the planar estimate; its own MSAC scoring decides (measured
     # better on the realistic camera than seeding with the 5-DOF refinement, or than keeping
     # whichever has the lower truncated cost over all matches)
+    max_it = config.general_max_iterations
+    if ratio <= config.general_marginal_inlier_ratio and sigma_ratio <= config.general_marginal_sigma_ratio:
+        # a marginal mismatch (the 5-DOF refinement kept the planar inliers, its noise barely lower): the
+        # planar start is in the right basin; a short search only
+        max_it = config.general_marginal_iterations
+        diag["general_marginal"] = True
+        if max_it <= 0:
+            return replace(planar, mismatch_llr=llr, diagnostics=diag)
     n = xa.shape[0]
     sub = np.arange(n)
     if 0 < config.general_subset < n:
         sub = np.sort(np.random.default_rng(config.seed).choice(n, config.general_subset, replace=False))
     g_thr = config.general_threshold_px / f
     seeded = estimate_general(xa[sub], xb[sub], g_thr, focal_px=f, seed=config.seed, min_iterations=0,
-                              max_iterations=config.general_max_iterations, success_prob=config.general_success_prob,
+                              max_iterations=max_it, success_prob=config.general_success_prob,
                               initial=planar_Rt, min_sigma=config.min_noise_px / f, with_covariance=False,
                               trials_mult=config.general_trials_mult)
     if seeded.valid and sub.shape[0] < n:

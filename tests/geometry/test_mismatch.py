@@ -65,3 +65,23 @@ def test_general_estimate_reduces_to_planar_quantities():
     g = estimate_general(normalise_rays(ra), normalise_rays(rb), 1.0 / 500.0, focal_px=500.0)
     assert g.valid and g.num_inliers == len(ra)
     assert _err_deg(g.bearing_rad, bearing) < 1e-4 and _err_deg(g.dtheta_rad, dtheta) < 1e-4
+
+
+def test_turn_in_place_on_a_tilted_camera_reports_no_bearing():
+    """The general path has the planar path's observability checks: a turn about the camera centre seen
+    through an unlevelled camera (planar model wrong) gives the rotation, and no bearing."""
+    rng = np.random.default_rng(33)
+    true_cam = PinholeCamera(pitch_rad=math.radians(3.0), roll_rad=math.radians(1.0))
+    assumed = true_cam.with_tilt(0.0, 0.0)
+    c = true_cam.forward_offset_m
+    tha, thb = 0.2, 0.6
+    # body poses whose camera centres coincide: only the heading changes
+    pose_a = (0.0, 0.0, tha)
+    pose_b = (c * (math.cos(tha) - math.cos(thb)), c * (math.sin(tha) - math.sin(thb)), thb)
+    ra, rb, pa, pb, (_, dtheta) = two_views(rng, true_cam, pose_a, pose_b, n=300, noise_px=NOISE_PX)
+    ra, rb = assumed.pixels_to_ideal_rays(pa), assumed.pixels_to_ideal_rays(pb)
+    res = estimate_planar_relative_pose(ra, rb)
+    assert res.valid and not res.bearing_valid, res.reason
+    assert res.model == "general", res.reason
+    assert res.reason.startswith("pure rotation"), res.reason
+    assert _err_deg(res.dtheta_rad, dtheta) < GENERAL_DTHETA_TOL_DEG
