@@ -98,8 +98,8 @@ class RelPoseConfig:
         threshold 1.0 px 0.222 / 0.132; 1000 iterations, trials x1 0.199 / 0.106, 4.4 ms; unseeded
         0.226 / 0.121; subset 500, 2000 iterations, trials x2 0.193 / 0.102, 6.1 ms (0.25 x PoseLib),
         trials x1.5 0.192 / 0.105, 5.1 ms (0.21 x), trials x1 0.193 / 0.108, 4.7 ms; subset 300,
-        3000 iterations 0.212 / 0.110; subset 400 0.200 / 0.106. Where ours and PoseLib are both right (dir < 1 deg)
-        their errors are the same (median difference 0.000 deg); the rest of the gap is PoseLib's
+        3000 iterations 0.212 / 0.110; subset 400 0.200 / 0.106. Where ours and PoseLib are both
+        right (dir < 1 deg) their errors are the same (median difference 0.000 deg); the rest of the gap is PoseLib's
         longer search picking the right solution in a few more pairs (wrong 26.8 vs 24.3 %); mostly
         ties (at 60 % outliers the wrong and the right 5-DOF solutions have the same MSAC score over
         all matches to 1 noise variance, and the wrong ones are as near-planar as the right ones).
@@ -107,7 +107,8 @@ class RelPoseConfig:
         mismatch found with general/planar inliers <= the first and noise ratio <= the second is
         marginal (the ideal camera's false positives: 9-16 % of its pairs have noise ratio > 1.1, p90
         1.08-1.22 by outlier rate, inlier ratio p90 1.02-1.04; realistic camera p10 1.10-1.27, inlier
-        ratio median 1.17-1.19): its LO-RANSAC gets this many iterations. Measured on 1560 ideal
+        ratio median 1.17-1.19): its LO-RANSAC gets this many iterations (0: the planar estimate
+        stays). Measured on 1560 ideal
         evaluations (three bench-like sets): full search 0.244 / 0.130 deg, 1.65 ms; 200 iterations
         0.247 / 0.129, 1.13 ms; none 0.257 / 0.131, 1.00 ms (PoseLib 0.260 / 0.144); on 960 realistic
         ones none changed 0.218 / 0.131 -> 0.216 / 0.130 deg.
