@@ -341,7 +341,11 @@ class MissionConfig:
     """cap on the distance a SIC reaches from its image (the table was measured in rooms of a few metres)."""
     search_unknown: bool = False
     """ours: the coverage's search space includes the map's unknown reachable cells (space seen through a
-    doorway but not scanned), so stops that look into it score for it (see `ConfigGrid.from_room`)."""
+    doorway but not scanned), so stops that look into it score for it (see `ConfigGrid.from_room`).
+    Off: on two_rooms (10 seeds) the median was 49 images with it vs 46 without. It goes to the second room
+    right after the first stop (22 images when that stop saw all of room A, 3 of 10 seeds), but then
+    covers the rest of the unknown room, larger than the true one (no wall seen bounds it), before coming
+    back for a target of room A the first stop missed."""
     use_room_images: bool = False
     """try every target on the 12 first images of each room-estimation scan (taken at the scan position every
     30 degrees, slide 24) and count them as a stop there: the scan position is then not imaged again."""
