@@ -20,11 +20,14 @@ The lawnmower's spacing is the largest of `SPACINGS_M` that finds every target
 in every seed on that world (tried from the largest down; a failing seed
 moves to the next spacing; every spacing tried is kept in `lawnmower_spacings`).
 `SPACINGS_M` starts at 6.0 m, wider than a shipped room: a sweep whose rows
-and stops are a room apart is one stop near each room's centre, and on
-two_rooms that finds every target in every seed (22 images, session 3) while
-2.4 m, the widest tried before, needed 72. Success is not monotonic in the
-spacing (4.8 and 4.2 m miss targets where 6.0 and 3.6 m find all): the
-baseline is the best lawnmower in hindsight over all seeds of that world. Ours is also run with the world's post-capture
+and stops are a room apart is one stop near each room's centre. On two_rooms
+(session 3) 6.0 m found every target in 10 of 10 seeds in one run (median 22
+images, on room estimates cached from another run) and missed one in seed 3
+in the run of record, where 3.0 m was the widest to find all (34 images;
+2.4 m, the widest tried before, 72). Success is neither monotonic in the
+spacing (4.8 and 4.2 m miss where 3.6 m found all in the first run) nor
+repeatable at the wide end: the baseline is the best lawnmower in hindsight
+over all seeds of that world and run. Ours is also run with the world's post-capture
 changes switched on (`found_rate_changes`; the room is then estimated again
 with the changes on). With `--set use_room_images=1` every planner first
 tries the targets on the room-estimation images (no new images counted).
