@@ -23,10 +23,8 @@ sigma^2 (ideal: median 43, p90 168; realistic: p10 106, median 1900). When the r
 planar pair with 50 % outliers 1.18), (or llr exceeds `mismatch_llr_threshold`, off by default: with many outliers
 the 3 extra degrees of freedom capture outliers near the threshold, measured llr = 339 on an exactly
 planar synthetic pair with 50 % outliers), the planar model does not hold: a
-PoseLib 5-point LO-RANSAC seeded with the planar estimate (on at most `general_subset` of the
-matches, so its iterations are cheap) and a final Cauchy-loss bundle on all matches (`general.
-refine_general_cauchy`) give the general estimate, reduced to (bearing, dtheta) with its
-covariance, and the result says model="general". An
+short PoseLib 5-point LO-RANSAC seeded with the planar estimate gives the general estimate,
+reduced to (bearing, dtheta) with its covariance, and the result says model="general". An
 "ambiguous" planar result goes through the same test (its single-plane test is not trustworthy
 when the model does not hold). When the planar model finds (almost) no inliers, the 5-point
 RANSAC runs from scratch.
@@ -53,8 +51,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .general import (GeneralFit, estimate_general, fit_from_refinement, general_covariance, general_sampson,
-                      refine_general, refine_general_cauchy)
+from .general import GeneralFit, estimate_general, fit_from_refinement, general_covariance, refine_general
 from .planar_essential import (SampsonData, fit_planar_homography, homography_planar_poses, normalise_rays,
                                parallax_px, planar_pose_to_Rt, solve_2pt_closed, solve_3pt_linear, transfer_errors,
                                triangulate_depths, wrap_angle)
@@ -87,35 +84,8 @@ class RelPoseConfig:
         sampled model are refined (speed; the plane and mismatch tests use all matches).
     sac_threshold_factor: sampling threshold relative to `threshold_px`.
     mismatch_check, mismatch_sigma_ratio, mismatch_llr_threshold: see the module docstring.
-    general_max_iterations, general_success_prob, general_trials_mult, general_threshold_px,
-        general_subset: the seeded 5-point LO-RANSAC of the general path (PoseLib's `max_iterations`,
-        `success_prob`, `dyn_num_trials_mult`, `max_epipolar_error`) on a fixed random subset of at
-        most `general_subset` matches (0: all); general_min_iterations: the unseeded one when the
-        planar model finds nothing. Measured on 960 cached rendered evaluations of the realistic
-        camera (two bench-like sets, 0/30/60 % outliers; median dir / rot error deg, ms per call,
-        PoseLib defaults on the same matches 0.200 / 0.097, 24.6 ms): the previous 100 iterations at
-        1.5 px, truncated final refit 0.254 / 0.140, 3.9 ms; Cauchy final bundle 0.243 / 0.131;
-        threshold 1.0 px 0.222 / 0.132; 1000 iterations, trials x1 0.199 / 0.106, 4.4 ms; unseeded
-        0.226 / 0.121; subset 500, 2000 iterations, trials x2 0.193 / 0.102, 6.1 ms (0.25 x PoseLib),
-        trials x1.5 0.192 / 0.105, 5.1 ms (0.21 x), trials x1 0.193 / 0.108, 4.7 ms; subset 300,
-        3000 iterations 0.212 / 0.110; subset 400 0.200 / 0.106. Where ours and PoseLib are both
-        right (dir < 1 deg) their errors are the same (median difference 0.000 deg); the rest of the gap is PoseLib's
-        longer search picking the right solution in a few more pairs (wrong 26.8 vs 24.3 %); mostly
-        ties (at 60 % outliers the wrong and the right 5-DOF solutions have the same MSAC score over
-        all matches to 1 noise variance, and the wrong ones are as near-planar as the right ones).
-    general_marginal_inlier_ratio, general_marginal_sigma_ratio, general_marginal_iterations: a
-        mismatch found with general/planar inliers <= the first and noise ratio <= the second is
-        marginal (the ideal camera's false positives: 9-16 % of its pairs have noise ratio > 1.1, p90
-        1.08-1.22 by outlier rate, inlier ratio p90 1.02-1.04; realistic camera p10 1.10-1.27, inlier
-        ratio median 1.17-1.19): its LO-RANSAC gets this many iterations (0: the planar estimate
-        stays). Measured on 1560 ideal
-        evaluations (three bench-like sets): full search 0.244 / 0.130 deg, 1.65 ms; 200 iterations
-        0.247 / 0.129, 1.13 ms; none 0.257 / 0.131, 1.00 ms (PoseLib 0.260 / 0.144); on 960 realistic
-        ones none changed 0.218 / 0.131 -> 0.216 / 0.130 deg.
-    general_final_refit, general_final_inlier_px, general_final_scale_px, general_final_rounds: the
-        final Cauchy bundle of the general estimate (`general.refine_general_cauchy`: on the matches
-        below the inlier threshold, loss scale as PoseLib's own, re-selected `rounds` times); off: the
-        LO-RANSAC's estimate as it is.
+    general_max_iterations, general_success_prob: the seeded 5-point LO-RANSAC of the general path;
+        general_min_iterations: the unseeded one when the planar model finds nothing.
     plane_test_factor, plane_sign_test_z, plane_sign_test_c: when the inliers fit a vertical plane's
         homography (median transfer error < factor * threshold), the homography's other planar
         decomposition is refined too; a refined alternative within `plane_merge_deg` of the current
@@ -128,8 +98,8 @@ class RelPoseConfig:
         else the result is "ambiguous" with both solutions in diagnostics["alternatives"].
     plane_cost_needs_counts: the cost test also needs the off-plane counts to lean its way (off).
     final_threshold_px: the sampling, the plane test and the mismatch test work at `threshold_px`
-        (their statistics are measured with it); the reported planar estimate is then refined again on the
-        inliers of this tighter threshold (None: off);
+        (their statistics are measured with it); the reported estimate is then refined again on the
+        inliers of this tighter threshold (None: off), the general one too if `general_final_refit`;
         never below `final_threshold_sigmas` times the noise (1.4826 MAD of the wide fit's residuals),
         nor above `threshold_px` (synthetic Gaussian 0.5 px noise: no tightening, so the estimate stays
         efficient: a fixed 1.0 px gave 1.33 x the CRLB instead of 1.17).
@@ -159,14 +129,8 @@ class RelPoseConfig:
     mismatch_llr_threshold: float = math.inf  # off: 5-DOF models capture outliers near the threshold
     mismatch_sigma_ratio: float = 1.1
     mismatch_inlier_ratio: float = 1.3
-    general_max_iterations: int = 2000
+    general_max_iterations: int = 100
     general_success_prob: float = 0.99
-    general_trials_mult: float = 1.5
-    general_threshold_px: float = 1.0
-    general_subset: int = 500
-    general_marginal_inlier_ratio: float = 1.03
-    general_marginal_sigma_ratio: float = 1.2
-    general_marginal_iterations: int = 200
     candidate_factor: float = 4.0
     sac_threshold_factor: float = 1.0
     general_min_iterations: int = 100
@@ -180,9 +144,6 @@ class RelPoseConfig:
     final_threshold_px: float | None = 0.9
     final_threshold_sigmas: float = 3.0
     general_final_refit: bool = True
-    general_final_inlier_px: float = 1.0
-    general_final_scale_px: float = 0.5
-    general_final_rounds: int = 3
 
     def __post_init__(self) -> None:
         if isinstance(self.solver, str):
@@ -595,12 +556,21 @@ def _tcost(r: np.ndarray, thr: float) -> float:
 
 def _general_result(gen: GeneralFit, xa, xb, order, llr: float, planar: RelativePoseResult, diag: dict,
                     config: RelPoseConfig, f: float) -> RelativePoseResult:
-    if config.general_final_refit:
-        g_f = refine_general_cauchy(gen.R, gen.t, xa, xb, config.general_final_inlier_px / f, config.threshold_px / f,
-                                    focal_px=f, scale=config.general_final_scale_px / f,
-                                    rounds=config.general_final_rounds, min_sigma=config.min_noise_px / f)
-        if g_f.valid:
-            gen = g_f
+    if config.final_threshold_px is not None and config.general_final_refit:
+        # like the planar estimate: the reported pose from the inliers of the tighter threshold
+        thr = config.threshold_px / f
+        thr_f = min(max(config.final_threshold_px / f,
+                        config.final_threshold_sigmas * _robust_sigma(gen.residuals[gen.inlier_mask])), thr)
+        m_f = np.abs(gen.residuals) < thr_f
+        if m_f.sum() >= max(config.min_inliers, 6):
+            if _use_kernels(config):
+                g_f = refine_general_compiled(gen.R, gen.t, xa, xb, m_f, thr_f, rounds=2,
+                                              min_sigma=config.min_noise_px / f)
+            else:
+                g_f = refine_general(gen.R, gen.t, xa, xb, m_f, thr_f, focal_px=f, rounds=2,
+                                     min_sigma=config.min_noise_px / f)
+            if g_f.valid:
+                gen = g_f
     if _use_kernels(config):
         from . import kernels
 
@@ -609,8 +579,8 @@ def _general_result(gen: GeneralFit, xa, xb, order, llr: float, planar: Relative
     else:
         cov, _ = general_covariance(gen.R, gen.t, xa[gen.inlier_mask], xb[gen.inlier_mask], config.min_noise_px / f)
     sb, sd, corr = _cov_terms(cov)
-    # the planar path's observability checks, on the general estimate: parallax left after removing
-    # its rotation (a turn in place moves the camera only by its mount offset), and the bearing's sigma
+    # the planar path's pure-rotation check on the general estimate: parallax left after removing its
+    # rotation (a turn in place moves the camera only by its mount offset)
     m = gen.inlier_mask
     rays_a = np.column_stack([xa[m], np.ones(int(m.sum()))])
     rays_b = np.column_stack([xb[m], np.ones(int(m.sum()))])
@@ -618,16 +588,11 @@ def _general_result(gen: GeneralFit, xa, xb, order, llr: float, planar: Relative
     rays_b /= np.linalg.norm(rays_b, axis=1, keepdims=True)
     par_med = _median(np.arccos(np.clip(np.einsum("ij,ij->i", rays_a @ gen.R.T, rays_b), -1.0, 1.0)) * f)
     diag["parallax_px_median"] = par_med
-    why = ""
     if par_med < config.min_parallax_px:
-        why = f"pure rotation: bearing unobservable (median parallax {par_med:.2f} px)"
-    elif not sb <= config.max_sigma_bearing_rad:
-        why = (f"bearing unobservable: degenerate point configuration (sigma_bearing {math.degrees(sb):.1f} deg > "
-               f"{math.degrees(config.max_sigma_bearing_rad):.1f} deg)")
-    if why:
-        return RelativePoseResult(True, why, 0.0, gen.dtheta_rad, math.pi, sd, 0.0, False,
-                                  np.sort(order[m]), gen.num_inliers, "general", noise_px=gen.noise * f,
-                                  mismatch_llr=llr, sac_iterations=planar.sac_iterations, diagnostics=diag)
+        return RelativePoseResult(True, f"pure rotation: bearing unobservable (median parallax {par_med:.2f} px)",
+                                  0.0, gen.dtheta_rad, math.pi, sd, 0.0, False, np.sort(order[m]), gen.num_inliers,
+                                  "general", noise_px=gen.noise * f, mismatch_llr=llr,
+                                  sac_iterations=planar.sac_iterations, diagnostics=diag)
     return RelativePoseResult(True, "", gen.bearing_rad, gen.dtheta_rad, sb, sd, corr, True,
                               np.sort(order[m]), gen.num_inliers, "general", noise_px=gen.noise * f,
                               mismatch_llr=llr, sac_iterations=planar.sac_iterations, diagnostics=diag)
@@ -673,30 +638,11 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr
             and ratio <= config.mismatch_inlier_ratio):
         return replace(planar, mismatch_llr=llr, diagnostics=diag)
     # the planar inlier set may be poor (a tilted camera's planar residuals exceed the threshold):
-    # a 5-point LO-RANSAC seeded with the planar estimate; its own MSAC scoring decides (measured
-    # better on the realistic camera than seeding with the 5-DOF refinement, or than keeping
-    # whichever has the lower truncated cost over all matches)
-    max_it = config.general_max_iterations
-    if ratio <= config.general_marginal_inlier_ratio and sigma_ratio <= config.general_marginal_sigma_ratio:
-        # a marginal mismatch (the 5-DOF refinement kept the planar inliers, its noise barely lower): the
-        # planar start is in the right basin; a short search only
-        max_it = config.general_marginal_iterations
-        diag["general_marginal"] = True
-        if max_it <= 0:
-            return replace(planar, mismatch_llr=llr, diagnostics=diag)
-    n = xa.shape[0]
-    sub = np.arange(n)
-    if 0 < config.general_subset < n:
-        sub = np.sort(np.random.default_rng(config.seed).choice(n, config.general_subset, replace=False))
-    g_thr = config.general_threshold_px / f
-    seeded = estimate_general(xa[sub], xb[sub], g_thr, focal_px=f, seed=config.seed, min_iterations=0,
-                              max_iterations=max_it, success_prob=config.general_success_prob,
-                              initial=planar_Rt, min_sigma=config.min_noise_px / f, with_covariance=False,
-                              trials_mult=config.general_trials_mult)
-    if seeded.valid and sub.shape[0] < n:
-        r_all = general_sampson(seeded.R, seeded.t, xa, xb)
-        seeded = fit_from_refinement(seeded.R, seeded.t, np.abs(r_all) < g_thr, r_all, config.min_noise_px / f,
-                                     converged=True)
+    # a short 5-point LO-RANSAC seeded with the refined estimate
+    # (seeded with the planar estimate; its own LO scoring decides, as measured best on the realistic camera)
+    seeded = estimate_general(xa, xb, thr, focal_px=f, seed=config.seed, min_iterations=0,
+                              max_iterations=config.general_max_iterations, success_prob=config.general_success_prob,
+                              initial=planar_Rt, min_sigma=config.min_noise_px / f, with_covariance=False)
     if seeded.valid:
         gen = seeded
         diag["general_resampled"] = True
