@@ -242,8 +242,12 @@ def triangulate_depths(bearing_rad: float, dtheta_rad: float, rays_a: np.ndarray
 
 def parallax_px(dtheta_rad: float, rays_a: np.ndarray, rays_b: np.ndarray, focal_px: float) -> np.ndarray:
     """(N,) angle between ray a and the de-rotated ray b, in pixels at `focal_px` (0 for pure rotation)."""
-    db = rays_b @ rot_y(dtheta_rad)
-    cosang = np.clip(np.einsum("ij,ij->i", rays_a, db), -1.0, 1.0)
+    return rotation_parallax_px(rot_y(dtheta_rad), rays_a, rays_b, focal_px)
+
+
+def rotation_parallax_px(R: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray, focal_px: float) -> np.ndarray:
+    """`parallax_px` for any rotation R of X_b = R X_a (the general 5-DOF estimate; planar: `rot_y`)."""
+    cosang = np.clip(np.einsum("ij,ij->i", rays_a, rays_b @ R), -1.0, 1.0)
     return np.arccos(cosang) * focal_px
 
 
@@ -331,10 +335,7 @@ class SampsonData:
 
     __slots__ = ("D", "F", "_T", "_sub", "n")
 
-    def __init__(self, xa: np.ndarray, xb: np.ndarray, *, D: np.ndarray | None = None, F: np.ndarray | None = None,
-                 DF: tuple[np.ndarray, np.ndarray] | None = None):
-        if DF is not None:  # (D, F) computed elsewhere (`kernels.sampson_rows`)
-            D, F = DF
+    def __init__(self, xa: np.ndarray, xb: np.ndarray, *, D: np.ndarray | None = None, F: np.ndarray | None = None):
         if D is None:
             xa0, ya, xb0, yb = xa[:, 0], xa[:, 1], xb[:, 0], xb[:, 1]
             D = np.stack([ya * xb0, -ya, -yb * xa0, -yb], axis=1)

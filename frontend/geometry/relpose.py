@@ -53,7 +53,7 @@ import numpy as np
 
 from .general import GeneralFit, estimate_general, fit_from_refinement, general_covariance, refine_general
 from .planar_essential import (SampsonData, fit_planar_homography, homography_planar_poses, normalise_rays,
-                               parallax_px, planar_pose_to_Rt, solve_2pt_closed, solve_3pt_linear, transfer_errors,
+                               parallax_px, planar_pose_to_Rt, rotation_parallax_px, solve_2pt_closed, solve_3pt_linear, transfer_errors,
                                triangulate_depths, wrap_angle)
 from .prosac import CallableProblem, SacConfig, Sampler, run_sac, run_sac_2pt_compiled
 from .refine import RefineResult, covariance_from_fit, refine_planar, refine_rotation_only
@@ -277,7 +277,8 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
     if _use_kernels(config):
         from . import kernels
 
-        data = SampsonData(None, None, D=None, F=None, DF=kernels.sampson_rows(xa, xb))
+        D, F = kernels.sampson_rows(xa, xb)
+        data = SampsonData(None, None, D=D, F=F)
     else:
         data = SampsonData(xa, xb)
     gcache: dict = {}  # 5-DOF refinements by start (planar pose, inlier mask): shared by the plane and mismatch tests
@@ -390,7 +391,7 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
         s_rot = max(math.sqrt(float(r_rot @ r_rot) / dof), config.min_noise_px / f)
         sd_rot = s_rot / math.sqrt(info)
         if pure_rotation:
-            why = f"pure rotation: bearing unobservable (median parallax {par_med:.2f} px)"
+            why = _pure_rotation_reason(par_med)
         else:
             why = (f"bearing unobservable: degenerate point configuration (sigma_bearing "
                    f"{math.degrees(sb):.1f} deg > {math.degrees(config.max_sigma_bearing_rad):.1f} deg)")
@@ -554,7 +555,7 @@ def _tcost(r: np.ndarray, thr: float) -> float:
     return float(np.minimum(r * r, thr * thr).sum())
 
 
-def _general_result(gen: GeneralFit, xa, xb, order, llr: float, planar: RelativePoseResult, diag: dict,
+def _general_result(gen: GeneralFit, ra, rb, xa, xb, order, llr: float, planar: RelativePoseResult, diag: dict,
                     config: RelPoseConfig, f: float) -> RelativePoseResult:
     if config.final_threshold_px is not None and config.general_final_refit:
         # like the planar estimate: the reported pose from the inliers of the tighter threshold
@@ -582,14 +583,10 @@ def _general_result(gen: GeneralFit, xa, xb, order, llr: float, planar: Relative
     # the planar path's pure-rotation check on the general estimate: parallax left after removing its
     # rotation (a turn in place moves the camera only by its mount offset)
     m = gen.inlier_mask
-    rays_a = np.column_stack([xa[m], np.ones(int(m.sum()))])
-    rays_b = np.column_stack([xb[m], np.ones(int(m.sum()))])
-    rays_a /= np.linalg.norm(rays_a, axis=1, keepdims=True)
-    rays_b /= np.linalg.norm(rays_b, axis=1, keepdims=True)
-    par_med = _median(np.arccos(np.clip(np.einsum("ij,ij->i", rays_a @ gen.R.T, rays_b), -1.0, 1.0)) * f)
+    par_med = _median(rotation_parallax_px(gen.R, ra[m], rb[m], f))
     diag["parallax_px_median"] = par_med
     if par_med < config.min_parallax_px:
-        return RelativePoseResult(True, f"pure rotation: bearing unobservable (median parallax {par_med:.2f} px)",
+        return RelativePoseResult(True, _pure_rotation_reason(par_med),
                                   0.0, gen.dtheta_rad, math.pi, sd, 0.0, False, np.sort(order[m]), gen.num_inliers,
                                   "general", noise_px=gen.noise * f, mismatch_llr=llr,
                                   sac_iterations=planar.sac_iterations, diagnostics=diag)
@@ -647,7 +644,7 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr
         gen = seeded
         diag["general_resampled"] = True
     log.debug("planar model mismatch (llr %.1f, general/planar inliers %.2f): using the 5-DOF estimate", llr, ratio)
-    return _general_result(gen, xa, xb, order, llr, planar, diag, config, f)
+    return _general_result(gen, ra, rb, xa, xb, order, llr, planar, diag, config, f)
 
 
 def _general_from_scratch(planar: RelativePoseResult, xa, xb, order, thr, f, min_k, config) -> RelativePoseResult:
@@ -715,6 +712,10 @@ def _parallax_median(d: float, ra, rb, mask, f: float, config: RelPoseConfig) ->
 
         return float(kernels.parallax_median_px(float(d), ra, rb, mask, float(f)))
     return _median(parallax_px(d, ra[mask], rb[mask], f))
+
+
+def _pure_rotation_reason(parallax_px_median: float) -> str:
+    return f"pure rotation: bearing unobservable (median parallax {parallax_px_median:.2f} px)"
 
 
 def _robust_sigma(r: np.ndarray) -> float:
