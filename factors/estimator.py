@@ -242,14 +242,12 @@ class Estimator(PoseQueries):
                       ) -> dict | None:
         """Fresh iSAM2 from the accepted factors plus these (batch LM first); the touched poses, or None
         (then the solver is unusable and the caller rebuilds without them)."""
-        self.rebuilds += 1
         graph = gtsam.NonlinearFactorGraph()
         graph.push_back(self._graph)
         graph.push_back(factors)
         initial = gtsam.Values(self._initial)
         initial.insert(new_values)
-        self._isam = gtsam.ISAM2(self.config.isam2_params())
-        self._version += 1
+        self._new_solver()
         try:
             values = gtsam.LevenbergMarquardtOptimizer(graph, initial).optimize()
             self._isam.update(graph, values)
@@ -261,11 +259,15 @@ class Estimator(PoseQueries):
             return None
         return fresh
 
-    def _rebuild(self) -> None:
-        """Fresh iSAM2 from the accepted factors: batch LM from the initial values, then one update."""
+    def _new_solver(self) -> None:
+        """An empty iSAM2 in place of the current one (counted in `rebuilds`; cached estimates go stale)."""
         self.rebuilds += 1
         self._isam = gtsam.ISAM2(self.config.isam2_params())
         self._version += 1
+
+    def _rebuild(self) -> None:
+        """Fresh iSAM2 from the accepted factors: batch LM from the initial values, then one update."""
+        self._new_solver()
         if self._graph.size() == 0:
             return
         try:
