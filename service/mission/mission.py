@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from factors.measurements import REFERENCE, NodeKey, PoseCoincidence, PosePrior, RelativePose, robot, target
+from factors.measurements import REFERENCE, NodeKey, NodeKind, PoseCoincidence, PosePrior, RelativePose, robot, target
 from frontend.features import Features, extract
 from frontend.target_match import MatchLevel, TargetMatcher
 from service.mission.baselines import GreedyCoveragePlanner, LawnmowerPlanner, RandomWalkPlanner
@@ -44,6 +44,7 @@ from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, St
 from service.mission.room_estimation import RoomEstimationConfig, RoomEstimationError, estimate_room
 from service.mission.roommap import RoomMap, dilate, path_length_m
 from service.mission.sic import SingleImageCover, load_sic_or_default
+from service.mission.visual_odometry import VisualOdometer, VisualOdometryConfig, rotation_between
 
 log = logging.getLogger(__name__)
 
@@ -114,35 +115,6 @@ def _ambiguity_agrees(rel, tol_rad: float = math.radians(0.3)) -> bool:
         return False
     (b1, d1), (b2, d2) = alts
     return abs(_wrap(d1 - d2)) < tol_rad and abs(_wrap(b1 - b2)) < 3 * tol_rad
-
-
-def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, tol_rad: float = math.radians(0.5)):
-    """Heading change b - a of two images taken at one position (a pure rotation), or None.
-
-    For a rotation about the vertical axis every matched ray's azimuth in the
-    level ideal frame (atan2(x, z), x right) moves by the same angle:
-    dtheta = median(azimuth_b - azimuth_a), refined on the matches within
-    `tol_rad` of it. Exact for a pure rotation, where the planar two-view
-    model is degenerate (its dtheta was measured up to 1 deg off on such
-    pairs, 5 of its sigmas). Returns (dtheta_rad, sigma_rad, inliers).
-    """
-    from frontend.features import match
-
-    m = match(fa, fb)
-    if len(m) < min_inliers:
-        return None
-    pa, pb = m.points(fa, fb)
-    ra, rb = camera.pixels_to_ideal_rays(pa), camera.pixels_to_ideal_rays(pb)
-    d = np.arctan2(rb[:, 0], rb[:, 2]) - np.arctan2(ra[:, 0], ra[:, 2])
-    d = (d + math.pi) % (2 * math.pi) - math.pi
-    med = float(np.median(d))
-    inl = np.abs(d - med) < tol_rad
-    if int(inl.sum()) < min_inliers:
-        return None
-    di = d[inl]
-    med = float(np.median(di))
-    sig = 1.4826 * float(np.median(np.abs(di - med))) / math.sqrt(di.size)
-    return med, max(sig, 1e-4), int(di.size)
 
 
 def heading_consensus(offsets_rad, tol_rad: float) -> tuple[float, np.ndarray]:
@@ -360,6 +332,13 @@ class MissionConfig:
     """a position 1-sigma above this (or a heading one above `lost_sigma_deg`) ends the excursion: back to
     the reference before the next stop (slide 30: the covariance decides, not only the stop count)."""
     lost_sigma_deg: float = 8.0
+    measured_drives: tuple[str, ...] = ("search", "graph", "nav")
+    """phases whose drives have every turn and leg measured by vision (`VisualOdometer`; the images count):
+    two_rooms' door is 1.2 m wide, odometry alone missed it after a long leg (see `visual_odometry.py`)."""
+    visual_odometry: VisualOdometryConfig = field(default_factory=VisualOdometryConfig)
+    recover_by_recognition: bool = True
+    """a failed return to the reference turns around once to recognise the reference or a found target and
+    homes onto it (slide 36's relocalisation), then tries the reference again (`return_to_reference`)."""
 
     def __post_init__(self) -> None:
         if self.reloc is None:
@@ -494,13 +473,28 @@ class _Mission:
         self.pending_room_pairs: list = []
         """stereo pairs of room-estimation scans not yet tried on the targets (`use_room_images`)."""
         self.reloc = StopRelocaliser(ctx, config.reloc)
+        self.vo: VisualOdometer | None = None
+        """set: drives go through it (turns and legs measured by vision), else plain odometry."""
+
+    def measure_drives(self, phase: str) -> None:
+        """From now on the turns and legs of `drive_to` / `turn_to` are measured by vision when `phase` is
+        one of `measured_drives`, else plain odometry."""
+        if phase not in self.cfg.measured_drives:
+            self.vo = None
+        elif self.vo is None:
+            self.vo = VisualOdometer(self.ctx, self.drv, self.cfg.visual_odometry)
+
+    def _move(self, beta_rad: float, dist_m: float):
+        return (self.vo or self.drv).move(beta_rad, dist_m)
 
     # ------------------------------------------------------------ motion
-    def turn_to(self, heading_rad: float) -> None:
+    def turn_to(self, heading_rad: float, measured: bool = True) -> None:
+        """Turn in place to a heading (estimated frame); `measured=False`: plain odometry (a stop's own
+        images measure its turns, `StopRelocaliser`)."""
         th = _pose_est(self.ctx)[2]
         b = _wrap(heading_rad - th)
         if abs(b) > 1e-4:
-            self.drv.move(b, 0.0)
+            (self._move if measured else self.drv.move)(b, 0.0)
 
     def drive_to(self, goal_xy: tuple[float, float], heading_rad: float | None = None, tol_m: float = 0.15) -> bool:
         """Follow a planned path over the room map's free space to goal (estimated frame)."""
@@ -520,7 +514,7 @@ class _Mission:
                 if d < 1e-3:
                     continue
                 beta = _wrap(math.atan2(wp[1] - p[1], wp[0] - p[0]) - p[2])
-                rep = self.drv.move(beta, d)
+                rep = self._move(beta, d)
                 if rep.blocked:
                     self._mark_blocked(wp)
                     blocked = True
@@ -583,14 +577,57 @@ class _Mission:
         return (_position_sigma(e[1]) > self.cfg.lost_sigma_m
                 or _heading_sigma(e[1]) > math.radians(self.cfg.lost_sigma_deg))
 
+    def scan_and_home(self, known: dict[int, tuple[NodeKey, Features]], kind: str) -> int | None:
+        """Slide 36's relocalisation: a full turn of 12 images; home onto the best-recognised known pose.
+
+        `known`: id -> (node, image features) of poses the estimator holds (targets, the reference).
+        Homing works best onto an image seen nearly straight ahead, so the Yes views are ranked by
+        |bearing|, then score; only the best is tried (homing moves the robot, the other views are
+        stale then). Returns the id homed onto, or None.
+        """
+        matcher = TargetMatcher({i: f for i, (_, f) in known.items()}, self.ctx.camera)
+        seen = []
+        for k in range(12):
+            f = extract(self.drv.capture())
+            for r in matcher.match(f):
+                if r.level is MatchLevel.YES:
+                    rp = r.relpose
+                    b = float(getattr(rp, "bearing_rad", 0.0)) if rp is not None else 0.0
+                    bv = bool(getattr(rp, "bearing_valid", False)) if rp is not None else False
+                    seen.append((abs(b) if bv and math.isfinite(b) else 0.5, -r.score, k, r.target_id))
+            self.drv.move(math.radians(30.0), 0.0)
+        # the robot faces heading 12 * 30 deg = its start heading again
+        if not seen:
+            return None
+        _, _, k, cand = min(seen)
+        self.drv.move(_wrap(math.radians(30.0 * k)), 0.0)
+        node, feats = known[cand]
+        tid = node.index if node.kind is NodeKind.TARGET else None
+        return cand if self.home_onto(kind, tid, feats, node) else None
+
     def return_to_reference(self) -> bool:
-        est = self.ctx.estimate(self.ref_key)
-        ref = np.asarray(est[0], float) if est else np.zeros(3)
+        """Approach the reference and home onto its image (slide 30); when that fails, relocalise on any
+        known pose (`scan_and_home`: the reference or a found target) and try once more from there."""
         self.ctx.progress("return-to-reference")
-        for _ in range(self.cfg.homing_retries):
-            self.approach(ref)
-            if self.home_onto("reference", None, self.ref_features, self.ref_key):
-                return True
+        for attempt in range(2):
+            est = self.ctx.estimate(self.ref_key)
+            ref = np.asarray(est[0], float) if est else np.zeros(3)
+            for _ in range(self.cfg.homing_retries):
+                self.approach(ref)
+                if self.home_onto("reference", None, self.ref_features, self.ref_key):
+                    return True
+            if attempt == 0 and self.cfg.recover_by_recognition:
+                known = {-1: (self.ref_key, self.ref_features)}
+                known.update({t: (target(t), f) for t, f in self.target_features.items()
+                              if self.ctx.estimate(target(t)) is not None})
+                self.ctx.progress("recover")
+                got = self.scan_and_home(known, "recover")
+                log.info("reference not reached: relocalised on %s", "nothing" if got is None else
+                         ("the reference" if got == -1 else f"target {got}"))
+                if got == -1:
+                    return True
+                if got is None:
+                    return False
         return False
 
     def go_to_target(self, tid: int) -> bool:
@@ -740,6 +777,7 @@ class _Mission:
         last_find = (self.drv.images, self.drv.travel_m)
         since_ref = 0
         fallback = 0
+        self.measure_drives("search")
         skips = 0
         while not_found and len(self.stops) < cfg.max_stops:
             if self.pending_room_pairs:
@@ -879,7 +917,7 @@ class _Mission:
         shots: list[tuple[NodeKey, Features]] = []
         n_taken = len(plan.headings_rad)
         for n, h in enumerate(plan.headings_rad):
-            self.turn_to(h)
+            self.turn_to(h, measured=False)
             f = extract(self.drv.capture())
             shots.append((self.ctx.pose_key, f))
             for tid in sorted(not_found - set(hits)):
@@ -996,6 +1034,7 @@ def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
         search_images, search_travel = m.drv.images, m.drv.travel_m
     connected, failed, graph = set(), set(), None
     if cfg.home_on_targets and len(found) >= 1:
+        m.measure_drives("graph")
         if cfg.build_graph and len(found) >= 2:
             connected, failed = m.build_graph(found)
         elif not_all_returned(m):
@@ -1055,32 +1094,19 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
     if target_id not in ids:
         return NavResult(False, f"target {target_id} is not in the graph", target_id, None, (), None, None, 0, 0.0, 0)
     feats = {i: extract(ctx.target_images[i]) for i in ids if i in ctx.target_images}
-    matcher = TargetMatcher(feats, ctx.camera)
     m = _Mission.__new__(_Mission)
     m.ctx, m.drv, m.room, m.homings = ctx, drv, room, []
     m.cfg = MissionConfig(homing=homing_config)
+    m.vo = None
+    m.measure_drives("nav")
     start = None
     moves = 0
+    known = {i: (target(i), f) for i, f in feats.items()}
     for attempt in range(max_random_moves + 1):
         ctx.progress("nav-scan", attempt=attempt)
-        # a full turn first: homing works best onto a target seen nearly straight ahead, so rank the Yes views
-        seen = []
-        for k in range(12):
-            f = extract(drv.capture())
-            for r in matcher.match(f):
-                if r.level is MatchLevel.YES:
-                    b = float(getattr(r.relpose, "bearing_rad", 0.0)) if r.relpose is not None else 0.0
-                    bv = bool(getattr(r.relpose, "bearing_valid", False)) if r.relpose is not None else False
-                    seen.append((abs(b) if bv and math.isfinite(b) else 0.5, -r.score, k, r.target_id))
-            drv.move(math.radians(30.0), 0.0)
-        # the robot faces heading 12 * 30 deg = its start heading again
-        if seen:
-            # only the best view is tried: homing moves the robot, the other views are stale then
-            _, _, k, cand = min(seen)
-            drv.move(_wrap(math.radians(30.0 * k)), 0.0)
-            if m.home_onto("nav", cand, feats[cand], target(cand)):
-                start = cand
-                break
+        start = m.scan_and_home(known, "nav")
+        if start is not None:
+            break
         moves += 1
         drv.move(float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(0.3, 1.0)))
     if start is None:

@@ -171,7 +171,7 @@ ROTATION_TOL_DEG = 0.05
 def test_rotation_between_two_images_at_one_position_is_exact():
     """A pure rotation (the planar two-view model is degenerate there): the azimuth shift of the matches."""
     from frontend.features import extract
-    from service.mission.mission import rotation_between
+    from service.mission.visual_odometry import rotation_between
     from service.sim.robot import SimRobot
     from service.sim.world import load_world, shipped_world_path
 

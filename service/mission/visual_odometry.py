@@ -1,0 +1,208 @@
+"""The robot's own drives measured by its camera (seed slides 11-15 applied to consecutive images).
+
+Odometry's heading error grows with every turn: 2 % of the angle plus 0.01 rad
+per metre in the shipped worlds (slide 32), applied before the travel, so a
+turn of 120 degrees and a 3.5 m leg leave the robot about 4.5 degrees (1 sigma)
+off the heading it believes, 0.3 m sideways at the end of the leg: a door
+1.2 m wide is then missed (two_rooms, session 3: every failed navigation and
+most failed graph edges bumped a door post with the estimate 0.3-0.6 m off).
+`VisualOdometer.move` drives the same motion as `Driver.move` and measures it:
+- a turn goes in steps of at most `max_turn_step_deg`, an image after each;
+  consecutive images are a pure rotation, whose heading change vision gives
+  to about 0.1 degrees (`rotation_between`);
+- the straight leg after it is measured by the planar relative pose between
+  the images before and after (bearing and dtheta, slides 11-15); when two
+  planar motions fit (a leg towards one wall), odometry picks the one.
+Each answer is gated against the odometry's own prediction (its reported
+sigma) and goes to the estimator as a `RelativePose`; an answer outside the
+gate or no answer (a plain wall, too few matches) leaves the odometry alone.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from factors.measurements import NodeKey, RelativePose
+from frontend.features import Features, extract, match
+
+log = logging.getLogger(__name__)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, tol_rad: float = math.radians(0.5)):
+    """Heading change b - a of two images taken at one position (a pure rotation), or None.
+
+    For a rotation about the vertical axis every matched ray's azimuth in the
+    level ideal frame (atan2(x, z), x right) moves by the same angle:
+    dtheta = median(azimuth_b - azimuth_a), refined on the matches within
+    `tol_rad` of it. Exact for a pure rotation, where the planar two-view
+    model is degenerate (its dtheta was measured up to 1 deg off on such
+    pairs, 5 of its sigmas). Returns (dtheta_rad, sigma_rad, inliers).
+    """
+    m = match(fa, fb)
+    if len(m) < min_inliers:
+        return None
+    pa, pb = m.points(fa, fb)
+    ra, rb = camera.pixels_to_ideal_rays(pa), camera.pixels_to_ideal_rays(pb)
+    d = np.arctan2(rb[:, 0], rb[:, 2]) - np.arctan2(ra[:, 0], ra[:, 2])
+    d = (d + math.pi) % (2 * math.pi) - math.pi
+    med = float(np.median(d))
+    inl = np.abs(d - med) < tol_rad
+    if int(inl.sum()) < min_inliers:
+        return None
+    di = d[inl]
+    med = float(np.median(di))
+    sig = 1.4826 * float(np.median(np.abs(di - med))) / math.sqrt(di.size)
+    return med, max(sig, 1e-4), int(di.size)
+
+
+@dataclass(frozen=True)
+class VisualOdometryConfig:
+    """Thresholds of `VisualOdometer`."""
+
+    max_turn_step_deg: float = 30.0
+    """turns go in steps of at most this, an image after each (the images of a 30-degree step overlap by
+    more than half of the 65-degree field of view; the stop panoramas use the same step)."""
+    min_leg_m: float = 0.2
+    """straight legs shorter than this are not measured (too little baseline for the bearing)."""
+    gate_sigmas: float = 3.0
+    gate_floor_deg: float = 1.0
+    """a vision answer is used when within gate_sigmas x the odometry's sigma plus this of odometry's own."""
+    min_inliers: int = 30
+    """a leg's relative pose needs this many inliers (the relocalisation's keyframes use 40, wrong poses were
+    seen with up to ~14)."""
+    min_sigma_dtheta_deg: float = 0.1
+    """floor on a turn step's sigma (the relocalisation's panorama links use the same)."""
+    leg_min_sigma_dtheta_deg: float = 0.3
+    min_sigma_bearing_deg: float = 0.5
+    """floors on a leg's sigmas: the worst of 36 measured legs was 1.4 deg off with a claimed 0.13 deg
+    (see `_measure_leg`); with 0.3 it is a 5-sigma error, not 11, and a leg is still 3x better than its
+    odometry (1 sigma 0.1 deg + 0.57 deg per metre)."""
+
+
+@dataclass
+class VisualOdometryCounts:
+    """What the odometer measured: turn steps and legs tried / added to the estimator."""
+
+    turn_steps: int = 0
+    turns_added: int = 0
+    legs: int = 0
+    legs_added: int = 0
+    rejected: int = 0
+
+
+class VisualOdometer:
+    """`move(beta, d)` like a `Driver`, with the turn and the leg measured by vision (module docstring).
+
+    `drv` moves and captures (the mission's counting proxy); `ctx` has `pose_key`, `camera`, `add`.
+    The image at the current pose is kept, so consecutive moves share it.
+    """
+
+    def __init__(self, ctx, drv, config: VisualOdometryConfig | None = None):
+        self.ctx = ctx
+        self.drv = drv
+        self.cfg = config or VisualOdometryConfig()
+        self.counts = VisualOdometryCounts()
+        self._last: tuple[NodeKey, Features] | None = None
+
+    def _here(self) -> tuple[NodeKey, Features]:
+        key = self.ctx.pose_key
+        if self._last is None or self._last[0] != key:
+            self._last = (key, extract(self.drv.capture()))
+        return self._last
+
+    def _step(self, beta_rad: float, dist_m: float):
+        ka, fa = self._here()
+        rep = self.drv.move(beta_rad, dist_m)
+        kb, fb = self._here()
+        return rep, ka, fa, kb, fb
+
+    def _gate_rad(self, sigma_rad: float) -> float:
+        return self.cfg.gate_sigmas * float(sigma_rad) + math.radians(self.cfg.gate_floor_deg)
+
+    def _add(self, meas: RelativePose) -> bool:
+        try:
+            self.ctx.add(meas)
+            return True
+        except Exception as e:  # noqa: BLE001 - an unusable measurement is dropped, odometry stands
+            log.debug("visual odometry %s->%s not added: %s", meas.from_key, meas.to_key, e)
+            return False
+
+    def move(self, beta_rad: float, dist_m: float):
+        """Turn by beta (in measured steps), then travel d (measured); returns the last `MotionReport`."""
+        c = self.cfg
+        rep = None
+        n = int(math.ceil(abs(beta_rad) / math.radians(c.max_turn_step_deg) - 1e-9)) if abs(beta_rad) > 1e-4 else 0
+        for _ in range(n):
+            rep, ka, fa, kb, fb = self._step(beta_rad / n, 0.0)
+            self.counts.turn_steps += 1
+            rot = rotation_between(self.ctx.camera, fa, fb)
+            if rot is None:
+                continue
+            dth, sig, _ = rot
+            if abs(_wrap(dth - rep.beta_rad)) > self._gate_rad(rep.sigma_beta_rad):
+                self.counts.rejected += 1
+                log.debug("turn %s->%s: vision %.2f deg vs odometry %.2f deg: outside the gate", ka, kb,
+                          math.degrees(dth), math.degrees(rep.beta_rad))
+                continue
+            sig = max(sig, math.radians(c.min_sigma_dtheta_deg))
+            self.counts.turns_added += self._add(RelativePose(ka, kb, 0.0, dth, 1.0, sig, 0.0, False))
+        if dist_m > 0.0 or rep is None:
+            rep, ka, fa, kb, fb = self._step(0.0, dist_m)
+            if rep.dist_m >= c.min_leg_m:
+                self.counts.legs += 1
+                self._measure_leg(rep, ka, fa, kb, fb)
+        return rep
+
+    def _measure_leg(self, rep, ka: NodeKey, fa: Features, kb: NodeKey, fb: Features) -> None:
+        """The leg's (bearing, dtheta) from the planar relative pose, the odometry choosing the solution.
+
+        A leg drives towards a wall, so its images are often mostly one plane, where two planar motions
+        fit: the estimate is then "ambiguous" with both in its diagnostics, or (when the plane test
+        decides wrongly) valid and far off. Odometry knows the leg to a few degrees, so the one solution
+        within the gate is used. Measured on 40 random legs of 0.5-3.5 m in two_rooms (a one-off sweep):
+        36 answered, dtheta error median 0.03 deg, p90 0.47, max 1.4 deg (odometry alone: median 0.48 deg);
+        the global fit's covariance was overconfident on the worst, hence the leg's sigma floors.
+        A fit seeded with the odometry instead (local, no global search) was worse: p90 2.0 deg.
+        """
+        from frontend.target_match import relpose_between
+
+        c = self.cfg
+        try:
+            _, rel = relpose_between(self.ctx.camera, fa, fb)
+        except Exception as e:  # noqa: BLE001 - no relative pose is no measurement
+            log.debug("leg %s->%s: relative pose failed: %s", ka, kb, e)
+            return
+        if int(getattr(rel, "num_inliers", 0)) < c.min_inliers:
+            return
+        if rel.valid:
+            if not rel.bearing_valid:  # no baseline seen (far scene): the leg's bearing is unobservable
+                return
+            sols = [(float(rel.bearing_rad), float(rel.dtheta_rad))]
+        else:
+            sols = [(float(b), float(d)) for b, d in ((getattr(rel, "diagnostics", None) or {}).get("alternatives") or ())]
+        gate = self._gate_rad(rep.sigma_beta_rad)
+        # a straight leg: travel along the heading after the turn, so bearing and dtheta are both the
+        # leg's heading error (zero as commanded)
+        near = [(b, d) for b, d in sols if math.isfinite(b) and math.isfinite(d)
+                and abs(_wrap(d - rep.beta_rad)) <= gate and abs(_wrap(b)) <= gate]
+        if len(near) != 1:
+            self.counts.rejected += bool(sols)
+            log.debug("leg %s->%s: %d of the solutions %s within the gate %.2f deg: not used", ka, kb, len(near),
+                      [(round(math.degrees(b), 2), round(math.degrees(d), 2)) for b, d in sols], math.degrees(gate))
+            return
+        b, d = near[0]
+        sb = max(float(rel.sigma_bearing_rad), math.radians(c.min_sigma_bearing_deg))
+        st = max(float(rel.sigma_dtheta_rad), math.radians(c.leg_min_sigma_dtheta_deg))
+        r = float(np.clip(rel.correlation, -0.99, 0.99))
+        self.counts.legs_added += self._add(RelativePose(ka, kb, b, d, sb, st, r, True))
+
+
+__all__ = ["VisualOdometer", "VisualOdometryConfig", "VisualOdometryCounts", "rotation_between"]
