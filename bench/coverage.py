@@ -181,7 +181,8 @@ def main(argv=None) -> int:
     ap.add_argument("--merge", default=None, metavar="JSON,JSON",
                     help="no runs: pool the per-world results of earlier --json outputs (one world per run)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="MissionConfig override (float), e.g. --set explore_at_coverage=1.1")
+                    help="MissionConfig override (float), e.g. --set explore_at_coverage=1.1; "
+                         "--set measured_drives=graph,nav (comma-separated phases; empty: none)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     for n in ("frontend", "factors", "service"):
@@ -189,6 +190,7 @@ def main(argv=None) -> int:
     for kv in args.set:
         k, v = kv.split("=", 1)
         OVERRIDES[k] = (int(v) if k in ("max_scans", "max_stops_per_excursion")
+                        else tuple(p for p in v.split(",") if p) if k == "measured_drives"
                         else v.lower() in ("1", "true") if k in ("use_room_images", "relocalise", "search_unknown") else float(v))
     n_seeds = args.seeds or (3 if args.quick else 10)
     seeds = list(range(n_seeds))

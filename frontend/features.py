@@ -117,12 +117,15 @@ def _make_sift(max_features: int) -> cv2.SIFT:
     return cv2.SIFT_create(nfeatures=int(max_features))
 
 
-def extract(gray: np.ndarray, max_features: int = DEFAULT_MAX_FEATURES) -> Features:
+def extract(gray: np.ndarray, max_features: int = DEFAULT_MAX_FEATURES, downscale: int = 1) -> Features:
     """SIFT features of one grayscale image, strongest first.
 
     Args:
         gray: (H, W) uint8 image (a float image in [0, 255] is accepted and rounded).
         max_features: keep at most this many keypoints (by detector response).
+        downscale: detect on the image shrunk by this integer factor (area average) and report keypoints
+            in full-resolution pixels (centre of the block: x_full = k x + (k - 1) / 2): about k^2 times
+            cheaper, for uses that need many images more than sub-pixel keypoints (visual odometry).
 
     Raises:
         FeatureError: not a 2-D image, empty, or containing non-finite values.
@@ -134,20 +137,25 @@ def extract(gray: np.ndarray, max_features: int = DEFAULT_MAX_FEATURES) -> Featu
         raise FeatureError("empty image")
     if max_features <= 0:
         raise FeatureError(f"max_features must be positive, got {max_features}")
+    if not (isinstance(downscale, (int, np.integer)) and downscale >= 1):
+        raise FeatureError(f"downscale must be an integer >= 1, got {downscale!r}")
     if img.dtype != np.uint8:
         if not np.issubdtype(img.dtype, np.number):
             raise FeatureError(f"image dtype {img.dtype} is not numeric")
         if not np.all(np.isfinite(img)):
             raise FeatureError("image contains NaN or infinite values")
         img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-    kps, desc = _make_sift(max_features).detectAndCompute(img, None)
     shape = (int(img.shape[0]), int(img.shape[1]))
+    k = int(downscale)
+    if k > 1:
+        img = cv2.resize(img, (shape[1] // k, shape[0] // k), interpolation=cv2.INTER_AREA)
+    kps, desc = _make_sift(max_features).detectAndCompute(img, None)
     if desc is None or len(kps) == 0:
         log.debug("no SIFT features in %s image", shape)
         return Features.empty(shape)
-    pts = np.array([k.pt for k in kps], dtype=np.float64) - SIFT_KEYPOINT_BIAS_PX
-    resp = np.array([k.response for k in kps], dtype=np.float64)
-    size = np.array([k.size for k in kps], dtype=np.float64)
+    pts = (np.array([kp.pt for kp in kps], dtype=np.float64) - SIFT_KEYPOINT_BIAS_PX) * k + 0.5 * (k - 1)
+    resp = np.array([kp.response for kp in kps], dtype=np.float64)
+    size = np.array([kp.size for kp in kps], dtype=np.float64) * k
     order = np.argsort(-resp, kind="stable")[:max_features]
     return Features(np.ascontiguousarray(pts[order]), np.ascontiguousarray(desc[order], dtype=np.float32),
                     resp[order], size[order], shape)

@@ -67,6 +67,10 @@ def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, 
 class VisualOdometryConfig:
     """Thresholds of `VisualOdometer`."""
 
+    downscale: int = 2
+    """turn steps' features on the image shrunk by this factor (`frontend.features.extract`): 4x less
+    detection time, rotations as good (measured on 50 views, 30-degree steps: answered 47 vs 47, max
+    error 0.020 vs 0.025 deg); legs keep full resolution (shrunk: dtheta p90 1.0 vs 0.47 deg on 40 legs)."""
     max_turn_step_deg: float = 30.0
     """turns go in steps of at most this, an image after each (the images of a 30-degree step overlap by
     more than half of the 65-degree field of view; the stop panoramas use the same step)."""
@@ -110,18 +114,25 @@ class VisualOdometer:
         self.drv = drv
         self.cfg = config or VisualOdometryConfig()
         self.counts = VisualOdometryCounts()
-        self._last: tuple[NodeKey, Features] | None = None
+        self._last: tuple[NodeKey, np.ndarray, Features, bool] | None = None
+        """(pose key, image, its features, at full resolution) of the latest image."""
 
-    def _here(self) -> tuple[NodeKey, Features]:
+    def _here(self, full: bool) -> tuple[NodeKey, Features]:
+        """(pose key, features) of an image at the current pose: the kept one, else a new capture, its
+        features at full resolution (`full`: a leg's end points) or shrunk by `downscale` (turn steps).
+        A kept image is re-extracted at full resolution when a leg needs it (no new capture)."""
         key = self.ctx.pose_key
         if self._last is None or self._last[0] != key:
-            self._last = (key, extract(self.drv.capture()))
-        return self._last
+            img = self.drv.capture()
+            self._last = (key, img, extract(img, downscale=1 if full else self.cfg.downscale), full)
+        elif full and not self._last[3]:
+            self._last = (key, self._last[1], extract(self._last[1]), True)
+        return self._last[0], self._last[2]
 
-    def _step(self, beta_rad: float, dist_m: float):
-        ka, fa = self._here()
+    def _step(self, beta_rad: float, dist_m: float, full_before: bool, full_after: bool):
+        ka, fa = self._here(full_before)
         rep = self.drv.move(beta_rad, dist_m)
-        kb, fb = self._here()
+        kb, fb = self._here(full_after)
         return rep, ka, fa, kb, fb
 
     def _gate_rad(self, sigma_rad: float) -> float:
@@ -140,8 +151,10 @@ class VisualOdometer:
         c = self.cfg
         rep = None
         n = int(math.ceil(abs(beta_rad) / math.radians(c.max_turn_step_deg) - 1e-9)) if abs(beta_rad) > 1e-4 else 0
-        for _ in range(n):
-            rep, ka, fa, kb, fb = self._step(beta_rad / n, 0.0)
+        leg = dist_m >= c.min_leg_m
+        for i in range(n):
+            # the last turn step's image starts the leg: full resolution then
+            rep, ka, fa, kb, fb = self._step(beta_rad / n, 0.0, False, leg and i == n - 1)
             self.counts.turn_steps += 1
             rot = rotation_between(self.ctx.camera, fa, fb)
             if rot is None:
@@ -155,7 +168,7 @@ class VisualOdometer:
             sig = max(sig, math.radians(c.min_sigma_dtheta_deg))
             self.counts.turns_added += self._add(RelativePose(ka, kb, 0.0, dth, 1.0, sig, 0.0, False))
         if dist_m > 0.0 or rep is None:
-            rep, ka, fa, kb, fb = self._step(0.0, dist_m)
+            rep, ka, fa, kb, fb = self._step(0.0, dist_m, leg, leg)
             if rep.dist_m >= c.min_leg_m:
                 self.counts.legs += 1
                 self._measure_leg(rep, ka, fa, kb, fb)

@@ -90,3 +90,26 @@ def test_one_to_one_keeps_the_best_match_per_feature_of_b(pair):
     uniq = match(fa, fb, ratio=0.95)
     assert len(np.unique(uniq.idx_b)) == len(uniq) <= len(many)
     assert np.all(np.diff(uniq.ratio) >= 0)
+
+
+DOWNSCALED_SHIFT_TOL_PX = 0.15
+"""keypoints found on the half-size image, in full-resolution pixels: the known shift within this."""
+
+
+def test_downscaled_extraction_reports_full_resolution_pixels():
+    """A blob found on the image shrunk by 2 is reported where it is in the full image: the shifted pair's
+    matches (half size) move by the true shift, and half-size keypoints match full-size ones in place."""
+    img = _texture(shape=(480, 640))
+    m = np.float32([[1, 0, SHIFT_PX[0]], [0, 1, SHIFT_PX[1]]])
+    img2 = cv2.warpAffine(img, m, (img.shape[1], img.shape[0]), borderMode=cv2.BORDER_REFLECT)
+    ha, hb = extract(img, 500, downscale=2), extract(img2, 500, downscale=2)
+    assert ha.image_shape == img.shape
+    mt = match(ha, hb, ratio=0.8)
+    pa, pb = mt.points(ha, hb)
+    np.testing.assert_allclose(np.median(pb[:30] - pa[:30], axis=0), SHIFT_PX, atol=DOWNSCALED_SHIFT_TOL_PX)
+    full = extract(img, 1500)
+    mf = match(ha, full, ratio=0.8)
+    pa, pf = mf.points(ha, full)
+    np.testing.assert_allclose(np.median(pf[:30] - pa[:30], axis=0), (0.0, 0.0), atol=DOWNSCALED_SHIFT_TOL_PX)
+    with pytest.raises(FeatureError, match="downscale"):
+        extract(img, downscale=0)
