@@ -166,6 +166,26 @@ def _draw_est_map(ax, room):
         ax.plot([s[0], s[2]], [s[1], s[3]], color="tab:blue", lw=1.5, label="estimated walls" if i == 0 else None)
 
 
+def _fit_view(ax, truth: Truth | None, room, margin_m: float = 0.5) -> None:
+    """Axis limits around the true walls, the free cells and the estimated walls (the map's grid reaches
+    further, over every scan's bound, and would leave most of the plot empty)."""
+    xs, ys = [0.0], [0.0]
+    if truth is not None and len(truth.walls):
+        w = np.asarray(truth.walls, float)
+        xs += [w[:, [0, 2]].min(), w[:, [0, 2]].max()]
+        ys += [w[:, [1, 3]].min(), w[:, [1, 3]].max()]
+    if room is not None and room.free.any():
+        c = room.free_centres()
+        xs += [c[:, 0].min(), c[:, 0].max()]
+        ys += [c[:, 1].min(), c[:, 1].max()]
+    if room is not None and len(room.walls):
+        w = np.asarray(room.walls, float)
+        xs += [w[:, [0, 2]].min(), w[:, [0, 2]].max()]
+        ys += [w[:, [1, 3]].min(), w[:, [1, 3]].max()]
+    ax.set_xlim(min(xs) - margin_m, max(xs) + margin_m)
+    ax.set_ylim(min(ys) - margin_m, max(ys) + margin_m)
+
+
 def write_report(run_dir: str | Path, result, truth: Truth | None = None, nav_truth: list | None = None,
                  trajectory_est: np.ndarray | None = None, extra: dict | None = None,
                  command: str = "") -> dict:
@@ -188,6 +208,7 @@ def write_report(run_dir: str | Path, result, truth: Truth | None = None, nav_tr
     _draw_truth_map(ax, truth)
     _draw_est_map(ax, result.room)
     ax.plot([0], [0], "k*", ms=12, label="reference")
+    _fit_view(ax, truth, result.room)
     ax.set_aspect("equal"), ax.legend(loc="upper right", fontsize=7), ax.set_title("Room: truth (grey) vs estimate")
     ax.set_xlabel("x [m] (reference frame)"), ax.set_ylabel("y [m]")
     fig.savefig(run / "map.png", dpi=110, bbox_inches="tight"), plt.close(fig)
