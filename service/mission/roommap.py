@@ -209,8 +209,13 @@ class RoomMap:
                         heapq.heappush(heap, (nd, a, b))
         return dist
 
-    def plan_path(self, start_xy: tuple[float, float], goal_xy: tuple[float, float]) -> list[tuple[float, float]] | None:
-        """Waypoints from start to goal over free cells (shortened by line of sight), or None if unreachable."""
+    def plan_path(self, start_xy: tuple[float, float], goal_xy: tuple[float, float],
+                  max_start_gap_m: float = 1.0) -> list[tuple[float, float]] | None:
+        """Waypoints from start to goal over free cells (shortened by line of sight), or None if unreachable.
+
+        A start off the goal's free component joins it at the nearest cell that reaches the goal, when that
+        is within `max_start_gap_m` or is the nearest free cell at all (two_rooms: a robot homed onto a
+        target stood on 3 cells the bumps had cut off, and "no path" ended a navigation)."""
         gx, gy = goal_xy
         if not self.is_free(gx, gy):
             gx, gy = self.nearest_free(gx, gy)
@@ -221,10 +226,18 @@ class RoomMap:
         dist = self.geodesic_from(gx, gy, np.where(edge, EDGE_CELL_WEIGHT, 1.0))
         i, j = self.cell_of(*start_xy)
         if not self.inside(i, j) or not np.isfinite(dist[i, j]):
-            sx, sy = self.nearest_free(*start_xy)
-            i, j = self.cell_of(sx, sy)
-            if not np.isfinite(dist[i, j]):
+            # the robot is off the goal's free component (on a cell the planning radius or a bump closed, or
+            # on a sliver the bumps cut off): start from the nearest cell that reaches the goal, if near
+            ii, jj = np.nonzero(np.isfinite(dist))
+            if ii.size == 0:
                 return None
+            cx = self.origin_x_m + (ii + 0.5) * self.resolution_m
+            cy = self.origin_y_m + (jj + 0.5) * self.resolution_m
+            d = np.hypot(cx - start_xy[0], cy - start_xy[1])
+            k = int(np.argmin(d))
+            if d[k] > max_start_gap_m and (self.cell_of(*self.nearest_free(*start_xy)) != (int(ii[k]), int(jj[k]))):
+                return None  # far from the goal's component and nearer to another one
+            i, j = int(ii[k]), int(jj[k])
         cells = [(i, j)]
         nx, ny = self.shape
         guard = nx * ny

@@ -248,3 +248,28 @@ def test_paths_keep_off_the_edge_of_the_free_space_where_there_is_room():
     free2[19:21, 6] = True
     room2 = RoomMap(np.zeros((0, 4)), np.zeros((0, 3)), free2, ~free2, 0.0, 0.0, res, np.zeros((0, 3)))
     assert room2.plan_path((0.5, 1.6), (3.5, 1.6)) is not None
+
+
+def test_a_start_on_a_cut_off_sliver_joins_the_free_space_nearby():
+    """Bumps can cut a few free cells off (`mark_blocked` only keeps big components whole); a robot standing
+    there still gets a path from the nearest cell that reaches the goal, unless that is far and another
+    component is nearer."""
+    from service.mission.roommap import RoomMap
+
+    res = 0.1
+    free = np.zeros((40, 20), bool)
+    free[1:39, 1:19] = True
+    free[8:11, 8:11] = False
+    free[9, 9] = True  # a one-cell sliver ringed by closed cells, the robot on it
+    room = RoomMap(np.zeros((0, 4)), np.zeros((0, 3)), free, ~free, 0.0, 0.0, res, np.zeros((0, 3)))
+    start = (0.95, 0.95)
+    path = room.plan_path(start, (3.5, 1.6))
+    assert path is not None and path[0] == start
+    assert math.hypot(path[1][0] - start[0], path[1][1] - start[1]) < 3.0
+    assert math.hypot(path[-1][0] - 3.5, path[-1][1] - 1.6) < 1e-9
+    # a second room 1.5 m away from the goal's room, the start in it: no path (no joining across a wall)
+    free3 = np.zeros((60, 20), bool)
+    free3[1:20, 1:19] = True
+    free3[35:59, 1:19] = True
+    room3 = RoomMap(np.zeros((0, 4)), np.zeros((0, 3)), free3, ~free3, 0.0, 0.0, res, np.zeros((0, 3)))
+    assert room3.plan_path((1.0, 1.0), (5.0, 1.0)) is None
