@@ -104,7 +104,7 @@ def general_covariance(R: np.ndarray, t: np.ndarray, xa: np.ndarray, xb: np.ndar
 def estimate_general(xa: np.ndarray, xb: np.ndarray, threshold: float, *, focal_px: float, seed: int = 0,
                      min_iterations: int = 100, max_iterations: int = 2000, success_prob: float = 0.9999,
                      initial: tuple[np.ndarray, np.ndarray] | None = None, min_sigma: float = 1e-5,
-                     with_covariance: bool = True) -> GeneralFit:
+                     with_covariance: bool = True, trials_mult: float = 3.0) -> GeneralFit:
     """PoseLib 5-point LO-RANSAC on (N, 2) normalised ideal-frame coordinates; threshold in normalised units.
 
     The points are handed to PoseLib as pixels of a pinhole camera with focal
@@ -112,7 +112,8 @@ def estimate_general(xa: np.ndarray, xb: np.ndarray, threshold: float, *, focal_
     `initial` = (R, t) seeds the LO-RANSAC with a model (ours: the planar/5-DOF
     refined estimate): it then only has to beat it, and a few iterations do
     (measured on the realistic camera: 100 iterations, success 0.99 -> 1.8 ms,
-    more accurate than 1000 unseeded iterations).
+    more accurate than 1000 unseeded iterations). `trials_mult` is PoseLib's
+    `dyn_num_trials_mult` (the adaptive iteration count times this; PoseLib's default 3).
     """
     import poselib  # runtime dependency of the fallback only
 
@@ -124,7 +125,8 @@ def estimate_general(xa: np.ndarray, xb: np.ndarray, threshold: float, *, focal_
                           0, math.nan, math.nan, nan2, math.nan, np.full(n, np.inf))
     cam = {"model": "PINHOLE", "width": 2, "height": 2, "params": [focal_px, focal_px, 0.0, 0.0]}
     ransac = {"max_epipolar_error": threshold * focal_px, "min_iterations": int(min_iterations),
-              "max_iterations": int(max_iterations), "seed": int(seed), "success_prob": float(success_prob)}
+              "max_iterations": int(max_iterations), "seed": int(seed), "success_prob": float(success_prob),
+              "dyn_num_trials_mult": float(trials_mult)}
     init = None
     if initial is not None:
         init = poselib.CameraPose()
@@ -197,6 +199,43 @@ def refine_general(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: np.ndarra
     if fit.valid and with_covariance:
         fit = replace(fit, cov=general_covariance(R, t, xa[m], xb[m], min_sigma)[0])
     return fit
+
+
+def refine_general_cauchy(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: np.ndarray, inlier_thr: float,
+                          threshold: float, *, focal_px: float, scale: float, rounds: int = 3,
+                          min_sigma: float = 1e-5) -> GeneralFit:
+    """A final 5-DOF estimate: PoseLib's bundle with a Cauchy loss (its own final refinement in
+    `estimate_relative_pose`: loss scale half the inlier threshold), on the matches with |Sampson| <
+    `inlier_thr`, re-selected and refined `rounds` times; the returned fit's inliers are those below
+    `threshold` (all in normalised units). A soft loss weights the matches near the threshold down
+    instead of keeping or dropping them: on the realistic camera it gave the same median rotation
+    error as PoseLib where both are right (960 rendered evaluations) where the truncated loss was
+    about 25 % worse.
+    """
+    import poselib
+
+    cam = _poselib_camera(focal_px)
+    pose = poselib.CameraPose()
+    pose.R = np.asarray(R0, dtype=float)
+    pose.t = np.asarray(t0, dtype=float)
+    opts = {"loss_type": "CAUCHY", "loss_scale": scale * focal_px}
+    r = general_sampson(pose.R, pose.t / max(float(np.linalg.norm(pose.t)), 1e-300), xa, xb)
+    done = False
+    m = np.abs(r) < inlier_thr
+    for _ in range(max(1, rounds)):
+        if m.sum() < 6:
+            break
+        pose, _ = poselib.refine_relative_pose(xa[m] * focal_px, xb[m] * focal_px, pose, cam, cam, opts)
+        t = np.asarray(pose.t, dtype=float)
+        r = general_sampson(np.asarray(pose.R, dtype=float), t / max(float(np.linalg.norm(t)), 1e-300), xa, xb)
+        new = np.abs(r) < inlier_thr
+        done = np.array_equal(new, m)
+        m = new
+        if done:
+            break
+    R, t = np.asarray(pose.R, dtype=float), np.asarray(pose.t, dtype=float)
+    t = t / max(float(np.linalg.norm(t)), 1e-300)
+    return fit_from_refinement(R, t, np.abs(r) < threshold, r, min_sigma, converged=done)
 
 
 def fit_from_refinement(R: np.ndarray, t: np.ndarray, mask: np.ndarray, residuals: np.ndarray, min_sigma: float,

@@ -51,7 +51,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .general import GeneralFit, estimate_general, fit_from_refinement, general_covariance, refine_general
+from .general import (GeneralFit, estimate_general, fit_from_refinement, general_covariance, general_sampson,
+                      refine_general, refine_general_cauchy)
 from .planar_essential import (SampsonData, fit_planar_homography, homography_planar_poses, normalise_rays,
                                parallax_px, planar_pose_to_Rt, rotation_parallax_px, solve_2pt_closed, solve_3pt_linear, transfer_errors,
                                triangulate_depths, wrap_angle)
@@ -84,8 +85,20 @@ class RelPoseConfig:
         sampled model are refined (speed; the plane and mismatch tests use all matches).
     sac_threshold_factor: sampling threshold relative to `threshold_px`.
     mismatch_check, mismatch_sigma_ratio, mismatch_llr_threshold: see the module docstring.
-    general_max_iterations, general_success_prob: the seeded 5-point LO-RANSAC of the general path;
-        general_min_iterations: the unseeded one when the planar model finds nothing.
+    general_max_iterations, general_success_prob: the seeded 5-point LO-RANSAC of the general path
+        (the narrow search: at `threshold_px` on all matches); general_min_iterations: the unseeded one
+        when the planar model finds nothing.
+    general_wide, general_wide_*: the wide general search (session 3, b962c36), used instead of the
+        narrow one when on: a seeded 5-point LO-RANSAC at `general_wide_threshold_px` on a fixed random
+        subset of at most `general_wide_subset` matches (`general_wide_iterations`, PoseLib's
+        `dyn_num_trials_mult` = `general_wide_trials_mult`), then a Cauchy-loss bundle on all matches
+        (`general.refine_general_cauchy`, `general_wide_final_*`). Only for a clear mismatch: a
+        marginal one (general/planar inliers <= `general_wide_inlier_ratio` and noise ratio <=
+        `general_wide_sigma_ratio`: the ideal camera's false positives) gets the narrow search, or
+        `general_marginal_iterations` of the wide one if > 0; an ambiguous single-plane result
+        (two planar solutions) gets the wide search only if `general_wide_ambiguous`.
+        general_sigma_bearing_check: a general result whose bearing sigma exceeds
+        `max_sigma_bearing_rad` reports no bearing (as the planar path does).
     plane_test_factor, plane_sign_test_z, plane_sign_test_c: when the inliers fit a vertical plane's
         homography (median transfer error < factor * threshold), the homography's other planar
         decomposition is refined too; a refined alternative within `plane_merge_deg` of the current
@@ -131,6 +144,19 @@ class RelPoseConfig:
     mismatch_inlier_ratio: float = 1.3
     general_max_iterations: int = 100
     general_success_prob: float = 0.99
+    general_wide: bool = False
+    general_wide_iterations: int = 2000
+    general_wide_trials_mult: float = 1.5
+    general_wide_threshold_px: float = 1.0
+    general_wide_subset: int = 500
+    general_wide_inlier_ratio: float = 1.03
+    general_wide_sigma_ratio: float = 1.2
+    general_wide_ambiguous: bool = True
+    general_marginal_iterations: int = 0
+    general_wide_final_inlier_px: float = 1.0
+    general_wide_final_scale_px: float = 0.5
+    general_wide_final_rounds: int = 3
+    general_sigma_bearing_check: bool = False
     candidate_factor: float = 4.0
     sac_threshold_factor: float = 1.0
     general_min_iterations: int = 100
@@ -556,8 +582,14 @@ def _tcost(r: np.ndarray, thr: float) -> float:
 
 
 def _general_result(gen: GeneralFit, ra, rb, xa, xb, order, llr: float, planar: RelativePoseResult, diag: dict,
-                    config: RelPoseConfig, f: float) -> RelativePoseResult:
-    if config.final_threshold_px is not None and config.general_final_refit:
+                    config: RelPoseConfig, f: float, wide: bool = False) -> RelativePoseResult:
+    if wide and config.general_final_refit:
+        g_f = refine_general_cauchy(gen.R, gen.t, xa, xb, config.general_wide_final_inlier_px / f,
+                                    config.threshold_px / f, focal_px=f, scale=config.general_wide_final_scale_px / f,
+                                    rounds=config.general_wide_final_rounds, min_sigma=config.min_noise_px / f)
+        if g_f.valid:
+            gen = g_f
+    elif config.final_threshold_px is not None and config.general_final_refit:
         # like the planar estimate: the reported pose from the inliers of the tighter threshold
         thr = config.threshold_px / f
         thr_f = min(max(config.final_threshold_px / f,
@@ -585,10 +617,15 @@ def _general_result(gen: GeneralFit, ra, rb, xa, xb, order, llr: float, planar: 
     m = gen.inlier_mask
     par_med = _median(rotation_parallax_px(gen.R, ra[m], rb[m], f))
     diag["parallax_px_median"] = par_med
+    why = ""
     if par_med < config.min_parallax_px:
-        return RelativePoseResult(True, _pure_rotation_reason(par_med),
-                                  0.0, gen.dtheta_rad, math.pi, sd, 0.0, False, np.sort(order[m]), gen.num_inliers,
-                                  "general", noise_px=gen.noise * f, mismatch_llr=llr,
+        why = _pure_rotation_reason(par_med)
+    elif config.general_sigma_bearing_check and not sb <= config.max_sigma_bearing_rad:
+        why = (f"bearing unobservable: degenerate point configuration (sigma_bearing {math.degrees(sb):.1f} deg > "
+               f"{math.degrees(config.max_sigma_bearing_rad):.1f} deg)")
+    if why:
+        return RelativePoseResult(True, why, 0.0, gen.dtheta_rad, math.pi, sd, 0.0, False, np.sort(order[m]),
+                                  gen.num_inliers, "general", noise_px=gen.noise * f, mismatch_llr=llr,
                                   sac_iterations=planar.sac_iterations, diagnostics=diag)
     return RelativePoseResult(True, "", gen.bearing_rad, gen.dtheta_rad, sb, sd, corr, True,
                               np.sort(order[m]), gen.num_inliers, "general", noise_px=gen.noise * f,
@@ -637,14 +674,47 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr
     # the planar inlier set may be poor (a tilted camera's planar residuals exceed the threshold):
     # a short 5-point LO-RANSAC seeded with the refined estimate
     # (seeded with the planar estimate; its own LO scoring decides, as measured best on the realistic camera)
-    seeded = estimate_general(xa, xb, thr, focal_px=f, seed=config.seed, min_iterations=0,
-                              max_iterations=config.general_max_iterations, success_prob=config.general_success_prob,
-                              initial=planar_Rt, min_sigma=config.min_noise_px / f, with_covariance=False)
+    marginal = ratio <= config.general_wide_inlier_ratio and sigma_ratio <= config.general_wide_sigma_ratio
+    wide = config.general_wide and (config.general_wide_ambiguous or not alts)
+    max_it = config.general_wide_iterations
+    if wide and marginal:
+        diag["general_marginal"] = True
+        if config.general_marginal_iterations > 0:
+            max_it = config.general_marginal_iterations
+        else:
+            wide = False
+    diag["general_wide"] = wide
+    if wide:
+        seeded = _wide_search(xa, xb, f, max_it, planar_Rt, config)
+    else:
+        seeded = estimate_general(xa, xb, thr, focal_px=f, seed=config.seed, min_iterations=0,
+                                  max_iterations=config.general_max_iterations,
+                                  success_prob=config.general_success_prob, initial=planar_Rt,
+                                  min_sigma=config.min_noise_px / f, with_covariance=False)
     if seeded.valid:
         gen = seeded
         diag["general_resampled"] = True
     log.debug("planar model mismatch (llr %.1f, general/planar inliers %.2f): using the 5-DOF estimate", llr, ratio)
-    return _general_result(gen, ra, rb, xa, xb, order, llr, planar, diag, config, f)
+    return _general_result(gen, ra, rb, xa, xb, order, llr, planar, diag, config, f, wide=wide)
+
+
+def _wide_search(xa, xb, f: float, max_it: int, planar_Rt, config: RelPoseConfig) -> GeneralFit:
+    """The wide general search: a seeded 5-point LO-RANSAC at `general_wide_threshold_px` on a fixed random
+    subset of at most `general_wide_subset` matches; its inliers re-selected over all matches."""
+    n = xa.shape[0]
+    sub = np.arange(n)
+    if 0 < config.general_wide_subset < n:
+        sub = np.sort(np.random.default_rng(config.seed).choice(n, config.general_wide_subset, replace=False))
+    g_thr = config.general_wide_threshold_px / f
+    seeded = estimate_general(xa[sub], xb[sub], g_thr, focal_px=f, seed=config.seed, min_iterations=0,
+                              max_iterations=max_it, success_prob=config.general_success_prob,
+                              initial=planar_Rt, min_sigma=config.min_noise_px / f, with_covariance=False,
+                              trials_mult=config.general_wide_trials_mult)
+    if seeded.valid and sub.shape[0] < n:
+        r_all = general_sampson(seeded.R, seeded.t, xa, xb)
+        seeded = fit_from_refinement(seeded.R, seeded.t, np.abs(r_all) < g_thr, r_all, config.min_noise_px / f,
+                                     converged=True)
+    return seeded
 
 
 def _general_from_scratch(planar: RelativePoseResult, xa, xb, order, thr, f, min_k, config) -> RelativePoseResult:
