@@ -42,9 +42,9 @@ Mission views (`--mission-log`): the random pairs above rarely look like a missi
 target images; from it the bench forms the pairs homing feeds the estimator: each capture with
 each target within `MISSION_MAX_DIST_M` and `MISSION_MAX_DTHETA_DEG` (capture -> target), and
 consecutive captures (the triplet step), matched as homing does (1500 SIFT features, ratio 0.8),
-no extra outliers. Pairs with at least `MIN_TRUE_INLIERS` true inliers are scored: medians, and the
-rate of wrong answers (`MISSION_BAD_DIR_DEG` / `MISSION_BAD_ROT_DEG`; direction only beyond
-`MISSION_MIN_BASELINE_M`), for ours, the `--compare` variant and PoseLib, by pair kind, and
+no extra outliers. Pairs with at least `MIN_TRUE_INLIERS` true inliers are scored: medians (direction
+only beyond `MISSION_MIN_BASELINE_M`), and the rate of wrong answers (`MISSION_BAD_DIR_DEG` /
+`MISSION_BAD_ROT_DEG`, the direction again only beyond the baseline; no answer is wrong), for ours, the `--compare` variant and PoseLib, by pair kind, and
 the pairs where ours and the variant disagree (keys `mission_*`).
 The compiled kernels are warmed up (compiled or loaded from numba's cache) before
 anything is timed; `kernels_warm_up_s` says how long that took.
@@ -478,7 +478,8 @@ def run_mission_logs(paths: list[str], compare: dict | None, json_path: str) -> 
             if not sel.any():
                 continue
             key = f"mission_{n}" + ("" if kind == "all" else f"_{kind}")
-            summary[key + "_dir_err_deg"] = float(np.median(e[sel, 0]))
+            far = sel & (base > MISSION_MIN_BASELINE_M)  # a turn in place has no direction to score
+            summary[key + "_dir_err_deg"] = float(np.median(e[far, 0])) if far.any() else math.nan
             summary[key + "_rot_err_deg"] = float(np.median(e[sel, 1]))
             summary[key + "_wrong_rate"] = float(np.mean(wrong[sel]))
             g = float(np.mean(np.array(general[n])[sel])) if n in general else math.nan

@@ -22,11 +22,21 @@ sigma^2 (ideal: median 43, p90 168; realistic: p10 106, median 1900). When the r
 (gross tilt: the planar inliers are a small consistent subset; ideal camera p90 1.06, synthetic
 planar pair with 50 % outliers 1.18), (or llr exceeds `mismatch_llr_threshold`, off by default: with many outliers
 the 3 extra degrees of freedom capture outliers near the threshold, measured llr = 339 on an exactly
-planar synthetic pair with 50 % outliers), the planar model does not hold: a
-short PoseLib 5-point LO-RANSAC seeded with the planar estimate gives the general estimate,
-reduced to (bearing, dtheta) with its covariance, and the result says model="general". An
-"ambiguous" planar result goes through the same test (its single-plane test is not trustworthy
-when the model does not hold). When the planar model finds (almost) no inliers, the 5-point
+planar synthetic pair with 50 % outliers), the planar model does not hold: a PoseLib 5-point
+LO-RANSAC seeded with the planar estimate gives the general estimate, reduced to (bearing, dtheta)
+with its covariance, and the result says model="general". A clear mismatch gets the wide search
+(2000 iterations at 1.25 px on at most 500 matches, then a Cauchy-loss bundle on all of them:
+`RelPoseConfig.general_wide_*`), a marginal one (general/planar inliers <= 1.03 and noise ratio
+<= 1.2, the ideal camera's false positives) and an "ambiguous" single-plane result the narrow
+one (100 iterations at 1.5 px, truncated refit). An "ambiguous" planar result goes through the
+same test (its single-plane test is not trustworthy when the model does not hold).
+Measured (session 4): the wide search everywhere (session 3, b962c36) broke the default room
+mission (a target 1.12 m off, 4/6 graph edges); on the relpose calls recorded in that run and
+in a good one, with truth (808 calls), it made more wrong answers than the narrow search where it
+ran from an ambiguous single-wall start or a marginal mismatch (e.g. a triplet step 0.3 m apart:
+direction 3.6 -> 23 deg, rotation 0.7 -> 5.3 deg), while the gated wide search gave 55 wrong
+answers of 382 scorable calls vs 56 for the narrow one and the default mission ran 4/4 targets,
+0.009 m, 6/6 edges (`RelPoseConfig` docstring: the threshold of the wide search). When the planar model finds (almost) no inliers, the 5-point
 RANSAC runs from scratch.
 
 Speed (issue 3 asks for <= 0.25 x OpenCV USAC_MAGSAC and <= 0.1 x PoseLib): the Sampson terms of
@@ -97,6 +107,18 @@ class RelPoseConfig:
         `general_wide_sigma_ratio`: the ideal camera's false positives) gets the narrow search, or
         `general_marginal_iterations` of the wide one if > 0; an ambiguous single-plane result
         (two planar solutions) gets the wide search only if `general_wide_ambiguous`.
+        Measured (session 4; 360 cached realistic-camera evaluations of bench-like pairs, median dir /
+        rot deg, ms; PoseLib 0.200 / 0.104): narrow search only 0.211 / 0.139, 4.3 ms; wide everywhere
+        (b962c36) 0.187 / 0.120; gated as here at 1.0 px 0.195 / 0.121, 5.2 ms (wide also from ambiguous
+        starts 0.191 / 0.120); at 1.25 px 0.197 / 0.108, 4.7 ms; at 1.5 px 0.203 / 0.121. On the relpose
+        calls of a realistic-camera mission (small world, tilt calibrated; 117 calls with >= 20 true
+        inliers, truth from the log): wrong answers (dir > 10 or rot > 2 deg) narrow 10, gated wide at
+        1.0 px 13 (single-wall views where its search found a wrong solution with as many inliers),
+        1.25 px 11, 1.5 px 11. But on the full `bench/relpose.py --camera realistic` (200 pairs) 1.0 px
+        gave 0.238 / 0.133 and 1.25 px 0.250 / 0.142 (PoseLib 0.222 / 0.139), and two default room
+        missions at 1.25 px recorded the targets 0.031 / 0.042 m off (median; 6/6 edges) against
+        0.009 m in five at 1.0 px: 1.0 px is kept. Running both searches and keeping the lower
+        truncated cost: the same medians, 10 wrong, but 0.30 x PoseLib's time.
         general_sigma_bearing_check: a general result whose bearing sigma exceeds
         `max_sigma_bearing_rad` reports no bearing (as the planar path does).
     plane_test_factor, plane_sign_test_z, plane_sign_test_c: when the inliers fit a vertical plane's
@@ -144,14 +166,14 @@ class RelPoseConfig:
     mismatch_inlier_ratio: float = 1.3
     general_max_iterations: int = 100
     general_success_prob: float = 0.99
-    general_wide: bool = False
+    general_wide: bool = True
     general_wide_iterations: int = 2000
     general_wide_trials_mult: float = 1.5
     general_wide_threshold_px: float = 1.0
     general_wide_subset: int = 500
     general_wide_inlier_ratio: float = 1.03
     general_wide_sigma_ratio: float = 1.2
-    general_wide_ambiguous: bool = True
+    general_wide_ambiguous: bool = False
     general_marginal_iterations: int = 0
     general_wide_final_inlier_px: float = 1.0
     general_wide_final_scale_px: float = 0.5
@@ -581,15 +603,17 @@ def _tcost(r: np.ndarray, thr: float) -> float:
     return float(np.minimum(r * r, thr * thr).sum())
 
 
-def _general_result(gen: GeneralFit, ra, rb, xa, xb, order, llr: float, planar: RelativePoseResult, diag: dict,
-                    config: RelPoseConfig, f: float, wide: bool = False) -> RelativePoseResult:
-    if wide and config.general_final_refit:
+def _general_final(gen: GeneralFit, xa, xb, config: RelPoseConfig, f: float, wide: bool) -> GeneralFit:
+    """The general estimate's final refinement: the Cauchy bundle after the wide search, the truncated refit on
+    the inliers of the tighter threshold after the narrow one (the planar path's `final_threshold_px`)."""
+    if not config.general_final_refit:
+        return gen
+    if wide:
         g_f = refine_general_cauchy(gen.R, gen.t, xa, xb, config.general_wide_final_inlier_px / f,
                                     config.threshold_px / f, focal_px=f, scale=config.general_wide_final_scale_px / f,
                                     rounds=config.general_wide_final_rounds, min_sigma=config.min_noise_px / f)
-        if g_f.valid:
-            gen = g_f
-    elif config.final_threshold_px is not None and config.general_final_refit:
+        return g_f if g_f.valid else gen
+    if config.final_threshold_px is not None:
         # like the planar estimate: the reported pose from the inliers of the tighter threshold
         thr = config.threshold_px / f
         thr_f = min(max(config.final_threshold_px / f,
@@ -604,6 +628,13 @@ def _general_result(gen: GeneralFit, ra, rb, xa, xb, order, llr: float, planar: 
                                      min_sigma=config.min_noise_px / f)
             if g_f.valid:
                 gen = g_f
+    return gen
+
+
+def _general_result(gen: GeneralFit, ra, rb, xa, xb, order, llr: float, planar: RelativePoseResult, diag: dict,
+                    config: RelPoseConfig, f: float, wide: bool = False, refit: bool = True) -> RelativePoseResult:
+    if refit:
+        gen = _general_final(gen, xa, xb, config, f, wide)
     if _use_kernels(config):
         from . import kernels
 

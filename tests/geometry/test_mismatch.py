@@ -85,3 +85,57 @@ def test_turn_in_place_on_a_tilted_camera_reports_no_bearing():
     assert res.model == "general", res.reason
     assert res.reason.startswith("pure rotation"), res.reason
     assert _err_deg(res.dtheta_rad, dtheta) < GENERAL_DTHETA_TOL_DEG
+
+
+def _tilted_pair(seed: int):
+    """The 3 deg pitch / 1 deg roll camera whose rays are levelled as if it were not (planar model wrong)."""
+    rng = np.random.default_rng(seed)
+    true_cam = PinholeCamera(pitch_rad=math.radians(3.0), roll_rad=math.radians(1.0))
+    assumed = true_cam.with_tilt(0.0, 0.0)
+    _, _, pa, pb, truth = two_views(rng, true_cam, *PAIR, n=300, noise_px=NOISE_PX)
+    ra, rb = _with_outliers(rng, assumed.pixels_to_ideal_rays(pa), assumed.pixels_to_ideal_rays(pb), 100)
+    return ra, rb, truth
+
+
+def test_clear_mismatch_gets_the_wide_general_search():
+    """A clear mismatch (noise ratio far above the marginal band) runs the wide 5-point search; off, the narrow one."""
+    ra, rb, (bearing, dtheta) = _tilted_pair(34)
+    for wide in (True, False):
+        res = estimate_planar_relative_pose(ra, rb, config=RelPoseConfig(general_wide=wide))
+        assert res.valid and res.bearing_valid and res.model == "general"
+        assert res.diagnostics["mismatch_sigma_ratio"] > RelPoseConfig().general_wide_sigma_ratio
+        assert res.diagnostics["general_wide"] is wide
+        assert _err_deg(res.dtheta_rad, dtheta) < GENERAL_DTHETA_TOL_DEG
+        assert _err_deg(res.bearing_rad, bearing) < GENERAL_BEARING_TOL_DEG
+
+
+def test_marginal_mismatch_keeps_the_narrow_search():
+    """With the marginal band widened to every mismatch, the same pair takes the narrow search and says so."""
+    ra, rb, (bearing, dtheta) = _tilted_pair(34)
+    cfg = RelPoseConfig(general_wide=True, general_wide_sigma_ratio=math.inf, general_wide_inlier_ratio=math.inf)
+    res = estimate_planar_relative_pose(ra, rb, config=cfg)
+    assert res.valid and res.model == "general"
+    assert res.diagnostics["general_marginal"] and not res.diagnostics["general_wide"]
+    assert _err_deg(res.bearing_rad, bearing) < GENERAL_BEARING_TOL_DEG
+
+
+def test_ambiguous_single_plane_start_keeps_the_narrow_search():
+    """A single wall seen through an unlevelled camera: the planar result is ambiguous and the mismatch test
+    re-examines it; the wide search is kept from it (`general_wide_ambiguous` off: measured on mission views,
+    its longer search lands on wrong solutions of single-wall views)."""
+    from frontend.geometry.synthetic import wall_points
+    rng = np.random.default_rng(1)
+    true_cam = PinholeCamera(pitch_rad=math.radians(3.0), roll_rad=math.radians(1.0))
+    assumed = true_cam.with_tilt(0.0, 0.0)
+    wTa, wTb = (4.0, 3.0, -math.pi / 2), (4.4, 2.2, -math.pi / 2 + 0.3)
+    pts = wall_points(rng, 4000)
+    pts = pts[pts[:, 1] == 0.0]
+    pa, va = true_cam.project_world(pts, wTa)
+    pb, vb = true_cam.project_world(pts, wTb)
+    ok = va & vb
+    pa = pa[ok] + rng.normal(0, NOISE_PX, (ok.sum(), 2))
+    pb = pb[ok] + rng.normal(0, NOISE_PX, (ok.sum(), 2))
+    res = estimate_planar_relative_pose(assumed.pixels_to_ideal_rays(pa), assumed.pixels_to_ideal_rays(pb),
+                                        config=RelPoseConfig(general_wide=True, general_wide_ambiguous=False))
+    assert res.model == "general" and res.diagnostics.get("alternatives")
+    assert res.diagnostics["general_wide"] is False
