@@ -25,7 +25,7 @@ the 3 extra degrees of freedom capture outliers near the threshold, measured llr
 planar synthetic pair with 50 % outliers), the planar model does not hold: a PoseLib 5-point
 LO-RANSAC seeded with the planar estimate gives the general estimate, reduced to (bearing, dtheta)
 with its covariance, and the result says model="general". A clear mismatch gets the wide search
-(2000 iterations at 1.25 px on at most 500 matches, then a Cauchy-loss bundle on all of them:
+(2000 iterations at 1.0 px on at most 500 matches, then a Cauchy-loss bundle on all of them:
 `RelPoseConfig.general_wide_*`), a marginal one (general/planar inliers <= 1.03 and noise ratio
 <= 1.2, the ideal camera's false positives) and an "ambiguous" single-plane result the narrow
 one (100 iterations at 1.5 px, truncated refit). An "ambiguous" planar result goes through the
