@@ -19,6 +19,10 @@ Stage 1 (slide 9): locate all the target poses.
   room-estimation images, well-localised stop images) by relative poses
   (slides 11-15) that agree on one heading correction, so a stop is where
   the coverage believes it is.
+- Drives (`visual_odometry.py`, `MissionConfig.measured_drives`): every turn
+  and leg between stops, targets and the reference is measured by vision and
+  gated against odometry; a failed return to the reference relocalises on the
+  reference or a found target (`scan_and_home`, slide 36).
 Stage 2 (slide 35): for every pair of found targets drive from one to the
 other and back, homing onto each target image; on failure return to the
 reference and mark the edge N/A. The back end estimates each edge from both
