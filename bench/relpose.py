@@ -169,6 +169,11 @@ def run_opencv(pa, pb, K, method):
     return b, d, None
 
 
+def poselib_camera(K) -> dict:
+    """PoseLib's camera dict of the 640x480 level virtual camera with intrinsics K."""
+    return {"model": "PINHOLE", "width": 640, "height": 480, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+
+
 def run_poselib(pa, pb, cam, opts):
     pose, info = poselib.estimate_relative_pose(pa, pb, cam, cam, opts, {})
     R, t = np.asarray(pose.R), np.asarray(pose.t)
@@ -180,7 +185,7 @@ def run_poselib(pa, pb, cam, opts):
 
 def evaluate(ra, rb, K, f, truth, timings, errors, crlb_d2, extra, tag=""):
     pa, pb = virtual_px(ra, K), virtual_px(rb, K)
-    cam = {"model": "PINHOLE", "width": 640, "height": 480, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+    cam = poselib_camera(K)
     calls = {
         "ours": lambda: run_ours(ra, rb, f, "2pt"),
         "ours_3pt": lambda: run_ours(ra, rb, f, "3pt"),
@@ -359,7 +364,7 @@ def synthetic_crlb(n_pairs, rng, noise_px=0.5):
     cam = PinholeCamera()
     d2 = {"ours": [], "ours_3pt": [], "poselib": []}
     K = cam.K
-    pcam = {"model": "PINHOLE", "width": 640, "height": 480, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+    pcam = poselib_camera(K)
     done = 0
     while done < n_pairs:
         wTa, wTb = random_pose_pair(rng, (0.3, 4.0), math.radians(60))
@@ -446,7 +451,7 @@ def run_mission_logs(paths: list[str], compare: dict | None, json_path: str) -> 
     for p in pairs:
         bt, dt = p["truth"]
         K = p["K"]
-        cam = {"model": "PINHOLE", "width": 640, "height": 480, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+        cam = poselib_camera(K)
         for n in names:
             t0 = time.perf_counter()
             if n == "poselib":
@@ -518,17 +523,15 @@ def main(argv=None) -> int:
     ap.add_argument("--compare", default=None, help="with --mission-log: JSON RelPoseConfig overrides of a variant")
     args = ap.parse_args(argv)
     OURS_OVERRIDES.update(json.loads(args.config))
-    if args.mission_log:
-        from frontend.geometry import kernels
-        kernels.warm_up()
-        return run_mission_logs(args.mission_log, None if args.compare is None else json.loads(args.compare), args.json)
-    n_pairs = args.pairs or (30 if args.quick else 200)
     # compile (or load from numba's cache) the compiled kernels before anything is timed
     from frontend.geometry import kernels
     t0 = time.perf_counter()
     kernels.warm_up()
     warm_s = time.perf_counter() - t0
     print(f"kernels ready in {warm_s:.2f} s (compile on the first run of a checkout, then numba's cache)")
+    if args.mission_log:
+        return run_mission_logs(args.mission_log, None if args.compare is None else json.loads(args.compare), args.json)
+    n_pairs = args.pairs or (30 if args.quick else 200)
     world = load_world(shipped_world_path(args.world))
     rng = np.random.default_rng(args.seed)
     robots = {"ideal": SimRobot(world, "ideal", seed=args.seed)}

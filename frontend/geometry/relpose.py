@@ -36,8 +36,8 @@ in a good one, with truth (808 calls), it made more wrong answers than the narro
 ran from an ambiguous single-wall start or a marginal mismatch (e.g. a triplet step 0.3 m apart:
 direction 3.6 -> 23 deg, rotation 0.7 -> 5.3 deg), while the gated wide search gave 55 wrong
 answers of 382 scorable calls vs 56 for the narrow one and the default mission ran 4/4 targets,
-0.009 m, 6/6 edges (`RelPoseConfig` docstring: the threshold of the wide search). When the planar model finds (almost) no inliers, the 5-point
-RANSAC runs from scratch.
+0.009 m, 6/6 edges (`RelPoseConfig` docstring: the threshold of the wide search). When the planar
+model finds (almost) no inliers, the 5-point RANSAC runs from scratch.
 
 Speed (issue 3 asks for <= 0.25 x OpenCV USAC_MAGSAC and <= 0.1 x PoseLib): the Sampson terms of
 all matches are precomputed once (`planar_essential.SampsonData`), the 2-point solver is
@@ -438,11 +438,7 @@ def _planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache) -
         dof = max(r_rot.shape[0] - 1, 1)
         s_rot = max(math.sqrt(float(r_rot @ r_rot) / dof), config.min_noise_px / f)
         sd_rot = s_rot / math.sqrt(info)
-        if pure_rotation:
-            why = _pure_rotation_reason(par_med)
-        else:
-            why = (f"bearing unobservable: degenerate point configuration (sigma_bearing "
-                   f"{math.degrees(sb):.1f} deg > {math.degrees(config.max_sigma_bearing_rad):.1f} deg)")
+        why = _pure_rotation_reason(par_med) if pure_rotation else _degenerate_bearing_reason(sb, config)
         return RelativePoseResult(True, why, 0.0, d_rot, math.pi, sd_rot, 0.0, False, inliers, k, "planar",
                                   noise_px=s_rot * f, sac_iterations=sac.iterations, diagnostics=diag)
     return RelativePoseResult(True, "", b, d, sb, sd, corr, True, inliers, k, "planar", noise_px=sigma * f,
@@ -632,9 +628,8 @@ def _general_final(gen: GeneralFit, xa, xb, config: RelPoseConfig, f: float, wid
 
 
 def _general_result(gen: GeneralFit, ra, rb, xa, xb, order, llr: float, planar: RelativePoseResult, diag: dict,
-                    config: RelPoseConfig, f: float, wide: bool = False, refit: bool = True) -> RelativePoseResult:
-    if refit:
-        gen = _general_final(gen, xa, xb, config, f, wide)
+                    config: RelPoseConfig, f: float, wide: bool = False) -> RelativePoseResult:
+    gen = _general_final(gen, xa, xb, config, f, wide)
     if _use_kernels(config):
         from . import kernels
 
@@ -652,8 +647,7 @@ def _general_result(gen: GeneralFit, ra, rb, xa, xb, order, llr: float, planar: 
     if par_med < config.min_parallax_px:
         why = _pure_rotation_reason(par_med)
     elif config.general_sigma_bearing_check and not sb <= config.max_sigma_bearing_rad:
-        why = (f"bearing unobservable: degenerate point configuration (sigma_bearing {math.degrees(sb):.1f} deg > "
-               f"{math.degrees(config.max_sigma_bearing_rad):.1f} deg)")
+        why = _degenerate_bearing_reason(sb, config)
     if why:
         return RelativePoseResult(True, why, 0.0, gen.dtheta_rad, math.pi, sd, 0.0, False, np.sort(order[m]),
                                   gen.num_inliers, "general", noise_px=gen.noise * f, mismatch_llr=llr,
@@ -703,8 +697,8 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr
             and ratio <= config.mismatch_inlier_ratio):
         return replace(planar, mismatch_llr=llr, diagnostics=diag)
     # the planar inlier set may be poor (a tilted camera's planar residuals exceed the threshold):
-    # a short 5-point LO-RANSAC seeded with the refined estimate
-    # (seeded with the planar estimate; its own LO scoring decides, as measured best on the realistic camera)
+    # a 5-point LO-RANSAC seeded with the planar estimate (its own LO scoring decides, as measured best on the
+    # realistic camera): the wide search for a clear mismatch, the narrow one otherwise (module docstring)
     marginal = ratio <= config.general_wide_inlier_ratio and sigma_ratio <= config.general_wide_sigma_ratio
     wide = config.general_wide and (config.general_wide_ambiguous or not alts)
     max_it = config.general_wide_iterations
@@ -817,6 +811,11 @@ def _parallax_median(d: float, ra, rb, mask, f: float, config: RelPoseConfig) ->
 
 def _pure_rotation_reason(parallax_px_median: float) -> str:
     return f"pure rotation: bearing unobservable (median parallax {parallax_px_median:.2f} px)"
+
+
+def _degenerate_bearing_reason(sigma_bearing_rad: float, config: RelPoseConfig) -> str:
+    return (f"bearing unobservable: degenerate point configuration (sigma_bearing "
+            f"{math.degrees(sigma_bearing_rad):.1f} deg > {math.degrees(config.max_sigma_bearing_rad):.1f} deg)")
 
 
 def _robust_sigma(r: np.ndarray) -> float:

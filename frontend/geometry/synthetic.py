@@ -73,6 +73,20 @@ def wall_points(rng: np.random.Generator, n: int, room_w_m: float = 8.0, room_d_
     return np.stack([x, y, z], axis=1)
 
 
+def single_wall_pixels(rng: np.random.Generator, camera, wTa, wTb, noise_px: float, n: int = 4000
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """((M, 2), (M, 2)) noisy pixels in views a and b of the points of one wall (y = 0 of `wall_points`) seen
+    in both: a single vertical plane, where two planar motions fit."""
+    pts = wall_points(rng, n)
+    pts = pts[pts[:, 1] == 0.0]
+    pa, va = camera.project_world(pts, wTa)
+    pb, vb = camera.project_world(pts, wTb)
+    ok = va & vb
+    pa = pa[ok] + rng.normal(0, noise_px, (ok.sum(), 2))
+    pb = pb[ok] + rng.normal(0, noise_px, (ok.sum(), 2))
+    return pa, pb
+
+
 def random_pose_pair(rng: np.random.Generator, dist_range_m=(0.3, 4.0), max_rot_rad=math.radians(60),
                      room_w_m: float = 8.0, room_d_m: float = 6.0, margin_m: float = 0.7):
     """Two poses inside the room: b at distance in `dist_range_m` from a, heading change up to `max_rot_rad`."""

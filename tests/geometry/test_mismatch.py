@@ -41,8 +41,7 @@ def test_planar_pair_keeps_planar_model():
 def test_non_planar_pair_picks_general_model_and_says_so():
     """The camera is pitched 3 deg but the rays are levelled as if it were not: the planar model is wrong."""
     rng = np.random.default_rng(31)
-    true_cam = PinholeCamera(pitch_rad=math.radians(3.0), roll_rad=math.radians(1.0))
-    assumed = true_cam.with_tilt(0.0, 0.0)
+    true_cam, assumed = _tilted_cameras()
     ra, rb, pa, pb, (bearing, dtheta) = two_views(rng, true_cam, *PAIR, n=300, noise_px=NOISE_PX)
     ra, rb = assumed.pixels_to_ideal_rays(pa), assumed.pixels_to_ideal_rays(pb)
     ra, rb = _with_outliers(rng, ra, rb, 100)
@@ -67,12 +66,17 @@ def test_general_estimate_reduces_to_planar_quantities():
     assert _err_deg(g.bearing_rad, bearing) < 1e-4 and _err_deg(g.dtheta_rad, dtheta) < 1e-4
 
 
+def _tilted_cameras():
+    """(the true camera: 3 deg pitch, 1 deg roll; the same camera assumed level)."""
+    true_cam = PinholeCamera(pitch_rad=math.radians(3.0), roll_rad=math.radians(1.0))
+    return true_cam, true_cam.with_tilt(0.0, 0.0)
+
+
 def test_turn_in_place_on_a_tilted_camera_reports_no_bearing():
     """The general path has the planar path's observability checks: a turn about the camera centre seen
     through an unlevelled camera (planar model wrong) gives the rotation, and no bearing."""
     rng = np.random.default_rng(33)
-    true_cam = PinholeCamera(pitch_rad=math.radians(3.0), roll_rad=math.radians(1.0))
-    assumed = true_cam.with_tilt(0.0, 0.0)
+    true_cam, assumed = _tilted_cameras()
     c = true_cam.forward_offset_m
     tha, thb = 0.2, 0.6
     # body poses whose camera centres coincide: only the heading changes
@@ -90,8 +94,7 @@ def test_turn_in_place_on_a_tilted_camera_reports_no_bearing():
 def _tilted_pair(seed: int):
     """The 3 deg pitch / 1 deg roll camera whose rays are levelled as if it were not (planar model wrong)."""
     rng = np.random.default_rng(seed)
-    true_cam = PinholeCamera(pitch_rad=math.radians(3.0), roll_rad=math.radians(1.0))
-    assumed = true_cam.with_tilt(0.0, 0.0)
+    true_cam, assumed = _tilted_cameras()
     _, _, pa, pb, truth = two_views(rng, true_cam, *PAIR, n=300, noise_px=NOISE_PX)
     ra, rb = _with_outliers(rng, assumed.pixels_to_ideal_rays(pa), assumed.pixels_to_ideal_rays(pb), 100)
     return ra, rb, truth
@@ -123,18 +126,11 @@ def test_ambiguous_single_plane_start_keeps_the_narrow_search():
     """A single wall seen through an unlevelled camera: the planar result is ambiguous and the mismatch test
     re-examines it; the wide search is kept from it (`general_wide_ambiguous` off: measured on mission views,
     its longer search lands on wrong solutions of single-wall views)."""
-    from frontend.geometry.synthetic import wall_points
+    from frontend.geometry.synthetic import single_wall_pixels
     rng = np.random.default_rng(1)
-    true_cam = PinholeCamera(pitch_rad=math.radians(3.0), roll_rad=math.radians(1.0))
-    assumed = true_cam.with_tilt(0.0, 0.0)
+    true_cam, assumed = _tilted_cameras()
     wTa, wTb = (4.0, 3.0, -math.pi / 2), (4.4, 2.2, -math.pi / 2 + 0.3)
-    pts = wall_points(rng, 4000)
-    pts = pts[pts[:, 1] == 0.0]
-    pa, va = true_cam.project_world(pts, wTa)
-    pb, vb = true_cam.project_world(pts, wTb)
-    ok = va & vb
-    pa = pa[ok] + rng.normal(0, NOISE_PX, (ok.sum(), 2))
-    pb = pb[ok] + rng.normal(0, NOISE_PX, (ok.sum(), 2))
+    pa, pb = single_wall_pixels(rng, true_cam, wTa, wTb, NOISE_PX)
     res = estimate_planar_relative_pose(assumed.pixels_to_ideal_rays(pa), assumed.pixels_to_ideal_rays(pb),
                                         config=RelPoseConfig(general_wide=True, general_wide_ambiguous=False))
     assert res.model == "general" and res.diagnostics.get("alternatives")

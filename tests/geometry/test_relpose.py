@@ -163,20 +163,14 @@ def test_covariance_is_positive_definite_and_scales_with_noise(camera):
 
 def test_single_wall_is_reported_ambiguous_with_both_solutions():
     """Only one vertical plane is seen: two planar motions explain every match; say so and give both."""
-    from frontend.geometry.synthetic import true_planar_pose, wall_points
+    from frontend.geometry.synthetic import single_wall_pixels, true_planar_pose
     cam = PinholeCamera()
     rng = np.random.default_rng(17)
     wTa, wTb = (4.0, 3.0, -math.pi / 2), (4.4, 2.2, -math.pi / 2 + 0.3)
-    pts = wall_points(rng, 4000)
-    pts = pts[pts[:, 1] == 0.0]
-    pa, va = cam.project_world(pts, wTa)
-    pb, vb = cam.project_world(pts, wTb)
-    ok = va & vb
-    pa = pa[ok] + rng.normal(0, 0.3, (ok.sum(), 2))
-    pb = pb[ok] + rng.normal(0, 0.3, (ok.sum(), 2))
+    pa, pb = single_wall_pixels(rng, cam, wTa, wTb, 0.3)
     res = relative_pose_from_pixels(cam, pa, pb)
     assert not res.valid and res.reason.startswith("ambiguous")
-    assert res.num_inliers > 0.9 * ok.sum()
+    assert res.num_inliers > 0.9 * len(pa)
     bearing, dtheta = true_planar_pose(cam, wTa, wTb)
     alts = res.diagnostics["alternatives"]
     assert len(alts) == 2
