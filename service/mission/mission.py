@@ -179,11 +179,8 @@ class StopRelocaliser:
     def _add(self, a: NodeKey, b: NodeKey, rel, bearing: bool) -> bool:
         c = self.cfg
         try:
-            self.ctx.add(RelativePose(
-                a, b, float(rel.bearing_rad) if bearing else 0.0, float(rel.dtheta_rad),
-                max(float(rel.sigma_bearing_rad), math.radians(c.min_sigma_bearing_deg)) if bearing else 1.0,
-                max(float(rel.sigma_dtheta_rad), math.radians(c.min_sigma_dtheta_deg)),
-                float(np.clip(rel.correlation, -0.99, 0.99)) if bearing else 0.0, bool(bearing)))
+            self.ctx.add(RelativePose.from_estimate(a, b, rel, bool(bearing), math.radians(c.min_sigma_bearing_deg),
+                                                    math.radians(c.min_sigma_dtheta_deg)))
             return True
         except Exception as e:  # noqa: BLE001 - an unusable measurement is dropped
             log.debug("relative pose %s->%s not added: %s", a, b, e)
@@ -430,6 +427,11 @@ class _Counter:
         return rep
 
 
+def known_matcher(known: dict[int, tuple[NodeKey, Features]], camera) -> TargetMatcher:
+    """The `TargetMatcher` of `_Mission.scan_and_home` over known poses' images (id -> (node, features))."""
+    return TargetMatcher({i: f for i, (_, f) in known.items()}, camera)
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
@@ -581,15 +583,17 @@ class _Mission:
         return (_position_sigma(e[1]) > self.cfg.lost_sigma_m
                 or _heading_sigma(e[1]) > math.radians(self.cfg.lost_sigma_deg))
 
-    def scan_and_home(self, known: dict[int, tuple[NodeKey, Features]], kind: str) -> int | None:
+    def scan_and_home(self, known: dict[int, tuple[NodeKey, Features]], matcher: TargetMatcher,
+                      kind: str) -> int | None:
         """Slide 36's relocalisation: a full turn of 12 images; home onto the best-recognised known pose.
 
-        `known`: id -> (node, image features) of poses the estimator holds (targets, the reference).
+        `known`: id -> (node, image features) of poses the estimator holds (targets, the reference);
+        `matcher`: a `TargetMatcher` over the same ids and features (`known_matcher`; built once per
+        navigation, its search trees are not rebuilt for every scan).
         Homing works best onto an image seen nearly straight ahead, so the Yes views are ranked by
         |bearing|, then score; only the best is tried (homing moves the robot, the other views are
         stale then). Returns the id homed onto, or None.
         """
-        matcher = TargetMatcher({i: f for i, (_, f) in known.items()}, self.ctx.camera)
         seen = []
         for k in range(12):
             f = extract(self.drv.capture())
@@ -625,7 +629,7 @@ class _Mission:
                 known.update({t: (target(t), f) for t, f in self.target_features.items()
                               if self.ctx.estimate(target(t)) is not None})
                 self.ctx.progress("recover")
-                got = self.scan_and_home(known, "recover")
+                got = self.scan_and_home(known, known_matcher(known, self.ctx.camera), "recover")
                 log.info("reference not reached: relocalised on %s", "nothing" if got is None else
                          ("the reference" if got == -1 else f"target {got}"))
                 if got == -1:
@@ -1106,9 +1110,10 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
     start = None
     moves = 0
     known = {i: (target(i), f) for i, f in feats.items()}
+    matcher = known_matcher(known, ctx.camera)
     for attempt in range(max_random_moves + 1):
         ctx.progress("nav-scan", attempt=attempt)
-        start = m.scan_and_home(known, "nav")
+        start = m.scan_and_home(known, matcher, "nav")
         if start is not None:
             break
         moves += 1

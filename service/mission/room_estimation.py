@@ -724,10 +724,7 @@ def _usable(rel) -> bool:
 
 def _add_relpose(ctx, a: NodeKey, b: NodeKey, rel, use_bearing: bool) -> None:
     try:
-        ctx.add(RelativePose(a, b, float(rel.bearing_rad) if use_bearing else 0.0, float(rel.dtheta_rad),
-                             max(float(rel.sigma_bearing_rad), 2e-3) if use_bearing else 1.0,
-                             max(float(rel.sigma_dtheta_rad), 2e-4),
-                             float(np.clip(rel.correlation, -0.99, 0.99)) if use_bearing else 0.0, use_bearing))
+        ctx.add(RelativePose.from_estimate(a, b, rel, use_bearing, 2e-3, 2e-4))
     except Exception as e:  # noqa: BLE001 - an unusable measurement is dropped, odometry stands
         log.debug("relative pose %s->%s not added: %s", a, b, e)
 

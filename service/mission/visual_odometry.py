@@ -211,11 +211,9 @@ class VisualOdometer:
             log.debug("leg %s->%s: %d of the solutions %s within the gate %.2f deg: not used", ka, kb, len(near),
                       [(round(math.degrees(b), 2), round(math.degrees(d), 2)) for b, d in sols], math.degrees(gate))
             return
-        b, d = near[0]
-        sb = max(float(rel.sigma_bearing_rad), math.radians(c.min_sigma_bearing_deg))
-        st = max(float(rel.sigma_dtheta_rad), math.radians(c.leg_min_sigma_dtheta_deg))
-        r = float(np.clip(rel.correlation, -0.99, 0.99))
-        self.counts.legs_added += self._add(RelativePose(ka, kb, b, d, sb, st, r, True))
+        self.counts.legs_added += self._add(RelativePose.from_estimate(
+            ka, kb, rel, True, math.radians(c.min_sigma_bearing_deg), math.radians(c.leg_min_sigma_dtheta_deg),
+            solution=near[0]))
 
 
 __all__ = ["VisualOdometer", "VisualOdometryConfig", "VisualOdometryCounts", "rotation_between"]

@@ -111,7 +111,7 @@ def test_a_lost_robot_relocalises_on_the_reference_image():
     """Slide 36 inside the mission: kidnapped 0.8 m away facing elsewhere (no odometry link), the robot
     turns around, recognises the reference image and homes onto it; truth says it is back."""
     from frontend.features import extract
-    from service.mission.mission import MissionConfig, _Mission
+    from service.mission.mission import MissionConfig, _Mission, known_matcher
 
     world = load_world(shipped_world_path("small"))
     sim = SimRobot(world, "ideal", seed=3)
@@ -122,7 +122,8 @@ def test_a_lost_robot_relocalises_on_the_reference_image():
     ref_feats = extract(sim.capture())
     x, y, th = ref
     ctx.relocate(x - 0.8 * math.cos(th), y - 0.8 * math.sin(th), th + math.radians(150.0))
-    got = m.scan_and_home({-1: (REFERENCE, ref_feats)}, "recover")
+    known = {-1: (REFERENCE, ref_feats)}
+    got = m.scan_and_home(known, known_matcher(known, ctx.camera), "recover")
     assert got == -1
     tx, ty, tth = sim.true_pose
     assert math.hypot(tx - x, ty - y) < RECOVER_POS_TOL_M
