@@ -45,7 +45,8 @@ from frontend.features import Features, extract
 from frontend.target_match import MatchLevel, TargetMatcher
 from service.mission.baselines import GreedyCoveragePlanner, LawnmowerPlanner, RandomWalkPlanner
 from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, StopPlan, apply_stop
-from service.mission.room_estimation import RoomEstimationConfig, RoomEstimationError, estimate_room
+from service.mission.room_estimation import (RoomEstimationConfig, RoomEstimationError, alternatives_agree,
+                                              estimate_room)
 from service.mission.roommap import RoomMap, dilate, path_length_m
 from service.mission.sic import SingleImageCover, load_sic_or_default
 from service.mission.visual_odometry import VisualOdometer, VisualOdometryConfig, rotation_between
@@ -111,14 +112,6 @@ def _heading_sigma(cov) -> float:
 def _position_sigma(cov) -> float:
     c = np.asarray(cov, float)[:2, :2]
     return math.sqrt(max(float(np.linalg.eigvalsh(0.5 * (c + c.T)).max()), 0.0))
-
-
-def _ambiguity_agrees(rel, tol_rad: float = math.radians(0.3)) -> bool:
-    alts = (getattr(rel, "diagnostics", None) or {}).get("alternatives")
-    if not alts:
-        return False
-    (b1, d1), (b2, d2) = alts
-    return abs(_wrap(d1 - d2)) < tol_rad and abs(_wrap(b1 - b2)) < 3 * tol_rad
 
 
 def heading_consensus(offsets_rad, tol_rad: float) -> tuple[float, np.ndarray]:
@@ -235,7 +228,7 @@ class StopRelocaliser:
                 rel = self._relpose(f, kf.features)
                 if rel is None or int(getattr(rel, "num_inliers", 0)) < c.min_inliers:
                     continue
-                if not (rel.valid or _ambiguity_agrees(rel)):
+                if not (rel.valid or alternatives_agree(rel)):
                     continue
                 ek = kf_est[kf.key][0]
                 off = _wrap(ek[2] - float(rel.dtheta_rad) - p[2])

@@ -707,19 +707,23 @@ def rescue_rotation(rays: dict, pose_a: np.ndarray, reference_pts_w: np.ndarray,
 AMBIGUITY_AGREE_RAD = math.radians(0.3)
 
 
+def alternatives_agree(rel, tol_rad: float = AMBIGUITY_AGREE_RAD) -> bool:
+    """An "ambiguous" single-plane estimate whose two solutions agree (dtheta within tol, bearing within 3 tol):
+    then either is the motion."""
+    alts = (getattr(rel, "diagnostics", None) or {}).get("alternatives")
+    if not alts:
+        return False
+    (b1, d1), (b2, d2) = alts
+    return abs(_wrap(d1 - d2)) < tol_rad and abs(_wrap(b1 - b2)) < 3 * tol_rad
+
+
 def _usable(rel) -> bool:
     """Valid, or "ambiguous" with both plane solutions agreeing (then either is the motion)."""
     if rel is None or int(getattr(rel, "num_inliers", 0)) < 20:
         return False
     if not (math.isfinite(rel.dtheta_rad) and math.isfinite(rel.bearing_rad)):
         return False
-    if rel.valid:
-        return True
-    alts = (getattr(rel, "diagnostics", None) or {}).get("alternatives")
-    if not alts:
-        return False
-    (b1, d1), (b2, d2) = alts
-    return abs(_wrap(d1 - d2)) < AMBIGUITY_AGREE_RAD and abs(_wrap(b1 - b2)) < 3 * AMBIGUITY_AGREE_RAD
+    return bool(rel.valid) or alternatives_agree(rel)
 
 
 def _add_relpose(ctx, a: NodeKey, b: NodeKey, rel, use_bearing: bool) -> None:
