@@ -201,7 +201,10 @@ class SimRobot:
         d_true = self.free_travel_m(x, y, heading, d_true_cmd)
         blocked = d_true < d_true_cmd - 1e-9
         if blocked:
-            sb, sd = odo.sigmas(beta_rad, d_true)
+            # the heading error was drawn with the commanded motion's sigma (before the travel): report that
+            # one, even when the robot did not move at all (a reading of 0 with sigma 0 there claimed an
+            # exact heading the bump had changed by e_beta); the travel sigma is that of the distance covered
+            _, sd = odo.sigmas(beta_rad, d_true)
             d_rep = max(0.0, d_true - e_dist * sd)
             log.debug("blocked after %.3f of %.3f m", d_true, d_true_cmd)
         else:

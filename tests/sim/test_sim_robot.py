@@ -110,3 +110,21 @@ def test_target_images_and_counters(room_world):
     rb.move(0.5, 0.4)
     assert rb.images_taken == 1 and rb.travel_m > 0.3
     assert isinstance(rb.move(0.0, 0.0), MotionReport)
+
+
+def test_blocked_moves_report_the_heading_noise_they_had(test_world):
+    """A bump stops the travel but not the heading error drawn before it: the reported sigma is the one
+    that error was drawn with (it was once recomputed for the distance covered, 0 for no travel at all:
+    the estimator then held a heading the bump had changed as exact)."""
+    rb = SimRobot(test_world, "ideal", seed=5)
+    z = []
+    for _ in range(MC_RUNS // 3):
+        rb.teleport((2.0, 2.0, 0.0))
+        rb.move(0.0, 10.0)  # to the east wall's clearance
+        x, y, th0 = rb.true_pose
+        rep = rb.move(0.0, 0.3)  # pushes against the wall: no travel
+        assert rep.blocked and rep.dist_m < 0.02
+        assert rep.sigma_beta_rad > 0
+        z.append(wrap_angle(rb.true_pose[2] - th0 - rep.beta_rad) / rep.sigma_beta_rad)
+    z = np.array(z)
+    assert z.std() == pytest.approx(1.0, rel=SIGMA_REL_TOL * 1.7)
