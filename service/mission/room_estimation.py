@@ -726,9 +726,20 @@ def _usable(rel) -> bool:
     return bool(rel.valid) or alternatives_agree(rel)
 
 
-def _add_relpose(ctx, a: NodeKey, b: NodeKey, rel, use_bearing: bool) -> None:
+HEADING_LINK_SIGMA_FLOOR_RAD = math.radians(0.4)
+"""dtheta sigma floor of the links between consecutive heading images (A -> A'), which lie 1-3 cm apart (the
+stereo step's return error). Measured (`python bench/heading_links.py`: 105 scan steps per camera over the
+three shipped worlds): planar dtheta |error| p68 / p90 / p95 0.24 / 0.85 / 1.11 deg (ideal camera), 0.15 /
+0.74 / 1.20 deg (realistic), where the refinement claimed 0.017-0.034 deg (|error| / sigma p90 19-43); the
+azimuth shift of a pure rotation (`rotation_between`, exact only at zero baseline) 0.33 / 0.64 / 0.75 deg,
+claiming 0.006. At 0.4 deg |error| / sigma p90 is about 2 (Huber takes the tail), and the link is still ten
+times tighter than the odometry of the step (about 4 deg). Their bearing (a 2 cm baseline) is never used: in run logs it
+was 20-120 deg off with claimed sigmas of 0.1-1.5 deg."""
+
+
+def _add_relpose(ctx, a: NodeKey, b: NodeKey, rel, use_bearing: bool, dtheta_floor_rad: float = 2e-4) -> None:
     try:
-        ctx.add(RelativePose.from_estimate(a, b, rel, use_bearing, 2e-3, 2e-4))
+        ctx.add(RelativePose.from_estimate(a, b, rel, use_bearing, 2e-3, dtheta_floor_rad))
     except Exception as e:  # noqa: BLE001 - an unusable measurement is dropped, odometry stands
         log.debug("relative pose %s->%s not added: %s", a, b, e)
 
@@ -780,7 +791,9 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
             rel = _rotation_only(ctx.camera, prev[1], fa)
             if rel is not None and abs(_wrap(rel.dtheta_rad - step)) < math.radians(15):
                 # the two views are a few cm apart: the full planar motion, so the rotation is not biased
-                _add_relpose(ctx, prev[0], key_a, rel, use_bearing=bool(rel.bearing_valid))
+                # (a pure rotation's azimuth shift is, by the cm); its sigma floored, its bearing unused
+                _add_relpose(ctx, prev[0], key_a, rel, use_bearing=False,
+                             dtheta_floor_rad=HEADING_LINK_SIGMA_FLOOR_RAD)
         if first is None:
             first = (key_a, fa)
         prev = (key_a, fa)
@@ -815,14 +828,16 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
     if prev is not None and first is not None and prev[0] != first[0]:
         rel = _rotation_only(ctx.camera, prev[1], first[1])
         if rel is not None and abs(_wrap(rel.dtheta_rad - step)) < math.radians(25):
-            _add_relpose(ctx, prev[0], first[0], rel, use_bearing=bool(rel.bearing_valid))
+            _add_relpose(ctx, prev[0], first[0], rel, use_bearing=False,
+                         dtheta_floor_rad=HEADING_LINK_SIGMA_FLOOR_RAD)
     # and the pose the circle ends at against the first image: its heading is then known as well
     if first is not None:
         f_end = extract(ctx.capture())
         images += 1
         rel = _rotation_only(ctx.camera, f_end, first[1])
         if rel is not None and abs(_wrap(rel.dtheta_rad)) < math.radians(45):
-            _add_relpose(ctx, ctx.pose_key, first[0], rel, use_bearing=bool(rel.bearing_valid))
+            _add_relpose(ctx, ctx.pose_key, first[0], rel, use_bearing=False,
+                         dtheta_floor_rad=HEADING_LINK_SIGMA_FLOOR_RAD)
     world_pts = []
     out_pairs = []
     poses_a = []

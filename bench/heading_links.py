@@ -1,0 +1,128 @@
+"""Bench: the room scan's heading links (slide 24), measured against simulator truth.
+
+Room estimation turns between its 12 stereo pairs: image A at one heading,
+a 0.3 m stereo step sideways and back, then a 30-degree turn to the next A.
+Consecutive A images are therefore a 30-degree rotation with the stereo
+step's return error as baseline (1-3 cm), a case between a pure rotation and
+a planar motion. This bench drives exactly that manoeuvre on the simulated
+robot (shipped worlds, random free poses, odometry noise on) and scores the
+two estimates of the heading change a link could use:
+- `planar`: the planar relative pose (`frontend.target_match.relpose_between`,
+  what `room_estimation` uses), gated like the scan (within 15 deg of 30);
+- `azimuth`: the azimuth shift of a pure rotation
+  (`service.mission.visual_odometry.rotation_between`), exact only at zero baseline.
+Printed: error percentiles (deg), the estimators' own sigmas, and |error| / sigma
+(the `HEADING_LINK_SIGMA_FLOOR_RAD` of `room_estimation` comes from these curves).
+
+    python bench/heading_links.py --json OUT [--pairs N] [--camera ideal|realistic]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from frontend.features import extract  # noqa: E402
+from frontend.target_match import relpose_between  # noqa: E402
+from service.mission.room_estimation import HEADING_LINK_SIGMA_FLOOR_RAD  # noqa: E402
+from service.mission.visual_odometry import rotation_between  # noqa: E402
+from service.sim.robot import SimRobot  # noqa: E402
+from service.sim.world import load_world, shipped_world_path  # noqa: E402
+
+WORLDS = ("room", "two_rooms", "small")
+STEP_DEG = 30.0
+BASELINE_M = 0.3
+GATE_DEG = 15.0
+PERCENTILES = (50, 68, 90, 95, 99)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def scan_step(sim: SimRobot) -> tuple:
+    """Image A, the stereo step out and back, the turn to the next heading, image A'; returns both and truth."""
+    fa = extract(sim.capture())
+    pa = sim.true_pose
+    sim.move(math.pi / 2, BASELINE_M)
+    sim.move(-math.pi / 2, 0.0)
+    sim.move(-math.pi / 2, BASELINE_M)
+    sim.move(math.pi / 2 + math.radians(STEP_DEG), 0.0)
+    fb = extract(sim.capture())
+    pb = sim.true_pose
+    return fa, fb, _wrap(pb[2] - pa[2]), math.hypot(pb[0] - pa[0], pb[1] - pa[1])
+
+
+def run(camera_profile: str, pairs_per_world: int, seed: int = 3) -> dict:
+    err = {"planar": [], "azimuth": []}
+    sig = {"planar": [], "azimuth": []}
+    dists = []
+    for wn in WORLDS:
+        world = load_world(shipped_world_path(wn))
+        sim = SimRobot(world, camera_profile, seed=seed)
+        cam = sim.camera
+        if camera_profile != "ideal":
+            true = sim.profile.camera  # the tilt as calibrated (`visnav calibrate-camera` gets it to 0.03 deg)
+            cam = cam.with_tilt(true.pitch_rad, true.roll_rad)
+        rng = np.random.default_rng([seed, len(wn)])
+        xmin, ymin, xmax, ymax = world.bounds
+        for _ in range(pairs_per_world):
+            while True:
+                x, y = rng.uniform([xmin, ymin], [xmax, ymax])
+                p = np.array([[x, y]])
+                if world.inside_rooms(p)[0] and world.distance_to_nearest(p)[0] > 0.7:
+                    break
+            sim.teleport((float(x), float(y), float(rng.uniform(-math.pi, math.pi))))
+            fa, fb, dth, dist = scan_step(sim)
+            dists.append(dist)
+            r = rotation_between(cam, fa, fb)
+            if r is not None:
+                err["azimuth"].append(math.degrees(_wrap(r[0] - dth)))
+                sig["azimuth"].append(math.degrees(r[1]))
+            _, rel = relpose_between(cam, fa, fb)
+            if rel.valid and abs(_wrap(rel.dtheta_rad - math.radians(STEP_DEG))) < math.radians(GATE_DEG):
+                err["planar"].append(math.degrees(_wrap(rel.dtheta_rad - dth)))
+                sig["planar"].append(math.degrees(rel.sigma_dtheta_rad))
+    n = len(dists)
+    out: dict = {"camera": camera_profile, "steps": n, "baseline_cm_median": 100 * float(np.median(dists)),
+                 "baseline_cm_p90": 100 * float(np.percentile(dists, 90)),
+                 "sigma_floor_deg": math.degrees(HEADING_LINK_SIGMA_FLOOR_RAD)}
+    for k in err:
+        e, s = np.abs(np.array(err[k])), np.array(sig[k])
+        out[k] = {"answered": int(e.size), "err_deg_percentiles": dict(zip(map(str, PERCENTILES),
+                                                                            np.percentile(e, PERCENTILES).round(3).tolist())),
+                  "own_sigma_deg_median": float(np.median(s)),
+                  "z_own_p90": float(np.percentile(e / s, 90)),
+                  "z_floored_p90": float(np.percentile(e / np.maximum(s, math.degrees(HEADING_LINK_SIGMA_FLOOR_RAD)), 90))}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", required=True, metavar="OUT")
+    ap.add_argument("--pairs", type=int, default=35, help="scan steps per world")
+    ap.add_argument("--camera", choices=("ideal", "realistic"), default=None, help="default: both")
+    args = ap.parse_args(argv)
+    res = [run(c, args.pairs) for c in ((args.camera,) if args.camera else ("ideal", "realistic"))]
+    for r in res:
+        print(f"{r['camera']}: {r['steps']} scan steps, baseline {r['baseline_cm_median']:.1f} cm median "
+              f"({r['baseline_cm_p90']:.1f} p90); sigma floor {r['sigma_floor_deg']:.2f} deg")
+        for k in ("planar", "azimuth"):
+            q = r[k]
+            print(f"  {k:8s} answered {q['answered']:3d}  |err| p{'/p'.join(map(str, PERCENTILES))} "
+                  f"{' / '.join(f'{v:.3f}' for v in q['err_deg_percentiles'].values())} deg; own sigma "
+                  f"{q['own_sigma_deg_median']:.4f} deg, |err|/sigma p90 {q['z_own_p90']:.1f} (floored: "
+                  f"{q['z_floored_p90']:.2f})")
+    Path(args.json).write_text(json.dumps(res, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
