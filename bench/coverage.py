@@ -11,10 +11,11 @@ the room-estimation images are the same for all planners and left out; the
 reference returns and their homing images are counted). Each search resumes
 from the room estimation (its measurements replayed, the robot at the scan's
 true end pose), so every planner has the scan images as keyframes.
-A world where both planners recognise every target at their first stop is
-flagged `search_trivial` (its ratios then say nothing about the planners). The top-level
-`images_ratio_ours_over_lawnmower` / `travel_ratio_ours_over_lawnmower` are the worst world's (the targets
-hold on every world), named by `*_worst_world`.
+A world where both planners recognise every target at their first stop in every seed is
+flagged `search_trivial` (its ratios then say nothing about the planners: they differ only by
+the order of one stop's headings) and listed in `trivial_worlds`. The top-level
+`images_ratio_ours_over_lawnmower` / `travel_ratio_ours_over_lawnmower` are the worst non-trivial
+world's (the targets hold on every world), named by `*_worst_world`.
 
 The lawnmower's spacing is the largest of `SPACINGS_M` that finds every target
 in every seed on that world (tried from the largest down; a failing seed
@@ -156,9 +157,10 @@ def bench_world(name: str, seeds: list[int], do_random: bool, only_ours: bool = 
     med = lambda rs, k: float(np.median([r[k] for r in rs])) if rs else None  # noqa: E731
     rate = lambda rs: float(np.mean([r["found"] == r["total"] for r in rs])) if rs else None  # noqa: E731
     ratio = lambda a, b: round(a / b, 3) if a is not None and b else None  # noqa: E731
-    first_stop = 12  # images of one stop: every target recognised there by both planners = no search to compare
-    trivial = bool(ours and lawn and max(r["images"] for r in ours) <= first_stop
-                   and max(r["images"] for r in lawn) <= first_stop)
+    # every target recognised at the first stop by both planners in every seed: no search to compare (their
+    # images differ only by the order of that stop's headings and the drive to it, whose turn and leg images
+    # count; an image count of at most 12 stood for this until those drive images were counted)
+    trivial = bool(ours and lawn and max(r["stops"] for r in ours) <= 1 and max(r["stops"] for r in lawn) <= 1)
     return {"world": name, "seeds": seeds, "lawnmower_spacing_m": spacing, "lawnmower_spacings": tried,
             "search_trivial": trivial,
             "images_ratio_ours_over_lawnmower": ratio(med(ours, "images"), med(lawn, "images")),
@@ -217,11 +219,14 @@ def main(argv=None) -> int:
         "seeds_per_world": n_seeds, "worlds": per, "wall_s": round(time.perf_counter() - t0, 1),
         "note": "search only (detection, no homing), from the end of room estimation; medians over seeds",
     }
-    # the targets hold on every world: the headline ratio is the worst world's (per-world medians' ratio)
+    # the targets hold on every world: the headline ratio is the worst world's (per-world medians' ratio),
+    # over the worlds with a search to compare (a trivial world's ratio is reported per world)
     for k in ("images_ratio_ours_over_lawnmower", "travel_ratio_ours_over_lawnmower"):
-        vals = [r[k] for r in per if r.get(k) is not None]
+        cand = [r for r in per if r.get(k) is not None and not r.get("search_trivial")]
+        vals = [r[k] for r in cand]
         out[k] = max(vals) if vals else None
-        out[k + "_worst_world"] = per[int(np.argmax(vals))]["world"] if vals else None
+        out[k + "_worst_world"] = cand[int(np.argmax(vals))]["world"] if vals else None
+    out["trivial_worlds"] = [r["world"] for r in per if r.get("search_trivial")]
     Path(args.json).write_text(json.dumps(out, indent=2))
     print(f"{'world':>10} {'spacing':>8} {'ours img':>9} {'lawn img':>9} {'rand img':>9} {'ours m':>7} "
           f"{'lawn m':>7} {'found':>6} {'changes':>8}")
