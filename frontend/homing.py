@@ -67,6 +67,9 @@ class HomingConfig:
         max_view_offset_rad: the triplet step's heading stays within this of the target's
             view direction (the step is towards the target when that allows).
         max_abs_dtheta_rad: a relative pose to the target turning more than this is rejected.
+        confirm_dtheta_tol_rad: a map localisation inside the tolerances is accepted only if the
+            two-view pose to the target image agrees on the heading within this (plus 3 of its
+            sigmas), or sees no parallax; else the map is dropped and the loop steps again.
         undershoot_m, undershoot_frac: every travel stops this much short of the estimate
             (about two odometry sigmas), so the residual is usually ahead of the robot.
         triplet: slide-18 search settings.
@@ -98,6 +101,7 @@ class HomingConfig:
     undershoot_m: float = 0.003
     max_abs_dtheta_rad: float = math.radians(75.0)
     undershoot_frac: float = 0.04
+    confirm_dtheta_tol_rad: float = math.radians(0.75)
 
     def __post_init__(self) -> None:
         for name in ("step_m", "max_travel_m", "pos_tol_m", "yaw_tol_rad"):
@@ -129,7 +133,8 @@ class HomingStep:
     """One iteration's evidence and command.
 
     Attributes:
-        kind: "triplet" (direction + step + distance), "correct" (map-based move) or "final".
+        kind: "triplet" (direction + step + distance), "correct" (map-based move), "confirm" (the
+            two-view check of a localised goal, `relpose` only) or "final".
         relpose: relative pose image -> target used for the direction (triplet steps).
         triplet: the triplet distance (triplet steps).
         localization: the map localisation that drove the move (correct steps).
@@ -413,6 +418,34 @@ class _Session:
         self.records: list[HomingStep] = []
         self.map_t: dict[int, np.ndarray] = {}
         self.blocked_steps = 0
+        self.unconfirmed = 0
+
+    def confirm_at_goal(self, fc: Features, t_in_body: tuple[float, float, float]) -> str:
+        """'' if the two-view pose of image c to the target image agrees with the localised target pose
+        `t_in_body` (its heading change: target minus robot), else why not.
+
+        At the goal the two images differ by the small residual: either no parallax (no bearing) or a
+        heading change equal to the localisation's: at accepted goals of 40 homings per camera (bench/homing.py
+        starts, room) they differed by 0.05 / 0.19 / 0.52 deg median / p95 / max (realistic 0.06 / 0.19 /
+        0.50), so `confirm_dtheta_tol_rad` is 0.75 deg. Measured (realistic two_rooms log, target 5): a
+        resection of a wall 1.7 m ahead converged to "at the goal" with the robot 0.29 m beside it and
+        8.4 deg off, where the two-view pose (general model, 578 inliers) gave 8.5 deg.
+        """
+        _, rel = relpose_between(self.camera, fc, self.target, ratio=self.cfg.ratio, config=self.cfg.relpose_config,
+                                 use_geometry=self.cfg.use_geometry)
+        self.records.append(HomingStep("confirm", rel, target_in_body=tuple(float(v) for v in t_in_body)))
+        dtheta_rad = float(t_in_body[2])
+        hyps = pose_hypotheses(rel)
+        if not hyps:
+            return ""  # no two-view answer (too few matches): nothing contradicts the map
+        if rel.valid and not getattr(rel, "bearing_valid", True):
+            return ""  # no parallax left: at the goal
+        sd = float(getattr(rel, "sigma_dtheta_rad", 0.0)) if rel.valid else 0.0
+        tol = self.cfg.confirm_dtheta_tol_rad + 3.0 * (sd if math.isfinite(sd) else 0.0)
+        err = min(abs(_wrap(d - dtheta_rad)) for _, d in hyps)
+        if err <= tol:
+            return ""
+        return f"two-view heading change {math.degrees(hyps[0][1]):+.2f} deg vs localised {math.degrees(dtheta_rad):+.2f}"
 
     def capture(self) -> Features:
         img = self.driver.capture()
@@ -571,7 +604,17 @@ def home(driver: Driver, camera: PinholeCamera, target: Features, config: Homing
                 est = camera_to_robot(loc.t_in_c, o)
                 residual, residual_cov = est, _cov_to_robot(loc.cov, loc.t_in_c, o)
                 if math.hypot(est[0], est[1]) <= cfg.pos_tol_m and abs(est[2]) <= cfg.yaw_tol_rad:
-                    return result(True, "within tolerance")
+                    why = s.confirm_at_goal(fc, est)
+                    if not why:
+                        return result(True, "within tolerance")
+                    # a wrong resection (a wall seen face on: lateral offset and heading trade off)
+                    log.info("map localisation at the goal not confirmed (%s): map dropped, stepping again", why)
+                    s.map_t.clear()
+                    s.unconfirmed += 1
+                    pred = None
+                    if s.unconfirmed > cfg.max_failures:
+                        return result(False, f"goal not confirmed by the two-view pose {s.unconfirmed} times")
+                    continue
                 if math.hypot(est[0], est[1]) <= cfg.near_goal_m:
                     pred = s.drive_to(est, "correct", loc)
                     fc = s.capture()

@@ -44,3 +44,23 @@ def test_homing_rejects_bad_input():
         home(None, None, np.zeros((10, 10)))
     with pytest.raises(HomingError, match="step_m"):
         HomingConfig(step_m=float("nan"))
+
+
+def test_a_localised_goal_the_two_view_pose_contradicts_is_not_accepted():
+    """The realistic two_rooms mission (session 5 log) accepted a map localisation "at target 5" with the
+    robot 0.29 m beside it and 8.4 deg off (a wall 1.7 m ahead: lateral offset and heading trade off in the
+    resection). The two-view pose of that image to the target image says 8.5 deg: the goal is refused
+    there, and confirmed at the target pose itself."""
+    from frontend.homing import _Session
+
+    world = sim_world.load_world(sim_world.shipped_world_path("two_rooms"))
+    robot = sim_robot.SimRobot(world, camera_profile="realistic", seed=0)
+    true_cam = robot.profile.camera
+    cam = robot.camera.with_tilt(true_cam.pitch_rad, true_cam.roll_rad)
+    t = next(t for t in world.targets if t.target_id == 5)
+    s = _Session(robot, cam, extract(robot.target_images()[5]), HomingConfig())
+    beside = (9.162, 3.054, math.radians(-8.40))
+    why = s.confirm_at_goal(extract(robot.render_at(beside)), (0.0, 0.0, 0.0))
+    assert "two-view heading change +8." in why
+    jitter = (t.x + 0.005, t.y - 0.005, t.theta + math.radians(0.1))
+    assert s.confirm_at_goal(extract(robot.render_at(jitter)), (0.005, 0.005, math.radians(-0.1))) == ""
