@@ -91,15 +91,32 @@ def nav_errors(nav_truth: list[tuple[np.ndarray, np.ndarray]]):
     return np.asarray(pe), np.asarray(ye), np.asarray(ok, bool)
 
 
+NEES_CONSISTENT_MEDIAN = 2.366
+"""median of a chi-square with 3 degrees of freedom: the target NEES median of an honest estimator."""
+
+
+def target_nees(est_xyt, cov, true_xyt) -> float:
+    """Normalised estimation error squared of one target pose, e^T C^-1 e (e = estimate - truth, yaw
+    wrapped; C its reported 3x3 covariance in the reference frame). Honest uncertainties give a chi-square
+    with 3 degrees of freedom (median `NEES_CONSISTENT_MEDIAN`); NaN for a covariance that is not positive definite."""
+    e = np.array([est_xyt[0] - true_xyt[0], est_xyt[1] - true_xyt[1], _wrap(est_xyt[2] - true_xyt[2])], float)
+    c = np.asarray(cov, float).reshape(3, 3)
+    try:
+        return float(e @ np.linalg.solve(c, e)) if np.all(np.linalg.eigvalsh(0.5 * (c + c.T)) > 0) else math.nan
+    except np.linalg.LinAlgError:
+        return math.nan
+
+
 def metrics(result, truth: Truth | None, nav_truth: list | None = None, wall_s: float | None = None) -> dict:
     """The result.json keys of issue 6."""
-    pos_err, yaw_err = [], []
+    pos_err, yaw_err, nees = [], [], []
     if truth is not None:
-        for tid, (p, _c) in result.target_estimates.items():
+        for tid, (p, c) in result.target_estimates.items():
             t = truth.targets.get(int(tid))
             if t is not None:
                 pos_err.append(math.hypot(p[0] - t[0], p[1] - t[1]))
                 yaw_err.append(abs(math.degrees(_wrap(p[2] - t[2]))))
+                nees.append(target_nees(p, c, t))
     g = result.graph
     edges = list(g.edges) if g is not None else []
     n_tg = len(result.targets_found)
@@ -115,6 +132,7 @@ def metrics(result, truth: Truth | None, nav_truth: list | None = None, wall_s: 
         "target_pos_err_m_median": _med(pos_err),
         "target_yaw_err_deg_median": _med(yaw_err),
         "target_pos_err_m_max": round(float(max(pos_err)), 4) if pos_err else None,
+        "target_nees_median": _med(nees),
         "edges_total": int(n_tg * (n_tg - 1) // 2),
         "edges_ok": int(sum(1 for e in edges if e.ok)),
         "nav_trials": int(len(ok)),

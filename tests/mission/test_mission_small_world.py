@@ -20,6 +20,7 @@ TARGET_POS_TOL_M = 0.06
 TARGET_YAW_TOL_DEG = 3.0
 NAV_POS_TOL_M = 0.10
 NAV_YAW_TOL_DEG = 3.0
+NEES_MEDIAN_MAX = 9.0  # 3 targets: the median of three chi-square(3) draws exceeds 9 with probability < 1 %
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +65,9 @@ def test_navigates_from_a_kidnapped_pose(small_run, tmp_path):
               "nav_pos_err_m_median", "wall_s"):
         assert k in met
     assert met["nav_success_rate"] == 1.0
+    # honest target uncertainties: NEES of a chi-square(3) (median 2.37), not the 12-32 the overconfident
+    # scan links and blocked-move odometry gave on realistic-camera runs (session 5)
+    assert 0.05 < met["target_nees_median"] < NEES_MEDIAN_MAX
     assert (tmp_path / "report.md").exists() and (tmp_path / "map.png").exists()
 
 
