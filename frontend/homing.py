@@ -67,11 +67,10 @@ class HomingConfig:
         max_view_offset_rad: the triplet step's heading stays within this of the target's
             view direction (the step is towards the target when that allows).
         max_abs_dtheta_rad: a relative pose to the target turning more than this is rejected.
-        confirm_dtheta_tol_rad, confirm_transfer_px, confirm_support_ratio, confirm_support_margin: a map
-            localisation inside the tolerances is refused when the two-view pose to the target image turns
-            by more than the tolerance (+ 3 sigma) away from it and explains more than ratio x + margin
-            the matches "at the goal" explains (`_Session.confirm_at_goal`); the map is then dropped and
-            the loop steps again.
+        confirm_dtheta_tol_rad: a map localisation inside the tolerances is accepted only if the
+            two-view pose to the target image sees no parallax or agrees on the heading change within
+            this (+ 3 of its sigmas) (`_Session.confirm_at_goal`); else the map is dropped and the loop
+            steps again.
         undershoot_m, undershoot_frac: every travel stops this much short of the estimate
             (about two odometry sigmas), so the residual is usually ahead of the robot.
         triplet: slide-18 search settings.
@@ -104,9 +103,6 @@ class HomingConfig:
     max_abs_dtheta_rad: float = math.radians(75.0)
     undershoot_frac: float = 0.04
     confirm_dtheta_tol_rad: float = math.radians(0.75)
-    confirm_transfer_px: float = 10.0
-    confirm_support_ratio: float = 1.05
-    confirm_support_margin: int = 10
 
     def __post_init__(self) -> None:
         for name in ("step_m", "max_travel_m", "pos_tol_m", "yaw_tol_rad"):
@@ -426,47 +422,35 @@ class _Session:
         self.unconfirmed = 0
 
     def confirm_at_goal(self, fc: Features, t_in_c: tuple[float, float, float]) -> str:
-        """'' if image c's matches to the target image support the localised target pose, else why not.
+        """'' if the two-view pose of image c to the target image agrees with the localised target pose, else why.
 
-        `t_in_c`: the target camera's pose in c's body-aligned frame (the map localisation's). Two
-        tests, both needed to refuse: the two-view pose's heading change differs from the localised one
-        by more than `confirm_dtheta_tol_rad` + 3 sigma, and it explains clearly more matches than "at
-        the goal" does (a match is at the goal when, its azimuth turned by the localised heading change,
-        it moves less than `confirm_transfer_px`): a wrong resection leaves the off-plane matches
-        unexplained, a wrong two-view answer (a plane's other motion) does not unseat a right goal.
-        Measured (realistic two_rooms log, target 5): a resection of a wall 1.7 m ahead converged to "at
-        the goal" with the robot 0.29 m beside it and 8.4 deg off: the two-view pose said 8.5 deg with
-        578 of 635 matches, at the goal fit 508 (the wall's points, where the offset and the turn
-        cancel), the floor's did not. At accepted goals of 40 homings per camera (bench/homing.py starts,
-        room) the heading changes differed by 0.05 / 0.19 / 0.52 deg median / p95 / max (realistic 0.06 /
-        0.19 / 0.50). The heading test alone refused right goals where the two-view answer was 56 deg off
-        (a navigation to two_rooms' target 4 then failed).
+        `t_in_c`: the target camera's pose in c's body-aligned frame (the map localisation's). At the goal
+        the two images differ by the small residual: the two-view pose sees no parallax (no bearing), or
+        its heading change equals the localised one within `confirm_dtheta_tol_rad` + 3 of its sigmas.
+        Measured: at accepted goals of 40 homings per camera (bench/homing.py starts, room) the two
+        heading changes differed by 0.05 / 0.19 / 0.52 deg median / p95 / max (realistic 0.06 / 0.19 /
+        0.50). Every refusal checked against the truth in session-5 runs was a wrong resection: the
+        realistic two_rooms log's target 5 (robot 0.29 m beside it and 8.4 deg off, a wall 1.7 m ahead
+        where offset and turn cancel; two-view 8.5 deg), two_rooms' target 4 from 1.5 m and 56 deg off
+        (two-view -56.4, truth -56.4), target 2 from 5-7 cm and 1-3 deg off (two-view within 0.05 deg of
+        the truth). A variant that also asked the two-view pose to explain more matches than "at the goal"
+        let those 5 cm goals through (two runs: two such target records each).
         """
         cfg = self.cfg
-        m, rel = relpose_between(self.camera, fc, self.target, ratio=cfg.ratio, config=cfg.relpose_config,
+        _, rel = relpose_between(self.camera, fc, self.target, ratio=cfg.ratio, config=cfg.relpose_config,
                                  use_geometry=cfg.use_geometry)
         self.records.append(HomingStep("confirm", rel, target_in_body=tuple(float(v) for v in t_in_c)))
         hyps = pose_hypotheses(rel)
-        if not hyps or len(m) == 0:
-            return ""  # no two-view answer: nothing contradicts the map
+        if not hyps:
+            return ""  # no two-view answer (too few matches): nothing contradicts the map
+        if rel.valid and not getattr(rel, "bearing_valid", True):
+            return ""  # no parallax left: at the goal
         dth = float(t_in_c[2])
         sd = float(getattr(rel, "sigma_dtheta_rad", 0.0)) if rel.valid else 0.0
         tol = cfg.confirm_dtheta_tol_rad + 3.0 * (sd if math.isfinite(sd) else 0.0)
         if min(abs(_wrap(d - dth)) for _, d in hyps) <= tol:
             return ""
-        pa, pb = m.points(fc, self.target)
-        ra, rb = self.camera.pixels_to_ideal_rays(pa), self.camera.pixels_to_ideal_rays(pb)
-        d_az = np.arctan2(rb[:, 0], rb[:, 2]) - np.arctan2(ra[:, 0], ra[:, 2]) - dth
-        d_az = (d_az + math.pi) % (2 * math.pi) - math.pi
-        d_el = np.arcsin(np.clip(rb[:, 1], -1, 1)) - np.arcsin(np.clip(ra[:, 1], -1, 1))
-        n_goal = int(np.count_nonzero(np.hypot(d_az, d_el) * self.camera.fx_px < cfg.confirm_transfer_px))
-        n_rel = int(getattr(rel, "num_inliers", 0) or 0)
-        if n_rel <= cfg.confirm_support_ratio * n_goal + cfg.confirm_support_margin:
-            log.debug("two-view heading change %.2f deg vs localised %.2f, but %d matches fit the goal (two-view %d)",
-                      math.degrees(hyps[0][1]), math.degrees(dth), n_goal, n_rel)
-            return ""
-        return (f"two-view heading change {math.degrees(hyps[0][1]):+.2f} deg vs localised {math.degrees(dth):+.2f}, "
-                f"with {n_rel} matches against {n_goal} at the goal")
+        return f"two-view heading change {math.degrees(hyps[0][1]):+.2f} deg vs localised {math.degrees(dth):+.2f}"
 
     def capture(self) -> Features:
         img = self.driver.capture()

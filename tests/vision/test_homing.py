@@ -49,8 +49,8 @@ def test_homing_rejects_bad_input():
 def test_a_localised_goal_the_two_view_pose_contradicts_is_not_accepted():
     """The realistic two_rooms mission (session 5 log) accepted a map localisation "at target 5" with the
     robot 0.29 m beside it and 8.4 deg off (a wall 1.7 m ahead: lateral offset and heading trade off in the
-    resection). The image's matches to the target image do not fit "at the goal" (the two-view pose says
-    8.5 deg): the goal is refused there, and confirmed at the target pose itself."""
+    resection). The two-view pose of that image to the target image says 8.5 deg: the goal is refused
+    there, and confirmed at the target pose itself."""
     from frontend.homing import _Session
 
     world = sim_world.load_world(sim_world.shipped_world_path("two_rooms"))
@@ -61,6 +61,6 @@ def test_a_localised_goal_the_two_view_pose_contradicts_is_not_accepted():
     s = _Session(robot, cam, extract(robot.target_images()[5]), HomingConfig())
     beside = (9.162, 3.054, math.radians(-8.40))
     why = s.confirm_at_goal(extract(robot.render_at(beside)), (0.0, 0.0, 0.0))
-    assert "two-view heading change +8." in why and "at the goal" in why
+    assert "two-view heading change +8." in why
     jitter = (t.x + 0.005, t.y - 0.005, t.theta + math.radians(0.1))
     assert s.confirm_at_goal(extract(robot.render_at(jitter)), (0.005, 0.005, math.radians(-0.1))) == ""
