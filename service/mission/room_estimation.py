@@ -726,15 +726,18 @@ def _usable(rel) -> bool:
     return bool(rel.valid) or alternatives_agree(rel)
 
 
-HEADING_LINK_SIGMA_FLOOR_RAD = math.radians(0.4)
+HEADING_LINK_SIGMA_FLOOR_RAD = math.radians(0.5)
 """dtheta sigma floor of the links between consecutive heading images (A -> A'), which lie 1-3 cm apart (the
 stereo step's return error). Measured (`python bench/heading_links.py`: 105 scan steps per camera over the
 three shipped worlds): planar dtheta |error| p68 / p90 / p95 0.24 / 0.85 / 1.11 deg (ideal camera), 0.15 /
 0.74 / 1.20 deg (realistic), where the refinement claimed 0.017-0.034 deg (|error| / sigma p90 19-43); the
 azimuth shift of a pure rotation (`rotation_between`, exact only at zero baseline) 0.33 / 0.64 / 0.75 deg,
-claiming 0.006. At 0.4 deg |error| / sigma p90 is about 2 (Huber takes the tail), and the link is still ten
-times tighter than the odometry of the step (about 4 deg). Their bearing (a 2 cm baseline) is never used: in run logs it
-was 20-120 deg off with claimed sigmas of 0.1-1.5 deg."""
+claiming 0.006. A Gaussian with those p90s has sigma 0.45-0.52 deg (p90 / 1.645): 0.5 deg (Huber takes
+the heavier tail), still eight times tighter than the odometry of the step (about 4 deg). The room map
+is sensitive to this floor through the scan's poses (`bench/roommap.py` scores, room seeds 0-3: phantom
+cells 0/0/0/1, long-wall error 0.05-0.08 m at 0.5 deg; at 0.4 deg seed 1 gave 3 phantom cells and 0.10
+m). Their bearing (a 2 cm baseline) is never used: in run logs it was 20-120 deg off with claimed sigmas
+of 0.1-1.5 deg."""
 
 
 def _add_relpose(ctx, a: NodeKey, b: NodeKey, rel, use_bearing: bool, dtheta_floor_rad: float = 2e-4) -> None:
