@@ -794,7 +794,8 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
             rel = _rotation_only(ctx.camera, prev[1], fa)
             if rel is not None and abs(_wrap(rel.dtheta_rad - step)) < math.radians(15):
                 # the two views are a few cm apart: the full planar motion, so the rotation is not biased
-                # (a pure rotation's azimuth shift is, by the cm); its sigma floored, its bearing unused
+                # (the azimuth shift of a pure rotation is, by the cm of baseline: bench/heading_links.py);
+                # its sigma floored at the measured spread, its bearing (a cm baseline) unused
                 _add_relpose(ctx, prev[0], key_a, rel, use_bearing=False,
                              dtheta_floor_rad=HEADING_LINK_SIGMA_FLOOR_RAD)
         if first is None:
