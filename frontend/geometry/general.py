@@ -123,7 +123,7 @@ def estimate_general(xa: np.ndarray, xb: np.ndarray, threshold: float, *, focal_
     if n < 5:
         return GeneralFit(False, f"too few matches for the 5-point model ({n} < 5)", np.eye(3), np.zeros(3), empty,
                           0, math.nan, math.nan, nan2, math.nan, np.full(n, np.inf))
-    cam = {"model": "PINHOLE", "width": 2, "height": 2, "params": [focal_px, focal_px, 0.0, 0.0]}
+    cam = _poselib_camera(focal_px)
     ransac = {"max_epipolar_error": threshold * focal_px, "min_iterations": int(min_iterations),
               "max_iterations": int(max_iterations), "seed": int(seed), "success_prob": float(success_prob),
               "dyn_num_trials_mult": float(trials_mult)}
@@ -159,6 +159,40 @@ def _poselib_camera(focal_px: float) -> dict:
     return {"model": "PINHOLE", "width": 2, "height": 2, "params": [focal_px, focal_px, 0.0, 0.0]}
 
 
+def _unit(t: np.ndarray) -> np.ndarray:
+    t = np.asarray(t, dtype=float)
+    return t / max(float(np.linalg.norm(t)), 1e-300)
+
+
+def _bundle_rounds(R0, t0, xa, xb, mask, select_thr: float, opts: dict, focal_px: float, rounds: int):
+    """PoseLib's `refine_relative_pose` (loss in `opts`) on the current inliers, alternated with their
+    re-selection (|general Sampson| < select_thr over all matches) until they repeat or `rounds` runs.
+    Returns (R, t, inlier mask, residuals of all matches, converged)."""
+    import poselib
+
+    cam = _poselib_camera(focal_px)
+    pose = poselib.CameraPose()
+    pose.R = np.asarray(R0, dtype=float)
+    pose.t = np.asarray(t0, dtype=float)
+    m = mask.copy()
+    r = None
+    done = False
+    for _ in range(max(1, rounds)):
+        if m.sum() < 6:
+            break
+        pose, _ = poselib.refine_relative_pose(xa[m] * focal_px, xb[m] * focal_px, pose, cam, cam, opts)
+        r = general_sampson(np.asarray(pose.R, dtype=float), _unit(pose.t), xa, xb)
+        new = np.abs(r) < select_thr
+        done = np.array_equal(new, m)
+        m = new
+        if done:
+            break
+    R, t = np.asarray(pose.R, dtype=float), _unit(pose.t)
+    if r is None:
+        r = general_sampson(R, t, xa, xb)
+    return R, t, m, r, done
+
+
 def refine_general(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: np.ndarray, mask: np.ndarray,
                    threshold: float, *, focal_px: float, rounds: int = 2, min_sigma: float = 1e-5,
                    with_covariance: bool = False) -> GeneralFit:
@@ -169,32 +203,8 @@ def refine_general(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: np.ndarra
     correspondences. No sampling: it is the cheap "general fit on the same
     matches" that the mismatch test compares with the planar fit.
     """
-    import poselib
-
-    cam = _poselib_camera(focal_px)
-    pose = poselib.CameraPose()
-    pose.R = np.asarray(R0, dtype=float)
-    pose.t = np.asarray(t0, dtype=float)
     opts = {"loss_type": "TRUNCATED", "loss_scale": threshold * focal_px, "max_iterations": 30}
-    m = mask.copy()
-    r = None
-    done = False
-    for _ in range(max(1, rounds)):
-        if m.sum() < 6:
-            break
-        pose, _ = poselib.refine_relative_pose(xa[m] * focal_px, xb[m] * focal_px, pose, cam, cam, opts)
-        R, t = np.asarray(pose.R, dtype=float), np.asarray(pose.t, dtype=float)
-        t = t / max(float(np.linalg.norm(t)), 1e-300)
-        r = general_sampson(R, t, xa, xb)
-        new = np.abs(r) < threshold
-        done = np.array_equal(new, m)
-        m = new
-        if done:
-            break
-    R, t = np.asarray(pose.R, dtype=float), np.asarray(pose.t, dtype=float)
-    t = t / max(float(np.linalg.norm(t)), 1e-300)
-    if r is None:
-        r = general_sampson(R, t, xa, xb)
+    R, t, m, r, done = _bundle_rounds(R0, t0, xa, xb, mask, threshold, opts, focal_px, rounds)
     fit = fit_from_refinement(R, t, m, r, min_sigma, converged=done)
     if fit.valid and with_covariance:
         fit = replace(fit, cov=general_covariance(R, t, xa[m], xb[m], min_sigma)[0])
@@ -212,29 +222,9 @@ def refine_general_cauchy(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: np
     error as PoseLib where both are right (960 rendered evaluations) where the truncated loss was
     about 25 % worse.
     """
-    import poselib
-
-    cam = _poselib_camera(focal_px)
-    pose = poselib.CameraPose()
-    pose.R = np.asarray(R0, dtype=float)
-    pose.t = np.asarray(t0, dtype=float)
+    m0 = np.abs(general_sampson(np.asarray(R0, dtype=float), _unit(t0), xa, xb)) < inlier_thr
     opts = {"loss_type": "CAUCHY", "loss_scale": scale * focal_px}
-    r = general_sampson(pose.R, pose.t / max(float(np.linalg.norm(pose.t)), 1e-300), xa, xb)
-    done = False
-    m = np.abs(r) < inlier_thr
-    for _ in range(max(1, rounds)):
-        if m.sum() < 6:
-            break
-        pose, _ = poselib.refine_relative_pose(xa[m] * focal_px, xb[m] * focal_px, pose, cam, cam, opts)
-        t = np.asarray(pose.t, dtype=float)
-        r = general_sampson(np.asarray(pose.R, dtype=float), t / max(float(np.linalg.norm(t)), 1e-300), xa, xb)
-        new = np.abs(r) < inlier_thr
-        done = np.array_equal(new, m)
-        m = new
-        if done:
-            break
-    R, t = np.asarray(pose.R, dtype=float), np.asarray(pose.t, dtype=float)
-    t = t / max(float(np.linalg.norm(t)), 1e-300)
+    R, t, _, r, done = _bundle_rounds(R0, t0, xa, xb, m0, inlier_thr, opts, focal_px, rounds)
     return fit_from_refinement(R, t, np.abs(r) < threshold, r, min_sigma, converged=done)
 
 
