@@ -20,6 +20,10 @@ OpenCV) counts as 180 deg in the medians and percentiles. Times are per call
 Rows: `ours` is the product's answer (an "ambiguous" single-plane result
 counts as a failure); `ours_guess` takes the first alternative of an ambiguous
 result (what a caller without odometry would pick; same call, same time).
+`ours_minus_poselib_{dir,rot}_err_deg_ci95` (and `ours_guess_`, `realistic_`): the 95 % bootstrap
+interval of the difference of medians, resampling pose pairs (2000 resamples), and `*_p_le_poselib`
+the fraction of resamples where ours' median is not higher: with 200 pairs the medians of two
+estimators near 0.2 deg are only known to a few hundredths of a degree.
 
 CRLB: `*_crlb_ratio` = sqrt(median(e^T C^-1 e) / 1.386) (1.0 = efficient;
 errors k times the bound give k) on synthetic matches with exactly Gaussian
@@ -86,6 +90,7 @@ MISSION_BAD_DIR_DEG = 5.0
 MISSION_BAD_ROT_DEG = 1.0
 MISSION_MIN_BASELINE_M = 0.1
 OURS_OVERRIDES: dict = {}  # --config: RelPoseConfig fields of "ours"
+BOOTSTRAP_REPS = 2000
 ESTIMATORS = ("ours", "ours_guess", "ours_3pt", "opencv_magsac", "opencv_prosac", "poselib", "poselib_min100")
 
 
@@ -259,6 +264,50 @@ def summarise(timings, errors, crlb_d2, rates, tag=""):
             out[f"{key}_rot_err_deg_at_{int(rate * 100)}pct"] = float(np.median(e[sel, 1]))
             out[f"{key}_dir_err_deg_at_{int(rate * 100)}pct"] = float(np.median(e[sel, 0]))
     return out
+
+
+def paired_median_diff_ci(e_a: np.ndarray, e_b: np.ndarray, per_pair: int, reps: int = BOOTSTRAP_REPS,
+                          seed: int = 0) -> tuple[float, float, float]:
+    """95 % interval of median(e_a) - median(e_b) and the fraction of resamples <= 0 (Efron's bootstrap).
+
+    Resampled by pose pair (the `per_pair` evaluations of one pair, one per outlier rate, stay together), the
+    same pairs for both estimators: the two medians' sampling noise, which is much larger than the ranking
+    of two estimators near the same error suggests.
+    """
+    n = e_a.shape[0] // per_pair
+    a, b = e_a[:n * per_pair].reshape(n, per_pair), e_b[:n * per_pair].reshape(n, per_pair)
+    rng = np.random.default_rng(seed)
+    diffs = np.empty(reps)
+    for k in range(reps):
+        s = rng.integers(0, n, n)
+        diffs[k] = np.median(a[s]) - np.median(b[s])
+    lo, hi = np.percentile(diffs, [2.5, 97.5])
+    return float(lo), float(hi), float(np.mean(diffs <= 0.0))
+
+
+def paired_vs_poselib(errors, tag="") -> dict:
+    """`*_minus_poselib_{dir,rot}_err_deg_ci95` and `*_p_le_poselib` for ours and ours_guess."""
+    out = {}
+    pl = np.array(errors[tag + "poselib"])
+    for name in ("ours", "ours_guess"):
+        e = np.array(errors[tag + name])
+        for col, q in ((0, "dir"), (1, "rot")):
+            lo, hi, p = paired_median_diff_ci(e[:, col], pl[:, col], len(OUTLIER_RATES))
+            out[f"{tag}{name}_minus_poselib_{q}_err_deg_ci95"] = [round(lo, 4), round(hi, 4)]
+            out[f"{tag}{name}_{q}_p_le_poselib"] = round(p, 3)
+    return out
+
+
+def print_paired(summary, tag):
+    for name in ("ours", "ours_guess"):
+        k = tag + name
+        print(f"{name} - poselib median (95 % bootstrap over pairs): dir "
+              f"{summary[k + '_dir_err_deg'] - summary[tag + 'poselib_dir_err_deg']:+.3f} "
+              f"[{summary[k + '_minus_poselib_dir_err_deg_ci95'][0]:+.3f}, {summary[k + '_minus_poselib_dir_err_deg_ci95'][1]:+.3f}]"
+              f" (<= 0 in {100 * summary[k + '_dir_p_le_poselib']:.0f} %), rot "
+              f"{summary[k + '_rot_err_deg'] - summary[tag + 'poselib_rot_err_deg']:+.3f} "
+              f"[{summary[k + '_minus_poselib_rot_err_deg_ci95'][0]:+.3f}, {summary[k + '_minus_poselib_rot_err_deg_ci95'][1]:+.3f}]"
+              f" (<= 0 in {100 * summary[k + '_rot_p_le_poselib']:.0f} %)")
 
 
 def print_table(summary, tag, title):
@@ -594,6 +643,7 @@ def main(argv=None) -> int:
         if done % 20 == 0:
             print(f"  {done}/{n_pairs} pairs, {time.perf_counter() - t_start:.0f} s", flush=True)
     summary.update(summarise(timings, errors, crlb_d2, rates))
+    summary.update(paired_vs_poselib(errors))
     # on rendered views the bound is from the measured noise; the renderer and SIFT add systematic
     # errors no estimator removes, so the efficiency figure of record is the synthetic one
     for name in ESTIMATORS:
@@ -621,14 +671,17 @@ def main(argv=None) -> int:
     print_table(summary, "", f"ideal camera: {n_pairs} pose pairs x {len(OUTLIER_RATES)} outlier rates "
                              f"(noise {summary['noise_px_median']:.2f} px; CRLB rot {summary['crlb_rot_deg_median']:.3f} "
                              f"deg, dir {summary['crlb_dir_deg_median']:.3f} deg)")
+    print_paired(summary, "")
     if "realistic" in robots:
         rs = summarise(timings, errors, crlb_d2, rates, "realistic_")
         summary.update(rs)
+        summary.update(paired_vs_poselib(errors, "realistic_"))
         summary["realistic_ours_general_rate"] = float(np.mean(extra.get("realistic_ours_general", [0])))
         summary["realistic_ours_over_ideal_rot"] = summary["realistic_ours_rot_err_deg"] / summary["ours_rot_err_deg"]
         summary["realistic_ours_over_ideal_dir"] = summary["realistic_ours_dir_err_deg"] / summary["ours_dir_err_deg"]
         summary["realistic_ours_ms_over_poselib"] = summary["realistic_ours_ms"] / summary["realistic_poselib_ms"]
         print_table(summary, "realistic_", "realistic camera (calibrated tilt):")
+        print_paired(summary, "realistic_")
         print(f"realistic/ideal ours: rot {summary['realistic_ours_over_ideal_rot']:.2f}x, dir "
               f"{summary['realistic_ours_over_ideal_dir']:.2f}x; general model used in "
               f"{100 * summary['realistic_ours_general_rate']:.1f} % of pairs")
