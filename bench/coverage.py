@@ -20,8 +20,10 @@ world's (the targets hold on every world), named by `*_worst_world`.
 The lawnmower's spacing is the largest of `SPACINGS_M` that finds every target
 in every seed on that world (tried from the largest down; a failing seed
 moves to the next spacing; every spacing tried is kept in `lawnmower_spacings`).
-`SPACINGS_M` starts at 6.0 m, wider than a shipped room: a sweep whose rows
-and stops are a room apart is one stop near each room's centre. On two_rooms
+`SPACINGS_M` starts at 12.0 m, wider than any shipped world: one stop at the centre of
+the map's bounding box (with the room-estimation images, on two_rooms near the doorway: all
+targets in seeds 0, 2, 5, not in 3 and 4); at 6.0 m, wider than a shipped room, a sweep whose
+rows and stops are a room apart is one stop near each room's centre. On two_rooms
 (session 3) 6.0 m found every target in 10 of 10 seeds in one run (median 22
 images, on room estimates cached from another run) and missed one in seed 3
 in the run of record, where 3.0 m was the widest to find all (34 images;
@@ -30,8 +32,9 @@ spacing (4.8 and 4.2 m miss where 3.6 m found all in the first run) nor
 repeatable at the wide end: the baseline is the best lawnmower in hindsight
 over all seeds of that world and run. Ours is also run with the world's post-capture
 changes switched on (`found_rate_changes`; the room is then estimated again
-with the changes on). With `--set use_room_images=1` every planner first
-tries the targets on the room-estimation images (no new images counted).
+with the changes on). Every planner first tries the targets on the room-estimation
+images (`MissionConfig.use_room_images`, the default; no new images counted;
+`--set use_room_images=0` without).
 
     python bench/coverage.py --json OUT [--quick] [--worlds small,room] [--seeds N]
     python bench/coverage.py --merge A.json,B.json --json OUT   (pool per-world runs)
@@ -61,7 +64,7 @@ from service.sim.world import load_world, shipped_world_path  # noqa: E402
 
 log = logging.getLogger("bench.coverage")
 
-SPACINGS_M = (6.0, 4.8, 4.2, 3.6, 3.0, 2.7, 2.4, 2.0, 1.6, 1.2, 0.9, 0.7)
+SPACINGS_M = (12.0, 9.0, 7.5, 6.0, 4.8, 4.2, 3.6, 3.0, 2.7, 2.4, 2.0, 1.6, 1.2, 0.9, 0.7)
 RANDOM_MAX_STOPS = 30
 OVERRIDES: dict = {}
 MAX_STOPS = 40

@@ -305,16 +305,20 @@ class MissionConfig:
     when the known space is exhausted (measured better on two_rooms: median 60 vs 129 images at 0.8)."""
     sic_reach_m: float = 3.5
     """cap on the distance a SIC reaches from its image (the table was measured in rooms of a few metres)."""
-    search_unknown: bool = False
+    search_unknown: bool = True
     """ours: the coverage's search space includes the map's unknown reachable cells (space seen through a
     doorway but not scanned), so stops that look into it score for it (see `ConfigGrid.from_room`).
-    Off: on two_rooms (10 seeds) the median was 49 images with it vs 46 without. It goes to the second room
-    right after the first stop (22 images when that stop saw all of room A, 3 of 10 seeds), but then
-    covers the rest of the unknown room, larger than the true one (no wall seen bounds it), before coming
-    back for a target of room A the first stop missed."""
-    use_room_images: bool = False
+    With `use_room_images` the first stop is the doorway: `python bench/coverage.py --worlds two_rooms
+    --seeds 6 --only-ours --set use_room_images=1 --set search_unknown=1` 14-17 images, 1.7-3.1 m in
+    seeds 0-5 (every target found, also with the changes); with room images alone 69-89 images
+    (seeds 0-3), neither 80-101. Alone (session 2) it went through the doorway after the first stop but
+    then covered the rest of the unknown room, larger than the true one, before coming back for a
+    target of room A the first stop missed (median 49 images vs 46 without)."""
+    use_room_images: bool = True
     """try every target on the 12 first images of each room-estimation scan (taken at the scan position every
-    30 degrees, slide 24) and count them as a stop there: the scan position is then not imaged again."""
+    30 degrees, slide 24) and count them as a stop there: the scan position is then not imaged again. Every
+    planner of the coverage bench gets them (they are taken anyway); the lawnmower gains nothing from
+    them on two_rooms (6.0 m sweep: 32-45 images in seeds 0-3 with them, 32-43 without)."""
     max_unreached_skips: int = 30
     """stops not reached (robot left where it already imaged) skipped without imaging, at most this many."""
     relocalise: bool = True
