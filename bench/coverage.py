@@ -157,20 +157,35 @@ def bench_world(name: str, seeds: list[int], do_random: bool, only_ours: bool = 
         if ok:
             break
     rnd = [search(world, s, rooms[s], "random") for s in seeds] if do_random and not only_ours else []
+    return world_summary(name, seeds, ours, ours_ch, lawn, rnd, spacing, tried)
+
+
+def world_summary(name, seeds, ours, ours_ch, lawn, rnd, spacing, tried) -> dict:
+    """Per-world figures from the runs: medians over seeds, and ours / lawnmower ratios.
+
+    The ratios are of medians; where the lawnmower's median is 0 (most seeds found every target on the
+    room-estimation images, no search image at all) they are of means (`ratio_of`), which still count
+    the seeds that needed a search.
+    """
     med = lambda rs, k: float(np.median([r[k] for r in rs])) if rs else None  # noqa: E731
+    mean = lambda rs, k: float(np.mean([r[k] for r in rs])) if rs else None  # noqa: E731
     rate = lambda rs: float(np.mean([r["found"] == r["total"] for r in rs])) if rs else None  # noqa: E731
     ratio = lambda a, b: round(a / b, 3) if a is not None and b else None  # noqa: E731
     # every target recognised at the first stop by both planners in every seed: no search to compare (their
     # images differ only by the order of that stop's headings and the drive to it, whose turn and leg images
     # count; an image count of at most 12 stood for this until those drive images were counted)
     trivial = bool(ours and lawn and max(r["stops"] for r in ours) <= 1 and max(r["stops"] for r in lawn) <= 1)
+    stat = med if not lawn or med(lawn, "images") else mean
     return {"world": name, "seeds": seeds, "lawnmower_spacing_m": spacing, "lawnmower_spacings": tried,
-            "search_trivial": trivial,
-            "images_ratio_ours_over_lawnmower": ratio(med(ours, "images"), med(lawn, "images")),
-            "travel_ratio_ours_over_lawnmower": ratio(med(ours, "travel_m"), med(lawn, "travel_m")),
+            "search_trivial": trivial, "ratio_of": "median" if stat is med else "mean",
+            "images_ratio_ours_over_lawnmower": ratio(stat(ours, "images"), stat(lawn, "images")),
+            "travel_ratio_ours_over_lawnmower": ratio(stat(ours, "travel_m"), stat(lawn, "travel_m")),
             "ours_images": med(ours, "images"), "lawnmower_images": med(lawn, "images"),
             "random_images": med(rnd, "images"), "ours_travel_m": med(ours, "travel_m"),
             "lawnmower_travel_m": med(lawn, "travel_m"), "random_travel_m": med(rnd, "travel_m"),
+            "ours_images_mean": mean(ours, "images"), "lawnmower_images_mean": mean(lawn, "images"),
+            "random_images_mean": mean(rnd, "images"), "ours_travel_m_mean": mean(ours, "travel_m"),
+            "lawnmower_travel_m_mean": mean(lawn, "travel_m"),
             "found_rate": rate(ours), "found_rate_changes": rate(ours_ch), "lawnmower_found_rate": rate(lawn),
             "random_found_rate": rate(rnd), "runs": {"ours": ours, "ours_changes": ours_ch, "lawnmower": lawn,
                                                       "random": rnd}}
@@ -204,7 +219,10 @@ def main(argv=None) -> int:
     if args.merge:
         for fn in args.merge.split(","):
             d = json.loads(Path(fn).read_text())
-            per.extend(d["worlds"])
+            # recomputed from the runs, so a merge of older outputs has this version's keys
+            per.extend(world_summary(w["world"], w["seeds"], w["runs"]["ours"], w["runs"]["ours_changes"],
+                                     w["runs"]["lawnmower"], w["runs"]["random"], w["lawnmower_spacing_m"],
+                                     w["lawnmower_spacings"]) for w in d["worlds"])
             n_seeds = min(len(w["seeds"]) for w in per)
     else:
         for w in args.worlds.split(","):
@@ -239,7 +257,7 @@ def main(argv=None) -> int:
               f"{f(r['lawnmower_images']):>9} {f(r['random_images']):>9} {f(r['ours_travel_m'], 1):>7} "
               f"{f(r['lawnmower_travel_m'], 1):>7} {f(r['found_rate'], 2):>6} {f(r['found_rate_changes'], 2):>8}"
               f"  ratios img {f(r['images_ratio_ours_over_lawnmower'], 2)} travel "
-              f"{f(r['travel_ratio_ours_over_lawnmower'], 2)}"
+              f"{f(r['travel_ratio_ours_over_lawnmower'], 2)}" + (" (of means)" if r.get("ratio_of") == "mean" else "")
               + ("  (trivial: every target recognised at the first stop)" if r.get("search_trivial") else ""))
     print(f"worst world: ours/lawnmower images {out['images_ratio_ours_over_lawnmower']} "
           f"({out['images_ratio_ours_over_lawnmower_worst_world']}, target <= 0.6), "
