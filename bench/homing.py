@@ -23,7 +23,9 @@ calibrated camera; the per-pose floor jitter stays unknown.
 
 JSON keys: success_rate, pos_err_m_median, pos_err_m_p95, yaw_err_deg_median,
 steps_median, dist_rel_err_median (every triplet's remaining distance vs the
-true camera-centre distance), plus the same with prefixes opencv_ / open_loop_
+true camera-centre distance), residual_nees_median (the reported final residual, which the mission
+records as a target pose coincidence, against the truth: 2.37 for an honest covariance) with
+residual_xy_err_m_p68 / residual_xy_sigma_m_median, plus the same with prefixes opencv_ / open_loop_
 and ratios (peer / ours).
 """
 
@@ -111,9 +113,26 @@ def run_one(robot, cam, t, start, tf, cfg):
             if true_d > 0.05:
                 dist_errs.append(abs(step.triplet.dist_m - true_d) / true_d)
         k += len(step.commands)
+    # the reported residual (the target pose in the final body frame, which the mission records as a pose
+    # coincidence with this covariance) against the true one
+    dxw, dyw = t.x - x, t.y - y
+    true_res = np.array([math.cos(th) * dxw + math.sin(th) * dyw, -math.sin(th) * dxw + math.cos(th) * dyw,
+                         _wrap(t.theta - th)])
+    r_err, r_nees = [math.nan] * 3, math.nan
+    rc = np.asarray(getattr(res, "residual_cov", np.full((3, 3), np.nan)), float)
+    if res.success and np.all(np.isfinite(res.residual)) and np.all(np.isfinite(rc)):
+        e = np.asarray(res.residual, float) - true_res
+        e[2] = _wrap(e[2])
+        r_err = [float(v) for v in e]
+        try:
+            r_nees = float(e @ np.linalg.solve(rc, e))
+        except np.linalg.LinAlgError:
+            pass
     return dict(success=bool(res.success and pos_err <= 0.08), reported_success=bool(res.success),
                 reason=res.reason, pos_err_m=pos_err, yaw_err_deg=yaw_err, steps=res.steps,
-                images=res.images_taken, dist_rel_errs=dist_errs, wall_s=wall)
+                images=res.images_taken, dist_rel_errs=dist_errs, wall_s=wall,
+                residual_err=r_err, residual_sigma=[float(math.sqrt(max(rc[i, i], 0.0))) if np.isfinite(rc[i, i])
+                                                    else math.nan for i in range(3)], residual_nees=r_nees)
 
 
 def summarise(rows):
@@ -132,7 +151,26 @@ def summarise(rows):
         "dist_rel_err_median": float(np.median(de)) if de.size else math.nan,
         "dist_rel_err_p90": float(np.quantile(de, 0.9)) if de.size else math.nan,
         "wall_s_median": float(np.median([r["wall_s"] for r in rows])),
+        **residual_summary(rows),
     }
+
+
+def residual_summary(rows) -> dict:
+    """How honest the reported final residual is (what the mission records as a target pose coincidence):
+    its 3-DOF NEES against the truth (median 2.37 when the covariance is right) and the error per axis."""
+    nees = np.array([r.get("residual_nees", math.nan) for r in rows], float)
+    err = np.array([r.get("residual_err", [math.nan] * 3) for r in rows], float)
+    sig = np.array([r.get("residual_sigma", [math.nan] * 3) for r in rows], float)
+    ok = np.isfinite(nees)
+    if not ok.any():
+        return {"residual_nees_median": math.nan}
+    pos = np.hypot(err[ok, 0], err[ok, 1])
+    return {"residual_nees_median": float(np.median(nees[ok])),
+            "residual_pos_err_m_median": float(np.median(pos)), "residual_pos_err_m_p90": float(np.quantile(pos, 0.9)),
+            "residual_xy_err_m_p68": float(np.quantile(np.abs(err[ok, :2]), 0.68)),
+            "residual_yaw_err_deg_p68": float(np.degrees(np.quantile(np.abs(err[ok, 2]), 0.68))),
+            "residual_xy_sigma_m_median": float(np.median(sig[ok, :2])),
+            "residual_yaw_sigma_deg_median": float(np.degrees(np.median(sig[ok, 2])))}
 
 
 def main(argv=None) -> int:
@@ -200,6 +238,12 @@ def main(argv=None) -> int:
         s = summarise(rows[name])
         print(f"{name:10s} {s['success_rate']:8.3f} {100 * s['pos_err_m_median']:10.2f} {100 * s['pos_err_m_p95']:10.2f} "
               f"{s['yaw_err_deg_median']:11.3f} {s['steps_median']:6.1f} {100 * s['dist_rel_err_median']:11.2f}%")
+    o = out
+    if math.isfinite(o.get("residual_nees_median", math.nan)):
+        print(f"ours' reported final residual vs truth: NEES median {o['residual_nees_median']:.1f} (2.37 if honest); "
+              f"position error median {100 * o['residual_pos_err_m_median']:.2f} cm, per-axis p68 "
+              f"{100 * o['residual_xy_err_m_p68']:.2f} cm vs claimed sigma median {100 * o['residual_xy_sigma_m_median']:.2f} cm; "
+              f"yaw p68 {o['residual_yaw_err_deg_p68']:.3f} deg vs {o['residual_yaw_sigma_deg_median']:.3f} deg")
     for name in variants:
         if name != "ours":
             print(f"{name}/ours: pos median x{out[f'ratio_{name}_over_ours_pos_err_m_median']:.2f}, "
