@@ -314,6 +314,8 @@ class MissionConfig:
     (seeds 0-3), neither 80-101. Alone (session 2) it went through the doorway after the first stop but
     then covered the rest of the unknown room, larger than the true one, before coming back for a
     target of room A the first stop missed (median 49 images vs 46 without)."""
+    unmapped_target_radius_m: float = 0.3
+    """a found target with unknown map cells this close is in unmapped space (`map_found_targets`)."""
     use_room_images: bool = True
     """try every target on the 12 first images of each room-estimation scan (taken at the scan position every
     30 degrees, slide 24) and count them as a stop there: the scan position is then not imaged again. Every
@@ -700,7 +702,7 @@ class _Mission:
                 return True
         return False
 
-    def explore(self) -> bool:
+    def explore(self, toward_xy: np.ndarray | None = None) -> bool:
         """Coverage of the known free space is exhausted: scan again (12 stereo pairs) at the best frontier.
 
         A frontier is a free cell next to unknown space (outside every scan's
@@ -708,15 +710,16 @@ class _Mission:
         within `frontier_radius_m` wins. Returns False when there is none. A
         scan that cannot be mapped (too little evidence around it, e.g. in a
         corner) is no map update: the next frontier is tried while scans remain.
+        With `toward_xy` ((K, 2) positions to map), the frontier nearest to one of them wins instead.
         """
         while self.scans_done < self.cfg.max_scans:
             try:
-                return self._explore_once()
+                return self._explore_once(toward_xy)
             except RoomEstimationError as e:
                 log.info("frontier scan gave no map (%s): trying the next frontier", e)
         return False
 
-    def _explore_once(self) -> bool:
+    def _explore_once(self, toward_xy: np.ndarray | None = None) -> bool:
         room = self.room
         if room is None or room.unknown is None:
             return False
@@ -744,9 +747,16 @@ class _Mission:
             log.info("no exploration frontier left")
             return False
         i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+        if toward_xy is not None and len(toward_xy):
+            ii, jj = np.nonzero(score >= self.cfg.frontier_min_unknown_cells)
+            cx = room.origin_x_m + (ii + 0.5) * room.resolution_m
+            cy = room.origin_y_m + (jj + 0.5) * room.resolution_m
+            d = np.min(np.hypot(cx[:, None] - toward_xy[None, :, 0], cy[:, None] - toward_xy[None, :, 1]), axis=1)
+            k = int(np.argmin(d))
+            i, j = int(ii[k]), int(jj[k])
         goal = room.centre_of(int(i), int(j))
         self.ctx.progress("explore", x_m=round(goal[0], 2), y_m=round(goal[1], 2), scan=self.scans_done + 1)
-        log.info("exploring frontier at (%.2f, %.2f): %d unknown cells nearby", goal[0], goal[1], int(score.max()))
+        log.info("exploring frontier at (%.2f, %.2f): %d unknown cells nearby", goal[0], goal[1], int(score[i, j]))
         if not self.drive_to(goal):
             return False
         p = _pose_est(self.ctx)
@@ -946,6 +956,43 @@ class _Mission:
             self.reloc.relocalise(shots)
         return hits, n_taken
 
+    def unmapped_targets(self, found: list[int]) -> list[int]:
+        """Found targets standing in the map's unknown space (seen through a doorway, homed onto, never scanned)."""
+        room = self.room
+        if room is None or room.unknown is None:
+            return []
+        r = max(1, int(round(self.cfg.unmapped_target_radius_m / room.resolution_m)))
+        out = []
+        for tid in found:
+            e = self.ctx.estimate(target(tid))
+            if e is None:
+                continue
+            i, j = room.cell_of(float(e[0][0]), float(e[0][1]))
+            win = room.unknown[max(i - r, 0):i + r + 1, max(j - r, 0):j + r + 1]
+            if win.size and bool(win.any()):
+                out.append(tid)
+        return out
+
+    def map_found_targets(self, found: list[int]) -> None:
+        """Scan a frontier (12 stereo pairs, slides 23-25) while a found target stands in unknown space.
+
+        Graph building and navigation plan their drives in the map; a target found from a doorway stop
+        (`search_unknown`) lies in a room no scan has mapped, and drives to it were planned through
+        nothing (two_rooms seed 1 without this: every edge to target 5 failed, 10/15, navigation 7/10).
+        """
+        scanned = False
+        while self.scans_done < self.cfg.max_scans:
+            out = self.unmapped_targets(found)
+            if not out:
+                break
+            log.info("targets %s stand in unmapped space: scanning the frontier nearest to them", out)
+            xy = np.array([np.asarray(self.ctx.estimate(target(t))[0], float)[:2] for t in out])
+            if not self.explore(xy):
+                break
+            scanned = True
+        if scanned:
+            self.return_to_reference()  # the pose is known there (slide 30) before the graph drives start
+
     def build_graph(self, found: list[int]):
         """Slide 35: every pair forth and back; failure -> back to the reference, edge N/A."""
         ids = sorted(found)
@@ -1040,6 +1087,7 @@ def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
     connected, failed, graph = set(), set(), None
     if cfg.home_on_targets and len(found) >= 1:
         m.measure_drives("graph")
+        m.map_found_targets(found)
         if cfg.build_graph and len(found) >= 2:
             connected, failed = m.build_graph(found)
         elif not_all_returned(m):
