@@ -41,11 +41,26 @@ OFFSETS_DEG = (0.0, 15.0)
 MAX_COVER = 3
 
 
+def _matcher(sim):
+    feats = {i: extract(im) for i, im in sim.target_images().items()}
+    return feats, TargetMatcher(feats, sim.camera)
+
+
+def _stop(sim, feats, matcher, x: float, y: float, th0_rad: float) -> dict[int, list[int]]:
+    """{target id: indices of the 12 images (every 30 deg from th0) that recognise it (Yes)}."""
+    seen: dict[int, list[int]] = {}
+    for k in range(12):
+        f = extract(sim.render_at((x, y, th0_rad + math.radians(30.0 * k))))
+        for tid in feats:
+            if matcher.score_one(f, tid).level is MatchLevel.YES:
+                seen.setdefault(tid, []).append(k)
+    return seen
+
+
 def stop_sets(world, step_m: float, seed: int = 0) -> list[dict]:
     """[{x, y, offset_deg, seen: {target id: [image indices]}}] over the world's free grid positions."""
     sim = SimRobot(world, "ideal", seed=seed)
-    feats = {i: extract(im) for i, im in sim.target_images().items()}
-    matcher = TargetMatcher(feats, sim.camera)
+    feats, matcher = _matcher(sim)
     x0, y0, x1, y1 = world.bounds
     out = []
     for x in np.arange(x0 + 0.5 * step_m, x1, step_m):
@@ -54,28 +69,17 @@ def stop_sets(world, step_m: float, seed: int = 0) -> list[dict]:
             if not world.inside_rooms(p)[0] or world.distance_to_nearest(p)[0] < WALL_CLEARANCE_M:
                 continue
             for off in OFFSETS_DEG:
-                seen: dict[int, list[int]] = {}
-                for k in range(12):
-                    f = extract(sim.render_at((float(x), float(y), math.radians(off + 30.0 * k))))
-                    for tid in feats:
-                        if matcher.score_one(f, tid).level is MatchLevel.YES:
-                            seen.setdefault(tid, []).append(k)
-                out.append({"x": float(x), "y": float(y), "offset_deg": off, "seen": seen})
+                out.append({"x": float(x), "y": float(y), "offset_deg": off,
+                            "seen": _stop(sim, feats, matcher, float(x), float(y), math.radians(off))})
     return out
 
 
 def start_stop(world, seed: int = 0) -> dict:
+    """The stop at the start pose, where room estimation images (headings from the start heading)."""
     sim = SimRobot(world, "ideal", seed=seed)
-    feats = {i: extract(im) for i, im in sim.target_images().items()}
-    matcher = TargetMatcher(feats, sim.camera)
+    feats, matcher = _matcher(sim)
     sx, sy, sth = world.start_pose
-    seen: dict[int, list[int]] = {}
-    for k in range(12):
-        f = extract(sim.render_at((sx, sy, sth + math.radians(30.0 * k))))
-        for tid in feats:
-            if matcher.score_one(f, tid).level is MatchLevel.YES:
-                seen.setdefault(tid, []).append(k)
-    return {"x": sx, "y": sy, "offset_deg": 0.0, "seen": seen}
+    return {"x": sx, "y": sy, "offset_deg": 0.0, "seen": _stop(sim, feats, matcher, sx, sy, sth)}
 
 
 def min_cover(stops: list[dict], targets: set[int], given: frozenset = frozenset()) -> tuple[int | None, list]:
