@@ -308,10 +308,10 @@ class MissionConfig:
     search_unknown: bool = True
     """ours: the coverage's search space includes the map's unknown reachable cells (space seen through a
     doorway but not scanned), so stops that look into it score for it (see `ConfigGrid.from_room`).
-    With `use_room_images` the first stop is the doorway: `python bench/coverage.py --worlds two_rooms
-    --seeds 6 --only-ours --set use_room_images=1 --set search_unknown=1` 14-17 images, 1.7-3.1 m in
-    seeds 0-5 (every target found, also with the changes); with room images alone 69-89 images
-    (seeds 0-3), neither 80-101. Alone (session 2) it went through the doorway after the first stop but
+    With `use_room_images` the first stop is the doorway, from which room B's targets are seen:
+    `python bench/coverage.py --worlds two_rooms --seeds 10 --quick` median 16 images (13-24), 2.4 m,
+    every target found in every seed, also with the changes; with room images alone 69-89 images
+    (seeds 0-3), neither 80-101. A target found so stands in unscanned space: `map_found_targets`. Alone (session 2) it went through the doorway after the first stop but
     then covered the rest of the unknown room, larger than the true one, before coming back for a
     target of room A the first stop missed (median 49 images vs 46 without)."""
     unmapped_target_radius_m: float = 0.3
