@@ -702,7 +702,7 @@ class _Mission:
                 return True
         return False
 
-    def explore(self, toward_xy: np.ndarray | None = None) -> bool:
+    def explore(self) -> bool:
         """Coverage of the known free space is exhausted: scan again (12 stereo pairs) at the best frontier.
 
         A frontier is a free cell next to unknown space (outside every scan's
@@ -710,16 +710,15 @@ class _Mission:
         within `frontier_radius_m` wins. Returns False when there is none. A
         scan that cannot be mapped (too little evidence around it, e.g. in a
         corner) is no map update: the next frontier is tried while scans remain.
-        With `toward_xy` ((K, 2) positions to map), the frontier nearest to one of them wins instead.
         """
         while self.scans_done < self.cfg.max_scans:
             try:
-                return self._explore_once(toward_xy)
+                return self._explore_once()
             except RoomEstimationError as e:
                 log.info("frontier scan gave no map (%s): trying the next frontier", e)
         return False
 
-    def _explore_once(self, toward_xy: np.ndarray | None = None) -> bool:
+    def _explore_once(self) -> bool:
         room = self.room
         if room is None or room.unknown is None:
             return False
@@ -747,13 +746,6 @@ class _Mission:
             log.info("no exploration frontier left")
             return False
         i, j = np.unravel_index(int(np.argmax(score)), score.shape)
-        if toward_xy is not None and len(toward_xy):
-            ii, jj = np.nonzero(score >= self.cfg.frontier_min_unknown_cells)
-            cx = room.origin_x_m + (ii + 0.5) * room.resolution_m
-            cy = room.origin_y_m + (jj + 0.5) * room.resolution_m
-            d = np.min(np.hypot(cx[:, None] - toward_xy[None, :, 0], cy[:, None] - toward_xy[None, :, 1]), axis=1)
-            k = int(np.argmin(d))
-            i, j = int(ii[k]), int(jj[k])
         goal = room.centre_of(int(i), int(j))
         self.ctx.progress("explore", x_m=round(goal[0], 2), y_m=round(goal[1], 2), scan=self.scans_done + 1)
         log.info("exploring frontier at (%.2f, %.2f): %d unknown cells nearby", goal[0], goal[1], int(score[i, j]))
@@ -979,15 +971,17 @@ class _Mission:
         Graph building and navigation plan their drives in the map; a target found from a doorway stop
         (`search_unknown`) lies in a room no scan has mapped, and drives to it were planned through
         nothing (two_rooms seed 1 without this: every edge to target 5 failed, 10/15, navigation 7/10).
+        The frontier is the search's (`explore`: most unknown space nearby): scanning the one nearest to
+        the targets instead, two_rooms seed 2 scanned 3 m inside room B and the drives through the
+        doorway kept bumping its post (11/15 edges, navigation 7/10; the search's choice 15/15, 10/10).
         """
         scanned = False
         while self.scans_done < self.cfg.max_scans:
             out = self.unmapped_targets(found)
             if not out:
                 break
-            log.info("targets %s stand in unmapped space: scanning the frontier nearest to them", out)
-            xy = np.array([np.asarray(self.ctx.estimate(target(t))[0], float)[:2] for t in out])
-            if not self.explore(xy):
+            log.info("targets %s stand in unmapped space: scanning a frontier", out)
+            if not self.explore():
                 break
             scanned = True
         if scanned:
