@@ -11,9 +11,9 @@ bench's images: a planner without the room-estimation images needs at least that
 
     python bench/coverage_oracle.py --world two_rooms [--step 0.5] [--json OUT]
 
-Measured (two_rooms, 0.5 m, seed 0, 412 stops, about 12 min): at most 5 of the 6 targets from one stop
-(near the doorway, room A side), so at least 2 stops (24 images) without the room images; the start pose's
-stop and one doorway stop recognise all six.
+Measured (two_rooms, 0.5 m, seed 0: 336 stops, 803 s): at most 5 of the 6 targets from one stop (6 stops, near
+the doorway on room A's side), so at least 2 stops (24 images) without the room images; the start pose's stop
+recognises targets 1-3, and one stop at (5.75, 2.75), by the doorway, the other three.
 """
 
 from __future__ import annotations
