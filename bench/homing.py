@@ -43,6 +43,7 @@ from frontend.calibration import calibrate_tilt
 from frontend.features import extract
 from frontend.homing import HomingConfig, home
 from frontend.target_match import MatchLevel, TargetMatcher
+from service.mission.report import pose_to_frame, target_nees
 from service.sim.robot import SimRobot
 from service.sim.world import load_world, shipped_world_path
 
@@ -115,19 +116,13 @@ def run_one(robot, cam, t, start, tf, cfg):
         k += len(step.commands)
     # the reported residual (the target pose in the final body frame, which the mission records as a pose
     # coincidence with this covariance) against the true one
-    dxw, dyw = t.x - x, t.y - y
-    true_res = np.array([math.cos(th) * dxw + math.sin(th) * dyw, -math.sin(th) * dxw + math.cos(th) * dyw,
-                         _wrap(t.theta - th)])
+    true_res = pose_to_frame((x, y, th), (t.x, t.y, t.theta))
     r_err, r_nees = [math.nan] * 3, math.nan
     rc = np.asarray(getattr(res, "residual_cov", np.full((3, 3), np.nan)), float)
     if res.success and np.all(np.isfinite(res.residual)) and np.all(np.isfinite(rc)):
         e = np.asarray(res.residual, float) - true_res
-        e[2] = _wrap(e[2])
-        r_err = [float(v) for v in e]
-        try:
-            r_nees = float(e @ np.linalg.solve(rc, e))
-        except np.linalg.LinAlgError:
-            pass
+        r_err = [float(e[0]), float(e[1]), float(_wrap(e[2]))]
+        r_nees = target_nees(res.residual, rc, true_res)
     return dict(success=bool(res.success and pos_err <= 0.08), reported_success=bool(res.success),
                 reason=res.reason, pos_err_m=pos_err, yaw_err_deg=yaw_err, steps=res.steps,
                 images=res.images_taken, dist_rel_errs=dist_errs, wall_s=wall,
@@ -238,7 +233,7 @@ def main(argv=None) -> int:
         s = summarise(rows[name])
         print(f"{name:10s} {s['success_rate']:8.3f} {100 * s['pos_err_m_median']:10.2f} {100 * s['pos_err_m_p95']:10.2f} "
               f"{s['yaw_err_deg_median']:11.3f} {s['steps_median']:6.1f} {100 * s['dist_rel_err_median']:11.2f}%")
-    o = out
+    o = out  # ours' keys are the unprefixed ones
     if math.isfinite(o.get("residual_nees_median", math.nan)):
         print(f"ours' reported final residual vs truth: NEES median {o['residual_nees_median']:.1f} (2.37 if honest); "
               f"position error median {100 * o['residual_pos_err_m_median']:.2f} cm, per-axis p68 "

@@ -311,9 +311,10 @@ class MissionConfig:
     With `use_room_images` the first stop is the doorway, from which room B's targets are seen:
     `python bench/coverage.py --worlds two_rooms --seeds 10 --quick` median 16 images (13-24), 2.4 m,
     every target found in every seed, also with the changes; with room images alone 69-89 images
-    (seeds 0-3), neither 80-101. A target found so stands in unscanned space: `map_found_targets`. Alone (session 2) it went through the doorway after the first stop but
-    then covered the rest of the unknown room, larger than the true one, before coming back for a
-    target of room A the first stop missed (median 49 images vs 46 without)."""
+    (seeds 0-3), neither 80-101. A target found so stands in unscanned space: `map_found_targets`.
+    Alone (session 2) it went through the doorway after the first stop but then covered the rest of the
+    unknown room, larger than the true one, before coming back for a target of room A the first stop
+    missed (median 49 images vs 46 without)."""
     unmapped_target_radius_m: float = 0.3
     """a found target with unknown map cells this close is in unmapped space (`map_found_targets`)."""
     use_room_images: bool = True
