@@ -18,8 +18,12 @@ OpenCV) counts as 180 deg in the medians and percentiles. Times are per call
 (median), estimators interleaved on each pair so machine load hits all alike.
 
 Rows: `ours` is the product's answer (an "ambiguous" single-plane result
-counts as a failure); `ours_guess` takes the first alternative of an ambiguous
-result (what a caller without odometry would pick; same call, same time).
+counts as a failure), given the matches' keypoint-size noise scales as the
+product's callers give them (`features.Matches.noise_scale`; a synthetic
+outlier gets the sizes of a random match); `ours_guess` takes the first
+alternative of an ambiguous result (what a caller without odometry would pick;
+same call, same time); `ours_unweighted` is `ours` without the noise scales
+(the final refit unweighted, as before session 7).
 `ours_minus_poselib_{dir,rot}_err_deg_ci95` (and `ours_guess_`, `realistic_`): the 95 % bootstrap
 interval of the difference of medians, resampling pose pairs (2000 resamples), and `*_p_le_poselib`
 the fraction of resamples where ours' median is not higher: with 200 pairs the medians of two
@@ -91,7 +95,7 @@ MISSION_BAD_ROT_DEG = 1.0
 MISSION_MIN_BASELINE_M = 0.1
 OURS_OVERRIDES: dict = {}  # --config: RelPoseConfig fields of "ours"
 BOOTSTRAP_REPS = 2000
-ESTIMATORS = ("ours", "ours_guess", "ours_3pt", "opencv_magsac", "opencv_prosac", "poselib", "poselib_min100")
+ESTIMATORS = ("ours", "ours_guess", "ours_unweighted", "ours_3pt", "opencv_magsac", "opencv_prosac", "poselib", "poselib_min100")
 
 
 def wrap_deg(a: float) -> float:
@@ -118,12 +122,13 @@ def random_pair(world, rng):
 
 
 def matched_pixels(img_a, img_b):
+    """Matched pixels of a and b and the matches' relative noise (`features.Matches.noise_scale`)."""
     fa, fb = features.extract(img_a), features.extract(img_b)
     m = features.match(fa, fb)
-    return fa.keypoints_px[m.idx_a], fb.keypoints_px[m.idx_b]
+    return fa.keypoints_px[m.idx_a], fb.keypoints_px[m.idx_b], m.noise_scale(fa, fb)
 
 
-def with_outliers(rng, px_a, px_b, rate, w, h):
+def with_outliers(rng, px_a, px_b, scale, rate, w, h):
     n = px_a.shape[0]
     k = int(round(rate / (1.0 - rate) * n)) if rate > 0 else 0
     oa = rng.uniform([0, 0], [w - 1, h - 1], (k, 2))
@@ -132,13 +137,15 @@ def with_outliers(rng, px_a, px_b, rate, w, h):
     # outliers inserted at random positions of the best-first order
     pos = np.concatenate([np.arange(n) + 0.5, rng.uniform(0, n, k)])
     o = np.argsort(pos, kind="stable")
-    return pa[o], pb[o]
+    # an outlier's keypoint sizes are drawn from the inliers' (drawn last: the pixels stay the same stream)
+    sc = np.concatenate([scale, rng.choice(scale, k)]) if k else scale
+    return pa[o], pb[o], sc[o]
 
 
 # ------------------------------------------------------------------ estimators
-def run_ours(ra, rb, f, solver, overrides=None):
+def run_ours(ra, rb, f, solver, overrides=None, scale=None):
     kw = OURS_OVERRIDES if overrides is None else overrides
-    r = estimate_planar_relative_pose(ra, rb, config=RelPoseConfig(solver=solver, focal_px=f, **kw))
+    r = estimate_planar_relative_pose(ra, rb, noise_scale=scale, config=RelPoseConfig(solver=solver, focal_px=f, **kw))
     if not r.valid:
         return math.nan, math.nan, r
     return (r.bearing_rad if r.bearing_valid else math.nan), r.dtheta_rad, r
@@ -188,12 +195,13 @@ def run_poselib(pa, pb, cam, opts):
     return b, d, None
 
 
-def evaluate(ra, rb, K, f, truth, timings, errors, crlb_d2, extra, tag=""):
+def evaluate(ra, rb, scale, K, f, truth, timings, errors, crlb_d2, extra, tag=""):
     pa, pb = virtual_px(ra, K), virtual_px(rb, K)
     cam = poselib_camera(K)
     calls = {
-        "ours": lambda: run_ours(ra, rb, f, "2pt"),
-        "ours_3pt": lambda: run_ours(ra, rb, f, "3pt"),
+        "ours": lambda: run_ours(ra, rb, f, "2pt", scale=scale),
+        "ours_unweighted": lambda: run_ours(ra, rb, f, "2pt"),
+        "ours_3pt": lambda: run_ours(ra, rb, f, "3pt", scale=scale),
         "opencv_magsac": lambda: run_opencv(pa, pb, K, cv2.USAC_MAGSAC),
         "opencv_prosac": lambda: run_opencv(pa, pb, K, cv2.USAC_PROSAC),
         "poselib": lambda: run_poselib(pa, pb, cam, {}),
@@ -470,7 +478,7 @@ def mission_log_pairs(path: str) -> list[dict]:
         rt = sampson_residuals(np.array([tr]), normalise_rays(ra), normalise_rays(rb))[0] * cam.fx_px
         if np.count_nonzero(np.abs(rt) < TRUE_INLIER_PX) < MIN_TRUE_INLIERS:
             return
-        out.append(dict(kind=kind, ra=ra, rb=rb, truth=tr, f=cam.fx_px, K=cam.ideal().K,
+        out.append(dict(kind=kind, ra=ra, rb=rb, scale=m.noise_scale(fa, fb), truth=tr, f=cam.fx_px, K=cam.ideal().K,
                         baseline_m=float(np.hypot(*(wTb[:2] - wTa[:2]))), camera=sim.get("camera", "?")))
 
     prev = None
@@ -507,7 +515,8 @@ def run_mission_logs(paths: list[str], compare: dict | None, json_path: str) -> 
                 o = run_poselib(virtual_px(p["ra"], K), virtual_px(p["rb"], K), cam, {})
                 b, d = (math.nan, math.nan) if o is None else o[:2]
             else:
-                b, d, r = run_ours(p["ra"], p["rb"], p["f"], "2pt", OURS_OVERRIDES if n == "ours" else compare)
+                b, d, r = run_ours(p["ra"], p["rb"], p["f"], "2pt", OURS_OVERRIDES if n == "ours" else compare,
+                                   scale=p["scale"])
                 general[n].append(r.model == "general")
             ms[n].append((time.perf_counter() - t0) * 1e3)
             err[n].append((wrap_deg(b - bt) if math.isfinite(b) else FAIL_DEG,
@@ -615,7 +624,7 @@ def main(argv=None) -> int:
         for cname, rob in robots.items():
             cam = cams[cname]
             img_a, img_b = rob.render_at(wTa), rob.render_at(wTb)
-            px_a, px_b = matched_pixels(img_a, img_b)
+            px_a, px_b, scale = matched_pixels(img_a, img_b)
             if px_a.shape[0] < MIN_TRUE_INLIERS:
                 ok = False
                 break
@@ -624,7 +633,7 @@ def main(argv=None) -> int:
             if np.count_nonzero(np.abs(rt) < TRUE_INLIER_PX) < MIN_TRUE_INLIERS:
                 ok = False
                 break
-            per_cam[cname] = (px_a, px_b)
+            per_cam[cname] = (px_a, px_b, scale)
         if not ok:
             continue
         done += 1
@@ -633,11 +642,11 @@ def main(argv=None) -> int:
             rates.append(rate)
             for cname in robots:
                 cam = cams[cname]
-                px_a, px_b = with_outliers(np.random.default_rng(seed_o), *per_cam[cname], rate, cam.width_px,
-                                           cam.height_px)
+                px_a, px_b, scale = with_outliers(np.random.default_rng(seed_o), *per_cam[cname], rate,
+                                                  cam.width_px, cam.height_px)
                 ra, rb = cam.pixels_to_ideal_rays(px_a), cam.pixels_to_ideal_rays(px_b)
                 tag = "" if cname == "ideal" else "realistic_"
-                evaluate(ra, rb, cam.ideal().K, cam.fx_px, truth, timings, errors, crlb_d2, extra, tag)
+                evaluate(ra, rb, scale, cam.ideal().K, cam.fx_px, truth, timings, errors, crlb_d2, extra, tag)
                 if args.mismatch_curve and cname == "ideal" and len(curve_samples) < 150:
                     curve_samples.append((ra, rb, truth))
         if done % 20 == 0:

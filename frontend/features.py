@@ -35,6 +35,14 @@ DEFAULT_MAX_FEATURES = 1500
 SIFT_KEYPOINT_BIAS_PX = 0.25
 DEFAULT_RATIO = 0.8
 DESCRIPTOR_DIM = 128
+# SIFT localises a keypoint to a fraction of its detection scale (Zeisl, Georgel, Schweiger, Steinbach
+# and Navab 2009, "Estimation of location uncertainty for scale invariant feature points"; ORB-SLAM weights
+# its reprojection errors by the pyramid level the same way). Measured on 35k true inliers of 200 rendered
+# ideal-camera pairs (`bench/relpose.py`'s pose stream; Sampson error at the true pose, 1.4826 MAD by decile
+# of s = hypot(size_a, size_b)): 0.067 px at s = 2.9, 0.083 at 4.8, 0.111 at 8.0, 0.154 at 10.7, 0.280 at
+# 18.6: about proportional to s above a floor where s is near SIFT's smallest size. The model
+# sigma ~ hypot(MATCH_NOISE_FLOOR_PX, s) (relative, any scale) follows that curve within 20 %.
+MATCH_NOISE_FLOOR_PX = 3.4
 
 
 class FeatureError(ValueError):
@@ -111,6 +119,19 @@ class Matches:
     def points(self, fa: Features, fb: Features) -> tuple[np.ndarray, np.ndarray]:
         """((M, 2), (M, 2)) matched pixel coordinates in a and b."""
         return fa.keypoints_px[self.idx_a], fb.keypoints_px[self.idx_b]
+
+    def noise_scale(self, fa: Features, fb: Features) -> np.ndarray:
+        """(M,) relative localisation noise of each match (`match_noise_scale` of the two keypoint sizes)."""
+        return match_noise_scale(fa.sizes_px[self.idx_a], fb.sizes_px[self.idx_b])
+
+
+def match_noise_scale(sizes_a_px: np.ndarray, sizes_b_px: np.ndarray) -> np.ndarray:
+    """Relative pixel noise of correspondences from their keypoint diameters: hypot(floor, hypot(s_a, s_b)).
+
+    Only ratios matter (the estimator normalises by the median); see `MATCH_NOISE_FLOOR_PX` for the curve.
+    """
+    sa, sb = np.asarray(sizes_a_px, dtype=float), np.asarray(sizes_b_px, dtype=float)
+    return np.hypot(MATCH_NOISE_FLOOR_PX, np.hypot(sa, sb))
 
 
 def _make_sift(max_features: int) -> cv2.SIFT:

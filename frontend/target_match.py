@@ -159,13 +159,14 @@ def _opencv_relpose(rays_a: np.ndarray, rays_b: np.ndarray, threshold_rad: float
 
 
 def estimate_relpose(rays_a: np.ndarray, rays_b: np.ndarray, config: Any = None, focal_px: float = 500.0,
-                     use_geometry: bool = True):
+                     use_geometry: bool = True, noise_scale: np.ndarray | None = None):
     """Planar relative pose a -> b from (N, 3) ideal-frame rays ordered best-first.
 
     Returns a `frontend.geometry.RelativePoseResult` when the GEOM stage is
     installed, else a `LocalRelativePose` with the same fields. Body-frame
     convention (DESIGN.md): bearing = direction from centre a to centre b, CCW
     from a's forward; dtheta = heading_b - heading_a. `inliers` index the input rows.
+    noise_scale: optional (N,) relative localisation noise of the rows (`Matches.noise_scale`).
     """
     ra = np.asarray(rays_a, dtype=float)
     rb = np.asarray(rays_b, dtype=float)
@@ -178,7 +179,7 @@ def estimate_relpose(rays_a: np.ndarray, rays_b: np.ndarray, config: Any = None,
         fn, cfg_cls = geo
         if config is None:
             config = cfg_cls(focal_px=float(focal_px))
-        return fn(ra, rb, order=np.arange(ra.shape[0]), config=config)
+        return fn(ra, rb, order=np.arange(ra.shape[0]), noise_scale=noise_scale, config=config)
     return _opencv_relpose(ra, rb, 1.5 / float(focal_px))
 
 
@@ -193,7 +194,7 @@ def relpose_between(camera: PinholeCamera, fa: Features, fb: Features, matches: 
         return m, LocalRelativePose(False, "no matches")
     pa, pb = m.points(fa, fb)
     return m, estimate_relpose(camera.pixels_to_ideal_rays(pa), camera.pixels_to_ideal_rays(pb), config=config,
-                               focal_px=camera.fx_px, use_geometry=use_geometry)
+                               focal_px=camera.fx_px, use_geometry=use_geometry, noise_scale=m.noise_scale(fa, fb))
 
 
 # --------------------------------------------------------------------------- target matcher

@@ -349,6 +349,11 @@ class SampsonData:
         """The terms of correspondences `idx` (indices or a boolean mask)."""
         return SampsonData(None, None, D=self.D[idx], F=self.F[idx])
 
+    def weighted(self, w: np.ndarray) -> "SampsonData":
+        """The terms whose residuals are w * the Sampson errors (numerator rows scaled; the
+        denominator, a squared gradient norm, unchanged): weighted least squares with weights w^2."""
+        return SampsonData(None, None, D=self.D * np.asarray(w, dtype=float)[:, None], F=self.F)
+
     @staticmethod
     def _wv(models: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         b = models[:, 0]
