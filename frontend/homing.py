@@ -80,6 +80,18 @@ class HomingConfig:
             then need no half turn); `SimRobot` does not.
         closed_loop: False = stop after the first approach (odometry alone from the first
             triplet estimate; a peer for the benchmark).
+        max_map_rms_px: a map localisation whose residual RMS exceeds this does not fit the map
+            (a map triangulated from a wrong triplet): it is rejected and the map dropped, so the next
+            triplet step builds a new one. Measured on the 127 localisations of 40 `bench/homing.py`
+            starts (ideal camera): RMS median 0.14 px, p90 0.39, p95 0.73; the two above 2 px (5.5
+            and 7.6 px) were 13 and 33 cm off. A navigation trial of the default room mission kept
+            correcting against a map with 11-16 px RMS for 20 motions.
+        residual_sigma_scale: the reported residual's covariance is the map resection's times this
+            squared. The resection's covariance (residual RMS, Gauss-Newton) treats the map points as
+            exact and the keypoint errors as independent; against the truth (`bench/homing.py`, 40 runs,
+            ideal camera, c25bb20) its NEES median was 9.5 instead of 2.37, the per-axis errors
+            2.5 x (position) and 2.8 x (heading) the claimed sigmas: 2.5 brings the NEES to about 1.5
+            (kept on the conservative side: a coincidence factor that is too tight bends the graph).
     """
 
     step_m: float = 0.3
@@ -103,9 +115,11 @@ class HomingConfig:
     max_abs_dtheta_rad: float = math.radians(75.0)
     undershoot_frac: float = 0.04
     confirm_dtheta_tol_rad: float = math.radians(0.75)
+    residual_sigma_scale: float = 2.5
+    max_map_rms_px: float = 2.5
 
     def __post_init__(self) -> None:
-        for name in ("step_m", "max_travel_m", "pos_tol_m", "yaw_tol_rad"):
+        for name in ("step_m", "max_travel_m", "pos_tol_m", "yaw_tol_rad", "residual_sigma_scale", "max_map_rms_px"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise HomingError(f"{name} must be finite and > 0, got {v}")
@@ -118,7 +132,8 @@ class MapLocalization:
     """Planar resection of the current camera against the target map.
 
     `t_in_c` = (dx_m, dy_m, dtheta_rad) of the target camera in the current camera's
-    body-aligned frame, `cov` its 3x3 covariance, `rms_px` the residual RMS in pixels.
+    body-aligned frame, `cov` its 3x3 covariance, `rms_px` the residual RMS in pixels;
+    `misfit`: the resection converged but its residuals say the map does not fit the image.
     """
 
     valid: bool
@@ -127,6 +142,7 @@ class MapLocalization:
     cov: np.ndarray | None = None
     num_points: int = 0
     rms_px: float = math.nan
+    misfit: bool = False
 
 
 @dataclass(frozen=True)
@@ -337,7 +353,8 @@ def _jacobian(pts: np.ndarray, obs: np.ndarray, pose: np.ndarray, prior_w: np.nd
 
 def localize_against_map(camera: PinholeCamera, fc: Features, ft: Features, map_t: dict[int, np.ndarray],
                          init_t_in_c: tuple[float, float, float], ratio: float = 0.8,
-                         min_points: int = 12, tilt_sigma_rad: float | None = None) -> MapLocalization:
+                         min_points: int = 12, tilt_sigma_rad: float | None = None,
+                         max_rms_px: float = math.inf) -> MapLocalization:
     """Planar resection of image c against target-map points (Gauss-Newton, Huber + outlier cut).
 
     3 DOF (x, y, heading); with `tilt_sigma_rad` also the image's extra pitch and roll
@@ -348,6 +365,7 @@ def localize_against_map(camera: PinholeCamera, fc: Features, ft: Features, map_
     Args:
         map_t: target feature index -> (3,) point in t's ideal camera frame (metres).
         init_t_in_c: initial (dx, dy, dtheta) of camera t in c's body-aligned frame.
+        max_rms_px: a fit with a larger residual RMS is invalid (`misfit`).
     """
     m = match(fc, ft, ratio=ratio)
     sel = [i for i, j in enumerate(m.idx_b) if int(j) in map_t]
@@ -407,6 +425,9 @@ def localize_against_map(camera: PinholeCamera, fc: Features, ft: Features, map_
         jt[:, k] = [(t2[0] - t_in_c[0]) / 1e-7, (t2[1] - t_in_c[1]) / 1e-7, _wrap(t2[2] - t_in_c[2]) / 1e-7]
     cov = jt @ cov_p @ jt.T
     rms_px = float(math.sqrt(np.mean(rp * rp)) * f)
+    if not rms_px <= max_rms_px:
+        return MapLocalization(False, f"residual RMS {rms_px:.1f} px > {max_rms_px} px: the map does not fit the image",
+                               t_in_c, cov, n, rms_px, misfit=True)
     return MapLocalization(True, "ok", t_in_c, cov, n, rms_px)
 
 
@@ -563,7 +584,7 @@ class _Session:
         off = (o, 0.0, 0.0)
         init_cam = _compose(_compose(_inverse(off), pred_robot), off)
         return localize_against_map(self.camera, fc, self.target, self.map_t, init_cam, self.cfg.ratio,
-                                    self.cfg.min_map_points, self.cfg.tilt_sigma_rad)
+                                    self.cfg.min_map_points, self.cfg.tilt_sigma_rad, self.cfg.max_map_rms_px)
 
 
 def _cov_to_robot(cov_cam: np.ndarray, t_cam: tuple[float, float, float], o: float) -> np.ndarray:
@@ -607,7 +628,8 @@ def home(driver: Driver, camera: PinholeCamera, target: Features, config: Homing
             loc = s.localize(fc, pred)
             if loc.valid:
                 est = camera_to_robot(loc.t_in_c, o)
-                residual, residual_cov = est, _cov_to_robot(loc.cov, loc.t_in_c, o)
+                residual = est
+                residual_cov = cfg.residual_sigma_scale ** 2 * _cov_to_robot(loc.cov, loc.t_in_c, o)
                 if math.hypot(est[0], est[1]) <= cfg.pos_tol_m and abs(est[2]) <= cfg.yaw_tol_rad:
                     why = s.confirm_at_goal(fc, loc.t_in_c)
                     if not why:
@@ -625,6 +647,10 @@ def home(driver: Driver, camera: PinholeCamera, target: Features, config: Homing
                     fc = s.capture()
                     failures = 0
                     continue
+            elif loc.misfit:
+                log.info("map localisation rejected (%s): map dropped, stepping again", loc.reason)
+                s.map_t.clear()
+                pred = None
             else:
                 log.debug("map localisation failed: %s", loc.reason)
         status, obj, info = s.triplet_step(fc)

@@ -7,12 +7,14 @@ import pytest
 
 from frontend.features import extract
 from frontend.homing import HomingConfig, HomingError, camera_to_robot, home
+from service.mission.report import pose_to_frame, target_nees
 
 sim_world = pytest.importorskip("service.sim.world")
 sim_robot = pytest.importorskip("service.sim.robot")
 
 FINAL_POS_TOL_M = 0.05
 FINAL_YAW_TOL_DEG = 1.0
+NEES_3DOF_P99 = 11.34
 
 
 def test_camera_to_robot_offset_round_trip():
@@ -37,6 +39,9 @@ def test_homing_converges_on_the_simulator():
     assert res.steps == sum(len(r.commands) for r in res.records)
     assert any(r.kind == "triplet" and r.triplet is not None and r.triplet.valid for r in res.records)
     assert np.all(np.isfinite(res.residual)) and res.residual_cov.shape == (3, 3)
+    # the reported residual is honest against the truth (chi-square, 3 DOF, 99 %)
+    true_res = pose_to_frame((x, y, th), (t.x, t.y, t.theta))
+    assert target_nees(res.residual, res.residual_cov, true_res) < NEES_3DOF_P99, (res.residual, true_res)
 
 
 def test_homing_rejects_bad_input():
@@ -64,3 +69,46 @@ def test_a_localised_goal_the_two_view_pose_contradicts_is_not_accepted():
     assert "two-view heading change +8." in why
     jitter = (t.x + 0.005, t.y - 0.005, t.theta + math.radians(0.1))
     assert s.confirm_at_goal(extract(robot.render_at(jitter)), (0.005, 0.005, math.radians(-0.1))) == ""
+
+
+def _synthetic_map_views(rng, c_in_t_cam):
+    """A target camera t at the origin, 3-D points in front of it, and a current camera c at
+    c_in_t_cam = (x, z, psi) in t's camera frame: matched Features of both views and the exact map."""
+    from frontend.camera import PinholeCamera
+    from frontend.features import Features
+    from frontend.homing import _project
+
+    cam = PinholeCamera()
+    n = 120
+    pts = np.column_stack([rng.uniform(-1.5, 1.5, n), rng.uniform(-0.4, 0.4, n), rng.uniform(2.0, 5.0, n)])
+    K = np.array([[cam.fx_px, cam.cx_px], [cam.fy_px, cam.cy_px]])
+    px_t = pts[:, :2] / pts[:, 2:] * K[:, 0] + K[:, 1]
+    px_c = _project(pts, np.asarray(c_in_t_cam, float)) * K[:, 0] + K[:, 1]
+    desc = rng.normal(size=(n, 128)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+
+    def feats(px):
+        return Features(px, desc.copy(), np.linspace(1.0, 0.5, n), np.full(n, 3.0), (cam.height_px, cam.width_px))
+
+    return cam, feats(px_c), feats(px_t), {j: pts[j] for j in range(n)}
+
+
+def test_map_localisation_recovers_the_pose_and_rejects_a_map_that_does_not_fit():
+    from frontend.homing import _inverse, localize_against_map
+
+    rng = np.random.default_rng(3)
+    c_in_t = (0.4, -0.6, math.radians(8.0))  # camera axes: 0.4 m right, 0.6 m behind, turned 8 deg
+    cam, fc, ft, map_t = _synthetic_map_views(rng, c_in_t)
+    t_in_c = _inverse((c_in_t[1], -c_in_t[0], c_in_t[2]))  # body axes: x forward = z, y left = -x
+    init = (t_in_c[0] + 0.05, t_in_c[1] - 0.05, t_in_c[2] + 0.02)
+    loc = localize_against_map(cam, fc, ft, map_t, init, max_rms_px=2.5)
+    assert loc.valid and not loc.misfit, loc.reason
+    np.testing.assert_allclose(loc.t_in_c, t_in_c, atol=1e-6)
+    assert loc.rms_px < 1e-3
+    # the same points at wrong depths (a map from a wrong triplet): the image cannot be explained
+    bad = {j: p * rng.uniform(0.5, 2.0) for j, p in map_t.items()}
+    loc = localize_against_map(cam, fc, ft, bad, init, max_rms_px=2.5)
+    assert not loc.valid and loc.misfit
+    assert "does not fit" in loc.reason and loc.rms_px > 2.5
+    # without the gate the misfit is returned as a (wrong) localisation
+    assert localize_against_map(cam, fc, ft, bad, init).valid
