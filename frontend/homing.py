@@ -90,7 +90,7 @@ class HomingConfig:
             squared. The resection's covariance (residual RMS, Gauss-Newton) treats the map points as
             exact and the keypoint errors as independent; against the truth (`bench/homing.py`, 40 runs,
             ideal camera, c25bb20) its NEES median was 9.5 instead of 2.37, the per-axis errors
-            2.5 x (position) and 2.8 x (heading) the claimed sigmas: 2.5 brings the NEES to about 1.5
+            2.5 x (position) and 2.8 x (heading) the claimed sigmas: with 2.5 the NEES median is 1.7
             (kept on the conservative side: a coincidence factor that is too tight bends the graph).
     """
 
