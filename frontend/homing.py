@@ -84,7 +84,8 @@ class HomingConfig:
             (a map triangulated from a wrong triplet): it is rejected and the map dropped, so the next
             triplet step builds a new one. Measured on the 127 localisations of 40 `bench/homing.py`
             starts (ideal camera): RMS median 0.14 px, p90 0.39, p95 0.73; the two above 2 px (5.5
-            and 7.6 px) were 13 and 33 cm off. A navigation trial of the default room mission kept
+            and 7.6 px) were 13 and 33 cm off; realistic camera (84 localisations of 24 starts): median
+            0.18 px, p90 0.76, and the five above 1.5 px were 8-31 cm off. A navigation trial of the default room mission kept
             correcting against a map with 11-16 px RMS for 20 motions.
         residual_sigma_scale: the reported residual's covariance is the map resection's times this
             squared. The resection's covariance (residual RMS, Gauss-Newton) treats the map points as
