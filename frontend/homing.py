@@ -85,8 +85,8 @@ class HomingConfig:
             triplet step builds a new one. Measured on the 127 localisations of 40 `bench/homing.py`
             starts (ideal camera): RMS median 0.14 px, p90 0.39, p95 0.73; the two above 2 px (5.5
             and 7.6 px) were 13 and 33 cm off; realistic camera (84 localisations of 24 starts): median
-            0.18 px, p90 0.76, and the five above 1.5 px were 8-31 cm off. A navigation trial of the default room mission kept
-            correcting against a map with 11-16 px RMS for 20 motions.
+            0.18 px, p90 0.76, and the five above 1.5 px were 8-31 cm off. A navigation trial of the
+            default room mission kept correcting against a map with 11-16 px RMS for 20 motions.
         residual_sigma_scale: the reported residual's covariance is the map resection's times this
             squared. The resection's covariance (residual RMS, Gauss-Newton) treats the map points as
             exact and the keypoint errors as independent; against the truth (`bench/homing.py`, 40 runs,
@@ -405,8 +405,12 @@ def localize_against_map(camera: PinholeCamera, fc: Features, ft: Features, map_
     if n < min_points:
         return MapLocalization(False, f"only {n} map points consistent", num_points=n)
     r = _residuals(pts[keep], obs[keep], pose, prior_w)
-    jac = _jacobian(pts[keep], obs[keep], pose, prior_w, r)
     rp = r[:2 * n]
+    rms_px = float(math.sqrt(np.mean(rp * rp)) * f)
+    if not rms_px <= max_rms_px:
+        return MapLocalization(False, f"residual RMS {rms_px:.1f} px > {max_rms_px} px: the map does not fit the image",
+                               num_points=n, rms_px=rms_px, misfit=True)
+    jac = _jacobian(pts[keep], obs[keep], pose, prior_w, r)
     sigma2 = max(float(np.sum(rp * rp) / max(rp.size - pose.shape[0], 1)), (0.05 / f) ** 2)
     try:
         cov_p = np.linalg.inv(jac.T @ jac / sigma2 if not tilt_sigma_rad else
@@ -425,10 +429,6 @@ def localize_against_map(camera: PinholeCamera, fc: Features, ft: Features, map_
         t2 = _inverse((float(p2[1]), float(-p2[0]), float(p2[2])))
         jt[:, k] = [(t2[0] - t_in_c[0]) / 1e-7, (t2[1] - t_in_c[1]) / 1e-7, _wrap(t2[2] - t_in_c[2]) / 1e-7]
     cov = jt @ cov_p @ jt.T
-    rms_px = float(math.sqrt(np.mean(rp * rp)) * f)
-    if not rms_px <= max_rms_px:
-        return MapLocalization(False, f"residual RMS {rms_px:.1f} px > {max_rms_px} px: the map does not fit the image",
-                               t_in_c, cov, n, rms_px, misfit=True)
     return MapLocalization(True, "ok", t_in_c, cov, n, rms_px)
 
 
