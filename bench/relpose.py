@@ -143,8 +143,10 @@ def with_outliers(rng, px_a, px_b, scale, rate, w, h):
 
 
 # ------------------------------------------------------------------ estimators
-def run_ours(ra, rb, f, solver, overrides=None, scale=None):
-    kw = OURS_OVERRIDES if overrides is None else overrides
+def run_ours(ra, rb, f, solver, overrides=None, scale=None, planar_motion=True):
+    """Ours on the rays; `planar_motion` is the camera's (`PinholeCamera.planar_motion`, from its calibration)."""
+    kw = dict(OURS_OVERRIDES if overrides is None else overrides)
+    kw.setdefault("planar_motion", planar_motion)
     r = estimate_planar_relative_pose(ra, rb, noise_scale=scale, config=RelPoseConfig(solver=solver, focal_px=f, **kw))
     if not r.valid:
         return math.nan, math.nan, r
@@ -195,13 +197,14 @@ def run_poselib(pa, pb, cam, opts):
     return b, d, None
 
 
-def evaluate(ra, rb, scale, K, f, truth, timings, errors, crlb_d2, extra, tag=""):
+def evaluate(ra, rb, scale, K, f, truth, timings, errors, crlb_d2, extra, tag="", planar_motion=True):
     pa, pb = virtual_px(ra, K), virtual_px(rb, K)
     cam = poselib_camera(K)
+    pm = planar_motion
     calls = {
-        "ours": lambda: run_ours(ra, rb, f, "2pt", scale=scale),
-        "ours_unweighted": lambda: run_ours(ra, rb, f, "2pt"),
-        "ours_3pt": lambda: run_ours(ra, rb, f, "3pt", scale=scale),
+        "ours": lambda: run_ours(ra, rb, f, "2pt", scale=scale, planar_motion=pm),
+        "ours_unweighted": lambda: run_ours(ra, rb, f, "2pt", planar_motion=pm),
+        "ours_3pt": lambda: run_ours(ra, rb, f, "3pt", scale=scale, planar_motion=pm),
         "opencv_magsac": lambda: run_opencv(pa, pb, K, cv2.USAC_MAGSAC),
         "opencv_prosac": lambda: run_opencv(pa, pb, K, cv2.USAC_PROSAC),
         "poselib": lambda: run_poselib(pa, pb, cam, {}),
@@ -607,11 +610,14 @@ def main(argv=None) -> int:
         summary["tilt_calib_pitch_err_deg"] = math.degrees(cal.pitch_rad - true_cam.pitch_rad)
         summary["tilt_calib_roll_err_deg"] = math.degrees(cal.roll_rad - true_cam.roll_rad)
         summary["tilt_calib_s"] = time.perf_counter() - t0
+        summary["floor_tilt_deg"] = math.degrees(cal.floor_tilt_rad)
+        summary["realistic_planar_motion"] = cal.planar_motion
         cams["realistic"] = cal.apply(rob.camera)
         print(f"tilt calibration: pitch {math.degrees(cal.pitch_rad):.3f} deg (true {math.degrees(true_cam.pitch_rad):.3f}), "
               f"roll {math.degrees(cal.roll_rad):.3f} deg (true {math.degrees(true_cam.roll_rad):.3f}); "
               f"axis error {summary['tilt_calib_err_deg']:.3f} deg, {cal.num_rotations} rotations, "
-              f"{cal.num_translations} moves, {summary['tilt_calib_s']:.1f} s")
+              f"{cal.num_translations} moves, {summary['tilt_calib_s']:.1f} s; floor tilt over the moves "
+              f"{summary['floor_tilt_deg']:.3f} deg: {'planar model' if cal.planar_motion else 'general estimates'}")
     timings, errors, crlb_d2, extra, rates = {}, {}, {}, {}, []
     curve_samples = []
     done = 0
@@ -646,7 +652,8 @@ def main(argv=None) -> int:
                                                   cam.width_px, cam.height_px)
                 ra, rb = cam.pixels_to_ideal_rays(px_a), cam.pixels_to_ideal_rays(px_b)
                 tag = "" if cname == "ideal" else "realistic_"
-                evaluate(ra, rb, scale, cam.ideal().K, cam.fx_px, truth, timings, errors, crlb_d2, extra, tag)
+                evaluate(ra, rb, scale, cam.ideal().K, cam.fx_px, truth, timings, errors, crlb_d2, extra, tag,
+                         planar_motion=cam.planar_motion)
                 if args.mismatch_curve and cname == "ideal" and len(curve_samples) < 150:
                     curve_samples.append((ra, rb, truth))
         if done % 20 == 0:

@@ -28,6 +28,9 @@ from frontend.geometry.tilt import estimate_axis, estimate_pure_rotation, tilt_f
 
 log = logging.getLogger(__name__)
 
+MAX_PLANAR_FLOOR_TILT_RAD = math.radians(0.1)
+"""Floor tilt (`floor_tilt`) above which the planar model does not hold (see `TiltCalibration.planar_motion`)."""
+
 
 @dataclass(frozen=True)
 class TiltCalibration:
@@ -37,6 +40,9 @@ class TiltCalibration:
     pitch_rad, roll_rad: apply with `camera.with_tilt(pitch_rad, roll_rad)`.
     axis_c: (3,) the robot's up axis in the physical camera frame.
     residual_rad: RMS misfit of the rotations to one common axis.
+    floor_tilt_rad: median over the straight moves of the angle by which the move's relative
+        rotation turns the up axis (0 on a flat floor; the change of the floor's slope over the
+        move otherwise); NaN when no move was measured. See `planar_motion`.
     """
 
     valid: bool
@@ -47,10 +53,18 @@ class TiltCalibration:
     num_rotations: int
     num_translations: int
     residual_rad: float
+    floor_tilt_rad: float = math.nan
+
+    @property
+    def planar_motion(self) -> bool:
+        """Whether the planar model holds on this floor: no straight move measured (nothing says it does
+        not) or their floor tilt below `MAX_PLANAR_FLOOR_TILT_RAD`."""
+        return not self.floor_tilt_rad > MAX_PLANAR_FLOOR_TILT_RAD
 
     def apply(self, camera):
-        """The camera with this tilt (the front end's virtual level camera)."""
-        return camera.with_tilt(self.pitch_rad, self.roll_rad)
+        """The camera with this tilt (the front end's virtual level camera), marked non-planar when the
+        floor tilts (`PinholeCamera.planar_motion`: every relative pose then takes the general estimate)."""
+        return camera.with_tilt(self.pitch_rad, self.roll_rad).with_planar_motion(self.planar_motion)
 
 
 def _default_matcher() -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
@@ -82,6 +96,7 @@ def calibrate_tilt(driver: Driver, camera, *, step_rad: float = math.radians(12.
     match = matcher or _default_matcher()
     rotations: list[np.ndarray] = []
     translations: list[np.ndarray] = []
+    move_rotations: list[np.ndarray] = []
 
     def rays(px):
         return cam0.pixels_to_ideal_rays(px)
@@ -118,6 +133,7 @@ def calibrate_tilt(driver: Driver, camera, *, step_rad: float = math.radians(12.
                     if gen.valid:
                         # centre of b in frame a: the motion direction, horizontal for the robot
                         translations.append(-gen.R.T @ gen.t)
+                        move_rotations.append(gen.R)
         if spot + 1 < spots:
             driver.move(turn_between_spots_rad, 0.0)
             driver.move(0.0, move_m)
@@ -126,8 +142,24 @@ def calibrate_tilt(driver: Driver, camera, *, step_rad: float = math.radians(12.
                                np.array([0.0, -1.0, 0.0]), 0, len(translations), math.nan)
     est = estimate_axis(rotations, translations)
     pitch, roll = tilt_from_axis(est.axis_c)
-    log.info("tilt calibration: pitch %.3f deg, roll %.3f deg from %d rotations, %d moves (residual %.3f deg)",
-             math.degrees(pitch), math.degrees(roll), est.num_rotations, est.num_translations,
-             math.degrees(est.residual_rad))
+    floor = floor_tilt(move_rotations, est.axis_c)
+    log.info("tilt calibration: pitch %.3f deg, roll %.3f deg from %d rotations, %d moves (residual %.3f deg, "
+             "floor tilt over the moves %.3f deg)", math.degrees(pitch), math.degrees(roll), est.num_rotations,
+             est.num_translations, math.degrees(est.residual_rad), math.degrees(floor))
     return TiltCalibration(True, "", pitch, roll, est.axis_c, est.num_rotations, est.num_translations,
-                           est.residual_rad)
+                           est.residual_rad, floor)
+
+
+def floor_tilt(rotations: list[np.ndarray], axis_c: np.ndarray) -> float:
+    """Median angle between the up axis and its image under each straight move's relative rotation (NaN: none).
+
+    A robot driving straight on a flat floor does not rotate about any other axis than its own up
+    axis, so R a = a; where the floor's slope changes along the move the camera pitches and rolls
+    with it and R turns a by that change.
+    """
+    if not rotations:
+        return math.nan
+    a = np.asarray(axis_c, dtype=float)
+    a = a / np.linalg.norm(a)
+    ang = [math.acos(min(1.0, max(-1.0, float(a @ (R @ a))))) for R in rotations]
+    return float(np.median(ang))

@@ -54,6 +54,9 @@ class PinholeCamera:
         forward_offset_m: optical centre ahead of the robot's rotation centre (body x).
         dist_coeffs: (k1, k2, p1, p2, k3), OpenCV radial-tangential; zeros = ideal lens.
         pitch_rad, roll_rad: mount tilt of the physical camera against the level one.
+        planar_motion: the planar model of seed slides 13-15 holds in the levelled frame (True unless
+            a calibration measured the floor tilting under the robot: `frontend.calibration`); the
+            front end then takes the general estimate for every relative pose.
     """
 
     width_px: int = 640
@@ -67,6 +70,7 @@ class PinholeCamera:
     dist_coeffs: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     pitch_rad: float = 0.0
     roll_rad: float = 0.0
+    planar_motion: bool = True
 
     def __post_init__(self) -> None:
         if self.width_px <= 0 or self.height_px <= 0:
@@ -115,6 +119,10 @@ class PinholeCamera:
     def with_tilt(self, pitch_rad: float, roll_rad: float) -> "PinholeCamera":
         """The same camera with a (calibrated) mount tilt."""
         return replace(self, pitch_rad=float(pitch_rad), roll_rad=float(roll_rad))
+
+    def with_planar_motion(self, planar_motion: bool) -> "PinholeCamera":
+        """The same camera, marked as moving (or not) under the planar model."""
+        return replace(self, planar_motion=bool(planar_motion))
 
     # ------------------------------------------------------------- geometry
     @staticmethod

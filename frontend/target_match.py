@@ -29,7 +29,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping
 
 import cv2
@@ -187,11 +187,18 @@ def relpose_between(camera: PinholeCamera, fa: Features, fb: Features, matches: 
                     ratio: float = 0.8, config: Any = None, use_geometry: bool = True):
     """Match (unless `matches` given) and estimate the planar relative pose a -> b.
 
-    Returns (matches, result); `result.inliers` index `matches`.
+    A camera with `planar_motion` False (its calibration measured an uneven floor) runs the
+    estimate with `RelPoseConfig.planar_motion` False. Returns (matches, result); `result.inliers`
+    index `matches`.
     """
     m = match(fa, fb, ratio=ratio) if matches is None else matches
     if len(m) == 0:
         return m, LocalRelativePose(False, "no matches")
+    geo = _geometry() if use_geometry else None
+    if geo is not None and not getattr(camera, "planar_motion", True):
+        # the camera's calibration says the planar model does not hold: the general estimate for every pair
+        cfg = geo[1](focal_px=float(camera.fx_px)) if config is None else config
+        config = replace(cfg, planar_motion=False)
     pa, pb = m.points(fa, fb)
     return m, estimate_relpose(camera.pixels_to_ideal_rays(pa), camera.pixels_to_ideal_rays(pb), config=config,
                                focal_px=camera.fx_px, use_geometry=use_geometry, noise_scale=m.noise_scale(fa, fb))

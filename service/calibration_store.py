@@ -8,7 +8,12 @@ bad file is refused with what is wrong, before any robot moves.
 
     {"schema": "visnav.TiltCalibration.v1", "pitch_deg": 3.01, "roll_deg": 0.99,
      "axis_c": [...], "residual_rad": 1e-4, "num_rotations": 18, "num_translations": 3,
-     "camera_id": "cam0", "source": "simulator room/realistic seed 0", "created_utc": "..."}
+     "floor_tilt_deg": 0.24, "camera_id": "cam0", "source": "simulator room/realistic seed 0",
+     "created_utc": "..."}
+
+`floor_tilt_deg` (`TiltCalibration.floor_tilt_rad`; null when no straight move was measured, and
+absent from files written before it existed) decides whether the planar model holds; a missing or
+null value leaves the camera planar.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ def save_tilt_calibration(path: str | Path, cal: TiltCalibration, *, camera_id: 
     doc = {"schema": SCHEMA, "pitch_deg": math.degrees(cal.pitch_rad), "roll_deg": math.degrees(cal.roll_rad),
            "axis_c": [float(v) for v in np.asarray(cal.axis_c, dtype=float)], "residual_rad": float(cal.residual_rad),
            "num_rotations": int(cal.num_rotations), "num_translations": int(cal.num_translations),
+           "floor_tilt_deg": math.degrees(cal.floor_tilt_rad) if math.isfinite(cal.floor_tilt_rad) else None,
            "camera_id": camera_id, "source": source,
            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     p = Path(path)
@@ -79,5 +85,12 @@ def load_tilt_calibration(path: str | Path) -> TiltCalibration:
     if not 0.99 < float(np.linalg.norm(a)) < 1.01:
         raise CalibrationFileError(f"{p}: axis_c: expected a unit vector, got norm {float(np.linalg.norm(a)):.3f}")
     residual = _number(doc, "residual_rad", p)
+    floor = math.nan
+    if doc.get("floor_tilt_deg") is not None:
+        floor = _number(doc, "floor_tilt_deg", p)
+        if not 0.0 <= floor <= MAX_TILT_DEG:
+            raise CalibrationFileError(f"{p}: floor_tilt_deg: expected an angle in [0, {MAX_TILT_DEG:.0f}] deg, "
+                                       f"got {floor!r}")
+        floor = math.radians(floor)
     return TiltCalibration(True, "", math.radians(pitch), math.radians(roll), a,
-                           int(doc.get("num_rotations", 0)), int(doc.get("num_translations", 0)), residual)
+                           int(doc.get("num_rotations", 0)), int(doc.get("num_translations", 0)), residual, floor)

@@ -214,7 +214,8 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
 
     true = getattr(robot.profile, "true", None) or getattr(robot, "true_camera", lambda: None)()
     print(f"valid={cal.valid}{f' ({cal.reason})' if cal.reason else ''} pitch={math.degrees(cal.pitch_rad):.3f} deg "
-          f"roll={math.degrees(cal.roll_rad):.3f} deg residual={cal.residual_rad:.2e} rad")
+          f"roll={math.degrees(cal.roll_rad):.3f} deg residual={cal.residual_rad:.2e} rad "
+          f"floor_tilt={math.degrees(cal.floor_tilt_rad):.3f} deg planar_motion={cal.planar_motion}")
     if true is not None and hasattr(true, "pitch_rad"):
         print(f"simulator truth (mount, incl. floor jitter): pitch={math.degrees(true.pitch_rad):.3f} deg "
               f"roll={math.degrees(true.roll_rad):.3f} deg")

@@ -319,7 +319,10 @@ class CameraImage(Message):
 @dataclass(frozen=True, kw_only=True)
 class CameraInfo(Message):
     """The camera model as calibrated (a `frontend.camera.PinholeCamera`), published by the driver so the
-    planner and front end never need the simulator's truth. Logged as `foxglove.CameraCalibration`."""
+    planner and front end never need the simulator's truth. Logged as `foxglove.CameraCalibration`.
+
+    planar_motion: False when the tilt calibration measured the floor tilting under the robot (the
+    front end then takes the general estimate for every relative pose; `PinholeCamera.planar_motion`)."""
 
     SCHEMA: ClassVar[str] = "visnav.CameraInfo.v1"
     FOXGLOVE: ClassVar[str | None] = "foxglove.CameraCalibration"
@@ -336,9 +339,12 @@ class CameraInfo(Message):
     dist_coeffs: tuple[float, ...]
     pitch_rad: float = 0.0
     roll_rad: float = 0.0
+    planar_motion: bool = True
 
     def _validate(self) -> None:
         _ident("camera_id", self.camera_id)
+        if not isinstance(self.planar_motion, bool):
+            raise MessageError("bad_field", f"planar_motion must be a bool, got {self.planar_motion!r}")
         for n in ("width_px", "height_px"):
             _nonneg_int(n, getattr(self, n))
         for n in ("fx_px", "fy_px"):
@@ -355,7 +361,8 @@ class CameraInfo(Message):
     def camera_fields(cls, camera: Any) -> dict[str, Any]:
         return {n: getattr(camera, n) for n in ("width_px", "height_px", "fx_px", "fy_px", "cx_px", "cy_px",
                                                  "height_m", "forward_offset_m", "pitch_rad", "roll_rad")} | {
-            "dist_coeffs": tuple(float(v) for v in camera.dist_coeffs)}
+            "dist_coeffs": tuple(float(v) for v in camera.dist_coeffs),
+            "planar_motion": bool(getattr(camera, "planar_motion", True))}
 
     def to_camera(self) -> Any:
         from frontend.camera import PinholeCamera
@@ -363,7 +370,7 @@ class CameraInfo(Message):
         return PinholeCamera(width_px=self.width_px, height_px=self.height_px, fx_px=self.fx_px, fy_px=self.fy_px,
                              cx_px=self.cx_px, cy_px=self.cy_px, height_m=self.height_m,
                              forward_offset_m=self.forward_offset_m, dist_coeffs=tuple(self.dist_coeffs),
-                             pitch_rad=self.pitch_rad, roll_rad=self.roll_rad)
+                             pitch_rad=self.pitch_rad, roll_rad=self.roll_rad, planar_motion=self.planar_motion)
 
     def foxglove_fields(self) -> dict[str, Any]:
         fx, fy, cx, cy = self.fx_px, self.fy_px, self.cx_px, self.cy_px

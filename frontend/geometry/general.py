@@ -76,17 +76,30 @@ def _perturb(R: np.ndarray, t: np.ndarray, B: np.ndarray, p: np.ndarray) -> tupl
     return R2, t2 / np.linalg.norm(t2)
 
 
-def general_covariance(R: np.ndarray, t: np.ndarray, xa: np.ndarray, xb: np.ndarray, min_sigma: float
-                       ) -> tuple[np.ndarray, float]:
-    """(2, 2) covariance of the (bearing, dtheta) reduction of (R, t) from inliers xa, xb; and sigma."""
-    B = _tangent_basis(t)
+def _sampson_jacobian(R: np.ndarray, t: np.ndarray, B: np.ndarray, xa: np.ndarray, xb: np.ndarray,
+                      eps: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
+    """(residuals (N,), forward-difference Jacobian (N, 5)) of the general Sampson errors at (R, t)."""
     r0 = general_sampson(R, t, xa, xb)
-    eps = 1e-7
     J = np.empty((r0.shape[0], 5))
     for k in range(5):
         p = np.zeros(5)
         p[k] = eps
         J[:, k] = (general_sampson(*_perturb(R, t, B, p), xa, xb) - r0) / eps
+    return r0, J
+
+
+def general_covariance(R: np.ndarray, t: np.ndarray, xa: np.ndarray, xb: np.ndarray, min_sigma: float,
+                       weights: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """(2, 2) covariance of the (bearing, dtheta) reduction of (R, t) from inliers xa, xb; and sigma.
+
+    weights: optional (N,) row weights of a weighted fit (residual i scaled by w_i, as in
+    `refine_general_weighted`): sigma of the weighted residuals times (J^T W^2 J)^+.
+    """
+    B = _tangent_basis(t)
+    eps = 1e-7
+    r0, J = _sampson_jacobian(R, t, B, xa, xb, eps)
+    if weights is not None:
+        r0, J = r0 * weights, J * weights[:, None]
     dof = max(r0.shape[0] - 5, 1)
     sigma = max(math.sqrt(float(r0 @ r0) / dof), float(min_sigma))
     cov5 = sigma * sigma * np.linalg.pinv(J.T @ J)
@@ -225,6 +238,62 @@ def refine_general_cauchy(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: np
     m0 = np.abs(general_sampson(np.asarray(R0, dtype=float), _unit(t0), xa, xb)) < inlier_thr
     opts = {"loss_type": "CAUCHY", "loss_scale": scale * focal_px}
     R, t, _, r, done = _bundle_rounds(R0, t0, xa, xb, m0, inlier_thr, opts, focal_px, rounds)
+    return fit_from_refinement(R, t, np.abs(r) < threshold, r, min_sigma, converged=done)
+
+
+def refine_general_weighted(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: np.ndarray, weights: np.ndarray,
+                            inlier_thr: float, threshold: float, *, scale: float, rounds: int = 3,
+                            min_sigma: float = 1e-5, max_iterations: int = 30) -> GeneralFit:
+    """`refine_general_cauchy` with per-match weights (numpy reference of the compiled
+    `kernels.refine_general_rounds` with weights and a Cauchy loss).
+
+    Minimises sum scale^2 log(1 + (w_i r_i / scale)^2) over 5 DOF (Levenberg-Marquardt on the IRLS
+    normal equations, forward-difference Jacobian) on the matches with |w_i r_i| < `inlier_thr`,
+    re-selected `rounds` times; the returned fit's inliers have |r_i| < `threshold` and its
+    residuals are unweighted. w_i = 1 is the unweighted Cauchy bundle.
+    """
+    w = np.asarray(weights, dtype=float)
+    R, t = np.asarray(R0, dtype=float), _unit(t0)
+    s2 = scale * scale
+
+    def cost(R_, t_, m_):
+        z2 = (w[m_] * general_sampson(R_, t_, xa[m_], xb[m_])) ** 2
+        return float(np.sum(s2 * np.log1p(z2 / s2)))
+
+    m = np.abs(w * general_sampson(R, t, xa, xb)) < inlier_thr
+    done = False
+    lam = 1e-4
+    for _ in range(max(1, rounds)):
+        if m.sum() < 6:
+            break
+        for _it in range(max_iterations):
+            B = _tangent_basis(t)
+            r, J = _sampson_jacobian(R, t, B, xa[m], xb[m])
+            z, Jz = r * w[m], J * w[m][:, None]
+            om = 1.0 / (1.0 + z * z / s2)  # IRLS weights of the Cauchy loss
+            H, g = Jz.T @ (om[:, None] * Jz), Jz.T @ (om * z)
+            c0 = cost(R, t, m)
+            accepted = stop = False
+            for _k in range(10):
+                dp = np.linalg.solve(H + np.diag(lam * np.diag(H) + 1e-18), -g)
+                R2, t2 = _perturb(R, t, B, dp)
+                c2 = cost(R2, t2, m)
+                if c2 < c0:
+                    stop = float(np.max(np.abs(dp))) < 1e-9 or c0 - c2 < 1e-7 * c0
+                    R, t, lam, accepted = R2, t2, max(lam * 0.1, 1e-10), True
+                    break
+                if float(np.max(np.abs(dp))) < 1e-9:
+                    stop = True
+                    break
+                lam = min(lam * 10.0, 1e10)
+            if not accepted or stop:
+                break
+        new = np.abs(w * general_sampson(R, t, xa, xb)) < inlier_thr
+        done = bool(np.array_equal(new, m))
+        m = new
+        if done:
+            break
+    r = general_sampson(R, t, xa, xb)
     return fit_from_refinement(R, t, np.abs(r) < threshold, r, min_sigma, converged=done)
 
 

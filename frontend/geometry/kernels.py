@@ -490,10 +490,12 @@ def warm_up() -> None:
     sampson_res(D, F, 0.1, 0.0)
     R = np.eye(3)
     tt = np.array([1.0, 0.0, 0.0])
-    refine_general_rounds(R, tt, xa, xb, mask, 0.01, 2, 5)
+    ones = np.ones(12)
+    refine_general_rounds(R, tt, xa, xb, mask, 0.01, 2, 5, ones, 0.0, 0.01)
+    refine_general_rounds(R, tt, xa, xb, mask, np.inf, 2, 5, ones, 1e-4, 0.01)
     plane_fit(xa, xb, np.arange(12), 0.01, 2)
     parallax_median_px(0.1, ra, rb, mask, 500.0)
-    general_covariance(R, tt, xa, xb, np.arange(12), 1e-5)
+    general_covariance(R, tt, xa, xb, np.arange(12), 1e-5, ones)
     sampson_rows(xa, xb)
 
 
@@ -579,22 +581,35 @@ def _essential(R, t):
     return E
 
 
+@njit(cache=True, inline="always")
+def _loss(z2, thr2, cauchy2):
+    """(rho, IRLS weight) of a squared residual z2: truncated, min(z2, thr2), when cauchy2 <= 0; else
+    Cauchy, cauchy2 log(1 + z2 / cauchy2) (PoseLib's CAUCHY loss with scale^2 = cauchy2)."""
+    if cauchy2 > 0.0:
+        q = z2 / cauchy2
+        return cauchy2 * math.log1p(q), 1.0 / (1.0 + q)
+    if z2 >= thr2:
+        return thr2, 0.0
+    return z2, 1.0
+
+
 @njit(cache=True)
-def _gen_cost(R, t, xa, xb, idx, thr2):
-    """Truncated cost sum min(r^2, thr^2) of the general Sampson errors on rows idx (no allocation per row)."""
+def _gen_cost(R, t, xa, xb, idx, thr2, w, cauchy2):
+    """Cost sum rho((w_i r_i)^2) of the general Sampson errors r on rows idx (`_loss`; w: (N,) row weights)."""
     E = _essential(R, t)
     c = 0.0
     for k in range(idx.shape[0]):
         i = idx[k]
         a0, a1, b0, b1 = xa[i, 0], xa[i, 1], xb[i, 0], xb[i, 1]
         e0, e1, e2, f0, f1, num, den = _gen_row(E, a0, a1, b0, b1)
-        c += min(num * num / den, thr2)
+        c += _loss(w[i] * w[i] * num * num / den, thr2, cauchy2)[0]
     return c
 
 
 @njit(cache=True)
-def _gen_normal_equations(R, t, B, xa, xb, idx, thr2):
-    """(J^T J (5, 5), J^T r (5,), cost) over the rows with r^2 < thr^2 (weights of the truncated loss).
+def _gen_normal_equations(R, t, B, xa, xb, idx, thr2, w, cauchy2):
+    """(J^T W J (5, 5), J^T W r (5,), cost) of the weighted residuals w_i r_i on rows idx: W = w_i^2 times
+    the loss's IRLS weight (`_loss`: truncated, 1 below thr^2 and 0 above, or Cauchy).
 
     Analytic Jacobian: dE/dw_k = [t]x [e_k]x R (rotation on the left), dE/dp_j = [B_j]x R.
     """
@@ -628,11 +643,12 @@ def _gen_normal_equations(R, t, B, xa, xb, idx, thr2):
         i = idx[kk]
         a0, a1, b0, b1 = xa[i, 0], xa[i, 1], xb[i, 0], xb[i, 1]
         e0, e1, e2, f0, f1, num, den = _gen_row(E, a0, a1, b0, b1)
-        r2 = num * num / den
-        if r2 >= thr2:
-            c += thr2
+        wi2 = w[i] * w[i]
+        rho, om = _loss(wi2 * num * num / den, thr2, cauchy2)
+        c += rho
+        if om == 0.0:
             continue
-        c += r2
+        om *= wi2
         isd = 1.0 / math.sqrt(den)
         r = num * isd
         for k in range(5):
@@ -645,9 +661,9 @@ def _gen_normal_equations(R, t, B, xa, xb, idx, thr2):
             dden = 2.0 * (e0 * d0 + e1 * d1 + f0 * h0 + f1 * h1)
             Jr[k] = dnum * isd - 0.5 * r * dden / den
         for a in range(5):
-            g[a] += Jr[a] * r
+            g[a] += om * Jr[a] * r
             for b in range(a, 5):
-                H[a, b] += Jr[a] * Jr[b]
+                H[a, b] += om * Jr[a] * Jr[b]
     for a in range(5):
         for b in range(a):
             H[a, b] = H[b, a]
@@ -655,8 +671,9 @@ def _gen_normal_equations(R, t, B, xa, xb, idx, thr2):
 
 
 @njit(cache=True)
-def lm_general(R, t, xa, xb, idx, thr, max_iterations):
-    """Levenberg-Marquardt of the truncated Sampson cost sum min(r^2, thr^2) over rows idx, 5 DOF.
+def lm_general(R, t, xa, xb, idx, thr, max_iterations, w, cauchy2):
+    """Levenberg-Marquardt of the truncated Sampson cost sum min(r^2, thr^2) over rows idx, 5 DOF
+    (with row weights w and cauchy2 > 0: the Cauchy cost of the weighted residuals w_i r_i, `_loss`).
 
     The cost PoseLib's `refine_relative_pose` minimises with loss TRUNCATED (the product's reference,
     `general.refine_general`): inlier weights 1 below the threshold, 0 above, re-evaluated every
@@ -669,7 +686,7 @@ def lm_general(R, t, xa, xb, idx, thr, max_iterations):
     it = 0
     for it in range(1, max_iterations + 1):
         B = _tangent(t)
-        H, g, cost = _gen_normal_equations(R, t, B, xa, xb, idx, thr2)
+        H, g, cost = _gen_normal_equations(R, t, B, xa, xb, idx, thr2, w, cauchy2)
         gmax = 0.0
         for a in range(5):
             gmax = max(gmax, abs(g[a]))
@@ -686,7 +703,7 @@ def lm_general(R, t, xa, xb, idx, thr, max_iterations):
             for a in range(5):
                 step = max(step, abs(dp[a]))
             R2, t2 = _perturb(R, t, B, dp)
-            c2 = _gen_cost(R2, t2, xa, xb, idx, thr2)
+            c2 = _gen_cost(R2, t2, xa, xb, idx, thr2, w, cauchy2)
             if c2 < cost:
                 stop = step < 1e-9 or cost - c2 < 1e-7 * cost
                 R, t = R2, t2
@@ -703,8 +720,9 @@ def lm_general(R, t, xa, xb, idx, thr, max_iterations):
 
 
 @njit(cache=True)
-def refine_general_rounds(R, t, xa, xb, mask, thr, rounds, max_iterations):
-    """`general.refine_general`'s loop: LM on the current inliers, re-selection over all rows.
+def refine_general_rounds(R, t, xa, xb, mask, thr, rounds, max_iterations, w, cauchy2, select_thr):
+    """`general.refine_general`'s loop: LM on the current inliers, re-selection over all rows
+    (|w_i r_i| < select_thr; `lm_general` for thr, w, cauchy2).
 
     Returns (R, t, mask, residuals of all rows, converged = the last round re-selected the same inliers).
     """
@@ -718,10 +736,10 @@ def refine_general_rounds(R, t, xa, xb, mask, thr, rounds, max_iterations):
         if m.sum() < 6:
             break
         idx = np.nonzero(m)[0]
-        R, t, _it = lm_general(R, t, xa, xb, idx, thr, max_iterations)
+        R, t, _it = lm_general(R, t, xa, xb, idx, thr, max_iterations, w, cauchy2)
         r = general_res(R, t, xa, xb, allidx)
         have = True
-        new = np.abs(r) < thr
+        new = np.abs(w * r) < select_thr
         done = True
         for i in range(N):
             if new[i] != m[i]:
@@ -852,16 +870,18 @@ def _rt_to_planar(R, t):
 
 
 @njit(cache=True)
-def general_covariance(R, t, xa, xb, idx, min_sigma):
-    """`general.general_covariance` on rows idx: (cov (2, 2) of (bearing, dtheta), sigma).
+def general_covariance(R, t, xa, xb, idx, min_sigma, w):
+    """`general.general_covariance` on rows idx with row weights w: (cov (2, 2) of (bearing, dtheta), sigma).
+
+    Weighted least squares: sigma^2 of the weighted residuals w_i r_i times (J^T W^2 J)^+ (w = 1: unweighted).
 
     sigma^2 (J^T J)^+ over the 5 DOF with the analytic Jacobian of `_gen_normal_equations` (the
     reference differentiates numerically), propagated through the planar reduction by a numerical
     Jacobian of `_rt_to_planar` (same steps as the reference).
     """
     B = _tangent(t)
-    H, _g, _c = _gen_normal_equations(R, t, B, xa, xb, idx, np.inf)
-    r = general_res(R, t, xa, xb, idx)
+    H, _g, _c = _gen_normal_equations(R, t, B, xa, xb, idx, np.inf, w, 0.0)
+    r = general_res(R, t, xa, xb, idx) * w[idx]
     n = idx.shape[0]
     dof = max(n - 5, 1)
     sigma = max(math.sqrt(np.sum(r * r) / dof), min_sigma)

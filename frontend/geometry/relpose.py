@@ -62,7 +62,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .general import (GeneralFit, estimate_general, fit_from_refinement, general_covariance, general_sampson,
-                      refine_general, refine_general_cauchy)
+                      refine_general, refine_general_cauchy, refine_general_weighted)
 from .planar_essential import (SampsonData, fit_planar_homography, homography_planar_poses, normalise_rays,
                                parallax_px, planar_pose_to_Rt, rotation_parallax_px, solve_2pt_closed, solve_3pt_linear, transfer_errors,
                                triangulate_depths, wrap_angle)
@@ -144,6 +144,19 @@ class RelPoseConfig:
         (MAD) floor, PROSAC seeds 0/1/2: ideal 1.0 px 0.350/0.166, 0.384/0.206, 0.381/0.183; 0.9 px
         0.325/0.169, 0.358/0.185, 0.354/0.181 (realistic 0.341/0.217 -> 0.327/0.186); synthetic
         1.10 x CRLB (the floor: no tightening).
+    general_match_weights: with match weights, the general estimate's final refinement is the Cauchy
+        bundle on the weighted residuals w_i r_i (the planar path's weights; inliers |w_i r_i| < 1.0 px,
+        re-selected 3 times), after the wide and the narrow search alike, and its covariance is the
+        weighted one. Measured on the 564 general answers of 600 cached realistic-camera evaluations
+        (`bench/relpose.py --camera realistic`'s pose stream; medians dir / rot deg): unweighted
+        0.221 / 0.119, weighted 0.209 / 0.121 (PoseLib 0.219 / 0.134); narrow-search answers alone
+        1.40 -> 0.63 deg direction. Ideal camera, 92 general answers: 0.654 / 0.587 -> 0.543 / 0.722.
+    planar_motion: False when the planar model is known not to hold for the camera (its calibration
+        measured the floor tilting under the robot: `PinholeCamera.planar_motion`, set by
+        `frontend.calibration.TiltCalibration.apply`): every planar answer is then treated as a clear
+        mismatch and replaced by the general estimate (wide search; an ambiguous one the narrow).
+        Measured on the 600 cached realistic evaluations: per-pair test 0.237 / 0.141 (31 answers stay
+        planar, median direction error 1.8 deg), forced general 0.212 / 0.122 (PoseLib 0.222 / 0.139).
     compiled: run the numba kernels (`kernels.py`); False runs their numpy/PoseLib references
         (same decisions; PROSAC draws from another random stream).
     match_weights, match_weight_min, match_weight_max: with a per-match `noise_scale` (the caller's
@@ -205,6 +218,8 @@ class RelPoseConfig:
     final_threshold_px: float | None = 0.9
     final_threshold_sigmas: float = 3.0
     general_final_refit: bool = True
+    general_match_weights: bool = True
+    planar_motion: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.solver, str):
@@ -357,7 +372,7 @@ def estimate_planar_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, ord
         # the planar model explains (almost) nothing: maybe the camera is far from level
         return _general_from_scratch(planar, xa, xb, order, thr, f, min_k, config)
     if (planar.valid and planar.bearing_valid) or planar.diagnostics.get("alternatives"):
-        return _mismatch_check(planar, ra, rb, xa, xb, data, order, thr, f, config, gcache)
+        return _mismatch_check(planar, ra, rb, xa, xb, data, order, thr, f, config, gcache, w)
     return planar
 
 
@@ -555,8 +570,24 @@ def refine_general_compiled(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: 
 
     R, t, m, r, done = kernels.refine_general_rounds(np.ascontiguousarray(R0, dtype=float),
                                                      np.ascontiguousarray(t0, dtype=float), xa, xb, mask,
-                                                     float(threshold), int(rounds), int(max_iterations))
+                                                     float(threshold), int(rounds), int(max_iterations),
+                                                     np.ones(xa.shape[0]), 0.0, float(threshold))
     return fit_from_refinement(R, t, m, r, min_sigma, converged=bool(done))
+
+
+def refine_general_weighted_compiled(R0: np.ndarray, t0: np.ndarray, xa: np.ndarray, xb: np.ndarray,
+                                     weights: np.ndarray, inlier_thr: float, threshold: float, *, scale: float,
+                                     rounds: int = 3, min_sigma: float = 1e-5, max_iterations: int = 30) -> GeneralFit:
+    """`general.refine_general_weighted` (weighted Cauchy bundle) with the compiled LM (`kernels.lm_general`)."""
+    from . import kernels
+
+    R0 = np.ascontiguousarray(R0, dtype=float)
+    t0 = np.ascontiguousarray(t0, dtype=float) / float(np.linalg.norm(t0))
+    w = np.ascontiguousarray(weights, dtype=float)
+    m0 = np.abs(w * kernels.general_res(R0, t0, xa, xb, np.arange(xa.shape[0]))) < inlier_thr
+    R, t, _m, r, done = kernels.refine_general_rounds(R0, t0, xa, xb, m0, math.inf, int(rounds), int(max_iterations),
+                                                      w, float(scale * scale), float(inlier_thr))
+    return fit_from_refinement(R, t, np.abs(r) < threshold, r, min_sigma, converged=bool(done))
 
 
 def _plane_homography_reference(xam: np.ndarray, xbm: np.ndarray, keep_thr: float) -> tuple[np.ndarray, np.ndarray]:
@@ -635,16 +666,25 @@ def _tcost(r: np.ndarray, thr: float) -> float:
     return float(np.minimum(r * r, thr * thr).sum())
 
 
-def _general_final(gen: GeneralFit, xa, xb, config: RelPoseConfig, f: float, wide: bool) -> GeneralFit:
-    """The general estimate's final refinement: the Cauchy bundle after the wide search, the truncated refit on
-    the inliers of the tighter threshold after the narrow one (the planar path's `final_threshold_px`)."""
+def _general_final(gen: GeneralFit, xa, xb, config: RelPoseConfig, f: float, wide: bool,
+                   w: np.ndarray | None = None) -> tuple[GeneralFit, bool]:
+    """The general estimate's final refinement and whether it is weighted: with match weights (and
+    `general_match_weights`) the weighted Cauchy bundle after either search; otherwise the Cauchy
+    bundle after the wide search, the truncated refit on the inliers of the tighter threshold after
+    the narrow one (the planar path's `final_threshold_px`)."""
     if not config.general_final_refit:
-        return gen
+        return gen, False
+    if w is not None and config.general_match_weights:
+        args = (gen.R, gen.t, xa, xb, w, config.general_wide_final_inlier_px / f, config.threshold_px / f)
+        kw = dict(scale=config.general_wide_final_scale_px / f, rounds=config.general_wide_final_rounds,
+                  min_sigma=config.min_noise_px / f)
+        g_f = refine_general_weighted_compiled(*args, **kw) if _use_kernels(config) else refine_general_weighted(*args, **kw)
+        return (g_f, True) if g_f.valid else (gen, False)
     if wide:
         g_f = refine_general_cauchy(gen.R, gen.t, xa, xb, config.general_wide_final_inlier_px / f,
                                     config.threshold_px / f, focal_px=f, scale=config.general_wide_final_scale_px / f,
                                     rounds=config.general_wide_final_rounds, min_sigma=config.min_noise_px / f)
-        return g_f if g_f.valid else gen
+        return (g_f if g_f.valid else gen), False
     if config.final_threshold_px is not None:
         # like the planar estimate: the reported pose from the inliers of the tighter threshold
         thr = config.threshold_px / f
@@ -660,24 +700,29 @@ def _general_final(gen: GeneralFit, xa, xb, config: RelPoseConfig, f: float, wid
                                      min_sigma=config.min_noise_px / f)
             if g_f.valid:
                 gen = g_f
-    return gen
+    return gen, False
 
 
 def _general_result(gen: GeneralFit, ra, rb, xa, xb, order, llr: float, planar: RelativePoseResult, diag: dict,
-                    config: RelPoseConfig, f: float, wide: bool = False) -> RelativePoseResult:
-    gen = _general_final(gen, xa, xb, config, f, wide)
+                    config: RelPoseConfig, f: float, wide: bool = False, w: np.ndarray | None = None
+                    ) -> RelativePoseResult:
+    gen, weighted = _general_final(gen, xa, xb, config, f, wide, w)
     diag["general_pose"] = (gen.R, gen.t)  # the 5-DOF estimate (rotation, unit translation) the answer reduces
+    diag["general_weighted"] = weighted
+    m = gen.inlier_mask
+    w_cov = w if weighted else None
     if _use_kernels(config):
         from . import kernels
 
         cov, _ = kernels.general_covariance(np.ascontiguousarray(gen.R), np.ascontiguousarray(gen.t), xa, xb,
-                                            np.nonzero(gen.inlier_mask)[0], config.min_noise_px / f)
+                                            np.nonzero(m)[0], config.min_noise_px / f,
+                                            np.ones(xa.shape[0]) if w_cov is None else w_cov)
     else:
-        cov, _ = general_covariance(gen.R, gen.t, xa[gen.inlier_mask], xb[gen.inlier_mask], config.min_noise_px / f)
+        cov, _ = general_covariance(gen.R, gen.t, xa[m], xb[m], config.min_noise_px / f,
+                                    None if w_cov is None else w_cov[m])
     sb, sd, corr = _cov_terms(cov)
     # the planar path's pure-rotation check on the general estimate: parallax left after removing its
     # rotation (a turn in place moves the camera only by its mount offset)
-    m = gen.inlier_mask
     par_med = _median(rotation_parallax_px(gen.R, ra[m], rb[m], f))
     diag["parallax_px_median"] = par_med
     why = ""
@@ -694,8 +739,8 @@ def _general_result(gen: GeneralFit, ra, rb, xa, xb, order, llr: float, planar: 
                               mismatch_llr=llr, sac_iterations=planar.sac_iterations, diagnostics=diag)
 
 
-def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr, f, config, gcache
-                    ) -> RelativePoseResult:
+def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr, f, config, gcache,
+                    w: np.ndarray | None = None) -> RelativePoseResult:
     """Compare the planar fit with a 5-DOF fit on the same matches; use the general one if clearly better.
 
     Works on all correspondences (a tilted camera's inliers may lie outside the planar candidates).
@@ -730,13 +775,14 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr
     sigma_ratio = sigma_p / gen.noise if math.isfinite(sigma_p) else math.inf
     diag.update(general_inliers=gen.num_inliers, general_inlier_ratio=ratio, mismatch_llr=llr,
                 mismatch_sigma_ratio=sigma_ratio)
-    if (llr <= config.mismatch_llr_threshold and sigma_ratio <= config.mismatch_sigma_ratio
+    if (config.planar_motion and llr <= config.mismatch_llr_threshold and sigma_ratio <= config.mismatch_sigma_ratio
             and ratio <= config.mismatch_inlier_ratio):
         return replace(planar, mismatch_llr=llr, diagnostics=diag)
     # the planar inlier set may be poor (a tilted camera's planar residuals exceed the threshold):
     # a 5-point LO-RANSAC seeded with the planar estimate (its own LO scoring decides, as measured best on the
     # realistic camera): the wide search for a clear mismatch, the narrow one otherwise (module docstring)
-    marginal = ratio <= config.general_wide_inlier_ratio and sigma_ratio <= config.general_wide_sigma_ratio
+    marginal = (config.planar_motion and ratio <= config.general_wide_inlier_ratio
+                and sigma_ratio <= config.general_wide_sigma_ratio)
     wide = config.general_wide and (config.general_wide_ambiguous or not alts)
     max_it = config.general_wide_iterations
     if wide and marginal:
@@ -757,7 +803,7 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr
         gen = seeded
         diag["general_resampled"] = True
     log.debug("planar model mismatch (llr %.1f, general/planar inliers %.2f): using the 5-DOF estimate", llr, ratio)
-    return _general_result(gen, ra, rb, xa, xb, order, llr, planar, diag, config, f, wide=wide)
+    return _general_result(gen, ra, rb, xa, xb, order, llr, planar, diag, config, f, wide=wide, w=w)
 
 
 def _wide_search(xa, xb, f: float, max_it: int, planar_Rt, config: RelPoseConfig) -> GeneralFit:
@@ -908,7 +954,7 @@ def relative_pose_from_pixels(camera, px_a: np.ndarray, px_b: np.ndarray, *, ord
     """Convenience: (N, 2) measured pixels of image a and b (as delivered, distorted) -> relative pose.
 
     Undistorts and levels with `camera.pixels_to_ideal_rays` (its calibrated tilt),
-    and takes the focal length for the pixel threshold from the camera.
+    and takes the focal length for the pixel threshold and `planar_motion` from the camera.
     `camera_b` defaults to `camera`.
     """
     pa = np.asarray(px_a, dtype=float).reshape(-1, 2)
@@ -918,6 +964,7 @@ def relative_pose_from_pixels(camera, px_a: np.ndarray, px_b: np.ndarray, *, ord
             raise ValueError(f"{name} has non-finite (NaN/inf) pixel coordinates")
     cam_b = camera if camera_b is None else camera_b
     f = 0.5 * (camera.fx_px + camera.fy_px)
-    cfg = RelPoseConfig(focal_px=f) if config is None else config.__class__(**{**config.__dict__, "focal_px": f})
+    cfg = replace(RelPoseConfig() if config is None else config, focal_px=f,
+                  planar_motion=(config is None or config.planar_motion) and camera.planar_motion)
     return estimate_planar_relative_pose(camera.pixels_to_ideal_rays(pa), cam_b.pixels_to_ideal_rays(pb),
                                          order=order, config=cfg)

@@ -270,8 +270,10 @@ class PlannerNode:
             self.ctx.camera = cal.apply(self.ctx.camera)
             self._levelled_pub.send(CameraInfo, camera_id=getattr(self.ctx, "camera_id", "camera"),
                                     **CameraInfo.camera_fields(self.ctx.camera))
-            log.info("camera levelled (%s): pitch %.3f deg, roll %.3f deg", source,
-                     math.degrees(cal.pitch_rad), math.degrees(cal.roll_rad))
+            log.info("camera levelled (%s): pitch %.3f deg, roll %.3f deg; floor tilt over straight moves %.3f deg: "
+                     "%s", source, math.degrees(cal.pitch_rad), math.degrees(cal.roll_rad),
+                     math.degrees(cal.floor_tilt_rad),
+                     "planar model" if cal.planar_motion else "the planar model does not hold, general estimates")
         else:
             log.warning("tilt calibration failed (%s); keeping the camera as delivered", cal.reason)
 

@@ -273,6 +273,8 @@ def _write_report(run_dir: Path, nodes: Nodes, result: Any, nav: list, wall_s: f
     cal = nodes.planner.tilt_calibration if nodes.planner is not None else None
     if cal is not None and cal.valid:
         extra["camera_tilt_deg"] = f"pitch {math.degrees(cal.pitch_rad):.3f}, roll {math.degrees(cal.roll_rad):.3f}"
+        extra["floor_tilt_deg"] = (f"{math.degrees(cal.floor_tilt_rad):.3f} "
+                                   f"({'planar model' if cal.planar_motion else 'general estimates'})")
     try:
         return write_report(run_dir, result, truth=truth, nav_truth=nav_truth, extra=extra, command=command)
     except Exception as e:

@@ -243,9 +243,42 @@ def test_general_covariance_matches_the_reference(camera):
     g = refine_general(R0, t0, xa, xb, mask, thr, focal_px=500.0, rounds=3)
     idx = np.nonzero(g.inlier_mask)[0]
     ref, s_ref = general_covariance(g.R, g.t, xa[idx], xb[idx], 1e-5)
-    got, s_got = kernels.general_covariance(g.R, g.t, xa, xb, idx, 1e-5)
+    got, s_got = kernels.general_covariance(g.R, g.t, xa, xb, idx, 1e-5, np.ones(len(xa)))
     assert abs(s_got / s_ref - 1.0) < 1e-9
     np.testing.assert_allclose(got, ref, rtol=1e-3)  # analytic vs the reference's numerical 5-DOF Jacobian
+    w = np.random.default_rng(5).uniform(0.25, 4.0, len(xa))
+    ref_w, s_ref_w = general_covariance(g.R, g.t, xa[idx], xb[idx], 1e-5, w[idx])
+    got_w, s_got_w = kernels.general_covariance(g.R, g.t, xa, xb, idx, 1e-5, w)
+    assert abs(s_got_w / s_ref_w - 1.0) < 1e-9
+    np.testing.assert_allclose(got_w, ref_w, rtol=1e-3)
+    assert not np.allclose(got_w, got, rtol=0.05)  # the weights change it
+
+
+def test_weighted_cauchy_refinement_matches_the_reference(camera):
+    """The compiled weighted Cauchy bundle and its numpy reference reach the same minimum; with all
+    weights 1 it is PoseLib's Cauchy bundle (`general.refine_general_cauchy`)."""
+    from frontend.geometry.general import refine_general_cauchy, refine_general_weighted
+    from frontend.geometry.planar_essential import planar_pose_to_Rt
+    from frontend.geometry.relpose import refine_general_weighted_compiled
+
+    xa, xb, (b, d) = _tilted_scene(camera)
+    f = 500.0
+    R0, t0 = planar_pose_to_Rt(b, d)
+    kw = dict(scale=0.5 / f, rounds=3)
+    args = (1.5 / f, 1.5 / f)
+    ones = np.ones(len(xa))
+    pl = refine_general_cauchy(R0, t0, xa, xb, *args, focal_px=f, **kw)
+    got1 = refine_general_weighted_compiled(R0, t0, xa, xb, ones, *args, **kw)
+    assert pl.valid and got1.valid
+    assert _err(got1.bearing_rad, pl.bearing_rad) < 1e-6 and _err(got1.dtheta_rad, pl.dtheta_rad) < 1e-6
+    w = np.random.default_rng(6).uniform(0.25, 4.0, len(xa))
+    ref = refine_general_weighted(R0, t0, xa, xb, w, *args, **kw)
+    got = refine_general_weighted_compiled(R0, t0, xa, xb, w, *args, **kw)
+    assert ref.valid and got.valid
+    assert np.array_equal(got.inlier_mask, ref.inlier_mask)
+    np.testing.assert_allclose(got.R, ref.R, atol=1e-6)
+    np.testing.assert_allclose(got.t, ref.t, atol=1e-6)
+    assert _err(got.bearing_rad, got1.bearing_rad) > 1e-5  # the weights move the estimate
 
 
 def test_sampson_rows_match(camera):

@@ -99,3 +99,29 @@ def test_match_noise_scale_follows_keypoint_size():
     assert np.all(np.diff(s) > 0)
     assert s[3] / s[2] == pytest.approx(math.hypot(MATCH_NOISE_FLOOR_PX, 30 * math.sqrt(2))
                                         / math.hypot(MATCH_NOISE_FLOOR_PX, 8 * math.sqrt(2)))
+
+
+def test_weights_reduce_error_of_the_general_estimate(camera):
+    """A non-planar pair (view b's rays tilted 0.5 deg pitch, 0.3 deg roll, as by floor jitter): the general
+    answer refined with the true per-match noise as weights beats the unweighted general refit (RMS over
+    trials; measured 0.64 / 0.54 of it on bearing / dtheta, seed 6), and says it is weighted."""
+    from frontend.camera import tilt_rotation
+    from frontend.geometry.planar_essential import Rt_to_planar, planar_pose_to_Rt
+
+    rng = np.random.default_rng(6)
+    T = tilt_rotation(math.radians(0.5), math.radians(-0.3))
+    R, t = planar_pose_to_Rt(*true_planar_pose(camera, WA, WB))
+    b_true, d_true = Rt_to_planar(T @ R, T @ t)
+    off = RelPoseConfig(general_match_weights=False)
+    e_w, e_u = [], []
+    for _ in range(TRIALS // 2):
+        ra, rb, sigma = _heteroscedastic_pair(rng, camera)
+        rb = rb @ T.T
+        rw = estimate_planar_relative_pose(ra, rb, noise_scale=sigma)
+        ru = estimate_planar_relative_pose(ra, rb, noise_scale=sigma, config=off)
+        assert rw.model == ru.model == "general" and rw.bearing_valid and ru.bearing_valid
+        assert rw.diagnostics["general_weighted"] and not ru.diagnostics["general_weighted"]
+        e_w.append((_err(rw.bearing_rad, b_true), _err(rw.dtheta_rad, d_true)))
+        e_u.append((_err(ru.bearing_rad, b_true), _err(ru.dtheta_rad, d_true)))
+    rms_w, rms_u = np.sqrt(np.mean(np.square(e_w), axis=0)), np.sqrt(np.mean(np.square(e_u), axis=0))
+    assert np.all(rms_w < MIN_GAIN * rms_u), (rms_w, rms_u)

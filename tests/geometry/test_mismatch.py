@@ -38,6 +38,30 @@ def test_planar_pair_keeps_planar_model():
     assert _err_deg(res.bearing_rad, bearing) < GENERAL_BEARING_TOL_DEG
 
 
+def test_camera_without_planar_motion_takes_the_general_model():
+    """A camera whose calibration measured a tilting floor (`planar_motion` False): even a planar pair gets the
+    general estimate, through `relpose_between` as in the mission; the same pair keeps planar otherwise."""
+    from frontend.features import Features, Matches
+    from frontend.target_match import relpose_between
+
+    rng = np.random.default_rng(32)
+    cam = PinholeCamera()
+    ra, rb, pa, pb, (bearing, dtheta) = two_views(rng, cam, *PAIR, n=300, noise_px=NOISE_PX)
+    n = pa.shape[0]
+
+    def feats(px):
+        return Features(px, np.zeros((n, 128), np.float32), np.ones(n), np.full(n, 3.0), (480, 640))
+
+    fa, fb = feats(pa), feats(pb)
+    m = Matches(np.arange(n), np.arange(n), np.zeros(n), np.zeros(n))
+    _, planar = relpose_between(cam, fa, fb, matches=m)
+    _, general = relpose_between(cam.with_planar_motion(False), fa, fb, matches=m)
+    assert planar.valid and planar.model == "planar"
+    assert general.valid and general.bearing_valid and general.model == "general"
+    assert _err_deg(general.bearing_rad, bearing) < GENERAL_BEARING_TOL_DEG
+    assert _err_deg(general.dtheta_rad, dtheta) < GENERAL_DTHETA_TOL_DEG
+
+
 def test_non_planar_pair_picks_general_model_and_says_so():
     """The camera is pitched 3 deg but the rays are levelled as if it were not: the planar model is wrong."""
     rng = np.random.default_rng(31)

@@ -2,10 +2,11 @@
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
-from frontend.calibration import calibrate_tilt
+from frontend.calibration import MAX_PLANAR_FLOOR_TILT_RAD, calibrate_tilt, floor_tilt
 from frontend.camera import PinholeCamera, tilt_rotation
 from frontend.driver import MotionReport
 from frontend.geometry.planar_essential import rot_y
@@ -88,8 +89,45 @@ def test_calibrate_tilt_closed_loop_on_fake_robot():
     assert abs(math.degrees(cal.roll_rad) - 1.0) < CALIB_TOL_DEG
     cam = cal.apply(true_cam.with_tilt(0.0, 0.0))
     assert cam.pitch_rad == cal.pitch_rad and cam.roll_rad == cal.roll_rad
+    # a flat floor: the straight moves do not tilt the camera, the planar model holds
+    assert cal.floor_tilt_rad < 0.2 * MAX_PLANAR_FLOOR_TILT_RAD and cal.planar_motion and cam.planar_motion
     # each spot returns to its heading, then turns on to the next
     assert abs(math.remainder(robot.pose[2] - start_heading - math.radians(110.0), 2 * math.pi)) < 1e-9
+
+
+class TiltingFloorRobot(FakeRobot):
+    """The fake robot on a floor whose slope changes along x: the camera pitches with it as it drives."""
+
+    PITCH_PER_M = math.radians(1.0)
+
+    def match(self, pose_a, pose_b):
+        cams = [self.camera.with_tilt(self.camera.pitch_rad + self.PITCH_PER_M * (p[0] - 2.0), self.camera.roll_rad)
+                for p in (pose_a, pose_b)]
+        pa, va = cams[0].project_world(self.points, tuple(pose_a))
+        pb, vb = cams[1].project_world(self.points, tuple(pose_b))
+        ok = va & vb
+        return pa[ok] + self.rng.normal(0, 0.3, (ok.sum(), 2)), pb[ok] + self.rng.normal(0, 0.3, (ok.sum(), 2))
+
+
+def test_calibrate_tilt_says_when_the_floor_tilts():
+    """0.3 m moves along x on a floor that pitches the camera 1 deg per metre: the moves' relative rotations
+    turn the up axis by up to 0.3 deg (less on moves across x), so the planar model is declared not to hold."""
+    true_cam = PinholeCamera(pitch_rad=math.radians(3.0), roll_rad=math.radians(1.0))
+    robot = TiltingFloorRobot(true_cam, np.random.default_rng(42))
+    cal = calibrate_tilt(robot, true_cam.with_tilt(0.0, 0.0), matcher=robot.match, spots=3)
+    assert cal.valid and cal.num_translations == 3
+    assert cal.floor_tilt_rad > MAX_PLANAR_FLOOR_TILT_RAD and not cal.planar_motion
+    cam = cal.apply(true_cam.with_tilt(0.0, 0.0))
+    assert not cam.planar_motion and cam.pitch_rad == cal.pitch_rad
+
+
+def test_floor_tilt_is_the_angle_a_move_turns_the_up_axis():
+    a = axis_from_tilt(math.radians(3.0), math.radians(1.0))
+    level = [tilt_rotation(0.0, 0.0)]
+    assert floor_tilt(level, a) == 0.0 and math.isnan(floor_tilt([], a))
+    # a move that pitches the camera by 0.4 deg about its x axis (perpendicular to a up to the mount tilt)
+    R = cv2.Rodrigues(np.array([math.radians(0.4), 0.0, 0.0]))[0]
+    assert abs(math.degrees(floor_tilt([R, R, np.eye(3)], a)) - 0.4) < 0.01
 
 
 def test_calibrate_tilt_on_simulated_realistic_camera():
@@ -102,3 +140,5 @@ def test_calibrate_tilt_on_simulated_realistic_camera():
     a_true = axis_from_tilt(truth.pitch_rad, truth.roll_rad)
     err_deg = math.degrees(math.acos(min(1.0, abs(float(a_true @ cal.axis_c)))))
     assert cal.valid and err_deg < CALIB_TOL_DEG
+    # the realistic profile's 0.3 deg floor jitter (measured 0.24-0.56 deg over 3 worlds x 3 seeds; ideal 0.006-0.021)
+    assert cal.floor_tilt_rad > 1.5 * MAX_PLANAR_FLOOR_TILT_RAD and not cal.planar_motion

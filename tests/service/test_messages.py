@@ -110,6 +110,19 @@ def test_decode_refuses_bad_covariance_and_measurements():
     assert e.value.reason == "bad_image"
 
 
+def test_camera_info_carries_planar_motion_and_refuses_a_non_bool():
+    info = next(x for x in ALL if isinstance(x, m.CameraInfo))
+    back = m.decode(m.encode(info), m.CameraInfo)
+    assert back.planar_motion is False and back.to_camera().planar_motion is False
+    d = json.loads(m.encode(info))
+    del d["planar_motion"]  # a log from before the field: planar
+    assert m.decode(json.dumps(d).encode(), m.CameraInfo).planar_motion is True
+    d["planar_motion"] = "no"
+    with pytest.raises(m.MessageError) as e:
+        m.decode(json.dumps(d).encode(), m.CameraInfo)
+    assert e.value.reason == "bad_field"
+
+
 def test_nan_never_encoded():
     st = m.NodeStatus(**HDR, node="x", state=m.NodeState.RUNNING, info={"a": 1.0})
     object.__setattr__(st, "info", {"a": float("nan")})

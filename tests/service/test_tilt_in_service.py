@@ -38,12 +38,23 @@ def test_stored_calibration_round_trip_and_refusals(tmp_path):
     from service.calibration_store import CalibrationFileError, load_tilt_calibration, save_tilt_calibration
 
     axis = np.array([0.0, -math.cos(math.radians(3.0)), math.sin(math.radians(3.0))])
-    cal = TiltCalibration(True, "", math.radians(3.0), math.radians(1.0), axis, 18, 3, 2e-4)
+    cal = TiltCalibration(True, "", math.radians(3.0), math.radians(1.0), axis, 18, 3, 2e-4, math.radians(0.3))
     path = save_tilt_calibration(tmp_path / "cal.json", cal, source="test")
     back = load_tilt_calibration(path)
     assert back.valid and math.isclose(back.pitch_rad, cal.pitch_rad, abs_tol=1e-12)
     assert math.isclose(back.roll_rad, cal.roll_rad, abs_tol=1e-12)
     assert np.allclose(back.axis_c, axis) and back.num_rotations == 18
+    assert math.isclose(back.floor_tilt_rad, cal.floor_tilt_rad, abs_tol=1e-12) and not back.planar_motion
+    # no straight move measured (null), or a file from before the field: the camera stays planar
+    for change in ({"floor_tilt_deg": None}, "drop"):
+        doc = json.loads(path.read_text())
+        if change == "drop":
+            del doc["floor_tilt_deg"]
+        else:
+            doc.update(change)
+        (tmp_path / "old.json").write_text(json.dumps(doc))
+        old = load_tilt_calibration(tmp_path / "old.json")
+        assert math.isnan(old.floor_tilt_rad) and old.planar_motion
 
     with pytest.raises(CalibrationFileError, match="invalid"):
         save_tilt_calibration(tmp_path / "bad.json", TiltCalibration(False, "too few turns", 0.0, 0.0, axis, 0, 0, 0.0))
@@ -52,7 +63,8 @@ def test_stored_calibration_round_trip_and_refusals(tmp_path):
     doc = json.loads(path.read_text())
     for change, message in (({"schema": "other"}, "schema"), ({"pitch_deg": float("nan")}, "pitch_deg"),
                             ({"roll_deg": 45.0}, "roll_deg"), ({"axis_c": [0, 0, 2]}, "unit vector"),
-                            ({"axis_c": [0, 1]}, "axis_c")):
+                            ({"axis_c": [0, 1]}, "axis_c"), ({"floor_tilt_deg": -0.1}, "floor_tilt_deg"),
+                            ({"floor_tilt_deg": "flat"}, "floor_tilt_deg")):
         p = tmp_path / "edited.json"
         p.write_text(json.dumps({**doc, **change}))
         with pytest.raises(CalibrationFileError, match=message):
