@@ -482,7 +482,8 @@ def mission_log_pairs(path: str) -> list[dict]:
         if np.count_nonzero(np.abs(rt) < TRUE_INLIER_PX) < MIN_TRUE_INLIERS:
             return
         out.append(dict(kind=kind, ra=ra, rb=rb, scale=m.noise_scale(fa, fb), truth=tr, f=cam.fx_px, K=cam.ideal().K,
-                        baseline_m=float(np.hypot(*(wTb[:2] - wTa[:2]))), camera=sim.get("camera", "?")))
+                        baseline_m=float(np.hypot(*(wTb[:2] - wTa[:2]))), camera=sim.get("camera", "?"),
+                        planar_motion=cam.planar_motion))
 
     prev = None
     for msg in caps:
@@ -519,7 +520,7 @@ def run_mission_logs(paths: list[str], compare: dict | None, json_path: str) -> 
                 b, d = (math.nan, math.nan) if o is None else o[:2]
             else:
                 b, d, r = run_ours(p["ra"], p["rb"], p["f"], "2pt", OURS_OVERRIDES if n == "ours" else compare,
-                                   scale=p["scale"])
+                                   scale=p["scale"], planar_motion=p["planar_motion"])
                 general[n].append(r.model == "general")
             ms[n].append((time.perf_counter() - t0) * 1e3)
             err[n].append((wrap_deg(b - bt) if math.isfinite(b) else FAIL_DEG,
