@@ -503,30 +503,15 @@ class _Mission:
             (self._move if measured else self.drv.move)(b, 0.0)
 
     def drive_to(self, goal_xy: tuple[float, float], heading_rad: float | None = None, tol_m: float = 0.15) -> bool:
-        """Follow a planned path over the room map's free space to goal (estimated frame).
-
-        A bump the map cannot take (`_mark_blocked` closed nothing: closing would split the free space, or
-        the pose is too uncertain) would send the same path into the same contact again; the rest of this
-        drive plans around the contact's disc instead (`RoomMap.contact_cells`), and gives up when no path
-        is left around it (two_rooms, realistic camera: the same door post bumped 4 times per drive,
-        80-103 times per mission). Returns False when there is no path.
-        """
+        """Follow a planned path over the room map's free space to goal (estimated frame)."""
         room = self.room
-        avoid = None  # this drive's contacts the map did not take
         for attempt in range(4):
             p = _pose_est(self.ctx)
             if math.hypot(goal_xy[0] - p[0], goal_xy[1] - p[1]) < tol_m:
                 break
-            if room is None:
-                path = [(p[0], p[1]), goal_xy]
-            else:
-                # around a contact no gap may be bridged (plan_path's bridge to the goal's component would
-                # lead through the contact's disc)
-                path = (room.plan_path((p[0], p[1]), goal_xy) if avoid is None
-                        else room.without(avoid).plan_path((p[0], p[1]), goal_xy, max_start_gap_m=0.0))
+            path = room.plan_path((p[0], p[1]), goal_xy) if room is not None else [(p[0], p[1]), goal_xy]
             if path is None:
-                log.info("no path from (%.2f, %.2f) to (%.2f, %.2f)%s", p[0], p[1], *goal_xy,
-                         "" if avoid is None else " around the contacts of this drive")
+                log.info("no path from (%.2f, %.2f) to (%.2f, %.2f)", p[0], p[1], *goal_xy)
                 return False
             blocked = False
             for wp in path[1:]:
@@ -537,11 +522,7 @@ class _Mission:
                 beta = _wrap(math.atan2(wp[1] - p[1], wp[0] - p[0]) - p[2])
                 rep = self._move(beta, d)
                 if rep.blocked:
-                    if self._mark_blocked(wp) == 0 and room is not None:
-                        q = _pose_est(self.ctx)
-                        disc = room.contact_cells(q[0], q[1], math.atan2(wp[1] - q[1], wp[0] - q[0]),
-                                                  self.cfg.room.robot_radius_m)
-                        avoid = disc if avoid is None else avoid | disc
+                    self._mark_blocked(wp)
                     blocked = True
                     break
             if not blocked:
@@ -559,23 +540,21 @@ class _Mission:
                 self.drive_to((x, y), float(goal[2]), tol_m=0.08)
                 return
 
-    def _mark_blocked(self, wp) -> int:
-        """An obstacle the stereo pairs did not see: close the cells ahead of the robot in the map.
-        Returns the number of cells closed."""
+    def _mark_blocked(self, wp) -> None:
+        """An obstacle the stereo pairs did not see: close the cells ahead of the robot in the map."""
         if self.room is None:
-            return 0
+            return
         e = self.ctx.estimate(self.ctx.pose_key)
         if e is not None and _position_sigma(e[1]) > self.cfg.lost_sigma_m:
             # the robot does not know well where it is: closing cells there would damage the map
             log.info("blocked with a position sigma of %.2f m: map left as it is", _position_sigma(e[1]))
-            return 0
+            return
         p = _pose_est(self.ctx)
         th = math.atan2(wp[1] - p[1], wp[0] - p[0])
         # `RoomMap.mark_blocked` never splits the free space: a bumped door post narrows the door, it
         # does not shut it (the old 0.45 m disc did, and every later plan through the door failed)
         closed = self.room.mark_blocked(p[0], p[1], th, self.cfg.room.robot_radius_m)
         log.info("blocked near (%.2f, %.2f): %d map cells closed", p[0], p[1], closed)
-        return closed
 
     # ----------------------------------------------------------- homing
     def home_onto(self, kind: str, tid: int | None, features: Features, node: NodeKey) -> bool:

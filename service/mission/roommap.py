@@ -13,7 +13,7 @@ from __future__ import annotations
 import heapq
 import logging
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -134,32 +134,6 @@ class RoomMap:
             return np.zeros(self.shape, bool)
         return self.free & dilate(self.unknown, int(math.ceil(robot_radius_m / self.resolution_m)) + 2)
 
-    def _contact_disc(self, x_m: float, y_m: float, heading_rad: float, robot_radius_m: float):
-        """(free cells within the robot radius of the contact one radius ahead, but not the robot's own cell;
-        squared distances of all cells to the contact; the contact's cell)."""
-        c, s = math.cos(heading_rad), math.sin(heading_rad)
-        ahead_m = robot_radius_m + 0.5 * self.resolution_m
-        cx, cy = x_m + ahead_m * c, y_m + ahead_m * s
-        ri, rj = self.cell_of(x_m, y_m)
-        nx, ny = self.shape
-        ii, jj = np.ogrid[:nx, :ny]
-        gx = self.origin_x_m + (ii + 0.5) * self.resolution_m
-        gy = self.origin_y_m + (jj + 0.5) * self.resolution_m
-        d2 = (gx - cx) ** 2 + (gy - cy) ** 2
-        cand = (d2 <= robot_radius_m ** 2) & self.free
-        if self.inside(ri, rj):
-            cand[ri, rj] = False  # the robot stands there
-        return cand, d2, self.cell_of(cx, cy)
-
-    def contact_cells(self, x_m: float, y_m: float, heading_rad: float, robot_radius_m: float = 0.20) -> np.ndarray:
-        """(nx, ny) bool: the free cells a bump at (x, y) along `heading_rad` would close if nothing else
-        mattered (`mark_blocked` closes fewer when these would split the free space)."""
-        return self._contact_disc(x_m, y_m, heading_rad, robot_radius_m)[0]
-
-    def without(self, cells: np.ndarray) -> "RoomMap":
-        """This map with `cells` ((nx, ny) bool) not free: a planning view (arrays other than `free` shared)."""
-        return replace(self, free=self.free & ~cells)
-
     def mark_blocked(self, x_m: float, y_m: float, heading_rad: float, robot_radius_m: float = 0.20,
                      min_component_cells: int = 4) -> int:
         """The robot at (x, y) bumped into something the map does not have, driving along `heading_rad`.
@@ -171,7 +145,19 @@ class RoomMap:
         do not are closed, nearest the contact first (the passage narrows, the next path keeps off the post).
         Returns the number of cells closed.
         """
-        cand, d2, (ci, cj) = self._contact_disc(x_m, y_m, heading_rad, robot_radius_m)
+        c, s = math.cos(heading_rad), math.sin(heading_rad)
+        ahead_m = robot_radius_m + 0.5 * self.resolution_m
+        cx, cy = x_m + ahead_m * c, y_m + ahead_m * s
+        ci, cj = self.cell_of(cx, cy)
+        ri, rj = self.cell_of(x_m, y_m)
+        nx, ny = self.shape
+        ii, jj = np.ogrid[:nx, :ny]
+        gx = self.origin_x_m + (ii + 0.5) * self.resolution_m
+        gy = self.origin_y_m + (jj + 0.5) * self.resolution_m
+        d2 = (gx - cx) ** 2 + (gy - cy) ** 2
+        cand = (d2 <= robot_radius_m ** 2) & self.free
+        if self.inside(ri, rj):
+            cand[ri, rj] = False  # the robot stands there
         closed = 0
         if cand.any() and not _splits(self.free, cand, min_component_cells):
             self.free[cand] = False
