@@ -39,6 +39,12 @@ answers of 382 scorable calls vs 56 for the narrow one and the default mission r
 0.009 m, 6/6 edges (`RelPoseConfig` docstring: the threshold of the wide search). When the planar
 model finds (almost) no inliers, the 5-point RANSAC runs from scratch.
 
+Camera-level rule (issue 7, session 9): the per-pair test misses a planar-looking wrong basin now and
+then (on the realistic camera 31 of 600 evaluations kept the planar model, median direction error
+1.8 deg). When the camera's tilt calibration measured the floor tilting under the robot
+(`frontend.calibration.floor_tilt`, `RelPoseConfig.planar_motion` False), the planar model cannot
+hold to the pixel noise anywhere, and every planar answer is replaced by the general estimate.
+
 Speed (issue 3 asks for <= 0.25 x OpenCV USAC_MAGSAC and <= 0.1 x PoseLib): the Sampson terms of
 all matches are precomputed once (`planar_essential.SampsonData`), the 2-point solver is
 closed-form, and the hot loops are compiled with numba (`kernels.py`: the PROSAC loop with solver
