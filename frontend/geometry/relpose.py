@@ -43,7 +43,8 @@ Camera-level rule (issue 7, session 9): the per-pair test misses a planar-lookin
 then (on the realistic camera 31 of 600 evaluations kept the planar model, median direction error
 1.8 deg). When the camera's tilt calibration measured the floor tilting under the robot
 (`frontend.calibration.floor_tilt`, `RelPoseConfig.planar_motion` False), the planar model cannot
-hold to the pixel noise anywhere, and every planar answer is replaced by the general estimate.
+hold to the pixel noise anywhere, and every planar answer is replaced by the general estimate (an
+ambiguous single-plane one excepted: it stays ambiguous unless the per-pair test finds a mismatch).
 
 Speed (issue 3 asks for <= 0.25 x OpenCV USAC_MAGSAC and <= 0.1 x PoseLib): the Sampson terms of
 all matches are precomputed once (`planar_essential.SampsonData`), the 2-point solver is
@@ -160,9 +161,12 @@ class RelPoseConfig:
     planar_motion: False when the planar model is known not to hold for the camera (its calibration
         measured the floor tilting under the robot: `PinholeCamera.planar_motion`, set by
         `frontend.calibration.TiltCalibration.apply`): every planar answer is then treated as a clear
-        mismatch and replaced by the general estimate (wide search; an ambiguous one the narrow).
+        mismatch and replaced by the general estimate (wide search), except an ambiguous single-plane
+        answer, which keeps the per-pair test (the 5-point estimate would pick one of its two solutions).
         Measured on the 600 cached realistic evaluations: per-pair test 0.237 / 0.141 (31 answers stay
-        planar, median direction error 1.8 deg), forced general 0.212 / 0.122 (PoseLib 0.222 / 0.139).
+        planar, median direction error 1.8 deg), general for all 0.212 / 0.122, for all but the 5
+        ambiguous 0.213 / 0.123 (PoseLib 0.222 / 0.139). 40 paired homing replays from a realistic
+        two_rooms mission's poses: per-pair test 28 arrivals, general 29, no false goal in either.
     compiled: run the numba kernels (`kernels.py`); False runs their numpy/PoseLib references
         (same decisions; PROSAC draws from another random stream).
     match_weights, match_weight_min, match_weight_max: with a per-match `noise_scale` (the caller's
@@ -781,13 +785,16 @@ def _mismatch_check(planar: RelativePoseResult, ra, rb, xa, xb, data, order, thr
     sigma_ratio = sigma_p / gen.noise if math.isfinite(sigma_p) else math.inf
     diag.update(general_inliers=gen.num_inliers, general_inlier_ratio=ratio, mismatch_llr=llr,
                 mismatch_sigma_ratio=sigma_ratio)
-    if (config.planar_motion and llr <= config.mismatch_llr_threshold and sigma_ratio <= config.mismatch_sigma_ratio
+    # a camera without planar motion takes the general estimate, except for an ambiguous single-plane
+    # answer: it keeps the per-pair test (the general estimate would pick one of the two solutions)
+    forced = not config.planar_motion and not alts
+    if (not forced and llr <= config.mismatch_llr_threshold and sigma_ratio <= config.mismatch_sigma_ratio
             and ratio <= config.mismatch_inlier_ratio):
         return replace(planar, mismatch_llr=llr, diagnostics=diag)
     # the planar inlier set may be poor (a tilted camera's planar residuals exceed the threshold):
     # a 5-point LO-RANSAC seeded with the planar estimate (its own LO scoring decides, as measured best on the
     # realistic camera): the wide search for a clear mismatch, the narrow one otherwise (module docstring)
-    marginal = (config.planar_motion and ratio <= config.general_wide_inlier_ratio
+    marginal = (not forced and ratio <= config.general_wide_inlier_ratio
                 and sigma_ratio <= config.general_wide_sigma_ratio)
     wide = config.general_wide and (config.general_wide_ambiguous or not alts)
     max_it = config.general_wide_iterations

@@ -175,3 +175,16 @@ def test_single_wall_is_reported_ambiguous_with_both_solutions():
     alts = res.diagnostics["alternatives"]
     assert len(alts) == 2
     assert min(math.degrees(_err(b, bearing)) + math.degrees(_err(d, dtheta)) for b, d in alts) < 1.0
+
+
+def test_single_wall_stays_ambiguous_on_a_camera_without_planar_motion():
+    """A camera whose floor tilts takes the general estimate for every pair, but not for a single wall:
+    the 5-point estimate would pick one of the two solutions (`RelPoseConfig.planar_motion`)."""
+    from frontend.geometry.synthetic import single_wall_pixels
+    cam = PinholeCamera()
+    rng = np.random.default_rng(17)
+    wTa, wTb = (4.0, 3.0, -math.pi / 2), (4.4, 2.2, -math.pi / 2 + 0.3)
+    pa, pb = single_wall_pixels(rng, cam, wTa, wTb, 0.3)
+    res = relative_pose_from_pixels(cam.with_planar_motion(False), pa, pb)
+    assert not res.valid and res.reason.startswith("ambiguous")
+    assert len(res.diagnostics["alternatives"]) == 2
