@@ -197,6 +197,7 @@ def relpose_between(camera: PinholeCamera, fa: Features, fb: Features, matches: 
     geo = _geometry() if use_geometry else None
     if geo is not None and not getattr(camera, "planar_motion", True):
         # the camera's calibration says the planar model does not hold: the general estimate for every pair
+        # (but an ambiguous single-plane one, `RelPoseConfig.planar_motion`)
         cfg = geo[1](focal_px=float(camera.fx_px)) if config is None else config
         config = replace(cfg, planar_motion=False)
     pa, pb = m.points(fa, fb)

@@ -165,8 +165,9 @@ class RelPoseConfig:
         answer, which keeps the per-pair test (the 5-point estimate would pick one of its two solutions).
         Measured on the 600 cached realistic evaluations: per-pair test 0.237 / 0.141 (31 answers stay
         planar, median direction error 1.8 deg), general for all 0.212 / 0.122, for all but the 5
-        ambiguous 0.213 / 0.123 (PoseLib 0.222 / 0.139). 40 paired homing replays from a realistic
-        two_rooms mission's poses: per-pair test 28 arrivals, general 29, no false goal in either.
+        ambiguous 0.213 / 0.123 (PoseLib 0.222 / 0.139). 40 paired homing replays from each of two
+        realistic two_rooms missions' poses: per-pair test 28 and 26 arrivals, general 29 and 26, no false
+        goal in either.
     compiled: run the numba kernels (`kernels.py`); False runs their numpy/PoseLib references
         (same decisions; PROSAC draws from another random stream).
     match_weights, match_weight_min, match_weight_max: with a per-match `noise_scale` (the caller's
