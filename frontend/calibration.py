@@ -29,7 +29,9 @@ from frontend.geometry.tilt import estimate_axis, estimate_pure_rotation, tilt_f
 log = logging.getLogger(__name__)
 
 MAX_PLANAR_FLOOR_TILT_RAD = math.radians(0.1)
-"""Floor tilt (`floor_tilt`) above which the planar model does not hold (see `TiltCalibration.planar_motion`)."""
+"""Floor tilt (`floor_tilt`) above which the planar model does not hold (see `TiltCalibration.planar_motion`).
+Measured with the default calibration (3 moves of 0.3 m), 3 worlds x 3 seeds: ideal camera 0.006-0.021 deg,
+realistic (0.3 deg floor jitter) 0.24-0.56 deg; 0.1 deg is 5x the ideal's largest, 0.4x the realistic's smallest."""
 
 
 @dataclass(frozen=True)
