@@ -200,11 +200,10 @@ def run_poselib(pa, pb, cam, opts):
 def evaluate(ra, rb, scale, K, f, truth, timings, errors, crlb_d2, extra, tag="", planar_motion=True):
     pa, pb = virtual_px(ra, K), virtual_px(rb, K)
     cam = poselib_camera(K)
-    pm = planar_motion
     calls = {
-        "ours": lambda: run_ours(ra, rb, f, "2pt", scale=scale, planar_motion=pm),
-        "ours_unweighted": lambda: run_ours(ra, rb, f, "2pt", planar_motion=pm),
-        "ours_3pt": lambda: run_ours(ra, rb, f, "3pt", scale=scale, planar_motion=pm),
+        "ours": lambda: run_ours(ra, rb, f, "2pt", scale=scale, planar_motion=planar_motion),
+        "ours_unweighted": lambda: run_ours(ra, rb, f, "2pt", planar_motion=planar_motion),
+        "ours_3pt": lambda: run_ours(ra, rb, f, "3pt", scale=scale, planar_motion=planar_motion),
         "opencv_magsac": lambda: run_opencv(pa, pb, K, cv2.USAC_MAGSAC),
         "opencv_prosac": lambda: run_opencv(pa, pb, K, cv2.USAC_PROSAC),
         "poselib": lambda: run_poselib(pa, pb, cam, {}),

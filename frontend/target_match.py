@@ -29,7 +29,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import cv2
@@ -195,11 +195,8 @@ def relpose_between(camera: PinholeCamera, fa: Features, fb: Features, matches: 
     if len(m) == 0:
         return m, LocalRelativePose(False, "no matches")
     geo = _geometry() if use_geometry else None
-    if geo is not None and not getattr(camera, "planar_motion", True):
-        # the camera's calibration says the planar model does not hold: the general estimate for every pair
-        # (but an ambiguous single-plane one, `RelPoseConfig.planar_motion`)
-        cfg = geo[1](focal_px=float(camera.fx_px)) if config is None else config
-        config = replace(cfg, planar_motion=False)
+    if geo is not None:  # the camera's planar_motion (`RelPoseConfig.for_camera`)
+        config = (geo[1](focal_px=float(camera.fx_px)) if config is None else config).for_camera(camera)
     pa, pb = m.points(fa, fb)
     return m, estimate_relpose(camera.pixels_to_ideal_rays(pa), camera.pixels_to_ideal_rays(pb), config=config,
                                focal_px=camera.fx_px, use_geometry=use_geometry, noise_scale=m.noise_scale(fa, fb))

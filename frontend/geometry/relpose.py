@@ -244,6 +244,11 @@ class RelPoseConfig:
         if self.max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
 
+    def for_camera(self, camera) -> "RelPoseConfig":
+        """This config with the camera's `planar_motion` (a camera whose calibration measured a tilting
+        floor turns the planar model off; a planar camera leaves the config as it is)."""
+        return self if getattr(camera, "planar_motion", True) else replace(self, planar_motion=False)
+
 
 @dataclass(frozen=True)
 class RelativePoseResult:
@@ -978,7 +983,6 @@ def relative_pose_from_pixels(camera, px_a: np.ndarray, px_b: np.ndarray, *, ord
             raise ValueError(f"{name} has non-finite (NaN/inf) pixel coordinates")
     cam_b = camera if camera_b is None else camera_b
     f = 0.5 * (camera.fx_px + camera.fy_px)
-    cfg = replace(RelPoseConfig() if config is None else config, focal_px=f,
-                  planar_motion=(config is None or config.planar_motion) and camera.planar_motion)
+    cfg = replace(RelPoseConfig() if config is None else config, focal_px=f).for_camera(camera)
     return estimate_planar_relative_pose(camera.pixels_to_ideal_rays(pa), cam_b.pixels_to_ideal_rays(pb),
                                          order=order, config=cfg)
