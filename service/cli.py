@@ -9,6 +9,7 @@ Commands (all accept `--config FILE`, `--robot ID` and the bus options
   replay LOG  republish a log on the bus
   reoptimize LOG  batch-solve the logged measurements; refined graph next to the online one
   calibrate-sic, calibrate-camera  calibration hooks (mission helper / camera tilt)
+  config      print visnav.toml: every default (--defaults) or a file's effective settings
 """
 
 from __future__ import annotations
@@ -228,6 +229,13 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
     return 0 if cal.valid else 1
 
 
+def cmd_config(args: argparse.Namespace) -> int:
+    from service.visnav_config import load_config as load_visnav_config, to_toml
+
+    print(to_toml(load_visnav_config(None if args.defaults else args.config)), end="")
+    return 0
+
+
 # ------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="visnav", description="Image-based robot navigation back end.")
@@ -299,6 +307,11 @@ def build_parser() -> argparse.ArgumentParser:
     cc.add_argument("--camera", choices=["ideal", "realistic"])
     cc.add_argument("--out", metavar="FILE", help="store the calibration as JSON (for `visnav run --camera-calibration`)")
     cc.set_defaults(func=cmd_calibrate_camera)
+
+    cf = sub.add_parser("config", help="print visnav.toml with every default, or a file's effective settings")
+    cf.add_argument("--defaults", action="store_true", help="every field with its default and a comment")
+    cf.add_argument("--config", metavar="FILE", help="validate FILE and print the settings it gives")
+    cf.set_defaults(func=cmd_config)
     return p
 
 

@@ -1,12 +1,13 @@
-"""Service configuration: one loader of one TOML file, every default documented here.
+"""Service configuration: the `[service]` section of `visnav.toml`, every default documented here.
 
-STYLE.md rule 3: configuration comes in through constructors, from one loader
-of one file; no module reads the environment by itself. `load_config(path)`
-reads an optional `visnav.toml`; command-line flags override single fields
-through `with_overrides`. An unknown key is an error that names the key, so a
-typo does not silently fall back to a default.
+Configuration comes in through constructors, from one loader of one file; no module reads the
+environment by itself. `load_config(path)` reads the service settings of an optional
+`visnav.toml` (`service.visnav_config` describes the whole file; `visnav config --defaults`
+prints it); command-line flags override single fields through `with_overrides`. An unknown key
+is an error that names the key, so a typo does not silently fall back to a default.
 
-Example file (every key optional)::
+A file may also hold only the service settings at its top level (the layout before the other
+sections existed)::
 
     robot_id = "r1"
     log_dir = "logs"
@@ -34,17 +35,14 @@ Example file (every key optional)::
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from service.dataclass_toml import ConfigError
+
 DEFAULT_HUB_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where `visnav run` listens and where clients (`visnav graph`, `visnav goto`, `visnav node`) connect by default."""
-
-
-class ConfigError(ValueError):
-    """The configuration file or an override is malformed; the message names the key."""
 
 
 @dataclass(frozen=True)
@@ -92,7 +90,7 @@ class PlannerSettings:
     image_format: "png" (lossless; default, so bus runs equal in-process runs) or "jpeg" for captures.
     jpeg_quality: JPEG quality when image_format is "jpeg" (default 90).
     calibrate_tilt: before the mission, estimate the camera mount tilt from in-place turns
-        (`frontend.calibration.calibrate_tilt`, issue 7) and use the levelled camera (default false).
+        (`frontend.calibration.calibrate_tilt`) and use the levelled camera (default false).
     camera_calibration: path of a stored tilt calibration (`visnav calibrate-camera --out FILE`,
         `service.calibration_store`) to level the camera with instead of calibrating (default "": none)."""
 
@@ -172,15 +170,21 @@ def config_from_dict(data: dict[str, Any]) -> ServiceConfig:
     return cfg.with_overrides(**flat)
 
 
+VISNAV_SECTIONS = ("frontend", "mission", "estimator", "service")
+"""Top-level tables of a full `visnav.toml` (`service.visnav_config.VisnavConfig`)."""
+
+
 def load_config(path: str | Path | None = None) -> ServiceConfig:
-    """Read `path` (TOML) over the documented defaults; None gives the defaults."""
+    """The service settings of `path` (TOML) over the documented defaults; None gives the defaults.
+
+    A full `visnav.toml` (top-level tables named in `VISNAV_SECTIONS`) is validated whole and its
+    `[service]` section returned; otherwise the file holds the service settings at its top level, read
+    as `config_from_dict` reads them."""
     if path is None or str(path) == "":
         return ServiceConfig()
-    p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"config file {p} does not exist") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"config file {p} is not valid TOML: {e}") from None
+    from service.visnav_config import config_from_tables, read_toml  # the full file imports every layer
+
+    data = read_toml(path)
+    if any(k in VISNAV_SECTIONS for k in data):
+        return config_from_tables(data).service
     return config_from_dict(data)
