@@ -1,4 +1,4 @@
-"""Camera mount-tilt calibration on disk (issue 7: `visnav calibrate-camera` "stores the tilt").
+"""Camera mount-tilt calibration on disk (`visnav calibrate-camera --out FILE` stores the tilt).
 
 `visnav calibrate-camera --out FILE` writes the `frontend.calibration.TiltCalibration`
 as JSON; `visnav run --camera-calibration FILE` (config `planner.camera_calibration`)
@@ -12,8 +12,8 @@ bad file is refused with what is wrong, before any robot moves.
      "created_utc": "..."}
 
 `floor_tilt_deg` (`TiltCalibration.floor_tilt_rad`; null when no straight move was measured, and
-absent from files written before it existed) decides whether the planar model holds; a missing or
-null value leaves the camera planar.
+absent from files written without it) decides whether the planar model holds; a missing or null
+value leaves the camera planar.
 """
 
 from __future__ import annotations
@@ -27,13 +27,14 @@ from typing import Any
 import numpy as np
 
 from frontend.calibration import TiltCalibration
+from visnav.errors import VisnavError
 
 SCHEMA = "visnav.TiltCalibration.v1"
 MAX_TILT_DEG = 30.0
 """A larger pitch or roll is not a mount error the planar model can be levelled from: refuse the file."""
 
 
-class CalibrationFileError(ValueError):
+class CalibrationFileError(VisnavError, ValueError):
     """A calibration file that cannot be used (missing, not JSON, wrong schema, bad numbers)."""
 
 
@@ -58,6 +59,13 @@ def _number(doc: dict[str, Any], key: str, path: Path) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise CalibrationFileError(f"{path}: {key}: expected a finite number, got {v!r}")
     return float(v)
+
+
+def _count(doc: dict[str, Any], key: str, path: Path) -> int:
+    v = doc.get(key, 0)
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise CalibrationFileError(f"{path}: {key}: expected a non-negative integer, got {v!r}")
+    return v
 
 
 def load_tilt_calibration(path: str | Path) -> TiltCalibration:
@@ -93,4 +101,4 @@ def load_tilt_calibration(path: str | Path) -> TiltCalibration:
                                        f"got {floor!r}")
         floor = math.radians(floor)
     return TiltCalibration(True, "", math.radians(pitch), math.radians(roll), a,
-                           int(doc.get("num_rotations", 0)), int(doc.get("num_translations", 0)), residual, floor)
+                           _count(doc, "num_rotations", p), _count(doc, "num_translations", p), residual, floor)

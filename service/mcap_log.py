@@ -1,7 +1,7 @@
 """Reading run logs back, including logs cut mid-chunk by a crash.
 
-GOTCHAS: the mcap seeking reader raises on a truncated file and yields nothing;
-the stream reader yields every complete chunk, then raises at the cut. So
+The mcap seeking reader raises on a truncated file and yields nothing; the
+stream reader yields every complete chunk, then raises at the cut. So
 `read_log` tries the indexed reader first (fast, finished files) and falls back
 to a linear stream scan that keeps every message of the complete chunks and
 reports `truncated=True`. Payloads are decoded with `service.messages.decode`
@@ -12,10 +12,12 @@ reports `truncated=True`. Payloads are decoded with `service.messages.decode`
 from __future__ import annotations
 
 import logging
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.records import Channel, Message as McapMessage, Schema
@@ -23,6 +25,11 @@ from mcap.records import Channel, Message as McapMessage, Schema
 from service.messages import Message, MessageError, decode, spec_for_key
 
 log = logging.getLogger(__name__)
+
+READ_ERRORS = (McapError, struct.error, ValueError, EOFError)
+"""What the mcap readers raise on a cut or damaged file (EndOfFile, RecordLengthLimitExceeded and
+InvalidMagic are McapErrors; a cut inside a record header gives struct.error, inside a string
+UnicodeDecodeError, a ValueError)."""
 
 
 @dataclass(frozen=True)
@@ -70,8 +77,8 @@ def _read_indexed(path: Path) -> LogContents:
         try:
             for md in reader.iter_metadata():
                 meta[md.name] = dict(md.metadata)
-        except Exception:
-            pass
+        except READ_ERRORS as e:
+            log.warning("metadata of %s unreadable (%s: %s); messages kept", path, type(e).__name__, e)
     return LogContents(recs, truncated=False, metadata=meta)
 
 
@@ -93,7 +100,7 @@ def _read_stream(path: Path) -> LogContents:
                         continue
                     sc = schemas.get(ch.schema_id)
                     recs.append(LogRecord(ch.topic, record.log_time, sc.name if sc else "", bytes(record.data)))
-        except Exception as e:  # the stream reader raises (EndOfFile, struct.error, ...) at the cut
+        except READ_ERRORS as e:  # the stream reader raises at the cut
             truncated, reason = True, f"{type(e).__name__}: {e}"
     return LogContents(recs, truncated=truncated, reason=reason)
 
@@ -106,7 +113,7 @@ def read_log(path: str | Path) -> LogContents:
         raise FileNotFoundError(f"log {p} does not exist")
     try:
         return _read_indexed(p)
-    except Exception as e:
+    except READ_ERRORS as e:
         log.info("indexed read of %s failed (%s: %s); scanning complete chunks", p, type(e).__name__, e)
     contents = _read_stream(p)
     if contents.truncated:
