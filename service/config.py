@@ -116,7 +116,7 @@ class ServiceConfig:
     recorder: RecorderSettings = field(default_factory=RecorderSettings)
     planner: PlannerSettings = field(default_factory=PlannerSettings)
 
-    def with_overrides(self, **changes: Any) -> ServiceConfig:
+    def with_overrides(self, **changes: Any) -> "ServiceConfig":
         """Replace fields; dotted names reach into sections: `with_overrides(**{"sim.seed": 3})`.
         A value of None leaves the field unchanged (so argparse defaults of None pass through)."""
         cfg = self
@@ -182,10 +182,7 @@ def load_config(path: str | Path | None = None) -> ServiceConfig:
     as `config_from_dict` reads them."""
     if path is None or str(path) == "":
         return ServiceConfig()
-    from service.visnav_config import (  # the full file imports every layer
-        config_from_tables,
-        read_toml,
-    )
+    from service.visnav_config import config_from_tables, read_toml  # the full file imports every layer
 
     data = read_toml(path)
     if any(k in VISNAV_SECTIONS for k in data):

@@ -19,10 +19,9 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 from factors.estimator import EstimatorConfig
 from frontend.geometry.relpose import RelPoseConfig

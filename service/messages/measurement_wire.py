@@ -10,12 +10,7 @@ import numpy as np
 
 from factors import measurements as fm
 from factors.measurements import Measurement, MeasurementError, NodeKey
-from service.messages.validate import (
-    MessageError,
-    check_finite,
-    checked_covariance,
-    raise_type,
-)
+from service.messages.validate import MessageError, check_finite, checked_covariance, raise_type
 
 MEASUREMENT_TYPES: dict[str, type] = {
     "odometry": fm.OdometryStep,

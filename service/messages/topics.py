@@ -4,21 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from service.messages.types import (
-    CameraImage,
-    CameraInfo,
-    Command,
-    GotoResult,
-    MeasurementMsg,
-    Message,
-    NodeStatus,
-    Odometry,
-    PoseEstimate,
-    TargetGraphMsg,
-    TargetMatch,
-    TargetRegistration,
-    TruthPose,
-)
+from service.messages.types import (CameraImage, CameraInfo, Command, GotoResult, MeasurementMsg, Message, NodeStatus,
+                                    Odometry, PoseEstimate, TargetGraphMsg, TargetMatch, TargetRegistration, TruthPose)
 
 KEY_ROOT = "visnav"
 

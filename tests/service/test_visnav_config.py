@@ -13,8 +13,7 @@ import pytest
 from factors.factor_builder import RobustKind
 from frontend.geometry.relpose import Solver
 from service import cli
-from service.config import ServiceConfig
-from service.config import load_config as load_service_config
+from service.config import ServiceConfig, load_config as load_service_config
 from service.dataclass_toml import ConfigError, field_docs, from_table, render
 from service.visnav_config import VisnavConfig, config_from_tables, load_config, to_toml
 
