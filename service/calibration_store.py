@@ -74,7 +74,8 @@ def load_tilt_calibration(path: str | Path) -> TiltCalibration:
     try:
         doc = json.loads(p.read_text())
     except FileNotFoundError:
-        raise CalibrationFileError(f"{p}: no such calibration file (make one with `visnav calibrate-camera --out {p}`)")
+        raise CalibrationFileError(
+            f"{p}: no such calibration file (make one with `visnav calibrate-camera --out {p}`)") from None
     except (OSError, json.JSONDecodeError) as e:
         raise CalibrationFileError(f"{p}: not a readable JSON calibration file ({e})") from e
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:

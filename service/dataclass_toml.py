@@ -129,7 +129,7 @@ def convert(path: str, tp: Any, v: Any) -> Any:
             if len(v) != len(args):
                 raise ConfigError(f"{path}: expected {type_name(tp)}, got {len(v)} items")
             item_types = list(args)
-        return tuple(convert(f"{path}[{i}]", t, x) for i, (t, x) in enumerate(zip(item_types, v)))
+        return tuple(convert(f"{path}[{i}]", t, x) for i, (t, x) in enumerate(zip(item_types, v, strict=True)))
     raise ConfigError(f"{path}: not settable from a config file (type {type_name(tp)})")
 
 
@@ -240,7 +240,7 @@ def field_docs(cls: type) -> dict[str, str]:
     body = ast.parse(src).body[0].body  # type: ignore[attr-defined]
     comments = {tok.start[0]: tok.string.lstrip("#").strip()
                 for tok in tokenize.generate_tokens(io.StringIO(src).readline) if tok.type == tokenize.COMMENT}
-    for stmt, nxt in zip(body, body[1:] + [None]):
+    for stmt, nxt in zip(body, body[1:] + [None], strict=True):
         if not (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name)):
             continue
         name = stmt.target.id

@@ -56,6 +56,6 @@ def spec_for_key(key: str) -> TopicSpec | None:
     rest = parts[2:]
     for spec in TOPICS:
         sp = spec.suffix.split("/")
-        if len(sp) == len(rest) and all(a == "*" or a == b for a, b in zip(sp, rest)):
+        if len(sp) == len(rest) and all(a == "*" or a == b for a, b in zip(sp, rest, strict=True)):
             return spec
     return None
