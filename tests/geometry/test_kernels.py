@@ -10,7 +10,8 @@ from frontend.geometry.planar_essential import (SampsonData, normalise_rays, sol
                                                 wrap_angle)
 from frontend.geometry.prosac import CallableProblem, SacConfig, Sampler, run_sac, run_sac_2pt_compiled
 from frontend.geometry.refine import refine_planar
-from frontend.geometry.relpose import RelPoseConfig, _refine_rounds, _refine_rounds_reference
+from frontend.geometry.relpose import RelPoseConfig
+from frontend.geometry.relpose_refine import refine_rounds, refine_rounds_reference
 from frontend.geometry.synthetic import two_views
 
 SAME_TOL = 1e-10        # kernel vs reference on the same arithmetic (different summation order only)
@@ -76,8 +77,8 @@ def test_refine_rounds_match_the_reference(pure_rotation, camera):
     thr = 1.5 / 500.0
     mask = np.abs(data.residuals(b + math.pi + 0.02, d + 0.01)) < 3 * thr  # start on the flipped bearing
     cfg = RelPoseConfig()
-    ref = _refine_rounds_reference(b + math.pi + 0.02, d + 0.01, mask, ra, rb, data, thr, pure_rotation, cfg, 2)
-    got = _refine_rounds(b + math.pi + 0.02, d + 0.01, mask, ra, rb, data, thr, pure_rotation, cfg, 2)
+    ref = refine_rounds_reference(b + math.pi + 0.02, d + 0.01, mask, ra, rb, data, thr, pure_rotation, cfg, 2)
+    got = refine_rounds(b + math.pi + 0.02, d + 0.01, mask, ra, rb, data, thr, pure_rotation, cfg, 2)
     assert abs(got[0] - ref[0]) < SAME_TOL and abs(got[1] - ref[1]) < SAME_TOL
     assert np.array_equal(got[2], ref[2]) and np.array_equal(got[3].mask, ref[3].mask)
     np.testing.assert_allclose(got[3].residuals, ref[3].residuals, rtol=0, atol=SAME_TOL)
@@ -177,7 +178,7 @@ def test_general_refinement_matches_poselib(camera):
 
 
 def test_plane_homography_matches_the_reference(camera):
-    from frontend.geometry.relpose import _plane_homography_reference
+    from frontend.geometry.relpose_plane import plane_homography_reference
 
     rng = np.random.default_rng(32)
     # points on one vertical plane (z = 4 m in view a) plus off-plane points, planar motion
@@ -191,7 +192,7 @@ def test_plane_homography_matches_the_reference(camera):
     mask = np.ones(190, dtype=bool)
     mask[::7] = False
     keep = 4.5 / 500.0
-    H_ref, e_ref = _plane_homography_reference(xa[mask], xb[mask], keep)
+    H_ref, e_ref = plane_homography_reference(xa[mask], xb[mask], keep)
     H, e = kernels.plane_fit(xa, xb, np.nonzero(mask)[0], keep, 2)
     np.testing.assert_allclose(H, H_ref, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(e, e_ref, rtol=1e-8, atol=1e-12)

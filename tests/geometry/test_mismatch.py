@@ -148,14 +148,14 @@ def test_marginal_mismatch_keeps_the_narrow_search():
 
 def test_ambiguous_single_plane_start_keeps_the_narrow_search():
     """A single wall seen through an unlevelled camera: the planar result is ambiguous and the mismatch test
-    re-examines it; the wide search is kept from it (`general_wide_ambiguous` off: measured on mission views,
-    its longer search lands on wrong solutions of single-wall views)."""
+    re-examines it; the narrow search runs from it (measured on mission views, the wide search lands on wrong solutions of
+    single-wall views: docs/decisions/0202-wide-general-search.md)."""
     from frontend.geometry.synthetic import single_wall_pixels
     rng = np.random.default_rng(1)
     true_cam, assumed = _tilted_cameras()
     wTa, wTb = (4.0, 3.0, -math.pi / 2), (4.4, 2.2, -math.pi / 2 + 0.3)
     pa, pb = single_wall_pixels(rng, true_cam, wTa, wTb, NOISE_PX)
     res = estimate_planar_relative_pose(assumed.pixels_to_ideal_rays(pa), assumed.pixels_to_ideal_rays(pb),
-                                        config=RelPoseConfig(general_wide=True, general_wide_ambiguous=False))
+                                        config=RelPoseConfig(general_wide=True))
     assert res.model == "general" and res.diagnostics.get("alternatives")
     assert res.diagnostics["general_wide"] is False

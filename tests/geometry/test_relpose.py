@@ -172,9 +172,14 @@ def test_single_wall_is_reported_ambiguous_with_both_solutions():
     assert not res.valid and res.reason.startswith("ambiguous")
     assert res.num_inliers > 0.9 * len(pa)
     bearing, dtheta = true_planar_pose(cam, wTa, wTb)
-    alts = res.diagnostics["alternatives"]
-    assert len(alts) == 2
-    assert min(math.degrees(_err(b, bearing)) + math.degrees(_err(d, dtheta)) for b, d in alts) < 1.0
+    assert res.ambiguous and len(res.alternatives) == 2
+    # an invalid answer carries no usable numbers; each alternative carries its own
+    assert math.isnan(res.bearing_rad) and math.isnan(res.dtheta_rad) and math.isnan(res.sigma_bearing_rad)
+    for alt in res.alternatives:
+        assert 0.0 < alt.sigma_bearing_rad < 0.1 and 0.0 < alt.sigma_dtheta_rad < 0.1 and alt.num_inliers > 0
+    assert min(math.degrees(_err(a.bearing_rad, bearing)) + math.degrees(_err(a.dtheta_rad, dtheta))
+               for a in res.alternatives) < 1.0
+    assert res.diagnostics["alternatives"] == tuple((a.bearing_rad, a.dtheta_rad) for a in res.alternatives)
 
 
 def test_single_wall_stays_ambiguous_on_a_camera_without_planar_motion():
@@ -187,4 +192,4 @@ def test_single_wall_stays_ambiguous_on_a_camera_without_planar_motion():
     pa, pb = single_wall_pixels(rng, cam, wTa, wTb, 0.3)
     res = relative_pose_from_pixels(cam.with_planar_motion(False), pa, pb)
     assert not res.valid and res.reason.startswith("ambiguous")
-    assert len(res.diagnostics["alternatives"]) == 2
+    assert len(res.alternatives) == 2
