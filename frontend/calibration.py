@@ -1,4 +1,4 @@
-"""Camera mount tilt calibration as a closed loop over a `Driver` (issue 7; math in `geometry/tilt.py`).
+"""Camera mount tilt calibration as a closed loop over a `Driver` (math in `geometry/tilt.py`).
 
 The robot turns in place in small steps (and makes short straight moves) at a
 few spots; the relative rotations between the images, measured in the

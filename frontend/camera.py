@@ -3,7 +3,7 @@
 A pinhole camera in the OpenCV frame (z forward = body x, x right = -body y,
 y down), mounted at `height_m` above the floor and `forward_offset_m` ahead of
 the robot's rotation centre (DESIGN.md, "Conventions"). Real mounts are not
-ideal (issue 7): the physical camera may be pitched and rolled against the
+ideal: the physical camera may be pitched and rolled against the
 level "ideal" camera, and its lens distorts with OpenCV's radial-tangential
 model (k1, k2, p1, p2, k3).
 
@@ -23,8 +23,10 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from visnav.errors import VisnavError
 
-class CameraModelError(ValueError):
+
+class CameraModelError(VisnavError, ValueError):
     """A camera parameter is out of range."""
 
 
@@ -49,7 +51,8 @@ class PinholeCamera:
 
     Attributes:
         width_px, height_px: image size.
-        fx_px, fy_px, cx_px, cy_px: pinhole intrinsics (pixels).
+        fx_px, fy_px, cx_px, cy_px: pinhole intrinsics (pixels); the principal point defaults to
+            the image centre ((width_px - 1) / 2, (height_px - 1) / 2: pixel centres at integers).
         height_m: optical centre above the floor.
         forward_offset_m: optical centre ahead of the robot's rotation centre (body x).
         dist_coeffs: (k1, k2, p1, p2, k3), OpenCV radial-tangential; zeros = ideal lens.
@@ -63,8 +66,8 @@ class PinholeCamera:
     height_px: int = 480
     fx_px: float = 500.0
     fy_px: float = 500.0
-    cx_px: float = 319.5
-    cy_px: float = 239.5
+    cx_px: float | None = None
+    cy_px: float | None = None
     height_m: float = 0.5
     forward_offset_m: float = 0.0
     dist_coeffs: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
@@ -75,6 +78,10 @@ class PinholeCamera:
     def __post_init__(self) -> None:
         if self.width_px <= 0 or self.height_px <= 0:
             raise CameraModelError(f"image size must be positive, got {self.width_px}x{self.height_px}")
+        if self.cx_px is None:
+            object.__setattr__(self, "cx_px", (self.width_px - 1) / 2.0)
+        if self.cy_px is None:
+            object.__setattr__(self, "cy_px", (self.height_px - 1) / 2.0)
         vals = (self.fx_px, self.fy_px, self.cx_px, self.cy_px, self.height_m, self.forward_offset_m,
                 self.pitch_rad, self.roll_rad, *self.dist_coeffs)
         if not all(math.isfinite(v) for v in vals):
@@ -83,6 +90,12 @@ class PinholeCamera:
             raise CameraModelError(f"focal lengths must be positive, got fx={self.fx_px} fy={self.fy_px}")
         if len(self.dist_coeffs) != 5:
             raise CameraModelError("dist_coeffs must be (k1, k2, p1, p2, k3)")
+
+    @classmethod
+    def from_size(cls, width_px: int, height_px: int, focal_px: float, **kw) -> "PinholeCamera":
+        """A camera of this image size and focal length (square pixels, principal point at the centre);
+        `kw`: any other attribute (e.g. `dist_coeffs`, `height_m`)."""
+        return cls(width_px=int(width_px), height_px=int(height_px), fx_px=float(focal_px), fy_px=float(focal_px), **kw)
 
     # ------------------------------------------------------------------ basics
     @property

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from visnav.errors import VisnavError
+
 log = logging.getLogger(__name__)
 
 DEFAULT_MAX_FEATURES = 1500
@@ -45,7 +47,7 @@ DESCRIPTOR_DIM = 128
 MATCH_NOISE_FLOOR_PX = 3.4
 
 
-class FeatureError(ValueError):
+class FeatureError(VisnavError, ValueError):
     """Bad input to feature extraction or matching."""
 
 

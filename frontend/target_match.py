@@ -14,11 +14,9 @@ Two stages keep one image against 20 targets near 150 ms (see `TargetMatcher`):
 2. fine: only the few most voted targets are matched with more features and
    verified geometrically.
 
-`estimate_relpose` is the single seam to the two-view geometry: it uses
-`frontend.geometry.relpose.estimate_planar_relative_pose` (the GEOM stage)
-and falls back to OpenCV's 5-point essential matrix only if that package is
-absent (or `use_geometry=False`, for comparisons), so homing and the triplet
-code do not care which one runs.
+`estimate_relpose` / `relpose_between` are the seam to the two-view geometry
+(`frontend.geometry.relpose.estimate_relative_pose`) that homing, the triplet
+code and the service share.
 
 Thresholds: YES/MAYBE come from measured ROC curves on simulated views with
 the true overlap known (see the constants below and `bench/target_roc.py`).
@@ -29,14 +27,17 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from dataclasses import dataclass, field
-from typing import Any, Mapping
+from dataclasses import dataclass
+from typing import Mapping
 
 import cv2
 import numpy as np
 
 from frontend.camera import PinholeCamera
 from frontend.features import Features, Matches, match
+from frontend.geometry.relpose import RelativePoseEstimate, RelPoseConfig, estimate_relative_pose
+from frontend.geometry.relpose_result import invalid
+from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)
 
@@ -59,12 +60,12 @@ MIN_VERIFY_MATCHES = 8
 HORIZON_MARGIN = 0.02  # ray y (down) below -0.02: at least ~1 degree above the horizon
 
 
-class TargetMatchError(ValueError):
+class TargetMatchError(VisnavError, ValueError):
     """Bad input to target matching."""
 
 
-class MatchLevel(enum.Enum):
-    """Slide 21's three-level answer."""
+class MatchLevel(enum.IntEnum):
+    """Slide 21's three-level answer, ordered (NO < MAYBE < YES): the one encoding of a target match level."""
 
     NO = 0
     MAYBE = 1
@@ -100,72 +101,13 @@ class TargetThresholds:
 
 
 # --------------------------------------------------------------------------- two-view seam
-@dataclass(frozen=True)
-class LocalRelativePose:
-    """Stand-in for `frontend.geometry.RelativePoseResult` (same field names), OpenCV 5-point based."""
+def estimate_relpose(rays_a: np.ndarray, rays_b: np.ndarray, config: RelPoseConfig | None = None,
+                     focal_px: float = 500.0, noise_scale: np.ndarray | None = None) -> RelativePoseEstimate:
+    """Relative pose a -> b from (N, 3) ideal-frame rays ordered best-first (`estimate_relative_pose`).
 
-    valid: bool
-    reason: str
-    bearing_rad: float = math.nan
-    dtheta_rad: float = math.nan
-    sigma_bearing_rad: float = math.inf
-    sigma_dtheta_rad: float = math.inf
-    correlation: float = 0.0
-    bearing_valid: bool = False
-    inliers: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    num_inliers: int = 0
-    model: str = "opencv5pt"
-
-
-def _geometry():
-    """(estimate_planar_relative_pose, RelPoseConfig) of the GEOM stage, or None if absent."""
-    try:
-        from frontend.geometry.relpose import RelPoseConfig, estimate_planar_relative_pose
-    except ImportError:
-        return None
-    return estimate_planar_relative_pose, RelPoseConfig
-
-
-def _opencv_relpose(rays_a: np.ndarray, rays_b: np.ndarray, threshold_rad: float) -> LocalRelativePose:
-    n = rays_a.shape[0]
-    if n < 5:
-        return LocalRelativePose(False, f"too few matches ({n} < 5)")
-    xa = rays_a[:, :2] / rays_a[:, 2:3]
-    xb = rays_b[:, :2] / rays_b[:, 2:3]
-    R = t = mask2 = None
-    why = "essential matrix estimation failed"
-    # OpenCV's 5-point solver can assert on near-degenerate samples (solvePoly) or
-    # return None (opencv#24482): retry with another robust method before giving up.
-    for method in (cv2.RANSAC, cv2.LMEDS):
-        try:
-            E, mask = cv2.findEssentialMat(xa, xb, np.eye(3), method=method, prob=0.999, threshold=threshold_rad)
-            if E is None or E.shape[0] < 3 or E.shape[1] != 3:
-                continue
-            _, R, t, mask2 = cv2.recoverPose(E[:3], xa, xb, np.eye(3), mask=mask.copy())
-            break
-        except cv2.error as exc:
-            why = f"essential matrix estimation failed ({str(exc).strip().splitlines()[-1][:80]})"
-    if R is None:
-        return LocalRelativePose(False, why)
-    inl = np.nonzero(mask2.ravel() > 0)[0]
-    if inl.size < 5:
-        return LocalRelativePose(False, f"too few inliers ({inl.size})")
-    # x_b = R x_a + t: camera b's centre in a's frame is -R^T t; body x = cam z, body y = -cam x.
-    c = (-R.T @ t).ravel()
-    bearing = math.atan2(-c[0], c[2])
-    dtheta = math.atan2(R[0, 2], R[2, 2])
-    sig = 1.0 / math.sqrt(inl.size) * 0.02
-    return LocalRelativePose(True, "ok", bearing, dtheta, sig * 5, sig, 0.0, True, inl.astype(np.int64), int(inl.size))
-
-
-def estimate_relpose(rays_a: np.ndarray, rays_b: np.ndarray, config: Any = None, focal_px: float = 500.0,
-                     use_geometry: bool = True, noise_scale: np.ndarray | None = None):
-    """Planar relative pose a -> b from (N, 3) ideal-frame rays ordered best-first.
-
-    Returns a `frontend.geometry.RelativePoseResult` when the GEOM stage is
-    installed, else a `LocalRelativePose` with the same fields. Body-frame
-    convention (DESIGN.md): bearing = direction from centre a to centre b, CCW
-    from a's forward; dtheta = heading_b - heading_a. `inliers` index the input rows.
+    Body-frame convention (DESIGN.md): bearing = direction from centre a to centre b, CCW from a's
+    forward; dtheta = heading_b - heading_a. `inliers` index the input rows.
+    config: default `RelPoseConfig(focal_px=focal_px)`.
     noise_scale: optional (N,) relative localisation noise of the rows (`Matches.noise_scale`).
     """
     ra = np.asarray(rays_a, dtype=float)
@@ -174,32 +116,27 @@ def estimate_relpose(rays_a: np.ndarray, rays_b: np.ndarray, config: Any = None,
         raise TargetMatchError(f"rays must be matching (N, 3) arrays, got {ra.shape} and {rb.shape}")
     if not (np.all(np.isfinite(ra)) and np.all(np.isfinite(rb))):
         raise TargetMatchError("rays contain NaN or infinite values")
-    geo = _geometry() if use_geometry else None
-    if geo is not None:
-        fn, cfg_cls = geo
-        if config is None:
-            config = cfg_cls(focal_px=float(focal_px))
-        return fn(ra, rb, order=np.arange(ra.shape[0]), noise_scale=noise_scale, config=config)
-    return _opencv_relpose(ra, rb, 1.5 / float(focal_px))
+    if config is None:
+        config = RelPoseConfig(focal_px=float(focal_px))
+    return estimate_relative_pose(ra, rb, order=np.arange(ra.shape[0]), noise_scale=noise_scale, config=config)
 
 
 def relpose_between(camera: PinholeCamera, fa: Features, fb: Features, matches: Matches | None = None,
-                    ratio: float = 0.8, config: Any = None, use_geometry: bool = True):
-    """Match (unless `matches` given) and estimate the planar relative pose a -> b.
+                    ratio: float = 0.8, config: RelPoseConfig | None = None
+                    ) -> tuple[Matches, RelativePoseEstimate]:
+    """Match (unless `matches` given) and estimate the relative pose a -> b.
 
     A camera with `planar_motion` False (its calibration measured an uneven floor) runs the
-    estimate with `RelPoseConfig.planar_motion` False. Returns (matches, result); `result.inliers`
+    estimate with `RelPoseConfig.planar_motion` False. Returns (matches, estimate); `estimate.inliers`
     index `matches`.
     """
     m = match(fa, fb, ratio=ratio) if matches is None else matches
     if len(m) == 0:
-        return m, LocalRelativePose(False, "no matches")
-    geo = _geometry() if use_geometry else None
-    if geo is not None:  # the camera's planar_motion (`RelPoseConfig.for_camera`)
-        config = (geo[1](focal_px=float(camera.fx_px)) if config is None else config).for_camera(camera)
+        return m, invalid("no matches")
+    config = (RelPoseConfig(focal_px=float(camera.fx_px)) if config is None else config).for_camera(camera)
     pa, pb = m.points(fa, fb)
     return m, estimate_relpose(camera.pixels_to_ideal_rays(pa), camera.pixels_to_ideal_rays(pb), config=config,
-                               focal_px=camera.fx_px, use_geometry=use_geometry, noise_scale=m.noise_scale(fa, fb))
+                               focal_px=camera.fx_px, noise_scale=m.noise_scale(fa, fb))
 
 
 # --------------------------------------------------------------------------- target matcher
@@ -228,7 +165,7 @@ class TargetMatch:
     num_inliers: int
     num_matches: int
     verified: bool = False
-    relpose: Any = None
+    relpose: RelativePoseEstimate | None = None
     matches: Matches | None = None
 
 
@@ -253,7 +190,7 @@ class TargetMatcher:
     """
 
     def __init__(self, targets: Mapping[int, Features], camera: PinholeCamera,
-                 thresholds: TargetThresholds | None = None, relpose_config: Any = None) -> None:
+                 thresholds: TargetThresholds | None = None, relpose_config: RelPoseConfig | None = None) -> None:
         self.thresholds = thresholds or TargetThresholds()
         self.camera = camera
         self.relpose_config = relpose_config

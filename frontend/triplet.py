@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from frontend.camera import tilt_rotation
+from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +48,7 @@ MIN_T_ANGLE_RAD = math.radians(1.5)
 HUBER_K = 1.5
 
 
-class TripletError(ValueError):
+class TripletError(VisnavError, ValueError):
     """Bad input to the triplet distance."""
 
 

@@ -57,3 +57,24 @@ def test_bad_parameters_are_refused():
         PinholeCamera(height_m=float("nan"))
     with pytest.raises(CameraModelError, match="finite"):
         PinholeCamera().undistort_pixels(np.array([[np.nan, 1.0]]))
+
+
+def test_principal_point_defaults_to_the_image_centre():
+    """cx, cy follow the image size when not given (pixel centres at integers), and stay when given."""
+    cam = PinholeCamera(width_px=1280, height_px=720, fx_px=900.0, fy_px=900.0)
+    assert (cam.cx_px, cam.cy_px) == (639.5, 359.5)
+    assert (PinholeCamera().cx_px, PinholeCamera().cy_px) == (319.5, 239.5)
+    assert PinholeCamera(width_px=800, cx_px=410.0).cx_px == 410.0
+    # a point straight ahead lands on the centre of the larger image
+    u, ok = cam.project_world(np.array([[3.0, 0.0, cam.height_m]]), (0.0, 0.0, 0.0))
+    assert ok[0]
+    np.testing.assert_allclose(u[0], [639.5, 359.5], atol=1e-9)
+    same = PinholeCamera.from_size(1280, 720, 900.0)
+    assert same == cam
+
+
+def test_camera_errors_are_visnav_errors():
+    from visnav.errors import VisnavError
+
+    with pytest.raises(VisnavError):
+        PinholeCamera(width_px=0)

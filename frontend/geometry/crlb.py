@@ -1,4 +1,4 @@
-"""Cramer-Rao lower bound on the planar relative pose (bearing, dtheta) (issue 3 benchmark).
+"""Cramer-Rao lower bound on the planar relative pose (bearing, dtheta).
 
 With isotropic Gaussian noise of standard deviation sigma on the image
 coordinates of both views, and the 3-D points as nuisance parameters, the
@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from visnav.se2 import wrap_angle
 
 from .planar_essential import normalise_rays, sampson_and_jacobian
 
@@ -43,7 +45,7 @@ def planar_crlb(bearing_rad: float, dtheta_rad: float, rays_a: np.ndarray, rays_
 
 def normalised_error_sq(err: np.ndarray, cov: np.ndarray) -> float:
     """Squared Mahalanobis distance e^T C^-1 e of a (2,) error (wrapped angles) under covariance C."""
-    e = np.array([math.remainder(float(err[0]), 2 * math.pi), math.remainder(float(err[1]), 2 * math.pi)])
+    e = np.array([wrap_angle(float(err[0])), wrap_angle(float(err[1]))])
     return float(e @ np.linalg.solve(cov, e))
 
 

@@ -1,4 +1,4 @@
-"""General (5-point) relative pose as the fallback when the planar model does not hold (issue 7).
+"""General (5-point) relative pose as the fallback when the planar model does not hold.
 
 PoseLib's `estimate_relative_pose` (5-point minimal solver in LO-RANSAC plus
 bundle refinement) on the same rays, reduced to the planar quantities the
@@ -17,6 +17,8 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+
+from visnav.se2 import angle_diff
 
 from .planar_essential import Rt_to_planar
 
@@ -109,8 +111,8 @@ def general_covariance(R: np.ndarray, t: np.ndarray, xa: np.ndarray, xb: np.ndar
         p = np.zeros(5)
         p[k] = eps
         b1, d1 = Rt_to_planar(*_perturb(R, t, B, p))
-        G[0, k] = math.remainder(b1 - b0, 2 * math.pi) / eps
-        G[1, k] = math.remainder(d1 - d0, 2 * math.pi) / eps
+        G[0, k] = angle_diff(b1, b0) / eps
+        G[1, k] = angle_diff(d1, d0) / eps
     return G @ cov5 @ G.T, sigma
 
 

@@ -1,4 +1,4 @@
-"""Compiled (numba) hot loops of the planar relative-pose pipeline (seed slides 14-15; issue 3: speed).
+"""Compiled (numba) hot loops of the planar relative-pose pipeline (seed slides 14-15).
 
 What each kernel computes is defined by its pure-numpy (or PoseLib) reference, which stays where it
 was and is what tests/geometry/test_kernels.py compares against:
@@ -8,20 +8,20 @@ was and is what tests/geometry/test_kernels.py compares against:
   a time and its own random stream, so individual draws differ;
 - `solve_2pt_one`: one row of `planar_essential.solve_2pt_closed`;
 - `refine_lm`: `refine.refine_planar` (same damping schedule, stopping rules, exact Jacobian);
-- `refine_rounds`: `relpose._refine_rounds_reference` (cheirality, LM, re-selection of inliers);
+- `refine_rounds`: `relpose_refine.refine_rounds_reference` (cheirality, LM, re-selection of inliers);
 - `sampson_res`: `SampsonData.residuals`; `sampson_rows`: the rows `SampsonData` precomputes;
   `depths`: `planar_essential.triangulate_depths`;
-- `plane_fit`: `relpose._plane_homography_reference` (`fit_planar_homography`, `transfer_errors`);
+- `plane_fit`: `relpose_plane.plane_homography_reference` (`fit_planar_homography`, `transfer_errors`);
 - `parallax_median_px`: the median of `planar_essential.parallax_px`;
 - `refine_general_rounds` / `lm_general`: `general.refine_general` (PoseLib's truncated-loss
   `refine_relative_pose`; same cost, analytic Jacobian, own damping: the same minimum);
 - `general_res`: `general.general_sampson`; `general_covariance`: `general.general_covariance`.
 
-Why compiled: on rendered room views a call of the pipeline was thousands of tiny numpy calls
-(PROSAC 0.9 ms, refinement rounds 0.9 ms, plane test 1.4 ms of 3.9 ms per call); compiled they
-cost a few percent of that. `cache=True` keeps the compiled code in numba's cache (`__pycache__`):
-the first import after this file changes compiles for about 20-40 s, later processes load it in
-about 1 s; `warm_up()` compiles/loads explicitly (benchmarks call it before timing).
+The kernels live in `kernels_planar`, `kernels_general` and `kernels_plane`; this module re-exports
+them. Why compiled and what it costs: docs/decisions/0207-compiled-kernels.md. `cache=True` keeps
+the compiled code in numba's cache (`__pycache__`): the first use after a kernel file changes
+compiles (logged once at INFO, `_jit`), later processes load it in about 1 s; `warm_up()`
+compiles/loads explicitly (benchmarks call it before timing).
 """
 
 

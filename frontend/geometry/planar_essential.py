@@ -32,15 +32,12 @@ import math
 
 import numpy as np
 
+from visnav.se2 import wrap_angle, wrap_angles
+
 log = logging.getLogger(__name__)
 
 # body -> ideal camera axes (cam x = -body y, cam y = -body z, cam z = body x)
 M_CAM_FROM_BODY = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
-
-
-def wrap_angle(a):
-    """Wrap angle(s) to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
 
 
 def rot_y(a: float) -> np.ndarray:
@@ -90,7 +87,7 @@ def _w_to_models(w: np.ndarray) -> np.ndarray:
     """(K, 4) w = (cos g, sin g, cos b, sin b) up to scale -> (K, 2) (bearing, dtheta)."""
     b = np.arctan2(w[:, 3], w[:, 2])
     g = np.arctan2(w[:, 1], w[:, 0])
-    return np.stack([b, wrap_angle(g + b)], axis=1)
+    return np.stack([b, wrap_angles(g + b)], axis=1)
 
 
 def solve_3pt_linear(xa: np.ndarray, xb: np.ndarray, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -319,7 +316,7 @@ def homography_planar_poses(H: np.ndarray) -> list[tuple[float, float]]:
         tx, tz = tx / nv, tz / nv
         # centre of b in frame a: c = -Ry(th)^T (tx, 0, tz)
         cc0, cc2 = -(c * tx - s * tz), -(s * tx + c * tz)
-        out.append((math.atan2(-cc0, cc2), math.remainder(th, 2 * math.pi)))
+        out.append((math.atan2(-cc0, cc2), wrap_angle(th)))
     return out
 
 
@@ -482,4 +479,4 @@ def solve_2pt_closed(xa: np.ndarray, xb: np.ndarray, samples: np.ndarray) -> tup
     g = np.where(uq, ang_x, ang_y)
     b = np.where(uq, ang_y, ang_x)
     order = np.argsort(idx2, kind="stable")
-    return np.stack([b, wrap_angle(g + b)], axis=1)[order], idx2[order]
+    return np.stack([b, wrap_angles(g + b)], axis=1)[order], idx2[order]

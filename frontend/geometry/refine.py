@@ -22,7 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .planar_essential import SampsonData, rot_y, wrap_angle
+from visnav.se2 import wrap_angle
+
+from .planar_essential import SampsonData, rot_y
 
 log = logging.getLogger(__name__)
 

@@ -14,11 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from visnav.se2 import angle_diff
+from visnav.se2 import angle_diff, wrap_angle
 
 from . import kernels
 from .general import GeneralFit, fit_from_refinement, refine_general
-from .planar_essential import SampsonData, parallax_px, planar_pose_to_Rt, triangulate_depths, wrap_angle
+from .planar_essential import SampsonData, parallax_px, planar_pose_to_Rt, triangulate_depths
 from .refine import RefineResult, refine_planar
 from .relpose_config import RelPoseConfig
 

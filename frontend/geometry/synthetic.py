@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from visnav.se2 import angle_diff
+
 
 @dataclass(frozen=True)
 class TwoViewScene:
@@ -49,7 +51,7 @@ def true_planar_pose(camera, wTa, wTb) -> tuple[float, float]:
     th = wTa[2]
     bx = math.cos(th) * d[0] + math.sin(th) * d[1]
     by = -math.sin(th) * d[0] + math.cos(th) * d[1]
-    dth = math.remainder(wTb[2] - wTa[2], 2 * math.pi)
+    dth = angle_diff(wTb[2], wTa[2])
     return math.atan2(by, bx), dth
 
 

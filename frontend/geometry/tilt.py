@@ -1,4 +1,4 @@
-"""Mount tilt from data: the robot's rotation axis seen in the camera frame (issue 7).
+"""Mount tilt from data: the robot's rotation axis seen in the camera frame.
 
 The planar model (seed slides 13-15) holds in a camera whose y axis is the
 robot's rotation axis. A real camera is pitched/rolled against it; in-place

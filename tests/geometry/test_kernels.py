@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from frontend.geometry import kernels
-from frontend.geometry.planar_essential import (SampsonData, normalise_rays, solve_2pt_closed, triangulate_depths,
-                                                wrap_angle)
+from frontend.geometry.planar_essential import SampsonData, normalise_rays, solve_2pt_closed, triangulate_depths
 from frontend.geometry.prosac import CallableProblem, SacConfig, Sampler, run_sac, run_sac_2pt_compiled
 from frontend.geometry.refine import refine_planar
 from frontend.geometry.relpose import RelPoseConfig
 from frontend.geometry.relpose_refine import refine_rounds, refine_rounds_reference
 from frontend.geometry.synthetic import two_views
+from visnav.se2 import wrap_angles
 
 SAME_TOL = 1e-10        # kernel vs reference on the same arithmetic (different summation order only)
 EXACT_RAD = 1e-9
@@ -43,7 +43,7 @@ def test_two_point_solutions_match_the_numpy_solver(camera):
         got.extend(out[:k].copy())
     got = np.array(got)
     assert got.shape == ref.shape
-    assert np.max(np.abs(wrap_angle(got - ref))) < SAME_TOL
+    assert np.max(np.abs(wrap_angles(got - ref))) < SAME_TOL
 
 
 def test_sampson_residuals_and_depths_match(camera):

@@ -131,8 +131,8 @@ def test_floor_tilt_is_the_angle_a_move_turns_the_up_axis():
 
 
 def test_calibrate_tilt_on_simulated_realistic_camera():
-    sim = pytest.importorskip("service.sim.robot")
-    world_mod = pytest.importorskip("service.sim.world")
+    from service.sim import robot as sim
+    from service.sim import world as world_mod
     world = world_mod.load_world(world_mod.shipped_world_path("room"))
     robot = sim.SimRobot(world, "realistic", seed=3)
     truth = robot.profile.camera

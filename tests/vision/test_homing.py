@@ -8,9 +8,9 @@ import pytest
 from frontend.features import extract
 from frontend.homing import HomingConfig, HomingError, camera_to_robot, home
 from service.mission.report import pose_to_frame, target_nees
+from service.sim import robot as sim_robot
+from service.sim import world as sim_world
 
-sim_world = pytest.importorskip("service.sim.world")
-sim_robot = pytest.importorskip("service.sim.robot")
 
 FINAL_POS_TOL_M = 0.05
 FINAL_YAW_TOL_DEG = 1.0
@@ -52,7 +52,7 @@ def test_homing_rejects_bad_input():
 
 
 def test_a_localised_goal_the_two_view_pose_contradicts_is_not_accepted():
-    """The realistic two_rooms mission (session 5 log) accepted a map localisation "at target 5" with the
+    """A recorded realistic two_rooms mission accepted a map localisation "at target 5" with the
     robot 0.29 m beside it and 8.4 deg off (a wall 1.7 m ahead: lateral offset and heading trade off in the
     resection). The two-view pose of that image to the target image says 8.5 deg: the goal is refused
     there, and confirmed at the target pose itself."""

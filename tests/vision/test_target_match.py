@@ -8,9 +8,9 @@ import pytest
 
 from frontend.features import extract
 from frontend.target_match import MatchLevel, TargetMatcher, TargetMatchError, TargetThresholds, estimate_relpose
+from service.sim import robot as sim_robot
+from service.sim import world as sim_world
 
-sim_world = pytest.importorskip("service.sim.world")
-sim_robot = pytest.importorskip("service.sim.robot")
 
 # The 150 ms budget is measured by bench/target_roc.py; a shared CI machine can only
 # check the design: coarse gate + top-K verification vs verifying all 20.
