@@ -289,3 +289,25 @@ def test_sampson_rows_match(camera):
     D, F = kernels.sampson_rows(xa, xb)
     np.testing.assert_array_equal(D, ref.D)
     np.testing.assert_array_equal(F, ref.F)
+
+
+def test_first_kernel_compilation_is_announced_once(caplog, monkeypatch):
+    """A compilation (a cache miss) of a geometry kernel logs one INFO line; later compilations stay quiet."""
+    import logging
+
+    from frontend.geometry import _jit
+
+    def probe_a(x):
+        return x + 1.0
+
+    def probe_b(x):
+        return x * 2.0
+
+    for fn in (probe_a, probe_b):
+        fn.__module__ = "frontend.geometry.probe"
+    monkeypatch.setattr(_jit, "_announced", False)
+    with caplog.at_level(logging.INFO, logger="frontend.geometry.kernels"):
+        assert _jit.njit(probe_a)(1.0) == 2.0
+        assert _jit.njit(probe_b)(1.0) == 2.0
+    lines = [r.getMessage() for r in caplog.records if r.name == "frontend.geometry.kernels"]
+    assert lines == [_jit.COMPILING_MESSAGE] == ["compiling the geometry kernels (first use, cached afterwards)"]

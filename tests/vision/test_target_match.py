@@ -91,3 +91,22 @@ def test_twenty_targets_without_reextraction(room, monkeypatch):
         brute_ms.append(time.perf_counter() - t0)
     assert calls == [] and len(res) == 20
     assert np.median(ours_ms) < MAX_TIME_RATIO_VS_BRUTE * np.median(brute_ms)
+
+
+def test_no_matches_is_an_invalid_estimate_without_numbers():
+    """Two images without a single match: an invalid typed estimate (no invented pose, no stand-in)."""
+    from frontend.camera import PinholeCamera
+    from frontend.features import Features
+    from frontend.geometry.relpose import MotionModel, RelativePoseEstimate
+    from frontend.target_match import relpose_between
+
+    empty = Features(np.zeros((0, 2)), np.zeros((0, 128), np.float32), np.zeros(0), np.zeros(0), (480, 640))
+    m, rel = relpose_between(PinholeCamera(), empty, empty)
+    assert len(m) == 0 and isinstance(rel, RelativePoseEstimate)
+    assert not rel.valid and rel.reason == "no matches" and rel.model is MotionModel.PLANAR
+    assert math.isnan(rel.bearing_rad) and math.isnan(rel.dtheta_rad) and rel.alternatives == ()
+
+
+def test_match_levels_are_ordered():
+    assert MatchLevel.NO < MatchLevel.MAYBE < MatchLevel.YES
+    assert [lv.name for lv in MatchLevel] == ["NO", "MAYBE", "YES"]
