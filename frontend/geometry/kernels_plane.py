@@ -64,7 +64,7 @@ def _transfer(H, xa, xb, idx, out):
 def plane_fit(xa, xb, idx, keep_thr, refits):
     """The plane test's homography: fit on rows idx, then up to `refits` refits on the rows it transfers
     better than keep_thr (stopping when fewer than 8 or the same rows). Returns (H, transfer errors of idx).
-    Reference: the loop at the top of `relpose._resolve_plane_ambiguity` (`fit_planar_homography`)."""
+    Reference: `relpose_plane.plane_homography_reference` (`fit_planar_homography`)."""
     n = idx.shape[0]
     herr = np.empty(n)
     H, ok = _homography_fit(xa, xb, idx)

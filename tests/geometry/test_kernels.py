@@ -123,7 +123,7 @@ def test_compiled_sac_degenerate_inputs():
 
 def test_pipeline_compiled_and_reference_agree_on_noisy_data(camera):
     ra, rb, (b, d) = _scene(camera, n=250, noise_px=NOISE_PX, n_out=100)
-    fast = estimate_planar_relative_pose_both(ra, rb)
+    fast = estimate_relative_pose_both(ra, rb)
     assert fast[0].valid and fast[1].valid
     for r in fast:
         assert _err(r.bearing_rad, b) < math.radians(1.0) and _err(r.dtheta_rad, d) < math.radians(0.3)
@@ -131,11 +131,11 @@ def test_pipeline_compiled_and_reference_agree_on_noisy_data(camera):
     assert abs(fast[0].num_inliers - fast[1].num_inliers) <= 3
 
 
-def estimate_planar_relative_pose_both(ra, rb):
-    from frontend.geometry.relpose import estimate_planar_relative_pose
+def estimate_relative_pose_both(ra, rb):
+    from frontend.geometry.relpose import estimate_relative_pose
 
-    return (estimate_planar_relative_pose(ra, rb, config=RelPoseConfig()),
-            estimate_planar_relative_pose(ra, rb, config=RelPoseConfig(compiled=False)))
+    return (estimate_relative_pose(ra, rb, config=RelPoseConfig()),
+            estimate_relative_pose(ra, rb, config=RelPoseConfig(compiled=False)))
 
 
 def _tilted_scene(camera, seed=31, n=200, n_out=60, noise_px=NOISE_PX):

@@ -7,7 +7,7 @@ import pytest
 
 from frontend.features import MATCH_NOISE_FLOOR_PX, match_noise_scale
 from frontend.geometry.planar_essential import SampsonData, normalise_rays
-from frontend.geometry.relpose import RelPoseConfig, estimate_planar_relative_pose
+from frontend.geometry.relpose import RelPoseConfig, estimate_relative_pose
 from frontend.geometry.synthetic import volume_points, true_planar_pose
 
 EXACT_RAD = 1e-9
@@ -51,7 +51,7 @@ def test_exact_data_with_weights_is_exact(camera):
     keep = np.nonzero(va & vb)[0][:150]
     ra, rb = camera.pixels_to_ideal_rays(pa[keep]), camera.pixels_to_ideal_rays(pb[keep])
     b_true, d_true = true_planar_pose(camera, WA, WB)
-    res = estimate_planar_relative_pose(ra, rb, noise_scale=rng.uniform(1, 10, keep.size))
+    res = estimate_relative_pose(ra, rb, noise_scale=rng.uniform(1, 10, keep.size))
     assert res.valid and res.bearing_valid and res.model == "planar"
     assert _err(res.bearing_rad, b_true) < EXACT_RAD and _err(res.dtheta_rad, d_true) < EXACT_RAD
 
@@ -63,8 +63,8 @@ def test_weights_reduce_error_under_heteroscedastic_noise(camera):
     e_w, e_u = [], []
     for _ in range(TRIALS):
         ra, rb, sigma = _heteroscedastic_pair(rng, camera)
-        rw = estimate_planar_relative_pose(ra, rb, noise_scale=sigma)
-        ru = estimate_planar_relative_pose(ra, rb)
+        rw = estimate_relative_pose(ra, rb, noise_scale=sigma)
+        ru = estimate_relative_pose(ra, rb)
         assert rw.valid and ru.valid and rw.bearing_valid and ru.bearing_valid
         e_w.append((_err(rw.bearing_rad, b_true), _err(rw.dtheta_rad, d_true)))
         e_u.append((_err(ru.bearing_rad, b_true), _err(ru.dtheta_rad, d_true)))
@@ -75,8 +75,8 @@ def test_weights_reduce_error_under_heteroscedastic_noise(camera):
 def test_weights_off_in_config_gives_the_unweighted_answer(camera):
     rng = np.random.default_rng(4)
     ra, rb, sigma = _heteroscedastic_pair(rng, camera)
-    off = estimate_planar_relative_pose(ra, rb, noise_scale=sigma, config=RelPoseConfig(match_weights=False))
-    none = estimate_planar_relative_pose(ra, rb)
+    off = estimate_relative_pose(ra, rb, noise_scale=sigma, config=RelPoseConfig(match_weights=False))
+    none = estimate_relative_pose(ra, rb)
     assert off.bearing_rad == none.bearing_rad and off.dtheta_rad == none.dtheta_rad
 
 
@@ -90,7 +90,7 @@ def test_bad_noise_scale_is_a_clear_error(camera, bad, msg):
     ra, rb, _ = _heteroscedastic_pair(rng, camera, 60)
     assert ra.shape[0] == 60
     with pytest.raises(ValueError, match=msg):
-        estimate_planar_relative_pose(ra, rb, noise_scale=bad)
+        estimate_relative_pose(ra, rb, noise_scale=bad)
 
 
 def test_match_noise_scale_follows_keypoint_size():
@@ -117,8 +117,8 @@ def test_weights_reduce_error_of_the_general_estimate(camera):
     for _ in range(TRIALS // 2):
         ra, rb, sigma = _heteroscedastic_pair(rng, camera)
         rb = rb @ T.T
-        rw = estimate_planar_relative_pose(ra, rb, noise_scale=sigma)
-        ru = estimate_planar_relative_pose(ra, rb, noise_scale=sigma, config=off)
+        rw = estimate_relative_pose(ra, rb, noise_scale=sigma)
+        ru = estimate_relative_pose(ra, rb, noise_scale=sigma, config=off)
         assert rw.model == ru.model == "general" and rw.bearing_valid and ru.bearing_valid
         assert rw.diagnostics["general_weighted"] and not ru.diagnostics["general_weighted"]
         e_w.append((_err(rw.bearing_rad, b_true), _err(rw.dtheta_rad, d_true)))

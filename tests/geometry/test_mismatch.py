@@ -1,4 +1,4 @@
-"""Planar-model mismatch detection (issue 7): a non-planar pair picks the general model, a planar pair keeps planar."""
+"""Planar-model mismatch detection: a non-planar pair picks the general model, a planar pair keeps planar."""
 
 import math
 
@@ -7,7 +7,7 @@ import numpy as np
 from frontend.camera import PinholeCamera
 from frontend.geometry.general import estimate_general
 from frontend.geometry.planar_essential import normalise_rays
-from frontend.geometry.relpose import RelPoseConfig, estimate_planar_relative_pose
+from frontend.geometry.relpose import RelPoseConfig, estimate_relative_pose
 from frontend.geometry.synthetic import two_views
 
 NOISE_PX = 0.3
@@ -32,7 +32,7 @@ def test_planar_pair_keeps_planar_model():
     cam = PinholeCamera()
     ra, rb, _, _, (bearing, dtheta) = two_views(rng, cam, *PAIR, n=300, noise_px=NOISE_PX)
     ra, rb = _with_outliers(rng, ra, rb, 100)
-    res = estimate_planar_relative_pose(ra, rb)
+    res = estimate_relative_pose(ra, rb)
     assert res.valid and res.model == "planar"
     assert res.diagnostics["mismatch_sigma_ratio"] < RelPoseConfig().mismatch_sigma_ratio
     assert _err_deg(res.bearing_rad, bearing) < GENERAL_BEARING_TOL_DEG
@@ -69,11 +69,11 @@ def test_non_planar_pair_picks_general_model_and_says_so():
     ra, rb, pa, pb, (bearing, dtheta) = two_views(rng, true_cam, *PAIR, n=300, noise_px=NOISE_PX)
     ra, rb = assumed.pixels_to_ideal_rays(pa), assumed.pixels_to_ideal_rays(pb)
     ra, rb = _with_outliers(rng, ra, rb, 100)
-    res = estimate_planar_relative_pose(ra, rb)
+    res = estimate_relative_pose(ra, rb)
     assert res.valid and res.bearing_valid
     assert res.model == "general"
     assert res.diagnostics["mismatch_sigma_ratio"] > RelPoseConfig().mismatch_sigma_ratio
-    planar_only = estimate_planar_relative_pose(ra, rb, config=RelPoseConfig(mismatch_check=False))
+    planar_only = estimate_relative_pose(ra, rb, config=RelPoseConfig(mismatch_check=False))
     # the general estimate is the better one (in the tilted camera frame the motion is still nearly planar)
     assert _err_deg(res.dtheta_rad, dtheta) < GENERAL_DTHETA_TOL_DEG
     assert _err_deg(res.bearing_rad, bearing) < GENERAL_BEARING_TOL_DEG
@@ -108,7 +108,7 @@ def test_turn_in_place_on_a_tilted_camera_reports_no_bearing():
     pose_b = (c * (math.cos(tha) - math.cos(thb)), c * (math.sin(tha) - math.sin(thb)), thb)
     ra, rb, pa, pb, (_, dtheta) = two_views(rng, true_cam, pose_a, pose_b, n=300, noise_px=NOISE_PX)
     ra, rb = assumed.pixels_to_ideal_rays(pa), assumed.pixels_to_ideal_rays(pb)
-    res = estimate_planar_relative_pose(ra, rb)
+    res = estimate_relative_pose(ra, rb)
     assert res.valid and not res.bearing_valid, res.reason
     assert res.model == "general", res.reason
     assert res.reason.startswith("pure rotation"), res.reason
@@ -128,7 +128,7 @@ def test_clear_mismatch_gets_the_wide_general_search():
     """A clear mismatch (noise ratio far above the marginal band) runs the wide 5-point search; off, the narrow one."""
     ra, rb, (bearing, dtheta) = _tilted_pair(34)
     for wide in (True, False):
-        res = estimate_planar_relative_pose(ra, rb, config=RelPoseConfig(general_wide=wide))
+        res = estimate_relative_pose(ra, rb, config=RelPoseConfig(general_wide=wide))
         assert res.valid and res.bearing_valid and res.model == "general"
         assert res.diagnostics["mismatch_sigma_ratio"] > RelPoseConfig().general_wide_sigma_ratio
         assert res.diagnostics["general_wide"] is wide
@@ -140,7 +140,7 @@ def test_marginal_mismatch_keeps_the_narrow_search():
     """With the marginal band widened to every mismatch, the same pair takes the narrow search and says so."""
     ra, rb, (bearing, dtheta) = _tilted_pair(34)
     cfg = RelPoseConfig(general_wide=True, general_wide_sigma_ratio=math.inf, general_wide_inlier_ratio=math.inf)
-    res = estimate_planar_relative_pose(ra, rb, config=cfg)
+    res = estimate_relative_pose(ra, rb, config=cfg)
     assert res.valid and res.model == "general"
     assert res.diagnostics["general_marginal"] and not res.diagnostics["general_wide"]
     assert _err_deg(res.bearing_rad, bearing) < GENERAL_BEARING_TOL_DEG
@@ -155,7 +155,7 @@ def test_ambiguous_single_plane_start_keeps_the_narrow_search():
     true_cam, assumed = _tilted_cameras()
     wTa, wTb = (4.0, 3.0, -math.pi / 2), (4.4, 2.2, -math.pi / 2 + 0.3)
     pa, pb = single_wall_pixels(rng, true_cam, wTa, wTb, NOISE_PX)
-    res = estimate_planar_relative_pose(assumed.pixels_to_ideal_rays(pa), assumed.pixels_to_ideal_rays(pb),
+    res = estimate_relative_pose(assumed.pixels_to_ideal_rays(pa), assumed.pixels_to_ideal_rays(pb),
                                         config=RelPoseConfig(general_wide=True))
     assert res.model == "general" and res.diagnostics.get("alternatives")
     assert res.diagnostics["general_wide"] is False

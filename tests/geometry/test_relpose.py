@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from frontend.camera import PinholeCamera
-from frontend.geometry.relpose import RelPoseConfig, estimate_planar_relative_pose, relative_pose_from_pixels
+from frontend.geometry.relpose import RelPoseConfig, estimate_relative_pose, relative_pose_from_pixels
 from frontend.geometry.synthetic import two_views
 
 EXACT_RAD = 1e-9
@@ -33,7 +33,7 @@ def _err(a, b):
 def test_exact_data_known_answer(solver, sampler, wTa, wTb, camera):
     rng = np.random.default_rng(10)
     ra, rb, _, _, (bearing, dtheta) = two_views(rng, camera, wTa, wTb, n=120)
-    res = estimate_planar_relative_pose(ra, rb, config=RelPoseConfig(solver=solver, sampler=sampler))
+    res = estimate_relative_pose(ra, rb, config=RelPoseConfig(solver=solver, sampler=sampler))
     assert res.valid and res.bearing_valid and res.reason == "" and res.model == "planar"
     assert _err(res.bearing_rad, bearing) < EXACT_RAD
     assert _err(res.dtheta_rad, dtheta) < EXACT_RAD
@@ -66,7 +66,7 @@ def test_order_argument_maps_inliers_to_input_indices(camera):
     rng = np.random.default_rng(12)
     ra, rb, *_ = two_views(rng, camera, *PAIRS[2], n=80)
     perm = rng.permutation(len(ra))
-    res = estimate_planar_relative_pose(ra, rb, order=perm)
+    res = estimate_relative_pose(ra, rb, order=perm)
     assert res.valid
     np.testing.assert_array_equal(res.inliers, np.arange(len(ra)))
 
@@ -74,7 +74,7 @@ def test_order_argument_maps_inliers_to_input_indices(camera):
 @pytest.mark.parametrize("n", [0, 1, 2])
 def test_too_few_matches(n):
     rays = np.tile([[0.0, 0.1, 1.0]], (n, 1))
-    res = estimate_planar_relative_pose(rays, rays)
+    res = estimate_relative_pose(rays, rays)
     assert not res.valid
     assert res.reason == f"too few matches ({n} < 3)"
 
@@ -82,14 +82,14 @@ def test_too_few_matches(n):
 def test_nan_coordinates_raise_clear_error(camera):
     rays = np.array([[0.0, 0.1, 1.0], [0.1, 0.2, 1.0], [np.nan, 0.0, 1.0]])
     with pytest.raises(ValueError, match="rays_a has 1 non-finite"):
-        estimate_planar_relative_pose(rays, np.nan_to_num(rays))
+        estimate_relative_pose(rays, np.nan_to_num(rays))
     with pytest.raises(ValueError, match="non-finite"):
         relative_pose_from_pixels(camera, np.array([[1.0, 2.0], [np.nan, 3.0], [4, 5]]), np.ones((3, 2)))
 
 
 def test_shape_mismatch_raises():
     with pytest.raises(ValueError, match="same shape"):
-        estimate_planar_relative_pose(np.tile([0, 0.1, 1.0], (5, 1)), np.tile([0, 0.1, 1.0], (4, 1)))
+        estimate_relative_pose(np.tile([0, 0.1, 1.0], (5, 1)), np.tile([0, 0.1, 1.0], (4, 1)))
 
 
 def test_identical_images_give_zero_rotation_and_no_bearing(camera):
@@ -106,7 +106,7 @@ def test_pure_rotation_keeps_dtheta(camera):
     rng = np.random.default_rng(14)
     wTa, wTb = (0.0, 0.0, 0.2), (0.0, 0.0, 0.2 + math.radians(20))
     ra, rb, _, _, (_, dtheta) = two_views(rng, camera, wTa, wTb, n=150, noise_px=0.3)
-    res = estimate_planar_relative_pose(ra, rb)
+    res = estimate_relative_pose(ra, rb)
     assert res.valid and not res.bearing_valid
     assert "pure rotation" in res.reason
     assert abs(math.degrees(res.dtheta_rad - dtheta)) < 0.05
@@ -118,7 +118,7 @@ def test_points_on_the_horizon_line_are_degenerate():
     x = np.linspace(-0.5, 0.5, 30)
     ra = np.stack([x, np.zeros_like(x), np.ones_like(x)], axis=1)
     rb = np.stack([x + 0.05, np.zeros_like(x), np.ones_like(x)], axis=1)
-    res = estimate_planar_relative_pose(ra / np.linalg.norm(ra, axis=1, keepdims=True),
+    res = estimate_relative_pose(ra / np.linalg.norm(ra, axis=1, keepdims=True),
                                         rb / np.linalg.norm(rb, axis=1, keepdims=True))
     assert not res.valid or not res.bearing_valid
     assert res.reason
@@ -153,7 +153,7 @@ def test_covariance_is_positive_definite_and_scales_with_noise(camera):
     sig = []
     for noise in (0.25, 1.0):
         ra, rb, *_ = two_views(np.random.default_rng(16), camera, *PAIRS[1], n=200, noise_px=noise)
-        res = estimate_planar_relative_pose(ra, rb, config=RelPoseConfig(threshold_px=4.0))
+        res = estimate_relative_pose(ra, rb, config=RelPoseConfig(threshold_px=4.0))
         assert res.valid
         np.linalg.cholesky(res.covariance)
         sig.append(res.sigma_dtheta_rad)
@@ -193,3 +193,14 @@ def test_single_wall_stays_ambiguous_on_a_camera_without_planar_motion():
     res = relative_pose_from_pixels(cam.with_planar_motion(False), pa, pb)
     assert not res.valid and res.reason.startswith("ambiguous")
     assert len(res.alternatives) == 2
+
+
+def test_former_names_stay_importable():
+    """The former names are aliases of the new ones (consumers outside the front end still use them)."""
+    from frontend.geometry import relpose
+
+    assert relpose.estimate_planar_relative_pose is relpose.estimate_relative_pose
+    assert relpose.RelativePoseResult is relpose.RelativePoseEstimate
+    res = relpose.estimate_relative_pose(np.tile([0.0, 0.0, 1.0], (2, 1)), np.tile([0.0, 0.0, 1.0], (2, 1)))
+    assert res.model is relpose.MotionModel.PLANAR and res.model == "planar"
+    assert not res.valid and res.reason == "too few matches (2 < 3)" and math.isnan(res.dtheta_rad)

@@ -1,4 +1,4 @@
-"""Mount tilt from rotation axes (issue 7): conventions, exact recovery, closed loop on a fake and the simulated robot."""
+"""Mount tilt from rotation axes: conventions, exact recovery, closed loop on a fake and the simulated robot."""
 
 import math
 
