@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 
 from frontend.geometry import kernels
-from frontend.geometry.planar_essential import (SampsonData, normalise_rays, solve_2pt_closed, triangulate_depths,
-                                                wrap_angle)
+from frontend.geometry.planar_essential import SampsonData, normalise_rays, solve_2pt_closed, triangulate_depths
 from frontend.geometry.prosac import CallableProblem, SacConfig, Sampler, run_sac, run_sac_2pt_compiled
 from frontend.geometry.refine import refine_planar
-from frontend.geometry.relpose import RelPoseConfig, _refine_rounds, _refine_rounds_reference
+from frontend.geometry.relpose import RelPoseConfig
+from frontend.geometry.relpose_refine import refine_rounds, refine_rounds_reference
 from frontend.geometry.synthetic import two_views
+from visnav.se2 import wrap_angles
 
 SAME_TOL = 1e-10        # kernel vs reference on the same arithmetic (different summation order only)
 EXACT_RAD = 1e-9
@@ -42,7 +43,7 @@ def test_two_point_solutions_match_the_numpy_solver(camera):
         got.extend(out[:k].copy())
     got = np.array(got)
     assert got.shape == ref.shape
-    assert np.max(np.abs(wrap_angle(got - ref))) < SAME_TOL
+    assert np.max(np.abs(wrap_angles(got - ref))) < SAME_TOL
 
 
 def test_sampson_residuals_and_depths_match(camera):
@@ -76,8 +77,8 @@ def test_refine_rounds_match_the_reference(pure_rotation, camera):
     thr = 1.5 / 500.0
     mask = np.abs(data.residuals(b + math.pi + 0.02, d + 0.01)) < 3 * thr  # start on the flipped bearing
     cfg = RelPoseConfig()
-    ref = _refine_rounds_reference(b + math.pi + 0.02, d + 0.01, mask, ra, rb, data, thr, pure_rotation, cfg, 2)
-    got = _refine_rounds(b + math.pi + 0.02, d + 0.01, mask, ra, rb, data, thr, pure_rotation, cfg, 2)
+    ref = refine_rounds_reference(b + math.pi + 0.02, d + 0.01, mask, ra, rb, data, thr, pure_rotation, cfg, 2)
+    got = refine_rounds(b + math.pi + 0.02, d + 0.01, mask, ra, rb, data, thr, pure_rotation, cfg, 2)
     assert abs(got[0] - ref[0]) < SAME_TOL and abs(got[1] - ref[1]) < SAME_TOL
     assert np.array_equal(got[2], ref[2]) and np.array_equal(got[3].mask, ref[3].mask)
     np.testing.assert_allclose(got[3].residuals, ref[3].residuals, rtol=0, atol=SAME_TOL)
@@ -122,7 +123,7 @@ def test_compiled_sac_degenerate_inputs():
 
 def test_pipeline_compiled_and_reference_agree_on_noisy_data(camera):
     ra, rb, (b, d) = _scene(camera, n=250, noise_px=NOISE_PX, n_out=100)
-    fast = estimate_planar_relative_pose_both(ra, rb)
+    fast = estimate_relative_pose_both(ra, rb)
     assert fast[0].valid and fast[1].valid
     for r in fast:
         assert _err(r.bearing_rad, b) < math.radians(1.0) and _err(r.dtheta_rad, d) < math.radians(0.3)
@@ -130,11 +131,11 @@ def test_pipeline_compiled_and_reference_agree_on_noisy_data(camera):
     assert abs(fast[0].num_inliers - fast[1].num_inliers) <= 3
 
 
-def estimate_planar_relative_pose_both(ra, rb):
-    from frontend.geometry.relpose import estimate_planar_relative_pose
+def estimate_relative_pose_both(ra, rb):
+    from frontend.geometry.relpose import estimate_relative_pose
 
-    return (estimate_planar_relative_pose(ra, rb, config=RelPoseConfig()),
-            estimate_planar_relative_pose(ra, rb, config=RelPoseConfig(compiled=False)))
+    return (estimate_relative_pose(ra, rb, config=RelPoseConfig()),
+            estimate_relative_pose(ra, rb, config=RelPoseConfig(compiled=False)))
 
 
 def _tilted_scene(camera, seed=31, n=200, n_out=60, noise_px=NOISE_PX):
@@ -177,7 +178,7 @@ def test_general_refinement_matches_poselib(camera):
 
 
 def test_plane_homography_matches_the_reference(camera):
-    from frontend.geometry.relpose import _plane_homography_reference
+    from frontend.geometry.relpose_plane import plane_homography_reference
 
     rng = np.random.default_rng(32)
     # points on one vertical plane (z = 4 m in view a) plus off-plane points, planar motion
@@ -191,7 +192,7 @@ def test_plane_homography_matches_the_reference(camera):
     mask = np.ones(190, dtype=bool)
     mask[::7] = False
     keep = 4.5 / 500.0
-    H_ref, e_ref = _plane_homography_reference(xa[mask], xb[mask], keep)
+    H_ref, e_ref = plane_homography_reference(xa[mask], xb[mask], keep)
     H, e = kernels.plane_fit(xa, xb, np.nonzero(mask)[0], keep, 2)
     np.testing.assert_allclose(H, H_ref, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(e, e_ref, rtol=1e-8, atol=1e-12)
@@ -288,3 +289,25 @@ def test_sampson_rows_match(camera):
     D, F = kernels.sampson_rows(xa, xb)
     np.testing.assert_array_equal(D, ref.D)
     np.testing.assert_array_equal(F, ref.F)
+
+
+def test_first_kernel_compilation_is_announced_once(caplog, monkeypatch):
+    """A compilation (a cache miss) of a geometry kernel logs one INFO line; later compilations stay quiet."""
+    import logging
+
+    from frontend.geometry import _jit
+
+    def probe_a(x):
+        return x + 1.0
+
+    def probe_b(x):
+        return x * 2.0
+
+    for fn in (probe_a, probe_b):
+        fn.__module__ = "frontend.geometry.probe"
+    monkeypatch.setattr(_jit, "_announced", False)
+    with caplog.at_level(logging.INFO, logger="frontend.geometry.kernels"):
+        assert _jit.njit(probe_a)(1.0) == 2.0
+        assert _jit.njit(probe_b)(1.0) == 2.0
+    lines = [r.getMessage() for r in caplog.records if r.name == "frontend.geometry.kernels"]
+    assert lines == [_jit.COMPILING_MESSAGE] == ["compiling the geometry kernels (first use, cached afterwards)"]
