@@ -64,6 +64,7 @@ from factors.measurements import (
     check_sigma,
 )
 from factors.results import PoseQueries
+from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +134,7 @@ class EstimatorConfig:
         return p
 
 
-class UpdateFailed(RuntimeError):
+class UpdateFailed(VisnavError, RuntimeError):
     """iSAM2 refused an update (the message says why); the estimator has been rebuilt without it."""
 
 

@@ -24,11 +24,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from factors.measurements import MeasurementError
+from visnav.errors import VisnavError
 
 GRAPH_FORMAT_VERSION = 1
 
 
-class GraphError(ValueError):
+class GraphError(VisnavError, ValueError):
     """A TargetGraph document or query is malformed."""
 
 

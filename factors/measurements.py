@@ -4,7 +4,8 @@ Every measurement names the graph nodes it constrains with a `NodeKey`: robot
 poses X(k), the reference pose R (seed slide 30) and target poses T(i). They
 are frozen dataclasses, validated on construction, so a NaN or a
 non-positive-definite covariance is refused with a clear `MeasurementError`
-before it can reach GTSAM (issue 4).
+before it can reach GTSAM. Front-end estimates become measurements through
+`factors.policy` (the sigma floors of every source in one table).
 
 Conventions (DESIGN.md): metres, radians, poses (x, y, theta) with theta CCW
 from +x; relative quantities are expressed in the body frame of `from_key`.
@@ -19,8 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from visnav.errors import VisnavError
 
-class MeasurementError(ValueError):
+
+class MeasurementError(VisnavError, ValueError):
     """A measurement is malformed: non-finite value, bad sigma, bad covariance, bad key."""
 
 
@@ -166,20 +169,6 @@ class RelativePose:
         """(2, 2) covariance of (bearing, dtheta)."""
         sb, st, r = self.sigma_bearing_rad, self.sigma_dtheta_rad, self.correlation
         return np.array([[sb * sb, r * sb * st], [r * sb * st, st * st]])
-
-    @classmethod
-    def from_estimate(cls, from_key: NodeKey, to_key: NodeKey, est, use_bearing: bool, min_sigma_bearing_rad: float,
-                      min_sigma_dtheta_rad: float, solution: tuple[float, float] | None = None) -> "RelativePose":
-        """From a front-end estimate (any object with `bearing_rad`, `dtheta_rad`, `sigma_bearing_rad`,
-        `sigma_dtheta_rad`, `correlation`): sigmas floored at the minima, correlation kept within +-0.99;
-        without the bearing only dtheta counts (bearing 0, sigma 1, no correlation). `solution` = (bearing,
-        dtheta) replaces the estimate's own values (one of an ambiguous estimate's alternatives)."""
-        b, d = (float(est.bearing_rad), float(est.dtheta_rad)) if solution is None else map(float, solution)
-        sd = max(float(est.sigma_dtheta_rad), min_sigma_dtheta_rad)
-        if not use_bearing:
-            return cls(from_key, to_key, 0.0, d, 1.0, sd, 0.0, False)
-        return cls(from_key, to_key, b, d, max(float(est.sigma_bearing_rad), min_sigma_bearing_rad), sd,
-                   float(np.clip(est.correlation, -0.99, 0.99)), True)
 
 
 @dataclass(frozen=True)

@@ -192,10 +192,7 @@ def cmd_reoptimize(args: argparse.Namespace) -> int:
 
 
 def cmd_calibrate_sic(args: argparse.Namespace) -> int:
-    try:
-        from service.mission.sic import calibrate_sic_main  # type: ignore[attr-defined]
-    except ImportError:
-        raise SystemExit("visnav calibrate-sic: service.mission.sic.calibrate_sic_main is not available yet")
+    from service.sim.sic_calibration import calibrate_sic_main
     return int(calibrate_sic_main(args) or 0)
 
 

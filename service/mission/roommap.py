@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from visnav.errors import VisnavError
+
 log = logging.getLogger(__name__)
 
 EDGE_CELL_WEIGHT = 3.0
@@ -24,7 +26,7 @@ EDGE_CELL_WEIGHT = 3.0
 one cell (0.1 m) more off obstacles where there is room (the planning radius is bare: a driver stopping earlier bumps)."""
 
 
-class RoomMapError(ValueError):
+class RoomMapError(VisnavError, ValueError):
     """A room map is malformed or a query falls outside it."""
 
 

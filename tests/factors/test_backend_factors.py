@@ -126,19 +126,3 @@ def test_keys_round_trip():
     for k in (robot(0), robot(98765), REFERENCE, target(7)):
         assert from_gtsam(to_gtsam(k)) == k
     assert isinstance(from_gtsam(to_gtsam(target(2))), NodeKey)
-
-
-def test_relative_pose_from_a_front_end_estimate_floors_sigmas_and_drops_an_unused_bearing():
-    from types import SimpleNamespace
-
-    a, b = robot(1), robot(2)
-    est = SimpleNamespace(bearing_rad=0.3, dtheta_rad=-0.1, sigma_bearing_rad=1e-4, sigma_dtheta_rad=0.02,
-                          correlation=1.0)
-    m = RelativePose.from_estimate(a, b, est, True, 2e-3, 2e-4)
-    assert (m.bearing_rad, m.dtheta_rad, m.sigma_bearing_rad, m.sigma_dtheta_rad) == (0.3, -0.1, 2e-3, 0.02)
-    assert m.correlation == 0.99 and m.bearing_valid
-    m = RelativePose.from_estimate(a, b, est, False, 2e-3, 0.05)
-    assert (m.bearing_rad, m.sigma_bearing_rad, m.correlation, m.bearing_valid) == (0.0, 1.0, 0.0, False)
-    assert m.sigma_dtheta_rad == 0.05
-    m = RelativePose.from_estimate(a, b, est, True, 2e-3, 2e-4, solution=(-0.2, 0.4))
-    assert (m.bearing_rad, m.dtheta_rad) == (-0.2, 0.4)

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from service.mission.sic import (DATA_PATH, MAYBE, NO, YES, SicError, SingleImageCover, analytic_sic, load_sic,
-                                 sample_views)
+from service.mission.sic import DATA_PATH, MAYBE, NO, YES, SicError, SingleImageCover, analytic_sic, load_sic
+from service.sim.sic_calibration import sample_views
 
 SYMMETRY_MIN_AGREEMENT = 0.8
 
