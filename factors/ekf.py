@@ -52,7 +52,6 @@ from factors.measurements import (
     PosePrior,
     Range,
     RelativePose,
-    check_covariance,
 )
 from factors.results import PoseQueries
 

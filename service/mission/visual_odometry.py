@@ -27,13 +27,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from factors.measurements import NodeKey, RelativePose
+from factors.policy import (
+    MeasurementSource,
+    relative_pose_measurement,
+    rotation_measurement,
+)
 from frontend.features import Features, extract, match
+from frontend.target_match import relpose_between
+from visnav.se2 import wrap_angle, wrap_angles
 
 log = logging.getLogger(__name__)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, tol_rad: float = math.radians(0.5)):
@@ -52,7 +55,7 @@ def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, 
     pa, pb = m.points(fa, fb)
     ra, rb = camera.pixels_to_ideal_rays(pa), camera.pixels_to_ideal_rays(pb)
     d = np.arctan2(rb[:, 0], rb[:, 2]) - np.arctan2(ra[:, 0], ra[:, 2])
-    d = (d + math.pi) % (2 * math.pi) - math.pi
+    d = wrap_angles(d)
     med = float(np.median(d))
     inl = np.abs(d - med) < tol_rad
     if int(inl.sum()) < min_inliers:
@@ -65,7 +68,7 @@ def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, 
 
 @dataclass(frozen=True)
 class VisualOdometryConfig:
-    """Thresholds of `VisualOdometer`."""
+    """Thresholds of `VisualOdometer`; the sigma floors of turns and legs are `factors.policy`'s."""
 
     downscale: int = 2
     """turn steps' features on the image shrunk by this factor (`frontend.features.extract`): 4x less
@@ -82,13 +85,6 @@ class VisualOdometryConfig:
     min_inliers: int = 30
     """a leg's relative pose needs this many inliers (the relocalisation's keyframes use 40, wrong poses were
     seen with up to ~14)."""
-    min_sigma_dtheta_deg: float = 0.1
-    """floor on a turn step's sigma (the relocalisation's panorama links use the same)."""
-    leg_min_sigma_dtheta_deg: float = 0.3
-    min_sigma_bearing_deg: float = 0.5
-    """floors on a leg's sigmas: the worst of 36 measured legs was 1.4 deg off with a claimed 0.13 deg
-    (see `_measure_leg`); with 0.3 it is a 5-sigma error, not 11, and a leg is still 3x better than its
-    odometry (1 sigma 0.1 deg + 0.57 deg per metre)."""
 
 
 @dataclass
@@ -160,13 +156,12 @@ class VisualOdometer:
             if rot is None:
                 continue
             dth, sig, _ = rot
-            if abs(_wrap(dth - rep.beta_rad)) > self._gate_rad(rep.sigma_beta_rad):
+            if abs(wrap_angle(dth - rep.beta_rad)) > self._gate_rad(rep.sigma_beta_rad):
                 self.counts.rejected += 1
                 log.debug("turn %s->%s: vision %.2f deg vs odometry %.2f deg: outside the gate", ka, kb,
                           math.degrees(dth), math.degrees(rep.beta_rad))
                 continue
-            sig = max(sig, math.radians(c.min_sigma_dtheta_deg))
-            self.counts.turns_added += self._add(RelativePose(ka, kb, 0.0, dth, 1.0, sig, 0.0, False))
+            self.counts.turns_added += self._add(rotation_measurement(ka, kb, dth, sig, MeasurementSource.DRIVE_VO_TURN))
         if dist_m > 0.0 or rep is None:
             rep, ka, fa, kb, fb = self._step(0.0, dist_m, leg, leg)
             if rep.dist_m >= c.min_leg_m:
@@ -185,8 +180,6 @@ class VisualOdometer:
         the global fit's covariance was overconfident on the worst, hence the leg's sigma floors.
         A fit seeded with the odometry instead (local, no global search) was worse: p90 2.0 deg.
         """
-        from frontend.target_match import relpose_between
-
         c = self.cfg
         try:
             _, rel = relpose_between(self.ctx.camera, fa, fb)
@@ -205,15 +198,14 @@ class VisualOdometer:
         # a straight leg: travel along the heading after the turn, so bearing and dtheta are both the
         # leg's heading error (zero as commanded)
         near = [(b, d) for b, d in sols if math.isfinite(b) and math.isfinite(d)
-                and abs(_wrap(d - rep.beta_rad)) <= gate and abs(_wrap(b)) <= gate]
+                and abs(wrap_angle(d - rep.beta_rad)) <= gate and abs(wrap_angle(b)) <= gate]
         if len(near) != 1:
             self.counts.rejected += bool(sols)
             log.debug("leg %s->%s: %d of the solutions %s within the gate %.2f deg: not used", ka, kb, len(near),
                       [(round(math.degrees(b), 2), round(math.degrees(d), 2)) for b, d in sols], math.degrees(gate))
             return
-        self.counts.legs_added += self._add(RelativePose.from_estimate(
-            ka, kb, rel, True, math.radians(c.min_sigma_bearing_deg), math.radians(c.leg_min_sigma_dtheta_deg),
-            solution=near[0]))
+        self.counts.legs_added += self._add(relative_pose_measurement(
+            ka, kb, rel, MeasurementSource.DRIVE_VO_LEG, use_bearing=True, solution=near[0]))
 
 
 __all__ = ["VisualOdometer", "VisualOdometryConfig", "VisualOdometryCounts", "rotation_between"]

@@ -1,0 +1,122 @@
+"""Arrivals: homing onto a known pose's image and the coincidence it adds (seed slides 17, 30, 33-34, 36)."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from factors.measurements import NodeKey, NodeKind, target
+from factors.policy import coincidence_measurement
+from frontend.features import Features, extract
+from frontend.homing import home
+from frontend.target_match import MatchLevel, TargetMatcher
+from service.mission.reloc import heading_sigma_rad, position_sigma_m
+from service.mission.results import HomingEvent, HomingKind
+from visnav.se2 import wrap_angle
+
+log = logging.getLogger(__name__)
+
+
+def known_matcher(known: dict[int, tuple[NodeKey, Features]], camera) -> TargetMatcher:
+    """The `TargetMatcher` of `_Mission.scan_and_home` over known poses' images (id -> (node, features))."""
+    return TargetMatcher({i: f for i, (_, f) in known.items()}, camera)
+
+
+class ArrivalsMixin:
+    """Homing of `MissionState` (needs `ctx`, `cfg`, `drv`, `homings`, `ref_key`, `ref_features`,
+    `target_features` and the `DriveMixin`)."""
+
+    def home_onto(self, kind: HomingKind, tid: int | None, features: Features, node: NodeKey) -> bool:
+        before = self.drv.images
+        try:
+            res = home(self.drv, self.ctx.camera, features, self.cfg.homing)
+        except Exception as e:  # a homing crash is an unsuccessful homing, never a crashed mission
+            log.warning("homing onto %s raised %s: %s", node, type(e).__name__, e)
+            self.homings.append(HomingEvent(kind=HomingKind(kind), target_id=tid, success=False,
+                                            reason=f"{type(e).__name__}: {e}", images=self.drv.images - before,
+                                            residual=(math.nan,) * 3))
+            return False
+        self.homings.append(HomingEvent(kind=HomingKind(kind), target_id=tid, success=bool(res.success),
+                                        reason=str(res.reason), images=self.drv.images - before,
+                                        residual=tuple(float(v) for v in res.residual)))
+        if not res.success:
+            log.info("homing onto %s failed: %s", node, res.reason)
+            return False
+        self.ctx.add(coincidence_measurement(self.ctx.pose_key, node, res.residual, res.residual_cov))
+        return True
+
+    def lost(self) -> bool:
+        """The pose estimate is too uncertain to place the next stop (slide 30: the covariance decides)."""
+        e = self.ctx.estimate(self.ctx.pose_key)
+        if e is None:
+            return True
+        return (position_sigma_m(e[1]) > self.cfg.lost_sigma_m
+                or heading_sigma_rad(e[1]) > math.radians(self.cfg.lost_sigma_deg))
+
+    def scan_and_home(self, known: dict[int, tuple[NodeKey, Features]], matcher: TargetMatcher,
+                      kind: str) -> int | None:
+        """Slide 36's relocalisation: a full turn of 12 images; home onto the best-recognised known pose.
+
+        `known`: id -> (node, image features) of poses the estimator holds (targets, the reference);
+        `matcher`: a `TargetMatcher` over the same ids and features (`known_matcher`; built once per
+        navigation, its search trees are not rebuilt for every scan).
+        Homing works best onto an image seen nearly straight ahead, so the Yes views are ranked by
+        |bearing|, then score; only the best is tried (homing moves the robot, the other views are
+        stale then). Returns the id homed onto, or None.
+        """
+        seen = []
+        for k in range(12):
+            f = extract(self.drv.capture())
+            for r in matcher.match(f):
+                if r.level is MatchLevel.YES:
+                    rp = r.relpose
+                    b = float(getattr(rp, "bearing_rad", 0.0)) if rp is not None else 0.0
+                    bv = bool(getattr(rp, "bearing_valid", False)) if rp is not None else False
+                    seen.append((abs(b) if bv and math.isfinite(b) else 0.5, -r.score, k, r.target_id))
+            self.drv.move(math.radians(30.0), 0.0)
+        # the robot faces heading 12 * 30 deg = its start heading again
+        if not seen:
+            return None
+        _, _, k, cand = min(seen)
+        self.drv.move(wrap_angle(math.radians(30.0 * k)), 0.0)
+        node, feats = known[cand]
+        tid = node.index if node.kind is NodeKind.TARGET else None
+        return cand if self.home_onto(kind, tid, feats, node) else None
+
+    def return_to_reference(self) -> bool:
+        """Approach the reference and home onto its image (slide 30); when that fails, relocalise on any
+        known pose (`scan_and_home`: the reference or a found target) and try once more from there."""
+        self.ctx.progress("return-to-reference")
+        for attempt in range(2):
+            est = self.ctx.estimate(self.ref_key)
+            ref = np.asarray(est[0], float) if est else np.zeros(3)
+            for _ in range(self.cfg.homing_retries):
+                self.approach(ref)
+                if self.home_onto("reference", None, self.ref_features, self.ref_key):
+                    return True
+            if attempt == 0 and self.cfg.recover_by_recognition:
+                known = {-1: (self.ref_key, self.ref_features)}
+                known.update({t: (target(t), f) for t, f in self.target_features.items()
+                              if self.ctx.estimate(target(t)) is not None})
+                self.ctx.progress("recover")
+                got = self.scan_and_home(known, known_matcher(known, self.ctx.camera), "recover")
+                log.info("reference not reached: relocalised on %s", "nothing" if got is None else
+                         ("the reference" if got == -1 else f"target {got}"))
+                if got == -1:
+                    return True
+                if got is None:
+                    return False
+        return False
+
+    def go_to_target(self, tid: int) -> bool:
+        est = self.ctx.estimate(target(tid))
+        if est is None:
+            return False
+        t = np.asarray(est[0], float)
+        for _ in range(self.cfg.homing_retries):
+            self.approach(t)
+            if self.home_onto("graph", tid, self.target_features[tid], target(tid)):
+                return True
+        return False

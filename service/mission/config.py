@@ -1,0 +1,104 @@
+"""What the mission decides with (`MissionConfig`); defaults are the shipped behaviour."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Any
+
+from service.mission.errors import MissionError
+from service.mission.reloc import RelocConfig
+from service.mission.room_config import RoomEstimationConfig
+from service.mission.visual_odometry import VisualOdometryConfig
+
+
+class Planner(enum.StrEnum):
+    """Where the search's next stop comes from."""
+
+    OURS = "ours"
+    """greedy single-image-cover coverage (`GreedyCoveragePlanner`)."""
+    LAWNMOWER = "lawnmower"
+    RANDOM = "random"
+
+
+class DrivePhase(enum.StrEnum):
+    """Mission phases whose drives can be measured by vision (`MissionConfig.measured_drives`)."""
+
+    SEARCH = "search"
+    GRAPH = "graph"
+    NAV = "nav"
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """Everything the mission decides with; defaults are the shipped behaviour.
+
+    home_on_targets: False runs the search only (detections, no homing, no graph): the coverage bench.
+    The ablation switches (`search_unknown`, `use_room_images`, `relocalise`, `recover_by_recognition`,
+    `measured_drives`) are on by default; `bench/coverage.py --set` turns them off.
+    """
+
+    seed: int = 0
+    planner: Planner = Planner.OURS
+    room: RoomEstimationConfig = field(default_factory=RoomEstimationConfig)
+    homing: Any = None
+    sic_path: str | None = None
+    candidate_spacing_m: float = 0.5
+    stop_cost_m: float = 1.5
+    lawnmower_spacing_m: float = 1.0
+    random_max_step_m: float = 1.5
+    max_stops: int = 80
+    max_stops_per_excursion: int = 5
+    fallback_sic_scale: float = 0.6
+    home_on_targets: bool = True
+    build_graph: bool = True
+    homing_retries: int = 2
+    approach_m: float = 0.5
+    """homing starts this far behind a known goal pose, facing it."""
+    report_trajectory_nodes: int = 150
+    max_scans: int = 2
+    """extra room-estimation scans at exploration frontiers when the known space is covered (`planner` ours
+    explores only once the known space is exhausted: `docs/decisions/0105-search-unknown-space.md`)."""
+    frontier_radius_m: float = 1.5
+    frontier_min_unknown_cells: int = 40
+    sic_reach_m: float = 3.5
+    """cap on the distance a SIC reaches from its image (the table was measured in rooms of a few metres)."""
+    search_unknown: bool = True
+    """ours: the coverage's search space includes the map's unknown reachable cells (space seen through a
+    doorway but not scanned), so stops that look into it score for it (`ConfigGrid.from_room`); a target
+    found so stands in unscanned space (`map_found_targets`). Measured: `docs/decisions/0105-search-unknown-space.md`."""
+    unmapped_target_radius_m: float = 0.3
+    """a found target with unknown map cells this close is in unmapped space (`map_found_targets`)."""
+    use_room_images: bool = True
+    """try every target on the 12 first images of each room-estimation scan (slide 24) and count them as a
+    stop there: the scan position is then not imaged again (they are taken anyway)."""
+    max_unreached_skips: int = 30
+    """stops not reached (robot left where it already imaged) skipped without imaging, at most this many."""
+    relocalise: bool = True
+    """tie every stop's images to the keyframes with relative poses (`StopRelocaliser`), so odometry drift
+    does not move the stops away from where the coverage believes they are."""
+    reloc: RelocConfig = field(default_factory=RelocConfig)
+    lost_sigma_m: float = 0.35
+    """a position 1-sigma above this (or a heading one above `lost_sigma_deg`) ends the excursion: back to
+    the reference before the next stop (slide 30: the covariance decides, not only the stop count)."""
+    lost_sigma_deg: float = 8.0
+    measured_drives: tuple[DrivePhase, ...] = (DrivePhase.SEARCH, DrivePhase.GRAPH, DrivePhase.NAV)
+    """phases whose drives have every turn and leg measured by vision (`VisualOdometer`; the images count):
+    a 1.2 m door is missed by odometry alone after a long leg (`docs/decisions/0103-visual-odometry-legs.md`)."""
+    visual_odometry: VisualOdometryConfig = field(default_factory=VisualOdometryConfig)
+    recover_by_recognition: bool = True
+    """a failed return to the reference turns around once to recognise the reference or a found target and
+    homes onto it (slide 36's relocalisation), then tries the reference again (`return_to_reference`)."""
+
+    def __post_init__(self) -> None:
+        if self.reloc is None:
+            object.__setattr__(self, "reloc", RelocConfig())
+        try:
+            object.__setattr__(self, "planner", Planner(self.planner))
+        except ValueError:
+            raise MissionError(f"planner must be 'ours', 'lawnmower' or 'random', got {self.planner!r}") from None
+        try:
+            object.__setattr__(self, "measured_drives", tuple(DrivePhase(p) for p in self.measured_drives))
+        except ValueError:
+            raise MissionError(f"measured_drives must be phases of {[p.value for p in DrivePhase]}, "
+                               f"got {self.measured_drives!r}") from None

@@ -1,0 +1,135 @@
+"""The mission's motion primitives: a counting driver, turns and planned drives over the room map."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from service.mission.config import DrivePhase
+from service.mission.errors import MissionError
+from service.mission.reloc import position_sigma_m
+from service.mission.visual_odometry import VisualOdometer
+from visnav.se2 import wrap_angle
+
+log = logging.getLogger(__name__)
+
+
+class CountingDriver:
+    """A Driver proxy over the context that counts images and metres (what homing drives)."""
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+        self.images = 0
+        self.travel_m = 0.0
+
+    def capture(self) -> np.ndarray:
+        self.images += 1
+        return self.ctx.capture()
+
+    def move(self, beta_rad: float, dist_m: float):
+        rep = self.ctx.move(beta_rad, dist_m)
+        self.travel_m += abs(rep.dist_m)
+        return rep
+
+
+class CountedContext:
+    """The context with motion and capture routed through the counter (room estimation uses it)."""
+
+    def __init__(self, ctx, drv: CountingDriver):
+        self._ctx, self._drv = ctx, drv
+
+    def __getattr__(self, name):
+        return getattr(self._ctx, name)
+
+    def capture(self):
+        return self._drv.capture()
+
+    def move(self, beta_rad, dist_m):
+        return self._drv.move(beta_rad, dist_m)
+
+
+def pose_estimate(ctx) -> np.ndarray:
+    est = ctx.estimate(ctx.pose_key)
+    if est is None:
+        raise MissionError(f"no estimate for the robot pose {ctx.pose_key}: is the reference anchored?")
+    return np.asarray(est[0], float)
+
+
+class DriveMixin:
+    """Turns and drives of `MissionState` (needs `ctx`, `cfg`, `drv`, `vo`, `room`)."""
+
+    def measure_drives(self, phase: DrivePhase) -> None:
+        """From now on the turns and legs of `drive_to` / `turn_to` are measured by vision when `phase` is
+        one of `measured_drives`, else plain odometry."""
+        if phase not in self.cfg.measured_drives:
+            self.vo = None
+        elif self.vo is None:
+            self.vo = VisualOdometer(self.ctx, self.drv, self.cfg.visual_odometry)
+
+    def _move(self, beta_rad: float, dist_m: float):
+        return (self.vo or self.drv).move(beta_rad, dist_m)
+
+    # ------------------------------------------------------------ motion
+    def turn_to(self, heading_rad: float, measured: bool = True) -> None:
+        """Turn in place to a heading (estimated frame); `measured=False`: plain odometry (a stop's own
+        images measure its turns, `StopRelocaliser`)."""
+        th = pose_estimate(self.ctx)[2]
+        b = wrap_angle(heading_rad - th)
+        if abs(b) > 1e-4:
+            (self._move if measured else self.drv.move)(b, 0.0)
+
+    def drive_to(self, goal_xy: tuple[float, float], heading_rad: float | None = None, tol_m: float = 0.15) -> bool:
+        """Follow a planned path over the room map's free space to goal (estimated frame)."""
+        room = self.room
+        for attempt in range(4):
+            p = pose_estimate(self.ctx)
+            if math.hypot(goal_xy[0] - p[0], goal_xy[1] - p[1]) < tol_m:
+                break
+            path = room.plan_path((p[0], p[1]), goal_xy) if room is not None else [(p[0], p[1]), goal_xy]
+            if path is None:
+                log.info("no path from (%.2f, %.2f) to (%.2f, %.2f)", p[0], p[1], *goal_xy)
+                return False
+            blocked = False
+            for wp in path[1:]:
+                p = pose_estimate(self.ctx)
+                d = math.hypot(wp[0] - p[0], wp[1] - p[1])
+                if d < 1e-3:
+                    continue
+                beta = wrap_angle(math.atan2(wp[1] - p[1], wp[0] - p[0]) - p[2])
+                rep = self._move(beta, d)
+                if rep.blocked:
+                    self._mark_blocked(wp)
+                    blocked = True
+                    break
+            if not blocked:
+                break
+        if heading_rad is not None:
+            self.turn_to(heading_rad)
+        return True
+
+    def approach(self, goal: np.ndarray) -> None:
+        """Stand `approach_m` behind a pose, facing its heading, so homing sees the goal ahead (slide 17)."""
+        back = self.cfg.approach_m
+        for d in (back, 0.6 * back, 0.0):
+            x, y = goal[0] - d * math.cos(goal[2]), goal[1] - d * math.sin(goal[2])
+            if self.room is None or self.room.is_free(x, y) or d == 0.0:
+                self.drive_to((x, y), float(goal[2]), tol_m=0.08)
+                return
+
+    def _mark_blocked(self, wp) -> None:
+        """An obstacle the stereo pairs did not see: close the cells ahead of the robot in the map."""
+        if self.room is None:
+            return
+        e = self.ctx.estimate(self.ctx.pose_key)
+        if e is not None and position_sigma_m(e[1]) > self.cfg.lost_sigma_m:
+            # the robot does not know well where it is: closing cells there would damage the map
+            log.info("blocked with a position sigma of %.2f m: map left as it is", position_sigma_m(e[1]))
+            return
+        p = pose_estimate(self.ctx)
+        th = math.atan2(wp[1] - p[1], wp[0] - p[0])
+        # `RoomMap.mark_blocked` never splits the free space: a bumped door post narrows the door, it
+        # does not shut it (the old 0.45 m disc did, and every later plan through the door failed)
+        closed = self.room.mark_blocked(p[0], p[1], th, self.cfg.room.robot_radius_m)
+        log.info("blocked near (%.2f, %.2f): %d map cells closed", p[0], p[1], closed)

@@ -1,0 +1,46 @@
+"""The mission's state: one object the stages share (context, counting driver, map, found poses, reports)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from factors.measurements import REFERENCE, NodeKey
+from frontend.features import Features, extract
+from frontend.target_match import TargetMatcher
+from service.mission.arrivals import ArrivalsMixin
+from service.mission.config import MissionConfig
+from service.mission.coverage import StopPlan
+from service.mission.drive import CountingDriver, DriveMixin
+from service.mission.reloc import StopRelocaliser
+from service.mission.results import Detection, HomingEvent
+from service.mission.roommap import RoomMap
+from service.mission.stages.excursion import ExcursionStage
+from service.mission.stages.graph_building import GraphBuildingStage
+from service.mission.stages.scanning import RoomScanStage
+from service.mission.stages.search import SearchStage
+from service.mission.visual_odometry import VisualOdometer
+
+
+class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStage, ArrivalsMixin, DriveMixin):
+    def __init__(self, ctx, config: MissionConfig):
+        self.ctx = ctx
+        self.cfg = config
+        self.drv = CountingDriver(ctx)
+        self.rng = np.random.default_rng(config.seed)
+        self.room: RoomMap | None = None
+        self.ref_key: NodeKey = REFERENCE
+        self.ref_features: Features | None = None
+        self.ref_image: np.ndarray | None = None
+        self.target_features = {int(k): extract(v) for k, v in ctx.target_images.items()}
+        self.matcher = TargetMatcher(self.target_features, ctx.camera)
+        self.homings: list[HomingEvent] = []
+        self.detections: list[Detection] = []
+        self.stops: list[StopPlan] = []
+        self.scans: list = []
+        self.scan_origins: list = []
+        self.scans_done = 0
+        self.pending_room_pairs: list = []
+        """stereo pairs of room-estimation scans not yet tried on the targets (`use_room_images`)."""
+        self.reloc = StopRelocaliser(ctx, config.reloc)
+        self.vo: VisualOdometer | None = None
+        """set: drives go through it (turns and legs measured by vision), else plain odometry."""

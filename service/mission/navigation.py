@@ -1,0 +1,85 @@
+"""Navigation from an unknown pose on the target graph (seed slide 36)."""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+import numpy as np
+
+from factors.measurements import target
+from frontend.features import extract
+from service.mission.arrivals import known_matcher
+from service.mission.config import DrivePhase, MissionConfig
+from service.mission.drive import CountingDriver
+from service.mission.mission_state import MissionState
+from service.mission.results import NavResult
+from service.mission.roommap import RoomMap
+
+log = logging.getLogger(__name__)
+
+
+def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_config: Any = None,
+                max_random_moves: int = 8, seed: int = 0) -> NavResult:
+    """Slide 36: rotate until a graph target is recognised (else a random move and retry), home onto it,
+    then follow the lowest-cost path, homing onto each target on the way."""
+    drv = CountingDriver(ctx)
+    rng = np.random.default_rng(seed)
+    ids = [n.target_id for n in graph.nodes]
+    if target_id not in ids:
+        return NavResult(success=False, reason=f"target {target_id} is not in the graph", goal_id=target_id,
+                         start_id=None, path=(), final_pose=None, final_cov=None, images=0, travel_m=0.0,
+                         random_moves=0)
+    feats = {i: extract(ctx.target_images[i]) for i in ids if i in ctx.target_images}
+    m = MissionState.__new__(MissionState)
+    m.ctx, m.drv, m.room, m.homings = ctx, drv, room, []
+    m.cfg = MissionConfig(homing=homing_config)
+    m.vo = None
+    m.measure_drives(DrivePhase.NAV)
+    start = None
+    moves = 0
+    known = {i: (target(i), f) for i, f in feats.items()}
+    matcher = known_matcher(known, ctx.camera)
+    for attempt in range(max_random_moves + 1):
+        ctx.progress("nav-scan", attempt=attempt)
+        start = m.scan_and_home(known, matcher, "nav")
+        if start is not None:
+            break
+        moves += 1
+        drv.move(float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(0.3, 1.0)))
+    if start is None:
+        return NavResult(success=False, reason="no graph target recognised", goal_id=target_id, start_id=None,
+                         path=(), final_pose=None, final_cov=None, images=drv.images, travel_m=drv.travel_m,
+                         random_moves=moves)
+    path = graph.shortest_path(start, target_id)
+    if path.ok:
+        ids_path = tuple(path.target_ids)
+    else:
+        # no connected way in the graph: go straight on the estimates (both poses are known to the back end)
+        log.info("graph has no path %s -> %s (%s): driving on the estimates", start, target_id, path.reason)
+        ids_path = (start, target_id)
+    ctx.progress("nav-path", path=list(ids_path))
+    for nxt in ids_path[1:]:
+        est = ctx.estimate(target(nxt))
+        if est is not None:
+            t = np.asarray(est[0], float)
+        else:
+            n = graph.node(nxt)
+            t = np.array([n.x_m, n.y_m, n.theta_rad])
+        ok = False
+        for _ in range(2):
+            m.approach(t)
+            if m.home_onto("nav", nxt, feats[nxt], target(nxt)):
+                ok = True
+                break
+        if not ok:
+            e = ctx.estimate(ctx.pose_key)
+            return NavResult(success=False, reason=f"homing onto target {nxt} failed", goal_id=target_id,
+                             start_id=start, path=ids_path, final_pose=tuple(map(float, e[0])) if e else None,
+                             final_cov=e[1] if e else None, images=drv.images, travel_m=drv.travel_m,
+                             random_moves=moves)
+    e = ctx.estimate(ctx.pose_key)
+    return NavResult(success=True, reason="reached", goal_id=target_id, start_id=start, path=ids_path,
+                     final_pose=tuple(map(float, e[0])) if e else None, final_cov=e[1] if e else None,
+                     images=drv.images, travel_m=drv.travel_m, random_moves=moves)

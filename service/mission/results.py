@@ -1,0 +1,106 @@
+"""What the mission and navigation report: detections, homings, the mission and navigation results."""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from factors.measurements import NodeKey
+from frontend.target_match import MatchLevel
+from service.mission.coverage import StopPlan
+from service.mission.roommap import RoomMap
+
+
+class HomingKind(enum.StrEnum):
+    """What a homing was onto, in which phase."""
+
+    TARGET = "target"
+    """a target just recognised in the search."""
+    REFERENCE = "reference"
+    """back at the reference (slide 30)."""
+    GRAPH = "graph"
+    """a found target while building the graph (slide 35)."""
+    NAV = "nav"
+    """a graph target while navigating (slide 36)."""
+    RECOVER = "recover"
+    """any known pose after a failed return to the reference."""
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A target recognised on an image of a stop."""
+
+    target_id: int
+    stop_index: int
+    heading_rad: float
+    score: float
+    level: MatchLevel
+    images_so_far: int
+    travel_so_far_m: float
+    pose_est: tuple[float, float, float] = (math.nan,) * 3
+    """robot pose estimate when the image was taken (reference frame)."""
+    bearing_rad: float = math.nan
+    """direction to the target's camera centre seen from the image (body frame), nan if unobservable."""
+    dtheta_rad: float = math.nan
+
+
+@dataclass(frozen=True)
+class HomingEvent:
+    kind: HomingKind
+    target_id: int | None
+    success: bool
+    reason: str
+    images: int
+    residual: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class MissionResult:
+    """What the mission did and found. Poses in the reference frame (x, y, theta)."""
+
+    ok: bool
+    reason: str
+    targets_total: int
+    targets_found: tuple[int, ...]
+    images_taken: int
+    travel_m: float
+    search_images: int
+    """images until the last target was detected (room estimation included)."""
+    search_travel_m: float
+    room: RoomMap | None
+    reference_key: NodeKey
+    reference_image: np.ndarray | None
+    stops: tuple[StopPlan, ...]
+    detections: tuple[Detection, ...]
+    homings: tuple[HomingEvent, ...]
+    coverage_xy_fraction: np.ndarray | None
+    """(nx, ny) fraction of headings covered Yes per cell, for the report."""
+    coverage_fraction: float
+    graph: Any = None
+    connected_pairs: tuple[tuple[int, int], ...] = ()
+    failed_pairs: tuple[tuple[int, int], ...] = ()
+    target_estimates: dict = field(default_factory=dict)
+    room_images: int = 0
+    trajectory_est: np.ndarray | None = None
+    """(K, 3) estimated robot poses of (a subsample of) the nodes X(k), for the report."""
+    wall_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class NavResult:
+    """Navigation from an unknown pose (slide 36)."""
+
+    success: bool
+    reason: str
+    goal_id: int
+    start_id: int | None
+    path: tuple[int, ...]
+    final_pose: tuple[float, float, float] | None
+    final_cov: np.ndarray | None
+    images: int
+    travel_m: float
+    random_moves: int

@@ -1,0 +1,76 @@
+"""Mission stage: one stop of an excursion (12 images, seed slides 26-29) and homing onto what it saw."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+from factors.measurements import NodeKey, target
+from frontend.features import Features, extract
+from frontend.target_match import MatchLevel
+from service.mission.coverage import StopPlan
+from service.mission.drive import pose_estimate
+from service.mission.results import Detection
+from visnav.se2 import wrap_angle
+
+log = logging.getLogger(__name__)
+
+
+class ExcursionStage:
+    """Stops of `MissionState`."""
+
+    def run_stop(self, plan: StopPlan, not_found: set[int], stop_index: int) -> tuple[list[int], int]:
+        """12 images at the stop -> (targets recognised Yes, images taken); homing stops the stop at the first."""
+        hits: list[int] = []
+        shots: list[tuple[NodeKey, Features]] = []
+        n_taken = len(plan.headings_rad)
+        for n, h in enumerate(plan.headings_rad):
+            self.turn_to(h, measured=False)
+            f = extract(self.drv.capture())
+            shots.append((self.ctx.pose_key, f))
+            for tid in sorted(not_found - set(hits)):
+                m = self.matcher.score_one(f, tid)
+                if m.level is MatchLevel.YES:
+                    hits.append(tid)
+                    rp = m.relpose
+                    bv = rp is not None and bool(getattr(rp, "bearing_valid", False))
+                    self.detections.append(Detection(
+                        target_id=tid, stop_index=stop_index, heading_rad=h, score=float(m.score), level=m.level,
+                        images_so_far=self.drv.images, travel_so_far_m=self.drv.travel_m,
+                        pose_est=tuple(float(v) for v in pose_estimate(self.ctx)),
+                        bearing_rad=float(rp.bearing_rad) if bv else math.nan,
+                        dtheta_rad=float(rp.dtheta_rad) if rp is not None and math.isfinite(rp.dtheta_rad)
+                        else math.nan))
+            if hits and self.cfg.home_on_targets:
+                hits, n_taken = hits[:1], n + 1
+                break
+            if not (not_found - set(hits)):
+                n_taken = n + 1  # nothing left to find: the rest of the stop would image nothing new
+                break
+        if self.cfg.relocalise:
+            self.reloc.relocalise(shots)
+        return hits, n_taken
+
+    def home_via_ray(self, tid: int) -> bool:
+        """Homing from the detecting view failed: the target lies along the view's bearing (slides 11, 15).
+
+        Stand on that ray (half, then a quarter, then three quarters of its
+        free length), face the target's heading (the view's heading plus the
+        measured dtheta), and home again from there.
+        """
+        det = next((d for d in reversed(self.detections) if d.target_id == tid), None)
+        if det is None or self.room is None or not (math.isfinite(det.bearing_rad) and math.isfinite(det.dtheta_rad)):
+            return False
+        x, y, th = det.pose_est
+        phi, psi = th + det.bearing_rad, wrap_angle(th + det.dtheta_rad)
+        free_len = self.room.ray_distance(x, y, phi) - self.cfg.room.robot_radius_m
+        for frac in (0.5, 0.25, 0.75):
+            s = frac * free_len
+            px, py = x + s * math.cos(phi), y + s * math.sin(phi)
+            if s < 0.3 or not self.room.is_free(px, py):
+                continue
+            self.ctx.progress("target-approach", target_id=tid, x_m=round(px, 2), y_m=round(py, 2))
+            self.drive_to((px, py), psi, tol_m=0.1)
+            if self.home_onto("target", tid, self.target_features[tid], target(tid)):
+                return True
+        return False

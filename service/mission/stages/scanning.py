@@ -1,0 +1,155 @@
+"""Mission stage: room scans (seed slides 23-25): the first at the start, later ones at exploration frontiers.
+
+Each scan's images become keyframes, the first picks the reference image, and the scan's 12 first images
+are tried on the targets as a stop at the scan position (`room_stop`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from factors.measurements import REFERENCE, PoseCoincidence, PosePrior
+from frontend.target_match import MatchLevel
+from service.mission.coverage import StopPlan
+from service.mission.drive import CountedContext, pose_estimate
+from service.mission.results import Detection
+from service.mission.room_config import RoomEstimationError
+from service.mission.room_scan import estimate_room
+from service.mission.roommap import RoomMap, dilate
+
+log = logging.getLogger(__name__)
+
+
+class RoomScanStage:
+    """Scans of `MissionState`."""
+
+    def anchor(self) -> None:
+        if self.ctx.estimate(REFERENCE) is None:
+            self.ctx.add(PosePrior(REFERENCE, x_m=0.0, y_m=0.0, theta_rad=0.0, covariance=np.diag([1e-6, 1e-6, 1e-8])))
+        self.ctx.add(PoseCoincidence(self.ctx.pose_key, REFERENCE, dx_m=0.0, dy_m=0.0, dtheta_rad=0.0,
+                                     covariance=np.diag([1e-8, 1e-8, 1e-10])))
+
+    def estimate_room(self):
+        est = estimate_room(CountedContext(self.ctx, self.drv), self.cfg.room)
+        return self.adopt_room(est)
+
+    def adopt_room(self, est):
+        """Take a room estimate made on this context: map, scan, keyframes and the reference image."""
+        self.room = est.room
+        self.pending_room_pairs.append((est.origin_xy, est.pairs))
+        self.scans.append((est.origin_xy, est.points_w))
+        self.scan_origins.append(est.origin_xy)
+        # reference image: the pair-0 image (X0 = R) unless another start-position image is much richer
+        best = max(est.pairs, key=lambda p: p.num_features_a)
+        first = est.pairs[0]
+        pick = first if first.num_features_a >= 0.7 * best.num_features_a else best
+        self.ref_key = REFERENCE if pick is first else pick.key_a
+        self.ref_features = pick.features_a
+        self.ref_image = pick.image_a
+        for pr in est.pairs:
+            self.reloc.add_keyframe(pr.key_a, pr.features_a)
+        log.info("room: %d walls, %d obstacle points, %d free cells; reference %s (%d features)",
+                 est.room.walls.shape[0], est.room.obstacle_points.shape[0], int(est.room.free.sum()),
+                 self.ref_key, pick.num_features_a)
+        return est
+
+    def explore(self) -> bool:
+        """Coverage of the known free space is exhausted: scan again (12 stereo pairs) at the best frontier.
+
+        A frontier is a free cell next to unknown space (outside every scan's
+        star bound, e.g. through a doorway); the one with most unknown cells
+        within `frontier_radius_m` wins. Returns False when there is none. A
+        scan that cannot be mapped (too little evidence around it, e.g. in a
+        corner) is no map update: the next frontier is tried while scans remain.
+        """
+        while self.scans_done < self.cfg.max_scans:
+            try:
+                return self._explore_once()
+            except RoomEstimationError as e:
+                log.info("frontier scan gave no map (%s): trying the next frontier", e)
+        return False
+
+    def _explore_once(self) -> bool:
+        room = self.room
+        if room is None or room.unknown is None:
+            return False
+        self.scans_done += 1
+        r = max(1, int(round(self.cfg.frontier_radius_m / room.resolution_m)))
+        unk = room.unknown.astype(np.int32)
+        # unknown cells within r of every cell (box sum via cumulative sums)
+        c = np.pad(np.cumsum(np.cumsum(unk, 0), 1), ((1, 0), (1, 0)))
+        nx, ny = unk.shape
+        i0 = np.clip(np.arange(nx) - r, 0, nx)
+        i1 = np.clip(np.arange(nx) + r + 1, 0, nx)
+        j0 = np.clip(np.arange(ny) - r, 0, ny)
+        j1 = np.clip(np.arange(ny) + r + 1, 0, ny)
+        box = c[i1][:, j1] - c[i0][:, j1] - c[i1][:, j0] + c[i0][:, j0]
+        p = pose_estimate(self.ctx)
+        reach = room.geodesic_from(p[0], p[1])
+        # a frontier touches unknown space directly (a free cell near a wall touches the wall's evidence first)
+        frontier = room.free & dilate(room.unknown, int(math.ceil(self.cfg.room.robot_radius_m / room.resolution_m)) + 2)
+        score = np.where(frontier & np.isfinite(reach), box, 0).astype(float)
+        for ox, oy in self.scan_origins:  # not where we already scanned
+            oi, oj = room.cell_of(ox, oy)
+            ii, jj = np.ogrid[:nx, :ny]
+            score[(ii - oi) ** 2 + (jj - oj) ** 2 < (1.0 / room.resolution_m) ** 2] = 0
+        if score.max() < self.cfg.frontier_min_unknown_cells:
+            log.info("no exploration frontier left")
+            return False
+        i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+        goal = room.centre_of(int(i), int(j))
+        self.ctx.progress("explore", x_m=round(goal[0], 2), y_m=round(goal[1], 2), scan=self.scans_done + 1)
+        log.info("exploring frontier at (%.2f, %.2f): %d unknown cells nearby", goal[0], goal[1], int(score[i, j]))
+        if not self.drive_to(goal):
+            return False
+        p = pose_estimate(self.ctx)
+        self.scan_origins.append((float(p[0]), float(p[1])))  # never this frontier again, mapped or not
+        est = estimate_room(CountedContext(self.ctx, self.drv), self.cfg.room, previous_scans=self.scans)
+        self.scan_origins[-1] = est.origin_xy
+        self.pending_room_pairs.append((est.origin_xy, est.pairs))
+        self.scans.append((est.origin_xy, est.points_w))
+        self.room = est.room
+        for pr in est.pairs:
+            self.reloc.add_keyframe(pr.key_a, pr.features_a)
+        return True
+
+    def room_stop(self, origin_xy, pairs, not_found: set[int], room: RoomMap):
+        """The scan's 12 first images (slide 24) tried on every missing target, as a stop at the scan position.
+
+        No image is taken: they were taken (and counted) by room estimation.
+        Returns the stop (for the coverage) and [(target id, heading of the
+        image that saw it)], one per target (its best-scoring view).
+        """
+        best: dict[int, tuple[float, float]] = {}
+        stop_index = len(self.stops)
+        for pr in pairs:
+            # the pair's first image: at the scan position, heading as estimated at the end of the scan
+            pose = np.array([origin_xy[0], origin_xy[1], pr.heading_rad])
+            for tid in sorted(not_found):
+                m = self.matcher.score_one(pr.features_a, tid)
+                if m.level is not MatchLevel.YES:
+                    continue
+                rp = m.relpose
+                bv = rp is not None and bool(getattr(rp, "bearing_valid", False))
+                det = Detection(target_id=tid, stop_index=stop_index, heading_rad=float(pose[2]), score=float(m.score),
+                                level=m.level, images_so_far=self.drv.images, travel_so_far_m=self.drv.travel_m,
+                                pose_est=tuple(float(v) for v in pose),
+                                bearing_rad=float(rp.bearing_rad) if bv else math.nan,
+                                dtheta_rad=float(rp.dtheta_rad) if rp is not None and math.isfinite(rp.dtheta_rad)
+                                else math.nan)
+                if tid not in best or m.score > best[tid][0]:
+                    best[tid] = (float(m.score), float(pose[2]))
+                    # home_via_ray uses the latest detection of a target: keep the best view last
+                    self.detections = [d for d in self.detections if not (d.target_id == tid
+                                                                          and d.stop_index == stop_index)]
+                    self.detections.append(det)
+        heads = tuple(float(pr.heading_rad) for pr in pairs)
+        plan = StopPlan(x_m=float(origin_xy[0]), y_m=float(origin_xy[1]), headings_rad=heads,
+                        dists_m=tuple(room.ray_distance(origin_xy[0], origin_xy[1], h) for h in heads))
+        self.stops.append(plan)
+        log.info("room-estimation images at (%.2f, %.2f) recognise targets %s", origin_xy[0], origin_xy[1],
+                 sorted(best))
+        return plan, [(tid, best[tid][1]) for tid in sorted(best)]

@@ -1,0 +1,146 @@
+"""Mission stage: the search (seed slides 26-30): stops until every target is found, back to the reference
+after a find, a long excursion or a lost pose; frontier scans when the known space is covered."""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import replace
+
+from factors.measurements import target
+from service.mission.baselines import (
+    GreedyCoveragePlanner,
+    LawnmowerPlanner,
+    RandomWalkPlanner,
+)
+from service.mission.config import DrivePhase, Planner
+from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, apply_stop
+from service.mission.drive import pose_estimate
+from service.mission.sic import SingleImageCover
+
+log = logging.getLogger(__name__)
+
+
+def _scaled_sic(sic: SingleImageCover, s: float) -> SingleImageCover:
+    return replace(sic, u_axis=sic.u_axis * s, v_axis=sic.v_axis * s)
+
+
+class SearchStage:
+    """The search of `MissionState`."""
+
+    def planner(self, sic: SingleImageCover):
+        c = self.cfg
+        if c.planner is Planner.OURS:
+            return GreedyCoveragePlanner(StencilCache(sic, self.room.resolution_m, max_radius_m=self.cfg.sic_reach_m), self.rng,
+                                         c.candidate_spacing_m, c.stop_cost_m, search_unknown=c.search_unknown)
+        if c.planner is Planner.LAWNMOWER:
+            return LawnmowerPlanner(c.lawnmower_spacing_m)
+        return RandomWalkPlanner(self.rng, c.random_max_step_m, c.max_stops)
+
+    def search(self, sic: SingleImageCover):
+        """Stops until every target is found (or the planner and its fallback give up)."""
+        ctx, cfg = self.ctx, self.cfg
+        room = self.room
+        grid = ConfigGrid.from_room(room, cfg.search_unknown)
+        state = CoverageState.empty(grid)
+        cache = StencilCache(sic, room.resolution_m, max_radius_m=cfg.sic_reach_m)
+        planner = self.planner(sic)
+        not_found = set(self.target_features)
+        found: list[int] = []
+        last_find = (self.drv.images, self.drv.travel_m)
+        since_ref = 0
+        fallback = 0
+        self.measure_drives(DrivePhase.SEARCH)
+        skips = 0
+        while not_found and len(self.stops) < cfg.max_stops:
+            if self.pending_room_pairs:
+                origin, pairs = self.pending_room_pairs.pop(0)
+                if not cfg.use_room_images or not pairs:
+                    continue
+                done, hit = self.room_stop(origin, pairs, not_found, room)
+                apply_stop(state, cache, done)
+                for tid, heading in hit:
+                    if cfg.home_on_targets:
+                        self.turn_to(heading)  # face the target as the scan image did, then home (slide 17)
+                        ok = (self.home_onto("target", tid, self.target_features[tid], target(tid))
+                              or self.home_via_ray(tid))
+                        self.return_to_reference()
+                        if not ok:
+                            continue
+                    not_found.discard(tid)
+                    found.append(tid)
+                    last_find = (self.drv.images, self.drv.travel_m)
+                    ctx.progress("target-found", target_id=tid, targets_found=len(found),
+                                 targets_total=len(self.target_features), images_taken=self.drv.images)
+                continue
+            if since_ref > 0 and self.lost():
+                self.return_to_reference()
+                since_ref = 0
+            p = pose_estimate(ctx)
+            plan = planner.next_stop((p[0], p[1]), room, state)
+            if plan is None and since_ref > 0:
+                # before a new scan or a fallback pass: back where the pose is known, then plan again
+                self.return_to_reference()
+                since_ref = 0
+                continue
+            if plan is None and self.scans_done < cfg.max_scans and self.explore():
+                # a new scan grew the map: rebuild the grid, replay the coverage so far, go on
+                room = self.room
+                grid = ConfigGrid.from_room(room, cfg.search_unknown)
+                state = CoverageState.empty(grid)
+                cache = StencilCache(sic, room.resolution_m, max_radius_m=cfg.sic_reach_m)
+                for st in self.stops:
+                    apply_stop(state, cache, st)
+                planner = self.planner(sic)
+                continue
+            if plan is None:
+                if fallback >= 2 or cfg.planner is not Planner.OURS:
+                    log.info("planner %s has no stop left; %d targets not found", planner.name, len(not_found))
+                    break
+                # the SIC was optimistic here: re-cover with a smaller one (same shape, scaled)
+                fallback += 1
+                small = _scaled_sic(sic, cfg.fallback_sic_scale ** fallback)
+                state = CoverageState.empty(grid)
+                state.visited_xy.extend((st.x_m, st.y_m) for st in self.stops)
+                planner = GreedyCoveragePlanner(StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m), self.rng,
+                                                cfg.candidate_spacing_m, cfg.stop_cost_m,
+                                                search_unknown=cfg.search_unknown)
+                cache = StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m)
+                log.info("coverage exhausted with %d targets missing: fallback pass %d", len(not_found), fallback)
+                continue
+            if not self.drive_to((plan.x_m, plan.y_m)):
+                room.free[room.cell_of(plan.x_m, plan.y_m)] = False
+                continue
+            p = pose_estimate(ctx)
+            if (skips < cfg.max_unreached_skips and math.hypot(p[0] - plan.x_m, p[1] - plan.y_m) > 0.5
+                    and any(math.hypot(p[0] - st.x_m, p[1] - st.y_m) < 0.3 for st in self.stops)):
+                # the stop was not reached and the robot stands where it already imaged: 12 images would add
+                # nothing; the unreached position is dropped from the map instead
+                skips += 1
+                room.free[room.cell_of(plan.x_m, plan.y_m)] = False
+                continue
+            plan = replace(plan, x_m=float(p[0]), y_m=float(p[1]))
+            self.stops.append(plan)
+            since_ref += 1
+            hit, taken = self.run_stop(plan, not_found, len(self.stops) - 1)
+            # only the images actually taken cover anything (a find interrupts the stop)
+            done = replace(plan, headings_rad=plan.headings_rad[:taken], dists_m=plan.dists_m[:taken])
+            self.stops[-1] = done
+            apply_stop(state, cache, done)
+            ctx.progress("coverage", stop=len(self.stops), targets_found=len(found), targets_total=len(self.target_features),
+                         images_taken=self.drv.images, covered=round(state.covered_fraction(), 3))
+            for tid in hit:
+                if cfg.home_on_targets:
+                    if not (self.home_onto("target", tid, self.target_features[tid], target(tid))
+                            or self.home_via_ray(tid)):
+                        continue  # seen but not reached: keep searching for it
+                not_found.discard(tid)
+                found.append(tid)
+                last_find = (self.drv.images, self.drv.travel_m)
+                ctx.progress("target-found", target_id=tid, targets_found=len(found),
+                             targets_total=len(self.target_features), images_taken=self.drv.images)
+            # back to the reference after a find, or after a long excursion (drift, slide 30), whatever the planner
+            if not_found and ((cfg.home_on_targets and hit) or since_ref >= cfg.max_stops_per_excursion):
+                self.return_to_reference()
+                since_ref = 0
+        return found, state, last_find
