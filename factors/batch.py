@@ -18,21 +18,9 @@ from typing import Iterable
 import gtsam
 import numpy as np
 
-from factors.estimator import (
-    AddResult,
-    AddStatus,
-    Estimator,
-    EstimatorConfig,
-    plan_measurement,
-)
+from factors.estimator import AddResult, AddStatus, Estimator, EstimatorConfig, plan_measurement
 from factors.keys import from_gtsam
-from factors.measurements import (
-    REFERENCE,
-    Measurement,
-    MeasurementError,
-    NodeKind,
-    PosePrior,
-)
+from factors.measurements import REFERENCE, Measurement, MeasurementError, NodeKind, PosePrior
 from factors.results import PoseQueries
 
 log = logging.getLogger(__name__)

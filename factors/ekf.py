@@ -54,6 +54,7 @@ from factors.measurements import (
     RelativePose,
 )
 from factors.results import PoseQueries
+from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +88,7 @@ def between_coords(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray
     """(h (3,), d h/d a (3, 3), d h/d b (3, 3)) of b in a's frame over coordinates (x, y, theta)."""
     Rt = _rot(a[2]).T
     dt = b[:2] - a[:2]
-    h = np.array([*(Rt @ dt), odometry.wrap_angle(b[2] - a[2])])
+    h = np.array([*(Rt @ dt), wrap_angle(b[2] - a[2])])
     c, s = math.cos(a[2]), math.sin(a[2])
     dRt = np.array([[-s, c], [-c, -s]])  # d R(theta)^T / d theta
     Ha = np.zeros((3, 3))
@@ -104,7 +105,7 @@ def inverse_coords(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(r^-1 (3,), d r^-1 / d r (3, 3)) over coordinates."""
     x, y, th = (float(v) for v in r)
     c, s = math.cos(th), math.sin(th)
-    inv = np.array([-(c * x + s * y), -(-s * x + c * y), odometry.wrap_angle(-th)])
+    inv = np.array([-(c * x + s * y), -(-s * x + c * y), wrap_angle(-th)])
     J = np.array([[-c, -s, s * x - c * y], [s, -c, c * x + s * y], [0.0, 0.0, -1.0]])
     return inv, J
 
@@ -112,7 +113,7 @@ def inverse_coords(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def compose_coords(a: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(a * r (3,), d/d a, d/d r) over coordinates."""
     R = _rot(a[2])
-    out = np.array([*(a[:2] + R @ r[:2]), odometry.wrap_angle(a[2] + r[2])])
+    out = np.array([*(a[:2] + R @ r[:2]), wrap_angle(a[2] + r[2])])
     c, s = math.cos(a[2]), math.sin(a[2])
     Ja = np.eye(3)
     Ja[:2, 2] = np.array([[-s, -c], [c, -s]]) @ r[:2]
@@ -163,12 +164,12 @@ class ThesisEKF(PoseQueries):
         """Joseph-form EKF update; returns the innovation's squared Mahalanobis norm."""
         y = innovation.copy()
         for r in angle_rows:
-            y[r] = odometry.wrap_angle(y[r])
+            y[r] = wrap_angle(y[r])
         S = H @ self.P @ H.T + Rm
         K = np.linalg.solve(S, H @ self.P).T
         self.x = self.x + K @ y
         for name, i in self._slots.items():
-            self.x[i + 2] = odometry.wrap_angle(self.x[i + 2])
+            self.x[i + 2] = wrap_angle(self.x[i + 2])
         IKH = np.eye(self.x.size) - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ Rm @ K.T
         self.P = 0.5 * (self.P + self.P.T)

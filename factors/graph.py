@@ -25,16 +25,13 @@ import numpy as np
 
 from factors.measurements import MeasurementError
 from visnav.errors import VisnavError
+from visnav.se2 import wrap_angle
 
 GRAPH_FORMAT_VERSION = 1
 
 
 class GraphError(VisnavError, ValueError):
     """A TargetGraph document or query is malformed."""
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _cov_tuple(cov) -> tuple[tuple[float, ...], ...]:
@@ -97,7 +94,7 @@ class TargetEdge:
         sx, sy, st = (math.sqrt(max(v, 0.0)) for v in np.diag(c))
         return cls(
             int(from_id), int(to_id), True,
-            angle1_rad=angle1, dist_m=math.hypot(dx, dy), angle2_rad=_wrap(dth - angle1),
+            angle1_rad=angle1, dist_m=math.hypot(dx, dy), angle2_rad=wrap_angle(dth - angle1),
             sigma_x_m=sx, sigma_y_m=sy, sigma_theta_rad=st, cost=sx + sy + st, covariance=_cov_tuple(c),
         )
 
@@ -106,7 +103,7 @@ class TargetEdge:
         if not self.ok:
             return None
         a1 = float(self.angle1_rad)
-        return np.array([self.dist_m * math.cos(a1), self.dist_m * math.sin(a1), _wrap(a1 + self.angle2_rad)])
+        return np.array([self.dist_m * math.cos(a1), self.dist_m * math.sin(a1), wrap_angle(a1 + self.angle2_rad)])
 
     def reversed(self) -> "TargetEdge":
         """The same way travelled backwards, covariance propagated through the pose inverse."""

@@ -31,6 +31,7 @@ import gtsam
 import numpy as np
 
 from factors.measurements import check_finite, check_sigma
+from visnav.se2 import wrap_angle
 
 DEFAULT_FLOOR_SIGMA_M = 1e-3
 DEFAULT_FLOOR_SIGMA_RAD = 1e-4
@@ -103,11 +104,6 @@ def jacobians_G_V(theta_rad: float, beta_rad: float, dist_m: float) -> tuple[np.
     G = np.array([[1.0, 0.0, -dist_m * s], [0.0, 1.0, dist_m * c], [0.0, 0.0, 1.0]])
     V = np.array([[c, -dist_m * s], [s, dist_m * c], [0.0, 1.0]])
     return G, V
-
-
-def wrap_angle(a: float) -> float:
-    """Angle in [-pi, pi)."""
-    return (float(a) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def check_step(beta_rad: float, dist_m: float, sigma_beta_rad: float, sigma_dist_m: float) -> None:

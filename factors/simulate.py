@@ -33,7 +33,7 @@ from factors.measurements import (
     robot,
     target,
 )
-from factors.odometry import wrap_angle
+from visnav.se2 import wrap_angle
 
 
 @dataclass(frozen=True)

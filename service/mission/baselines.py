@@ -2,7 +2,7 @@
 
 A stop planner says where the robot goes next; at every stop the robot takes
 12 images (every 30 degrees) and tries every not-yet-found target, whatever
-the planner. Baselines (issue 6):
+the planner. Baselines:
 - `LawnmowerPlanner`: boustrophedon sweep of the free space, rows `spacing_m`
   apart, stops `spacing_m` apart along a row; the bench measures the largest
   spacing that still finds every target in every seed.
@@ -18,15 +18,8 @@ from typing import Protocol
 
 import numpy as np
 
-from service.mission.coverage import (
-    CoverageState,
-    StencilCache,
-    StopPlan,
-    candidate_positions,
-    choose_next_stop,
-    rays_through_unknown,
-    stop_plan,
-)
+from service.mission.coverage import (CoverageState, StencilCache, StopPlan, candidate_positions, choose_next_stop,
+                                      rays_through_unknown, stop_plan)
 from service.mission.roommap import RoomMap
 
 log = logging.getLogger(__name__)

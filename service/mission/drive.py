@@ -130,6 +130,6 @@ class DriveMixin:
         p = pose_estimate(self.ctx)
         th = math.atan2(wp[1] - p[1], wp[0] - p[0])
         # `RoomMap.mark_blocked` never splits the free space: a bumped door post narrows the door, it
-        # does not shut it (the old 0.45 m disc did, and every later plan through the door failed)
+        # does not shut it (a closed disc would fail every later plan through the door)
         closed = self.room.mark_blocked(p[0], p[1], th, self.cfg.room.robot_radius_m)
         log.info("blocked near (%.2f, %.2f): %d map cells closed", p[0], p[1], closed)

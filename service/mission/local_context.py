@@ -16,6 +16,7 @@ import numpy as np
 
 from factors.measurements import REFERENCE, Measurement, NodeKey, OdometryStep, robot
 from frontend.driver import MotionReport
+from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -120,7 +121,7 @@ def relative_pose_of(a: tuple[float, float, float], b: tuple[float, float, float
     """(3,) pose of b in a's frame, theta wrapped."""
     dx, dy = b[0] - a[0], b[1] - a[1]
     c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([c * dx + s * dy, -s * dx + c * dy, (b[2] - a[2] + math.pi) % (2 * math.pi) - math.pi])
+    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[2] - a[2])])
 
 
 __all__ = ["LocalMissionContext", "relative_pose_of", "REFERENCE"]

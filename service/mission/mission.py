@@ -24,20 +24,8 @@ from service.mission.drive import CountedContext, CountingDriver
 from service.mission.errors import MissionError
 from service.mission.mission_state import MissionState
 from service.mission.navigation import navigate_to
-from service.mission.reloc import (
-    Keyframe,
-    RelocConfig,
-    RelocReport,
-    StopRelocaliser,
-    heading_consensus,
-)
-from service.mission.results import (
-    Detection,
-    HomingEvent,
-    HomingKind,
-    MissionResult,
-    NavResult,
-)
+from service.mission.reloc import Keyframe, RelocConfig, RelocReport, StopRelocaliser, heading_consensus
+from service.mission.results import Detection, HomingEvent, HomingKind, MissionResult, NavResult
 from service.mission.roommap import path_length_m
 from service.mission.sic import load_sic_or_default
 from service.mission.stages.graph_building import graph_from_estimates, not_all_returned

@@ -12,11 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from factors.measurements import NodeKey
-from factors.policy import (
-    MeasurementSource,
-    relative_pose_measurement,
-    rotation_measurement,
-)
+from factors.policy import MeasurementSource, relative_pose_measurement, rotation_measurement
 from frontend.features import Features
 from frontend.target_match import relpose_between
 from service.mission.stereo import alternatives_agree
@@ -31,7 +27,7 @@ class RelocConfig:
     """Thresholds of the stop relocalisation (`StopRelocaliser`); sigma floors: `factors.policy`."""
 
     min_inliers: int = 40
-    """a keyframe relative pose needs this many inliers (the target Yes level is 26; wrong poses seen up to ~14)."""
+    """a keyframe relative pose needs this many inliers (wrong poses were seen with up to ~14)."""
     consensus_tol_deg: float = 2.0
     """keyframe answers whose implied stop heading is further than this from their median are dropped."""
     min_agree: int = 2
@@ -92,9 +88,8 @@ class StopRelocaliser:
 
     Every 30-degree rotation at a stop costs heading (2 % of the angle, slide
     32), so after a few stops the estimate can be a metre off and the coverage
-    marks the wrong part of the configuration space as searched (two_rooms
-    with the changes on, seed 0: stops 1.0-1.8 m off, target 6 never imaged
-    where the coverage believed). After each stop:
+    marks the wrong part of the configuration space as searched
+    (`docs/decisions/0102-stop-relocalisation.md`). After each stop:
     1. panorama: consecutive images at the stop are a pure rotation; their
        dtheta from vision (`rotation_between`, gated against odometry) makes
        the stop rigid;
@@ -102,7 +97,7 @@ class StopRelocaliser:
        similar heading (room-estimation images, earlier well-localised stop
        images); each answer implies the stop's heading; only answers agreeing
        with their median (a consensus, so one confident wrong pose cannot
-       pull the estimate) become `RelativePose` measurements, with the
+       pull the estimate) become relative-pose measurements, with the
        bearing when it is within a gate of the prediction.
     Stop images localised well enough become keyframes themselves.
     """

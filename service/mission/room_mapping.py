@@ -18,12 +18,7 @@ import math
 import numpy as np
 from scipy import ndimage
 
-from service.mission.room_config import (
-    FLOOR_MARGIN_M,
-    OBSTACLE_TOP_M,
-    RoomEstimationConfig,
-    RoomEstimationError,
-)
+from service.mission.room_config import FLOOR_MARGIN_M, OBSTACLE_TOP_M, RoomEstimationConfig, RoomEstimationError
 from service.mission.roommap import RoomMap, dilate, free_from_occupied
 
 log = logging.getLogger(__name__)

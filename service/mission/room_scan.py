@@ -16,22 +16,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from factors.measurements import NodeKey
-from factors.policy import (
-    MEASUREMENT_FLOORS,
-    MeasurementSource,
-    relative_pose_measurement,
-)
+from factors.policy import MEASUREMENT_FLOORS, MeasurementSource, relative_pose_measurement
 from frontend.features import Features, extract
 from service.mission.room_config import RoomEstimationConfig
 from service.mission.room_mapping import map_from_scans
 from service.mission.roommap import RoomMap
-from service.mission.stereo import (
-    body_to_world,
-    rescue_rotation,
-    rotation_only,
-    triangulate_pair_full,
-    usable_relpose,
-)
+from service.mission.stereo import body_to_world, rescue_rotation, rotation_only, triangulate_pair_full, usable_relpose
 from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from visnav.errors import VisnavError
+from visnav.se2 import wrap_angles
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +84,7 @@ class SingleImageCover:
         d = np.clip(np.asarray(dist_m, float), self.min_dist_m, self.max_dist_m)
         u = np.asarray(dx_m, float) / d
         v = np.asarray(dy_m, float) / d
-        t = (np.asarray(dtheta_rad, float) + math.pi) % (2 * math.pi) - math.pi
+        t = wrap_angles(dtheta_rad)
         iu = np.rint((u - self.u_axis[0]) / self.du).astype(int)
         iv = np.rint((v - self.v_axis[0]) / self.dv).astype(int)
         it = np.rint((t - self.dtheta_axis_rad[0]) / self.dt).astype(int)

@@ -14,11 +14,7 @@ import numpy as np
 
 from frontend.features import Features, match
 from frontend.target_match import estimate_relpose, relpose_between
-from service.mission.room_config import (
-    FLOOR_MARGIN_M,
-    OBSTACLE_TOP_M,
-    RoomEstimationConfig,
-)
+from service.mission.room_config import FLOOR_MARGIN_M, OBSTACLE_TOP_M, RoomEstimationConfig
 from service.mission.roommap import dilate
 from visnav.se2 import wrap_angle
 

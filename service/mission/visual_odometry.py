@@ -1,11 +1,8 @@
 """The robot's own drives measured by its camera (seed slides 11-15 applied to consecutive images).
 
-Odometry's heading error grows with every turn: 2 % of the angle plus 0.01 rad
-per metre in the shipped worlds (slide 32), applied before the travel, so a
-turn of 120 degrees and a 3.5 m leg leave the robot about 4.5 degrees (1 sigma)
-off the heading it believes, 0.3 m sideways at the end of the leg: a door
-1.2 m wide is then missed (two_rooms, session 3: every failed navigation and
-most failed graph edges bumped a door post with the estimate 0.3-0.6 m off).
+Odometry's heading error grows with every turn (2 % of the angle, slide 32):
+after a long turn and leg the robot is 0.3 m sideways of where it believes, and
+a 1.2 m door is missed (`docs/decisions/0103-visual-odometry-legs.md`).
 `VisualOdometer.move` drives the same motion as `Driver.move` and measures it:
 - a turn goes in steps of at most `max_turn_step_deg`, an image after each;
   consecutive images are a pure rotation, whose heading change vision gives
@@ -16,6 +13,7 @@ most failed graph edges bumped a door post with the estimate 0.3-0.6 m off).
 Each answer is gated against the odometry's own prediction (its reported
 sigma) and goes to the estimator as a `RelativePose`; an answer outside the
 gate or no answer (a plain wall, too few matches) leaves the odometry alone.
+Sigma floors of turns and legs: `factors.policy`.
 """
 
 from __future__ import annotations
@@ -27,16 +25,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from factors.measurements import NodeKey, RelativePose
-from factors.policy import (
-    MeasurementSource,
-    relative_pose_measurement,
-    rotation_measurement,
-)
+from factors.policy import MeasurementSource, relative_pose_measurement, rotation_measurement
 from frontend.features import Features, extract, match
 from frontend.target_match import relpose_between
 from visnav.se2 import wrap_angle, wrap_angles
 
 log = logging.getLogger(__name__)
+
+
+ROTATION_SPREAD_MIN_RAD = 1e-4
+"""`rotation_between`'s own guard against a zero spread of the azimuth shifts (identical images); the floors a
+rotation measurement is held to are `factors.policy`'s."""
 
 
 def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, tol_rad: float = math.radians(0.5)):
@@ -46,8 +45,8 @@ def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, 
     level ideal frame (atan2(x, z), x right) moves by the same angle:
     dtheta = median(azimuth_b - azimuth_a), refined on the matches within
     `tol_rad` of it. Exact for a pure rotation, where the planar two-view
-    model is degenerate (its dtheta was measured up to 1 deg off on such
-    pairs, 5 of its sigmas). Returns (dtheta_rad, sigma_rad, inliers).
+    model is degenerate (`docs/decisions/0103-visual-odometry-legs.md`).
+    Returns (dtheta_rad, sigma_rad, inliers).
     """
     m = match(fa, fb)
     if len(m) < min_inliers:
@@ -63,7 +62,7 @@ def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, 
     di = d[inl]
     med = float(np.median(di))
     sig = 1.4826 * float(np.median(np.abs(di - med))) / math.sqrt(di.size)
-    return med, max(sig, 1e-4), int(di.size)
+    return med, max(sig, ROTATION_SPREAD_MIN_RAD), int(di.size)
 
 
 @dataclass(frozen=True)
@@ -72,8 +71,7 @@ class VisualOdometryConfig:
 
     downscale: int = 2
     """turn steps' features on the image shrunk by this factor (`frontend.features.extract`): 4x less
-    detection time, rotations as good (measured on 50 views, 30-degree steps: answered 47 vs 47, max
-    error 0.020 vs 0.025 deg); legs keep full resolution (shrunk: dtheta p90 1.0 vs 0.47 deg on 40 legs)."""
+    detection time, rotations as good; legs keep full resolution (`docs/decisions/0103-visual-odometry-legs.md`)."""
     max_turn_step_deg: float = 30.0
     """turns go in steps of at most this, an image after each (the images of a 30-degree step overlap by
     more than half of the 65-degree field of view; the stop panoramas use the same step)."""
@@ -175,10 +173,8 @@ class VisualOdometer:
         A leg drives towards a wall, so its images are often mostly one plane, where two planar motions
         fit: the estimate is then "ambiguous" with both in its diagnostics, or (when the plane test
         decides wrongly) valid and far off. Odometry knows the leg to a few degrees, so the one solution
-        within the gate is used. Measured on 40 random legs of 0.5-3.5 m in two_rooms (a one-off sweep):
-        36 answered, dtheta error median 0.03 deg, p90 0.47, max 1.4 deg (odometry alone: median 0.48 deg);
-        the global fit's covariance was overconfident on the worst, hence the leg's sigma floors.
-        A fit seeded with the odometry instead (local, no global search) was worse: p90 2.0 deg.
+        within the gate is used. The global fit's covariance is overconfident on the worst legs, hence
+        the leg's sigma floors (`docs/decisions/0103-visual-odometry-legs.md`).
         """
         c = self.cfg
         try:

@@ -22,8 +22,8 @@ from factors.measurements import (
     robot,
     target,
 )
-from factors.odometry import wrap_angle
 from factors.simulate import simulate_mission
+from visnav.se2 import wrap_angle
 
 POSE_ATOL = 1e-9
 COV_RTOL = 1e-6

@@ -4,10 +4,11 @@ import math
 
 import numpy as np
 
-from service.mission.coverage import (ConfigGrid, CoverageState, StencilCache, apply_stop, choose_next_stop,
-                                      stop_gain, stop_plan)
+from service.mission.coverage import (ConfigGrid, CoverageState, StencilCache, apply_stop, choose_next_stop, stop_gain,
+                                      stop_plan)
 from service.mission.roommap import grid_from_segments
-from service.mission.sic import MAYBE, YES, analytic_sic
+from service.mission.sic import YES, analytic_sic
+from visnav.se2 import wrap_angle
 
 RES_M = 0.1
 DOOR_OVER_A_MIN = 3.0
@@ -150,7 +151,7 @@ def test_stop_relocalisation_removes_an_unmeasured_heading_slip():
     def heading_err_deg():
         truth = relative_pose_of(start, tuple(sim.true_pose))
         est = ctx.estimate(ctx.pose_key)[0]
-        return math.degrees((est[2] - truth[2] + math.pi) % (2 * math.pi) - math.pi), truth, est
+        return math.degrees(wrap_angle(est[2] - truth[2])), truth, est
 
     before, _, _ = heading_err_deg()
     assert abs(before) > RELOC_SLIP_DEG / 2

@@ -15,6 +15,7 @@ from service.mission.mission import MissionConfig, navigate_to, run_mission
 from service.mission.report import pose_to_frame, truth_from_world, write_report
 from service.sim.robot import SimRobot
 from service.sim.world import load_world, shipped_world_path
+from visnav.se2 import wrap_angle
 
 TARGET_POS_TOL_M = 0.06
 TARGET_YAW_TOL_DEG = 3.0
@@ -40,7 +41,7 @@ def test_finds_every_target_and_estimates_it(small_run):
     for tid, (p, cov) in res.target_estimates.items():
         t = truth.targets[tid]
         assert math.hypot(p[0] - t[0], p[1] - t[1]) < TARGET_POS_TOL_M, (tid, p, t)
-        assert abs(math.degrees((p[2] - t[2] + math.pi) % (2 * math.pi) - math.pi)) < TARGET_YAW_TOL_DEG
+        assert abs(math.degrees(wrap_angle(p[2] - t[2]))) < TARGET_YAW_TOL_DEG
         assert np.all(np.linalg.eigvalsh(cov) > 0)
     # the room map puts the start in free space and the true walls near the estimated ones
     assert res.room.is_free(0.0, 0.0)
@@ -56,8 +57,8 @@ def test_navigates_from_a_kidnapped_pose(small_run, tmp_path):
     want = [t for t in world.targets if t.target_id == goal][0]
     got = sim.true_pose
     assert math.hypot(got[0] - want.x, got[1] - want.y) < NAV_POS_TOL_M
-    assert abs(math.degrees((got[2] - want.theta + math.pi) % (2 * math.pi) - math.pi)) < NAV_YAW_TOL_DEG
-    # the report is written with every result.json key of issue 6
+    assert abs(math.degrees(wrap_angle(got[2] - want.theta))) < NAV_YAW_TOL_DEG
+    # the report is written with every result.json key
     truth = truth_from_world(world, world.start_pose, ctx.trajectory_true)
     met = write_report(tmp_path, res, truth, [(pose_to_frame(world.start_pose, got), truth.targets[goal])])
     for k in ("targets_total", "targets_found", "images_taken", "travel_m", "target_pos_err_m_median",
@@ -65,8 +66,8 @@ def test_navigates_from_a_kidnapped_pose(small_run, tmp_path):
               "nav_pos_err_m_median", "wall_s"):
         assert k in met
     assert met["nav_success_rate"] == 1.0
-    # honest target uncertainties: NEES of a chi-square(3) (median 2.37), not the 12-32 the overconfident
-    # scan links and blocked-move odometry gave on realistic-camera runs (session 5)
+    # honest target uncertainties: NEES of a chi-square(3) (median 2.37), not the 12-32 overconfident
+    # scan links and blocked-move odometry give
     assert 0.05 < met["target_nees_median"] < NEES_MEDIAN_MAX
     assert (tmp_path / "report.md").exists() and (tmp_path / "map.png").exists()
 

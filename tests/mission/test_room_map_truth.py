@@ -1,8 +1,8 @@
-"""The room map against truth (seed slides 23-25, issue 6): phantoms, free space outside, frontiers, door bumps.
+"""The room map against truth (seed slides 23-25): phantoms, free space outside, frontiers, door bumps.
 
 Synthetic scenes with known geometry, one real scan on the simulator, and
-the session-1 rules (`RoomEstimationConfig.raw()`, the copied bump rule) as
-the behaviour these tests were written to reject.
+the unrefined rules (`RoomEstimationConfig.raw()`, a disc bump rule) as
+the behaviour these tests reject.
 """
 
 import importlib.util
@@ -67,14 +67,14 @@ def test_ray_check_removes_a_phantom_in_free_space_and_keeps_the_box():
     ours = map_from_scans([(start, pts)], RoomEstimationConfig())
     raw = map_from_scans([(start, pts)], RoomEstimationConfig.raw())
     i, j = ours.cell_of(2.5, 1.0)
-    assert raw.evidence[i - 1:i + 2, j - 1:j + 2].any(), "the session-1 map keeps the phantom"
+    assert raw.evidence[i - 1:i + 2, j - 1:j + 2].any(), "the raw map keeps the phantom"
     assert not ours.evidence[i - 1:i + 2, j - 1:j + 2].any()
     assert ours.is_free(2.5, 1.0) and not raw.is_free(2.5, 1.0)
     assert ours.rejected_points.shape[0] >= 30
     # the box (rays to the wall behind it are hidden by it) stays, and its unseen body (x 3.3-3.7) is not free
     assert not ours.is_free(3.35, 2.0)
     assert not ours.is_free(3.6, 2.0) and not ours.is_free(3.7, 2.0)
-    assert raw.is_free(3.7, 2.0), "session 1 filled the box's shadow, its body included"
+    assert raw.is_free(3.7, 2.0), "the raw map fills the box's shadow, its body included"
     bi, bj = ours.cell_of(3.3, 2.0)
     assert ours.evidence[bi - 1:bi + 2, bj - 1:bj + 2].any()
 
@@ -90,7 +90,7 @@ def test_points_behind_a_wall_do_not_open_free_space_outside():
     ours = map_from_scans([(start, pts)], RoomEstimationConfig())
     raw = map_from_scans([(start, pts)], RoomEstimationConfig.raw())
     c = raw.free_centres()
-    assert np.any(c[:, 1] > 4.0), "the session-1 map leaks free space behind the wall"
+    assert np.any(c[:, 1] > 4.0), "the raw map leaks free space behind the wall"
     c = ours.free_centres()
     assert c.shape[0] > 100
     assert np.all((c[:, 0] > 0) & (c[:, 0] < 5.0) & (c[:, 1] > 0) & (c[:, 1] < 4.0))
@@ -103,7 +103,7 @@ def test_closed_room_has_no_frontier_and_a_doorway_keeps_one():
     _, pts = _room_points(rng, n=120)  # sparse walls: a cell or two of evidence, gaps between
     ours = map_from_scans([(start, pts)], RoomEstimationConfig())
     raw = map_from_scans([(start, pts)], RoomEstimationConfig.raw())
-    assert raw.frontier_mask(ROBOT_RADIUS_M).sum() > 20, "session 1: unknown behind walls made frontiers"
+    assert raw.frontier_mask(ROBOT_RADIUS_M).sum() > 20, "raw map: unknown behind walls makes frontiers"
     assert ours.frontier_mask(ROBOT_RADIUS_M).sum() == 0
     # a 1.2 m doorway in the east wall with the next room's wall seen through it
     _, pts = _room_points(rng, gap=(1.4, 2.6))
@@ -140,7 +140,7 @@ def test_rotation_rescue_recovers_a_pair_yaw_from_the_other_pairs():
     X, rays = _pair_rays(rng, true_dth)
     pose = np.array([0.0, 0.0, 0.0])
     truth_w = body_to_world(ideal_to_body(X, cam.height_m, cam.forward_offset_m), pose)
-    # the zero rotation of session 1 puts the pair's points far off (a phantom wall)
+    # a zero rotation puts the pair's points far off (a phantom wall)
     p0, _ = triangulate_rays(rays["ra"], rays["rb"], 0.0, math.pi / 2, 0.3, cam, cfg)
     assert p0.shape[0] < 0.5 * X.shape[0] or np.median(np.abs(p0[:, 0] - np.median(truth_w[:, 0]))) > 0.3
     got = rescue_rotation(rays, pose, truth_w + rng.normal(0, POINT_NOISE_M, truth_w.shape), cam, cfg)
@@ -154,7 +154,7 @@ def test_rotation_rescue_recovers_a_pair_yaw_from_the_other_pairs():
 
 # ------------------------------------------------------------------ door bumps
 def _legacy_mark_blocked(room, p, th):
-    """session-1 `mission._mark_blocked` (copied): cells within ~0.22 m of 0.15-0.45 m ahead closed."""
+    """A disc bump rule: cells within ~0.22 m of 0.15-0.45 m ahead closed."""
     for s in np.arange(0.15, 0.45, room.resolution_m * 0.5):
         i, j = room.cell_of(p[0] + s * math.cos(th), p[1] + s * math.sin(th))
         for di in (-2, -1, 0, 1, 2):
@@ -188,7 +188,7 @@ def test_bumps_on_a_door_post_leave_the_door_open(rule):
         else:
             room.mark_blocked(p[0], p[1], 0.0, ROBOT_RADIUS_M)
     if rule == "legacy":
-        assert not _passable(room, a, b), "the session-1 rule shuts the door"
+        assert not _passable(room, a, b), "the disc rule shuts the door"
     else:
         assert _passable(room, a, b)
 
@@ -205,7 +205,7 @@ def test_a_bump_in_open_space_closes_the_cells_ahead():
 
 # ------------------------------------------------------------------ simulator truth
 def test_real_scan_matches_simulator_truth():
-    """room seed 1: a pair whose images gave no rotation made a phantom room 5 m outside in session 1."""
+    """room seed 1: a pair whose images give no rotation must not make a phantom room 5 m outside."""
     bench = _bench()
     world = load_world(shipped_world_path("room"))
     sc = bench.scan(world, 1, None, RoomEstimationConfig(), "ours")

@@ -4,8 +4,7 @@ import math
 
 import numpy as np
 
-from service.mission.room_estimation import (RoomEstimationConfig, map_from_points, triangulate_midpoint,
-                                             triangulate_pair)
+from service.mission.room_estimation import RoomEstimationConfig, map_from_points, triangulate_midpoint
 
 WALL_POS_TOL_M = 0.08
 POINT_NOISE_M = 0.03

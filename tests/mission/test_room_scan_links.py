@@ -1,9 +1,9 @@
 """The room scan's heading links (slide 24) give honest heading uncertainties, against simulator truth.
 
 Consecutive heading images of the scan are 1-3 cm apart (the stereo step's return error): their planar
-relative pose claimed 0.01-0.03 deg on dtheta and used a bearing 20-120 deg off (session-5 logs). With the
-measured floor (`HEADING_LINK_SIGMA_FLOOR_RAD`, `bench/heading_links.py`) and no bearing, every scan
-pose's estimated heading must lie within 3 of its own sigmas of the truth.
+relative pose claims far tighter sigmas than its real spread and its bearing is meaningless
+(`docs/decisions/0104-heading-link-sigma-floor.md`). With the floor (`HEADING_LINK_SIGMA_FLOOR_RAD`) and no
+bearing, every scan pose's estimated heading must lie within 3 of its own sigmas of the truth.
 """
 
 from __future__ import annotations
@@ -19,13 +19,10 @@ from service.mission.mission import MissionConfig, _Mission
 from service.mission.room_estimation import HEADING_LINK_SIGMA_FLOOR_RAD, estimate_room
 from service.sim.robot import SimRobot
 from service.sim.world import load_world, shipped_world_path
+from visnav.se2 import wrap_angle
 
 Z_MAX = 3.0
 ABS_TOL_DEG = 0.05
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 @pytest.mark.parametrize("world_name,seed", [("small", 0), ("room", 1)])
@@ -43,8 +40,8 @@ def test_scan_headings_are_within_their_sigmas_of_the_truth(world_name, seed):
     z = []
     for pr in est.pairs:
         mean, cov = ctx.estimate(pr.key_a)
-        true_dth = _wrap(ctx.trajectory_true[pr.key_a.index][2] - t0[2])
-        err = abs(_wrap(float(mean[2]) - true_dth))
+        true_dth = wrap_angle(ctx.trajectory_true[pr.key_a.index][2] - t0[2])
+        err = abs(wrap_angle(float(mean[2]) - true_dth))
         sig = math.sqrt(float(cov[2, 2]))
         z.append(err / sig)
         assert err <= Z_MAX * sig + math.radians(ABS_TOL_DEG), (pr.key_a, math.degrees(err), math.degrees(sig))

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from service.mission.sic import DATA_PATH, MAYBE, NO, YES, SicError, SingleImageCover, analytic_sic, load_sic
+from service.mission.sic import NO, YES, SicError, SingleImageCover, analytic_sic, load_sic
 from service.sim.sic_calibration import sample_views
 
 SYMMETRY_MIN_AGREEMENT = 0.8
@@ -140,9 +140,9 @@ def sic_level(ua, va, ta, levels, u, v, t):
 
 
 def test_shipped_table_covers_views_from_behind_and_widens_with_distance_from_the_scene():
-    """The session-1 table stopped at |dx/D| <= 1, |dy/D| <= 0.8 because the experiment sampled no further;
-    the shipped one samples up to 3 D back and 2 D aside: straight behind is Yes up to 2.5 D, and the Yes
-    width grows with the distance from the scene (a cone, not a box)."""
+    """The shipped table samples up to 3 D back and 2 D aside (`docs/decisions/0101-sic-table-shape.md`):
+    straight behind is Yes up to 2.5 D, and the Yes width grows with the distance from the scene (a cone,
+    not a box)."""
     sic = load_sic()
     assert sic.provenance["views"] >= 2000
     assert sic.level(-2.5, 0.0, 0.0, 1.0) == YES

@@ -38,11 +38,8 @@ class GraphBuildingStage:
         """Scan a frontier (12 stereo pairs, slides 23-25) while a found target stands in unknown space.
 
         Graph building and navigation plan their drives in the map; a target found from a doorway stop
-        (`search_unknown`) lies in a room no scan has mapped, and drives to it were planned through
-        nothing (two_rooms seed 1 without this: every edge to target 5 failed, 10/15, navigation 7/10).
-        The frontier is the search's (`explore`: most unknown space nearby): scanning the one nearest to
-        the targets instead, two_rooms seed 2 scanned 3 m inside room B and the drives through the
-        doorway kept bumping its post (11/15 edges, navigation 7/10; the search's choice 15/15, 10/10).
+        (`search_unknown`) lies in a room no scan has mapped. The frontier is the search's (`explore`:
+        most unknown space nearby); why: `docs/decisions/0106-map-found-targets.md`.
         """
         scanned = False
         while self.scans_done < self.cfg.max_scans:

@@ -8,11 +8,7 @@ import math
 from dataclasses import replace
 
 from factors.measurements import target
-from service.mission.baselines import (
-    GreedyCoveragePlanner,
-    LawnmowerPlanner,
-    RandomWalkPlanner,
-)
+from service.mission.baselines import GreedyCoveragePlanner, LawnmowerPlanner, RandomWalkPlanner
 from service.mission.config import DrivePhase, Planner
 from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, apply_stop
 from service.mission.drive import pose_estimate
