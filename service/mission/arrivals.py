@@ -34,11 +34,11 @@ class ArrivalsMixin:
             res = home(self.drv, self.ctx.camera, features, self.cfg.homing)
         except Exception as e:  # a homing crash is an unsuccessful homing, never a crashed mission
             log.warning("homing onto %s raised %s: %s", node, type(e).__name__, e)
-            self.homings.append(HomingEvent(kind=HomingKind(kind), target_id=tid, success=False,
+            self.homings.append(HomingEvent(kind=kind, target_id=tid, success=False,
                                             reason=f"{type(e).__name__}: {e}", images=self.drv.images - before,
                                             residual=(math.nan,) * 3))
             return False
-        self.homings.append(HomingEvent(kind=HomingKind(kind), target_id=tid, success=bool(res.success),
+        self.homings.append(HomingEvent(kind=kind, target_id=tid, success=bool(res.success),
                                         reason=str(res.reason), images=self.drv.images - before,
                                         residual=tuple(float(v) for v in res.residual)))
         if not res.success:
@@ -56,7 +56,7 @@ class ArrivalsMixin:
                 or heading_sigma_rad(e[1]) > math.radians(self.cfg.lost_sigma_deg))
 
     def scan_and_home(self, known: dict[int, tuple[NodeKey, Features]], matcher: TargetMatcher,
-                      kind: str) -> int | None:
+                      kind: HomingKind) -> int | None:
         """Slide 36's relocalisation: a full turn of 12 images; home onto the best-recognised known pose.
 
         `known`: id -> (node, image features) of poses the estimator holds (targets, the reference);
@@ -94,14 +94,14 @@ class ArrivalsMixin:
             ref = np.asarray(est[0], float) if est else np.zeros(3)
             for _ in range(self.cfg.homing_retries):
                 self.approach(ref)
-                if self.home_onto("reference", None, self.ref_features, self.ref_key):
+                if self.home_onto(HomingKind.REFERENCE, None, self.ref_features, self.ref_key):
                     return True
             if attempt == 0 and self.cfg.recover_by_recognition:
                 known = {-1: (self.ref_key, self.ref_features)}
                 known.update({t: (target(t), f) for t, f in self.target_features.items()
                               if self.ctx.estimate(target(t)) is not None})
                 self.ctx.progress("recover")
-                got = self.scan_and_home(known, known_matcher(known, self.ctx.camera), "recover")
+                got = self.scan_and_home(known, known_matcher(known, self.ctx.camera), HomingKind.RECOVER)
                 log.info("reference not reached: relocalised on %s", "nothing" if got is None else
                          ("the reference" if got == -1 else f"target {got}"))
                 if got == -1:
@@ -117,6 +117,6 @@ class ArrivalsMixin:
         t = np.asarray(est[0], float)
         for _ in range(self.cfg.homing_retries):
             self.approach(t)
-            if self.home_onto("graph", tid, self.target_features[tid], target(tid)):
+            if self.home_onto(HomingKind.GRAPH, tid, self.target_features[tid], target(tid)):
                 return True
         return False

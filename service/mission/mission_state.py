@@ -22,6 +22,8 @@ from service.mission.visual_odometry import VisualOdometer
 
 
 class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStage, ArrivalsMixin, DriveMixin):
+    """The state one mission (or navigation) works on; each stage adds its steps as methods."""
+
     def __init__(self, ctx, config: MissionConfig):
         self.ctx = ctx
         self.cfg = config

@@ -14,7 +14,7 @@ from service.mission.arrivals import known_matcher
 from service.mission.config import DrivePhase, MissionConfig
 from service.mission.drive import CountingDriver
 from service.mission.mission_state import MissionState
-from service.mission.results import NavResult
+from service.mission.results import HomingKind, NavResult
 from service.mission.roommap import RoomMap
 
 log = logging.getLogger(__name__)
@@ -43,7 +43,7 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
     matcher = known_matcher(known, ctx.camera)
     for attempt in range(max_random_moves + 1):
         ctx.progress("nav-scan", attempt=attempt)
-        start = m.scan_and_home(known, matcher, "nav")
+        start = m.scan_and_home(known, matcher, HomingKind.NAV)
         if start is not None:
             break
         moves += 1
@@ -70,7 +70,7 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
         ok = False
         for _ in range(2):
             m.approach(t)
-            if m.home_onto("nav", nxt, feats[nxt], target(nxt)):
+            if m.home_onto(HomingKind.NAV, nxt, feats[nxt], target(nxt)):
                 ok = True
                 break
         if not ok:

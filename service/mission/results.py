@@ -50,12 +50,17 @@ class Detection:
 
 @dataclass(frozen=True)
 class HomingEvent:
+    """One homing: onto what, whether it arrived (and why not), images it took, its final residual (dx, dy, dtheta)."""
+
     kind: HomingKind
     target_id: int | None
     success: bool
     reason: str
     images: int
     residual: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", HomingKind(self.kind))
 
 
 @dataclass(frozen=True)

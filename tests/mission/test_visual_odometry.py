@@ -111,7 +111,7 @@ def test_a_lost_robot_relocalises_on_the_reference_image():
     """Slide 36 inside the mission: kidnapped 0.8 m away facing elsewhere (no odometry link), the robot
     turns around, recognises the reference image and homes onto it; truth says it is back."""
     from frontend.features import extract
-    from service.mission.mission import MissionConfig, _Mission, known_matcher
+    from service.mission.mission import HomingKind, MissionConfig, _Mission, known_matcher
 
     world = load_world(shipped_world_path("small"))
     sim = SimRobot(world, "ideal", seed=3)
@@ -123,9 +123,9 @@ def test_a_lost_robot_relocalises_on_the_reference_image():
     x, y, th = ref
     ctx.relocate(x - 0.8 * math.cos(th), y - 0.8 * math.sin(th), th + math.radians(150.0))
     known = {-1: (REFERENCE, ref_feats)}
-    got = m.scan_and_home(known, known_matcher(known, ctx.camera), "recover")
+    got = m.scan_and_home(known, known_matcher(known, ctx.camera), HomingKind.RECOVER)
     assert got == -1
     tx, ty, tth = sim.true_pose
     assert math.hypot(tx - x, ty - y) < RECOVER_POS_TOL_M
     assert abs(math.degrees(math.remainder(tth - th, 2 * math.pi))) < 1.0
-    assert m.homings[-1].kind == "recover" and m.homings[-1].success
+    assert m.homings[-1].kind is HomingKind.RECOVER and m.homings[-1].success

@@ -10,7 +10,7 @@ from frontend.features import Features, extract
 from frontend.target_match import MatchLevel
 from service.mission.coverage import StopPlan
 from service.mission.drive import pose_estimate
-from service.mission.results import Detection
+from service.mission.results import Detection, HomingKind
 from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)
@@ -71,6 +71,6 @@ class ExcursionStage:
                 continue
             self.ctx.progress("target-approach", target_id=tid, x_m=round(px, 2), y_m=round(py, 2))
             self.drive_to((px, py), psi, tol_m=0.1)
-            if self.home_onto("target", tid, self.target_features[tid], target(tid)):
+            if self.home_onto(HomingKind.TARGET, tid, self.target_features[tid], target(tid)):
                 return True
         return False

@@ -10,6 +10,7 @@ import numpy as np
 from factors.graph import TargetEdge, TargetGraph, TargetNode
 from factors.measurements import target
 from visnav.se2 import wrap_angle
+from service.mission.results import HomingKind
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +73,7 @@ class GraphBuildingStage:
 
 def not_all_returned(m) -> bool:
     """True when the last homing was not onto the reference (the robot is away from it)."""
-    return bool(m.homings) and m.homings[-1].kind != "reference"
+    return bool(m.homings) and m.homings[-1].kind is not HomingKind.REFERENCE
 
 
 def graph_from_estimates(ctx, ids, connected, failed):

@@ -13,6 +13,7 @@ from service.mission.config import DrivePhase, Planner
 from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, apply_stop
 from service.mission.drive import pose_estimate
 from service.mission.sic import SingleImageCover
+from service.mission.results import HomingKind
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +59,7 @@ class SearchStage:
                 for tid, heading in hit:
                     if cfg.home_on_targets:
                         self.turn_to(heading)  # face the target as the scan image did, then home (slide 17)
-                        ok = (self.home_onto("target", tid, self.target_features[tid], target(tid))
+                        ok = (self.home_onto(HomingKind.TARGET, tid, self.target_features[tid], target(tid))
                               or self.home_via_ray(tid))
                         self.return_to_reference()
                         if not ok:
@@ -127,7 +128,7 @@ class SearchStage:
                          images_taken=self.drv.images, covered=round(state.covered_fraction(), 3))
             for tid in hit:
                 if cfg.home_on_targets:
-                    if not (self.home_onto("target", tid, self.target_features[tid], target(tid))
+                    if not (self.home_onto(HomingKind.TARGET, tid, self.target_features[tid], target(tid))
                             or self.home_via_ray(tid)):
                         continue  # seen but not reached: keep searching for it
                 not_found.discard(tid)
