@@ -20,7 +20,7 @@ log = logging.getLogger(__name__)
 
 
 def known_matcher(known: dict[int, tuple[NodeKey, Features]], camera) -> TargetMatcher:
-    """The `TargetMatcher` of `_Mission.scan_and_home` over known poses' images (id -> (node, features))."""
+    """The `TargetMatcher` of `ArrivalsMixin.scan_and_home` over known poses' images (id -> (node, features))."""
     return TargetMatcher({i: f for i, (_, f) in known.items()}, camera)
 
 

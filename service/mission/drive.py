@@ -51,6 +51,7 @@ class CountedContext:
 
 
 def pose_estimate(ctx) -> np.ndarray:
+    """(3,) estimated robot pose now (reference frame); `MissionError` when the estimator holds none."""
     est = ctx.estimate(ctx.pose_key)
     if est is None:
         raise MissionError(f"no estimate for the robot pose {ctx.pose_key}: is the reference anchored?")
