@@ -1,11 +1,8 @@
 """The robot's own drives measured by its camera (seed slides 11-15 applied to consecutive images).
 
-Odometry's heading error grows with every turn: 2 % of the angle plus 0.01 rad
-per metre in the shipped worlds (slide 32), applied before the travel, so a
-turn of 120 degrees and a 3.5 m leg leave the robot about 4.5 degrees (1 sigma)
-off the heading it believes, 0.3 m sideways at the end of the leg: a door
-1.2 m wide is then missed (two_rooms, session 3: every failed navigation and
-most failed graph edges bumped a door post with the estimate 0.3-0.6 m off).
+Odometry's heading error grows with every turn (2 % of the angle, slide 32):
+after a long turn and leg the robot is 0.3 m sideways of where it believes, and
+a 1.2 m door is missed (`docs/decisions/0103-visual-odometry-legs.md`).
 `VisualOdometer.move` drives the same motion as `Driver.move` and measures it:
 - a turn goes in steps of at most `max_turn_step_deg`, an image after each;
   consecutive images are a pure rotation, whose heading change vision gives
@@ -16,6 +13,7 @@ most failed graph edges bumped a door post with the estimate 0.3-0.6 m off).
 Each answer is gated against the odometry's own prediction (its reported
 sigma) and goes to the estimator as a `RelativePose`; an answer outside the
 gate or no answer (a plain wall, too few matches) leaves the odometry alone.
+Sigma floors of turns and legs: `factors.policy`.
 """
 
 from __future__ import annotations
@@ -27,13 +25,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from factors.measurements import NodeKey, RelativePose
+from factors.policy import MeasurementSource, relative_pose_measurement, rotation_measurement
 from frontend.features import Features, extract, match
+from frontend.target_match import relpose_between
+from visnav.se2 import wrap_angle, wrap_angles
 
 log = logging.getLogger(__name__)
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+ROTATION_SPREAD_MIN_RAD = 1e-4
+"""`rotation_between`'s own guard against a zero spread of the azimuth shifts (identical images); the floors a
+rotation measurement is held to are `factors.policy`'s."""
 
 
 def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, tol_rad: float = math.radians(0.5)):
@@ -43,8 +45,8 @@ def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, 
     level ideal frame (atan2(x, z), x right) moves by the same angle:
     dtheta = median(azimuth_b - azimuth_a), refined on the matches within
     `tol_rad` of it. Exact for a pure rotation, where the planar two-view
-    model is degenerate (its dtheta was measured up to 1 deg off on such
-    pairs, 5 of its sigmas). Returns (dtheta_rad, sigma_rad, inliers).
+    model is degenerate (`docs/decisions/0103-visual-odometry-legs.md`).
+    Returns (dtheta_rad, sigma_rad, inliers).
     """
     m = match(fa, fb)
     if len(m) < min_inliers:
@@ -52,7 +54,7 @@ def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, 
     pa, pb = m.points(fa, fb)
     ra, rb = camera.pixels_to_ideal_rays(pa), camera.pixels_to_ideal_rays(pb)
     d = np.arctan2(rb[:, 0], rb[:, 2]) - np.arctan2(ra[:, 0], ra[:, 2])
-    d = (d + math.pi) % (2 * math.pi) - math.pi
+    d = wrap_angles(d)
     med = float(np.median(d))
     inl = np.abs(d - med) < tol_rad
     if int(inl.sum()) < min_inliers:
@@ -60,17 +62,16 @@ def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, 
     di = d[inl]
     med = float(np.median(di))
     sig = 1.4826 * float(np.median(np.abs(di - med))) / math.sqrt(di.size)
-    return med, max(sig, 1e-4), int(di.size)
+    return med, max(sig, ROTATION_SPREAD_MIN_RAD), int(di.size)
 
 
 @dataclass(frozen=True)
 class VisualOdometryConfig:
-    """Thresholds of `VisualOdometer`."""
+    """Thresholds of `VisualOdometer`; the sigma floors of turns and legs are `factors.policy`'s."""
 
     downscale: int = 2
     """turn steps' features on the image shrunk by this factor (`frontend.features.extract`): 4x less
-    detection time, rotations as good (measured on 50 views, 30-degree steps: answered 47 vs 47, max
-    error 0.020 vs 0.025 deg); legs keep full resolution (shrunk: dtheta p90 1.0 vs 0.47 deg on 40 legs)."""
+    detection time, rotations as good; legs keep full resolution (`docs/decisions/0103-visual-odometry-legs.md`)."""
     max_turn_step_deg: float = 30.0
     """turns go in steps of at most this, an image after each (the images of a 30-degree step overlap by
     more than half of the 65-degree field of view; the stop panoramas use the same step)."""
@@ -82,13 +83,6 @@ class VisualOdometryConfig:
     min_inliers: int = 30
     """a leg's relative pose needs this many inliers (the relocalisation's keyframes use 40, wrong poses were
     seen with up to ~14)."""
-    min_sigma_dtheta_deg: float = 0.1
-    """floor on a turn step's sigma (the relocalisation's panorama links use the same)."""
-    leg_min_sigma_dtheta_deg: float = 0.3
-    min_sigma_bearing_deg: float = 0.5
-    """floors on a leg's sigmas: the worst of 36 measured legs was 1.4 deg off with a claimed 0.13 deg
-    (see `_measure_leg`); with 0.3 it is a 5-sigma error, not 11, and a leg is still 3x better than its
-    odometry (1 sigma 0.1 deg + 0.57 deg per metre)."""
 
 
 @dataclass
@@ -160,13 +154,12 @@ class VisualOdometer:
             if rot is None:
                 continue
             dth, sig, _ = rot
-            if abs(_wrap(dth - rep.beta_rad)) > self._gate_rad(rep.sigma_beta_rad):
+            if abs(wrap_angle(dth - rep.beta_rad)) > self._gate_rad(rep.sigma_beta_rad):
                 self.counts.rejected += 1
                 log.debug("turn %s->%s: vision %.2f deg vs odometry %.2f deg: outside the gate", ka, kb,
                           math.degrees(dth), math.degrees(rep.beta_rad))
                 continue
-            sig = max(sig, math.radians(c.min_sigma_dtheta_deg))
-            self.counts.turns_added += self._add(RelativePose(ka, kb, 0.0, dth, 1.0, sig, 0.0, False))
+            self.counts.turns_added += self._add(rotation_measurement(ka, kb, dth, sig, MeasurementSource.DRIVE_VO_TURN))
         if dist_m > 0.0 or rep is None:
             rep, ka, fa, kb, fb = self._step(0.0, dist_m, leg, leg)
             if rep.dist_m >= c.min_leg_m:
@@ -180,13 +173,9 @@ class VisualOdometer:
         A leg drives towards a wall, so its images are often mostly one plane, where two planar motions
         fit: the estimate is then "ambiguous" with both in its diagnostics, or (when the plane test
         decides wrongly) valid and far off. Odometry knows the leg to a few degrees, so the one solution
-        within the gate is used. Measured on 40 random legs of 0.5-3.5 m in two_rooms (a one-off sweep):
-        36 answered, dtheta error median 0.03 deg, p90 0.47, max 1.4 deg (odometry alone: median 0.48 deg);
-        the global fit's covariance was overconfident on the worst, hence the leg's sigma floors.
-        A fit seeded with the odometry instead (local, no global search) was worse: p90 2.0 deg.
+        within the gate is used. The global fit's covariance is overconfident on the worst legs, hence
+        the leg's sigma floors (`docs/decisions/0103-visual-odometry-legs.md`).
         """
-        from frontend.target_match import relpose_between
-
         c = self.cfg
         try:
             _, rel = relpose_between(self.ctx.camera, fa, fb)
@@ -205,15 +194,14 @@ class VisualOdometer:
         # a straight leg: travel along the heading after the turn, so bearing and dtheta are both the
         # leg's heading error (zero as commanded)
         near = [(b, d) for b, d in sols if math.isfinite(b) and math.isfinite(d)
-                and abs(_wrap(d - rep.beta_rad)) <= gate and abs(_wrap(b)) <= gate]
+                and abs(wrap_angle(d - rep.beta_rad)) <= gate and abs(wrap_angle(b)) <= gate]
         if len(near) != 1:
             self.counts.rejected += bool(sols)
             log.debug("leg %s->%s: %d of the solutions %s within the gate %.2f deg: not used", ka, kb, len(near),
                       [(round(math.degrees(b), 2), round(math.degrees(d), 2)) for b, d in sols], math.degrees(gate))
             return
-        self.counts.legs_added += self._add(RelativePose.from_estimate(
-            ka, kb, rel, True, math.radians(c.min_sigma_bearing_deg), math.radians(c.leg_min_sigma_dtheta_deg),
-            solution=near[0]))
+        self.counts.legs_added += self._add(relative_pose_measurement(
+            ka, kb, rel, MeasurementSource.DRIVE_VO_LEG, use_bearing=True, solution=near[0]))
 
 
 __all__ = ["VisualOdometer", "VisualOdometryConfig", "VisualOdometryCounts", "rotation_between"]
