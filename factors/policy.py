@@ -20,7 +20,7 @@ import numpy as np
 from factors.measurements import NodeKey, PoseCoincidence, RelativePose
 
 if TYPE_CHECKING:
-    from frontend.geometry.relpose import RelativePoseResult
+    from frontend.geometry.relpose import PlanarAlternative, RelativePoseEstimate
 
 
 class MeasurementSource(enum.Enum):
@@ -83,18 +83,17 @@ MAX_CORRELATION = 0.99
 """the (bearing, dtheta) correlation kept within +-this (a correlation of 1 is a singular covariance)."""
 
 
-def relative_pose_measurement(from_key: NodeKey, to_key: NodeKey, est: RelativePoseResult,
+def relative_pose_measurement(from_key: NodeKey, to_key: NodeKey, est: RelativePoseEstimate | PlanarAlternative,
                               source: MeasurementSource, use_bearing: bool,
-                              solution: tuple[float, float] | None = None,
                               policy: MeasurementPolicy = DEFAULT_POLICY) -> RelativePose:
     """A front end's planar relative pose a -> b as a `RelativePose`, its sigmas floored for `source`.
 
-    Without the bearing only dtheta counts (bearing 0, sigma 1, no correlation). `solution` =
-    (bearing, dtheta) replaces the estimate's own values (one of an ambiguous estimate's two
-    alternatives). Raises `MeasurementError` for a non-finite estimate.
+    `est` is a valid estimate or one plane solution of an ambiguous one (each carries its own
+    sigmas). Without the bearing only dtheta counts (bearing 0, sigma 1, no correlation).
+    Raises `MeasurementError` for a non-finite estimate.
     """
     fl = policy.floor(source)
-    b, d = (float(est.bearing_rad), float(est.dtheta_rad)) if solution is None else map(float, solution)
+    b, d = float(est.bearing_rad), float(est.dtheta_rad)
     cov = est.covariance
     sd = max(math.sqrt(float(cov[1, 1])), fl.dtheta_rad)
     if not use_bearing:

@@ -122,7 +122,7 @@ class StopRelocaliser:
         except Exception as e:  # noqa: BLE001 - no relative pose is no measurement, never a crashed mission
             log.debug("relocalisation relpose failed: %s", e)
             return None
-        if not (math.isfinite(getattr(rel, "dtheta_rad", math.nan))):
+        if not (rel.valid or rel.alternatives):
             return None
         return rel
 
@@ -184,6 +184,7 @@ class StopRelocaliser:
                     continue
                 if not (rel.valid or alternatives_agree(rel)):
                     continue
+                rel = rel if rel.valid else rel.alternatives[0]  # agreeing plane solutions: either is the motion
                 ek = kf_est[kf.key][0]
                 off = wrap_angle(ek[2] - float(rel.dtheta_rad) - p[2])
                 cands.append((key, kf.key, rel, off, e, ek))
@@ -204,7 +205,7 @@ class StopRelocaliser:
                     continue
                 p, cov = e
                 d = math.hypot(ek[0] - p[0], ek[1] - p[1])
-                use_b = bool(getattr(rel, "bearing_valid", False)) and rel.valid and d >= c.min_bearing_baseline_m
+                use_b = getattr(rel, "bearing_valid", False) and d >= c.min_bearing_baseline_m  # False on a plane solution
                 if use_b:
                     pred = wrap_angle(math.atan2(ek[1] - p[1], ek[0] - p[0]) - (p[2] + med))
                     gate = math.radians(c.bearing_gate_deg) + 3.0 * math.atan2(position_sigma_m(cov), d)

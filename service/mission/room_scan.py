@@ -117,8 +117,9 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
         rays = None
         if baseline > 0:
             pts_b, n_m, rel, rays = triangulate_pair_full(ctx.camera, fa, fb, baseline, cfg)
-            if usable_relpose(rel) and abs(abs(rel.bearing_rad) - math.pi / 2) < math.radians(25):
-                _add_relpose(ctx, key_a, key_b, rel, use_bearing=True, source=MeasurementSource.ROOM_SCAN_STEREO)
+            sol = usable_relpose(rel)
+            if sol is not None and abs(abs(sol.bearing_rad) - math.pi / 2) < math.radians(25):
+                _add_relpose(ctx, key_a, key_b, sol, use_bearing=True, source=MeasurementSource.ROOM_SCAN_STEREO)
         body_pts.append(pts_b)
         pair_rays.append(rays)
         log.info("stereo pair %d: %d features, %d epipolar matches, %d points", k, len(fa), n_m, pts_b.shape[0])

@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from frontend.features import Features, match
+from frontend.geometry.relpose import PlanarAlternative, RelativePoseEstimate
 from frontend.target_match import estimate_relpose, relpose_between
 from service.mission.room_config import FLOOR_MARGIN_M, OBSTACLE_TOP_M, RoomEstimationConfig
 from service.mission.roommap import dilate
@@ -94,11 +95,12 @@ def triangulate_pair_full(camera, fa: Features, fb: Features, baseline_m: float,
     try:
         rel = estimate_relpose(ra, rb)
         # "ambiguous" (one wall plane, two near-identical planar motions) still fixes the rotation
-        if usable_relpose(rel) and abs(rel.dtheta_rad) < math.radians(10):
+        sol = usable_relpose(rel)
+        if sol is not None and abs(sol.dtheta_rad) < math.radians(10):
             usable = True
-            dtheta = float(rel.dtheta_rad)
-            if abs(abs(rel.bearing_rad) - math.pi / 2) < math.radians(25):
-                bearing = float(rel.bearing_rad)
+            dtheta = float(sol.dtheta_rad)
+            if abs(abs(sol.bearing_rad) - math.pi / 2) < math.radians(25):
+                bearing = float(sol.bearing_rad)
     except Exception as e:  # the relative pose only refines the rotation; odometry stands in
         log.debug("stereo relpose failed: %s", e)
     pts_b, n_keep = triangulate_rays(ra, rb, dtheta, bearing, baseline_m, camera, config)
@@ -176,20 +178,22 @@ AMBIGUITY_AGREE_RAD = math.radians(0.3)
 def alternatives_agree(rel, tol_rad: float = AMBIGUITY_AGREE_RAD) -> bool:
     """An "ambiguous" single-plane estimate whose two solutions agree (dtheta within tol, bearing within 3 tol):
     then either is the motion."""
-    alts = (getattr(rel, "diagnostics", None) or {}).get("alternatives")
-    if not alts:
+    if rel.valid or len(rel.alternatives) != 2:
         return False
-    (b1, d1), (b2, d2) = alts
-    return abs(wrap_angle(d1 - d2)) < tol_rad and abs(wrap_angle(b1 - b2)) < 3 * tol_rad
+    a1, a2 = rel.alternatives
+    return (abs(wrap_angle(a1.dtheta_rad - a2.dtheta_rad)) < tol_rad
+            and abs(wrap_angle(a1.bearing_rad - a2.bearing_rad)) < 3 * tol_rad)
 
 
-def usable_relpose(rel) -> bool:
-    """Valid, or "ambiguous" with both plane solutions agreeing (then either is the motion)."""
-    if rel is None or int(getattr(rel, "num_inliers", 0)) < 20:
-        return False
-    if not (math.isfinite(rel.dtheta_rad) and math.isfinite(rel.bearing_rad)):
-        return False
-    return bool(rel.valid) or alternatives_agree(rel)
+def usable_relpose(rel) -> RelativePoseEstimate | PlanarAlternative | None:
+    """The motion an estimate gives: itself when valid, its first plane solution when "ambiguous" with both
+    solutions agreeing (then either is the motion), else None."""
+    if rel is None or rel.num_inliers < 20:
+        return None
+    sol = rel if rel.valid else (rel.alternatives[0] if alternatives_agree(rel) else None)
+    if sol is None or not (math.isfinite(sol.dtheta_rad) and math.isfinite(sol.bearing_rad)):
+        return None
+    return sol
 
 
 def rotation_only(camera, fa: Features, fb: Features):
@@ -199,4 +203,4 @@ def rotation_only(camera, fa: Features, fb: Features):
     except Exception as e:  # noqa: BLE001
         log.debug("rotation estimate failed: %s", e)
         return None
-    return rel if usable_relpose(rel) else None
+    return usable_relpose(rel)

@@ -187,21 +187,22 @@ class VisualOdometer:
         if rel.valid:
             if not rel.bearing_valid:  # no baseline seen (far scene): the leg's bearing is unobservable
                 return
-            sols = [(float(rel.bearing_rad), float(rel.dtheta_rad))]
+            sols = [rel]
         else:
-            sols = [(float(b), float(d)) for b, d in ((getattr(rel, "diagnostics", None) or {}).get("alternatives") or ())]
+            sols = list(rel.alternatives)  # each plane solution carries its own sigmas
         gate = self._gate_rad(rep.sigma_beta_rad)
         # a straight leg: travel along the heading after the turn, so bearing and dtheta are both the
         # leg's heading error (zero as commanded)
-        near = [(b, d) for b, d in sols if math.isfinite(b) and math.isfinite(d)
-                and abs(wrap_angle(d - rep.beta_rad)) <= gate and abs(wrap_angle(b)) <= gate]
+        near = [s for s in sols if math.isfinite(s.bearing_rad) and math.isfinite(s.dtheta_rad)
+                and abs(wrap_angle(s.dtheta_rad - rep.beta_rad)) <= gate and abs(wrap_angle(s.bearing_rad)) <= gate]
         if len(near) != 1:
             self.counts.rejected += bool(sols)
             log.debug("leg %s->%s: %d of the solutions %s within the gate %.2f deg: not used", ka, kb, len(near),
-                      [(round(math.degrees(b), 2), round(math.degrees(d), 2)) for b, d in sols], math.degrees(gate))
+                      [(round(math.degrees(s.bearing_rad), 2), round(math.degrees(s.dtheta_rad), 2)) for s in sols],
+                      math.degrees(gate))
             return
         self.counts.legs_added += self._add(relative_pose_measurement(
-            ka, kb, rel, MeasurementSource.DRIVE_VO_LEG, use_bearing=True, solution=near[0]))
+            ka, kb, near[0], MeasurementSource.DRIVE_VO_LEG, use_bearing=True))
 
 
 __all__ = ["VisualOdometer", "VisualOdometryConfig", "VisualOdometryCounts", "rotation_between"]

@@ -12,7 +12,7 @@ import pytest
 from factors.measurements import MeasurementError, robot, target
 from factors.policy import (MEASUREMENT_FLOORS, MeasurementPolicy, MeasurementSource, SigmaFloor,
                             coincidence_measurement, relative_pose_measurement, rotation_measurement)
-from frontend.geometry.relpose import RelativePoseResult
+from frontend.geometry.relpose import PlanarAlternative, RelativePoseResult
 
 A, B = robot(1), robot(2)
 MISSION_DIR = Path(__file__).resolve().parents[2] / "service" / "mission"
@@ -49,14 +49,16 @@ def test_an_estimate_looser_than_its_floor_keeps_its_own_sigmas_exactly(source):
     assert (m.sigma_bearing_rad, m.sigma_dtheta_rad) == (est.sigma_bearing_rad, est.sigma_dtheta_rad)
 
 
-def test_without_the_bearing_only_dtheta_counts_and_a_solution_replaces_the_estimate():
+def test_without_the_bearing_only_dtheta_counts_and_a_plane_solution_stands_in_for_the_estimate():
     src = MeasurementSource.ROOM_SCAN_HEADING_LINK
     m = relative_pose_measurement(A, B, _estimate(1e-7, 1e-7), src, use_bearing=False)
     assert (m.bearing_rad, m.sigma_bearing_rad, m.correlation, m.bearing_valid) == (0.0, 1.0, 0.0, False)
     assert m.sigma_dtheta_rad == math.radians(0.5)
-    m = relative_pose_measurement(A, B, _estimate(0.1, 0.1, correlation=1.0), MeasurementSource.DRIVE_VO_LEG,
-                                  use_bearing=True, solution=(-0.05, 0.01))
+    alt = PlanarAlternative(bearing_rad=-0.05, dtheta_rad=0.01, sigma_bearing_rad=0.1, sigma_dtheta_rad=0.2,
+                            correlation=1.0, num_inliers=40)
+    m = relative_pose_measurement(A, B, alt, MeasurementSource.DRIVE_VO_LEG, use_bearing=True)
     assert (m.bearing_rad, m.dtheta_rad, m.correlation) == (-0.05, 0.01, 0.99)
+    assert m.sigma_dtheta_rad == pytest.approx(0.2)
 
 
 def test_a_non_finite_estimate_is_refused():
