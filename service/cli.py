@@ -6,7 +6,9 @@ Commands (all accept `--config FILE`, `--robot ID` and the bus options
   node NAME   one node (recorder, driver, estimator, frontend, planner) as its own process
   graph       ask the running service for the target graph (slide-39 table) or a path
   goto ID     ask the running service to navigate to a target (slide 36)
-  replay LOG  republish a log on the bus
+  replay LOG  republish a log on the bus (`--foxglove`: also on a live Foxglove server)
+  report LOG  report.md and plots rebuilt from a run log (also a truncated one)
+  layout      print the shipped Foxglove layout
   reoptimize LOG  batch-solve the logged measurements; refined graph next to the online one
   calibrate-sic, calibrate-camera  calibration hooks (mission helper / camera tilt)
 """
@@ -57,14 +59,24 @@ def make_config(args: argparse.Namespace, default_listen: tuple[str, ...] = (),
     })
 
 
-def _print_progress(phase: str, info: dict) -> None:
-    bits = " ".join(f"{k}={v}" for k, v in info.items() if not isinstance(v, (list, dict)))
-    print(f"[{phase}] {bits}", flush=True)
-
-
 # ------------------------------------------------------------------ commands
+def _start_live(args: argparse.Namespace, cfg: ServiceConfig, command: str):
+    """The `--foxglove [HOST:PORT]` server, or None; a bad address or a taken port exits with one line."""
+    if getattr(args, "foxglove", None) is None:
+        return None
+    from service.live.server import LiveAddressError, LiveServer, parse_address
+
+    try:
+        live = LiveServer(*parse_address(args.foxglove), robot_id=cfg.robot_id)
+    except LiveAddressError as e:
+        raise SystemExit(f"visnav {command}: {e}")
+    print(f"foxglove: {live.url}", file=sys.stderr, flush=True)
+    return live
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    from service.nodes.runner import run_all
+    from service.live.progress import ProgressDisplay, log_to_file
+    from service.nodes.runner import run_all, run_dir_for
 
     cfg = make_config(args, default_listen=(DEFAULT_HUB_ENDPOINT,))
     if cfg.planner.camera_calibration:
@@ -75,20 +87,50 @@ def cmd_run(args: argparse.Namespace) -> int:
         except CalibrationFileError as e:
             print(f"visnav run: {e}", file=sys.stderr)
             return 2
-    out = run_all(cfg, mission=args.mission, nav_trials=args.nav_trials,
-                  run_dir=Path(args.run_dir) if args.run_dir else None, on_progress=_print_progress,
-                  serve=args.serve)
-    g = out.summary.get("graph")
-    if g:
-        from factors.graph import TargetGraph
+    run_dir = Path(args.run_dir) if args.run_dir else run_dir_for(cfg)
+    log_to_file(run_dir / "visnav.log")
+    live = _start_live(args, cfg, "run")
+    display = ProgressDisplay(sys.stderr)
+    if display.live and getattr(args, "verbose", False):
+        _log_through(display.console)
 
-        print(TargetGraph.from_dict(g).table())
+    def on_nodes(nodes) -> None:
+        ctx = nodes.planner.ctx
+        display.set_counters(lambda: (ctx.images_taken, ctx.travel_m))
+
+    try:
+        out = run_all(cfg, mission=args.mission, nav_trials=args.nav_trials, run_dir=run_dir,
+                      on_progress=display, serve=args.serve, live=live, on_nodes=on_nodes)
+        g = out.summary.get("graph")
+        if g:
+            from factors.graph import TargetGraph
+
+            graph = TargetGraph.from_dict(g)
+            n = len(graph.nodes)
+            display("edges", {"edges_ok": sum(1 for e in graph.edges if e.ok), "edges_total": n * (n - 1) // 2})
+    finally:
+        display.close()
+        if live is not None:
+            live.close()
+    if g:
+        print(graph.table())
     print(f"log: {out.log_path}")
     if out.metrics:
         print(json.dumps(out.metrics, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(out.metrics or out.summary, indent=2, default=str))
     return 0
+
+
+def _log_through(console) -> None:
+    """-v on a terminal: log lines go through the rich console, above the live progress line."""
+    from rich.logging import RichHandler
+
+    root = logging.getLogger()
+    for h in list(root.handlers):
+        if isinstance(h, logging.StreamHandler) and not isinstance(h, logging.FileHandler):
+            root.removeHandler(h)
+    root.addHandler(RichHandler(console=console, show_path=False))
 
 
 def cmd_node(args: argparse.Namespace) -> int:
@@ -166,9 +208,41 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from service.nodes.offline import replay_log
 
     cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
-    with Bus(cfg.robot_id, cfg.bus) as bus:
-        n = replay_log(args.log, bus, speed=args.speed)
+    if not Path(args.log).is_file():
+        raise SystemExit(f"visnav replay: log {args.log} does not exist")
+    live = _start_live(args, cfg, "replay")
+    try:
+        with Bus(cfg.robot_id, cfg.bus) as bus:
+            if live is None:
+                n = replay_log(args.log, bus, speed=args.speed)
+            else:
+                from service.live.replay import replay_live
+
+                n = replay_live(args.log, bus, live, speed=args.speed).sent
+    finally:
+        if live is not None:
+            live.close()
     print(f"replayed {n} messages from {args.log}")
+    return 0
+
+
+def cmd_layout(args: argparse.Namespace) -> int:
+    from importlib import resources
+
+    sys.stdout.write(resources.files("service.live").joinpath("layout.json").read_text())
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from service.live.log_report import LogReportError, report_from_log
+
+    try:
+        rep = report_from_log(args.log, args.out)
+    except (LogReportError, FileNotFoundError) as e:
+        raise SystemExit(f"visnav report: {e}")
+    if rep.truncated:
+        print(f"log truncated after {rep.n_messages} messages", file=sys.stderr)
+    print(f"report: {rep.report_path}")
     return 0
 
 
@@ -229,6 +303,11 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------- parser
+def _foxglove_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                   help="live Foxglove WebSocket server (default 127.0.0.1:8765; port 0 picks a free one)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="visnav", description="Image-based robot navigation back end.")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -246,6 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--log-dir", help="parent of the run directory (default logs)")
     r.add_argument("--run-dir", help="exact run directory (default <log-dir>/<stamp>-<world>-s<seed>)")
     r.add_argument("--serve", action="store_true", help="keep serving graph and goto after the mission (Ctrl-C ends)")
+    _foxglove_arg(r)
     r.add_argument("--calibrate-tilt", action="store_true",
                    help="estimate the camera mount tilt from in-place turns before the mission (issue 7)")
     r.add_argument("--camera-calibration", metavar="FILE",
@@ -281,8 +361,17 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("replay", help="republish a run log on the bus")
     rp.add_argument("log")
     rp.add_argument("--speed", type=float, default=1.0, help="pace factor (0: as fast as possible)")
+    _foxglove_arg(rp)
     _bus_args(rp)
     rp.set_defaults(func=cmd_replay)
+
+    la = sub.add_parser("layout", help="print the Foxglove layout for visnav's topics (visnav layout > visnav.json)")
+    la.set_defaults(func=cmd_layout)
+
+    rr = sub.add_parser("report", help="build report.md and the plots from a run log (also a truncated one)")
+    rr.add_argument("log")
+    rr.add_argument("--out", metavar="DIR", help="output directory (default: next to the log)")
+    rr.set_defaults(func=cmd_report)
 
     ro = sub.add_parser("reoptimize", help="batch re-optimise a run log; refined graph next to the online one")
     ro.add_argument("log")
@@ -305,7 +394,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+    stderr = logging.StreamHandler(sys.stderr)  # log lines on stderr with -v; warnings always
+    stderr.setLevel(logging.DEBUG if args.verbose else logging.WARNING)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, handlers=[stderr],
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if not args.verbose:
         logging.getLogger("matplotlib").setLevel(logging.WARNING)

@@ -95,6 +95,23 @@ class McapRecorder:
     def write_message(self, key: str, msg: Message, payload: bytes) -> None:
         self.write(key, payload, msg.stamp_ns, msg.seq, type(msg))
 
+    def write_json(self, key: str, schema_name: str, schema_data: bytes, payload: bytes, stamp_ns: int) -> None:
+        """A message that is not a bus message (the room map as `foxglove.Grid`, walls as
+        `foxglove.SceneUpdate`): its own channel under the given JSON schema."""
+        with self._lock:
+            if self._closed:
+                return
+            if key not in self._channels:
+                if schema_name not in self._schemas:
+                    self._schemas[schema_name] = self._writer.register_schema(schema_name, "jsonschema", schema_data)
+                self._channels[key] = self._writer.register_channel(key, "json", self._schemas[schema_name],
+                                                                    {"visnav_schema": schema_name})
+            seq = self.logged.get(key, 0)
+            self._writer.add_message(self._channels[key], log_time=int(stamp_ns), data=payload,
+                                     publish_time=int(stamp_ns), sequence=seq & 0xFFFFFFFF)
+            self.logged[key] = seq + 1
+            self._dirty = True
+
     def _flush_locked(self) -> None:
         self._writer.flush()
         try:

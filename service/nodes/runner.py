@@ -168,23 +168,31 @@ class RunOutcome:
 
 def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, run_dir: Path | None = None,
             on_progress: Callable[[str, dict], None] | None = None, serve: bool = False, keep_open: bool = False,
-            report: bool = True, frontend_compute: str = "process") -> RunOutcome:
+            report: bool = True, frontend_compute: str = "process", live: Any = None,
+            on_nodes: Callable[[Nodes], None] | None = None) -> RunOutcome:
     """`visnav run`: every node in this process on one embedded session; mission, optional navigation
     trials (the robot relocated to random free poses: evaluation only), report, then (serve) keep serving
     the graph and goto requests until SIGINT. `frontend_compute="process"` (default) puts the front end's
-    matching on the second core, away from the mission's own vision (GOTCHAS: the GIL)."""
+    matching on the second core, away from the mission's own vision (GOTCHAS: the GIL).
+    `live`: a `service.live.server.LiveServer` that gets every bus message and the room map;
+    `on_nodes(nodes)`: called once the nodes are up (the progress display polls the planner's counters)."""
     run_dir = Path(run_dir or run_dir_for(config))
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     bus = Bus(config.robot_id, config.bus)
     nodes = start_nodes(bus, config, NODE_NAMES, run_dir / "run.mcap", on_progress=on_progress,
                         collect_truth=True, frontend_compute=frontend_compute)
+    if live is not None:
+        live.attach(bus.node("live"))
+    if on_nodes is not None:
+        on_nodes(nodes)
     try:
         if nodes.planner.levels_camera:
             nodes.planner.calibrate()
         # evaluation only: the reference is anchored where the mission starts, after any calibration turns
         nodes.reference_truth = tuple(float(v) for v in nodes.robot.true_pose)
         result = nodes.planner.run(mission, _mission_config(config))
+        publish_room_map(nodes, result, live)
         nav = _nav_trials(nodes, config, nav_trials) if nav_trials and mission == "full" else []
         wall_s = time.perf_counter() - t0
         summary = mission_summary(result)
@@ -203,6 +211,26 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
         if not keep_open:
             nodes.close()
     return RunOutcome(run_dir, run_dir / "run.mcap", result, summary, metrics, nodes if keep_open else None)
+
+
+def publish_room_map(nodes: Nodes, result: Any, live: Any = None) -> None:
+    """The mission's room map and coverage as a `foxglove.Grid` (`map/room_grid`) and its walls as a
+    `foxglove.SceneUpdate` (`map/room_walls`): into the run's log and on the live server. The map is
+    known to the runner once the mission returns (scripted missions have none)."""
+    from service.live.scene import GRID_SCHEMA, SCENE_SCHEMA, grid_message, schema_bytes, walls_scene
+
+    room = getattr(result, "room", None)
+    if room is None:
+        return
+    stamp = time.time_ns()
+    msgs = [("map/room_grid", GRID_SCHEMA, grid_message(room, getattr(result, "coverage_xy_fraction", None), stamp)),
+            ("map/room_walls", SCENE_SCHEMA, walls_scene(room.walls, stamp))]
+    for suffix, schema, msg in msgs:
+        payload = json.dumps(msg, separators=(",", ":")).encode()
+        if nodes.recorder is not None:
+            nodes.recorder.recorder.write_json(nodes.bus.key(suffix), schema, schema_bytes(schema), payload, stamp)
+        if live is not None:
+            live.publish_json(suffix, schema, msg, stamp)
 
 
 def _mission_config(config: ServiceConfig):

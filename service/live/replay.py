@@ -1,0 +1,48 @@
+"""`visnav replay LOG --foxglove`: a run log, paced as it was recorded, on the bus and the live server."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from service.mcap_log import read_log
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ReplayStats:
+    sent: int
+    truncated: bool
+    topics: tuple[str, ...]
+
+
+def replay_live(path: str | Path, bus: Any, live: Any, speed: float = 1.0) -> ReplayStats:
+    """Republish every logged payload on its key (raw, like `service.nodes.offline.replay_log`) and on
+    `live` (a `LiveServer`, channels advertised up front). `speed` > 0 scales the pace, 0: at once."""
+    import zenoh
+
+    contents = read_log(path)
+    topics = {}
+    for r in contents.records:
+        topics.setdefault(r.topic, r.schema_name)
+    live.advertise(topics)
+    pubs: dict[str, Any] = {}
+    t_log0 = contents.records[0].log_time_ns if contents.records else 0
+    t0 = time.perf_counter()
+    for r in contents.records:
+        if speed > 0:
+            wait = (r.log_time_ns - t_log0) / 1e9 / speed - (time.perf_counter() - t0)
+            if wait > 0:
+                time.sleep(wait)
+        live.publish(r.topic, r.payload, r.log_time_ns, r.schema_name)
+        if bus is not None:
+            if r.topic not in pubs:
+                pubs[r.topic] = bus.session.declare_publisher(r.topic, congestion_control=zenoh.CongestionControl.BLOCK)
+            pubs[r.topic].put(r.payload)
+    for p in pubs.values():
+        p.undeclare()
+    return ReplayStats(sent=len(contents.records), truncated=contents.truncated, topics=tuple(sorted(topics)))

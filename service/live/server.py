@@ -1,0 +1,163 @@
+"""The live Foxglove WebSocket server (`--foxglove HOST:PORT`): the run's topics as they happen.
+
+Every bus message is forwarded byte-for-byte on a channel named like its MCAP log channel (the Zenoh
+key) under the same schema (`service.messages.json_schema`, schema name `foxglove.*` where Foxglove has
+a type), so Foxglove shows a live run and its log alike. The room map (`foxglove.Grid`) and walls come
+from the runner (`publish_json`). Derived live-only channels: `live/robot` (newest robot estimate
+with its 2-sigma ellipse, `foxglove.SceneUpdate`), `live/pose_sigma` (its sigmas, for a Plot) and
+`live/plan` (the line from the robot to the mission's current goal).
+
+Cost on the image path: the live node subscribes without validation (the bytes are forwarded, not
+decoded) and a channel nobody subscribed to is skipped (`bench/live.py` measures it).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from typing import Any
+
+import foxglove
+
+from factors.measurements import NodeKind
+from service.messages import NodeStatus, PoseEstimate, MessageError, decode, json_schema, log_schema_name, spec_for_key
+from service.live.scene import (GRID_SCHEMA, SCENE_SCHEMA, SIGMA_SCHEMA, path_scene, robot_scene, schema_bytes,
+                                sigma_message)
+from visnav.errors import VisnavError
+
+log = logging.getLogger(__name__)
+
+DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
+DERIVED_TOPICS = {"live/robot": SCENE_SCHEMA, "live/pose_sigma": SIGMA_SCHEMA, "live/plan": SCENE_SCHEMA}
+_GOAL_EVENTS = ("explore", "target-approach")
+
+
+class LiveAddressError(VisnavError, ValueError):
+    """A `--foxglove` address is not HOST:PORT (or PORT) with a port in 0..65535."""
+
+
+def parse_address(text: str | None) -> tuple[str, int]:
+    """'HOST:PORT', ':PORT', 'PORT' or None/'' (defaults, loopback 127.0.0.1:8765) -> (host, port)."""
+    if not text:
+        return DEFAULT_HOST, DEFAULT_PORT
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = "", text
+    host = host.strip("[]") or DEFAULT_HOST
+    try:
+        p = int(port)
+    except ValueError:
+        raise LiveAddressError(f"--foxglove {text!r}: the port must be a number (HOST:PORT)") from None
+    if not 0 <= p <= 65535:
+        raise LiveAddressError(f"--foxglove {text!r}: port {p} is outside 0..65535")
+    return host, p
+
+
+def _schema_for(topic: str, schema_name: str = "") -> tuple[str, bytes]:
+    spec = spec_for_key(topic)
+    if spec is not None:
+        return log_schema_name(spec.message), json.dumps(json_schema(spec.message)).encode()
+    if schema_name in (GRID_SCHEMA, SCENE_SCHEMA, SIGMA_SCHEMA):
+        return schema_name, schema_bytes(schema_name)
+    return schema_name or "visnav.Raw.v1", b""
+
+
+class LiveServer:
+    """A Foxglove WebSocket server on its own SDK context (only what visnav publishes here goes out)."""
+
+    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, robot_id: str = "r1"):
+        self.robot_id = robot_id
+        self._ctx = foxglove.Context()
+        try:
+            self._server = foxglove.start_server(name="visnav", host=host, port=port, context=self._ctx)
+        except RuntimeError as e:
+            raise LiveAddressError(f"cannot start the Foxglove server on {host}:{port}: {e}") from None
+        self.host, self.port = host, int(self._server.port)
+        self._channels: dict[str, foxglove.Channel] = {}
+        self._lock = threading.Lock()
+        self._newest_robot = -1
+        self._robot_xy: tuple[float, float] | None = None
+        self.published = 0
+        log.info("Foxglove live server on %s", self.url)
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    def key(self, suffix: str) -> str:
+        return f"visnav/{self.robot_id}/{suffix}"
+
+    # ------------------------------------------------------------ channels
+    def channel(self, topic: str, schema_name: str = "") -> foxglove.Channel:
+        ch = self._channels.get(topic)
+        if ch is None:
+            with self._lock:
+                ch = self._channels.get(topic)
+                if ch is None:
+                    name, data = _schema_for(topic, schema_name)
+                    ch = foxglove.Channel(topic, schema=foxglove.Schema(name=name, encoding="jsonschema", data=data),
+                                          message_encoding="json", context=self._ctx)
+                    self._channels[topic] = ch
+        return ch
+
+    def advertise(self, topics: dict[str, str]) -> None:
+        """Create channels up front (replay: every topic of the log, so a client sees them all at once)."""
+        for topic, schema_name in topics.items():
+            self.channel(topic, schema_name)
+        for suffix, schema_name in DERIVED_TOPICS.items():
+            self.channel(self.key(suffix), schema_name)
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self._channels)
+
+    # ------------------------------------------------------------ publishing
+    def publish(self, topic: str, payload: bytes, log_time_ns: int, schema_name: str = "") -> None:
+        """Forward one logged/bus payload as it is; derive the live-only channels from it."""
+        ch = self.channel(topic, schema_name)
+        if ch.has_sinks():
+            ch.log(payload, log_time=int(log_time_ns))
+            self.published += 1
+        suffix = topic.split("/", 2)[-1]
+        if suffix == "estimate/pose" or suffix == "status/planner":
+            self._derive(topic, payload)
+
+    def publish_json(self, suffix: str, schema_name: str, msg: dict[str, Any], log_time_ns: int) -> None:
+        ch = self.channel(self.key(suffix), schema_name)
+        if ch.has_sinks():
+            ch.log(json.dumps(msg, separators=(",", ":")).encode(), log_time=int(log_time_ns))
+            self.published += 1
+
+    def _derive(self, topic: str, payload: bytes) -> None:
+        try:
+            msg = decode(payload)
+        except MessageError:
+            return
+        if isinstance(msg, PoseEstimate) and msg.key.kind is NodeKind.ROBOT and msg.key.index >= self._newest_robot:
+            self._newest_robot = msg.key.index
+            self._robot_xy = (msg.x_m, msg.y_m)
+            self.publish_json("live/robot", SCENE_SCHEMA,
+                              robot_scene(msg.x_m, msg.y_m, msg.theta_rad, msg.covariance, msg.stamp_ns), msg.stamp_ns)
+            self.publish_json("live/pose_sigma", SIGMA_SCHEMA, sigma_message(str(msg.key), msg.covariance,
+                                                                              msg.stamp_ns), msg.stamp_ns)
+        elif isinstance(msg, NodeStatus) and msg.phase in _GOAL_EVENTS and self._robot_xy is not None:
+            goal = (msg.info.get("x_m"), msg.info.get("y_m"))
+            if all(isinstance(v, (int, float)) for v in goal):
+                self.publish_json("live/plan", SCENE_SCHEMA, path_scene([self._robot_xy, goal], msg.stamp_ns),
+                                  msg.stamp_ns)
+
+    # ------------------------------------------------------------ bus
+    def attach(self, node: Any) -> None:
+        """Forward everything on `visnav/<robot>/**` seen by `node` (a `service.bus.NodeBus`), unvalidated:
+        the bytes go out as they came (the nodes that act on them validate)."""
+        import time
+
+        def on_raw(key: str, payload: bytes) -> None:
+            self.publish(key, payload, time.time_ns())
+
+        node.subscribe("**", on_raw, validate=False)
+
+    def close(self) -> None:
+        self._server.stop()
+        log.info("Foxglove live server on %s stopped (%d messages sent)", self.url, self.published)
