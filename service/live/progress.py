@@ -127,7 +127,7 @@ class ProgressDisplay:
         with self._lock:
             st = self.state
             self._poll()
-            phase = PHASE_OF_EVENT.get(event, event)
+            phase = PHASE_OF_EVENT.get(event)  # unknown events (the runner's "edges") keep the phase
             if phase is not None and phase != st.phase:
                 self._end_phase()
                 st.phase, st.phase_t0 = phase, time.monotonic()
