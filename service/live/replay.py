@@ -29,6 +29,9 @@ def replay_live(path: str | Path, bus: Any, live: Any, speed: float = 1.0) -> Re
     topics = {}
     for r in contents.records:
         topics.setdefault(r.topic, r.schema_name)
+    robots = {t.split("/")[1] for t in topics if t.startswith("visnav/") and t.count("/") >= 2}
+    if len(robots) == 1:  # the derived channels sit beside the log's topics
+        live.robot_id = robots.pop()
     live.advertise(topics)
     pubs: dict[str, Any] = {}
     t_log0 = contents.records[0].log_time_ns if contents.records else 0

@@ -1,0 +1,107 @@
+"""`visnav replay LOG --foxglove 127.0.0.1:0`: a Foxglove WebSocket client sees the log's topics advertised
+under the log's schemas and gets pose messages.
+
+The client offers both subprotocols: foxglove-sdk 0.30 answers only `foxglove.sdk.v1`, the successor of
+`foxglove.websocket.v1` with the same JSON operations and binary message-data frames."""
+
+from __future__ import annotations
+
+import json
+import re
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from websockets.sync.client import connect
+
+from service.config import ServiceConfig
+from service.live.server import DERIVED_TOPICS, LiveAddressError, parse_address
+from service.mcap_log import read_log
+from service.messages import PoseEstimate, decode
+from service.nodes.runner import run_all
+
+ROOT = Path(__file__).resolve().parents[2]
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def scripted_log(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("live")
+    cfg = ServiceConfig(log_dir=str(tmp)).with_overrides(**{"recorder.flush_period_s": 0.1, "sim.world": "small",
+                                                           "robot_id": "livetest"})
+    out = run_all(cfg, mission="scripted", run_dir=tmp / "run", frontend_compute="thread")
+    return Path(out.log_path)
+
+
+def test_foxglove_addresses_parse_or_fail_with_one_line():
+    assert parse_address(None) == ("127.0.0.1", 8765)
+    assert parse_address("127.0.0.1:0") == ("127.0.0.1", 0)
+    assert parse_address("0.0.0.0:9000") == ("0.0.0.0", 9000)
+    assert parse_address("9001") == ("127.0.0.1", 9001)
+    with pytest.raises(LiveAddressError, match="the port must be a number"):
+        parse_address("localhost:http")
+    with pytest.raises(LiveAddressError, match="port 70000 is outside 0..65535"):
+        parse_address("127.0.0.1:70000")
+
+
+@pytest.mark.slow
+def test_replay_serves_the_log_topics_and_poses_to_a_foxglove_client(scripted_log, tmp_path):
+    contents = read_log(scripted_log)
+    log_topics = {r.topic: r.schema_name for r in contents.records}
+    zcfg = tmp_path / "zenoh.json5"  # a session of its own: no hub, no other process sees the replay
+    zcfg.write_text('{mode: "peer", scouting: {multicast: {enabled: false}}, listen: {endpoints: []}}')
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "replay", str(scripted_log), "--speed", "0.5",
+                             "--foxglove", "127.0.0.1:0", "--zenoh-config", str(zcfg)],
+                            cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()
+        m = re.match(r"foxglove: ws://127\.0\.0\.1:(\d+)$", line.strip())
+        assert m, line
+        port = int(m.group(1))
+        assert port != 0
+        channels: dict[str, dict] = {}
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, open_timeout=10) as ws:
+            assert ws.subprotocol in SUBPROTOCOLS
+            robot = next(iter(log_topics)).split("/")[1]
+            expected = set(log_topics) | {f"visnav/{robot}/{s}" for s in DERIVED_TOPICS}
+            deadline = time.monotonic() + 10
+            while expected - set(channels) and time.monotonic() < deadline:
+                msg = ws.recv(timeout=5)
+                if isinstance(msg, str):
+                    op = json.loads(msg)
+                    if op["op"] == "advertise":
+                        channels.update({c["topic"]: c for c in op["channels"]})
+            assert set(channels) == expected
+            for topic, schema_name in log_topics.items():  # the log's schema names and encodings
+                c = channels[topic]
+                assert (c["schemaName"], c["encoding"], c["schemaEncoding"]) == (schema_name, "json", "jsonschema")
+            pose_ch = channels[f"visnav/{robot}/estimate/pose"]
+            assert json.loads(pose_ch["schema"])["title"] == "foxglove.PoseInFrame"
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": pose_ch["id"]}]}))
+            pose = None
+            deadline = time.monotonic() + 15
+            while pose is None and time.monotonic() < deadline:
+                msg = ws.recv(timeout=15)
+                if isinstance(msg, bytes) and msg[0] == 0x01:  # message data: op, subscription id, time, payload
+                    sub_id, _ = struct.unpack_from("<IQ", msg, 1)
+                    assert sub_id == 7
+                    pose = decode(msg[13:], PoseEstimate)
+            assert pose is not None and pose.robot_id == robot
+            assert json.loads(msg[13:])["pose"]["position"]["x"] == pytest.approx(pose.x_m)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        assert f"replayed {len(contents.records)} messages" in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
