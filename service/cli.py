@@ -236,6 +236,7 @@ def cmd_layout(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from service.live.log_report import LogReportError, report_from_log
 
+    logging.getLogger("service.mcap_log").setLevel(logging.ERROR)  # the truncation is said once, below
     try:
         rep = report_from_log(args.log, args.out)
     except (LogReportError, FileNotFoundError) as e:

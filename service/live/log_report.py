@@ -72,7 +72,7 @@ def result_from_log(contents: LogContents) -> tuple[LogResult, dict]:
     """(the result, facts for the truth: 'config', 'truth' rows (pose_index, x, y, theta), 'ref_index')."""
     from factors.graph import TargetGraph
 
-    images, travel, total, done = 0, 0.0, 0, None
+    images, travel, total, done, search = 0, 0.0, 0, None, None
     registered: set[int] = set()
     graph = None
     robot_est: dict[int, np.ndarray] = {}
@@ -114,6 +114,8 @@ def result_from_log(contents: LogContents) -> tuple[LogResult, dict]:
                 total = int(m.info["targets_total"])
             elif m.phase == "done":
                 done = m.info
+            elif m.phase == "target-found" and m.info.get("targets_found") == m.info.get("targets_total"):
+                search = (images, travel)  # the last target detected: where the search ended
     if not contents.records:
         raise LogReportError("the log holds no complete message")
     g = TargetGraph.from_dict(graph) if graph is not None else None
@@ -129,7 +131,8 @@ def result_from_log(contents: LogContents) -> tuple[LogResult, dict]:
     traj = np.array([robot_est[k] for k in sorted(robot_est)]) if robot_est else None
     wall_s = (contents.records[-1].log_time_ns - contents.records[0].log_time_ns) / 1e9
     res = LogResult(reason=reason, targets_total=int(total), targets_found=found, images_taken=images,
-                    travel_m=travel, search_images=images, search_travel_m=travel, room=room, graph=g,
+                    travel_m=travel, search_images=(search or (images, travel))[0],
+                    search_travel_m=(search or (images, travel))[1], room=room, graph=g,
                     target_estimates=est, coverage_xy_fraction=cov_xy, coverage_fraction=cov_frac,
                     trajectory_est=traj, wall_s=wall_s)
     config = None

@@ -204,6 +204,12 @@ def _fit_view(ax, truth: Truth | None, room, margin_m: float = 0.5) -> None:
     ax.set_ylim(min(ys) - margin_m, max(ys) + margin_m)
 
 
+def _legend(ax) -> None:
+    """A legend when something is labelled (a report rebuilt from a short log may have nothing to label)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper right", fontsize=7)
+
+
 def write_report(run_dir: str | Path, result, truth: Truth | None = None, nav_truth: list | None = None,
                  trajectory_est: np.ndarray | None = None, extra: dict | None = None,
                  command: str = "") -> dict:
@@ -227,7 +233,7 @@ def write_report(run_dir: str | Path, result, truth: Truth | None = None, nav_tr
     _draw_est_map(ax, result.room)
     ax.plot([0], [0], "k*", ms=12, label="reference")
     _fit_view(ax, truth, result.room)
-    ax.set_aspect("equal"), ax.legend(loc="upper right", fontsize=7), ax.set_title("Room: truth (grey) vs estimate")
+    ax.set_aspect("equal"), _legend(ax), ax.set_title("Room: truth (grey) vs estimate")
     ax.set_xlabel("x [m] (reference frame)"), ax.set_ylabel("y [m]")
     fig.savefig(run / "map.png", dpi=110, bbox_inches="tight"), plt.close(fig)
     figs.append(("map.png", "True (grey) vs estimated walls (blue lines), triangulated points, obstacle points "
@@ -265,7 +271,7 @@ def write_report(run_dir: str | Path, result, truth: Truth | None = None, nav_tr
         for tid, t in truth.targets.items():
             ax.plot(t[0], t[1], "x", color="k", ms=7)
     ax.plot([0], [0], "k*", ms=12)
-    ax.set_aspect("equal"), ax.legend(loc="upper right", fontsize=7)
+    ax.set_aspect("equal"), _legend(ax)
     ax.set_title("Trajectory, targets (x truth, o estimate, ellipse 2σ x10), graph edges")
     fig.savefig(run / "trajectory.png", dpi=110, bbox_inches="tight"), plt.close(fig)
     figs.append(("trajectory.png", "True and estimated trajectories, stops, targets with 2-sigma covariance "
