@@ -74,7 +74,7 @@ def run_case(frames: list[bytes], n: int, rate_hz: float, live: bool, client: bo
         rx = bus.node("frontend")
         rx.subscribe("camera/image", lambda k, m: None, CameraImage, track_latency=True)
         pub = bus.node("driver").publisher("camera/image")
-        send = lambda i: pub.send(CameraImage, camera_id="cam0", pose_index=0, command_id=0,  # noqa: E731
+        send = lambda i: pub.send(CameraImage, camera_id="cam0", pose_index=0, command_id=0,
                                   format=ImageFormat.JPEG, width_px=640, height_px=480, data=frames[i % len(frames)])
         send(0)  # the image channel exists before a client subscribes
         if client:
@@ -98,7 +98,7 @@ def run_case(frames: list[bytes], n: int, rate_hz: float, live: bool, client: bo
         if server is not None:
             server.close()
         bus.close()
-    r = lambda v, q: round(float(np.percentile(v, q)), 3) if len(v) else None  # noqa: E731
+    r = lambda v, q: round(float(np.percentile(v, q)), 3) if len(v) else None
     return {"images": n, "publish_ms_p50": r(pub_ms, 50), "publish_ms_p90": r(pub_ms, 90),
             "latency_ms_p50": r(lat, 50), "latency_ms_p90": r(lat, 90), "received": len(lat),
             "client_frames": len(got) if client else None}

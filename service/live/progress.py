@@ -14,9 +14,10 @@ import logging
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, TextIO
+from typing import Any, TextIO
 
 PHASE_OF_EVENT = {
     "calibrate-tilt": "calibration", "start": "start", "room-estimation": "room estimation",
@@ -93,7 +94,7 @@ class ProgressState:
 
 
 def _dur(s: float) -> str:
-    s = int(round(s))
+    s = round(s)
     return f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"
 
 

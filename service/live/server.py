@@ -21,9 +21,10 @@ from typing import Any
 import foxglove
 
 from factors.measurements import NodeKind
-from service.messages import NodeStatus, PoseEstimate, MessageError, decode, json_schema, log_schema_name, spec_for_key
 from service.live.scene import (GRID_SCHEMA, SCENE_SCHEMA, SIGMA_SCHEMA, path_scene, robot_scene, schema_bytes,
                                 sigma_message)
+from service.messages import (MessageError, NodeStatus, PoseEstimate, decode, json_schema, log_schema_name,
+                              spec_for_key)
 from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)

@@ -4,6 +4,7 @@ geometry consistent, round trip through the MCAP log."""
 from __future__ import annotations
 
 import base64
+import itertools
 import json
 from pathlib import Path
 from types import SimpleNamespace
@@ -14,11 +15,11 @@ import pytest
 from mcap.reader import make_reader
 
 from service.live.scene import (CELL_STRIDE, GRID_FIELDS, GridError, check_grid, grid_arrays, grid_message,
-                                path_scene, robot_scene, walls_from_scene, walls_scene)
+                                 path_scene, robot_scene, walls_from_scene, walls_scene)
+from service.mcap_log import read_log
 from service.mission.roommap import grid_from_segments
 from service.nodes.runner import publish_room_map
 from service.recorder import McapRecorder
-from service.mcap_log import read_log
 
 SCHEMAS = Path(__file__).parent / "foxglove_schemas"
 NUMERIC_TYPES = {o["const"]: o["title"] for o in json.loads((SCHEMAS / "Grid.json").read_text())
@@ -50,7 +51,7 @@ def assert_grid_consistent(msg: dict) -> None:
         kind = NUMERIC_TYPES[f["type"]]
         assert kind != "UNKNOWN" and f["offset"] + TYPE_SIZE[kind] <= msg["cell_stride"]
     ranges = sorted((f["offset"], f["offset"] + TYPE_SIZE[NUMERIC_TYPES[f["type"]]]) for f in msg["fields"])
-    assert all(a[1] <= b[0] for a, b in zip(ranges, ranges[1:])), "fields overlap"
+    assert all(a[1] <= b[0] for a, b in itertools.pairwise(ranges)), "fields overlap"
 
 
 def test_grid_of_a_room_map_conforms_and_round_trips():
@@ -93,7 +94,7 @@ def test_bad_grids_are_refused_with_the_reason():
 
 
 def test_scene_messages_conform_to_scene_update():
-    room, cov, walls = room_and_coverage()
+    _, _, walls = room_and_coverage()
     w = walls_scene(walls, 5)
     for msg in (w, robot_scene(1.0, 2.0, 0.3, np.diag([0.01, 0.04, 0.001]), 5), path_scene([(0, 0), (1, 1)], 5)):
         jsonschema.validate(msg, schema("SceneUpdate"))

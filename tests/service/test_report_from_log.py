@@ -67,7 +67,7 @@ def test_unreadable_logs_fail_with_one_line(tmp_path, scripted_log):
 
 
 def test_room_map_in_the_log_comes_back_in_the_report(tmp_path):
-    room, cov, walls = room_and_coverage()
+    room, cov, _ = room_and_coverage()
     rec = McapRecorder(tmp_path / "run.mcap")
     publish_room_map(SimpleNamespace(recorder=SimpleNamespace(recorder=rec),
                                      bus=SimpleNamespace(key=lambda s: f"visnav/r1/{s}")),
