@@ -25,6 +25,7 @@ from visnav.errors import VisnavError
 GRID_SCHEMA = "foxglove.Grid"
 SCENE_SCHEMA = "foxglove.SceneUpdate"
 SIGMA_SCHEMA = "visnav.PoseSigma.v1"
+TRANSFORM_SCHEMA = "foxglove.FrameTransform"
 
 UINT8, FLOAT32 = 1, 7
 """foxglove.NumericType values used by the grid fields."""
@@ -206,6 +207,15 @@ def path_scene(points_xy: list, stamp_ns: int, entity_id: str = "plan") -> dict[
     """A planned path (waypoints in the reference frame) as a LINE_STRIP entity."""
     return {"deletions": [], "entities": [_entity(entity_id, stamp_ns, lines=[
         _line(points_xy, LINE_STRIP, _color(0.9, 0.9, 0.2), 0.03)])]}
+
+
+def reference_transform(ref_wTb: tuple[float, float, float], stamp_ns: int) -> dict[str, Any]:
+    """`world` -> `ref`: where the reference pose is in the simulator's world (truth is logged in `world`,
+    estimates in `ref`); Foxglove then draws both in one frame."""
+    x, y, th = ref_wTb
+    pose = fox_pose(x, y, th)
+    return {"timestamp": fox_time(stamp_ns), "parent_frame_id": "world", "child_frame_id": REFERENCE_FRAME,
+            "translation": pose["position"], "rotation": pose["orientation"]}
 
 
 def sigma_message(key: str, covariance: Any, stamp_ns: int) -> dict[str, Any]:

@@ -4,8 +4,10 @@ Every bus message is forwarded byte-for-byte on a channel named like its MCAP lo
 key) under the same schema (`service.messages.json_schema`, schema name `foxglove.*` where Foxglove has
 a type), so Foxglove shows a live run and its log alike. The room map (`foxglove.Grid`) and walls come
 from the runner (`publish_json`). Derived live-only channels: `live/robot` (newest robot estimate
-with its 2-sigma ellipse, `foxglove.SceneUpdate`), `live/pose_sigma` (its sigmas, for a Plot) and
-`live/plan` (the line from the robot to the mission's current goal).
+with its 2-sigma ellipse, `foxglove.SceneUpdate`), `live/pose_sigma` (its sigmas, for a Plot),
+`live/plan` (the line from the robot to the mission's current goal) and `live/frames` (the
+`foxglove.FrameTransform` world -> ref from the simulator truth at the pose tied to the reference, so
+truth and estimates share a frame; evaluation only, like the truth topic).
 
 Cost on the image path: the live node subscribes without validation (the bytes are forwarded, not
 decoded) and a channel nobody subscribed to is skipped (`bench/live.py` measures it).
@@ -20,17 +22,19 @@ from typing import Any
 
 import foxglove
 
-from factors.measurements import NodeKind
-from service.live.scene import (GRID_SCHEMA, SCENE_SCHEMA, SIGMA_SCHEMA, path_scene, robot_scene, schema_bytes,
-                                sigma_message)
-from service.messages import (MessageError, NodeStatus, PoseEstimate, decode, json_schema, log_schema_name,
-                              spec_for_key)
+from factors.measurements import NodeKind, PoseCoincidence
+from service.live.scene import (GRID_SCHEMA, SCENE_SCHEMA, SIGMA_SCHEMA, TRANSFORM_SCHEMA, path_scene,
+                                reference_transform, robot_scene, schema_bytes, sigma_message)
+from service.messages import (MeasurementMsg, MessageError, NodeStatus, PoseEstimate, TruthPose, decode, json_schema,
+                              log_schema_name, spec_for_key)
 from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
-DERIVED_TOPICS = {"live/robot": SCENE_SCHEMA, "live/pose_sigma": SIGMA_SCHEMA, "live/plan": SCENE_SCHEMA}
+DERIVED_TOPICS = {"live/robot": SCENE_SCHEMA, "live/pose_sigma": SIGMA_SCHEMA, "live/plan": SCENE_SCHEMA,
+                  "live/frames": TRANSFORM_SCHEMA}
+_DERIVE_FROM = ("estimate/pose", "status/planner", "truth/pose", "meas/mission")
 _GOAL_EVENTS = ("explore", "target-approach")
 
 
@@ -59,7 +63,7 @@ def _schema_for(topic: str, schema_name: str = "") -> tuple[str, bytes]:
     spec = spec_for_key(topic)
     if spec is not None:
         return log_schema_name(spec.message), json.dumps(json_schema(spec.message)).encode()
-    if schema_name in (GRID_SCHEMA, SCENE_SCHEMA, SIGMA_SCHEMA):
+    if schema_name in (GRID_SCHEMA, SCENE_SCHEMA, SIGMA_SCHEMA, TRANSFORM_SCHEMA):
         return schema_name, schema_bytes(schema_name)
     return schema_name or "visnav.Raw.v1", b""
 
@@ -79,6 +83,8 @@ class LiveServer:
         self._lock = threading.Lock()
         self._newest_robot = -1
         self._robot_xy: tuple[float, float] | None = None
+        self._truth: dict[int, tuple[float, float, float]] = {}
+        self._ref_index: int | None = None
         self.published = 0
         log.info("Foxglove live server on %s", self.url)
 
@@ -121,7 +127,7 @@ class LiveServer:
             ch.log(payload, log_time=int(log_time_ns))
             self.published += 1
         suffix = topic.split("/", 2)[-1]
-        if suffix == "estimate/pose" or suffix == "status/planner":
+        if suffix in _DERIVE_FROM:
             self._derive(topic, payload)
 
     def publish_json(self, suffix: str, schema_name: str, msg: dict[str, Any], log_time_ns: int) -> None:
@@ -142,11 +148,24 @@ class LiveServer:
                               robot_scene(msg.x_m, msg.y_m, msg.theta_rad, msg.covariance, msg.stamp_ns), msg.stamp_ns)
             self.publish_json("live/pose_sigma", SIGMA_SCHEMA, sigma_message(str(msg.key), msg.covariance,
                                                                               msg.stamp_ns), msg.stamp_ns)
+        elif isinstance(msg, TruthPose):
+            self._truth.setdefault(msg.pose_index, (msg.x_m, msg.y_m, msg.theta_rad))
+            self._publish_reference(msg.stamp_ns)
+        elif isinstance(msg, MeasurementMsg) and self._ref_index is None:
+            m = msg.measurement
+            if isinstance(m, PoseCoincidence) and m.to_key.kind is NodeKind.REFERENCE:
+                self._ref_index = m.from_key.index
+                self._publish_reference(msg.stamp_ns)
         elif isinstance(msg, NodeStatus) and msg.phase in _GOAL_EVENTS and self._robot_xy is not None:
             goal = (msg.info.get("x_m"), msg.info.get("y_m"))
             if all(isinstance(v, (int, float)) for v in goal):
                 self.publish_json("live/plan", SCENE_SCHEMA, path_scene([self._robot_xy, goal], msg.stamp_ns),
                                   msg.stamp_ns)
+
+    def _publish_reference(self, stamp_ns: int) -> None:
+        ref = self._truth.get(self._ref_index) if self._ref_index is not None else None
+        if ref is not None:
+            self.publish_json("live/frames", TRANSFORM_SCHEMA, reference_transform(ref, stamp_ns), stamp_ns)
 
     # ------------------------------------------------------------ bus
     def attach(self, node: Any) -> None:

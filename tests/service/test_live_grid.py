@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import itertools
+import math
 import json
 from pathlib import Path
 from types import SimpleNamespace
@@ -15,7 +16,7 @@ import pytest
 from mcap.reader import make_reader
 
 from service.live.scene import (CELL_STRIDE, GRID_FIELDS, GridError, check_grid, grid_arrays, grid_message,
-                                 path_scene, robot_scene, walls_from_scene, walls_scene)
+                                 path_scene, reference_transform, robot_scene, walls_from_scene, walls_scene)
 from service.mcap_log import read_log
 from service.mission.roommap import grid_from_segments
 from service.nodes.runner import publish_room_map
@@ -99,6 +100,14 @@ def test_scene_messages_conform_to_scene_update():
     for msg in (w, robot_scene(1.0, 2.0, 0.3, np.diag([0.01, 0.04, 0.001]), 5), path_scene([(0, 0), (1, 1)], 5)):
         jsonschema.validate(msg, schema("SceneUpdate"))
     np.testing.assert_allclose(walls_from_scene(w), walls)
+
+
+def test_reference_transform_conforms_and_places_ref_in_world():
+    msg = reference_transform((1.0, -2.0, math.pi / 2), 7)
+    jsonschema.validate(msg, schema("FrameTransform"))
+    assert (msg["parent_frame_id"], msg["child_frame_id"]) == ("world", "ref")
+    assert msg["translation"] == {"x": 1.0, "y": -2.0, "z": 0.0}
+    assert msg["rotation"]["z"] == pytest.approx(math.sqrt(0.5)) and msg["rotation"]["w"] == pytest.approx(math.sqrt(0.5))
 
 
 def test_room_map_goes_into_the_log_under_the_foxglove_schemas(tmp_path):

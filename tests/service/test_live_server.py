@@ -87,17 +87,25 @@ def test_replay_serves_the_log_topics_and_poses_to_a_foxglove_client(scripted_lo
                 assert (c["schemaName"], c["encoding"], c["schemaEncoding"]) == (schema_name, "json", "jsonschema")
             pose_ch = channels[f"visnav/{robot}/estimate/pose"]
             assert json.loads(pose_ch["schema"])["title"] == "foxglove.PoseInFrame"
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": pose_ch["id"]}]}))
-            pose = None
-            deadline = time.monotonic() + 15
-            while pose is None and time.monotonic() < deadline:
-                msg = ws.recv(timeout=15)
+            subs = {7: pose_ch, 8: channels[f"visnav/{robot}/live/robot"], 9: channels[f"visnav/{robot}/live/frames"]}
+            ws.send(json.dumps({"op": "subscribe",
+                                "subscriptions": [{"id": i, "channelId": c["id"]} for i, c in subs.items()]}))
+            got: dict[int, bytes] = {}
+            deadline = time.monotonic() + 20
+            while set(subs) - set(got) and time.monotonic() < deadline:
+                msg = ws.recv(timeout=20)
                 if isinstance(msg, bytes) and msg[0] == 0x01:  # message data: op, subscription id, time, payload
                     sub_id, _ = struct.unpack_from("<IQ", msg, 1)
-                    assert sub_id == 7
-                    pose = decode(msg[13:], PoseEstimate)
-            assert pose is not None and pose.robot_id == robot
-            assert json.loads(msg[13:])["pose"]["position"]["x"] == pytest.approx(pose.x_m)
+                    got.setdefault(sub_id, msg[13:])
+            assert set(got) == set(subs)
+            pose = decode(got[7], PoseEstimate)
+            assert pose.robot_id == robot
+            assert json.loads(got[7])["pose"]["position"]["x"] == pytest.approx(pose.x_m)
+            assert json.loads(got[8])["entities"][0]["id"] == "robot"
+            truth0 = next(m for _, m in contents.messages("/truth/pose") if m.pose_index == 0)
+            frames = json.loads(got[9])
+            assert (frames["parent_frame_id"], frames["child_frame_id"]) == ("world", "ref")
+            assert (frames["translation"]["x"], frames["translation"]["y"]) == pytest.approx((truth0.x_m, truth0.y_m))
         out, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, err
         assert f"replayed {len(contents.records)} messages" in out
