@@ -9,6 +9,9 @@ with its 2-sigma ellipse, `foxglove.SceneUpdate`), `live/pose_sigma` (its sigmas
 `foxglove.FrameTransform` world -> ref from the simulator truth at the pose tied to the reference, so
 truth and estimates share a frame; evaluation only, like the truth topic).
 
+Channels of the fixed topics are advertised when the server attaches to the bus (a client subscribes
+before the first message); state topics (`LATCHED`) are re-sent when a client subscribes.
+
 Cost on the image path: the live node subscribes without validation (the bytes are forwarded, not
 decoded) and a channel nobody subscribed to is skipped (`bench/live.py` measures it).
 """
@@ -21,6 +24,7 @@ import threading
 from typing import Any
 
 import foxglove
+import foxglove.websocket
 
 from factors.measurements import NodeKind, PoseCoincidence
 from service.live.scene import (GRID_SCHEMA, SCENE_SCHEMA, SIGMA_SCHEMA, TRANSFORM_SCHEMA, path_scene,
@@ -35,6 +39,9 @@ DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
 DERIVED_TOPICS = {"live/robot": SCENE_SCHEMA, "live/pose_sigma": SIGMA_SCHEMA, "live/plan": SCENE_SCHEMA,
                   "live/frames": TRANSFORM_SCHEMA}
 _DERIVE_FROM = ("estimate/pose", "status/planner", "truth/pose", "meas/mission")
+LATCHED = ("map/target_graph", "map/room_grid", "map/room_walls", "camera/info", "camera/levelled", "live/frames")
+"""State topics: a client that subscribes late gets the newest message again (the graph and the map change
+rarely; without this a client joining mid-run would see none until the next change)."""
 _GOAL_EVENTS = ("explore", "target-approach")
 
 
@@ -74,8 +81,10 @@ class LiveServer:
     def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, robot_id: str = "r1"):
         self.robot_id = robot_id
         self._ctx = foxglove.Context()
+        self._latest: dict[str, tuple[bytes, int]] = {}
         try:
-            self._server = foxglove.start_server(name="visnav", host=host, port=port, context=self._ctx)
+            self._server = foxglove.start_server(name="visnav", host=host, port=port, context=self._ctx,
+                                                 server_listener=_Listener(self))
         except RuntimeError as e:
             raise LiveAddressError(f"cannot start the Foxglove server on {host}:{port}: {e}") from None
         self.host, self.port = host, int(self._server.port)
@@ -123,18 +132,31 @@ class LiveServer:
     def publish(self, topic: str, payload: bytes, log_time_ns: int, schema_name: str = "") -> None:
         """Forward one logged/bus payload as it is; derive the live-only channels from it."""
         ch = self.channel(topic, schema_name)
+        suffix = topic.split("/", 2)[-1]
+        if suffix in LATCHED:
+            self._latest[topic] = (payload, int(log_time_ns))
         if ch.has_sinks():
             ch.log(payload, log_time=int(log_time_ns))
             self.published += 1
-        suffix = topic.split("/", 2)[-1]
         if suffix in _DERIVE_FROM:
             self._derive(topic, payload)
 
     def publish_json(self, suffix: str, schema_name: str, msg: dict[str, Any], log_time_ns: int) -> None:
-        ch = self.channel(self.key(suffix), schema_name)
+        topic = self.key(suffix)
+        ch = self.channel(topic, schema_name)
+        payload = json.dumps(msg, separators=(",", ":")).encode()
+        if suffix in LATCHED:
+            self._latest[topic] = (payload, int(log_time_ns))
         if ch.has_sinks():
-            ch.log(json.dumps(msg, separators=(",", ":")).encode(), log_time=int(log_time_ns))
+            ch.log(payload, log_time=int(log_time_ns))
             self.published += 1
+
+    def resend(self, topic: str) -> None:
+        """A client subscribed to `topic`: send its newest state message again."""
+        last = self._latest.get(topic)
+        ch = self._channels.get(topic)
+        if last is not None and ch is not None:
+            ch.log(last[0], log_time=last[1])
 
     def _derive(self, topic: str, payload: bytes) -> None:
         try:
@@ -173,6 +195,15 @@ class LiveServer:
         the bytes go out as they came (the nodes that act on them validate)."""
         import time
 
+        from service.messages import TOPICS
+
+        for spec in TOPICS:  # advertised before their first message
+            if "*" not in spec.suffix:
+                self.channel(self.key(spec.suffix))
+        for suffix, schema_name in {**DERIVED_TOPICS, "map/room_grid": GRID_SCHEMA,
+                                    "map/room_walls": SCENE_SCHEMA}.items():
+            self.channel(self.key(suffix), schema_name)
+
         def on_raw(key: str, payload: bytes) -> None:
             self.publish(key, payload, time.time_ns())
 
@@ -180,4 +211,16 @@ class LiveServer:
 
     def close(self) -> None:
         self._server.stop()
+        self._ctx = None
         log.info("Foxglove live server on %s stopped (%d messages sent)", self.url, self.published)
+
+
+class _Listener(foxglove.websocket.ServerListener):
+    """foxglove `ServerListener`: re-send state topics to a client that subscribes to them."""
+
+    def __init__(self, live: LiveServer):
+        self.live = live
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        if channel.topic.split("/", 2)[-1] in LATCHED:
+            threading.Thread(target=self.live.resend, args=(channel.topic,), daemon=True).start()

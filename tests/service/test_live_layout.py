@@ -26,3 +26,12 @@ def test_layout_prints_valid_json_naming_published_topics(capsys):
     # every panel of the config is placed in the mosaic
     placed = set(re.findall(r'"(\w+!visnav)"', json.dumps(layout["layout"])))
     assert placed == set(panels)
+
+
+def test_a_bad_foxglove_address_is_one_line(tmp_path):
+    import pytest
+
+    log = tmp_path / "run.mcap"
+    log.write_bytes(b"")
+    with pytest.raises(SystemExit, match=r"^visnav replay: --foxglove 'here:there': the port must be a number"):
+        main(["replay", str(log), "--foxglove", "here:there"])

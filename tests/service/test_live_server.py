@@ -113,3 +113,57 @@ def test_replay_serves_the_log_topics_and_poses_to_a_foxglove_client(scripted_lo
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def _collect_channels(port: int, stop, out: dict, first_data: dict) -> None:
+    """A Foxglove client: every advertised channel, subscribed; the first payload per topic."""
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, open_timeout=10) as ws:
+        by_sub: dict[int, str] = {}
+        while not stop.is_set():
+            try:
+                msg = ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            if isinstance(msg, str):
+                op = json.loads(msg)
+                if op["op"] == "advertise":
+                    subs = []
+                    for c in op["channels"]:
+                        out[c["topic"]] = c
+                        by_sub[c["id"]] = c["topic"]
+                        subs.append({"id": c["id"], "channelId": c["id"]})
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            elif msg[0] == 0x01:
+                sub_id, _ = struct.unpack_from("<IQ", msg, 1)
+                first_data.setdefault(by_sub[sub_id], msg[13:])
+
+
+@pytest.mark.slow
+def test_a_live_run_reaches_a_connected_client(tmp_path):
+    """`run_all(live=...)`: the bus topics reach a client as the scripted mission runs, under the log's schemas."""
+    import threading
+
+    from service.live.server import LiveServer
+
+    cfg = ServiceConfig(log_dir=str(tmp_path)).with_overrides(**{"recorder.flush_period_s": 0.1, "sim.world": "small",
+                                                                "robot_id": "liverun"})
+    live = LiveServer("127.0.0.1", 0, robot_id="liverun")
+    stop, channels, data = threading.Event(), {}, {}
+    th = threading.Thread(target=_collect_channels, args=(live.port, stop, channels, data), daemon=True)
+    th.start()
+    try:
+        time.sleep(0.5)
+        out = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", frontend_compute="thread", live=live)
+        time.sleep(0.5)
+    finally:
+        stop.set()
+        th.join(5)
+        live.close()
+    logged = {r.topic: r.schema_name for r in read_log(out.log_path).records}
+    for suffix in ("camera/capture", "estimate/pose", "odometry", "map/target_graph", "status/planner"):
+        topic = f"visnav/liverun/{suffix}"
+        assert channels[topic]["schemaName"] == logged[topic]
+        assert topic in data  # at least one message went out while the mission ran
+    img = json.loads(data["visnav/liverun/camera/capture"])
+    assert img["frame_id"] == "cam0" and img["format"] in ("png", "jpeg")
+    assert json.loads(data["visnav/liverun/live/pose_sigma"])["sigma_x_m"] >= 0.0
