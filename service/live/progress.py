@@ -76,11 +76,12 @@ class ProgressState:
         return self.elapsed_s() * (1.0 - f) / f
 
     def line(self) -> str:
+        """`phase | targets found/total | images N | travel m | edges done/total | elapsed | ~remaining left`."""
         rem = self.remaining_s()
-        parts = [f"{self.phase}", f"targets {self.targets_found}/{self.targets_total}", f"images {self.images}",
-                 f"travel {self.travel_m:.1f} m", f"edges {self.edges_done}/{self.edges_total}",
-                 f"elapsed {_dur(self.elapsed_s())}", f"remaining ~{_dur(rem)}" if rem is not None else "remaining ?"]
-        return " | ".join(parts)
+        total = str(self.targets_total) if self.targets_total else "?"
+        return (f"{self.phase} | targets {self.targets_found}/{total} | images {self.images} | {self.travel_m:.1f} m"
+                f" | edges {self.edges_done}/{self.edges_total} | {_dur(self.elapsed_s())}"
+                f" | {'~' + _dur(rem) + ' left' if rem is not None else '? left'}")
 
     def phase_summary(self) -> str:
         dt = time.monotonic() - self.phase_t0
@@ -116,9 +117,9 @@ class ProgressDisplay:
             from rich.live import Live
             from rich.text import Text
 
-            self._text = Text
+            self._text = lambda s: Text(s, no_wrap=True, overflow="ellipsis")  # one line, also when narrow
             self.console = Console(file=self.stream, force_terminal=True)
-            self._rich = Live(Text(self.state.line()), console=self.console, refresh_per_second=4, transient=True)
+            self._rich = Live(self._text(self.state.line()), console=self.console, refresh_per_second=4, transient=True)
             self._rich.start()
             self._ticker = threading.Thread(target=self._tick, args=(refresh_s,), name="progress", daemon=True)
             self._ticker.start()
@@ -204,8 +205,9 @@ class ProgressDisplay:
             if self.state.phase not in ("done", "starting"):
                 self._end_phase()
             if self.state.phase == "done" or self.state.phase == "navigation":
+                total = self.state.targets_total or "?"
                 self._print(f"finished in {_dur(self.state.elapsed_s())}: {self.state.targets_found}/"
-                            f"{self.state.targets_total} targets, {self.state.images} images, "
+                            f"{total} targets, {self.state.images} images, "
                             f"{self.state.travel_m:.1f} m, {self.state.edges_done}/{self.state.edges_total} edges")
             if self._rich is not None:
                 self._rich.stop()

@@ -68,8 +68,8 @@ def test_progress_under_a_terminal_shows_the_phases_in_order():
     pos = [plain.find(p) for p in PHASES]
     assert all(p >= 0 for p in pos) and pos == sorted(pos), (pos, plain)
     assert "search done in" in plain and "3/3 targets" in plain
-    assert re.search(r"room estimation \| targets 0/3 \| images \d+ \| travel [\d.]+ m \| edges 0/0", plain)
-    assert re.search(r"graph \| targets 3/3 .*edges 1/3 .*remaining ~", plain)
+    assert re.search(r"room estimation \| targets 0/3 \| images \d+ \| [\d.]+ m \| edges 0/0 \| \d+s \| ", plain)
+    assert re.search(r"graph \| targets 3/3 .*edges 1/3 \| \d+s \| ~\d+s left", plain)
     assert "finished in" in plain and "3/3 edges" in plain
 
 
