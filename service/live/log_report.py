@@ -168,9 +168,14 @@ def _truth(facts: dict):
     if ref is None:
         return None
     name = cfg.get("sim", {}).get("world", "")
-    path = Path(name) if (name.endswith(".toml") or Path(name).exists()) else shipped_world_path(name)
+    try:
+        path = Path(name) if (name.endswith(".toml") or Path(name).exists()) else shipped_world_path(name)
+        world = load_world(path)
+    except (OSError, ValueError) as e:  # unknown name, missing file, malformed file (WorldError)
+        log.warning("no truth in the report: the log's world %r does not load here (%s)", name, e)
+        return None
     traj = np.array([truth[i] for i in sorted(truth)])
-    return truth_from_world(load_world(path), ref, traj)
+    return truth_from_world(world, ref, traj)
 
 
 def report_from_log(log_path: str | Path, out_dir: str | Path | None = None) -> LogReport:

@@ -74,3 +74,11 @@ def render_log(log_path: str | Path, out_png: str | Path) -> Path:
     fig.savefig(out, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return out
+
+
+if __name__ == "__main__":
+    import sys
+
+    if len(sys.argv) != 3:
+        raise SystemExit("usage: python -m service.live.render LOG OUT.png")
+    print(render_log(sys.argv[1], sys.argv[2]))

@@ -129,3 +129,16 @@ def test_room_map_goes_into_the_log_under_the_foxglove_schemas(tmp_path):
     assert name == "foxglove.SceneUpdate" and sch == schema("SceneUpdate")
     jsonschema.validate(scene, sch)
     assert [r.schema_name for r in read_log(tmp_path / "run.mcap").records] == ["foxglove.Grid", "foxglove.SceneUpdate"]
+
+
+def test_render_of_a_log_draws_the_published_grid(tmp_path):
+    from service.live.render import render_log
+
+    room, cov, _ = room_and_coverage()
+    rec = McapRecorder(tmp_path / "run.mcap")
+    publish_room_map(SimpleNamespace(recorder=SimpleNamespace(recorder=rec),
+                                     bus=SimpleNamespace(key=lambda s: f"visnav/r1/{s}")),
+                     SimpleNamespace(room=room, coverage_xy_fraction=cov))
+    rec.close()
+    out = render_log(tmp_path / "run.mcap", tmp_path / "grid.png")
+    assert out.read_bytes().startswith(b"\x89PNG") and out.stat().st_size > 10_000

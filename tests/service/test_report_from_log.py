@@ -85,3 +85,11 @@ def test_room_map_in_the_log_comes_back_in_the_report(tmp_path):
 def test_an_empty_log_is_refused():
     with pytest.raises(LogReportError, match="no complete message"):
         result_from_log(SimpleNamespace(records=[], metadata={}))
+
+
+def test_a_log_whose_world_is_not_here_gives_a_report_without_truth(tmp_path, caplog):
+    from service.live.log_report import _truth
+
+    facts = {"config": {"sim": {"world": "/nowhere/else.toml"}}, "truth": {0: (0.0, 0.0, 0.0)}, "ref_index": 0}
+    assert _truth(facts) is None
+    assert "the log's world '/nowhere/else.toml' does not load here" in caplog.text
