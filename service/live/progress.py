@@ -23,8 +23,10 @@ PHASE_OF_EVENT = {
     "calibrate-tilt": "calibration", "start": "start", "room-estimation": "room estimation",
     "explore": "search", "coverage": "search", "target-found": "search", "target-approach": "search",
     "recover": None, "return-to-reference": None, "graph": "graph", "done": "done", "excursion": "excursion",
-    "nav-trial": "navigation", "nav-scan": "navigation", "nav-path": "navigation",
+    "nav-trial": "navigation", "nav-scan": "navigation", "nav-path": "navigation", "plan": None,
 }
+QUIET_EVENTS = ("plan",)
+"""Events that update the display but print no plain line (a planned path per drive would flood a log)."""
 """Mission progress event -> the phase it belongs to (None: stays in the current phase)."""
 
 _SHARE = {"room estimation": (0.0, 0.15), "search": (0.15, 0.55), "graph": (0.70, 0.30)}
@@ -136,7 +138,7 @@ class ProgressDisplay:
                 st.phase_images0, st.phase_travel0 = st.images, st.travel_m
             st.event = event
             self._absorb(event, info)
-            if not self.live:
+            if not self.live and event not in QUIET_EVENTS:
                 extra = " ".join(f"{k}={v}" for k, v in info.items() if not isinstance(v, (list, dict)))
                 self._plain(f"[{event}] {st.line()}" + (f" ({extra})" if extra else ""))
             else:

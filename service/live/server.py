@@ -5,7 +5,8 @@ key) under the same schema (`service.messages.json_schema`, schema name `foxglov
 a type), so Foxglove shows a live run and its log alike. The room map (`foxglove.Grid`) and walls come
 from the runner (`publish_json`). Derived live-only channels: `live/robot` (newest robot estimate
 with its 2-sigma ellipse, `foxglove.SceneUpdate`), `live/pose_sigma` (its sigmas, for a Plot),
-`live/plan` (the line from the robot to the mission's current goal) and `live/frames` (the
+`live/plan` (a progress event's `waypoints` [[x_m, y_m], ...] when the mission reports its planned
+path, else the line from the robot to the mission's current goal) and `live/frames` (the
 `foxglove.FrameTransform` world -> ref from the simulator truth at the pose tied to the reference, so
 truth and estimates share a frame; evaluation only, like the truth topic).
 
@@ -178,6 +179,8 @@ class LiveServer:
             if isinstance(m, PoseCoincidence) and m.to_key.kind is NodeKind.REFERENCE:
                 self._ref_index = m.from_key.index
                 self._publish_reference(msg.stamp_ns)
+        elif isinstance(msg, NodeStatus) and _waypoints(msg.info.get("waypoints")):
+            self.publish_json("live/plan", SCENE_SCHEMA, path_scene(msg.info["waypoints"], msg.stamp_ns), msg.stamp_ns)
         elif isinstance(msg, NodeStatus) and msg.phase in _GOAL_EVENTS and self._robot_xy is not None:
             goal = (msg.info.get("x_m"), msg.info.get("y_m"))
             if all(isinstance(v, (int, float)) for v in goal):
@@ -213,6 +216,12 @@ class LiveServer:
         self._server.stop()
         self._ctx = None
         log.info("Foxglove live server on %s stopped (%d messages sent)", self.url, self.published)
+
+
+def _waypoints(v: Any) -> bool:
+    """A progress event's `waypoints`: [[x_m, y_m], ...] of a planned path (the mission's `plan` event)."""
+    return isinstance(v, list) and len(v) >= 2 and all(
+        isinstance(p, list) and len(p) == 2 and all(isinstance(c, (int, float)) for c in p) for p in v)
 
 
 class _Listener(foxglove.websocket.ServerListener):

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import base64
 import itertools
-import math
 import json
+import math
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -15,8 +16,19 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from service.live.scene import (CELL_STRIDE, GRID_FIELDS, GridError, check_grid, grid_arrays, grid_message,
-                                 path_scene, reference_transform, robot_scene, walls_from_scene, walls_scene)
+from service.live.scene import (
+    CELL_STRIDE,
+    GRID_FIELDS,
+    GridError,
+    check_grid,
+    grid_arrays,
+    grid_message,
+    path_scene,
+    reference_transform,
+    robot_scene,
+    walls_from_scene,
+    walls_scene,
+)
 from service.mcap_log import read_log
 from service.mission.roommap import grid_from_segments
 from service.nodes.runner import publish_room_map
@@ -142,3 +154,39 @@ def test_render_of_a_log_draws_the_published_grid(tmp_path):
     rec.close()
     out = render_log(tmp_path / "run.mcap", tmp_path / "grid.png")
     assert out.read_bytes().startswith(b"\x89PNG") and out.stat().st_size > 10_000
+
+
+def test_a_planned_path_in_a_progress_event_is_drawn_on_live_plan():
+    """The mission's `plan` event (waypoints) becomes the `live/plan` line strip, as published."""
+    from websockets.sync.client import connect
+
+    from service.live.server import LiveServer
+    from service.messages import NodeState, NodeStatus, encode
+
+    live = LiveServer("127.0.0.1", 0, robot_id="r1")
+    try:
+        live.channel("visnav/r1/live/plan", "foxglove.SceneUpdate")
+        with connect(f"ws://127.0.0.1:{live.port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
+                     open_timeout=10) as ws:
+            chans = {}
+            while "visnav/r1/live/plan" not in chans:
+                op = json.loads(ws.recv(timeout=10))
+                chans.update({c["topic"]: c["id"] for c in op.get("channels", [])})
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": chans["visnav/r1/live/plan"]}]}))
+            wp = [[0.0, 0.0], [1.0, 0.5], [1.5, 2.0]]
+            msg = NodeStatus(robot_id="r1", publisher="planner-000001", seq=0, stamp_ns=10, node="planner",
+                             state=NodeState.RUNNING, phase="plan", info={"waypoints": wp})
+            deadline = time.monotonic() + 10
+            data = None
+            while data is None and time.monotonic() < deadline:
+                live.publish("visnav/r1/status/planner", encode(msg), 10)  # until the subscription is in place
+                try:
+                    m = ws.recv(timeout=0.3)
+                except TimeoutError:
+                    continue
+                if isinstance(m, bytes) and m[0] == 0x01:
+                    data = json.loads(m[13:])
+    finally:
+        live.close()
+    jsonschema.validate(data, schema("SceneUpdate"))
+    assert [[p["x"], p["y"]] for p in data["entities"][0]["lines"][0]["points"]] == wp
