@@ -10,7 +10,7 @@ publishes measurements to the estimator node. A context is also a
 
 from __future__ import annotations
 
-from typing import Mapping, Protocol
+from typing import Any, Mapping, Protocol
 
 import numpy as np
 
@@ -49,4 +49,8 @@ class MissionContext(Protocol):
 
     def progress(self, phase: str, **info: object) -> None:
         """Report mission progress (phase name, targets found, images taken, ...) to the operator."""
+        ...
+
+    def map_changed(self, room: Any, coverage_xy_fraction: np.ndarray | None) -> None:
+        """The room map (a `RoomMap`) or the coverage (per free cell, fraction of headings seen) changed."""
         ...

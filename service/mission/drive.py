@@ -92,6 +92,7 @@ class DriveMixin:
             if path is None:
                 log.info("no path from (%.2f, %.2f) to (%.2f, %.2f)", p[0], p[1], *goal_xy)
                 return False
+            self.ctx.progress("plan", waypoints=[[float(v) for v in q] for q in path])
             blocked = False
             for wp in path[1:]:
                 p = pose_estimate(self.ctx)

@@ -43,6 +43,7 @@ class LocalMissionContext:
         self.travel_m = 0.0
         self.moves = 0
         self.on_progress = on_progress
+        self.on_map: Callable[[object, object], None] | None = None  # set by a viewer (live map)
         self.measurements: list[Measurement] = []
         self.rejected: list[tuple[Measurement, str]] = []
         self.trajectory_est: list[tuple[int, np.ndarray]] = []
@@ -90,6 +91,10 @@ class LocalMissionContext:
         log.debug("progress %s %s", phase, info)
         if self.on_progress is not None:
             self.on_progress(phase, dict(info))
+
+    def map_changed(self, room, coverage_xy_fraction) -> None:
+        if self.on_map is not None:
+            self.on_map(room, coverage_xy_fraction)
 
     # ------------------------------------------------------- optional extras
     def target_graph(self, connected_pairs=None, failed_pairs=None):

@@ -59,6 +59,7 @@ class BusMissionContext:
         self.node = node
         self.timeout_s = timeout_s
         self.on_progress = on_progress
+        self.on_map: Callable[[object, object], None] | None = None  # set by the runner (live map, log)
         self._ids = itertools.count(1)
         self._waiters: dict[int, list] = {}
         self._wlock = threading.Lock()
@@ -171,6 +172,10 @@ class BusMissionContext:
         if failed_pairs is not None:
             params["failed"] = format_pairs(failed_pairs)
         return TargetGraph.from_dict(self._ask(GRAPH_QUERYABLE, params)["graph"])
+
+    def map_changed(self, room, coverage_xy_fraction) -> None:
+        if self.on_map is not None:
+            self.on_map(room, coverage_xy_fraction)
 
     def progress(self, phase: str, **info: object) -> None:
         info = _jsonable(dict(info))

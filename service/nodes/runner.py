@@ -186,13 +186,15 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
         live.attach(bus.node("live"))
     if on_nodes is not None:
         on_nodes(nodes)
+    nodes.planner.ctx.on_map = lambda room, cov: publish_room_map(nodes, room, cov, live)
     try:
         if nodes.planner.levels_camera:
             nodes.planner.calibrate()
         # evaluation only: the reference is anchored where the mission starts, after any calibration turns
         nodes.reference_truth = tuple(float(v) for v in nodes.robot.true_pose)
         result = nodes.planner.run(mission, _mission_config(config))
-        publish_room_map(nodes, result, live)
+        if getattr(result, "room", None) is not None:
+            publish_room_map(nodes, result.room, result.coverage_xy_fraction, live)
         nav = _nav_trials(nodes, config, nav_trials) if nav_trials and mission == "full" else []
         wall_s = time.perf_counter() - t0
         summary = mission_summary(result)
@@ -213,17 +215,14 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
     return RunOutcome(run_dir, run_dir / "run.mcap", result, summary, metrics, nodes if keep_open else None)
 
 
-def publish_room_map(nodes: Nodes, result: Any, live: Any = None) -> None:
-    """The mission's room map and coverage as a `foxglove.Grid` (`map/room_grid`) and its walls as a
-    `foxglove.SceneUpdate` (`map/room_walls`): into the run's log and on the live server. The map is
-    known to the runner once the mission returns (scripted missions have none)."""
+def publish_room_map(nodes: Nodes, room: Any, coverage_xy_fraction: Any, live: Any = None) -> None:
+    """The room map and coverage as a `foxglove.Grid` (`map/room_grid`) and its walls as a
+    `foxglove.SceneUpdate` (`map/room_walls`): into the run's log and on the live server, each time the
+    mission reports a change (a scan, a coverage stop) and once more at its end."""
     from service.live.scene import GRID_SCHEMA, SCENE_SCHEMA, grid_message, schema_bytes, walls_scene
 
-    room = getattr(result, "room", None)
-    if room is None:
-        return
     stamp = time.time_ns()
-    msgs = [("map/room_grid", GRID_SCHEMA, grid_message(room, getattr(result, "coverage_xy_fraction", None), stamp)),
+    msgs = [("map/room_grid", GRID_SCHEMA, grid_message(room, coverage_xy_fraction, stamp)),
             ("map/room_walls", SCENE_SCHEMA, walls_scene(room.walls, stamp))]
     for suffix, schema, msg in msgs:
         payload = json.dumps(msg, separators=(",", ":")).encode()

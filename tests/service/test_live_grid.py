@@ -127,8 +127,7 @@ def test_room_map_goes_into_the_log_under_the_foxglove_schemas(tmp_path):
     room, cov, _ = room_and_coverage()
     rec = McapRecorder(tmp_path / "run.mcap")
     nodes = SimpleNamespace(recorder=SimpleNamespace(recorder=rec), bus=SimpleNamespace(key=lambda s: f"visnav/r1/{s}"))
-    publish_room_map(nodes, SimpleNamespace(room=room, coverage_xy_fraction=cov))
-    publish_room_map(nodes, SimpleNamespace(room=None))  # a scripted mission has no map: nothing written
+    publish_room_map(nodes, room, cov)
     rec.close()
     with open(tmp_path / "run.mcap", "rb") as f:
         got = {ch.topic: (sc.name, sc.encoding, json.loads(sc.data), ch.message_encoding, json.loads(m.data))
@@ -150,7 +149,7 @@ def test_render_of_a_log_draws_the_published_grid(tmp_path):
     rec = McapRecorder(tmp_path / "run.mcap")
     publish_room_map(SimpleNamespace(recorder=SimpleNamespace(recorder=rec),
                                      bus=SimpleNamespace(key=lambda s: f"visnav/r1/{s}")),
-                     SimpleNamespace(room=room, coverage_xy_fraction=cov))
+                     room, cov)
     rec.close()
     out = render_log(tmp_path / "run.mcap", tmp_path / "grid.png")
     assert out.read_bytes().startswith(b"\x89PNG") and out.stat().st_size > 10_000

@@ -71,7 +71,7 @@ def test_room_map_in_the_log_comes_back_in_the_report(tmp_path):
     rec = McapRecorder(tmp_path / "run.mcap")
     publish_room_map(SimpleNamespace(recorder=SimpleNamespace(recorder=rec),
                                      bus=SimpleNamespace(key=lambda s: f"visnav/r1/{s}")),
-                     SimpleNamespace(room=room, coverage_xy_fraction=cov))
+                     room, cov)
     rec.close()
     res, _ = result_from_log(read_log(tmp_path / "run.mcap"))
     np.testing.assert_array_equal(res.room.free, room.free)

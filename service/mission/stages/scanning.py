@@ -51,6 +51,7 @@ class RoomScanStage:
         self.ref_image = pick.image_a
         for pr in est.pairs:
             self.reloc.add_keyframe(pr.key_a, pr.features_a)
+        self.ctx.map_changed(self.room, None)
         log.info("room: %d walls, %d obstacle points, %d free cells; reference %s (%d features)",
                  est.room.walls.shape[0], est.room.obstacle_points.shape[0], int(est.room.free.sum()),
                  self.ref_key, pick.num_features_a)
@@ -112,6 +113,7 @@ class RoomScanStage:
         self.pending_room_pairs.append((est.origin_xy, est.pairs))
         self.scans.append((est.origin_xy, est.points_w))
         self.room = est.room
+        self.ctx.map_changed(self.room, None)
         for pr in est.pairs:
             self.reloc.add_keyframe(pr.key_a, pr.features_a)
         return True

@@ -7,6 +7,8 @@ import logging
 import math
 from dataclasses import replace
 
+import numpy as np
+
 from factors.measurements import target
 from service.mission.baselines import GreedyCoveragePlanner, LawnmowerPlanner, RandomWalkPlanner
 from service.mission.config import DrivePhase, Planner
@@ -56,6 +58,7 @@ class SearchStage:
                     continue
                 done, hit = self.room_stop(origin, pairs, not_found, room)
                 apply_stop(state, cache, done)
+                ctx.map_changed(room, np.where(state.grid.free, state.yes.mean(axis=2), np.nan))
                 for tid, heading in hit:
                     if cfg.home_on_targets:
                         self.turn_to(heading)  # face the target as the scan image did, then home (slide 17)
@@ -124,6 +127,7 @@ class SearchStage:
             done = replace(plan, headings_rad=plan.headings_rad[:taken], dists_m=plan.dists_m[:taken])
             self.stops[-1] = done
             apply_stop(state, cache, done)
+            ctx.map_changed(room, np.where(state.grid.free, state.yes.mean(axis=2), np.nan))
             ctx.progress("coverage", stop=len(self.stops), targets_found=len(found), targets_total=len(self.target_features),
                          images_taken=self.drv.images, covered=round(state.covered_fraction(), 3))
             for tid in hit:
