@@ -1,6 +1,6 @@
 """Back-end benchmark (issue 4): iSAM2 vs batch LM vs the thesis' EKF, consistency, latency, w10000.
 
-    python bench/backend.py --json OUT [--quick]
+    python -m bench.backend --json OUT [--quick]
 
 1. Accuracy on simulated missions (factors/simulate.py: excursions from the
    reference, homing onto targets, returns, graph building; odometry noise as
@@ -29,15 +29,15 @@ import gtsam
 import numpy as np
 from scipy.stats import chi2
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from factors.batch import BatchSolution  # noqa: E402
-from factors.ekf import EkfConfig, RevisitMode, ThesisEKF  # noqa: E402
-from factors.estimator import Estimator, EstimatorConfig  # noqa: E402
-from factors.measurements import REFERENCE, OdometryStep, PoseCoincidence, robot  # noqa: E402
-from factors.odometry import wrap_angle  # noqa: E402
-from factors.factor_builder import FactorConfig, RobustKind  # noqa: E402
-from factors.simulate import MissionSimConfig, simulate_mission  # noqa: E402
+from bench.results import command_line, headline, write_result
+from factors.batch import BatchSolution
+from factors.ekf import EkfConfig, RevisitMode, ThesisEKF
+from factors.estimator import Estimator, EstimatorConfig
+from factors.measurements import REFERENCE, OdometryStep, PoseCoincidence, robot
+from factors.odometry import wrap_angle
+from factors.factor_builder import FactorConfig, RobustKind
+from factors.simulate import MissionSimConfig, simulate_mission
 
 
 # ------------------------------------------------------------------ 1 + 2
@@ -370,6 +370,13 @@ def main(argv: list[str] | None = None) -> int:
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(out, indent=2))
     print(f"wrote {args.json} ({out['bench_s']:.0f} s)")
+    figures = {k: out[k] for k in (
+        "seeds", "isam2_rmse_m", "batch_rmse_m", "ekf_rmse_m", "isam2_rmse_deg", "ekf_rmse_deg", "nees_mean",
+        "nees_lo", "nees_hi", "update_ms_p50_10k", "update_ms_p95_10k", "update_cpu_ms_p95_10k",
+        "marginal_ms_p50_10k", "w10000_poses", "w10000_overhead_ratio", "w10000_error_ratio_vs_batch")}
+    write_result("backend", command_line("backend", argv), figures, headline(
+        figure="target position RMSE", unit="cm", ours=100 * out["isam2_rmse_m"], peer_name="thesis EKF",
+        peer=100 * out["ekf_rmse_m"], target="<= 0.5"))
     return 0
 
 

@@ -1,6 +1,6 @@
 """Bus benchmark (issue 5): image and estimate latency, and a long run's published vs logged counts.
 
-    python bench/bus.py --json OUT [--quick]
+    python -m bench.bus --json OUT [--quick]
 
 1. Image latency driver -> front end for 640x480 JPEG at 10 Hz while the front end does real work
    (SIFT + target matching against the world's targets), measured in the front end's Zenoh callback
@@ -31,9 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+from bench.results import command_line, headline, write_result
 
 log = logging.getLogger("bench.bus")
 
@@ -357,6 +355,13 @@ def main() -> int:
               f"{mc['graph_max_diff_bus_single_vs_local']} / {mc['graph_max_diff_bus_processes_vs_local']}")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2))
+        figures = {k: out[k] for k in (
+            "image_latency_ms_p50_processes", "image_latency_ms_p99_processes", "image_latency_ms_p50_single",
+            "image_latency_ms_p99_single", "estimate_latency_ms_p50_processes", "estimate_latency_ms_p50_single",
+            "run_s", "measurement_loss", "image_drops", "non_image_topics_logged_equal_published")}
+        write_result("bus", command_line("bus"), figures, headline(
+            figure="image latency p50, one process per node", unit="ms", ours=out["image_latency_ms_p50"],
+            peer_name="all nodes in one process", peer=out["image_latency_ms_p50_single"], target="ours <= 5 ms"))
     return 0
 
 

@@ -36,8 +36,8 @@ with the changes on). Every planner first tries the targets on the room-estimati
 images (`MissionConfig.use_room_images`, the default; no new images counted;
 `--set use_room_images=0` without).
 
-    python bench/coverage.py --json OUT [--quick] [--worlds small,room] [--seeds N]
-    python bench/coverage.py --merge A.json,B.json --json OUT   (pool per-world runs)
+    python -m bench.coverage --json OUT [--quick] [--worlds small,room] [--seeds N]
+    python -m bench.coverage --merge A.json,B.json --json OUT   (pool per-world runs)
 """
 
 from __future__ import annotations
@@ -53,14 +53,14 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from service.mission.local_context import LocalMissionContext  # noqa: E402
-from service.mission.mission import MissionConfig, _Mission  # noqa: E402
-from service.mission.room_estimation import estimate_room  # noqa: E402
-from service.mission.sic import load_sic_or_default  # noqa: E402
-from service.sim.robot import SimRobot  # noqa: E402
-from service.sim.world import load_world, shipped_world_path  # noqa: E402
+from bench.results import command_line, headline, write_result
+from service.mission.local_context import LocalMissionContext
+from service.mission.mission import MissionConfig, _Mission
+from service.mission.room_estimation import estimate_room
+from service.mission.sic import load_sic_or_default
+from service.sim.robot import SimRobot
+from service.sim.world import load_world, shipped_world_path
 
 log = logging.getLogger("bench.coverage")
 
@@ -249,6 +249,20 @@ def main(argv=None) -> int:
         out[k + "_worst_world"] = cand[int(np.argmax(vals))]["world"] if vals else None
     out["trivial_worlds"] = [r["world"] for r in per if r.get("search_trivial")]
     Path(args.json).write_text(json.dumps(out, indent=2))
+    worst = next((r for r in per if r["world"] == out["images_ratio_ours_over_lawnmower_worst_world"]), None)
+    figures = {k: out[k] for k in ("ours_images", "lawnmower_images", "random_images", "ours_travel_m",
+                                   "lawnmower_travel_m", "found_rate", "found_rate_changes",
+                                   "images_ratio_ours_over_lawnmower", "travel_ratio_ours_over_lawnmower",
+                                   "seeds_per_world")}
+    if worst is not None:
+        hl = headline(figure=f"search images until every target is found ({worst['world']}, the worst world)",
+                      unit="", ours=worst["ours_images"], peer_name="lawnmower", peer=worst["lawnmower_images"],
+                      ratio=worst["images_ratio_ours_over_lawnmower"], target="<= 0.6")
+    else:
+        hl = headline(figure="search images until every target is found (median over worlds)", unit="",
+                      ours=out["ours_images"], peer_name="lawnmower", peer=out["lawnmower_images"] or math.nan,
+                      target="<= 0.6")
+    write_result("coverage", command_line("coverage", argv), figures, hl)
     print(f"{'world':>10} {'spacing':>8} {'ours img':>9} {'lawn img':>9} {'rand img':>9} {'ours m':>7} "
           f"{'lawn m':>7} {'found':>6} {'changes':>8}")
     for r in per:

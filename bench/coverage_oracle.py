@@ -9,7 +9,7 @@ stops that recognise all targets together (exhaustive set cover over the distinc
 and what a stop at the start pose (where room estimation images) recognises. The lower bound on the coverage
 bench's images: a planner without the room-estimation images needs at least that many stops of 12 images.
 
-    python bench/coverage_oracle.py --world two_rooms [--step 0.5] [--json OUT]
+    python -m bench.coverage_oracle --world two_rooms [--step 0.5] [--json OUT]
 
 Measured (two_rooms, 0.5 m, seed 0: 336 stops, 803 s): at most 5 of the 6 targets from one stop (6 stops, near
 the doorway on room A's side), so at least 2 stops (24 images) without the room images; the start pose's stop
@@ -29,12 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from frontend.features import extract  # noqa: E402
-from frontend.target_match import MatchLevel, TargetMatcher  # noqa: E402
-from service.sim.robot import SimRobot  # noqa: E402
-from service.sim.world import load_world, shipped_world_path  # noqa: E402
+from bench.results import command_line, headline, write_result
+from frontend.features import extract
+from frontend.target_match import MatchLevel, TargetMatcher
+from service.sim.robot import SimRobot
+from service.sim.world import load_world, shipped_world_path
 
 WALL_CLEARANCE_M = 0.3
 OFFSETS_DEG = (0.0, 15.0)
@@ -122,6 +122,11 @@ def main(argv=None) -> int:
           f"({out['wall_s']} s)")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2))
+        figures = {k: out[k] for k in ("step_m", "stops", "max_targets_one_stop", "min_stops", "min_stops_after_start")}
+        write_result("coverage_oracle", command_line("coverage_oracle", argv), figures, headline(
+            figure=f"fewest stops recognising every target ({args.world}), after the start pose's stop", unit="",
+            ours=out["min_stops_after_start"] if out["min_stops_after_start"] is not None else math.nan,
+            peer_name="from no stop", peer=out["min_stops"] if out["min_stops"] is not None else math.nan))
     return 0
 
 

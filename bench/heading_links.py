@@ -14,7 +14,7 @@ two estimates of the heading change a link could use:
 Printed: error percentiles (deg), the estimators' own sigmas, and |error| / sigma
 (the `HEADING_LINK_SIGMA_FLOOR_RAD` of `room_estimation` comes from these curves).
 
-    python bench/heading_links.py --json OUT [--pairs N] [--camera ideal|realistic]
+    python -m bench.heading_links --json OUT [--pairs N] [--camera ideal|realistic]
 """
 
 from __future__ import annotations
@@ -27,14 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from frontend.features import extract  # noqa: E402
-from frontend.target_match import relpose_between  # noqa: E402
-from service.mission.room_estimation import HEADING_LINK_SIGMA_FLOOR_RAD  # noqa: E402
-from service.mission.visual_odometry import rotation_between  # noqa: E402
-from service.sim.robot import SimRobot  # noqa: E402
-from service.sim.world import load_world, shipped_world_path  # noqa: E402
+from bench.results import command_line, headline, write_result
+from frontend.features import extract
+from frontend.target_match import relpose_between
+from service.mission.room_estimation import HEADING_LINK_SIGMA_FLOOR_RAD
+from service.mission.visual_odometry import rotation_between
+from service.sim.robot import SimRobot
+from service.sim.world import load_world, shipped_world_path
 
 WORLDS = ("room", "two_rooms", "small")
 STEP_DEG = 30.0
@@ -121,6 +121,19 @@ def main(argv=None) -> int:
                   f"{q['own_sigma_deg_median']:.4f} deg, |err|/sigma p90 {q['z_own_p90']:.1f} (floored: "
                   f"{q['z_floored_p90']:.2f})")
     Path(args.json).write_text(json.dumps(res, indent=2))
+    figures = {}
+    for r in res:
+        for k in ("planar", "azimuth"):
+            p = r[k]["err_deg_percentiles"]
+            figures.update({f"{r['camera']}_{k}_err_deg_p68": p["68"], f"{r['camera']}_{k}_err_deg_p90": p["90"],
+                            f"{r['camera']}_{k}_own_sigma_deg_median": r[k]["own_sigma_deg_median"],
+                            f"{r['camera']}_{k}_z_own_p90": r[k]["z_own_p90"],
+                            f"{r['camera']}_{k}_z_floored_p90": r[k]["z_floored_p90"]})
+    first = res[0]
+    write_result("heading_links", command_line("heading_links", argv), figures, headline(
+        figure=f"heading step |error| p90 ({first['camera']} camera)", unit="deg",
+        ours=first["planar"]["err_deg_percentiles"]["90"], peer_name="azimuth shift",
+        peer=first["azimuth"]["err_deg_percentiles"]["90"]))
     return 0
 
 

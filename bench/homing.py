@@ -13,7 +13,7 @@ is homed by
 - peer "open_loop": ours, stopped after the first triplet estimate (odometry
   alone from there: rotate, travel, rotate).
 
-    python bench/homing.py --json OUT [--quick] [--camera ideal|realistic] [--runs N]
+    python -m bench.homing --json OUT [--quick] [--camera ideal|realistic] [--runs N]
 
 A run succeeds when `home` reports success AND the true final position is
 within 0.08 m of the target pose (`reported_success_rate` is the first part
@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.results import command_line, headline, write_result
 from frontend.calibration import calibrate_tilt
 from frontend.features import extract
 from frontend.homing import HomingConfig, home
@@ -225,6 +226,14 @@ def main(argv=None) -> int:
                         "pos_err_m": r["pos_err_m"]} for r in rows["ours"] if not r["success"]]
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(out, indent=1))
+    figures = {k: out[k] for k in ("runs", "success_rate", "pos_err_m_median", "pos_err_m_p95", "yaw_err_deg_median",
+                                   "steps_median", "dist_rel_err_median") if k in out}
+    figures.update({k: out[k] for k in ("residual_nees_median", "opencv_success_rate", "opencv_pos_err_m_median",
+                                        "opencv_pos_err_m_p95", "open_loop_pos_err_m_median") if k in out})
+    if "opencv_pos_err_m_median" in out:
+        write_result("homing", command_line("homing", argv), figures, headline(
+            figure=f"final position error median ({a.camera} camera)", unit="cm", ours=100 * out["pos_err_m_median"],
+            peer_name="OpenCV 5-point homing", peer=100 * out["opencv_pos_err_m_median"], target="ours <= 3 cm"))
     print(f"\n{len(starts)} runs ({a.world}, {a.camera} camera, odometry noise on)")
     hdr = f"{'':10s} {'success':>8s} {'pos med cm':>10s} {'pos p95 cm':>10s} {'yaw med deg':>11s} " \
           f"{'moves':>6s} {'dist rel err':>12s}"

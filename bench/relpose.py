@@ -1,8 +1,8 @@
 """Benchmark: planar relative pose (ours) against OpenCV and PoseLib on the same matches (issues 3 and 7).
 
-    python bench/relpose.py --json OUT [--quick] [--camera ideal|realistic] [--pairs N] [--mismatch-curve]
+    python -m bench.relpose --json OUT [--quick] [--camera ideal|realistic] [--pairs N] [--mismatch-curve]
                             [--plane-curve] [--config JSON]
-    python bench/relpose.py --json OUT --mission-log RUN.mcap [RUN.mcap ...] [--config JSON] [--compare JSON]
+    python -m bench.relpose --json OUT --mission-log RUN.mcap [RUN.mcap ...] [--config JSON] [--compare JSON]
 
 Views are rendered by the simulator (`service.sim`, world "room") at random
 pose pairs with ground truth (distance 0.3-4 m, heading change up to 60 deg,
@@ -71,18 +71,18 @@ import cv2
 import numpy as np
 import poselib
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from frontend import features  # noqa: E402
-from frontend.calibration import calibrate_tilt  # noqa: E402
-from frontend.camera import tilt_rotation  # noqa: E402
-from frontend.geometry.crlb import efficiency_ratio, normalised_error_sq, planar_crlb  # noqa: E402
-from frontend.geometry.planar_essential import Rt_to_planar, normalise_rays, sampson_residuals  # noqa: E402
-from frontend.geometry.relpose import RelPoseConfig, estimate_planar_relative_pose  # noqa: E402
-from frontend.geometry.synthetic import true_planar_pose  # noqa: E402
-from frontend.geometry.tilt import axis_from_tilt  # noqa: E402
-from service.sim.robot import SimRobot  # noqa: E402
-from service.sim.world import load_world, shipped_world_path  # noqa: E402
+from bench.results import command_line, headline, write_result
+from frontend import features
+from frontend.calibration import calibrate_tilt
+from frontend.camera import tilt_rotation
+from frontend.geometry.crlb import efficiency_ratio, normalised_error_sq, planar_crlb
+from frontend.geometry.planar_essential import Rt_to_planar, normalise_rays, sampson_residuals
+from frontend.geometry.relpose import RelPoseConfig, estimate_planar_relative_pose
+from frontend.geometry.synthetic import true_planar_pose
+from frontend.geometry.tilt import axis_from_tilt
+from service.sim.robot import SimRobot
+from service.sim.world import load_world, shipped_world_path
 
 OUTLIER_RATES = (0.0, 0.3, 0.6)
 FAIL_DEG = 180.0
@@ -731,7 +731,20 @@ def main(argv=None) -> int:
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
     print(f"wrote {args.json}")
+    record_result(summary, argv)
     return 0
+
+
+def record_result(summary: dict, argv) -> None:
+    """The envelope of a pose-pair run (bench/results/relpose.json)."""
+    keys = ["pairs", "ours_rot_err_deg", "ours_dir_err_deg", "poselib_rot_err_deg", "poselib_dir_err_deg",
+            "ours_ms", "opencv_magsac_ms", "poselib_ms", "ours_ms_over_opencv_magsac", "ours_ms_over_poselib",
+            "ours_crlb_ratio", "realistic_ours_rot_err_deg", "realistic_ours_dir_err_deg",
+            "realistic_poselib_rot_err_deg", "realistic_poselib_dir_err_deg", "realistic_ours_ms_over_poselib"]
+    figures = {k: summary[k] for k in keys if k in summary}
+    write_result("relpose", command_line("relpose", argv), figures, headline(
+        figure="time per call (ideal camera)", unit="ms", ours=summary["ours_ms"], peer_name="PoseLib",
+        peer=summary["poselib_ms"], target="<= 0.1"))
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ same ray casting (the naive renderer the vectorised one replaces) and one plain
 renderer costs). Also reports SIFT keypoints per frame and SIFT+RANSAC inliers
 between views 0.3 m apart.
 
-    python bench/render.py --json OUT [--quick] [--frames N]
+    python -m bench.render --json OUT [--quick] [--frames N]
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from bench.results import command_line, headline, write_result
 from service.sim.render import Renderer
 from service.sim.robot import SimRobot
 from service.sim.world import load_world, shipped_world_path
@@ -145,6 +146,12 @@ def main(argv: list[str] | None = None) -> int:
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(res, indent=2))
+    figures = {k: res[k] for k in ("frames", "render_ms_median", "render_ms_p90", "realistic_render_ms_median",
+                                   "peer_naive_column_loop_ms_median", "peer_single_remap_ms_median",
+                                   "sift_keypoints_median", "inliers_0_3m_median")}
+    write_result("render", command_line("render", argv), figures, headline(
+        figure="640x480 grey frame, median", unit="ms", ours=res["render_ms_median"],
+        peer_name="per-column loop", peer=res["peer_naive_column_loop_ms_median"], target="ours <= 15 ms"))
     print(f"render 640x480 gray, ideal camera: median {res['render_ms_median']:.2f} ms, p90 {res['render_ms_p90']:.2f} ms "
           f"over {n} frames (target <= 15 ms)")
     print(f"realistic camera (tilt + jitter + distortion): median {res['realistic_render_ms_median']:.2f} ms")

@@ -31,7 +31,7 @@ config too: no rotation rescue of pairs whose images give no rotation), in the r
   then is the door passable? Old rule (`mission._mark_blocked`: cells within
   about 0.22 m of 0.15-0.45 m ahead) vs `RoomMap.mark_blocked`.
 
-    python bench/roommap.py --json OUT [--quick] [--worlds room,small] [--seeds N] [--cache DIR]
+    python -m bench.roommap --json OUT [--quick] [--worlds room,small] [--seeds N] [--cache DIR]
 
 Figures are medians over seeds (sums for counts are in the per-run rows).
 """
@@ -49,15 +49,15 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from service.mission.local_context import LocalMissionContext  # noqa: E402
-from service.mission.mission import MissionConfig, _Mission  # noqa: E402
-from service.mission.report import truth_from_world, wall_errors_m  # noqa: E402
-from service.mission.room_estimation import RoomEstimationConfig, estimate_room, map_from_scans  # noqa: E402
-from service.mission.roommap import RoomMap, dilate, grid_from_segments  # noqa: E402
-from service.sim.robot import SimRobot  # noqa: E402
-from service.sim.world import load_world, shipped_world_path  # noqa: E402
+from bench.results import command_line, headline, write_result
+from service.mission.local_context import LocalMissionContext
+from service.mission.mission import MissionConfig, _Mission
+from service.mission.report import truth_from_world, wall_errors_m
+from service.mission.room_estimation import RoomEstimationConfig, estimate_room, map_from_scans
+from service.mission.roommap import RoomMap, dilate, grid_from_segments
+from service.sim.robot import SimRobot
+from service.sim.world import load_world, shipped_world_path
 
 log = logging.getLogger("bench.roommap")
 
@@ -364,6 +364,15 @@ def main(argv=None) -> int:
             print(f"{wname}: map CPU ours/raw = {o['map_cpu_s'] / max(r['map_cpu_s'], 1e-9):.2f}")
     out = {"seeds": seeds, "summary": summary, "rows": rows, "wall_s": round(time.perf_counter() - t_all, 1)}
     Path(a.json).write_text(json.dumps(out, indent=1))
+    figures = {}
+    for wname, per in summary.items():
+        for peer in peers:
+            for k in ("phantom_cells", "free_outside_room", "frontier_wasted", "occ_precision", "long_wall_err_m_median"):
+                figures[f"{wname}_{peer}_{k}"] = per[peer].get(k)
+    total = {peer: sum(per[peer].get("phantom_cells") or 0 for per in summary.values()) for peer in peers}
+    write_result("roommap", command_line("roommap", argv), figures, headline(
+        figure="phantom obstacle cells, summed over worlds (seed medians)", unit="", ours=total["ours"],
+        peer_name="unfiltered rules", peer=total["raw"]))
     return 0
 
 

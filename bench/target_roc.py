@@ -21,7 +21,7 @@ MAYBE_MAX_FPR (1 %), at least 8.
 
 Also times `TargetMatcher.match` of one image against 20 target images.
 
-    python bench/target_roc.py --json OUT [--quick] [--camera ideal|realistic] [--png ROC.png]
+    python -m bench.target_roc --json OUT [--quick] [--camera ideal|realistic] [--png ROC.png]
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.results import command_line, headline, write_result
 from frontend.features import extract
 from frontend.target_match import MatchLevel, TargetMatcher, TargetThresholds
 from service.sim.robot import SimRobot
@@ -230,6 +231,12 @@ def main(argv=None) -> int:
     }
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(out, indent=1))
+    figures = {k: out[k] for k in ("pairs", "positives", "negatives", "yes_min_inliers", "maybe_min_inliers", "tpr_yes",
+                                   "fpr_yes", "tpr_maybe_or_yes", "fpr_maybe_or_yes", "match_20_targets_ms",
+                                   "match_20_targets_no_gate_ms")}
+    write_result("target_roc", command_line("target_roc", argv), figures, headline(
+        figure="one image against 20 targets, median", unit="ms", ours=ms, peer_name="verifying every target",
+        peer=ms_brute, target="ours <= 150 ms"))
     print(f"pairs {out['pairs']}: {pos.size} positive (overlap >= {POSITIVE_OVERLAP}), {neg.size} negative "
           f"(<= {NEGATIVE_OVERLAP}), {amb.size} ambiguous")
     print(" thr   TPR    FPR")

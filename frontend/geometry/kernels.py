@@ -30,41 +30,7 @@ import logging
 import math
 
 import numpy as np
-
-
-def _import_njit():
-    """`numba.njit`, imported so that a script folder holding a `coverage.py` (bench/ does) does not break it.
-
-    numba imports the optional `coverage` package when present; `python bench/X.py` puts bench/ first
-    on sys.path, where bench/coverage.py (not the package) would be imported and fail inside numba.
-    """
-    import importlib.util
-    import sys
-
-    mod = sys.modules.get("coverage")
-    if mod is not None:
-        shadow = not hasattr(mod, "Coverage")
-    else:
-        try:
-            spec = importlib.util.find_spec("coverage")
-        except (ImportError, ValueError):
-            spec = None
-        shadow = spec is not None and not str(spec.origin or "").endswith("__init__.py")
-    if not shadow:
-        from numba import njit
-        return njit
-    sys.modules["coverage"] = None  # import coverage -> ImportError: numba runs without coverage support
-    try:
-        from numba import njit
-    finally:
-        if mod is None:
-            del sys.modules["coverage"]
-        else:
-            sys.modules["coverage"] = mod
-    return njit
-
-
-njit = _import_njit()
+from numba import njit
 
 log = logging.getLogger(__name__)
 
