@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -29,14 +28,13 @@ import gtsam
 import numpy as np
 from scipy.stats import chi2
 
-
 from bench.results import command_line, headline, write_result
 from factors.batch import BatchSolution
 from factors.ekf import EkfConfig, RevisitMode, ThesisEKF
 from factors.estimator import Estimator, EstimatorConfig
+from factors.factor_builder import FactorConfig, RobustKind
 from factors.measurements import REFERENCE, OdometryStep, PoseCoincidence, robot
 from factors.odometry import wrap_angle
-from factors.factor_builder import FactorConfig, RobustKind
 from factors.simulate import MissionSimConfig, simulate_mission
 
 
@@ -143,7 +141,8 @@ def loop_trajectory(n_poses: int, loop_every: int, rng: np.random.Generator):
     return ms
 
 
-def bench_latency(checkpoints=(1000, 5000, 10000), loop_every: int = 100, window: int = 500, config: EstimatorConfig | None = None) -> dict:
+def bench_latency(checkpoints=(1000, 5000, 10000), loop_every: int = 100, window: int = 500,
+                  config: EstimatorConfig | None = None) -> dict:
     rng = np.random.default_rng(7)
     ms = loop_trajectory(max(checkpoints), loop_every, rng)
     est = Estimator(config)
@@ -198,7 +197,8 @@ def w10000_steps(max_poses: int | None):
         top = max(f.keys())
         if top < n:
             by_pose[top].append(f)
-    prior = gtsam.PriorFactorPose2(0, initial.atPose2(0), gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-3, 1e-3, 1e-4])))
+    prior_sigmas = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-3, 1e-3, 1e-4]))
+    prior = gtsam.PriorFactorPose2(0, initial.atPose2(0), prior_sigmas)
     by_pose[0].insert(0, prior)
     steps = []
     for k in range(n):
@@ -341,19 +341,25 @@ def main(argv: list[str] | None = None) -> int:
           f"isam2/ekf_joint {acc['isam2_rmse_m'] / acc['ekf_joint_rmse_m']:.3f}   "
           f"isam2/batch {acc['isam2_rmse_m'] / acc['batch_rmse_m']:.4f} (target <= 1.02)")
     print(f"[2] NEES mean {acc['nees_mean']:.3f} band [{acc['nees_lo']:.3f}, {acc['nees_hi']:.3f}] "
-          f"(batch {acc['nees_batch_mean']:.3f}, ekf {acc['nees_ekf_mean']:.3f}, ekf_joint {acc['nees_ekf_joint_mean']:.3f})")
+          f"(batch {acc['nees_batch_mean']:.3f}, ekf {acc['nees_ekf_mean']:.3f}, "
+          f"ekf_joint {acc['nees_ekf_joint_mean']:.3f})")
     outl = bench_outliers(6 if args.quick else 20)
     out.update(outl)
-    print(f"[1b] {outl['outlier_probability']:.0%} vision outliers: iSAM2 Huber {outl['outliers_isam2_huber_rmse_m'] * 100:.2f} cm, "
-          f"Gaussian {outl['outliers_isam2_gauss_rmse_m'] * 100:.2f} cm, thesis EKF {outl['outliers_ekf_rmse_m'] * 100:.2f} cm")
+    print(f"[1b] {outl['outlier_probability']:.0%} vision outliers: "
+          f"iSAM2 Huber {outl['outliers_isam2_huber_rmse_m'] * 100:.2f} cm, "
+          f"Gaussian {outl['outliers_isam2_gauss_rmse_m'] * 100:.2f} cm, "
+          f"thesis EKF {outl['outliers_ekf_rmse_m'] * 100:.2f} cm")
     lat = bench_latency()
     out.update(lat)
     print("[3] iSAM2 latency, return to the reference every 100 poses (last 500 updates before each mark)")
     for tag in ("1k", "5k", "10k"):
-        print(f"    {tag:>3}: update p50 {lat[f'update_ms_p50_{tag}']:.3f} ms  p95 {lat[f'update_ms_p95_{tag}']:.3f} ms  "
+        print(f"    {tag:>3}: update p50 {lat[f'update_ms_p50_{tag}']:.3f} ms  "
+              f"p95 {lat[f'update_ms_p95_{tag}']:.3f} ms  "
               f"max {lat[f'update_ms_max_{tag}']:.2f} ms  closure p50 {lat[f'closure_update_ms_p50_{tag}']:.2f} ms  "
-              f"marginal p50 {lat[f'marginal_ms_p50_{tag}']:.3f} ms  relative(R, x) p50 {lat[f'relative_ms_p50_{tag}']:.3f} ms")
-        print(f"         thread CPU time: update p50 {lat[f'update_cpu_ms_p50_{tag}']:.3f} ms  p95 {lat[f'update_cpu_ms_p95_{tag}']:.3f} ms")
+              f"marginal p50 {lat[f'marginal_ms_p50_{tag}']:.3f} ms  "
+              f"relative(R, x) p50 {lat[f'relative_ms_p50_{tag}']:.3f} ms")
+        print(f"         thread CPU time: update p50 {lat[f'update_cpu_ms_p50_{tag}']:.3f} ms  "
+              f"p95 {lat[f'update_cpu_ms_p95_{tag}']:.3f} ms")
     w = bench_w10000(2000 if args.quick else None, rounds=args.w10000_rounds or (3 if args.quick else 1))
     out.update(w)
     ratio = w["w10000_ours_s"] / w["w10000_plain_isam2_s"]
@@ -363,7 +369,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[4] w10000 ({w['w10000_poses']} poses, {w['w10000_factors']} factors, median of {w['w10000_rounds']} "
           f"alternating runs): ours {w['w10000_ours_s']:.2f} s, plain ISAM2 {w['w10000_plain_isam2_s']:.2f} s, "
           f"ratio {ratio:.3f} (target <= 1.2); plain reading the newest pose {w['w10000_plain_with_estimate_s']:.2f} s "
-          f"(ours/that {w['w10000_ours_s'] / w['w10000_plain_with_estimate_s']:.3f}); batch LM {w['w10000_batch_s']:.2f} s")
+          f"(ours/that {w['w10000_ours_s'] / w['w10000_plain_with_estimate_s']:.3f}); "
+          f"batch LM {w['w10000_batch_s']:.2f} s")
     print(f"    final error ours {w['w10000_final_error_ours']:.4f} plain {w['w10000_final_error_plain']:.4f} "
           f"batch {w['w10000_final_error_batch']:.4f}  ours/batch {err_ratio:.4f} (target <= 1.01)")
     out["bench_s"] = time.perf_counter() - t0

@@ -209,7 +209,7 @@ def run_scenario(roles: list[str], params: dict, mode: str, duration_s: float) -
         pr = ctx.Process(target=_proc_main, args=(r, bs, params, go, stop, ready, outq), name=f"bench-{r}")
         pr.start()
         procs.append((pr, ready))
-    for pr, ready in procs:
+    for _pr, ready in procs:
         ready.wait(60)
     time.sleep(4.0)  # links up, subscriptions propagated, frames rendered
     results: dict = {"_go_ns": time.time_ns()}
@@ -303,7 +303,8 @@ def main() -> int:
         lat = res["source"].get("estimate_latencies_ms", [])
         out[f"estimate_latency_ms_p50_{mode}"] = pct(lat, 50)
         out[f"estimate_latency_ms_p99_{mode}"] = pct(lat, 99)
-        print(f"measurement -> estimate [{mode:9s}] p50 {pct(lat, 50)} ms  p99 {pct(lat, 99)} ms  ({len(lat)} estimates)")
+        print(f"measurement -> estimate [{mode:9s}] p50 {pct(lat, 50)} ms  p99 {pct(lat, 99)} ms  "
+              f"({len(lat)} estimates)")
     out["estimate_latency_ms_p50"] = out["estimate_latency_ms_p50_processes"]
 
     # 3. long run at 30 Hz, every node its own process, everything logged

@@ -53,7 +53,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 from bench.results import command_line, headline, write_result
 from service.mission.local_context import LocalMissionContext
 from service.mission.mission import MissionConfig, _Mission
@@ -211,7 +210,8 @@ def main(argv=None) -> int:
         k, v = kv.split("=", 1)
         OVERRIDES[k] = (int(v) if k in ("max_scans", "max_stops_per_excursion")
                         else tuple(p for p in v.split(",") if p) if k == "measured_drives"
-                        else v.lower() in ("1", "true") if k in ("use_room_images", "relocalise", "search_unknown") else float(v))
+                        else v.lower() in ("1", "true") if k in ("use_room_images", "relocalise", "search_unknown")
+                        else float(v))
     n_seeds = args.seeds or (3 if args.quick else 10)
     seeds = list(range(n_seeds))
     t0 = time.perf_counter()

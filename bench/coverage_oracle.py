@@ -29,7 +29,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 from bench.results import command_line, headline, write_result
 from frontend.features import extract
 from frontend.target_match import MatchLevel, TargetMatcher

@@ -27,7 +27,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 from bench.results import command_line, headline, write_result
 from frontend.features import extract
 from frontend.target_match import relpose_between
@@ -96,11 +95,12 @@ def run(camera_profile: str, pairs_per_world: int, seed: int = 3) -> dict:
                  "sigma_floor_deg": math.degrees(HEADING_LINK_SIGMA_FLOOR_RAD)}
     for k in err:
         e, s = np.abs(np.array(err[k])), np.array(sig[k])
-        out[k] = {"answered": int(e.size), "err_deg_percentiles": dict(zip(map(str, PERCENTILES),
-                                                                            np.percentile(e, PERCENTILES).round(3).tolist())),
+        pct = np.percentile(e, PERCENTILES).round(3).tolist()
+        floor_deg = math.degrees(HEADING_LINK_SIGMA_FLOOR_RAD)
+        out[k] = {"answered": int(e.size), "err_deg_percentiles": dict(zip(map(str, PERCENTILES), pct)),
                   "own_sigma_deg_median": float(np.median(s)),
                   "z_own_p90": float(np.percentile(e / s, 90)),
-                  "z_floored_p90": float(np.percentile(e / np.maximum(s, math.degrees(HEADING_LINK_SIGMA_FLOOR_RAD)), 90))}
+                  "z_floored_p90": float(np.percentile(e / np.maximum(s, floor_deg), 90))}
     return out
 
 

@@ -240,13 +240,15 @@ def main(argv=None) -> int:
     print(hdr)
     for name in variants:
         s = summarise(rows[name])
-        print(f"{name:10s} {s['success_rate']:8.3f} {100 * s['pos_err_m_median']:10.2f} {100 * s['pos_err_m_p95']:10.2f} "
+        print(f"{name:10s} {s['success_rate']:8.3f} {100 * s['pos_err_m_median']:10.2f} "
+              f"{100 * s['pos_err_m_p95']:10.2f} "
               f"{s['yaw_err_deg_median']:11.3f} {s['steps_median']:6.1f} {100 * s['dist_rel_err_median']:11.2f}%")
     o = out  # ours' keys are the unprefixed ones
     if math.isfinite(o.get("residual_nees_median", math.nan)):
         print(f"ours' reported final residual vs truth: NEES median {o['residual_nees_median']:.1f} (2.37 if honest); "
               f"position error median {100 * o['residual_pos_err_m_median']:.2f} cm, per-axis p68 "
-              f"{100 * o['residual_xy_err_m_p68']:.2f} cm vs claimed sigma median {100 * o['residual_xy_sigma_m_median']:.2f} cm; "
+              f"{100 * o['residual_xy_err_m_p68']:.2f} cm vs claimed sigma median "
+              f"{100 * o['residual_xy_sigma_m_median']:.2f} cm; "
               f"yaw p68 {o['residual_yaw_err_deg_p68']:.3f} deg vs {o['residual_yaw_sigma_deg_median']:.3f} deg")
     for name in variants:
         if name != "ours":

@@ -63,14 +63,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 import poselib
-
 
 from bench.results import command_line, headline, write_result
 from frontend import features

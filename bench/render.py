@@ -152,14 +152,16 @@ def main(argv: list[str] | None = None) -> int:
     write_result("render", command_line("render", argv), figures, headline(
         figure="640x480 grey frame, median", unit="ms", ours=res["render_ms_median"],
         peer_name="per-column loop", peer=res["peer_naive_column_loop_ms_median"], target="ours <= 15 ms"))
-    print(f"render 640x480 gray, ideal camera: median {res['render_ms_median']:.2f} ms, p90 {res['render_ms_p90']:.2f} ms "
+    print(f"render 640x480 gray, ideal camera: median {res['render_ms_median']:.2f} ms, "
+          f"p90 {res['render_ms_p90']:.2f} ms "
           f"over {n} frames (target <= 15 ms)")
     print(f"realistic camera (tilt + jitter + distortion): median {res['realistic_render_ms_median']:.2f} ms")
     print(f"peer naive per-column loop: {res['peer_naive_column_loop_ms_median']:.1f} ms "
           f"-> ours {res['speedup_vs_naive_column_loop']:.1f}x faster")
     print(f"peer one plain cv2.remap of a full frame: {res['peer_single_remap_ms_median']:.2f} ms "
           f"-> ours costs {res['ratio_to_single_remap']:.1f}x that")
-    print(f"SIFT keypoints per random view: median {res['sift_keypoints_median']:.0f}, p10 {res['sift_keypoints_p10']:.0f}")
+    print(f"SIFT keypoints per random view: median {res['sift_keypoints_median']:.0f}, "
+          f"p10 {res['sift_keypoints_p10']:.0f}")
     print(f"SIFT+RANSAC inliers, views 0.3 m apart at the targets: median {res['inliers_0_3m_median']:.0f}, "
           f"min {res['inliers_0_3m_min']}")
     return 0

@@ -43,12 +43,10 @@ import json
 import logging
 import math
 import pickle
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-
 
 from bench.results import command_line, headline, write_result
 from service.mission.local_context import LocalMissionContext
@@ -334,9 +332,9 @@ def main(argv=None) -> int:
             db = door_bump_scenario(world, world.start_pose, rule)
             if db is not None:
                 rows.append({"world": wname, "seed": None, "peer": peer, "scenario": "door_bumps", **db})
-    keys = ["wall_err_m_median", "long_wall_err_m_median", "occ_precision", "phantom_cells", "occ_recall", "obstacles_seen",
-            "obstacle_points_phantom_frac", "free_cells", "free_outside_room", "free_collide", "free_in_sim_clearance", "free_recall",
-            "frontier_wasted", "map_cpu_s"]
+    keys = ["wall_err_m_median", "long_wall_err_m_median", "occ_precision", "phantom_cells", "occ_recall",
+            "obstacles_seen", "obstacle_points_phantom_frac", "free_cells", "free_outside_room", "free_collide",
+            "free_in_sim_clearance", "free_recall", "frontier_wasted", "map_cpu_s"]
     summary: dict = {}
     for wname in a.worlds.split(","):
         summary[wname] = {}
@@ -367,7 +365,8 @@ def main(argv=None) -> int:
     figures = {}
     for wname, per in summary.items():
         for peer in peers:
-            for k in ("phantom_cells", "free_outside_room", "frontier_wasted", "occ_precision", "long_wall_err_m_median"):
+            for k in ("phantom_cells", "free_outside_room", "frontier_wasted", "occ_precision",
+                      "long_wall_err_m_median"):
                 figures[f"{wname}_{peer}_{k}"] = per[peer].get(k)
     total = {peer: sum(per[peer].get("phantom_cells") or 0 for per in summary.values()) for peer in peers}
     write_result("roommap", command_line("roommap", argv), figures, headline(

@@ -220,10 +220,10 @@ def main(argv=None) -> int:
         "positive_overlap": POSITIVE_OVERLAP, "negative_overlap": NEGATIVE_OVERLAP,
         "yes_min_inliers": yes, "maybe_min_inliers": maybe,
         "neg_score_max": float(neg.max(initial=0)), "neg_score_p99": float(np.quantile(neg, 0.99)) if neg.size else 0,
-        "tpr_yes": float(np.mean([l is MatchLevel.YES for l in lev_pos])) if pos.size else math.nan,
-        "tpr_maybe_or_yes": float(np.mean([l is not MatchLevel.NO for l in lev_pos])) if pos.size else math.nan,
-        "fpr_yes": float(np.mean([l is MatchLevel.YES for l in lev_neg])) if neg.size else math.nan,
-        "fpr_maybe_or_yes": float(np.mean([l is not MatchLevel.NO for l in lev_neg])) if neg.size else math.nan,
+        "tpr_yes": float(np.mean([lev is MatchLevel.YES for lev in lev_pos])) if pos.size else math.nan,
+        "tpr_maybe_or_yes": float(np.mean([lev is not MatchLevel.NO for lev in lev_pos])) if pos.size else math.nan,
+        "fpr_yes": float(np.mean([lev is MatchLevel.YES for lev in lev_neg])) if neg.size else math.nan,
+        "fpr_maybe_or_yes": float(np.mean([lev is not MatchLevel.NO for lev in lev_neg])) if neg.size else math.nan,
         "match_20_targets_ms": ms, "match_20_targets_no_gate_ms": ms_brute,
         "speedup_vs_no_gate": ms_brute / ms if ms > 0 else math.nan,
         "roc": {"threshold": ts.tolist(), "tpr": tpr.tolist(), "fpr": fpr.tolist()},
@@ -261,8 +261,8 @@ def main(argv=None) -> int:
                 ax[0].annotate(f">= {t}", (fpr[i], tpr[i]), textcoords="offset points", xytext=(8, -12))
                 ax[0].plot(fpr[i], tpr[i], "o")
         ax[0].set_xscale("symlog", linthresh=1e-3)
-        ax[0].set_xlabel("FPR (overlap <= %.2f)" % NEGATIVE_OVERLAP)
-        ax[0].set_ylabel("TPR (overlap >= %.2f)" % POSITIVE_OVERLAP)
+        ax[0].set_xlabel(f"FPR (overlap <= {NEGATIVE_OVERLAP:.2f})")
+        ax[0].set_ylabel(f"TPR (overlap >= {POSITIVE_OVERLAP:.2f})")
         ax[0].set_title(f"target matching ROC ({a.camera} camera, {score.size} pairs)")
         ax[0].grid(True, alpha=0.3)
         ax[1].scatter(ov, score, s=6, alpha=0.5)
