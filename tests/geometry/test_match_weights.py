@@ -101,6 +101,7 @@ def test_match_noise_scale_follows_keypoint_size():
                                         / math.hypot(MATCH_NOISE_FLOOR_PX, 8 * math.sqrt(2)))
 
 
+@pytest.mark.slow
 def test_weights_reduce_error_of_the_general_estimate(camera):
     """A non-planar pair (view b's rays tilted 0.5 deg pitch, 0.3 deg roll, as by floor jitter): the general
     answer refined with the true per-match noise as weights beats the unweighted general refit (RMS over

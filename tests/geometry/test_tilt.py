@@ -130,6 +130,7 @@ def test_floor_tilt_is_the_angle_a_move_turns_the_up_axis():
     assert abs(math.degrees(floor_tilt([R, R, np.eye(3)], a)) - 0.4) < 0.01
 
 
+@pytest.mark.slow
 def test_calibrate_tilt_on_simulated_realistic_camera():
     sim = pytest.importorskip("service.sim.robot")
     world_mod = pytest.importorskip("service.sim.world")

@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from service.mission.coverage import (ConfigGrid, CoverageState, StencilCache, apply_stop, choose_next_stop,
                                       stop_gain, stop_plan)
@@ -119,6 +120,7 @@ def test_heading_consensus_drops_one_confident_outlier():
     assert ok.tolist() == [True, True, True, True, False]
 
 
+@pytest.mark.slow
 def test_stop_relocalisation_removes_an_unmeasured_heading_slip():
     """A stop 0.8 m from the scan, after a heading slip odometry never saw: the keyframes put it right."""
     from factors.measurements import REFERENCE, PoseCoincidence, PosePrior

@@ -16,6 +16,8 @@ from service.mission.report import pose_to_frame, truth_from_world, write_report
 from service.sim.robot import SimRobot
 from service.sim.world import load_world, shipped_world_path
 
+pytestmark = pytest.mark.slow  # the whole small-world mission runs once per module
+
 TARGET_POS_TOL_M = 0.06
 TARGET_YAW_TOL_DEG = 3.0
 NAV_POS_TOL_M = 0.10

@@ -204,6 +204,7 @@ def test_a_bump_in_open_space_closes_the_cells_ahead():
 
 
 # ------------------------------------------------------------------ simulator truth
+@pytest.mark.slow
 def test_real_scan_matches_simulator_truth():
     """room seed 1: a pair whose images gave no rotation made a phantom room 5 m outside in session 1."""
     bench = _bench()

@@ -28,6 +28,7 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("world_name,seed", [("small", 0), ("room", 1)])
 def test_scan_headings_are_within_their_sigmas_of_the_truth(world_name, seed):
     world = load_world(shipped_world_path(world_name))

@@ -107,6 +107,7 @@ RECOVER_POS_TOL_M = 0.05
 """homing onto the reference image ends within this of the reference (the homing bench: p95 1.8 cm)."""
 
 
+@pytest.mark.slow
 def test_a_lost_robot_relocalises_on_the_reference_image():
     """Slide 36 inside the mission: kidnapped 0.8 m away facing elsewhere (no odometry link), the robot
     turns around, recognises the reference image and homes onto it; truth says it is back."""

@@ -50,6 +50,7 @@ def single_run(tmp_path_factory):
     return run_all(_cfg(tmp), mission="scripted", run_dir=tmp / "run", frontend_compute="thread")
 
 
+@pytest.mark.slow
 def test_two_processes_over_tcp_give_the_single_process_graph(single_run, tmp_path):
     hub = f"tcp/127.0.0.1:{free_port()}"
     mp_summary = run_multiprocess(_cfg(tmp_path), mission="scripted", hub=hub, run_dir=tmp_path / "mp", timeout_s=60)
@@ -113,6 +114,7 @@ def test_estimator_resumes_from_its_log_with_the_same_graph(single_run):
     np.testing.assert_allclose(_graph_arrays(g), _graph_arrays(single_run.summary["graph"]), atol=SAME_GRAPH_TOL)
 
 
+@pytest.mark.slow
 def test_visnav_graph_answers_while_a_run_is_going(tmp_path):
     """The mission is held mid-excursion (after target 1, before target 2) while `visnav graph` asks."""
     ep = f"tcp/127.0.0.1:{free_port()}"

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from service.config import ServiceConfig
 from service.nodes.runner import run_all
 
 TILT_CALIB_TOL_DEG = 0.2
 
 
+@pytest.mark.slow
 def test_planner_calibrates_the_mount_tilt_over_the_bus(tmp_path):
     cfg = ServiceConfig(log_dir=str(tmp_path)).with_overrides(**{
         "sim.world": "small", "sim.camera": "realistic", "planner.calibrate_tilt": True})
@@ -103,6 +106,7 @@ def test_stored_calibration_levels_the_mission_and_the_front_end(tmp_path):
         out.nodes.close()
 
 
+@pytest.mark.slow
 def test_calibrate_camera_command_stores_a_usable_file(tmp_path, capsys):
     from service.calibration_store import load_tilt_calibration
     from service.cli import main

@@ -112,6 +112,7 @@ def test_target_images_and_counters(room_world):
     assert isinstance(rb.move(0.0, 0.0), MotionReport)
 
 
+@pytest.mark.slow
 def test_blocked_moves_report_the_heading_noise_they_had(test_world):
     """A bump stops the travel but not the heading error drawn before it: the reported sigma is the one
     that error was drawn with (it was once recomputed for the distance covered, 0 for no travel at all:

@@ -66,6 +66,7 @@ def test_nan_rays_are_a_clear_error():
         estimate_relpose(bad, rays)
 
 
+@pytest.mark.slow
 def test_twenty_targets_without_reextraction(room, monkeypatch):
     world, robot, targets, _ = room
     rng = np.random.default_rng(3)

@@ -1,0 +1,15 @@
+"""Test tiers: tests marked `slow` (missions, processes and routers, heavy rendered scenes) are deselected by
+default (`addopts` in pyproject.toml) and run with `python -m pytest -q -m slow tests`.
+
+Every test has the `timeout` of pyproject.toml; a slow test gets `SLOW_TIMEOUT_S` unless it sets its own.
+"""
+
+import pytest
+
+SLOW_TIMEOUT_S = 900
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.get_closest_marker("slow") is not None and item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(SLOW_TIMEOUT_S))
