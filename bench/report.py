@@ -57,6 +57,10 @@ def fmt(v) -> str:
     return str(v)
 
 
+def _sentence(text: str) -> str:
+    return text[0].upper() + text[1:] + "."
+
+
 def render(results: list[dict]) -> str:
     """The whole BENCHMARKS.md text for these envelopes."""
     lines = [HEADER, "| bench | command | figure | ours | peer | ratio | target | date | commit |",
@@ -70,13 +74,13 @@ def render(results: list[dict]) -> str:
     for env in results:
         lines += ["", f"## {env['bench']}", ""]
         if env["bench"] in BENCHES:
-            lines += [BENCHES[env["bench"]] + ".", ""]
+            lines += [_sentence(BENCHES[env["bench"]]), ""]
         lines += [f"- `{k}`: {fmt(v)}" for k, v in env["figures"].items()]
     have = {env["bench"] for env in results}
     missing = [name for name in BENCHES if name not in have]
     if missing:
         lines += ["", "## Without a current result", ""]
-        lines += [f"- `{name}`: {BENCHES[name]}" for name in missing]
+        lines += [f"- `{name}`: {_sentence(BENCHES[name])}" for name in missing]
     return "\n".join(lines) + "\n"
 
 
