@@ -1,4 +1,4 @@
-"""Back-end benchmark (issue 4): iSAM2 vs batch LM vs the thesis' EKF, consistency, latency, w10000.
+"""Back-end benchmark: iSAM2 vs batch LM vs the thesis' EKF, consistency, latency, w10000.
 
     python -m bench.backend --json OUT [--quick]
 

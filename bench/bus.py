@@ -1,4 +1,4 @@
-"""Bus benchmark (issue 5): image and estimate latency, and a long run's published vs logged counts.
+"""Bus benchmark: image and estimate latency, and a long run's published vs logged counts.
 
     python -m bench.bus --json OUT [--quick]
 

@@ -1,4 +1,4 @@
-"""Coverage bench (issue 6): images and metres until every target is found, ours vs lawnmower vs random.
+"""Coverage bench: images and metres until every target is found, ours vs lawnmower vs random.
 
 For every shipped world and seed, the room is estimated once (12 stereo
 pairs, `room_estimation.py`) and the same map is handed to the three stop
@@ -24,7 +24,7 @@ moves to the next spacing; every spacing tried is kept in `lawnmower_spacings`).
 the map's bounding box (with the room-estimation images, on two_rooms near the doorway: all
 targets in seeds 0, 2, 5, not in 3 and 4); at 6.0 m, wider than a shipped room, a sweep whose
 rows and stops are a room apart is one stop near each room's centre. On two_rooms
-(session 3) 6.0 m found every target in 10 of 10 seeds in one run (median 22
+6.0 m found every target in 10 of 10 seeds in one run (median 22
 images, on room estimates cached from another run) and missed one in seed 3
 in the run of record, where 3.0 m was the widest to find all (34 images;
 2.4 m, the widest tried before, 72). Success is neither monotonic in the

@@ -1,4 +1,4 @@
-"""Coverage oracle (issue 6): from which positions a 12-image stop recognises which targets, and the fewest stops
+"""Coverage oracle: from which positions a 12-image stop recognises which targets, and the fewest stops
 any planner needs.
 
 Every free position of a grid (`--step` metres, at least 0.3 m from walls and obstacles) of a shipped world

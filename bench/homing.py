@@ -18,7 +18,7 @@ is homed by
 A run succeeds when `home` reports success AND the true final position is
 within 0.08 m of the target pose (`reported_success_rate` is the first part
 alone). With --camera realistic the mount tilt is first calibrated from in-place
-turns (`frontend.calibration.calibrate_tilt`, issue 7) and the front end uses the
+turns (`frontend.calibration.calibrate_tilt`) and the front end uses the
 calibrated camera; the per-pose floor jitter stays unknown.
 
 JSON keys: success_rate, pos_err_m_median, pos_err_m_p95, yaw_err_deg_median,
@@ -182,7 +182,7 @@ def main(argv=None) -> int:
     n = a.runs or (10 if a.quick else 40)
     world = load_world(shipped_world_path(a.world))
     robot = SimRobot(world, camera_profile=a.camera, seed=a.seed)
-    # The robot ships without its mount tilt (issue 7): homing runs after tilt calibration
+    # The robot ships without its mount tilt: homing runs after tilt calibration
     # (`frontend.calibration.calibrate_tilt`, in-place turns and short moves on a second robot
     # of the same world and seed); the per-pose floor jitter stays unknown.
     cam = robot.camera

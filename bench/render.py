@@ -1,4 +1,4 @@
-"""Benchmark the simulator's ray-cast camera (issue 2: 640x480 grayscale <= 15 ms median on 2 cores).
+"""Benchmark the simulator's ray-cast camera (target: 640x480 grayscale <= 15 ms median on 2 cores).
 
 Renders N frames at random free poses in the shipped `room` world with the
 ideal and the realistic camera (tilt + floor jitter + distortion: two remaps),

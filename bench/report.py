@@ -53,8 +53,13 @@ def fmt(v) -> str:
     if isinstance(v, bool):
         return str(v).lower()
     if isinstance(v, int | float):
-        return f"{v:.3g}"
+        return f"{v:.0f}" if abs(v) >= 1000 else f"{v:.3g}"
     return str(v)
+
+
+def cell(text: str) -> str:
+    """Text safe inside a Markdown table cell."""
+    return text.replace("|", "\\|")
 
 
 def _sentence(text: str) -> str:
@@ -68,9 +73,9 @@ def render(results: list[dict]) -> str:
     for env in results:
         h = env["headline"]
         unit = f" {h['unit']}" if h["unit"] else ""
-        lines.append(f"| {env['bench']} | `{env['command']}` | {h['figure']} | {fmt(h['ours'])}{unit} | "
-                     f"{h['peer_name']} {fmt(h['peer'])}{unit} | {fmt(h['ratio'])} | {h['target'] or '-'} | "
-                     f"{env['date']} | {env['commit']} |")
+        lines.append(f"| {env['bench']} | `{cell(env['command'])}` | {cell(h['figure'])} | {fmt(h['ours'])}{unit} | "
+                     f"{cell(h['peer_name'])} {fmt(h['peer'])}{unit} | {fmt(h['ratio'])} | "
+                     f"{cell(h['target'] or '-')} | {env['date']} | {env['commit']} |")
     for env in results:
         lines += ["", f"## {env['bench']}", ""]
         if env["bench"] in BENCHES:

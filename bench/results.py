@@ -78,7 +78,10 @@ def current_commit(repo: Path | None = None) -> str:
     return head + ("-dirty" if dirty else "")
 
 
-def _finite_or_none(v):
+def _plain(v):
+    """A JSON-ready figure: numpy scalars as Python numbers, a non-finite float as null."""
+    if hasattr(v, "item") and not isinstance(v, list | dict | str):
+        v = v.item()
     if isinstance(v, float) and not math.isfinite(v):
         return None
     return v
@@ -92,9 +95,8 @@ def write_result(name: str, command: str, figures: dict, headline: Headline,
         "command": command,
         "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d"),
         "commit": current_commit(),
-        "figures": {k: _finite_or_none(float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v)
-                    for k, v in figures.items()},
-        "headline": {k: _finite_or_none(v) for k, v in asdict(headline).items()},
+        "figures": {k: _plain(v) for k, v in figures.items()},
+        "headline": {k: _plain(v) for k, v in asdict(headline).items()},
     }
     out_dir = results_dir or RESULTS_DIR
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -1,8 +1,8 @@
-"""Room-map bench (issue 6, seed slides 23-25): the estimated map against simulator truth.
+"""Room-map bench (seed slides 23-25): the estimated map against simulator truth.
 
 For every shipped world and seed the room is scanned (12 stereo pairs
 around the start pose, `estimate_room` on a fresh simulated robot, ideal
-camera, same seed so the same images) and mapped twice: by the session-1
+camera, same seed so the same images) and mapped twice: by the first
 rules (`RoomEstimationConfig.raw()`: a pair whose images give no rotation is
 triangulated with zero rotation, a cell with 2 points is occupied, free space
 = interpolated star bound) and by the current default (rotation rescue, ray
@@ -218,7 +218,7 @@ def world_polygon_contains(room, xy) -> bool:
 
 # ------------------------------------------------------------- door bumps
 def legacy_mark_blocked(room: RoomMap, p, th: float) -> None:
-    """`mission._Mission._mark_blocked` of session 1 (copied): cells near 0.15-0.45 m ahead closed."""
+    """`mission._Mission._mark_blocked` as first written (copied): cells near 0.15-0.45 m ahead closed."""
     r = room.resolution_m
     for s in np.arange(0.15, 0.45, r * 0.5):
         cx, cy = p[0] + s * math.cos(th), p[1] + s * math.sin(th)
@@ -348,7 +348,7 @@ def main(argv=None) -> int:
             if any("door_open_map" in r for r in rs):
                 med["door_open_map_frac"] = float(np.mean([bool(r["door_open_map"]) for r in rs]))
             summary[wname][peer] = med
-    print(f"room map vs simulator truth, medians over seeds {seeds} (raw = session-1 rules, ours = default)")
+    print(f"room map vs simulator truth, medians over seeds {seeds} (raw = the first rules, ours = default)")
     cols = [(w, p) for w in summary for p in peers]
     print(f"{'metric':28s}" + "".join(f"{w[:9] + '/' + p:>16s}" for w, p in cols))
     for k in keys + ["door_open_map_frac", "door_open_after_bumps"]:
