@@ -1,6 +1,6 @@
-"""Bus benchmark (issue 5): image and estimate latency, and a long run's published vs logged counts.
+"""Bus benchmark: image and estimate latency, and a long run's published vs logged counts.
 
-    python bench/bus.py --json OUT [--quick]
+    python -m bench.bus --json OUT [--quick]
 
 1. Image latency driver -> front end for 640x480 JPEG at 10 Hz while the front end does real work
    (SIFT + target matching against the world's targets), measured in the front end's Zenoh callback
@@ -31,9 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+from bench.results import command_line, headline, write_result
 
 log = logging.getLogger("bench.bus")
 
@@ -211,7 +209,7 @@ def run_scenario(roles: list[str], params: dict, mode: str, duration_s: float) -
         pr = ctx.Process(target=_proc_main, args=(r, bs, params, go, stop, ready, outq), name=f"bench-{r}")
         pr.start()
         procs.append((pr, ready))
-    for pr, ready in procs:
+    for _pr, ready in procs:
         ready.wait(60)
     time.sleep(4.0)  # links up, subscriptions propagated, frames rendered
     results: dict = {"_go_ns": time.time_ns()}
@@ -305,7 +303,8 @@ def main() -> int:
         lat = res["source"].get("estimate_latencies_ms", [])
         out[f"estimate_latency_ms_p50_{mode}"] = pct(lat, 50)
         out[f"estimate_latency_ms_p99_{mode}"] = pct(lat, 99)
-        print(f"measurement -> estimate [{mode:9s}] p50 {pct(lat, 50)} ms  p99 {pct(lat, 99)} ms  ({len(lat)} estimates)")
+        print(f"measurement -> estimate [{mode:9s}] p50 {pct(lat, 50)} ms  p99 {pct(lat, 99)} ms  "
+              f"({len(lat)} estimates)")
     out["estimate_latency_ms_p50"] = out["estimate_latency_ms_p50_processes"]
 
     # 3. long run at 30 Hz, every node its own process, everything logged
@@ -357,6 +356,13 @@ def main() -> int:
               f"{mc['graph_max_diff_bus_single_vs_local']} / {mc['graph_max_diff_bus_processes_vs_local']}")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2))
+        figures = {k: out[k] for k in (
+            "image_latency_ms_p50_processes", "image_latency_ms_p99_processes", "image_latency_ms_p50_single",
+            "image_latency_ms_p99_single", "estimate_latency_ms_p50_processes", "estimate_latency_ms_p50_single",
+            "run_s", "measurement_loss", "image_drops", "non_image_topics_logged_equal_published")}
+        write_result("bus", command_line("bus"), figures, headline(
+            figure="image latency p50, one process per node", unit="ms", ours=out["image_latency_ms_p50"],
+            peer_name="all nodes in one process", peer=out["image_latency_ms_p50_single"], target="ours <= 5 ms"))
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Coverage bench (issue 6): images and metres until every target is found, ours vs lawnmower vs random.
+"""Coverage bench: images and metres until every target is found, ours vs lawnmower vs random.
 
 For every shipped world and seed, the room is estimated once (12 stereo
 pairs, `room_estimation.py`) and the same map is handed to the three stop
@@ -24,7 +24,7 @@ moves to the next spacing; every spacing tried is kept in `lawnmower_spacings`).
 the map's bounding box (with the room-estimation images, on two_rooms near the doorway: all
 targets in seeds 0, 2, 5, not in 3 and 4); at 6.0 m, wider than a shipped room, a sweep whose
 rows and stops are a room apart is one stop near each room's centre. On two_rooms
-(session 3) 6.0 m found every target in 10 of 10 seeds in one run (median 22
+6.0 m found every target in 10 of 10 seeds in one run (median 22
 images, on room estimates cached from another run) and missed one in seed 3
 in the run of record, where 3.0 m was the widest to find all (34 images;
 2.4 m, the widest tried before, 72). Success is neither monotonic in the
@@ -36,8 +36,8 @@ with the changes on). Every planner first tries the targets on the room-estimati
 images (`MissionConfig.use_room_images`, the default; no new images counted;
 `--set use_room_images=0` without).
 
-    python bench/coverage.py --json OUT [--quick] [--worlds small,room] [--seeds N]
-    python bench/coverage.py --merge A.json,B.json --json OUT   (pool per-world runs)
+    python -m bench.coverage --json OUT [--quick] [--worlds small,room] [--seeds N]
+    python -m bench.coverage --merge A.json,B.json --json OUT   (pool per-world runs)
 """
 
 from __future__ import annotations
@@ -53,14 +53,13 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from service.mission.local_context import LocalMissionContext  # noqa: E402
-from service.mission.mission import MissionConfig, _Mission  # noqa: E402
-from service.mission.room_estimation import estimate_room  # noqa: E402
-from service.mission.sic import load_sic_or_default  # noqa: E402
-from service.sim.robot import SimRobot  # noqa: E402
-from service.sim.world import load_world, shipped_world_path  # noqa: E402
+from bench.results import command_line, headline, write_result
+from service.mission.local_context import LocalMissionContext
+from service.mission.mission import MissionConfig, _Mission
+from service.mission.room_estimation import estimate_room
+from service.mission.sic import load_sic_or_default
+from service.sim.robot import SimRobot
+from service.sim.world import load_world, shipped_world_path
 
 log = logging.getLogger("bench.coverage")
 
@@ -211,7 +210,8 @@ def main(argv=None) -> int:
         k, v = kv.split("=", 1)
         OVERRIDES[k] = (int(v) if k in ("max_scans", "max_stops_per_excursion")
                         else tuple(p for p in v.split(",") if p) if k == "measured_drives"
-                        else v.lower() in ("1", "true") if k in ("use_room_images", "relocalise", "search_unknown") else float(v))
+                        else v.lower() in ("1", "true") if k in ("use_room_images", "relocalise", "search_unknown")
+                        else float(v))
     n_seeds = args.seeds or (3 if args.quick else 10)
     seeds = list(range(n_seeds))
     t0 = time.perf_counter()
@@ -249,6 +249,20 @@ def main(argv=None) -> int:
         out[k + "_worst_world"] = cand[int(np.argmax(vals))]["world"] if vals else None
     out["trivial_worlds"] = [r["world"] for r in per if r.get("search_trivial")]
     Path(args.json).write_text(json.dumps(out, indent=2))
+    worst = next((r for r in per if r["world"] == out["images_ratio_ours_over_lawnmower_worst_world"]), None)
+    figures = {k: out[k] for k in ("ours_images", "lawnmower_images", "random_images", "ours_travel_m",
+                                   "lawnmower_travel_m", "found_rate", "found_rate_changes",
+                                   "images_ratio_ours_over_lawnmower", "travel_ratio_ours_over_lawnmower",
+                                   "seeds_per_world")}
+    if worst is not None:
+        hl = headline(figure=f"search images until every target is found ({worst['world']}, the worst world)",
+                      unit="", ours=worst["ours_images"], peer_name="lawnmower", peer=worst["lawnmower_images"],
+                      ratio=worst["images_ratio_ours_over_lawnmower"], target="<= 0.6")
+    else:
+        hl = headline(figure="search images until every target is found (median over worlds)", unit="",
+                      ours=out["ours_images"], peer_name="lawnmower", peer=out["lawnmower_images"] or math.nan,
+                      target="<= 0.6")
+    write_result("coverage", command_line("coverage", argv), figures, hl)
     print(f"{'world':>10} {'spacing':>8} {'ours img':>9} {'lawn img':>9} {'rand img':>9} {'ours m':>7} "
           f"{'lawn m':>7} {'found':>6} {'changes':>8}")
     for r in per:

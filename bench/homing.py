@@ -13,12 +13,12 @@ is homed by
 - peer "open_loop": ours, stopped after the first triplet estimate (odometry
   alone from there: rotate, travel, rotate).
 
-    python bench/homing.py --json OUT [--quick] [--camera ideal|realistic] [--runs N]
+    python -m bench.homing --json OUT [--quick] [--camera ideal|realistic] [--runs N]
 
 A run succeeds when `home` reports success AND the true final position is
 within 0.08 m of the target pose (`reported_success_rate` is the first part
 alone). With --camera realistic the mount tilt is first calibrated from in-place
-turns (`frontend.calibration.calibrate_tilt`, issue 7) and the front end uses the
+turns (`frontend.calibration.calibrate_tilt`) and the front end uses the
 calibrated camera; the per-pose floor jitter stays unknown.
 
 JSON keys: success_rate, pos_err_m_median, pos_err_m_p95, yaw_err_deg_median,
@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.results import command_line, headline, write_result
 from frontend.calibration import calibrate_tilt
 from frontend.features import extract
 from frontend.homing import HomingConfig, home
@@ -181,7 +182,7 @@ def main(argv=None) -> int:
     n = a.runs or (10 if a.quick else 40)
     world = load_world(shipped_world_path(a.world))
     robot = SimRobot(world, camera_profile=a.camera, seed=a.seed)
-    # The robot ships without its mount tilt (issue 7): homing runs after tilt calibration
+    # The robot ships without its mount tilt: homing runs after tilt calibration
     # (`frontend.calibration.calibrate_tilt`, in-place turns and short moves on a second robot
     # of the same world and seed); the per-pose floor jitter stays unknown.
     cam = robot.camera
@@ -225,19 +226,29 @@ def main(argv=None) -> int:
                         "pos_err_m": r["pos_err_m"]} for r in rows["ours"] if not r["success"]]
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(out, indent=1))
+    figures = {k: out[k] for k in ("runs", "success_rate", "pos_err_m_median", "pos_err_m_p95", "yaw_err_deg_median",
+                                   "steps_median", "dist_rel_err_median") if k in out}
+    figures.update({k: out[k] for k in ("residual_nees_median", "opencv_success_rate", "opencv_pos_err_m_median",
+                                        "opencv_pos_err_m_p95", "open_loop_pos_err_m_median") if k in out})
+    if "opencv_pos_err_m_median" in out:
+        write_result("homing", command_line("homing", argv), figures, headline(
+            figure=f"final position error median ({a.camera} camera)", unit="cm", ours=100 * out["pos_err_m_median"],
+            peer_name="OpenCV 5-point homing", peer=100 * out["opencv_pos_err_m_median"], target="ours <= 3 cm"))
     print(f"\n{len(starts)} runs ({a.world}, {a.camera} camera, odometry noise on)")
     hdr = f"{'':10s} {'success':>8s} {'pos med cm':>10s} {'pos p95 cm':>10s} {'yaw med deg':>11s} " \
           f"{'moves':>6s} {'dist rel err':>12s}"
     print(hdr)
     for name in variants:
         s = summarise(rows[name])
-        print(f"{name:10s} {s['success_rate']:8.3f} {100 * s['pos_err_m_median']:10.2f} {100 * s['pos_err_m_p95']:10.2f} "
+        print(f"{name:10s} {s['success_rate']:8.3f} {100 * s['pos_err_m_median']:10.2f} "
+              f"{100 * s['pos_err_m_p95']:10.2f} "
               f"{s['yaw_err_deg_median']:11.3f} {s['steps_median']:6.1f} {100 * s['dist_rel_err_median']:11.2f}%")
     o = out  # ours' keys are the unprefixed ones
     if math.isfinite(o.get("residual_nees_median", math.nan)):
         print(f"ours' reported final residual vs truth: NEES median {o['residual_nees_median']:.1f} (2.37 if honest); "
               f"position error median {100 * o['residual_pos_err_m_median']:.2f} cm, per-axis p68 "
-              f"{100 * o['residual_xy_err_m_p68']:.2f} cm vs claimed sigma median {100 * o['residual_xy_sigma_m_median']:.2f} cm; "
+              f"{100 * o['residual_xy_err_m_p68']:.2f} cm vs claimed sigma median "
+              f"{100 * o['residual_xy_sigma_m_median']:.2f} cm; "
               f"yaw p68 {o['residual_yaw_err_deg_p68']:.3f} deg vs {o['residual_yaw_sigma_deg_median']:.3f} deg")
     for name in variants:
         if name != "ours":

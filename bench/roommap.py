@@ -1,8 +1,8 @@
-"""Room-map bench (issue 6, seed slides 23-25): the estimated map against simulator truth.
+"""Room-map bench (seed slides 23-25): the estimated map against simulator truth.
 
 For every shipped world and seed the room is scanned (12 stereo pairs
 around the start pose, `estimate_room` on a fresh simulated robot, ideal
-camera, same seed so the same images) and mapped twice: by the session-1
+camera, same seed so the same images) and mapped twice: by the first
 rules (`RoomEstimationConfig.raw()`: a pair whose images give no rotation is
 triangulated with zero rotation, a cell with 2 points is occupied, free space
 = interpolated star bound) and by the current default (rotation rescue, ray
@@ -31,7 +31,7 @@ config too: no rotation rescue of pairs whose images give no rotation), in the r
   then is the door passable? Old rule (`mission._mark_blocked`: cells within
   about 0.22 m of 0.15-0.45 m ahead) vs `RoomMap.mark_blocked`.
 
-    python bench/roommap.py --json OUT [--quick] [--worlds room,small] [--seeds N] [--cache DIR]
+    python -m bench.roommap --json OUT [--quick] [--worlds room,small] [--seeds N] [--cache DIR]
 
 Figures are medians over seeds (sums for counts are in the per-run rows).
 """
@@ -43,21 +43,19 @@ import json
 import logging
 import math
 import pickle
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from service.mission.local_context import LocalMissionContext  # noqa: E402
-from service.mission.mission import MissionConfig, _Mission  # noqa: E402
-from service.mission.report import truth_from_world, wall_errors_m  # noqa: E402
-from service.mission.room_estimation import RoomEstimationConfig, estimate_room, map_from_scans  # noqa: E402
-from service.mission.roommap import RoomMap, dilate, grid_from_segments  # noqa: E402
-from service.sim.robot import SimRobot  # noqa: E402
-from service.sim.world import load_world, shipped_world_path  # noqa: E402
+from bench.results import command_line, headline, write_result
+from service.mission.local_context import LocalMissionContext
+from service.mission.mission import MissionConfig, _Mission
+from service.mission.report import truth_from_world, wall_errors_m
+from service.mission.room_estimation import RoomEstimationConfig, estimate_room, map_from_scans
+from service.mission.roommap import RoomMap, dilate, grid_from_segments
+from service.sim.robot import SimRobot
+from service.sim.world import load_world, shipped_world_path
 
 log = logging.getLogger("bench.roommap")
 
@@ -220,7 +218,7 @@ def world_polygon_contains(room, xy) -> bool:
 
 # ------------------------------------------------------------- door bumps
 def legacy_mark_blocked(room: RoomMap, p, th: float) -> None:
-    """`mission._Mission._mark_blocked` of session 1 (copied): cells near 0.15-0.45 m ahead closed."""
+    """`mission._Mission._mark_blocked` as first written (copied): cells near 0.15-0.45 m ahead closed."""
     r = room.resolution_m
     for s in np.arange(0.15, 0.45, r * 0.5):
         cx, cy = p[0] + s * math.cos(th), p[1] + s * math.sin(th)
@@ -334,9 +332,9 @@ def main(argv=None) -> int:
             db = door_bump_scenario(world, world.start_pose, rule)
             if db is not None:
                 rows.append({"world": wname, "seed": None, "peer": peer, "scenario": "door_bumps", **db})
-    keys = ["wall_err_m_median", "long_wall_err_m_median", "occ_precision", "phantom_cells", "occ_recall", "obstacles_seen",
-            "obstacle_points_phantom_frac", "free_cells", "free_outside_room", "free_collide", "free_in_sim_clearance", "free_recall",
-            "frontier_wasted", "map_cpu_s"]
+    keys = ["wall_err_m_median", "long_wall_err_m_median", "occ_precision", "phantom_cells", "occ_recall",
+            "obstacles_seen", "obstacle_points_phantom_frac", "free_cells", "free_outside_room", "free_collide",
+            "free_in_sim_clearance", "free_recall", "frontier_wasted", "map_cpu_s"]
     summary: dict = {}
     for wname in a.worlds.split(","):
         summary[wname] = {}
@@ -350,7 +348,7 @@ def main(argv=None) -> int:
             if any("door_open_map" in r for r in rs):
                 med["door_open_map_frac"] = float(np.mean([bool(r["door_open_map"]) for r in rs]))
             summary[wname][peer] = med
-    print(f"room map vs simulator truth, medians over seeds {seeds} (raw = session-1 rules, ours = default)")
+    print(f"room map vs simulator truth, medians over seeds {seeds} (raw = the first rules, ours = default)")
     cols = [(w, p) for w in summary for p in peers]
     print(f"{'metric':28s}" + "".join(f"{w[:9] + '/' + p:>16s}" for w, p in cols))
     for k in keys + ["door_open_map_frac", "door_open_after_bumps"]:
@@ -364,6 +362,16 @@ def main(argv=None) -> int:
             print(f"{wname}: map CPU ours/raw = {o['map_cpu_s'] / max(r['map_cpu_s'], 1e-9):.2f}")
     out = {"seeds": seeds, "summary": summary, "rows": rows, "wall_s": round(time.perf_counter() - t_all, 1)}
     Path(a.json).write_text(json.dumps(out, indent=1))
+    figures = {}
+    for wname, per in summary.items():
+        for peer in peers:
+            for k in ("phantom_cells", "free_outside_room", "frontier_wasted", "occ_precision",
+                      "long_wall_err_m_median"):
+                figures[f"{wname}_{peer}_{k}"] = per[peer].get(k)
+    total = {peer: sum(per[peer].get("phantom_cells") or 0 for per in summary.values()) for peer in peers}
+    write_result("roommap", command_line("roommap", argv), figures, headline(
+        figure="phantom obstacle cells, summed over worlds (seed medians)", unit="", ours=total["ours"],
+        peer_name="unfiltered rules", peer=total["raw"]))
     return 0
 
 

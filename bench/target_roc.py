@@ -21,7 +21,7 @@ MAYBE_MAX_FPR (1 %), at least 8.
 
 Also times `TargetMatcher.match` of one image against 20 target images.
 
-    python bench/target_roc.py --json OUT [--quick] [--camera ideal|realistic] [--png ROC.png]
+    python -m bench.target_roc --json OUT [--quick] [--camera ideal|realistic] [--png ROC.png]
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.results import command_line, headline, write_result
 from frontend.features import extract
 from frontend.target_match import MatchLevel, TargetMatcher, TargetThresholds
 from service.sim.robot import SimRobot
@@ -219,10 +220,10 @@ def main(argv=None) -> int:
         "positive_overlap": POSITIVE_OVERLAP, "negative_overlap": NEGATIVE_OVERLAP,
         "yes_min_inliers": yes, "maybe_min_inliers": maybe,
         "neg_score_max": float(neg.max(initial=0)), "neg_score_p99": float(np.quantile(neg, 0.99)) if neg.size else 0,
-        "tpr_yes": float(np.mean([l is MatchLevel.YES for l in lev_pos])) if pos.size else math.nan,
-        "tpr_maybe_or_yes": float(np.mean([l is not MatchLevel.NO for l in lev_pos])) if pos.size else math.nan,
-        "fpr_yes": float(np.mean([l is MatchLevel.YES for l in lev_neg])) if neg.size else math.nan,
-        "fpr_maybe_or_yes": float(np.mean([l is not MatchLevel.NO for l in lev_neg])) if neg.size else math.nan,
+        "tpr_yes": float(np.mean([lev is MatchLevel.YES for lev in lev_pos])) if pos.size else math.nan,
+        "tpr_maybe_or_yes": float(np.mean([lev is not MatchLevel.NO for lev in lev_pos])) if pos.size else math.nan,
+        "fpr_yes": float(np.mean([lev is MatchLevel.YES for lev in lev_neg])) if neg.size else math.nan,
+        "fpr_maybe_or_yes": float(np.mean([lev is not MatchLevel.NO for lev in lev_neg])) if neg.size else math.nan,
         "match_20_targets_ms": ms, "match_20_targets_no_gate_ms": ms_brute,
         "speedup_vs_no_gate": ms_brute / ms if ms > 0 else math.nan,
         "roc": {"threshold": ts.tolist(), "tpr": tpr.tolist(), "fpr": fpr.tolist()},
@@ -230,6 +231,12 @@ def main(argv=None) -> int:
     }
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(out, indent=1))
+    figures = {k: out[k] for k in ("pairs", "positives", "negatives", "yes_min_inliers", "maybe_min_inliers", "tpr_yes",
+                                   "fpr_yes", "tpr_maybe_or_yes", "fpr_maybe_or_yes", "match_20_targets_ms",
+                                   "match_20_targets_no_gate_ms")}
+    write_result("target_roc", command_line("target_roc", argv), figures, headline(
+        figure="one image against 20 targets, median", unit="ms", ours=ms, peer_name="verifying every target",
+        peer=ms_brute, target="ours <= 150 ms"))
     print(f"pairs {out['pairs']}: {pos.size} positive (overlap >= {POSITIVE_OVERLAP}), {neg.size} negative "
           f"(<= {NEGATIVE_OVERLAP}), {amb.size} ambiguous")
     print(" thr   TPR    FPR")
@@ -254,8 +261,8 @@ def main(argv=None) -> int:
                 ax[0].annotate(f">= {t}", (fpr[i], tpr[i]), textcoords="offset points", xytext=(8, -12))
                 ax[0].plot(fpr[i], tpr[i], "o")
         ax[0].set_xscale("symlog", linthresh=1e-3)
-        ax[0].set_xlabel("FPR (overlap <= %.2f)" % NEGATIVE_OVERLAP)
-        ax[0].set_ylabel("TPR (overlap >= %.2f)" % POSITIVE_OVERLAP)
+        ax[0].set_xlabel(f"FPR (overlap <= {NEGATIVE_OVERLAP:.2f})")
+        ax[0].set_ylabel(f"TPR (overlap >= {POSITIVE_OVERLAP:.2f})")
         ax[0].set_title(f"target matching ROC ({a.camera} camera, {score.size} pairs)")
         ax[0].grid(True, alpha=0.3)
         ax[1].scatter(ov, score, s=6, alpha=0.5)

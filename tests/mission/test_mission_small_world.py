@@ -17,6 +17,8 @@ from service.sim.robot import SimRobot
 from service.sim.world import load_world, shipped_world_path
 from visnav.se2 import wrap_angle
 
+pytestmark = pytest.mark.slow  # the whole small-world mission runs once per module
+
 TARGET_POS_TOL_M = 0.06
 TARGET_YAW_TOL_DEG = 3.0
 NAV_POS_TOL_M = 0.10

@@ -25,6 +25,7 @@ Z_MAX = 3.0
 ABS_TOL_DEG = 0.05
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("world_name,seed", [("small", 0), ("room", 1)])
 def test_scan_headings_are_within_their_sigmas_of_the_truth(world_name, seed):
     world = load_world(shipped_world_path(world_name))
