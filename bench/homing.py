@@ -8,8 +8,6 @@ least at MAYBE level. Odometry noise is on (the world's model). Every start
 is homed by
 - ours: `frontend.homing.home` (planar relative pose, triplet distance,
   map-resection corrections);
-- peer "opencv": the same loop with OpenCV's 5-point essential matrix in place
-  of the planar relative pose;
 - peer "open_loop": ours, stopped after the first triplet estimate (odometry
   alone from there: rotate, travel, rotate).
 
@@ -25,7 +23,7 @@ JSON keys: success_rate, pos_err_m_median, pos_err_m_p95, yaw_err_deg_median,
 steps_median, dist_rel_err_median (every triplet's remaining distance vs the
 true camera-centre distance), residual_nees_median (the reported final residual, which the mission
 records as a target pose coincidence, against the truth: 2.37 for an honest covariance) with
-residual_xy_err_m_p68 / residual_xy_sigma_m_median, plus the same with prefixes opencv_ / open_loop_
+residual_xy_err_m_p68 / residual_xy_sigma_m_median, plus the same with the prefix open_loop_
 and ratios (peer / ours).
 """
 
@@ -202,7 +200,6 @@ def main(argv=None) -> int:
     starts = _starts(world, robot, tfeat, matcher, n, rng)
     variants = {"ours": HomingConfig()}
     if not a.no_peers:
-        variants["opencv"] = HomingConfig(use_geometry=False)
         variants["open_loop"] = HomingConfig(closed_loop=False, undershoot_m=0.0, undershoot_frac=0.0)
     rows = {k: [] for k in variants}
     for i, (t, start, r) in enumerate(starts):
@@ -228,12 +225,13 @@ def main(argv=None) -> int:
     Path(a.json).write_text(json.dumps(out, indent=1))
     figures = {k: out[k] for k in ("runs", "success_rate", "pos_err_m_median", "pos_err_m_p95", "yaw_err_deg_median",
                                    "steps_median", "dist_rel_err_median") if k in out}
-    figures.update({k: out[k] for k in ("residual_nees_median", "opencv_success_rate", "opencv_pos_err_m_median",
-                                        "opencv_pos_err_m_p95", "open_loop_pos_err_m_median") if k in out})
-    if "opencv_pos_err_m_median" in out:
+    figures.update({k: out[k] for k in ("residual_nees_median", "open_loop_success_rate", "open_loop_pos_err_m_median",
+                                        "open_loop_pos_err_m_p95") if k in out})
+    if "open_loop_pos_err_m_median" in out:
         write_result("homing", command_line("homing", argv), figures, headline(
             figure=f"final position error median ({a.camera} camera)", unit="cm", ours=100 * out["pos_err_m_median"],
-            peer_name="OpenCV 5-point homing", peer=100 * out["opencv_pos_err_m_median"], target="ours <= 3 cm"))
+            peer_name="open loop (first triplet estimate, then odometry)", peer=100 * out["open_loop_pos_err_m_median"],
+            target="ours <= 3 cm"))
     print(f"\n{len(starts)} runs ({a.world}, {a.camera} camera, odometry noise on)")
     hdr = f"{'':10s} {'success':>8s} {'pos med cm':>10s} {'pos p95 cm':>10s} {'yaw med deg':>11s} " \
           f"{'moves':>6s} {'dist rel err':>12s}"

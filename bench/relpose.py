@@ -154,9 +154,8 @@ def run_ours(ra, rb, f, solver, overrides=None, scale=None, planar_motion=True):
 def guess_of(out):
     """Our best single guess: the valid result, or the first alternative of an 'ambiguous' one."""
     b, d, r = out
-    alts = r.diagnostics.get("alternatives")
-    if not r.valid and alts:
-        return alts[0][0], alts[0][1], r
+    if r.ambiguous:
+        return r.alternatives[0].bearing_rad, r.alternatives[0].dtheta_rad, r
     return out
 
 
