@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import math
 import tomllib
 
 import pytest
@@ -13,7 +12,8 @@ import pytest
 from factors.factor_builder import RobustKind
 from frontend.geometry.relpose import Solver
 from service import cli
-from service.config import ServiceConfig, load_config as load_service_config
+from service.config import ServiceConfig
+from service.config import load_config as load_service_config
 from service.dataclass_toml import ConfigError, field_docs, from_table, render
 from service.visnav_config import VisnavConfig, config_from_tables, load_config, to_toml
 
@@ -30,7 +30,7 @@ def test_defaults_file_round_trips():
 def test_every_default_value_is_written():
     data = tomllib.loads(to_toml())
     assert data["mission"]["max_stops"] == VisnavConfig().mission.max_stops
-    assert data["frontend"]["relpose"]["mismatch_llr_threshold"] == math.inf
+    assert data["frontend"]["relpose"]["threshold_px"] == VisnavConfig().frontend.relpose.threshold_px
     assert data["frontend"]["relpose"]["solver"] == Solver.TWO_POINT.value
     assert data["estimator"]["factors"]["robust_k"] == list(VisnavConfig().estimator.factors.robust_k)
     assert "sic_path" not in data["mission"]  # None: written as a comment, TOML has no null
@@ -82,11 +82,12 @@ def test_old_service_only_layout_still_loads(tmp_path):
      "frontend.relpose.final_threshold_px: expected float or \"none\", got str 'off'"),
     ({"estimator": {"factors": {"robust_k": [1.0, 2.0]}}},
      "estimator.factors.robust_k: expected array of 3 float, got 2 items"),
-    ({"mission": {"measured_drives": ["nav", 3]}}, "mission.measured_drives[1]: expected str, got int 3"),
+    ({"mission": {"measured_drives": ["nav", 3]}},
+     'mission.measured_drives[1]: expected one of "search", "graph", "nav", got int 3'),
     ({"mission": {"reloc": 3}}, "mission.reloc: expected a table [mission.reloc], got int 3"),
     ({"mission": {"seed": {"a": 1}}}, "mission.seed: expected int, got a table"),
     ({"frontend": {"homing": {"relpose_config": 1}}},
-     "frontend.homing.relpose_config: not settable from a config file (type Any)"),
+     "frontend.homing.relpose_config: expected table or \"none\", got int 1"),
 ])
 def test_refusals_name_the_key(table, message):
     with pytest.raises(ConfigError) as e:
@@ -97,7 +98,7 @@ def test_refusals_name_the_key(table, message):
 def test_the_classes_own_checks_are_reported_with_the_section():
     with pytest.raises(ConfigError, match=r"^frontend\.target_match: need 0 < maybe \(30\) <= yes"):
         config_from_tables({"frontend": {"target_match": {"maybe_min_inliers": 30, "yes_min_inliers": 20}}})
-    with pytest.raises(ConfigError, match=r"^mission: planner must be"):
+    with pytest.raises(ConfigError, match=r'^mission\.planner: expected one of "ours", "lawnmower", "random", got str'):
         config_from_tables({"mission": {"planner": "spiral"}})
 
 
