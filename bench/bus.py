@@ -111,7 +111,7 @@ def role_frontend(bus, p, go, stop) -> dict:
 def role_estimator(bus, p, go, stop) -> dict:
     from service.nodes.estimator import EstimatorNode
 
-    est = EstimatorNode(bus.node("estimator"))
+    est = EstimatorNode(bus.node("estimator"), measurement_sources=("bench",))
     go.wait()
     base = dict(est.node.counters.published)
     stop.wait()

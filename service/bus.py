@@ -29,6 +29,7 @@ from __future__ import annotations
 import collections
 import json
 import logging
+import re
 import struct
 import threading
 import time
@@ -39,6 +40,7 @@ from typing import Any, Callable
 import zenoh
 
 from service.config import BusSettings
+from visnav.errors import VisnavError
 from service.messages import (ALIVE_PREFIX, Message, MessageError, SequenceTracker, TopicSpec, decode, encode,
                               now_ns, spec_for_key, topic_key)
 
@@ -48,8 +50,18 @@ MAX_PENDING_IMAGES = 4
 """A subscriber keeps at most this many undelivered images; older ones are dropped (and counted)."""
 
 
-class BusError(RuntimeError):
+class BusError(VisnavError, RuntimeError):
     """The bus could not be opened or a request got no answer."""
+
+
+class DuplicateNodeError(BusError):
+    """Another instance of a node that must be unique per robot id (driver, estimator, planner) is on the bus."""
+
+
+def zenoh_reason(e: BaseException) -> str:
+    """Zenoh's error text on one line, without the Rust source locations it appends."""
+    text = re.sub(r"\s+at\s+\S+\.rs:\d+\.?", "", str(e))
+    return " ".join(text.split())
 
 
 def build_zenoh_config(settings: BusSettings) -> zenoh.Config:
@@ -58,12 +70,13 @@ def build_zenoh_config(settings: BusSettings) -> zenoh.Config:
         try:
             cfg = zenoh.Config.from_file(settings.zenoh_config)
         except Exception as e:  # zenoh raises ZError with the parser's message
-            raise BusError(f"cannot read Zenoh config {settings.zenoh_config}: {e}") from None
+            raise BusError(f"cannot read Zenoh config {settings.zenoh_config}: {zenoh_reason(e)}") from None
     else:
         cfg = zenoh.Config()
         cfg.insert_json5("mode", json.dumps("peer"))
         cfg.insert_json5("scouting/multicast/enabled", "false")
-        # No listen endpoint unless asked: the embedded default stays inside the process.
+        # No listen endpoint unless asked: the embedded default opens no port (an empty list, not an
+        # absent key: Zenoh's own default listens on tcp/[::]:0).
         cfg.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     if settings.zenoh_config and settings.listen:
         cfg.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
@@ -106,7 +119,8 @@ class Bus:
         try:
             self.session = zenoh.open(build_zenoh_config(self.settings))
         except Exception as e:
-            raise BusError(f"cannot open Zenoh session ({self.settings}): {e}") from None
+            raise BusError(f"cannot open the Zenoh session (listen {list(self.settings.listen)}, connect "
+                           f"{list(self.settings.connect)}): {zenoh_reason(e)}") from None
         self._nodes: list[NodeBus] = []
         log.debug("bus open: robot %s, listen %s, connect %s", robot_id, self.settings.listen, self.settings.connect)
 
@@ -142,11 +156,21 @@ class Bus:
 
     def alive(self) -> set[str]:
         """Names of the nodes whose liveliness token is visible now."""
+        prefix = self.key(ALIVE_PREFIX) + "/"
         names = set()
-        for reply in self.session.liveliness().get(self.key(f"{ALIVE_PREFIX}/**"), timeout=1.0):
+        for reply in self.session.liveliness().get(prefix + "**", timeout=1.0):
             if reply.ok is not None:
-                names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+                names.add(str(reply.ok.key_expr)[len(prefix):].split("/", 1)[0])
         return names
+
+    def instances(self, name: str, timeout_s: float = 1.0) -> set[str]:
+        """Instance ids (`<start_ns>-<publisher id>`) of the claimed nodes called `name` visible now."""
+        prefix = self.key(f"{ALIVE_PREFIX}/{name}") + "/"
+        out = set()
+        for reply in self.session.liveliness().get(prefix + "*", timeout=timeout_s):
+            if reply.ok is not None:
+                out.add(str(reply.ok.key_expr)[len(prefix):])
+        return out
 
     def wait_alive(self, names: set[str] | list[str], timeout_s: float = 10.0) -> bool:
         want = set(names)
@@ -241,8 +265,58 @@ class NodeBus:
         self._publishers: dict[str, TypedPublisher] = {}
         self._closed = False
         self._token = bus.session.liveliness().declare_token(bus.key(f"{ALIVE_PREFIX}/{name}"))
+        self.instance_id = ""
+        self.conflict = ""
+        """Set (with a reason) when an older instance of this claimed node appeared after the claim."""
+        self.on_conflict: Callable[[str], None] | None = None
         self._worker = threading.Thread(target=self._run, name=f"visnav-{name}", daemon=True)
         self._worker.start()
+
+    # -------------------------------------------------------------- identity
+    def claim(self, settle_s: float = 0.3) -> None:
+        """Make this node the only `name` on the robot's bus, or raise `DuplicateNodeError`.
+
+        Two drivers (or estimators, planners) on one robot id would merge two robots into one graph.
+        The claim is a liveliness token `alive/<name>/<start_ns>-<publisher id>`: a node that finds
+        another instance refuses to start; if links come up later and an older instance appears, the
+        newer one (later start) records `conflict`, stops handling messages and calls `on_conflict`."""
+        start_ns = time.time_ns()
+        self.instance_id = f"{start_ns}-{self.publisher_id}"
+        others = self.bus.instances(self.name, timeout_s=settle_s)
+        if others:
+            raise DuplicateNodeError(
+                f"another {self.name} is already running for robot {self.bus.robot_id} on this bus "
+                f"(instance {sorted(others)[0].split('-', 1)[1]}); use another --robot id or stop it")
+        prefix = self.bus.key(f"{ALIVE_PREFIX}/{self.name}") + "/"
+
+        def on_token(sample: zenoh.Sample) -> None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            other = str(sample.key_expr)[len(prefix):]
+            if other == self.instance_id or self.conflict:
+                return
+            other_ns = int(other.split("-", 1)[0]) if other.split("-", 1)[0].isdigit() else 0
+            if (other_ns, other) < (start_ns, self.instance_id):
+                self.conflict = (f"another {self.name} ({other.split('-', 1)[-1]}) for robot "
+                                 f"{self.bus.robot_id} was here first: this {self.name} stops")
+                log.error("%s", self.conflict)
+                self.call_soon(self._stop_for_conflict)
+            else:
+                log.error("a second %s (%s) appeared for robot %s; it should stop", self.name,
+                          other.split("-", 1)[-1], self.bus.robot_id)
+
+        self._handles.append(self.bus.session.liveliness().declare_subscriber(prefix + "*", on_token))
+        self._handles.append(self.bus.session.liveliness().declare_token(prefix + self.instance_id))
+
+    def _stop_for_conflict(self) -> None:
+        if self.on_conflict is not None:
+            self.on_conflict(self.conflict)
+        for h in self._handles:
+            try:
+                h.undeclare()
+            except zenoh.ZError:
+                pass
+        self._handles.clear()
 
     # ------------------------------------------------------------- publishing
     def publisher(self, suffix: str, reliable: bool | None = None) -> TypedPublisher:

@@ -19,7 +19,8 @@ import logging
 import sys
 from pathlib import Path
 
-from service.config import DEFAULT_HUB_ENDPOINT, ConfigError, ServiceConfig, load_config
+from service import cli_args as ca
+from service.config import DEFAULT_HUB_ENDPOINT, ServiceConfig, load_config
 
 log = logging.getLogger(__name__)
 
@@ -27,8 +28,9 @@ log = logging.getLogger(__name__)
 # ------------------------------------------------------------------ helpers
 def _bus_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("bus")
-    g.add_argument("--listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on (repeatable)")
-    g.add_argument("--connect", action="append", metavar="ENDPOINT",
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", type=ca.endpoint,
+                   help="Zenoh endpoint to listen on (repeatable)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT", type=ca.endpoint,
                    help=f"Zenoh endpoint to connect to (repeatable; clients default to {DEFAULT_HUB_ENDPOINT})")
     g.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (routers, TLS, access control)")
     p.add_argument("--config", metavar="FILE", help="visnav TOML config (see service/config.py for keys)")
@@ -66,7 +68,9 @@ def _print_progress(phase: str, info: dict) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     from service.nodes.runner import run_all
 
-    cfg = make_config(args, default_listen=(DEFAULT_HUB_ENDPOINT,))
+    # The embedded default opens no port; --serve (graph/goto clients) listens on loopback unless told.
+    cfg = make_config(args, default_listen=(DEFAULT_HUB_ENDPOINT,) if args.serve else ())
+    ca.check_world(cfg.sim.world)
     if cfg.planner.camera_calibration:
         from service.calibration_store import CalibrationFileError, load_tilt_calibration
 
@@ -75,9 +79,25 @@ def cmd_run(args: argparse.Namespace) -> int:
         except CalibrationFileError as e:
             print(f"visnav run: {e}", file=sys.stderr)
             return 2
-    out = run_all(cfg, mission=args.mission, nav_trials=args.nav_trials,
-                  run_dir=Path(args.run_dir) if args.run_dir else None, on_progress=_print_progress,
-                  serve=args.serve)
+    from service.nodes.runner import run_dir_for
+    from service.signals import MissionInterrupted, interrupt_on_signals
+
+    run_dir = Path(args.run_dir) if args.run_dir else run_dir_for(cfg)
+    where = {"phase": "start"}
+
+    def progress(phase: str, info: dict) -> None:
+        where.update(phase=phase, info=info)
+        _print_progress(phase, info)
+
+    try:
+        with interrupt_on_signals():
+            out = run_all(cfg, mission=args.mission, nav_trials=args.nav_trials, run_dir=run_dir,
+                          on_progress=progress, serve=args.serve)
+    except MissionInterrupted as e:
+        info = " ".join(f"{k}={v}" for k, v in where.get("info", {}).items() if not isinstance(v, (list, dict)))
+        print(f"visnav run: {e.signal_name}: mission stopped in phase {where['phase']}"
+              f"{(' (' + info + ')') if info else ''}; log: {run_dir / 'run.mcap'}", file=sys.stderr)
+        return e.exit_code
     g = out.summary.get("graph")
     if g:
         from factors.graph import TargetGraph
@@ -96,6 +116,8 @@ def cmd_node(args: argparse.Namespace) -> int:
 
     listen = (args.listen or []) or ["tcp/127.0.0.1:0"]
     cfg = make_config(args, default_listen=tuple(listen), default_connect=(DEFAULT_HUB_ENDPOINT,))
+    if args.name == "driver":
+        ca.check_world(cfg.sim.world)
     if args.listen:
         cfg = cfg.with_overrides(**{"bus.listen": args.listen})
     return node_main(args.name, cfg, log_path=args.log, resume_log=args.resume, mission=args.mission,
@@ -114,22 +136,19 @@ def query_graph(cfg: ServiceConfig, a: int | None = None, b: int | None = None, 
 
         deadline = time.monotonic() + timeout_s
         while not replies and time.monotonic() < deadline:  # the link may need a moment to come up
-            try:
-                replies = bus.query(GRAPH_QUERYABLE, params, timeout_s=max(0.5, deadline - time.monotonic()))
-            except BusError as e:
-                raise SystemExit(f"visnav graph: {e}")
+            replies = bus.query(GRAPH_QUERYABLE, params, timeout_s=max(0.5, deadline - time.monotonic()))
             if not replies:
                 time.sleep(0.2)
         if not replies:
-            raise SystemExit(f"visnav graph: no estimator answered on visnav/{cfg.robot_id}/graph "
-                             f"(connect: {list(cfg.bus.connect)})")
+            raise BusError(f"no estimator answered on visnav/{cfg.robot_id}/graph within {timeout_s} s "
+                           f"(connect: {list(cfg.bus.connect)})")
         return json.loads(replies[0])
 
 
 def cmd_graph(args: argparse.Namespace) -> int:
     cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
     if (args.from_id is None) != (args.to_id is None):
-        raise SystemExit("visnav graph: --from and --to go together")
+        raise ca.InputError("--from and --to go together")
     ans = query_graph(cfg, args.from_id, args.to_id, args.timeout)
     if args.json:
         print(json.dumps(ans, indent=2))
@@ -142,19 +161,20 @@ def cmd_graph(args: argparse.Namespace) -> int:
         if p["ok"]:
             print(f"path {' -> '.join(map(str, p['target_ids']))}  cost {p['cost']:.3f}")
         else:
-            print(f"no path {args.from_id} -> {args.to_id}: {p['reason']}")
+            print(f"no path {args.from_id} -> {args.to_id}: {p['reason']}", file=sys.stderr)
+            return ca.EXIT_NO_PATH
     return 0
 
 
 def cmd_goto(args: argparse.Namespace) -> int:
-    from service.bus import Bus
+    from service.bus import Bus, BusError
     from service.messages import GOTO_QUERYABLE, GotoResult, decode
 
     cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
     with Bus(cfg.robot_id, cfg.bus) as bus:
         replies = bus.query(GOTO_QUERYABLE, {"target": args.target_id}, timeout_s=args.timeout)
     if not replies:
-        raise SystemExit(f"visnav goto: no planner answered on visnav/{cfg.robot_id}/goto within {args.timeout} s")
+        raise BusError(f"no planner answered on visnav/{cfg.robot_id}/goto within {args.timeout} s")
     res = decode(replies[0], GotoResult)
     print(json.dumps({"success": res.success, "target_id": res.target_id, "path": list(res.path),
                       "final_pose": [res.x_m, res.y_m, res.theta_rad], "reason": res.reason}))
@@ -175,10 +195,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_reoptimize(args: argparse.Namespace) -> int:
     from service.nodes.offline import reoptimize_log, side_by_side
 
-    try:
-        r = reoptimize_log(args.log)
-    except (ValueError, FileNotFoundError) as e:
-        raise SystemExit(f"visnav reoptimize: {e}")
+    r = reoptimize_log(args.log)
+    for bad in r.bad_chunks:
+        print(f"visnav reoptimize: skipped {bad}", file=sys.stderr)
     online = r.online or r.isam2
     title = "online (logged)" if r.online is not None else "online (iSAM2 replay; no graph in the log)"
     print(f"{r.n_measurements} measurements{' (log truncated)' if r.truncated else ''}")
@@ -209,6 +228,7 @@ def calibrate_camera(world: str = "small", camera: str = "realistic", seed: int 
 
 
 def cmd_calibrate_camera(args: argparse.Namespace) -> int:
+    ca.check_world(args.world or "small")
     cal, robot = calibrate_camera(args.world or "small", args.camera or "realistic", args.seed or 0)
     import math
 
@@ -230,15 +250,15 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="visnav", description="Image-based robot navigation back end.")
+    p = ca.OneLineParser(prog="visnav", description="Image-based robot navigation back end.")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     r = sub.add_parser("run", help="run every node in one process: mission, report, MCAP log")
     r.add_argument("--world", help="shipped world name or world TOML (default room)")
-    r.add_argument("--seed", type=int, help="simulator seed (default 0)")
+    r.add_argument("--seed", type=ca.count, help="simulator seed (default 0)")
     r.add_argument("--camera", choices=["ideal", "realistic"], help="camera profile (default ideal)")
-    r.add_argument("--nav-trials", type=int, default=3,
+    r.add_argument("--nav-trials", type=ca.count, default=3,
                    help="navigation trials from random unknown poses after the mission (default 3)")
     r.add_argument("--mission", choices=["full", "scripted"], default="full",
                    help="full thesis mission (default) or a short scripted excursion (pipeline check)")
@@ -255,7 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     n = sub.add_parser("node", help="run one node as its own process")
     n.add_argument("name", choices=["recorder", "driver", "estimator", "frontend", "planner"])
-    n.add_argument("--world"), n.add_argument("--seed", type=int), n.add_argument("--camera")
+    n.add_argument("--world"), n.add_argument("--seed", type=ca.count)
+    n.add_argument("--camera", choices=["ideal", "realistic"])
     n.add_argument("--log", metavar="MCAP", help="recorder: output file")
     n.add_argument("--resume", metavar="LOG", help="estimator: rebuild from this run log first")
     n.add_argument("--mission", choices=["full", "scripted", "none"], default="full",
@@ -268,19 +289,19 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--from", dest="from_id", type=int, metavar="A")
     g.add_argument("--to", dest="to_id", type=int, metavar="B")
     g.add_argument("--json", action="store_true", help="print the raw JSON answer")
-    g.add_argument("--timeout", type=float, default=5.0)
+    g.add_argument("--timeout", type=ca.positive_float, default=5.0)
     _bus_args(g)
     g.set_defaults(func=cmd_graph)
 
     t = sub.add_parser("goto", help="ask the running service to drive to a target")
     t.add_argument("target_id", type=int)
-    t.add_argument("--timeout", type=float, default=600.0)
+    t.add_argument("--timeout", type=ca.positive_float, default=600.0)
     _bus_args(t)
     t.set_defaults(func=cmd_goto)
 
     rp = sub.add_parser("replay", help="republish a run log on the bus")
     rp.add_argument("log")
-    rp.add_argument("--speed", type=float, default=1.0, help="pace factor (0: as fast as possible)")
+    rp.add_argument("--speed", type=ca.non_negative_float, default=1.0, help="pace factor (0: as fast as possible)")
     _bus_args(rp)
     rp.set_defaults(func=cmd_replay)
 
@@ -290,12 +311,12 @@ def build_parser() -> argparse.ArgumentParser:
     ro.set_defaults(func=cmd_reoptimize)
 
     cs = sub.add_parser("calibrate-sic", help="regenerate the single image cover table (mission helper)")
-    cs.add_argument("--world"), cs.add_argument("--seed", type=int), cs.add_argument("--out")
+    cs.add_argument("--world"), cs.add_argument("--seed", type=ca.count), cs.add_argument("--out")
     cs.add_argument("--quick", action="store_true")
     cs.set_defaults(func=cmd_calibrate_sic)
 
     cc = sub.add_parser("calibrate-camera", help="estimate the camera mount tilt on the simulated robot")
-    cc.add_argument("--world"), cc.add_argument("--seed", type=int)
+    cc.add_argument("--world"), cc.add_argument("--seed", type=ca.count)
     cc.add_argument("--camera", choices=["ideal", "realistic"])
     cc.add_argument("--out", metavar="FILE", help="store the calibration as JSON (for `visnav run --camera-calibration`)")
     cc.set_defaults(func=cmd_calibrate_camera)
@@ -312,11 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.command:
         parser.print_help()
         return 0
-    try:
-        return int(args.func(args) or 0)
-    except ConfigError as e:
-        print(f"visnav: {e}", file=sys.stderr)
-        return 2
+    return ca.report_errors(f"visnav {args.command}", lambda: int(args.func(args) or 0), verbose=args.verbose)
 
 
 if __name__ == "__main__":

@@ -63,6 +63,7 @@ class DriverNode:
         self._info = node.publisher("camera/info")
         self._targets = node.publisher("targets/image")
         self._status = node.publisher(f"status/{node.name}")
+        node.claim()
         node.subscribe("cmd", self._on_command, Command)
         node.queryable(SETUP_QUERYABLE, self._on_setup)
         self._send_truth()

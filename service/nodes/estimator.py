@@ -18,13 +18,23 @@ measurements (and in `from_index` order); a measurement made at X(k)
 With these two barriers a run applies the same sequence whatever the transport. If a barrier is never met (a lost
 planner), the odometry goes in after `BARRIER_TIMEOUT_S` with a warning.
 
-Queryables (answered on the node's worker, in order with the messages):
-- `visnav/<robot>/graph[?from=A;to=B][;connected=1-2,1-3;failed=2-3]`:
-  `{"graph": TargetGraph JSON, "table": slide-39 text, "edge": .., "path": ..}`;
-  `connected`/`failed` set the mission's edge sets (kept for later queries).
+Odometry is accepted only for a command id the estimator saw issued on `cmd`
+(a motion or relocation, each id once); anything else is refused after
+`BARRIER_TIMEOUT_S` and counted in `Counters.rejected["unknown_command"]` (or
+`"reused_command"`), so a stray publisher cannot move the robot's estimate.
+
+The mission's edge sets (which target pairs were connected, which failed) are
+stated by the planner on its own status topic (`status/planner`, phase
+`EDGES_PHASE`, info `{"connected": "1-2,1-3", "failed": "2-3", "edges_seq": n}`),
+a publication an access-control list can restrict to the planner; no query
+changes them.
+
+Queryables (answered on the node's worker, in order with the messages; reads only, never a change):
+- `visnav/<robot>/graph[?from=A;to=B]`: `{"graph": TargetGraph JSON, "table": slide-39 text, "edge": .., "path": ..}`.
 - `visnav/<robot>/estimate?key=x12` or `?relative=t1,t2`: `{"found", "pose", "covariance"}`.
-Both accept `publisher=P;seq=S` (wait until P's measurement S is applied) so a
-query made right after a publish sees it.
+Both accept `publisher=P;seq=S` (wait until P's measurement S is applied) and `edges_seq=N` (wait until
+the planner's edge statement N is in) so a query made right after a publish sees it. A parameter that does
+not parse gets an error reply naming it.
 """
 
 from __future__ import annotations
@@ -37,14 +47,23 @@ from typing import Any, Callable
 
 import numpy as np
 
-from factors.measurements import NodeKey, NodeKind, OdometryStep, PosePrior
+from factors.measurements import MeasurementError, NodeKey, NodeKind, OdometryStep, PosePrior
 from service.bus import KEEP_QUERY, NodeBus, finish_query, query_params, reply_error, reply_json
-from service.messages import (ESTIMATE_QUERYABLE, GRAPH_QUERYABLE, Command, MeasurementMsg, NodeState, NodeStatus,
-                              Odometry, PoseEstimate, TargetGraphMsg)
+from service.messages import (ESTIMATE_QUERYABLE, GRAPH_QUERYABLE, Command, CommandKind, MeasurementMsg, NodeState,
+                              NodeStatus, Odometry, PoseEstimate, TargetGraphMsg)
+from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)
 
 BARRIER_TIMEOUT_S = 3.0
+MOTION_COMMANDS = frozenset({CommandKind.MOVE, CommandKind.ROTATE, CommandKind.TRAVEL, CommandKind.RELOCATE})
+"""The commands the driver answers with odometry."""
+EDGES_PHASE = "edges"
+"""`NodeStatus.phase` of the planner's edge-set statement."""
+MEASUREMENT_SOURCES = ("mission",)
+"""The `meas/<source>` keys the estimator applies (the planner's mission); others are refused and counted."""
+GRAPH_PARAMS = frozenset({"from", "to", "publisher", "seq", "edges_seq"})
+ESTIMATE_PARAMS = frozenset({"key", "relative", "publisher", "seq", "edges_seq"})
 HEARTBEAT_S = 2.0
 QUERY_WAIT_S = 10.0
 
@@ -56,6 +75,10 @@ def make_estimator():
     return Estimator()
 
 
+class QueryError(VisnavError, ValueError):
+    """A query parameter that does not parse; the reply names it."""
+
+
 def parse_pairs(text: str | None) -> set[tuple[int, int]] | None:
     """'1-2,1-3' -> {(1, 2), (1, 3)}; None or absent -> None; '' -> empty set."""
     if text is None:
@@ -65,8 +88,29 @@ def parse_pairs(text: str | None) -> set[tuple[int, int]] | None:
         part = part.strip()
         if part:
             a, _, b = part.partition("-")
-            out.add((min(int(a), int(b)), max(int(a), int(b))))
+            try:
+                out.add((min(int(a), int(b)), max(int(a), int(b))))
+            except ValueError:
+                raise QueryError(f"bad target pair {part!r} (want A-B, e.g. 1-2)") from None
     return out
+
+
+def _int_param(params: dict[str, str], name: str, default: int | None = None) -> int | None:
+    if name not in params:
+        return default
+    try:
+        return int(params[name])
+    except ValueError:
+        raise QueryError(f"{name}={params[name]!r} is not an integer") from None
+
+
+def _check_params(params: dict[str, str], allowed: frozenset[str], what: str) -> None:
+    unknown = sorted(set(params) - allowed)
+    if unknown:
+        hint = " (queries never change the graph; the planner states edge sets)" if {"connected", "failed"} & set(
+            unknown) else ""
+        raise QueryError(f"{what} query: unknown parameter(s) {', '.join(unknown)}; "
+                         f"known: {', '.join(sorted(allowed))}{hint}")
 
 
 def format_pairs(pairs) -> str:
@@ -80,14 +124,18 @@ def _cov_list(c: np.ndarray) -> list[list[float]]:
 
 class EstimatorNode:
     def __init__(self, node: NodeBus, estimator_factory: Callable[[], Any] = make_estimator,
-                 resume_log: str | None = None, publish_estimates: bool = True):
+                 resume_log: str | None = None, publish_estimates: bool = True,
+                 measurement_sources: tuple[str, ...] = MEASUREMENT_SOURCES):
         self.node = node
+        self.measurement_keys = {node.bus.key(f"meas/{src}") for src in measurement_sources}
         self.est = estimator_factory()
         self.publish_estimates = publish_estimates
         self.applied: list[Any] = []
         self.results: list[Any] = []
         self.processed_seq: dict[str, int] = {}
         self.commands: dict[int, Command] = {}
+        self.used_commands: set[int] = set()
+        self.edges_seq = -1
         self.pending_odo: dict[int, tuple[Odometry, float]] = {}
         self.pending_meas: collections.deque = collections.deque()
         self.next_odo_index = 0
@@ -99,11 +147,13 @@ class EstimatorNode:
         self._estimate_pub = node.publisher("estimate/pose")
         self._graph_pub = node.publisher("map/target_graph")
         self._status_pub = node.publisher(f"status/{node.name}")
+        node.claim()
         if resume_log:
             self.resume(resume_log)
         node.subscribe("odometry", self._on_odometry, Odometry)
         node.subscribe("meas/*", self._on_measurement, MeasurementMsg)
         node.subscribe("cmd", self._on_command, Command)
+        node.subscribe("status/planner", self._on_planner_status, NodeStatus)
         node.queryable(GRAPH_QUERYABLE, self._on_graph_query)
         node.queryable(ESTIMATE_QUERYABLE, self._on_estimate_query)
         self._stop = threading.Event()
@@ -142,18 +192,59 @@ class EstimatorNode:
 
     # ---------------------------------------------------------------- inputs
     def _on_command(self, key: str, cmd: Command) -> None:
+        if cmd.kind not in MOTION_COMMANDS:
+            return
+        if cmd.command_id in self.commands:
+            self._refuse("reused_command", f"command {cmd.command_id} from {cmd.publisher}: the id was issued "
+                         "before")
+            return
         self.commands[cmd.command_id] = cmd
         self._pump()
 
+    def _on_planner_status(self, key: str, st: NodeStatus) -> None:
+        if st.phase != EDGES_PHASE:
+            return
+        try:
+            connected, failed = parse_pairs(st.info.get("connected")), parse_pairs(st.info.get("failed"))
+            seq = int(st.info.get("edges_seq", -1))
+        except (QueryError, TypeError, ValueError) as e:
+            self._refuse("bad_edges", f"edge statement from {st.publisher}: {e}")
+            return
+        if connected is not None:
+            self.connected = connected
+        if failed is not None:
+            self.failed = failed
+        self.edges_seq = max(self.edges_seq, seq)
+        self.publish_graph()
+        self._pump()
+
+    def _refuse(self, reason: str, text: str) -> None:
+        c = self.node.counters
+        c.rejected[reason] = c.rejected.get(reason, 0) + 1
+        log.warning("estimator refused %s", text)
+
     def _on_odometry(self, key: str, odo: Odometry) -> None:
+        if odo.command_id in self.used_commands:
+            self._refuse("reused_command", f"odometry for command {odo.command_id} from {odo.publisher}: "
+                         "that command's odometry is already in")
+            return
         if odo.from_index < self.next_odo_index:
             log.warning("odometry from X(%d) arrived after X(%d) was applied: ignored", odo.from_index,
                         self.next_odo_index)
+            return
+        prev = self.pending_odo.get(odo.from_index)
+        if prev is not None and prev[0].command_id in self.commands and odo.command_id not in self.commands:
+            self._refuse("unknown_command", f"odometry X({odo.from_index}) from {odo.publisher}: command "
+                         f"{odo.command_id} was never issued on cmd")
             return
         self.pending_odo[odo.from_index] = (odo, time.monotonic())
         self._pump()
 
     def _on_measurement(self, key: str, msg: MeasurementMsg) -> None:
+        if key not in self.measurement_keys:
+            self._refuse("unknown_source", f"{type(msg.measurement).__name__} on {key} from {msg.publisher}: not a "
+                         f"measurement source ({', '.join(sorted(self.measurement_keys))})")
+            return
         self.pending_meas.append((msg, time.monotonic()))
         self._pump()
 
@@ -225,13 +316,21 @@ class EstimatorNode:
                 break
             odo, t_arr = self.pending_odo[self.next_odo_index]
             cmd = self.commands.get(odo.command_id)
-            ready = cmd is not None and self.processed_seq.get(cmd.publisher, -1) >= cmd.meas_seq
+            if cmd is None or odo.command_id in self.used_commands:
+                if now - t_arr <= BARRIER_TIMEOUT_S:
+                    break
+                del self.pending_odo[self.next_odo_index]
+                self._refuse("unknown_command", f"odometry X({odo.from_index}) from {odo.publisher}: command "
+                             f"{odo.command_id} was never issued on cmd")
+                done = True
+                continue
+            ready = self.processed_seq.get(cmd.publisher, -1) >= cmd.meas_seq
             if not ready and now - t_arr <= BARRIER_TIMEOUT_S:
                 break
             if not ready:
-                log.warning("odometry for command %d applied without its barrier (command %s)", odo.command_id,
-                            "seen" if cmd else "never seen")
+                log.warning("odometry for command %d applied without its barrier", odo.command_id)
             del self.pending_odo[self.next_odo_index]
+            self.used_commands.add(odo.command_id)
             if odo.kidnapped:
                 log.info("robot relocated after X(%d): X(%d) starts unconnected", odo.from_index, odo.from_index + 1)
             else:
@@ -263,11 +362,14 @@ class EstimatorNode:
         self._pending_queries = still
 
     def _barrier(self, params: dict[str, str], keys: list[NodeKey]) -> Callable[[], bool]:
-        pub, seq = params.get("publisher"), int(params.get("seq", "-1"))
+        pub, seq = params.get("publisher"), _int_param(params, "seq", -1)
+        edges_seq = _int_param(params, "edges_seq", -1)
         robot_max = max((k.index for k in keys if k.kind is NodeKind.ROBOT), default=-1)
 
         def cond() -> bool:
             if pub and self.processed_seq.get(pub, -1) < seq:
+                return False
+            if self.edges_seq < edges_seq:
                 return False
             return robot_max <= self.next_odo_index
         return cond
@@ -280,12 +382,16 @@ class EstimatorNode:
     def _on_estimate_query(self, query) -> None:
         params = query_params(query)
         try:
+            _check_params(params, ESTIMATE_PARAMS, "estimate")
             if "relative" in params:
-                a, b = (NodeKey.parse(s) for s in params["relative"].split(","))
-                keys = [a, b]
+                parts = params["relative"].split(",")
+                if len(parts) != 2:
+                    raise QueryError(f"relative={params['relative']!r}: want two keys A,B (e.g. t1,t2)")
+                keys = [NodeKey.parse(x) for x in parts]
             else:
                 keys = [NodeKey.parse(params.get("key", ""))]
-        except Exception as e:
+            barrier = self._barrier(params, keys)
+        except (QueryError, MeasurementError, ValueError) as e:
             reply_error(query, f"bad estimate query {params}: {e}")
             return
 
@@ -303,7 +409,7 @@ class EstimatorNode:
                     out["reason"] = str(e)
             reply_json(q, out)
 
-        return self._defer(query, self._barrier(params, keys), answer)
+        return self._defer(query, barrier, answer)
 
     def current_graph(self):
         from factors.measurements import REFERENCE
@@ -317,18 +423,14 @@ class EstimatorNode:
     def _on_graph_query(self, query) -> None:
         params = query_params(query)
         try:
-            connected, failed = parse_pairs(params.get("connected")), parse_pairs(params.get("failed"))
-            a = int(params["from"]) if "from" in params else None
-            b = int(params["to"]) if "to" in params else None
-        except ValueError as e:
+            _check_params(params, GRAPH_PARAMS, "graph")
+            a, b = _int_param(params, "from"), _int_param(params, "to")
+            barrier = self._barrier(params, [])
+        except QueryError as e:
             reply_error(query, f"bad graph query {params}: {e}")
             return
 
         def answer(q, ok: bool) -> None:
-            if connected is not None:
-                self.connected = connected
-            if failed is not None:
-                self.failed = failed
             g = self.current_graph()
             out: dict[str, Any] = {"graph": g.to_dict(), "table": g.table(), "barrier_met": ok}
             if a is not None and b is not None:
@@ -337,11 +439,9 @@ class EstimatorNode:
                 p = g.shortest_path(a, b)
                 out["path"] = {"ok": p.ok, "target_ids": list(p.target_ids), "cost": p.cost if p.ok else None,
                                "reason": p.reason, "edges": [x.to_dict() for x in p.edges]}
-            if connected is not None or failed is not None:
-                self.publish_graph(g)
             reply_json(q, out)
 
-        return self._defer(query, self._barrier(params, []), answer)
+        return self._defer(query, barrier, answer)
 
     def publish_graph(self, g=None) -> TargetGraphMsg:
         g = g or self.current_graph()
@@ -353,4 +453,4 @@ class EstimatorNode:
         self._stop.set()
 
 
-__all__ = ["EstimatorNode", "make_estimator", "parse_pairs", "format_pairs"]
+__all__ = ["EDGES_PHASE", "EstimatorNode", "QueryError", "make_estimator", "parse_pairs", "format_pairs"]

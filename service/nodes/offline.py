@@ -5,7 +5,8 @@
 Levenberg-Marquardt (`factors.batch.BatchSolution`); the refined target graph
 (slide 39) next to the online one (the last `map/target_graph` in the log, or
 the iSAM2 replay of the same measurements when the log was cut before one).
-Works on truncated logs (`service.mcap_log` keeps the complete chunks).
+Works on truncated logs (the complete chunks are kept) and on damaged ones: a
+chunk whose CRC does not match its data is skipped and named in `bad_chunks`.
 
 `replay_log(path, bus)`: republishes every logged payload on its key at the
 logged pace (scaled by `speed`), so nodes can be run against a recorded run.
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,9 +24,14 @@ from typing import Any
 
 import numpy as np
 
-from service.mcap_log import read_log
+from service.mcap_log import LogContents, LogRecord, read_log
+from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)
+
+
+class LogError(VisnavError, ValueError):
+    """A run log that cannot be used (no applied measurements)."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +46,8 @@ class ReoptimizeResult:
     truncated: bool
     connected: tuple[tuple[int, int], ...]
     failed: tuple[tuple[int, int], ...]
+    bad_chunks: tuple[str, ...] = ()
+    """One line per skipped chunk (its number, byte offset, why)."""
 
     def max_target_shift_sigma(self, reference: Any = None) -> float:
         """Largest |batch - reference| target coordinate in units of the reference's marginal sigma."""
@@ -70,14 +79,64 @@ def _last_graph(contents):
     return TargetGraph.from_dict(last.graph) if last is not None else None
 
 
+def read_log_checked(path: str | Path) -> tuple[LogContents, list[str]]:
+    """Every message of the chunks whose CRC matches, in file order, and one line per skipped chunk.
+    A cut file keeps what precedes the cut (`truncated=True`)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Chunk, Message, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"log {p} does not exist")
+    schemas: dict[int, Any] = {}
+    channels: dict[int, Any] = {}
+    recs: list[LogRecord] = []
+    bad: list[str] = []
+    truncated, reason, n_chunk = False, "", 0
+
+    def take(record: Any) -> None:
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            channels[record.id] = record
+        elif isinstance(record, Message):
+            ch = channels.get(record.channel_id)
+            if ch is not None:
+                sc = schemas.get(ch.schema_id)
+                recs.append(LogRecord(ch.topic, record.log_time, sc.name if sc else "", bytes(record.data)))
+
+    with open(p, "rb") as f:
+        reader = StreamReader(f, emit_chunks=True, record_size_limit=1 << 30)
+        try:
+            for record in reader.records:
+                if not isinstance(record, Chunk):
+                    take(record)
+                    continue
+                n_chunk += 1
+                try:
+                    inner = list(breakup_chunk(record, validate_crc=True))
+                except (McapError, ValueError, EOFError, struct.error) as e:  # CRC mismatch, bad compression, cut record
+                    bad.append(f"chunk {n_chunk} (messages {record.message_start_time}..{record.message_end_time} "
+                               f"ns): {type(e).__name__}: {e}")
+                    continue
+                for r in inner:
+                    take(r)
+        except (McapError, ValueError, EOFError, OSError, struct.error) as e:  # the cut of a truncated file
+            truncated, reason = True, f"{type(e).__name__}: {e}"
+    for line in bad:
+        log.warning("log %s: skipped %s", p, line)
+    return LogContents(recs, truncated=truncated, reason=reason), bad
+
+
 def reoptimize_log(path: str | Path) -> ReoptimizeResult:
     from factors.batch import BatchSolution
     from factors.estimator import Estimator
 
-    contents = read_log(path)
+    contents, bad_chunks = read_log_checked(path)
     ms = applied_measurements(contents)
     if not ms:
-        raise ValueError(f"log {path} has no applied measurements (topic visnav/<robot>/estimator/applied)")
+        raise LogError(f"log {path} has no applied measurements (topic visnav/<robot>/estimator/applied)")
     online = _last_graph(contents)
     if online is not None:
         connected = {(min(e.from_id, e.to_id), max(e.from_id, e.to_id)) for e in online.edges if e.ok}
@@ -93,7 +152,7 @@ def reoptimize_log(path: str | Path) -> ReoptimizeResult:
     sol, _ = BatchSolution.from_measurements(ms)
     batch = sol.target_graph(*pairs)
     return ReoptimizeResult(online, isam2, batch, len(ms), contents.truncated, tuple(sorted(connected)),
-                            tuple(sorted(failed)))
+                            tuple(sorted(failed)), bad_chunks=tuple(bad_chunks))
 
 
 def side_by_side(left: str, right: str, titles: tuple[str, str]) -> str:

@@ -32,9 +32,14 @@ from service.bus import KEEP_QUERY, BusError, NodeBus, finish_query, query_param
 from service.messages import (ESTIMATE_QUERYABLE, GOTO_QUERYABLE, GRAPH_QUERYABLE, SETUP_QUERYABLE, CameraImage,
                               CameraInfo, Command, CommandKind, GotoResult, MeasurementMsg, NodeState, NodeStatus,
                               Odometry, TargetRegistration, decode)
-from service.nodes.estimator import format_pairs
+from service.nodes.estimator import EDGES_PHASE, format_pairs
 
 log = logging.getLogger(__name__)
+
+ASK_RETRIES = 20
+ASK_BACKOFF_S = 0.2
+ASK_BACKOFF_MAX_S = 2.0
+"""An unanswered estimator query is retried up to ASK_RETRIES times, waiting 0.2, 0.4, ... at most 2 s."""
 
 
 def _jsonable(v: Any) -> Any:
@@ -68,6 +73,7 @@ class BusMissionContext:
         node.subscribe("odometry", self._on_reply, Odometry)
         node.subscribe("camera/capture", self._on_reply, CameraImage)
         self._k = 0
+        self._edges_seq = -1
         self.images_taken = 0
         self.travel_m = 0.0
         self.camera, self.target_images = self._setup()
@@ -145,10 +151,21 @@ class BusMissionContext:
         return {"publisher": self.node.publisher_id, "seq": self._meas.last_seq}
 
     def _ask(self, suffix: str, params: dict[str, Any]) -> dict:
-        replies = self.node.bus.query(suffix, {**params, **self._barrier()}, timeout_s=self.timeout_s)
-        if not replies:
-            raise BusError(f"no estimator answered {suffix} {params}")
-        return json.loads(replies[0])
+        """One estimator query with this publisher's barrier. No answer (the estimator restarting, a link
+        coming back) is retried with a bounded backoff, each wait logged with what it waits for; after
+        `ASK_RETRIES` the mission stops with `BusError`. An error reply is not retried."""
+        what = ";".join(f"{k}={v}" for k, v in params.items()) or "all"
+        for attempt in range(1, ASK_RETRIES + 1):
+            replies = self.node.bus.query(suffix, {**params, **self._barrier()}, timeout_s=self.timeout_s)
+            if replies:
+                return json.loads(replies[0])
+            if attempt == ASK_RETRIES:
+                break
+            delay_s = min(ASK_BACKOFF_MAX_S, ASK_BACKOFF_S * 2 ** (attempt - 1))
+            log.warning("waiting for the estimator (%s %s), retry %d/%d in %.1f s", suffix, what, attempt,
+                        ASK_RETRIES, delay_s)
+            time.sleep(delay_s)
+        raise BusError(f"no estimator answered {suffix} ({what}) after {ASK_RETRIES} tries")
 
     def estimate(self, key: NodeKey):
         r = self._ask(ESTIMATE_QUERYABLE, {"key": str(key)})
@@ -166,11 +183,22 @@ class BusMissionContext:
         from factors.graph import TargetGraph
 
         params: dict[str, Any] = {}
-        if connected_pairs is not None:
-            params["connected"] = format_pairs(connected_pairs)
-        if failed_pairs is not None:
-            params["failed"] = format_pairs(failed_pairs)
+        if connected_pairs is not None or failed_pairs is not None:
+            params["edges_seq"] = self.state_edges(connected_pairs, failed_pairs)
         return TargetGraph.from_dict(self._ask(GRAPH_QUERYABLE, params)["graph"])
+
+    def state_edges(self, connected_pairs=None, failed_pairs=None) -> int:
+        """Tell the estimator the mission's edge sets (a publication on this node's status topic, not a
+        query: reads never change the graph). Returns the statement's number for the query barrier."""
+        self._edges_seq += 1
+        info: dict[str, Any] = {"edges_seq": self._edges_seq}
+        if connected_pairs is not None:
+            info["connected"] = format_pairs(connected_pairs)
+        if failed_pairs is not None:
+            info["failed"] = format_pairs(failed_pairs)
+        self._status.send(NodeStatus, node=self.node.name, state=NodeState.RUNNING, phase=EDGES_PHASE, info=info,
+                          counters=self.node.counters.as_dict())
+        return self._edges_seq
 
     def progress(self, phase: str, **info: object) -> None:
         info = _jsonable(dict(info))
@@ -218,6 +246,7 @@ class PlannerNode:
         self.calibrate_tilt = calibrate_tilt
         self.camera_calibration = camera_calibration
         self.tilt_calibration = None
+        node.claim()
         if wait_for and not node.bus.wait_alive(set(wait_for), timeout_s):
             raise BusError(f"nodes {sorted(set(wait_for) - node.bus.alive())} are not up after {timeout_s} s")
         self.ctx = BusMissionContext(node, timeout_s, on_progress)
