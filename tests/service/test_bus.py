@@ -196,3 +196,115 @@ def test_graph_query_parameters_accept_both_separators(bus):
         ans = json.loads(replies[0].ok.payload.to_bytes())
         assert ans["path"]["ok"] is False and "table" in ans, sel
     est.close()
+
+
+# ------------------------------------------------------------------ hijack resistance
+def _own_listeners() -> list:
+    import os
+
+    import psutil
+
+    return [c.laddr for c in psutil.Process(os.getpid()).net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+
+
+def test_the_embedded_default_opens_no_port():
+    from service import cli
+
+    before = _own_listeners()
+    with Bus("r1"):
+        assert _own_listeners() == before
+    args = cli.build_parser().parse_args(["run", "--world", "small"])
+    assert cli.make_config(args, default_listen=()).bus.listen == ()
+
+
+def _fresh_estimator(bus):
+    from service.nodes.estimator import EstimatorNode
+
+    est = EstimatorNode(bus.node("estimator"), publish_estimates=False)
+    time.sleep(0.05)
+    return est
+
+
+def _anchor(pln_meas):
+    cov = np.diag([1e-6, 1e-6, 1e-7])
+    pln_meas.send(m.MeasurementMsg, pose_index=0, measurement=fm.PoseCoincidence(fm.robot(0), fm.REFERENCE, 0, 0, 0, cov))
+
+
+def test_graph_queries_never_change_the_edge_sets(bus):
+    est = _fresh_estimator(bus)
+    est.connected = {(1, 2)}
+    replies = list(bus.session.get(bus.key("graph?failed=1-2"), timeout=5.0))
+    assert len(replies) == 1 and replies[0].err is not None
+    err = json.loads(replies[0].err.payload.to_bytes())["error"]
+    assert "unknown parameter(s) failed" in err and "never change the graph" in err
+    assert est.connected == {(1, 2)} and est.failed == set()
+    # the planner states edge sets by publishing on its status topic; a query then waits for it
+    from service.nodes.estimator import EDGES_PHASE
+
+    st = bus.node("planner").publisher("status/planner")
+    st.send(m.NodeStatus, node="planner", state=m.NodeState.RUNNING, phase=EDGES_PHASE,
+            info={"connected": "1-3", "failed": "2-3", "edges_seq": 0})
+    json.loads(bus.query("graph", {"edges_seq": 0})[0])
+    assert est.connected == {(1, 3)} and est.failed == {(2, 3)}
+    est.close()
+
+
+@pytest.mark.parametrize("selector,expect", [("estimate?key=x1;seq=abc", "seq='abc' is not an integer"),
+                                             ("estimate?key=q7", "bad node key 'q7'"),
+                                             ("estimate?relative=t1", "want two keys"),
+                                             ("graph?from=a;to=2", "from='a' is not an integer")])
+def test_unparsable_query_parameters_get_an_error_reply(bus, selector, expect):
+    est = _fresh_estimator(bus)
+    replies = list(bus.session.get(bus.key(selector), timeout=5.0))
+    assert len(replies) == 1 and replies[0].err is not None
+    assert expect in json.loads(replies[0].err.payload.to_bytes())["error"]
+    assert est.node.counters.handler_errors == 0
+    est.close()
+
+
+def test_odometry_for_a_command_never_issued_is_refused_and_counted(bus, monkeypatch):
+    from service.nodes import estimator as estmod
+
+    monkeypatch.setattr(estmod, "BARRIER_TIMEOUT_S", 0.3)
+    est = _fresh_estimator(bus)
+    pln, drv, evil = bus.node("planner"), bus.node("driver"), bus.node("intruder")
+    time.sleep(0.05)
+    meas, cmd, odo, fake = (pln.publisher("meas/mission"), pln.publisher("cmd"), drv.publisher("odometry"),
+                            evil.publisher("odometry"))
+    _anchor(meas)
+    step = dict(beta_rad=0.0, sigma_beta_rad=0.01, sigma_dist_m=0.01)
+    fake.send(m.Odometry, command_id=77, from_index=0, dist_m=3.0, **step)  # no command 77 was issued
+    assert wait_until(lambda: est.node.counters.rejected.get("unknown_command") == 1)
+    cmd.send(m.Command, command_id=1, kind=m.CommandKind.MOVE, dist_m=0.5, meas_seq=0)
+    odo.send(m.Odometry, command_id=1, from_index=0, dist_m=0.5, **step)
+    assert wait_until(lambda: len(est.applied) == 2)
+    fake.send(m.Odometry, command_id=1, from_index=1, dist_m=3.0, **step)  # replays an id already used
+    assert wait_until(lambda: est.node.counters.rejected.get("reused_command") == 1)
+    cov = np.diag([1e-6, 1e-6, 1e-7])
+    evil.publisher("meas/evil").send(m.MeasurementMsg, pose_index=1,
+                                     measurement=fm.PosePrior(fm.robot(1), 9.0, 9.0, 0.0, cov))
+    assert wait_until(lambda: est.node.counters.rejected.get("unknown_source") == 1)
+    time.sleep(0.5)
+    assert [type(x).__name__ for x in est.applied] == ["PoseCoincidence", "OdometryStep"]
+    assert math.isclose(est.est.pose(fm.robot(1))[0][0], 0.5, abs_tol=1e-6)
+    est.close()
+
+
+def test_a_second_driver_for_one_robot_id_is_refused():
+    """Two systems with the same robot id joined over TCP: the second driver sees the first and refuses."""
+    from service.bus import DuplicateNodeError
+    from service.nodes.driver import DriverNode, make_sim_robot
+
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    robot = make_sim_robot("small")
+    with Bus("r1", BusSettings(listen=(ep,))) as a, Bus("r1", BusSettings(connect=(ep,))) as b:
+        DriverNode(a.node("driver"), robot)
+        time.sleep(0.3)
+        with pytest.raises(DuplicateNodeError, match="another driver is already running for robot r1"):
+            DriverNode(b.node("driver"), robot)
+        with Bus("r2", BusSettings(connect=(ep,))) as c:  # another robot id is another robot
+            DriverNode(c.node("driver"), robot)
