@@ -102,6 +102,25 @@ def test_truncated_log_still_reoptimizes(single_run, tmp_path, seed):
     assert {n.target_id for n in r.batch.nodes} == reached
 
 
+def test_reoptimize_skips_and_reports_a_chunk_whose_crc_does_not_match(single_run, tmp_path):
+    data = bytearray(Path(single_run.log_path).read_bytes())
+    n_all = reoptimize_log(single_run.log_path).n_measurements
+    import struct
+
+    summary_start = struct.unpack_from("<Q", data, len(data) - 8 - 20)[0]  # the footer's first field
+    at = data.rindex(b'"measurement"', 0, summary_start)  # inside the last chunk holding a measurement
+    data[at + 1] ^= 0x20
+    p = tmp_path / "damaged.mcap"
+    p.write_bytes(bytes(data))
+    r = reoptimize_log(p)
+    assert len(r.bad_chunks) == 1 and "CRC" in r.bad_chunks[0], r.bad_chunks
+    assert 0 < r.n_measurements < n_all
+    proc = subprocess.run([sys.executable, "-m", "service.cli", "reoptimize", str(p)], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert [ln for ln in proc.stderr.splitlines() if ln.startswith("visnav reoptimize: skipped chunk")]
+
+
 def test_estimator_resumes_from_its_log_with_the_same_graph(single_run):
     from service.bus import Bus
     from service.nodes.estimator import EstimatorNode
@@ -146,6 +165,10 @@ def test_visnav_graph_answers_while_a_run_is_going(tmp_path):
                                "2"], capture_output=True, text=True, timeout=60)
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert "1→2" in proc.stdout and "path 1 -> 2" in proc.stdout
+        proc = subprocess.run([sys.executable, "-m", "service.cli", "graph", "--connect", ep, "--from", "1", "--to",
+                               "99"], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 1 and proc.stderr.startswith("no path 1 -> 99"), proc.stderr[-2000:]
+        assert "Traceback" not in proc.stderr
     finally:
         release.set()
         done.wait(60)
