@@ -119,8 +119,13 @@ class Bus:
         try:
             self.session = zenoh.open(build_zenoh_config(self.settings))
         except Exception as e:
-            raise BusError(f"cannot open the Zenoh session (listen {list(self.settings.listen)}, connect "
-                           f"{list(self.settings.connect)}): {zenoh_reason(e)}") from None
+            hint = ""
+            if "Unable to connect" in str(e):
+                hint = ("; the router is not up there or refused this process's credentials (certificate, "
+                        "user/password of the role)")
+            where = f"config {self.settings.zenoh_config}, " if self.settings.zenoh_config else ""
+            raise BusError(f"cannot open the Zenoh session ({where}listen {list(self.settings.listen)}, connect "
+                           f"{list(self.settings.connect)}): {zenoh_reason(e)}{hint}") from None
         self._nodes: list[NodeBus] = []
         log.debug("bus open: robot %s, listen %s, connect %s", robot_id, self.settings.listen, self.settings.connect)
 

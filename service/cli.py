@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from service import cli_args as ca
+from service.secure import ROLES as SECURE_ROLES
 from service.config import DEFAULT_HUB_ENDPOINT, ServiceConfig, load_config
 
 log = logging.getLogger(__name__)
@@ -33,17 +34,32 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--connect", action="append", metavar="ENDPOINT", type=ca.endpoint,
                    help=f"Zenoh endpoint to connect to (repeatable; clients default to {DEFAULT_HUB_ENDPOINT})")
     g.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (routers, TLS, access control)")
+    g.add_argument("--secure-dir", metavar="DIR", help="credentials from `visnav secure init --dir DIR`: TLS, "
+                   "password and access control (see docs/deployment.md)")
+    g.add_argument("--role", choices=SECURE_ROLES, help="the role whose credentials to use (default per command)")
+    g.add_argument("--insecure", action="store_true",
+                   help="allow listening beyond loopback without credentials (anyone on the network can command)")
     p.add_argument("--config", metavar="FILE", help="visnav TOML config (see service/config.py for keys)")
     p.add_argument("--robot", metavar="ID", help="robot id: key expressions visnav/<ID>/... (default r1)")
 
 
 def make_config(args: argparse.Namespace, default_listen: tuple[str, ...] = (),
-                default_connect: tuple[str, ...] = ()) -> ServiceConfig:
+                default_connect: tuple[str, ...] = (), default_role: str = "operator") -> ServiceConfig:
     """Config file, then command-line overrides; bus endpoints default per command."""
     cfg = load_config(getattr(args, "config", None))
     listen = getattr(args, "listen", None)
     connect = getattr(args, "connect", None)
     zcfg = getattr(args, "zenoh_config", None)
+    if getattr(args, "secure_dir", None):
+        from service.secure import config_for
+
+        if zcfg:
+            raise ca.InputError("--secure-dir and --zenoh-config exclude each other")
+        zcfg = str(config_for(args.secure_dir, args.role or default_role))
+    elif getattr(args, "role", None):
+        raise ca.InputError("--role needs --secure-dir")
+    if not zcfg and not getattr(args, "insecure", False):
+        ca.check_loopback_only(listen or list(cfg.bus.listen))
     if not listen and not cfg.bus.listen and not zcfg:
         listen = list(default_listen)
     if not connect and not cfg.bus.connect and not zcfg:
@@ -69,7 +85,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from service.nodes.runner import run_all
 
     # The embedded default opens no port; --serve (graph/goto clients) listens on loopback unless told.
-    cfg = make_config(args, default_listen=(DEFAULT_HUB_ENDPOINT,) if args.serve else ())
+    cfg = make_config(args, default_listen=(DEFAULT_HUB_ENDPOINT,) if args.serve else (), default_role="router")
     ca.check_world(cfg.sim.world)
     if cfg.planner.camera_calibration:
         from service.calibration_store import CalibrationFileError, load_tilt_calibration
@@ -115,11 +131,12 @@ def cmd_node(args: argparse.Namespace) -> int:
     from service.nodes.runner import node_main
 
     listen = (args.listen or []) or ["tcp/127.0.0.1:0"]
-    cfg = make_config(args, default_listen=tuple(listen), default_connect=(DEFAULT_HUB_ENDPOINT,))
+    cfg = make_config(args, default_listen=tuple(listen), default_connect=(DEFAULT_HUB_ENDPOINT,),
+                      default_role=args.name)
     if args.name == "driver":
         ca.check_world(cfg.sim.world)
-    if args.listen:
-        cfg = cfg.with_overrides(**{"bus.listen": args.listen})
+    if args.listen or cfg.bus.zenoh_config:
+        cfg = cfg.with_overrides(**{"bus.listen": args.listen or []})
     return node_main(args.name, cfg, log_path=args.log, resume_log=args.resume, mission=args.mission,
                      result_path=args.result)
 
@@ -248,6 +265,19 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
     return 0 if cal.valid else 1
 
 
+def cmd_secure(args: argparse.Namespace) -> int:
+    from service.secure import init_secure_dir
+
+    if args.action != "init":
+        raise ca.InputError(f"unknown action {args.action!r}")
+    written = init_secure_dir(args.dir, robot_id=args.robot or "r1", router_endpoint=args.router,
+                              hosts=tuple(args.host or ("localhost", "127.0.0.1")))
+    print(f"credentials for {len(written)} roles in {Path(args.dir).resolve()} (keep it private; copy a role's "
+          f"<role>.json5, <role>.pem, <role>.key and ca.pem to the machine that runs it)")
+    print(f"router: visnav run --serve --secure-dir {args.dir}   operator: visnav graph --secure-dir {args.dir}")
+    return 0
+
+
 # ------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     p = ca.OneLineParser(prog="visnav", description="Image-based robot navigation back end.")
@@ -320,6 +350,16 @@ def build_parser() -> argparse.ArgumentParser:
     cc.add_argument("--camera", choices=["ideal", "realistic"])
     cc.add_argument("--out", metavar="FILE", help="store the calibration as JSON (for `visnav run --camera-calibration`)")
     cc.set_defaults(func=cmd_calibrate_camera)
+    se = sub.add_parser("secure", help="generate credentials: CA, per-role certificates and passwords, Zenoh "
+                        "configs with a default-deny access-control list")
+    se.add_argument("action", choices=["init"])
+    se.add_argument("--dir", default="secure", help="output directory (default ./secure)")
+    se.add_argument("--router", default="tls/localhost:7447", type=ca.endpoint, metavar="ENDPOINT",
+                    help="where the router listens and the roles connect (default tls/localhost:7447)")
+    se.add_argument("--host", action="append", metavar="NAME",
+                    help="host name or IP the router's certificate names (repeatable; default localhost, 127.0.0.1)")
+    se.add_argument("--robot", metavar="ID", help="robot id the access-control list covers (default r1)")
+    se.set_defaults(func=cmd_secure)
     return p
 
 

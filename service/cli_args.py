@@ -82,6 +82,19 @@ def endpoint(text: str) -> str:
     return text
 
 
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]")
+
+
+def check_loopback_only(endpoints: list[str]) -> None:
+    """Without credentials a listener beyond loopback lets anyone on the network command the robot: refuse."""
+    for ep in endpoints:
+        address = re.split(r"[?#]", ep.partition("/")[2], maxsplit=1)[0]
+        host = address.rsplit(":", 1)[0]
+        if host not in LOOPBACK_HOSTS:
+            raise InputError(f"refusing to listen on {ep} without credentials: use --secure-dir DIR "
+                             "(visnav secure init) or --insecure")
+
+
 def check_world(world: str) -> None:
     """Load `world` (a shipped name or a world TOML path) now, so a bad one is refused before any node starts."""
     from service.sim.world import SHIPPED_WORLDS, load_world, shipped_world_path
