@@ -149,11 +149,16 @@ def _make_certificates(d: Path, hosts: tuple[str, ...]) -> None:
 
 
 # ------------------------------------------------------------------ configs
-def _tls(d: Path, role: str, listen: bool) -> dict:
-    out = {"root_ca_certificate": str(d / "ca.pem"), "enable_mtls": True,
-           "connect_private_key": str(d / f"{role}.key"), "connect_certificate": str(d / f"{role}.pem")}
+FILE_KEYS = ("root_ca_certificate", "connect_private_key", "connect_certificate", "listen_private_key",
+             "listen_certificate", "dictionary_file")
+"""Config values that name a file: written relative to the directory, resolved by `config_for`."""
+
+
+def _tls(role: str, listen: bool) -> dict:
+    out = {"root_ca_certificate": "ca.pem", "enable_mtls": True,
+           "connect_private_key": f"{role}.key", "connect_certificate": f"{role}.pem"}
     if listen:
-        out.update(listen_private_key=str(d / f"{role}.key"), listen_certificate=str(d / f"{role}.pem"))
+        out.update(listen_private_key=f"{role}.key", listen_certificate=f"{role}.pem")
     return out
 
 
@@ -172,9 +177,9 @@ def init_secure_dir(d: str | Path, robot_id: str = "r1", router_endpoint: str = 
     written = []
     router = {"mode": "router", "scouting": {"multicast": {"enabled": False}},
               "listen": {"endpoints": [router_endpoint]}, "connect": {"endpoints": []},
-              "transport": {"link": {"tls": _tls(d, "router", listen=True)},
+              "transport": {"link": {"tls": _tls("router", listen=True)},
                             "auth": {"usrpwd": {"user": "router", "password": passwords["router"],
-                                                "dictionary_file": str(d / "users.txt")}}},
+                                                "dictionary_file": "users.txt"}}},
               "access_control": acl_rules(robot_id)}
     _write_private(d / "router.json5", json.dumps(router, indent=2))
     written.append(d / "router.json5")
@@ -183,7 +188,7 @@ def init_secure_dir(d: str | Path, robot_id: str = "r1", router_endpoint: str = 
             continue
         cfg = {"mode": "client", "scouting": {"multicast": {"enabled": False}},
                "connect": {"endpoints": [router_endpoint]}, "listen": {"endpoints": []},
-               "transport": {"link": {"tls": _tls(d, role, listen=False)},
+               "transport": {"link": {"tls": _tls(role, listen=False)},
                              "auth": {"usrpwd": {"user": role, "password": passwords[role]}}}}
         _write_private(d / f"{role}.json5", json.dumps(cfg, indent=2))
         written.append(d / f"{role}.json5")
@@ -191,13 +196,30 @@ def init_secure_dir(d: str | Path, robot_id: str = "r1", router_endpoint: str = 
 
 
 def config_for(d: str | Path, role: str) -> Path:
-    """The Zenoh config of `role` in the secure directory `d`, checked to exist with its key files."""
+    """The Zenoh config of `role` in the secure directory `d` (checked to exist with its key files), with
+    its file names resolved against `d` so the directory can be copied anywhere: a private (0600) file
+    under `d/.resolved/`."""
     if role not in ROLES:
         raise SecureError(f"unknown role {role!r}; roles: {', '.join(ROLES)}")
-    d = Path(d)
+    d = Path(d).resolve()
     path = d / f"{role}.json5"
     for need in (path, d / "ca.pem", d / f"{role}.pem", d / f"{role}.key"):
         if not need.is_file():
             raise SecureError(f"no credentials for role {role} in {d} ({need.name} missing); "
                               f"run: visnav secure init --dir {d}")
-    return path
+    try:
+        cfg = json.loads(path.read_text())
+    except (ValueError, OSError) as e:
+        raise SecureError(f"{path} is not a config written by visnav secure init: {e}") from None
+
+    def resolve(node):
+        if isinstance(node, dict):
+            return {k: (str(d / v) if k in FILE_KEYS and isinstance(v, str) and not Path(v).is_absolute()
+                        else resolve(v)) for k, v in node.items()}
+        return node
+
+    out_dir = d / ".resolved"
+    out_dir.mkdir(mode=0o700, exist_ok=True)
+    out = out_dir / f"{role}.json5"
+    _write_private(out, json.dumps(resolve(cfg), indent=2))
+    return out

@@ -45,7 +45,7 @@ def deployment(tmp_path_factory):
     proc = subprocess.run([sys.executable, "-m", "service.cli", "secure", "init", "--dir", str(d), "--router",
                            f"tls/localhost:{port}"], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
-    router = Bus("r1", BusSettings(zenoh_config=str(d / "router.json5")))  # mode router, TLS + ACL
+    router = Bus("r1", BusSettings(zenoh_config=str(config_for(d, "router"))))  # mode router, TLS + ACL
     yield d, port
     router.close()
 
@@ -128,17 +128,62 @@ def test_secure_cli_errors_are_one_line(deployment, args, expect):
     assert expect in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_operator_cli_reads_the_graph_through_the_router(deployment):
+def test_operator_cli_reads_the_graph_through_the_router(deployment, tmp_path):
+    """The operator's four files copied to another directory (a laptop) are enough for `visnav graph`."""
+    import shutil
+
     from service.nodes.estimator import EstimatorNode
 
     d, _ = deployment
+    laptop = tmp_path / "laptop"
+    laptop.mkdir()
+    for name in ("ca.pem", "operator.pem", "operator.key", "operator.json5"):
+        shutil.copy(d / name, laptop / name)
     est_bus = role_bus(d, "estimator")
     try:
         est = EstimatorNode(est_bus.node("estimator"), publish_estimates=False)
-        proc = subprocess.run([sys.executable, "-m", "service.cli", "graph", "--secure-dir", str(d), "--json",
+        proc = subprocess.run([sys.executable, "-m", "service.cli", "graph", "--secure-dir", str(laptop), "--json",
                                "--timeout", "5"], capture_output=True, text=True, timeout=30, cwd=ROOT)
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert json.loads(proc.stdout)["graph"]["nodes"] == []
         est.close()
     finally:
         est_bus.close()
+
+
+@pytest.mark.slow
+def test_a_mission_runs_with_every_node_in_its_own_role_process(deployment, tmp_path):
+    """The ACL is complete: recorder, driver, estimator, frontend and planner, each a process with its own
+    credentials behind the router, run the scripted mission to the same graph as the embedded default."""
+    from service.config import ServiceConfig
+    from service.mcap_log import read_log
+    from service.nodes.runner import spawn_node
+
+    d, _ = deployment
+    base = ServiceConfig(log_dir=str(tmp_path)).with_overrides(**{"sim.world": "small", "recorder.flush_period_s": 0.1})
+    cfg = lambda role: base.with_overrides(**{"bus.zenoh_config": str(config_for(d, role))})  # noqa: E731
+    procs = {}
+    result = tmp_path / "planner.json"
+    try:
+        for name in ("recorder", "driver", "estimator", "frontend"):
+            procs[name] = spawn_node(name, cfg(name), log_path=str(tmp_path / "run.mcap") if name == "recorder" else None)
+        for name, (p, ready, _) in procs.items():
+            assert ready.wait(60), f"{name} exit code {p.exitcode}"
+        time.sleep(0.3)
+        procs["planner"] = spawn_node("planner", cfg("planner"), mission="scripted", result_path=str(result))
+        assert wait_until(lambda: result.exists() or not procs["planner"][0].is_alive(), 90)
+        summary = json.loads(result.read_text())
+    finally:
+        for name in ("planner", "frontend", "driver", "estimator", "recorder"):
+            if name in procs:
+                p, _, stop = procs[name]
+                stop.set()
+                p.join(10)
+                if p.is_alive():
+                    p.terminate()
+                    p.join(5)
+    assert summary["targets"] == [1, 2]
+    edges = summary["graph"]["edges"]
+    assert [(e["from"], e["to"], e["status"]) for e in edges] == [(1, 2, "ok")]
+    counts = read_log(tmp_path / "run.mcap").counts()
+    assert counts["visnav/r1/cmd"] == counts["visnav/r1/odometry"] + counts["visnav/r1/camera/capture"]
