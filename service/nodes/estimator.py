@@ -128,7 +128,9 @@ class EstimatorNode:
                  measurement_sources: tuple[str, ...] = MEASUREMENT_SOURCES):
         self.node = node
         self.measurement_keys = {node.bus.key(f"meas/{src}") for src in measurement_sources}
+        self._factory = estimator_factory
         self.est = estimator_factory()
+        self.rebuilds = 0
         self.publish_estimates = publish_estimates
         self.applied: list[Any] = []
         self.results: list[Any] = []
@@ -249,7 +251,13 @@ class EstimatorNode:
         self._pump()
 
     def _apply(self, m: Any, source_stamp_ns: int, publish: bool = True) -> None:
-        res = self.est.add(m)
+        try:
+            res = self.est.add(m)
+        except RuntimeError as e:  # the back end could not recover by itself (iSAM2 is not exception-safe)
+            self._refuse("estimator_failed", f"{type(m).__name__}: the back end failed ({e}); rebuilt from the "
+                         f"{len(self.applied)} measurements kept, this one left out")
+            self._rebuild_backend()
+            return
         self.applied.append(m)
         self.results.append(res)
         self.last_source_stamp_ns = max(self.last_source_stamp_ns, int(source_stamp_ns))
@@ -265,6 +273,13 @@ class EstimatorNode:
         if self.publish_estimates and res.ok:
             key = m.key if isinstance(m, PosePrior) else m.to_key
             self.publish_estimate(key, source_stamp_ns)
+
+    def _rebuild_backend(self) -> None:
+        """A fresh back end fed the kept measurements in their order (the same graph as before the failure)."""
+        self.est = self._factory()
+        self.rebuilds += 1
+        for kept in self.applied:
+            self.est.add(kept)
 
     def publish_estimate(self, key: NodeKey, source_stamp_ns: int = 0) -> PoseEstimate | None:
         try:

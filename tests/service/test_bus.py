@@ -308,3 +308,55 @@ def test_a_second_driver_for_one_robot_id_is_refused():
             DriverNode(b.node("driver"), robot)
         with Bus("r2", BusSettings(connect=(ep,))) as c:  # another robot id is another robot
             DriverNode(c.node("driver"), robot)
+
+
+def test_a_back_end_failure_rebuilds_from_the_kept_measurements_and_goes_on(bus):
+    """An injected degenerate update (iSAM2's IndeterminantLinearSystem arrives as RuntimeError) does not stop
+    the node: it is refused and counted, the back end is rebuilt from the kept factors, later ones apply."""
+    from factors.estimator import Estimator
+    from service.nodes.estimator import EstimatorNode
+
+    class Flaky(Estimator):
+        def add(self, meas):
+            if isinstance(meas, fm.PosePrior) and meas.x_m == 42.0:
+                raise RuntimeError("Indeterminant linear system detected while working near variable x1")
+            return super().add(meas)
+
+    est = EstimatorNode(bus.node("estimator"), estimator_factory=Flaky, publish_estimates=False)
+    pln = bus.node("planner")
+    time.sleep(0.05)
+    meas = pln.publisher("meas/mission")
+    cov = np.diag([1e-4, 1e-4, 1e-5])
+    send = lambda x: meas.send(m.MeasurementMsg, pose_index=0, measurement=x)  # noqa: E731
+    send(fm.PoseCoincidence(fm.robot(0), fm.REFERENCE, 0, 0, 0, cov))
+    send(fm.PosePrior(fm.robot(0), 42.0, 0.0, 0.0, cov))  # the degenerate one
+    send(fm.PoseCoincidence(fm.robot(0), fm.target(1), 0, 0, 0, cov))
+    assert wait_until(lambda: len(est.applied) == 2)
+    assert est.node.counters.rejected.get("estimator_failed") == 1 and est.rebuilds == 1
+    assert est.est.has(fm.target(1)) and abs(est.est.pose(fm.target(1))[0][0]) < 1e-6
+    assert est.node.counters.handler_errors == 0
+    est.close()
+
+
+def test_planner_queries_retry_with_backoff_until_the_estimator_is_back(bus, caplog):
+    import logging
+    import threading
+
+    from service.nodes.estimator import EstimatorNode
+    from service.nodes.planner import BusMissionContext
+
+    ctx = BusMissionContext.__new__(BusMissionContext)  # the query path only (no driver needed)
+    ctx.node, ctx.timeout_s = bus.node("planner"), 0.3
+    ctx._meas = ctx.node.publisher("meas/mission")
+    box = {}
+    later = threading.Timer(1.0, lambda: box.setdefault("est", EstimatorNode(bus.node("estimator"))))
+    later.start()
+    try:
+        with caplog.at_level(logging.WARNING, logger="service.nodes.planner"):
+            ans = ctx._ask("estimate", {"key": "r0"})
+        assert ans["found"]
+        waits = [r.getMessage() for r in caplog.records if r.getMessage().startswith("waiting for the estimator")]
+        assert waits and waits[0].startswith("waiting for the estimator (estimate key=r0), retry 1/20")
+    finally:
+        later.join()
+        box["est"].close()
