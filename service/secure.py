@@ -48,7 +48,6 @@ class RoleAccess:
 def role_access(robot_id: str) -> dict[str, RoleAccess]:
     k = lambda *s: tuple(f"visnav/{robot_id}/{x}" for x in s)  # noqa: E731
     return {
-        "router": RoleAccess(),
         "driver": RoleAccess(puts=k("odometry", "camera/image", "camera/capture", "camera/info", "targets/**",
                                     "truth/**", "status/driver"), serves=k("driver/setup")),
         "estimator": RoleAccess(puts=k("estimate/**", "estimator/**", "map/**", "status/estimator"),
@@ -66,7 +65,7 @@ def acl_rules(robot_id: str) -> dict:
     everything = [f"visnav/{robot_id}/**"]
     rules = [
         {"id": "read", "permission": "allow", "flows": ["ingress"],
-         "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "liveliness_token"],
+         "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
          "key_exprs": everything},
         {"id": "deliver", "permission": "allow", "flows": ["egress"],
          "messages": ["put", "delete", "reply", "liveliness_token", "declare_subscriber", "declare_queryable",
@@ -74,7 +73,13 @@ def acl_rules(robot_id: str) -> dict:
     ]
     policies = [{"rules": ["read", "deliver"], "subjects": [f"{r}-subject" for r in ROLES if r != "router"]}]
     for role, acc in role_access(robot_id).items():
-        mine = []
+        if role == "router":  # the router's own session is local: the ACL filters its remote links
+            continue
+        # a role announces only its own node (the driver/estimator/planner claims are liveliness tokens)
+        rules.append({"id": f"{role}-alive", "permission": "allow", "flows": ["ingress"],
+                      "messages": ["liveliness_token"],
+                      "key_exprs": [f"visnav/{robot_id}/alive/{role}", f"visnav/{robot_id}/alive/{role}/**"]})
+        mine = [f"{role}-alive"]
         if acc.puts:
             rules.append({"id": f"{role}-put", "permission": "allow", "flows": ["ingress"],
                           "messages": ["put", "delete"], "key_exprs": list(acc.puts)})

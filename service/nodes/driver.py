@@ -1,6 +1,7 @@
 """Driver node: executes commands on a robot and reports images, odometry and (sim only) truth.
 
-Commands (`visnav/<robot>/cmd`): MOVE/ROTATE/TRAVEL -> `robot.move` (the
+Commands (`visnav/<robot>/cmd`, accepted only from the planner that claimed the robot id, see
+`NodeBus.claim`; others are counted as `unknown_commander`): MOVE/ROTATE/TRAVEL -> `robot.move` (the
 thesis' rotate-then-travel step, seed slide 32) -> `Odometry` with the same
 command id on `odometry`, and the simulator's true pose on `truth/pose`
 (evaluation only: no node but the recorder and the evaluation reads it);
@@ -55,6 +56,8 @@ class DriverNode:
         self.publish_truth = publish_truth
         self.pose_index = 0
         self.stopped = False
+        self._planners: set[str] = set()
+        self._refused: set[str] = set()
         self._lock = threading.Lock()
         self._img = node.publisher("camera/image")  # streamed, may drop
         self._cap = node.publisher("camera/capture")  # answers to CAPTURE commands, reliable
@@ -100,7 +103,25 @@ class DriverNode:
                               command_id=command_id, format=fmt, width_px=int(img.shape[1]),
                               height_px=int(img.shape[0]), data=encode_image(img, fmt, self.jpeg_quality))
 
+    def _commander_ok(self, publisher: str) -> bool:
+        """Commands come from the planner that claimed this robot id (its liveliness token names its
+        publisher id); anything else (a stray peer, a replayed log) is refused and counted."""
+        if publisher in self._planners:
+            return True
+        if publisher not in self._refused:
+            self._planners |= {i.split("-", 1)[-1] for i in self.node.bus.instances("planner", timeout_s=0.5)}
+            if publisher in self._planners:
+                return True
+            self._refused.add(publisher)
+            log.warning("driver refuses commands from %s: not the planner of robot %s", publisher,
+                        self.node.bus.robot_id)
+        c = self.node.counters
+        c.rejected["unknown_commander"] = c.rejected.get("unknown_commander", 0) + 1
+        return False
+
     def _on_command(self, key: str, cmd: Command) -> None:
+        if not self._commander_ok(cmd.publisher):
+            return
         if cmd.kind is CommandKind.STOP:
             self.stopped = True
             self.status(NodeState.IDLE, "stopped")

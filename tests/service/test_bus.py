@@ -360,3 +360,19 @@ def test_planner_queries_retry_with_backoff_until_the_estimator_is_back(bus, cap
     finally:
         later.join()
         box["est"].close()
+
+
+def test_the_driver_obeys_only_the_planner_that_claimed_the_robot(bus):
+    from service.nodes.driver import DriverNode, make_sim_robot
+    from service.nodes.planner import PlannerNode
+
+    drv = DriverNode(bus.node("driver"), make_sim_robot("small"))
+    time.sleep(0.05)
+    evil = bus.node("intruder").publisher("cmd")
+    for kind in (m.CommandKind.ROTATE, m.CommandKind.RELOCATE):
+        evil.send(m.Command, command_id=5, kind=kind, beta_rad=1.0, x_m=1.0, y_m=1.0)
+    assert wait_until(lambda: drv.node.counters.rejected.get("unknown_commander") == 2)
+    assert drv.pose_index == 0
+    planner = PlannerNode(bus.node("planner"), timeout_s=10, wait_for=("driver",))
+    planner.ctx.move(0.3, 0.0)  # the claimed planner is obeyed
+    assert drv.pose_index == 1

@@ -94,6 +94,11 @@ def test_only_the_planner_commands_and_only_known_roles_get_through(deployment):
         assert json.loads(op_bus.query("graph", timeout_s=5)[0])["graph"]["nodes"] == []
         assert plain.query("graph", timeout_s=1) == [] and plain.alive() == {"plain"}  # only itself
         assert "estimator" in op_bus.alive()
+        # the operator cannot pose as the planner (the driver obeys the planner that claimed the robot)
+        forged = op_bus.session.liveliness().declare_token("visnav/r1/alive/planner/0-planner-forged")
+        time.sleep(0.3)
+        assert est_bus.instances("planner") == set()
+        forged.undeclare()
         est.close()
     finally:
         for b in (plain, op_bus, pl_bus, est_bus):
