@@ -254,10 +254,16 @@ class EstimatorNode:
         try:
             res = self.est.add(m)
         except RuntimeError as e:  # the back end could not recover by itself (iSAM2 is not exception-safe)
-            self._refuse("estimator_failed", f"{type(m).__name__}: the back end failed ({e}); rebuilt from the "
-                         f"{len(self.applied)} measurements kept, this one left out")
+            log.error("back end failed on %s (%s): rebuilding from the %d measurements kept and trying again",
+                      type(m).__name__, e, len(self.applied))
             self._rebuild_backend()
-            return
+            try:
+                res = self.est.add(m)
+            except RuntimeError as e2:
+                self._refuse("estimator_failed", f"{type(m).__name__}: the back end failed twice ({e2}); rebuilt "
+                             "without it")
+                self._rebuild_backend()
+                return
         self.applied.append(m)
         self.results.append(res)
         self.last_source_stamp_ns = max(self.last_source_stamp_ns, int(source_stamp_ns))

@@ -317,9 +317,14 @@ def test_a_back_end_failure_rebuilds_from_the_kept_measurements_and_goes_on(bus)
     from service.nodes.estimator import EstimatorNode
 
     class Flaky(Estimator):
+        transient_left = 1
+
         def add(self, meas):
             if isinstance(meas, fm.PosePrior) and meas.x_m == 42.0:
                 raise RuntimeError("Indeterminant linear system detected while working near variable x1")
+            if isinstance(meas, fm.PosePrior) and meas.x_m == 7.0 and Flaky.transient_left:
+                Flaky.transient_left -= 1  # fails once: the retry on the rebuilt back end takes it
+                raise RuntimeError("Indeterminant linear system detected while working near variable x0")
             return super().add(meas)
 
     est = EstimatorNode(bus.node("estimator"), estimator_factory=Flaky, publish_estimates=False)
@@ -331,9 +336,11 @@ def test_a_back_end_failure_rebuilds_from_the_kept_measurements_and_goes_on(bus)
     send(fm.PoseCoincidence(fm.robot(0), fm.REFERENCE, 0, 0, 0, cov))
     send(fm.PosePrior(fm.robot(0), 42.0, 0.0, 0.0, cov))  # the degenerate one
     send(fm.PoseCoincidence(fm.robot(0), fm.target(1), 0, 0, 0, cov))
-    assert wait_until(lambda: len(est.applied) == 2)
-    assert est.node.counters.rejected.get("estimator_failed") == 1 and est.rebuilds == 1
+    send(fm.PosePrior(fm.target(2), 7.0, 0.0, 0.0, cov))  # a transient failure
+    assert wait_until(lambda: len(est.applied) == 3)
+    assert est.node.counters.rejected.get("estimator_failed") == 1 and est.rebuilds == 3
     assert est.est.has(fm.target(1)) and abs(est.est.pose(fm.target(1))[0][0]) < 1e-6
+    assert abs(est.est.pose(fm.target(2))[0][0] - 7.0) < 1e-6
     assert est.node.counters.handler_errors == 0
     est.close()
 
