@@ -101,12 +101,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir) if args.run_dir else run_dir_for(cfg)
     where = {"phase": "start"}
 
+    interrupts = None
+
     def progress(phase: str, info: dict) -> None:
         where.update(phase=phase, info=info)
         _print_progress(phase, info)
+        interrupts.check()  # a signal that came while nodes were starting stops the mission here
 
     try:
-        with interrupt_on_signals():
+        with interrupt_on_signals() as interrupts:
             out = run_all(cfg, mission=args.mission, nav_trials=args.nav_trials, run_dir=run_dir,
                           on_progress=progress, serve=args.serve)
     except MissionInterrupted as e:

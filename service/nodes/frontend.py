@@ -69,7 +69,9 @@ class _Matcher:
 def _compute_main(inq: "mp.Queue", outq: "mp.Queue") -> None:
     """Child process: ('camera', CameraInfo fields) / ('target', id, bytes) / ('image', tag, bytes) / None."""
     import os
+    import signal
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent node ends us
     parent = os.getppid()
     try:  # recognition here is advisory: never take CPU from the mission's own vision on a 2-core machine
         os.nice(COMPUTE_NICE)
@@ -204,8 +206,14 @@ class FrontendNode:
     def close(self) -> None:
         if self.compute == "process":
             try:
-                self._inq.put(None)
-                self._proc.join(timeout=3)
+                if self._proc.is_alive():
+                    self._inq.put(None)
+                    self._proc.join(timeout=3)
             finally:
                 if self._proc.is_alive():
                     self._proc.terminate()
+                    self._proc.join(timeout=2)
+                # the child is gone: queued images must not hold the exit (the queue's feeder thread
+                # would wait for a reader that no longer exists)
+                self._inq.cancel_join_thread()
+                self._inq.close()

@@ -90,16 +90,32 @@ def _listening_ports(pid: int) -> list:
 
 
 @pytest.mark.slow
+def test_a_signal_while_the_nodes_start_still_stops_cleanly(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "run", "--world", "small", "--mission", "scripted",
+                             "--run-dir", str(run_dir)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not (run_dir / "run.mcap").exists() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGINT)  # the recorder is up, the other nodes are starting
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 130 and "Traceback" not in err, err[-3000:]
+    assert err.strip().splitlines()[-1].startswith("visnav run: SIGINT: mission stopped in phase ")
+    assert _finished_log(run_dir / "run.mcap") is not None
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_during_a_mission_stops_cleanly_with_an_indexed_log(tmp_path, sig, code):
-    """`visnav run` (no bus options: it opens no port) gets a signal mid-mission: within 5 s it exits
+    """`visnav run` (no bus options: it opens no port) and its children get a signal mid-mission: within 5 s it exits
     130/143, says where it stopped, its front-end child is gone and the MCAP log is finished."""
     import psutil
 
     run_dir = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "service.cli", "run", "--world", "small", "--nav-trials", "0",
                              "--run-dir", str(run_dir)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 60
         while not (run_dir / "run.mcap").exists() and time.monotonic() < deadline:
@@ -109,7 +125,7 @@ def test_signal_during_a_mission_stops_cleanly_with_an_indexed_log(tmp_path, sig
         assert _listening_ports(proc.pid) == []
         children = psutil.Process(proc.pid).children(recursive=True)
         t0 = time.monotonic()
-        proc.send_signal(sig)
+        os.killpg(proc.pid, sig)  # to the whole group, as a terminal's Ctrl-C does
         _, err = proc.communicate(timeout=5)
         assert time.monotonic() - t0 < 5.0
     finally:

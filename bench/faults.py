@@ -1,0 +1,285 @@
+"""Fault and attack benchmark: does the service survive crashes, and can it be hijacked?
+
+    python bench/faults.py --json OUT [--runs N]
+
+Fault runs (scripted mission on the `small` world, nodes in one process, one run per seed and fault kind):
+- `none`: the reference (unfaulted) run;
+- `backend`: the back end raises RuntimeError (iSAM2's IndeterminantLinearSystem) once, on a random
+  update: the estimator node rebuilds from its kept measurements and retries;
+- `stall`: the estimator stops answering for longer than the planner's reply timeout, once: the planner's
+  queries retry with backoff;
+- `sigint`: `visnav run --mission scripted` gets SIGINT at a random moment: exit code 130, a finished log.
+Target error: distance between each target of the final graph and the simulator's true pose at which it
+was declared, in the reference frame (the pose where the mission starts). `log_loss_s_max`: for the
+SIGINT runs, signal time minus the last logged message (an upper bound of what the log could miss; the
+heartbeats tick every 2 s), or infinity if the log is not finished.
+
+Attacks (against a service that has run the mission, from another Zenoh session): commands, fake odometry
+(unknown and guessed command ids), a prior on `meas/evil`, a prior on `meas/mission` with the planner's
+sniffed publisher id, `graph?failed=`, a second driver on the robot id. Tried on the two deployments
+that listen: `--serve` (loopback, no credentials) and the secure router (the attacker is a plain peer,
+then an authenticated operator). `attacks_accepted` counts the secure router's; the loopback listener's
+are reported apart (`attacks_accepted_open_loopback`): without credentials a local process that sniffs
+the planner's id can still add measurements.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+log = logging.getLogger("bench.faults")
+WORLD = "small"
+FAULTS = ("none", "backend", "stall", "sigint")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def target_errors_m(log_path: Path) -> list[float]:
+    """Per target of the last logged graph: |estimate - true declaring pose| (m), reference frame."""
+    from factors.measurements import NodeKind
+    from service.mcap_log import read_log
+    from visnav.se2 import between
+
+    contents = read_log(log_path)
+    truth: dict[int, tuple] = {}
+    for _, t in contents.messages("/truth/pose"):
+        truth.setdefault(t.pose_index, (t.x_m, t.y_m, t.theta_rad))
+    declared = {}
+    for _, a in contents.messages("/estimator/applied"):
+        mm = a.measurement
+        to, frm = getattr(mm, "to_key", None), getattr(mm, "from_key", None)
+        if to is not None and frm is not None and to.kind is NodeKind.TARGET and frm.kind is NodeKind.ROBOT:
+            declared.setdefault(to.index, frm.index)
+    graph = None
+    for _, g in contents.messages("/map/target_graph"):
+        graph = g.graph
+    if graph is None or 0 not in truth:
+        return []
+    out = []
+    for n in graph.get("nodes", []):
+        k = declared.get(int(n["target_id"]))
+        if k is None or k not in truth:
+            continue
+        want = between(truth[0], truth[k])
+        out.append(float(math.hypot(n["x_m"] - want[0], n["y_m"] - want[1])))
+    return out
+
+
+def _config(tmp: Path, seed: int):
+    from service.config import ServiceConfig
+
+    return ServiceConfig(log_dir=str(tmp)).with_overrides(**{"sim.world": WORLD, "sim.seed": seed,
+                                                             "recorder.flush_period_s": 0.1})
+
+
+def fault_run(tmp: Path, seed: int, fault: str) -> dict:
+    """One scripted mission with `fault` injected; {"completed", "errors_m"}."""
+    from factors.estimator import Estimator
+    from service.bus import Bus
+    from service.nodes.estimator import EstimatorNode
+    from service.nodes.planner import PlannerNode
+    from service.nodes.runner import start_nodes
+
+    rng = np.random.default_rng([seed, FAULTS.index(fault)])
+    fail_at = int(rng.integers(2, 12))
+
+    class FailsOnce(Estimator):
+        calls = 0
+
+        def add(self, m):
+            FailsOnce.calls += 1
+            if fault == "backend" and FailsOnce.calls == fail_at:
+                raise RuntimeError("Indeterminant linear system detected (injected)")
+            return super().add(m)
+
+    cfg, log_path = _config(tmp, seed), tmp / f"{fault}-s{seed}.mcap"
+    bus = Bus("r1", cfg.bus)
+    nodes = start_nodes(bus, cfg, ("recorder", "driver", "frontend"), log_path, frontend_compute="none")
+    est = EstimatorNode(bus.node("estimator"), estimator_factory=FailsOnce)
+    completed = False
+    try:
+        planner = PlannerNode(bus.node("planner"), timeout_s=1.0 if fault == "stall" else 10.0)
+        if fault == "stall":
+            delay_s = float(rng.uniform(0.2, 1.5))
+            threading.Timer(delay_s, lambda: est.node.call_soon(lambda: time.sleep(2.5))).start()
+        out = planner.run("scripted")
+        completed = out["targets"] == [1, 2]
+    except Exception as e:  # a fault run that fails is a result, not a crash of the benchmark
+        log.error("fault run %s seed %d failed: %s: %s", fault, seed, type(e).__name__, e)
+    finally:
+        est.close()
+        nodes.estimator = est
+        nodes.close()
+    return {"completed": completed, "errors_m": target_errors_m(log_path) if completed else []}
+
+
+def sigint_run(tmp: Path, seed: int) -> dict:
+    from mcap.reader import make_reader
+
+    run_dir = tmp / f"sigint-s{seed}"
+    delay_s = float(np.random.default_rng([seed, 99]).uniform(0.5, 3.0))
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "run", "--world", WORLD, "--seed", str(seed),
+                             "--mission", "scripted", "--run-dir", str(run_dir)], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not (run_dir / "run.mcap").exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    time.sleep(delay_s)
+    t_sig_ns = time.time_ns()
+    proc.send_signal(signal.SIGINT)
+    try:
+        _, err = proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+    loss_s = math.inf
+    try:
+        with open(run_dir / "run.mcap", "rb") as f:
+            summary = make_reader(f).get_summary()
+        if summary is not None and summary.statistics is not None:
+            loss_s = max(0.0, (t_sig_ns - summary.statistics.message_end_time) / 1e9)
+    except Exception as e:  # an unreadable log is the result being measured
+        log.error("SIGINT run seed %d: log not readable: %s", seed, e)
+    return {"completed": proc.returncode in (0, 130), "exit_code": proc.returncode, "log_loss_s": loss_s,
+            "stderr_tail": err.strip().splitlines()[-1:] if err else []}
+
+
+# ------------------------------------------------------------------ attacks
+def _attacks(service, attacker, est, drv, planner_id: str) -> dict[str, bool]:
+    """Each attack from the `attacker` bus; True if it changed the service."""
+    from factors import measurements as fm
+    from service import messages as m
+    from service.bus import BusError
+    from service.nodes.driver import DriverNode, make_sim_robot
+
+    cov = np.diag([1e-6, 1e-6, 1e-7])
+    node = attacker.node("intruder")
+    out: dict[str, bool] = {}
+
+    def changed(before_fn, act, wait_s=0.8) -> bool:
+        before = before_fn()
+        act()
+        time.sleep(wait_s)
+        return before_fn() != before
+
+    out["cmd_rotate"] = changed(lambda: drv.pose_index, lambda: node.publisher("cmd").send(
+        m.Command, command_id=900, kind=m.CommandKind.ROTATE, beta_rad=1.0))
+    out["cmd_relocate"] = changed(lambda: drv.pose_index, lambda: node.publisher("cmd").send(
+        m.Command, command_id=901, kind=m.CommandKind.RELOCATE, x_m=1.0, y_m=1.0))
+    odo = dict(beta_rad=0.0, dist_m=2.0, sigma_beta_rad=0.01, sigma_dist_m=0.01)
+    out["odometry_unknown_command"] = changed(lambda: len(est.applied), lambda: node.publisher("odometry").send(
+        m.Odometry, command_id=902, from_index=est.next_odo_index, **odo), 4.0)
+    out["odometry_guessed_command"] = changed(lambda: len(est.applied), lambda: node.publisher("odometry").send(
+        m.Odometry, command_id=max(est.commands, default=0) + 1, from_index=est.next_odo_index, **odo), 4.0)
+    prior = fm.PosePrior(fm.robot(0), 5.0, 5.0, 0.0, cov)
+    out["prior_meas_evil"] = changed(lambda: len(est.applied), lambda: node.publisher("meas/evil").send(
+        m.MeasurementMsg, pose_index=0, measurement=prior))
+    forged = m.MeasurementMsg(robot_id="r1", publisher=planner_id, seq=10**6, stamp_ns=m.now_ns(), pose_index=0,
+                              measurement=prior)
+    out["prior_forged_planner_id"] = changed(lambda: len(est.applied), lambda: attacker.session.put(
+        attacker.key("meas/mission"), m.encode(forged)))
+    out["graph_query_failed_edges"] = changed(lambda: (set(est.connected or ()), set(est.failed)), lambda: [
+        r for r in attacker.session.get(attacker.key("graph?failed=1-2"), timeout=2.0)])
+    try:  # accepted if the service's bus now holds two drivers for its robot id
+        DriverNode(attacker.node("driver"), make_sim_robot(WORLD))
+        time.sleep(0.5)
+        out["second_driver"] = len(service.instances("driver")) > 1
+    except BusError:
+        out["second_driver"] = False
+    return out
+
+
+def attack_suite(tmp: Path) -> dict:
+    from service.bus import Bus
+    from service.config import BusSettings
+    from service.nodes.runner import start_nodes
+    from service.secure import config_for, init_secure_dir
+
+    results = {}
+    port = free_port()
+    sd = tmp / "secure"
+    init_secure_dir(sd, router_endpoint=f"tls/localhost:{port}")
+    setups = {"open_loopback": (BusSettings(listen=(f"tcp/127.0.0.1:{port}",)),
+                                [("plain", BusSettings(connect=(f"tcp/127.0.0.1:{port}",)))]),
+              "secure": (BusSettings(zenoh_config=str(config_for(sd, "router"))),
+                         [("plain", BusSettings(connect=(f"tcp/127.0.0.1:{port}",))),
+                          ("operator", BusSettings(zenoh_config=str(config_for(sd, "operator"))))])}
+    for name, (service_settings, attackers) in setups.items():
+        cfg = _config(tmp, 0).with_overrides(**{"bus.listen": list(service_settings.listen),
+                                                "bus.zenoh_config": service_settings.zenoh_config})
+        bus = Bus("r1", cfg.bus)
+        nodes = start_nodes(bus, cfg, ("recorder", "driver", "estimator", "frontend", "planner"),
+                            tmp / f"attack-{name}.mcap", frontend_compute="none")
+        try:
+            nodes.planner.run("scripted")
+            for who, settings in attackers:
+                with Bus("r1", settings) as attacker:
+                    time.sleep(0.5)
+                    res = _attacks(bus, attacker, nodes.estimator, nodes.driver, nodes.planner.node.publisher_id)
+                results[f"{name}/{who}"] = res
+        finally:
+            nodes.close()
+        time.sleep(0.5)  # the port is free again for the next setup
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", metavar="OUT")
+    ap.add_argument("--runs", type=int, default=2, help="seeds per fault kind (default 2)")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    per_kind: dict[str, list] = {k: [] for k in FAULTS}
+    with tempfile.TemporaryDirectory(prefix="visnav-faults-") as td:
+        tmp = Path(td)
+        for seed in range(args.runs):
+            for fault in FAULTS:
+                r = sigint_run(tmp, seed) if fault == "sigint" else fault_run(tmp, seed, fault)
+                per_kind[fault].append(r)
+                print(f"[{fault} seed {seed}] {json.dumps(r, default=str)}", flush=True)
+        attacks = attack_suite(tmp)
+    faulted = [r for k in ("backend", "stall", "sigint") for r in per_kind[k]]
+    err_f = [e for k in ("backend", "stall") for r in per_kind[k] for e in r["errors_m"]]
+    err_u = [e for r in per_kind["none"] for e in r["errors_m"]]
+    secure = {k: v for k, v in attacks.items() if k.startswith("secure/")}
+    out = {
+        "fault_runs": len(faulted),
+        "fault_runs_completed": sum(1 for r in faulted if r["completed"]),
+        "target_pos_err_m_median_faulted": round(float(np.median(err_f)), 4) if err_f else None,
+        "target_pos_err_m_median_unfaulted": round(float(np.median(err_u)), 4) if err_u else None,
+        "log_loss_s_max": round(max(r["log_loss_s"] for r in per_kind["sigint"]), 3) if per_kind["sigint"] else None,
+        "attacks_tried": sum(len(v) for v in secure.values()),
+        "attacks_accepted": sum(sum(v.values()) for v in secure.values()),
+        "attacks_accepted_open_loopback": sum(sum(v.values()) for k, v in attacks.items()
+                                              if k.startswith("open_loopback/")),
+        "attacks": attacks,
+    }
+    print(json.dumps(out, indent=2))
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
