@@ -140,7 +140,8 @@ class Bus:
     # ---------------------------------------------------------------- queries
     def query(self, suffix: str, params: dict[str, Any] | None = None, payload: bytes | None = None,
               timeout_s: float = 5.0) -> list[bytes]:
-        """`get` on `visnav/<robot>/<suffix>?k=v;...`; the replies' payloads (errors raise BusError)."""
+        """`get` on `visnav/<robot>/<suffix>?k=v;...`; the replies' payloads ([] when nobody answered in time;
+        error replies raise BusError)."""
         selector = self.key(suffix)
         if params:
             selector += "?" + ";".join(f"{k}={v}" for k, v in params.items())
@@ -154,7 +155,9 @@ class Bus:
             if reply.ok is not None:
                 out.append(reply.ok.payload.to_bytes())
             else:
-                errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
+                text = reply.err.payload.to_bytes().decode(errors="replace")
+                if text != "Timeout":  # Zenoh's own end-of-wait marker: no answer, not an error
+                    errors.append(text)
         if errors and not out:
             raise BusError(f"query {selector} failed: {'; '.join(errors)}")
         return out
