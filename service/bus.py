@@ -282,49 +282,11 @@ class NodeBus:
 
     # -------------------------------------------------------------- identity
     def claim(self, settle_s: float = 0.3) -> None:
-        """Make this node the only `name` on the robot's bus, or raise `DuplicateNodeError`.
+        """Make this node the only `name` on the robot's bus, or raise `DuplicateNodeError` (see
+        `service.node_claim`)."""
+        from service.node_claim import claim_node
 
-        Two drivers (or estimators, planners) on one robot id would merge two robots into one graph.
-        The claim is a liveliness token `alive/<name>/<start_ns>-<publisher id>`: a node that finds
-        another instance refuses to start; if links come up later and an older instance appears, the
-        newer one (later start) records `conflict`, stops handling messages and calls `on_conflict`."""
-        start_ns = time.time_ns()
-        self.instance_id = f"{start_ns}-{self.publisher_id}"
-        others = self.bus.instances(self.name, timeout_s=settle_s)
-        if others:
-            raise DuplicateNodeError(
-                f"another {self.name} is already running for robot {self.bus.robot_id} on this bus "
-                f"(instance {sorted(others)[0].split('-', 1)[1]}); use another --robot id or stop it")
-        prefix = self.bus.key(f"{ALIVE_PREFIX}/{self.name}") + "/"
-
-        def on_token(sample: zenoh.Sample) -> None:
-            if sample.kind != zenoh.SampleKind.PUT:
-                return
-            other = str(sample.key_expr)[len(prefix):]
-            if other == self.instance_id or self.conflict:
-                return
-            other_ns = int(other.split("-", 1)[0]) if other.split("-", 1)[0].isdigit() else 0
-            if (other_ns, other) < (start_ns, self.instance_id):
-                self.conflict = (f"another {self.name} ({other.split('-', 1)[-1]}) for robot "
-                                 f"{self.bus.robot_id} was here first: this {self.name} stops")
-                log.error("%s", self.conflict)
-                self.call_soon(self._stop_for_conflict)
-            else:
-                log.error("a second %s (%s) appeared for robot %s; it should stop", self.name,
-                          other.split("-", 1)[-1], self.bus.robot_id)
-
-        self._handles.append(self.bus.session.liveliness().declare_subscriber(prefix + "*", on_token))
-        self._handles.append(self.bus.session.liveliness().declare_token(prefix + self.instance_id))
-
-    def _stop_for_conflict(self) -> None:
-        if self.on_conflict is not None:
-            self.on_conflict(self.conflict)
-        for h in self._handles:
-            try:
-                h.undeclare()
-            except zenoh.ZError:
-                pass
-        self._handles.clear()
+        claim_node(self, settle_s)
 
     # ------------------------------------------------------------- publishing
     def publisher(self, suffix: str, reliable: bool | None = None) -> TypedPublisher:

@@ -155,7 +155,7 @@ class DriverNode:
         """Publish unsolicited images at `rate_hz` for `duration_s` (benchmarks); returns how many."""
         n, t0 = 0, time.perf_counter()
         period = 1.0 / rate_hz
-        while (t := time.perf_counter() - t0) < duration_s:
+        while time.perf_counter() - t0 < duration_s:
             self.capture_and_publish(0, fmt)
             n += 1
             time.sleep(max(0.0, n * period - (time.perf_counter() - t0)))

@@ -383,3 +383,24 @@ def test_the_driver_obeys_only_the_planner_that_claimed_the_robot(bus):
     planner = PlannerNode(bus.node("planner"), timeout_s=10, wait_for=("driver",))
     planner.ctx.move(0.3, 0.0)  # the claimed planner is obeyed
     assert drv.pose_index == 1
+
+
+def test_a_driver_that_appears_later_with_an_older_claim_stops_the_newer_one():
+    """The link comes up after both claimed (zenoh.open does not wait for it): the newer driver sees the
+    older claim arrive, records the conflict and stops taking commands."""
+    import socket
+
+    from service.nodes.driver import DriverNode, make_sim_robot
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    with Bus("r1", BusSettings(connect=(ep,))) as b:
+        newer = DriverNode(b.node("driver"), make_sim_robot("small"))  # nobody there yet: the claim holds
+        stopped = []
+        newer.node.on_conflict = stopped.append
+        with Bus("r1", BusSettings(listen=(ep,))) as a:
+            older = a.session.liveliness().declare_token(a.key("alive/driver/1-driver-older"))
+            assert wait_until(lambda: stopped != [], 10)
+            assert "another driver (driver-older) for robot r1 was here first" in newer.node.conflict
+            older.undeclare()
