@@ -140,8 +140,15 @@ def cmd_node(args: argparse.Namespace) -> int:
         ca.check_world(cfg.sim.world)
     if args.listen or cfg.bus.zenoh_config:
         cfg = cfg.with_overrides(**{"bus.listen": args.listen or []})
-    return node_main(args.name, cfg, log_path=args.log, resume_log=args.resume, mission=args.mission,
-                     result_path=args.result)
+    from service.signals import MissionInterrupted, interrupt_on_signals
+
+    try:  # a signal during the planner's mission stops it cleanly; once serving, node_main's own handler ends it
+        with interrupt_on_signals():
+            return node_main(args.name, cfg, log_path=args.log, resume_log=args.resume, mission=args.mission,
+                             result_path=args.result)
+    except MissionInterrupted as e:
+        print(f"visnav node {args.name}: {e.signal_name}: stopped", file=sys.stderr)
+        return e.exit_code
 
 
 def query_graph(cfg: ServiceConfig, a: int | None = None, b: int | None = None, timeout_s: float = 5.0) -> dict:

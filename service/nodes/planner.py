@@ -326,10 +326,10 @@ class PlannerNode:
         params = query_params(query)
         try:
             tid = int(params["target"])
+            seed = int(params.get("seed", "0"))
         except (KeyError, ValueError):
-            reply_error(query, f"goto needs target=<id>, got {params}")
+            reply_error(query, f"goto needs target=<id> and an integer seed=<n> if any, got {params}")
             return
-        seed = int(params.get("seed", "0"))
 
         def work() -> None:  # navigation waits for bus replies: never on the node's worker
             from service.messages import encode

@@ -404,3 +404,20 @@ def test_a_driver_that_appears_later_with_an_older_claim_stops_the_newer_one():
             assert wait_until(lambda: stopped != [], 10)
             assert "another driver (driver-older) for robot r1 was here first" in newer.node.conflict
             older.undeclare()
+
+
+def test_a_goto_query_with_a_bad_seed_gets_an_error_reply(bus):
+    from service.nodes.planner import PlannerNode
+
+    class NoSetup(PlannerNode):  # the queryable only: no driver, no estimator
+        def __init__(self, node):
+            from service.messages import GOTO_QUERYABLE
+
+            self.node = node
+            node.queryable(GOTO_QUERYABLE, self._on_goto)
+
+    NoSetup(bus.node("planner"))
+    time.sleep(0.05)
+    replies = list(bus.session.get(bus.key("goto?target=2;seed=abc"), timeout=5.0))
+    assert len(replies) == 1 and replies[0].err is not None
+    assert "integer seed" in json.loads(replies[0].err.payload.to_bytes())["error"]
