@@ -34,6 +34,7 @@ import struct
 import threading
 import time
 import uuid
+import weakref
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -110,6 +111,18 @@ class Counters:
                 "rejected_total": self.rejected_total}
 
 
+_OPEN: "weakref.WeakSet[Bus]" = weakref.WeakSet()
+
+
+def close_open_buses() -> int:
+    """Close every Bus of this process still open (the CLI's last step: a session left open by a failed
+    start-up hangs the interpreter's exit). Returns how many were open."""
+    buses = list(_OPEN)
+    for b in buses:
+        b.close()
+    return len(buses)
+
+
 class Bus:
     """One Zenoh session for this process. Close it (or use `with`): an open session can hang exit."""
 
@@ -127,6 +140,7 @@ class Bus:
             raise BusError(f"cannot open the Zenoh session ({where}listen {list(self.settings.listen)}, connect "
                            f"{list(self.settings.connect)}): {zenoh_reason(e)}{hint}") from None
         self._nodes: list[NodeBus] = []
+        _OPEN.add(self)
         log.debug("bus open: robot %s, listen %s, connect %s", robot_id, self.settings.listen, self.settings.connect)
 
     def key(self, suffix: str) -> str:
@@ -193,6 +207,7 @@ class Bus:
         for n in list(self._nodes):
             n.close()
         self._nodes.clear()
+        _OPEN.discard(self)
         if not self.session.is_closed():
             self.session.close()
 

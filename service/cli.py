@@ -383,7 +383,13 @@ def main(argv: list[str] | None = None) -> int:
     if not args.command:
         parser.print_help()
         return 0
-    return ca.report_errors(f"visnav {args.command}", lambda: int(args.func(args) or 0), verbose=args.verbose)
+    try:
+        return ca.report_errors(f"visnav {args.command}", lambda: int(args.func(args) or 0), verbose=args.verbose)
+    finally:
+        from service.bus import close_open_buses
+
+        if close_open_buses():  # left open by a start-up that failed half way: it would hang the exit
+            log.debug("closed Zenoh sessions left open")
 
 
 if __name__ == "__main__":

@@ -117,6 +117,9 @@ class FrontendNode:
         if compute == "process":
             ctx = mp.get_context("spawn")  # GOTCHAS: a forked child of a Zenoh process hangs
             self._inq, self._outq = ctx.Queue(), ctx.Queue()
+            # work still queued for the child is advisory: it must never hold the process's exit (the
+            # queue's feeder thread would block on a full pipe once the child is gone)
+            self._inq.cancel_join_thread()
             self._proc = ctx.Process(target=_compute_main, args=(self._inq, self._outq), daemon=True,
                                      name="visnav-frontend-compute")
             self._proc.start()

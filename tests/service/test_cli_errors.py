@@ -138,3 +138,22 @@ def test_signal_during_a_mission_stops_cleanly_with_an_indexed_log(tmp_path, sig
     assert last.startswith(f"visnav run: {signal.Signals(sig).name}: mission stopped in phase ") and "run.mcap" in last
     assert not any(c.is_running() and c.status() != psutil.STATUS_ZOMBIE for c in children)
     assert _finished_log(run_dir / "run.mcap") is not None
+
+
+@pytest.mark.slow
+def test_a_second_system_with_the_same_robot_id_is_refused(tmp_path):
+    """`visnav run` joining a bus where robot r1 already has a driver: one error line, exit 2, no hang."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    first = subprocess.Popen([sys.executable, "-m", "service.cli", "node", "driver", "--world", "small", "--listen",
+                              ep], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(4.0)
+        proc = visnav("run", "--world", "small", "--mission", "scripted", "--connect", ep, "--run-dir",
+                      str(tmp_path / "run"), timeout_s=30)
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.wait(10)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert proc.stderr.strip().splitlines()[-1].startswith(
+        "visnav run: another driver is already running for robot r1 on this bus")
+    assert proc.elapsed_s < LIMIT_S
