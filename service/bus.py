@@ -41,9 +41,9 @@ from typing import Any, Callable
 import zenoh
 
 from service.config import BusSettings
-from visnav.errors import VisnavError
 from service.messages import (ALIVE_PREFIX, Message, MessageError, SequenceTracker, TopicSpec, decode, encode,
                               now_ns, spec_for_key, topic_key)
+from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)
 
