@@ -6,12 +6,13 @@ processes and machines joined through `zenohd` routers with TLS and ACL (a Zenoh
 config file passed through). No home-made transport.
 
 - `build_zenoh_config(settings)`: default peer mode, multicast scouting off,
-  listening only where told (loopback endpoints by default in the CLI);
+  listening only where told (no endpoint at all by default: no port opens);
   `listen`/`connect` endpoints; or a Zenoh JSON5 file (routers, TLS, access
   control) with listen/connect applied on top.
 - `Bus`: one Zenoh session per process; `Bus.node(name)` gives a `NodeBus`, the
   identity of one node instance (publisher name `<name>-<6 hex>`), its counters,
   its liveliness token `visnav/<robot>/alive/<name>`, and ONE worker thread.
+  `NodeBus.claim()` makes a node unique per robot id (`service.node_claim`).
   Zenoh callbacks only enqueue raw bytes (GOTCHAS: callbacks run on a Zenoh
   thread and the GIL makes heavy work there slow everyone); the worker decodes,
   validates, checks sequence numbers and calls the handlers, so a node's

@@ -9,6 +9,12 @@ Commands (all accept `--config FILE`, `--robot ID` and the bus options
   replay LOG  republish a log on the bus
   reoptimize LOG  batch-solve the logged measurements; refined graph next to the online one
   calibrate-sic, calibrate-camera  calibration hooks (mission helper / camera tilt)
+  secure init [--dir D]  credentials (CA, per-role certificates and passwords) and Zenoh configs with an ACL;
+              then `--secure-dir D [--role R]` on any bus command (docs/deployment.md)
+
+Bad input (arguments, worlds, configs, credentials, an unreachable service) is one line on stderr and exit
+code 2 (`service.cli_args`); `graph --from A --to B` without a path and a failed `goto` exit 1; SIGINT/SIGTERM
+during a mission exit 130/143 with the log finished (`service.signals`).
 """
 
 from __future__ import annotations
