@@ -130,8 +130,9 @@ class Bus:
     def __init__(self, robot_id: str, settings: BusSettings | None = None):
         self.robot_id = robot_id
         self.settings = settings or BusSettings()
+        zcfg = build_zenoh_config(self.settings)  # raises its own BusError naming the file
         try:
-            self.session = zenoh.open(build_zenoh_config(self.settings))
+            self.session = zenoh.open(zcfg)
         except Exception as e:
             hint = ""
             if "Unable to connect" in str(e):

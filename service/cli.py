@@ -52,7 +52,10 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
 def make_config(args: argparse.Namespace, default_listen: tuple[str, ...] = (),
                 default_connect: tuple[str, ...] = (), default_role: str = "operator") -> ServiceConfig:
     """Config file, then command-line overrides; bus endpoints default per command."""
-    cfg = load_config(getattr(args, "config", None))
+    try:
+        cfg = load_config(getattr(args, "config", None))
+    except UnicodeDecodeError:
+        raise ca.InputError(f"config file {args.config} is not a text TOML file") from None
     listen = getattr(args, "listen", None)
     connect = getattr(args, "connect", None)
     zcfg = getattr(args, "zenoh_config", None)

@@ -174,8 +174,11 @@ def init_secure_dir(d: str | Path, robot_id: str = "r1", router_endpoint: str = 
     d = Path(d).resolve()
     if (d / "router.json5").exists():
         raise SecureError(f"{d} already holds credentials (router.json5); remove the directory to re-key")
-    d.mkdir(parents=True, exist_ok=True)
-    os.chmod(d, 0o700)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        os.chmod(d, 0o700)
+    except OSError as e:
+        raise SecureError(f"cannot write credentials in {d}: {e.strerror}") from None
     _make_certificates(d, hosts)
     passwords = {r: secrets.token_urlsafe(24) for r in ROLES}
     _write_private(d / "users.txt", "".join(f"{r}:{p}\n" for r, p in passwords.items()))
