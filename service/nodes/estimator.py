@@ -18,7 +18,8 @@ measurements (and in `from_index` order); a measurement made at X(k)
 With these two barriers a run applies the same sequence whatever the transport. If a barrier is never met (a lost
 planner), the odometry goes in after `BARRIER_TIMEOUT_S` with a warning.
 
-Odometry is accepted only for a command id the estimator saw issued on `cmd`
+Odometry is accepted only from the driver that claimed the robot id (if one did;
+`"unknown_driver"` otherwise) and only for a command id the estimator saw issued on `cmd`
 (a motion or relocation, each id once); anything else is refused after
 `BARRIER_TIMEOUT_S` and counted in `Counters.rejected["unknown_command"]` (or
 `"reused_command"`), so a stray publisher cannot move the robot's estimate.
@@ -137,6 +138,7 @@ class EstimatorNode:
         self.processed_seq: dict[str, int] = {}
         self.commands: dict[int, Command] = {}
         self.used_commands: set[int] = set()
+        self._odometry_sources: dict[str, bool] = {}
         self.edges_seq = -1
         self.pending_odo: dict[int, tuple[Odometry, float]] = {}
         self.pending_meas: collections.deque = collections.deque()
@@ -225,7 +227,21 @@ class EstimatorNode:
         c.rejected[reason] = c.rejected.get(reason, 0) + 1
         log.warning("estimator refused %s", text)
 
+    def _driver_ok(self, publisher: str) -> bool:
+        """Odometry comes from the driver that claimed the robot id, when one did (a replayed log into an
+        estimator with no driver on the bus has only the logged publisher ids)."""
+        ok = self._odometry_sources.get(publisher)
+        if ok is None:
+            claimed = {i.split("-", 1)[-1] for i in self.node.bus.instances("driver", timeout_s=0.5)}
+            ok = not claimed or publisher in claimed
+            self._odometry_sources[publisher] = ok
+        return ok
+
     def _on_odometry(self, key: str, odo: Odometry) -> None:
+        if not self._driver_ok(odo.publisher):
+            self._refuse("unknown_driver", f"odometry X({odo.from_index}) from {odo.publisher}: not the driver "
+                         f"of robot {self.node.bus.robot_id}")
+            return
         if odo.command_id in self.used_commands:
             self._refuse("reused_command", f"odometry for command {odo.command_id} from {odo.publisher}: "
                          "that command's odometry is already in")

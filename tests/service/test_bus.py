@@ -421,3 +421,22 @@ def test_a_goto_query_with_a_bad_seed_gets_an_error_reply(bus):
     replies = list(bus.session.get(bus.key("goto?target=2;seed=abc"), timeout=5.0))
     assert len(replies) == 1 and replies[0].err is not None
     assert "integer seed" in json.loads(replies[0].err.payload.to_bytes())["error"]
+
+
+def test_odometry_from_anyone_but_the_claimed_driver_is_refused(bus, monkeypatch):
+    """An intruder that sniffs a real command id and answers before the driver does is refused."""
+    from service.nodes import estimator as estmod
+    from service.nodes.driver import DriverNode, make_sim_robot
+
+    monkeypatch.setattr(estmod, "BARRIER_TIMEOUT_S", 0.3)
+    est = _fresh_estimator(bus)
+    drv = DriverNode(bus.node("driver"), make_sim_robot("small"))
+    pln, evil = bus.node("planner"), bus.node("intruder")
+    time.sleep(0.05)
+    _anchor(pln.publisher("meas/mission"))
+    pln.publisher("cmd").send(m.Command, command_id=1, kind=m.CommandKind.MOVE, dist_m=0.5, meas_seq=0)
+    evil.publisher("odometry").send(m.Odometry, command_id=1, from_index=0, beta_rad=0.0, dist_m=3.0,
+                                    sigma_beta_rad=0.01, sigma_dist_m=0.01)
+    assert wait_until(lambda: est.node.counters.rejected.get("unknown_driver") == 1)
+    assert drv.pose_index == 0 and [type(x).__name__ for x in est.applied] == ["PoseCoincidence"]
+    est.close()
