@@ -6,12 +6,13 @@ processes and machines joined through `zenohd` routers with TLS and ACL (a Zenoh
 config file passed through). No home-made transport.
 
 - `build_zenoh_config(settings)`: default peer mode, multicast scouting off,
-  listening only where told (loopback endpoints by default in the CLI);
+  listening only where told (no endpoint at all by default: no port opens);
   `listen`/`connect` endpoints; or a Zenoh JSON5 file (routers, TLS, access
   control) with listen/connect applied on top.
 - `Bus`: one Zenoh session per process; `Bus.node(name)` gives a `NodeBus`, the
   identity of one node instance (publisher name `<name>-<6 hex>`), its counters,
   its liveliness token `visnav/<robot>/alive/<name>`, and ONE worker thread.
+  `NodeBus.claim()` makes a node unique per robot id (`service.node_claim`).
   Zenoh callbacks only enqueue raw bytes (GOTCHAS: callbacks run on a Zenoh
   thread and the GIL makes heavy work there slow everyone); the worker decodes,
   validates, checks sequence numbers and calls the handlers, so a node's
@@ -29,10 +30,12 @@ from __future__ import annotations
 import collections
 import json
 import logging
+import re
 import struct
 import threading
 import time
 import uuid
+import weakref
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -41,6 +44,7 @@ import zenoh
 from service.config import BusSettings
 from service.messages import (ALIVE_PREFIX, Message, MessageError, SequenceTracker, TopicSpec, decode, encode,
                               now_ns, spec_for_key, topic_key)
+from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)
 
@@ -48,8 +52,18 @@ MAX_PENDING_IMAGES = 4
 """A subscriber keeps at most this many undelivered images; older ones are dropped (and counted)."""
 
 
-class BusError(RuntimeError):
+class BusError(VisnavError, RuntimeError):
     """The bus could not be opened or a request got no answer."""
+
+
+class DuplicateNodeError(BusError):
+    """Another instance of a node that must be unique per robot id (driver, estimator, planner) is on the bus."""
+
+
+def zenoh_reason(e: BaseException) -> str:
+    """Zenoh's error text on one line, without the Rust source locations it appends."""
+    text = re.sub(r"\s+at\s+\S+\.rs:\d+\.?", "", str(e))
+    return " ".join(text.split())
 
 
 def build_zenoh_config(settings: BusSettings) -> zenoh.Config:
@@ -58,12 +72,13 @@ def build_zenoh_config(settings: BusSettings) -> zenoh.Config:
         try:
             cfg = zenoh.Config.from_file(settings.zenoh_config)
         except Exception as e:  # zenoh raises ZError with the parser's message
-            raise BusError(f"cannot read Zenoh config {settings.zenoh_config}: {e}") from None
+            raise BusError(f"cannot read Zenoh config {settings.zenoh_config}: {zenoh_reason(e)}") from None
     else:
         cfg = zenoh.Config()
         cfg.insert_json5("mode", json.dumps("peer"))
         cfg.insert_json5("scouting/multicast/enabled", "false")
-        # No listen endpoint unless asked: the embedded default stays inside the process.
+        # No listen endpoint unless asked: the embedded default opens no port (an empty list, not an
+        # absent key: Zenoh's own default listens on tcp/[::]:0).
         cfg.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     if settings.zenoh_config and settings.listen:
         cfg.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
@@ -97,17 +112,37 @@ class Counters:
                 "rejected_total": self.rejected_total}
 
 
+_OPEN: "weakref.WeakSet[Bus]" = weakref.WeakSet()
+
+
+def close_open_buses() -> int:
+    """Close every Bus of this process still open (the CLI's last step: a session left open by a failed
+    start-up hangs the interpreter's exit). Returns how many were open."""
+    buses = list(_OPEN)
+    for b in buses:
+        b.close()
+    return len(buses)
+
+
 class Bus:
     """One Zenoh session for this process. Close it (or use `with`): an open session can hang exit."""
 
     def __init__(self, robot_id: str, settings: BusSettings | None = None):
         self.robot_id = robot_id
         self.settings = settings or BusSettings()
+        zcfg = build_zenoh_config(self.settings)  # raises its own BusError naming the file
         try:
-            self.session = zenoh.open(build_zenoh_config(self.settings))
+            self.session = zenoh.open(zcfg)
         except Exception as e:
-            raise BusError(f"cannot open Zenoh session ({self.settings}): {e}") from None
+            hint = ""
+            if "Unable to connect" in str(e):
+                hint = ("; the router is not up there or refused this process's credentials (certificate, "
+                        "user/password of the role)")
+            where = f"config {self.settings.zenoh_config}, " if self.settings.zenoh_config else ""
+            raise BusError(f"cannot open the Zenoh session ({where}listen {list(self.settings.listen)}, connect "
+                           f"{list(self.settings.connect)}): {zenoh_reason(e)}{hint}") from None
         self._nodes: list[NodeBus] = []
+        _OPEN.add(self)
         log.debug("bus open: robot %s, listen %s, connect %s", robot_id, self.settings.listen, self.settings.connect)
 
     def key(self, suffix: str) -> str:
@@ -121,7 +156,8 @@ class Bus:
     # ---------------------------------------------------------------- queries
     def query(self, suffix: str, params: dict[str, Any] | None = None, payload: bytes | None = None,
               timeout_s: float = 5.0) -> list[bytes]:
-        """`get` on `visnav/<robot>/<suffix>?k=v;...`; the replies' payloads (errors raise BusError)."""
+        """`get` on `visnav/<robot>/<suffix>?k=v;...`; the replies' payloads ([] when nobody answered in time;
+        error replies raise BusError)."""
         selector = self.key(suffix)
         if params:
             selector += "?" + ";".join(f"{k}={v}" for k, v in params.items())
@@ -135,18 +171,30 @@ class Bus:
             if reply.ok is not None:
                 out.append(reply.ok.payload.to_bytes())
             else:
-                errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
+                text = reply.err.payload.to_bytes().decode(errors="replace")
+                if text != "Timeout":  # Zenoh's own end-of-wait marker: no answer, not an error
+                    errors.append(text)
         if errors and not out:
             raise BusError(f"query {selector} failed: {'; '.join(errors)}")
         return out
 
     def alive(self) -> set[str]:
         """Names of the nodes whose liveliness token is visible now."""
+        prefix = self.key(ALIVE_PREFIX) + "/"
         names = set()
-        for reply in self.session.liveliness().get(self.key(f"{ALIVE_PREFIX}/**"), timeout=1.0):
+        for reply in self.session.liveliness().get(prefix + "**", timeout=1.0):
             if reply.ok is not None:
-                names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+                names.add(str(reply.ok.key_expr)[len(prefix):].split("/", 1)[0])
         return names
+
+    def instances(self, name: str, timeout_s: float = 1.0) -> set[str]:
+        """Instance ids (`<start_ns>-<publisher id>`) of the claimed nodes called `name` visible now."""
+        prefix = self.key(f"{ALIVE_PREFIX}/{name}") + "/"
+        out = set()
+        for reply in self.session.liveliness().get(prefix + "*", timeout=timeout_s):
+            if reply.ok is not None:
+                out.add(str(reply.ok.key_expr)[len(prefix):])
+        return out
 
     def wait_alive(self, names: set[str] | list[str], timeout_s: float = 10.0) -> bool:
         want = set(names)
@@ -161,6 +209,7 @@ class Bus:
         for n in list(self._nodes):
             n.close()
         self._nodes.clear()
+        _OPEN.discard(self)
         if not self.session.is_closed():
             self.session.close()
 
@@ -241,8 +290,20 @@ class NodeBus:
         self._publishers: dict[str, TypedPublisher] = {}
         self._closed = False
         self._token = bus.session.liveliness().declare_token(bus.key(f"{ALIVE_PREFIX}/{name}"))
+        self.instance_id = ""
+        self.conflict = ""
+        """Set (with a reason) when an older instance of this claimed node appeared after the claim."""
+        self.on_conflict: Callable[[str], None] | None = None
         self._worker = threading.Thread(target=self._run, name=f"visnav-{name}", daemon=True)
         self._worker.start()
+
+    # -------------------------------------------------------------- identity
+    def claim(self, settle_s: float = 0.3) -> None:
+        """Make this node the only `name` on the robot's bus, or raise `DuplicateNodeError` (see
+        `service.node_claim`)."""
+        from service.node_claim import claim_node
+
+        claim_node(self, settle_s)
 
     # ------------------------------------------------------------- publishing
     def publisher(self, suffix: str, reliable: bool | None = None) -> TypedPublisher:

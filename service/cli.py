@@ -12,6 +12,12 @@ Commands (all accept `--config FILE`, `--robot ID` and the bus options
   reoptimize LOG  batch-solve the logged measurements; refined graph next to the online one
   calibrate-sic, calibrate-camera  calibration hooks (mission helper / camera tilt)
   config      print visnav.toml: every default (--defaults) or a file's effective settings
+  secure init [--dir D]  credentials (CA, per-role certificates and passwords) and Zenoh configs with an ACL;
+              then `--secure-dir D [--role R]` on any bus command (docs/deployment.md)
+
+Bad input (arguments, worlds, configs, credentials, an unreachable service) is one line on stderr and exit
+code 2 (`service.cli_args`); `graph --from A --to B` without a path and a failed `goto` exit 1; SIGINT/SIGTERM
+during a mission exit 130/143 with the log finished (`service.signals`).
 """
 
 from __future__ import annotations
@@ -22,7 +28,9 @@ import logging
 import sys
 from pathlib import Path
 
-from service.config import DEFAULT_HUB_ENDPOINT, ConfigError, ServiceConfig, load_config
+from service import cli_args as ca
+from service.secure import ROLES as SECURE_ROLES
+from service.config import DEFAULT_HUB_ENDPOINT, ServiceConfig, load_config
 
 log = logging.getLogger(__name__)
 
@@ -30,21 +38,40 @@ log = logging.getLogger(__name__)
 # ------------------------------------------------------------------ helpers
 def _bus_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("bus")
-    g.add_argument("--listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on (repeatable)")
-    g.add_argument("--connect", action="append", metavar="ENDPOINT",
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", type=ca.endpoint,
+                   help="Zenoh endpoint to listen on (repeatable)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT", type=ca.endpoint,
                    help=f"Zenoh endpoint to connect to (repeatable; clients default to {DEFAULT_HUB_ENDPOINT})")
     g.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (routers, TLS, access control)")
+    g.add_argument("--secure-dir", metavar="DIR", help="credentials from `visnav secure init --dir DIR`: TLS, "
+                   "password and access control (see docs/deployment.md)")
+    g.add_argument("--role", choices=SECURE_ROLES, help="the role whose credentials to use (default per command)")
+    g.add_argument("--insecure", action="store_true",
+                   help="allow listening beyond loopback without credentials (anyone on the network can command)")
     p.add_argument("--config", metavar="FILE", help="visnav TOML config (see service/config.py for keys)")
     p.add_argument("--robot", metavar="ID", help="robot id: key expressions visnav/<ID>/... (default r1)")
 
 
 def make_config(args: argparse.Namespace, default_listen: tuple[str, ...] = (),
-                default_connect: tuple[str, ...] = ()) -> ServiceConfig:
+                default_connect: tuple[str, ...] = (), default_role: str = "operator") -> ServiceConfig:
     """Config file, then command-line overrides; bus endpoints default per command."""
-    cfg = load_config(getattr(args, "config", None))
+    try:
+        cfg = load_config(getattr(args, "config", None))
+    except UnicodeDecodeError:
+        raise ca.InputError(f"config file {args.config} is not a text TOML file") from None
     listen = getattr(args, "listen", None)
     connect = getattr(args, "connect", None)
     zcfg = getattr(args, "zenoh_config", None)
+    if getattr(args, "secure_dir", None):
+        from service.secure import config_for
+
+        if zcfg:
+            raise ca.InputError("--secure-dir and --zenoh-config exclude each other")
+        zcfg = str(config_for(args.secure_dir, args.role or default_role))
+    elif getattr(args, "role", None):
+        raise ca.InputError("--role needs --secure-dir")
+    if not zcfg and not getattr(args, "insecure", False):
+        ca.check_loopback_only(listen or list(cfg.bus.listen))
     if not listen and not cfg.bus.listen and not zcfg:
         listen = list(default_listen)
     if not connect and not cfg.bus.connect and not zcfg:
@@ -79,7 +106,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from service.live.progress import ProgressDisplay, log_to_file
     from service.nodes.runner import run_all, run_dir_for
 
-    cfg = make_config(args, default_listen=(DEFAULT_HUB_ENDPOINT,))
+    # The embedded default opens no port; --serve (graph/goto clients) listens on loopback unless told.
+    cfg = make_config(args, default_listen=(DEFAULT_HUB_ENDPOINT,) if args.serve else (), default_role="router")
+    ca.check_world(cfg.sim.world)
     if cfg.planner.camera_calibration:
         from service.calibration_store import CalibrationFileError, load_tilt_calibration
 
@@ -88,20 +117,32 @@ def cmd_run(args: argparse.Namespace) -> int:
         except CalibrationFileError as e:
             print(f"visnav run: {e}", file=sys.stderr)
             return 2
+    from service.signals import MissionInterrupted, interrupt_on_signals
+
     run_dir = Path(args.run_dir) if args.run_dir else run_dir_for(cfg)
     log_to_file(run_dir / "visnav.log")
     live = _start_live(args, cfg, "run")
     display = ProgressDisplay(sys.stderr)
     if display.live and getattr(args, "verbose", False):
         _log_through(display.console)
+    where: dict = {"phase": "start"}
+    interrupts = None
+
+    def progress(phase: str, info: dict) -> None:
+        where.update(phase=phase, info=info)
+        display(phase, info)
+        interrupts.check()  # a signal that came while nodes were starting stops the mission here
 
     def on_nodes(nodes) -> None:
         ctx = nodes.planner.ctx
         display.set_counters(lambda: (ctx.images_taken, ctx.travel_m))
 
+    g = None
+    interrupted: MissionInterrupted | None = None
     try:
-        out = run_all(cfg, mission=args.mission, nav_trials=args.nav_trials, run_dir=run_dir,
-                      on_progress=display, serve=args.serve, live=live, on_nodes=on_nodes)
+        with interrupt_on_signals() as interrupts:
+            out = run_all(cfg, mission=args.mission, nav_trials=args.nav_trials, run_dir=run_dir,
+                          on_progress=progress, serve=args.serve, live=live, on_nodes=on_nodes)
         g = out.summary.get("graph")
         if g:
             from factors.graph import TargetGraph
@@ -109,10 +150,17 @@ def cmd_run(args: argparse.Namespace) -> int:
             graph = TargetGraph.from_dict(g)
             n = len(graph.nodes)
             display("edges", {"edges_ok": sum(1 for e in graph.edges if e.ok), "edges_total": n * (n - 1) // 2})
+    except MissionInterrupted as e:
+        interrupted = e
     finally:
         display.close()
         if live is not None:
             live.close()
+    if interrupted is not None:
+        info = " ".join(f"{k}={v}" for k, v in where.get("info", {}).items() if not isinstance(v, (list, dict)))
+        print(f"visnav run: {interrupted.signal_name}: mission stopped in phase {where['phase']}"
+              f"{(' (' + info + ')') if info else ''}; log: {run_dir / 'run.mcap'}", file=sys.stderr)
+        return interrupted.exit_code
     if g:
         print(graph.table())
     print(f"log: {out.log_path}")
@@ -138,11 +186,21 @@ def cmd_node(args: argparse.Namespace) -> int:
     from service.nodes.runner import node_main
 
     listen = (args.listen or []) or ["tcp/127.0.0.1:0"]
-    cfg = make_config(args, default_listen=tuple(listen), default_connect=(DEFAULT_HUB_ENDPOINT,))
-    if args.listen:
-        cfg = cfg.with_overrides(**{"bus.listen": args.listen})
-    return node_main(args.name, cfg, log_path=args.log, resume_log=args.resume, mission=args.mission,
-                     result_path=args.result)
+    cfg = make_config(args, default_listen=tuple(listen), default_connect=(DEFAULT_HUB_ENDPOINT,),
+                      default_role=args.name)
+    if args.name == "driver":
+        ca.check_world(cfg.sim.world)
+    if args.listen or cfg.bus.zenoh_config:
+        cfg = cfg.with_overrides(**{"bus.listen": args.listen or []})
+    from service.signals import MissionInterrupted, interrupt_on_signals
+
+    try:  # a signal during the planner's mission stops it cleanly; once serving, node_main's own handler ends it
+        with interrupt_on_signals():
+            return node_main(args.name, cfg, log_path=args.log, resume_log=args.resume, mission=args.mission,
+                             result_path=args.result)
+    except MissionInterrupted as e:
+        print(f"visnav node {args.name}: {e.signal_name}: stopped", file=sys.stderr)
+        return e.exit_code
 
 
 def query_graph(cfg: ServiceConfig, a: int | None = None, b: int | None = None, timeout_s: float = 5.0) -> dict:
@@ -157,22 +215,19 @@ def query_graph(cfg: ServiceConfig, a: int | None = None, b: int | None = None, 
 
         deadline = time.monotonic() + timeout_s
         while not replies and time.monotonic() < deadline:  # the link may need a moment to come up
-            try:
-                replies = bus.query(GRAPH_QUERYABLE, params, timeout_s=max(0.5, deadline - time.monotonic()))
-            except BusError as e:
-                raise SystemExit(f"visnav graph: {e}")
+            replies = bus.query(GRAPH_QUERYABLE, params, timeout_s=max(0.5, deadline - time.monotonic()))
             if not replies:
                 time.sleep(0.2)
         if not replies:
-            raise SystemExit(f"visnav graph: no estimator answered on visnav/{cfg.robot_id}/graph "
-                             f"(connect: {list(cfg.bus.connect)})")
+            raise BusError(f"no estimator answered on visnav/{cfg.robot_id}/graph within {timeout_s} s "
+                           f"(connect: {list(cfg.bus.connect)})")
         return json.loads(replies[0])
 
 
 def cmd_graph(args: argparse.Namespace) -> int:
     cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
     if (args.from_id is None) != (args.to_id is None):
-        raise SystemExit("visnav graph: --from and --to go together")
+        raise ca.InputError("--from and --to go together")
     ans = query_graph(cfg, args.from_id, args.to_id, args.timeout)
     if args.json:
         print(json.dumps(ans, indent=2))
@@ -185,19 +240,20 @@ def cmd_graph(args: argparse.Namespace) -> int:
         if p["ok"]:
             print(f"path {' -> '.join(map(str, p['target_ids']))}  cost {p['cost']:.3f}")
         else:
-            print(f"no path {args.from_id} -> {args.to_id}: {p['reason']}")
+            print(f"no path {args.from_id} -> {args.to_id}: {p['reason']}", file=sys.stderr)
+            return ca.EXIT_NO_PATH
     return 0
 
 
 def cmd_goto(args: argparse.Namespace) -> int:
-    from service.bus import Bus
+    from service.bus import Bus, BusError
     from service.messages import GOTO_QUERYABLE, GotoResult, decode
 
     cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
     with Bus(cfg.robot_id, cfg.bus) as bus:
         replies = bus.query(GOTO_QUERYABLE, {"target": args.target_id}, timeout_s=args.timeout)
     if not replies:
-        raise SystemExit(f"visnav goto: no planner answered on visnav/{cfg.robot_id}/goto within {args.timeout} s")
+        raise BusError(f"no planner answered on visnav/{cfg.robot_id}/goto within {args.timeout} s")
     res = decode(replies[0], GotoResult)
     print(json.dumps({"success": res.success, "target_id": res.target_id, "path": list(res.path),
                       "final_pose": [res.x_m, res.y_m, res.theta_rad], "reason": res.reason}))
@@ -251,10 +307,9 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_reoptimize(args: argparse.Namespace) -> int:
     from service.nodes.offline import reoptimize_log, side_by_side
 
-    try:
-        r = reoptimize_log(args.log)
-    except (ValueError, FileNotFoundError) as e:
-        raise SystemExit(f"visnav reoptimize: {e}")
+    r = reoptimize_log(args.log)
+    for bad in r.bad_chunks:
+        print(f"visnav reoptimize: skipped {bad}", file=sys.stderr)
     online = r.online or r.isam2
     title = "online (logged)" if r.online is not None else "online (iSAM2 replay; no graph in the log)"
     print(f"{r.n_measurements} measurements{' (log truncated)' if r.truncated else ''}")
@@ -282,6 +337,7 @@ def calibrate_camera(world: str = "small", camera: str = "realistic", seed: int 
 
 
 def cmd_calibrate_camera(args: argparse.Namespace) -> int:
+    ca.check_world(args.world or "small")
     cal, robot = calibrate_camera(args.world or "small", args.camera or "realistic", args.seed or 0)
     import math
 
@@ -308,6 +364,19 @@ def cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_secure(args: argparse.Namespace) -> int:
+    from service.secure import init_secure_dir
+
+    if args.action != "init":
+        raise ca.InputError(f"unknown action {args.action!r}")
+    written = init_secure_dir(args.dir, robot_id=args.robot or "r1", router_endpoint=args.router,
+                              hosts=tuple(args.host or ("localhost", "127.0.0.1")))
+    print(f"credentials for {len(written)} roles in {Path(args.dir).resolve()} (keep it private; copy a role's "
+          f"<role>.json5, <role>.pem, <role>.key and ca.pem to the machine that runs it)")
+    print(f"router: visnav run --serve --secure-dir {args.dir}   operator: visnav graph --secure-dir {args.dir}")
+    return 0
+
+
 # ------------------------------------------------------------------- parser
 def _foxglove_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
@@ -315,15 +384,15 @@ def _foxglove_arg(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="visnav", description="Image-based robot navigation back end.")
+    p = ca.OneLineParser(prog="visnav", description="Image-based robot navigation back end.")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     r = sub.add_parser("run", help="run every node in one process: mission, report, MCAP log")
     r.add_argument("--world", help="shipped world name or world TOML (default room)")
-    r.add_argument("--seed", type=int, help="simulator seed (default 0)")
+    r.add_argument("--seed", type=ca.count, help="simulator seed (default 0)")
     r.add_argument("--camera", choices=["ideal", "realistic"], help="camera profile (default ideal)")
-    r.add_argument("--nav-trials", type=int, default=3,
+    r.add_argument("--nav-trials", type=ca.count, default=3,
                    help="navigation trials from random unknown poses after the mission (default 3)")
     r.add_argument("--mission", choices=["full", "scripted"], default="full",
                    help="full thesis mission (default) or a short scripted excursion (pipeline check)")
@@ -341,7 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     n = sub.add_parser("node", help="run one node as its own process")
     n.add_argument("name", choices=["recorder", "driver", "estimator", "frontend", "planner"])
-    n.add_argument("--world"), n.add_argument("--seed", type=int), n.add_argument("--camera")
+    n.add_argument("--world"), n.add_argument("--seed", type=ca.count)
+    n.add_argument("--camera", choices=["ideal", "realistic"])
     n.add_argument("--log", metavar="MCAP", help="recorder: output file")
     n.add_argument("--resume", metavar="LOG", help="estimator: rebuild from this run log first")
     n.add_argument("--mission", choices=["full", "scripted", "none"], default="full",
@@ -354,19 +424,19 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--from", dest="from_id", type=int, metavar="A")
     g.add_argument("--to", dest="to_id", type=int, metavar="B")
     g.add_argument("--json", action="store_true", help="print the raw JSON answer")
-    g.add_argument("--timeout", type=float, default=5.0)
+    g.add_argument("--timeout", type=ca.positive_float, default=5.0)
     _bus_args(g)
     g.set_defaults(func=cmd_graph)
 
     t = sub.add_parser("goto", help="ask the running service to drive to a target")
     t.add_argument("target_id", type=int)
-    t.add_argument("--timeout", type=float, default=600.0)
+    t.add_argument("--timeout", type=ca.positive_float, default=600.0)
     _bus_args(t)
     t.set_defaults(func=cmd_goto)
 
     rp = sub.add_parser("replay", help="republish a run log on the bus")
     rp.add_argument("log")
-    rp.add_argument("--speed", type=float, default=1.0, help="pace factor (0: as fast as possible)")
+    rp.add_argument("--speed", type=ca.non_negative_float, default=1.0, help="pace factor (0: as fast as possible)")
     _foxglove_arg(rp)
     _bus_args(rp)
     rp.set_defaults(func=cmd_replay)
@@ -385,12 +455,12 @@ def build_parser() -> argparse.ArgumentParser:
     ro.set_defaults(func=cmd_reoptimize)
 
     cs = sub.add_parser("calibrate-sic", help="regenerate the single image cover table (mission helper)")
-    cs.add_argument("--world"), cs.add_argument("--seed", type=int), cs.add_argument("--out")
+    cs.add_argument("--world"), cs.add_argument("--seed", type=ca.count), cs.add_argument("--out")
     cs.add_argument("--quick", action="store_true")
     cs.set_defaults(func=cmd_calibrate_sic)
 
     cc = sub.add_parser("calibrate-camera", help="estimate the camera mount tilt on the simulated robot")
-    cc.add_argument("--world"), cc.add_argument("--seed", type=int)
+    cc.add_argument("--world"), cc.add_argument("--seed", type=ca.count)
     cc.add_argument("--camera", choices=["ideal", "realistic"])
     cc.add_argument("--out", metavar="FILE", help="store the calibration as JSON (for `visnav run --camera-calibration`)")
     cc.set_defaults(func=cmd_calibrate_camera)
@@ -399,6 +469,16 @@ def build_parser() -> argparse.ArgumentParser:
     cf.add_argument("--defaults", action="store_true", help="every field with its default and a comment")
     cf.add_argument("--config", metavar="FILE", help="validate FILE and print the settings it gives")
     cf.set_defaults(func=cmd_config)
+    se = sub.add_parser("secure", help="generate credentials: CA, per-role certificates and passwords, Zenoh "
+                        "configs with a default-deny access-control list")
+    se.add_argument("action", choices=["init"])
+    se.add_argument("--dir", default="secure", help="output directory (default ./secure)")
+    se.add_argument("--router", default="tls/localhost:7447", type=ca.endpoint, metavar="ENDPOINT",
+                    help="where the router listens and the roles connect (default tls/localhost:7447)")
+    se.add_argument("--host", action="append", metavar="NAME",
+                    help="host name or IP the router's certificate names (repeatable; default localhost, 127.0.0.1)")
+    se.add_argument("--robot", metavar="ID", help="robot id the access-control list covers (default r1)")
+    se.set_defaults(func=cmd_secure)
     return p
 
 
@@ -415,10 +495,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
-        return int(args.func(args) or 0)
-    except ConfigError as e:
-        print(f"visnav: {e}", file=sys.stderr)
-        return 2
+        return ca.report_errors(f"visnav {args.command}", lambda: int(args.func(args) or 0), verbose=args.verbose)
+    finally:
+        from service.bus import close_open_buses
+
+        if close_open_buses():  # left open by a start-up that failed half way: it would hang the exit
+            log.debug("closed Zenoh sessions left open")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Driver node: executes commands on a robot and reports images, odometry and (sim only) truth.
 
-Commands (`visnav/<robot>/cmd`): MOVE/ROTATE/TRAVEL -> `robot.move` (the
+Commands (`visnav/<robot>/cmd`, accepted only from the planner that claimed the robot id, see
+`NodeBus.claim`; others are counted as `unknown_commander`): MOVE/ROTATE/TRAVEL -> `robot.move` (the
 thesis' rotate-then-travel step, seed slide 32) -> `Odometry` with the same
 command id on `odometry`, and the simulator's true pose on `truth/pose`
 (evaluation only: no node but the recorder and the evaluation reads it);
@@ -55,6 +56,8 @@ class DriverNode:
         self.publish_truth = publish_truth
         self.pose_index = 0
         self.stopped = False
+        self._planners: set[str] = set()
+        self._refused: set[str] = set()
         self._lock = threading.Lock()
         self._img = node.publisher("camera/image")  # streamed, may drop
         self._cap = node.publisher("camera/capture")  # answers to CAPTURE commands, reliable
@@ -63,6 +66,7 @@ class DriverNode:
         self._info = node.publisher("camera/info")
         self._targets = node.publisher("targets/image")
         self._status = node.publisher(f"status/{node.name}")
+        node.claim()
         node.subscribe("cmd", self._on_command, Command)
         node.queryable(SETUP_QUERYABLE, self._on_setup)
         self._send_truth()
@@ -99,7 +103,25 @@ class DriverNode:
                               command_id=command_id, format=fmt, width_px=int(img.shape[1]),
                               height_px=int(img.shape[0]), data=encode_image(img, fmt, self.jpeg_quality))
 
+    def _commander_ok(self, publisher: str) -> bool:
+        """Commands come from the planner that claimed this robot id (its liveliness token names its
+        publisher id); anything else (a stray peer, a replayed log) is refused and counted."""
+        if publisher in self._planners:
+            return True
+        if publisher not in self._refused:
+            self._planners |= {i.split("-", 1)[-1] for i in self.node.bus.instances("planner", timeout_s=0.5)}
+            if publisher in self._planners:
+                return True
+            self._refused.add(publisher)
+            log.warning("driver refuses commands from %s: not the planner of robot %s", publisher,
+                        self.node.bus.robot_id)
+        c = self.node.counters
+        c.rejected["unknown_commander"] = c.rejected.get("unknown_commander", 0) + 1
+        return False
+
     def _on_command(self, key: str, cmd: Command) -> None:
+        if not self._commander_ok(cmd.publisher):
+            return
         if cmd.kind is CommandKind.STOP:
             self.stopped = True
             self.status(NodeState.IDLE, "stopped")
@@ -133,7 +155,7 @@ class DriverNode:
         """Publish unsolicited images at `rate_hz` for `duration_s` (benchmarks); returns how many."""
         n, t0 = 0, time.perf_counter()
         period = 1.0 / rate_hz
-        while (t := time.perf_counter() - t0) < duration_s:
+        while time.perf_counter() - t0 < duration_s:
             self.capture_and_publish(0, fmt)
             n += 1
             time.sleep(max(0.0, n * period - (time.perf_counter() - t0)))

@@ -196,3 +196,247 @@ def test_graph_query_parameters_accept_both_separators(bus):
         ans = json.loads(replies[0].ok.payload.to_bytes())
         assert ans["path"]["ok"] is False and "table" in ans, sel
     est.close()
+
+
+# ------------------------------------------------------------------ hijack resistance
+def _own_listeners() -> list:
+    import os
+
+    import psutil
+
+    return [c.laddr for c in psutil.Process(os.getpid()).net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+
+
+def test_the_embedded_default_opens_no_port():
+    from service import cli
+
+    before = _own_listeners()
+    with Bus("r1"):
+        assert _own_listeners() == before
+    args = cli.build_parser().parse_args(["run", "--world", "small"])
+    assert cli.make_config(args, default_listen=()).bus.listen == ()
+
+
+def _fresh_estimator(bus):
+    from service.nodes.estimator import EstimatorNode
+
+    est = EstimatorNode(bus.node("estimator"), publish_estimates=False)
+    time.sleep(0.05)
+    return est
+
+
+def _anchor(pln_meas):
+    cov = np.diag([1e-6, 1e-6, 1e-7])
+    pln_meas.send(m.MeasurementMsg, pose_index=0, measurement=fm.PoseCoincidence(fm.robot(0), fm.REFERENCE, 0, 0, 0, cov))
+
+
+def test_graph_queries_never_change_the_edge_sets(bus):
+    est = _fresh_estimator(bus)
+    est.connected = {(1, 2)}
+    replies = list(bus.session.get(bus.key("graph?failed=1-2"), timeout=5.0))
+    assert len(replies) == 1 and replies[0].err is not None
+    err = json.loads(replies[0].err.payload.to_bytes())["error"]
+    assert "unknown parameter(s) failed" in err and "never change the graph" in err
+    assert est.connected == {(1, 2)} and est.failed == set()
+    # the planner states edge sets by publishing on its status topic; a query then waits for it
+    from service.nodes.estimator import EDGES_PHASE
+
+    st = bus.node("planner").publisher("status/planner")
+    st.send(m.NodeStatus, node="planner", state=m.NodeState.RUNNING, phase=EDGES_PHASE,
+            info={"connected": "1-3", "failed": "2-3", "edges_seq": 0})
+    json.loads(bus.query("graph", {"edges_seq": 0})[0])
+    assert est.connected == {(1, 3)} and est.failed == {(2, 3)}
+    est.close()
+
+
+@pytest.mark.parametrize("selector,expect", [("estimate?key=x1;seq=abc", "seq='abc' is not an integer"),
+                                             ("estimate?key=q7", "bad node key 'q7'"),
+                                             ("estimate?relative=t1", "want two keys"),
+                                             ("graph?from=a;to=2", "from='a' is not an integer")])
+def test_unparsable_query_parameters_get_an_error_reply(bus, selector, expect):
+    est = _fresh_estimator(bus)
+    replies = list(bus.session.get(bus.key(selector), timeout=5.0))
+    assert len(replies) == 1 and replies[0].err is not None
+    assert expect in json.loads(replies[0].err.payload.to_bytes())["error"]
+    assert est.node.counters.handler_errors == 0
+    est.close()
+
+
+def test_odometry_for_a_command_never_issued_is_refused_and_counted(bus, monkeypatch):
+    from service.nodes import estimator as estmod
+
+    monkeypatch.setattr(estmod, "BARRIER_TIMEOUT_S", 0.3)
+    est = _fresh_estimator(bus)
+    pln, drv, evil = bus.node("planner"), bus.node("driver"), bus.node("intruder")
+    time.sleep(0.05)
+    meas, cmd, odo, fake = (pln.publisher("meas/mission"), pln.publisher("cmd"), drv.publisher("odometry"),
+                            evil.publisher("odometry"))
+    _anchor(meas)
+    step = dict(beta_rad=0.0, sigma_beta_rad=0.01, sigma_dist_m=0.01)
+    fake.send(m.Odometry, command_id=77, from_index=0, dist_m=3.0, **step)  # no command 77 was issued
+    assert wait_until(lambda: est.node.counters.rejected.get("unknown_command") == 1)
+    cmd.send(m.Command, command_id=1, kind=m.CommandKind.MOVE, dist_m=0.5, meas_seq=0)
+    odo.send(m.Odometry, command_id=1, from_index=0, dist_m=0.5, **step)
+    assert wait_until(lambda: len(est.applied) == 2)
+    fake.send(m.Odometry, command_id=1, from_index=1, dist_m=3.0, **step)  # replays an id already used
+    assert wait_until(lambda: est.node.counters.rejected.get("reused_command") == 1)
+    cov = np.diag([1e-6, 1e-6, 1e-7])
+    evil.publisher("meas/evil").send(m.MeasurementMsg, pose_index=1,
+                                     measurement=fm.PosePrior(fm.robot(1), 9.0, 9.0, 0.0, cov))
+    assert wait_until(lambda: est.node.counters.rejected.get("unknown_source") == 1)
+    time.sleep(0.5)
+    assert [type(x).__name__ for x in est.applied] == ["PoseCoincidence", "OdometryStep"]
+    assert math.isclose(est.est.pose(fm.robot(1))[0][0], 0.5, abs_tol=1e-6)
+    est.close()
+
+
+def test_a_second_driver_for_one_robot_id_is_refused():
+    """Two systems with the same robot id joined over TCP: the second driver sees the first and refuses."""
+    from service.bus import DuplicateNodeError
+    from service.nodes.driver import DriverNode, make_sim_robot
+
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    robot = make_sim_robot("small")
+    with Bus("r1", BusSettings(listen=(ep,))) as a, Bus("r1", BusSettings(connect=(ep,))) as b:
+        DriverNode(a.node("driver"), robot)
+        time.sleep(0.3)
+        with pytest.raises(DuplicateNodeError, match="another driver is already running for robot r1"):
+            DriverNode(b.node("driver"), robot)
+        with Bus("r2", BusSettings(connect=(ep,))) as c:  # another robot id is another robot
+            DriverNode(c.node("driver"), robot)
+
+
+def test_a_back_end_failure_rebuilds_from_the_kept_measurements_and_goes_on(bus):
+    """An injected degenerate update (iSAM2's IndeterminantLinearSystem arrives as RuntimeError) does not stop
+    the node: it is refused and counted, the back end is rebuilt from the kept factors, later ones apply."""
+    from factors.estimator import Estimator
+    from service.nodes.estimator import EstimatorNode
+
+    class Flaky(Estimator):
+        transient_left = 1
+
+        def add(self, meas):
+            if isinstance(meas, fm.PosePrior) and meas.x_m == 42.0:
+                raise RuntimeError("Indeterminant linear system detected while working near variable x1")
+            if isinstance(meas, fm.PosePrior) and meas.x_m == 7.0 and Flaky.transient_left:
+                Flaky.transient_left -= 1  # fails once: the retry on the rebuilt back end takes it
+                raise RuntimeError("Indeterminant linear system detected while working near variable x0")
+            return super().add(meas)
+
+    est = EstimatorNode(bus.node("estimator"), estimator_factory=Flaky, publish_estimates=False)
+    pln = bus.node("planner")
+    time.sleep(0.05)
+    meas = pln.publisher("meas/mission")
+    cov = np.diag([1e-4, 1e-4, 1e-5])
+    send = lambda x: meas.send(m.MeasurementMsg, pose_index=0, measurement=x)  # noqa: E731
+    send(fm.PoseCoincidence(fm.robot(0), fm.REFERENCE, 0, 0, 0, cov))
+    send(fm.PosePrior(fm.robot(0), 42.0, 0.0, 0.0, cov))  # the degenerate one
+    send(fm.PoseCoincidence(fm.robot(0), fm.target(1), 0, 0, 0, cov))
+    send(fm.PosePrior(fm.target(2), 7.0, 0.0, 0.0, cov))  # a transient failure
+    assert wait_until(lambda: len(est.applied) == 3)
+    assert est.node.counters.rejected.get("estimator_failed") == 1 and est.rebuilds == 3
+    assert est.est.has(fm.target(1)) and abs(est.est.pose(fm.target(1))[0][0]) < 1e-6
+    assert abs(est.est.pose(fm.target(2))[0][0] - 7.0) < 1e-6
+    assert est.node.counters.handler_errors == 0
+    est.close()
+
+
+def test_planner_queries_retry_with_backoff_until_the_estimator_is_back(bus, caplog):
+    import logging
+    import threading
+
+    from service.nodes.estimator import EstimatorNode
+    from service.nodes.planner import BusMissionContext
+
+    ctx = BusMissionContext.__new__(BusMissionContext)  # the query path only (no driver needed)
+    ctx.node, ctx.timeout_s = bus.node("planner"), 0.3
+    ctx._meas = ctx.node.publisher("meas/mission")
+    box = {}
+    later = threading.Timer(1.0, lambda: box.setdefault("est", EstimatorNode(bus.node("estimator"))))
+    later.start()
+    try:
+        with caplog.at_level(logging.WARNING, logger="service.nodes.planner"):
+            ans = ctx._ask("estimate", {"key": "r0"})
+        assert ans["found"]
+        waits = [r.getMessage() for r in caplog.records if r.getMessage().startswith("waiting for the estimator")]
+        assert waits and waits[0].startswith("waiting for the estimator (estimate key=r0), retry 1/20")
+    finally:
+        later.join()
+        box["est"].close()
+
+
+def test_the_driver_obeys_only_the_planner_that_claimed_the_robot(bus):
+    from service.nodes.driver import DriverNode, make_sim_robot
+    from service.nodes.planner import PlannerNode
+
+    drv = DriverNode(bus.node("driver"), make_sim_robot("small"))
+    time.sleep(0.05)
+    evil = bus.node("intruder").publisher("cmd")
+    for kind in (m.CommandKind.ROTATE, m.CommandKind.RELOCATE):
+        evil.send(m.Command, command_id=5, kind=kind, beta_rad=1.0, x_m=1.0, y_m=1.0)
+    assert wait_until(lambda: drv.node.counters.rejected.get("unknown_commander") == 2)
+    assert drv.pose_index == 0
+    planner = PlannerNode(bus.node("planner"), timeout_s=10, wait_for=("driver",))
+    planner.ctx.move(0.3, 0.0)  # the claimed planner is obeyed
+    assert drv.pose_index == 1
+
+
+def test_a_driver_that_appears_later_with_an_older_claim_stops_the_newer_one():
+    """The link comes up after both claimed (zenoh.open does not wait for it): the newer driver sees the
+    older claim arrive, records the conflict and stops taking commands."""
+    import socket
+
+    from service.nodes.driver import DriverNode, make_sim_robot
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    with Bus("r1", BusSettings(connect=(ep,))) as b:
+        newer = DriverNode(b.node("driver"), make_sim_robot("small"))  # nobody there yet: the claim holds
+        stopped = []
+        newer.node.on_conflict = stopped.append
+        with Bus("r1", BusSettings(listen=(ep,))) as a:
+            older = a.session.liveliness().declare_token(a.key("alive/driver/1-driver-older"))
+            assert wait_until(lambda: stopped != [], 10)
+            assert "another driver (driver-older) for robot r1 was here first" in newer.node.conflict
+            older.undeclare()
+
+
+def test_a_goto_query_with_a_bad_seed_gets_an_error_reply(bus):
+    from service.nodes.planner import PlannerNode
+
+    class NoSetup(PlannerNode):  # the queryable only: no driver, no estimator
+        def __init__(self, node):
+            from service.messages import GOTO_QUERYABLE
+
+            self.node = node
+            node.queryable(GOTO_QUERYABLE, self._on_goto)
+
+    NoSetup(bus.node("planner"))
+    time.sleep(0.05)
+    replies = list(bus.session.get(bus.key("goto?target=2;seed=abc"), timeout=5.0))
+    assert len(replies) == 1 and replies[0].err is not None
+    assert "integer seed" in json.loads(replies[0].err.payload.to_bytes())["error"]
+
+
+def test_odometry_from_anyone_but_the_claimed_driver_is_refused(bus, monkeypatch):
+    """An intruder that sniffs a real command id and answers before the driver does is refused."""
+    from service.nodes import estimator as estmod
+    from service.nodes.driver import DriverNode, make_sim_robot
+
+    monkeypatch.setattr(estmod, "BARRIER_TIMEOUT_S", 0.3)
+    est = _fresh_estimator(bus)
+    drv = DriverNode(bus.node("driver"), make_sim_robot("small"))
+    pln, evil = bus.node("planner"), bus.node("intruder")
+    time.sleep(0.05)
+    _anchor(pln.publisher("meas/mission"))
+    pln.publisher("cmd").send(m.Command, command_id=1, kind=m.CommandKind.MOVE, dist_m=0.5, meas_seq=0)
+    evil.publisher("odometry").send(m.Odometry, command_id=1, from_index=0, beta_rad=0.0, dist_m=3.0,
+                                    sigma_beta_rad=0.01, sigma_dist_m=0.01)
+    assert wait_until(lambda: est.node.counters.rejected.get("unknown_driver") == 1)
+    assert drv.pose_index == 0 and [type(x).__name__ for x in est.applied] == ["PoseCoincidence"]
+    est.close()
