@@ -92,12 +92,9 @@ def _start_live(args: argparse.Namespace, cfg: ServiceConfig, command: str):
     """The `--foxglove [HOST:PORT]` server, or None; a bad address or a taken port exits with one line."""
     if getattr(args, "foxglove", None) is None:
         return None
-    from service.live.server import LiveAddressError, LiveServer, parse_address
+    from service.live.server import LiveServer, parse_address
 
-    try:
-        live = LiveServer(*parse_address(args.foxglove), robot_id=cfg.robot_id)
-    except LiveAddressError as e:
-        raise SystemExit(f"visnav {command}: {e}")
+    live = LiveServer(*parse_address(args.foxglove), robot_id=cfg.robot_id)  # LiveAddressError: one line, exit 2
     print(f"foxglove: {live.url}", file=sys.stderr, flush=True)
     return live
 
@@ -266,7 +263,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
     if not Path(args.log).is_file():
-        raise SystemExit(f"visnav replay: log {args.log} does not exist")
+        raise ca.InputError(f"log {args.log} does not exist")
     live = _start_live(args, cfg, "replay")
     try:
         with Bus(cfg.robot_id, cfg.bus) as bus:
@@ -291,13 +288,10 @@ def cmd_layout(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from service.live.log_report import LogReportError, report_from_log
+    from service.live.log_report import report_from_log
 
     logging.getLogger("service.mcap_log").setLevel(logging.ERROR)  # the truncation is said once, below
-    try:
-        rep = report_from_log(args.log, args.out)
-    except (LogReportError, FileNotFoundError) as e:
-        raise SystemExit(f"visnav report: {e}")
+    rep = report_from_log(args.log, args.out)  # LogReportError, FileNotFoundError: one line, exit 2
     if rep.truncated:
         print(f"log truncated after {rep.n_messages} messages", file=sys.stderr)
     print(f"report: {rep.report_path}")

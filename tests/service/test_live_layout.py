@@ -28,10 +28,9 @@ def test_layout_prints_valid_json_naming_published_topics(capsys):
     assert placed == set(panels)
 
 
-def test_a_bad_foxglove_address_is_one_line(tmp_path):
-    import pytest
-
+def test_a_bad_foxglove_address_is_one_line(tmp_path, capsys):
     log = tmp_path / "run.mcap"
     log.write_bytes(b"")
-    with pytest.raises(SystemExit, match=r"^visnav replay: --foxglove 'here:there': the port must be a number"):
-        main(["replay", str(log), "--foxglove", "here:there"])
+    assert main(["replay", str(log), "--foxglove", "here:there"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("visnav replay: --foxglove 'here:there': the port must be a number") and err.count("\n") == 1

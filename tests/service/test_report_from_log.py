@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -57,13 +58,14 @@ def test_truncated_log_gives_a_report_and_says_so_once(scripted_log, tmp_path, c
     assert met["log_truncated_after_messages"] == n
 
 
-def test_unreadable_logs_fail_with_one_line(tmp_path, scripted_log):
-    with pytest.raises(SystemExit, match=r"visnav report: log .*nope.mcap does not exist"):
-        main(["report", str(tmp_path / "nope.mcap")])
+def test_unreadable_logs_fail_with_one_line(tmp_path, scripted_log, capsys):
+    assert main(["report", str(tmp_path / "nope.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert re.fullmatch(r"visnav report: log .*nope.mcap does not exist\n", err), err
     head = tmp_path / "head.mcap"
     head.write_bytes(scripted_log.read_bytes()[:40])  # the magic and part of the header: no message
-    with pytest.raises(SystemExit, match="visnav report: the log holds no complete message"):
-        main(["report", str(head)])
+    assert main(["report", str(head)]) == 2
+    assert capsys.readouterr().err == "visnav report: the log holds no complete message\n"
 
 
 def test_room_map_in_the_log_comes_back_in_the_report(tmp_path):

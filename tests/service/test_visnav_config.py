@@ -148,7 +148,7 @@ def test_cli_config_prints_defaults_and_refuses_a_bad_file(tmp_path, capsys):
     p.write_text("[mission]\nmax_stop = 3\n")
     assert cli.main(["config", "--config", str(p)]) == 2
     err = capsys.readouterr().err
-    assert err == "visnav: unknown key mission.max_stop (did you mean max_stops?)\n"
+    assert err == "visnav config: unknown key mission.max_stop (did you mean max_stops?)\n"
     p.write_text("[mission]\nmax_stops = 3\n")
     assert cli.main(["config", "--config", str(p)]) == 0
     assert tomllib.loads(capsys.readouterr().out)["mission"]["max_stops"] == 3
