@@ -27,7 +27,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Mapping
 
 import cv2
@@ -133,7 +133,8 @@ def relpose_between(camera: PinholeCamera, fa: Features, fb: Features, matches: 
     m = match(fa, fb, ratio=ratio) if matches is None else matches
     if len(m) == 0:
         return m, invalid("no matches")
-    config = (RelPoseConfig(focal_px=float(camera.fx_px)) if config is None else config).for_camera(camera)
+    # with a camera the focal length is the camera's (a config's focal_px is for rays-only calls)
+    config = replace(config or RelPoseConfig(), focal_px=float(camera.fx_px)).for_camera(camera)
     pa, pb = m.points(fa, fb)
     return m, estimate_relpose(camera.pixels_to_ideal_rays(pa), camera.pixels_to_ideal_rays(pb), config=config,
                                focal_px=camera.fx_px, noise_scale=m.noise_scale(fa, fb))

@@ -52,6 +52,19 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", metavar="ID", help="robot id: key expressions visnav/<ID>/... (default r1)")
 
 
+def load_layers(args: argparse.Namespace):
+    """The whole `visnav.toml` of `--config` (front end, mission, estimator sections) as a `VisnavConfig`;
+    None without a file or for a service-only file (the shipped defaults then)."""
+    path = getattr(args, "config", None)
+    if not path:
+        return None
+    from service.config import VISNAV_SECTIONS
+    from service.visnav_config import config_from_tables, read_toml
+
+    data = read_toml(path)
+    return config_from_tables(data) if any(k in VISNAV_SECTIONS for k in data) else None
+
+
 def make_config(args: argparse.Namespace, default_listen: tuple[str, ...] = (),
                 default_connect: tuple[str, ...] = (), default_role: str = "operator") -> ServiceConfig:
     """Config file, then command-line overrides; bus endpoints default per command."""
@@ -139,7 +152,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         with interrupt_on_signals() as interrupts:
             out = run_all(cfg, mission=args.mission, nav_trials=args.nav_trials, run_dir=run_dir,
-                          on_progress=progress, serve=args.serve, live=live, on_nodes=on_nodes)
+                          on_progress=progress, serve=args.serve, live=live, on_nodes=on_nodes,
+                          layers=load_layers(args))
         g = out.summary.get("graph")
         if g:
             from factors.graph import TargetGraph
@@ -194,7 +208,7 @@ def cmd_node(args: argparse.Namespace) -> int:
     try:  # a signal during the planner's mission stops it cleanly; once serving, node_main's own handler ends it
         with interrupt_on_signals():
             return node_main(args.name, cfg, log_path=args.log, resume_log=args.resume, mission=args.mission,
-                             result_path=args.result)
+                             result_path=args.result, layers=load_layers(args))
     except MissionInterrupted as e:
         print(f"visnav node {args.name}: {e.signal_name}: stopped", file=sys.stderr)
         return e.exit_code

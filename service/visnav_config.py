@@ -76,6 +76,24 @@ def load_config(path: str | Path | None = None) -> VisnavConfig:
     return config_from_tables(read_toml(path))
 
 
+def mission_config(layers: VisnavConfig, seed: int) -> MissionConfig:
+    """The mission's settings from the file: `[mission]` with the run's seed, and the front end's
+    sections (`[frontend.relpose]`, `[frontend.homing]`, `[frontend.target_match]`) in the mission's
+    slots. A section left at its defaults stays None there, so the shipped behaviour is unchanged
+    (e.g. the relative pose then takes each camera's own focal length)."""
+    if layers.mission.seed not in (0, seed):
+        raise ConfigError(f"mission.seed ({layers.mission.seed}) is the run's seed: set it with --seed or "
+                          "service.sim.seed")
+    fe = layers.frontend
+    relpose = None if fe.relpose == RelPoseConfig() else fe.relpose
+    homing = fe.homing
+    if relpose is not None and homing.relpose_config is None:
+        homing = dataclasses.replace(homing, relpose_config=relpose)
+    return dataclasses.replace(layers.mission, seed=seed, relpose=relpose,
+                               homing=None if homing == HomingConfig() else homing,
+                               target_thresholds=None if fe.target_match == TargetThresholds() else fe.target_match)
+
+
 def to_toml(config: VisnavConfig | None = None) -> str:
     """`config` (default: the defaults) as a complete `visnav.toml`, a comment above every field."""
     lines = ["# visnav.toml: every key is optional; a missing key keeps the default shown here.",

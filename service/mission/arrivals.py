@@ -19,9 +19,10 @@ from visnav.se2 import wrap_angle
 log = logging.getLogger(__name__)
 
 
-def known_matcher(known: dict[int, tuple[NodeKey, Features]], camera) -> TargetMatcher:
+def known_matcher(known: dict[int, tuple[NodeKey, Features]], camera, thresholds=None,
+                  relpose_config=None) -> TargetMatcher:
     """The `TargetMatcher` of `ArrivalsMixin.scan_and_home` over known poses' images (id -> (node, features))."""
-    return TargetMatcher({i: f for i, (_, f) in known.items()}, camera)
+    return TargetMatcher({i: f for i, (_, f) in known.items()}, camera, thresholds, relpose_config)
 
 
 class ArrivalsMixin:
@@ -101,7 +102,8 @@ class ArrivalsMixin:
                 known.update({t: (target(t), f) for t, f in self.target_features.items()
                               if self.ctx.estimate(target(t)) is not None})
                 self.ctx.progress("recover")
-                got = self.scan_and_home(known, known_matcher(known, self.ctx.camera), HomingKind.RECOVER)
+                got = self.scan_and_home(known, known_matcher(known, self.ctx.camera, self.cfg.target_thresholds,
+                                                                   self.cfg.relpose), HomingKind.RECOVER)
                 log.info("reference not reached: relocalised on %s", "nothing" if got is None else
                          ("the reference" if got == -1 else f"target {got}"))
                 if got == -1:

@@ -42,6 +42,8 @@ class MissionConfig:
     planner: Planner = Planner.OURS
     room: RoomEstimationConfig = field(default_factory=RoomEstimationConfig)
     homing: Any = None
+    relpose: Any = None
+    target_thresholds: Any = None
     sic_path: str | None = None
     candidate_spacing_m: float = 0.5
     stop_cost_m: float = 1.5

@@ -67,7 +67,7 @@ class DriveMixin:
         if phase not in self.cfg.measured_drives:
             self.vo = None
         elif self.vo is None:
-            self.vo = VisualOdometer(self.ctx, self.drv, self.cfg.visual_odometry)
+            self.vo = VisualOdometer(self.ctx, self.drv, self.cfg.visual_odometry, self.cfg.relpose)
 
     def _move(self, beta_rad: float, dist_m: float):
         return (self.vo or self.drv).move(beta_rad, dist_m)

@@ -34,7 +34,7 @@ class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStag
         self.ref_features: Features | None = None
         self.ref_image: np.ndarray | None = None
         self.target_features = {int(k): extract(v) for k, v in ctx.target_images.items()}
-        self.matcher = TargetMatcher(self.target_features, ctx.camera)
+        self.matcher = TargetMatcher(self.target_features, ctx.camera, config.target_thresholds, config.relpose)
         self.homings: list[HomingEvent] = []
         self.detections: list[Detection] = []
         self.stops: list[StopPlan] = []
@@ -43,6 +43,6 @@ class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStag
         self.scans_done = 0
         self.pending_room_pairs: list = []
         """stereo pairs of room-estimation scans not yet tried on the targets (`use_room_images`)."""
-        self.reloc = StopRelocaliser(ctx, config.reloc)
+        self.reloc = StopRelocaliser(ctx, config.reloc, config.relpose)
         self.vo: VisualOdometer | None = None
         """set: drives go through it (turns and legs measured by vision), else plain odometry."""

@@ -102,9 +102,10 @@ class StopRelocaliser:
     Stop images localised well enough become keyframes themselves.
     """
 
-    def __init__(self, ctx, config: RelocConfig | None = None):
+    def __init__(self, ctx, config: RelocConfig | None = None, relpose_config=None):
         self.ctx = ctx
         self.cfg = config or RelocConfig()
+        self.relpose_config = relpose_config
         self.keyframes: list[Keyframe] = []
         self.reports: list[RelocReport] = []
 
@@ -118,7 +119,7 @@ class StopRelocaliser:
 
     def _relpose(self, fa: Features, fb: Features):
         try:
-            _, rel = relpose_between(self.ctx.camera, fa, fb)
+            _, rel = relpose_between(self.ctx.camera, fa, fb, config=self.relpose_config)
         except Exception as e:  # noqa: BLE001 - no relative pose is no measurement, never a crashed mission
             log.debug("relocalisation relpose failed: %s", e)
             return None

@@ -63,7 +63,7 @@ def _add_relpose(ctx, a: NodeKey, b: NodeKey, rel, use_bearing: bool, source: Me
         log.debug("relative pose %s->%s not added: %s", a, b, e)
 
 
-def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scans=()) -> RoomEstimate:
+def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scans=(), relpose_config=None) -> RoomEstimate:
     """Drive the 12 stereo pairs (slide 24) and build the RoomMap in the reference frame.
 
     The context's estimates must already be anchored (reference prior added).
@@ -94,7 +94,7 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
         images += 1
         fa = extract(img_a)
         if prev is not None:
-            rel = rotation_only(ctx.camera, prev[1], fa)
+            rel = rotation_only(ctx.camera, prev[1], fa, relpose_config)
             if rel is not None and abs(wrap_angle(rel.dtheta_rad - step)) < math.radians(15):
                 # the two views are a few cm apart: the full planar motion, so the rotation is not biased
                 # (the azimuth shift of a pure rotation is, by the cm of baseline: bench/heading_links.py);
@@ -116,7 +116,7 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
         n_m = 0
         rays = None
         if baseline > 0:
-            pts_b, n_m, rel, rays = triangulate_pair_full(ctx.camera, fa, fb, baseline, cfg)
+            pts_b, n_m, rel, rays = triangulate_pair_full(ctx.camera, fa, fb, baseline, cfg, relpose_config=relpose_config)
             sol = usable_relpose(rel)
             if sol is not None and abs(abs(sol.bearing_rad) - math.pi / 2) < math.radians(25):
                 _add_relpose(ctx, key_a, key_b, sol, use_bearing=True, source=MeasurementSource.ROOM_SCAN_STEREO)
@@ -134,7 +134,7 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
         pairs.append(StereoPair(key_a, key_b, head_a, pts_b, n_m, len(fa), img_a, fa))
     # close the circle: the last heading image against the first
     if prev is not None and first is not None and prev[0] != first[0]:
-        rel = rotation_only(ctx.camera, prev[1], first[1])
+        rel = rotation_only(ctx.camera, prev[1], first[1], relpose_config)
         if rel is not None and abs(wrap_angle(rel.dtheta_rad - step)) < math.radians(25):
             _add_relpose(ctx, prev[0], first[0], rel, use_bearing=False,
                          source=MeasurementSource.ROOM_SCAN_HEADING_LINK)
@@ -142,7 +142,7 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
     if first is not None:
         f_end = extract(ctx.capture())
         images += 1
-        rel = rotation_only(ctx.camera, f_end, first[1])
+        rel = rotation_only(ctx.camera, f_end, first[1], relpose_config)
         if rel is not None and abs(wrap_angle(rel.dtheta_rad)) < math.radians(45):
             _add_relpose(ctx, ctx.pose_key, first[0], rel, use_bearing=False,
                          source=MeasurementSource.ROOM_SCAN_HEADING_LINK)

@@ -80,7 +80,7 @@ def triangulate_pair(camera, fa: Features, fb: Features, baseline_m: float, conf
 
 
 def triangulate_pair_full(camera, fa: Features, fb: Features, baseline_m: float, config: RoomEstimationConfig,
-                           side_sign: float = 1.0):
+                           side_sign: float = 1.0, relpose_config=None):
     """`triangulate_pair` plus the matched rays and whether the image rotation was usable (for a rescue)."""
     m = match(fa, fb, ratio=0.8)
     if len(m) < 8:
@@ -93,7 +93,7 @@ def triangulate_pair_full(camera, fa: Features, fb: Features, baseline_m: float,
     rel = None
     usable = False
     try:
-        rel = estimate_relpose(ra, rb)
+        rel = estimate_relpose(ra, rb, config=relpose_config)
         # "ambiguous" (one wall plane, two near-identical planar motions) still fixes the rotation
         sol = usable_relpose(rel)
         if sol is not None and abs(sol.dtheta_rad) < math.radians(10):
@@ -196,10 +196,10 @@ def usable_relpose(rel) -> RelativePoseEstimate | PlanarAlternative | None:
     return sol
 
 
-def rotation_only(camera, fa: Features, fb: Features):
+def rotation_only(camera, fa: Features, fb: Features, relpose_config=None):
     """Relative rotation between two images from the same position (consecutive headings), or None."""
     try:
-        _, rel = relpose_between(camera, fa, fb)
+        _, rel = relpose_between(camera, fa, fb, config=relpose_config)
     except Exception as e:  # noqa: BLE001
         log.debug("rotation estimate failed: %s", e)
         return None

@@ -103,10 +103,11 @@ class VisualOdometer:
     The image at the current pose is kept, so consecutive moves share it.
     """
 
-    def __init__(self, ctx, drv, config: VisualOdometryConfig | None = None):
+    def __init__(self, ctx, drv, config: VisualOdometryConfig | None = None, relpose_config=None):
         self.ctx = ctx
         self.drv = drv
         self.cfg = config or VisualOdometryConfig()
+        self.relpose_config = relpose_config
         self.counts = VisualOdometryCounts()
         self._last: tuple[NodeKey, np.ndarray, Features, bool] | None = None
         """(pose key, image, its features, at full resolution) of the latest image."""
@@ -178,7 +179,7 @@ class VisualOdometer:
         """
         c = self.cfg
         try:
-            _, rel = relpose_between(self.ctx.camera, fa, fb)
+            _, rel = relpose_between(self.ctx.camera, fa, fb, config=self.relpose_config)
         except Exception as e:  # noqa: BLE001 - no relative pose is no measurement
             log.debug("leg %s->%s: relative pose failed: %s", ka, kb, e)
             return

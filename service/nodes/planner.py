@@ -256,6 +256,7 @@ class PlannerNode:
             raise BusError(f"nodes {sorted(set(wait_for) - node.bus.alive())} are not up after {timeout_s} s")
         self.ctx = BusMissionContext(node, timeout_s, on_progress)
         self.mission_result = None
+        self.mission_config = None
         self.room = None
         self._nav_lock = threading.Lock()
         self._goto_pub = node.publisher("goto/result")
@@ -272,7 +273,8 @@ class PlannerNode:
                 return self.mission_result
             from service.mission.mission import MissionConfig, run_mission
 
-            self.mission_result = run_mission(self.ctx, mission_config or MissionConfig())
+            self.mission_config = mission_config or MissionConfig()
+            self.mission_result = run_mission(self.ctx, self.mission_config)
             self.room = getattr(self.mission_result, "room", None)
             return self.mission_result
 
@@ -318,7 +320,8 @@ class PlannerNode:
         with self._nav_lock:
             try:
                 graph = self.ctx.target_graph()
-                res = navigate_to(self.ctx, graph, int(target_id), room=self.room, seed=seed)
+                homing = getattr(self.mission_config, "homing", None)  # the run's [frontend.homing]
+                res = navigate_to(self.ctx, graph, int(target_id), room=self.room, homing_config=homing, seed=seed)
                 pose = res.final_pose or (0.0, 0.0, 0.0)
                 fields = dict(target_id=int(target_id), success=bool(res.success), path=tuple(res.path),
                               x_m=float(pose[0]), y_m=float(pose[1]), theta_rad=float(pose[2]), reason=res.reason)

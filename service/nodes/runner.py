@@ -66,7 +66,8 @@ class Nodes:
 
 def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_path: Path | None = None,
                 resume_log: str | None = None, frontend_compute: str = "thread", robot: Any = None,
-                on_progress: Callable[[str, dict], None] | None = None, collect_truth: bool = False) -> Nodes:
+                on_progress: Callable[[str, dict], None] | None = None, collect_truth: bool = False,
+                layers: Any = None) -> Nodes:
     """Start `names` (subset of NODE_NAMES; the planner last, it waits for the driver and the estimator)."""
     from service.nodes.driver import DriverNode, make_sim_robot
     from service.nodes.estimator import EstimatorNode
@@ -88,7 +89,8 @@ def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_pat
                                       metadata={"config": json.dumps(config_to_dict(config))})
         time.sleep(0.05)
     if "estimator" in names:
-        nodes.estimator = EstimatorNode(bus.node("estimator"), resume_log=resume_log)
+        nodes.estimator = EstimatorNode(bus.node("estimator"), estimator_factory=_estimator_factory(layers),
+                                        resume_log=resume_log)
     if "frontend" in names:
         nodes.frontend = FrontendNode(bus.node("frontend"), compute=frontend_compute)
     if "driver" in names:
@@ -114,18 +116,19 @@ def _wait_for_signal(stop: threading.Event | None = None) -> None:
 
 
 def node_main(name: str, config_dict: dict, log_path: str | None = None, resume_log: str | None = None,
-              mission: str = "none", ready: Any = None, stop: Any = None, result_path: str | None = None) -> int:
+              mission: str = "none", ready: Any = None, stop: Any = None, result_path: str | None = None,
+              layers: Any = None) -> int:
     """Run one node in this process until SIGINT/SIGTERM (or `stop` is set). The planner runs `mission`
     ("full", "scripted" or "none") first, writes a summary to `result_path`, then serves `goto`."""
     config = config_from_dict(config_dict) if isinstance(config_dict, dict) else config_dict
     bus = Bus(config.robot_id, config.bus)
     nodes = start_nodes(bus, config, (name,), Path(log_path) if log_path else None, resume_log,
-                        frontend_compute="process" if name == "frontend" else "thread")
+                        frontend_compute="process" if name == "frontend" else "thread", layers=layers)
     try:
         if ready is not None:
             ready.set()
         if name == "planner" and mission != "none":
-            result = nodes.planner.run(mission)
+            result = nodes.planner.run(mission, _mission_config(config, layers))
             if result_path:
                 Path(result_path).write_text(json.dumps(mission_summary(result), indent=2))
         _wait_for_signal(stop)
@@ -169,7 +172,7 @@ class RunOutcome:
 def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, run_dir: Path | None = None,
             on_progress: Callable[[str, dict], None] | None = None, serve: bool = False, keep_open: bool = False,
             report: bool = True, frontend_compute: str = "process", live: Any = None,
-            on_nodes: Callable[[Nodes], None] | None = None) -> RunOutcome:
+            on_nodes: Callable[[Nodes], None] | None = None, layers: Any = None) -> RunOutcome:
     """`visnav run`: every node in this process on one embedded session; mission, optional navigation
     trials (the robot relocated to random free poses: evaluation only), report, then (serve) keep serving
     the graph and goto requests until SIGINT. `frontend_compute="process"` (default) puts the front end's
@@ -181,7 +184,7 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
     t0 = time.perf_counter()
     bus = Bus(config.robot_id, config.bus)
     nodes = start_nodes(bus, config, NODE_NAMES, run_dir / "run.mcap", on_progress=on_progress,
-                        collect_truth=True, frontend_compute=frontend_compute)
+                        collect_truth=True, frontend_compute=frontend_compute, layers=layers)
     if live is not None:
         live.attach(bus.node("live"))
     if on_nodes is not None:
@@ -192,7 +195,7 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
             nodes.planner.calibrate()
         # evaluation only: the reference is anchored where the mission starts, after any calibration turns
         nodes.reference_truth = tuple(float(v) for v in nodes.robot.true_pose)
-        result = nodes.planner.run(mission, _mission_config(config))
+        result = nodes.planner.run(mission, _mission_config(config, layers))
         if getattr(result, "room", None) is not None:
             publish_room_map(nodes, result.room, result.coverage_xy_fraction, live)
         nav = _nav_trials(nodes, config, nav_trials) if nav_trials and mission == "full" else []
@@ -232,12 +235,19 @@ def publish_room_map(nodes: Nodes, room: Any, coverage_xy_fraction: Any, live: A
             live.publish_json(suffix, schema, msg, stamp)
 
 
-def _mission_config(config: ServiceConfig):
-    try:
-        from service.mission.mission import MissionConfig
-    except ImportError:
-        return None
-    return MissionConfig(seed=config.sim.seed)
+def _estimator_factory(layers: Any = None) -> Callable[[], Any]:
+    """The back end for the estimator node: `[estimator]` of the file (`VisnavConfig.estimator`) if given."""
+    from factors.estimator import Estimator
+
+    est_config = getattr(layers, "estimator", None)
+    return lambda: Estimator(est_config)
+
+
+def _mission_config(config: ServiceConfig, layers: Any = None):
+    """`MissionConfig` for this run: the file's sections (`service.visnav_config.VisnavConfig`) if given."""
+    from service.visnav_config import VisnavConfig, mission_config
+
+    return mission_config(layers or VisnavConfig(), config.sim.seed)
 
 
 def _free_pose(robot: Any, rng) -> tuple[float, float, float]:

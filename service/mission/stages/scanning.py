@@ -33,7 +33,7 @@ class RoomScanStage:
                                      covariance=np.diag([1e-8, 1e-8, 1e-10])))
 
     def estimate_room(self):
-        est = estimate_room(CountedContext(self.ctx, self.drv), self.cfg.room)
+        est = estimate_room(CountedContext(self.ctx, self.drv), self.cfg.room, relpose_config=self.cfg.relpose)
         return self.adopt_room(est)
 
     def adopt_room(self, est):
@@ -108,7 +108,8 @@ class RoomScanStage:
             return False
         p = pose_estimate(self.ctx)
         self.scan_origins.append((float(p[0]), float(p[1])))  # never this frontier again, mapped or not
-        est = estimate_room(CountedContext(self.ctx, self.drv), self.cfg.room, previous_scans=self.scans)
+        est = estimate_room(CountedContext(self.ctx, self.drv), self.cfg.room, previous_scans=self.scans,
+                            relpose_config=self.cfg.relpose)
         self.scan_origins[-1] = est.origin_xy
         self.pending_room_pairs.append((est.origin_xy, est.pairs))
         self.scans.append((est.origin_xy, est.points_w))
