@@ -32,7 +32,7 @@ from service.sim.textures import PROCEDURAL_KINDS
 log = logging.getLogger(__name__)
 
 WORLDS_DIR = Path(__file__).resolve().parent.parent / "worlds"
-SHIPPED_WORLDS = ("room", "two_rooms", "small")
+SHIPPED_WORLDS = ("room", "two_rooms", "small", "l_room", "three_rooms", "corridor", "cluttered")
 CLOSE_TOL_M = 1e-9
 DOOR_ON_WALL_TOL_M = 1e-6
 
@@ -715,7 +715,7 @@ def load_world(path: str | Path) -> World:
 
 
 def shipped_world_path(name: str) -> Path:
-    """Path of a world shipped with the package: one of `SHIPPED_WORLDS` ("room", "two_rooms", "small")."""
+    """Path of a world shipped with the package: one of `SHIPPED_WORLDS` (service/worlds/FORMAT.md lists them)."""
     if name not in SHIPPED_WORLDS:
         raise ValueError(f"unknown shipped world {name!r}; expected one of {', '.join(SHIPPED_WORLDS)}")
     return WORLDS_DIR / f"{name}.toml"

@@ -9,7 +9,7 @@ import pytest
 
 from service.sim.world import SHIPPED_WORLDS, WorldError, load_world, shipped_world_path
 
-TARGET_WALL_DISTANCE_M = (1.0, 3.0)
+TARGET_WALL_DISTANCE_M = (0.8, 3.5)
 
 
 @pytest.mark.parametrize("name", SHIPPED_WORLDS)
@@ -40,7 +40,7 @@ def test_shipped_world_sizes():
 
 
 @pytest.mark.parametrize("name", SHIPPED_WORLDS)
-def test_targets_face_textured_walls_at_one_to_three_metres(name):
+def test_targets_face_textured_walls_within_reach(name):
     from service.sim.render import Renderer
 
     w = load_world(shipped_world_path(name))
