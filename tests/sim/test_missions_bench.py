@@ -10,7 +10,7 @@ import textwrap
 import pytest
 
 sys.path.insert(0, "bench")
-import missions  # noqa: E402
+import missions
 
 FAKE_RUN = textwrap.dedent("""
     import json, sys, pathlib
