@@ -22,7 +22,7 @@ NEW_WORLDS = ("l_room", "three_rooms", "corridor", "cluttered")
 DOOR_WIDTH_M = (0.9, 1.4)
 TARGET_DEPTH_M = (0.8, 3.5)
 MIN_IMAGE_STD_DN = 15.0
-GRID_M = 0.05
+GRID_M = 0.1
 BACK_OFF_M = 0.3
 NARROW_PASSAGE_M = 0.9
 
