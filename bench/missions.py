@@ -14,7 +14,8 @@ search, graph, navigation, estimate) and the reason (the mission's reason, the m
 failed edges and trials, or the tail of stderr for a crash).
 
 Summary keys: the unprefixed `runs`, `runs_ok`, `mission_success_rate` (= runs_ok / runs),
-`edges_ok_rate` (edges ok / edges over finished runs), `nav_success_rate` (successes / requested trials;
+`edges_ok_rate` (edges ok / edges over the runs that wrote result keys, a run killed after its report
+included), `nav_success_rate` (successes / requested trials;
 a run that crashed or never navigated counts its trials as failed), `target_pos_err_m_median` and
 `target_nees_median` (medians of the finished runs' medians) are over the ideal-camera runs; the same
 keys prefixed `realistic_` over the realistic-camera runs. `runs_all`, `runs_ok_all`, `wall_s_median`
@@ -57,6 +58,7 @@ POLL_S = 0.5
 STDERR_TAIL_LINES = 6
 PROGRESS_RE = re.compile(r"^\[([a-z0-9-]+)\]")
 NAV_TRIAL_RE = re.compile(r"^\[nav-trial\] trial=(\d+) target=(\d+) success=(True|False)")
+TARGETS_RE = re.compile(r"targets_found=(\d+) targets_total=(\d+)")
 LOG_PROBLEM_RE = re.compile(r" (WARNING|ERROR|CRITICAL) ")
 
 
@@ -140,7 +142,9 @@ def _diagnose(res: RunResult, summary: dict | None, stdout: str, stderr: str, ti
               timeout_s: float, missing: list[int], nav_fail: list[str]) -> tuple[str, str]:
     """(failing phase, reason) of a run that is not ok: the first failure in mission order."""
     if timed_out:
-        return res.last_progress or "start", f"timeout after {timeout_s:.0f} s (last progress: {res.last_progress})"
+        found = [m for ln in stdout.splitlines() if (m := TARGETS_RE.search(ln))]
+        seen = f"; {found[-1].group(1)}/{found[-1].group(2)} targets found" if found else ""
+        return res.last_progress or "start", f"timeout after {timeout_s:.0f} s (last progress: {res.last_progress}{seen})"
     if res.exit_code != 0 or res.targets_total is None:
         tail = [ln for ln in stderr.strip().splitlines() if ln.strip()][-STDERR_TAIL_LINES:]
         err = next((ln for ln in reversed(tail) if not ln.startswith(" ")), tail[-1] if tail else "no stderr")
@@ -176,7 +180,8 @@ def run_one(spec: RunSpec, work: Path, timeout_s: float) -> RunResult:
     wall_s = time.perf_counter() - t0
     stdout = (out_dir / "stdout.txt").read_text(errors="replace")
     stderr = (out_dir / "stderr.txt").read_text(errors="replace")
-    metrics = _read_json(out_dir / "result.json") if code == 0 else None
+    # a run killed after its report keeps the report's copy of the result keys
+    metrics = _read_json(out_dir / "result.json") or _read_json(out_dir / "run" / "result.json")
     summary = _read_json(out_dir / "run" / "summary.json")
     phases = [m.group(1) for ln in stdout.splitlines() if (m := PROGRESS_RE.match(ln))]
     nav_lines = [m for ln in stdout.splitlines() if (m := NAV_TRIAL_RE.match(ln))]

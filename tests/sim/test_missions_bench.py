@@ -20,6 +20,10 @@ FAKE_RUN = textwrap.dedent("""
     x = 0
     for i in range(300000):
         x += i * i
+    if sys.argv[2] == "hang":
+        import time
+        print("[target-found] target_id=1 targets_found=1 targets_total=3", flush=True)
+        time.sleep(60)
     if sys.argv[2] == "crash":
         raise RuntimeError("homing diverged")
     print("[nav-trial] trial=0 target=2 success=False", flush=True)
@@ -69,6 +73,14 @@ def test_crash_names_last_phase_and_the_exception(tmp_path, fake_cli):
     assert r.exit_code == 1 and not r.ok and r.targets_total is None
     assert r.phase == "room-estimation"
     assert r.reason == "exit code 1: RuntimeError: homing diverged"
+
+
+def test_hanging_run_is_killed_and_named(tmp_path, fake_cli):
+    fake_cli("hang")
+    r = missions.run_one(missions.RunSpec("small", 0, "ideal", 2), tmp_path, timeout_s=2)
+    assert r.exit_code is None and not r.ok and r.wall_s < 30
+    assert r.phase == "target-found"
+    assert r.reason == "timeout after 2 s (last progress: target-found; 1/3 targets found)"
 
 
 def test_summary_splits_cameras():
