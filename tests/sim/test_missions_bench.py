@@ -99,3 +99,17 @@ def test_summary_splits_cameras():
     assert (s["realistic_runs"], s["realistic_runs_ok"], s["realistic_target_pos_err_m_median"]) == (1, 0, 0.2)
     assert (s["runs_all"], s["runs_ok_all"], s["wall_s_median"]) == (4, 1, 10.0)
     json.dumps(s)
+
+
+def test_main_runs_the_matrix_in_parallel_and_writes_the_summary(tmp_path, fake_cli, capsys):
+    fake_cli("ok")
+    out = tmp_path / "m.json"
+    assert missions.main(["--json", str(out), "--jobs", "2", "--worlds", "small,l_room", "--seeds", "0",
+                          "--cameras", "ideal,realistic", "--nav-trials", "2", "--work-dir", str(tmp_path / "w")]) == 0
+    res = json.loads(out.read_text())
+    assert (res["runs"], res["realistic_runs"], res["runs_ok_all"]) == (2, 2, 0)
+    assert {(r["world"], r["camera"]) for r in res["results"]} == {
+        ("small", "ideal"), ("small", "realistic"), ("l_room", "ideal"), ("l_room", "realistic")}
+    assert res["nav_success_rate"] == 0.5 and res["cpu_ms_per_image_median"] > 0
+    printed = capsys.readouterr().out
+    assert printed.count("FAIL") == 4 and "mission_success_rate" in printed
