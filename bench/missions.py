@@ -98,7 +98,7 @@ class RunResult:
     cpu_ms_per_image: float | None = None
     phase: str = ""
     reason: str = ""
-    last_progress: str = ""
+    last_progress: str = ""  # the last progress line, and the one before it of another phase
     log_problems: list[str] = field(default_factory=list)
     run_dir: str = ""
 
@@ -144,11 +144,11 @@ def _diagnose(res: RunResult, summary: dict | None, stdout: str, stderr: str, ti
     if timed_out:
         found = [m for ln in stdout.splitlines() if (m := TARGETS_RE.search(ln))]
         seen = f"; {found[-1].group(1)}/{found[-1].group(2)} targets found" if found else ""
-        return res.last_progress or "start", f"timeout after {timeout_s:.0f} s (last progress: {res.last_progress}{seen})"
+        return res.phase or "start", f"timeout after {timeout_s:.0f} s (last progress: {res.last_progress}{seen})"
     if res.exit_code != 0 or res.targets_total is None:
         tail = [ln for ln in stderr.strip().splitlines() if ln.strip()][-STDERR_TAIL_LINES:]
         err = next((ln for ln in reversed(tail) if not ln.startswith(" ")), tail[-1] if tail else "no stderr")
-        return res.last_progress or "start", f"exit code {res.exit_code}: {err.strip()}"
+        return res.phase or "start", f"exit code {res.exit_code}: {err.strip()}"
     parts, phase = [], ""
     if res.targets_found < res.targets_total:
         phase = phase or "search"
@@ -183,11 +183,14 @@ def run_one(spec: RunSpec, work: Path, timeout_s: float) -> RunResult:
     # a run killed after its report keeps the report's copy of the result keys
     metrics = _read_json(out_dir / "result.json") or _read_json(out_dir / "run" / "result.json")
     summary = _read_json(out_dir / "run" / "summary.json")
-    phases = [m.group(1) for ln in stdout.splitlines() if (m := PROGRESS_RE.match(ln))]
+    progress = [(m.group(1), ln.strip()) for ln in stdout.splitlines() if (m := PROGRESS_RE.match(ln))]
+    last_phase, last_line = progress[-1] if progress else ("", "")
+    before = next((ln for ph, ln in reversed(progress) if ph != last_phase), "")
     nav_lines = [m for ln in stdout.splitlines() if (m := NAV_TRIAL_RE.match(ln))]
     res = RunResult(world=spec.world, seed=spec.seed, camera=spec.camera, ok=False, exit_code=code,
                     nav_trials_requested=spec.nav_trials, wall_s=round(wall_s, 1), cpu_s=round(cpu_s, 3),
-                    last_progress=phases[-1] if phases else "", run_dir=str(out_dir),
+                    phase=last_phase, last_progress=f"{last_line} after {before}" if before else last_line,
+                    run_dir=str(out_dir),
                     log_problems=[ln.strip() for ln in stderr.splitlines() if LOG_PROBLEM_RE.search(ln)][-5:])
     missing: list[int] = []
     if metrics and "targets_total" in metrics:
@@ -208,7 +211,9 @@ def run_one(spec: RunSpec, work: Path, timeout_s: float) -> RunResult:
     res.ok = bool(code == 0 and res.targets_total is not None and res.targets_found == res.targets_total
                   and res.edges_ok == res.edges_total and res.nav_successes == spec.nav_trials
                   and res.target_pos_err_m_median is not None and res.target_pos_err_m_median <= MAX_TARGET_ERR_M)
-    if not res.ok:
+    if res.ok:
+        res.phase = ""
+    else:
         res.phase, res.reason = _diagnose(res, summary, stdout, stderr, timed_out, timeout_s, missing, nav_fail)
     return res
 

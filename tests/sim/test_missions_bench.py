@@ -80,7 +80,8 @@ def test_hanging_run_is_killed_and_named(tmp_path, fake_cli):
     r = missions.run_one(missions.RunSpec("small", 0, "ideal", 2), tmp_path, timeout_s=2)
     assert r.exit_code is None and not r.ok and r.wall_s < 30
     assert r.phase == "target-found"
-    assert r.reason == "timeout after 2 s (last progress: target-found; 1/3 targets found)"
+    assert r.reason == ("timeout after 2 s (last progress: [target-found] target_id=1 targets_found=1 targets_total=3 "
+                        "after [room-estimation]; 1/3 targets found)")
 
 
 def test_summary_splits_cameras():
