@@ -58,6 +58,7 @@ POLL_S = 0.5
 STDERR_TAIL_LINES = 6
 PROGRESS_RE = re.compile(r"^\[([a-z0-9-]+)\]")
 NAV_TRIAL_RE = re.compile(r"^\[nav-trial\] trial=(\d+) target=(\d+) success=(True|False)")
+COVERAGE_RE = re.compile(r"^\[coverage\] stop=(\d+)")
 TARGETS_RE = re.compile(r"targets_found=(\d+) targets_total=(\d+)")
 LOG_PROBLEM_RE = re.compile(r" (WARNING|ERROR|CRITICAL) ")
 
@@ -153,7 +154,9 @@ def _diagnose(res: RunResult, summary: dict | None, stdout: str, stderr: str, ti
     if res.targets_found < res.targets_total:
         phase = phase or "search"
         why = (summary or {}).get("reason") or f"{res.targets_total - res.targets_found} targets not found"
-        parts.append(f"{why} (missing {missing})" if missing else why)
+        stops = [m.group(1) for ln in stdout.splitlines() if (m := COVERAGE_RE.match(ln))]
+        parts.append(why + (f" (missing {missing})" if missing else "")
+                     + (f" after {stops[-1]} coverage stops" if stops else ""))
     if res.edges_ok < res.edges_total:
         phase = phase or "graph"
         parts.append(f"{res.edges_total - res.edges_ok} of {res.edges_total} edges not ok")

@@ -26,6 +26,7 @@ FAKE_RUN = textwrap.dedent("""
         time.sleep(60)
     if sys.argv[2] == "crash":
         raise RuntimeError("homing diverged")
+    print("[coverage] stop=7 targets_found=2 targets_total=3 images_taken=30", flush=True)
     print("[nav-trial] trial=0 target=2 success=False", flush=True)
     print("[nav-trial] trial=1 target=1 success=True", flush=True)
     (out / "run").mkdir(parents=True, exist_ok=True)
@@ -63,7 +64,7 @@ def test_failed_run_names_phase_and_reason(tmp_path, fake_cli):
     assert r.exit_code == 0 and not r.ok
     assert (r.targets_found, r.targets_total, r.nav_successes, r.images_taken) == (2, 3, 1, 40)
     assert r.phase == "search"
-    assert r.reason == ("1 of 3 targets not found (missing [3]); 1 of 2 navigation trials failed (targets 2)")
+    assert r.reason == ("1 of 3 targets not found (missing [3]) after 7 coverage stops; 1 of 2 navigation trials failed (targets 2)")
     assert r.cpu_s > 0 and r.cpu_ms_per_image == pytest.approx(1000 * r.cpu_s / 40, abs=0.1)
 
 
