@@ -27,6 +27,13 @@ front end's compute process, over the images the robot took) are over all runs.
 
 Default matrix: every shipped world x seeds 0, 1 x both cameras. `--quick`: seed 0, ideal camera,
 worlds `small` and `l_room`.
+
+Measured (ideal camera, seed 0, `--nav-trials 1`, one mission at a time on a busy 2-core machine):
+`l_room` 5/5 targets (target 5, facing brick from 0.9 m, only after 16 coverage stops), 10/10 edges,
+1/1 navigation, 0.050 m, NEES 12.5, 1082 images, about 900 s; `corridor` 5/11 targets (the search ends at
+`max_stops` = 80 with the SW and N1 rooms unmapped and 120 bumps on the corridor cabinet that close no map
+cell), 9/10 edges, 1/1, 0.052 m, NEES 6.6, 4102 images, 1132 s; `cluttered` 6/7 targets when the 900 s
+limit ended it (the east half behind the divider was reached only through frontier scans).
 """
 
 from __future__ import annotations
