@@ -33,8 +33,10 @@ changes them.
 Queryables (answered on the node's worker, in order with the messages; reads only, never a change):
 - `visnav/<robot>/graph[?from=A;to=B]`: `{"graph": TargetGraph JSON, "table": slide-39 text, "edge": .., "path": ..}`.
 - `visnav/<robot>/estimate?key=x12` or `?relative=t1,t2`: `{"found", "pose", "covariance"}`.
-Both accept `publisher=P;seq=S` (wait until P's measurement S is applied) and `edges_seq=N` (wait until
-the planner's edge statement N is in) so a query made right after a publish sees it. A parameter that does
+Both accept `publisher=P;seq=S` (wait until P's measurement S is applied), `edges_seq=N` (wait until
+the planner's edge statement N is in) and `pose=K` (wait until the odometry reaching X(K) is in) so a query
+made right after a publish sees it. The planner sends all three: with every input it has caused applied
+before the answer, the answer does not depend on when the estimator's thread ran (repeatable runs). A parameter that does
 not parse gets an error reply naming it.
 """
 
@@ -63,8 +65,8 @@ EDGES_PHASE = "edges"
 """`NodeStatus.phase` of the planner's edge-set statement."""
 MEASUREMENT_SOURCES = ("mission",)
 """The `meas/<source>` keys the estimator applies (the planner's mission); others are refused and counted."""
-GRAPH_PARAMS = frozenset({"from", "to", "publisher", "seq", "edges_seq"})
-ESTIMATE_PARAMS = frozenset({"key", "relative", "publisher", "seq", "edges_seq"})
+GRAPH_PARAMS = frozenset({"from", "to", "publisher", "seq", "edges_seq", "pose"})
+ESTIMATE_PARAMS = frozenset({"key", "relative", "publisher", "seq", "edges_seq", "pose"})
 HEARTBEAT_S = 2.0
 QUERY_WAIT_S = 10.0
 
@@ -401,7 +403,7 @@ class EstimatorNode:
     def _barrier(self, params: dict[str, str], keys: list[NodeKey]) -> Callable[[], bool]:
         pub, seq = params.get("publisher"), _int_param(params, "seq", -1)
         edges_seq = _int_param(params, "edges_seq", -1)
-        robot_max = max((k.index for k in keys if k.kind is NodeKind.ROBOT), default=-1)
+        robot_max = max([k.index for k in keys if k.kind is NodeKind.ROBOT] + [_int_param(params, "pose", -1)])
 
         def cond() -> bool:
             if pub and self.processed_seq.get(pub, -1) < seq:

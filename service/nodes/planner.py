@@ -149,7 +149,8 @@ class BusMissionContext:
         self._meas.send(MeasurementMsg, pose_index=self._k, measurement=measurement)
 
     def _barrier(self) -> dict[str, Any]:
-        return {"publisher": self.node.publisher_id, "seq": self._meas.last_seq}
+        # everything this planner caused so far: its measurements and the odometry of its last command
+        return {"publisher": self.node.publisher_id, "seq": self._meas.last_seq, "pose": self._k}
 
     def _ask(self, suffix: str, params: dict[str, Any]) -> dict:
         """One estimator query with this publisher's barrier. No answer (the estimator restarting, a link

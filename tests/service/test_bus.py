@@ -355,6 +355,7 @@ def test_planner_queries_retry_with_backoff_until_the_estimator_is_back(bus, cap
     ctx = BusMissionContext.__new__(BusMissionContext)  # the query path only (no driver needed)
     ctx.node, ctx.timeout_s = bus.node("planner"), 0.3
     ctx._meas = ctx.node.publisher("meas/mission")
+    ctx._k = 0  # at the start pose: no odometry to wait for
     box = {}
     later = threading.Timer(1.0, lambda: box.setdefault("est", EstimatorNode(bus.node("estimator"))))
     later.start()
