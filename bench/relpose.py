@@ -1,4 +1,4 @@
-"""Benchmark: planar relative pose (ours) against OpenCV and PoseLib on the same matches (issues 3 and 7).
+"""Benchmark: planar relative pose (ours) against OpenCV and PoseLib on the same matches.
 
     python -m bench.relpose --json OUT [--quick] [--camera ideal|realistic] [--pairs N] [--mismatch-curve]
                             [--plane-curve] [--config JSON]
@@ -23,7 +23,7 @@ product's callers give them (`features.Matches.noise_scale`; a synthetic
 outlier gets the sizes of a random match); `ours_guess` takes the first
 alternative of an ambiguous result (what a caller without odometry would pick;
 same call, same time); `ours_unweighted` is `ours` without the noise scales
-(the final refit unweighted, as before session 7).
+(the final refit unweighted).
 `ours_minus_poselib_{dir,rot}_err_deg_ci95` (and `ours_guess_`, `realistic_`): the 95 % bootstrap
 interval of the difference of medians, resampling pose pairs (2000 resamples), and `*_p_le_poselib`
 the fraction of resamples where ours' median is not higher: with 200 pairs the medians of two

@@ -1,9 +1,9 @@
-"""The run report: `logs/<run>/report.md`, PNG plots and `result.json` (issue 6).
+"""The run report: `logs/<run>/report.md`, PNG plots and `result.json`.
 
 Figures (matplotlib, Agg): true vs estimated walls and obstacles, the
 estimated and true trajectory, targets with 2-sigma covariance ellipses and
 the graph edges, and the covered configuration space (fraction of headings
-covered Yes per cell). `result.json` carries the keys of issue 6. Truth comes
+covered Yes per cell). `result.json` carries the mission's result keys. Truth comes
 from the simulator's world, expressed in the reference frame (the start
 pose), and is used here only to evaluate.
 """
@@ -108,7 +108,7 @@ def target_nees(est_xyt, cov, true_xyt) -> float:
 
 
 def metrics(result, truth: Truth | None, nav_truth: list | None = None, wall_s: float | None = None) -> dict:
-    """The result.json keys of issue 6."""
+    """The result.json keys (targets, edges, navigation, errors against truth)."""
     pos_err, yaw_err, nees = [], [], []
     if truth is not None:
         for tid, (p, c) in result.target_estimates.items():

@@ -1,4 +1,4 @@
-"""The simulated robot: world files, ray-cast camera, noisy odometry (issue 2; non-ideal camera: issue 7).
+"""The simulated robot: world files, ray-cast camera, noisy odometry (ideal and realistic cameras).
 
     from service.sim import load_world, shipped_world_path, SimRobot
     robot = SimRobot(load_world(shipped_world_path("room")), camera_profile="realistic", seed=0)

@@ -1,4 +1,4 @@
-"""Ray-cast camera for the simulated robot (issue 2 "The camera", issue 7 "Simulator").
+"""Ray-cast camera for the simulated robot.
 
 Rooms are vertical textured faces on a flat floor under a flat ceiling, so a
 level pinhole image is rendered one column at a time (the classic ray-casting
@@ -11,7 +11,7 @@ or ceiling where the row ray meets its plane. The per-pixel texture
 coordinates go into one `cv2.remap` over a texture atlas (bilinear, with a
 mip level chosen per column / row against aliasing; tiles repeat by modulo).
 
-A real camera (issue 7) is pitched/rolled on its mount, rocks on an uneven
+A real camera is pitched/rolled on its mount, rocks on an uneven
 floor and has a distorting lens. Tilt is a pure rotation about the optical
 centre, so the level image is rendered with enough margin and warped by one
 more `cv2.remap` whose map takes every physical pixel through

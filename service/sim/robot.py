@@ -3,9 +3,9 @@
 It executes the thesis' motion command (seed slide 32: rotate beta, then
 travel d) with noise that grows with |beta| and d, stops short of walls and
 obstacles by the world's clearance (reporting what it actually did), and
-takes pictures with the ray-cast camera at its true pose (issue 2 "Motion").
+takes pictures with the ray-cast camera at its true pose.
 The camera's calibration it ships with has intrinsics and distortion but no
-tilt: the front end must calibrate that (issue 7).
+tilt: the front end must calibrate that.
 
 Ground truth (`true_pose`, `teleport`, `true_camera`) exists for evaluation,
 tests and benchmarks only; frontend/, factors/ and the planner never read it.

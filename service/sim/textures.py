@@ -3,7 +3,7 @@
 The thesis' robot navigated real rooms by SIFT matching (seed slides 11-15):
 posters and furniture give many features, painted walls and repeated tiles
 give few or ambiguous ones. These generators produce both kinds, so the front
-end meets the failure modes of real rooms (issue 2): high-contrast `posters`,
+end meets the failure modes of real rooms: high-contrast `posters`,
 blob-rich `noise`, `wood`, repetitive `brick`/`tiles`/`stripes`, smooth
 `plain`, and `checker` (exact corners, for projection tests).
 

@@ -1,4 +1,4 @@
-"""Pictures of a world for people: rendered views and a top-down map (issue 2 "What to show").
+"""Pictures of a world for people: rendered views and a top-down map.
 
 `save_world_views(world, out_dir)` writes, per world: the view from every
 target pose, from the start pose, into two room corners (seams), one view with

@@ -3,7 +3,7 @@
 A world is data (TOML, read with `tomllib`): vertical textured walls given as
 closed polylines (rooms; doorways cut gaps into them), box obstacles, the
 textures of every face, camera profiles (`ideal`, `realistic`: mount tilt,
-floor-unevenness jitter and lens distortion, issue 7), the thesis' odometry
+floor-unevenness jitter and lens distortion), the thesis' odometry
 noise (rotate beta then travel d, seed slide 32), the start pose, the target
 poses (the mission's input images are taken there, seed slides 5 and 9) and
 optional changes applied after the target images are taken (seed slide 5:
