@@ -2,15 +2,15 @@
 
     python -m bench.bus --json OUT [--quick]
 
-1. Image latency driver -> front end for 640x480 JPEG at 10 Hz while the front end does real work
-   (SIFT + target matching against the world's targets), measured in the front end's Zenoh callback
-   (receive time minus the publish stamp carried in the attachment; one clock, one machine).
-   Two run modes with the same code: nodes as separate processes over tcp/127.0.0.1 (the front end's
-   matching in its spawned compute child), and all nodes in one process (matching on a thread: the
-   GIL contention GOTCHAS warns about is the peer figure).
+1. Image latency driver -> planner-side receiver of `camera/image` for 640x480 JPEG at 10 Hz while the
+   receiver does what the planner does with an image (decode it, extract SIFT features on its node's
+   worker thread), measured in the receiver's Zenoh callback (receive time minus the publish stamp
+   carried in the attachment; one clock, one machine). Two run modes with the same code: nodes as
+   separate processes over tcp/127.0.0.1, and all nodes in one process (the GIL contention GOTCHAS
+   warns about is the peer figure).
 2. Measurement -> estimate latency: a publisher sends odometry measurements at 20 Hz, the estimator
    node (iSAM2) publishes the pose estimate; latency = estimate received - measurement stamp.
-3. A run at 30 Hz images (60 s; 10 s with --quick) with driver, front end, estimator, recorder and a
+3. A run at 30 Hz images (60 s; 10 s with --quick) with driver, receiver, estimator, recorder and a
    measurement source at 10 Hz, all separate processes: per-topic published vs logged counts,
    `measurement_loss` (published measurements missing from the estimator or the log; must be 0) and
    `image_drops` (images published but not logged).
@@ -74,7 +74,7 @@ def role_driver(bus, p, go, stop) -> dict:
     for tid, img in sorted(robot.target_images().items()):
         tgt_pub.send(TargetRegistration, target_id=int(tid), format=ImageFormat.PNG, width_px=img.shape[1],
                      height_px=img.shape[0], data=encode_image(img))
-    time.sleep(1.0)  # the front end extracts target features before the clock starts
+    time.sleep(1.0)  # the registrations are through before the clock starts
     period, t0, n = 1.0 / p["rate_hz"], time.perf_counter(), 0
     while time.perf_counter() - t0 < p["duration_s"] and not stop.is_set():
         img_pub.send(CameraImage, camera_id="cam0", pose_index=0, command_id=0, format=ImageFormat.JPEG,
@@ -90,20 +90,27 @@ def _since(node, base: dict) -> dict:
     return {k: v - base.get(k, 0) for k, v in node.counters.published.items() if v - base.get(k, 0) > 0}
 
 
-def role_frontend(bus, p, go, stop) -> dict:
-    from service.nodes.frontend import FrontendNode
+def role_receiver(bus, p, go, stop) -> dict:
+    """The planner's side of `camera/image`: each image decoded and its SIFT features extracted on the
+    node's worker (images arrive through the bounded lossy queue: the oldest waiting one is dropped)."""
+    from frontend.features import extract
+    from service.messages import CameraImage
 
-    fe = FrontendNode(bus.node("frontend"), compute=p.get("compute", "process"))
+    node = bus.node("planner")
+    processed = [0]
+
+    def on_image(key, img) -> None:
+        extract(img.to_array())
+        processed[0] += 1
+
+    node.subscribe("camera/image", on_image, CameraImage, track_latency=True)
     go.wait()
-    base = dict(fe.node.counters.published)
+    base = dict(node.counters.published)
     stop.wait()
     time.sleep(0.3)
-    lat = [v for vs in fe.node.latencies_ms.values() for v in vs]
-    out = {"latencies_ms": lat, "received": fe.node.counters.received, "dropped": fe.node.counters.dropped,
-           "processed": fe.images_processed, "matches": fe.matches_published,
-           "missing": fe.node.counters.missing, "published": _since(fe.node, base)}
-    fe.close()
-    return out
+    lat = [v for vs in node.latencies_ms.values() for v in vs]
+    return {"latencies_ms": lat, "received": node.counters.received, "dropped": node.counters.dropped,
+            "processed": processed[0], "missing": node.counters.missing, "published": _since(node, base)}
 
 
 def role_estimator(bus, p, go, stop) -> dict:
@@ -158,7 +165,7 @@ def role_source(bus, p, go, stop) -> dict:
     return {"published": _since(node, base), "estimate_latencies_ms": lat[1:]}
 
 
-ROLES = {"driver": role_driver, "frontend": role_frontend, "estimator": role_estimator, "recorder": role_recorder,
+ROLES = {"driver": role_driver, "receiver": role_receiver, "estimator": role_estimator, "recorder": role_recorder,
          "source": role_source}
 
 
@@ -277,20 +284,19 @@ def main() -> int:
     lat_s, est_s, run_s = (8.0, 5.0, 10.0) if args.quick else (20.0, 10.0, 60.0)
     out: dict = {"quick": args.quick}
 
-    # 1. image latency while the front end works
+    # 1. image latency while the receiver extracts features
     for mode in ("processes", "single"):
-        res = run_scenario(["frontend", "driver"], {"rate_hz": 10.0, "compute": "process" if mode == "processes"
-                                                    else "thread"}, mode, lat_s)
-        fe = res["frontend"]
-        if "error" in fe or "error" in res["driver"]:
-            raise SystemExit(f"image latency ({mode}) failed: {fe.get('error') or res['driver'].get('error')}")
-        lat = fe["latencies_ms"]
+        res = run_scenario(["receiver", "driver"], {"rate_hz": 10.0}, mode, lat_s)
+        rx = res["receiver"]
+        if "error" in rx or "error" in res["driver"]:
+            raise SystemExit(f"image latency ({mode}) failed: {rx.get('error') or res['driver'].get('error')}")
+        lat = rx["latencies_ms"]
         out[f"image_latency_ms_p50_{mode}"] = pct(lat, 50)
         out[f"image_latency_ms_p99_{mode}"] = pct(lat, 99)
-        out[f"images_matched_{mode}"] = fe["processed"]
-        out[f"images_received_{mode}"] = fe["received"]
+        out[f"images_processed_{mode}"] = rx["processed"]
+        out[f"images_received_{mode}"] = rx["received"]
         print(f"image latency [{mode:9s}] p50 {pct(lat, 50)} ms  p99 {pct(lat, 99)} ms  "
-              f"({fe['received']} received, {fe['processed']} matched by the front end, {fe['dropped']} skipped)")
+              f"({rx['received']} received, {rx['processed']} with features extracted, {rx['dropped']} skipped)")
     out["image_latency_ms_p50"] = out["image_latency_ms_p50_processes"]
     out["image_latency_ms_p99"] = out["image_latency_ms_p99_processes"]
     if out["image_latency_ms_p50_single"]:
@@ -312,14 +318,14 @@ def main() -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         logp = str(Path(tmp) / "run.mcap")
-        res = run_scenario(["recorder", "estimator", "frontend", "driver", "source"],
-                           {"rate_hz": 30.0, "meas_hz": 10.0, "log": logp, "compute": "process"}, "processes", run_s)
+        res = run_scenario(["recorder", "estimator", "receiver", "driver", "source"],
+                           {"rate_hz": 30.0, "meas_hz": 10.0, "log": logp}, "processes", run_s)
         for r, v in res.items():
             if isinstance(v, dict) and "error" in v:
                 raise SystemExit(f"run role {r} failed: {v['error']}")
         contents = read_log(logp)
     published: dict[str, int] = {}
-    for r in ("driver", "source", "estimator", "frontend"):
+    for r in ("driver", "source", "estimator", "receiver"):
         for k, v in res[r].get("published", {}).items():
             published[k] = published.get(k, 0) + v
     t_go = res["_go_ns"]
@@ -336,7 +342,7 @@ def main() -> int:
         "published": published, "logged": {k: logged.get(k, 0) for k in published},
         "measurement_loss": int(loss),
         "image_drops": int(published.get(img_key, 0) - logged.get(img_key, 0)),
-        "frontend_images_matched": res["frontend"]["processed"],
+        "receiver_images_processed": res["receiver"]["processed"],
         "non_image_topics_logged_equal_published": all(logged.get(k, 0) == v for k, v in published.items()
                                                        if k != img_key),
         "log_truncated": contents.truncated,
@@ -345,7 +351,7 @@ def main() -> int:
     for k, v in sorted(published.items()):
         print(f"  {k:40s} {v:6d} / {logged.get(k, 0):6d}")
     print(f"measurement_loss {out['measurement_loss']}  image_drops {out['image_drops']}  "
-          f"(front end matched {res['frontend']['processed']} of {published.get(img_key, 0)} images)")
+          f"(receiver extracted features of {res['receiver']['processed']} of {published.get(img_key, 0)} images)")
     if args.mission:
         with tempfile.TemporaryDirectory() as tmp:
             mc = mission_compare(args.mission, args.seed, tmp)

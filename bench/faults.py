@@ -115,7 +115,7 @@ def fault_run(tmp: Path, seed: int, fault: str) -> dict:
 
     cfg, log_path = _config(tmp, seed), tmp / f"{fault}-s{seed}.mcap"
     bus = Bus("r1", cfg.bus)
-    nodes = start_nodes(bus, cfg, ("recorder", "driver", "frontend"), log_path, frontend_compute="none")
+    nodes = start_nodes(bus, cfg, ("recorder", "driver"), log_path)
     est = EstimatorNode(bus.node("estimator"), estimator_factory=FailsOnce)
     completed = False
     try:
@@ -229,8 +229,7 @@ def attack_suite(tmp: Path) -> dict:
         cfg = _config(tmp, 0).with_overrides(**{"bus.listen": list(service_settings.listen),
                                                 "bus.zenoh_config": service_settings.zenoh_config})
         bus = Bus("r1", cfg.bus)
-        nodes = start_nodes(bus, cfg, ("recorder", "driver", "estimator", "frontend", "planner"),
-                            tmp / f"attack-{name}.mcap", frontend_compute="none")
+        nodes = start_nodes(bus, cfg, ("recorder", "driver", "estimator", "planner"), tmp / f"attack-{name}.mcap")
         try:
             nodes.planner.run("scripted")
             for who, settings in attackers:

@@ -71,7 +71,7 @@ def run_case(frames: list[bytes], n: int, rate_hz: float, live: bool, client: bo
     try:
         if server is not None:
             server.attach(bus.node("live"))
-        rx = bus.node("frontend")
+        rx = bus.node("planner")
         rx.subscribe("camera/image", lambda k, m: None, CameraImage, track_latency=True)
         pub = bus.node("driver").publisher("camera/image")
         send = lambda i: pub.send(CameraImage, camera_id="cam0", pose_index=0, command_id=0,

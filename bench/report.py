@@ -20,8 +20,8 @@ BENCHMARKS_MD = ROOT / "BENCHMARKS.md"
 BENCHES = {
     "backend": "simulated missions with identical measurements to iSAM2, batch LM and the thesis' EKF; NEES; "
                "iSAM2 latency up to 10k poses; gtsam's w10000 against plain iSAM2",
-    "bus": "driver -> front end image latency (640x480 JPEG at 10 Hz, front end working), measurement -> "
-           "estimate latency, a long run at 30 Hz with every message logged",
+    "bus": "driver -> planner-side image latency (640x480 JPEG at 10 Hz, the receiver extracting SIFT "
+           "features), measurement -> estimate latency, a long run at 30 Hz with every message logged",
     "coverage": "images and metres until every target is found: ours vs boustrophedon (lawnmower) vs random walk",
     "coverage_oracle": "true recognition from every free position of a grid: the lower bound on coverage stops",
     "heading_links": "the room scan's heading step between two images 1-3 cm apart against truth "

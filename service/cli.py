@@ -3,7 +3,8 @@
 Commands (all accept `--config FILE`, `--robot ID` and the bus options
 `--listen EP`, `--connect EP`, `--zenoh-config FILE`):
   run         every node in one process: mission, report, log (`logs/<run>/run.mcap`)
-  node NAME   one node (recorder, driver, estimator, frontend, planner) as its own process
+  node NAME   one node (recorder, driver, estimator, planner) as its own process; the vision runs in the
+              planner's process
   graph       ask the running service for the target graph (slide-39 table) or a path
   goto ID     ask the running service to navigate to a target (slide 36)
   replay LOG  republish a log on the bus (`--foxglove`: also on a live Foxglove server)
@@ -189,12 +190,11 @@ def cmd_node(args: argparse.Namespace) -> int:
         ca.check_world(cfg.sim.world)
     if args.listen or cfg.bus.zenoh_config:
         cfg = cfg.with_overrides(**{"bus.listen": args.listen or []})
-    from service.signals import MissionInterrupted, interrupt_on_signals
+    from service.signals import MissionInterrupted
 
-    try:  # a signal during the planner's mission stops it cleanly; once serving, node_main's own handler ends it
-        with interrupt_on_signals():
-            return node_main(args.name, cfg, log_path=args.log, resume_log=args.resume, mission=args.mission,
-                             result_path=args.result)
+    try:  # node_main stops a start-up or the planner's mission cleanly on a signal; once serving it returns 0
+        return node_main(args.name, cfg, log_path=args.log, resume_log=args.resume, mission=args.mission,
+                         result_path=args.result)
     except MissionInterrupted as e:
         print(f"visnav node {args.name}: {e.signal_name}: stopped", file=sys.stderr)
         return e.exit_code
@@ -403,7 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
 
     n = sub.add_parser("node", help="run one node as its own process")
-    n.add_argument("name", choices=["recorder", "driver", "estimator", "frontend", "planner"])
+    n.add_argument("name", choices=["recorder", "driver", "estimator", "planner"])
     n.add_argument("--world"), n.add_argument("--seed", type=ca.count)
     n.add_argument("--camera", choices=["ideal", "realistic"])
     n.add_argument("--log", metavar="MCAP", help="recorder: output file")

@@ -27,7 +27,7 @@ from pathlib import Path
 
 from visnav.errors import VisnavError
 
-ROLES = ("router", "driver", "estimator", "planner", "operator", "recorder", "frontend")
+ROLES = ("router", "driver", "estimator", "planner", "operator", "recorder")
 DEFAULT_ROUTER_ENDPOINT = "tls/localhost:7447"
 CERT_DAYS = 365
 
@@ -54,7 +54,6 @@ def role_access(robot_id: str) -> dict[str, RoleAccess]:
                                 serves=k("graph", "estimate")),
         "planner": RoleAccess(puts=k("cmd", "meas/mission", "goto/result", "camera/levelled", "status/planner"),
                               serves=k("goto"), asks=k("driver/setup", "graph", "estimate")),
-        "frontend": RoleAccess(puts=k("frontend/**", "status/frontend")),
         "recorder": RoleAccess(puts=k("status/recorder")),
         "operator": RoleAccess(asks=k("goto", "graph", "estimate")),
     }

@@ -3,10 +3,10 @@
 `interrupt_on_signals()` makes either signal raise `MissionInterrupted` in the main
 thread (where `visnav run` drives the mission): the exception is a `BaseException`
 so no `except Exception` in the mission swallows it, and the `finally` blocks on
-its way out close the nodes, end the front end's child process and finish the
-MCAP log (summary and index). While nodes are being started or closed (a function
-named in `DEFER_IN` is on the stack) the signal is only recorded: raising there
-would leave a half-started node or a half-written log. A recorded signal is raised
+its way out close the nodes and finish the MCAP log (summary and index). While
+nodes are being started or closed (a function named in `DEFER_IN` is on the
+stack) the signal is only recorded: raising there would leave a half-started
+node or a half-written log. A recorded signal is raised
 at the next `Interrupts.check()` (the CLI calls it from the mission's progress
 callback) or reported when the run returns. A second signal is ignored. The exit
 code is the shell's 128 + signal number (130 for SIGINT, 143 for SIGTERM).

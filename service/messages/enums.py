@@ -22,14 +22,6 @@ class CommandKind(enum.Enum):
     """Simulator only (evaluation: navigation from an unknown pose): put the robot at (x_m, y_m, theta_rad)."""
 
 
-class MatchVerdict(enum.Enum):
-    """The three scores of the single image cover (seed slide 21)."""
-
-    YES = "yes"
-    MAYBE = "maybe"
-    NO = "no"
-
-
 class NodeState(enum.Enum):
     STARTING = "starting"
     RUNNING = "running"

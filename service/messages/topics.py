@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from service.messages.types import (CameraImage, CameraInfo, Command, GotoResult, MeasurementMsg, Message, NodeStatus,
-                                    Odometry, PoseEstimate, TargetGraphMsg, TargetMatch, TargetRegistration, TruthPose)
+                                    Odometry, PoseEstimate, TargetGraphMsg, TargetRegistration, TruthPose)
 
 KEY_ROOT = "visnav"
 
@@ -30,7 +30,6 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("cmd", Command),
     TopicSpec("meas/*", MeasurementMsg),
     TopicSpec("estimator/applied", MeasurementMsg),
-    TopicSpec("frontend/match", TargetMatch),
     TopicSpec("estimate/pose", PoseEstimate),
     TopicSpec("truth/pose", TruthPose),
     TopicSpec("map/target_graph", TargetGraphMsg),

@@ -19,7 +19,7 @@ import numpy as np
 from factors import measurements as fm
 from factors.measurements import Measurement, NodeKey
 from service.messages import foxglove as fox
-from service.messages.enums import CommandKind, ImageFormat, MatchVerdict, NodeState
+from service.messages.enums import CommandKind, ImageFormat, NodeState
 from service.messages.images import check_image, decode_image
 from service.messages.measurement_wire import measurement_kind
 from service.messages.validate import (Cov3, MessageError, check_bool, check_finite, check_ident, check_nonneg_int,
@@ -263,29 +263,6 @@ class MeasurementMsg(Message):
 
 
 @dataclass(frozen=True, kw_only=True)
-class TargetMatch(Message):
-    """Target recognition on one image (slides 21, 27): the image at X(pose_index) vs target `target_id`."""
-
-    SCHEMA: ClassVar[str] = "visnav.TargetMatch.v1"
-
-    pose_index: int
-    image_seq: int
-    target_id: int
-    verdict: MatchVerdict
-    n_inliers: int
-    score: float
-
-    def _validate(self) -> None:
-        check_nonneg_int("pose_index", self.pose_index)
-        check_nonneg_int("image_seq", self.image_seq)
-        check_nonneg_int("target_id", self.target_id)
-        check_nonneg_int("n_inliers", self.n_inliers)
-        if not isinstance(self.verdict, MatchVerdict):
-            raise MessageError("bad_field", f"verdict must be a MatchVerdict, got {self.verdict!r}")
-        check_finite("score", self.score)
-
-
-@dataclass(frozen=True, kw_only=True)
 class PoseEstimate(Message):
     """The estimator's marginal of one node: pose in the reference frame and its (3, 3) covariance over
     (x, y, theta). `source_stamp_ns`: stamp of the newest measurement included (latency bookkeeping)."""
@@ -417,7 +394,7 @@ class GotoResult(Message):
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (CameraImage, CameraInfo, TargetRegistration, Odometry, Command,
-                                            MeasurementMsg, TargetMatch, PoseEstimate, TruthPose, TargetGraphMsg,
+                                            MeasurementMsg, PoseEstimate, TruthPose, TargetGraphMsg,
                                             NodeStatus, GotoResult)
 BY_SCHEMA: dict[str, type[Message]] = {cls.SCHEMA: cls for cls in MESSAGE_TYPES}
 

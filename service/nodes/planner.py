@@ -286,8 +286,8 @@ class PlannerNode:
 
         With `camera_calibration` (a file from `visnav calibrate-camera --out`) the stored tilt is
         used (a bad file raises `CalibrationFileError` before the robot moves); otherwise the tilt is
-        estimated from in-place turns. The levelled camera goes to `camera/levelled`, so the front-end
-        node matches with the same camera as the mission.
+        estimated from in-place turns. The levelled camera goes to `camera/levelled` (the log, the live
+        view and later tools see the camera the mission used).
         """
         from frontend.calibration import calibrate_tilt
         from service.calibration_store import load_tilt_calibration

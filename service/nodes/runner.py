@@ -27,7 +27,7 @@ from service.messages import ImageFormat, TruthPose
 
 log = logging.getLogger(__name__)
 
-NODE_NAMES = ("recorder", "driver", "estimator", "frontend", "planner")
+NODE_NAMES = ("recorder", "driver", "estimator", "planner")
 
 
 def run_dir_for(config: ServiceConfig, label: str = "") -> Path:
@@ -42,42 +42,62 @@ def config_to_dict(config: ServiceConfig) -> dict:
 
 @dataclass
 class Nodes:
-    """The nodes started in this process (any may be None)."""
+    """The nodes started in this process (any may be None: not asked for, or start-up stopped before it)."""
 
     bus: Bus
     recorder: Any = None
     driver: Any = None
     estimator: Any = None
-    frontend: Any = None
     planner: Any = None
     robot: Any = None
     truth: list = field(default_factory=list)
     reference_truth: tuple | None = None
 
     def close(self) -> None:
-        for n in (self.frontend, self.estimator):
-            if n is not None and hasattr(n, "close"):
-                n.close()
-        if self.recorder is not None:
-            time.sleep(0.2)  # let the last messages arrive before the log is finished
-            self.recorder.close()
-        self.bus.close()
+        """Stop what started, finish the recorder's log, close the bus: also after a partial start (a node
+        whose constructor raised is None here; its bus node closes with the bus). The log and the bus are
+        closed even when stopping the estimator raises; that error is raised after."""
+        try:
+            if self.estimator is not None:
+                self.estimator.close()
+        finally:
+            try:
+                if self.recorder is not None:
+                    time.sleep(0.2)  # let the last messages arrive before the log is finished
+                    self.recorder.close()
+            finally:
+                self.bus.close()
 
 
 def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_path: Path | None = None,
-                resume_log: str | None = None, frontend_compute: str = "thread", robot: Any = None,
-                on_progress: Callable[[str, dict], None] | None = None, collect_truth: bool = False) -> Nodes:
-    """Start `names` (subset of NODE_NAMES; the planner last, it waits for the driver and the estimator)."""
-    from service.nodes.driver import DriverNode, make_sim_robot
-    from service.nodes.estimator import EstimatorNode
-    from service.nodes.frontend import FrontendNode
-    from service.nodes.planner import PlannerNode
-    from service.nodes.recorder import RecorderNode
-
+                resume_log: str | None = None, robot: Any = None,
+                on_progress: Callable[[str, dict], None] | None = None, collect_truth: bool = False,
+                into: Nodes | None = None) -> Nodes:
+    """Start `names` (subset of NODE_NAMES; the planner last, it waits for the driver and the estimator).
+    `into`: fill the caller's `Nodes` (its `close` in the caller's `finally` then also covers a start-up
+    that raised part way); without it, a start-up that raises closes what had started (and `bus`)."""
     unknown = set(names) - set(NODE_NAMES)
     if unknown:
         raise ValueError(f"unknown node(s) {sorted(unknown)}; known: {', '.join(NODE_NAMES)}")
+    if into is not None:
+        return _start(into, config, names, log_path, resume_log, robot, on_progress, collect_truth)
     nodes = Nodes(bus)
+    try:
+        return _start(nodes, config, names, log_path, resume_log, robot, on_progress, collect_truth)
+    except BaseException:
+        nodes.close()
+        raise
+
+
+def _start(nodes: Nodes, config: ServiceConfig, names: tuple[str, ...], log_path: Path | None,
+           resume_log: str | None, robot: Any, on_progress: Callable[[str, dict], None] | None,
+           collect_truth: bool) -> Nodes:
+    from service.nodes.driver import DriverNode, make_sim_robot
+    from service.nodes.estimator import EstimatorNode
+    from service.nodes.planner import PlannerNode
+    from service.nodes.recorder import RecorderNode
+
+    bus = nodes.bus
     if collect_truth:
         ev = bus.node("evaluation")
         ev.subscribe("truth/pose", lambda k, m: nodes.truth.append((m.x_m, m.y_m, m.theta_rad)), TruthPose)
@@ -89,8 +109,6 @@ def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_pat
         time.sleep(0.05)
     if "estimator" in names:
         nodes.estimator = EstimatorNode(bus.node("estimator"), resume_log=resume_log)
-    if "frontend" in names:
-        nodes.frontend = FrontendNode(bus.node("frontend"), compute=frontend_compute)
     if "driver" in names:
         nodes.robot = robot or make_sim_robot(config.sim.world, config.sim.camera, config.sim.seed)
         nodes.driver = DriverNode(bus.node("driver"), nodes.robot, image_format=ImageFormat(config.planner.image_format),
@@ -116,29 +134,47 @@ def _wait_for_signal(stop: threading.Event | None = None) -> None:
 def node_main(name: str, config_dict: dict, log_path: str | None = None, resume_log: str | None = None,
               mission: str = "none", ready: Any = None, stop: Any = None, result_path: str | None = None) -> int:
     """Run one node in this process until SIGINT/SIGTERM (or `stop` is set). The planner runs `mission`
-    ("full", "scripted" or "none") first, writes a summary to `result_path`, then serves `goto`."""
+    ("full", "scripted" or "none") first, writes a summary to `result_path`, then serves `goto`.
+    A signal during start-up or the mission raises `service.signals.MissionInterrupted` (the nodes closed,
+    the log finished); once serving, a signal ends the node normally (returns 0)."""
+    from service.signals import interrupt_on_signals
+
     config = config_from_dict(config_dict) if isinstance(config_dict, dict) else config_dict
-    bus = Bus(config.robot_id, config.bus)
-    nodes = start_nodes(bus, config, (name,), Path(log_path) if log_path else None, resume_log,
-                        frontend_compute="process" if name == "frontend" else "thread")
+    nodes = Nodes(Bus(config.robot_id, config.bus))
     try:
-        if ready is not None:
-            ready.set()
-        if name == "planner" and mission != "none":
-            result = nodes.planner.run(mission)
-            if result_path:
-                Path(result_path).write_text(json.dumps(mission_summary(result), indent=2))
+        with interrupt_on_signals() as interrupts:
+            start_nodes(nodes.bus, config, (name,), Path(log_path) if log_path else None, resume_log, into=nodes)
+            interrupts.check()  # a signal that came while the node was starting
+            if ready is not None:
+                ready.set()
+            if name == "planner" and mission != "none":
+                result = nodes.planner.run(mission)
+                if result_path:
+                    Path(result_path).write_text(json.dumps(mission_summary(result), indent=2))
         _wait_for_signal(stop)
     finally:
         nodes.close()
     return 0
 
 
+def _spawned_main(name: str, config_dict: dict, **kwargs: Any) -> None:
+    """`node_main` as a child's target: a signal during the mission ends the child with 128 + signal
+    number (130 for SIGINT, 143 for SIGTERM), like `visnav node`."""
+    from service.signals import MissionInterrupted
+
+    try:
+        code = node_main(name, config_dict, **kwargs)
+    except MissionInterrupted as e:
+        log.warning("node %s: %s: stopped", name, e.signal_name)
+        code = e.exit_code
+    raise SystemExit(code)
+
+
 def spawn_node(name: str, config: ServiceConfig, **kwargs: Any) -> tuple[mp.Process, Any, Any]:
     """Start `node_main(name, ...)` in a spawned child; returns (process, ready event, stop event)."""
     ctx = mp.get_context("spawn")
     ready, stop = ctx.Event(), ctx.Event()
-    p = ctx.Process(target=node_main, name=f"visnav-{name}", args=(name, config_to_dict(config)),
+    p = ctx.Process(target=_spawned_main, name=f"visnav-{name}", args=(name, config_to_dict(config)),
                     kwargs={**kwargs, "ready": ready, "stop": stop}, daemon=False)
     p.start()
     return p, ready, stop
@@ -168,26 +204,28 @@ class RunOutcome:
 
 def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, run_dir: Path | None = None,
             on_progress: Callable[[str, dict], None] | None = None, serve: bool = False, keep_open: bool = False,
-            report: bool = True, frontend_compute: str = "process", live: Any = None,
+            report: bool = True, live: Any = None,
             on_nodes: Callable[[Nodes], None] | None = None) -> RunOutcome:
     """`visnav run`: every node in this process on one embedded session; mission, optional navigation
     trials (the robot relocated to random free poses: evaluation only), report, then (serve) keep serving
-    the graph and goto requests until SIGINT. `frontend_compute="process"` (default) puts the front end's
-    matching on the second core, away from the mission's own vision (GOTCHAS: the GIL).
+    the graph and goto requests until SIGINT. The vision runs in the planner (its mission thread).
     `live`: a `service.live.server.LiveServer` that gets every bus message and the room map;
-    `on_nodes(nodes)`: called once the nodes are up (the progress display polls the planner's counters)."""
+    `on_nodes(nodes)`: called once the nodes are up (the progress display polls the planner's counters).
+    However it ends (a start-up error such as `DuplicateNodeError`, a failed or interrupted mission) the
+    nodes are closed and the log finished; `keep_open` keeps them open only after a run that completed."""
     run_dir = Path(run_dir or run_dir_for(config))
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    bus = Bus(config.robot_id, config.bus)
-    nodes = start_nodes(bus, config, NODE_NAMES, run_dir / "run.mcap", on_progress=on_progress,
-                        collect_truth=True, frontend_compute=frontend_compute)
-    if live is not None:
-        live.attach(bus.node("live"))
-    if on_nodes is not None:
-        on_nodes(nodes)
-    nodes.planner.ctx.on_map = lambda room, cov: publish_room_map(nodes, room, cov, live)
+    nodes = Nodes(Bus(config.robot_id, config.bus))
+    completed = False
     try:
+        start_nodes(nodes.bus, config, NODE_NAMES, run_dir / "run.mcap", on_progress=on_progress,
+                    collect_truth=True, into=nodes)
+        if live is not None:
+            live.attach(nodes.bus.node("live"))
+        if on_nodes is not None:
+            on_nodes(nodes)
+        nodes.planner.ctx.on_map = lambda room, cov: publish_room_map(nodes, room, cov, live)
         if nodes.planner.levels_camera:
             nodes.planner.calibrate()
         # evaluation only: the reference is anchored where the mission starts, after any calibration turns
@@ -203,14 +241,15 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
             metrics = _write_report(run_dir, nodes, result, nav, wall_s, config)
         summary["metrics"] = metrics
         summary["log"] = str(run_dir / "run.mcap")
-        summary["bus"] = {n: getattr(nodes, n).node.counters.as_dict() for n in
-                          ("recorder", "driver", "estimator", "frontend", "planner") if getattr(nodes, n) is not None}
+        summary["bus"] = {n: getattr(nodes, n).node.counters.as_dict() for n in NODE_NAMES
+                          if getattr(nodes, n) is not None}
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
         if serve:
             log.info("serving graph and goto on robot %s until interrupted", config.robot_id)
             _wait_for_signal()
+        completed = True
     finally:
-        if not keep_open:
+        if not (keep_open and completed):
             nodes.close()
     return RunOutcome(run_dir, run_dir / "run.mcap", result, summary, metrics, nodes if keep_open else None)
 
@@ -349,7 +388,7 @@ def run_multiprocess(config: ServiceConfig, mission: str = "scripted", hub: str 
             time.sleep(0.3)
         summary = json.loads(result_path.read_text()) if result_path.exists() else {}
     finally:
-        for name in ("planner", "frontend", "driver", "estimator", "recorder"):
+        for name in ("planner", "driver", "estimator", "recorder"):
             if name in procs:
                 p, _, stop = procs[name]
                 stop.set()

@@ -39,8 +39,6 @@ def sample_messages() -> list[m.Message]:
         m.Odometry(**HDR, command_id=7, from_index=4, beta_rad=0.2, dist_m=0.4, sigma_beta_rad=0.01,
                    sigma_dist_m=0.02, blocked=True),
         m.Command(**HDR, command_id=7, kind=m.CommandKind.MOVE, beta_rad=0.2, dist_m=0.4, meas_seq=12),
-        m.TargetMatch(**HDR, pose_index=4, image_seq=9, target_id=2, verdict=m.MatchVerdict.MAYBE, n_inliers=40,
-                      score=31.0),
         m.PoseEstimate(**HDR, key=fm.robot(4), x_m=1.0, y_m=-2.0, theta_rad=0.5, covariance=cov,
                        source_stamp_ns=99),
         m.TruthPose(**HDR, pose_index=4, x_m=1.0, y_m=2.0, theta_rad=-0.3),

@@ -106,8 +106,7 @@ def test_fuzz_every_topic_never_crashes_a_node_and_is_counted(tmp_path):
     cfg = ServiceConfig(log_dir=str(tmp_path)).with_overrides(**{"sim.world": "small"})
     bus = Bus("r1")
     try:
-        nodes = start_nodes(bus, cfg, ("recorder", "driver", "estimator", "frontend"), tmp_path / "run.mcap",
-                            frontend_compute="none")
+        nodes = start_nodes(bus, cfg, ("recorder", "driver", "estimator"), tmp_path / "run.mcap")
         fuzzer = bus.node("fuzzer")
         time.sleep(0.1)
         samples = {type(x): x for x in sample_messages()}
@@ -118,7 +117,7 @@ def test_fuzz_every_topic_never_crashes_a_node_and_is_counted(tmp_path):
             for payload in fuzz_payloads(m.encode(samples[spec.message]), spec.message):
                 pub.put_raw(payload)
                 sent += 1
-        all_nodes = [nodes.recorder.node, nodes.driver.node, nodes.estimator.node, nodes.frontend.node]
+        all_nodes = [nodes.recorder.node, nodes.driver.node, nodes.estimator.node]
         assert wait_until(lambda: nodes.recorder.node.counters.rejected_total + nodes.recorder.node.counters.dropped
                           >= sent - 10, 20)
         for n in all_nodes:
@@ -308,6 +307,48 @@ def test_a_second_driver_for_one_robot_id_is_refused():
             DriverNode(b.node("driver"), robot)
         with Bus("r2", BusSettings(connect=(ep,))) as c:  # another robot id is another robot
             DriverNode(c.node("driver"), robot)
+
+
+def _free_endpoint() -> str:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _finished_summary(path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return make_reader(f).get_summary()
+
+
+def test_a_refused_start_finishes_the_log_and_closes_the_bus(tmp_path):
+    """A second system's driver is refused while the nodes start: `run_all` and `start_nodes` both raise
+    `DuplicateNodeError` with the recorder's log finished (summary and index) and their bus closed."""
+    from service.bus import _OPEN, DuplicateNodeError
+    from service.nodes.driver import DriverNode, make_sim_robot
+    from service.nodes.runner import Nodes, run_all
+
+    ep = _free_endpoint()
+    cfg = ServiceConfig(log_dir=str(tmp_path)).with_overrides(**{"sim.world": "small", "bus.connect": [ep],
+                                                                 "recorder.flush_period_s": 0.1})
+    with Bus("r1", BusSettings(listen=(ep,))) as first:
+        DriverNode(first.node("driver"), make_sim_robot("small"))
+        time.sleep(0.3)
+        before = set(_OPEN)
+        with pytest.raises(DuplicateNodeError, match="another driver is already running for robot r1"):
+            run_all(cfg, mission="scripted", run_dir=tmp_path / "run")
+        assert _finished_summary(tmp_path / "run" / "run.mcap") is not None
+        second = Bus("r1", cfg.bus)
+        with pytest.raises(DuplicateNodeError):
+            start_nodes(second, cfg, ("recorder", "estimator", "driver"), tmp_path / "nodes.mcap")
+        assert _finished_summary(tmp_path / "nodes.mcap") is not None
+        assert second.session.is_closed() and set(_OPEN) - before == set()
+    third = Bus("r1")
+    Nodes(third).close()  # nothing started: only the bus to close
+    assert third.session.is_closed()
 
 
 def test_a_back_end_failure_rebuilds_from_the_kept_measurements_and_goes_on(bus):

@@ -112,7 +112,7 @@ def test_a_signal_while_the_nodes_start_still_stops_cleanly(tmp_path):
 @pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_during_a_mission_stops_cleanly_with_an_indexed_log(tmp_path, sig, code):
     """`visnav run` (no bus options: it opens no port) and its children get a signal mid-mission: within 5 s it exits
-    130/143, says where it stopped, its front-end child is gone and the MCAP log is finished."""
+    130/143, says where it stopped, leaves no child process running and the MCAP log is finished."""
     import psutil
 
     run_dir = tmp_path / "run"

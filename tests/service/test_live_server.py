@@ -39,7 +39,7 @@ def scripted_log(tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("live")
     cfg = ServiceConfig(log_dir=str(tmp)).with_overrides(**{"recorder.flush_period_s": 0.1, "sim.world": "small",
                                                            "robot_id": "livetest"})
-    out = run_all(cfg, mission="scripted", run_dir=tmp / "run", frontend_compute="thread")
+    out = run_all(cfg, mission="scripted", run_dir=tmp / "run")
     return Path(out.log_path)
 
 
@@ -153,7 +153,7 @@ def test_a_live_run_reaches_a_connected_client(tmp_path):
     th.start()
     try:
         time.sleep(0.5)
-        out = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", frontend_compute="thread", live=live)
+        out = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", live=live)
         time.sleep(0.5)
     finally:
         stop.set()

@@ -17,7 +17,7 @@ from service_samples import sample_messages
 
 TOPIC_OF = {m.CameraImage: "camera/image", m.CameraInfo: "camera/info", m.TargetRegistration: "targets/image",
             m.Odometry: "odometry", m.Command: "cmd", m.MeasurementMsg: "meas/mission",
-            m.TargetMatch: "frontend/match", m.PoseEstimate: "estimate/pose", m.TruthPose: "truth/pose",
+            m.PoseEstimate: "estimate/pose", m.TruthPose: "truth/pose",
             m.TargetGraphMsg: "map/target_graph", m.NodeStatus: "status/test", m.GotoResult: "goto/result"}
 
 

@@ -25,7 +25,7 @@ def scripted_log(tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("report")
     cfg = ServiceConfig(log_dir=str(tmp)).with_overrides(**{"recorder.flush_period_s": 0.1, "sim.world": "small",
                                                            "recorder.chunk_size_bytes": 64 * 1024})
-    return Path(run_all(cfg, mission="scripted", run_dir=tmp / "run", frontend_compute="thread").log_path)
+    return Path(run_all(cfg, mission="scripted", run_dir=tmp / "run").log_path)
 
 
 def test_report_of_a_scripted_log_counts_what_the_log_holds(scripted_log, tmp_path, capsys):

@@ -158,7 +158,7 @@ def test_operator_cli_reads_the_graph_through_the_router(deployment, tmp_path):
 
 @pytest.mark.slow
 def test_a_mission_runs_with_every_node_in_its_own_role_process(deployment, tmp_path):
-    """The ACL is complete: recorder, driver, estimator, frontend and planner, each a process with its own
+    """The ACL is complete: recorder, driver, estimator and planner, each a process with its own
     credentials behind the router, run the scripted mission to the same graph as the embedded default."""
     from service.config import ServiceConfig
     from service.mcap_log import read_log
@@ -170,7 +170,7 @@ def test_a_mission_runs_with_every_node_in_its_own_role_process(deployment, tmp_
     procs = {}
     result = tmp_path / "planner.json"
     try:
-        for name in ("recorder", "driver", "estimator", "frontend"):
+        for name in ("recorder", "driver", "estimator"):
             procs[name] = spawn_node(name, cfg(name), log_path=str(tmp_path / "run.mcap") if name == "recorder" else None)
         for name, (p, ready, _) in procs.items():
             assert ready.wait(60), f"{name} exit code {p.exitcode}"
@@ -179,7 +179,7 @@ def test_a_mission_runs_with_every_node_in_its_own_role_process(deployment, tmp_
         assert wait_until(lambda: result.exists() or not procs["planner"][0].is_alive(), 90)
         summary = json.loads(result.read_text())
     finally:
-        for name in ("planner", "frontend", "driver", "estimator", "recorder"):
+        for name in ("planner", "driver", "estimator", "recorder"):
             if name in procs:
                 p, _, stop = procs[name]
                 stop.set()

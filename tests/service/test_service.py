@@ -47,7 +47,7 @@ def _graph_arrays(g: dict) -> np.ndarray:
 @pytest.fixture(scope="module")
 def single_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("single")
-    return run_all(_cfg(tmp), mission="scripted", run_dir=tmp / "run", frontend_compute="thread")
+    return run_all(_cfg(tmp), mission="scripted", run_dir=tmp / "run")
 
 
 @pytest.mark.slow
@@ -147,8 +147,7 @@ def test_visnav_graph_answers_while_a_run_is_going(tmp_path):
             release.wait(60)
 
     def run():
-        box["out"] = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", keep_open=True,
-                             frontend_compute="thread", on_progress=hold)
+        box["out"] = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", keep_open=True, on_progress=hold)
         done.set()
 
     t = threading.Thread(target=run, daemon=True)
@@ -194,8 +193,7 @@ def test_goto_request_reaches_the_planner_and_answers(tmp_path, monkeypatch, cap
 
     monkeypatch.setattr(mission, "navigate_to", fake_navigate_to)
     ep = f"tcp/127.0.0.1:{free_port()}"
-    out = run_all(_cfg(tmp_path, listen=[ep]), mission="scripted", run_dir=tmp_path / "run", keep_open=True,
-                  frontend_compute="none")
+    out = run_all(_cfg(tmp_path, listen=[ep]), mission="scripted", run_dir=tmp_path / "run", keep_open=True)
     try:
         rc = cli.main(["goto", "2", "--connect", ep, "--timeout", "30"])
         ans = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

@@ -16,8 +16,7 @@ TILT_CALIB_TOL_DEG = 0.2
 def test_planner_calibrates_the_mount_tilt_over_the_bus(tmp_path):
     cfg = ServiceConfig(log_dir=str(tmp_path)).with_overrides(**{
         "sim.world": "small", "sim.camera": "realistic", "planner.calibrate_tilt": True})
-    out = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", keep_open=True, frontend_compute="none",
-                  report=False)
+    out = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", keep_open=True, report=False)
     try:
         planner = out.nodes.planner
         cal = planner.tilt_calibration
@@ -77,33 +76,29 @@ def test_stored_calibration_round_trip_and_refusals(tmp_path):
         load_tilt_calibration(tmp_path / "garbage.json")
 
 
-def test_stored_calibration_levels_the_mission_and_the_front_end(tmp_path):
-    import time
-
+def test_stored_calibration_levels_the_mission_and_is_published(tmp_path):
+    """A stored calibration levels the mission's camera and goes to `camera/levelled` (in the run's log)."""
     import numpy as np
 
     from frontend.calibration import TiltCalibration
     from service.calibration_store import save_tilt_calibration
+    from service.mcap_log import read_log
 
     pitch, roll = math.radians(2.5), math.radians(-0.7)
     axis = np.array([0.0, -1.0, 0.0])  # not used by the mission: it applies pitch and roll
     path = save_tilt_calibration(tmp_path / "cal.json", TiltCalibration(True, "", pitch, roll, axis, 9, 3, 1e-4))
     cfg = ServiceConfig(log_dir=str(tmp_path)).with_overrides(**{
         "sim.world": "small", "sim.camera": "realistic", "planner.camera_calibration": str(path)})
-    out = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", keep_open=True, frontend_compute="thread",
-                  report=False)
+    out = run_all(cfg, mission="scripted", run_dir=tmp_path / "run", keep_open=True, report=False)
     try:
         planner = out.nodes.planner
         assert planner.tilt_calibration is not None and planner.tilt_calibration.valid
         assert math.isclose(planner.ctx.camera.pitch_rad, pitch) and math.isclose(planner.ctx.camera.roll_rad, roll)
-        deadline = time.monotonic() + 5.0
-        fe = out.nodes.frontend._matcher
-        while time.monotonic() < deadline and (fe.camera is None or fe.camera.pitch_rad != pitch):
-            time.sleep(0.05)
-        assert fe.camera is not None and math.isclose(fe.camera.pitch_rad, pitch)
-        assert math.isclose(fe.camera.roll_rad, roll)
     finally:
         out.nodes.close()
+    levelled = [msg for _, msg in read_log(out.log_path).messages("camera/levelled")]
+    assert len(levelled) == 1
+    assert math.isclose(levelled[0].pitch_rad, pitch) and math.isclose(levelled[0].roll_rad, roll)
 
 
 @pytest.mark.slow
