@@ -4,6 +4,8 @@ re-optimisation of finished and truncated logs (scripted excursion: seconds, not
 from __future__ import annotations
 
 import json
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -231,3 +233,52 @@ def test_replay_into_a_fresh_estimator_rebuilds_the_graph(single_run):
         mine = g.node(node.target_id)
         np.testing.assert_allclose([mine.x_m, mine.y_m, mine.theta_rad], [node.x_m, node.y_m, node.theta_rad],
                                    atol=SAME_GRAPH_TOL)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_spawned_planner_stops_mid_mission_on_a_signal(tmp_path, sig, code):
+    """A planner spawned as its own process (`spawn_node`) gets SIGINT/SIGTERM during its mission: it exits
+    130/143 within seconds without writing a mission summary, and the recorder's log is finished."""
+    from service.nodes.runner import spawn_node
+
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    cfg = _cfg(tmp_path)
+
+    def cfg_for(name: str) -> ServiceConfig:
+        if name == "estimator":
+            return cfg.with_overrides(**{"bus.listen": [hub], "bus.connect": []})
+        return cfg.with_overrides(**{"bus.listen": ["tcp/127.0.0.1:0"], "bus.connect": [hub]})
+
+    log_path, result = tmp_path / "run.mcap", tmp_path / "planner.json"
+    procs = {}
+    try:
+        for name in ("estimator", "recorder", "driver"):
+            procs[name] = spawn_node(name, cfg_for(name), log_path=str(log_path) if name == "recorder" else None)
+        for name, (p, ready, _) in procs.items():
+            assert ready.wait(60), f"{name} exit code {p.exitcode}"
+        time.sleep(0.3)
+        procs["planner"] = spawn_node("planner", cfg_for("planner"), mission="full", result_path=str(result))
+        planner, ready, _ = procs["planner"]
+        assert ready.wait(60), f"planner exit code {planner.exitcode}"
+        time.sleep(3.0)  # into the mission (the full mission on the small world takes far longer)
+        assert planner.is_alive() and not result.exists()
+        t0 = time.monotonic()
+        os.kill(planner.pid, sig)
+        planner.join(10)
+        assert time.monotonic() - t0 < 10.0 and planner.exitcode == code
+        assert not result.exists()
+    finally:
+        for name in ("planner", "driver", "estimator", "recorder"):
+            if name in procs:
+                p, _, stop = procs[name]
+                stop.set()
+                p.join(10)
+                if p.is_alive():
+                    p.terminate()
+                    p.join(5)
+    assert procs["recorder"][0].exitcode == 0
+    with open(log_path, "rb") as f:
+        from mcap.reader import make_reader
+
+        assert make_reader(f).get_summary() is not None
