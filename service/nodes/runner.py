@@ -141,8 +141,9 @@ def node_main(name: str, config_dict: dict, log_path: str | None = None, resume_
 
     config = config_from_dict(config_dict) if isinstance(config_dict, dict) else config_dict
     nodes = Nodes(Bus(config.robot_id, config.bus))
-    try:
-        with interrupt_on_signals() as interrupts:
+    serving = False
+    with interrupt_on_signals() as interrupts:
+        try:
             start_nodes(nodes.bus, config, (name,), Path(log_path) if log_path else None, resume_log, into=nodes)
             interrupts.check()  # a signal that came while the node was starting
             if ready is not None:
@@ -151,6 +152,11 @@ def node_main(name: str, config_dict: dict, log_path: str | None = None, resume_
                 result = nodes.planner.run(mission)
                 if result_path:
                     Path(result_path).write_text(json.dumps(mission_summary(result), indent=2))
+            serving = True
+        finally:
+            if not serving:  # still inside the block: a second signal cannot cut the log's finish short
+                nodes.close()
+    try:
         _wait_for_signal(stop)
     finally:
         nodes.close()
