@@ -72,7 +72,7 @@ class Nodes:
 def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_path: Path | None = None,
                 resume_log: str | None = None, robot: Any = None,
                 on_progress: Callable[[str, dict], None] | None = None, collect_truth: bool = False,
-                into: Nodes | None = None) -> Nodes:
+                layers: Any = None, into: Nodes | None = None) -> Nodes:
     """Start `names` (subset of NODE_NAMES; the planner last, it waits for the driver and the estimator).
     `into`: fill the caller's `Nodes` (its `close` in the caller's `finally` then also covers a start-up
     that raised part way); without it, a start-up that raises closes what had started (and `bus`)."""
@@ -80,10 +80,10 @@ def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_pat
     if unknown:
         raise ValueError(f"unknown node(s) {sorted(unknown)}; known: {', '.join(NODE_NAMES)}")
     if into is not None:
-        return _start(into, config, names, log_path, resume_log, robot, on_progress, collect_truth)
+        return _start(into, config, names, log_path, resume_log, robot, on_progress, collect_truth, layers)
     nodes = Nodes(bus)
     try:
-        return _start(nodes, config, names, log_path, resume_log, robot, on_progress, collect_truth)
+        return _start(nodes, config, names, log_path, resume_log, robot, on_progress, collect_truth, layers)
     except BaseException:
         nodes.close()
         raise
@@ -91,7 +91,7 @@ def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_pat
 
 def _start(nodes: Nodes, config: ServiceConfig, names: tuple[str, ...], log_path: Path | None,
            resume_log: str | None, robot: Any, on_progress: Callable[[str, dict], None] | None,
-           collect_truth: bool) -> Nodes:
+           collect_truth: bool, layers: Any) -> Nodes:
     from service.nodes.driver import DriverNode, make_sim_robot
     from service.nodes.estimator import EstimatorNode
     from service.nodes.planner import PlannerNode
@@ -108,7 +108,8 @@ def _start(nodes: Nodes, config: ServiceConfig, names: tuple[str, ...], log_path
                                       metadata={"config": json.dumps(config_to_dict(config))})
         time.sleep(0.05)
     if "estimator" in names:
-        nodes.estimator = EstimatorNode(bus.node("estimator"), resume_log=resume_log)
+        nodes.estimator = EstimatorNode(bus.node("estimator"), estimator_factory=_estimator_factory(layers),
+                                        resume_log=resume_log)
     if "driver" in names:
         nodes.robot = robot or make_sim_robot(config.sim.world, config.sim.camera, config.sim.seed)
         nodes.driver = DriverNode(bus.node("driver"), nodes.robot, image_format=ImageFormat(config.planner.image_format),
@@ -132,7 +133,8 @@ def _wait_for_signal(stop: threading.Event | None = None) -> None:
 
 
 def node_main(name: str, config_dict: dict, log_path: str | None = None, resume_log: str | None = None,
-              mission: str = "none", ready: Any = None, stop: Any = None, result_path: str | None = None) -> int:
+              mission: str = "none", ready: Any = None, stop: Any = None, result_path: str | None = None,
+              layers: Any = None) -> int:
     """Run one node in this process until SIGINT/SIGTERM (or `stop` is set). The planner runs `mission`
     ("full", "scripted" or "none") first, writes a summary to `result_path`, then serves `goto`.
     A signal during start-up or the mission raises `service.signals.MissionInterrupted` (the nodes closed,
@@ -144,12 +146,13 @@ def node_main(name: str, config_dict: dict, log_path: str | None = None, resume_
     serving = False
     with interrupt_on_signals() as interrupts:
         try:
-            start_nodes(nodes.bus, config, (name,), Path(log_path) if log_path else None, resume_log, into=nodes)
+            start_nodes(nodes.bus, config, (name,), Path(log_path) if log_path else None, resume_log,
+                        layers=layers, into=nodes)
             interrupts.check()  # a signal that came while the node was starting
             if ready is not None:
                 ready.set()
             if name == "planner" and mission != "none":
-                result = nodes.planner.run(mission)
+                result = nodes.planner.run(mission, _mission_config(config, layers))
                 if result_path:
                     Path(result_path).write_text(json.dumps(mission_summary(result), indent=2))
             serving = True
@@ -211,7 +214,7 @@ class RunOutcome:
 def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, run_dir: Path | None = None,
             on_progress: Callable[[str, dict], None] | None = None, serve: bool = False, keep_open: bool = False,
             report: bool = True, live: Any = None,
-            on_nodes: Callable[[Nodes], None] | None = None) -> RunOutcome:
+            on_nodes: Callable[[Nodes], None] | None = None, layers: Any = None) -> RunOutcome:
     """`visnav run`: every node in this process on one embedded session; mission, optional navigation
     trials (the robot relocated to random free poses: evaluation only), report, then (serve) keep serving
     the graph and goto requests until SIGINT. The vision runs in the planner (its mission thread).
@@ -226,7 +229,7 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
     completed = False
     try:
         start_nodes(nodes.bus, config, NODE_NAMES, run_dir / "run.mcap", on_progress=on_progress,
-                    collect_truth=True, into=nodes)
+                    collect_truth=True, layers=layers, into=nodes)
         if live is not None:
             live.attach(nodes.bus.node("live"))
         if on_nodes is not None:
@@ -236,7 +239,7 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
             nodes.planner.calibrate()
         # evaluation only: the reference is anchored where the mission starts, after any calibration turns
         nodes.reference_truth = tuple(float(v) for v in nodes.robot.true_pose)
-        result = nodes.planner.run(mission, _mission_config(config))
+        result = nodes.planner.run(mission, _mission_config(config, layers))
         if getattr(result, "room", None) is not None:
             publish_room_map(nodes, result.room, result.coverage_xy_fraction, live)
         nav = _nav_trials(nodes, config, nav_trials) if nav_trials and mission == "full" else []
@@ -277,12 +280,19 @@ def publish_room_map(nodes: Nodes, room: Any, coverage_xy_fraction: Any, live: A
             live.publish_json(suffix, schema, msg, stamp)
 
 
-def _mission_config(config: ServiceConfig):
-    try:
-        from service.mission.mission import MissionConfig
-    except ImportError:
-        return None
-    return MissionConfig(seed=config.sim.seed)
+def _estimator_factory(layers: Any = None) -> Callable[[], Any]:
+    """The back end for the estimator node: `[estimator]` of the file (`VisnavConfig.estimator`) if given."""
+    from factors.estimator import Estimator
+
+    est_config = getattr(layers, "estimator", None)
+    return lambda: Estimator(est_config)
+
+
+def _mission_config(config: ServiceConfig, layers: Any = None):
+    """`MissionConfig` for this run: the file's sections (`service.visnav_config.VisnavConfig`) if given."""
+    from service.visnav_config import VisnavConfig, mission_config
+
+    return mission_config(layers or VisnavConfig(), config.sim.seed)
 
 
 def _free_pose(robot: Any, rng) -> tuple[float, float, float]:
