@@ -12,8 +12,8 @@ marginals from one `gtsam.Marginals` factorisation computed on first use.
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 import gtsam
 import numpy as np
@@ -54,7 +54,7 @@ class BatchSolution(PoseQueries):
         self._keys = set(int(k) for k in self.values.keys())
 
     @classmethod
-    def from_estimator(cls, est: Estimator, config: BatchConfig | None = None) -> "BatchSolution":
+    def from_estimator(cls, est: Estimator, config: BatchConfig | None = None) -> BatchSolution:
         return cls(est.factor_graph(), est.initial_values(), config)
 
     @classmethod
@@ -63,7 +63,7 @@ class BatchSolution(PoseQueries):
         measurements: Iterable[Measurement],
         estimator_config: EstimatorConfig | None = None,
         config: BatchConfig | None = None,
-    ) -> tuple["BatchSolution", tuple[AddResult, ...]]:
+    ) -> tuple[BatchSolution, tuple[AddResult, ...]]:
         """Build graph + initial values like the Estimator (without iSAM2) and solve once.
 
         Returns the solution and one AddResult per input measurement (DEFERRED

@@ -84,7 +84,7 @@ class AddResult:
     measurement: object
     reason: str = ""
     new_nodes: tuple = ()
-    released: tuple["AddResult", ...] = ()
+    released: tuple[AddResult, ...] = ()
     update_ms: float = 0.0
 
     @property

@@ -49,7 +49,7 @@ class TargetNode:
     covariance: tuple[tuple[float, ...], ...]
 
     @classmethod
-    def from_estimate(cls, target_id: int, est) -> "TargetNode":
+    def from_estimate(cls, target_id: int, est) -> TargetNode:
         p = est.pose_xyt
         return cls(int(target_id), float(p[0]), float(p[1]), float(p[2]), _cov_tuple(est.covariance))
 
@@ -76,16 +76,16 @@ class TargetEdge:
     """(3, 3) over (dx_m, dy_m, dtheta_rad) of to in from's frame; None when failed."""
 
     @classmethod
-    def failed(cls, from_id: int, to_id: int) -> "TargetEdge":
+    def failed(cls, from_id: int, to_id: int) -> TargetEdge:
         return cls(int(from_id), int(to_id), False)
 
     @classmethod
-    def from_relative(cls, from_id: int, to_id: int, est) -> "TargetEdge":
+    def from_relative(cls, from_id: int, to_id: int, est) -> TargetEdge:
         """Edge from a RelativeEstimate of T(to) in T(from)'s frame."""
         return cls.from_pose_cov(from_id, to_id, est.pose_xyt, est.covariance)
 
     @classmethod
-    def from_pose_cov(cls, from_id: int, to_id: int, pose_xyt, cov) -> "TargetEdge":
+    def from_pose_cov(cls, from_id: int, to_id: int, pose_xyt, cov) -> TargetEdge:
         dx, dy, dth = (float(v) for v in pose_xyt)
         c = np.asarray(cov, dtype=float)
         if c.shape != (3, 3) or not np.all(np.isfinite(c)) or not np.all(np.isfinite([dx, dy, dth])):
@@ -105,7 +105,7 @@ class TargetEdge:
         a1 = float(self.angle1_rad)
         return np.array([self.dist_m * math.cos(a1), self.dist_m * math.sin(a1), wrap_angle(a1 + self.angle2_rad)])
 
-    def reversed(self) -> "TargetEdge":
+    def reversed(self) -> TargetEdge:
         """The same way travelled backwards, covariance propagated through the pose inverse."""
         if not self.ok:
             return TargetEdge.failed(self.to_id, self.from_id)
@@ -129,7 +129,7 @@ class TargetEdge:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "TargetEdge":
+    def from_dict(cls, d: dict) -> TargetEdge:
         try:
             status = d["status"]
             if status not in ("ok", "failed"):
@@ -259,7 +259,7 @@ class TargetGraph:
         return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "TargetGraph":
+    def from_dict(cls, d: dict) -> TargetGraph:
         if not isinstance(d, dict):
             raise GraphError(f"a TargetGraph document must be a JSON object, got {type(d).__name__}")
         version = d.get("version")
@@ -277,7 +277,7 @@ class TargetGraph:
         return cls(nodes=nodes, edges=edges, version=version)
 
     @classmethod
-    def from_json(cls, text: str) -> "TargetGraph":
+    def from_json(cls, text: str) -> TargetGraph:
         try:
             d = json.loads(text)
         except json.JSONDecodeError as e:

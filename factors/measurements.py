@@ -53,7 +53,7 @@ class NodeKey:
         return f"{self.kind.value}{self.index}"
 
     @classmethod
-    def parse(cls, text: str) -> "NodeKey":
+    def parse(cls, text: str) -> NodeKey:
         m = _KEY_RE.match(text or "")
         if not m:
             raise MeasurementError(f"bad node key {text!r}: expected 'x<k>', 'r<k>' or 't<k>'")

@@ -92,7 +92,7 @@ class PinholeCamera:
             raise CameraModelError("dist_coeffs must be (k1, k2, p1, p2, k3)")
 
     @classmethod
-    def from_size(cls, width_px: int, height_px: int, focal_px: float, **kw) -> "PinholeCamera":
+    def from_size(cls, width_px: int, height_px: int, focal_px: float, **kw) -> PinholeCamera:
         """A camera of this image size and focal length (square pixels, principal point at the centre);
         `kw`: any other attribute (e.g. `dist_coeffs`, `height_m`)."""
         return cls(width_px=int(width_px), height_px=int(height_px), fx_px=float(focal_px), fy_px=float(focal_px), **kw)
@@ -125,15 +125,15 @@ class PinholeCamera:
     def hfov_rad(self) -> float:
         return 2.0 * math.atan2(self.width_px / 2.0, self.fx_px)
 
-    def ideal(self) -> "PinholeCamera":
+    def ideal(self) -> PinholeCamera:
         """The same camera with no tilt and no distortion."""
         return replace(self, dist_coeffs=(0.0,) * 5, pitch_rad=0.0, roll_rad=0.0)
 
-    def with_tilt(self, pitch_rad: float, roll_rad: float) -> "PinholeCamera":
+    def with_tilt(self, pitch_rad: float, roll_rad: float) -> PinholeCamera:
         """The same camera with a (calibrated) mount tilt."""
         return replace(self, pitch_rad=float(pitch_rad), roll_rad=float(roll_rad))
 
-    def with_planar_motion(self, planar_motion: bool) -> "PinholeCamera":
+    def with_planar_motion(self, planar_motion: bool) -> PinholeCamera:
         """The same camera, marked as moving (or not) under the planar model."""
         return replace(self, planar_motion=bool(planar_motion))
 

@@ -82,7 +82,7 @@ class Features:
     def __len__(self) -> int:
         return int(self.keypoints_px.shape[0])
 
-    def strongest(self, n: int) -> "Features":
+    def strongest(self, n: int) -> Features:
         """The first `n` (strongest) features, as views: no copy, no re-extraction."""
         n = max(0, min(int(n), len(self)))
         if n == len(self):
@@ -91,7 +91,7 @@ class Features:
                         self.image_shape)
 
     @staticmethod
-    def empty(image_shape: tuple[int, int] = (0, 0)) -> "Features":
+    def empty(image_shape: tuple[int, int] = (0, 0)) -> Features:
         return Features(np.zeros((0, 2)), np.zeros((0, DESCRIPTOR_DIM), np.float32), np.zeros(0), np.zeros(0),
                         image_shape)
 
@@ -114,7 +114,7 @@ class Matches:
     def __len__(self) -> int:
         return int(self.idx_a.shape[0])
 
-    def take(self, sel: np.ndarray) -> "Matches":
+    def take(self, sel: np.ndarray) -> Matches:
         """A subset (boolean mask or indices), keeping the given order."""
         return Matches(self.idx_a[sel], self.idx_b[sel], self.ratio[sel], self.distance[sel])
 

@@ -33,8 +33,16 @@ import numpy as np
 from frontend.camera import PinholeCamera
 from frontend.driver import Driver, MotionReport
 from frontend.features import Features, extract
-from frontend.homing_measure import (TripletMeasurement, _compose, _inverse, _project,  # noqa: F401
-                                     camera_to_robot, localize_against_map, measure_triplet, pose_hypotheses)
+from frontend.homing_measure import (  # noqa: F401
+    TripletMeasurement,
+    _compose,
+    _inverse,
+    _project,
+    camera_to_robot,
+    localize_against_map,
+    measure_triplet,
+    pose_hypotheses,
+)
 from frontend.homing_types import HomingConfig, HomingError, HomingResult, HomingStep, MapLocalization  # noqa: F401
 from frontend.target_match import relpose_between
 from frontend.triplet import yaw_cam

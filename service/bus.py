@@ -36,14 +36,25 @@ import threading
 import time
 import uuid
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import zenoh
 
 from service.config import BusSettings
-from service.messages import (ALIVE_PREFIX, Message, MessageError, SequenceTracker, TopicSpec, decode, encode,
-                              now_ns, spec_for_key, topic_key)
+from service.messages import (
+    ALIVE_PREFIX,
+    Message,
+    MessageError,
+    SequenceTracker,
+    TopicSpec,
+    decode,
+    encode,
+    now_ns,
+    spec_for_key,
+    topic_key,
+)
 from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)
@@ -112,7 +123,7 @@ class Counters:
                 "rejected_total": self.rejected_total}
 
 
-_OPEN: "weakref.WeakSet[Bus]" = weakref.WeakSet()
+_OPEN: weakref.WeakSet[Bus] = weakref.WeakSet()
 
 
 def close_open_buses() -> int:
@@ -148,7 +159,7 @@ class Bus:
     def key(self, suffix: str) -> str:
         return topic_key(self.robot_id, suffix)
 
-    def node(self, name: str) -> "NodeBus":
+    def node(self, name: str) -> NodeBus:
         n = NodeBus(self, name)
         self._nodes.append(n)
         return n
@@ -213,7 +224,7 @@ class Bus:
         if not self.session.is_closed():
             self.session.close()
 
-    def __enter__(self) -> "Bus":
+    def __enter__(self) -> Bus:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -237,7 +248,7 @@ def finish_query(query: zenoh.Query) -> None:
 class TypedPublisher:
     """Publishes one topic for one node instance, filling robot_id, publisher, seq and stamp_ns."""
 
-    def __init__(self, node: "NodeBus", suffix: str, reliable: bool):
+    def __init__(self, node: NodeBus, suffix: str, reliable: bool):
         self.node = node
         self.key = node.bus.key(suffix)
         self.reliable = reliable

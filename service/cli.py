@@ -30,8 +30,8 @@ import sys
 from pathlib import Path
 
 from service import cli_args as ca
-from service.secure import ROLES as SECURE_ROLES
 from service.config import DEFAULT_HUB_ENDPOINT, ServiceConfig, load_config
+from service.secure import ROLES as SECURE_ROLES
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +49,7 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--role", choices=SECURE_ROLES, help="the role whose credentials to use (default per command)")
     g.add_argument("--insecure", action="store_true",
                    help="allow listening beyond loopback without credentials (anyone on the network can command)")
-    p.add_argument("--config", metavar="FILE", help="visnav TOML config (see service/config.py for keys)")
+    p.add_argument("--config", metavar="FILE", help="visnav.toml: front end, mission, estimator and service settings (visnav config --defaults lists every key)")
     p.add_argument("--robot", metavar="ID", help="robot id: key expressions visnav/<ID>/... (default r1)")
 
 
@@ -366,7 +366,8 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
 
 
 def cmd_config(args: argparse.Namespace) -> int:
-    from service.visnav_config import load_config as load_visnav_config, to_toml
+    from service.visnav_config import load_config as load_visnav_config
+    from service.visnav_config import to_toml
 
     print(to_toml(load_visnav_config(None if args.defaults else args.config)), end="")
     return 0
@@ -410,7 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--serve", action="store_true", help="keep serving graph and goto after the mission (Ctrl-C ends)")
     _foxglove_arg(r)
     r.add_argument("--calibrate-tilt", action="store_true",
-                   help="estimate the camera mount tilt from in-place turns before the mission (issue 7)")
+                   help="estimate the camera mount tilt from in-place turns before the mission")
     r.add_argument("--camera-calibration", metavar="FILE",
                    help="level the camera with a stored tilt calibration (from `visnav calibrate-camera --out`)")
     _bus_args(r)

@@ -116,7 +116,7 @@ class ServiceConfig:
     recorder: RecorderSettings = field(default_factory=RecorderSettings)
     planner: PlannerSettings = field(default_factory=PlannerSettings)
 
-    def with_overrides(self, **changes: Any) -> "ServiceConfig":
+    def with_overrides(self, **changes: Any) -> ServiceConfig:
         """Replace fields; dotted names reach into sections: `with_overrides(**{"sim.seed": 3})`.
         A value of None leaves the field unchanged (so argparse defaults of None pass through)."""
         cfg = self

@@ -24,8 +24,9 @@ import textwrap
 import tokenize
 import types
 import typing
-from functools import lru_cache
-from typing import Any, Mapping
+from collections.abc import Mapping
+from functools import cache
+from typing import Any
 
 from visnav.errors import VisnavError
 
@@ -222,7 +223,7 @@ def _docstring_entries(doc: str) -> list[tuple[str, str]]:
     return [(n, t) for n, t, _ in entries if n]
 
 
-@lru_cache(maxsize=None)
+@cache
 def field_docs(cls: type) -> dict[str, str]:
     """One line of documentation per field of `cls`, from (in this order) the attribute docstring under
     the field, the comment at the end of its line, or a `name: text` entry of the class docstring."""

@@ -13,14 +13,15 @@ from __future__ import annotations
 
 import logging
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, Schema
+from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
-from mcap.records import Channel, Message as McapMessage, Schema
 
 from service.messages import Message, MessageError, decode, spec_for_key
 

@@ -144,7 +144,7 @@ class McapRecorder:
             self._file.close()
         log.info("log %s closed: %d messages on %d topics", self.path, sum(self.logged.values()), len(self.logged))
 
-    def __enter__(self) -> "McapRecorder":
+    def __enter__(self) -> McapRecorder:
         return self
 
     def __exit__(self, *exc: Any) -> None:

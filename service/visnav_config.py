@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from factors.estimator import EstimatorConfig
 from frontend.geometry.relpose import RelPoseConfig

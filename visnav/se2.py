@@ -7,7 +7,7 @@ Functions accept any 3-sequence (tuple, list, ndarray) and return float ndarrays
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -15,8 +15,17 @@
 """
 
 from .prosac import Sampler
-from .relpose import (MotionModel, PlanarAlternative, RelativePoseEstimate, RelativePoseResult, RelPoseConfig, Solver,
-                      estimate_planar_relative_pose, estimate_relative_pose, relative_pose_from_pixels)
+from .relpose import (
+                      MotionModel,
+                      PlanarAlternative,
+                      RelativePoseEstimate,
+                      RelativePoseResult,
+                      RelPoseConfig,
+                      Solver,
+                      estimate_planar_relative_pose,
+                      estimate_relative_pose,
+                      relative_pose_from_pixels,
+)
 
 __all__ = ["MotionModel", "PlanarAlternative", "RelativePoseEstimate", "RelativePoseResult", "RelPoseConfig", "Solver",
            "Sampler", "estimate_planar_relative_pose", "estimate_relative_pose", "relative_pose_from_pixels"]

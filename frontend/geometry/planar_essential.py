@@ -342,11 +342,11 @@ class SampsonData:
         self._sub = None  # (idx, D[idx].T, F[idx].T) of the last `sq(..., idx)` (PROSAC's fixed preemption set)
         self.n = D.shape[0]
 
-    def subset(self, idx: np.ndarray) -> "SampsonData":
+    def subset(self, idx: np.ndarray) -> SampsonData:
         """The terms of correspondences `idx` (indices or a boolean mask)."""
         return SampsonData(None, None, D=self.D[idx], F=self.F[idx])
 
-    def weighted(self, w: np.ndarray) -> "SampsonData":
+    def weighted(self, w: np.ndarray) -> SampsonData:
         """The terms whose residuals are w * the Sampson errors (numerator rows scaled; the
         denominator, a squared gradient norm, unchanged): weighted least squares with weights w^2."""
         return SampsonData(None, None, D=self.D * np.asarray(w, dtype=float)[:, None], F=self.F)

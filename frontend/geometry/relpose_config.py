@@ -115,7 +115,7 @@ class RelPoseConfig:
         if self.max_iterations < 1:
             raise InputError(f"max_iterations must be >= 1, got {self.max_iterations}")
 
-    def for_camera(self, camera) -> "RelPoseConfig":
+    def for_camera(self, camera) -> RelPoseConfig:
         """This config with the camera's `planar_motion` (a camera whose calibration measured a tilting
         floor turns the planar model off; a planar camera leaves the config as it is)."""
         return self if getattr(camera, "planar_motion", True) else replace(self, planar_motion=False)

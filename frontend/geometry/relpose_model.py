@@ -19,12 +19,28 @@ from dataclasses import replace
 import numpy as np
 
 from . import kernels
-from .general import (GeneralFit, estimate_general, fit_from_refinement, general_covariance, general_sampson,
-                      refine_general, refine_general_cauchy, refine_general_weighted)
+from .general import (
+    GeneralFit,
+    estimate_general,
+    fit_from_refinement,
+    general_covariance,
+    general_sampson,
+    refine_general,
+    refine_general_cauchy,
+    refine_general_weighted,
+)
 from .planar_essential import planar_pose_to_Rt, rotation_parallax_px
 from .relpose_config import RelPoseConfig
-from .relpose_refine import (cov_terms, median, pure_rotation_reason, refine_general_cached, refine_general_compiled,
-                             refine_general_weighted_compiled, robust_sigma, tcost)
+from .relpose_refine import (
+    cov_terms,
+    median,
+    pure_rotation_reason,
+    refine_general_cached,
+    refine_general_compiled,
+    refine_general_weighted_compiled,
+    robust_sigma,
+    tcost,
+)
 from .relpose_result import MotionModel, RelativePoseEstimate
 
 log = logging.getLogger("frontend.geometry.relpose")

@@ -19,8 +19,15 @@ from .prosac import CallableProblem, SacConfig, run_sac, run_sac_2pt_compiled
 from .refine import covariance_from_fit, refine_rotation_only
 from .relpose_config import RelPoseConfig, Solver
 from .relpose_plane import resolve_plane_ambiguity
-from .relpose_refine import (cov_terms, degenerate_bearing_reason, eig2, parallax_median, pure_rotation_reason,
-                             refine_rounds, robust_sigma)
+from .relpose_refine import (
+    cov_terms,
+    degenerate_bearing_reason,
+    eig2,
+    parallax_median,
+    pure_rotation_reason,
+    refine_rounds,
+    robust_sigma,
+)
 from .relpose_result import MotionModel, PlanarAlternative, RelativePoseEstimate, invalid
 
 

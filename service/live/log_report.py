@@ -22,8 +22,19 @@ import numpy as np
 from factors.measurements import NodeKind, PoseCoincidence
 from service.live.scene import grid_arrays, walls_from_scene
 from service.mcap_log import LogContents, read_log
-from service.messages import (CameraImage, MeasurementMsg, MessageError, NodeStatus, Odometry, PoseEstimate,
-                              TargetGraphMsg, TargetRegistration, TruthPose, decode, spec_for_key)
+from service.messages import (
+    CameraImage,
+    MeasurementMsg,
+    MessageError,
+    NodeStatus,
+    Odometry,
+    PoseEstimate,
+    TargetGraphMsg,
+    TargetRegistration,
+    TruthPose,
+    decode,
+    spec_for_key,
+)
 from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)

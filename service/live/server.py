@@ -28,10 +28,28 @@ import foxglove
 import foxglove.websocket
 
 from factors.measurements import NodeKind, PoseCoincidence
-from service.live.scene import (GRID_SCHEMA, SCENE_SCHEMA, SIGMA_SCHEMA, TRANSFORM_SCHEMA, path_scene,
-                                reference_transform, robot_scene, schema_bytes, sigma_message)
-from service.messages import (MeasurementMsg, MessageError, NodeStatus, PoseEstimate, TruthPose, decode, json_schema,
-                              log_schema_name, spec_for_key)
+from service.live.scene import (
+    GRID_SCHEMA,
+    SCENE_SCHEMA,
+    SIGMA_SCHEMA,
+    TRANSFORM_SCHEMA,
+    path_scene,
+    reference_transform,
+    robot_scene,
+    schema_bytes,
+    sigma_message,
+)
+from service.messages import (
+    MeasurementMsg,
+    MessageError,
+    NodeStatus,
+    PoseEstimate,
+    TruthPose,
+    decode,
+    json_schema,
+    log_schema_name,
+    spec_for_key,
+)
 from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)

@@ -20,15 +20,42 @@ from service.messages.codec import MAX_PAYLOAD_BYTES, decode, encode, to_json_di
 from service.messages.enums import CommandKind, ImageFormat, NodeState
 from service.messages.foxglove import REFERENCE_FRAME, WORLD_FRAME
 from service.messages.images import MAX_IMAGE_SIDE_PX, decode_image, encode_image
-from service.messages.measurement_wire import (MEASUREMENT_TYPES, measurement_from_dict, measurement_kind,
-                                               measurement_to_dict)
+from service.messages.measurement_wire import (
+                                               MEASUREMENT_TYPES,
+                                               measurement_from_dict,
+                                               measurement_kind,
+                                               measurement_to_dict,
+)
 from service.messages.schema import json_schema, log_schema_name
 from service.messages.sequence import SequenceTracker
-from service.messages.topics import (ALIVE_PREFIX, ESTIMATE_QUERYABLE, GOTO_QUERYABLE, GRAPH_QUERYABLE, KEY_ROOT,
-                                     SETUP_QUERYABLE, TOPICS, TopicSpec, spec_for_key, topic_key)
-from service.messages.types import (MESSAGE_TYPES, CameraImage, CameraInfo, Command, GotoResult, MeasurementMsg,
-                                    Message, NodeStatus, Odometry, PoseEstimate, TargetGraphMsg,
-                                    TargetRegistration, TruthPose, now_ns)
+from service.messages.topics import (
+                                               ALIVE_PREFIX,
+                                               ESTIMATE_QUERYABLE,
+                                               GOTO_QUERYABLE,
+                                               GRAPH_QUERYABLE,
+                                               KEY_ROOT,
+                                               SETUP_QUERYABLE,
+                                               TOPICS,
+                                               TopicSpec,
+                                               spec_for_key,
+                                               topic_key,
+)
+from service.messages.types import (
+                                               MESSAGE_TYPES,
+                                               CameraImage,
+                                               CameraInfo,
+                                               Command,
+                                               GotoResult,
+                                               MeasurementMsg,
+                                               Message,
+                                               NodeStatus,
+                                               Odometry,
+                                               PoseEstimate,
+                                               TargetGraphMsg,
+                                               TargetRegistration,
+                                               TruthPose,
+                                               now_ns,
+)
 from service.messages.validate import Cov3, MessageError
 
 __all__ = [

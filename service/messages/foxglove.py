@@ -9,7 +9,8 @@ published schemas is tested (`tests/service/test_foxglove_conformance.py`).
 from __future__ import annotations
 
 import math
-from typing import Any, Iterable, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 REFERENCE_FRAME = "ref"
 """Foxglove frame id of the reference frame (the reference pose R0 is its origin, seed slide 30)."""

@@ -4,8 +4,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from service.messages.types import (CameraImage, CameraInfo, Command, GotoResult, MeasurementMsg, Message, NodeStatus,
-                                    Odometry, PoseEstimate, TargetGraphMsg, TargetRegistration, TruthPose)
+from service.messages.types import (
+    CameraImage,
+    CameraInfo,
+    Command,
+    GotoResult,
+    MeasurementMsg,
+    Message,
+    NodeStatus,
+    Odometry,
+    PoseEstimate,
+    TargetGraphMsg,
+    TargetRegistration,
+    TruthPose,
+)
 
 KEY_ROOT = "visnav"
 

@@ -22,8 +22,17 @@ from service.messages import foxglove as fox
 from service.messages.enums import CommandKind, ImageFormat, NodeState
 from service.messages.images import check_image, decode_image
 from service.messages.measurement_wire import measurement_kind
-from service.messages.validate import (Cov3, MessageError, check_bool, check_finite, check_ident, check_nonneg_int,
-                                       check_numbers, check_positive, checked_covariance)
+from service.messages.validate import (
+    Cov3,
+    MessageError,
+    check_bool,
+    check_finite,
+    check_ident,
+    check_nonneg_int,
+    check_numbers,
+    check_positive,
+    checked_covariance,
+)
 
 
 def now_ns() -> int:

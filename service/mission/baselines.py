@@ -18,8 +18,15 @@ from typing import Protocol
 
 import numpy as np
 
-from service.mission.coverage import (CoverageState, StencilCache, StopPlan, candidate_positions, choose_next_stop,
-                                      rays_through_unknown, stop_plan)
+from service.mission.coverage import (
+    CoverageState,
+    StencilCache,
+    StopPlan,
+    candidate_positions,
+    choose_next_stop,
+    rays_through_unknown,
+    stop_plan,
+)
 from service.mission.roommap import RoomMap
 
 log = logging.getLogger(__name__)

@@ -10,7 +10,8 @@ publishes measurements to the estimator node. A context is also a
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Protocol
+from collections.abc import Mapping
+from typing import Any, Protocol
 
 import numpy as np
 

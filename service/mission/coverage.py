@@ -53,7 +53,7 @@ class ConfigGrid:
     free: np.ndarray  # (nx, ny) bool
 
     @classmethod
-    def from_room(cls, room: RoomMap, include_unknown: bool = False) -> "ConfigGrid":
+    def from_room(cls, room: RoomMap, include_unknown: bool = False) -> ConfigGrid:
         """The search space: the map's free cells, and with `include_unknown` also its unknown reachable cells
         (`RoomMap.unknown`, e.g. a second room seen only through the doorway: a target may stand there, and
         a stop whose images look into it covers it although no scan has mapped it yet)."""
@@ -91,7 +91,7 @@ class CoverageState:
     """(x, y) of the stops imaged so far: a position imaged again gives the same images (no new evidence)."""
 
     @classmethod
-    def empty(cls, grid: ConfigGrid) -> "CoverageState":
+    def empty(cls, grid: ConfigGrid) -> CoverageState:
         return cls(grid, np.zeros(grid.shape, bool), np.zeros(grid.shape, np.uint8))
 
     def covered_fraction(self) -> float:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Callable, Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
@@ -117,7 +117,7 @@ class LocalMissionContext:
     def truth_pose(self) -> tuple[float, float, float]:
         """The simulator's true pose (evaluation only; the mission never calls this)."""
         p = self.sim.true_pose
-        if hasattr(p, "x") and callable(getattr(p, "x")):
+        if hasattr(p, "x") and callable(p.x):
             return (p.x(), p.y(), p.theta())
         return tuple(float(v) for v in p)  # type: ignore[return-value]
 

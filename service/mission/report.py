@@ -295,7 +295,7 @@ def write_report(run_dir: str | Path, result, truth: Truth | None = None, nav_tr
         plt.imsave(run / "reference.png", result.reference_image, cmap="gray")
         figs.append(("reference.png", f"The reference image (node {result.reference_key})."))
 
-    lines = [f"# visnav run report", "", f"`{command}`" if command else "", "",
+    lines = ["# visnav run report", "", f"`{command}`" if command else "", "",
              f"Result: **{result.reason}**; {len(result.targets_found)}/{result.targets_total} targets, "
              f"{result.images_taken} images, {result.travel_m:.1f} m travelled, {met['wall_s']} s wall.", "",
              "## Figures", ""]

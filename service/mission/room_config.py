@@ -66,7 +66,7 @@ class RoomEstimationConfig:
     rescue_min_points: int = 30
 
     @classmethod
-    def raw(cls, **kw) -> "RoomEstimationConfig":
+    def raw(cls, **kw) -> RoomEstimationConfig:
         """The map without the refinements (no ray check, interpolated bound, no wall clipping, no rotation rescue,
         unknown behind walls): the peer `bench/roommap.py` scores ours against."""
         return cls(ray_check=False, bound_chords=False, clip_at_walls=False, unknown_reachable_only=False,

@@ -123,7 +123,7 @@ class SingleImageCover:
         }
 
     @classmethod
-    def from_json(cls, doc: dict) -> "SingleImageCover":
+    def from_json(cls, doc: dict) -> SingleImageCover:
         if doc.get("format") != "visnav-sic-1":
             raise SicError(f"unknown SIC format {doc.get('format')!r}, expected 'visnav-sic-1'")
         try:

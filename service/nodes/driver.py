@@ -23,9 +23,21 @@ import threading
 import time
 
 from service.bus import NodeBus, reply_error
-from service.messages import (SETUP_QUERYABLE, CameraImage, CameraInfo, Command, CommandKind, ImageFormat,
-                              NodeState, NodeStatus, Odometry, TargetRegistration, TruthPose, encode,
-                              encode_image)
+from service.messages import (
+    SETUP_QUERYABLE,
+    CameraImage,
+    CameraInfo,
+    Command,
+    CommandKind,
+    ImageFormat,
+    NodeState,
+    NodeStatus,
+    Odometry,
+    TargetRegistration,
+    TruthPose,
+    encode,
+    encode_image,
+)
 
 log = logging.getLogger(__name__)
 

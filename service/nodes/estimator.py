@@ -46,14 +46,25 @@ import collections
 import logging
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
 from factors.measurements import MeasurementError, NodeKey, NodeKind, OdometryStep, PosePrior
 from service.bus import KEEP_QUERY, NodeBus, finish_query, query_params, reply_error, reply_json
-from service.messages import (ESTIMATE_QUERYABLE, GRAPH_QUERYABLE, Command, CommandKind, MeasurementMsg, NodeState,
-                              NodeStatus, Odometry, PoseEstimate, TargetGraphMsg)
+from service.messages import (
+    ESTIMATE_QUERYABLE,
+    GRAPH_QUERYABLE,
+    Command,
+    CommandKind,
+    MeasurementMsg,
+    NodeState,
+    NodeStatus,
+    Odometry,
+    PoseEstimate,
+    TargetGraphMsg,
+)
 from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)

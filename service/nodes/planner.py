@@ -22,16 +22,31 @@ import logging
 import math
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
 from factors.measurements import REFERENCE, Measurement, NodeKey, PoseCoincidence, robot, target
 from frontend.driver import MotionReport
 from service.bus import KEEP_QUERY, BusError, NodeBus, finish_query, query_params, reply_error
-from service.messages import (ESTIMATE_QUERYABLE, GOTO_QUERYABLE, GRAPH_QUERYABLE, SETUP_QUERYABLE, CameraImage,
-                              CameraInfo, Command, CommandKind, GotoResult, MeasurementMsg, NodeState, NodeStatus,
-                              Odometry, TargetRegistration, decode)
+from service.messages import (
+    ESTIMATE_QUERYABLE,
+    GOTO_QUERYABLE,
+    GRAPH_QUERYABLE,
+    SETUP_QUERYABLE,
+    CameraImage,
+    CameraInfo,
+    Command,
+    CommandKind,
+    GotoResult,
+    MeasurementMsg,
+    NodeState,
+    NodeStatus,
+    Odometry,
+    TargetRegistration,
+    decode,
+)
 from service.nodes.estimator import EDGES_PHASE, format_pairs
 
 log = logging.getLogger(__name__)
@@ -285,7 +300,7 @@ class PlannerNode:
         return bool(self.calibrate_tilt or self.camera_calibration)
 
     def calibrate(self) -> None:
-        """Level the camera before the mission (issue 7): the planar model needs the true vertical.
+        """Level the camera before the mission: the planar model needs the true vertical.
 
         With `camera_calibration` (a file from `visnav calibrate-camera --out`) the stored tilt is
         used (a bad file raises `CalibrationFileError` before the robot moves); otherwise the tilt is

@@ -17,9 +17,10 @@ import multiprocessing as mp
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from service.bus import Bus
 from service.config import ServiceConfig, config_from_dict

@@ -113,7 +113,7 @@ def _decode(spec: TextureSpec) -> np.ndarray:
     return procedural_texture(spec.procedural, spec.seed, w, h)
 
 
-_ATLAS_CACHE: "OrderedDict[tuple, TextureAtlas]" = OrderedDict()
+_ATLAS_CACHE: OrderedDict[tuple, TextureAtlas] = OrderedDict()
 
 
 def atlas_for(world: World) -> TextureAtlas:
@@ -136,7 +136,7 @@ class ColumnHits:
     face: np.ndarray
 
 
-_UNDISTORT_CACHE: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
+_UNDISTORT_CACHE: OrderedDict[tuple, np.ndarray] = OrderedDict()
 
 
 def _physical_normalized(camera: PinholeCamera) -> np.ndarray:
@@ -180,7 +180,7 @@ class Renderer:
         jit = self.profile.jitter_sigma_rad if jitter_sigma_rad is None else jitter_sigma_rad
         self._direct = not camera.is_distorted and not camera.is_tilted and jit == 0.0
         self.canvas = camera if self._direct else self._make_canvas(camera, jit)
-        self._warp_cache: "OrderedDict[tuple, tuple[np.ndarray, np.ndarray]]" = OrderedDict()
+        self._warp_cache: OrderedDict[tuple, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._setup_faces()
         self._setup_canvas()
         self._noise_bank: tuple[np.ndarray, np.ndarray] | None = None

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import functools
 import logging
-import math
 
 import cv2
 import numpy as np

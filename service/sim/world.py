@@ -302,7 +302,7 @@ class World:
         raise KeyError(f"world {self.name} has no target {target_id}")
 
     # --------------------------------------------------------------- changes
-    def with_changes(self) -> "World":
+    def with_changes(self) -> World:
         """The world after its `[[changes]]` (moved obstacles, new textures, lighting)."""
         obstacles = {o.name: o for o in self.obstacles}
         rooms = {r.name: r for r in self.rooms}
@@ -455,7 +455,7 @@ class _Reader:
     def str_(self, key: str, default: Any = ...) -> str:
         return self.get(key, str, "a string", default)
 
-    def table(self, key: str, default: Any = ...) -> "_Reader":
+    def table(self, key: str, default: Any = ...) -> _Reader:
         v = self.get(key, dict, "a table", {} if default is not ... else ...)
         return _Reader(self.path, v, self.k(key))
 

@@ -10,8 +10,15 @@ import numpy as np
 import pytest
 
 from factors.measurements import MeasurementError, robot, target
-from factors.policy import (MEASUREMENT_FLOORS, MeasurementPolicy, MeasurementSource, SigmaFloor,
-                            coincidence_measurement, relative_pose_measurement, rotation_measurement)
+from factors.policy import (
+    MEASUREMENT_FLOORS,
+    MeasurementPolicy,
+    MeasurementSource,
+    SigmaFloor,
+    coincidence_measurement,
+    relative_pose_measurement,
+    rotation_measurement,
+)
 from frontend.geometry.relpose import PlanarAlternative, RelativePoseResult
 
 A, B = robot(1), robot(2)

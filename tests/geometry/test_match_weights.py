@@ -8,7 +8,7 @@ import pytest
 from frontend.features import MATCH_NOISE_FLOOR_PX, match_noise_scale
 from frontend.geometry.planar_essential import SampsonData, normalise_rays
 from frontend.geometry.relpose import RelPoseConfig, estimate_relative_pose
-from frontend.geometry.synthetic import volume_points, true_planar_pose
+from frontend.geometry.synthetic import true_planar_pose, volume_points
 
 EXACT_RAD = 1e-9
 TRIALS = 40

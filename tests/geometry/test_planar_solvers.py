@@ -7,9 +7,22 @@ import pytest
 
 from frontend.camera import PinholeCamera
 from frontend.geometry.planar_essential import (
-    Rt_to_planar, SampsonData, fit_planar_homography, homography_planar_poses, normalise_rays, planar_E,
-    planar_pose_to_Rt, sampson_and_jacobian, sampson_and_jacobian_gn, sampson_residuals, sampson_sq, solve_2pt_closed,
-    solve_2pt_minimal, solve_3pt_linear, triangulate_depths)
+    Rt_to_planar,
+    SampsonData,
+    fit_planar_homography,
+    homography_planar_poses,
+    normalise_rays,
+    planar_E,
+    planar_pose_to_Rt,
+    sampson_and_jacobian,
+    sampson_and_jacobian_gn,
+    sampson_residuals,
+    sampson_sq,
+    solve_2pt_closed,
+    solve_2pt_minimal,
+    solve_3pt_linear,
+    triangulate_depths,
+)
 from frontend.geometry.synthetic import true_planar_pose, two_views, wall_points
 
 EXACT_RAD = 1e-9

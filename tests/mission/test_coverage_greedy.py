@@ -5,8 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from service.mission.coverage import (ConfigGrid, CoverageState, StencilCache, apply_stop, choose_next_stop, stop_gain,
-                                      stop_plan)
+from service.mission.coverage import (
+    ConfigGrid,
+    CoverageState,
+    StencilCache,
+    apply_stop,
+    choose_next_stop,
+    stop_gain,
+    stop_plan,
+)
 from service.mission.roommap import grid_from_segments
 from service.mission.sic import YES, analytic_sic
 from visnav.se2 import wrap_angle

@@ -14,8 +14,14 @@ import pytest
 
 from frontend.camera import PinholeCamera
 from service.mission.report import truth_from_world
-from service.mission.room_estimation import (RoomEstimationConfig, body_to_world, ideal_to_body, map_from_scans,
-                                             rescue_rotation, triangulate_rays)
+from service.mission.room_estimation import (
+    RoomEstimationConfig,
+    body_to_world,
+    ideal_to_body,
+    map_from_scans,
+    rescue_rotation,
+    triangulate_rays,
+)
 from service.mission.roommap import grid_from_segments
 from service.sim.world import load_world, shipped_world_path
 

@@ -8,13 +8,13 @@ import time
 
 import numpy as np
 import pytest
+from service_samples import sample_messages
 
 from factors import measurements as fm
 from service import messages as m
 from service.bus import Bus, build_zenoh_config
 from service.config import BusSettings, ConfigError, ServiceConfig, config_from_dict, load_config
 from service.nodes.runner import start_nodes
-from service_samples import sample_messages
 
 WAIT_S = 5.0
 
@@ -291,10 +291,10 @@ def test_odometry_for_a_command_never_issued_is_refused_and_counted(bus, monkeyp
 
 def test_a_second_driver_for_one_robot_id_is_refused():
     """Two systems with the same robot id joined over TCP: the second driver sees the first and refuses."""
+    import socket
+
     from service.bus import DuplicateNodeError
     from service.nodes.driver import DriverNode, make_sim_robot
-
-    import socket
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import jsonschema
 import pytest
+from service_samples import HDR, sample_messages
 
 from service import messages as m
-from service_samples import HDR, sample_messages
 
 SCHEMA_DIR = Path(__file__).parent / "foxglove_schemas"
 

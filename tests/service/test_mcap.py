@@ -9,11 +9,11 @@ import time
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from service_samples import sample_messages
 
 from service import messages as m
 from service.mcap_log import _read_indexed, _read_stream, read_log
 from service.recorder import McapRecorder
-from service_samples import sample_messages
 
 TOPIC_OF = {m.CameraImage: "camera/image", m.CameraInfo: "camera/info", m.TargetRegistration: "targets/image",
             m.Odometry: "odometry", m.Command: "cmd", m.MeasurementMsg: "meas/mission",

@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 import pytest
+from service_samples import HDR, gray, sample_messages
 
 from service import messages as m
-from service_samples import HDR, gray, sample_messages
 
 ALL = sample_messages()
 

@@ -1,4 +1,4 @@
-"""The planner levels a tilted camera over the bus before its mission (issue 7)."""
+"""The planner levels a tilted camera over the bus before its mission."""
 
 from __future__ import annotations
 

@@ -8,9 +8,9 @@ import json
 from pathlib import Path
 
 import pytest
+from service_samples import sample_messages
 
 from service import messages as m
-from service_samples import sample_messages
 
 GOLDEN = json.loads((Path(__file__).parent / "golden_payloads.json").read_text())
 

@@ -11,7 +11,6 @@ from service.mission.report import pose_to_frame, target_nees
 from service.sim import robot as sim_robot
 from service.sim import world as sim_world
 
-
 FINAL_POS_TOL_M = 0.05
 FINAL_YAW_TOL_DEG = 1.0
 NEES_3DOF_P99 = 11.34

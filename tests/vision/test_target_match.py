@@ -11,7 +11,6 @@ from frontend.target_match import MatchLevel, TargetMatcher, TargetMatchError, T
 from service.sim import robot as sim_robot
 from service.sim import world as sim_world
 
-
 # The 150 ms budget is measured by bench/target_roc.py; a shared CI machine can only
 # check the design: coarse gate + top-K verification vs verifying all 20.
 MAX_TIME_RATIO_VS_BRUTE = 0.6

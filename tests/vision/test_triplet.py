@@ -105,10 +105,10 @@ RENDERED_REL_TOL = 0.04
 
 @pytest.mark.parametrize("target_index, back_m, side_m, yaw_deg", [(0, 2.0, 0.3, 10.0), (1, 1.5, -0.2, -15.0)])
 def test_rendered_triplet_distance_against_truth(target_index, back_m, side_m, yaw_deg):
-    from service.sim import robot as sim_robot
-    from service.sim import world as sim_world
     from frontend.features import extract
     from frontend.homing import measure_triplet
+    from service.sim import robot as sim_robot
+    from service.sim import world as sim_world
 
     world = sim_world.load_world(sim_world.shipped_world_path("room"))
     robot = sim_robot.SimRobot(world, camera_profile="ideal", seed=2)

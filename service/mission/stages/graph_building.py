@@ -9,8 +9,8 @@ import numpy as np
 
 from factors.graph import TargetEdge, TargetGraph, TargetNode
 from factors.measurements import target
-from visnav.se2 import wrap_angle
 from service.mission.results import HomingKind
+from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)
 

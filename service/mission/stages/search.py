@@ -14,8 +14,8 @@ from service.mission.baselines import GreedyCoveragePlanner, LawnmowerPlanner, R
 from service.mission.config import DrivePhase, Planner
 from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, apply_stop
 from service.mission.drive import pose_estimate
-from service.mission.sic import SingleImageCover
 from service.mission.results import HomingKind
+from service.mission.sic import SingleImageCover
 
 log = logging.getLogger(__name__)
 
