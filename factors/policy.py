@@ -53,13 +53,13 @@ class SigmaFloor:
 
 
 MEASUREMENT_FLOORS: dict[MeasurementSource, SigmaFloor] = {
-    # docs/decisions/0102-stop-relocalisation.md
+    # docs/decisions/0010-stop-relocalisation.md
     MeasurementSource.STOP_RELOC_KEYFRAME: SigmaFloor(bearing_rad=math.radians(0.5), dtheta_rad=math.radians(0.1)),
     MeasurementSource.STOP_RELOC_PANORAMA: SigmaFloor(dtheta_rad=math.radians(0.1)),
-    # docs/decisions/0103-visual-odometry-legs.md
+    # docs/decisions/0011-visual-odometry-legs.md
     MeasurementSource.DRIVE_VO_TURN: SigmaFloor(dtheta_rad=math.radians(0.1)),
     MeasurementSource.DRIVE_VO_LEG: SigmaFloor(bearing_rad=math.radians(0.5), dtheta_rad=math.radians(0.3)),
-    # docs/decisions/0104-heading-link-sigma-floor.md
+    # docs/decisions/0012-heading-link-sigma-floor.md
     MeasurementSource.ROOM_SCAN_HEADING_LINK: SigmaFloor(bearing_rad=2e-3, dtheta_rad=math.radians(0.5)),
     MeasurementSource.ROOM_SCAN_STEREO: SigmaFloor(bearing_rad=2e-3, dtheta_rad=2e-4),
     MeasurementSource.HOMING: SigmaFloor(coincidence_var=(1e-6, 1e-6, 1e-7)),

@@ -18,7 +18,7 @@ was and is what tests/geometry/test_kernels.py compares against:
 - `general_res`: `general.general_sampson`; `general_covariance`: `general.general_covariance`.
 
 The kernels live in `kernels_planar`, `kernels_general` and `kernels_plane`; this module re-exports
-them. Why compiled and what it costs: docs/decisions/0207-compiled-kernels.md. `cache=True` keeps
+them. Why compiled and what it costs: docs/decisions/0021-compiled-kernels.md. `cache=True` keeps
 the compiled code in numba's cache (`__pycache__`): the first use after a kernel file changes
 compiles (logged once at INFO, `_jit`), later processes load it in about 1 s; `warm_up()`
 compiles/loads explicitly (benchmarks call it before timing).

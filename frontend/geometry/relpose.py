@@ -8,7 +8,7 @@ rotation) -> planar-model mismatch check with a general 5-point estimate.
 Modules, one stage each: `relpose_config` (options), `relpose_result` (the typed answer),
 `relpose_planar` (the planar fit), `relpose_plane` (the single-plane ambiguity), `relpose_model`
 (planar vs general), `relpose_refine` (shared refinement steps), `kernels` (compiled hot loops).
-Speed: docs/decisions/0207-compiled-kernels.md.
+Speed: docs/decisions/0021-compiled-kernels.md.
 """
 
 from __future__ import annotations

@@ -35,25 +35,25 @@ class RelPoseConfig:
     max_sigma_bearing_rad: a planar bearing with a larger standard deviation is reported unobservable.
     final_threshold_px, final_threshold_sigmas: the reported estimate is refined again on the inliers
         of this tighter threshold (None: off), never below `final_threshold_sigmas` times the robust
-        noise nor above `threshold_px` (docs/decisions/0205-final-threshold.md).
+        noise nor above `threshold_px` (docs/decisions/0019-final-threshold.md).
     match_weights, match_weight_min, match_weight_max: with a per-match `noise_scale` the final refit
         is weighted least squares, w_i = median(scale) / scale_i clipped to [min, max]
-        (docs/decisions/0206-match-weights.md).
+        (docs/decisions/0020-match-weights.md).
 
-    Single-plane ambiguity (`relpose_plane`, docs/decisions/0203-plane-ambiguity.md):
+    Single-plane ambiguity (`relpose_plane`, docs/decisions/0017-plane-ambiguity.md):
     plane_test_factor, plane_sign_test_z, plane_sign_test_c, plane_cost_test, plane_merge_deg.
 
-    Planar model vs general (`relpose_model`, docs/decisions/0201-mismatch-rule.md):
+    Planar model vs general (`relpose_model`, docs/decisions/0015-mismatch-rule.md):
     mismatch_check, mismatch_sigma_ratio, mismatch_inlier_ratio: the per-pair mismatch test.
     general_max_iterations, general_success_prob: the narrow seeded 5-point LO-RANSAC;
         general_min_iterations: the unseeded one when the planar model finds nothing.
     general_wide, general_wide_*: the wide search of a clear mismatch
-        (docs/decisions/0202-wide-general-search.md); general_wide_final_*: its Cauchy bundle.
+        (docs/decisions/0016-wide-general-search.md); general_wide_final_*: its Cauchy bundle.
     general_final_refit, general_match_weights: the general estimate's final refinement, weighted
-        by the match weights when given (docs/decisions/0206-match-weights.md).
+        by the match weights when given (docs/decisions/0020-match-weights.md).
     planar_motion: False when the camera's calibration measured the floor tilting under the robot:
         every planar answer but an ambiguous one is replaced by the general estimate
-        (docs/decisions/0204-camera-planar-motion.md).
+        (docs/decisions/0018-camera-planar-motion.md).
 
     compiled: run the numba kernels (`kernels.py`); False runs their numpy/PoseLib references (same
         decisions; PROSAC draws from another random stream).

@@ -6,8 +6,8 @@ camera is known not to move in a plane (`planar_motion` False), a PoseLib 5-poin
 with the planar estimate answers, reduced to (bearing, dtheta): the wide search for a clear mismatch,
 the narrow one for a marginal one or an ambiguous single-plane start. When the planar model finds
 (almost) no inliers, the 5-point RANSAC runs from scratch.
-Records: docs/decisions/0201-mismatch-rule.md, 0202-wide-general-search.md,
-0204-camera-planar-motion.md, 0206-match-weights.md.
+Records: docs/decisions/0015-mismatch-rule.md, 0016-wide-general-search.md,
+0018-camera-planar-motion.md, 0020-match-weights.md.
 """
 
 from __future__ import annotations

@@ -3,8 +3,8 @@ single-plane test, the final refit on a tighter threshold, covariance and degene
 
 Output in body frame a (`relpose_result`). The sampling, the plane test and the mismatch test work
 at `threshold_px` (their statistics are measured with it); the reported estimate is then refined on
-the inliers of `final_threshold_px` (docs/decisions/0205-final-threshold.md), weighted by the match
-weights when given (docs/decisions/0206-match-weights.md).
+the inliers of `final_threshold_px` (docs/decisions/0019-final-threshold.md), weighted by the match
+weights when given (docs/decisions/0020-match-weights.md).
 """
 
 from __future__ import annotations

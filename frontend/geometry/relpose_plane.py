@@ -3,7 +3,7 @@
 The plane's homography has two planar decompositions; the other one is refined too and one of them
 wins by a sign test on the correspondences only one explains, by both 5-DOF refinements converging
 to one solution, or by the truncated Sampson costs of the 5-DOF refinements; otherwise the answer is
-ambiguous. Thresholds and their curves: docs/decisions/0203-plane-ambiguity.md.
+ambiguous. Thresholds and their curves: docs/decisions/0017-plane-ambiguity.md.
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ def plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config: RelPose
     """(choice, lean, llr): choice 1 or 2 is the planar solution the general refinements prefer, 0 undecided;
     lean (1 or 2) is the one with the lower 5-DOF cost even when undecided; llr the cost difference
     (C1 - C2) / sigma^2 (NaN when not computed). The threshold `plane_cost_test`:
-    docs/decisions/0203-plane-ambiguity.md.
+    docs/decisions/0017-plane-ambiguity.md.
     """
     g1, g2 = (refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, 2) for b, d, m in ((b1, d1, m1), (b2, d2, m2)))
     if not (g1.valid and g2.valid):

@@ -8,7 +8,7 @@ Encoding: JSON described by a JSON Schema generated from the dataclass, the same
 wire and in the log (the recorder writes the payload it received, untouched). Foxglove opens
 `jsonschema` channels without generated code and recognises its well-known types by schema name,
 so images are logged as `foxglove.CompressedImage`, poses as `foxglove.PoseInFrame`, the target
-graph as `foxglove.SceneUpdate` (docs/decisions/0303-json-wire-format.md).
+graph as `foxglove.SceneUpdate` (docs/decisions/0024-json-wire-format.md).
 
 Modules: `types` (the message dataclasses), `enums`, `validate` (field checks, `MessageError`),
 `images` (JPEG/PNG payloads), `measurement_wire` (measurements inside messages), `foxglove`

@@ -4,7 +4,7 @@
 strings, measurements as tagged objects) and then the Foxglove fields. `decode` validates: size
 limit, JSON, schema name, field types, finite numbers, then the message's own checks and the robot
 id. Python's `json` is kept over msgspec: msgspec formats some floats differently (3e-05 ->
-0.00003), so its bytes are not the log format (docs/decisions/0302-json-codec-not-msgspec.md).
+0.00003), so its bytes are not the log format (docs/decisions/0023-json-codec-not-msgspec.md).
 """
 
 from __future__ import annotations

@@ -30,7 +30,7 @@ def encode_image(gray: np.ndarray, fmt: ImageFormat = ImageFormat.PNG, jpeg_qual
     """(H, W) uint8 grayscale (or (H, W, 3) BGR) -> JPEG/PNG bytes.
 
     PNG uses Huffman-only deflate: smaller and faster than zlib level 1 on noisy camera images
-    (docs/decisions/0301-png-huffman-only.md); captures are on the mission's critical path.
+    (docs/decisions/0022-png-huffman-only.md); captures are on the mission's critical path.
     OpenCV is imported on first use, so importing the messages does not load it."""
     import cv2
 

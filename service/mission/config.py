@@ -60,7 +60,7 @@ class MissionConfig:
     report_trajectory_nodes: int = 150
     max_scans: int = 2
     """extra room-estimation scans at exploration frontiers when the known space is covered (`planner` ours
-    explores only once the known space is exhausted: `docs/decisions/0105-search-unknown-space.md`)."""
+    explores only once the known space is exhausted: `docs/decisions/0013-search-unknown-space.md`)."""
     frontier_radius_m: float = 1.5
     frontier_min_unknown_cells: int = 40
     sic_reach_m: float = 3.5
@@ -68,7 +68,7 @@ class MissionConfig:
     search_unknown: bool = True
     """ours: the coverage's search space includes the map's unknown reachable cells (space seen through a
     doorway but not scanned), so stops that look into it score for it (`ConfigGrid.from_room`); a target
-    found so stands in unscanned space (`map_found_targets`). Measured: `docs/decisions/0105-search-unknown-space.md`."""
+    found so stands in unscanned space (`map_found_targets`). Measured: `docs/decisions/0013-search-unknown-space.md`."""
     unmapped_target_radius_m: float = 0.3
     """a found target with unknown map cells this close is in unmapped space (`map_found_targets`)."""
     use_room_images: bool = True
@@ -86,7 +86,7 @@ class MissionConfig:
     lost_sigma_deg: float = 8.0
     measured_drives: tuple[DrivePhase, ...] = (DrivePhase.SEARCH, DrivePhase.GRAPH, DrivePhase.NAV)
     """phases whose drives have every turn and leg measured by vision (`VisualOdometer`; the images count):
-    a 1.2 m door is missed by odometry alone after a long leg (`docs/decisions/0103-visual-odometry-legs.md`)."""
+    a 1.2 m door is missed by odometry alone after a long leg (`docs/decisions/0011-visual-odometry-legs.md`)."""
     visual_odometry: VisualOdometryConfig = field(default_factory=VisualOdometryConfig)
     recover_by_recognition: bool = True
     """a failed return to the reference turns around once to recognise the reference or a found target and

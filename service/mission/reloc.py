@@ -1,6 +1,6 @@
 """Stop relocalisation (seed slides 11-15, 30): each stop's images tied to keyframes by relative poses.
 
-Why the thresholds have their values: `docs/decisions/0102-stop-relocalisation.md`.
+Why the thresholds have their values: `docs/decisions/0010-stop-relocalisation.md`.
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ class StopRelocaliser:
     Every 30-degree rotation at a stop costs heading (2 % of the angle, slide
     32), so after a few stops the estimate can be a metre off and the coverage
     marks the wrong part of the configuration space as searched
-    (`docs/decisions/0102-stop-relocalisation.md`). After each stop:
+    (`docs/decisions/0010-stop-relocalisation.md`). After each stop:
     1. panorama: consecutive images at the stop are a pure rotation; their
        dtheta from vision (`rotation_between`, gated against odometry) makes
        the stop rigid;

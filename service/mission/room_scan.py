@@ -53,7 +53,7 @@ class RoomEstimate:
 
 HEADING_LINK_SIGMA_FLOOR_RAD = MEASUREMENT_FLOORS[MeasurementSource.ROOM_SCAN_HEADING_LINK].dtheta_rad
 """dtheta sigma floor of the links between consecutive heading images (`factors.policy`; why 0.5 deg:
-`docs/decisions/0104-heading-link-sigma-floor.md`)."""
+`docs/decisions/0012-heading-link-sigma-floor.md`)."""
 
 
 def _add_relpose(ctx, a: NodeKey, b: NodeKey, rel, use_bearing: bool, source: MeasurementSource) -> None:

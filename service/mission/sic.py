@@ -6,7 +6,7 @@ scene (slide 21), so the table is distance-normalised: (dx / D, dy / D, dtheta) 
 frame. The table is shipped as `service/data/sic.json` and loaded by the planner (`load_sic`); the
 simulator experiment that measures it is `service.sim.sic_calibration` (`visnav calibrate-sic`).
 Its measured shape (a cone from the scene) and the sampled box are recorded in
-`docs/decisions/0101-sic-table-shape.md`.
+`docs/decisions/0009-sic-table-shape.md`.
 """
 
 from __future__ import annotations
@@ -186,7 +186,7 @@ class SicSample:
 
 SAMPLE_BOX = (3.0, 1.0, 2.0, 60.0)
 """extent of the sampled offsets: dx / D from -3.0 (backwards, away from the scene) to +1.0 (at the scene),
-|dy| / D <= 2.0, |dtheta| <= 60 deg (why this box: `docs/decisions/0101-sic-table-shape.md`)."""
+|dy| / D <= 2.0, |dtheta| <= 60 deg (why this box: `docs/decisions/0009-sic-table-shape.md`)."""
 TABLE_U = (-3.0, 1.0, 0.05)
 TABLE_V = (-2.0, 2.0, 0.05)
 TABLE_T_DEG = (-60.0, 60.0, 5.0)

@@ -2,7 +2,7 @@
 
 Odometry's heading error grows with every turn (2 % of the angle, slide 32):
 after a long turn and leg the robot is 0.3 m sideways of where it believes, and
-a 1.2 m door is missed (`docs/decisions/0103-visual-odometry-legs.md`).
+a 1.2 m door is missed (`docs/decisions/0011-visual-odometry-legs.md`).
 `VisualOdometer.move` drives the same motion as `Driver.move` and measures it:
 - a turn goes in steps of at most `max_turn_step_deg`, an image after each;
   consecutive images are a pure rotation, whose heading change vision gives
@@ -45,7 +45,7 @@ def rotation_between(camera, fa: Features, fb: Features, min_inliers: int = 30, 
     level ideal frame (atan2(x, z), x right) moves by the same angle:
     dtheta = median(azimuth_b - azimuth_a), refined on the matches within
     `tol_rad` of it. Exact for a pure rotation, where the planar two-view
-    model is degenerate (`docs/decisions/0103-visual-odometry-legs.md`).
+    model is degenerate (`docs/decisions/0011-visual-odometry-legs.md`).
     Returns (dtheta_rad, sigma_rad, inliers).
     """
     m = match(fa, fb)
@@ -71,7 +71,7 @@ class VisualOdometryConfig:
 
     downscale: int = 2
     """turn steps' features on the image shrunk by this factor (`frontend.features.extract`): 4x less
-    detection time, rotations as good; legs keep full resolution (`docs/decisions/0103-visual-odometry-legs.md`)."""
+    detection time, rotations as good; legs keep full resolution (`docs/decisions/0011-visual-odometry-legs.md`)."""
     max_turn_step_deg: float = 30.0
     """turns go in steps of at most this, an image after each (the images of a 30-degree step overlap by
     more than half of the 65-degree field of view; the stop panoramas use the same step)."""
@@ -175,7 +175,7 @@ class VisualOdometer:
         fit: the estimate is then "ambiguous" with both in its diagnostics, or (when the plane test
         decides wrongly) valid and far off. Odometry knows the leg to a few degrees, so the one solution
         within the gate is used. The global fit's covariance is overconfident on the worst legs, hence
-        the leg's sigma floors (`docs/decisions/0103-visual-odometry-legs.md`).
+        the leg's sigma floors (`docs/decisions/0011-visual-odometry-legs.md`).
         """
         c = self.cfg
         try:

@@ -2,7 +2,7 @@
 
 Consecutive heading images of the scan are 1-3 cm apart (the stereo step's return error): their planar
 relative pose claims far tighter sigmas than its real spread and its bearing is meaningless
-(`docs/decisions/0104-heading-link-sigma-floor.md`). With the floor (`HEADING_LINK_SIGMA_FLOOR_RAD`) and no
+(`docs/decisions/0012-heading-link-sigma-floor.md`). With the floor (`HEADING_LINK_SIGMA_FLOOR_RAD`) and no
 bearing, every scan pose's estimated heading must lie within 3 of its own sigmas of the truth.
 """
 

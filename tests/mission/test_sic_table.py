@@ -140,7 +140,7 @@ def sic_level(ua, va, ta, levels, u, v, t):
 
 
 def test_shipped_table_covers_views_from_behind_and_widens_with_distance_from_the_scene():
-    """The shipped table samples up to 3 D back and 2 D aside (`docs/decisions/0101-sic-table-shape.md`):
+    """The shipped table samples up to 3 D back and 2 D aside (`docs/decisions/0009-sic-table-shape.md`):
     straight behind is Yes up to 2.5 D, and the Yes width grows with the distance from the scene (a cone,
     not a box)."""
     sic = load_sic()

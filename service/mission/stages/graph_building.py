@@ -40,7 +40,7 @@ class GraphBuildingStage:
 
         Graph building and navigation plan their drives in the map; a target found from a doorway stop
         (`search_unknown`) lies in a room no scan has mapped. The frontier is the search's (`explore`:
-        most unknown space nearby); why: `docs/decisions/0106-map-found-targets.md`.
+        most unknown space nearby); why: `docs/decisions/0014-map-found-targets.md`.
         """
         scanned = False
         while self.scans_done < self.cfg.max_scans:
