@@ -1,6 +1,6 @@
 """Fault and attack benchmark: does the service survive crashes, and can it be hijacked?
 
-    python bench/faults.py --json OUT [--runs N]
+    python -m bench.faults --json OUT [--runs N]
 
 Fault runs (scripted mission on the `small` world, nodes in one process, one run per seed and fault kind):
 - `none`: the reference (unfaulted) run;

@@ -1,6 +1,6 @@
 """Live Foxglove server cost on the image path.
 
-    python bench/live.py [--json OUT] [--n 200] [--rate-hz 10]
+    python -m bench.live [--json OUT] [--n 200] [--rate-hz 10]
 
 One process, one embedded bus: a driver-like publisher sends 640x480 JPEG camera images (pre-rendered
 views of the small world) at `--rate-hz`; a subscriber node measures latency (receive time in the

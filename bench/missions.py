@@ -22,7 +22,7 @@ keys prefixed `realistic_` over the realistic-camera runs. `runs_all`, `runs_ok_
 and `cpu_ms_per_image_median` (the child's user + system CPU time from `os.wait4`, which includes the
 front end's compute process, over the images the robot took) are over all runs.
 
-    python bench/missions.py --json OUT [--jobs N] [--worlds W,..] [--seeds S,..]
+    python -m bench.missions --json OUT [--jobs N] [--worlds W,..] [--seeds S,..]
                              [--cameras ideal,realistic] [--quick] [--nav-trials 5] [--timeout-s 1800]
 
 Default matrix: every shipped world x seeds 0, 1 x both cameras. `--quick`: seed 0, ideal camera,

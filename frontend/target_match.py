@@ -41,7 +41,7 @@ from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)
 
-# Produced by `python bench/target_roc.py --json OUT` (3 shipped worlds, 360 views,
+# Produced by `python -m bench.target_roc --json OUT` (3 shipped worlds, 360 views,
 # 1560 pairs: 196 truly overlapping, 1208 not, ideal camera; definitions in the
 # bench's docstring): the largest score of a non-overlapping pair was 17 (p99 12),
 # so YES = 1.5 x 17 -> 26 (FPR 0, TPR 0.66); MAYBE = the smallest score with FPR
