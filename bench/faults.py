@@ -40,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.results import command_line, headline, write_result
+
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
@@ -277,6 +279,12 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(out, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2))
+    figures = {k: v for k, v in out.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    if out["target_pos_err_m_median_faulted"] and out["target_pos_err_m_median_unfaulted"]:
+        write_result("faults", command_line("faults", argv), figures, headline(
+            figure="target error median, faulted runs (kill -9 / SIGTERM and restart)", unit="m",
+            ours=out["target_pos_err_m_median_faulted"], peer_name="unfaulted run",
+            peer=out["target_pos_err_m_median_unfaulted"], target="ratio <= 1.5, attacks_accepted == 0"))
     return 0
 
 

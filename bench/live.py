@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.results import command_line, headline, write_result
+
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
@@ -123,6 +125,12 @@ def main() -> int:
     print(text)
     if a.json:
         Path(a.json).write_text(text)
+    figures = {f"{name}_{k}": v for name in ("no_live_server", "live_server", "live_server_client")
+               for k, v in out[name].items() if isinstance(v, (int, float))}
+    write_result("live", command_line("live"), figures, headline(
+        figure="image latency p50 with the live Foxglove server and a client", unit="ms",
+        ours=out["live_server_client"]["latency_ms_p50"], peer_name="no live server",
+        peer=base["latency_ms_p50"], target="added <= 1 ms"))
     return 0
 
 

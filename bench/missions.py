@@ -53,10 +53,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
+from bench.results import command_line, headline, write_result
 from service.sim.world import SHIPPED_WORLDS, load_world, shipped_world_path
+
+REPO = Path(__file__).resolve().parents[1]
 
 MAX_TARGET_ERR_M = 0.05
 QUICK_WORLDS = ("small", "l_room")
@@ -323,7 +323,7 @@ def main(argv=None) -> int:
     try:
         specs = matrix(args)
     except ValueError as e:
-        raise SystemExit(f"missions: bad --seeds: {e}")
+        raise SystemExit(f"missions: bad --seeds: {e}") from None
     if args.jobs < 1 or args.nav_trials < 0:
         raise SystemExit("missions: --jobs must be >= 1 and --nav-trials >= 0")
     work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(prefix="visnav-missions-"))
@@ -345,6 +345,12 @@ def main(argv=None) -> int:
     out = {"bench": "missions", "wall_s": round(time.perf_counter() - t0, 1), "jobs": args.jobs,
            "nav_trials": args.nav_trials, "work_dir": str(work), **s, "results": [asdict(r) for r in results]}
     Path(args.json).write_text(json.dumps(out, indent=2))
+    figures = {k: v for k, v in s.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    if figures.get("runs"):
+        write_result("missions", command_line("missions", argv), figures, headline(
+            figure="missions ok (every target, every edge, every navigation, target error <= 0.05 m)", unit="",
+            ours=figures.get("mission_success_rate", 0.0), peer_name="target", peer=0.95,
+            target="ideal >= 0.95, realistic >= 0.9"))
     return 0
 
 

@@ -26,12 +26,17 @@ BENCHES = {
     "coverage_oracle": "true recognition from every free position of a grid: the lower bound on coverage stops",
     "heading_links": "the room scan's heading step between two images 1-3 cm apart against truth "
                      "(the curve behind the heading-link sigma floor)",
-    "homing": "homing runs from random recognisable starts with odometry noise; peers: OpenCV 5-point homing, "
-              "open loop",
+    "homing": "homing runs from random recognisable starts with odometry noise; peer: the open loop (first triplet "
+              "estimate, then odometry)",
     "relpose": "planar relative pose on rendered pairs x 0/30/60 % outliers; ours vs OpenCV USAC_MAGSAC and "
                "PoseLib on the same matches",
     "render": "the simulator's 640x480 grey ray-cast frame; peer: the same ray casting one column at a time",
     "roommap": "the room map against simulator truth, with the unfiltered first rules as peer on the same images",
+    "missions": "the mission matrix: every shipped world x seeds x both cameras, each mission in its own process, "
+                "5 navigation trials each",
+    "faults": "the small-world mission with one fault per run (kill -9 of a node and its restart, SIGTERM then "
+              "--resume) against an unfaulted run, and attacks replayed by an unauthenticated client",
+    "live": "image latency with the live Foxglove server (and a client) against none",
     "target_roc": "Yes / Maybe / No recognition thresholds from ROC curves over simulated (view, target) pairs",
 }
 
