@@ -56,7 +56,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from service.sim.world import SHIPPED_WORLDS, load_world, shipped_world_path
+from service.sim.world import SHIPPED_WORLDS, load_world, shipped_world_path  # noqa: E402  (after the sys.path entry)
 
 MAX_TARGET_ERR_M = 0.05
 QUICK_WORLDS = ("small", "l_room")
@@ -323,7 +323,7 @@ def main(argv=None) -> int:
     try:
         specs = matrix(args)
     except ValueError as e:
-        raise SystemExit(f"missions: bad --seeds: {e}")
+        raise SystemExit(f"missions: bad --seeds: {e}") from None
     if args.jobs < 1 or args.nav_trials < 0:
         raise SystemExit("missions: --jobs must be >= 1 and --nav-trials >= 0")
     work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(prefix="visnav-missions-"))

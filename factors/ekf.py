@@ -168,7 +168,7 @@ class ThesisEKF(PoseQueries):
         S = H @ self.P @ H.T + Rm
         K = np.linalg.solve(S, H @ self.P).T
         self.x = self.x + K @ y
-        for name, i in self._slots.items():
+        for _name, i in self._slots.items():
             self.x[i + 2] = wrap_angle(self.x[i + 2])
         IKH = np.eye(self.x.size) - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ Rm @ K.T

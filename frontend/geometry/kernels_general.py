@@ -196,7 +196,7 @@ def lm_general(R, t, xa, xb, idx, thr, max_iterations, w, cauchy2):
     thr2 = thr * thr
     lam = 1e-4
     it = 0
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007  (it: the iteration count returned)
         B = _tangent(t)
         H, g, cost = _gen_normal_equations(R, t, B, xa, xb, idx, thr2, w, cauchy2)
         gmax = 0.0

@@ -286,7 +286,7 @@ def refine_lm(D, F, idx, b, d, max_iterations, step_tol, small_step):
     lam = 1e-8
     it = 0
     converged = False
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007  (it: the iteration count returned)
         g0, g1 = G[1, 0], G[2, 0]
         H00, H01, H11 = G[1, 1], G[1, 2], G[2, 2]
         accepted = False

@@ -73,7 +73,6 @@ def plane_fit(xa, xb, idx, keep_thr, refits):
         return H, herr
     _transfer(H, xa, xb, idx, herr)
     used = np.ones(n, dtype=np.bool_)
-    first = True
     for _ in range(refits):
         keep = herr < keep_thr
         nk = keep.sum()
@@ -94,7 +93,6 @@ def plane_fit(xa, xb, idx, keep_thr, refits):
         H = H2
         _transfer(H, xa, xb, idx, herr)
         used = keep
-        first = False
     return H, herr
 
 

@@ -190,7 +190,6 @@ def run_sac(problem: SacProblem, config: SacConfig) -> SacResult:
     thr = float(config.threshold)
     thr2 = thr * thr
     eta = float(config.confidence)
-    log_eta = math.log(1.0 - eta)
     prosac = config.sampler is Sampler.PROSAC
     max_it = int(config.max_iterations)
 

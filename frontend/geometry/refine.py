@@ -66,7 +66,7 @@ def refine_planar(bearing_rad: float, dtheta_rad: float, xa: np.ndarray | None, 
     lam = 1e-8
     it = 0
     converged = False
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007  (it: the iteration count returned)
         g0, g1 = float(G[1, 0]), float(G[2, 0])
         H00, H01, H11 = float(G[1, 1]), float(G[1, 2]), float(G[2, 2])
         accepted = False

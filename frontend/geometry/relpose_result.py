@@ -16,7 +16,7 @@ import numpy as np
 log = logging.getLogger("frontend.geometry.relpose")
 
 
-class MotionModel(str, enum.Enum):
+class MotionModel(str, enum.Enum):  # noqa: UP042  (StrEnum would change str() of a member)
     """Which motion model produced the estimate (a str, so `model == "planar"` keeps working)."""
 
     PLANAR = "planar"

@@ -84,7 +84,7 @@ class DriveMixin:
     def drive_to(self, goal_xy: tuple[float, float], heading_rad: float | None = None, tol_m: float = 0.15) -> bool:
         """Follow a planned path over the room map's free space to goal (estimated frame)."""
         room = self.room
-        for attempt in range(4):
+        for _attempt in range(4):
             p = pose_estimate(self.ctx)
             if math.hypot(goal_xy[0] - p[0], goal_xy[1] - p[1]) < tol_m:
                 break

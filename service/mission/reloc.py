@@ -201,7 +201,7 @@ class StopRelocaliser:
         elif abs(med) > 4.0 * sig_th + math.radians(3.0):
             reason = f"correction {math.degrees(med):.1f} deg implausible (sigma {math.degrees(sig_th):.1f} deg)"
         else:
-            for (key, kfk, rel, off, e, ek), ok in zip(cands, agree):
+            for (key, kfk, rel, _off, e, ek), ok in zip(cands, agree):
                 if not ok:
                     continue
                 p, cov = e

@@ -268,7 +268,7 @@ def write_report(run_dir: str | Path, result, truth: Truth | None = None, nav_tr
         _ellipse(ax, p[:2], np.asarray(c)[:2, :2] * 100.0, "tab:blue")
         ax.annotate(f"T{tid}", (p[0] + 0.1, p[1] + 0.1), fontsize=8)
     if truth is not None:
-        for tid, t in truth.targets.items():
+        for _tid, t in truth.targets.items():
             ax.plot(t[0], t[1], "x", color="k", ms=7)
     ax.plot([0], [0], "k*", ms=12)
     ax.set_aspect("equal"), _legend(ax)

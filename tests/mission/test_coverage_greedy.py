@@ -28,7 +28,6 @@ def _box_room(w=4.0, h=3.0):
 
 
 def test_stencil_covers_the_image_pose_itself_as_yes():
-    room = _box_room()
     cache = StencilCache(analytic_sic(), RES_M)
     st = cache.get(0, 2.0)
     zero = np.all(st.offsets == 0, axis=1)
@@ -165,7 +164,7 @@ def test_stop_relocalisation_removes_an_unmeasured_heading_slip():
     before, _, _ = heading_err_deg()
     assert abs(before) > RELOC_SLIP_DEG / 2
     shots = []
-    for k in range(12):
+    for _ in range(12):
         shots.append((ctx.pose_key, extract(ctx.capture())))
         ctx.move(step, 0.0)
     rep = reloc.relocalise(shots)

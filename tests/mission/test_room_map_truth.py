@@ -184,7 +184,7 @@ def _passable(room, a, b):
 @pytest.mark.parametrize("rule", ["legacy", "mark_blocked"])
 def test_bumps_on_a_door_post_leave_the_door_open(rule):
     world, room = _door_map()
-    (dx, dy), w = world.doorways[0].center, world.doorways[0].width_m  # door in the wall x = 6
+    dx, dy = world.doorways[0].center  # door in the wall x = 6
     a, b = (dx - 0.8, dy), (dx + 0.8, dy)
     assert _passable(room, a, b)
     for off in (0.25, 0.0, -0.25):  # the robot believes it is off the centre line when the bumper fires
