@@ -52,7 +52,8 @@ each target within `MISSION_MAX_DIST_M` and `MISSION_MAX_DTHETA_DEG` (capture ->
 consecutive captures (the triplet step), matched as homing does (1500 SIFT features, ratio 0.8),
 no extra outliers. Pairs with at least `MIN_TRUE_INLIERS` true inliers are scored: medians (direction
 only beyond `MISSION_MIN_BASELINE_M`), and the rate of wrong answers (`MISSION_BAD_DIR_DEG` /
-`MISSION_BAD_ROT_DEG`, the direction again only beyond the baseline; no answer is wrong), for ours, the `--compare` variant and PoseLib, by pair kind, and
+`MISSION_BAD_ROT_DEG`, the direction again only beyond the baseline; no answer is wrong), for ours, the
+`--compare` variant and PoseLib, by pair kind, and
 the pairs where ours and the variant disagree (keys `mission_*`).
 The compiled kernels are warmed up (compiled or loaded from numba's cache) before
 anything is timed; `kernels_warm_up_s` says how long that took.
@@ -93,7 +94,8 @@ MISSION_BAD_ROT_DEG = 1.0
 MISSION_MIN_BASELINE_M = 0.1
 OURS_OVERRIDES: dict = {}  # --config: RelPoseConfig fields of "ours"
 BOOTSTRAP_REPS = 2000
-ESTIMATORS = ("ours", "ours_guess", "ours_unweighted", "ours_3pt", "opencv_magsac", "opencv_prosac", "poselib", "poselib_min100")
+ESTIMATORS = ("ours", "ours_guess", "ours_unweighted", "ours_3pt", "opencv_magsac", "opencv_prosac", "poselib",
+              "poselib_min100")
 
 
 def wrap_deg(a: float) -> float:
@@ -310,21 +312,25 @@ def print_paired(summary, tag):
         k = tag + name
         print(f"{name} - poselib median (95 % bootstrap over pairs): dir "
               f"{summary[k + '_dir_err_deg'] - summary[tag + 'poselib_dir_err_deg']:+.3f} "
-              f"[{summary[k + '_minus_poselib_dir_err_deg_ci95'][0]:+.3f}, {summary[k + '_minus_poselib_dir_err_deg_ci95'][1]:+.3f}]"
+              f"[{summary[k + '_minus_poselib_dir_err_deg_ci95'][0]:+.3f}, "
+              f"{summary[k + '_minus_poselib_dir_err_deg_ci95'][1]:+.3f}]"
               f" (<= 0 in {100 * summary[k + '_dir_p_le_poselib']:.0f} %), rot "
               f"{summary[k + '_rot_err_deg'] - summary[tag + 'poselib_rot_err_deg']:+.3f} "
-              f"[{summary[k + '_minus_poselib_rot_err_deg_ci95'][0]:+.3f}, {summary[k + '_minus_poselib_rot_err_deg_ci95'][1]:+.3f}]"
+              f"[{summary[k + '_minus_poselib_rot_err_deg_ci95'][0]:+.3f}, "
+              f"{summary[k + '_minus_poselib_rot_err_deg_ci95'][1]:+.3f}]"
               f" (<= 0 in {100 * summary[k + '_rot_p_le_poselib']:.0f} %)")
 
 
 def print_table(summary, tag, title):
     print(f"\n{title}")
-    print(f"{'estimator':16s} {'ms':>8s} {'cpu ms':>8s} {'rot med':>8s} {'rot p90':>8s} {'dir med':>8s} {'dir p90':>8s} {'fail':>6s} {'/CRLB':>6s}")
+    print(f"{'estimator':16s} {'ms':>8s} {'cpu ms':>8s} {'rot med':>8s} {'rot p90':>8s} {'dir med':>8s} "
+          f"{'dir p90':>8s} {'fail':>6s} {'/CRLB':>6s}")
     for name in ESTIMATORS:
         k = tag + name
         print(f"{name:16s} {summary[k + '_ms']:8.2f} {summary[k + '_cpu_ms']:8.2f} {summary[k + '_rot_err_deg']:8.3f} "
               f"{summary[k + '_rot_err_p90_deg']:8.3f} {summary[k + '_dir_err_deg']:8.3f} "
-              f"{summary[k + '_dir_err_p90_deg']:8.3f} {summary[k + '_fail_rate']:6.3f} {summary.get(k + '_crlb_ratio_rendered', summary.get(k + '_crlb_ratio', math.nan)):6.2f}")
+              f"{summary[k + '_dir_err_p90_deg']:8.3f} {summary[k + '_fail_rate']:6.3f} "
+              f"{summary.get(k + '_crlb_ratio_rendered', summary.get(k + '_crlb_ratio', math.nan)):6.2f}")
 
 
 # ------------------------------------------------------------------ mismatch curve
@@ -345,8 +351,10 @@ def mismatch_curve(samples, f, rng, tilts_deg=(0.0, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0
             ra2, rb2 = ra @ Rerr.T, rb @ Rerr.T
             ok = (ra2[:, 2] > 1e-6) & (rb2[:, 2] > 1e-6)
             ra2, rb2 = ra2[ok], rb2[ok]
-            rp = estimate_planar_relative_pose(ra2, rb2, config=RelPoseConfig(focal_px=f, mismatch_sigma_ratio=math.inf))
-            rg = estimate_planar_relative_pose(ra2, rb2, config=RelPoseConfig(focal_px=f, mismatch_sigma_ratio=-math.inf))
+            rp = estimate_planar_relative_pose(
+                ra2, rb2, config=RelPoseConfig(focal_px=f, mismatch_sigma_ratio=math.inf))
+            rg = estimate_planar_relative_pose(
+                ra2, rb2, config=RelPoseConfig(focal_px=f, mismatch_sigma_ratio=-math.inf))
             if not (rp.valid and rp.bearing_valid and rg.valid and rg.bearing_valid):
                 continue
             q = rp.diagnostics.get("mismatch_sigma_ratio", math.nan)
@@ -398,11 +406,13 @@ def plane_curve(records):
     for z in (1.0, 1.5, 2.0, 3.0):
         for c in (0.0, 1.0, 2.0):
             dec = (np.abs(dif) >= z * np.sqrt(tot) + c) & (dif != 0)
-            out["sign"].append({"z": z, "c": c, "decided": float(dec.mean()), "wrong": int(np.sum(dec & (np.sign(dif) != y)))})
+            out["sign"].append({"z": z, "c": c, "decided": float(dec.mean()),
+                                "wrong": int(np.sum(dec & (np.sign(dif) != y)))})
     fin = np.isfinite(llr)
     for t in (20.0, 40.0, 100.0, 200.0):
         dec = fin & (np.abs(llr) > t)
-        out["cost"].append({"llr": t, "events": int(fin.sum()), "decided": float(np.mean(dec[fin])) if fin.any() else math.nan,
+        out["cost"].append({"llr": t, "events": int(fin.sum()),
+                            "decided": float(np.mean(dec[fin])) if fin.any() else math.nan,
                             "wrong": int(np.sum(dec & (np.sign(llr) != y)))})
     return out
 
@@ -532,7 +542,8 @@ def run_mission_logs(paths: list[str], compare: dict | None, json_path: str) -> 
     print(f"{len(pairs)} mission pairs from {len(paths)} log(s) (target {int((kinds == 'target').sum())}, "
           f"consecutive {int((kinds == 'consecutive').sum())}); wrong = dir > {MISSION_BAD_DIR_DEG:g} deg "
           f"(baseline > {MISSION_MIN_BASELINE_M:g} m) or rot > {MISSION_BAD_ROT_DEG:g} deg or no answer")
-    print(f"{'estimator':10s} {'kind':12s} {'n':>5s} {'dir med':>8s} {'rot med':>8s} {'wrong':>6s} {'ms':>7s} {'general':>8s}")
+    print(f"{'estimator':10s} {'kind':12s} {'n':>5s} {'dir med':>8s} {'rot med':>8s} {'wrong':>6s} {'ms':>7s} "
+          f"{'general':>8s}")
     for n in names:
         e = np.array(err[n])
         wrong = wrong_of(e)
@@ -610,7 +621,8 @@ def main(argv=None) -> int:
         summary["floor_tilt_deg"] = math.degrees(cal.floor_tilt_rad)
         summary["realistic_planar_motion"] = cal.planar_motion
         cams["realistic"] = cal.apply(rob.camera)
-        print(f"tilt calibration: pitch {math.degrees(cal.pitch_rad):.3f} deg (true {math.degrees(true_cam.pitch_rad):.3f}), "
+        print(f"tilt calibration: pitch {math.degrees(cal.pitch_rad):.3f} deg "
+              f"(true {math.degrees(true_cam.pitch_rad):.3f}), "
               f"roll {math.degrees(cal.roll_rad):.3f} deg (true {math.degrees(true_cam.roll_rad):.3f}); "
               f"axis error {summary['tilt_calib_err_deg']:.3f} deg, {cal.num_rotations} rotations, "
               f"{cal.num_translations} moves, {summary['tilt_calib_s']:.1f} s; floor tilt over the moves "
@@ -682,8 +694,9 @@ def main(argv=None) -> int:
             if tg + nm + "_reasons" in extra:
                 summary[tg + nm + "_reasons"] = dict(Counter(extra[tg + nm + "_reasons"]))
     print_table(summary, "", f"ideal camera: {n_pairs} pose pairs x {len(OUTLIER_RATES)} outlier rates "
-                             f"(noise {summary['noise_px_median']:.2f} px; CRLB rot {summary['crlb_rot_deg_median']:.3f} "
-                             f"deg, dir {summary['crlb_dir_deg_median']:.3f} deg)")
+                             f"(noise {summary['noise_px_median']:.2f} px; "
+                             f"CRLB rot {summary['crlb_rot_deg_median']:.3f} deg, "
+                             f"dir {summary['crlb_dir_deg_median']:.3f} deg)")
     print_paired(summary, "")
     if "realistic" in robots:
         rs = summarise(timings, errors, crlb_d2, rates, "realistic_")
@@ -721,10 +734,12 @@ def main(argv=None) -> int:
         print(f"{'tilt':>5s} {'n':>4s} {'q p10/med/p90':>20s} {'dir planar':>10s} {'general':>8s} "
               f"{'rot planar':>10s} {'general':>8s}  " + " ".join(f"rule@{t:<5g}" for t in ths))
         for row in curve:
-            print(f"{row['tilt_err_deg']:5.2f} {row['n']:4d} {row['sigma_ratio_p10']:6.3f}/{row['sigma_ratio_median']:6.3f}/"
+            print(f"{row['tilt_err_deg']:5.2f} {row['n']:4d} "
+                  f"{row['sigma_ratio_p10']:6.3f}/{row['sigma_ratio_median']:6.3f}/"
                   f"{row['sigma_ratio_p90']:6.3f} {row['planar_dir_err_deg']:10.3f} {row['general_dir_err_deg']:8.3f} "
                   f"{row['planar_rot_err_deg']:10.3f} {row['general_rot_err_deg']:8.3f}  "
-                  + " ".join(f"{row[f'rule_dir_err_deg_at_{t:g}']:5.2f}/{row[f'general_rate_at_{t:g}']:.2f}" for t in ths))
+                  + " ".join(f"{row[f'rule_dir_err_deg_at_{t:g}']:5.2f}/{row[f'general_rate_at_{t:g}']:.2f}"
+                             for t in ths))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
     print(f"wrote {args.json}")

@@ -172,7 +172,8 @@ def odometry_factor(m: OdometryStep, config: FactorConfig) -> gtsam.NonlinearFac
     )
 
 
-def relative_pose_factors(m: RelativePose, config: FactorConfig, use_bearing: bool = True) -> list[gtsam.NonlinearFactor]:
+def relative_pose_factors(m: RelativePose, config: FactorConfig,
+                          use_bearing: bool = True) -> list[gtsam.NonlinearFactor]:
     """Bearing a->b, bearing b->a and heading factors (see module docstring); heading only if no bearing."""
     a, b = to_gtsam(m.from_key), to_gtsam(m.to_key)
     if not (m.bearing_valid and use_bearing):
@@ -197,7 +198,8 @@ def coincidence_factor(m: PoseCoincidence, config: FactorConfig) -> gtsam.Nonlin
     residual = (m.dx_m, m.dy_m, m.dtheta_rad)
     cov = pose_tangent_covariance(residual, m.covariance_matrix)
     return gtsam.BetweenFactorPose2(
-        to_gtsam(m.from_key), to_gtsam(m.to_key), gtsam.Pose2(*residual), robustify(gaussian(cov, "coincidence covariance"), config)
+        to_gtsam(m.from_key), to_gtsam(m.to_key), gtsam.Pose2(*residual),
+        robustify(gaussian(cov, "coincidence covariance"), config)
     )
 
 

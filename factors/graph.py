@@ -228,7 +228,8 @@ class TargetGraph:
         return PathResult(True, tuple(path), edges, best[goal_id])
 
     def table(self) -> str:
-        """The slide-39 table: edge, angle1 [rad], dist [m], angle2 [rad], sigma_x [m], sigma_y [m], sigma_theta [rad]."""
+        """The slide-39 table: edge, angle1 [rad], dist [m], angle2 [rad], sigma_x [m], sigma_y [m],
+        sigma_theta [rad]."""
         head = f"{'edge':>8} {'angle1':>8} {'dist':>8} {'angle2':>8} {'σx':>8} {'σy':>8} {'σθ':>8}"
         rows = [head]
         for e in sorted(self.edges, key=lambda e: (e.from_id, e.to_id)):

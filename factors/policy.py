@@ -128,7 +128,8 @@ def coincidence_measurement(from_key: NodeKey, to_key: NodeKey, residual, residu
     c = 0.5 * (c + c.T) + np.diag(policy.floor(source).coincidence_var)
     w, v = np.linalg.eigh(c)
     dx, dy, dth = (float(r) for r in residual)
-    return PoseCoincidence(from_key, to_key, dx_m=dx, dy_m=dy, dtheta_rad=dth, covariance=(v * np.maximum(w, 1e-9)) @ v.T)
+    return PoseCoincidence(from_key, to_key, dx_m=dx, dy_m=dy, dtheta_rad=dth,
+                           covariance=(v * np.maximum(w, 1e-9)) @ v.T)
 
 
 __all__ = ["MeasurementSource", "SigmaFloor", "MEASUREMENT_FLOORS", "MeasurementPolicy", "DEFAULT_POLICY",

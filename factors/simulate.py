@@ -139,7 +139,8 @@ class _Run:
                 continue
             rel = _between(self.pose, p)
             dist, bearing = math.hypot(rel[0], rel[1]), math.atan2(rel[1], rel[0])
-            if c.view_min_m <= dist <= c.view_range_m and abs(bearing) <= c.fov_half_rad and abs(rel[2]) <= c.heading_match_rad:
+            if (c.view_min_m <= dist <= c.view_range_m and abs(bearing) <= c.fov_half_rad
+                    and abs(rel[2]) <= c.heading_match_rad):
                 return tid
         return None
 

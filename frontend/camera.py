@@ -166,7 +166,8 @@ class PinholeCamera:
         xn = np.stack([pc[:, 0] / z, pc[:, 1] / z], axis=1)
         px = self.distort_normalized(xn)
         u = px @ np.array([[self.fx_px, 0.0], [0.0, self.fy_px]]) + np.array([self.cx_px, self.cy_px])
-        in_img = (u[:, 0] >= -0.5) & (u[:, 0] <= self.width_px - 0.5) & (u[:, 1] >= -0.5) & (u[:, 1] <= self.height_px - 0.5)
+        in_img = ((u[:, 0] >= -0.5) & (u[:, 0] <= self.width_px - 0.5)
+                  & (u[:, 1] >= -0.5) & (u[:, 1] <= self.height_px - 0.5))
         return u, in_front & in_img
 
     def project_world(self, points_w: np.ndarray, wTb: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:

@@ -73,7 +73,8 @@ class Features:
         n = self.keypoints_px.shape[0]
         if self.keypoints_px.shape != (n, 2) or self.descriptors.shape != (n, DESCRIPTOR_DIM):
             raise FeatureError(
-                f"inconsistent feature arrays: keypoints {self.keypoints_px.shape}, descriptors {self.descriptors.shape}")
+                f"inconsistent feature arrays: keypoints {self.keypoints_px.shape}, "
+                f"descriptors {self.descriptors.shape}")
         if self.responses.shape != (n,) or self.sizes_px.shape != (n,):
             raise FeatureError("responses and sizes must be (N,)")
         for a in (self.keypoints_px, self.descriptors, self.responses, self.sizes_px):

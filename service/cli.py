@@ -49,7 +49,9 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--role", choices=SECURE_ROLES, help="the role whose credentials to use (default per command)")
     g.add_argument("--insecure", action="store_true",
                    help="allow listening beyond loopback without credentials (anyone on the network can command)")
-    p.add_argument("--config", metavar="FILE", help="visnav.toml: front end, mission, estimator and service settings (visnav config --defaults lists every key)")
+    p.add_argument("--config", metavar="FILE",
+                   help="visnav.toml: front end, mission, estimator and service settings "
+                        "(visnav config --defaults lists every key)")
     p.add_argument("--robot", metavar="ID", help="robot id: key expressions visnav/<ID>/... (default r1)")
 
 
@@ -471,7 +473,8 @@ def build_parser() -> argparse.ArgumentParser:
     cc = sub.add_parser("calibrate-camera", help="estimate the camera mount tilt on the simulated robot")
     cc.add_argument("--world"), cc.add_argument("--seed", type=ca.count)
     cc.add_argument("--camera", choices=["ideal", "realistic"])
-    cc.add_argument("--out", metavar="FILE", help="store the calibration as JSON (for `visnav run --camera-calibration`)")
+    cc.add_argument("--out", metavar="FILE",
+                    help="store the calibration as JSON (for `visnav run --camera-calibration`)")
     cc.set_defaults(func=cmd_calibrate_camera)
 
     cf = sub.add_parser("config", help="print visnav.toml with every default, or a file's effective settings")

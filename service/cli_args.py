@@ -74,7 +74,8 @@ def endpoint(text: str) -> str:
     if not sep or not rest:
         raise argparse.ArgumentTypeError(f"{text!r} is not a Zenoh endpoint (want e.g. tcp/127.0.0.1:7447)")
     if proto not in ENDPOINT_PROTOCOLS:
-        raise argparse.ArgumentTypeError(f"{text!r}: unknown protocol {proto!r} (known: {', '.join(ENDPOINT_PROTOCOLS)})")
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: unknown protocol {proto!r} (known: {', '.join(ENDPOINT_PROTOCOLS)})")
     address = re.split(r"[?#]", rest, maxsplit=1)[0]
     if proto in ("tcp", "udp", "tls", "quic"):
         m = _HOST_PORT.match(address)

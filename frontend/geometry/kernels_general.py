@@ -191,7 +191,8 @@ def lm_general(R, t, xa, xb, idx, thr, max_iterations, w, cauchy2):
     `general.refine_general`): inlier weights 1 below the threshold, 0 above, re-evaluated every
     iteration; rotation updated on the left by the exponential map, translation on its tangent plane;
     analytic Jacobian (`_gen_normal_equations`). Stops when a step is below 1e-9 or lowers the cost by
-    less than 1e-7 of it (costs enter the tests in noise variances: 1e-7 of them is far below). Returns (R, t, iterations).
+    less than 1e-7 of it (costs enter the tests in noise variances: 1e-7 of them is far below).
+    Returns (R, t, iterations).
     """
     thr2 = thr * thr
     lam = 1e-4

@@ -351,7 +351,8 @@ def depths(b, d, ra, rb, idx):
 
 @njit(cache=True)
 def refine_rounds(D, F, ra, rb, mask, b, d, thr, pure_rotation, rounds, min_k, max_iterations, step_tol, small_step):
-    """`relpose_refine.refine_rounds_reference`: cheirality (bearing sign), LM, re-selection (Sampson + positive depths).
+    """`relpose_refine.refine_rounds_reference`: cheirality (bearing sign), LM, re-selection
+    (Sampson + positive depths).
 
     Returns (b, d, mask (N,), fit_mask (N,) the inliers of the last refinement, G (3, 3), eb, ed,
     iterations, converged, have_fit).

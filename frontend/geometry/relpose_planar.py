@@ -99,7 +99,8 @@ def planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config: RelPoseCon
         # the tests above and the mismatch test use the wide threshold (their statistics are measured
         # with it); the reported estimate comes from the inliers of a tighter one
         diag["_wide"] = (b, d, mask, sigma)
-        thr_f = min(max(config.final_threshold_px / f, config.final_threshold_sigmas * robust_sigma(fit.residuals)), thr)
+        thr_f = min(max(config.final_threshold_px / f, config.final_threshold_sigmas * robust_sigma(fit.residuals)),
+                    thr)
         data_f = data_c if data_c is not None else data.subset(cand)
         if w is not None:
             data_f = data_f.weighted(w[cand])  # weighted least squares; the gate thr_f / w_i per match

@@ -107,7 +107,8 @@ def plane_choice_general(b1, d1, m1, b2, d2, m2, xa, xb, thr, f, config: RelPose
     (C1 - C2) / sigma^2 (NaN when not computed). The threshold `plane_cost_test`:
     docs/decisions/0203-plane-ambiguity.md.
     """
-    g1, g2 = (refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, 2) for b, d, m in ((b1, d1, m1), (b2, d2, m2)))
+    g1, g2 = (refine_general_cached(b, d, m, xa, xb, thr, f, config, gcache, 2)
+              for b, d, m in ((b1, d1, m1), (b2, d2, m2)))
     if not (g1.valid and g2.valid):
         return 0, 1, math.nan
     if angle_close(g1.bearing_rad, g2.bearing_rad, math.radians(1.0)) and angle_close(g1.dtheta_rad, g2.dtheta_rad,

@@ -67,7 +67,8 @@ def cov_terms(cov: np.ndarray) -> tuple[float, float, float]:
 
 
 def robust_sigma(r: np.ndarray) -> float:
-    """Noise sigma from residuals by the median absolute value (1.4826 MAD; outliers near the threshold barely move it)."""
+    """Noise sigma from residuals by the median absolute value (1.4826 MAD; outliers near the threshold
+    barely move it)."""
     return 1.4826 * median(np.abs(r)) if r.shape[0] else 0.0
 
 
@@ -97,7 +98,8 @@ def parallax_median(d: float, ra, rb, mask, f: float, config: RelPoseConfig) -> 
 
 
 def refine_rounds(b: float, d: float, mask: np.ndarray, ra, rb, data: SampsonData, thr: float, pure_rotation: bool,
-                  config: RelPoseConfig, m: int, rounds: int | None = None) -> tuple[float, float, np.ndarray, Fit | None]:
+                  config: RelPoseConfig, m: int,
+                  rounds: int | None = None) -> tuple[float, float, np.ndarray, Fit | None]:
     """Alternate cheirality (bearing sign), LM refinement and inlier re-selection (Sampson + positive depths).
 
     Compiled (`kernels.refine_rounds`) unless config.compiled is off; `refine_rounds_reference` is the numpy original.

@@ -68,7 +68,8 @@ class MissionConfig:
     search_unknown: bool = True
     """ours: the coverage's search space includes the map's unknown reachable cells (space seen through a
     doorway but not scanned), so stops that look into it score for it (`ConfigGrid.from_room`); a target
-    found so stands in unscanned space (`map_found_targets`). Measured: `docs/decisions/0105-search-unknown-space.md`."""
+    found so stands in unscanned space (`map_found_targets`).
+    Measured: `docs/decisions/0105-search-unknown-space.md`."""
     unmapped_target_radius_m: float = 0.3
     """a found target with unknown map cells this close is in unmapped space (`map_found_targets`)."""
     use_room_images: bool = True

@@ -206,7 +206,8 @@ class StopRelocaliser:
                     continue
                 p, cov = e
                 d = math.hypot(ek[0] - p[0], ek[1] - p[1])
-                use_b = getattr(rel, "bearing_valid", False) and d >= c.min_bearing_baseline_m  # False on a plane solution
+                # bearing_valid is False on a plane solution
+                use_b = getattr(rel, "bearing_valid", False) and d >= c.min_bearing_baseline_m
                 if use_b:
                     pred = wrap_angle(math.atan2(ek[1] - p[1], ek[0] - p[0]) - (p[2] + med))
                     gate = math.radians(c.bearing_gate_deg) + 3.0 * math.atan2(position_sigma_m(cov), d)

@@ -63,7 +63,8 @@ def _add_relpose(ctx, a: NodeKey, b: NodeKey, rel, use_bearing: bool, source: Me
         log.debug("relative pose %s->%s not added: %s", a, b, e)
 
 
-def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scans=(), relpose_config=None) -> RoomEstimate:
+def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scans=(),
+                  relpose_config=None) -> RoomEstimate:
     """Drive the 12 stereo pairs (slide 24) and build the RoomMap in the reference frame.
 
     The context's estimates must already be anchored (reference prior added).
@@ -116,7 +117,8 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
         n_m = 0
         rays = None
         if baseline > 0:
-            pts_b, n_m, rel, rays = triangulate_pair_full(ctx.camera, fa, fb, baseline, cfg, relpose_config=relpose_config)
+            pts_b, n_m, rel, rays = triangulate_pair_full(ctx.camera, fa, fb, baseline, cfg,
+                                                          relpose_config=relpose_config)
             sol = usable_relpose(rel)
             if sol is not None and abs(abs(sol.bearing_rad) - math.pi / 2) < math.radians(25):
                 _add_relpose(ctx, key_a, key_b, sol, use_bearing=True, source=MeasurementSource.ROOM_SCAN_STEREO)

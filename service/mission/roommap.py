@@ -23,7 +23,8 @@ log = logging.getLogger(__name__)
 
 EDGE_CELL_WEIGHT = 3.0
 """Path planning: a step into a free cell next to a non-free one costs this many times its length, so paths keep
-one cell (0.1 m) more off obstacles where there is room (the planning radius is bare: a driver stopping earlier bumps)."""
+one cell (0.1 m) more off obstacles where there is room (the planning radius is bare: a driver stopping earlier
+bumps)."""
 
 
 class RoomMapError(VisnavError, ValueError):

@@ -160,7 +160,8 @@ class VisualOdometer:
                 log.debug("turn %s->%s: vision %.2f deg vs odometry %.2f deg: outside the gate", ka, kb,
                           math.degrees(dth), math.degrees(rep.beta_rad))
                 continue
-            self.counts.turns_added += self._add(rotation_measurement(ka, kb, dth, sig, MeasurementSource.DRIVE_VO_TURN))
+            self.counts.turns_added += self._add(
+                rotation_measurement(ka, kb, dth, sig, MeasurementSource.DRIVE_VO_TURN))
         if dist_m > 0.0 or rep is None:
             rep, ka, fa, kb, fb = self._step(0.0, dist_m, leg, leg)
             if rep.dist_m >= c.min_leg_m:

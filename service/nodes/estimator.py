@@ -36,8 +36,8 @@ Queryables (answered on the node's worker, in order with the messages; reads onl
 Both accept `publisher=P;seq=S` (wait until P's measurement S is applied), `edges_seq=N` (wait until
 the planner's edge statement N is in) and `pose=K` (wait until the odometry reaching X(K) is in) so a query
 made right after a publish sees it. The planner sends all three: with every input it has caused applied
-before the answer, the answer does not depend on when the estimator's thread ran (repeatable runs). A parameter that does
-not parse gets an error reply naming it.
+before the answer, the answer does not depend on when the estimator's thread ran (repeatable runs). A parameter
+that does not parse gets an error reply naming it.
 """
 
 from __future__ import annotations

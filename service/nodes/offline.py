@@ -116,7 +116,7 @@ def read_log_checked(path: str | Path) -> tuple[LogContents, list[str]]:
                 n_chunk += 1
                 try:
                     inner = list(breakup_chunk(record, validate_crc=True))
-                except (McapError, ValueError, EOFError, struct.error) as e:  # CRC mismatch, bad compression, cut record
+                except (McapError, ValueError, EOFError, struct.error) as e:  # bad CRC, bad compression, cut record
                     bad.append(f"chunk {n_chunk} (messages {record.message_start_time}..{record.message_end_time} "
                                f"ns): {type(e).__name__}: {e}")
                     continue

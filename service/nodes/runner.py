@@ -113,7 +113,8 @@ def _start(nodes: Nodes, config: ServiceConfig, names: tuple[str, ...], log_path
                                         resume_log=resume_log)
     if "driver" in names:
         nodes.robot = robot or make_sim_robot(config.sim.world, config.sim.camera, config.sim.seed)
-        nodes.driver = DriverNode(bus.node("driver"), nodes.robot, image_format=ImageFormat(config.planner.image_format),
+        nodes.driver = DriverNode(bus.node("driver"), nodes.robot,
+                                  image_format=ImageFormat(config.planner.image_format),
                                   jpeg_quality=config.planner.jpeg_quality)
     if "planner" in names:
         nodes.planner = PlannerNode(bus.node("planner"), config.planner.reply_timeout_s, on_progress,

@@ -261,7 +261,8 @@ class Renderer:
 
     # ------------------------------------------------------------ ray casting
     def cast_columns(self, wTb: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per canvas column: (depth (W, K) sorted nearest first, inf = none; face index (W, K); t along face (W, K))."""
+        """Per canvas column: (depth (W, K) sorted nearest first, inf = none; face index (W, K);
+        t along face (W, K))."""
         x, y, th = wTb
         c = self.canvas
         ct, st = math.cos(th), math.sin(th)
@@ -307,7 +308,8 @@ class Renderer:
         s_full = np.where(full & np.isfinite(sk), sk, np.inf).min(axis=1)
         if np.all(np.isfinite(s_full)):
             s_far = float(s_full.max())
-            r_ceil = min(c.height_px, max(0, int(math.ceil(c.cy_px + c.fy_px * (hc - self.world.wall_height_m) / s_far))))
+            r_ceil = min(c.height_px,
+                         max(0, int(math.ceil(c.cy_px + c.fy_px * (hc - self.world.wall_height_m) / s_far))))
             r_floor = min(c.height_px, max(r_ceil, int(math.floor(c.cy_px + c.fy_px * hc / s_far)) + 1))
         else:
             r_ceil = r_floor = c.height_px
@@ -452,4 +454,5 @@ class Renderer:
 
     def true_camera(self, extra_tilt_rad: tuple[float, float] = (0.0, 0.0)) -> PinholeCamera:
         """The physical camera including an extra tilt: `project_world` of it matches `render` pixels."""
-        return self.camera.with_tilt(self.camera.pitch_rad + extra_tilt_rad[0], self.camera.roll_rad + extra_tilt_rad[1])
+        return self.camera.with_tilt(self.camera.pitch_rad + extra_tilt_rad[0],
+                                     self.camera.roll_rad + extra_tilt_rad[1])

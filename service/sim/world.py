@@ -478,7 +478,8 @@ def _load_texture(path: Path, name: str, t: _Reader) -> TextureSpec:
     size = t.vec("size_m", 2, positive=True)
     has_file, has_proc = "file" in t.t, "procedural" in t.t
     if has_file == has_proc:
-        raise t.err("file" if has_file else "procedural", "expected exactly one of `file` (PNG/JPEG path) or `procedural` (kind)")
+        raise t.err("file" if has_file else "procedural",
+                    "expected exactly one of `file` (PNG/JPEG path) or `procedural` (kind)")
     spec: TextureSpec
     if has_file:
         rel = t.str_("file")
@@ -647,7 +648,8 @@ def load_world(path: str | Path) -> World:
     odo = OdometryNoise(
         rot_per_rad=o_r.num("rot_sigma_per_rad", OdometryNoise.rot_per_rad, nonneg=True),
         rot_per_m=o_r.num("rot_sigma_per_m", OdometryNoise.rot_per_m, nonneg=True),
-        rot_floor_rad=math.radians(o_r.num("rot_sigma_floor_deg", math.degrees(OdometryNoise.rot_floor_rad), nonneg=True)),
+        rot_floor_rad=math.radians(o_r.num("rot_sigma_floor_deg", math.degrees(OdometryNoise.rot_floor_rad),
+                                           nonneg=True)),
         dist_per_m=o_r.num("dist_sigma_per_m", OdometryNoise.dist_per_m, nonneg=True),
         dist_floor_m=o_r.num("dist_sigma_floor_m", OdometryNoise.dist_floor_m, nonneg=True))
     o_r.done()
@@ -707,7 +709,8 @@ def load_world(path: str | Path) -> World:
     # poses must be free: a target inside a wall or a box is a typo
     for i, tg in enumerate(world.targets):
         if not world.is_free(tg.x, tg.y, 0.0):
-            raise WorldError(path, f"targets[{i}]", f"target {tg.target_id} at ({tg.x}, {tg.y}) is not inside a room / is inside an obstacle")
+            raise WorldError(path, f"targets[{i}]",
+                             f"target {tg.target_id} at ({tg.x}, {tg.y}) is not inside a room / is inside an obstacle")
     if not world.is_free(start[0], start[1], 0.0):
         raise WorldError(path, "start", f"start ({start[0]}, {start[1]}) is not inside a room / is inside an obstacle")
     log.debug("loaded world %s: %d faces, %d targets", name, len(world.faces()), len(targets))

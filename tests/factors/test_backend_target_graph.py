@@ -41,7 +41,8 @@ def test_bad_documents_say_what_is_wrong():
     with pytest.raises(GraphError, match="does not parse"):
         TargetGraph.from_json("{")
     with pytest.raises(GraphError, match="status"):
-        TargetGraph.from_json('{"version": 1, "nodes": [], "edges": [{"from": 1, "to": 2, "status": "maybe", "cost": 1}]}')
+        TargetGraph.from_json('{"version": 1, "nodes": [], '
+                              '"edges": [{"from": 1, "to": 2, "status": "maybe", "cost": 1}]}')
 
 
 def test_edge_is_turn_travel_turn():

@@ -49,8 +49,8 @@ def test_two_point_solutions_match_the_numpy_solver(camera):
 def test_sampson_residuals_and_depths_match(camera):
     ra, rb, (b, d) = _scene(camera, noise_px=NOISE_PX, n_out=50)
     data = SampsonData(normalise_rays(ra), normalise_rays(rb))
-    np.testing.assert_allclose(kernels.sampson_res(data.D, data.F, b + 0.01, d - 0.02), data.residuals(b + 0.01, d - 0.02),
-                               rtol=0, atol=SAME_TOL)
+    np.testing.assert_allclose(kernels.sampson_res(data.D, data.F, b + 0.01, d - 0.02),
+                               data.residuals(b + 0.01, d - 0.02), rtol=0, atol=SAME_TOL)
     idx = np.arange(0, len(ra), 3)
     la, lb = kernels.depths(b, d, ra, rb, idx)
     ra_ref, rb_ref = triangulate_depths(b, d, ra[idx], rb[idx])

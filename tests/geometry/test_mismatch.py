@@ -148,8 +148,8 @@ def test_marginal_mismatch_keeps_the_narrow_search():
 
 def test_ambiguous_single_plane_start_keeps_the_narrow_search():
     """A single wall seen through an unlevelled camera: the planar result is ambiguous and the mismatch test
-    re-examines it; the narrow search runs from it (measured on mission views, the wide search lands on wrong solutions of
-    single-wall views: docs/decisions/0202-wide-general-search.md)."""
+    re-examines it; the narrow search runs from it (measured on mission views, the wide search lands on wrong
+    solutions of single-wall views: docs/decisions/0202-wide-general-search.md)."""
     from frontend.geometry.synthetic import single_wall_pixels
     rng = np.random.default_rng(1)
     true_cam, assumed = _tilted_cameras()

@@ -122,8 +122,10 @@ def test_sampson_jacobian_matches_numerical(camera):
     np.testing.assert_allclose(r, sampson_residuals(np.array([[b, d]]), xa, xb)[0], atol=1e-15)
     eps = 1e-6
     Jn = np.stack([
-        (sampson_residuals(np.array([[b + eps, d]]), xa, xb)[0] - sampson_residuals(np.array([[b - eps, d]]), xa, xb)[0]) / (2 * eps),
-        (sampson_residuals(np.array([[b, d + eps]]), xa, xb)[0] - sampson_residuals(np.array([[b, d - eps]]), xa, xb)[0]) / (2 * eps),
+        (sampson_residuals(np.array([[b + eps, d]]), xa, xb)[0]
+         - sampson_residuals(np.array([[b - eps, d]]), xa, xb)[0]) / (2 * eps),
+        (sampson_residuals(np.array([[b, d + eps]]), xa, xb)[0]
+         - sampson_residuals(np.array([[b, d - eps]]), xa, xb)[0]) / (2 * eps),
     ], axis=1)
     np.testing.assert_allclose(J, Jn, atol=JACOBIAN_ATOL)
 

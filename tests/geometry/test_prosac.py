@@ -29,7 +29,8 @@ def _line_problem(pts):
 
 def _data(rng, n_in=100, n_out=300, noise=0.0):
     t = rng.uniform(-1, 1, n_in)
-    inl = np.stack([t, 0.5 * t + 0.2], axis=1) + rng.normal(0, noise, (n_in, 2)) if noise else np.stack([t, 0.5 * t + 0.2], axis=1)
+    inl = (np.stack([t, 0.5 * t + 0.2], axis=1) + rng.normal(0, noise, (n_in, 2)) if noise
+           else np.stack([t, 0.5 * t + 0.2], axis=1))
     out = rng.uniform(-1, 1, (n_out, 2))
     return inl, out
 

@@ -80,7 +80,8 @@ class FakeRobot:
 
 
 def test_calibrate_tilt_closed_loop_on_fake_robot():
-    true_cam = PinholeCamera(pitch_rad=math.radians(3.0), roll_rad=math.radians(1.0), dist_coeffs=(-0.25, 0.08, 0, 0, 0))
+    true_cam = PinholeCamera(pitch_rad=math.radians(3.0), roll_rad=math.radians(1.0),
+                             dist_coeffs=(-0.25, 0.08, 0, 0, 0))
     robot = FakeRobot(true_cam, np.random.default_rng(41))
     start_heading = robot.pose[2]
     cal = calibrate_tilt(robot, true_cam.with_tilt(0.0, 0.0), matcher=robot.match, spots=2)

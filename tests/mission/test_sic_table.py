@@ -22,7 +22,8 @@ def test_shipped_table_loads_with_its_command():
 
 def test_cover_grows_linearly_with_distance():
     sic = load_sic()
-    # slide 21: the shape is resized with the distance; an offset covered at 1 m becomes covered at 2 m only when doubled
+    # slide 21: the shape is resized with the distance; an offset covered at 1 m becomes covered at 2 m
+    # only when doubled
     ux, vx, _ = sic.extent(YES)
     assert ux > 0 and vx > 0
     assert sic.volume(2.0) == pytest.approx(4.0 * sic.volume(1.0))

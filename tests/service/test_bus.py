@@ -226,7 +226,8 @@ def _fresh_estimator(bus):
 
 def _anchor(pln_meas):
     cov = np.diag([1e-6, 1e-6, 1e-7])
-    pln_meas.send(m.MeasurementMsg, pose_index=0, measurement=fm.PoseCoincidence(fm.robot(0), fm.REFERENCE, 0, 0, 0, cov))
+    pln_meas.send(m.MeasurementMsg, pose_index=0,
+                  measurement=fm.PoseCoincidence(fm.robot(0), fm.REFERENCE, 0, 0, 0, cov))
 
 
 def test_graph_queries_never_change_the_edge_sets(bus):

@@ -46,7 +46,8 @@ def schema(name: str) -> dict:
 
 def room_and_coverage(seed: int = 0):
     """An L-shaped room 4 x 3 m with a box obstacle, and a random coverage on its free cells."""
-    walls = np.array([[0, 0, 4, 0], [4, 0, 4, 1.5], [4, 1.5, 2, 1.5], [2, 1.5, 2, 3], [2, 3, 0, 3], [0, 3, 0, 0]], float)
+    walls = np.array([[0, 0, 4, 0], [4, 0, 4, 1.5], [4, 1.5, 2, 1.5], [2, 1.5, 2, 3], [2, 3, 0, 3], [0, 3, 0, 0]],
+                     float)
     box = np.array([[0.8, 0.8], [1.2, 0.8], [1.2, 1.2], [0.8, 1.2]])
     room = grid_from_segments(walls, [box], (-0.5, -0.5, 4.7, 3.3), 0.1, 0.2, (0.5, 0.5))
     rng = np.random.default_rng(seed)
@@ -119,7 +120,8 @@ def test_reference_transform_conforms_and_places_ref_in_world():
     jsonschema.validate(msg, schema("FrameTransform"))
     assert (msg["parent_frame_id"], msg["child_frame_id"]) == ("world", "ref")
     assert msg["translation"] == {"x": 1.0, "y": -2.0, "z": 0.0}
-    assert msg["rotation"]["z"] == pytest.approx(math.sqrt(0.5)) and msg["rotation"]["w"] == pytest.approx(math.sqrt(0.5))
+    assert msg["rotation"]["z"] == pytest.approx(math.sqrt(0.5))
+    assert msg["rotation"]["w"] == pytest.approx(math.sqrt(0.5))
 
 
 def test_room_map_goes_into_the_log_under_the_foxglove_schemas(tmp_path):
@@ -171,7 +173,8 @@ def test_a_planned_path_in_a_progress_event_is_drawn_on_live_plan():
             while "visnav/r1/live/plan" not in chans:
                 op = json.loads(ws.recv(timeout=10))
                 chans.update({c["topic"]: c["id"] for c in op.get("channels", [])})
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": chans["visnav/r1/live/plan"]}]}))
+            ws.send(json.dumps({"op": "subscribe",
+                                "subscriptions": [{"id": 3, "channelId": chans["visnav/r1/live/plan"]}]}))
             wp = [[0.0, 0.0], [1.0, 0.5], [1.5, 2.0]]
             msg = NodeStatus(robot_id="r1", publisher="planner-000001", seq=0, stamp_ns=10, node="planner",
                              state=NodeState.RUNNING, phase="plan", info={"waypoints": wp})

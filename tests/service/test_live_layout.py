@@ -9,7 +9,8 @@ from service.cli import main
 from service.live.server import DERIVED_TOPICS
 from service.messages import TOPICS
 
-RUN_SUFFIXES = {t.suffix for t in TOPICS if "*" not in t.suffix} | {"map/room_grid", "map/room_walls"} | set(DERIVED_TOPICS)
+RUN_SUFFIXES = ({t.suffix for t in TOPICS if "*" not in t.suffix} | {"map/room_grid", "map/room_walls"}
+                | set(DERIVED_TOPICS))
 
 
 def test_layout_prints_valid_json_naming_published_topics(capsys):

@@ -15,7 +15,8 @@ from service import messages as m
 ALL = sample_messages()
 
 
-@pytest.mark.parametrize("msg", ALL, ids=lambda x: type(x).__name__ + (x.kind if isinstance(x, m.MeasurementMsg) else ""))
+@pytest.mark.parametrize("msg", ALL,
+                         ids=lambda x: type(x).__name__ + (x.kind if isinstance(x, m.MeasurementMsg) else ""))
 def test_round_trip_every_message(msg):
     payload = m.encode(msg)
     back = m.decode(payload, type(msg), robot_id="r1")

@@ -74,8 +74,8 @@ def test_progress_under_a_terminal_shows_the_phases_in_order():
 
 
 def test_progress_without_a_terminal_is_plain_lines():
-    r = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=_env(), capture_output=True, text=True, check=False,
-                       timeout=60)
+    r = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=_env(), capture_output=True, text=True,
+                       check=False, timeout=60)
     assert r.returncode == 0, r.stderr
     assert "\x1b" not in r.stderr and "\r" not in r.stderr
     lines = r.stderr.splitlines()

@@ -171,7 +171,8 @@ def test_a_mission_runs_with_every_node_in_its_own_role_process(deployment, tmp_
     result = tmp_path / "planner.json"
     try:
         for name in ("recorder", "driver", "estimator"):
-            procs[name] = spawn_node(name, cfg(name), log_path=str(tmp_path / "run.mcap") if name == "recorder" else None)
+            procs[name] = spawn_node(name, cfg(name),
+                                     log_path=str(tmp_path / "run.mcap") if name == "recorder" else None)
         for name, (p, ready, _) in procs.items():
             assert ready.wait(60), f"{name} exit code {p.exitcode}"
         time.sleep(0.3)

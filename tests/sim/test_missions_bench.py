@@ -44,7 +44,8 @@ def fake_cli(tmp_path, monkeypatch):
     script.write_text(FAKE_RUN)
 
     def use(mode: str):
-        monkeypatch.setattr(missions, "command", lambda spec, out_dir: [sys.executable, str(script), str(out_dir), mode])
+        monkeypatch.setattr(missions, "command",
+                            lambda spec, out_dir: [sys.executable, str(script), str(out_dir), mode])
 
     return use
 
@@ -64,7 +65,8 @@ def test_failed_run_names_phase_and_reason(tmp_path, fake_cli):
     assert r.exit_code == 0 and not r.ok
     assert (r.targets_found, r.targets_total, r.nav_successes, r.images_taken) == (2, 3, 1, 40)
     assert r.phase == "search"
-    assert r.reason == ("1 of 3 targets not found (missing [3]) after 7 coverage stops; 1 of 2 navigation trials failed (targets 2)")
+    assert r.reason == ("1 of 3 targets not found (missing [3]) after 7 coverage stops; "
+                        "1 of 2 navigation trials failed (targets 2)")
     assert r.cpu_s > 0 and r.cpu_ms_per_image == pytest.approx(1000 * r.cpu_s / 40, abs=0.1)
 
 

@@ -40,7 +40,8 @@ def _detected_vs_projected(world, img, camera, wTb, margin_px=12):
     pts = np.concatenate([_checker_corners_world(f, 1.6) for f in faces])
     px, vis = camera.project_world(pts, wTb)
     h, w = img.shape
-    keep = vis & (px[:, 0] > margin_px) & (px[:, 0] < w - margin_px) & (px[:, 1] > margin_px) & (px[:, 1] < h - margin_px)
+    keep = (vis & (px[:, 0] > margin_px) & (px[:, 0] < w - margin_px)
+            & (px[:, 1] > margin_px) & (px[:, 1] < h - margin_px))
     # corners near a face end (wall corner) or hidden by the box are not checker saddles
     for f in faces:
         for end in (f.a, f.b):

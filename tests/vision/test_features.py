@@ -52,7 +52,8 @@ def test_mutual_is_a_subset(pair):
     plain = match(fa, fb)
     mutual = match(fa, fb, mutual=True)
     assert 0 < len(mutual) <= len(plain)
-    assert set(zip(mutual.idx_a.tolist(), mutual.idx_b.tolist())) <= set(zip(plain.idx_a.tolist(), plain.idx_b.tolist()))
+    pairs_mutual = set(zip(mutual.idx_a.tolist(), mutual.idx_b.tolist()))
+    assert pairs_mutual <= set(zip(plain.idx_a.tolist(), plain.idx_b.tolist()))
 
 
 def test_unrelated_images_give_few_matches(pair):

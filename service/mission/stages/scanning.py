@@ -91,7 +91,8 @@ class RoomScanStage:
         p = pose_estimate(self.ctx)
         reach = room.geodesic_from(p[0], p[1])
         # a frontier touches unknown space directly (a free cell near a wall touches the wall's evidence first)
-        frontier = room.free & dilate(room.unknown, int(math.ceil(self.cfg.room.robot_radius_m / room.resolution_m)) + 2)
+        frontier = room.free & dilate(room.unknown,
+                                      int(math.ceil(self.cfg.room.robot_radius_m / room.resolution_m)) + 2)
         score = np.where(frontier & np.isfinite(reach), box, 0).astype(float)
         for ox, oy in self.scan_origins:  # not where we already scanned
             oi, oj = room.cell_of(ox, oy)

@@ -30,8 +30,9 @@ class SearchStage:
     def planner(self, sic: SingleImageCover):
         c = self.cfg
         if c.planner is Planner.OURS:
-            return GreedyCoveragePlanner(StencilCache(sic, self.room.resolution_m, max_radius_m=self.cfg.sic_reach_m), self.rng,
-                                         c.candidate_spacing_m, c.stop_cost_m, search_unknown=c.search_unknown)
+            return GreedyCoveragePlanner(StencilCache(sic, self.room.resolution_m, max_radius_m=self.cfg.sic_reach_m),
+                                         self.rng, c.candidate_spacing_m, c.stop_cost_m,
+                                         search_unknown=c.search_unknown)
         if c.planner is Planner.LAWNMOWER:
             return LawnmowerPlanner(c.lawnmower_spacing_m)
         return RandomWalkPlanner(self.rng, c.random_max_step_m, c.max_stops)
@@ -102,8 +103,8 @@ class SearchStage:
                 small = _scaled_sic(sic, cfg.fallback_sic_scale ** fallback)
                 state = CoverageState.empty(grid)
                 state.visited_xy.extend((st.x_m, st.y_m) for st in self.stops)
-                planner = GreedyCoveragePlanner(StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m), self.rng,
-                                                cfg.candidate_spacing_m, cfg.stop_cost_m,
+                planner = GreedyCoveragePlanner(StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m),
+                                                self.rng, cfg.candidate_spacing_m, cfg.stop_cost_m,
                                                 search_unknown=cfg.search_unknown)
                 cache = StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m)
                 log.info("coverage exhausted with %d targets missing: fallback pass %d", len(not_found), fallback)
@@ -128,8 +129,9 @@ class SearchStage:
             self.stops[-1] = done
             apply_stop(state, cache, done)
             ctx.map_changed(room, np.where(state.grid.free, state.yes.mean(axis=2), np.nan))
-            ctx.progress("coverage", stop=len(self.stops), targets_found=len(found), targets_total=len(self.target_features),
-                         images_taken=self.drv.images, covered=round(state.covered_fraction(), 3))
+            ctx.progress("coverage", stop=len(self.stops), targets_found=len(found),
+                         targets_total=len(self.target_features), images_taken=self.drv.images,
+                         covered=round(state.covered_fraction(), 3))
             for tid in hit:
                 if cfg.home_on_targets:
                     if not (self.home_onto(HomingKind.TARGET, tid, self.target_features[tid], target(tid))
