@@ -191,12 +191,13 @@ def lm_general(R, t, xa, xb, idx, thr, max_iterations, w, cauchy2):
     `general.refine_general`): inlier weights 1 below the threshold, 0 above, re-evaluated every
     iteration; rotation updated on the left by the exponential map, translation on its tangent plane;
     analytic Jacobian (`_gen_normal_equations`). Stops when a step is below 1e-9 or lowers the cost by
-    less than 1e-7 of it (costs enter the tests in noise variances: 1e-7 of them is far below). Returns (R, t, iterations).
+    less than 1e-7 of it (costs enter the tests in noise variances: 1e-7 of them is far below).
+    Returns (R, t, iterations).
     """
     thr2 = thr * thr
     lam = 1e-4
     it = 0
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007  (it: the iteration count returned)
         B = _tangent(t)
         H, g, cost = _gen_normal_equations(R, t, B, xa, xb, idx, thr2, w, cauchy2)
         gmax = 0.0
