@@ -10,7 +10,9 @@
    warns about is the peer figure).
 2. Measurement -> estimate latency: a publisher sends odometry measurements at 20 Hz, the estimator
    node (iSAM2) publishes the pose estimate; latency = estimate received - measurement stamp.
-3. A run at 30 Hz images (60 s; 10 s with --quick) with driver, receiver, estimator, recorder and a
+3. The live Foxglove server's cost: image latency p50 with the server (and a client) minus without
+   (`bench.live`; target < 1 ms).
+4. A run at 30 Hz images (60 s; 10 s with --quick) with driver, receiver, estimator, recorder and a
    measurement source at 10 Hz, all separate processes: per-topic published vs logged counts,
    `measurement_loss` (published measurements missing from the estimator or the log; must be 0) and
    `image_drops` (images published but not logged).
@@ -313,6 +315,17 @@ def main() -> int:
               f"({len(lat)} estimates)")
     out["estimate_latency_ms_p50"] = out["estimate_latency_ms_p50_processes"]
 
+    # 3. the live Foxglove server's cost on the image path (one process; with and without a client)
+    from bench.live import _frames as live_frames
+    from bench.live import run_case
+
+    frames = live_frames()
+    n_live = 50 if args.quick else 200
+    base = run_case(frames, n_live, 10.0, live=False, client=False)
+    for name, client in (("live_server", False), ("live_server_client", True)):
+        r = run_case(frames, n_live, 10.0, live=True, client=client)
+        out[f"{name}_added_latency_ms_p50"] = round(r["latency_ms_p50"] - base["latency_ms_p50"], 3)
+
     # 3. long run at 30 Hz, every node its own process, everything logged
     from service.mcap_log import read_log
 
@@ -365,7 +378,8 @@ def main() -> int:
         figures = {k: out[k] for k in (
             "image_latency_ms_p50_processes", "image_latency_ms_p99_processes", "image_latency_ms_p50_single",
             "image_latency_ms_p99_single", "estimate_latency_ms_p50_processes", "estimate_latency_ms_p50_single",
-            "run_s", "measurement_loss", "image_drops", "non_image_topics_logged_equal_published")}
+            "run_s", "measurement_loss", "image_drops", "non_image_topics_logged_equal_published",
+            "live_server_added_latency_ms_p50", "live_server_client_added_latency_ms_p50")}
         write_result("bus", command_line("bus"), figures, headline(
             figure="image latency p50, one process per node", unit="ms", ours=out["image_latency_ms_p50"],
             peer_name="all nodes in one process", peer=out["image_latency_ms_p50_single"], target="ours <= 5 ms"))
