@@ -159,6 +159,12 @@ def bench_world(name: str, seeds: list[int], do_random: bool, only_ours: bool = 
     return world_summary(name, seeds, ours, ours_ch, lawn, rnd, spacing, tried)
 
 
+def _p90_runs(per: list[dict], planner: str, key: str) -> float | None:
+    """90th percentile of `key` over every seed of every world for `planner` (None without runs)."""
+    vals = [r[key] for w in per for r in w["runs"][planner]]
+    return float(np.percentile(vals, 90)) if vals else None
+
+
 def world_summary(name, seeds, ours, ours_ch, lawn, rnd, spacing, tried) -> dict:
     """Per-world figures from the runs: medians over seeds, and ours / lawnmower ratios.
 
@@ -167,6 +173,7 @@ def world_summary(name, seeds, ours, ours_ch, lawn, rnd, spacing, tried) -> dict
     the seeds that needed a search.
     """
     med = lambda rs, k: float(np.median([r[k] for r in rs])) if rs else None  # noqa: E731
+    p90 = lambda rs, k: float(np.percentile([r[k] for r in rs], 90)) if rs else None  # noqa: E731
     mean = lambda rs, k: float(np.mean([r[k] for r in rs])) if rs else None  # noqa: E731
     rate = lambda rs: float(np.mean([r["found"] == r["total"] for r in rs])) if rs else None  # noqa: E731
     ratio = lambda a, b: round(a / b, 3) if a is not None and b else None  # noqa: E731
@@ -182,6 +189,8 @@ def world_summary(name, seeds, ours, ours_ch, lawn, rnd, spacing, tried) -> dict
             "ours_images": med(ours, "images"), "lawnmower_images": med(lawn, "images"),
             "random_images": med(rnd, "images"), "ours_travel_m": med(ours, "travel_m"),
             "lawnmower_travel_m": med(lawn, "travel_m"), "random_travel_m": med(rnd, "travel_m"),
+            "ours_images_p90": p90(ours, "images"), "lawnmower_images_p90": p90(lawn, "images"),
+            "ours_travel_m_p90": p90(ours, "travel_m"), "lawnmower_travel_m_p90": p90(lawn, "travel_m"),
             "ours_images_mean": mean(ours, "images"), "lawnmower_images_mean": mean(lawn, "images"),
             "random_images_mean": mean(rnd, "images"), "ours_travel_m_mean": mean(ours, "travel_m"),
             "lawnmower_travel_m_mean": mean(lawn, "travel_m"),
@@ -234,6 +243,11 @@ def main(argv=None) -> int:
         "random_images": float(np.median(pool("random_images"))) if pool("random_images") else None,
         "ours_travel_m": float(np.median(pool("ours_travel_m"))),
         "lawnmower_travel_m": float(np.median(pool("lawnmower_travel_m"))) if pool("lawnmower_travel_m") else None,
+        # the tail: the 90th percentile over every (world, seed) run, not the median only
+        "ours_images_p90": _p90_runs(per, "ours", "images"),
+        "lawnmower_images_p90": _p90_runs(per, "lawnmower", "images"),
+        "ours_travel_m_p90": _p90_runs(per, "ours", "travel_m"),
+        "lawnmower_travel_m_p90": _p90_runs(per, "lawnmower", "travel_m"),
         "found_rate": float(np.mean(pool("found_rate"))),
         "found_rate_changes": float(np.mean(pool("found_rate_changes"))),
         "images_ratio_ours_over_lawnmower": None, "travel_ratio_ours_over_lawnmower": None,
