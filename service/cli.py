@@ -19,19 +19,40 @@ Commands (all accept `--config FILE`, `--robot ID` and the bus options
 Bad input (arguments, worlds, configs, credentials, an unreachable service) is one line on stderr and exit
 code 2 (`service.cli_args`); `graph --from A --to B` without a path and a failed `goto` exit 1; SIGINT/SIGTERM
 during a mission exit 130/143 with the log finished (`service.signals`).
+
+The parser and `main` (the console-script entry point) are here; the commands are in
+`service.cli_commands`.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
-from pathlib import Path
 
 from service import cli_args as ca
-from service.config import DEFAULT_HUB_ENDPOINT, ServiceConfig, load_config
+from service.cli_commands import (
+    calibrate_camera,
+    cmd_calibrate_camera,
+    cmd_calibrate_sic,
+    cmd_config,
+    cmd_goto,
+    cmd_graph,
+    cmd_layout,
+    cmd_node,
+    cmd_reoptimize,
+    cmd_replay,
+    cmd_report,
+    cmd_run,
+    cmd_secure,
+    load_layers,
+    make_config,
+    query_graph,
+)
+from service.config import DEFAULT_HUB_ENDPOINT
 from service.secure import ROLES as SECURE_ROLES
+
+__all__ = ["build_parser", "calibrate_camera", "load_layers", "main", "make_config", "query_graph"]
 
 log = logging.getLogger(__name__)
 
@@ -53,339 +74,6 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
                    help="visnav.toml: front end, mission, estimator and service settings "
                         "(visnav config --defaults lists every key)")
     p.add_argument("--robot", metavar="ID", help="robot id: key expressions visnav/<ID>/... (default r1)")
-
-
-def load_layers(args: argparse.Namespace):
-    """The whole `visnav.toml` of `--config` (front end, mission, estimator sections) as a `VisnavConfig`;
-    None without a file or for a service-only file (the shipped defaults then)."""
-    path = getattr(args, "config", None)
-    if not path:
-        return None
-    from service.config import VISNAV_SECTIONS
-    from service.visnav_config import config_from_tables, read_toml
-
-    data = read_toml(path)
-    return config_from_tables(data) if any(k in VISNAV_SECTIONS for k in data) else None
-
-
-def make_config(args: argparse.Namespace, default_listen: tuple[str, ...] = (),
-                default_connect: tuple[str, ...] = (), default_role: str = "operator") -> ServiceConfig:
-    """Config file, then command-line overrides; bus endpoints default per command."""
-    try:
-        cfg = load_config(getattr(args, "config", None))
-    except UnicodeDecodeError:
-        raise ca.InputError(f"config file {args.config} is not a text TOML file") from None
-    listen = getattr(args, "listen", None)
-    connect = getattr(args, "connect", None)
-    zcfg = getattr(args, "zenoh_config", None)
-    if getattr(args, "secure_dir", None):
-        from service.secure import config_for
-
-        if zcfg:
-            raise ca.InputError("--secure-dir and --zenoh-config exclude each other")
-        zcfg = str(config_for(args.secure_dir, args.role or default_role))
-    elif getattr(args, "role", None):
-        raise ca.InputError("--role needs --secure-dir")
-    if not zcfg and not getattr(args, "insecure", False):
-        ca.check_loopback_only(listen or list(cfg.bus.listen))
-    if not listen and not cfg.bus.listen and not zcfg:
-        listen = list(default_listen)
-    if not connect and not cfg.bus.connect and not zcfg:
-        connect = list(default_connect)
-    return cfg.with_overrides(**{
-        "robot_id": getattr(args, "robot", None),
-        "log_dir": getattr(args, "log_dir", None),
-        "bus.listen": listen or None, "bus.connect": connect or None, "bus.zenoh_config": zcfg,
-        "sim.world": getattr(args, "world", None), "sim.seed": getattr(args, "seed", None),
-        "sim.camera": getattr(args, "camera", None),
-        "planner.calibrate_tilt": True if getattr(args, "calibrate_tilt", False) else None,
-        "planner.camera_calibration": getattr(args, "camera_calibration", None),
-    })
-
-
-# ------------------------------------------------------------------ commands
-def _start_live(args: argparse.Namespace, cfg: ServiceConfig, command: str):
-    """The `--foxglove [HOST:PORT]` server, or None; a bad address or a taken port exits with one line."""
-    if getattr(args, "foxglove", None) is None:
-        return None
-    from service.live.server import LiveServer, parse_address
-
-    live = LiveServer(*parse_address(args.foxglove), robot_id=cfg.robot_id)  # LiveAddressError: one line, exit 2
-    print(f"foxglove: {live.url}", file=sys.stderr, flush=True)
-    return live
-
-
-def cmd_run(args: argparse.Namespace) -> int:
-    from service.live.progress import ProgressDisplay, log_to_file
-    from service.nodes.runner import run_all, run_dir_for
-
-    # The embedded default opens no port; --serve (graph/goto clients) listens on loopback unless told.
-    cfg = make_config(args, default_listen=(DEFAULT_HUB_ENDPOINT,) if args.serve else (), default_role="router")
-    ca.check_world(cfg.sim.world)
-    if cfg.planner.camera_calibration:
-        from service.calibration_store import CalibrationFileError, load_tilt_calibration
-
-        try:  # refuse a bad file before any node starts
-            load_tilt_calibration(cfg.planner.camera_calibration)
-        except CalibrationFileError as e:
-            print(f"visnav run: {e}", file=sys.stderr)
-            return 2
-    from service.signals import MissionInterrupted, interrupt_on_signals
-
-    run_dir = Path(args.run_dir) if args.run_dir else run_dir_for(cfg)
-    log_to_file(run_dir / "visnav.log")
-    live = _start_live(args, cfg, "run")
-    display = ProgressDisplay(sys.stderr)
-    if display.live and getattr(args, "verbose", False):
-        _log_through(display.console)
-    where: dict = {"phase": "start"}
-    interrupts = None
-
-    def progress(phase: str, info: dict) -> None:
-        where.update(phase=phase, info=info)
-        display(phase, info)
-        interrupts.check()  # a signal that came while nodes were starting stops the mission here
-
-    def on_nodes(nodes) -> None:
-        ctx = nodes.planner.ctx
-        display.set_counters(lambda: (ctx.images_taken, ctx.travel_m))
-
-    g = None
-    interrupted: MissionInterrupted | None = None
-    try:
-        with interrupt_on_signals() as interrupts:
-            out = run_all(cfg, mission=args.mission, nav_trials=args.nav_trials, run_dir=run_dir,
-                          on_progress=progress, serve=args.serve, live=live, on_nodes=on_nodes,
-                          layers=load_layers(args))
-        g = out.summary.get("graph")
-        if g:
-            from factors.graph import TargetGraph
-
-            graph = TargetGraph.from_dict(g)
-            n = len(graph.nodes)
-            display("edges", {"edges_ok": sum(1 for e in graph.edges if e.ok), "edges_total": n * (n - 1) // 2})
-    except MissionInterrupted as e:
-        interrupted = e
-    finally:
-        display.close()
-        if live is not None:
-            live.close()
-    if interrupted is not None:
-        info = " ".join(f"{k}={v}" for k, v in where.get("info", {}).items() if not isinstance(v, (list, dict)))
-        print(f"visnav run: {interrupted.signal_name}: mission stopped in phase {where['phase']}"
-              f"{(' (' + info + ')') if info else ''}; log: {run_dir / 'run.mcap'}", file=sys.stderr)
-        return interrupted.exit_code
-    if g:
-        print(graph.table())
-    print(f"log: {out.log_path}")
-    if out.metrics:
-        print(json.dumps(out.metrics, indent=2))
-    if args.json:
-        Path(args.json).write_text(json.dumps(out.metrics or out.summary, indent=2, default=str))
-    return 0
-
-
-def _log_through(console) -> None:
-    """-v on a terminal: log lines go through the rich console, above the live progress line."""
-    from rich.logging import RichHandler
-
-    root = logging.getLogger()
-    for h in list(root.handlers):
-        if isinstance(h, logging.StreamHandler) and not isinstance(h, logging.FileHandler):
-            root.removeHandler(h)
-    root.addHandler(RichHandler(console=console, show_path=False))
-
-
-def cmd_node(args: argparse.Namespace) -> int:
-    from service.nodes.runner import node_main
-
-    listen = (args.listen or []) or ["tcp/127.0.0.1:0"]
-    cfg = make_config(args, default_listen=tuple(listen), default_connect=(DEFAULT_HUB_ENDPOINT,),
-                      default_role=args.name)
-    if args.name == "driver":
-        ca.check_world(cfg.sim.world)
-    if args.listen or cfg.bus.zenoh_config:
-        cfg = cfg.with_overrides(**{"bus.listen": args.listen or []})
-    from service.signals import MissionInterrupted
-
-    try:  # node_main stops a start-up or the planner's mission cleanly on a signal; once serving it returns 0
-        return node_main(args.name, cfg, log_path=args.log, resume_log=args.resume, mission=args.mission,
-                         result_path=args.result, layers=load_layers(args))
-    except MissionInterrupted as e:
-        print(f"visnav node {args.name}: {e.signal_name}: stopped", file=sys.stderr)
-        return e.exit_code
-
-
-def query_graph(cfg: ServiceConfig, a: int | None = None, b: int | None = None, timeout_s: float = 5.0) -> dict:
-    """Ask the estimator's `graph` queryable; returns its JSON answer."""
-    from service.bus import Bus, BusError
-    from service.messages import GRAPH_QUERYABLE
-
-    with Bus(cfg.robot_id, cfg.bus) as bus:
-        params = {"from": a, "to": b} if a is not None and b is not None else None
-        replies = []
-        import time
-
-        deadline = time.monotonic() + timeout_s
-        while not replies and time.monotonic() < deadline:  # the link may need a moment to come up
-            replies = bus.query(GRAPH_QUERYABLE, params, timeout_s=max(0.5, deadline - time.monotonic()))
-            if not replies:
-                time.sleep(0.2)
-        if not replies:
-            raise BusError(f"no estimator answered on visnav/{cfg.robot_id}/graph within {timeout_s} s "
-                           f"(connect: {list(cfg.bus.connect)})")
-        return json.loads(replies[0])
-
-
-def cmd_graph(args: argparse.Namespace) -> int:
-    cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
-    if (args.from_id is None) != (args.to_id is None):
-        raise ca.InputError("--from and --to go together")
-    ans = query_graph(cfg, args.from_id, args.to_id, args.timeout)
-    if args.json:
-        print(json.dumps(ans, indent=2))
-        return 0
-    print(ans["table"])
-    if not ans["graph"].get("nodes"):
-        print("(no targets in the graph yet)")
-    if "path" in ans:
-        p = ans["path"]
-        if p["ok"]:
-            print(f"path {' -> '.join(map(str, p['target_ids']))}  cost {p['cost']:.3f}")
-        else:
-            print(f"no path {args.from_id} -> {args.to_id}: {p['reason']}", file=sys.stderr)
-            return ca.EXIT_NO_PATH
-    return 0
-
-
-def cmd_goto(args: argparse.Namespace) -> int:
-    from service.bus import Bus, BusError
-    from service.messages import GOTO_QUERYABLE, GotoResult, decode
-
-    cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
-    with Bus(cfg.robot_id, cfg.bus) as bus:
-        replies = bus.query(GOTO_QUERYABLE, {"target": args.target_id}, timeout_s=args.timeout)
-    if not replies:
-        raise BusError(f"no planner answered on visnav/{cfg.robot_id}/goto within {args.timeout} s")
-    res = decode(replies[0], GotoResult)
-    print(json.dumps({"success": res.success, "target_id": res.target_id, "path": list(res.path),
-                      "final_pose": [res.x_m, res.y_m, res.theta_rad], "reason": res.reason}))
-    return 0 if res.success else 1
-
-
-def cmd_replay(args: argparse.Namespace) -> int:
-    from service.bus import Bus
-    from service.nodes.offline import replay_log
-
-    cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
-    if not Path(args.log).is_file():
-        raise ca.InputError(f"log {args.log} does not exist")
-    live = _start_live(args, cfg, "replay")
-    try:
-        with Bus(cfg.robot_id, cfg.bus) as bus:
-            if live is None:
-                n = replay_log(args.log, bus, speed=args.speed)
-            else:
-                from service.live.replay import replay_live
-
-                n = replay_live(args.log, bus, live, speed=args.speed).sent
-    finally:
-        if live is not None:
-            live.close()
-    print(f"replayed {n} messages from {args.log}")
-    return 0
-
-
-def cmd_layout(args: argparse.Namespace) -> int:
-    from importlib import resources
-
-    sys.stdout.write(resources.files("service.live").joinpath("layout.json").read_text())
-    return 0
-
-
-def cmd_report(args: argparse.Namespace) -> int:
-    from service.live.log_report import report_from_log
-
-    logging.getLogger("service.mcap_log").setLevel(logging.ERROR)  # the truncation is said once, below
-    rep = report_from_log(args.log, args.out)  # LogReportError, FileNotFoundError: one line, exit 2
-    if rep.truncated:
-        print(f"log truncated after {rep.n_messages} messages", file=sys.stderr)
-    print(f"report: {rep.report_path}")
-    return 0
-
-
-def cmd_reoptimize(args: argparse.Namespace) -> int:
-    from service.nodes.offline import reoptimize_log, side_by_side
-
-    r = reoptimize_log(args.log)
-    for bad in r.bad_chunks:
-        print(f"visnav reoptimize: skipped {bad}", file=sys.stderr)
-    online = r.online or r.isam2
-    title = "online (logged)" if r.online is not None else "online (iSAM2 replay; no graph in the log)"
-    print(f"{r.n_measurements} measurements{' (log truncated)' if r.truncated else ''}")
-    print(side_by_side(online.table(), r.batch.table(), (title, "batch LM")))
-    print(f"largest target shift: {r.max_target_shift_sigma():.2f} sigma")
-    if args.json:
-        Path(args.json).write_text(json.dumps({"online": online.to_dict(), "batch": r.batch.to_dict(),
-                                               "n_measurements": r.n_measurements, "truncated": r.truncated,
-                                               "max_target_shift_sigma": r.max_target_shift_sigma()}, indent=2))
-    return 0
-
-
-def cmd_calibrate_sic(args: argparse.Namespace) -> int:
-    from service.sim.sic_calibration import calibrate_sic_main
-    return int(calibrate_sic_main(args) or 0)
-
-
-def calibrate_camera(world: str = "small", camera: str = "realistic", seed: int = 0):
-    """Tilt calibration (frontend.calibration) driven on a simulated robot; returns the TiltCalibration."""
-    from frontend.calibration import calibrate_tilt
-    from service.nodes.driver import make_sim_robot
-
-    robot = make_sim_robot(world, camera, seed)
-    return calibrate_tilt(robot, robot.camera), robot
-
-
-def cmd_calibrate_camera(args: argparse.Namespace) -> int:
-    ca.check_world(args.world or "small")
-    cal, robot = calibrate_camera(args.world or "small", args.camera or "realistic", args.seed or 0)
-    import math
-
-    true = getattr(robot.profile, "true", None) or getattr(robot, "true_camera", lambda: None)()
-    print(f"valid={cal.valid}{f' ({cal.reason})' if cal.reason else ''} pitch={math.degrees(cal.pitch_rad):.3f} deg "
-          f"roll={math.degrees(cal.roll_rad):.3f} deg residual={cal.residual_rad:.2e} rad "
-          f"floor_tilt={math.degrees(cal.floor_tilt_rad):.3f} deg planar_motion={cal.planar_motion}")
-    if true is not None and hasattr(true, "pitch_rad"):
-        print(f"simulator truth (mount, incl. floor jitter): pitch={math.degrees(true.pitch_rad):.3f} deg "
-              f"roll={math.degrees(true.roll_rad):.3f} deg")
-    if cal.valid and getattr(args, "out", None):
-        from service.calibration_store import save_tilt_calibration
-
-        world, camera, seed = args.world or "small", args.camera or "realistic", args.seed or 0
-        path = save_tilt_calibration(args.out, cal, source=f"simulator {world}/{camera} seed {seed}")
-        print(f"stored in {path} (use: visnav run --camera {camera} --camera-calibration {path})")
-    return 0 if cal.valid else 1
-
-
-def cmd_config(args: argparse.Namespace) -> int:
-    from service.visnav_config import load_config as load_visnav_config
-    from service.visnav_config import to_toml
-
-    print(to_toml(load_visnav_config(None if args.defaults else args.config)), end="")
-    return 0
-
-
-def cmd_secure(args: argparse.Namespace) -> int:
-    from service.secure import init_secure_dir
-
-    if args.action != "init":
-        raise ca.InputError(f"unknown action {args.action!r}")
-    written = init_secure_dir(args.dir, robot_id=args.robot or "r1", router_endpoint=args.router,
-                              hosts=tuple(args.host or ("localhost", "127.0.0.1")))
-    print(f"credentials for {len(written)} roles in {Path(args.dir).resolve()} (keep it private; copy a role's "
-          f"<role>.json5, <role>.pem, <role>.key and ca.pem to the machine that runs it)")
-    print(f"router: visnav run --serve --secure-dir {args.dir}   operator: visnav graph --secure-dir {args.dir}")
-    return 0
 
 
 # ------------------------------------------------------------------- parser
