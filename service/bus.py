@@ -23,6 +23,7 @@ config file passed through). No home-made transport.
   drop counted in `Counters.dropped`.
 - Bad payloads are refused with a logged reason and counted per reason; the
   node keeps running.
+- Query replies and selector parameters: `service.bus_query` (re-exported here).
 """
 
 from __future__ import annotations
@@ -42,6 +43,11 @@ from typing import Any
 
 import zenoh
 
+from service.bus_query import KEEP_QUERY
+from service.bus_query import finish_query as finish_query
+from service.bus_query import query_params as query_params
+from service.bus_query import reply_error as reply_error
+from service.bus_query import reply_json as reply_json
 from service.config import BusSettings
 from service.messages import (
     ALIVE_PREFIX,
@@ -232,18 +238,6 @@ class Bus:
 
 
 Handler = Callable[[str, Message], None]
-
-KEEP_QUERY = object()
-"""A queryable handler returns this to answer later (it must then call `finish_query(query)`)."""
-
-
-def finish_query(query: zenoh.Query) -> None:
-    """Send the final reply of a query answered outside its handler."""
-    try:
-        query.drop()
-    except Exception:
-        pass
-
 
 class TypedPublisher:
     """Publishes one topic for one node instance, filling robot_id, publisher, seq and stamp_ns."""
@@ -487,24 +481,3 @@ class NodeBus:
             pass
         if threading.current_thread() is not self._worker:
             self._worker.join(timeout=2.0)
-
-
-def reply_json(query: zenoh.Query, obj: Any) -> None:
-    query.reply(query.key_expr, json.dumps(obj, allow_nan=False).encode())
-
-
-def reply_error(query: zenoh.Query, reason: str) -> None:
-    query.reply_err(json.dumps({"error": reason}).encode())
-
-
-def query_params(query: zenoh.Query) -> dict[str, str]:
-    """Selector parameters as a dict. Zenoh separates them with ';'; '&' (URL habit: `?from=1&to=2`) is
-    accepted too."""
-    out: dict[str, str] = {}
-    for k, v in dict(query.parameters).items():
-        parts = f"{k}={v}".split("&")
-        for part in parts:
-            key, _, val = part.partition("=")
-            if key:
-                out[key] = val
-    return out

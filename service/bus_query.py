@@ -1,0 +1,41 @@
+"""Answering Zenoh queries: JSON replies and errors, selector parameters, and late answers
+(`KEEP_QUERY`, `finish_query`) for handlers that reply outside the worker."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import zenoh
+
+KEEP_QUERY = object()
+"""A queryable handler returns this to answer later (it must then call `finish_query(query)`)."""
+
+
+def finish_query(query: zenoh.Query) -> None:
+    """Send the final reply of a query answered outside its handler."""
+    try:
+        query.drop()
+    except Exception:
+        pass
+
+
+def reply_json(query: zenoh.Query, obj: Any) -> None:
+    query.reply(query.key_expr, json.dumps(obj, allow_nan=False).encode())
+
+
+def reply_error(query: zenoh.Query, reason: str) -> None:
+    query.reply_err(json.dumps({"error": reason}).encode())
+
+
+def query_params(query: zenoh.Query) -> dict[str, str]:
+    """Selector parameters as a dict. Zenoh separates them with ';'; '&' (URL habit: `?from=1&to=2`) is
+    accepted too."""
+    out: dict[str, str] = {}
+    for k, v in dict(query.parameters).items():
+        parts = f"{k}={v}".split("&")
+        for part in parts:
+            key, _, val = part.partition("=")
+            if key:
+                out[key] = val
+    return out
