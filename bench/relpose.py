@@ -57,6 +57,9 @@ only beyond `MISSION_MIN_BASELINE_M`), and the rate of wrong answers (`MISSION_B
 the pairs where ours and the variant disagree (keys `mission_*`).
 The compiled kernels are warmed up (compiled or loaded from numba's cache) before
 anything is timed; `kernels_warm_up_s` says how long that took.
+
+The estimators are in `bench/relpose_estimators.py`, the summaries in `bench/relpose_stats.py`, the
+mission views in `bench/relpose_mission.py`.
 """
 
 from __future__ import annotations
@@ -67,39 +70,35 @@ import math
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
-import poselib
 
+from bench.relpose_estimators import (
+    ESTIMATORS,
+    MIN_TRUE_INLIERS,
+    OURS_OVERRIDES,
+    OUTLIER_RATES,
+    TRUE_INLIER_PX,
+    evaluate,
+    poselib_camera,
+    run_poselib,
+    wrap_deg,
+)
+from bench.relpose_mission import mission_log_pairs, run_mission_logs
+from bench.relpose_stats import paired_median_diff_ci, paired_vs_poselib, print_paired, print_table, summarise
 from bench.results import command_line, headline, write_result
 from frontend import features
 from frontend.calibration import calibrate_tilt
 from frontend.camera import tilt_rotation
 from frontend.geometry.crlb import efficiency_ratio, normalised_error_sq, planar_crlb
-from frontend.geometry.planar_essential import Rt_to_planar, normalise_rays, sampson_residuals
+from frontend.geometry.planar_essential import normalise_rays, sampson_residuals
 from frontend.geometry.relpose import RelPoseConfig, estimate_planar_relative_pose
 from frontend.geometry.synthetic import true_planar_pose
 from frontend.geometry.tilt import axis_from_tilt
 from service.sim.robot import SimRobot
 from service.sim.world import load_world, shipped_world_path
 
-OUTLIER_RATES = (0.0, 0.3, 0.6)
-FAIL_DEG = 180.0
-TRUE_INLIER_PX = 2.0
-MIN_TRUE_INLIERS = 30
-MISSION_MAX_DIST_M = 4.0
-MISSION_MAX_DTHETA_DEG = 75.0
-MISSION_BAD_DIR_DEG = 5.0
-MISSION_BAD_ROT_DEG = 1.0
-MISSION_MIN_BASELINE_M = 0.1
-OURS_OVERRIDES: dict = {}  # --config: RelPoseConfig fields of "ours"
-BOOTSTRAP_REPS = 2000
-ESTIMATORS = ("ours", "ours_guess", "ours_unweighted", "ours_3pt", "opencv_magsac", "opencv_prosac", "poselib",
-              "poselib_min100")
-
-
-def wrap_deg(a: float) -> float:
-    return abs(math.degrees(math.remainder(a, 2 * math.pi)))
+__all__ = ["main", "mission_log_pairs", "paired_median_diff_ci", "paired_vs_poselib", "record_result",
+           "run_mission_logs", "summarise"]
 
 
 # ------------------------------------------------------------------ views
@@ -140,197 +139,6 @@ def with_outliers(rng, px_a, px_b, scale, rate, w, h):
     # an outlier's keypoint sizes are drawn from the inliers' (drawn last: the pixels stay the same stream)
     sc = np.concatenate([scale, rng.choice(scale, k)]) if k else scale
     return pa[o], pb[o], sc[o]
-
-
-# ------------------------------------------------------------------ estimators
-def run_ours(ra, rb, f, solver, overrides=None, scale=None, planar_motion=True):
-    """Ours on the rays; `planar_motion` is the camera's (`PinholeCamera.planar_motion`, from its calibration)."""
-    kw = dict(OURS_OVERRIDES if overrides is None else overrides)
-    kw.setdefault("planar_motion", planar_motion)
-    r = estimate_planar_relative_pose(ra, rb, noise_scale=scale, config=RelPoseConfig(solver=solver, focal_px=f, **kw))
-    if not r.valid:
-        return math.nan, math.nan, r
-    return (r.bearing_rad if r.bearing_valid else math.nan), r.dtheta_rad, r
-
-
-def guess_of(out):
-    """Our best single guess: the valid result, or the first alternative of an 'ambiguous' one."""
-    b, d, r = out
-    if r.ambiguous:
-        return r.alternatives[0].bearing_rad, r.alternatives[0].dtheta_rad, r
-    return out
-
-
-def virtual_px(rays, K):
-    x = normalise_rays(rays)
-    return x * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
-
-
-def run_opencv(pa, pb, K, method):
-    try:
-        E, mask = cv2.findEssentialMat(pa, pb, K, method=method, prob=0.999, threshold=1.0)
-    except cv2.error:
-        return None
-    if E is None or E.shape[0] < 3:
-        return None
-    E = E[:3]
-    try:
-        _, R, t, _ = cv2.recoverPose(E, pa, pb, K, mask=mask)
-    except cv2.error:
-        return None
-    b, d = Rt_to_planar(R, t.ravel())
-    return b, d, None
-
-
-def poselib_camera(K) -> dict:
-    """PoseLib's camera dict of the 640x480 level virtual camera with intrinsics K."""
-    return {"model": "PINHOLE", "width": 640, "height": 480, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
-
-
-def run_poselib(pa, pb, cam, opts):
-    pose, info = poselib.estimate_relative_pose(pa, pb, cam, cam, opts, {})
-    R, t = np.asarray(pose.R), np.asarray(pose.t)
-    if info.get("num_inliers", 0) < 5 or np.linalg.norm(t) < 1e-12:
-        return None
-    b, d = Rt_to_planar(R, t)
-    return b, d, None
-
-
-def evaluate(ra, rb, scale, K, f, truth, timings, errors, crlb_d2, extra, tag="", planar_motion=True):
-    pa, pb = virtual_px(ra, K), virtual_px(rb, K)
-    cam = poselib_camera(K)
-    calls = {
-        "ours": lambda: run_ours(ra, rb, f, "2pt", scale=scale, planar_motion=planar_motion),
-        "ours_unweighted": lambda: run_ours(ra, rb, f, "2pt", planar_motion=planar_motion),
-        "ours_3pt": lambda: run_ours(ra, rb, f, "3pt", scale=scale, planar_motion=planar_motion),
-        "opencv_magsac": lambda: run_opencv(pa, pb, K, cv2.USAC_MAGSAC),
-        "opencv_prosac": lambda: run_opencv(pa, pb, K, cv2.USAC_PROSAC),
-        "poselib": lambda: run_poselib(pa, pb, cam, {}),
-        "poselib_min100": lambda: run_poselib(pa, pb, cam, {"min_iterations": 100}),
-    }
-    bt, dt = truth
-    # CRLB from the true inliers
-    xa, xb = normalise_rays(ra), normalise_rays(rb)
-    rt = sampson_residuals(np.array([[bt, dt]]), xa, xb)[0] * f
-    tin = np.abs(rt) < TRUE_INLIER_PX
-    sigma_px = max(float(np.sqrt(np.mean(rt[tin] ** 2))), 0.05) if tin.sum() >= 5 else math.nan
-    C = planar_crlb(bt, dt, ra[tin], rb[tin], sigma_px, f) if tin.sum() >= 5 else None
-    extra.setdefault(tag + "crlb_rot_deg", []).append(math.degrees(math.sqrt(C[1, 1])) if C is not None else math.nan)
-    extra.setdefault(tag + "crlb_dir_deg", []).append(math.degrees(math.sqrt(C[0, 0])) if C is not None else math.nan)
-    extra.setdefault(tag + "noise_px", []).append(sigma_px)
-    last_ours = None
-    for name in ESTIMATORS:
-        t0 = time.perf_counter()
-        c0 = time.process_time()
-        try:
-            if name == "ours_guess":
-                out = guess_of(last_ours)
-            else:
-                out = calls[name]()
-        except Exception as exc:  # noqa: BLE001 - a peer crashing is a failure of that peer
-            out = None
-            extra.setdefault(tag + "exceptions", []).append(f"{name}: {exc}")
-        dt_ms = (time.perf_counter() - t0) * 1e3
-        cpu_ms = (time.process_time() - c0) * 1e3
-        if name == "ours":
-            last_ours, ours_ms, ours_cpu = out, dt_ms, cpu_ms
-        timings.setdefault(tag + name, []).append(ours_ms if name == "ours_guess" else dt_ms)
-        timings.setdefault(tag + name + "_cpu", []).append(ours_cpu if name == "ours_guess" else cpu_ms)
-        if out is not None and out[2] is not None and name == "ours" and out[2].diagnostics.get("plane_events"):
-            extra.setdefault(tag + "plane_events", []).append((out[2].diagnostics["plane_events"], truth))
-        if out is not None and out[2] is not None and name in ("ours", "ours_3pt"):
-            extra.setdefault(tag + name + "_reasons", []).append(out[2].reason.split(" (")[0][:60])
-            extra.setdefault(tag + name + "_general", []).append(out[2].model == "general")
-        if out is not None and not math.isfinite(out[1]):
-            out = None
-        if out is None:
-            eb, ed = FAIL_DEG, FAIL_DEG
-        else:
-            b, d, res = out
-            ed = wrap_deg(d - dt)
-            eb = FAIL_DEG if not math.isfinite(b) else wrap_deg(b - bt)
-            if C is not None and math.isfinite(b):
-                crlb_d2.setdefault(tag + name, []).append(normalised_error_sq(np.array([b - bt, d - dt]), C))
-        errors.setdefault(tag + name, []).append((eb, ed))
-
-
-def summarise(timings, errors, crlb_d2, rates, tag=""):
-    out = {}
-    for name in ESTIMATORS:
-        e = np.array(errors[tag + name])
-        key = tag + name
-        out[key + "_ms"] = float(np.median(timings[tag + name]))
-        out[key + "_cpu_ms"] = float(np.median(timings[tag + name + "_cpu"]))
-        out[key + "_rot_err_deg"] = float(np.median(e[:, 1]))
-        out[key + "_rot_err_p90_deg"] = float(np.percentile(e[:, 1], 90))
-        out[key + "_dir_err_deg"] = float(np.median(e[:, 0]))
-        out[key + "_dir_err_p90_deg"] = float(np.percentile(e[:, 0], 90))
-        out[key + "_fail_rate"] = float(np.mean((e[:, 0] >= FAIL_DEG) | (e[:, 1] >= FAIL_DEG)))
-        out[key + "_crlb_ratio"] = efficiency_ratio(np.array(crlb_d2.get(tag + name, [])))
-        r = np.array(rates)
-        for rate in OUTLIER_RATES:
-            sel = r == rate
-            out[f"{key}_rot_err_deg_at_{int(rate * 100)}pct"] = float(np.median(e[sel, 1]))
-            out[f"{key}_dir_err_deg_at_{int(rate * 100)}pct"] = float(np.median(e[sel, 0]))
-    return out
-
-
-def paired_median_diff_ci(e_a: np.ndarray, e_b: np.ndarray, per_pair: int, reps: int = BOOTSTRAP_REPS,
-                          seed: int = 0) -> tuple[float, float, float]:
-    """95 % interval of median(e_a) - median(e_b) and the fraction of resamples <= 0 (Efron's bootstrap).
-
-    Resampled by pose pair (the `per_pair` evaluations of one pair, one per outlier rate, stay together), the
-    same pairs for both estimators: the two medians' sampling noise, which is much larger than the ranking
-    of two estimators near the same error suggests.
-    """
-    n = e_a.shape[0] // per_pair
-    a, b = e_a[:n * per_pair].reshape(n, per_pair), e_b[:n * per_pair].reshape(n, per_pair)
-    rng = np.random.default_rng(seed)
-    diffs = np.empty(reps)
-    for k in range(reps):
-        s = rng.integers(0, n, n)
-        diffs[k] = np.median(a[s]) - np.median(b[s])
-    lo, hi = np.percentile(diffs, [2.5, 97.5])
-    return float(lo), float(hi), float(np.mean(diffs <= 0.0))
-
-
-def paired_vs_poselib(errors, tag="") -> dict:
-    """`*_minus_poselib_{dir,rot}_err_deg_ci95` and `*_p_le_poselib` for ours and ours_guess."""
-    out = {}
-    pl = np.array(errors[tag + "poselib"])
-    for name in ("ours", "ours_guess"):
-        e = np.array(errors[tag + name])
-        for col, q in ((0, "dir"), (1, "rot")):
-            lo, hi, p = paired_median_diff_ci(e[:, col], pl[:, col], len(OUTLIER_RATES))
-            out[f"{tag}{name}_minus_poselib_{q}_err_deg_ci95"] = [round(lo, 4), round(hi, 4)]
-            out[f"{tag}{name}_{q}_p_le_poselib"] = round(p, 3)
-    return out
-
-
-def print_paired(summary, tag):
-    for name in ("ours", "ours_guess"):
-        k = tag + name
-        print(f"{name} - poselib median (95 % bootstrap over pairs): dir "
-              f"{summary[k + '_dir_err_deg'] - summary[tag + 'poselib_dir_err_deg']:+.3f} "
-              f"[{summary[k + '_minus_poselib_dir_err_deg_ci95'][0]:+.3f}, "
-              f"{summary[k + '_minus_poselib_dir_err_deg_ci95'][1]:+.3f}]"
-              f" (<= 0 in {100 * summary[k + '_dir_p_le_poselib']:.0f} %), rot "
-              f"{summary[k + '_rot_err_deg'] - summary[tag + 'poselib_rot_err_deg']:+.3f} "
-              f"[{summary[k + '_minus_poselib_rot_err_deg_ci95'][0]:+.3f}, "
-              f"{summary[k + '_minus_poselib_rot_err_deg_ci95'][1]:+.3f}]"
-              f" (<= 0 in {100 * summary[k + '_rot_p_le_poselib']:.0f} %)")
-
-
-def print_table(summary, tag, title):
-    print(f"\n{title}")
-    print(f"{'estimator':16s} {'ms':>8s} {'cpu ms':>8s} {'rot med':>8s} {'rot p90':>8s} {'dir med':>8s} "
-          f"{'dir p90':>8s} {'fail':>6s} {'/CRLB':>6s}")
-    for name in ESTIMATORS:
-        k = tag + name
-        print(f"{name:16s} {summary[k + '_ms']:8.2f} {summary[k + '_cpu_ms']:8.2f} {summary[k + '_rot_err_deg']:8.3f} "
-              f"{summary[k + '_rot_err_p90_deg']:8.3f} {summary[k + '_dir_err_deg']:8.3f} "
-              f"{summary[k + '_dir_err_p90_deg']:8.3f} {summary[k + '_fail_rate']:6.3f} "
-              f"{summary.get(k + '_crlb_ratio_rendered', summary.get(k + '_crlb_ratio', math.nan)):6.2f}")
 
 
 # ------------------------------------------------------------------ mismatch curve
@@ -447,132 +255,6 @@ def synthetic_crlb(n_pairs, rng, noise_px=0.5):
         if out is not None:
             d2["poselib"].append(normalised_error_sq(np.array([out[0] - truth[0], out[1] - truth[1]]), C))
     return {k: efficiency_ratio(np.array(v)) for k, v in d2.items()}
-
-
-# ------------------------------------------------------------------ mission views
-def mission_log_pairs(path: str) -> list[dict]:
-    """(capture -> target) and (capture k-1 -> capture k) pairs of a run log, with the true relative pose."""
-    from service.mcap_log import read_log
-
-    contents = read_log(path)
-    cfg = json.loads(contents.metadata.get("visnav", {}).get("config", "{}"))
-    sim = cfg.get("sim", {})
-    world = load_world(shipped_world_path(sim.get("world", "room")))
-    cam, levelled, caps, targets, truth = None, None, [], {}, {}
-    for topic, m in contents.messages():
-        if topic.endswith("camera/info"):
-            cam = m.to_camera()
-        elif topic.endswith("camera/levelled"):
-            levelled = m.to_camera()
-        elif topic.endswith("camera/capture"):
-            caps.append(m)
-        elif topic.endswith("targets/image"):
-            targets[m.target_id] = m.to_array()
-        elif topic.endswith("truth/pose"):
-            truth[m.pose_index] = np.array([m.x_m, m.y_m, m.theta_rad])
-    if cam is None:
-        raise SystemExit(f"{path}: no camera/info message: not a visnav run log")
-    cam = levelled if levelled is not None else cam
-    target_pose = {int(t[0]): np.array(t[1:4], dtype=float) for t in world.targets}
-    feat_t = {k: features.extract(v, 1500) for k, v in targets.items()}
-    out: list[dict] = []
-
-    def add(fa, fb, wTa, wTb, kind):
-        m = features.match(fa, fb, ratio=0.8)
-        if len(m) < 8:
-            return
-        pa, pb = m.points(fa, fb)
-        ra, rb = cam.pixels_to_ideal_rays(pa), cam.pixels_to_ideal_rays(pb)
-        tr = true_planar_pose(cam, wTa, wTb)
-        rt = sampson_residuals(np.array([tr]), normalise_rays(ra), normalise_rays(rb))[0] * cam.fx_px
-        if np.count_nonzero(np.abs(rt) < TRUE_INLIER_PX) < MIN_TRUE_INLIERS:
-            return
-        out.append(dict(kind=kind, ra=ra, rb=rb, scale=m.noise_scale(fa, fb), truth=tr, f=cam.fx_px, K=cam.ideal().K,
-                        baseline_m=float(np.hypot(*(wTb[:2] - wTa[:2]))), camera=sim.get("camera", "?"),
-                        planar_motion=cam.planar_motion))
-
-    prev = None
-    for msg in caps:
-        wTa = truth.get(msg.pose_index)
-        if wTa is None:
-            continue
-        fa = features.extract(msg.to_array(), 1500)
-        for tid, wTt in target_pose.items():
-            if tid in feat_t and (np.hypot(*(wTt[:2] - wTa[:2])) <= MISSION_MAX_DIST_M
-                                  and wrap_deg(wTt[2] - wTa[2]) <= MISSION_MAX_DTHETA_DEG):
-                add(fa, feat_t[tid], wTa, wTt, "target")
-        if prev is not None and prev[0] != msg.pose_index:
-            add(prev[2], fa, prev[1], wTa, "consecutive")
-        prev = (msg.pose_index, wTa, fa)
-    return out
-
-
-def run_mission_logs(paths: list[str], compare: dict | None, json_path: str) -> int:
-    pairs = [p for path in paths for p in mission_log_pairs(path)]
-    if not pairs:
-        raise SystemExit(f"no scorable pairs in {paths}")
-    names = ["ours"] + (["variant"] if compare is not None else []) + ["poselib"]
-    err = {n: [] for n in names}
-    ms = {n: [] for n in names}
-    general = {n: [] for n in names[:-1]}
-    for p in pairs:
-        bt, dt = p["truth"]
-        K = p["K"]
-        cam = poselib_camera(K)
-        for n in names:
-            t0 = time.perf_counter()
-            if n == "poselib":
-                o = run_poselib(virtual_px(p["ra"], K), virtual_px(p["rb"], K), cam, {})
-                b, d = (math.nan, math.nan) if o is None else o[:2]
-            else:
-                b, d, r = run_ours(p["ra"], p["rb"], p["f"], "2pt", OURS_OVERRIDES if n == "ours" else compare,
-                                   scale=p["scale"], planar_motion=p["planar_motion"])
-                general[n].append(r.model == "general")
-            ms[n].append((time.perf_counter() - t0) * 1e3)
-            err[n].append((wrap_deg(b - bt) if math.isfinite(b) else FAIL_DEG,
-                           wrap_deg(d - dt) if math.isfinite(d) else FAIL_DEG))
-    kinds = np.array([p["kind"] for p in pairs])
-    base = np.array([p["baseline_m"] for p in pairs])
-
-    def wrong_of(e):
-        return ((e[:, 0] > MISSION_BAD_DIR_DEG) & (base > MISSION_MIN_BASELINE_M)) | (e[:, 1] > MISSION_BAD_ROT_DEG)
-
-    summary: dict = {"mission_logs": paths, "mission_pairs": len(pairs), "mission_ours_config": dict(OURS_OVERRIDES),
-                     "mission_variant_config": compare}
-    print(f"{len(pairs)} mission pairs from {len(paths)} log(s) (target {int((kinds == 'target').sum())}, "
-          f"consecutive {int((kinds == 'consecutive').sum())}); wrong = dir > {MISSION_BAD_DIR_DEG:g} deg "
-          f"(baseline > {MISSION_MIN_BASELINE_M:g} m) or rot > {MISSION_BAD_ROT_DEG:g} deg or no answer")
-    print(f"{'estimator':10s} {'kind':12s} {'n':>5s} {'dir med':>8s} {'rot med':>8s} {'wrong':>6s} {'ms':>7s} "
-          f"{'general':>8s}")
-    for n in names:
-        e = np.array(err[n])
-        wrong = wrong_of(e)
-        for kind in ("all", "target", "consecutive"):
-            sel = np.ones(len(pairs), bool) if kind == "all" else kinds == kind
-            if not sel.any():
-                continue
-            key = f"mission_{n}" + ("" if kind == "all" else f"_{kind}")
-            far = sel & (base > MISSION_MIN_BASELINE_M)  # a turn in place has no direction to score
-            summary[key + "_dir_err_deg"] = float(np.median(e[far, 0])) if far.any() else math.nan
-            summary[key + "_rot_err_deg"] = float(np.median(e[sel, 1]))
-            summary[key + "_wrong_rate"] = float(np.mean(wrong[sel]))
-            g = float(np.mean(np.array(general[n])[sel])) if n in general else math.nan
-            if n in general:
-                summary[key + "_general_rate"] = g
-            print(f"{n:10s} {kind:12s} {int(sel.sum()):5d} {summary[key + '_dir_err_deg']:8.3f} "
-                  f"{summary[key + '_rot_err_deg']:8.3f} {summary[key + '_wrong_rate']:6.3f} "
-                  f"{np.median(np.array(ms[n])[sel]):7.2f} {g:8.2f}")
-        summary[f"mission_{n}_ms"] = float(np.median(ms[n]))
-    if compare is not None:
-        a, v = wrong_of(np.array(err["ours"])), wrong_of(np.array(err["variant"]))
-        summary["mission_only_ours_wrong"] = int(np.count_nonzero(a & ~v))
-        summary["mission_only_variant_wrong"] = int(np.count_nonzero(v & ~a))
-        print(f"wrong for ours only: {summary['mission_only_ours_wrong']}, for the variant only: "
-              f"{summary['mission_only_variant_wrong']}")
-    Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-    Path(json_path).write_text(json.dumps(summary, indent=2, default=float))
-    print(f"wrote {json_path}")
-    return 0
 
 
 # ------------------------------------------------------------------ main
