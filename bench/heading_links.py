@@ -34,16 +34,13 @@ from service.mission.room_estimation import HEADING_LINK_SIGMA_FLOOR_RAD
 from service.mission.visual_odometry import rotation_between
 from service.sim.robot import SimRobot
 from service.sim.world import load_world, shipped_world_path
+from visnav.se2 import wrap_angle
 
 WORLDS = ("room", "two_rooms", "small")
 STEP_DEG = 30.0
 BASELINE_M = 0.3
 GATE_DEG = 15.0
 PERCENTILES = (50, 68, 90, 95, 99)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def scan_step(sim: SimRobot) -> tuple:
@@ -56,7 +53,7 @@ def scan_step(sim: SimRobot) -> tuple:
     sim.move(math.pi / 2 + math.radians(STEP_DEG), 0.0)
     fb = extract(sim.capture())
     pb = sim.true_pose
-    return fa, fb, _wrap(pb[2] - pa[2]), math.hypot(pb[0] - pa[0], pb[1] - pa[1])
+    return fa, fb, wrap_angle(pb[2] - pa[2]), math.hypot(pb[0] - pa[0], pb[1] - pa[1])
 
 
 def run(camera_profile: str, pairs_per_world: int, seed: int = 3) -> dict:
@@ -83,11 +80,11 @@ def run(camera_profile: str, pairs_per_world: int, seed: int = 3) -> dict:
             dists.append(dist)
             r = rotation_between(cam, fa, fb)
             if r is not None:
-                err["azimuth"].append(math.degrees(_wrap(r[0] - dth)))
+                err["azimuth"].append(math.degrees(wrap_angle(r[0] - dth)))
                 sig["azimuth"].append(math.degrees(r[1]))
             _, rel = relpose_between(cam, fa, fb)
-            if rel.valid and abs(_wrap(rel.dtheta_rad - math.radians(STEP_DEG))) < math.radians(GATE_DEG):
-                err["planar"].append(math.degrees(_wrap(rel.dtheta_rad - dth)))
+            if rel.valid and abs(wrap_angle(rel.dtheta_rad - math.radians(STEP_DEG))) < math.radians(GATE_DEG):
+                err["planar"].append(math.degrees(wrap_angle(rel.dtheta_rad - dth)))
                 sig["planar"].append(math.degrees(rel.sigma_dtheta_rad))
     n = len(dists)
     out: dict = {"camera": camera_profile, "steps": n, "baseline_cm_median": 100 * float(np.median(dists)),

@@ -45,6 +45,7 @@ from frontend.target_match import MatchLevel, TargetMatcher
 from service.mission.report import pose_to_frame, target_nees
 from service.sim.robot import SimRobot
 from service.sim.world import load_world, shipped_world_path
+from visnav.se2 import wrap_angle
 
 
 class TruthRecorder:
@@ -63,10 +64,6 @@ class TruthRecorder:
         return rep
 
 
-def _wrap(a):
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 def _starts(world, robot, tfeat, matcher, n, rng):
     out = []
     tries = 0
@@ -76,7 +73,7 @@ def _starts(world, robot, tfeat, matcher, n, rng):
         r = rng.uniform(0.5, 3.0)
         psi = rng.uniform(-math.radians(35), math.radians(35))
         x, y = t.x - r * math.cos(t.theta + psi), t.y - r * math.sin(t.theta + psi)
-        th = _wrap(t.theta + rng.uniform(-math.radians(45), math.radians(45)))
+        th = wrap_angle(t.theta + rng.uniform(-math.radians(45), math.radians(45)))
         if not world.is_free(x, y):
             continue
         # homing drives straight at the target (slide 10); routing around walls is the planner's job
@@ -100,7 +97,7 @@ def run_one(robot, cam, t, start, tf, cfg):
     wall = time.perf_counter() - t0
     x, y, th = robot.true_pose
     pos_err = math.hypot(x - t.x, y - t.y)
-    yaw_err = abs(math.degrees(_wrap(th - t.theta)))
+    yaw_err = abs(math.degrees(wrap_angle(th - t.theta)))
     o = cam.forward_offset_m
     tc = np.array([t.x + o * math.cos(t.theta), t.y + o * math.sin(t.theta)])
     dist_errs = []
@@ -120,7 +117,7 @@ def run_one(robot, cam, t, start, tf, cfg):
     rc = np.asarray(getattr(res, "residual_cov", np.full((3, 3), np.nan)), float)
     if res.success and np.all(np.isfinite(res.residual)) and np.all(np.isfinite(rc)):
         e = np.asarray(res.residual, float) - true_res
-        r_err = [float(e[0]), float(e[1]), float(_wrap(e[2]))]
+        r_err = [float(e[0]), float(e[1]), float(wrap_angle(e[2]))]
         r_nees = target_nees(res.residual, rc, true_res)
     return dict(success=bool(res.success and pos_err <= 0.08), reported_success=bool(res.success),
                 reason=res.reason, pos_err_m=pos_err, yaw_err_deg=yaw_err, steps=res.steps,

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from visnav.se2 import wrap_angle
+
 log = logging.getLogger(__name__)
 
 NAV_POS_TOL_M = 0.10
@@ -44,7 +46,7 @@ def to_frame(ref_wTb, pts_xy: np.ndarray) -> np.ndarray:
 
 def pose_to_frame(ref_wTb, pose) -> np.ndarray:
     xy = to_frame(ref_wTb, np.asarray(pose[:2], float))[0]
-    return np.array([xy[0], xy[1], _wrap(pose[2] - ref_wTb[2])])
+    return np.array([xy[0], xy[1], wrap_angle(pose[2] - ref_wTb[2])])
 
 
 def truth_from_world(world, ref_wTb, trajectory_world=None) -> Truth:
@@ -56,10 +58,6 @@ def truth_from_world(world, ref_wTb, trajectory_world=None) -> Truth:
     if trajectory_world is not None and len(trajectory_world):
         traj = np.array([pose_to_frame(ref_wTb, p) for p in trajectory_world])
     return Truth(walls, obst, tg, traj)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def _seg_point_dist(p, segs) -> float:
@@ -86,7 +84,7 @@ def nav_errors(nav_truth: list[tuple[np.ndarray, np.ndarray]]):
             pe.append(math.inf), ye.append(math.inf), ok.append(False)
             continue
         e = math.hypot(got[0] - want[0], got[1] - want[1])
-        y = abs(math.degrees(_wrap(got[2] - want[2])))
+        y = abs(math.degrees(wrap_angle(got[2] - want[2])))
         pe.append(e), ye.append(y), ok.append(e <= NAV_POS_TOL_M and y <= NAV_YAW_TOL_DEG)
     return np.asarray(pe), np.asarray(ye), np.asarray(ok, bool)
 
@@ -99,7 +97,7 @@ def target_nees(est_xyt, cov, true_xyt) -> float:
     """Normalised estimation error squared of one target pose, e^T C^-1 e (e = estimate - truth, yaw
     wrapped; C its reported 3x3 covariance in the reference frame). Honest uncertainties give a chi-square
     with 3 degrees of freedom (median `NEES_CONSISTENT_MEDIAN`); NaN for a covariance that is not positive definite."""
-    e = np.array([est_xyt[0] - true_xyt[0], est_xyt[1] - true_xyt[1], _wrap(est_xyt[2] - true_xyt[2])], float)
+    e = np.array([est_xyt[0] - true_xyt[0], est_xyt[1] - true_xyt[1], wrap_angle(est_xyt[2] - true_xyt[2])], float)
     c = np.asarray(cov, float).reshape(3, 3)
     try:
         return float(e @ np.linalg.solve(c, e)) if np.all(np.linalg.eigvalsh(0.5 * (c + c.T)) > 0) else math.nan
@@ -115,7 +113,7 @@ def metrics(result, truth: Truth | None, nav_truth: list | None = None, wall_s: 
             t = truth.targets.get(int(tid))
             if t is not None:
                 pos_err.append(math.hypot(p[0] - t[0], p[1] - t[1]))
-                yaw_err.append(abs(math.degrees(_wrap(p[2] - t[2]))))
+                yaw_err.append(abs(math.degrees(wrap_angle(p[2] - t[2]))))
                 nees.append(target_nees(p, c, t))
     g = result.graph
     edges = list(g.edges) if g is not None else []

@@ -22,6 +22,7 @@ from frontend.camera import PinholeCamera
 from frontend.driver import MotionReport
 from service.sim.render import Renderer
 from service.sim.world import World, WorldError
+from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -29,10 +30,6 @@ COLLISION_STEP_M = 0.01
 COLLISION_REFINE_ITERS = 12
 FLOOR_WAVELENGTH_M = (0.7, 1.3)
 FLOOR_WAVES = 6
-
-
-def wrap_angle(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class FloorUnevenness:
