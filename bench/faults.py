@@ -43,8 +43,6 @@ import numpy as np
 from bench.results import command_line, headline, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 log = logging.getLogger("bench.faults")
 WORLD = "small"
@@ -282,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     figures = {k: v for k, v in out.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     if out["target_pos_err_m_median_faulted"] and out["target_pos_err_m_median_unfaulted"]:
         write_result("faults", command_line("faults", argv), figures, headline(
-            figure="target error median, faulted runs (kill -9 / SIGTERM and restart)", unit="m",
+            figure="target error median, faulted runs (back-end failure, stalled estimator, SIGINT)", unit="m",
             ours=out["target_pos_err_m_median_faulted"], peer_name="unfaulted run",
             peer=out["target_pos_err_m_median_unfaulted"], target="ratio <= 1.5, attacks_accepted == 0"))
     return 0

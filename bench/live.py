@@ -24,10 +24,6 @@ import numpy as np
 
 from bench.results import command_line, headline, write_result
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
 
 def _frames(n: int = 8) -> list[bytes]:
     from service.messages import ImageFormat, encode_image

@@ -34,8 +34,8 @@ BENCHES = {
     "roommap": "the room map against simulator truth, with the unfiltered first rules as peer on the same images",
     "missions": "the mission matrix: every shipped world x seeds x both cameras, each mission in its own process, "
                 "5 navigation trials each",
-    "faults": "the small-world mission with one fault per run (kill -9 of a node and its restart, SIGTERM then "
-              "--resume) against an unfaulted run, and attacks replayed by an unauthenticated client",
+    "faults": "the scripted small-world mission with one fault per run (a back-end failure, a stalled estimator, "
+              "SIGINT) against an unfaulted run, and attacks replayed by an unauthenticated client",
     "live": "image latency with the live Foxglove server (and a client) against none",
     "target_roc": "Yes / Maybe / No recognition thresholds from ROC curves over simulated (view, target) pairs",
 }

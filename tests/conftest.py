@@ -13,3 +13,12 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("slow") is not None and item.get_closest_marker("timeout") is None:
             item.add_marker(pytest.mark.timeout(SLOW_TIMEOUT_S))
+
+
+@pytest.fixture(autouse=True)
+def _bench_results_in_tmp(tmp_path, monkeypatch):
+    """A benchmark's `main` called by a test writes its envelope under the test's tmp dir, never into the
+    repository's `bench/results/` (whose files are the figures of record)."""
+    import bench.results
+
+    monkeypatch.setattr(bench.results, "RESULTS_DIR", tmp_path / "bench_results")

@@ -1,16 +1,10 @@
 """The relpose bench's paired bootstrap of a difference of medians (bench/relpose.py)."""
 
-import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-# loaded by path: putting bench/ on sys.path would shadow the `coverage` package with bench/coverage.py
-_spec = importlib.util.spec_from_file_location(
-    "bench_relpose", Path(__file__).resolve().parents[2] / "bench" / "relpose.py")
-relpose_bench = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(relpose_bench)
+from bench import relpose as relpose_bench
 
 
 def test_identical_estimators_give_a_zero_interval():

@@ -5,7 +5,6 @@ the unrefined rules (`RoomEstimationConfig.raw()`, a disc bump rule) as
 the behaviour these tests reject.
 """
 
-import importlib.util
 import math
 from pathlib import Path
 
@@ -40,10 +39,9 @@ _BENCH = Path(__file__).resolve().parents[2] / "bench" / "roommap.py"
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("bench_roommap", _BENCH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from bench import roommap
+
+    return roommap
 
 
 def _room_points(rng, w=5.0, h=4.0, n=500, gap=None):

@@ -3,16 +3,10 @@ through the secure router, and on the open loopback listener only the sniffed-id
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
-
-from bench import faults  # noqa: E402
+from bench import faults
 
 
 @pytest.mark.slow

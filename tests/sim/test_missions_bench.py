@@ -6,11 +6,11 @@ from __future__ import annotations
 import json
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, "bench")
-import missions
+from bench import missions
 
 FAKE_RUN = textwrap.dedent("""
     import json, sys, pathlib
@@ -117,3 +117,15 @@ def test_main_runs_the_matrix_in_parallel_and_writes_the_summary(tmp_path, fake_
     assert res["nav_success_rate"] == 0.5 and res["cpu_ms_per_image_median"] > 0
     printed = capsys.readouterr().out
     assert printed.count("FAIL") == 4 and "mission_success_rate" in printed
+
+
+def test_a_bench_run_in_a_test_leaves_the_figures_of_record_alone(tmp_path, fake_cli):
+    import bench.results
+
+    fake_cli("ok")
+    record = Path(missions.__file__).resolve().parent / "results" / "missions.json"
+    before = record.read_bytes() if record.exists() else None
+    assert missions.main(["--json", str(tmp_path / "m.json"), "--worlds", "small", "--seeds", "0", "--cameras",
+                          "ideal", "--nav-trials", "1", "--work-dir", str(tmp_path / "w")]) == 0
+    assert (bench.results.RESULTS_DIR / "missions.json").is_file()
+    assert (record.read_bytes() if record.exists() else None) == before
