@@ -78,6 +78,8 @@ from bench.relpose_estimators import (
     OURS_OVERRIDES,
     OUTLIER_RATES,
     TRUE_INLIER_PX,
+    WRONG_DIR_DEG,
+    WRONG_ROT_DEG,
     evaluate,
     poselib_camera,
     run_poselib,
@@ -370,6 +372,18 @@ def main(argv=None) -> int:
     summary["ours_cpu_over_opencv_magsac"] = summary["ours_cpu_ms"] / summary["opencv_magsac_cpu_ms"]
     summary["ours_cpu_over_poselib"] = summary["ours_cpu_ms"] / summary["poselib_cpu_ms"]
     summary["exceptions"] = extra.get("exceptions", [])[:10]
+    for tg in ("", "realistic_"):
+        for nm in ("ours", "ours_guess", "poselib"):
+            if errors.get(tg + nm):
+                e = np.abs(np.asarray(errors[tg + nm], float))
+                summary[tg + nm + "_wrong_rate"] = float(np.mean((e[:, 0] > WRONG_DIR_DEG) | (e[:, 1] > WRONG_ROT_DEG)))
+        if extra.get(tg + "ours_overconfident"):
+            summary[tg + "ours_overconfident_rate"] = float(np.mean(extra[tg + "ours_overconfident"]))
+        if tg + "ours_wrong_rate" in summary:
+            print(f"{tg or 'ideal_'}wrong (dir > {WRONG_DIR_DEG:g} deg or rot > {WRONG_ROT_DEG:g} deg or none): ours "
+                  f"{summary[tg + 'ours_wrong_rate']:.3f}, guess {summary.get(tg + 'ours_guess_wrong_rate', 0):.3f}, "
+                  f"PoseLib {summary.get(tg + 'poselib_wrong_rate', 0):.3f}; ours overconfident (> 5 own sigmas) "
+                  f"{summary.get(tg + 'ours_overconfident_rate', float('nan')):.3f}")
     from collections import Counter
     for tg in ("", "realistic_"):
         for nm in ("ours", "ours_3pt"):
@@ -434,7 +448,10 @@ def record_result(summary: dict, argv) -> None:
     keys = ["pairs", "ours_rot_err_deg", "ours_dir_err_deg", "poselib_rot_err_deg", "poselib_dir_err_deg",
             "ours_ms", "opencv_magsac_ms", "poselib_ms", "ours_ms_over_opencv_magsac", "ours_ms_over_poselib",
             "ours_crlb_ratio", "realistic_ours_rot_err_deg", "realistic_ours_dir_err_deg",
-            "realistic_poselib_rot_err_deg", "realistic_poselib_dir_err_deg", "realistic_ours_ms_over_poselib"]
+            "realistic_poselib_rot_err_deg", "realistic_poselib_dir_err_deg", "realistic_ours_ms_over_poselib",
+            "ours_guess_dir_err_deg", "ours_wrong_rate", "ours_guess_wrong_rate", "poselib_wrong_rate",
+            "ours_overconfident_rate", "realistic_ours_wrong_rate", "realistic_poselib_wrong_rate",
+            "realistic_ours_overconfident_rate"]
     figures = {k: summary[k] for k in keys if k in summary}
     write_result("relpose", command_line("relpose", argv), figures, headline(
         figure="time per call (ideal camera)", unit="ms", ours=summary["ours_ms"], peer_name="PoseLib",

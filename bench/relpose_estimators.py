@@ -28,6 +28,12 @@ def wrap_deg(a: float) -> float:
 
 
 # ------------------------------------------------------------------ estimators
+OVERCONFIDENT_SIGMAS = 5.0
+"""a valid answer whose error exceeds this many of its own sigmas claims a confidence it does not have."""
+WRONG_DIR_DEG, WRONG_ROT_DEG = 5.0, 1.0
+"""a wrong answer: direction off by more than 5 deg or rotation by more than 1 deg (or no answer)."""
+
+
 def run_ours(ra, rb, f, solver, overrides=None, scale=None, planar_motion=True):
     """Ours on the rays; `planar_motion` is the camera's (`PinholeCamera.planar_motion`, from its calibration)."""
     kw = dict(OURS_OVERRIDES if overrides is None else overrides)
@@ -136,4 +142,10 @@ def evaluate(ra, rb, scale, K, f, truth, timings, errors, crlb_d2, extra, tag=""
             eb = FAIL_DEG if not math.isfinite(b) else wrap_deg(b - bt)
             if C is not None and math.isfinite(b):
                 crlb_d2.setdefault(tag + name, []).append(normalised_error_sq(np.array([b - bt, d - dt]), C))
+            if name == "ours" and res is not None and res.valid:
+                # a valid answer off by more than OVERCONFIDENT_SIGMAS of its own claimed sigmas
+                z = abs(ed) / max(math.degrees(res.sigma_dtheta_rad), 1e-12)
+                if res.bearing_valid:
+                    z = max(z, abs(eb) / max(math.degrees(res.sigma_bearing_rad), 1e-12))
+                extra.setdefault(tag + "ours_overconfident", []).append(z > OVERCONFIDENT_SIGMAS)
         errors.setdefault(tag + name, []).append((eb, ed))
