@@ -31,6 +31,7 @@ import logging
 import math
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -97,11 +98,14 @@ def _config(tmp: Path, seed: int):
 
 def fault_run(tmp: Path, seed: int, fault: str) -> dict:
     """One scripted mission with `fault` injected; {"completed", "errors_m"}."""
+    import zenoh
+
     from factors.estimator import Estimator
     from service.bus import Bus
     from service.nodes.estimator import EstimatorNode
     from service.nodes.planner import PlannerNode
     from service.nodes.runner import start_nodes
+    from visnav.errors import VisnavError
 
     rng = np.random.default_rng([seed, FAULTS.index(fault)])
     fail_at = int(rng.integers(2, 12))
@@ -127,7 +131,9 @@ def fault_run(tmp: Path, seed: int, fault: str) -> dict:
             threading.Timer(delay_s, lambda: est.node.call_soon(lambda: time.sleep(2.5))).start()
         out = planner.run("scripted")
         completed = out["targets"] == [1, 2]
-    except Exception as e:  # a fault run that fails is a result, not a crash of the benchmark
+    # BusError, MissionError (VisnavError), GTSAM's RuntimeError, zenoh's ZError: a fault run that fails is a
+    # result, not a crash of the benchmark
+    except (VisnavError, RuntimeError, zenoh.ZError) as e:
         log.error("fault run %s seed %d failed: %s: %s", fault, seed, type(e).__name__, e)
     finally:
         est.close()
@@ -137,6 +143,7 @@ def fault_run(tmp: Path, seed: int, fault: str) -> dict:
 
 
 def sigint_run(tmp: Path, seed: int) -> dict:
+    from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
     run_dir = tmp / f"sigint-s{seed}"
@@ -161,7 +168,7 @@ def sigint_run(tmp: Path, seed: int) -> dict:
             summary = make_reader(f).get_summary()
         if summary is not None and summary.statistics is not None:
             loss_s = max(0.0, (t_sig_ns - summary.statistics.message_end_time) / 1e9)
-    except Exception as e:  # an unreadable log is the result being measured
+    except (OSError, ValueError, struct.error, McapError) as e:  # an unreadable log is the result being measured
         log.error("SIGINT run seed %d: log not readable: %s", seed, e)
     return {"completed": proc.returncode in (0, 130), "exit_code": proc.returncode, "log_loss_s": loss_s,
             "stderr_tail": err.strip().splitlines()[-1:] if err else []}

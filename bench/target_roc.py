@@ -276,7 +276,7 @@ def main(argv=None) -> int:
         fig.tight_layout()
         fig.savefig(png, dpi=110)
         print(f"ROC figure: {png}")
-    except Exception as exc:  # the figure is a by-product; the numbers are in the JSON
+    except (ImportError, OSError, ValueError) as exc:  # the figure is a by-product; the numbers are in the JSON
         print(f"no figure: {exc}", file=sys.stderr)
     return 0
 

@@ -2,7 +2,7 @@
 
 `interrupt_on_signals()` makes either signal raise `MissionInterrupted` in the main
 thread (where `visnav run` drives the mission): the exception is a `BaseException`
-so no `except Exception` in the mission swallows it, and the `finally` blocks on
+so no handler of `Exception` in the mission swallows it, and the `finally` blocks on
 its way out close the nodes and finish the MCAP log (summary and index). While
 nodes are being started or closed (a function named in `DEFER_IN` is on the
 stack) the signal is only recorded: raising there would leave a half-started

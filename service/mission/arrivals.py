@@ -14,6 +14,7 @@ from frontend.homing import home
 from frontend.target_match import MatchLevel, TargetMatcher
 from service.mission.reloc import heading_sigma_rad, position_sigma_m
 from service.mission.results import HomingEvent, HomingKind
+from visnav.errors import VisnavError
 from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)
@@ -33,7 +34,9 @@ class ArrivalsMixin:
         before = self.drv.images
         try:
             res = home(self.drv, self.ctx.camera, features, self.cfg.homing)
-        except Exception as e:  # a homing crash is an unsuccessful homing, never a crashed mission
+        # the front end's and the drive's errors (VisnavError, ValueError), GTSAM's RuntimeError: a failed
+        # homing is an unsuccessful homing, never a crashed mission
+        except (VisnavError, ValueError, RuntimeError) as e:
             log.warning("homing onto %s raised %s: %s", node, type(e).__name__, e)
             self.homings.append(HomingEvent(kind=kind, target_id=tid, success=False,
                                             reason=f"{type(e).__name__}: {e}", images=self.drv.images - before,

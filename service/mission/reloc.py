@@ -17,6 +17,7 @@ from frontend.features import Features
 from frontend.target_match import relpose_between
 from service.mission.stereo import alternatives_agree
 from service.mission.visual_odometry import rotation_between
+from visnav.errors import VisnavError
 from visnav.se2 import wrap_angle, wrap_angles
 
 log = logging.getLogger(__name__)
@@ -120,7 +121,7 @@ class StopRelocaliser:
     def _relpose(self, fa: Features, fb: Features):
         try:
             _, rel = relpose_between(self.ctx.camera, fa, fb, config=self.relpose_config)
-        except Exception as e:  # noqa: BLE001 - no relative pose is no measurement, never a crashed mission
+        except (VisnavError, ValueError) as e:  # the front end's errors, numpy's LinAlgError: no measurement
             log.debug("relocalisation relpose failed: %s", e)
             return None
         if not (rel.valid or rel.alternatives):
@@ -131,7 +132,7 @@ class StopRelocaliser:
         try:
             self.ctx.add(relative_pose_measurement(a, b, rel, MeasurementSource.STOP_RELOC_KEYFRAME, bool(bearing)))
             return True
-        except Exception as e:  # noqa: BLE001 - an unusable measurement is dropped
+        except (VisnavError, ValueError) as e:  # MeasurementError, the bus's MessageError/BusError: dropped
             log.debug("relative pose %s->%s not added: %s", a, b, e)
             return False
 
@@ -145,7 +146,7 @@ class StopRelocaliser:
                 continue
             try:
                 rot = rotation_between(self.ctx.camera, fa, fb)
-            except Exception as e:  # noqa: BLE001 - no rotation is no measurement
+            except (VisnavError, ValueError) as e:  # the front end's errors: no rotation, no measurement
                 log.debug("panorama rotation failed: %s", e)
                 rot = None
             if rot is None:
@@ -155,7 +156,7 @@ class StopRelocaliser:
                 try:
                     self.ctx.add(rotation_measurement(ka, kb, dth, sig, MeasurementSource.STOP_RELOC_PANORAMA))
                     pano += 1
-                except Exception as e:  # noqa: BLE001 - an unusable measurement is dropped
+                except (VisnavError, ValueError) as e:  # MeasurementError, MessageError, BusError: dropped
                     log.debug("panorama link %s->%s not added: %s", ka, kb, e)
         cands = []
         kf_est = {}

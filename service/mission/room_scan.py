@@ -22,6 +22,7 @@ from service.mission.room_config import RoomEstimationConfig
 from service.mission.room_mapping import map_from_scans
 from service.mission.roommap import RoomMap
 from service.mission.stereo import body_to_world, rescue_rotation, rotation_only, triangulate_pair_full, usable_relpose
+from visnav.errors import VisnavError
 from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)
@@ -59,7 +60,7 @@ HEADING_LINK_SIGMA_FLOOR_RAD = MEASUREMENT_FLOORS[MeasurementSource.ROOM_SCAN_HE
 def _add_relpose(ctx, a: NodeKey, b: NodeKey, rel, use_bearing: bool, source: MeasurementSource) -> None:
     try:
         ctx.add(relative_pose_measurement(a, b, rel, source, use_bearing))
-    except Exception as e:  # noqa: BLE001 - an unusable measurement is dropped, odometry stands
+    except (VisnavError, ValueError) as e:  # MeasurementError, MessageError, BusError: odometry stands
         log.debug("relative pose %s->%s not added: %s", a, b, e)
 
 

@@ -17,6 +17,7 @@ from frontend.geometry.relpose import PlanarAlternative, RelativePoseEstimate
 from frontend.target_match import estimate_relpose, relpose_between
 from service.mission.room_config import FLOOR_MARGIN_M, OBSTACLE_TOP_M, RoomEstimationConfig
 from service.mission.roommap import dilate
+from visnav.errors import VisnavError
 from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)
@@ -101,7 +102,7 @@ def triangulate_pair_full(camera, fa: Features, fb: Features, baseline_m: float,
             dtheta = float(sol.dtheta_rad)
             if abs(abs(sol.bearing_rad) - math.pi / 2) < math.radians(25):
                 bearing = float(sol.bearing_rad)
-    except Exception as e:  # the relative pose only refines the rotation; odometry stands in
+    except (VisnavError, ValueError) as e:  # the front end's errors: odometry's rotation stands in
         log.debug("stereo relpose failed: %s", e)
     pts_b, n_keep = triangulate_rays(ra, rb, dtheta, bearing, baseline_m, camera, config)
     rays = {"ra": ra, "rb": rb, "bearing": bearing, "baseline_m": baseline_m, "rotation_known": usable}
@@ -200,7 +201,7 @@ def rotation_only(camera, fa: Features, fb: Features, relpose_config=None):
     """Relative rotation between two images from the same position (consecutive headings), or None."""
     try:
         _, rel = relpose_between(camera, fa, fb, config=relpose_config)
-    except Exception as e:  # noqa: BLE001
+    except (VisnavError, ValueError) as e:  # the front end's errors, numpy's LinAlgError: no rotation
         log.debug("rotation estimate failed: %s", e)
         return None
     return usable_relpose(rel)

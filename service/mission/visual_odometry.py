@@ -28,6 +28,7 @@ from factors.measurements import NodeKey, RelativePose
 from factors.policy import MeasurementSource, relative_pose_measurement, rotation_measurement
 from frontend.features import Features, extract, match
 from frontend.target_match import relpose_between
+from visnav.errors import VisnavError
 from visnav.se2 import wrap_angle, wrap_angles
 
 log = logging.getLogger(__name__)
@@ -137,7 +138,7 @@ class VisualOdometer:
         try:
             self.ctx.add(meas)
             return True
-        except Exception as e:  # noqa: BLE001 - an unusable measurement is dropped, odometry stands
+        except (VisnavError, ValueError) as e:  # MeasurementError, MessageError, BusError: odometry stands
             log.debug("visual odometry %s->%s not added: %s", meas.from_key, meas.to_key, e)
             return False
 
@@ -181,7 +182,7 @@ class VisualOdometer:
         c = self.cfg
         try:
             _, rel = relpose_between(self.ctx.camera, fa, fb, config=self.relpose_config)
-        except Exception as e:  # noqa: BLE001 - no relative pose is no measurement
+        except (VisnavError, ValueError) as e:  # the front end's errors, numpy's LinAlgError: no measurement
             log.debug("leg %s->%s: relative pose failed: %s", ka, kb, e)
             return
         if int(getattr(rel, "num_inliers", 0)) < c.min_inliers:

@@ -103,7 +103,7 @@ class DriverNode:
                                          width_px=int(img.shape[1]), height_px=int(img.shape[0]),
                                          data=encode_image(img, ImageFormat.PNG))
                 query.reply(query.key_expr, encode(reg))
-        except Exception as e:
+        except Exception as e:  # boundary: a query callback; the asking planner gets an error reply
             log.exception("driver setup failed")
             reply_error(query, f"driver setup failed: {e}")
 

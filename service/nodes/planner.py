@@ -341,7 +341,7 @@ class PlannerNode:
                 pose = res.final_pose or (0.0, 0.0, 0.0)
                 fields = dict(target_id=int(target_id), success=bool(res.success), path=tuple(res.path),
                               x_m=float(pose[0]), y_m=float(pose[1]), theta_rad=float(pose[2]), reason=res.reason)
-            except Exception as e:
+            except Exception as e:  # boundary: a goto request always gets its GotoResult, failed or not
                 log.exception("navigation to %s failed", target_id)
                 fields = dict(target_id=int(target_id), success=False, reason=f"{type(e).__name__}: {e}"[:500])
         return self._goto_pub.send(GotoResult, **fields)

@@ -361,7 +361,7 @@ def _write_report(run_dir: Path, nodes: Nodes, result: Any, nav: list, wall_s: f
                                    f"({'planar model' if cal.planar_motion else 'general estimates'})")
     try:
         return write_report(run_dir, result, truth=truth, nav_truth=nav_truth, extra=extra, command=command)
-    except Exception as e:
+    except (OSError, ValueError, ImportError) as e:  # disk, NaN metrics in the JSON, no matplotlib
         log.exception("report failed")
         return {"report_error": str(e)}
 

@@ -10,6 +10,7 @@ import numpy as np
 from factors.graph import TargetEdge, TargetGraph, TargetNode
 from factors.measurements import target
 from service.mission.results import HomingKind
+from visnav.errors import VisnavError
 from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)
@@ -82,7 +83,8 @@ def graph_from_estimates(ctx, ids, connected, failed):
     if fn is not None:
         try:
             return fn(set(connected), set(failed))
-        except Exception as e:
+        # BusError/GraphError (VisnavError), a bad reply (ValueError, KeyError), GTSAM (RuntimeError)
+        except (VisnavError, RuntimeError, ValueError, KeyError) as e:
             log.warning("context target_graph failed (%s); composing marginals", e)
     nodes, edges = [], []
     est = {i: ctx.estimate(target(i)) for i in ids}
