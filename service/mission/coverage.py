@@ -40,6 +40,24 @@ HEADING_STEP_DEG = 30.0
 ANGLE_OFFSETS_DEG = (0.0, 15.0)
 
 
+def coverage_on_map(grid: ConfigGrid, yes: np.ndarray, room: RoomMap) -> np.ndarray:
+    """Per free cell of `room`, the fraction of headings covered Yes, from a coverage state (`yes`, (nx, ny,
+    N_THETA)) kept on `grid`; NaN off the grid's free space. The room map may have grown since the grid was
+    built (a later scan): the grid is placed into the map by its origin (same resolution)."""
+    out = np.full(room.free.shape, np.nan)
+    frac = np.where(grid.free, yes.mean(axis=2), np.nan)
+    if not math.isclose(grid.resolution_m, room.resolution_m):
+        raise ValueError(f"coverage grid at {grid.resolution_m} m and room map at {room.resolution_m} m")
+    di = int(round((grid.origin_x_m - room.origin_x_m) / room.resolution_m))
+    dj = int(round((grid.origin_y_m - room.origin_y_m) / room.resolution_m))
+    nx, ny = frac.shape
+    i0, j0 = max(0, -di), max(0, -dj)
+    i1, j1 = min(nx, room.free.shape[0] - di), min(ny, room.free.shape[1] - dj)
+    if i1 > i0 and j1 > j0:
+        out[i0 + di:i1 + di, j0 + dj:j1 + dj] = frac[i0:i1, j0:j1]
+    return out
+
+
 @dataclass(frozen=True)
 class ConfigGrid:
     """The (x, y, theta) grid: the room map's free cells times `N_THETA` heading bins.

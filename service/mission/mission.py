@@ -20,6 +20,7 @@ import numpy as np
 from factors.measurements import robot, target
 from service.mission.arrivals import known_matcher
 from service.mission.config import DrivePhase, MissionConfig, Planner
+from service.mission.coverage import coverage_on_map
 from service.mission.drive import CountedContext, CountingDriver
 from service.mission.errors import MissionError
 from service.mission.mission_state import MissionState
@@ -73,8 +74,7 @@ def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
         e = ctx.estimate(robot(int(k)))
         if e is not None:
             traj.append(np.asarray(e[0], float))
-    free3 = state.grid.free
-    cov_xy = np.where(free3, state.yes.mean(axis=2), np.nan)
+    cov_xy = coverage_on_map(state.grid, state.yes, m.room)  # the map may have grown since the search
     ok = len(found) == total
     ctx.progress("done", targets_found=len(found), targets_total=total, images_taken=m.drv.images)
     return MissionResult(

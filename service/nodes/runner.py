@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from service.bus import Bus
 from service.config import ServiceConfig, config_from_dict
 from service.messages import ImageFormat, TruthPose
@@ -272,6 +274,10 @@ def publish_room_map(nodes: Nodes, room: Any, coverage_xy_fraction: Any, live: A
     from service.live.scene import GRID_SCHEMA, SCENE_SCHEMA, grid_message, schema_bytes, walls_scene
 
     stamp = time.time_ns()
+    if coverage_xy_fraction is not None and np.shape(coverage_xy_fraction) != room.free.shape:
+        log.warning("coverage %s does not match the room map %s: the map goes out without it",
+                    np.shape(coverage_xy_fraction), room.free.shape)
+        coverage_xy_fraction = None
     msgs = [("map/room_grid", GRID_SCHEMA, grid_message(room, coverage_xy_fraction, stamp)),
             ("map/room_walls", SCENE_SCHEMA, walls_scene(room.walls, stamp))]
     for suffix, schema, msg in msgs:

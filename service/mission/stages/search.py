@@ -7,12 +7,10 @@ import logging
 import math
 from dataclasses import replace
 
-import numpy as np
-
 from factors.measurements import target
 from service.mission.baselines import GreedyCoveragePlanner, LawnmowerPlanner, RandomWalkPlanner
 from service.mission.config import DrivePhase, Planner
-from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, apply_stop
+from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, apply_stop, coverage_on_map
 from service.mission.drive import pose_estimate
 from service.mission.results import HomingKind
 from service.mission.sic import SingleImageCover
@@ -59,7 +57,7 @@ class SearchStage:
                     continue
                 done, hit = self.room_stop(origin, pairs, not_found, room)
                 apply_stop(state, cache, done)
-                ctx.map_changed(room, np.where(state.grid.free, state.yes.mean(axis=2), np.nan))
+                ctx.map_changed(room, coverage_on_map(state.grid, state.yes, room))
                 for tid, heading in hit:
                     if cfg.home_on_targets:
                         self.turn_to(heading)  # face the target as the scan image did, then home (slide 17)
@@ -128,7 +126,7 @@ class SearchStage:
             done = replace(plan, headings_rad=plan.headings_rad[:taken], dists_m=plan.dists_m[:taken])
             self.stops[-1] = done
             apply_stop(state, cache, done)
-            ctx.map_changed(room, np.where(state.grid.free, state.yes.mean(axis=2), np.nan))
+            ctx.map_changed(room, coverage_on_map(state.grid, state.yes, room))
             ctx.progress("coverage", stop=len(self.stops), targets_found=len(found),
                          targets_total=len(self.target_features), images_taken=self.drv.images,
                          covered=round(state.covered_fraction(), 3))
