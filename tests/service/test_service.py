@@ -105,9 +105,31 @@ def test_truncated_log_still_reoptimizes(single_run, tmp_path, seed):
     assert {n.target_id for n in r.batch.nodes} == reached
 
 
+def _rechunked(src: Path, dst: Path, chunk_size: int = 4096) -> Path:
+    """`src` rewritten with small chunks, so its measurements span many chunks whatever the run's timing."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    with open(src, "rb") as f_in, open(dst, "wb") as f_out:
+        w = Writer(f_out, chunk_size=chunk_size, compression=CompressionType.NONE)
+        w.start()
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, msg in make_reader(f_in).iter_messages():
+            if channel.id not in channels:
+                if schema.id not in schemas:
+                    schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+                channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
+                                                          schemas[schema.id], channel.metadata)
+            w.add_message(channels[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+        w.finish()
+    return dst
+
+
 def test_reoptimize_skips_and_reports_a_chunk_whose_crc_does_not_match(single_run, tmp_path):
-    data = bytearray(Path(single_run.log_path).read_bytes())
-    n_all = reoptimize_log(single_run.log_path).n_measurements
+    log = _rechunked(Path(single_run.log_path), tmp_path / "small_chunks.mcap")
+    data = bytearray(log.read_bytes())
+    n_all = reoptimize_log(log).n_measurements
     import struct
 
     summary_start = struct.unpack_from("<Q", data, len(data) - 8 - 20)[0]  # the footer's first field
