@@ -68,6 +68,7 @@ class GraphBuildingStage:
                 else:
                     failed.add((i, j))
                     self.return_to_reference()
+        self.ctx.progress("graph", edges_done=len(connected) + len(failed))  # the last edge is done too
         self.return_to_reference()
         return connected, failed
 
