@@ -212,8 +212,9 @@ def test_goto_request_reaches_the_planner_and_answers(tmp_path, monkeypatch, cap
     def fake_navigate_to(ctx, graph, target_id, room=None, seed=0, **kw):
         seen["targets"] = [n.target_id for n in graph.nodes]
         ctx.move(0.1, 0.0)  # it drives the robot through the bus
-        return mission.NavResult(True, "reached", target_id, 1, (1, target_id), (0.1, 0.2, 0.3), np.eye(3) * 1e-4,
-                                 0, 0.0, 0)
+        return mission.NavResult(success=True, reason="reached", goal_id=target_id, start_id=1,
+                                 path=(1, target_id), final_pose=(0.1, 0.2, 0.3), final_cov=np.eye(3) * 1e-4,
+                                 images=0, travel_m=0.0, random_moves=0)
 
     monkeypatch.setattr(mission, "navigate_to", fake_navigate_to)
     ep = f"tcp/127.0.0.1:{free_port()}"
