@@ -68,14 +68,7 @@ class _Session:
         `t_in_c`: the target camera's pose in c's body-aligned frame (the map localisation's). At the goal
         the two images differ by the small residual: the two-view pose sees no parallax (no bearing), or
         its heading change equals the localised one within `confirm_dtheta_tol_rad` + 3 of its sigmas.
-        Measured: at accepted goals of 40 homings per camera (bench/homing.py starts, room) the two
-        heading changes differed by 0.05 / 0.19 / 0.52 deg median / p95 / max (realistic 0.06 / 0.19 /
-        0.50). Every refusal checked against the truth in recorded runs was a wrong resection: the
-        realistic two_rooms log's target 5 (robot 0.29 m beside it and 8.4 deg off, a wall 1.7 m ahead
-        where offset and turn cancel; two-view 8.5 deg), two_rooms' target 4 from 1.5 m and 56 deg off
-        (two-view -56.4, truth -56.4), target 2 from 5-7 cm and 1-3 deg off (two-view within 0.05 deg of
-        the truth). A variant that also asked the two-view pose to explain more matches than "at the goal"
-        let those 5 cm goals through (two runs: two such target records each).
+        Why the two must agree, and the measured differences: `docs/decisions/0025-homing-goal-confirmation.md`.
         """
         cfg = self.cfg
         _, rel = relpose_between(self.camera, fc, self.target, ratio=cfg.ratio, config=cfg.relpose_config)

@@ -51,17 +51,10 @@ class HomingConfig:
             triplet estimate; a peer for the benchmark).
         max_map_rms_px: a map localisation whose residual RMS exceeds this does not fit the map
             (a map triangulated from a wrong triplet): it is rejected and the map dropped, so the next
-            triplet step builds a new one. Measured on the 127 localisations of 40 `bench/homing.py`
-            starts (ideal camera): RMS median 0.14 px, p90 0.39, p95 0.73; the two above 2 px (5.5
-            and 7.6 px) were 13 and 33 cm off; realistic camera (84 localisations of 24 starts): median
-            0.18 px, p90 0.76, and the five above 1.5 px were 8-31 cm off. A navigation trial of the
-            default room mission kept correcting against a map with 11-16 px RMS for 20 motions.
+            triplet step builds a new one (the RMS curves: `docs/decisions/0006-homing-map-misfit-gate.md`).
         residual_sigma_scale: the reported residual's covariance is the map resection's times this
-            squared. The resection's covariance (residual RMS, Gauss-Newton) treats the map points as
-            exact and the keypoint errors as independent; against the truth (`bench/homing.py`, 40 runs,
-            ideal camera) its NEES median was 9.5 instead of 2.37, the per-axis errors
-            2.5 x (position) and 2.8 x (heading) the claimed sigmas: with 2.5 the NEES median is 1.7
-            (kept on the conservative side: a coincidence factor that is too tight bends the graph).
+            squared: the resection treats the map points as exact and the keypoint errors as independent,
+            so alone it claims too little (same record).
     """
 
     step_m: float = 0.3
