@@ -88,7 +88,7 @@ def build_zenoh_config(settings: BusSettings) -> zenoh.Config:
     if settings.zenoh_config:
         try:
             cfg = zenoh.Config.from_file(settings.zenoh_config)
-        except Exception as e:  # zenoh raises ZError with the parser's message
+        except zenoh.ZError as e:  # the parser's message
             raise BusError(f"cannot read Zenoh config {settings.zenoh_config}: {zenoh_reason(e)}") from None
     else:
         cfg = zenoh.Config()
@@ -150,7 +150,7 @@ class Bus:
         zcfg = build_zenoh_config(self.settings)  # raises its own BusError naming the file
         try:
             self.session = zenoh.open(zcfg)
-        except Exception as e:
+        except zenoh.ZError as e:
             hint = ""
             if "Unable to connect" in str(e):
                 hint = ("; the router is not up there or refused this process's credentials (certificate, "
@@ -410,7 +410,7 @@ class NodeBus:
                 handler(key, msg, payload)
             else:
                 handler(key, msg)
-        except Exception:
+        except Exception:  # boundary: a handler's bug must not stop the node's worker; counted and logged
             self.counters.handler_errors += 1
             log.exception("%s: handler failed on %s", self.name, key)
 
@@ -467,17 +467,17 @@ class NodeBus:
         for h in self._handles:
             try:
                 h.undeclare()
-            except Exception:
-                pass
+            except zenoh.ZError as e:  # already gone with its session
+                log.debug("%s: undeclare: %s", self.name, e)
         self._handles.clear()
         for p in self._publishers.values():
             try:
                 p.undeclare()
-            except Exception:
-                pass
+            except zenoh.ZError as e:
+                log.debug("%s: undeclare: %s", self.name, e)
         try:
             self._token.undeclare()
-        except Exception:
-            pass
+        except zenoh.ZError as e:
+            log.debug("%s: undeclare: %s", self.name, e)
         if threading.current_thread() is not self._worker:
             self._worker.join(timeout=2.0)

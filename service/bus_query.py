@@ -4,9 +4,12 @@
 from __future__ import annotations
 
 import json
+import logging
 from typing import Any
 
 import zenoh
+
+log = logging.getLogger(__name__)
 
 KEEP_QUERY = object()
 """A queryable handler returns this to answer later (it must then call `finish_query(query)`)."""
@@ -16,8 +19,8 @@ def finish_query(query: zenoh.Query) -> None:
     """Send the final reply of a query answered outside its handler."""
     try:
         query.drop()
-    except Exception:
-        pass
+    except zenoh.ZError as e:  # the query is already finished
+        log.debug("query drop: %s", e)
 
 
 def reply_json(query: zenoh.Query, obj: Any) -> None:

@@ -366,7 +366,7 @@ class EstimatorNode:
             if ok or now > deadline:
                 try:
                     answer(q, ok)
-                except Exception as e:
+                except Exception as e:  # boundary: every query gets a reply, even when answering it fails
                     log.exception("answering a query failed")
                     reply_error(q, str(e))
                 finally:
