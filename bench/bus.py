@@ -316,10 +316,9 @@ def main() -> int:
     out["estimate_latency_ms_p50"] = out["estimate_latency_ms_p50_processes"]
 
     # 3. the live Foxglove server's cost on the image path (one process; with and without a client)
-    from bench.live import _frames as live_frames
     from bench.live import run_case
 
-    frames = live_frames()
+    frames = _frames(8)[1]
     n_live = 50 if args.quick else 200
     base = run_case(frames, n_live, 10.0, live=False, client=False)
     for name, client in (("live_server", False), ("live_server_client", True)):

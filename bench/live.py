@@ -26,12 +26,10 @@ from bench.results import command_line, headline, write_result
 
 
 def _frames(n: int = 8) -> list[bytes]:
-    from service.messages import ImageFormat, encode_image
-    from service.nodes.driver import make_sim_robot
+    """The bus benchmark's pre-rendered JPEG views (`bench.bus._frames`), `n` of them."""
+    from bench.bus import _frames as bus_frames
 
-    robot = make_sim_robot("small", "ideal", 0)
-    x0, y0, th0 = robot.true_pose
-    return [encode_image(robot.render_at((x0, y0, th0 + i * 2 * np.pi / n)), ImageFormat.JPEG, 90) for i in range(n)]
+    return bus_frames(n)[1]
 
 
 def _client(port: int, stop: threading.Event, got: list) -> None:

@@ -51,8 +51,8 @@ target images; from it the bench forms the pairs homing feeds the estimator: eac
 each target within `MISSION_MAX_DIST_M` and `MISSION_MAX_DTHETA_DEG` (capture -> target), and
 consecutive captures (the triplet step), matched as homing does (1500 SIFT features, ratio 0.8),
 no extra outliers. Pairs with at least `MIN_TRUE_INLIERS` true inliers are scored: medians (direction
-only beyond `MISSION_MIN_BASELINE_M`), and the rate of wrong answers (`MISSION_BAD_DIR_DEG` /
-`MISSION_BAD_ROT_DEG`, the direction again only beyond the baseline; no answer is wrong), for ours, the
+only beyond `MISSION_MIN_BASELINE_M`), and the rate of wrong answers (`WRONG_DIR_DEG` /
+`WRONG_ROT_DEG`, the direction again only beyond the baseline; no answer is wrong), for ours, the
 `--compare` variant and PoseLib, by pair kind, and
 the pairs where ours and the variant disagree (keys `mission_*`).
 The compiled kernels are warmed up (compiled or loaded from numba's cache) before

@@ -15,6 +15,8 @@ from bench.relpose_estimators import (
     MIN_TRUE_INLIERS,
     OURS_OVERRIDES,
     TRUE_INLIER_PX,
+    WRONG_DIR_DEG,
+    WRONG_ROT_DEG,
     poselib_camera,
     run_ours,
     run_poselib,
@@ -28,8 +30,6 @@ from service.sim.world import load_world, shipped_world_path
 
 MISSION_MAX_DIST_M = 4.0
 MISSION_MAX_DTHETA_DEG = 75.0
-MISSION_BAD_DIR_DEG = 5.0
-MISSION_BAD_ROT_DEG = 1.0
 MISSION_MIN_BASELINE_M = 0.1
 
 
@@ -118,13 +118,13 @@ def run_mission_logs(paths: list[str], compare: dict | None, json_path: str) -> 
     base = np.array([p["baseline_m"] for p in pairs])
 
     def wrong_of(e):
-        return ((e[:, 0] > MISSION_BAD_DIR_DEG) & (base > MISSION_MIN_BASELINE_M)) | (e[:, 1] > MISSION_BAD_ROT_DEG)
+        return ((e[:, 0] > WRONG_DIR_DEG) & (base > MISSION_MIN_BASELINE_M)) | (e[:, 1] > WRONG_ROT_DEG)
 
     summary: dict = {"mission_logs": paths, "mission_pairs": len(pairs), "mission_ours_config": dict(OURS_OVERRIDES),
                      "mission_variant_config": compare}
     print(f"{len(pairs)} mission pairs from {len(paths)} log(s) (target {int((kinds == 'target').sum())}, "
-          f"consecutive {int((kinds == 'consecutive').sum())}); wrong = dir > {MISSION_BAD_DIR_DEG:g} deg "
-          f"(baseline > {MISSION_MIN_BASELINE_M:g} m) or rot > {MISSION_BAD_ROT_DEG:g} deg or no answer")
+          f"consecutive {int((kinds == 'consecutive').sum())}); wrong = dir > {WRONG_DIR_DEG:g} deg "
+          f"(baseline > {MISSION_MIN_BASELINE_M:g} m) or rot > {WRONG_ROT_DEG:g} deg or no answer")
     print(f"{'estimator':10s} {'kind':12s} {'n':>5s} {'dir med':>8s} {'rot med':>8s} {'wrong':>6s} {'ms':>7s} "
           f"{'general':>8s}")
     for n in names:
