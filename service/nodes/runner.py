@@ -274,10 +274,6 @@ def publish_room_map(nodes: Nodes, room: Any, coverage_xy_fraction: Any, live: A
     from service.live.scene import GRID_SCHEMA, SCENE_SCHEMA, grid_message, schema_bytes, walls_scene
 
     stamp = time.time_ns()
-    if coverage_xy_fraction is not None and np.shape(coverage_xy_fraction) != room.free.shape:
-        log.warning("coverage %s does not match the room map %s: the map goes out without it",
-                    np.shape(coverage_xy_fraction), room.free.shape)
-        coverage_xy_fraction = None
     msgs = [("map/room_grid", GRID_SCHEMA, grid_message(room, coverage_xy_fraction, stamp)),
             ("map/room_walls", SCENE_SCHEMA, walls_scene(room.walls, stamp))]
     for suffix, schema, msg in msgs:
@@ -307,7 +303,6 @@ def _free_pose(robot: Any, rng) -> tuple[float, float, float]:
     """A random pose with clearance in the simulator's world (evaluation only)."""
     w = robot.world
     segs = w.wall_segments()
-    import numpy as np
 
     pts = np.asarray(segs, float).reshape(-1, 2)
     lo, hi = pts.min(0) + 0.5, pts.max(0) - 0.5
@@ -322,7 +317,6 @@ def _free_pose(robot: Any, rng) -> tuple[float, float, float]:
 
 def _nav_trials(nodes: Nodes, config: ServiceConfig, n: int) -> list:
     """Navigation from unknown poses (slide 36): relocate, ask for a random graph target, compare truth."""
-    import numpy as np
 
     rng = np.random.default_rng([config.sim.seed, 36])
     graph = nodes.planner.ctx.target_graph()
@@ -341,7 +335,6 @@ def _nav_trials(nodes: Nodes, config: ServiceConfig, n: int) -> list:
 
 
 def _write_report(run_dir: Path, nodes: Nodes, result: Any, nav: list, wall_s: float, config: ServiceConfig) -> dict:
-    import numpy as np
 
     from service.mission.report import pose_to_frame, truth_from_world, write_report
 
