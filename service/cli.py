@@ -111,8 +111,10 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("name", choices=["recorder", "driver", "estimator", "planner"])
     n.add_argument("--world"), n.add_argument("--seed", type=ca.count)
     n.add_argument("--camera", choices=["ideal", "realistic"])
-    n.add_argument("--log", metavar="MCAP", help="recorder: output file")
-    n.add_argument("--resume", metavar="LOG", help="estimator: rebuild from this run log first")
+    n.add_argument("--log", metavar="MCAP",
+                   help="recorder: output file (an existing one is kept: a restart writes run.1.mcap, run.2.mcap, ..)")
+    n.add_argument("--resume", metavar="LOG",
+                   help="estimator, planner, driver: take up the state logged in this run log (all segments) first")
     n.add_argument("--mission", choices=["full", "scripted", "none"], default="full",
                    help="planner: mission to run before serving goto (default full)")
     n.add_argument("--result", metavar="JSON", help="planner: write the mission summary here")

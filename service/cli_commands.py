@@ -164,6 +164,18 @@ def cmd_node(args: argparse.Namespace) -> int:
                       default_role=args.name)
     if args.name == "driver":
         ca.check_world(cfg.sim.world)
+    if args.resume:
+        from service.log_segments import log_segments
+
+        if args.name == "recorder":
+            raise ca.InputError("--resume is for the estimator, the planner and the driver; a restarted recorder "
+                                "writes the next segment of --log by itself")
+        if not log_segments(args.resume):
+            raise ca.InputError(f"--resume {args.resume}: no such log")
+        if args.name == "planner" and args.mission == "full":
+            from service.nodes.planner import RESUME_FULL_UNSUPPORTED
+
+            raise ca.InputError(RESUME_FULL_UNSUPPORTED)
     if args.listen or cfg.bus.zenoh_config:
         cfg = cfg.with_overrides(**{"bus.listen": args.listen or []})
     from service.signals import MissionInterrupted

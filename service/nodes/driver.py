@@ -12,6 +12,11 @@ The queryable `driver/setup` answers the calibrated camera (`CameraInfo`) and
 the target registrations (the mission's input, slide 9), and publishes them
 too so the log has them.
 
+A command id is executed once: a repeated id (the planner sends an unanswered command again) gets the
+odometry it got the first time, not a second motion. `--resume LOG` (`resume`): a restarted simulator
+driver takes its last logged true pose and pose index and the odometry it answered (its own `truth/pose`
+and `odometry` in the run's log), so the robot is where it was and the numbering goes on.
+
 Any object with `camera`, `capture()`, `move(beta, d) -> MotionReport` and
 `target_images()` is a robot here (`service.sim.robot.SimRobot` by default).
 """
@@ -59,7 +64,7 @@ def make_sim_robot(world: str = "small", camera: str = "ideal", seed: int = 0):
 
 class DriverNode:
     def __init__(self, node: NodeBus, robot, camera_id: str = "cam0", image_format: ImageFormat = ImageFormat.PNG,
-                 jpeg_quality: int = 90, publish_truth: bool = True):
+                 jpeg_quality: int = 90, publish_truth: bool = True, resume_log: str | None = None):
         self.node = node
         self.robot = robot
         self.camera_id = camera_id
@@ -71,6 +76,7 @@ class DriverNode:
         self._planners: set[str] = set()
         self._refused: set[str] = set()
         self._lock = threading.Lock()
+        self._answered: dict[int, dict] = {}
         self._img = node.publisher("camera/image")  # streamed, may drop
         self._cap = node.publisher("camera/capture")  # answers to CAPTURE commands, reliable
         self._odo = node.publisher("odometry")
@@ -79,11 +85,44 @@ class DriverNode:
         self._targets = node.publisher("targets/image")
         self._status = node.publisher(f"status/{node.name}")
         node.claim()
+        if resume_log:
+            self.resume(resume_log)
         node.subscribe("cmd", self._on_command, Command)
         node.queryable(SETUP_QUERYABLE, self._on_setup)
         self._send_truth()
         self.status(NodeState.RUNNING)
         node.heartbeat(HEARTBEAT_S, lambda: self.status(NodeState.IDLE if self.stopped else NodeState.RUNNING))
+
+    def resume(self, path: str) -> None:
+        """Take the last logged true pose and its index (simulator) and the odometry already answered from
+        the run's log: the driver's own messages (the publishers of `truth/pose`, which only a driver sends)."""
+        from service.log_segments import read_run
+
+        logged = read_run(path)
+        truths = [lm.msg for lm in logged if lm.suffix == "truth/pose"]
+        drivers = {t.publisher for t in truths}
+        for lm in logged:
+            if lm.suffix == "odometry" and lm.msg.publisher in drivers:
+                self._answered[lm.msg.command_id] = self._odometry_fields(lm.msg)
+        if not truths:
+            log.warning("no true pose in %s: the driver starts where the robot is", path)
+            return
+        last = max(truths, key=lambda t: t.pose_index)
+        if hasattr(self.robot, "teleport"):
+            self.robot.teleport((last.x_m, last.y_m, last.theta_rad))
+        self.pose_index = int(last.pose_index)
+        log.info("driver resumed from %s at X(%d) = (%.3f, %.3f, %.3f); %d commands answered before", path,
+                 self.pose_index, last.x_m, last.y_m, last.theta_rad, len(self._answered))
+
+    @staticmethod
+    def _odometry_fields(o: Odometry) -> dict:
+        return dict(command_id=o.command_id, from_index=o.from_index, beta_rad=o.beta_rad, dist_m=o.dist_m,
+                    sigma_beta_rad=o.sigma_beta_rad, sigma_dist_m=o.sigma_dist_m, blocked=o.blocked,
+                    kidnapped=o.kidnapped)
+
+    def _send_odometry(self, **fields) -> None:
+        self._answered[int(fields["command_id"])] = dict(fields)
+        self._odo.send(Odometry, **fields)
 
     def status(self, state: NodeState, phase: str = "") -> None:
         self._status.send(NodeStatus, node=self.node.name, state=state, phase=phase,
@@ -141,6 +180,10 @@ class DriverNode:
         if cmd.kind is CommandKind.CAPTURE:
             self.capture_and_publish(cmd.command_id)
             return
+        if cmd.command_id in self._answered:
+            log.info("command %d again: answering its odometry again, not moving", cmd.command_id)
+            self._odo.send(Odometry, **self._answered[cmd.command_id])
+            return
         if cmd.kind is CommandKind.RELOCATE:
             if not hasattr(self.robot, "teleport"):
                 log.warning("relocate refused: this robot cannot be relocated")
@@ -148,8 +191,8 @@ class DriverNode:
             self.robot.teleport((cmd.x_m, cmd.y_m, cmd.theta_rad))
             k = self.pose_index
             self.pose_index += 1
-            self._odo.send(Odometry, command_id=cmd.command_id, from_index=k, beta_rad=0.0, dist_m=0.0,
-                           sigma_beta_rad=MIN_SIGMA, sigma_dist_m=MIN_SIGMA, kidnapped=True)
+            self._send_odometry(command_id=cmd.command_id, from_index=k, beta_rad=0.0, dist_m=0.0,
+                                sigma_beta_rad=MIN_SIGMA, sigma_dist_m=MIN_SIGMA, blocked=False, kidnapped=True)
             self._send_truth()
             return
         beta = cmd.beta_rad if cmd.kind in (CommandKind.MOVE, CommandKind.ROTATE) else 0.0
@@ -158,9 +201,10 @@ class DriverNode:
         rep = self.robot.move(float(beta), float(dist))
         k = self.pose_index
         self.pose_index += 1
-        self._odo.send(Odometry, command_id=cmd.command_id, from_index=k, beta_rad=float(rep.beta_rad),
-                       dist_m=float(rep.dist_m), sigma_beta_rad=max(float(rep.sigma_beta_rad), MIN_SIGMA),
-                       sigma_dist_m=max(float(rep.sigma_dist_m), MIN_SIGMA), blocked=bool(rep.blocked))
+        self._send_odometry(command_id=cmd.command_id, from_index=k, beta_rad=float(rep.beta_rad),
+                            dist_m=float(rep.dist_m), sigma_beta_rad=max(float(rep.sigma_beta_rad), MIN_SIGMA),
+                            sigma_dist_m=max(float(rep.sigma_dist_m), MIN_SIGMA), blocked=bool(rep.blocked),
+                            kidnapped=False)
         self._send_truth()
 
     def stream(self, rate_hz: float, duration_s: float, fmt: ImageFormat = ImageFormat.JPEG) -> int:

@@ -84,6 +84,8 @@ EDGES_PHASE = "edges"
 """`NodeStatus.phase` of the planner's edge-set statement."""
 MEASUREMENT_SOURCES = ("mission",)
 """The `meas/<source>` keys the estimator applies (the planner's mission); others are refused and counted."""
+CHECKPOINT_PHASE = "checkpoint"
+"""`NodeStatus.phase` of the estimator's own bookkeeping (what `--resume` restores)."""
 HEARTBEAT_S = 2.0
 QUERY_WAIT_S = 10.0
 
@@ -116,6 +118,9 @@ class EstimatorNode:
         self.commands: dict[int, Command] = {}
         self.used_commands: set[int] = set()
         self._odometry_sources: dict[str, bool] = {}
+        self._command_sources: dict[str, bool] = {}
+        self._used_since: list[int] = []
+        self._dirty = False
         self.edges_seq = -1
         self.pending_odo: dict[int, tuple[Odometry, float]] = {}
         self.pending_meas: collections.deque = collections.deque()
@@ -151,19 +156,27 @@ class EstimatorNode:
                               counters=self.node.counters.as_dict())
 
     def resume(self, path: str) -> int:
-        """Rebuild from a log's `estimator/applied` sequence (and its last stated edge sets)."""
-        from service.mcap_log import read_log
+        """Rebuild the whole state from a run's log (`service.nodes.estimator_resume`); returns how many
+        measurements the graph holds."""
+        from service.nodes.estimator_resume import resume_from_log
 
-        contents = read_log(path)
-        applied = [(m.stamp_ns, m.seq, m) for _, m in contents.messages("/estimator/applied")]
-        applied.sort(key=lambda t: (t[0], t[1]))
-        for _, _, msg in applied:
-            self._apply(msg.measurement, msg.stamp_ns, publish=True)
-        for _, g in contents.messages("/map/target_graph"):
-            self._pairs_from_graph(g.graph)
-        log.info("resumed %d measurements from %s (truncated=%s); next odometry index %d", len(applied), path,
-                 contents.truncated, self.next_odo_index)
-        return len(applied)
+        return resume_from_log(self, path)
+
+    def checkpoint(self, force: bool = False) -> None:
+        """The bookkeeping a restart needs, on `status/<name>` (phase `CHECKPOINT_PHASE`), after every change:
+        measurements applied, processed seqs, next odometry index, edge statement number, the command ids
+        used since the last checkpoint, the planners and drivers accepted."""
+        if not (force or self._dirty):
+            return
+        self._dirty = False
+        used, self._used_since = self._used_since, []
+        self._status_pub.send(NodeStatus, node=self.node.name, state=NodeState.RUNNING, phase=CHECKPOINT_PHASE,
+                              info={"applied": len(self.applied), "next_odo_index": self.next_odo_index,
+                                    "processed_seq": dict(self.processed_seq), "edges_seq": self.edges_seq,
+                                    "used": used,
+                                    "planners": sorted(p for p, ok in self._command_sources.items() if ok),
+                                    "drivers": sorted(p for p, ok in self._odometry_sources.items() if ok)},
+                              counters=self.node.counters.as_dict())
 
     def _pairs_from_graph(self, d: dict) -> None:
         edges = d.get("edges", []) if isinstance(d, dict) else []
@@ -172,32 +185,48 @@ class EstimatorNode:
         self.failed = {pair(e) for e in edges if e.get("status") != "ok"}
 
     # ---------------------------------------------------------------- inputs
-    def _on_command(self, key: str, cmd: Command) -> None:
+    def _on_command(self, key: str, cmd: Command, pump: bool = True) -> None:
         if cmd.kind not in MOTION_COMMANDS:
             return
-        if cmd.command_id in self.commands:
+        if not self._planner_ok(cmd.publisher):
+            self._refuse("unknown_commander", f"command {cmd.command_id} from {cmd.publisher}: not the planner of "
+                         f"robot {self.node.bus.robot_id}")
+            return
+        prev = self.commands.get(cmd.command_id)
+        if prev is not None and prev.publisher == cmd.publisher and prev.kind == cmd.kind:
+            log.debug("command %d sent again by %s", cmd.command_id, cmd.publisher)  # unanswered: sent again
+            return
+        if prev is not None:
             self._refuse("reused_command", f"command {cmd.command_id} from {cmd.publisher}: the id was issued "
                          "before")
             return
         self.commands[cmd.command_id] = cmd
-        self._pump()
+        self._dirty = True
+        if pump:
+            self._pump()
 
     def _on_planner_status(self, key: str, st: NodeStatus) -> None:
         if st.phase != EDGES_PHASE:
             return
+        if self._take_edges(st):
+            self.publish_graph()
+            self._pump()
+
+    def _take_edges(self, st: NodeStatus) -> bool:
+        """The planner's edge statement into the edge sets; False (counted) if it does not parse."""
         try:
             connected, failed = parse_pairs(st.info.get("connected")), parse_pairs(st.info.get("failed"))
             seq = int(st.info.get("edges_seq", -1))
         except (QueryError, TypeError, ValueError) as e:
             self._refuse("bad_edges", f"edge statement from {st.publisher}: {e}")
-            return
+            return False
         if connected is not None:
             self.connected = connected
         if failed is not None:
             self.failed = failed
         self.edges_seq = max(self.edges_seq, seq)
-        self.publish_graph()
-        self._pump()
+        self._dirty = True
+        return True
 
     def _refuse(self, reason: str, text: str) -> None:
         c = self.node.counters
@@ -214,7 +243,16 @@ class EstimatorNode:
             self._odometry_sources[publisher] = ok
         return ok
 
-    def _on_odometry(self, key: str, odo: Odometry) -> None:
+    def _planner_ok(self, publisher: str) -> bool:
+        """Commands come from the planner that claimed the robot id, when one did (as `_driver_ok`)."""
+        ok = self._command_sources.get(publisher)
+        if ok is None:
+            claimed = {i.split("-", 1)[-1] for i in self.node.bus.instances("planner", timeout_s=0.5)}
+            ok = not claimed or publisher in claimed
+            self._command_sources[publisher] = ok
+        return ok
+
+    def _on_odometry(self, key: str, odo: Odometry, pump: bool = True) -> None:
         if not self._driver_ok(odo.publisher):
             self._refuse("unknown_driver", f"odometry X({odo.from_index}) from {odo.publisher}: not the driver "
                          f"of robot {self.node.bus.robot_id}")
@@ -233,15 +271,17 @@ class EstimatorNode:
                          f"{odo.command_id} was never issued on cmd")
             return
         self.pending_odo[odo.from_index] = (odo, time.monotonic())
-        self._pump()
+        if pump:
+            self._pump()
 
-    def _on_measurement(self, key: str, msg: MeasurementMsg) -> None:
+    def _on_measurement(self, key: str, msg: MeasurementMsg, pump: bool = True) -> None:
         if key not in self.measurement_keys:
             self._refuse("unknown_source", f"{type(msg.measurement).__name__} on {key} from {msg.publisher}: not a "
                          f"measurement source ({', '.join(sorted(self.measurement_keys))})")
             return
         self.pending_meas.append((msg, time.monotonic()))
-        self._pump()
+        if pump:
+            self._pump()
 
     def _apply(self, m: Any, source_stamp_ns: int, publish: bool = True) -> None:
         try:
@@ -298,6 +338,7 @@ class EstimatorNode:
         while progress:
             progress = self._pump_measurements(now)
             progress = self._pump_odometry(now) or progress
+        self.checkpoint()
         self._answer_pending(now)
 
     def _pump_measurements(self, now: float) -> bool:
@@ -313,7 +354,7 @@ class EstimatorNode:
             self.pending_meas.popleft()
             self._apply(msg.measurement, msg.stamp_ns)
             self.processed_seq[msg.publisher] = msg.seq
-            done = True
+            self._dirty = done = True
         return done
 
     def _pump_odometry(self, now: float) -> bool:
@@ -326,6 +367,7 @@ class EstimatorNode:
                         log.warning("odometry X(%d)..X(%d) never arrived; continuing from X(%d)",
                                     self.next_odo_index, first - 1, first)
                         self.next_odo_index = first
+                        self._dirty = True
                         continue
                 break
             odo, t_arr = self.pending_odo[self.next_odo_index]
@@ -345,6 +387,8 @@ class EstimatorNode:
                 log.warning("odometry for command %d applied without its barrier", odo.command_id)
             del self.pending_odo[self.next_odo_index]
             self.used_commands.add(odo.command_id)
+            self._used_since.append(odo.command_id)
+            self._dirty = True
             if odo.kidnapped:
                 log.info("robot relocated after X(%d): X(%d) starts unconnected", odo.from_index, odo.from_index + 1)
             else:

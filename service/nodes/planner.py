@@ -9,6 +9,10 @@ barrier (this publisher's last measurement seq) so the answer includes what
 was just added. The mission logic itself (`service.mission.mission`) is the
 same code that runs in-process on `LocalMissionContext`.
 
+A restarted planner (`--resume LOG`, `service.nodes.planner_resume`) takes up the logged mission state:
+command ids, pose index, images and travel go on from the log, and the scripted excursion skips what is
+done (anchor, moves, declared targets, the return) instead of starting a new mission.
+
 After the mission the node keeps serving `visnav/<robot>/goto?target=ID`
 (slide 36, `navigate_to`): the answer is a `GotoResult` (success, target path,
 final estimated pose), also published on `goto/result` so the log has it.
@@ -47,14 +51,21 @@ from service.messages import (
     TargetRegistration,
     decode,
 )
+from service.mission.errors import MissionError
 from service.nodes.estimator import EDGES_PHASE, format_pairs
 
 log = logging.getLogger(__name__)
 
-ASK_RETRIES = 20
+WAIT_TOTAL_S = 60.0
 ASK_BACKOFF_S = 0.2
 ASK_BACKOFF_MAX_S = 2.0
-"""An unanswered estimator query is retried up to ASK_RETRIES times, waiting 0.2, 0.4, ... at most 2 s."""
+"""An unanswered estimator query is retried for up to WAIT_TOTAL_S, waiting 0.2, 0.4, ... at most 2 s between
+tries; an unanswered driver command is sent again (same id) every reply timeout for up to WAIT_TOTAL_S (time
+for a crashed node to be restarted)."""
+
+
+RESUME_FULL_UNSUPPORTED = ("a restarted planner resumes the scripted mission only; the full mission cannot be taken "
+                           "up from a log yet (run it again, or --mission scripted)")
 
 
 def _jsonable(v: Any) -> Any:
@@ -117,6 +128,14 @@ class BusMissionContext:
                 raise BusError(f"no driver answered {SETUP_QUERYABLE} within {self.timeout_s} s")
             time.sleep(0.1)
 
+    def resume(self, st) -> None:
+        """Go on from an earlier planner's state (`PlannerResume`): ids after its last, its pose and counts."""
+        self._ids = itertools.count(st.last_command_id + 1)
+        self._k = st.pose_index
+        self._edges_seq = st.edges_seq
+        self.images_taken = st.images_taken
+        self.travel_m = st.travel_m
+
     def _on_reply(self, key: str, msg) -> None:
         with self._wlock:
             w = self._waiters.get(msg.command_id)
@@ -125,19 +144,28 @@ class BusMissionContext:
             w[0].set()
 
     def _command(self, kind: CommandKind, beta_rad: float = 0.0, dist_m: float = 0.0, **pose: float):
+        """Send a command and wait for the driver's reply with its id. Unanswered, the same command (same id:
+        the driver answers a repeated id from its record instead of moving again) is sent again every
+        reply timeout, each wait logged, for up to `WAIT_TOTAL_S`; then `BusError`."""
         cid = next(self._ids)
         w = [threading.Event(), None]
         with self._wlock:
             self._waiters[cid] = w
-        self._cmd.send(Command, command_id=cid, kind=kind, beta_rad=float(beta_rad), dist_m=float(dist_m),
-                       meas_seq=self._meas.last_seq, **pose)
-        if not w[0].wait(self.timeout_s):
+        meas_seq = self._meas.last_seq
+        deadline = time.monotonic() + max(WAIT_TOTAL_S, self.timeout_s)
+        try:
+            while True:
+                self._cmd.send(Command, command_id=cid, kind=kind, beta_rad=float(beta_rad), dist_m=float(dist_m),
+                               meas_seq=meas_seq, **pose)
+                if w[0].wait(min(self.timeout_s, max(0.0, deadline - time.monotonic()))):
+                    return w[1]
+                if time.monotonic() >= deadline:
+                    raise BusError(f"driver did not answer {kind.value} command {cid} within "
+                                   f"{max(WAIT_TOTAL_S, self.timeout_s):.0f} s")
+                log.warning("waiting for the driver (%s command %d): sending it again", kind.value, cid)
+        finally:
             with self._wlock:
                 self._waiters.pop(cid, None)
-            raise BusError(f"driver did not answer {kind.value} command {cid} within {self.timeout_s} s")
-        with self._wlock:
-            self._waiters.pop(cid, None)
-        return w[1]
 
     # ------------------------------------------------------------- protocol
     @property
@@ -170,19 +198,22 @@ class BusMissionContext:
     def _ask(self, suffix: str, params: dict[str, Any]) -> dict:
         """One estimator query with this publisher's barrier. No answer (the estimator restarting, a link
         coming back) is retried with a bounded backoff, each wait logged with what it waits for; after
-        `ASK_RETRIES` the mission stops with `BusError`. An error reply is not retried."""
+        `WAIT_TOTAL_S` the mission stops with `BusError`. An error reply is not retried."""
         what = ";".join(f"{k}={v}" for k, v in params.items()) or "all"
-        for attempt in range(1, ASK_RETRIES + 1):
+        deadline = time.monotonic() + WAIT_TOTAL_S
+        attempt = 0
+        while True:
+            attempt += 1
             replies = self.node.bus.query(suffix, {**params, **self._barrier()}, timeout_s=self.timeout_s)
             if replies:
                 return json.loads(replies[0])
-            if attempt == ASK_RETRIES:
+            left_s = deadline - time.monotonic()
+            if left_s <= 0:
                 break
-            delay_s = min(ASK_BACKOFF_MAX_S, ASK_BACKOFF_S * 2 ** (attempt - 1))
-            log.warning("waiting for the estimator (%s %s), retry %d/%d in %.1f s", suffix, what, attempt,
-                        ASK_RETRIES, delay_s)
+            delay_s = min(ASK_BACKOFF_MAX_S, ASK_BACKOFF_S * 2 ** min(attempt - 1, 8), left_s)
+            log.warning("waiting for the estimator (%s %s), try %d, %.0f s left", suffix, what, attempt, left_s)
             time.sleep(delay_s)
-        raise BusError(f"no estimator answered {suffix} ({what}) after {ASK_RETRIES} tries")
+        raise BusError(f"no estimator answered {suffix} ({what}) within {WAIT_TOTAL_S:.0f} s ({attempt} tries)")
 
     def estimate(self, key: NodeKey):
         r = self._ask(ESTIMATE_QUERYABLE, {"key": str(key)})
@@ -230,27 +261,42 @@ class BusMissionContext:
 
 
 # ------------------------------------------------------------------ missions
-def scripted_excursion(ctx) -> dict:
+SCRIPTED_LEGS = ((0.0, 0.5), (math.pi / 2, 0.5), (math.pi / 2, 0.5), (math.pi / 2, 0.5))
+"""The excursion's square loop (beta rad, distance m); leg i ends at X(i+1)."""
+SCRIPTED_DECLARE = {0: 1, 2: 2}
+"""After leg i the robot declares target SCRIPTED_DECLARE[i] where it stands."""
+
+
+def scripted_excursion(ctx, resume=None) -> dict:
     """A thin stand-in mission that exercises every path of the pipeline in a few seconds: anchor X0 = R,
     drive a square loop taking images, state two synthetic 'target reached' coincidences (targets 1 and 2
     at the poses where they are declared) and the back-at-reference coincidence, ask for the graph.
-    The coincidences are synthetic (no vision): this checks the plumbing, not the estimates."""
+    The coincidences are synthetic (no vision): this checks the plumbing, not the estimates.
+    `resume` (a `PlannerResume`): what an earlier planner did is not done again (the legs up to its pose
+    index, its declarations, its anchor and return); the mission goes on from there."""
     cov = np.diag([1e-6, 1e-6, 1e-7])
-    ctx.progress("start", mission="scripted")
-    ctx.add(PoseCoincidence(ctx.pose_key, REFERENCE, 0.0, 0.0, 0.0, cov))
-    ctx.capture()
-    declared = {}
-    tcov = np.diag([4e-4, 4e-4, 1e-4])
-    for i, (beta, d) in enumerate([(0.0, 0.5), (math.pi / 2, 0.5), (math.pi / 2, 0.5), (math.pi / 2, 0.5)]):
-        ctx.move(beta, d)
+    done_k = resume.pose_index if resume is not None else 0
+    declared = {tid: robot(k) for tid, k in resume.targets_declared.items()} if resume is not None else {}
+    ctx.progress("start", mission="scripted", resumed_at=done_k if resume is not None else -1)
+    if resume is None or not resume.anchored:
+        ctx.add(PoseCoincidence(ctx.pose_key, REFERENCE, 0.0, 0.0, 0.0, cov))
+    if done_k == 0:
         ctx.capture()
-        if i in (0, 2):
-            tid = 1 + len(declared)
+    tcov = np.diag([4e-4, 4e-4, 1e-4])
+    for i, (beta, d) in enumerate(SCRIPTED_LEGS):
+        if done_k < i + 1:
+            ctx.move(beta, d)
+        if done_k <= i + 1:
+            ctx.capture()
+        tid = SCRIPTED_DECLARE.get(i)
+        if tid is not None and tid not in declared:
             ctx.add(PoseCoincidence(ctx.pose_key, target(tid), 0.0, 0.0, 0.0, tcov))
             declared[tid] = ctx.pose_key
         ctx.progress("excursion", step=i, images_taken=ctx.images_taken)
-    ctx.move(math.pi / 2, 0.0)
-    ctx.add(PoseCoincidence(ctx.pose_key, REFERENCE, 0.0, 0.0, 0.0, np.diag([1e-3, 1e-3, 1e-3])))
+    if done_k < len(SCRIPTED_LEGS) + 1:
+        ctx.move(math.pi / 2, 0.0)
+    if resume is None or not resume.returned_to_reference:
+        ctx.add(PoseCoincidence(ctx.pose_key, REFERENCE, 0.0, 0.0, 0.0, np.diag([1e-3, 1e-3, 1e-3])))
     graph = ctx.target_graph({(1, 2)}, set())
     ctx.progress("done", targets_found=len(declared), images_taken=ctx.images_taken)
     return {"graph": graph, "targets": sorted(declared), "images_taken": ctx.images_taken,
@@ -262,7 +308,7 @@ class PlannerNode:
 
     def __init__(self, node: NodeBus, timeout_s: float = 10.0, on_progress: Callable[[str, dict], None] | None = None,
                  wait_for: tuple[str, ...] = ("driver", "estimator"), calibrate_tilt: bool = False,
-                 camera_calibration: str = ""):
+                 camera_calibration: str = "", resume_log: str | None = None):
         self.node = node
         self.calibrate_tilt = calibrate_tilt
         self.camera_calibration = camera_calibration
@@ -271,6 +317,13 @@ class PlannerNode:
         if wait_for and not node.bus.wait_alive(set(wait_for), timeout_s):
             raise BusError(f"nodes {sorted(set(wait_for) - node.bus.alive())} are not up after {timeout_s} s")
         self.ctx = BusMissionContext(node, timeout_s, on_progress)
+        self.resumed = None
+        if resume_log:
+            from service.nodes.planner_resume import planner_state_from_log
+
+            self.resumed = planner_state_from_log(resume_log)
+            self.ctx.resume(self.resumed)
+            log.info("planner resumed from %s: %s", resume_log, self.resumed.summary())
         self.mission_result = None
         self.mission_config = None
         self.room = None
@@ -285,8 +338,10 @@ class PlannerNode:
             if self.levels_camera and self.tilt_calibration is None:
                 self.calibrate()
             if mission == "scripted":
-                self.mission_result = scripted_excursion(self.ctx)
+                self.mission_result = scripted_excursion(self.ctx, self.resumed)
                 return self.mission_result
+            if self.resumed is not None:
+                raise MissionError(RESUME_FULL_UNSUPPORTED)
             from service.mission.mission import MissionConfig, run_mission
 
             self.mission_config = mission_config or MissionConfig()

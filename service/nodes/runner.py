@@ -117,11 +117,11 @@ def _start(nodes: Nodes, config: ServiceConfig, names: tuple[str, ...], log_path
         nodes.robot = robot or make_sim_robot(config.sim.world, config.sim.camera, config.sim.seed)
         nodes.driver = DriverNode(bus.node("driver"), nodes.robot,
                                   image_format=ImageFormat(config.planner.image_format),
-                                  jpeg_quality=config.planner.jpeg_quality)
+                                  jpeg_quality=config.planner.jpeg_quality, resume_log=resume_log)
     if "planner" in names:
         nodes.planner = PlannerNode(bus.node("planner"), config.planner.reply_timeout_s, on_progress,
                                     calibrate_tilt=config.planner.calibrate_tilt,
-                                    camera_calibration=config.planner.camera_calibration)
+                                    camera_calibration=config.planner.camera_calibration, resume_log=resume_log)
     return nodes
 
 
@@ -143,9 +143,12 @@ def node_main(name: str, config_dict: dict, log_path: str | None = None, resume_
     ("full", "scripted" or "none") first, writes a summary to `result_path`, then serves `goto`.
     A signal during start-up or the mission raises `service.signals.MissionInterrupted` (the nodes closed,
     the log finished); once serving, a signal ends the node normally (returns 0)."""
+    from service.log_segments import next_segment
     from service.signals import interrupt_on_signals
 
     config = config_from_dict(config_dict) if isinstance(config_dict, dict) else config_dict
+    if name == "recorder" and log_path:  # a restarted recorder starts a new segment, never overwrites
+        log_path = str(next_segment(log_path))
     nodes = Nodes(Bus(config.robot_id, config.bus))
     serving = False
     with interrupt_on_signals() as interrupts:

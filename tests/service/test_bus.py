@@ -406,10 +406,26 @@ def test_planner_queries_retry_with_backoff_until_the_estimator_is_back(bus, cap
             ans = ctx._ask("estimate", {"key": "r0"})
         assert ans["found"]
         waits = [r.getMessage() for r in caplog.records if r.getMessage().startswith("waiting for the estimator")]
-        assert waits and waits[0].startswith("waiting for the estimator (estimate key=r0), retry 1/20")
+        assert waits and waits[0].startswith("waiting for the estimator (estimate key=r0), try 1, ")
     finally:
         later.join()
         box["est"].close()
+
+
+def test_planner_waits_for_the_estimator_a_bounded_time(bus, monkeypatch):
+    from service.bus import BusError
+    from service.nodes import planner
+    from service.nodes.planner import BusMissionContext
+
+    monkeypatch.setattr(planner, "WAIT_TOTAL_S", 1.0)
+    ctx = BusMissionContext.__new__(BusMissionContext)
+    ctx.node, ctx.timeout_s = bus.node("planner"), 0.3
+    ctx._meas = ctx.node.publisher("meas/mission")
+    ctx._k = 0
+    t0 = time.monotonic()
+    with pytest.raises(BusError, match=r"no estimator answered estimate \(key=r0\) within 1 s"):
+        ctx._ask("estimate", {"key": "r0"})
+    assert 1.0 <= time.monotonic() - t0 < 4.0
 
 
 def test_the_driver_obeys_only_the_planner_that_claimed_the_robot(bus):

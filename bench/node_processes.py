@@ -1,0 +1,146 @@
+"""The service as the documented separate processes, for crash and restart runs.
+
+Each node is `visnav node NAME ... --connect HUB` (`python -m service.cli node`), the command
+docs/deployment.md gives; the hub is this process's bus, listening on a free loopback port (the router's
+place on the robot: killing a node never takes the bus down). A node is killed (`kill(name, SIGKILL)`) and
+started again with the same command plus `--resume LOG` (the recorder: the same command, it writes the next
+segment). The planner's progress (`status/planner`) is watched here, so a fault can be timed on it.
+"""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+START_ORDER = ("recorder", "driver", "estimator")
+"""Started first, in this order; the planner (it waits for the driver and the estimator) then."""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class NodeProcesses:
+    """Recorder, driver, estimator and planner processes on one robot id around a hub on loopback."""
+
+    def __init__(self, run_dir: Path, seed: int = 0, world: str = "small", mission: str = "scripted",
+                 robot_id: str = "r1", config_text: str = ""):
+        from service.bus import Bus
+        from service.config import BusSettings
+        from service.messages import NodeStatus
+
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.seed, self.world, self.mission, self.robot_id = seed, world, mission, robot_id
+        self.log_path = self.run_dir / "run.mcap"
+        self.result_path = self.run_dir / "planner.json"
+        self.config_path = self.run_dir / "visnav.toml"
+        self.config_path.write_text(config_text)
+        self.hub_endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.hub = Bus(robot_id, BusSettings(listen=(self.hub_endpoint,)))
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.starts: dict[str, int] = {}
+        self.progress: list[tuple[float, str, dict]] = []
+        self._lock = threading.Lock()
+        self.hub.node("bench").subscribe("status/planner", self._on_planner, NodeStatus)
+
+    def _on_planner(self, key: str, st) -> None:
+        with self._lock:
+            self.progress.append((time.monotonic(), st.phase, dict(st.info)))
+
+    def command(self, name: str, resume: bool = False) -> list[str]:
+        """The documented command for `name` (with `--resume LOG` for a restart of a stateful node)."""
+        cmd = [sys.executable, "-m", "service.cli", "node", name, "--connect", self.hub_endpoint, "--robot",
+               self.robot_id, "--config", str(self.config_path), "--world", self.world, "--seed", str(self.seed)]
+        if name == "recorder":
+            cmd += ["--log", str(self.log_path)]
+        if name == "planner":
+            cmd += ["--mission", self.mission, "--result", str(self.result_path)]
+        if resume and name != "recorder":
+            cmd += ["--resume", str(self.log_path)]
+        return cmd
+
+    def start(self, name: str, resume: bool = False) -> subprocess.Popen:
+        n = self.starts.get(name, 0)
+        self.starts[name] = n + 1
+        err = open(self.run_dir / f"{name}.{n}.stderr", "w")
+        p = subprocess.Popen(self.command(name, resume), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
+        err.close()
+        self.procs[name] = p
+        return p
+
+    def wait_up(self, names: set[str], timeout_s: float = 60.0) -> bool:
+        """The claimed nodes in `names` visible on the bus (the recorder: its log file exists)."""
+        deadline = time.monotonic() + timeout_s
+        claimed = set(names) - {"recorder"}
+        while time.monotonic() < deadline:
+            for name in names:
+                p = self.procs.get(name)
+                if p is not None and p.poll() is not None:
+                    raise RuntimeError(f"node {name} exited with code {p.returncode}: {self.stderr_tail(name)}")
+            rec_ok = "recorder" not in names or self.log_path.exists()
+            if rec_ok and (not claimed or claimed <= self.hub.alive()):
+                return True
+            time.sleep(0.2)
+        return False
+
+    def start_all(self) -> None:
+        for name in START_ORDER:
+            self.start(name)
+        if not self.wait_up(set(START_ORDER)):
+            raise RuntimeError("nodes did not come up within 60 s")
+        time.sleep(0.5)  # the recorder's subscription reaches every node before the planner speaks
+        self.start("planner")
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> float:
+        """Send `sig` to the node's process and wait for it to end; returns the time of the signal (unix s)."""
+        p = self.procs[name]
+        t = time.time()
+        p.send_signal(sig)
+        try:
+            p.wait(15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5)
+        return t
+
+    def wait_result(self, timeout_s: float) -> bool:
+        """The planner's mission summary written (False: the planner ended without one, or timeout)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.result_path.exists():
+                return True
+            p = self.procs.get("planner")
+            if p is not None and p.poll() is not None and not self.result_path.exists():
+                return False
+            time.sleep(0.2)
+        return False
+
+    def stderr_tail(self, name: str, lines: int = 3) -> str:
+        n = self.starts.get(name, 1) - 1
+        path = self.run_dir / f"{name}.{n}.stderr"
+        text = path.read_text(errors="replace").strip().splitlines() if path.exists() else []
+        return " | ".join(text[-lines:])
+
+    def close(self) -> None:
+        """SIGTERM to every node still running (planner first, recorder last: its log is finished), then the hub."""
+        try:
+            for name in ("planner", "driver", "estimator", "recorder"):
+                p = self.procs.get(name)
+                if p is not None and p.poll() is None:
+                    p.send_signal(signal.SIGTERM)
+                    try:
+                        p.wait(15)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+                        p.wait(5)
+        finally:
+            self.hub.close()
