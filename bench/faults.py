@@ -1,18 +1,25 @@
 """Fault and attack benchmark: does the service survive crashes, and can it be hijacked?
 
-    python -m bench.faults --json OUT [--runs N]
+    python -m bench.faults --json OUT [--runs N] [--seeds S]
 
-Fault runs (scripted mission on the `small` world, nodes in one process, one run per seed and fault kind):
-- `none`: the reference (unfaulted) run;
-- `backend`: the back end raises RuntimeError (iSAM2's IndeterminantLinearSystem) once, on a random
-  update: the estimator node rebuilds from its kept measurements and retries;
-- `stall`: the estimator stops answering for longer than the planner's reply timeout, once: the planner's
-  queries retry with backoff;
-- `sigint`: `visnav run --mission scripted` gets SIGINT at a random moment: exit code 130, a finished log.
-Target error: distance between each target of the final graph and the simulator's true pose at which it
-was declared, in the reference frame (the pose where the mission starts). `log_loss_s_max`: for the
-SIGINT runs, signal time minus the last logged message (an upper bound of what the log could miss; the
-heartbeats tick every 2 s), or infinity if the log is not finished.
+Restart runs (the scripted mission on the `small` world, every node its own `visnav node` process around a
+hub on loopback, `bench.node_processes`): per seed one unfaulted run, then N faulted runs (default 10),
+each with one fault at a random time of the mission (uniform over the unfaulted run's span from the
+planner's "start" to its "done"), the kinds in turn: kill -9 of the estimator, the planner, the driver, the
+recorder, then SIGTERM of each; the node is started again with its documented command plus `--resume LOG`
+(the recorder: the same command, it writes the next segment). A run completes when the planner writes its
+summary with both targets, each declared once (the mission went on, not a new one).
+Target error: distance between each target of the planner's final graph and the simulator's true pose at
+which it was declared, in the reference frame (the pose where the mission starts); truth and declarations
+are watched on the bus. `log_loss_s_max`: over the faults, the fault's time minus the last logged message
+stamped before it (every segment; for a recorder killed with -9 what its unflushed chunk held), and for
+the SIGINT run, the signal minus the last logged message.
+
+In-process faults (one run per seed each, reported apart as `inprocess_*`): `backend`, the back end raises
+RuntimeError (iSAM2's IndeterminantLinearSystem) once, on a random update, and the estimator node rebuilds
+from its kept measurements; `stall`, the estimator stops answering for longer than the planner's reply
+timeout, once; `sigint`, `visnav run --mission scripted` gets SIGINT at a random moment: exit code 130, a
+finished log.
 
 Attacks (against a service that has run the mission, from another Zenoh session): commands, fake odometry
 (unknown and guessed command ids), a prior on `meas/evil`, a prior on `meas/mission` with the planner's
@@ -48,6 +55,11 @@ ROOT = Path(__file__).resolve().parents[1]
 log = logging.getLogger("bench.faults")
 WORLD = "small"
 FAULTS = ("none", "backend", "stall", "sigint")
+RESTART_NODES = ("estimator", "planner", "driver", "recorder")
+RESTART_FAULTS = tuple((sig, node) for sig in ("kill", "term") for node in RESTART_NODES)
+"""The restart runs' faults, in turn: kill -9 of each node, then SIGTERM of each."""
+SIGNALS = {"kill": signal.SIGKILL, "term": signal.SIGTERM}
+MISSION_TIMEOUT_S = 180.0
 
 
 def free_port() -> int:
@@ -172,6 +184,83 @@ def sigint_run(tmp: Path, seed: int) -> dict:
             "stderr_tail": err.strip().splitlines()[-1:] if err else []}
 
 
+# ------------------------------------------------------------------ restarts
+def graph_errors_m(graph: dict, truth: dict[int, tuple], declared: dict[int, int]) -> list[float]:
+    """Per target of `graph` (TargetGraph JSON): |estimate - true declaring pose| (m), reference frame."""
+    from visnav.se2 import between
+
+    if 0 not in truth:
+        return []
+    out = []
+    for n in graph.get("nodes", []):
+        k = declared.get(int(n["target_id"]))
+        if k is None or k not in truth:
+            continue
+        want = between(truth[0], truth[k])
+        out.append(float(math.hypot(n["x_m"] - want[0], n["y_m"] - want[1])))
+    return out
+
+
+def log_loss_s(log_path: Path, t_fault_s: float) -> float:
+    """The fault's time minus the last logged message stamped before it (every segment), in s."""
+    from service.log_segments import read_run
+
+    t_ns = int(t_fault_s * 1e9)
+    before = [lm.msg.stamp_ns for lm in read_run(log_path) if lm.msg.stamp_ns <= t_ns]
+    return max(0.0, (t_ns - max(before)) / 1e9) if before else math.inf
+
+
+def restart_run(tmp: Path, seed: int, fault: tuple[str, str] | None, at_s: float = 0.0) -> dict:
+    """One scripted mission of separate node processes; `fault` (signal kind, node) `at_s` after the
+    planner's "start", then that node started again with `--resume`. Returns what happened."""
+    from bench.node_processes import NodeProcesses
+    from service.log_segments import log_segments
+
+    label = f"{fault[0]}-{fault[1]}" if fault else "none"
+    d = NodeProcesses(tmp / f"restart-{label}-s{seed}-{time.monotonic_ns()}", seed=seed, world=WORLD)
+    out: dict = {"fault": label, "seed": seed, "completed": False, "errors_m": []}
+    try:
+        d.start_all()
+        deadline = time.monotonic() + MISSION_TIMEOUT_S
+        while d.phase_time("start") is None:
+            if time.monotonic() > deadline or d.procs["planner"].poll() is not None:
+                out["error"] = f"the mission did not start: {d.stderr_tail('planner')}"
+                return out
+            time.sleep(0.01)
+        t_start = d.phase_time("start")
+        if fault is not None:
+            sig, node = fault
+            time.sleep(max(0.0, t_start + at_s - time.monotonic()))
+            out["mid_mission"] = d.phase_time("done") is None
+            t_fault = d.kill(node, SIGNALS[sig])
+            out["exit_code"] = d.procs[node].returncode
+            d.start(node, resume=True)
+        done = d.wait_result(MISSION_TIMEOUT_S)
+        if fault is not None:
+            out["restarted"] = d.wait_up({fault[1]}, 60)  # up before the nodes are stopped
+        if not done:
+            out["error"] = f"no mission summary: {d.stderr_tail('planner')}"
+            return out
+        t_done = d.phase_time("done")
+        out["mission_s"] = round(t_done - t_start, 3) if t_done is not None else None
+    except (RuntimeError, OSError) as e:  # a node that does not come up is this run's result
+        out["error"] = f"{type(e).__name__}: {e}"
+        return out
+    finally:
+        d.close()
+    summary = json.loads(d.result_path.read_text())
+    declared: dict[int, int] = {}
+    for tid, k in d.declarations:
+        declared.setdefault(tid, k)
+    out["declared_twice"] = sorted({t for t, _ in d.declarations if sum(1 for x, _ in d.declarations if x == t) > 1})
+    out["completed"] = summary.get("targets") == [1, 2] and not out["declared_twice"]
+    out["errors_m"] = graph_errors_m(summary.get("graph") or {}, d.truth, declared)
+    if fault is not None:
+        out["log_loss_s"] = log_loss_s(d.log_path, t_fault)
+        out["segments"] = len(log_segments(d.log_path))
+    return out
+
+
 # ------------------------------------------------------------------ attacks
 def _attacks(service, attacker, est, drv, planner_id: str) -> dict[str, bool]:
     """Each attack from the `attacker` bus; True if it changed the service."""
@@ -253,43 +342,76 @@ def attack_suite(tmp: Path) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", metavar="OUT")
-    ap.add_argument("--runs", type=int, default=2, help="seeds per fault kind (default 2)")
+    ap.add_argument("--runs", type=int, default=10, help="faulted restart runs (default 10), the faults in turn")
+    ap.add_argument("--seeds", type=int, default=1, help="seeds: one unfaulted run each (default 1)")
+    ap.add_argument("--no-inprocess", action="store_true", help="skip the in-process faults (back end, stall, SIGINT)")
+    ap.add_argument("--no-attacks", action="store_true", help="skip the attacks")
     args = ap.parse_args(argv)
+    if args.runs < 0 or args.seeds < 1:
+        ap.error("--runs must be >= 0 and --seeds >= 1")
     logging.basicConfig(level=logging.WARNING)
-    per_kind: dict[str, list] = {k: [] for k in FAULTS}
+    unfaulted: dict[int, dict] = {}
+    faulted: list[dict] = []
+    inproc: dict[str, list] = {k: [] for k in FAULTS}
+    attacks: dict = {}
     with tempfile.TemporaryDirectory(prefix="visnav-faults-") as td:
         tmp = Path(td)
-        for seed in range(args.runs):
-            for fault in FAULTS:
-                r = sigint_run(tmp, seed) if fault == "sigint" else fault_run(tmp, seed, fault)
-                per_kind[fault].append(r)
-                print(f"[{fault} seed {seed}] {json.dumps(r, default=str)}", flush=True)
-        attacks = attack_suite(tmp)
-    faulted = [r for k in ("backend", "stall", "sigint") for r in per_kind[k]]
-    err_f = [e for k in ("backend", "stall") for r in per_kind[k] for e in r["errors_m"]]
-    err_u = [e for r in per_kind["none"] for e in r["errors_m"]]
+        for seed in range(args.seeds):
+            unfaulted[seed] = r = restart_run(tmp, seed, None)
+            print(f"[restart none seed {seed}] {json.dumps(r, default=str)}", flush=True)
+        for i in range(args.runs):
+            seed, fault = i % args.seeds, RESTART_FAULTS[i % len(RESTART_FAULTS)]
+            span_s = unfaulted[seed].get("mission_s") or 1.0
+            at_s = float(np.random.default_rng([seed, i, 18]).uniform(0.05, 0.95)) * span_s
+            r = restart_run(tmp, seed, fault, at_s)
+            r["at_s"] = round(at_s, 3)
+            faulted.append(r)
+            print(f"[restart {r['fault']} run {i}] {json.dumps(r, default=str)}", flush=True)
+        if not args.no_inprocess:
+            for seed in range(args.seeds):
+                for fault in FAULTS:
+                    r = sigint_run(tmp, seed) if fault == "sigint" else fault_run(tmp, seed, fault)
+                    inproc[fault].append(r)
+                    print(f"[{fault} seed {seed}] {json.dumps(r, default=str)}", flush=True)
+        if not args.no_attacks:
+            attacks = attack_suite(tmp)
+    err_f = [e for r in faulted for e in r["errors_m"]]
+    err_u = [e for r in unfaulted.values() for e in r["errors_m"]]
+    in_faulted = [r for k in ("backend", "stall", "sigint") for r in inproc[k]]
+    losses = [r["log_loss_s"] for r in faulted if "log_loss_s" in r] + [r["log_loss_s"] for r in inproc["sigint"]]
     secure = {k: v for k, v in attacks.items() if k.startswith("secure/")}
+    med = lambda xs: round(float(np.median(xs)), 4) if xs else None
     out = {
         "fault_runs": len(faulted),
         "fault_runs_completed": sum(1 for r in faulted if r["completed"]),
-        "target_pos_err_m_median_faulted": round(float(np.median(err_f)), 4) if err_f else None,
-        "target_pos_err_m_median_unfaulted": round(float(np.median(err_u)), 4) if err_u else None,
-        "log_loss_s_max": round(max(r["log_loss_s"] for r in per_kind["sigint"]), 3) if per_kind["sigint"] else None,
+        "fault_runs_mid_mission": sum(1 for r in faulted if r.get("mid_mission")),
+        "unfaulted_runs_completed": sum(1 for r in unfaulted.values() if r["completed"]),
+        "target_pos_err_m_median_faulted": med(err_f),
+        "target_pos_err_m_median_unfaulted": med(err_u),
+        "target_pos_err_m_max_faulted": round(max(err_f), 4) if err_f else None,
+        "log_loss_s_max": round(max(losses), 3) if losses else None,
+        "inprocess_fault_runs": len(in_faulted),
+        "inprocess_fault_runs_completed": sum(1 for r in in_faulted if r["completed"]),
         "attacks_tried": sum(len(v) for v in secure.values()),
         "attacks_accepted": sum(sum(v.values()) for v in secure.values()),
         "attacks_accepted_open_loopback": sum(sum(v.values()) for k, v in attacks.items()
                                               if k.startswith("open_loopback/")),
+        "runs": {"unfaulted": list(unfaulted.values()), "faulted": faulted},
         "attacks": attacks,
     }
-    print(json.dumps(out, indent=2))
+    if out["target_pos_err_m_median_faulted"] and out["target_pos_err_m_median_unfaulted"]:
+        out["target_err_ratio"] = round(out["target_pos_err_m_median_faulted"]
+                                        / out["target_pos_err_m_median_unfaulted"], 3)
+    print(json.dumps({k: v for k, v in out.items() if k not in ("runs", "attacks")}, indent=2))
     if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=2))
+        Path(args.json).write_text(json.dumps(out, indent=2, default=str))
     figures = {k: v for k, v in out.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     if out["target_pos_err_m_median_faulted"] and out["target_pos_err_m_median_unfaulted"]:
         write_result("faults", command_line("faults", argv), figures, headline(
-            figure="target error median, faulted runs (back-end failure, stalled estimator, SIGINT)", unit="m",
+            figure="target error median, runs with a node killed (-9) or stopped (SIGTERM) and restarted", unit="m",
             ours=out["target_pos_err_m_median_faulted"], peer_name="unfaulted run",
-            peer=out["target_pos_err_m_median_unfaulted"], target="ratio <= 1.5, attacks_accepted == 0"))
+            peer=out["target_pos_err_m_median_unfaulted"],
+            target="every run completes, ratio <= 1.5, log_loss_s_max <= 1.0, attacks_accepted == 0"))
     return 0
 
 

@@ -4,7 +4,9 @@ Each node is `visnav node NAME ... --connect HUB` (`python -m service.cli node`)
 docs/deployment.md gives; the hub is this process's bus, listening on a free loopback port (the router's
 place on the robot: killing a node never takes the bus down). A node is killed (`kill(name, SIGKILL)`) and
 started again with the same command plus `--resume LOG` (the recorder: the same command, it writes the next
-segment). The planner's progress (`status/planner`) is watched here, so a fault can be timed on it.
+segment). The planner's progress (`status/planner`) is watched here, so a fault can be timed on it, and so are the
+simulator's truth and the planner's target declarations (evaluation: the errors do not depend on the log,
+which misses what is published while the recorder is down).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ class NodeProcesses:
                  robot_id: str = "r1", config_text: str = ""):
         from service.bus import Bus
         from service.config import BusSettings
-        from service.messages import NodeStatus
+        from service.messages import MeasurementMsg, NodeStatus, TruthPose
 
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -50,11 +52,33 @@ class NodeProcesses:
         self.starts: dict[str, int] = {}
         self.progress: list[tuple[float, str, dict]] = []
         self._lock = threading.Lock()
-        self.hub.node("bench").subscribe("status/planner", self._on_planner, NodeStatus)
+        self.truth: dict[int, tuple[float, float, float]] = {}
+        self.declarations: list[tuple[int, int]] = []
+        watch = self.hub.node("bench")
+        watch.subscribe("status/planner", self._on_planner, NodeStatus)
+        watch.subscribe("truth/pose", self._on_truth, TruthPose)
+        watch.subscribe("meas/mission", self._on_measurement, MeasurementMsg)
 
     def _on_planner(self, key: str, st) -> None:
         with self._lock:
             self.progress.append((time.monotonic(), st.phase, dict(st.info)))
+
+    def _on_truth(self, key: str, t) -> None:  # evaluation only: the simulator's truth, first per index
+        with self._lock:
+            self.truth.setdefault(t.pose_index, (t.x_m, t.y_m, t.theta_rad))
+
+    def _on_measurement(self, key: str, msg) -> None:
+        from factors.measurements import NodeKind, PoseCoincidence
+
+        c = msg.measurement
+        if isinstance(c, PoseCoincidence) and c.to_key.kind is NodeKind.TARGET and c.from_key.kind is NodeKind.ROBOT:
+            with self._lock:
+                self.declarations.append((c.to_key.index, c.from_key.index))
+
+    def phase_time(self, phase: str) -> float | None:
+        """When the planner first reported `phase` (monotonic s), or None."""
+        with self._lock:
+            return next((t for t, ph, _ in self.progress if ph == phase), None)
 
     def command(self, name: str, resume: bool = False) -> list[str]:
         """The documented command for `name` (with `--resume LOG` for a restart of a stateful node)."""
@@ -86,11 +110,17 @@ class NodeProcesses:
                 p = self.procs.get(name)
                 if p is not None and p.poll() is not None:
                     raise RuntimeError(f"node {name} exited with code {p.returncode}: {self.stderr_tail(name)}")
-            rec_ok = "recorder" not in names or self.log_path.exists()
+            rec_ok = "recorder" not in names or self.segment(self.starts.get("recorder", 1) - 1).exists()
             if rec_ok and (not claimed or claimed <= self.hub.alive()):
                 return True
             time.sleep(0.2)
         return False
+
+    def segment(self, n: int) -> Path:
+        """The log segment the recorder's n-th start writes (0: `run.mcap`)."""
+        from service.log_segments import segment_path
+
+        return segment_path(self.log_path, n)
 
     def start_all(self) -> None:
         for name in START_ORDER:

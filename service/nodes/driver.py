@@ -24,6 +24,7 @@ Any object with `camera`, `capture()`, `move(beta, d) -> MotionReport` and
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 
@@ -43,6 +44,7 @@ from service.messages import (
     encode,
     encode_image,
 )
+from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -108,9 +110,21 @@ class DriverNode:
             log.warning("no true pose in %s: the driver starts where the robot is", path)
             return
         last = max(truths, key=lambda t: t.pose_index)
+        pose, k = (last.x_m, last.y_m, last.theta_rad), int(last.pose_index)
+        after = sorted((o for o in self._answered.values() if o["from_index"] >= k), key=lambda o: o["from_index"])
+        for o in after:  # killed between an odometry and its true pose: dead-reckon the reported motion
+            log.warning("no true pose logged after X(%d)'s odometry: X(%d) from the odometry", o["from_index"],
+                        o["from_index"] + 1)
+            if o["kidnapped"]:
+                break
+            th = wrap_angle(pose[2] + o["beta_rad"])
+            pose = (pose[0] + o["dist_m"] * math.cos(th), pose[1] + o["dist_m"] * math.sin(th), th)
+            k = o["from_index"] + 1
         if hasattr(self.robot, "teleport"):
-            self.robot.teleport((last.x_m, last.y_m, last.theta_rad))
-        self.pose_index = int(last.pose_index)
+            self.robot.teleport(pose)
+        self.pose_index = k
+        last = TruthPose(robot_id=self.node.bus.robot_id, publisher=self.node.publisher_id, seq=0, stamp_ns=0,
+                         pose_index=k, x_m=pose[0], y_m=pose[1], theta_rad=pose[2])
         log.info("driver resumed from %s at X(%d) = (%.3f, %.3f, %.3f); %d commands answered before", path,
                  self.pose_index, last.x_m, last.y_m, last.theta_rad, len(self._answered))
 

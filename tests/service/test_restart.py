@@ -21,6 +21,7 @@ from service.mcap_log import read_log
 from service.nodes.estimator import CHECKPOINT_PHASE
 from service.nodes.runner import run_all
 from service.recorder import McapRecorder
+from visnav.se2 import wrap_angle
 
 CUT_AT_CHECKPOINT = 4
 """The estimator's records in the cut log stop after its 4th checkpoint (a kill -9 mid-mission)."""
@@ -122,6 +123,26 @@ def test_driver_resumes_at_its_last_true_pose_and_answers_repeated_commands_with
         assert drv.pose_index == 6
 
 
+def test_a_driver_killed_before_its_last_true_pose_dead_reckons_the_logged_odometry(scripted_log, tmp_path):
+    from service.nodes.driver import DriverNode, make_sim_robot
+
+    log_path, _ = scripted_log
+    logged = read_run(log_path)
+    last_truth = max((i for i, lm in enumerate(logged) if lm.suffix == "truth/pose"),
+                     key=lambda i: logged[i].msg.pose_index)
+    want = logged[last_truth].msg
+    cut_log = tmp_path / "no_last_truth.mcap"
+    _rewrite(log_path, cut_log, lambda i, k, msg: i != last_truth)
+    with Bus("r1") as bus:
+        robot = make_sim_robot("small")
+        drv = DriverNode(bus.node("driver"), robot, resume_log=str(cut_log))
+        assert drv.pose_index == want.pose_index == 5
+        odo = max((lm.msg for lm in logged if lm.suffix == "odometry"), key=lambda o: o.from_index)
+        assert odo.dist_m == 0.0  # the last leg is a turn: the position is exact, the heading within the noise
+        assert robot.true_pose[:2] == pytest.approx((want.x_m, want.y_m), abs=1e-9)
+        assert abs(wrap_angle(robot.true_pose[2] - want.theta_rad)) < 4 * odo.sigma_beta_rad
+
+
 class _RecordingContext:
     """A MissionContext that records what the mission does (no robot, no estimator)."""
 
@@ -193,7 +214,7 @@ def test_the_cli_refuses_resume_where_it_does_not_apply(tmp_path):
 
 # ------------------------------------------------------------------ slow: real processes, kill -9
 @pytest.mark.slow
-@pytest.mark.parametrize("victim", ["estimator", "planner"])
+@pytest.mark.parametrize("victim", ["estimator", "planner", "driver"])
 def test_a_node_killed_mid_mission_is_restarted_and_the_mission_finishes(tmp_path, victim):
     """Every node a `visnav node` process; the victim gets SIGKILL after the excursion's first step and is
     started again with the documented command plus `--resume LOG`: the mission finishes with both targets
