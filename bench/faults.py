@@ -4,14 +4,17 @@
 
 Restart runs (the scripted mission on the `small` world, every node its own `visnav node` process around a
 hub on loopback, `bench.node_processes`): per seed one unfaulted run, then N faulted runs (default 10),
-each with one fault at a random time of the mission (uniform over the unfaulted run's span from the
-planner's "start" to its "done"), the kinds in turn: kill -9 of the estimator, the planner, the driver, the
-recorder, then SIGTERM of each; the node is started again with its documented command plus `--resume LOG`
-(the recorder: the same command, it writes the next segment). A run completes when the planner writes its
-summary with both targets, each declared once (the mission went on, not a new one).
+each with one fault at a random time of the mission (after a random one of the planner's progress reports
+"start" and "excursion" steps 0-3, a random delay of up to `FAULT_DELAY_MAX_S`: the mission spans well under
+a second, so a clock time drawn from it would often fall after its end), the kinds in turn: kill -9 of the
+estimator, the planner, the driver, the recorder, then SIGTERM of each; the node is started again with its
+documented command plus `--resume LOG` (the recorder: the same command, it writes the next segment). A run
+completes when the planner writes its summary with both targets, each declared once (the mission went on,
+not a new one).
 Target error: distance between each target of the planner's final graph and the simulator's true pose at
 which it was declared, in the reference frame (the pose where the mission starts); truth and declarations
-are watched on the bus. `log_loss_s_max`: over the faults, the fault's time minus the last logged message
+are watched on the bus. The `target_pos_err_m_median_*` figures are medians over runs of each run's median
+target error; `target_err_ratio_max` is the largest of a faulted run's over the unfaulted run of its seed. `log_loss_s_max`: over the faults, the fault's time minus the last logged message
 stamped before it (every segment; for a recorder killed with -9 what its unflushed chunk held), and for
 the SIGINT run, the signal minus the last logged message.
 
@@ -60,6 +63,9 @@ RESTART_FAULTS = tuple((sig, node) for sig in ("kill", "term") for node in RESTA
 """The restart runs' faults, in turn: kill -9 of each node, then SIGTERM of each."""
 SIGNALS = {"kill": signal.SIGKILL, "term": signal.SIGTERM}
 MISSION_TIMEOUT_S = 180.0
+FAULT_EVENTS = (("start", None), ("excursion", 0), ("excursion", 1), ("excursion", 2), ("excursion", 3))
+"""The planner's progress reports a fault is timed on (phase, step)."""
+FAULT_DELAY_MAX_S = 0.1
 
 
 def free_port() -> int:
@@ -210,9 +216,10 @@ def log_loss_s(log_path: Path, t_fault_s: float) -> float:
     return max(0.0, (t_ns - max(before)) / 1e9) if before else math.inf
 
 
-def restart_run(tmp: Path, seed: int, fault: tuple[str, str] | None, at_s: float = 0.0) -> dict:
-    """One scripted mission of separate node processes; `fault` (signal kind, node) `at_s` after the
-    planner's "start", then that node started again with `--resume`. Returns what happened."""
+def restart_run(tmp: Path, seed: int, fault: tuple[str, str] | None, event: int = 0, delay_s: float = 0.0) -> dict:
+    """One scripted mission of separate node processes; `fault` (signal kind, node) `delay_s` after the
+    planner's progress report `FAULT_EVENTS[event]`, then that node started again with `--resume`.
+    Returns what happened."""
     from bench.node_processes import NodeProcesses
     from service.log_segments import log_segments
 
@@ -230,8 +237,14 @@ def restart_run(tmp: Path, seed: int, fault: tuple[str, str] | None, at_s: float
         t_start = d.phase_time("start")
         if fault is not None:
             sig, node = fault
-            time.sleep(max(0.0, t_start + at_s - time.monotonic()))
+            phase, step = FAULT_EVENTS[event]
+            while (t_ev := d.phase_time(phase, step)) is None and d.phase_time("done") is None:
+                if time.monotonic() > deadline:
+                    break
+                time.sleep(0.005)
+            time.sleep(max(0.0, (t_ev or time.monotonic()) + delay_s - time.monotonic()))
             out["mid_mission"] = d.phase_time("done") is None
+            out["after"] = f"{phase}{'' if step is None else ' ' + str(step)} + {delay_s:.3f} s"
             t_fault = d.kill(node, SIGNALS[sig])
             out["exit_code"] = d.procs[node].returncode
             d.start(node, resume=True)
@@ -361,10 +374,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"[restart none seed {seed}] {json.dumps(r, default=str)}", flush=True)
         for i in range(args.runs):
             seed, fault = i % args.seeds, RESTART_FAULTS[i % len(RESTART_FAULTS)]
-            span_s = unfaulted[seed].get("mission_s") or 1.0
-            at_s = float(np.random.default_rng([seed, i, 18]).uniform(0.05, 0.95)) * span_s
-            r = restart_run(tmp, seed, fault, at_s)
-            r["at_s"] = round(at_s, 3)
+            rng = np.random.default_rng([seed, i, 18])
+            r = restart_run(tmp, seed, fault, int(rng.integers(len(FAULT_EVENTS))),
+                            float(rng.uniform(0.0, FAULT_DELAY_MAX_S)))
             faulted.append(r)
             print(f"[restart {r['fault']} run {i}] {json.dumps(r, default=str)}", flush=True)
         if not args.no_inprocess:
@@ -375,8 +387,12 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"[{fault} seed {seed}] {json.dumps(r, default=str)}", flush=True)
         if not args.no_attacks:
             attacks = attack_suite(tmp)
-    err_f = [e for r in faulted for e in r["errors_m"]]
-    err_u = [e for r in unfaulted.values() for e in r["errors_m"]]
+    # per run the median of its target errors; the figures are medians over runs (runs of one seed with the
+    # same errors give equal figures), the ratio per run against the unfaulted run of its seed
+    err_f = [float(np.median(r["errors_m"])) for r in faulted if r["errors_m"]]
+    err_u = [float(np.median(r["errors_m"])) for r in unfaulted.values() if r["errors_m"]]
+    ratios = [float(np.median(r["errors_m"])) / float(np.median(unfaulted[r["seed"]]["errors_m"]))
+              for r in faulted if r["errors_m"] and unfaulted[r["seed"]]["errors_m"]]
     in_faulted = [r for k in ("backend", "stall", "sigint") for r in inproc[k]]
     losses = [r["log_loss_s"] for r in faulted if "log_loss_s" in r] + [r["log_loss_s"] for r in inproc["sigint"]]
     secure = {k: v for k, v in attacks.items() if k.startswith("secure/")}
@@ -388,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
         "unfaulted_runs_completed": sum(1 for r in unfaulted.values() if r["completed"]),
         "target_pos_err_m_median_faulted": med(err_f),
         "target_pos_err_m_median_unfaulted": med(err_u),
-        "target_pos_err_m_max_faulted": round(max(err_f), 4) if err_f else None,
+        "target_pos_err_m_max_faulted": round(max(e for r in faulted for e in r["errors_m"]), 4) if err_f else None,
+        "target_err_ratio_max": round(max(ratios), 3) if ratios else None,
         "log_loss_s_max": round(max(losses), 3) if losses else None,
         "inprocess_fault_runs": len(in_faulted),
         "inprocess_fault_runs_completed": sum(1 for r in in_faulted if r["completed"]),

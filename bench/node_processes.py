@@ -75,10 +75,11 @@ class NodeProcesses:
             with self._lock:
                 self.declarations.append((c.to_key.index, c.from_key.index))
 
-    def phase_time(self, phase: str) -> float | None:
-        """When the planner first reported `phase` (monotonic s), or None."""
+    def phase_time(self, phase: str, step: int | None = None) -> float | None:
+        """When the planner first reported `phase` (with info step `step`, if given; monotonic s), or None."""
         with self._lock:
-            return next((t for t, ph, _ in self.progress if ph == phase), None)
+            return next((t for t, ph, info in self.progress
+                         if ph == phase and (step is None or info.get("step") == step)), None)
 
     def command(self, name: str, resume: bool = False) -> list[str]:
         """The documented command for `name` (with `--resume LOG` for a restart of a stateful node)."""

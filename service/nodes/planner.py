@@ -277,7 +277,7 @@ def scripted_excursion(ctx, resume=None) -> dict:
     cov = np.diag([1e-6, 1e-6, 1e-7])
     done_k = resume.pose_index if resume is not None else 0
     declared = {tid: robot(k) for tid, k in resume.targets_declared.items()} if resume is not None else {}
-    ctx.progress("start", mission="scripted", resumed_at=done_k if resume is not None else -1)
+    ctx.progress("start", mission="scripted", **({"resumed_at": done_k} if resume is not None else {}))
     if resume is None or not resume.anchored:
         ctx.add(PoseCoincidence(ctx.pose_key, REFERENCE, 0.0, 0.0, 0.0, cov))
     if done_k == 0:

@@ -31,7 +31,7 @@ def test_attacks(tmp_path):
 
 @pytest.mark.slow
 def test_a_recorder_killed_mid_mission_is_restarted_into_a_second_segment(tmp_path):
-    r = faults.restart_run(tmp_path, 0, ("kill", "recorder"), 0.2)
+    r = faults.restart_run(tmp_path, 0, ("kill", "recorder"), event=2)
     assert r["completed"] and r["mid_mission"] and r["exit_code"] == -9 and r["restarted"], r
     assert r["segments"] == 2 and len(r["errors_m"]) == 2 and max(r["errors_m"]) < 0.1
     assert r["log_loss_s"] <= 1.0  # at most the recorder's flush period (0.5 s) was not on disk
