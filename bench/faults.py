@@ -14,9 +14,10 @@ not a new one).
 Target error: distance between each target of the planner's final graph and the simulator's true pose at
 which it was declared, in the reference frame (the pose where the mission starts); truth and declarations
 are watched on the bus. The `target_pos_err_m_median_*` figures are medians over runs of each run's median
-target error; `target_err_ratio_max` is the largest of a faulted run's over the unfaulted run of its seed. `log_loss_s_max`: over the faults, the fault's time minus the last logged message
-stamped before it (every segment; for a recorder killed with -9 what its unflushed chunk held), and for
-the SIGINT run, the signal minus the last logged message.
+target error; `target_err_ratio_max` is the largest of a faulted run's over the unfaulted run of its seed.
+`log_loss_s_max`: over the faults, the fault's time minus the last logged message stamped before it (every
+segment; for a recorder killed with -9 what its unflushed chunk held), and for the SIGINT run, the signal
+minus the last logged message.
 
 In-process faults (one run per seed each, reported apart as `inprocess_*`): `backend`, the back end raises
 RuntimeError (iSAM2's IndeterminantLinearSystem) once, on a random update, and the estimator node rebuilds
