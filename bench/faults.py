@@ -5,7 +5,7 @@
 Restart runs (the scripted mission on the `small` world, every node its own `visnav node` process around a
 hub on loopback, `bench.node_processes`): per seed one unfaulted run, then N faulted runs (default 10),
 each with one fault at a random time of the mission (after a random one of the planner's progress reports
-"start" and "excursion" steps 0-3, a random delay of up to `FAULT_DELAY_MAX_S`: the mission spans well under
+"start" and "excursion" steps 0-2, a random delay of up to `FAULT_DELAY_MAX_S`: the mission spans well under
 a second, so a clock time drawn from it would often fall after its end), the kinds in turn: kill -9 of the
 estimator, the planner, the driver, the recorder, then SIGTERM of each; the node is started again with its
 documented command plus `--resume LOG` (the recorder: the same command, it writes the next segment). A run
@@ -64,7 +64,7 @@ RESTART_FAULTS = tuple((sig, node) for sig in ("kill", "term") for node in RESTA
 """The restart runs' faults, in turn: kill -9 of each node, then SIGTERM of each."""
 SIGNALS = {"kill": signal.SIGKILL, "term": signal.SIGTERM}
 MISSION_TIMEOUT_S = 180.0
-FAULT_EVENTS = (("start", None), ("excursion", 0), ("excursion", 1), ("excursion", 2), ("excursion", 3))
+FAULT_EVENTS = (("start", None), ("excursion", 0), ("excursion", 1), ("excursion", 2))
 """The planner's progress reports a fault is timed on (phase, step)."""
 FAULT_DELAY_MAX_S = 0.1
 

@@ -19,6 +19,8 @@ import threading
 import time
 from pathlib import Path
 
+from service.bus import BusError
+
 ROOT = Path(__file__).resolve().parents[1]
 START_ORDER = ("recorder", "driver", "estimator")
 """Started first, in this order; the planner (it waits for the driver and the estimator) then."""
@@ -34,11 +36,7 @@ class NodeProcesses:
     """Recorder, driver, estimator and planner processes on one robot id around a hub on loopback."""
 
     def __init__(self, run_dir: Path, seed: int = 0, world: str = "small", mission: str = "scripted",
-                 robot_id: str = "r1", config_text: str = ""):
-        from service.bus import Bus
-        from service.config import BusSettings
-        from service.messages import MeasurementMsg, NodeStatus, TruthPose
-
+                 robot_id: str = "r1", config_text: str = "", hub_node: str = ""):
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.seed, self.world, self.mission, self.robot_id = seed, world, mission, robot_id
@@ -47,13 +45,25 @@ class NodeProcesses:
         self.config_path = self.run_dir / "visnav.toml"
         self.config_path.write_text(config_text)
         self.hub_endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.hub = Bus(robot_id, BusSettings(listen=(self.hub_endpoint,)))
+        self.hub_node = hub_node  # "": this process is the hub; a node's name: that node listens, this connects
+        self.hub = None
         self.procs: dict[str, subprocess.Popen] = {}
         self.starts: dict[str, int] = {}
         self.progress: list[tuple[float, str, dict]] = []
         self._lock = threading.Lock()
         self.truth: dict[int, tuple[float, float, float]] = {}
         self.declarations: list[tuple[int, int]] = []
+        if not hub_node:
+            self._open_watch()
+
+    def _open_watch(self) -> None:
+        """This process's bus: the hub itself, or (`hub_node`) a peer connected to that node's endpoint."""
+        from service.bus import Bus
+        from service.config import BusSettings
+        from service.messages import MeasurementMsg, NodeStatus, TruthPose
+
+        self.hub = Bus(self.robot_id, BusSettings(listen=("tcp/127.0.0.1:0",), connect=(self.hub_endpoint,))
+                       if self.hub_node else BusSettings(listen=(self.hub_endpoint,)))
         watch = self.hub.node("bench")
         watch.subscribe("status/planner", self._on_planner, NodeStatus)
         watch.subscribe("truth/pose", self._on_truth, TruthPose)
@@ -83,7 +93,8 @@ class NodeProcesses:
 
     def command(self, name: str, resume: bool = False) -> list[str]:
         """The documented command for `name` (with `--resume LOG` for a restart of a stateful node)."""
-        cmd = [sys.executable, "-m", "service.cli", "node", name, "--connect", self.hub_endpoint, "--robot",
+        link = ["--listen", self.hub_endpoint] if name == self.hub_node else ["--connect", self.hub_endpoint]
+        cmd = [sys.executable, "-m", "service.cli", "node", name, *link, "--robot",
                self.robot_id, "--config", str(self.config_path), "--world", self.world, "--seed", str(self.seed)]
         if name == "recorder":
             cmd += ["--log", str(self.log_path)]
@@ -124,8 +135,19 @@ class NodeProcesses:
         return segment_path(self.log_path, n)
 
     def start_all(self) -> None:
-        for name in START_ORDER:
+        order = ([self.hub_node] if self.hub_node else []) + [n for n in START_ORDER if n != self.hub_node]
+        for name in order:
             self.start(name)
+            if name == self.hub_node:
+                deadline = time.monotonic() + 60
+                while self.hub is None:
+                    try:
+                        self._open_watch()
+                    except BusError:  # not listening yet
+                        if time.monotonic() > deadline or self.procs[name].poll() is not None:
+                            tail = self.stderr_tail(name)
+                            raise RuntimeError(f"the hub node {name} did not come up: {tail}") from None
+                        time.sleep(0.5)
         if not self.wait_up(set(START_ORDER)):
             raise RuntimeError("nodes did not come up within 60 s")
         time.sleep(0.5)  # the recorder's subscription reaches every node before the planner speaks
@@ -174,4 +196,5 @@ class NodeProcesses:
                         p.kill()
                         p.wait(5)
         finally:
-            self.hub.close()
+            if self.hub is not None:
+                self.hub.close()

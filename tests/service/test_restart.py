@@ -214,14 +214,16 @@ def test_the_cli_refuses_resume_where_it_does_not_apply(tmp_path):
 
 # ------------------------------------------------------------------ slow: real processes, kill -9
 @pytest.mark.slow
-@pytest.mark.parametrize("victim", ["estimator", "planner", "driver"])
-def test_a_node_killed_mid_mission_is_restarted_and_the_mission_finishes(tmp_path, victim):
-    """Every node a `visnav node` process; the victim gets SIGKILL after the excursion's first step and is
+@pytest.mark.parametrize("victim,hub_node", [("estimator", ""), ("planner", ""), ("driver", ""),
+                                             ("estimator", "estimator")])
+def test_a_node_killed_mid_mission_is_restarted_and_the_mission_finishes(tmp_path, victim, hub_node):
+    """Every node a `visnav node` process around a hub (the test's bus, or the estimator listening as the
+    README's plain deployment has it); the victim gets SIGKILL after the excursion's first step and is
     started again with the documented command plus `--resume LOG`: the mission finishes with both targets
     and the unfaulted graph (the scripted coincidences pin it), the others having waited."""
     from bench.node_processes import NodeProcesses
 
-    d = NodeProcesses(tmp_path / "run", config_text="[service.recorder]\nflush_period_s = 0.1\n")
+    d = NodeProcesses(tmp_path / "run", config_text="[service.recorder]\nflush_period_s = 0.1\n", hub_node=hub_node)
     try:
         d.start_all()
         deadline = time.monotonic() + 90
