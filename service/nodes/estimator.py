@@ -1,28 +1,25 @@
 """Estimator node: bus measurements -> `factors.estimator.Estimator` (iSAM2) -> estimates and the graph.
 
-Inputs: the driver's `odometry` (converted into `OdometryStep(X(k), X(k+1))`,
-seed slide 32) and measurements on `meas/*` (relative pose, range, pose
-coincidence, prior; slides 11-18, 33-34). Outputs: `estimate/pose` after each
-accepted measurement, every applied measurement in order on
-`estimator/applied` (the node's own log: `--resume LOG` replays exactly that
-sequence, so the graph after a restart is the graph before it), and the target
-graph on `map/target_graph` (slide 39) when the mission states its edges.
+Inputs: the driver's `odometry` (converted into `OdometryStep(X(k), X(k+1))`, seed slide 32) and measurements
+on `meas/*` (relative pose, range, pose coincidence, prior; slides 11-18, 33-34). Outputs: `estimate/pose` after
+each accepted measurement, every applied measurement in order on `estimator/applied` and a checkpoint of the
+bookkeeping after every change on `status/estimator` (the node's own log: `--resume LOG` re-applies that
+sequence and restores that bookkeeping, `service.nodes.estimator_resume`, so the state after a restart is the
+state before it), and the target graph on `map/target_graph` (slide 39) when the mission states its edges.
 
-Deterministic order. Odometry comes from the driver, measurements from the
-planner: two publishers, so arrival order could differ between a one-process
-and a multi-process run, and iSAM2's result depends on the order. Each
-`Command` carries `meas_seq`, the seq of the last measurement its publisher
-sent before it; odometry for that command is applied only after those
-measurements (and in `from_index` order); a measurement made at X(k)
-(`MeasurementMsg.pose_index`) waits until the odometry reaching X(k) is in.
-With these two barriers a run applies the same sequence whatever the transport. If a barrier is never met (a lost
-planner), the odometry goes in after `BARRIER_TIMEOUT_S` with a warning.
+Deterministic order. Odometry comes from the driver, measurements from the planner: two publishers, so arrival
+order could differ between a one-process and a multi-process run, and iSAM2's result depends on the order. Each
+`Command` carries `meas_seq`, the seq of the last measurement its publisher sent before it; odometry for that
+command is applied only after those measurements (and in `from_index` order); a measurement made at X(k)
+(`MeasurementMsg.pose_index`) waits until the odometry reaching X(k) is in. With these two barriers a run applies
+the same sequence whatever the transport. If a barrier is never met (a lost planner), the odometry goes in after
+`BARRIER_TIMEOUT_S` with a warning.
 
-Odometry is accepted only from the driver that claimed the robot id (if one did;
-`"unknown_driver"` otherwise) and only for a command id the estimator saw issued on `cmd`
-(a motion or relocation, each id once); anything else is refused after
-`BARRIER_TIMEOUT_S` and counted in `Counters.rejected["unknown_command"]` (or
-`"reused_command"`), so a stray publisher cannot move the robot's estimate.
+Odometry is accepted only from the driver that claimed the robot id (if one did; `"unknown_driver"` otherwise)
+and only for a command id the estimator saw issued on `cmd` by the planner that claimed the robot id (a motion
+or relocation, each id once; other publishers' commands are `"unknown_commander"`); anything else is refused
+after `BARRIER_TIMEOUT_S` and counted in `Counters.rejected["unknown_command"]` (or `"reused_command"`), so a
+stray publisher cannot move the robot's estimate.
 
 The mission's edge sets (which target pairs were connected, which failed) are
 stated by the planner on its own status topic (`status/planner`, phase
@@ -87,6 +84,7 @@ MEASUREMENT_SOURCES = ("mission",)
 CHECKPOINT_PHASE = "checkpoint"
 """`NodeStatus.phase` of the estimator's own bookkeeping (what `--resume` restores)."""
 HEARTBEAT_S = 2.0
+RECHECK_S = 2.0
 QUERY_WAIT_S = 10.0
 
 
@@ -119,6 +117,7 @@ class EstimatorNode:
         self.used_commands: set[int] = set()
         self._odometry_sources: dict[str, bool] = {}
         self._command_sources: dict[str, bool] = {}
+        self._refused_at: dict[str, float] = {}
         self._used_since: list[int] = []
         self._dirty = False
         self.edges_seq = -1
@@ -163,26 +162,10 @@ class EstimatorNode:
         return resume_from_log(self, path)
 
     def checkpoint(self, force: bool = False) -> None:
-        """The bookkeeping a restart needs, on `status/<name>` (phase `CHECKPOINT_PHASE`), after every change:
-        measurements applied, processed seqs, next odometry index, edge statement number, the command ids
-        used since the last checkpoint, the planners and drivers accepted."""
-        if not (force or self._dirty):
-            return
-        self._dirty = False
-        used, self._used_since = self._used_since, []
-        self._status_pub.send(NodeStatus, node=self.node.name, state=NodeState.RUNNING, phase=CHECKPOINT_PHASE,
-                              info={"applied": len(self.applied), "next_odo_index": self.next_odo_index,
-                                    "processed_seq": dict(self.processed_seq), "edges_seq": self.edges_seq,
-                                    "used": used,
-                                    "planners": sorted(p for p, ok in self._command_sources.items() if ok),
-                                    "drivers": sorted(p for p, ok in self._odometry_sources.items() if ok)},
-                              counters=self.node.counters.as_dict())
+        """The bookkeeping a restart needs, after every change (`estimator_resume.publish_checkpoint`)."""
+        from service.nodes.estimator_resume import publish_checkpoint
 
-    def _pairs_from_graph(self, d: dict) -> None:
-        edges = d.get("edges", []) if isinstance(d, dict) else []
-        pair = lambda e: (min(int(e["from"]), int(e["to"])), max(int(e["from"]), int(e["to"])))  # noqa: E731
-        self.connected = {pair(e) for e in edges if e.get("status") == "ok"}
-        self.failed = {pair(e) for e in edges if e.get("status") != "ok"}
+        publish_checkpoint(self, force)
 
     # ---------------------------------------------------------------- inputs
     def _on_command(self, key: str, cmd: Command, pump: bool = True) -> None:
@@ -244,12 +227,15 @@ class EstimatorNode:
         return ok
 
     def _planner_ok(self, publisher: str) -> bool:
-        """Commands come from the planner that claimed the robot id, when one did (as `_driver_ok`)."""
+        """Commands come from the planner that claimed the robot id, when one did (as `_driver_ok`). A refusal
+        is looked up again after `RECHECK_S` (a planner's claim may reach this node after its first command)."""
         ok = self._command_sources.get(publisher)
-        if ok is None:
+        if ok is None or (not ok and time.monotonic() - self._refused_at.get(publisher, 0.0) > RECHECK_S):
             claimed = {i.split("-", 1)[-1] for i in self.node.bus.instances("planner", timeout_s=0.5)}
             ok = not claimed or publisher in claimed
             self._command_sources[publisher] = ok
+            if not ok:
+                self._refused_at[publisher] = time.monotonic()
         return ok
 
     def _on_odometry(self, key: str, odo: Odometry, pump: bool = True) -> None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 
 from service.log_segments import log_segments, read_run
+from service.messages import NodeState, NodeStatus
 from service.nodes.estimator import CHECKPOINT_PHASE, EDGES_PHASE, MOTION_COMMANDS
 
 log = logging.getLogger(__name__)
@@ -76,3 +77,19 @@ def resume_from_log(est, path: str) -> int:
     est._pump()
     est.checkpoint(force=True)
     return len(est.applied)
+
+
+def publish_checkpoint(est, force: bool = False) -> None:
+    """`est`'s bookkeeping on `status/<name>` (phase `CHECKPOINT_PHASE`) if it changed (or `force`):
+    measurements applied, processed seqs, next odometry index, edge statement number, the command ids used
+    since the last checkpoint, the planners and drivers accepted."""
+    if not (force or est._dirty):
+        return
+    est._dirty = False
+    used, est._used_since = est._used_since, []
+    est._status_pub.send(NodeStatus, node=est.node.name, state=NodeState.RUNNING, phase=CHECKPOINT_PHASE,
+                         info={"applied": len(est.applied), "next_odo_index": est.next_odo_index,
+                               "processed_seq": dict(est.processed_seq), "edges_seq": est.edges_seq, "used": used,
+                               "planners": sorted(p for p, ok in est._command_sources.items() if ok),
+                               "drivers": sorted(p for p, ok in est._odometry_sources.items() if ok)},
+                         counters=est.node.counters.as_dict())
