@@ -34,8 +34,10 @@ BENCHES = {
     "roommap": "the room map against simulator truth, with the unfiltered first rules as peer on the same images",
     "missions": "the mission matrix: every shipped world x seeds x both cameras, each mission in its own process, "
                 "5 navigation trials each",
-    "faults": "the scripted small-world mission with one fault per run (a back-end failure, a stalled estimator, "
-              "SIGINT) against an unfaulted run, and attacks replayed by an unauthenticated client",
+    "faults": "the scripted small-world mission, every node its own process, with one fault per run at a random "
+              "time (kill -9, then SIGTERM, of each node in turn, the node restarted with --resume) against an "
+              "unfaulted run; in-process faults (a back-end failure, a stalled estimator, SIGINT) apart; attacks "
+              "replayed by an unauthenticated client",
     "live": "image latency with the live Foxglove server (and a client) against none",
     "target_roc": "Yes / Maybe / No recognition thresholds from ROC curves over simulated (view, target) pairs",
 }
