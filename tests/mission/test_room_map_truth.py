@@ -21,7 +21,7 @@ from service.mission.room_estimation import (
     rescue_rotation,
     triangulate_rays,
 )
-from service.mission.roommap import grid_from_segments
+from service.mission.roommap import RoomMap, grid_from_segments
 from service.sim.world import load_world, shipped_world_path
 
 ROTATION_TOL_DEG = 0.25
@@ -278,3 +278,36 @@ def test_a_start_on_a_cut_off_sliver_joins_the_free_space_nearby():
     free3[35:59, 1:19] = True
     room3 = RoomMap(np.zeros((0, 4)), np.zeros((0, 3)), free3, ~free3, 0.0, 0.0, res, np.zeros((0, 3)))
     assert room3.plan_path((1.0, 1.0), (5.0, 1.0)) is None
+
+
+def _two_halves_joined_by_one_cell():
+    """A 3 m x 2 m free grid split by a 1 m thick wall (x = 1-2 m) with a one-cell tunnel through it (a passage
+    that only bumps can prove blocked)."""
+    free = np.ones((30, 20), bool)
+    free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = False
+    free[10:20, :] = False
+    free[10:20, 10] = True
+    occ = ~free
+    return RoomMap(walls=np.zeros((0, 4)), obstacle_points=np.zeros((0, 2)), free=free, occupied=occ,
+                   origin_x_m=0.0, origin_y_m=0.0, resolution_m=0.1, points=np.zeros((0, 3)))
+
+
+def test_a_second_futile_bump_at_the_same_place_closes_the_passage():
+    room = _two_halves_joined_by_one_cell()
+    a, b = (0.75, 1.05), (2.25, 1.05)
+    assert _passable(room, a, b)
+    x, y = 1.45, 1.05  # in the tunnel: every free cell of the contact disc is the tunnel
+    assert room.mark_blocked(x, y, 0.0, ROBOT_RADIUS_M) == 0, "one bump keeps a passage that splits the map"
+    assert _passable(room, a, b)
+    n = room.mark_blocked(x, y, 0.0, ROBOT_RADIUS_M)
+    assert n >= 1
+    assert not _passable(room, a, b), "the same futile bump twice: the passage is blocked"
+
+
+def test_futile_bumps_at_different_places_keep_the_passage():
+    room = _two_halves_joined_by_one_cell()
+    a, b = (0.75, 1.05), (2.25, 1.05)
+    assert room.mark_blocked(1.45, 1.05, 0.0, ROBOT_RADIUS_M) == 0
+    # a futile bump 0.5 m further along the tunnel is judged on its own
+    assert room.mark_blocked(1.05, 1.05, 0.0, ROBOT_RADIUS_M) == 0
+    assert _passable(room, a, b)
