@@ -51,6 +51,9 @@ class RoomEstimationConfig:
     clip_at_walls: bool = True
     """the free-space bound never reaches past the first fitted wall along a direction."""
     clip_wall_min_len_m: float = 1.5
+    walls_block_free: bool = True
+    """the clipping walls are also planning evidence: free space seen from two scans never joins across a wall
+    where its points are sparse (a view through a door and the room beside it), so no leg crosses a wall."""
     """only walls at least this long clip the bound (a box face fitted as a short wall must not cut its shadow)."""
     unknown_reachable_only: bool = True
     """unknown = only what the free space reaches without crossing walls or evidence (no frontiers behind walls)."""
@@ -69,5 +72,6 @@ class RoomEstimationConfig:
     def raw(cls, **kw) -> RoomEstimationConfig:
         """The map without the refinements (no ray check, interpolated bound, no wall clipping, no rotation rescue,
         unknown behind walls): the peer `bench/roommap.py` scores ours against."""
-        return cls(ray_check=False, bound_chords=False, clip_at_walls=False, unknown_reachable_only=False,
+        return cls(ray_check=False, bound_chords=False, clip_at_walls=False, walls_block_free=False,
+                   unknown_reachable_only=False,
                    rescue_rotation=False, occlusion_depth_m=0.0, wall_extend_max_m=0.0, **kw)

@@ -325,6 +325,8 @@ def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator
         if config.occlusion_depth_m > 0:
             hidden |= _behind_obstacles(occ, inner_pts[-1], origin, (xmin, ymin), res, config.occlusion_depth_m)
     occ_plan = occ | ~inside | hidden
+    if config.walls_block_free and long_walls.shape[0]:
+        occ_plan |= rasterise_segments(long_walls, occ.shape, (xmin, ymin), res)
     free = free_from_occupied(occ_plan, res, config.robot_radius_m, (xmin, ymin), tuple(scans[0][0]))
     unknown = ~inside & ~occ
     if config.unknown_reachable_only:

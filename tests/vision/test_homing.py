@@ -43,6 +43,21 @@ def test_homing_converges_on_the_simulator():
     assert target_nees(res.residual, res.residual_cov, true_res) < NEES_3DOF_P99, (res.residual, true_res)
 
 
+@pytest.mark.parametrize("side_m", [0.10, -0.10])
+def test_homing_from_a_small_sideways_offset_arrives(side_m):
+    """10 cm beside the goal, same heading: the triplet baseline is tiny, the answer must still converge."""
+    world = sim_world.load_world(sim_world.shipped_world_path("two_rooms"))
+    robot = sim_robot.SimRobot(world, camera_profile="ideal", seed=1)
+    t = world.targets[0]
+    target = extract(robot.target_images()[t.target_id])
+    robot.teleport((t.x - side_m * math.sin(t.theta), t.y + side_m * math.cos(t.theta), t.theta))
+    res = home(robot, robot.camera, target, HomingConfig())
+    x, y, th = robot.true_pose
+    assert res.success, res.reason
+    assert math.hypot(x - t.x, y - t.y) < FINAL_POS_TOL_M
+    assert abs(math.degrees((th - t.theta + math.pi) % (2 * math.pi) - math.pi)) < FINAL_YAW_TOL_DEG
+
+
 def test_homing_rejects_bad_input():
     with pytest.raises(HomingError, match="Features"):
         home(None, None, np.zeros((10, 10)))
