@@ -3,6 +3,8 @@
 Commands (all accept `--config FILE`, `--robot ID` and the bus options
 `--listen EP`, `--connect EP`, `--zenoh-config FILE`):
   run         every node in one process: mission, report, log (`logs/<run>/run.mcap`)
+  serve --map PATH  the service on a stored map (`<run dir>/map` of a `visnav run`): graph and goto, no
+              exploring; the simulator driver drives in the map's world (or `--world`)
   node NAME   one node (recorder, driver, estimator, planner) as its own process; the vision runs in the
               planner's process
   graph       ask the running service for the target graph (slide-39 table) or a path
@@ -45,6 +47,7 @@ from service.cli_commands import (
     cmd_report,
     cmd_run,
     cmd_secure,
+    cmd_serve,
     load_layers,
     make_config,
     query_graph,
@@ -106,6 +109,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="level the camera with a stored tilt calibration (from `visnav calibrate-camera --out`)")
     _bus_args(r)
     r.set_defaults(func=cmd_run)
+
+    sv = sub.add_parser("serve", help="serve graph and goto on a stored map (no exploring; Ctrl-C ends)")
+    sv.add_argument("--map", required=True, metavar="PATH", help="map directory (`<run dir>/map` of a visnav run)")
+    sv.add_argument("--world", help="world the simulator driver drives in (default: the map's)")
+    sv.add_argument("--seed", type=ca.count, help="simulator seed (default 0)")
+    sv.add_argument("--camera", choices=["ideal", "realistic"], help="camera profile (default: the map's)")
+    sv.add_argument("--log-dir", help="parent of the session's run directory (default logs)")
+    sv.add_argument("--run-dir", help="exact run directory of the session's log")
+    _foxglove_arg(sv)
+    _bus_args(sv)
+    sv.set_defaults(func=cmd_serve)
 
     n = sub.add_parser("node", help="run one node as its own process")
     n.add_argument("name", choices=["recorder", "driver", "estimator", "planner"])

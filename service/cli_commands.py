@@ -138,11 +138,39 @@ def cmd_run(args: argparse.Namespace) -> int:
     if g:
         print(graph.table())
     print(f"log: {out.log_path}")
+    if out.summary.get("map"):
+        print(f"map: {out.summary['map']}")
     if out.metrics:
         print(json.dumps(out.metrics, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(out.metrics or out.summary, indent=2, default=str))
     return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """`visnav serve --map PATH`: the service on a stored map, without exploring (`service.map_service`)."""
+    from service.live.progress import log_to_file
+    from service.map_service import serve_map
+    from service.map_store import load_map
+    from service.nodes.runner import run_dir_for
+
+    stored = load_map(args.map)  # MapError: one line, exit 2, before any node starts
+    if not args.world and not stored.source.world:
+        raise ca.InputError(f"map {args.map} records no world: give --world")
+    cfg = make_config(args, default_listen=(DEFAULT_HUB_ENDPOINT,), default_role="router")
+    if not args.world:
+        cfg = cfg.with_overrides(**{"sim.world": stored.source.world})
+    if not args.camera and stored.source.camera_profile:
+        cfg = cfg.with_overrides(**{"sim.camera": stored.source.camera_profile})
+    ca.check_world(cfg.sim.world)
+    run_dir = Path(args.run_dir) if args.run_dir else run_dir_for(cfg, "serve")
+    log_to_file(run_dir / "visnav.log")
+    live = _start_live(args, cfg, "serve")
+    try:
+        return serve_map(cfg, stored, run_dir, live=live, layers=load_layers(args))
+    finally:
+        if live is not None:
+            live.close()
 
 
 def _log_through(console) -> None:

@@ -85,7 +85,7 @@ def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
         homings=tuple(m.homings), coverage_xy_fraction=cov_xy, coverage_fraction=state.covered_fraction(),
         graph=graph, connected_pairs=tuple(sorted(connected)), failed_pairs=tuple(sorted(failed)),
         target_estimates=tgt_est, room_images=room_images, trajectory_est=np.asarray(traj) if traj else None,
-        wall_s=time.perf_counter() - t0)
+        wall_s=time.perf_counter() - t0, keyframes=tuple(m.reloc.keyframes))
 
 
 __all__ = ["CountedContext", "CountingDriver", "Detection", "DrivePhase", "HomingEvent", "HomingKind", "Keyframe",

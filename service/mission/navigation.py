@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from factors.measurements import target
-from frontend.features import extract
+from factors.measurements import NodeKey, target
+from frontend.features import Features, extract
 from service.mission.arrivals import known_matcher
 from service.mission.config import DrivePhase, MissionConfig
 from service.mission.drive import CountingDriver
@@ -21,9 +22,14 @@ log = logging.getLogger(__name__)
 
 
 def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_config: Any = None,
-                max_random_moves: int = 8, seed: int = 0) -> NavResult:
+                max_random_moves: int = 8, seed: int = 0,
+                landmarks: Mapping[int, tuple[NodeKey, Features]] | None = None) -> NavResult:
     """Slide 36: rotate until a graph target is recognised (else a random move and retry), home onto it,
-    then follow the lowest-cost path, homing onto each target on the way."""
+    then follow the lowest-cost path, homing onto each target on the way.
+
+    `landmarks`: more known poses to relocalise on (id < 0 -> (node the estimator holds, image features);
+    a stored map's keyframes, `service.map_service`). Homed onto one of them, the robot enters the graph at
+    the target nearest its estimate (approached and homed onto like the others)."""
     drv = CountingDriver(ctx)
     rng = np.random.default_rng(seed)
     ids = [n.target_id for n in graph.nodes]
@@ -40,6 +46,10 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
     start = None
     moves = 0
     known = {i: (target(i), f) for i, f in feats.items()}
+    for lid, (node, f) in (landmarks or {}).items():
+        if lid >= 0:
+            raise ValueError(f"landmark ids must be negative (targets are >= 0), got {lid}")
+        known[lid] = (node, f)
     matcher = known_matcher(known, ctx.camera)
     for attempt in range(max_random_moves + 1):
         ctx.progress("nav-scan", attempt=attempt)
@@ -52,6 +62,10 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
         return NavResult(success=False, reason="no graph target recognised", goal_id=target_id, start_id=None,
                          path=(), final_pose=None, final_cov=None, images=drv.images, travel_m=drv.travel_m,
                          random_moves=moves)
+    first = 1  # homed onto the path's first target already
+    if start not in feats:  # a landmark: the robot's pose is known, the nearest target is the way in
+        log.info("relocalised on landmark %s (%s)", start, known[start][0])
+        start, first = _nearest_target(ctx, graph, list(feats)), 0
     path = graph.shortest_path(start, target_id)
     if path.ok:
         ids_path = tuple(path.target_ids)
@@ -60,7 +74,7 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
         log.info("graph has no path %s -> %s (%s): driving on the estimates", start, target_id, path.reason)
         ids_path = (start, target_id)
     ctx.progress("nav-path", path=list(ids_path))
-    for nxt in ids_path[1:]:
+    for nxt in ids_path[first:]:
         est = ctx.estimate(target(nxt))
         if est is not None:
             t = np.asarray(est[0], float)
@@ -83,3 +97,15 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
     return NavResult(success=True, reason="reached", goal_id=target_id, start_id=start, path=ids_path,
                      final_pose=tuple(map(float, e[0])) if e else None, final_cov=e[1] if e else None,
                      images=drv.images, travel_m=drv.travel_m, random_moves=moves)
+
+
+def _nearest_target(ctx, graph, ids: list[int]) -> int:
+    """The target whose estimate is nearest the robot's (the graph's pose when the estimator has none)."""
+    e = ctx.estimate(ctx.pose_key)
+    here = np.asarray(e[0], float) if e is not None else np.zeros(3)
+
+    def dist(i: int) -> float:
+        est = ctx.estimate(target(i))
+        p = np.asarray(est[0], float) if est is not None else np.array([graph.node(i).x_m, graph.node(i).y_m])
+        return math.hypot(p[0] - here[0], p[1] - here[1])
+    return min(ids, key=dist)

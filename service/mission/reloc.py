@@ -52,6 +52,8 @@ class Keyframe:
 
     key: NodeKey
     features: Features = field(repr=False)
+    image: np.ndarray | None = field(default=None, repr=False, compare=False)
+    """the grayscale image the features came from (kept for the stored map: `service.map_store`)."""
 
 
 @dataclass(frozen=True)
@@ -110,9 +112,9 @@ class StopRelocaliser:
         self.keyframes: list[Keyframe] = []
         self.reports: list[RelocReport] = []
 
-    def add_keyframe(self, key: NodeKey, features: Features) -> None:
+    def add_keyframe(self, key: NodeKey, features: Features, image: np.ndarray | None = None) -> None:
         if len(features) >= 50:
-            self.keyframes.append(Keyframe(key=key, features=features))
+            self.keyframes.append(Keyframe(key=key, features=features, image=image))
 
     def _est(self, key: NodeKey):
         e = self.ctx.estimate(key)
@@ -136,8 +138,9 @@ class StopRelocaliser:
             log.debug("relative pose %s->%s not added: %s", a, b, e)
             return False
 
-    def relocalise(self, shots: list[tuple[NodeKey, Features]]) -> RelocReport:
-        """Add the stop's measurements; `shots` are (pose key at capture, features), in capture order."""
+    def relocalise(self, shots: list[tuple[NodeKey, Features]], images: list[np.ndarray] | None = None) -> RelocReport:
+        """Add the stop's measurements; `shots` are (pose key at capture, features), in capture order;
+        `images`: the shots' images (kept with the stop images that become keyframes)."""
         c = self.cfg
         pano = 0
         for (ka, fa), (kb, fb) in zip(shots, shots[1:]):
@@ -216,11 +219,11 @@ class StopRelocaliser:
                 n_kf += self._add(key, kfk, rel, bearing=use_b)
             reason = "ok"
         # well-localised stop images serve the next stops
-        for key, f in shots:
+        for n, (key, f) in enumerate(shots):
             e = self._est(key)
             if e is not None and position_sigma_m(e[1]) < c.keyframe_sigma_m \
                     and heading_sigma_rad(e[1]) < math.radians(c.keyframe_sigma_deg):
-                self.add_keyframe(key, f)
+                self.add_keyframe(key, f, images[n] if images is not None and n < len(images) else None)
         rep = RelocReport(panorama_links=pano, keyframe_links=n_kf, candidates=len(cands),
                           heading_correction_rad=med if n_kf else 0.0, reason=reason)
         self.reports.append(rep)

@@ -93,6 +93,8 @@ class MissionResult:
     trajectory_est: np.ndarray | None = None
     """(K, 3) estimated robot poses of (a subsample of) the nodes X(k), for the report."""
     wall_s: float = 0.0
+    keyframes: tuple = ()
+    """the relocaliser's keyframes (`service.mission.reloc.Keyframe`, with their images): the stored map's."""
 
 
 @dataclass(frozen=True)

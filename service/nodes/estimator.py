@@ -123,6 +123,8 @@ class EstimatorNode:
         self.connected: set[tuple[int, int]] | None = None
         self.failed: set[tuple[int, int]] = set()
         self.last_source_stamp_ns = 0
+        self.stored_graph = None
+        """set by `hold_map`: the `graph` queryable answers this stored graph (a served map is not changed)."""
         self._pending_queries: list[tuple[Any, Callable[[], bool], float, Callable[[Any, bool], None]]] = []
         self._applied_pub = node.publisher("estimator/applied")
         self._estimate_pub = node.publisher("estimate/pose")
@@ -164,6 +166,15 @@ class EstimatorNode:
         log.info("resumed %d measurements from %s (truncated=%s); next odometry index %d", len(applied), path,
                  contents.truncated, self.next_odo_index)
         return len(applied)
+
+    def hold_map(self, graph, priors) -> None:
+        """Serve a stored map (`visnav serve --map`): its nodes held by `priors` (`PosePrior`s, applied and
+        logged like any measurement) for homing and approaching, and `graph` answered as the target graph."""
+        for m in priors:
+            self._apply(m, time.time_ns(), publish=True)
+        self._pairs_from_graph(graph.to_dict())
+        self.stored_graph = graph
+        self.publish_graph(graph)
 
     def _pairs_from_graph(self, d: dict) -> None:
         edges = d.get("edges", []) if isinstance(d, dict) else []
@@ -428,6 +439,8 @@ class EstimatorNode:
     def current_graph(self):
         from factors.measurements import REFERENCE
 
+        if self.stored_graph is not None:
+            return self.stored_graph
         if not self.est.has(REFERENCE):
             from factors.graph import TargetGraph
 

@@ -274,6 +274,8 @@ class PlannerNode:
         self.mission_result = None
         self.mission_config = None
         self.room = None
+        self.landmarks: dict = {}
+        """id < 0 -> (node, features): more known poses `goto` relocalises on (a stored map's keyframes)."""
         self._nav_lock = threading.Lock()
         self._goto_pub = node.publisher("goto/result")
         self._levelled_pub = node.publisher("camera/levelled")
@@ -329,6 +331,16 @@ class PlannerNode:
         else:
             log.warning("tilt calibration failed (%s); keeping the camera as delivered", cal.reason)
 
+    def use_map(self, stored, landmarks: dict) -> None:
+        """Navigate on a stored map (`service.map_store.StoredMap`): its camera, target images and room,
+        and `landmarks` (its keyframes as the estimator holds them, `service.map_service.map_landmarks`)."""
+        with self._nav_lock:
+            self.ctx.camera = stored.camera
+            self.ctx.target_images = dict(stored.target_images)
+            self.room = stored.room
+            self.tilt_calibration = stored.tilt
+            self.landmarks = dict(landmarks)
+
     def goto(self, target_id: int, seed: int = 0) -> GotoResult:
         """Navigate to a target of the current graph (slide 36) and publish the result."""
         from service.mission.mission import navigate_to
@@ -337,7 +349,8 @@ class PlannerNode:
             try:
                 graph = self.ctx.target_graph()
                 homing = getattr(self.mission_config, "homing", None)  # the run's [frontend.homing]
-                res = navigate_to(self.ctx, graph, int(target_id), room=self.room, homing_config=homing, seed=seed)
+                res = navigate_to(self.ctx, graph, int(target_id), room=self.room, homing_config=homing, seed=seed,
+                                  landmarks=self.landmarks)
                 pose = res.final_pose or (0.0, 0.0, 0.0)
                 fields = dict(target_id=int(target_id), success=bool(res.success), path=tuple(res.path),
                               x_m=float(pose[0]), y_m=float(pose[1]), theta_rad=float(pose[2]), reason=res.reason)

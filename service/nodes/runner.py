@@ -246,6 +246,11 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
         result = nodes.planner.run(mission, _mission_config(config, layers))
         if getattr(result, "room", None) is not None:
             publish_room_map(nodes, result.room, result.coverage_xy_fraction, live)
+        map_path = None
+        if mission == "full":  # the mission's map, before the navigation trials add their measurements
+            from service.map_service import store_mission_map
+
+            map_path = store_mission_map(run_dir, nodes, result, config)
         nav = _nav_trials(nodes, config, nav_trials) if nav_trials and mission == "full" else []
         wall_s = time.perf_counter() - t0
         summary = mission_summary(result)
@@ -254,6 +259,7 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
             metrics = _write_report(run_dir, nodes, result, nav, wall_s, config)
         summary["metrics"] = metrics
         summary["log"] = str(run_dir / "run.mcap")
+        summary["map"] = str(map_path) if map_path is not None else None
         summary["bus"] = {n: getattr(nodes, n).node.counters.as_dict() for n in NODE_NAMES
                           if getattr(nodes, n) is not None}
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))

@@ -23,11 +23,14 @@ class ExcursionStage:
         """12 images at the stop -> (targets recognised Yes, images taken); homing stops the stop at the first."""
         hits: list[int] = []
         shots: list[tuple[NodeKey, Features]] = []
+        images = []
         n_taken = len(plan.headings_rad)
         for n, h in enumerate(plan.headings_rad):
             self.turn_to(h, measured=False)
-            f = extract(self.drv.capture())
+            img = self.drv.capture()
+            f = extract(img)
             shots.append((self.ctx.pose_key, f))
+            images.append(img)
             for tid in sorted(not_found - set(hits)):
                 m = self.matcher.score_one(f, tid)
                 if m.level is MatchLevel.YES:
@@ -48,7 +51,7 @@ class ExcursionStage:
                 n_taken = n + 1  # nothing left to find: the rest of the stop would image nothing new
                 break
         if self.cfg.relocalise:
-            self.reloc.relocalise(shots)
+            self.reloc.relocalise(shots, images)
         return hits, n_taken
 
     def home_via_ray(self, tid: int) -> bool:

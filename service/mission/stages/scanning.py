@@ -50,7 +50,7 @@ class RoomScanStage:
         self.ref_features = pick.features_a
         self.ref_image = pick.image_a
         for pr in est.pairs:
-            self.reloc.add_keyframe(pr.key_a, pr.features_a)
+            self.reloc.add_keyframe(pr.key_a, pr.features_a, pr.image_a)
         self.ctx.map_changed(self.room, None)
         log.info("room: %d walls, %d obstacle points, %d free cells; reference %s (%d features)",
                  est.room.walls.shape[0], est.room.obstacle_points.shape[0], int(est.room.free.sum()),
@@ -117,7 +117,7 @@ class RoomScanStage:
         self.room = est.room
         self.ctx.map_changed(self.room, None)
         for pr in est.pairs:
-            self.reloc.add_keyframe(pr.key_a, pr.features_a)
+            self.reloc.add_keyframe(pr.key_a, pr.features_a, pr.image_a)
         return True
 
     def room_stop(self, origin_xy, pairs, not_found: set[int], room: RoomMap):

@@ -1,0 +1,104 @@
+"""A stored map in the service: written at the end of `visnav run`, served by `visnav serve --map`.
+
+Storing: `store_mission_map` puts the mission's map (`service.map_store`) in `<run dir>/map/`.
+
+Serving: the estimator holds the map's nodes by priors (`map_priors`): each target T(i) at its stored pose
+and covariance, each keyframe at its stored pose under a key of its own, `r<k>` with k >= 1 (r0 is the
+reference, anchored at the origin as in every session; the session's robot poses X(k) start again at
+X(0), so the mission's X keys cannot be reused). The `graph` queryable answers the stored graph as it
+is (the map is not changed by serving, nothing is written to it), so the path of least uncertainty is
+the mission's. `goto` from an unknown pose is the thesis' rotate-and-match (`navigate_to`): a full turn
+of 12 images matched against the targets and the keyframes (`map_landmarks`), homing onto the best, then
+the path. Every measurement of the session goes to its own log in the serve run directory.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from factors.measurements import REFERENCE, NodeKey, NodeKind, PosePrior, target
+from service.config import ServiceConfig
+from service.map_store import MapSource, StoredMap, map_from_mission, save_map
+
+log = logging.getLogger(__name__)
+
+MAP_DIR = "map"
+"""The map's directory inside a run directory."""
+
+
+def store_mission_map(run_dir: Path, nodes: Any, result: Any, config: ServiceConfig) -> Path | None:
+    """Write the map of a finished full mission to `run_dir/map`; None (logged) when there is nothing to
+    store (no target found). A disk error is logged and the run goes on: the log still has everything."""
+    if getattr(result, "graph", None) is None or not result.graph.nodes:
+        log.info("no target graph: no map stored")
+        return None
+    planner = nodes.planner
+    ctx = planner.ctx
+    src = MapSource(world=str(config.sim.world), seed=int(config.sim.seed), camera_profile=str(config.sim.camera),
+                    robot_id=config.robot_id)
+    try:
+        stored = map_from_mission(result, ctx.target_images, ctx.camera, ctx.estimate,
+                                  tilt=planner.tilt_calibration, source=src)
+        path = save_map(Path(run_dir) / MAP_DIR, stored)
+    except OSError as e:
+        log.error("the map could not be stored in %s: %s", Path(run_dir) / MAP_DIR, e)
+        return None
+    log.info("map stored in %s: %d targets, %d keyframes", path, len(stored.graph.nodes), len(stored.keyframes))
+    return path
+
+
+def keyframe_key(stored_key: NodeKey, index: int) -> NodeKey:
+    """The node a stored keyframe is held at while serving: the reference image stays R, the others r<index+1>."""
+    return REFERENCE if stored_key == REFERENCE else NodeKey(NodeKind.REFERENCE, index + 1)
+
+
+def map_priors(stored: StoredMap) -> list[PosePrior]:
+    """Priors that hold the map's targets and keyframes at their stored poses and covariances (R is anchored
+    by the estimator itself)."""
+    out = [PosePrior(target(n.target_id), n.x_m, n.y_m, n.theta_rad, n.covariance) for n in stored.graph.nodes]
+    for i, kf in enumerate(stored.keyframes):
+        key = keyframe_key(kf.key, i)
+        if key != REFERENCE:
+            out.append(PosePrior(key, *kf.pose_xyt, kf.covariance))
+    return out
+
+
+def map_landmarks(stored: StoredMap) -> dict[int, tuple[NodeKey, Any]]:
+    """The keyframes as `navigate_to` landmarks: id -(i + 1) -> (the node they are held at, image features)."""
+    from frontend.features import extract
+
+    return {-(i + 1): (keyframe_key(kf.key, i), extract(kf.image)) for i, kf in enumerate(stored.keyframes)}
+
+
+def serve_map(config: ServiceConfig, stored: StoredMap, run_dir: Path, live: Any = None, layers: Any = None,
+              stop: Any = None) -> int:
+    """`visnav serve --map`: recorder, estimator (holding the map), simulator driver and planner in this
+    process; answers `graph` and `goto` until SIGINT/SIGTERM (or `stop` is set). Returns 0."""
+    from service.bus import Bus
+    from service.nodes.runner import Nodes, _wait_for_signal, publish_room_map, start_nodes
+
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    nodes = Nodes(Bus(config.robot_id, config.bus))
+    try:
+        start_nodes(nodes.bus, config, ("recorder", "estimator", "driver"), run_dir / "run.mcap", layers=layers,
+                    into=nodes)
+        nodes.estimator.hold_map(stored.graph, map_priors(stored))
+        start_nodes(nodes.bus, config, ("planner",), layers=layers, into=nodes)
+        if live is not None:
+            live.attach(nodes.bus.node("live"))
+        nodes.planner.use_map(stored, map_landmarks(stored))
+        if stored.room is not None:
+            publish_room_map(nodes, stored.room, None, live)
+        print(f"serving map {stored.path} ({len(stored.graph.nodes)} targets, {len(stored.keyframes)} keyframes) "
+              f"on robot {config.robot_id}; log: {run_dir / 'run.mcap'}", file=sys.stderr, flush=True)
+        _wait_for_signal(stop)
+    finally:
+        nodes.close()
+    return 0
+
+
+__all__ = ["MAP_DIR", "keyframe_key", "map_landmarks", "map_priors", "serve_map", "store_mission_map"]
