@@ -251,8 +251,16 @@ def cmd_goto(args: argparse.Namespace) -> int:
     from service.messages import GOTO_QUERYABLE, GotoResult, decode
 
     cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
+    import time
+
+    deadline = time.monotonic() + args.timeout
     with Bus(cfg.robot_id, cfg.bus) as bus:
-        replies = bus.query(GOTO_QUERYABLE, {"target": args.target_id}, timeout_s=args.timeout)
+        replies = []
+        while not replies and time.monotonic() < deadline:  # no planner up yet (a service still starting):
+            replies = bus.query(GOTO_QUERYABLE, {"target": args.target_id},  # the query returns at once, ask again
+                                timeout_s=max(0.5, deadline - time.monotonic()))
+            if not replies:
+                time.sleep(0.2)
     if not replies:
         raise BusError(f"no planner answered on visnav/{cfg.robot_id}/goto within {args.timeout} s")
     res = decode(replies[0], GotoResult)

@@ -78,19 +78,16 @@ def serve_map(config: ServiceConfig, stored: StoredMap, run_dir: Path, live: Any
     """`visnav serve --map`: recorder, estimator (holding the map), simulator driver and planner in this
     process; answers `graph` and `goto` until SIGINT/SIGTERM (or `stop` is set). Returns 0."""
     from service.bus import Bus
-    from service.nodes.runner import Nodes, _wait_for_signal, publish_room_map, start_nodes
+    from service.nodes.runner import NODE_NAMES, Nodes, _wait_for_signal, publish_room_map, start_nodes
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     nodes = Nodes(Bus(config.robot_id, config.bus))
     try:
-        start_nodes(nodes.bus, config, ("recorder", "estimator", "driver"), run_dir / "run.mcap", layers=layers,
-                    into=nodes)
-        nodes.estimator.hold_map(stored.graph, map_priors(stored))
-        start_nodes(nodes.bus, config, ("planner",), layers=layers, into=nodes)
+        start_nodes(nodes.bus, config, NODE_NAMES, run_dir / "run.mcap", layers=layers, into=nodes,
+                    stored_map=stored)
         if live is not None:
             live.attach(nodes.bus.node("live"))
-        nodes.planner.use_map(stored, map_landmarks(stored))
         if stored.room is not None:
             publish_room_map(nodes, stored.room, None, live)
         print(f"serving map {stored.path} ({len(stored.graph.nodes)} targets, {len(stored.keyframes)} keyframes) "

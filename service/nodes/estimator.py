@@ -103,7 +103,7 @@ def _cov_list(c: np.ndarray) -> list[list[float]]:
 class EstimatorNode:
     def __init__(self, node: NodeBus, estimator_factory: Callable[[], Any] = make_estimator,
                  resume_log: str | None = None, publish_estimates: bool = True,
-                 measurement_sources: tuple[str, ...] = MEASUREMENT_SOURCES):
+                 measurement_sources: tuple[str, ...] = MEASUREMENT_SOURCES, held_map: Any = None):
         self.node = node
         self.measurement_keys = {node.bus.key(f"meas/{src}") for src in measurement_sources}
         self._factory = estimator_factory
@@ -133,6 +133,8 @@ class EstimatorNode:
         node.claim()
         if resume_log:
             self.resume(resume_log)
+        if held_map is not None:  # (graph, priors): in place before the first query can be answered
+            self.hold_map(*held_map)
         node.subscribe("odometry", self._on_odometry, Odometry)
         node.subscribe("meas/*", self._on_measurement, MeasurementMsg)
         node.subscribe("cmd", self._on_command, Command)

@@ -262,7 +262,7 @@ class PlannerNode:
 
     def __init__(self, node: NodeBus, timeout_s: float = 10.0, on_progress: Callable[[str, dict], None] | None = None,
                  wait_for: tuple[str, ...] = ("driver", "estimator"), calibrate_tilt: bool = False,
-                 camera_calibration: str = ""):
+                 camera_calibration: str = "", stored_map: Any = None):
         self.node = node
         self.calibrate_tilt = calibrate_tilt
         self.camera_calibration = camera_calibration
@@ -279,6 +279,8 @@ class PlannerNode:
         self._nav_lock = threading.Lock()
         self._goto_pub = node.publisher("goto/result")
         self._levelled_pub = node.publisher("camera/levelled")
+        if stored_map is not None:  # (StoredMap, landmarks): in place before the first goto can arrive
+            self.use_map(*stored_map)
         node.queryable(GOTO_QUERYABLE, self._on_goto)
 
     def run(self, mission: str = "full", mission_config: Any = None) -> Any:

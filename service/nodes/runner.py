@@ -75,18 +75,21 @@ class Nodes:
 def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_path: Path | None = None,
                 resume_log: str | None = None, robot: Any = None,
                 on_progress: Callable[[str, dict], None] | None = None, collect_truth: bool = False,
-                layers: Any = None, into: Nodes | None = None) -> Nodes:
+                layers: Any = None, into: Nodes | None = None, stored_map: Any = None) -> Nodes:
     """Start `names` (subset of NODE_NAMES; the planner last, it waits for the driver and the estimator).
+    `stored_map`: a `service.map_store.StoredMap` the estimator and the planner serve from their start
+    (`visnav serve --map`, `service.map_service`).
     `into`: fill the caller's `Nodes` (its `close` in the caller's `finally` then also covers a start-up
     that raised part way); without it, a start-up that raises closes what had started (and `bus`)."""
     unknown = set(names) - set(NODE_NAMES)
     if unknown:
         raise ValueError(f"unknown node(s) {sorted(unknown)}; known: {', '.join(NODE_NAMES)}")
     if into is not None:
-        return _start(into, config, names, log_path, resume_log, robot, on_progress, collect_truth, layers)
+        return _start(into, config, names, log_path, resume_log, robot, on_progress, collect_truth, layers, stored_map)
     nodes = Nodes(bus)
     try:
-        return _start(nodes, config, names, log_path, resume_log, robot, on_progress, collect_truth, layers)
+        return _start(nodes, config, names, log_path, resume_log, robot, on_progress, collect_truth, layers,
+                      stored_map)
     except BaseException:
         nodes.close()
         raise
@@ -94,13 +97,18 @@ def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_pat
 
 def _start(nodes: Nodes, config: ServiceConfig, names: tuple[str, ...], log_path: Path | None,
            resume_log: str | None, robot: Any, on_progress: Callable[[str, dict], None] | None,
-           collect_truth: bool, layers: Any) -> Nodes:
+           collect_truth: bool, layers: Any, stored_map: Any = None) -> Nodes:
     from service.nodes.driver import DriverNode, make_sim_robot
     from service.nodes.estimator import EstimatorNode
     from service.nodes.planner import PlannerNode
     from service.nodes.recorder import RecorderNode
 
     bus = nodes.bus
+    held_map = planner_map = None
+    if stored_map is not None:
+        from service.map_service import map_landmarks, map_priors
+
+        held_map, planner_map = (stored_map.graph, map_priors(stored_map)), (stored_map, map_landmarks(stored_map))
     if collect_truth:
         ev = bus.node("evaluation")
         ev.subscribe("truth/pose", lambda k, m: nodes.truth.append((m.x_m, m.y_m, m.theta_rad)), TruthPose)
@@ -112,7 +120,7 @@ def _start(nodes: Nodes, config: ServiceConfig, names: tuple[str, ...], log_path
         time.sleep(0.05)
     if "estimator" in names:
         nodes.estimator = EstimatorNode(bus.node("estimator"), estimator_factory=_estimator_factory(layers),
-                                        resume_log=resume_log)
+                                        resume_log=resume_log, held_map=held_map)
     if "driver" in names:
         nodes.robot = robot or make_sim_robot(config.sim.world, config.sim.camera, config.sim.seed)
         nodes.driver = DriverNode(bus.node("driver"), nodes.robot,
@@ -121,7 +129,7 @@ def _start(nodes: Nodes, config: ServiceConfig, names: tuple[str, ...], log_path
     if "planner" in names:
         nodes.planner = PlannerNode(bus.node("planner"), config.planner.reply_timeout_s, on_progress,
                                     calibrate_tilt=config.planner.calibrate_tilt,
-                                    camera_calibration=config.planner.camera_calibration)
+                                    camera_calibration=config.planner.camera_calibration, stored_map=planner_map)
     return nodes
 
 
