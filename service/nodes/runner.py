@@ -104,11 +104,11 @@ def _start(nodes: Nodes, config: ServiceConfig, names: tuple[str, ...], log_path
     from service.nodes.recorder import RecorderNode
 
     bus = nodes.bus
-    held_map = planner_map = None
+    held_map = None
     if stored_map is not None:
         from service.map_service import map_landmarks, map_priors
 
-        held_map, planner_map = (stored_map.graph, map_priors(stored_map)), (stored_map, map_landmarks(stored_map))
+        held_map = (stored_map.graph, map_priors(stored_map))
     if collect_truth:
         ev = bus.node("evaluation")
         ev.subscribe("truth/pose", lambda k, m: nodes.truth.append((m.x_m, m.y_m, m.theta_rad)), TruthPose)
@@ -127,6 +127,8 @@ def _start(nodes: Nodes, config: ServiceConfig, names: tuple[str, ...], log_path
                                   image_format=ImageFormat(config.planner.image_format),
                                   jpeg_quality=config.planner.jpeg_quality)
     if "planner" in names:
+        # the keyframes' features (seconds) after the estimator is up: `graph` answers meanwhile
+        planner_map = (stored_map, map_landmarks(stored_map)) if stored_map is not None else None
         nodes.planner = PlannerNode(bus.node("planner"), config.planner.reply_timeout_s, on_progress,
                                     calibrate_tilt=config.planner.calibrate_tilt,
                                     camera_calibration=config.planner.camera_calibration, stored_map=planner_map)
