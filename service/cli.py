@@ -5,6 +5,8 @@ Commands (all accept `--config FILE`, `--robot ID` and the bus options
   run         every node in one process: mission, report, log (`logs/<run>/run.mcap`)
   serve --map PATH  the service on a stored map (`<run dir>/map` of a `visnav run`): graph and goto, no
               exploring; the simulator driver drives in the map's world (or `--world`)
+  add-target --map PATH --id N --image FILE  a new target for a stored map; `serve` then searches for it
+              on the stored room map and connects it to the graph
   node NAME   one node (recorder, driver, estimator, planner) as its own process; the vision runs in the
               planner's process
   graph       ask the running service for the target graph (slide-39 table) or a path
@@ -35,6 +37,7 @@ import sys
 from service import cli_args as ca
 from service.cli_commands import (
     calibrate_camera,
+    cmd_add_target,
     cmd_calibrate_camera,
     cmd_calibrate_sic,
     cmd_config,
@@ -120,6 +123,12 @@ def build_parser() -> argparse.ArgumentParser:
     _foxglove_arg(sv)
     _bus_args(sv)
     sv.set_defaults(func=cmd_serve)
+
+    at = sub.add_parser("add-target", help="add a target image to a stored map (serve then places it)")
+    at.add_argument("--map", required=True, metavar="PATH", help="map directory")
+    at.add_argument("--id", required=True, type=ca.count, metavar="N", help="the new target's id")
+    at.add_argument("--image", required=True, metavar="FILE", help="the target image (PNG or JPEG, camera size)")
+    at.set_defaults(func=cmd_add_target)
 
     n = sub.add_parser("node", help="run one node as its own process")
     n.add_argument("name", choices=["recorder", "driver", "estimator", "planner"])

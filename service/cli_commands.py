@@ -173,6 +173,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
             live.close()
 
 
+def cmd_add_target(args: argparse.Namespace) -> int:
+    """`visnav add-target --map PATH --id N --image FILE`: a new target for a stored map (`service.map_targets`)."""
+    from service.map_targets import add_target, unplaced_targets
+
+    stored = add_target(args.map, args.id, args.image)  # MapError: one line, exit 2
+    print(f"target {args.id} added to map {stored.path} (unplaced: {', '.join(map(str, unplaced_targets(stored)))}); "
+          f"`visnav serve --map {stored.path}` searches for it and connects it to the graph")
+    return 0
+
+
 def _log_through(console) -> None:
     """-v on a terminal: log lines go through the rich console, above the live progress line."""
     from rich.logging import RichHandler

@@ -6,10 +6,11 @@ Serving: the estimator holds the map's nodes by priors (`map_priors`): each targ
 and covariance, each keyframe at its stored pose under a key of its own, `r<k>` with k >= 1 (r0 is the
 reference, anchored at the origin as in every session; the session's robot poses X(k) start again at
 X(0), so the mission's X keys cannot be reused). The `graph` queryable answers the stored graph as it
-is (the map is not changed by serving, nothing is written to it), so the path of least uncertainty is
-the mission's. `goto` from an unknown pose is the thesis' rotate-and-match (`navigate_to`): a full turn
-of 12 images matched against the targets and the keyframes (`map_landmarks`), homing onto the best, then
-the path. Every measurement of the session goes to its own log in the serve run directory.
+is, so the path of least uncertainty is the mission's. Serving writes nothing into the map, except after
+placing new targets (`visnav add-target`, `service.map_targets`): the grown map is written atomically.
+`goto` from an unknown pose is the thesis' rotate-and-match (`navigate_to`): a full turn of 12 images
+matched against the targets and the keyframes (`map_landmarks`), homing onto the best, then the path.
+Every measurement of the session goes to its own log in the serve run directory.
 """
 
 from __future__ import annotations
@@ -78,7 +79,14 @@ def serve_map(config: ServiceConfig, stored: StoredMap, run_dir: Path, live: Any
     """`visnav serve --map`: recorder, estimator (holding the map), simulator driver and planner in this
     process; answers `graph` and `goto` until SIGINT/SIGTERM (or `stop` is set). Returns 0."""
     from service.bus import Bus
-    from service.nodes.runner import NODE_NAMES, Nodes, _wait_for_signal, publish_room_map, start_nodes
+    from service.nodes.runner import (
+        NODE_NAMES,
+        Nodes,
+        _mission_config,
+        _wait_for_signal,
+        publish_room_map,
+        start_nodes,
+    )
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -92,10 +100,40 @@ def serve_map(config: ServiceConfig, stored: StoredMap, run_dir: Path, live: Any
             publish_room_map(nodes, stored.room, None, live)
         print(f"serving map {stored.path} ({len(stored.graph.nodes)} targets, {len(stored.keyframes)} keyframes) "
               f"on robot {config.robot_id}; log: {run_dir / 'run.mcap'}", file=sys.stderr, flush=True)
+        from service.map_targets import unplaced_targets
+
+        if unplaced_targets(stored):
+            place_and_store(nodes, stored, _mission_config(config, layers))
         _wait_for_signal(stop)
     finally:
         nodes.close()
     return 0
 
 
-__all__ = ["MAP_DIR", "keyframe_key", "map_landmarks", "map_priors", "serve_map", "store_mission_map"]
+def place_and_store(nodes: Any, stored: StoredMap, mission_config: Any) -> StoredMap:
+    """Place the map's unplaced targets (`service.map_targets`), answer the grown graph and write the map
+    back (atomically: `save_map`); returns the map as served now."""
+    import dataclasses
+
+    from service.map_targets import unplaced_targets
+
+    todo = unplaced_targets(stored)
+    print(f"searching for new target(s) {', '.join(map(str, todo))} on the stored room map", file=sys.stderr,
+          flush=True)
+    res = nodes.planner.place_targets(stored, mission_config)
+    print(f"placed {list(res.placed)}, not found {list(res.not_found)}; edges driven {list(res.connected)}, "
+          f"failed {list(res.failed)} ({res.images} images, {res.travel_m:.1f} m: {res.reason})", file=sys.stderr,
+          flush=True)
+    if not res.placed:
+        return stored
+    grown = dataclasses.replace(stored, graph=res.graph)
+    est = nodes.estimator
+    est.node.call_soon(lambda: est.hold_graph(res.graph))  # on the estimator's worker, in order with queries
+    if stored.path is not None:
+        save_map(stored.path, grown)
+        log.info("map %s written with targets %s", stored.path, list(res.placed))
+    return grown
+
+
+__all__ = ["MAP_DIR", "keyframe_key", "map_landmarks", "map_priors", "place_and_store", "serve_map",
+           "store_mission_map"]

@@ -43,21 +43,8 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
     m.cfg = MissionConfig(homing=homing_config)
     m.vo = None
     m.measure_drives(DrivePhase.NAV)
-    start = None
-    moves = 0
     known = {i: (target(i), f) for i, f in feats.items()}
-    for lid, (node, f) in (landmarks or {}).items():
-        if lid >= 0:
-            raise ValueError(f"landmark ids must be negative (targets are >= 0), got {lid}")
-        known[lid] = (node, f)
-    matcher = known_matcher(known, ctx.camera)
-    for attempt in range(max_random_moves + 1):
-        ctx.progress("nav-scan", attempt=attempt)
-        start = m.scan_and_home(known, matcher, HomingKind.NAV)
-        if start is not None:
-            break
-        moves += 1
-        drv.move(float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(0.3, 1.0)))
+    start, moves = relocalise(m, known, landmarks, rng, max_random_moves)
     if start is None:
         return NavResult(success=False, reason="no graph target recognised", goal_id=target_id, start_id=None,
                          path=(), final_pose=None, final_cov=None, images=drv.images, travel_m=drv.travel_m,
@@ -97,6 +84,29 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
     return NavResult(success=True, reason="reached", goal_id=target_id, start_id=start, path=ids_path,
                      final_pose=tuple(map(float, e[0])) if e else None, final_cov=e[1] if e else None,
                      images=drv.images, travel_m=drv.travel_m, random_moves=moves)
+
+
+def relocalise(m: MissionState, known: dict[int, tuple[NodeKey, Features]],
+               landmarks: Mapping[int, tuple[NodeKey, Features]] | None, rng, max_random_moves: int = 8,
+               kind: HomingKind = HomingKind.NAV) -> tuple[int | None, int]:
+    """Slide 36's relocalisation from an unknown pose: a 12-image turn matched against `known` and
+    `landmarks` (ids < 0), homing onto the best; else a random move and again. Returns (id homed onto or
+    None, random moves made)."""
+    known = dict(known)
+    for lid, (node, f) in (landmarks or {}).items():
+        if lid >= 0:
+            raise ValueError(f"landmark ids must be negative (targets are >= 0), got {lid}")
+        known[lid] = (node, f)
+    matcher = known_matcher(known, m.ctx.camera)
+    moves = 0
+    for attempt in range(max_random_moves + 1):
+        m.ctx.progress("nav-scan", attempt=attempt)
+        start = m.scan_and_home(known, matcher, kind)
+        if start is not None:
+            return start, moves
+        moves += 1
+        m.drv.move(float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(0.3, 1.0)))
+    return None, moves
 
 
 def _nearest_target(ctx, graph, ids: list[int]) -> int:

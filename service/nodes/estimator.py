@@ -174,6 +174,10 @@ class EstimatorNode:
         logged like any measurement) for homing and approaching, and `graph` answered as the target graph."""
         for m in priors:
             self._apply(m, time.time_ns(), publish=True)
+        self.hold_graph(graph)
+
+    def hold_graph(self, graph) -> None:
+        """Answer `graph` from now on (a served map that grew by new targets: `service.map_targets`)."""
         self._pairs_from_graph(graph.to_dict())
         self.stored_graph = graph
         self.publish_graph(graph)

@@ -343,6 +343,16 @@ class PlannerNode:
             self.tilt_calibration = stored.tilt
             self.landmarks = dict(landmarks)
 
+    def place_targets(self, stored, mission_config: Any = None):
+        """Search for the stored map's unplaced targets and connect them (`service.map_targets`); `goto`
+        requests wait meanwhile. Returns the `Placement`."""
+        from service.map_targets import place_new_targets
+        from service.mission.mission import MissionConfig
+
+        with self._nav_lock:
+            self.mission_config = mission_config or MissionConfig()
+            return place_new_targets(self.ctx, stored, self.landmarks, self.mission_config)
+
     def goto(self, target_id: int, seed: int = 0) -> GotoResult:
         """Navigate to a target of the current graph (slide 36) and publish the result."""
         from service.mission.mission import navigate_to

@@ -236,3 +236,71 @@ def test_served_map_holds_targets_and_keyframes_at_their_stored_poses():
     assert (by_key[target(2)].x_m, by_key[target(2)].y_m, by_key[target(2)].theta_rad) == (-0.7, 1.25, -2.0)
     assert by_key[NodeKey(NodeKind.REFERENCE, 3)].x_m == 1.4
     assert keyframe_key(REFERENCE, 0) == REFERENCE and keyframe_key(robot(7), 1) == NodeKey(NodeKind.REFERENCE, 2)
+
+
+def test_add_target_stores_the_image_unplaced(saved, tmp_path):
+    from service.map_targets import add_target, unplaced_targets
+
+    img = _image(40)
+    f = tmp_path / "t7.png"
+    from service.messages.images import encode_image
+
+    f.write_bytes(encode_image(img))
+    back = add_target(saved, 7, f)
+    assert unplaced_targets(back) == [7]
+    assert np.array_equal(back.target_images[7], img)
+    assert back.graph == _stored().graph  # nothing else changed
+    assert sorted(x.name for x in saved.parent.iterdir()) == ["map", "t7.png"]  # no temporary directory left
+
+
+def test_add_target_refusals(saved, tmp_path, capsys):
+    from service.messages.images import encode_image
+
+    f = tmp_path / "t.png"
+    f.write_bytes(encode_image(_image(41)))
+    assert cli.main(["add-target", "--map", str(saved), "--id", "2", "--image", str(f)]) == 2
+    assert capsys.readouterr().err.strip() == f"visnav add-target: map {saved}: target 2 is already in the map"
+    big = tmp_path / "big.png"
+    big.write_bytes(encode_image(_image(42, (60, 80))))
+    assert cli.main(["add-target", "--map", str(saved), "--id", "9", "--image", str(big)]) == 2
+    assert capsys.readouterr().err.strip() == (f"visnav add-target: image {big} is 80x60 px; the map's camera "
+                                               "takes 64x48")
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(b"not an image")
+    assert cli.main(["add-target", "--map", str(saved), "--id", "9", "--image", str(bad)]) == 2
+    assert capsys.readouterr().err.strip() == f"visnav add-target: image {bad} does not decode as an image"
+    assert cli.main(["add-target", "--map", str(saved), "--id", "9", "--image", str(tmp_path / "no.png")]) == 2
+    assert capsys.readouterr().err.strip() == f"visnav add-target: image {tmp_path / 'no.png'}: no such file"
+    assert sorted(load_map(saved).target_images) == [1, 2, 3]
+
+
+class _EstimateCtx:
+    """The two queries `extend_graph` makes, answered from fixed numbers."""
+
+    def __init__(self, poses: dict, relatives: dict):
+        self.poses, self.relatives = poses, relatives
+
+    def estimate(self, key):
+        return self.poses.get(key)
+
+    def relative(self, a, b):
+        return self.relatives.get((a, b))
+
+
+def test_extend_graph_keeps_the_stored_edges_and_adds_the_new_ones():
+    from service.map_targets import extend_graph
+
+    g = _graph()
+    cov = np.diag([1e-3, 2e-3, 3e-4])
+    ctx = _EstimateCtx({target(5): (np.array([3.0, -1.0, 0.5]), cov)},
+                       {(target(1), target(5)): (np.array([2.0, -1.5, 0.2]), 2 * cov)})
+    grown = extend_graph(ctx, g, [5], {(1, 5)}, {(3, 5)})
+    assert grown.nodes[:3] == g.nodes and grown.edges[:3] == g.edges  # the stored ones, untouched
+    n5 = grown.node(5)
+    assert (n5.x_m, n5.y_m, n5.theta_rad) == (3.0, -1.0, 0.5)
+    assert np.allclose(n5.covariance_matrix, cov)
+    e15 = grown.edge(1, 5)
+    assert e15.ok and np.allclose(e15.relative_pose_xyt, [2.0, -1.5, 0.2]) and np.allclose(e15.covariance, 2 * cov)
+    assert not grown.edge(3, 5).ok
+    assert grown.edge(2, 5) is None  # never driven
+    assert grown.shortest_path(2, 5).target_ids == (2, 1, 5)
