@@ -166,8 +166,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir) if args.run_dir else run_dir_for(cfg, "serve")
     log_to_file(run_dir / "visnav.log")
     live = _start_live(args, cfg, "serve")
+    from service.signals import MissionInterrupted
+
     try:
         return serve_map(cfg, stored, run_dir, live=live, layers=load_layers(args))
+    except MissionInterrupted as e:
+        print(f"visnav serve: {e.signal_name}: stopped while starting or placing new targets (the map on disk is "
+              f"whole); log: {run_dir / 'run.mcap'}", file=sys.stderr)
+        return e.exit_code
     finally:
         if live is not None:
             live.close()

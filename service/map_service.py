@@ -77,7 +77,9 @@ def map_landmarks(stored: StoredMap) -> dict[int, tuple[NodeKey, Any]]:
 def serve_map(config: ServiceConfig, stored: StoredMap, run_dir: Path, live: Any = None, layers: Any = None,
               stop: Any = None) -> int:
     """`visnav serve --map`: recorder, estimator (holding the map), simulator driver and planner in this
-    process; answers `graph` and `goto` until SIGINT/SIGTERM (or `stop` is set). Returns 0."""
+    process; places new targets if the map has any, then answers `graph` and `goto` until SIGINT/SIGTERM
+    (or `stop` is set) and returns 0. A signal while starting or placing raises
+    `service.signals.MissionInterrupted` (the nodes closed, the log finished, the map as it was)."""
     from service.bus import Bus
     from service.nodes.runner import (
         NODE_NAMES,
@@ -87,23 +89,32 @@ def serve_map(config: ServiceConfig, stored: StoredMap, run_dir: Path, live: Any
         publish_room_map,
         start_nodes,
     )
+    from service.signals import interrupt_on_signals
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     nodes = Nodes(Bus(config.robot_id, config.bus))
-    try:
-        start_nodes(nodes.bus, config, NODE_NAMES, run_dir / "run.mcap", layers=layers, into=nodes,
-                    stored_map=stored)
-        if live is not None:
-            live.attach(nodes.bus.node("live"))
-        if stored.room is not None:
-            publish_room_map(nodes, stored.room, None, live)
-        print(f"serving map {stored.path} ({len(stored.graph.nodes)} targets, {len(stored.keyframes)} keyframes) "
-              f"on robot {config.robot_id}; log: {run_dir / 'run.mcap'}", file=sys.stderr, flush=True)
-        from service.map_targets import unplaced_targets
+    serving = False
+    with interrupt_on_signals() as interrupts:  # a signal while starting or placing: MissionInterrupted
+        try:
+            start_nodes(nodes.bus, config, NODE_NAMES, run_dir / "run.mcap", layers=layers, into=nodes,
+                        stored_map=stored)
+            interrupts.check()  # a signal that came while the nodes were starting
+            if live is not None:
+                live.attach(nodes.bus.node("live"))
+            if stored.room is not None:
+                publish_room_map(nodes, stored.room, None, live)
+            print(f"serving map {stored.path} ({len(stored.graph.nodes)} targets, {len(stored.keyframes)} "
+                  f"keyframes) on robot {config.robot_id}; log: {run_dir / 'run.mcap'}", file=sys.stderr, flush=True)
+            from service.map_targets import unplaced_targets
 
-        if unplaced_targets(stored):
-            place_and_store(nodes, stored, _mission_config(config, layers))
+            if unplaced_targets(stored):
+                place_and_store(nodes, stored, _mission_config(config, layers))
+            serving = True
+        finally:
+            if not serving:  # still inside the block: a second signal cannot cut the log's finish short
+                nodes.close()
+    try:
         _wait_for_signal(stop)
     finally:
         nodes.close()
@@ -127,11 +138,11 @@ def place_and_store(nodes: Any, stored: StoredMap, mission_config: Any) -> Store
     if not res.placed:
         return stored
     grown = dataclasses.replace(stored, graph=res.graph)
+    if stored.path is not None:  # on disk first: what the service answers is what a restart serves
+        save_map(stored.path, grown)
+        print(f"map {stored.path} written: {len(res.graph.nodes)} targets", file=sys.stderr, flush=True)
     est = nodes.estimator
     est.node.call_soon(lambda: est.hold_graph(res.graph))  # on the estimator's worker, in order with queries
-    if stored.path is not None:
-        save_map(stored.path, grown)
-        log.info("map %s written with targets %s", stored.path, list(res.placed))
     return grown
 
 

@@ -211,6 +211,10 @@ def load_map(path: str | Path) -> StoredMap:
     """Read and check the map directory `path`; raises `MapError` naming the first thing that is wrong."""
     root = Path(path)
     if not root.is_dir():
+        left = sorted(root.parent.glob(f".{root.name}.old-*")) if root.parent.is_dir() else []
+        if left:  # killed between the two renames of `_swap_into_place`
+            raise MapError(f"map {root}: no such map directory (an interrupted save left {left[0].name} next to "
+                           "it: rename it back)")
         raise MapError(f"map {root}: no such map directory")
     man = _read_json(root, MANIFEST)
     if not isinstance(man, dict):

@@ -4,9 +4,9 @@
 thread (where `visnav run` drives the mission): the exception is a `BaseException`
 so no handler of `Exception` in the mission swallows it, and the `finally` blocks on
 its way out close the nodes and finish the MCAP log (summary and index). While
-nodes are being started or closed (a function named in `DEFER_IN` is on the
-stack) the signal is only recorded: raising there would leave a half-started
-node or a half-written log. A recorded signal is raised
+nodes are being started or closed or a map is being saved (a function named in
+`DEFER_IN` is on the stack) the signal is only recorded: raising there would leave a
+half-started node, a half-written log or a map between its two renames. A recorded signal is raised
 at the next `Interrupts.check()` (the CLI calls it from the mission's progress
 callback) or reported when the run returns. A second signal is ignored. The exit
 code is the shell's 128 + signal number (130 for SIGINT, 143 for SIGTERM).
@@ -19,7 +19,7 @@ import signal
 import threading
 from collections.abc import Iterator
 
-DEFER_IN = frozenset({"start_nodes", "close"})
+DEFER_IN = frozenset({"start_nodes", "close", "save_map"})
 
 
 class MissionInterrupted(BaseException):

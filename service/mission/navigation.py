@@ -51,7 +51,7 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
                          random_moves=moves)
     first = 1  # homed onto the path's first target already
     if start not in feats:  # a landmark: the robot's pose is known, the nearest target is the way in
-        log.info("relocalised on landmark %s (%s)", start, known[start][0])
+        log.info("relocalised on landmark %s (%s)", start, (landmarks or {})[start][0])
         start, first = _nearest_target(ctx, graph, list(feats)), 0
     path = graph.shortest_path(start, target_id)
     if path.ok:

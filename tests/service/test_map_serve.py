@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -59,17 +60,33 @@ class _Serve:
         self.run_dir = run_dir
         self.proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--map", str(map_path),
                                       "--run-dir", str(run_dir), "--listen", self.ep],
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=lambda: self.lines.extend(iter(self.proc.stderr.readline, "")),
+                                        daemon=True)
+        self._reader.start()
 
-    def stop(self) -> tuple[int, str]:
-        if self.proc.poll() is None:
-            os.kill(self.proc.pid, signal.SIGTERM)
+    def wait_for(self, text: str, timeout_s: float = 120.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not any(text in ln for ln in self.lines):
+            assert self.proc.poll() is None, "".join(self.lines)[-3000:]
+            assert time.monotonic() < deadline, f"no {text!r} within {timeout_s} s: {''.join(self.lines)[-3000:]}"
+            time.sleep(0.2)
+
+    def stop(self, ready: str = "serving map") -> tuple[int, str]:
+        """SIGTERM once `ready` was printed (a signal while starting is an interrupted start, exit 143)."""
         try:
-            _, err = self.proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            _, err = self.proc.communicate()
-        return self.proc.returncode, err
+            self.wait_for(ready)
+        finally:
+            if self.proc.poll() is None:
+                os.kill(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+            self._reader.join(5)
+        return self.proc.returncode, "".join(self.lines)
 
 
 def _graph(ep: str) -> dict:
@@ -118,3 +135,61 @@ def test_serve_answers_graph_and_goto_and_a_restart_loses_nothing(mission_map, t
         code, err = second.stop()
     assert code == 0, err[-2000:]
     assert _digest(mission_map) == before
+
+
+def _without_target(src: Path, dest: Path, tid: int) -> None:
+    """`src`'s map as if its mission had never known target `tid`."""
+    import dataclasses
+
+    from factors.graph import TargetGraph
+    from service.map_store import save_map
+
+    s = load_map(src)
+    g = TargetGraph(nodes=tuple(n for n in s.graph.nodes if n.target_id != tid),
+                    edges=tuple(e for e in s.graph.edges if tid not in (e.from_id, e.to_id)))
+    save_map(dest, dataclasses.replace(s, graph=g, target_images={k: v for k, v in s.target_images.items()
+                                                                  if k != tid}))
+
+
+def test_added_target_is_searched_for_connected_and_stored(mission_map, tmp_path):
+    from service.mission.report import pose_to_frame
+
+    full = load_map(mission_map)
+    new = max(n.target_id for n in full.graph.nodes)
+    m = tmp_path / "map"
+    _without_target(mission_map, m, new)
+    old = load_map(m).graph
+    proc = _cli("add-target", "--map", str(m), "--id", str(new), "--image", str(mission_map / "targets" / f"{new}.png"))
+    assert proc.returncode == 0, proc.stderr
+    world = load_world(shipped_world_path("small"))
+    want = pose_to_frame(world.start_pose, next((t.x, t.y, t.theta) for t in world.targets if t.target_id == new))
+
+    serve = _Serve(m, tmp_path / "serve")
+    try:
+        deadline = time.monotonic() + 700
+        graph = _graph(serve.ep)["answer"]["graph"]
+        assert len(graph["nodes"]) == len(old.nodes)  # the stored graph while the new target is searched for
+        while len(graph["nodes"]) == len(old.nodes) and time.monotonic() < deadline and serve.proc.poll() is None:
+            time.sleep(5)
+            graph = _graph(serve.ep)["answer"]["graph"]
+    finally:
+        code, err = serve.stop(ready=" targets\n")  # "map M written: N targets"
+    assert code == 0 and "Traceback" not in err, err[-3000:]
+    assert f"placed [{new}]" in err and f"map {m} written" in err, err[-3000:]
+    from factors.graph import TargetGraph
+
+    grown = TargetGraph.from_dict(graph)
+    assert grown.nodes[:len(old.nodes)] == old.nodes and grown.edges[:len(old.edges)] == old.edges  # not redone
+    n = grown.node(new)
+    assert math.hypot(n.x_m - want[0], n.y_m - want[1]) < 0.1
+    assert abs(math.degrees(wrap_angle(n.theta_rad - want[2]))) < 3.0
+    nbrs = sorted(old_id for old_id in (x.target_id for x in old.nodes) if grown.edge(old_id, new) is not None)
+    assert len(nbrs) == min(2, len(old.nodes)) and all(grown.edge(i, new).ok for i in nbrs)
+    assert load_map(m).graph == grown  # written back, and a restart serves it
+
+    again = _Serve(m, tmp_path / "serve-again")
+    try:
+        assert _graph(again.ep)["answer"]["graph"] == grown.to_dict()
+    finally:
+        code, err = again.stop()
+    assert code == 0 and "searching for new target" not in err, err[-2000:]

@@ -1,0 +1,66 @@
+"""`navigate_to` relocalised on a landmark (a stored keyframe): it enters the graph at the nearest target."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from factors.graph import TargetEdge, TargetGraph, TargetNode
+from factors.measurements import NodeKey, NodeKind, robot, target
+from service.mission import navigation
+from service.mission.mission_state import MissionState
+
+COV = tuple(tuple(float(v) for v in r) for r in np.diag([1e-4, 1e-4, 1e-5]))
+
+
+class _Ctx:
+    """Estimates only: the turn, the homing and the drives are replaced in the test."""
+
+    def __init__(self):
+        rng = np.random.default_rng(0)
+        self.target_images = {i: rng.integers(0, 256, (48, 64), dtype=np.uint8) for i in (1, 2, 3)}
+        self.camera = None
+        self.pose_key = robot(9)
+        self.poses = {robot(9): np.array([2.1, 0.1, 0.0]), target(1): np.array([0.0, 0.0, 0.0]),
+                      target(2): np.array([2.0, 0.0, 0.0]), target(3): np.array([2.0, 3.0, 0.0])}
+
+    def estimate(self, key):
+        p = self.poses.get(key)
+        return None if p is None else (p, np.asarray(COV))
+
+    def progress(self, phase, **info):
+        pass
+
+
+def _graph() -> TargetGraph:
+    nodes = tuple(TargetNode(i, x, y, 0.0, COV) for i, x, y in ((1, 0.0, 0.0), (2, 2.0, 0.0), (3, 2.0, 3.0)))
+    e = np.diag([1e-3, 1e-3, 1e-4])
+    edges = (TargetEdge.from_pose_cov(1, 2, (2.0, 0.0, 0.0), e), TargetEdge.from_pose_cov(2, 3, (0.0, 3.0, 0.0), e),
+             TargetEdge.from_pose_cov(1, 3, (2.0, 3.0, 0.0), 100 * e))
+    return TargetGraph(nodes=nodes, edges=edges)
+
+
+def test_a_landmark_start_enters_the_graph_at_the_nearest_target(monkeypatch):
+    landmark = NodeKey(NodeKind.REFERENCE, 4)
+    seen = {}
+
+    def relocalise(m, known, landmarks, rng, max_random_moves=8, kind=None):
+        seen["known"], seen["landmarks"] = sorted(known), dict(landmarks)
+        return -1, 0  # homed onto the landmark
+
+    homed = []
+    monkeypatch.setattr(navigation, "relocalise", relocalise)
+    monkeypatch.setattr(MissionState, "approach", lambda self, t: None, raising=False)
+    monkeypatch.setattr(MissionState, "home_onto", lambda self, kind, tid, f, node: homed.append(tid) or True)
+    res = navigation.navigate_to(_Ctx(), _graph(), 3, landmarks={-1: (landmark, None)})
+    assert seen["known"] == [1, 2, 3] and seen["landmarks"] == {-1: (landmark, None)}
+    assert res.success and res.start_id == 2 and res.path == (2, 3)
+    assert homed == [2, 3]  # the way in (nearest the robot's estimate) is approached and homed onto too
+
+
+def test_a_target_start_is_not_homed_onto_again(monkeypatch):
+    homed = []
+    monkeypatch.setattr(navigation, "relocalise", lambda m, known, landmarks, rng, *a, **k: (1, 0))
+    monkeypatch.setattr(MissionState, "approach", lambda self, t: None, raising=False)
+    monkeypatch.setattr(MissionState, "home_onto", lambda self, kind, tid, f, node: homed.append(tid) or True)
+    res = navigation.navigate_to(_Ctx(), _graph(), 3)
+    assert res.success and res.path == (1, 2, 3) and homed == [2, 3]
