@@ -38,7 +38,10 @@ def store_mission_map(run_dir: Path, nodes: Any, result: Any, config: ServiceCon
         return None
     planner = nodes.planner
     ctx = planner.ctx
-    src = MapSource(world=str(config.sim.world), seed=int(config.sim.seed), camera_profile=str(config.sim.camera),
+    world = str(config.sim.world)
+    if world.endswith(".toml") and Path(world).is_file():  # a world file: found again from any directory
+        world = str(Path(world).resolve())
+    src = MapSource(world=world, seed=int(config.sim.seed), camera_profile=str(config.sim.camera),
                     robot_id=config.robot_id)
     try:
         stored = map_from_mission(result, ctx.target_images, ctx.camera, ctx.estimate,

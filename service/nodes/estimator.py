@@ -124,7 +124,7 @@ class EstimatorNode:
         self.failed: set[tuple[int, int]] = set()
         self.last_source_stamp_ns = 0
         self.stored_graph = None
-        """set by `hold_map`: the `graph` queryable answers this stored graph (a served map is not changed)."""
+        """set by `hold_map` / `hold_graph`: the `graph` queryable answers this stored graph as it is."""
         self._pending_queries: list[tuple[Any, Callable[[], bool], float, Callable[[Any, bool], None]]] = []
         self._applied_pub = node.publisher("estimator/applied")
         self._estimate_pub = node.publisher("estimate/pose")
