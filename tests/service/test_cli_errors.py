@@ -64,6 +64,11 @@ CASES = [
     (("reoptimize", "{d}/missing.mcap"), "does not exist"),
     (("reoptimize", "{d}/typo.toml"), ""),
     (("calibrate-camera", "--world", "nosuchworld"), "unknown world 'nosuchworld'"),
+    (("serve",), "the following arguments are required: --map"),
+    (("serve", "--map", "{d}/nomap"), "map {d}/nomap: no such map directory"),
+    (("serve", "--map", "{d}"), "map {d}: missing file manifest.json"),
+    (("add-target", "--map", "{d}", "--id", "-1", "--image", "x.png"), "--id: must be >= 0, got -1"),
+    (("add-target", "--map", "{d}/nomap", "--id", "4", "--image", "x.png"), "map {d}/nomap: no such map directory"),
 ]
 
 
@@ -74,6 +79,7 @@ def test_bad_input_is_one_line_and_exit_2(args, expect, bad_files):
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    expect = expect.format(d=bad_files)
     assert lines[0].startswith(f"visnav {args[0]}: ") and expect in lines[0], lines[0]
     assert proc.elapsed_s < LIMIT_S
 

@@ -193,3 +193,20 @@ def test_added_target_is_searched_for_connected_and_stored(mission_map, tmp_path
     finally:
         code, err = again.stop()
     assert code == 0 and "searching for new target" not in err, err[-2000:]
+
+
+def test_a_signal_while_placing_leaves_the_map_as_it_was(mission_map, tmp_path):
+    new = max(n.target_id for n in load_map(mission_map).graph.nodes)
+    m = tmp_path / "map"
+    _without_target(mission_map, m, new)
+    assert _cli("add-target", "--map", str(m), "--id", str(new), "--image",
+                str(mission_map / "targets" / f"{new}.png")).returncode == 0
+    before = _digest(m)
+    serve = _Serve(m, tmp_path / "serve")
+    serve.wait_for("searching for new target")
+    time.sleep(2.0)  # into the relocalisation turn
+    code, err = serve.stop(ready="searching for new target")
+    assert code == 128 + signal.SIGTERM and "Traceback" not in err, err[-3000:]
+    assert err.strip().splitlines()[-1].startswith("visnav serve: SIGTERM: stopped while starting or placing")
+    assert _digest(m) == before  # nothing written
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["map", "serve"]  # no temporary map left
