@@ -84,9 +84,10 @@ class MapSource:
     created_utc: str = ""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class StoredMap:
-    """Everything `visnav serve --map` needs to navigate without exploring."""
+    """Everything `visnav serve --map` needs to navigate without exploring (no `==`: it holds images and
+    grids; compare the parts)."""
 
     graph: TargetGraph
     target_images: dict[int, np.ndarray] = field(repr=False)
