@@ -138,10 +138,54 @@ def cmd_run(args: argparse.Namespace) -> int:
     if g:
         print(graph.table())
     print(f"log: {out.log_path}")
+    if out.summary.get("map"):
+        print(f"map: {out.summary['map']}")
     if out.metrics:
         print(json.dumps(out.metrics, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(out.metrics or out.summary, indent=2, default=str))
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """`visnav serve --map PATH`: the service on a stored map, without exploring (`service.map_service`)."""
+    from service.live.progress import log_to_file
+    from service.map_service import serve_map
+    from service.map_store import load_map
+    from service.nodes.runner import run_dir_for
+
+    stored = load_map(args.map)  # MapError: one line, exit 2, before any node starts
+    if not args.world and not stored.source.world:
+        raise ca.InputError(f"map {args.map} records no world: give --world")
+    cfg = make_config(args, default_listen=(DEFAULT_HUB_ENDPOINT,), default_role="router")
+    if not args.world:
+        cfg = cfg.with_overrides(**{"sim.world": stored.source.world})
+    if not args.camera and stored.source.camera_profile:
+        cfg = cfg.with_overrides(**{"sim.camera": stored.source.camera_profile})
+    ca.check_world(cfg.sim.world)
+    run_dir = Path(args.run_dir) if args.run_dir else run_dir_for(cfg, "serve")
+    log_to_file(run_dir / "visnav.log")
+    live = _start_live(args, cfg, "serve")
+    from service.signals import MissionInterrupted
+
+    try:
+        return serve_map(cfg, stored, run_dir, live=live, layers=load_layers(args))
+    except MissionInterrupted as e:
+        print(f"visnav serve: {e.signal_name}: stopped while starting or placing new targets (the map on disk is "
+              f"whole); log: {run_dir / 'run.mcap'}", file=sys.stderr)
+        return e.exit_code
+    finally:
+        if live is not None:
+            live.close()
+
+
+def cmd_add_target(args: argparse.Namespace) -> int:
+    """`visnav add-target --map PATH --id N --image FILE`: a new target for a stored map (`service.map_targets`)."""
+    from service.map_targets import add_target, unplaced_targets
+
+    stored = add_target(args.map, args.id, args.image)  # MapError: one line, exit 2
+    print(f"target {args.id} added to map {stored.path} (unplaced: {', '.join(map(str, unplaced_targets(stored)))}); "
+          f"`visnav serve --map {stored.path}` searches for it and connects it to the graph")
     return 0
 
 
@@ -235,8 +279,16 @@ def cmd_goto(args: argparse.Namespace) -> int:
     from service.messages import GOTO_QUERYABLE, GotoResult, decode
 
     cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
+    import time
+
+    deadline = time.monotonic() + args.timeout
     with Bus(cfg.robot_id, cfg.bus) as bus:
-        replies = bus.query(GOTO_QUERYABLE, {"target": args.target_id}, timeout_s=args.timeout)
+        replies = []
+        while not replies and time.monotonic() < deadline:  # no planner up yet (a service still starting):
+            replies = bus.query(GOTO_QUERYABLE, {"target": args.target_id},  # the query returns at once, ask again
+                                timeout_s=max(0.5, deadline - time.monotonic()))
+            if not replies:
+                time.sleep(0.2)
     if not replies:
         raise BusError(f"no planner answered on visnav/{cfg.robot_id}/goto within {args.timeout} s")
     res = decode(replies[0], GotoResult)

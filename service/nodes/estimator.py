@@ -60,11 +60,10 @@ from service.messages import (
     NodeStatus,
     Odometry,
     PoseEstimate,
-    TargetGraphMsg,
 )
+from service.nodes.estimator_graph import GraphAnswers
 from service.nodes.estimator_params import (
     ESTIMATE_PARAMS,
-    GRAPH_PARAMS,
     QueryError,
     format_pairs,
     parse_pairs,
@@ -100,10 +99,10 @@ def _cov_list(c: np.ndarray) -> list[list[float]]:
     return [[float(v) for v in row] for row in 0.5 * (c + c.T)]
 
 
-class EstimatorNode:
+class EstimatorNode(GraphAnswers):
     def __init__(self, node: NodeBus, estimator_factory: Callable[[], Any] = make_estimator,
                  resume_log: str | None = None, publish_estimates: bool = True,
-                 measurement_sources: tuple[str, ...] = MEASUREMENT_SOURCES):
+                 measurement_sources: tuple[str, ...] = MEASUREMENT_SOURCES, held_map: Any = None):
         self.node = node
         self.measurement_keys = {node.bus.key(f"meas/{src}") for src in measurement_sources}
         self._factory = estimator_factory
@@ -127,6 +126,8 @@ class EstimatorNode:
         self.connected: set[tuple[int, int]] | None = None
         self.failed: set[tuple[int, int]] = set()
         self.last_source_stamp_ns = 0
+        self.stored_graph = None
+        """set by `hold_map` / `hold_graph`: the `graph` queryable answers this stored graph as it is."""
         self._pending_queries: list[tuple[Any, Callable[[], bool], float, Callable[[Any, bool], None]]] = []
         self._applied_pub = node.publisher("estimator/applied")
         self._estimate_pub = node.publisher("estimate/pose")
@@ -135,6 +136,8 @@ class EstimatorNode:
         node.claim()
         if resume_log:
             self.resume(resume_log)
+        if held_map is not None:  # (graph, priors): in place before the first query can be answered
+            self.hold_map(*held_map)
         node.subscribe("odometry", self._on_odometry, Odometry)
         node.subscribe("meas/*", self._on_measurement, MeasurementMsg)
         node.subscribe("cmd", self._on_command, Command)
@@ -167,7 +170,6 @@ class EstimatorNode:
 
         publish_checkpoint(self, force)
 
-    # ---------------------------------------------------------------- inputs
     def _on_command(self, key: str, cmd: Command, pump: bool = True) -> None:
         if cmd.kind not in MOTION_COMMANDS:
             return
@@ -454,44 +456,6 @@ class EstimatorNode:
             reply_json(q, out)
 
         return self._defer(query, barrier, answer)
-
-    def current_graph(self):
-        from factors.measurements import REFERENCE
-
-        if not self.est.has(REFERENCE):
-            from factors.graph import TargetGraph
-
-            return TargetGraph(nodes=(), edges=())
-        return self.est.target_graph(self.connected, self.failed)
-
-    def _on_graph_query(self, query) -> None:
-        params = query_params(query)
-        try:
-            _check_params(params, GRAPH_PARAMS, "graph")
-            a, b = _int_param(params, "from"), _int_param(params, "to")
-            barrier = self._barrier(params, [])
-        except QueryError as e:
-            reply_error(query, f"bad graph query {params}: {e}")
-            return
-
-        def answer(q, ok: bool) -> None:
-            g = self.current_graph()
-            out: dict[str, Any] = {"graph": g.to_dict(), "table": g.table(), "barrier_met": ok}
-            if a is not None and b is not None:
-                e = g.edge(a, b)
-                out["edge"] = e.to_dict() if e is not None else None
-                p = g.shortest_path(a, b)
-                out["path"] = {"ok": p.ok, "target_ids": list(p.target_ids), "cost": p.cost if p.ok else None,
-                               "reason": p.reason, "edges": [x.to_dict() for x in p.edges]}
-            reply_json(q, out)
-
-        return self._defer(query, barrier, answer)
-
-    def publish_graph(self, g=None) -> TargetGraphMsg:
-        g = g or self.current_graph()
-        return self._graph_pub.send(TargetGraphMsg, graph=g.to_dict(),
-                                    target_poses=[(n.target_id, n.x_m, n.y_m, n.theta_rad) for n in g.nodes],
-                                    edges=[(e.from_id, e.to_id) for e in g.edges if e.ok])
 
     def close(self) -> None:
         self._stop.set()

@@ -75,18 +75,21 @@ class Nodes:
 def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_path: Path | None = None,
                 resume_log: str | None = None, robot: Any = None,
                 on_progress: Callable[[str, dict], None] | None = None, collect_truth: bool = False,
-                layers: Any = None, into: Nodes | None = None) -> Nodes:
+                layers: Any = None, into: Nodes | None = None, stored_map: Any = None) -> Nodes:
     """Start `names` (subset of NODE_NAMES; the planner last, it waits for the driver and the estimator).
+    `stored_map`: a `service.map_store.StoredMap` the estimator and the planner serve from their start
+    (`visnav serve --map`, `service.map_service`).
     `into`: fill the caller's `Nodes` (its `close` in the caller's `finally` then also covers a start-up
     that raised part way); without it, a start-up that raises closes what had started (and `bus`)."""
     unknown = set(names) - set(NODE_NAMES)
     if unknown:
         raise ValueError(f"unknown node(s) {sorted(unknown)}; known: {', '.join(NODE_NAMES)}")
     if into is not None:
-        return _start(into, config, names, log_path, resume_log, robot, on_progress, collect_truth, layers)
+        return _start(into, config, names, log_path, resume_log, robot, on_progress, collect_truth, layers, stored_map)
     nodes = Nodes(bus)
     try:
-        return _start(nodes, config, names, log_path, resume_log, robot, on_progress, collect_truth, layers)
+        return _start(nodes, config, names, log_path, resume_log, robot, on_progress, collect_truth, layers,
+                      stored_map)
     except BaseException:
         nodes.close()
         raise
@@ -94,13 +97,18 @@ def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_pat
 
 def _start(nodes: Nodes, config: ServiceConfig, names: tuple[str, ...], log_path: Path | None,
            resume_log: str | None, robot: Any, on_progress: Callable[[str, dict], None] | None,
-           collect_truth: bool, layers: Any) -> Nodes:
+           collect_truth: bool, layers: Any, stored_map: Any = None) -> Nodes:
     from service.nodes.driver import DriverNode, make_sim_robot
     from service.nodes.estimator import EstimatorNode
     from service.nodes.planner import PlannerNode
     from service.nodes.recorder import RecorderNode
 
     bus = nodes.bus
+    held_map = None
+    if stored_map is not None:
+        from service.map_service import map_landmarks, map_priors
+
+        held_map = (stored_map.graph, map_priors(stored_map))
     if collect_truth:
         ev = bus.node("evaluation")
         ev.subscribe("truth/pose", lambda k, m: nodes.truth.append((m.x_m, m.y_m, m.theta_rad)), TruthPose)
@@ -112,16 +120,19 @@ def _start(nodes: Nodes, config: ServiceConfig, names: tuple[str, ...], log_path
         time.sleep(0.05)
     if "estimator" in names:
         nodes.estimator = EstimatorNode(bus.node("estimator"), estimator_factory=_estimator_factory(layers),
-                                        resume_log=resume_log)
+                                        resume_log=resume_log, held_map=held_map)
     if "driver" in names:
         nodes.robot = robot or make_sim_robot(config.sim.world, config.sim.camera, config.sim.seed)
         nodes.driver = DriverNode(bus.node("driver"), nodes.robot,
                                   image_format=ImageFormat(config.planner.image_format),
                                   jpeg_quality=config.planner.jpeg_quality, resume_log=resume_log)
     if "planner" in names:
+        # the keyframes' features (seconds) after the estimator is up: `graph` answers meanwhile
+        planner_map = (stored_map, map_landmarks(stored_map)) if stored_map is not None else None
         nodes.planner = PlannerNode(bus.node("planner"), config.planner.reply_timeout_s, on_progress,
                                     calibrate_tilt=config.planner.calibrate_tilt,
-                                    camera_calibration=config.planner.camera_calibration, resume_log=resume_log)
+                                    camera_calibration=config.planner.camera_calibration, resume_log=resume_log,
+                                    stored_map=planner_map)
     return nodes
 
 
@@ -249,6 +260,11 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
         result = nodes.planner.run(mission, _mission_config(config, layers))
         if getattr(result, "room", None) is not None:
             publish_room_map(nodes, result.room, result.coverage_xy_fraction, live)
+        map_path = None
+        if mission == "full":  # the mission's map, before the navigation trials add their measurements
+            from service.map_service import store_mission_map
+
+            map_path = store_mission_map(run_dir, nodes, result, config)
         nav = _nav_trials(nodes, config, nav_trials) if nav_trials and mission == "full" else []
         wall_s = time.perf_counter() - t0
         summary = mission_summary(result)
@@ -257,6 +273,7 @@ def run_all(config: ServiceConfig, mission: str = "full", nav_trials: int = 0, r
             metrics = _write_report(run_dir, nodes, result, nav, wall_s, config)
         summary["metrics"] = metrics
         summary["log"] = str(run_dir / "run.mcap")
+        summary["map"] = str(map_path) if map_path is not None else None
         summary["bus"] = {n: getattr(nodes, n).node.counters.as_dict() for n in NODE_NAMES
                           if getattr(nodes, n) is not None}
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
