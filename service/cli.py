@@ -99,6 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--log-dir", help="parent of the run directory (default logs)")
     r.add_argument("--run-dir", help="exact run directory (default <log-dir>/<stamp>-<world>-s<seed>)")
     r.add_argument("--serve", action="store_true", help="keep serving graph and goto after the mission (Ctrl-C ends)")
+    r.add_argument("--edges", choices=["all", "sparse", "auto"],
+                   help="target pairs the graph building drives: all, sparse (nearest neighbours, 2-connected) "
+                        "or auto (all up to 6 targets, sparse above; default, or [mission] edges of --config)")
     _foxglove_arg(r)
     r.add_argument("--calibrate-tilt", action="store_true",
                    help="estimate the camera mount tilt from in-place turns before the mission")

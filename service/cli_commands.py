@@ -28,6 +28,19 @@ def load_layers(args: argparse.Namespace):
     return config_from_tables(data) if any(k in VISNAV_SECTIONS for k in data) else None
 
 
+def with_edge_policy(layers, edges: str | None):
+    """`layers` (None: the defaults) with `[mission] edges` replaced by `--edges` when given."""
+    if edges is None:
+        return layers
+    import dataclasses
+
+    from service.mission.edge_selection import EdgePolicy
+    from service.visnav_config import VisnavConfig
+
+    layers = layers or VisnavConfig()
+    return dataclasses.replace(layers, mission=dataclasses.replace(layers.mission, edges=EdgePolicy(edges)))
+
+
 def make_config(args: argparse.Namespace, default_listen: tuple[str, ...] = (),
                 default_connect: tuple[str, ...] = (), default_role: str = "operator") -> ServiceConfig:
     """Config file, then command-line overrides; bus endpoints default per command."""
@@ -116,14 +129,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         with interrupt_on_signals() as interrupts:
             out = run_all(cfg, mission=args.mission, nav_trials=args.nav_trials, run_dir=run_dir,
                           on_progress=progress, serve=args.serve, live=live, on_nodes=on_nodes,
-                          layers=load_layers(args))
+                          layers=with_edge_policy(load_layers(args), args.edges))
         g = out.summary.get("graph")
         if g:
             from factors.graph import TargetGraph
 
             graph = TargetGraph.from_dict(g)
-            n = len(graph.nodes)
-            display("edges", {"edges_ok": sum(1 for e in graph.edges if e.ok), "edges_total": n * (n - 1) // 2})
+            # the edges driven: a pair the sparse graph never planned is not counted as not ok
+            display("edges", {"edges_ok": sum(1 for e in graph.edges if e.ok), "edges_total": len(graph.edges)})
     except MissionInterrupted as e:
         interrupted = e
     finally:

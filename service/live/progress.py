@@ -159,9 +159,9 @@ class ProgressDisplay:
             st.covered = float(info["covered"])
         if event == "room-estimation" and "pair" in info:
             st.room_pairs = (int(info["pair"]), int(info.get("of", 0)))
-        if event == "graph":
+        if event == "graph":  # the planned edges (all pairs or the sparse graph's), else all pairs
             n = st.targets_found
-            st.edges_total = n * (n - 1) // 2
+            st.edges_total = int(info.get("edges_total", n * (n - 1) // 2))
             st.edges_done = int(info.get("edges_done", st.edges_done))
         if event == "edges":  # the runner's final count from the graph
             st.edges_done, st.edges_total = int(info["edges_ok"]), int(info["edges_total"])

@@ -6,6 +6,7 @@ import enum
 from dataclasses import dataclass, field
 from typing import Any
 
+from service.mission.edge_selection import K_NEAREST, EdgePolicy
 from service.mission.errors import MissionError
 from service.mission.reloc import RelocConfig
 from service.mission.room_config import RoomEstimationConfig
@@ -54,6 +55,12 @@ class MissionConfig:
     fallback_sic_scale: float = 0.6
     home_on_targets: bool = True
     build_graph: bool = True
+    edges: EdgePolicy = EdgePolicy.AUTO
+    """which pairs the graph building drives: all (slide 35), sparse (k nearest, 2-connected, ordered for
+    travel), auto (all up to 6 targets, sparse above; `service.mission.edge_selection`)."""
+    edge_neighbours: int = K_NEAREST
+    """sparse: nearest neighbours per target before the 2-connectivity augmentation
+    (`docs/decisions/0028-sparse-edges-k.md`)."""
     homing_retries: int = 2
     approach_m: float = 0.5
     """homing starts this far behind a known goal pose, facing it."""
@@ -100,6 +107,12 @@ class MissionConfig:
             object.__setattr__(self, "planner", Planner(self.planner))
         except ValueError:
             raise MissionError(f"planner must be 'ours', 'lawnmower' or 'random', got {self.planner!r}") from None
+        try:
+            object.__setattr__(self, "edges", EdgePolicy(self.edges))
+        except ValueError:
+            raise MissionError(f"edges must be one of {[p.value for p in EdgePolicy]}, got {self.edges!r}") from None
+        if self.edge_neighbours < 1:
+            raise MissionError(f"edge_neighbours must be >= 1, got {self.edge_neighbours}")
         try:
             object.__setattr__(self, "measured_drives", tuple(DrivePhase(p) for p in self.measured_drives))
         except ValueError:

@@ -6,8 +6,9 @@ A room scan (`stages/scanning.py`, slides 23-25) maps the start; the search (`st
 26-29) places stops of 12 images (`stages/excursion.py`), homes onto every recognised target and back
 onto the reference (slides 30, 33-34, `arrivals.py`); stop relocalisation (`reloc.py`) and drives measured
 by vision (`visual_odometry.py`) bound the drift between returns.
-Stage 2 (slide 35, `stages/graph_building.py`): every pair of found targets driven forth and back; the
-result carries the `TargetGraph` (slide 39).
+Stage 2 (slide 35, `stages/graph_building.py`): the planned pairs of found targets driven forth and back
+(every pair, or above 6 targets a sparse 2-connected graph: `edge_selection.py`); the result carries the
+`TargetGraph` (slide 39).
 Application (slide 36): `navigate_to` (`navigation.py`) from an unknown pose.
 """
 
@@ -22,6 +23,7 @@ from service.mission.arrivals import known_matcher
 from service.mission.config import DrivePhase, MissionConfig, Planner
 from service.mission.coverage import coverage_on_map
 from service.mission.drive import CountedContext, CountingDriver
+from service.mission.edge_selection import resolve_policy
 from service.mission.errors import MissionError
 from service.mission.mission_state import MissionState
 from service.mission.navigation import navigate_to
@@ -53,11 +55,14 @@ def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
     if len(found) < total:
         search_images, search_travel = m.drv.images, m.drv.travel_m
     connected, failed, graph = set(), set(), None
+    graph_travel = 0.0
     if cfg.home_on_targets and len(found) >= 1:
         m.measure_drives(DrivePhase.GRAPH)
         m.map_found_targets(found)
         if cfg.build_graph and len(found) >= 2:
+            travel0 = m.drv.travel_m
             connected, failed = m.build_graph(found)
+            graph_travel = m.drv.travel_m - travel0
         elif not_all_returned(m):
             m.return_to_reference()
         # without graph building the graph still carries the target nodes (navigation then drives on them)
@@ -84,6 +89,7 @@ def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
         reference_image=m.ref_image, stops=tuple(m.stops), detections=tuple(m.detections),
         homings=tuple(m.homings), coverage_xy_fraction=cov_xy, coverage_fraction=state.covered_fraction(),
         graph=graph, connected_pairs=tuple(sorted(connected)), failed_pairs=tuple(sorted(failed)),
+        graph_travel_m=graph_travel, edge_policy=resolve_policy(cfg.edges, len(found)).value,
         target_estimates=tgt_est, room_images=room_images, trajectory_est=np.asarray(traj) if traj else None,
         wall_s=time.perf_counter() - t0)
 

@@ -131,8 +131,12 @@ def metrics(result, truth: Truth | None, nav_truth: list | None = None, wall_s: 
         "target_yaw_err_deg_median": _med(yaw_err),
         "target_pos_err_m_max": round(float(max(pos_err)), 4) if pos_err else None,
         "target_nees_median": _med(nees),
-        "edges_total": int(n_tg * (n_tg - 1) // 2),
+        # the edges driven (all pairs, or the sparse graph's): a pair never planned is not a failed edge
+        "edges_total": int(len(edges)),
         "edges_ok": int(sum(1 for e in edges if e.ok)),
+        "edges_all_pairs": int(n_tg * (n_tg - 1) // 2),
+        "edge_policy": str(getattr(result, "edge_policy", "") or ""),
+        "graph_travel_m": round(float(getattr(result, "graph_travel_m", 0.0)), 3),
         "nav_trials": int(len(ok)),
         "nav_success_rate": round(float(ok.mean()), 3) if len(ok) else None,
         "nav_pos_err_m_median": _med(list(finite)),

@@ -88,6 +88,11 @@ class MissionResult:
     graph: Any = None
     connected_pairs: tuple[tuple[int, int], ...] = ()
     failed_pairs: tuple[tuple[int, int], ...] = ()
+    """pairs driven and failed; a pair neither connected nor failed was not planned (sparse graph)."""
+    graph_travel_m: float = 0.0
+    """travel of the graph building's edge drives (its final return to the reference included)."""
+    edge_policy: str = ""
+    """the pairs the graph building drove: "all" or "sparse" (`EdgePolicy`, auto resolved)."""
     target_estimates: dict = field(default_factory=dict)
     room_images: int = 0
     trajectory_est: np.ndarray | None = None

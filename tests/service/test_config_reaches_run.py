@@ -47,3 +47,31 @@ def test_a_mission_seed_in_the_file_must_be_the_run_seed():
     layers = VisnavConfig(mission=mission_config(VisnavConfig(), seed=0).__class__(seed=5))
     with pytest.raises(ConfigError, match=r"^mission.seed \(5\) is the run's seed"):
         mission_config(layers, seed=1)
+
+
+def test_edges_come_from_the_file_and_the_command_line_wins(tmp_path):
+    from service.cli import build_parser
+    from service.cli_commands import with_edge_policy
+    from service.mission.edge_selection import EdgePolicy
+
+    p = tmp_path / "visnav.toml"
+    p.write_text('[mission]\nedges = "all"\nedge_neighbours = 3\n')
+    layers = load_layers(argparse.Namespace(config=str(p)))
+    assert _mission_config(ServiceConfig(), layers).edges is EdgePolicy.ALL
+    args = build_parser().parse_args(["run", "--config", str(p), "--edges", "sparse"])
+    m = _mission_config(ServiceConfig(), with_edge_policy(load_layers(args), args.edges))
+    assert m.edges is EdgePolicy.SPARSE and m.edge_neighbours == 3
+    assert _mission_config(ServiceConfig(), with_edge_policy(None, None)).edges is EdgePolicy.AUTO
+    p.write_text('[mission]\nedges = "some"\n')
+    with pytest.raises(ConfigError, match="edges"):
+        load_layers(argparse.Namespace(config=str(p)))
+
+
+def test_a_bad_edges_flag_is_one_line_and_exit_code_2(capsys):
+    from service.cli import build_parser
+
+    with pytest.raises(SystemExit) as e:
+        build_parser().parse_args(["run", "--edges", "most"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--edges: invalid choice: 'most'" in err

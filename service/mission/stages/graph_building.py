@@ -1,14 +1,25 @@
-"""Mission stage: graph building (seed slides 35, 39): every pair of found targets driven forth and back."""
+"""Mission stage: graph building (seed slides 35, 39): the planned pairs of found targets (every pair, or the
+sparse 2-connected graph of `service.mission.edge_selection`) driven forth and back."""
 
 from __future__ import annotations
 
 import logging
 import math
+from collections import Counter
 
 import numpy as np
 
 from factors.graph import TargetEdge, TargetGraph, TargetNode
 from factors.measurements import target
+from service.mission.edge_selection import (
+    Distances,
+    EdgePolicy,
+    next_drive,
+    pair,
+    plan_edges,
+    replacement_edges,
+    resolve_policy,
+)
 from service.mission.results import HomingKind
 from visnav.errors import VisnavError
 from visnav.se2 import wrap_angle
@@ -56,21 +67,90 @@ class GraphBuildingStage:
             self.return_to_reference()  # the pose is known there (slide 30) before the graph drives start
 
     def build_graph(self, found: list[int]):
-        """Slide 35: every pair forth and back; failure -> back to the reference, edge N/A."""
+        """Slide 35: drive the planned pairs forth and back (`edge_selection`: every pair, or the sparse
+        2-connected graph); failure -> back to the reference, edge N/A. A sparse plan replaces a failed
+        edge by others that keep the graph 2-connected where possible. Returns (connected, failed) pairs;
+        a pair never planned is in neither (absent from the graph, not failed)."""
         ids = sorted(found)
-        connected, failed = set(), set()
-        for a, i in enumerate(ids):
-            for j in ids[a + 1:]:
-                self.ctx.progress("graph", edge=f"{i}-{j}", edges_done=len(connected) + len(failed))
-                ok = self.go_to_target(i) and self.go_to_target(j) and self.go_to_target(i)
-                if ok:
-                    connected.add((i, j))
-                else:
-                    failed.add((i, j))
-                    self.return_to_reference()
-        self.ctx.progress("graph", edges_done=len(connected) + len(failed))  # the last edge is done too
+        est = {i: self.ctx.estimate(target(i)) for i in ids}
+        known = [i for i in ids if est[i] is not None]
+        sparse = resolve_policy(self.cfg.edges, len(known)) is EdgePolicy.SPARSE
+        # all pairs drive in id order: the map's geodesics (a Dijkstra per target) only serve the sparse choice
+        dist = target_distances({i: est[i][0] for i in known}, self.room if sparse else None)
+        plan = plan_edges(dist, EdgePolicy.SPARSE if sparse else EdgePolicy.ALL, self.cfg.edge_neighbours)
+        # a target without an estimate cannot be driven to: its pairs fail at once (as all pairs always did)
+        failed = {pair(i, j) for i in ids for j in ids if i < j and (est[i] is None or est[j] is None)} \
+            if not sparse else set()
+        connected: set = set()
+        pending = list(plan.drives)
+        homing_failures: Counter = Counter()
+        given_up: set[int] = set()
+        log.info("graph building: %s edges, %d drives planned (%.1f m estimated) over %d targets",
+                 plan.policy.value, len(pending), plan.travel_m, len(known))
+        at: int | None = None  # the graph drives start at the reference
+        while pending:
+            a, b = next_drive([pair(*e) for e in pending], dist, at) if sparse else pending[0]
+            pending = [e for e in pending if pair(*e) != pair(a, b)]
+            done = len(connected) + len(failed)
+            self.ctx.progress("graph", edge=f"{a}-{b}", edges_done=done, edges_total=done + len(pending) + 1)
+            missed = next((t for t in (a, b, a) if not self.go_to_target(t)), None)
+            if missed is None:
+                connected.add(pair(a, b))
+                at = a
+                continue
+            failed.add(pair(a, b))
+            self.return_to_reference()
+            at = None
+            if not sparse:
+                continue
+            homing_failures[missed] += 1
+            if homing_failures[missed] >= MAX_TARGET_FAILURES:
+                given_up.add(missed)
+            # pairs of a given-up target are dropped; the rest is kept 2-connected without any failed pair
+            pending = [e for e in pending if not (set(e) & given_up)]
+            nodes = [t for t in known if t not in given_up]
+            kept = (connected | {pair(*e) for e in pending}) - failed
+            extra = replacement_edges(dist, kept, failed, nodes)
+            if extra:
+                log.info("edge %d-%d failed (homing onto %d): adding %s", a, b, missed, sorted(extra))
+                pending += sorted(extra)
+        self.ctx.progress("graph", edges_done=len(connected) + len(failed),
+                          edges_total=len(connected) + len(failed))  # the last edge is done too
         self.return_to_reference()
         return connected, failed
+
+
+MAX_TARGET_FAILURES = 2
+"""a sparse plan stops adding edges to a target whose homing failed in this many edge drives."""
+
+
+def target_distances(xyt: dict[int, np.ndarray], room) -> Distances:
+    """Estimated travel distances between targets and from the reference: geodesic over the room map's
+    free cells where it reaches both, else the straight line (the map may not join every target)."""
+    ids = sorted(xyt)
+    xy = {i: np.asarray(xyt[i], float)[:2] for i in ids}
+    d = Distances.euclidean(xy)
+    if room is None or not ids:
+        return d
+    between, start = d.between_m.copy(), d.from_start_m.copy()
+
+    def lookup(field: np.ndarray, p: np.ndarray) -> float:
+        i, j = room.cell_of(float(p[0]), float(p[1]))
+        if not room.inside(i, j) or not room.free[i, j]:
+            i, j = room.cell_of(*room.nearest_free(float(p[0]), float(p[1])))
+        return float(field[i, j]) if room.inside(i, j) else math.inf
+
+    for a, i in enumerate(ids):
+        field = room.geodesic_from(float(xy[i][0]), float(xy[i][1]))
+        g0 = lookup(field, np.zeros(2))
+        if math.isfinite(g0):
+            start[a] = max(g0, start[a])
+        for b, j in enumerate(ids):
+            g = lookup(field, xy[j])
+            if b != a and math.isfinite(g):
+                between[a, b] = max(g, d.between_m[a, b])
+    between = np.maximum(between, between.T)  # a geodesic found one way only holds the other way too
+    return Distances(tuple(ids), between, start)
 
 
 def not_all_returned(m) -> bool:
@@ -79,7 +159,8 @@ def not_all_returned(m) -> bool:
 
 
 def graph_from_estimates(ctx, ids, connected, failed):
-    """TargetGraph from the context: the back end's joint estimate when offered, else marginals."""
+    """TargetGraph from the context: the back end's joint estimate when offered, else marginals. Edges for
+    the pairs in `connected` and `failed` only (N/A for a failed one)."""
     fn = getattr(ctx, "target_graph", None)
     if fn is not None:
         try:
@@ -93,16 +174,16 @@ def graph_from_estimates(ctx, ids, connected, failed):
         if est[i] is not None:
             p, c = est[i]
             nodes.append(TargetNode(int(i), float(p[0]), float(p[1]), float(p[2]), tuple(map(tuple, np.asarray(c)))))
-    for a, i in enumerate(ids):
-        for j in ids[a + 1:]:
-            if (i, j) in failed or est[i] is None or est[j] is None:
-                edges.append(TargetEdge.failed(i, j))
-            elif (i, j) in connected:
-                pi, ci = est[i]
-                pj, cj = est[j]
-                c, s = math.cos(pi[2]), math.sin(pi[2])
-                R = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1.0]])
-                d = R @ (np.asarray(pj) - np.asarray(pi))
-                d[2] = wrap_angle(d[2])
-                edges.append(TargetEdge.from_pose_cov(i, j, d, R @ (np.asarray(ci) + np.asarray(cj)) @ R.T))
+    # only the pairs driven: a pair never planned (sparse graph) is absent, not failed
+    for i, j in sorted({pair(*e) for e in connected} | {pair(*e) for e in failed}):
+        if (i, j) in failed or est.get(i) is None or est.get(j) is None:
+            edges.append(TargetEdge.failed(i, j))
+        else:
+            pi, ci = est[i]
+            pj, cj = est[j]
+            c, s = math.cos(pi[2]), math.sin(pi[2])
+            R = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1.0]])
+            d = R @ (np.asarray(pj) - np.asarray(pi))
+            d[2] = wrap_angle(d[2])
+            edges.append(TargetEdge.from_pose_cov(i, j, d, R @ (np.asarray(ci) + np.asarray(cj)) @ R.T))
     return TargetGraph(nodes=tuple(nodes), edges=tuple(edges))
