@@ -14,8 +14,8 @@ search, graph, navigation, estimate) and the reason (the mission's reason, the m
 failed edges and trials, or the tail of stderr for a crash).
 
 Summary keys: the unprefixed `runs`, `runs_ok`, `mission_success_rate` (= runs_ok / runs),
-`edges_ok_rate` (edges ok / edges over the runs that wrote result keys, a run killed after its report
-included), `nav_success_rate` (successes / requested trials;
+`edges_ok_rate` (edges ok / edges driven over the runs that wrote result keys, a run killed after its
+report included; a pair a sparse graph never planned is not an edge driven), `nav_success_rate` (successes / requested trials;
 a run that crashed or never navigated counts its trials as failed), `target_pos_err_m_median` and
 `target_nees_median` (medians of the finished runs' medians) are over the ideal-camera runs; the same
 keys prefixed `realistic_` over the realistic-camera runs. `runs_all`, `runs_ok_all`, `wall_s_median`
@@ -76,10 +76,13 @@ class RunSpec:
     seed: int
     camera: str
     nav_trials: int
+    extra_args: tuple[str, ...] = ()
+    """more `visnav run` arguments (e.g. `--edges sparse`), with a `tag` for the run's label."""
+    tag: str = ""
 
     @property
     def label(self) -> str:
-        return f"{self.world}-s{self.seed}-{self.camera}"
+        return f"{self.world}-s{self.seed}-{self.camera}" + (f"-{self.tag}" if self.tag else "")
 
 
 @dataclass
@@ -95,6 +98,8 @@ class RunResult:
     targets_total: int | None = None
     edges_ok: int | None = None
     edges_total: int | None = None
+    edge_policy: str = ""
+    graph_travel_m: float | None = None
     nav_successes: int = 0
     nav_trials: int = 0
     nav_trials_requested: int = 0
@@ -116,10 +121,10 @@ def command(spec: RunSpec, out_dir: Path) -> list[str]:
     cmd = [sys.executable, "-m", "service.cli", "run", "--world", spec.world, "--seed", str(spec.seed),
            "--camera", spec.camera, "--nav-trials", str(spec.nav_trials), "--json", str(out_dir / "result.json"),
            "--run-dir", str(out_dir / "run"), "--listen", "tcp/127.0.0.1:0",
-           "--robot", f"bench_{spec.world}_s{spec.seed}_{spec.camera}_{os.getpid()}"]
+           "--robot", f"bench_{spec.label.replace('-', '_')}_{os.getpid()}"]
     if spec.camera == "realistic":
         cmd.append("--calibrate-tilt")
-    return cmd
+    return cmd + list(spec.extra_args)
 
 
 def _wait(proc: subprocess.Popen, timeout_s: float) -> tuple[int | None, float, bool]:
@@ -206,6 +211,7 @@ def run_one(spec: RunSpec, work: Path, timeout_s: float) -> RunResult:
     if metrics and "targets_total" in metrics:
         res.targets_found, res.targets_total = metrics["targets_found"], metrics["targets_total"]
         res.edges_ok, res.edges_total = metrics["edges_ok"], metrics["edges_total"]
+        res.edge_policy, res.graph_travel_m = metrics.get("edge_policy", ""), metrics.get("graph_travel_m")
         res.nav_trials = int(metrics.get("nav_trials") or 0)
         res.nav_successes = round((metrics.get("nav_success_rate") or 0.0) * res.nav_trials)
         res.target_pos_err_m_median = metrics.get("target_pos_err_m_median")

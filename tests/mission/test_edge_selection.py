@@ -138,6 +138,9 @@ class _FakeMission(SimpleNamespace):
     """The graph-building stage over a robot that fails every homing driven along a blocked pair."""
 
     def go_to_target(self, t: int) -> bool:
+        self.tries += 1
+        if t in self.unreachable:
+            return False
         if self.at is not None and es.pair(self.at, t) in self.blocked:
             return False
         self.trips.append((self.at, t))
@@ -149,10 +152,11 @@ class _FakeMission(SimpleNamespace):
         return True
 
 
-def _stage(points: dict[int, np.ndarray], blocked: set, policy: str) -> _FakeMission:
+def _stage(points: dict[int, np.ndarray], blocked: set, policy: str, unreachable=()) -> _FakeMission:
     est = {target(i): (np.array([p[0], p[1], 0.0]), np.eye(3) * 1e-4) for i, p in points.items()}
     ctx = SimpleNamespace(estimate=lambda key: est.get(key), progress=lambda *a, **k: None)
-    return _FakeMission(ctx=ctx, cfg=MissionConfig(edges=policy), room=None, at=None, trips=[], blocked=blocked)
+    return _FakeMission(ctx=ctx, cfg=MissionConfig(edges=policy), room=None, at=None, trips=[], blocked=blocked,
+                        unreachable=set(unreachable), tries=0)
 
 
 def test_the_stage_replaces_a_failed_edge_and_absent_pairs_are_not_failed():
@@ -197,3 +201,18 @@ def test_distances_follow_the_map_around_a_wall():
     assert d.d(1, 3) == pytest.approx(1.5, abs=0.15)
     assert d.start(3) == pytest.approx(1.1, abs=0.15)
     assert target_distances(xyt, None).d(1, 2) == pytest.approx(1.0)
+
+
+def test_a_target_never_reached_draws_no_more_than_two_replacement_rounds():
+    pts = _random(10, 4)
+    plan = es.plan_edges(es.Distances.euclidean(pts), "sparse")
+    lost = 7
+    m = _stage(pts, set(), "sparse", unreachable={lost})
+    connected, failed = GraphBuildingStage.build_graph(m, list(pts))
+    planned_of_lost = [e for e in plan.pairs if lost in e]
+    tried_of_lost = [e for e in failed if lost in e]
+    # its planned edges, plus the replacements of the first failure only (2 of them make 2-connected again)
+    assert set(planned_of_lost) <= set(tried_of_lost) and len(tried_of_lost) <= len(planned_of_lost) + 2
+    assert all(lost not in e for e in connected)
+    others = [i for i in pts if i != lost]
+    assert es.is_two_connected(others, connected)

@@ -106,8 +106,7 @@ class GraphBuildingStage:
             homing_failures[missed] += 1
             if homing_failures[missed] >= MAX_TARGET_FAILURES:
                 given_up.add(missed)
-            # pairs of a given-up target are dropped; the rest is kept 2-connected without any failed pair
-            pending = [e for e in pending if not (set(e) & given_up)]
+            # the planned pairs all stay; new ones keep the rest 2-connected, never a failed or given-up one
             nodes = [t for t in known if t not in given_up]
             kept = (connected | {pair(*e) for e in pending}) - failed
             extra = replacement_edges(dist, kept, failed, nodes)
@@ -121,7 +120,9 @@ class GraphBuildingStage:
 
 
 MAX_TARGET_FAILURES = 2
-"""a sparse plan stops adding edges to a target whose homing failed in this many edge drives."""
+"""a sparse plan adds no more replacement edges to a target whose homing failed in this many edge drives
+(its planned edges are still driven): a target the robot cannot home onto would otherwise draw one
+failed drive, and one return to the reference, per other target."""
 
 
 def target_distances(xyt: dict[int, np.ndarray], room) -> Distances:

@@ -1,0 +1,156 @@
+"""Sessions bench: maps over several sessions, and graph building with all pairs against the sparse graph.
+
+So far this bench holds the all-pairs vs sparse comparison (`edge_comparison`): per seed, one
+`visnav run --edges all` and one `visnav run --edges sparse` mission (each its own process, through
+`bench.missions.run_one`, one at a time), each followed by `--nav-trials` navigation trials from random
+unknown poses. Keys:
+
+    sparse_graph_travel_m, all_pairs_graph_travel_m   mean travel of the graph-building phase
+                                                     (`graph_travel_m` of result.json: the edge drives and
+                                                     their return to the reference) over the missions
+    sparse_nav_success_rate, all_pairs_nav_success_rate   navigation successes / trials requested
+    sparse_edges_driven, all_pairs_edges_driven      mean edges driven per mission
+    sparse_over_all_graph_travel                      the travel ratio (target <= 0.4)
+
+and a synthetic figure needing no mission (`truth_edge_figures`): the plan on the world's TRUE target
+poses, travel = approach legs + 2 x each edge + the return to the reference, geodesic over the true
+walls (`bench.roommap.truth_room_map`) and as straight lines: `<world>_truth_targets`,
+`<world>_truth_{all_pairs,sparse}_edges`, `<world>_truth_{all_pairs,sparse}_travel_m`,
+`<world>_truth_sparse_over_all_travel` (geodesic) and `..._straight` (straight lines).
+The session keys (stored maps, later sessions after changes) join `main`'s dict when they exist.
+
+    python -m bench.sessions --json OUT [--world corridor] [--seeds 1] [--nav-trials 10] [--quick]
+                             [--truth-only] [--timeout-s 3600] [--work-dir DIR]
+
+`--quick`: one seed, 3 navigation trials. A corridor mission takes about 20 min (and its search finds
+5 of 11 targets today), so `--truth-only` gives the corridor's synthetic figure alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from bench.missions import RunResult, RunSpec, run_one
+from bench.results import command_line, headline, write_result
+from service.mission.edge_selection import EdgePolicy, drives_travel_m, plan_edges
+from service.mission.report import pose_to_frame
+from service.mission.stages.graph_building import target_distances
+from service.sim.world import SHIPPED_WORLDS, load_world, shipped_world_path
+
+TRAVEL_RATIO_TARGET = 0.4
+"""the issue's target: sparse graph travel <= 0.4 x all pairs."""
+NAV_RATE_SLACK = 0.02
+"""... with a navigation success rate at most this far below all pairs'."""
+POLICIES = {"sparse": EdgePolicy.SPARSE, "all_pairs": EdgePolicy.ALL}
+
+
+def truth_edge_figures(world_name: str) -> dict:
+    """The all-pairs and sparse plans on the world's true target poses (reference frame at the start pose)."""
+    from bench.roommap import truth_room_map
+
+    world = load_world(shipped_world_path(world_name))
+    xyt = {int(t.target_id): pose_to_frame(world.start_pose, (t.x, t.y, t.theta)) for t in world.targets}
+    out: dict = {f"{world_name}_truth_targets": len(xyt)}
+    ratios = {}
+    for kind, room in (("geodesic", truth_room_map(world, world.start_pose)), ("straight", None)):
+        d = target_distances(xyt, room)
+        plans = {name: plan_edges(d, policy) for name, policy in POLICIES.items()}
+        travel = {name: drives_travel_m(p.drives, d) for name, p in plans.items()}
+        ratios[kind] = travel["sparse"] / travel["all_pairs"]
+        if kind == "geodesic":
+            for name, p in plans.items():
+                out[f"{world_name}_truth_{name}_edges"] = len(p.drives)
+                out[f"{world_name}_truth_{name}_travel_m"] = round(travel[name], 1)
+    out[f"{world_name}_truth_sparse_over_all_travel"] = round(ratios["geodesic"], 3)
+    out[f"{world_name}_truth_sparse_over_all_travel_straight"] = round(ratios["straight"], 3)
+    return out
+
+
+def _mean(v) -> float | None:
+    v = [float(x) for x in v if x is not None]
+    return round(statistics.mean(v), 3) if v else None
+
+
+def summarize_edges(results: dict[str, list[RunResult]]) -> dict:
+    """The comparison keys from the runs of each policy (`POLICIES` names -> runs)."""
+    out: dict = {}
+    for name, runs in results.items():
+        trials = sum(r.nav_trials_requested for r in runs)
+        out[f"{name}_graph_travel_m"] = _mean(r.graph_travel_m for r in runs)
+        out[f"{name}_nav_success_rate"] = round(sum(r.nav_successes for r in runs) / trials, 3) if trials else None
+        out[f"{name}_edges_driven"] = _mean(r.edges_total for r in runs)
+        out[f"{name}_targets_found"] = _mean(r.targets_found for r in runs)
+    s, a = out.get("sparse_graph_travel_m"), out.get("all_pairs_graph_travel_m")
+    out["sparse_over_all_graph_travel"] = round(s / a, 3) if s is not None and a else None
+    return out
+
+
+def edge_comparison(world: str, seeds: list[int], nav_trials: int, timeout_s: float, work: Path,
+                    camera: str = "ideal") -> tuple[dict, list[RunResult]]:
+    """One mission per (seed, policy), one at a time; the comparison keys and every run."""
+    results: dict[str, list[RunResult]] = {name: [] for name in POLICIES}
+    for seed in seeds:
+        for name, policy in POLICIES.items():
+            spec = RunSpec(world, seed, camera, nav_trials, extra_args=("--edges", policy.value), tag=name)
+            r = run_one(spec, work, timeout_s)
+            print(f"{spec.label}: targets {r.targets_found}/{r.targets_total}, {r.edge_policy or '?'} edges "
+                  f"{r.edges_ok}/{r.edges_total}, graph travel {r.graph_travel_m} m, nav "
+                  f"{r.nav_successes}/{r.nav_trials_requested}, {r.wall_s:.0f} s"
+                  + ("" if r.ok else f" ({r.phase}: {r.reason})"), flush=True)
+            results[name].append(r)
+    return summarize_edges(results), [r for runs in results.values() for r in runs]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", required=True, metavar="OUT", help="every run and the keys")
+    ap.add_argument("--world", default="corridor", choices=SHIPPED_WORLDS, help="mission world (default corridor)")
+    ap.add_argument("--seeds", type=int, default=1, help="seeds 0..N-1 (default 1)")
+    ap.add_argument("--nav-trials", type=int, default=10, help="navigation trials per mission (default 10)")
+    ap.add_argument("--quick", action="store_true", help="one seed, 3 navigation trials")
+    ap.add_argument("--truth-only", action="store_true", help="the synthetic figure on true poses, no mission")
+    ap.add_argument("--timeout-s", type=float, default=3600.0, help="per-mission time limit (default 3600)")
+    ap.add_argument("--work-dir", help="keep every run's output here (default: a temporary directory)")
+    args = ap.parse_args(argv)
+    if args.seeds < 1 or args.nav_trials < 0:
+        raise SystemExit("sessions: --seeds must be >= 1 and --nav-trials >= 0")
+    seeds = [0] if args.quick else list(range(args.seeds))
+    nav_trials = 3 if args.quick else args.nav_trials
+    t0 = time.perf_counter()
+    keys: dict = {"world": args.world}
+    keys.update(truth_edge_figures("corridor"))
+    if args.world != "corridor":
+        keys.update(truth_edge_figures(args.world))
+    runs: list[RunResult] = []
+    if not args.truth_only:
+        work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(prefix="visnav-sessions-"))
+        print(f"{2 * len(seeds)} missions on {args.world}, one at a time, outputs in {work}", flush=True)
+        cmp, runs = edge_comparison(args.world, seeds, nav_trials, args.timeout_s, work)
+        keys.update(cmp)
+    for k, v in keys.items():
+        print(f"{k}: {v}")
+    out = {"bench": "sessions", "wall_s": round(time.perf_counter() - t0, 1), "seeds": seeds,
+           "nav_trials": nav_trials, **keys, "results": [asdict(r) for r in runs]}
+    Path(args.json).write_text(json.dumps(out, indent=2))
+    figures = {k: v for k, v in keys.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    if keys.get("sparse_graph_travel_m") is not None and keys.get("all_pairs_graph_travel_m"):
+        hl = headline(figure=f"graph-building travel, sparse graph ({args.world})", unit="m",
+                      ours=keys["sparse_graph_travel_m"], peer_name="all pairs", peer=keys["all_pairs_graph_travel_m"],
+                      target=f"<= {TRAVEL_RATIO_TARGET}, nav success >= all pairs - {NAV_RATE_SLACK}")
+    else:
+        hl = headline(figure="graph-building travel on the corridor's true target poses, sparse graph", unit="m",
+                      ours=keys["corridor_truth_sparse_travel_m"], peer_name="all pairs",
+                      peer=keys["corridor_truth_all_pairs_travel_m"], target=f"<= {TRAVEL_RATIO_TARGET}")
+    write_result("sessions", command_line("sessions", argv), figures, hl)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
