@@ -65,6 +65,9 @@ class LogResult:
     reference_image: np.ndarray | None = None
     reference_key: Any = None
     wall_s: float = 0.0
+    graph_travel_m: float = 0.0
+    """travel from the planner's first `graph` status to its edge statement after the graph building."""
+    edge_policy: str = ""
 
 
 @dataclass(frozen=True)
@@ -82,8 +85,12 @@ def _json(payload: bytes) -> dict:
 def result_from_log(contents: LogContents) -> tuple[LogResult, dict]:
     """(the result, facts for the truth: 'config', 'truth' rows (pose_index, x, y, theta), 'ref_index')."""
     from factors.graph import TargetGraph
+    from service.nodes.estimator import EDGES_PHASE
 
     images, travel, total, done, search = 0, 0.0, 0, None, None
+    graph_from: float | None = None
+    graph_to: float | None = None
+    policy = ""
     registered: set[int] = set()
     graph = None
     robot_est: dict[int, np.ndarray] = {}
@@ -127,6 +134,10 @@ def result_from_log(contents: LogContents) -> tuple[LogResult, dict]:
                 done = m.info
             elif m.phase == "target-found" and m.info.get("targets_found") == m.info.get("targets_total"):
                 search = (images, travel)  # the last target detected: where the search ended
+            elif m.phase == "graph" and graph_from is None:
+                graph_from, policy = travel, str(m.info.get("policy", ""))
+            elif m.phase == EDGES_PHASE and graph_from is not None and graph_to is None:
+                graph_to = travel  # the mission states its edges once the graph drives are done
     if not contents.records:
         raise LogReportError("the log holds no complete message")
     g = TargetGraph.from_dict(graph) if graph is not None else None
@@ -141,11 +152,13 @@ def result_from_log(contents: LogContents) -> tuple[LogResult, dict]:
         reason = "mission did not finish in this log"
     traj = np.array([robot_est[k] for k in sorted(robot_est)]) if robot_est else None
     wall_s = (contents.records[-1].log_time_ns - contents.records[0].log_time_ns) / 1e9
+    graph_travel = 0.0 if graph_from is None else (graph_to if graph_to is not None else travel) - graph_from
     res = LogResult(reason=reason, targets_total=int(total), targets_found=found, images_taken=images,
                     travel_m=travel, search_images=(search or (images, travel))[0],
                     search_travel_m=(search or (images, travel))[1], room=room, graph=g,
                     target_estimates=est, coverage_xy_fraction=cov_xy, coverage_fraction=cov_frac,
-                    trajectory_est=traj, wall_s=wall_s)
+                    trajectory_est=traj, wall_s=wall_s, edge_policy=policy,
+                    graph_travel_m=graph_travel)
     config = None
     meta = contents.metadata.get("visnav", {})
     if "config" in meta:

@@ -92,7 +92,8 @@ class GraphBuildingStage:
             a, b = next_drive([pair(*e) for e in pending], dist, at) if sparse else pending[0]
             pending = [e for e in pending if pair(*e) != pair(a, b)]
             done = len(connected) + len(failed)
-            self.ctx.progress("graph", edge=f"{a}-{b}", edges_done=done, edges_total=done + len(pending) + 1)
+            self.ctx.progress("graph", edge=f"{a}-{b}", edges_done=done, edges_total=done + len(pending) + 1,
+                              policy=plan.policy.value)
             missed = next((t for t in (a, b, a) if not self.go_to_target(t)), None)
             if missed is None:
                 connected.add(pair(a, b))
@@ -113,8 +114,8 @@ class GraphBuildingStage:
             if extra:
                 log.info("edge %d-%d failed (homing onto %d): adding %s", a, b, missed, sorted(extra))
                 pending += sorted(extra)
-        self.ctx.progress("graph", edges_done=len(connected) + len(failed),
-                          edges_total=len(connected) + len(failed))  # the last edge is done too
+        self.ctx.progress("graph", edges_done=len(connected) + len(failed), edges_total=len(connected) + len(failed),
+                          policy=plan.policy.value)  # the last edge is done too
         self.return_to_reference()
         return connected, failed
 
