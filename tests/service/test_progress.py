@@ -85,3 +85,18 @@ def test_progress_without_a_terminal_is_plain_lines():
     assert events[-1].startswith("[edges] done | targets 3/3") and "edges 3/3" in events[-1]
     summaries = [ln for ln in lines if not ln.startswith("[")]
     assert [s.split(" in ")[0] for s in summaries] == ["room estimation done", "search done", "graph done", "finished"]
+
+
+def test_the_graph_phase_counts_the_planned_edges_not_all_pairs():
+    import io
+
+    from service.live.progress import ProgressDisplay
+
+    d = ProgressDisplay(io.StringIO())
+    d("start", {"targets_total": 10})
+    d("target-found", {"target_id": 1, "targets_found": 10, "targets_total": 10})
+    d("graph", {"edge": "1-2", "edges_done": 0})  # no plan given: all pairs
+    assert (d.state.edges_done, d.state.edges_total) == (0, 45)
+    d("graph", {"edge": "2-5", "edges_done": 3, "edges_total": 15, "policy": "sparse"})
+    assert (d.state.edges_done, d.state.edges_total) == (3, 15)
+    d.close()
