@@ -55,7 +55,7 @@ def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
     if len(found) < total:
         search_images, search_travel = m.drv.images, m.drv.travel_m
     connected, failed, graph = set(), set(), None
-    graph_travel = 0.0
+    graph_travel, edge_policy = 0.0, ""
     if cfg.home_on_targets and len(found) >= 1:
         m.measure_drives(DrivePhase.GRAPH)
         m.map_found_targets(found)
@@ -63,6 +63,7 @@ def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
             travel0 = m.drv.travel_m
             connected, failed = m.build_graph(found)
             graph_travel = m.drv.travel_m - travel0
+            edge_policy = resolve_policy(cfg.edges, len(found)).value
         elif not_all_returned(m):
             m.return_to_reference()
         # without graph building the graph still carries the target nodes (navigation then drives on them)
@@ -89,7 +90,7 @@ def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
         reference_image=m.ref_image, stops=tuple(m.stops), detections=tuple(m.detections),
         homings=tuple(m.homings), coverage_xy_fraction=cov_xy, coverage_fraction=state.covered_fraction(),
         graph=graph, connected_pairs=tuple(sorted(connected)), failed_pairs=tuple(sorted(failed)),
-        graph_travel_m=graph_travel, edge_policy=resolve_policy(cfg.edges, len(found)).value,
+        graph_travel_m=graph_travel, edge_policy=edge_policy,
         target_estimates=tgt_est, room_images=room_images, trajectory_est=np.asarray(traj) if traj else None,
         wall_s=time.perf_counter() - t0)
 

@@ -92,7 +92,7 @@ class MissionResult:
     graph_travel_m: float = 0.0
     """travel of the graph building's edge drives (its final return to the reference included)."""
     edge_policy: str = ""
-    """the pairs the graph building drove: "all" or "sparse" (`EdgePolicy`, auto resolved)."""
+    """the pairs the graph building drove: "all" or "sparse" (`EdgePolicy`, auto resolved); "" without one."""
     target_estimates: dict = field(default_factory=dict)
     room_images: int = 0
     trajectory_est: np.ndarray | None = None
