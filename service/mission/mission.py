@@ -23,7 +23,6 @@ from service.mission.arrivals import known_matcher
 from service.mission.config import DrivePhase, MissionConfig, Planner
 from service.mission.coverage import coverage_on_map
 from service.mission.drive import CountedContext, CountingDriver
-from service.mission.edge_selection import resolve_policy
 from service.mission.errors import MissionError
 from service.mission.mission_state import MissionState
 from service.mission.navigation import navigate_to
@@ -63,7 +62,7 @@ def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
             travel0 = m.drv.travel_m
             connected, failed = m.build_graph(found)
             graph_travel = m.drv.travel_m - travel0
-            edge_policy = resolve_policy(cfg.edges, len(found)).value
+            edge_policy = m.edge_policy.value
         elif not_all_returned(m):
             m.return_to_reference()
         # without graph building the graph still carries the target nodes (navigation then drives on them)

@@ -11,6 +11,7 @@ from service.mission.arrivals import ArrivalsMixin
 from service.mission.config import MissionConfig
 from service.mission.coverage import StopPlan
 from service.mission.drive import CountingDriver, DriveMixin
+from service.mission.edge_selection import EdgePolicy
 from service.mission.reloc import StopRelocaliser
 from service.mission.results import Detection, HomingEvent
 from service.mission.roommap import RoomMap
@@ -44,5 +45,7 @@ class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStag
         self.pending_room_pairs: list = []
         """stereo pairs of room-estimation scans not yet tried on the targets (`use_room_images`)."""
         self.reloc = StopRelocaliser(ctx, config.reloc, config.relpose)
+        self.edge_policy = EdgePolicy.ALL
+        """the pairs the graph building drives (`build_graph` resolves `MissionConfig.edges` for the targets)."""
         self.vo: VisualOdometer | None = None
         """set: drives go through it (turns and legs measured by vision), else plain odometry."""

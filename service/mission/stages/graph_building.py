@@ -78,6 +78,7 @@ class GraphBuildingStage:
         # all pairs drive in id order: the map's geodesics (a Dijkstra per target) only serve the sparse choice
         dist = target_distances({i: est[i][0] for i in known}, self.room if sparse else None)
         plan = plan_edges(dist, EdgePolicy.SPARSE if sparse else EdgePolicy.ALL, self.cfg.edge_neighbours)
+        self.edge_policy = plan.policy  # the mission result reports it
         # a target without an estimate cannot be driven to: its pairs fail at once (as all pairs always did)
         failed = {pair(i, j) for i in ids for j in ids if i < j and (est[i] is None or est[j] is None)} \
             if not sparse else set()
