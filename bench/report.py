@@ -37,6 +37,9 @@ BENCHES = {
     "faults": "the scripted small-world mission with one fault per run (a back-end failure, a stalled estimator, "
               "SIGINT) against an unfaulted run, and attacks replayed by an unauthenticated client",
     "live": "image latency with the live Foxglove server (and a client) against none",
+    "sessions": "graph building with the sparse graph against all pairs: per seed one mission of each, the "
+                "graph-building travel and the navigation success after it; and both plans on the corridor's true "
+                "target poses",
     "target_roc": "Yes / Maybe / No recognition thresholds from ROC curves over simulated (view, target) pairs",
 }
 

@@ -216,3 +216,20 @@ def test_a_target_never_reached_draws_no_more_than_two_replacement_rounds():
     assert all(lost not in e for e in connected)
     others = [i for i in pts if i != lost]
     assert es.is_two_connected(others, connected)
+
+
+def test_result_keys_count_the_edges_driven_and_the_graph_travel():
+    from factors.graph import TargetEdge, TargetGraph, TargetNode
+    from service.mission.report import metrics
+
+    cov = tuple(tuple(float(v) for v in row) for row in np.eye(3) * 1e-4)
+    nodes = tuple(TargetNode(i, float(i), 0.0, 0.0, cov) for i in range(1, 8))
+    ok = [TargetEdge.from_pose_cov(i, i + 1, (1.0, 0.0, 0.0), np.eye(3) * 1e-4) for i in range(1, 7)]
+    graph = TargetGraph(nodes, tuple(ok) + (TargetEdge.from_pose_cov(1, 7, (6.0, 0.0, 0.0), np.eye(3) * 1e-3),
+                                            TargetEdge.failed(2, 4)))
+    result = SimpleNamespace(target_estimates={}, graph=graph, targets_found=tuple(range(1, 8)), targets_total=7,
+                             images_taken=10, travel_m=80.0, search_images=5, search_travel_m=20.0, room=None,
+                             wall_s=1.0, edge_policy="sparse", graph_travel_m=42.5)
+    met = metrics(result, None)
+    assert (met["edges_ok"], met["edges_total"], met["edges_all_pairs"]) == (7, 8, 21)
+    assert met["edge_policy"] == "sparse" and met["graph_travel_m"] == 42.5
