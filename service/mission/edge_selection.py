@@ -53,9 +53,10 @@ def pair(a: int, b: int) -> Pair:
     return (a, b) if a < b else (b, a)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Distances:
-    """Estimated travel distances (m) between targets and from the reference (origin) to each."""
+    """Estimated travel distances (m) between targets and from the reference (origin) to each (compared by
+    identity: the fields are arrays)."""
 
     ids: tuple[int, ...]
     between_m: np.ndarray
