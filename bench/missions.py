@@ -17,11 +17,10 @@ Summary keys: the unprefixed `runs`, `runs_ok`, `mission_success_rate` (= runs_o
 `edges_ok_rate` (edges ok / edges driven over the runs that wrote result keys, a run killed after its
 report included; a pair a sparse graph never planned is not an edge driven), `nav_success_rate`
 (successes / requested trials; a run that crashed or never navigated counts its trials as failed),
-`target_pos_err_m_median` and
-`target_nees_median` (medians of the finished runs' medians) are over the ideal-camera runs; the same
-keys prefixed `realistic_` over the realistic-camera runs. `runs_all`, `runs_ok_all`, `wall_s_median`
-and `cpu_ms_per_image_median` (the child's user + system CPU time from `os.wait4`, which includes the
-front end's compute process, over the images the robot took) are over all runs.
+`target_pos_err_m_median` and `target_nees_median` (medians of the finished runs' medians) are over the
+ideal-camera runs; the same keys prefixed `realistic_` over the realistic-camera runs. `runs_all`,
+`runs_ok_all`, `wall_s_median` and `cpu_ms_per_image_median` (the child's user + system CPU time from
+`os.wait4`, which includes the front end's compute process, over the images the robot took) are over all runs.
 
     python -m bench.missions --json OUT [--jobs N] [--worlds W,..] [--seeds S,..]
                              [--cameras ideal,realistic] [--quick] [--nav-trials 5] [--timeout-s 1800]
