@@ -24,6 +24,12 @@ The session keys (stored maps, later sessions after changes) join `main`'s dict 
 
 `--quick`: one seed, 3 navigation trials. A corridor mission takes about 20 min (and its search finds
 5 of 11 targets today), so `--truth-only` gives the corridor's synthetic figure alone.
+
+Measured (`--quick`, one mission at a time on the shared 2-core machine): room (4 targets) sparse 5 edges,
+49.4 m against all pairs 6 edges, 57.7 m (0.857), navigation 3/3 each, about 5 min per mission;
+cluttered (7 targets) sparse 12 edges driven (2 failed, one replacement), 131.7 m against all pairs
+21 edges, 304.7 m (0.432), navigation 3/3 each, about 24 min per mission. On the true poses: corridor
+0.189, cluttered 0.34 (`docs/decisions/0029-two-connected-edge-rule.md`).
 """
 
 from __future__ import annotations
