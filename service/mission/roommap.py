@@ -62,7 +62,8 @@ class RoomMap:
     rejected_points: np.ndarray | None = None
     """(R, 3) triangulated points dropped as inconsistent with the rays of the others (phantoms, too far)."""
     futile_bumps_m: list[tuple[float, float]] = field(default_factory=list, compare=False)
-    """Contact points (x, y) of bumps that closed no cell (`mark_blocked`): a second one there closes the disc."""
+    """Contact points (x, y) of bumps that closed no cell (`mark_blocked`): a second one there closes the disc,
+    and a start off the free space never joins it by a hop past one (`plan_path`)."""
 
     def __post_init__(self) -> None:
         if self.free.ndim != 2 or self.free.shape != self.occupied.shape:
@@ -183,9 +184,9 @@ class RoomMap:
                 if not _splits(self.free, one, min_component_cells):
                     self.free[ii_c[k], jj_c[k]] = False
                     closed += 1
-            if closed == 0:
-                # nothing changed, so the next plan takes the same leg into the same contact
-                self.futile_bumps_m.append((cx, cy))
+        if closed == 0:
+            # nothing changed, so the next plan would take the same leg into the same contact
+            self.futile_bumps_m.append((cx, cy))
         if self.inside(ci, cj) and not self.free[ci, cj]:
             self.occupied[ci, cj] = True
         log.info("bump at (%.2f, %.2f) heading %.0f deg: %d free cells closed", x_m, y_m, math.degrees(heading_rad),
@@ -248,7 +249,9 @@ class RoomMap:
             cx = self.origin_x_m + (ii + 0.5) * self.resolution_m
             cy = self.origin_y_m + (jj + 0.5) * self.resolution_m
             d = np.hypot(cx - start_xy[0], cy - start_xy[1])
-            k = int(np.argmin(d))
+            k = self._join_cell(start_xy, cx, cy, d)
+            if k is None:
+                return None  # every near join crosses wall evidence or a futile bump
             if d[k] > max_start_gap_m and (self.cell_of(*self.nearest_free(*start_xy)) != (int(ii[k]), int(jj[k]))):
                 return None  # far from the goal's component and nearer to another one
             i, j = int(ii[k]), int(jj[k])
@@ -270,6 +273,32 @@ class RoomMap:
             cells.append(best)
         pts = [start_xy] + [self.centre_of(a, b) for a, b in cells[1:-1]] + [(gx, gy)]
         return self._shortcut(pts, edge)
+
+    def _join_cell(self, start_xy: tuple[float, float], cx: np.ndarray, cy: np.ndarray, d: np.ndarray,
+                   candidates: int = 200) -> int | None:
+        """Index of the nearest of the cells (cx, cy) (distances `d` from the start) whose straight hop from the
+        start crosses no wall evidence and passes no futile bump's contact (`mark_blocked`): a hop into the
+        same wall again would end in the same bump."""
+        for k in np.argsort(d, kind="stable")[:candidates]:
+            if self._hop_clear(start_xy, (float(cx[k]), float(cy[k]))):
+                return int(k)
+        return None
+
+    def _hop_clear(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
+        ax, ay = a
+        vx, vy = b[0] - ax, b[1] - ay
+        length = math.hypot(vx, vy)
+        for bx, by in self.futile_bumps_m:
+            t = 0.0 if length == 0 else max(0.0, min(1.0, ((bx - ax) * vx + (by - ay) * vy) / length ** 2))
+            if math.hypot(ax + t * vx - bx, ay + t * vy - by) < self.resolution_m * 1.5:
+                return False
+        if self.evidence is None:
+            return True
+        for t in np.linspace(0.0, 1.0, max(2, int(length / (self.resolution_m * 0.5)) + 1)):
+            i, j = self.cell_of(ax + t * vx, ay + t * vy)
+            if self.inside(i, j) and self.evidence[i, j]:
+                return False
+        return True
 
     def edge_cells(self) -> np.ndarray:
         """Free cells with a non-free 8-neighbour (or on the grid border)."""

@@ -311,3 +311,34 @@ def test_futile_bumps_at_different_places_keep_the_passage():
     # a futile bump 0.5 m further along the tunnel is judged on its own
     assert room.mark_blocked(1.05, 1.05, 0.0, ROBOT_RADIUS_M) == 0
     assert _passable(room, a, b)
+
+
+def _pocket_behind_a_wall(evidence_in_wall: bool):
+    """Free space x < 1.4 m and a free pocket x > 1.8 m, split by a wall at x = 1.5-1.7 m (scan evidence when
+    `evidence_in_wall`, else only cells the planning radius closed)."""
+    free = np.ones((30, 20), bool)
+    free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = False
+    free[14:18, :] = False
+    evidence = np.zeros_like(free)
+    if evidence_in_wall:
+        evidence[15:17, :] = True
+    return RoomMap(walls=np.zeros((0, 4)), obstacle_points=np.zeros((0, 2)), free=free, occupied=~free,
+                   origin_x_m=0.0, origin_y_m=0.0, resolution_m=0.1, points=np.zeros((0, 3)), evidence=evidence)
+
+
+def test_a_start_off_the_free_space_never_joins_it_across_wall_evidence():
+    start, goal = (1.95, 1.05), (0.5, 1.05)
+    assert _pocket_behind_a_wall(evidence_in_wall=False).plan_path(start, goal) is not None
+    assert _pocket_behind_a_wall(evidence_in_wall=True).plan_path(start, goal) is None
+
+
+def test_after_a_futile_bump_the_next_plan_does_not_hop_past_its_contact():
+    room = _pocket_behind_a_wall(evidence_in_wall=False)
+    room.free[18:, :] = False  # the robot stands on a cell the bumps cut off, next to the wall
+    start, goal = (1.85, 1.05), (0.5, 1.05)
+    path = room.plan_path(start, goal)
+    assert path is not None and math.hypot(path[1][0] - start[0], path[1][1] - start[1]) < 0.7
+    heading = math.atan2(path[1][1] - start[1], path[1][0] - start[0])
+    assert room.mark_blocked(*start, heading, ROBOT_RADIUS_M) == 0
+    again = room.plan_path(start, goal)
+    assert again is None or again[1] != path[1], "the same hop into the same contact"
