@@ -3,6 +3,7 @@
     python -m bench.relpose --json OUT [--quick] [--camera ideal|realistic] [--pairs N] [--mismatch-curve]
                             [--plane-curve] [--config JSON]
     python -m bench.relpose --json OUT --mission-log RUN.mcap [RUN.mcap ...] [--config JSON] [--compare JSON]
+    python -m bench.relpose --json OUT --kitti DIR [--config JSON]
 
 Views are rendered by the simulator (`service.sim`, world "room") at random
 pose pairs with ground truth (distance 0.3-4 m, heading change up to 60 deg,
@@ -55,6 +56,9 @@ only beyond `MISSION_MIN_BASELINE_M`), and the rate of wrong answers (`WRONG_DIR
 `WRONG_ROT_DEG`, the direction again only beyond the baseline; no answer is wrong), for ours, the
 `--compare` variant and PoseLib, by pair kind, and
 the pairs where ours and the variant disagree (keys `mission_*`).
+Real frames (`--kitti DIR`, `bench/relpose_kitti.py`): a KITTI odometry clip, ours (default
+configuration) and PoseLib on the same SIFT matches over frame gaps 1, 2, 3, 5, 8, against the
+clip's poses reduced to the planar quantities (keys `kitti_*`).
 The compiled kernels are warmed up (compiled or loaded from numba's cache) before
 anything is timed; `kernels_warm_up_s` says how long that took.
 
@@ -84,6 +88,7 @@ from bench.relpose_estimators import (
     poselib_camera,
     run_poselib,
     wrap_deg,
+    wrong_mask,
 )
 from bench.relpose_mission import mission_log_pairs, run_mission_logs
 from bench.relpose_stats import paired_median_diff_ci, paired_vs_poselib, print_paired, print_table, summarise
@@ -273,6 +278,7 @@ def main(argv=None) -> int:
                     help="print the single-plane decision curves (sign test, 5-DOF cost test) against the truth")
     ap.add_argument("--config", default="{}", help="JSON object of RelPoseConfig overrides for ours")
     ap.add_argument("--mission-log", nargs="+", default=None, help="score mission views of these run logs instead")
+    ap.add_argument("--kitti", default=None, metavar="DIR", help="score a KITTI clip (bench/relpose_kitti.py) instead")
     ap.add_argument("--compare", default=None, help="with --mission-log: JSON RelPoseConfig overrides of a variant")
     args = ap.parse_args(argv)
     OURS_OVERRIDES.update(json.loads(args.config))
@@ -282,6 +288,8 @@ def main(argv=None) -> int:
     kernels.warm_up()
     warm_s = time.perf_counter() - t0
     print(f"kernels ready in {warm_s:.2f} s (compile on the first run of a checkout, then numba's cache)")
+    if args.kitti:
+        return _kitti_main(args.kitti, args.json)
     if args.mission_log:
         return run_mission_logs(args.mission_log, None if args.compare is None else json.loads(args.compare), args.json)
     n_pairs = args.pairs or (30 if args.quick else 200)
@@ -376,7 +384,7 @@ def main(argv=None) -> int:
         for nm in ("ours", "ours_guess", "poselib"):
             if errors.get(tg + nm):
                 e = np.abs(np.asarray(errors[tg + nm], float))
-                summary[tg + nm + "_wrong_rate"] = float(np.mean((e[:, 0] > WRONG_DIR_DEG) | (e[:, 1] > WRONG_ROT_DEG)))
+                summary[tg + nm + "_wrong_rate"] = float(np.mean(wrong_mask(e)))
         if extra.get(tg + "ours_overconfident"):
             summary[tg + "ours_overconfident_rate"] = float(np.mean(extra[tg + "ours_overconfident"]))
         if tg + "ours_wrong_rate" in summary:
@@ -440,6 +448,24 @@ def main(argv=None) -> int:
     Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
     print(f"wrote {args.json}")
     record_result(summary, argv)
+    return 0
+
+
+def _kitti_main(directory: str, json_path: str) -> int:
+    import sys
+
+    from bench.relpose_kitti import KittiError, print_kitti, run_kitti
+
+    try:
+        summary = run_kitti(directory)
+    except KittiError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    summary["ours_config"] = dict(OURS_OVERRIDES)
+    print_kitti(summary)
+    Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+    Path(json_path).write_text(json.dumps(summary, indent=2, default=float))
+    print(f"wrote {json_path}")
     return 0
 
 

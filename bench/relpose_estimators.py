@@ -34,6 +34,29 @@ WRONG_DIR_DEG, WRONG_ROT_DEG = 5.0, 1.0
 """a wrong answer: direction off by more than 5 deg or rotation by more than 1 deg (or no answer)."""
 
 
+def wrong_mask(err_deg, direction_scored=None) -> np.ndarray:
+    """(N,) wrong answers of (N, 2) (direction, rotation) errors in degrees: direction > WRONG_DIR_DEG (where
+    `direction_scored`, default everywhere) or rotation > WRONG_ROT_DEG; a failure carries FAIL_DEG, so it is wrong."""
+    e = np.asarray(err_deg, dtype=float).reshape(-1, 2)
+    d = e[:, 0] > WRONG_DIR_DEG
+    if direction_scored is not None:
+        d &= np.asarray(direction_scored, dtype=bool)
+    return d | (e[:, 1] > WRONG_ROT_DEG)
+
+
+def sigma_multiple(res, dir_err_deg: float, rot_err_deg: float) -> float:
+    """The larger of |error| / claimed sigma in rotation and (when the answer has a bearing) direction."""
+    z = abs(rot_err_deg) / max(math.degrees(res.sigma_dtheta_rad), 1e-12)
+    if res.bearing_valid:
+        z = max(z, abs(dir_err_deg) / max(math.degrees(res.sigma_bearing_rad), 1e-12))
+    return z
+
+
+def overconfident(res, dir_err_deg: float, rot_err_deg: float) -> bool:
+    """A valid answer off by more than OVERCONFIDENT_SIGMAS of its own claimed sigmas (rotation or direction)."""
+    return sigma_multiple(res, dir_err_deg, rot_err_deg) > OVERCONFIDENT_SIGMAS
+
+
 def run_ours(ra, rb, f, solver, overrides=None, scale=None, planar_motion=True):
     """Ours on the rays; `planar_motion` is the camera's (`PinholeCamera.planar_motion`, from its calibration)."""
     kw = dict(OURS_OVERRIDES if overrides is None else overrides)
@@ -143,9 +166,5 @@ def evaluate(ra, rb, scale, K, f, truth, timings, errors, crlb_d2, extra, tag=""
             if C is not None and math.isfinite(b):
                 crlb_d2.setdefault(tag + name, []).append(normalised_error_sq(np.array([b - bt, d - dt]), C))
             if name == "ours" and res is not None and res.valid:
-                # a valid answer off by more than OVERCONFIDENT_SIGMAS of its own claimed sigmas
-                z = abs(ed) / max(math.degrees(res.sigma_dtheta_rad), 1e-12)
-                if res.bearing_valid:
-                    z = max(z, abs(eb) / max(math.degrees(res.sigma_bearing_rad), 1e-12))
-                extra.setdefault(tag + "ours_overconfident", []).append(z > OVERCONFIDENT_SIGMAS)
+                extra.setdefault(tag + "ours_overconfident", []).append(overconfident(res, eb, ed))
         errors.setdefault(tag + name, []).append((eb, ed))

@@ -1,5 +1,12 @@
 """Mission views for the relpose bench (`--mission-log`): the pairs homing feeds the estimator, formed
-from run logs with their true poses, scored for ours, a variant and PoseLib (see `bench/relpose.py`)."""
+from run logs with their true poses, scored for ours, a variant and PoseLib (see `bench/relpose.py`).
+
+Pair kinds: `target` (a capture against a target image), `consecutive` (two consecutive captures) and,
+among the consecutive ones, `turns`: the in-place turns at a stop (the robot's centre moved less than
+`MISSION_MIN_BASELINE_M`; only the camera's mount offset gives parallax, so only the rotation is scored).
+`mission_{ours,variant}_overconfident_rate`: valid answers off by more than `OVERCONFIDENT_SIGMAS` of
+their own claimed sigmas (rotation, or direction when the answer has one).
+"""
 
 from __future__ import annotations
 
@@ -14,14 +21,17 @@ from bench.relpose_estimators import (
     FAIL_DEG,
     MIN_TRUE_INLIERS,
     OURS_OVERRIDES,
+    OVERCONFIDENT_SIGMAS,
     TRUE_INLIER_PX,
     WRONG_DIR_DEG,
     WRONG_ROT_DEG,
+    overconfident,
     poselib_camera,
     run_ours,
     run_poselib,
     virtual_px,
     wrap_deg,
+    wrong_mask,
 )
 from frontend import features
 from frontend.geometry.planar_essential import normalise_rays, sampson_residuals
@@ -98,12 +108,14 @@ def run_mission_logs(paths: list[str], compare: dict | None, json_path: str) -> 
     err = {n: [] for n in names}
     ms = {n: [] for n in names}
     general = {n: [] for n in names[:-1]}
+    overconf = {n: [] for n in names[:-1]}  # per pair: True / False for a valid answer, None otherwise
     for p in pairs:
         bt, dt = p["truth"]
         K = p["K"]
         cam = poselib_camera(K)
         for n in names:
             t0 = time.perf_counter()
+            r = None
             if n == "poselib":
                 o = run_poselib(virtual_px(p["ra"], K), virtual_px(p["rb"], K), cam, {})
                 b, d = (math.nan, math.nan) if o is None else o[:2]
@@ -112,29 +124,35 @@ def run_mission_logs(paths: list[str], compare: dict | None, json_path: str) -> 
                                    scale=p["scale"], planar_motion=p["planar_motion"])
                 general[n].append(r.model == "general")
             ms[n].append((time.perf_counter() - t0) * 1e3)
-            err[n].append((wrap_deg(b - bt) if math.isfinite(b) else FAIL_DEG,
-                           wrap_deg(d - dt) if math.isfinite(d) else FAIL_DEG))
+            e = (wrap_deg(b - bt) if math.isfinite(b) else FAIL_DEG,
+                 wrap_deg(d - dt) if math.isfinite(d) else FAIL_DEG)
+            err[n].append(e)
+            if r is not None:
+                overconf[n].append(overconfident(r, *e) if r.valid else None)
     kinds = np.array([p["kind"] for p in pairs])
     base = np.array([p["baseline_m"] for p in pairs])
 
+    turn = (kinds == "consecutive") & (base <= MISSION_MIN_BASELINE_M)
+
     def wrong_of(e):
-        return ((e[:, 0] > WRONG_DIR_DEG) & (base > MISSION_MIN_BASELINE_M)) | (e[:, 1] > WRONG_ROT_DEG)
+        return wrong_mask(e, direction_scored=base > MISSION_MIN_BASELINE_M)
 
     summary: dict = {"mission_logs": paths, "mission_pairs": len(pairs), "mission_ours_config": dict(OURS_OVERRIDES),
                      "mission_variant_config": compare}
     print(f"{len(pairs)} mission pairs from {len(paths)} log(s) (target {int((kinds == 'target').sum())}, "
-          f"consecutive {int((kinds == 'consecutive').sum())}); wrong = dir > {WRONG_DIR_DEG:g} deg "
+          f"consecutive {int((kinds == 'consecutive').sum())}, of them in-place turns {int(turn.sum())}); "
+          f"wrong = dir > {WRONG_DIR_DEG:g} deg "
           f"(baseline > {MISSION_MIN_BASELINE_M:g} m) or rot > {WRONG_ROT_DEG:g} deg or no answer")
     print(f"{'estimator':10s} {'kind':12s} {'n':>5s} {'dir med':>8s} {'rot med':>8s} {'wrong':>6s} {'ms':>7s} "
           f"{'general':>8s}")
     for n in names:
         e = np.array(err[n])
         wrong = wrong_of(e)
-        for kind in ("all", "target", "consecutive"):
-            sel = np.ones(len(pairs), bool) if kind == "all" else kinds == kind
+        for kind in ("all", "target", "consecutive", "turns"):
+            sel = {"all": np.ones(len(pairs), bool), "turns": turn}.get(kind, kinds == kind)
             if not sel.any():
                 continue
-            key = f"mission_{n}" + ("" if kind == "all" else f"_{kind}")
+            key = {"all": f"mission_{n}", "turns": f"turns_{n}"}.get(kind, f"mission_{n}_{kind}")
             far = sel & (base > MISSION_MIN_BASELINE_M)  # a turn in place has no direction to score
             summary[key + "_dir_err_deg"] = float(np.median(e[far, 0])) if far.any() else math.nan
             summary[key + "_rot_err_deg"] = float(np.median(e[sel, 1]))
@@ -146,6 +164,16 @@ def run_mission_logs(paths: list[str], compare: dict | None, json_path: str) -> 
                   f"{summary[key + '_rot_err_deg']:8.3f} {summary[key + '_wrong_rate']:6.3f} "
                   f"{np.median(np.array(ms[n])[sel]):7.2f} {g:8.2f}")
         summary[f"mission_{n}_ms"] = float(np.median(ms[n]))
+        if n in overconf:
+            oc = [v for v in overconf[n] if v is not None]
+            summary[f"mission_{n}_valid"] = len(oc)
+            summary[f"mission_{n}_overconfident_rate"] = float(np.mean(oc)) if oc else math.nan
+    for n in names:
+        oc = (f", overconfident (> {OVERCONFIDENT_SIGMAS:g} own sigmas) "
+              f"{summary[f'mission_{n}_overconfident_rate']:.3f} of {summary[f'mission_{n}_valid']} valid answers"
+              if n in overconf else "")
+        print(f"{n}: wrong {summary[f'mission_{n}_wrong_rate']:.3f} "
+              f"(turns {summary.get(f'turns_{n}_wrong_rate', math.nan):.3f}){oc}")
     if compare is not None:
         a, v = wrong_of(np.array(err["ours"])), wrong_of(np.array(err["variant"]))
         summary["mission_only_ours_wrong"] = int(np.count_nonzero(a & ~v))
