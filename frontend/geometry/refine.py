@@ -133,6 +133,15 @@ def refine_rotation_only(dtheta_rad: float, rays_a: np.ndarray, rays_b: np.ndarr
     return float(wrap_angle(d)), r, info
 
 
+def rotation_only_errors(dtheta_rad: float, rays_a: np.ndarray, rays_b: np.ndarray) -> np.ndarray:
+    """(N,) distance in normalised coordinates of image b between x_b and Ry(dtheta) x_a (inf behind the camera)."""
+    p = rays_a @ rot_y(float(dtheta_rad)).T
+    out = np.full(rays_a.shape[0], np.inf)
+    ok = p[:, 2] > 1e-9
+    out[ok] = np.hypot(*(p[ok, :2] / p[ok, 2:3] - rays_b[ok, :2] / rays_b[ok, 2:3]).T)
+    return out
+
+
 def covariance_from_fit(JtJ: np.ndarray, residuals: np.ndarray, num_params: int, min_sigma: float
                         ) -> tuple[np.ndarray, float]:
     """(cov (P, P), sigma) with sigma^2 = max(sum r^2 / (n - P), min_sigma^2) and cov = sigma^2 (J^T J)^-1."""

@@ -3,7 +3,8 @@
 rays (level ideal frame) -> PROSAC over a minimal (2-point) or linear (3-point) planar essential
 solver -> cheirality -> Levenberg-Marquardt on the Sampson error over (bearing, dtheta) with
 re-selected inliers -> single-plane test -> covariance -> degeneracy checks (too few inliers, pure
-rotation) -> planar-model mismatch check with a general 5-point estimate.
+rotation) -> planar-model mismatch check with a general 5-point estimate -> the model doubts added
+to the covariance (`relpose_doubt`).
 
 Modules, one stage each: `relpose_config` (options), `relpose_result` (the typed answer),
 `relpose_planar` (the planar fit), `relpose_plane` (the single-plane ambiguity), `relpose_model`
@@ -22,6 +23,7 @@ from visnav.errors import InputError
 from . import kernels
 from .planar_essential import SampsonData, normalise_rays
 from .relpose_config import MIN_MATCHES, RelPoseConfig, Solver
+from .relpose_doubt import with_model_doubt
 from .relpose_model import general_from_scratch, mismatch_check
 from .relpose_planar import planar_fit
 from .relpose_refine import median, refine_general_compiled, refine_general_weighted_compiled
@@ -92,13 +94,14 @@ def estimate_relative_pose(rays_a: np.ndarray, rays_b: np.ndarray, *, order: np.
     gcache: dict = {}  # 5-DOF refinements by start (planar pose, inlier mask): shared by the plane and mismatch tests
     planar = planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config, gcache, w)
     if not config.mismatch_check:
-        return planar
+        return with_model_doubt(planar, f, config)
     if not planar.valid and planar.num_inliers < min_k and not planar.reason.startswith("too few matches"):
         # the planar model explains (almost) nothing: maybe the camera is far from level
-        return general_from_scratch(planar, xa, xb, order, thr, f, min_k, config)
+        return with_model_doubt(general_from_scratch(planar, xa, xb, order, thr, f, min_k, config), f, config)
     if (planar.valid and planar.bearing_valid) or planar.alternatives:
-        return mismatch_check(planar, ra, rb, xa, xb, data, order, thr, f, config, gcache, w)
-    return planar
+        return with_model_doubt(mismatch_check(planar, ra, rb, xa, xb, data, order, thr, f, config, gcache, w),
+                                f, config)
+    return with_model_doubt(planar, f, config)
 
 
 estimate_planar_relative_pose = estimate_relative_pose  # the former name

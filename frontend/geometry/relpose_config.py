@@ -32,6 +32,8 @@ class RelPoseConfig:
     min_noise_px: floor of the noise estimate used in the covariance.
     min_parallax_px: median parallax of the de-rotated inliers below which the motion counts as a
         pure rotation (bearing unobservable).
+    rotation_only_threshold_px, rotation_only_rounds: a pure-rotation answer re-selects its matches on
+        the rotation-only residual (pixels of image b) for up to this many rounds.
     max_sigma_bearing_rad: a planar bearing with a larger standard deviation is reported unobservable.
     final_threshold_px, final_threshold_sigmas: the reported estimate is refined again on the inliers
         of this tighter threshold (None: off), never below `final_threshold_sigmas` times the robust
@@ -55,6 +57,12 @@ class RelPoseConfig:
         every planar answer but an ambiguous one is replaced by the general estimate
         (docs/decisions/0018-camera-planar-motion.md).
 
+    Model doubt in the reported covariance (`relpose_doubt`, docs/decisions/0032-relpose-model-doubt.md):
+    doubt_model: add delta delta^T, delta = answer - the 5-DOF refinement from the planar answer;
+    doubt_plane_cost_p: error rate of the single-plane cost test, p (1 - p) times the outer product of
+        the two solutions' difference is added per cost decision (0: off);
+    doubt_rotation_parallax: add (median parallax / f)^2 to dtheta's variance of a pure-rotation answer.
+
     compiled: run the numba kernels (`kernels.py`); False runs their numpy/PoseLib references (same
         decisions; PROSAC draws from another random stream).
     """
@@ -71,6 +79,8 @@ class RelPoseConfig:
     min_noise_px: float = 0.05
     min_parallax_px: float = 1.0
     max_sigma_bearing_rad: float = 0.35
+    rotation_only_threshold_px: float = 3.0
+    rotation_only_rounds: int = 3
     mismatch_check: bool = True
     mismatch_sigma_ratio: float = 1.1
     mismatch_inlier_ratio: float = 1.3
@@ -102,6 +112,9 @@ class RelPoseConfig:
     general_final_refit: bool = True
     general_match_weights: bool = True
     planar_motion: bool = True
+    doubt_model: bool = True
+    doubt_plane_cost_p: float = 0.15
+    doubt_rotation_parallax: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.solver, str):

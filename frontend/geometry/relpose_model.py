@@ -81,7 +81,7 @@ def mismatch_check(planar: RelativePoseEstimate, ra, rb, xa, xb, data, order, th
     sigma_p = planar.noise_px / f if wide is None else wide[3]
     sigma_ratio = sigma_p / gen.noise if math.isfinite(sigma_p) else math.inf
     diag.update(general_inliers=gen.num_inliers, general_inlier_ratio=ratio, mismatch_llr=llr,
-                mismatch_sigma_ratio=sigma_ratio)
+                mismatch_sigma_ratio=sigma_ratio, local_general=(gen.bearing_rad, gen.dtheta_rad))
     # a camera without planar motion takes the general estimate, except for an ambiguous single-plane
     # answer: it keeps the per-pair test (the general estimate would pick one of the two solutions).
     # The cost drop llr is reported, not tested (5-DOF models capture outliers near the threshold);

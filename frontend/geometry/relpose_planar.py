@@ -16,7 +16,7 @@ import numpy as np
 from . import kernels
 from .planar_essential import solve_2pt_closed, solve_3pt_linear
 from .prosac import CallableProblem, SacConfig, run_sac, run_sac_2pt_compiled
-from .refine import covariance_from_fit, refine_rotation_only
+from .refine import covariance_from_fit, refine_rotation_only, rotation_only_errors
 from .relpose_config import RelPoseConfig, Solver
 from .relpose_plane import resolve_plane_ambiguity
 from .relpose_refine import (
@@ -117,9 +117,10 @@ def planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config: RelPoseCon
                     inliers = np.sort(order[mask])
     if pure_rotation or sb > config.max_sigma_bearing_rad or ev[0] <= 1e-12 * ev[-1]:
         # bearing unobservable: fit dtheta alone to the de-rotated rays
-        d_rot, r_rot, info = refine_rotation_only(d, ra[mask], rb[mask])
+        d_rot, r_rot, info, mask = _rotation_only(d, ra, rb, mask, f, min_k, config)
         if info <= 0:
             return invalid("degenerate configuration: no information on the rotation", sac_iterations=sac.iterations)
+        k, inliers = int(mask.sum()), np.sort(order[mask])
         dof = max(r_rot.shape[0] - 1, 1)
         s_rot = max(math.sqrt(float(r_rot @ r_rot) / dof), config.min_noise_px / f)
         sd_rot = s_rot / math.sqrt(info)
@@ -132,6 +133,30 @@ def planar_fit(ra, rb, xa, xb, data, order, thr, f, m, min_k, config: RelPoseCon
                                 sigma_dtheta_rad=sd, correlation=corr, bearing_valid=True, inliers=inliers,
                                 num_inliers=k, model=MotionModel.PLANAR, noise_px=sigma * f,
                                 sac_iterations=sac.iterations, diagnostics=diag)
+
+
+def _rotation_only(d, ra, rb, mask, f, min_k, config: RelPoseConfig):
+    """dtheta of a pure rotation fitted to the masked rays, the matches re-selected on the rotation-only
+    residual (`rotation_only_threshold_px`, pixels of image b) before every fit, the first time at the
+    planar estimate's dtheta: with no baseline the epipolar constraint is nearly void, so the Sampson
+    inliers include matches far off a pure rotation (one near the image edge can pull the least-squares
+    fit degrees away). Returns (dtheta, residuals, information, mask)."""
+    mask = mask.copy()
+    thr = config.rotation_only_threshold_px / f
+    d_rot = d
+    for _ in range(config.rotation_only_rounds):
+        idx = np.nonzero(mask)[0]
+        keep = rotation_only_errors(d_rot, ra[idx], rb[idx]) < thr
+        if keep.sum() < min_k:
+            break
+        mask[idx[~keep]] = False
+        d_new = refine_rotation_only(d_rot, ra[mask], rb[mask])[0]
+        done = keep.all() and abs(d_new - d_rot) < 1e-9
+        d_rot = d_new
+        if done:
+            break
+    d_rot, r_rot, info = refine_rotation_only(d_rot, ra[mask], rb[mask])
+    return d_rot, r_rot, info, mask
 
 
 def _ambiguous(b, d, sb, sd, corr, k, alt, inliers, sigma, f, config: RelPoseConfig, sac, diag
