@@ -110,7 +110,8 @@ def test_pure_rotation_keeps_dtheta(camera):
     assert res.valid and not res.bearing_valid
     assert "pure rotation" in res.reason
     assert abs(math.degrees(res.dtheta_rad - dtheta)) < 0.05
-    assert 0 < res.sigma_dtheta_rad < math.radians(0.05)
+    # the fit's own sigma plus the parallax the rotation-only model leaves (here the pixel noise's, 0.5 px)
+    assert 0 < res.diagnostics["fit_sigma_dtheta_rad"] < res.sigma_dtheta_rad < math.radians(0.1)
 
 
 def test_points_on_the_horizon_line_are_degenerate():
