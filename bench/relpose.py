@@ -289,9 +289,12 @@ def main(argv=None) -> int:
     warm_s = time.perf_counter() - t0
     print(f"kernels ready in {warm_s:.2f} s (compile on the first run of a checkout, then numba's cache)")
     if args.kitti:
-        return _kitti_main(args.kitti, args.json)
+        return _kitti_main(args.kitti, args.json, argv)
     if args.mission_log:
-        return run_mission_logs(args.mission_log, None if args.compare is None else json.loads(args.compare), args.json)
+        rc = run_mission_logs(args.mission_log, None if args.compare is None else json.loads(args.compare), args.json)
+        if args.compare is None:
+            _record_mission(json.loads(Path(args.json).read_text()), argv)
+        return rc
     n_pairs = args.pairs or (30 if args.quick else 200)
     world = load_world(shipped_world_path(args.world))
     rng = np.random.default_rng(args.seed)
@@ -451,7 +454,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def _kitti_main(directory: str, json_path: str) -> int:
+def _kitti_main(directory: str, json_path: str, argv) -> int:
     import sys
 
     from bench.relpose_kitti import KittiError, print_kitti, run_kitti
@@ -466,7 +469,25 @@ def _kitti_main(directory: str, json_path: str) -> int:
     Path(json_path).parent.mkdir(parents=True, exist_ok=True)
     Path(json_path).write_text(json.dumps(summary, indent=2, default=float))
     print(f"wrote {json_path}")
+    keys = ["kitti_pairs", "kitti_ours_rot_err_deg", "kitti_ours_dir_err_deg", "kitti_poselib_rot_err_deg",
+            "kitti_poselib_dir_err_deg", "kitti_ours_ms", "kitti_poselib_ms", "kitti_ours_fail",
+            "kitti_ours_wrong_rate", "kitti_poselib_wrong_rate", "kitti_ours_general_rate"]
+    write_result("relpose_kitti", command_line("relpose", argv), {k: summary[k] for k in keys}, headline(
+        figure="time per call (KITTI real frames)", unit="ms", ours=summary["kitti_ours_ms"], peer_name="PoseLib",
+        peer=summary["kitti_poselib_ms"], target="<= 0.25"))
     return 0
+
+
+def _record_mission(summary: dict, argv) -> None:
+    """The envelope of a mission-view run (bench/results/relpose_mission.json)."""
+    keys = ["mission_pairs", "mission_ours_wrong_rate", "mission_poselib_wrong_rate", "turns_ours_wrong_rate",
+            "turns_poselib_wrong_rate", "mission_ours_overconfident_rate", "mission_ours_rot_err_deg",
+            "mission_poselib_rot_err_deg", "mission_ours_dir_err_deg", "mission_poselib_dir_err_deg",
+            "mission_ours_ms", "mission_poselib_ms"]
+    write_result("relpose_mission", command_line("relpose", argv), {k: summary[k] for k in keys if k in summary},
+                 headline(figure="wrong relative poses on mission views", unit="",
+                          ours=summary["mission_ours_wrong_rate"], peer_name="PoseLib",
+                          peer=summary["mission_poselib_wrong_rate"], target="<= 1"))
 
 
 def record_result(summary: dict, argv) -> None:

@@ -30,6 +30,10 @@ BENCHES = {
               "estimate, then odometry)",
     "relpose": "planar relative pose on rendered pairs x 0/30/60 % outliers; ours vs OpenCV USAC_MAGSAC and "
                "PoseLib on the same matches",
+    "relpose_kitti": "planar relative pose on real frames (a KITTI clip, frame gaps 1-8); ours (default camera) vs "
+                     "PoseLib on the same SIFT matches",
+    "relpose_mission": "relative pose on the pairs a mission's homing feeds the estimator (run logs with truth), "
+                       "in-place turns separately; ours vs PoseLib on the same matches",
     "render": "the simulator's 640x480 grey ray-cast frame; peer: the same ray casting one column at a time",
     "roommap": "the room map against simulator truth, with the unfiltered first rules as peer on the same images",
     "missions": "the mission matrix: every shipped world x seeds x both cameras, each mission in its own process, "
