@@ -61,6 +61,8 @@ class RelPoseConfig:
     doubt_model: add delta delta^T, delta = answer - the 5-DOF refinement from the planar answer;
     doubt_plane_cost_p: error rate of the single-plane cost test, p (1 - p) times the outer product of
         the two solutions' difference is added per cost decision (0: off);
+    doubt_plane_undecided_p: the same for a plane the test left undecided and the 5-point estimate
+        picked, with this error rate (0: off);
     doubt_rotation_parallax: add (median parallax / f)^2 to dtheta's variance of a pure-rotation answer.
 
     compiled: run the numba kernels (`kernels.py`); False runs their numpy/PoseLib references (same
@@ -114,6 +116,7 @@ class RelPoseConfig:
     planar_motion: bool = True
     doubt_model: bool = True
     doubt_plane_cost_p: float = 0.15
+    doubt_plane_undecided_p: float = 0.34
     doubt_rotation_parallax: bool = True
 
     def __post_init__(self) -> None:

@@ -12,6 +12,9 @@ computed it anyway (docs/decisions/0032-relpose-model-doubt.md):
 - plane: p (1 - p) delta_alt delta_alt^T for each single-plane decision the 5-DOF cost test made
   (`relpose_plane`), delta_alt the difference of its two planar solutions and p its measured error
   rate (the variance of the two-point mixture the decision collapses);
+- undecided plane, general answer: the same with p = `doubt_plane_undecided_p` when the plane test left
+  the two solutions undecided and the 5-point estimate picked one (the 5-DOF essential matrix is
+  degenerate on one plane: it picks wrongly about a third of the time);
 - rotation only: (median parallax / f)^2 on dtheta of a pure-rotation answer (the parallax the
   rotation-only fit leaves unexplained, from the camera's mount offset or a short move).
 """
@@ -25,7 +28,7 @@ import numpy as np
 
 from .relpose_config import RelPoseConfig
 from .relpose_refine import cov_terms
-from .relpose_result import RelativePoseEstimate
+from .relpose_result import MotionModel, RelativePoseEstimate
 
 
 def _wrap(a: float) -> float:
@@ -45,12 +48,17 @@ def doubt_covariance(est: RelativePoseEstimate, f: float, config: RelPoseConfig)
     if config.doubt_model and lg is not None and all(math.isfinite(v) for v in lg):
         d = np.array([_wrap(est.bearing_rad - lg[0]), _wrap(est.dtheta_rad - lg[1])])
         D += np.outer(d, d)
-    p = config.doubt_plane_cost_p
+    p, pu = config.doubt_plane_cost_p, config.doubt_plane_undecided_p
     for ev in diag.get("plane_events", ()):
-        if p > 0 and str(ev.get("decision", "")).startswith("cost: ") and ev["decision"] != "cost: 0":
-            (b1, d1), (b2, d2) = ev["pose1"], ev["pose2"]
-            d = np.array([_wrap(b2 - b1), _wrap(d2 - d1)])
+        decision = str(ev.get("decision", ""))
+        if not decision.startswith("cost: "):
+            continue
+        (b1, d1), (b2, d2) = ev["pose1"], ev["pose2"]
+        d = np.array([_wrap(b2 - b1), _wrap(d2 - d1)])
+        if decision != "cost: 0":
             D += p * (1.0 - p) * np.outer(d, d)
+        elif est.model == MotionModel.GENERAL:
+            D += pu * (1.0 - pu) * np.outer(d, d)  # an undecided plane the 5-point estimate picked
     return D
 
 
