@@ -2,6 +2,7 @@
 dtheta is not pulled by matches far off the rotation."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -83,6 +84,13 @@ def test_doubt_terms():
     D = doubt_covariance(_estimate(0.5, 0.1, 0.001, 0.001, {"plane_events": [ev]}), 500.0, cfg)
     p = cfg.doubt_plane_cost_p
     np.testing.assert_allclose(D, p * (1 - p) * np.outer([0.4, 0.2], [0.4, 0.2]), atol=1e-12)
+    # an undecided plane: doubted only when the 5-point estimate picked one of the two (a general answer)
+    ev0 = dict(ev, decision="cost: 0")
+    assert not np.any(doubt_covariance(_estimate(0.5, 0.1, 0.001, 0.001, {"plane_events": [ev0]}), 500.0, cfg))
+    gen = replace(_estimate(0.5, 0.1, 0.001, 0.001, {"plane_events": [ev0]}), model=MotionModel.GENERAL)
+    pu = cfg.doubt_plane_undecided_p
+    np.testing.assert_allclose(doubt_covariance(gen, 500.0, cfg), pu * (1 - pu) * np.outer([0.4, 0.2], [0.4, 0.2]),
+                               atol=1e-12)
     # a sign-test decision is not doubted (no wrong decision on its curve)
     ev_sign = dict(ev, decision="sign: 1")
     assert not np.any(doubt_covariance(_estimate(0.5, 0.1, 0.001, 0.001, {"plane_events": [ev_sign]}), 500.0, cfg))
