@@ -272,10 +272,13 @@ class TypedPublisher:
 
     def put_raw(self, payload: bytes) -> None:
         """Send bytes as they are (fuzz tests, replay)."""
-        self._pub.put(payload)
+        with self._lock:
+            self._pub.put(payload)
 
     def undeclare(self) -> None:
-        self._pub.undeclare()
+        # under the send lock: zenoh refuses ("Already borrowed") an undeclare while another thread puts
+        with self._lock:
+            self._pub.undeclare()
 
 
 class NodeBus:

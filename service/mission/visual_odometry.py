@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from factors.measurements import NodeKey, RelativePose
 from factors.policy import MeasurementSource, relative_pose_measurement, rotation_measurement
 from frontend.features import Features, extract, match
+from frontend.geometry.relpose_config import RelPoseConfig
 from frontend.target_match import relpose_between
 from visnav.errors import VisnavError
 from visnav.se2 import wrap_angle, wrap_angles
@@ -108,7 +109,10 @@ class VisualOdometer:
         self.ctx = ctx
         self.drv = drv
         self.cfg = config or VisualOdometryConfig()
-        self.relpose_config = relpose_config
+        # the odometry gate picks a leg's plane solution (`_leg`), so the answers carry no doubt for the
+        # front end's own plane decision (`RelPoseConfig.doubt_plane_cost_p`, decision 0032): with it a leg
+        # towards a wall weighed next to nothing and the heading drifted as odometry's (2.0 deg against 0.04)
+        self.relpose_config = replace(relpose_config or RelPoseConfig(), doubt_plane_cost_p=0.0)
         self.counts = VisualOdometryCounts()
         self._last: tuple[NodeKey, np.ndarray, Features, bool] | None = None
         """(pose key, image, its features, at full resolution) of the latest image."""
