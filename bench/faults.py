@@ -1,6 +1,6 @@
 """Fault and attack benchmark: does the service survive crashes, and can it be hijacked?
 
-    python -m bench.faults --json OUT [--runs N] [--seeds S]
+    python -m bench.faults --json OUT [--runs N] [--seeds S] [--mission full]
 
 Restart runs (the scripted mission on the `small` world, every node its own `visnav node` process around a
 hub on loopback, `bench.node_processes`): per seed one unfaulted run, then N faulted runs (default 10),
@@ -18,6 +18,11 @@ target error; `target_err_ratio_max` is the largest of a faulted run's over the 
 `log_loss_s_max`: over the faults, the fault's time minus the last logged message stamped before it (every
 segment; for a recorder killed with -9 what its unflushed chunk held), and for the SIGINT run, the signal
 minus the last logged message.
+
+`--mission full`: the full mission on `small` instead (about 4 min a run), the restart runs all kill -9 of the
+planner once the first target is found (progress "target-found", plus up to `FULL_FAULT_DELAY_MAX_S`: mid-search),
+restarted with `--mission full --resume LOG`. A run completes when the summary reports every target of the
+world found, each declared once, and every edge of the graph ok.
 
 In-process faults (one run per seed each, reported apart as `inprocess_*`): `backend`, the back end raises
 RuntimeError (iSAM2's IndeterminantLinearSystem) once, on a random update, and the estimator node rebuilds
@@ -67,6 +72,11 @@ MISSION_TIMEOUT_S = 180.0
 FAULT_EVENTS = (("start", None), ("excursion", 0), ("excursion", 1), ("excursion", 2))
 """The planner's progress reports a fault is timed on (phase, step)."""
 FAULT_DELAY_MAX_S = 0.1
+FULL_MISSION_TIMEOUT_S = 900.0
+FULL_FAULT = ("kill", "planner")
+FULL_FAULT_EVENT = ("target-found", None)
+"""The full mission's fault: kill -9 of the planner after its first "target-found" report (mid-search)."""
+FULL_FAULT_DELAY_MAX_S = 5.0
 
 
 def free_port() -> int:
@@ -217,19 +227,29 @@ def log_loss_s(log_path: Path, t_fault_s: float) -> float:
     return max(0.0, (t_ns - max(before)) / 1e9) if before else math.inf
 
 
-def restart_run(tmp: Path, seed: int, fault: tuple[str, str] | None, event: int = 0, delay_s: float = 0.0) -> dict:
-    """One scripted mission of separate node processes; `fault` (signal kind, node) `delay_s` after the
-    planner's progress report `FAULT_EVENTS[event]`, then that node started again with `--resume`.
-    Returns what happened."""
+def world_target_ids(world: str = WORLD) -> list[int]:
+    from service.sim.world import load_world, shipped_world_path
+
+    return sorted(int(t.target_id) for t in load_world(shipped_world_path(world)).targets)
+
+
+def restart_run(tmp: Path, seed: int, fault: tuple[str, str] | None, event: int = 0, delay_s: float = 0.0,
+                mission: str = "scripted") -> dict:
+    """One mission (`mission`: "scripted" or "full") of separate node processes; `fault` (signal kind, node)
+    `delay_s` after the planner's progress report `FAULT_EVENTS[event]` (the full mission: `FULL_FAULT_EVENT`),
+    then that node started again with `--resume`. Returns what happened."""
     from bench.node_processes import NodeProcesses
     from service.log_segments import log_segments
 
+    full = mission == "full"
     label = f"{fault[0]}-{fault[1]}" if fault else "none"
-    d = NodeProcesses(tmp / f"restart-{label}-s{seed}-{time.monotonic_ns()}", seed=seed, world=WORLD)
-    out: dict = {"fault": label, "seed": seed, "completed": False, "errors_m": []}
+    d = NodeProcesses(tmp / f"restart-{mission}-{label}-s{seed}-{time.monotonic_ns()}", seed=seed, world=WORLD,
+                      mission=mission)
+    out: dict = {"fault": label, "seed": seed, "mission": mission, "completed": False, "errors_m": []}
+    timeout_s = FULL_MISSION_TIMEOUT_S if full else MISSION_TIMEOUT_S
     try:
         d.start_all()
-        deadline = time.monotonic() + MISSION_TIMEOUT_S
+        deadline = time.monotonic() + timeout_s
         while d.phase_time("start") is None:
             if time.monotonic() > deadline or d.procs["planner"].poll() is not None:
                 out["error"] = f"the mission did not start: {d.stderr_tail('planner')}"
@@ -238,7 +258,7 @@ def restart_run(tmp: Path, seed: int, fault: tuple[str, str] | None, event: int 
         t_start = d.phase_time("start")
         if fault is not None:
             sig, node = fault
-            phase, step = FAULT_EVENTS[event]
+            phase, step = FULL_FAULT_EVENT if full else FAULT_EVENTS[event]
             while (t_ev := d.phase_time(phase, step)) is None and d.phase_time("done") is None:
                 if time.monotonic() > deadline:
                     break
@@ -249,7 +269,7 @@ def restart_run(tmp: Path, seed: int, fault: tuple[str, str] | None, event: int 
             t_fault = d.kill(node, SIGNALS[sig])
             out["exit_code"] = d.procs[node].returncode
             d.start(node, resume=True)
-        done = d.wait_result(MISSION_TIMEOUT_S)
+        done = d.wait_result(timeout_s)
         if fault is not None:
             out["restarted"] = d.wait_up({fault[1]}, 60)  # up before the nodes are stopped
         if not done:
@@ -267,7 +287,14 @@ def restart_run(tmp: Path, seed: int, fault: tuple[str, str] | None, event: int 
     for tid, k in d.declarations:
         declared.setdefault(tid, k)
     out["declared_twice"] = sorted({t for t, _ in d.declarations if sum(1 for x, _ in d.declarations if x == t) > 1})
-    out["completed"] = summary.get("targets") == [1, 2] and not out["declared_twice"]
+    want = world_target_ids() if full else [1, 2]
+    edges = (summary.get("graph") or {}).get("edges", [])
+    out["edges_ok"] = sum(1 for e in edges if e.get("status") == "ok")
+    out["edges"] = len(edges)
+    out["completed"] = (sorted(summary.get("targets") or []) == want and not out["declared_twice"]
+                        and (not full or out["edges_ok"] == len(edges) == len(want) * (len(want) - 1) // 2))
+    if full:
+        out["summary_ok"] = summary.get("ok")
     out["errors_m"] = graph_errors_m(summary.get("graph") or {}, d.truth, declared)
     if fault is not None:
         out["log_loss_s"] = log_loss_s(d.log_path, t_fault)
@@ -360,6 +387,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=1, help="seeds: one unfaulted run each (default 1)")
     ap.add_argument("--no-inprocess", action="store_true", help="skip the in-process faults (back end, stall, SIGINT)")
     ap.add_argument("--no-attacks", action="store_true", help="skip the attacks")
+    ap.add_argument("--mission", choices=("scripted", "full"), default="scripted",
+                    help="full: the full small mission, every restart run a kill -9 of the planner mid-search")
     args = ap.parse_args(argv)
     if args.runs < 0 or args.seeds < 1:
         ap.error("--runs must be >= 0 and --seeds >= 1")
@@ -371,13 +400,17 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="visnav-faults-") as td:
         tmp = Path(td)
         for seed in range(args.seeds):
-            unfaulted[seed] = r = restart_run(tmp, seed, None)
+            unfaulted[seed] = r = restart_run(tmp, seed, None, mission=args.mission)
             print(f"[restart none seed {seed}] {json.dumps(r, default=str)}", flush=True)
         for i in range(args.runs):
             seed, fault = i % args.seeds, RESTART_FAULTS[i % len(RESTART_FAULTS)]
             rng = np.random.default_rng([seed, i, 18])
-            r = restart_run(tmp, seed, fault, int(rng.integers(len(FAULT_EVENTS))),
-                            float(rng.uniform(0.0, FAULT_DELAY_MAX_S)))
+            if args.mission == "full":
+                r = restart_run(tmp, seed, FULL_FAULT, 0, float(rng.uniform(0.0, FULL_FAULT_DELAY_MAX_S)),
+                                mission="full")
+            else:
+                r = restart_run(tmp, seed, fault, int(rng.integers(len(FAULT_EVENTS))),
+                                float(rng.uniform(0.0, FAULT_DELAY_MAX_S)))
             faulted.append(r)
             print(f"[restart {r['fault']} run {i}] {json.dumps(r, default=str)}", flush=True)
         if not args.no_inprocess:

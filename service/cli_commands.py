@@ -172,10 +172,10 @@ def cmd_node(args: argparse.Namespace) -> int:
                                 "writes the next segment of --log by itself")
         if not log_segments(args.resume):
             raise ca.InputError(f"--resume {args.resume}: no such log")
-        if args.name == "planner" and args.mission == "full":
-            from service.nodes.planner import RESUME_FULL_UNSUPPORTED
+        if args.name == "planner" and args.mission == "full":  # MissionError: no checkpoint, one line, exit 2
+            from service.nodes.planner_resume import planner_state_from_log
 
-            raise ca.InputError(RESUME_FULL_UNSUPPORTED)
+            planner_state_from_log(args.resume).full_mission(args.resume)
     if args.listen or cfg.bus.zenoh_config:
         cfg = cfg.with_overrides(**{"bus.listen": args.listen or []})
     from service.signals import MissionInterrupted

@@ -9,6 +9,8 @@ by vision (`visual_odometry.py`) bound the drift between returns.
 Stage 2 (slide 35, `stages/graph_building.py`): every pair of found targets driven forth and back; the
 result carries the `TargetGraph` (slide 39).
 Application (slide 36): `navigate_to` (`navigation.py`) from an unknown pose.
+The mission publishes checkpoints (`checkpoint.py`) at its stage boundaries and after every find, scan and
+edge; `run_mission(..., resume=...)` goes on from the last one (a restarted planner) instead of starting anew.
 """
 
 from __future__ import annotations
@@ -19,8 +21,9 @@ import numpy as np
 
 from factors.measurements import robot, target
 from service.mission.arrivals import known_matcher
+from service.mission.checkpoint import FullMissionResume, MissionStage
 from service.mission.config import DrivePhase, MissionConfig, Planner
-from service.mission.coverage import coverage_on_map
+from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, apply_stop, coverage_on_map
 from service.mission.drive import CountedContext, CountingDriver
 from service.mission.errors import MissionError
 from service.mission.mission_state import MissionState
@@ -35,33 +38,66 @@ _Mission = MissionState
 """the mission's state under its former private name (benches and tests drive its stages directly)."""
 
 
-def run_mission(ctx, config: MissionConfig | None = None) -> MissionResult:
-    """The whole of stage 1 and stage 2 on `ctx` (see the module docstring)."""
+def _coverage_of_stops(m: MissionState, sic):
+    """The coverage of the stops made so far on the current map (a resumed mission past its search)."""
+    state = CoverageState.empty(ConfigGrid.from_room(m.room, m.cfg.search_unknown))
+    cache = StencilCache(sic, m.room.resolution_m, max_radius_m=m.cfg.sic_reach_m)
+    for st in m.stops:
+        apply_stop(state, cache, st)
+    return state
+
+
+def run_mission(ctx, config: MissionConfig | None = None, resume: FullMissionResume | None = None) -> MissionResult:
+    """The whole of stage 1 and stage 2 on `ctx` (see the module docstring). `resume`: an earlier planner's
+    mission goes on from its last checkpoint: the search for the targets not yet found on the restored map
+    (after a return to the reference: the pose is known there), or the graph edges not yet done."""
     cfg = config or MissionConfig()
     t0 = time.perf_counter()
     m = MissionState(ctx, cfg)
     total = len(m.target_features)
     if total == 0:
         raise MissionError("the mission needs at least one target image")
-    ctx.progress("start", targets_total=total)
-    m.anchor()
-    ctx.progress("room-estimation")
-    m.estimate_room()
-    room_images = m.drv.images
     sic = load_sic_or_default(cfg.sic_path)
-    found, state, (search_images, search_travel) = m.search(sic)
-    if len(found) < total:
-        search_images, search_travel = m.drv.images, m.drv.travel_m
+    stage = MissionStage.SEARCH
+    if resume is None:
+        ctx.progress("start", targets_total=total)
+        m.anchor()
+        ctx.progress("room-estimation")
+        m.estimate_room()
+        m._room_images = m.drv.images
+        m.checkpoint(MissionStage.SEARCH, [])
+        found_before: list[int] = []
+    else:
+        cp = resume.checkpoint
+        stage, found_before = cp.stage, resume.found()
+        ctx.progress("start", targets_total=total, resumed=stage.value, targets_found=len(found_before))
+        m.restore(resume)
+        m.measure_drives(DrivePhase.SEARCH if stage is MissionStage.SEARCH else DrivePhase.GRAPH)
+        m.return_to_reference()
+    room_images = m._room_images
+    if stage is MissionStage.SEARCH:
+        found, state, (search_images, search_travel) = m.search(sic, found_before)
+        if len(found) < total:
+            search_images, search_travel = m.drv.images, m.drv.travel_m
+        m._search_counts = (search_images, search_travel)
+        m.checkpoint(MissionStage.GRAPH, found)
+    else:
+        found, state = found_before, _coverage_of_stops(m, sic)
+        search_images, search_travel = m._search_counts
     connected, failed, graph = set(), set(), None
+    if resume is not None and stage is not MissionStage.SEARCH:
+        connected, failed = set(resume.checkpoint.connected), set(resume.checkpoint.failed)
     if cfg.home_on_targets and len(found) >= 1:
-        m.measure_drives(DrivePhase.GRAPH)
-        m.map_found_targets(found)
-        if cfg.build_graph and len(found) >= 2:
-            connected, failed = m.build_graph(found)
-        elif not_all_returned(m):
-            m.return_to_reference()
+        if stage is not MissionStage.DONE:
+            m.measure_drives(DrivePhase.GRAPH)
+            m.map_found_targets(found)
+            if cfg.build_graph and len(found) >= 2:
+                connected, failed = m.build_graph(found, connected, failed)
+            elif not_all_returned(m):
+                m.return_to_reference()
         # without graph building the graph still carries the target nodes (navigation then drives on them)
         graph = graph_from_estimates(ctx, sorted(found), connected, failed)
+    m.checkpoint(MissionStage.DONE, found, connected, failed)
     tgt_est = {}
     for tid in found:
         e = ctx.estimate(target(tid))

@@ -8,6 +8,7 @@ from factors.measurements import REFERENCE, NodeKey
 from frontend.features import Features, extract
 from frontend.target_match import TargetMatcher
 from service.mission.arrivals import ArrivalsMixin
+from service.mission.checkpoint import CheckpointMixin
 from service.mission.config import MissionConfig
 from service.mission.coverage import StopPlan
 from service.mission.drive import CountingDriver, DriveMixin
@@ -21,7 +22,8 @@ from service.mission.stages.search import SearchStage
 from service.mission.visual_odometry import VisualOdometer
 
 
-class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStage, ArrivalsMixin, DriveMixin):
+class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStage, ArrivalsMixin, DriveMixin,
+                   CheckpointMixin):
     """The state one mission (or navigation) works on; each stage adds its steps as methods."""
 
     def __init__(self, ctx, config: MissionConfig):

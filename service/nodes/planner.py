@@ -10,8 +10,9 @@ was just added. The mission logic itself (`service.mission.mission`) is the
 same code that runs in-process on `LocalMissionContext`.
 
 A restarted planner (`--resume LOG`, `service.nodes.planner_resume`) takes up the logged mission state:
-command ids, pose index, images and travel go on from the log, and the scripted excursion skips what is
-done (anchor, moves, declared targets, the return) instead of starting a new mission.
+command ids, pose index, images and travel go on from the log; the scripted excursion skips what is
+done (anchor, moves, declared targets, the return), the full mission goes on from its last checkpoint
+(`service.mission.checkpoint`: the search for the targets not found yet, or the edges not done yet).
 
 After the mission the node keeps serving `visnav/<robot>/goto?target=ID`
 (slide 36, `navigate_to`): the answer is a `GotoResult` (success, target path,
@@ -51,7 +52,6 @@ from service.messages import (
     TargetRegistration,
     decode,
 )
-from service.mission.errors import MissionError
 from service.nodes.estimator import EDGES_PHASE, format_pairs
 
 log = logging.getLogger(__name__)
@@ -62,10 +62,6 @@ ASK_BACKOFF_MAX_S = 2.0
 """An unanswered estimator query is retried for up to WAIT_TOTAL_S, waiting 0.2, 0.4, ... at most 2 s between
 tries; an unanswered driver command is sent again (same id) every reply timeout for up to WAIT_TOTAL_S (time
 for a crashed node to be restarted)."""
-
-
-RESUME_FULL_UNSUPPORTED = ("a restarted planner resumes the scripted mission only; the full mission cannot be taken "
-                           "up from a log yet (run it again, or --mission scripted)")
 
 
 def _jsonable(v: Any) -> Any:
@@ -252,6 +248,14 @@ class BusMissionContext:
                           counters=self.node.counters.as_dict())
         return self._edges_seq
 
+    def mission_checkpoint(self, info: dict) -> None:
+        """Publish the full mission's checkpoint (`service.mission.checkpoint`) on this node's status topic:
+        the log keeps it for a restarted planner; it is no progress report (no `on_progress`)."""
+        from service.mission.checkpoint import CHECKPOINT_PHASE
+
+        self._status.send(NodeStatus, node=self.node.name, state=NodeState.RUNNING, phase=CHECKPOINT_PHASE,
+                          info=info, counters=self.node.counters.as_dict())
+
     def progress(self, phase: str, **info: object) -> None:
         info = _jsonable(dict(info))
         self._status.send(NodeStatus, node=self.node.name, state=NodeState.RUNNING, phase=phase[:200],
@@ -318,6 +322,7 @@ class PlannerNode:
             raise BusError(f"nodes {sorted(set(wait_for) - node.bus.alive())} are not up after {timeout_s} s")
         self.ctx = BusMissionContext(node, timeout_s, on_progress)
         self.resumed = None
+        self.resume_log = resume_log
         if resume_log:
             from service.nodes.planner_resume import planner_state_from_log
 
@@ -340,12 +345,15 @@ class PlannerNode:
             if mission == "scripted":
                 self.mission_result = scripted_excursion(self.ctx, self.resumed)
                 return self.mission_result
-            if self.resumed is not None:
-                raise MissionError(RESUME_FULL_UNSUPPORTED)
             from service.mission.mission import MissionConfig, run_mission
 
+            resume = self.resumed.full_mission(self.resume_log) if self.resumed is not None else None
+            if resume is not None:
+                log.info("full mission resumed at stage %s: targets found %s, edges done %d",
+                         resume.checkpoint.stage.value, resume.found(),
+                         len(resume.checkpoint.connected) + len(resume.checkpoint.failed))
             self.mission_config = mission_config or MissionConfig()
-            self.mission_result = run_mission(self.ctx, self.mission_config)
+            self.mission_result = run_mission(self.ctx, self.mission_config, resume=resume)
             self.room = getattr(self.mission_result, "room", None)
             return self.mission_result
 

@@ -6,14 +6,19 @@ planner may publish under the access-control list); their `cmd` ids (the new pla
 highest, so the estimator and the driver never see an id twice), the pose index reached (the driver's last
 `odometry` answering one of those commands), the images taken, the distance travelled, and their
 `meas/mission` measurements: the reference anchor, the targets declared (target id -> the pose X(k) of the
-coincidence), whether the return to the reference was stated, and the last edge statement number.
+coincidence), whether the return to the reference was stated, and the last edge statement number; for the
+full mission, its checkpoints (`status/planner` phase `mission-checkpoint`, `service.mission.checkpoint`):
+`full_mission()` is what `run_mission` goes on from.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 from factors.measurements import REFERENCE, NodeKind, PoseCoincidence
+from service.mission.checkpoint import CHECKPOINT_PHASE, FullMissionResume, last_checkpoint
+from service.mission.errors import MissionError
 from service.nodes.estimator import EDGES_PHASE
 
 
@@ -30,6 +35,17 @@ class PlannerResume:
     edges_seq: int = -1
     images_taken: int = 0
     travel_m: float = 0.0
+    checkpoints: list[dict] = field(default_factory=list, repr=False)
+    """the full mission's logged checkpoint infos, in log order"""
+
+    def full_mission(self, log_path: str = "the log") -> FullMissionResume:
+        """The full mission to go on with; `MissionError` when no checkpoint was logged (the planner stopped
+        before the room was mapped: nothing to take up, the mission must be run again)."""
+        cp = last_checkpoint(self.checkpoints)
+        if cp is None:
+            raise MissionError(f"{log_path} holds no full-mission checkpoint (the planner stopped before the room "
+                               "was mapped, or ran another mission): start the mission again without --resume")
+        return FullMissionResume(cp, tuple(sorted(self.targets_declared)), self.images_taken, self.travel_m)
 
     def summary(self) -> str:
         return (f"X({self.pose_index}), targets declared {sorted(self.targets_declared) or 'none'}, "
@@ -38,7 +54,16 @@ class PlannerResume:
 
 
 def planner_state_from_log(path: str) -> PlannerResume:
-    """The mission state logged in the run `path` (its first segment)."""
+    """The mission state logged in the run `path` (its first segment; every segment is read). Read once per
+    process for unchanged segments (`visnav node planner` checks the log before the node starts)."""
+    from service.log_segments import log_segments
+
+    stamp = tuple((str(p), p.stat().st_size, p.stat().st_mtime_ns) for p in log_segments(path))
+    return _planner_state(path, stamp)
+
+
+@functools.lru_cache(maxsize=2)
+def _planner_state(path: str, stamp: tuple) -> PlannerResume:
     from service.log_segments import read_run
 
     logged = read_run(path)
@@ -72,4 +97,6 @@ def planner_state_from_log(path: str) -> PlannerResume:
                 st.targets_declared.setdefault(b.index, a.index)
         elif lm.suffix == "status/planner" and m.publisher in planners and m.phase == EDGES_PHASE:
             st.edges_seq = max(st.edges_seq, int(m.info.get("edges_seq", -1)))
+        elif lm.suffix == "status/planner" and m.publisher in planners and m.phase == CHECKPOINT_PHASE:
+            st.checkpoints.append(m.info)
     return st

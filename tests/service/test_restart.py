@@ -204,9 +204,7 @@ def test_the_cli_refuses_resume_where_it_does_not_apply(tmp_path):
 
     cases = [(["node", "recorder", "--log", str(tmp_path / "a.mcap"), "--resume", str(tmp_path / "a.mcap")],
               "--resume is for the estimator, the planner and the driver"),
-             (["node", "estimator", "--resume", str(tmp_path / "nosuch.mcap")], "no such log"),
-             (["node", "planner", "--mission", "full", "--resume", str(tmp_path / "x.mcap")], "scripted mission only")]
-    (tmp_path / "x.mcap").write_bytes(b"")
+             (["node", "estimator", "--resume", str(tmp_path / "nosuch.mcap")], "no such log")]
     for args, want in cases:
         p = subprocess.run([sys.executable, "-m", "service.cli", *args], capture_output=True, text=True, timeout=30)
         assert p.returncode == 2 and want in p.stderr and "Traceback" not in p.stderr, p.stderr

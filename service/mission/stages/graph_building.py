@@ -55,12 +55,18 @@ class GraphBuildingStage:
         if scanned:
             self.return_to_reference()  # the pose is known there (slide 30) before the graph drives start
 
-    def build_graph(self, found: list[int]):
-        """Slide 35: every pair forth and back; failure -> back to the reference, edge N/A."""
+    def build_graph(self, found: list[int], connected_before=(), failed_before=()):
+        """Slide 35: every pair forth and back; failure -> back to the reference, edge N/A. The pairs in
+        `connected_before` / `failed_before` (a resumed mission's edges done) are not driven again; a
+        checkpoint follows every edge."""
+        from service.mission.checkpoint import MissionStage
+
         ids = sorted(found)
-        connected, failed = set(), set()
+        connected, failed = set(connected_before), set(failed_before)
         for a, i in enumerate(ids):
             for j in ids[a + 1:]:
+                if (i, j) in connected or (i, j) in failed:
+                    continue
                 self.ctx.progress("graph", edge=f"{i}-{j}", edges_done=len(connected) + len(failed))
                 ok = self.go_to_target(i) and self.go_to_target(j) and self.go_to_target(i)
                 if ok:
@@ -68,6 +74,7 @@ class GraphBuildingStage:
                 else:
                     failed.add((i, j))
                     self.return_to_reference()
+                self.checkpoint(MissionStage.GRAPH, found, connected, failed)
         self.ctx.progress("graph", edges_done=len(connected) + len(failed))  # the last edge is done too
         self.return_to_reference()
         return connected, failed

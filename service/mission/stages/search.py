@@ -35,16 +35,22 @@ class SearchStage:
             return LawnmowerPlanner(c.lawnmower_spacing_m)
         return RandomWalkPlanner(self.rng, c.random_max_step_m, c.max_stops)
 
-    def search(self, sic: SingleImageCover):
-        """Stops until every target is found (or the planner and its fallback give up)."""
+    def search(self, sic: SingleImageCover, found_before=()):
+        """Stops until every target is found (or the planner and its fallback give up). `found_before`: a
+        resumed mission's targets already found; its stops (restored) give the coverage so far. A
+        checkpoint follows every find and every frontier scan."""
+        from service.mission.checkpoint import MissionStage
+
         ctx, cfg = self.ctx, self.cfg
         room = self.room
         grid = ConfigGrid.from_room(room, cfg.search_unknown)
         state = CoverageState.empty(grid)
         cache = StencilCache(sic, room.resolution_m, max_radius_m=cfg.sic_reach_m)
+        for st in self.stops:  # none in a new mission; a resumed one replays its coverage
+            apply_stop(state, cache, st)
         planner = self.planner(sic)
-        not_found = set(self.target_features)
-        found: list[int] = []
+        found: list[int] = [int(t) for t in found_before]
+        not_found = set(self.target_features) - set(found)
         last_find = (self.drv.images, self.drv.travel_m)
         since_ref = 0
         fallback = 0
@@ -69,6 +75,7 @@ class SearchStage:
                     not_found.discard(tid)
                     found.append(tid)
                     last_find = (self.drv.images, self.drv.travel_m)
+                    self.checkpoint(MissionStage.SEARCH, found)
                     ctx.progress("target-found", target_id=tid, targets_found=len(found),
                                  targets_total=len(self.target_features), images_taken=self.drv.images)
                 continue
@@ -91,6 +98,7 @@ class SearchStage:
                 for st in self.stops:
                     apply_stop(state, cache, st)
                 planner = self.planner(sic)
+                self.checkpoint(MissionStage.SEARCH, found)
                 continue
             if plan is None:
                 if fallback >= 2 or cfg.planner is not Planner.OURS:
@@ -138,6 +146,7 @@ class SearchStage:
                 not_found.discard(tid)
                 found.append(tid)
                 last_find = (self.drv.images, self.drv.travel_m)
+                self.checkpoint(MissionStage.SEARCH, found)
                 ctx.progress("target-found", target_id=tid, targets_found=len(found),
                              targets_total=len(self.target_features), images_taken=self.drv.images)
             # back to the reference after a find, or after a long excursion (drift, slide 30), whatever the planner

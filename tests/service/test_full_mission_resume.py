@@ -1,0 +1,209 @@
+"""The full mission's checkpoints: the wire round trip, the state read back from a log cut mid-search and
+mid-graph (logs written message by message, as the planner and the driver publish them), graph building
+that drives only the edges not done, and the CLI's refusal of a log without a checkpoint."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from factors.measurements import REFERENCE, PoseCoincidence, robot, target
+from service import messages as m
+from service.mission.checkpoint import (
+    CHECKPOINT_PHASE,
+    CheckpointError,
+    MissionCheckpoint,
+    MissionStage,
+    last_checkpoint,
+)
+from service.mission.coverage import StopPlan
+from service.mission.roommap import RoomMap
+from service.nodes.planner_resume import planner_state_from_log
+from service.recorder import McapRecorder
+
+PLANNER = "planner-0a0a0a"
+DRIVER = "driver-0b0b0b"
+
+
+def _room(seed: int = 0) -> RoomMap:
+    rng = np.random.default_rng(seed)
+    free = rng.random((40, 45)) < 0.6
+    return RoomMap(walls=rng.normal(size=(4, 4)), obstacle_points=rng.normal(size=(30, 2)), free=free,
+                   occupied=~free, origin_x_m=-2.0, origin_y_m=-2.25, resolution_m=0.1,
+                   points=rng.normal(size=(200, 3)), unknown=rng.random((40, 45)) < 0.1,
+                   evidence=rng.random((40, 45)) < 0.2, rejected_points=rng.normal(size=(5, 3)),
+                   futile_bumps_m=[(0.5, -0.25)])
+
+
+def _checkpoint(stage, found, connected=(), failed=(), with_image=False, seed=0) -> MissionCheckpoint:
+    rng = np.random.default_rng(seed + 100)
+    stops = (StopPlan(0.3, -0.2, (0.0, 0.5), (1.5, 2.0)), StopPlan(1.1, 0.7, (1.0,), (0.8,)))
+    return MissionCheckpoint(stage=stage, found=tuple(found), room=_room(seed), ref_key="x3",
+                             scans=[((0.0, 0.0), rng.normal(size=(50, 3)))], scan_origins=[(0.0, 0.0)], scans_done=1,
+                             stops=stops, connected=tuple(connected), failed=tuple(failed), room_images=24,
+                             search_images=40, search_travel_m=7.5,
+                             ref_image=rng.integers(0, 255, (48, 64), dtype=np.uint8) if with_image else None)
+
+
+def _rooms_equal(a: RoomMap, b: RoomMap) -> None:
+    for name in ("walls", "obstacle_points", "free", "occupied", "points", "unknown", "evidence", "rejected_points"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and np.array_equal(x, y), name
+    assert (a.origin_x_m, a.origin_y_m, a.resolution_m, a.futile_bumps_m) == \
+        (b.origin_x_m, b.origin_y_m, b.resolution_m, b.futile_bumps_m)
+
+
+def test_a_checkpoint_survives_the_wire_exactly():
+    cp = _checkpoint(MissionStage.GRAPH, [2, 1], connected=[(1, 2)], failed=[(1, 3)], with_image=True)
+    msg = m.NodeStatus(robot_id="r1", publisher=PLANNER, seq=0, stamp_ns=m.now_ns(), node="planner",
+                       state=m.NodeState.RUNNING, phase=CHECKPOINT_PHASE, info=cp.to_info())
+    back = MissionCheckpoint.from_info(m.decode(m.encode(msg), m.NodeStatus).info)
+    _rooms_equal(back.room, cp.room)
+    assert (back.stage, back.found, back.connected, back.failed, back.ref_key) == \
+        (MissionStage.GRAPH, (2, 1), ((1, 2),), ((1, 3),), "x3")
+    assert back.stops == cp.stops and back.scan_origins == cp.scan_origins and back.scans_done == 1
+    assert np.array_equal(back.scans[0][1], cp.scans[0][1]) and np.array_equal(back.ref_image, cp.ref_image)
+    assert (back.room_images, back.search_images, back.search_travel_m) == (24, 40, 7.5)
+
+
+def test_a_checkpoint_of_another_version_or_without_the_reference_image_is_refused():
+    info = _checkpoint(MissionStage.SEARCH, []).to_info()
+    with pytest.raises(CheckpointError, match="version 2: this planner reads version 1"):
+        MissionCheckpoint.from_info({**info, "version": 2})
+    with pytest.raises(CheckpointError, match="without the reference image"):
+        last_checkpoint([info])
+    with pytest.raises(CheckpointError, match="bad array"):
+        MissionCheckpoint.from_info({**info, "room": {**info["room"], "free": {"dtype": "|b1", "shape": [3],
+                                                                                 "b64": "eJw="}}})
+
+
+class _Log:
+    """A run's log written message by message with the publishers' ids and sequence numbers."""
+
+    def __init__(self, path):
+        self.rec = McapRecorder(path, flush_period_s=10.0)
+        self.seq: dict[str, int] = {}
+        self.cmd = 0
+        self.k = 0
+
+    def put(self, suffix: str, cls, publisher: str, **fields) -> None:
+        s = self.seq.get(publisher, 0)
+        self.seq[publisher] = s + 1
+        msg = cls(robot_id="r1", publisher=publisher, seq=s, stamp_ns=m.now_ns(), **fields)
+        self.rec.write_message(f"visnav/r1/{suffix}", msg, m.encode(msg))
+
+    def status(self, phase: str, info: dict) -> None:
+        self.put("status/planner", m.NodeStatus, PLANNER, node="planner", state=m.NodeState.RUNNING, phase=phase,
+                 info=info)
+
+    def move(self, dist_m: float) -> None:
+        self.cmd += 1
+        self.put("cmd", m.Command, PLANNER, command_id=self.cmd, kind=m.CommandKind.MOVE, beta_rad=0.0, dist_m=dist_m)
+        self.put("truth/pose", m.TruthPose, DRIVER, pose_index=self.k + 1, x_m=0.0, y_m=0.0, theta_rad=0.0)
+        self.put("odometry", m.Odometry, DRIVER, command_id=self.cmd, from_index=self.k, beta_rad=0.0, dist_m=dist_m,
+                 sigma_beta_rad=1e-3, sigma_dist_m=1e-3)
+        self.k += 1
+
+    def declare(self, tid: int) -> None:
+        c = PoseCoincidence(robot(self.k), target(tid), 0.0, 0.0, 0.0, np.diag([1e-4, 1e-4, 1e-4]))
+        self.put("meas/mission", m.MeasurementMsg, PLANNER, pose_index=self.k, measurement=c)
+
+    def close(self) -> None:
+        self.rec.close()
+
+
+def _mission_log(path, cut: str) -> None:
+    """Room mapped (checkpoint with the reference image), a search finding target 2 then 3 (each find
+    checkpointed), then graph building edge (2, 3): cut "search" after target 3's declaration, before its
+    checkpoint (a kill -9 between the two); cut "graph" after the first edge's checkpoint."""
+    lg = _Log(path)
+    lg.put("meas/mission", m.MeasurementMsg, PLANNER, pose_index=0,
+           measurement=PoseCoincidence(robot(0), REFERENCE, 0.0, 0.0, 0.0, np.diag([1e-8, 1e-8, 1e-10])))
+    lg.status("start", {"targets_total": 3})
+    for _ in range(3):
+        lg.move(0.0)
+    lg.status(CHECKPOINT_PHASE, _checkpoint(MissionStage.SEARCH, [], with_image=True).to_info())
+    lg.move(1.0)
+    lg.declare(2)
+    lg.status(CHECKPOINT_PHASE, _checkpoint(MissionStage.SEARCH, [2], seed=1).to_info())
+    lg.move(0.5)
+    lg.declare(3)
+    if cut == "graph":
+        lg.status(CHECKPOINT_PHASE, _checkpoint(MissionStage.SEARCH, [2, 3], seed=2).to_info())
+        lg.status(CHECKPOINT_PHASE, _checkpoint(MissionStage.GRAPH, [2, 3], seed=2).to_info())
+        lg.move(0.7)
+        lg.declare(2)  # the edge's homings state coincidences with found targets again
+        lg.move(0.7)
+        lg.declare(3)
+        lg.status(CHECKPOINT_PHASE, _checkpoint(MissionStage.GRAPH, [2, 3], connected=[(2, 3)], seed=3).to_info())
+    lg.close()
+
+
+def test_the_mission_state_is_read_back_from_a_log_cut_mid_search(tmp_path):
+    _mission_log(tmp_path / "run.mcap", "search")
+    st = planner_state_from_log(str(tmp_path / "run.mcap"))
+    assert (st.pose_index, st.last_command_id, st.travel_m) == (5, 5, pytest.approx(1.5))
+    res = st.full_mission()
+    cp = res.checkpoint
+    assert cp.stage is MissionStage.SEARCH and cp.found == (2,)
+    assert res.found() == [2, 3]  # target 3 was declared; the crash came before its checkpoint
+    _rooms_equal(cp.room, _room(1))  # the last checkpoint's map
+    np.testing.assert_array_equal(cp.ref_image, _checkpoint(MissionStage.SEARCH, [], with_image=True).ref_image)
+    assert (res.images_taken, res.travel_m) == (0, pytest.approx(1.5))
+
+
+def test_the_mission_state_is_read_back_from_a_log_cut_mid_graph(tmp_path):
+    _mission_log(tmp_path / "run.mcap", "graph")
+    res = planner_state_from_log(str(tmp_path / "run.mcap")).full_mission()
+    cp = res.checkpoint
+    assert cp.stage is MissionStage.GRAPH and cp.connected == ((2, 3),) and cp.failed == ()
+    assert res.found() == [2, 3] and cp.ref_image is not None
+    _rooms_equal(cp.room, _room(3))
+
+
+class _GraphStub:
+    """`GraphBuildingStage` with the drives recorded (every homing succeeds except onto target 4)."""
+
+    from service.mission.stages.graph_building import GraphBuildingStage as _Stage
+
+    build_graph = _Stage.build_graph
+
+    def __init__(self):
+        self.driven, self.checkpoints = [], []
+        self.ctx = self
+
+    def progress(self, phase, **info):
+        pass
+
+    def go_to_target(self, tid):
+        self.driven.append(tid)
+        return tid != 4
+
+    def return_to_reference(self):
+        self.driven.append("r")
+
+    def checkpoint(self, stage, found, connected=(), failed=()):
+        self.checkpoints.append((stage, sorted(connected), sorted(failed)))
+
+
+def test_resumed_graph_building_drives_only_the_edges_not_done():
+    g = _GraphStub()
+    connected, failed = g.build_graph([1, 2, 3, 4], connected_before={(1, 2), (1, 3)}, failed_before={(1, 4)})
+    assert connected == {(1, 2), (1, 3), (2, 3)} and failed == {(1, 4), (2, 4), (3, 4)}
+    assert g.driven == [2, 3, 2, 2, 4, "r", 3, 4, "r", "r"]
+    assert [c[0] for c in g.checkpoints] == [MissionStage.GRAPH] * 3
+    assert g.checkpoints[-1][1:] == ([(1, 2), (1, 3), (2, 3)], [(1, 4), (2, 4), (3, 4)])
+
+
+def test_the_cli_refuses_a_full_mission_resume_from_a_log_without_a_checkpoint(tmp_path):
+    lg = _Log(tmp_path / "run.mcap")
+    lg.status("start", {"targets_total": 3})
+    lg.move(0.5)
+    lg.close()
+    p = subprocess.run([sys.executable, "-m", "service.cli", "node", "planner", "--mission", "full", "--resume",
+                        str(tmp_path / "run.mcap")], capture_output=True, text=True, timeout=30)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert "holds no full-mission checkpoint" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
