@@ -21,7 +21,8 @@ import numpy as np
 
 from factors.measurements import NodeKind, PoseCoincidence
 from service.live.scene import grid_arrays, walls_from_scene
-from service.mcap_log import LogContents, read_log
+from service.log_segments import read_run_contents
+from service.mcap_log import LogContents
 from service.messages import (
     CameraImage,
     MeasurementMsg,
@@ -193,7 +194,7 @@ def report_from_log(log_path: str | Path, out_dir: str | Path | None = None) -> 
     """Write report.md, the plots and result.json for `log_path` into `out_dir` (default: the log's folder)."""
     from service.mission.report import write_report
 
-    contents = read_log(log_path)
+    contents = read_run_contents(log_path)
     result, facts = result_from_log(contents)
     out = Path(out_dir) if out_dir else Path(log_path).parent
     extra = {"mode": "rebuilt from the log", "log": str(log_path)}

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from service.live.scene import grid_arrays
-from service.mcap_log import read_log
+from service.log_segments import read_run_contents
 
 
 def _quat_yaw(q: dict) -> float:
@@ -24,7 +24,7 @@ def render_log(log_path: str | Path, out_png: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    contents = read_log(log_path)
+    contents = read_run_contents(log_path)
     last: dict[str, dict] = {}
     path_xy = {}
     for r in contents.records:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from service.mcap_log import read_log
+from service.log_segments import read_run_contents
 
 log = logging.getLogger(__name__)
 
@@ -25,7 +25,7 @@ def replay_live(path: str | Path, bus: Any, live: Any, speed: float = 1.0) -> Re
     `live` (a `LiveServer`, channels advertised up front). `speed` > 0 scales the pace, 0: at once."""
     import zenoh
 
-    contents = read_log(path)
+    contents = read_run_contents(path)
     topics = {}
     for r in contents.records:
         topics.setdefault(r.topic, r.schema_name)

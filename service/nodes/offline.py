@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from service.mcap_log import LogContents, LogRecord, read_log
+from service.log_segments import read_run_checked, read_run_contents
+from service.mcap_log import LogContents, LogRecord
 from visnav.errors import VisnavError
 
 log = logging.getLogger(__name__)
@@ -133,7 +134,7 @@ def reoptimize_log(path: str | Path) -> ReoptimizeResult:
     from factors.batch import BatchSolution
     from factors.estimator import Estimator
 
-    contents, bad_chunks = read_log_checked(path)
+    contents, bad_chunks = read_run_checked(path, read_log_checked)
     ms = applied_measurements(contents)
     if not ms:
         raise LogError(f"log {path} has no applied measurements (topic visnav/<robot>/estimator/applied)")
@@ -167,7 +168,7 @@ def side_by_side(left: str, right: str, titles: tuple[str, str]) -> str:
 def replay_log(path: str | Path, bus, speed: float = 1.0, topics_prefix: str | None = None) -> int:
     """Republish the log's payloads (raw, as logged) on their keys; returns how many were sent.
     `speed` > 0 scales the pace (2 = twice as fast); 0 sends as fast as possible."""
-    contents = read_log(path)
+    contents = read_run_contents(path)
     pubs: dict[str, Any] = {}
     t_log0 = contents.records[0].log_time_ns if contents.records else 0
     t0 = time.perf_counter()

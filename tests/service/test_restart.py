@@ -246,3 +246,38 @@ def test_a_node_killed_mid_mission_is_restarted_and_the_mission_finishes(tmp_pat
     assert sum(1 for lm in logged if lm.suffix == "meas/mission" and lm.msg.measurement.to_key == REFERENCE) == 2
     if victim == "estimator":  # the planner said what it waited for
         assert "waiting for the estimator" in (d.run_dir / "planner.0.stderr").read_text()
+
+
+def test_report_replay_and_reoptimize_read_every_segment(scripted_log, tmp_path):
+    """The run's log cut in two segments (a recorder restarted mid-mission): reoptimize sees every applied
+    measurement and the last graph, replay sends every message, the render and the report read both."""
+    from service.nodes.offline import reoptimize_log, replay_log
+
+    log_path, _ = scripted_log
+    logged = read_run(log_path)
+    half = len(logged) // 2
+    first = tmp_path / "run.mcap"
+    _rewrite(log_path, first, lambda i, k, msg: i < half)
+    _rewrite(log_path, segment_path(first, 1), lambda i, k, msg: i >= half)
+    whole, split = reoptimize_log(log_path), reoptimize_log(first)
+    only_first = reoptimize_log(_copy_first(first, tmp_path))
+    assert split.n_measurements == whole.n_measurements > only_first.n_measurements
+    assert split.online.to_dict() == whole.online.to_dict()
+    with Bus("r1") as bus:
+        assert replay_log(first, bus, speed=0) == len(logged)
+    from service.live.log_report import report_from_log
+    from service.live.render import render_log
+
+    a, b = report_from_log(log_path, tmp_path / "a"), report_from_log(first, tmp_path / "b")
+    assert b.n_messages == a.n_messages == len(read_log(log_path).records) and not b.truncated
+    assert render_log(first, tmp_path / "b.png").stat().st_size > 0
+
+
+def _copy_first(first: Path, tmp_path: Path) -> Path:
+    """The first segment alone (a run whose later segments are not read)."""
+    import shutil
+
+    d = tmp_path / "alone"
+    d.mkdir()
+    shutil.copy(first, d / "run.mcap")
+    return d / "run.mcap"
