@@ -22,7 +22,8 @@ minus the last logged message.
 `--mission full`: the full mission on `small` instead (about 4 min a run), the restart runs all kill -9 of the
 planner once the first target is found (progress "target-found", plus up to `FULL_FAULT_DELAY_MAX_S`: mid-search),
 restarted with `--mission full --resume LOG`. A run completes when the summary reports every target of the
-world found, each declared once, and every edge of the graph ok.
+world found, the room mapped once (not a new mission) and every edge of the graph ok (graph building
+declares the targets again: "declared once" is the scripted mission's criterion).
 
 In-process faults (one run per seed each, reported apart as `inprocess_*`): `backend`, the back end raises
 RuntimeError (iSAM2's IndeterminantLinearSystem) once, on a random update, and the estimator node rebuilds
@@ -266,6 +267,7 @@ def restart_run(tmp: Path, seed: int, fault: tuple[str, str] | None, event: int 
             time.sleep(max(0.0, (t_ev or time.monotonic()) + delay_s - time.monotonic()))
             out["mid_mission"] = d.phase_time("done") is None
             out["after"] = f"{phase}{'' if step is None else ' ' + str(step)} + {delay_s:.3f} s"
+            t_fault_mono = time.monotonic()
             t_fault = d.kill(node, SIGNALS[sig])
             out["exit_code"] = d.procs[node].returncode
             d.start(node, resume=True)
@@ -291,10 +293,17 @@ def restart_run(tmp: Path, seed: int, fault: tuple[str, str] | None, event: int 
     edges = (summary.get("graph") or {}).get("edges", [])
     out["edges_ok"] = sum(1 for e in edges if e.get("status") == "ok")
     out["edges"] = len(edges)
-    out["completed"] = (sorted(summary.get("targets") or []) == want and not out["declared_twice"]
-                        and (not full or out["edges_ok"] == len(edges) == len(want) * (len(want) - 1) // 2))
     if full:
+        # graph building declares the targets again (its homings); a new mission would map the room again
+        out["room_estimations"] = sum(1 for _, ph, _ in d.progress if ph == "room-estimation")
+        out["found_before_fault"] = sorted({int(i["target_id"]) for t, ph, i in d.progress
+                                            if ph == "target-found" and fault is not None and t < t_fault_mono})
+        out["resumed_at"] = [i.get("resumed") for _, ph, i in d.progress if ph == "start" and i.get("resumed")]
         out["summary_ok"] = summary.get("ok")
+        out["completed"] = (sorted(summary.get("targets") or []) == want and out["room_estimations"] == 1
+                            and out["edges_ok"] == len(edges) == len(want) * (len(want) - 1) // 2)
+    else:
+        out["completed"] = summary.get("targets") == [1, 2] and not out["declared_twice"]
     out["errors_m"] = graph_errors_m(summary.get("graph") or {}, d.truth, declared)
     if fault is not None:
         out["log_loss_s"] = log_loss_s(d.log_path, t_fault)

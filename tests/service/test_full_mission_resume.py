@@ -207,3 +207,21 @@ def test_the_cli_refuses_a_full_mission_resume_from_a_log_without_a_checkpoint(t
                         str(tmp_path / "run.mcap")], capture_output=True, text=True, timeout=30)
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
     assert "holds no full-mission checkpoint" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(2400)
+def test_the_planner_killed_mid_search_resumes_the_full_mission(tmp_path):
+    """The full small mission, every node its own `visnav node` process: the planner gets kill -9 once the
+    first target is found and is started again with `--mission full --resume LOG`. The mission goes on (the
+    room mapped once, resumed at the search), finds every target, every edge ok, and its target error is
+    within 1.5x of the unfaulted run of the same seed (`bench.faults.restart_run`, the bench's own run)."""
+    from bench.faults import FULL_FAULT, restart_run
+
+    base = restart_run(tmp_path, 0, None, mission="full")
+    assert base["completed"], base
+    r = restart_run(tmp_path, 0, FULL_FAULT, 0, 1.0, mission="full")
+    assert r["completed"] and r["mid_mission"] and r["restarted"], r
+    assert r["found_before_fault"] and r["resumed_at"] == ["search"], r
+    assert r["edges_ok"] == r["edges"] == 3 and r["summary_ok"], r
+    assert np.median(r["errors_m"]) <= 1.5 * np.median(base["errors_m"]), (r["errors_m"], base["errors_m"])
