@@ -22,8 +22,8 @@ minus the last logged message.
 `--mission full`: the full mission on `small` instead (about 4 min a run), the restart runs all kill -9 of the
 planner once the first target is found (progress "target-found", plus up to `FULL_FAULT_DELAY_MAX_S`: mid-search),
 restarted with `--mission full --resume LOG`. A run completes when the summary reports every target of the
-world found, the room mapped once (not a new mission) and every edge of the graph ok (graph building
-declares the targets again: "declared once" is the scripted mission's criterion).
+world found, one mission started (the restarted planner's start says "resumed") and every edge of the graph
+ok (graph building declares the targets again: "declared once" is the scripted mission's criterion).
 
 In-process faults (one run per seed each, reported apart as `inprocess_*`): `backend`, the back end raises
 RuntimeError (iSAM2's IndeterminantLinearSystem) once, on a random update, and the estimator node rebuilds
@@ -295,12 +295,12 @@ def restart_run(tmp: Path, seed: int, fault: tuple[str, str] | None, event: int 
     out["edges"] = len(edges)
     if full:
         # graph building declares the targets again (its homings); a new mission would map the room again
-        out["room_estimations"] = sum(1 for _, ph, _ in d.progress if ph == "room-estimation")
+        out["new_missions"] = sum(1 for _, ph, i in d.progress if ph == "start" and not i.get("resumed"))
         out["found_before_fault"] = sorted({int(i["target_id"]) for t, ph, i in d.progress
                                             if ph == "target-found" and fault is not None and t < t_fault_mono})
         out["resumed_at"] = [i.get("resumed") for _, ph, i in d.progress if ph == "start" and i.get("resumed")]
         out["summary_ok"] = summary.get("ok")
-        out["completed"] = (sorted(summary.get("targets") or []) == want and out["room_estimations"] == 1
+        out["completed"] = (sorted(summary.get("targets") or []) == want and out["new_missions"] == 1
                             and out["edges_ok"] == len(edges) == len(want) * (len(want) - 1) // 2)
     else:
         out["completed"] = summary.get("targets") == [1, 2] and not out["declared_twice"]

@@ -72,8 +72,9 @@ def run_mission(ctx, config: MissionConfig | None = None, resume: FullMissionRes
         stage, found_before = cp.stage, resume.found()
         ctx.progress("start", targets_total=total, resumed=stage.value, targets_found=len(found_before))
         m.restore(resume)
-        m.measure_drives(DrivePhase.SEARCH if stage is MissionStage.SEARCH else DrivePhase.GRAPH)
-        m.return_to_reference()
+        if stage is not MissionStage.DONE:  # done: only goto is left, it relocalises by itself
+            m.measure_drives(DrivePhase.SEARCH if stage is MissionStage.SEARCH else DrivePhase.GRAPH)
+            m.return_to_reference()
     room_images = m._room_images
     if stage is MissionStage.SEARCH:
         found, state, (search_images, search_travel) = m.search(sic, found_before)
