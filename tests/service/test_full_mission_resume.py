@@ -225,3 +225,37 @@ def test_the_planner_killed_mid_search_resumes_the_full_mission(tmp_path):
     assert r["found_before_fault"] and r["resumed_at"] == ["search"], r
     assert r["edges_ok"] == r["edges"] == 3 and r["summary_ok"], r
     assert np.median(r["errors_m"]) <= 1.5 * np.median(base["errors_m"]), (r["errors_m"], base["errors_m"])
+
+
+def test_a_restored_mission_searches_only_for_the_targets_not_found_on_the_replayed_coverage():
+    """`restore` puts the checkpoint's map, scans, stops, reference and the logged counts in place; the
+    search with every target found before drives nothing and its coverage is that of the restored stops."""
+    from types import SimpleNamespace
+
+    from service.mission.checkpoint import FullMissionResume
+    from service.mission.config import MissionConfig
+    from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, apply_stop
+    from service.mission.mission import MissionState
+    from service.mission.sic import analytic_sic
+
+    cp = _checkpoint(MissionStage.SEARCH, [1], with_image=True)
+    cp.ref_image = np.random.default_rng(5).integers(0, 255, (240, 320), dtype=np.uint8)
+    maps = []
+    calls = []
+    ctx = SimpleNamespace(map_changed=lambda room, cov: maps.append(room), progress=lambda *a, **k: None)
+    m = SimpleNamespace(ctx=ctx, cfg=MissionConfig(), drv=SimpleNamespace(images=0, travel_m=0.0),
+                        target_features={1: None, 2: None, 3: None}, pending_room_pairs=[],
+                        rng=np.random.default_rng(0), measure_drives=lambda phase: calls.append(phase))
+    m.planner = lambda sic: MissionState.planner(m, sic)
+    MissionState.restore(m, FullMissionResume(cp, declared=(1, 3), images_taken=61, travel_m=12.5))
+    assert m.room is cp.room and maps == [cp.room] and m.stops == list(cp.stops) and m.scans_done == 1
+    assert str(m.ref_key) == "x3" and m.ref_features is not None and (m.drv.images, m.drv.travel_m) == (61, 12.5)
+    sic = analytic_sic()
+    found, state, _ = MissionState.search(m, sic, FullMissionResume(cp, declared=(2, 3)).found())
+    assert found == [1, 2, 3] and m.stops == list(cp.stops)
+    want = CoverageState.empty(ConfigGrid.from_room(cp.room, m.cfg.search_unknown))
+    cache = StencilCache(sic, cp.room.resolution_m, max_radius_m=m.cfg.sic_reach_m)
+    for st in cp.stops:
+        apply_stop(want, cache, st)
+    assert state.covered_fraction() == want.covered_fraction() > 0
+    assert np.array_equal(state.yes, want.yes)
