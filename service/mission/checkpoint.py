@@ -4,16 +4,18 @@ The planner publishes a `MissionCheckpoint` (on its `status/planner` topic, phas
 log has it and the access-control list already says only the planner writes it) when the room is mapped,
 after every target found, after every frontier scan, when the search ends, after every graph edge and when
 the mission is done. It carries the room map, the scans (the next frontier scan merges them), the stops made
-(the coverage is replayed from them), the found targets, the edges done and the reference image (only in the
-first checkpoint after it was picked: it is large and does not change). What is not in it: the keyframes
-of stop relocalisation, the homing and detection reports, the planner's random state and the fallback passes
-of the search; a resumed mission starts those afresh. Why a checkpoint and not the room-map Grid messages:
+(the coverage is replayed from them), the found targets, the edges done, the keys of the stop-relocalisation
+keyframes (their images are the driver's logged captures at those poses) and the reference image (only in
+the first checkpoint after it was picked: it is large and does not change). What is not in it: the homing
+and detection reports, the planner's random state and the fallback passes of the search; a resumed mission
+starts those afresh. Why a checkpoint and not the room-map Grid messages:
 docs/decisions/0031-full-mission-checkpoint.md.
 """
 
 from __future__ import annotations
 
 import base64
+import logging
 import zlib
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -24,6 +26,8 @@ from factors.measurements import NodeKey
 from service.mission.coverage import StopPlan
 from service.mission.roommap import RoomMap
 from visnav.errors import VisnavError
+
+log = logging.getLogger(__name__)
 
 CHECKPOINT_PHASE = "mission-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -107,6 +111,8 @@ class MissionCheckpoint:
     room_images: int = 0
     search_images: int = 0
     search_travel_m: float = 0.0
+    keyframe_keys: tuple[str, ...] = ()
+    """the stop relocalisation's keyframes (`StopRelocaliser.keyframes`), in order"""
     ref_image: np.ndarray | None = None
     """only in the first checkpoint after the reference image was picked (`None` in the later ones)"""
     version: int = CHECKPOINT_VERSION
@@ -122,7 +128,8 @@ class MissionCheckpoint:
                            "dists_m": [float(d) for d in s.dists_m]} for s in self.stops],
                 "connected": [list(p) for p in self.connected], "failed": [list(p) for p in self.failed],
                 "room_images": int(self.room_images), "search_images": int(self.search_images),
-                "search_travel_m": float(self.search_travel_m), "ref_image": encode_array(self.ref_image)}
+                "search_travel_m": float(self.search_travel_m), "keyframe_keys": list(self.keyframe_keys),
+                "ref_image": encode_array(self.ref_image)}
 
     @classmethod
     def from_info(cls, info: dict) -> MissionCheckpoint:
@@ -140,7 +147,9 @@ class MissionCheckpoint:
                                             tuple(map(float, s["dists_m"]))) for s in info["stops"]),
                        connected=_pairs(info["connected"]), failed=_pairs(info["failed"]),
                        room_images=int(info["room_images"]), search_images=int(info["search_images"]),
-                       search_travel_m=float(info["search_travel_m"]), ref_image=decode_array(info.get("ref_image")))
+                       search_travel_m=float(info["search_travel_m"]),
+                       keyframe_keys=tuple(str(k) for k in info["keyframe_keys"]),
+                       ref_image=decode_array(info.get("ref_image")))
         except (KeyError, TypeError, ValueError) as e:
             if isinstance(e, CheckpointError):
                 raise
@@ -183,6 +192,8 @@ class FullMissionResume:
     declared: tuple[int, ...] = ()
     images_taken: int = 0
     travel_m: float = 0.0
+    keyframe_images: dict[str, np.ndarray] = field(default_factory=dict)
+    """key -> the logged image taken there, for the checkpoint's keyframe keys (a key without one is skipped)"""
 
     def found(self) -> list[int]:
         out = list(self.checkpoint.found)
@@ -208,6 +219,7 @@ class CheckpointMixin:
                                stops=tuple(self.stops), connected=_pairs(connected), failed=_pairs(failed),
                                room_images=self._room_images, search_images=self._search_counts[0],
                                search_travel_m=self._search_counts[1],
+                               keyframe_keys=tuple(str(kf.key) for kf in self.reloc.keyframes),
                                ref_image=None if self._ref_image_logged else self.ref_image)
         publish(cp.to_info())
         self._ref_image_logged = True
@@ -230,4 +242,10 @@ class CheckpointMixin:
         self._search_counts = (cp.search_images, cp.search_travel_m)
         self.drv.images = res.images_taken
         self.drv.travel_m = res.travel_m
+        for key in cp.keyframe_keys:
+            img = res.keyframe_images.get(key)
+            if img is not None:
+                self.reloc.add_keyframe(node_key_of(key), extract(img))
+        log.info("restored %d of %d relocalisation keyframes from the logged images", len(self.reloc.keyframes),
+                 len(cp.keyframe_keys))
         self.ctx.map_changed(self.room, None)

@@ -7,7 +7,8 @@ highest, so the estimator and the driver never see an id twice), the pose index 
 `odometry` answering one of those commands), the images taken, the distance travelled, and their
 `meas/mission` measurements: the reference anchor, the targets declared (target id -> the pose X(k) of the
 coincidence), whether the return to the reference was stated, and the last edge statement number; for the
-full mission, its checkpoints (`status/planner` phase `mission-checkpoint`, `service.mission.checkpoint`):
+full mission, its checkpoints (`status/planner` phase `mission-checkpoint`, `service.mission.checkpoint`)
+and the driver's first image at every pose (the checkpoint's keyframes are looked up there):
 `full_mission()` is what `run_mission` goes on from.
 """
 
@@ -17,7 +18,7 @@ import functools
 from dataclasses import dataclass, field
 
 from factors.measurements import REFERENCE, NodeKind, PoseCoincidence
-from service.mission.checkpoint import CHECKPOINT_PHASE, FullMissionResume, last_checkpoint
+from service.mission.checkpoint import CHECKPOINT_PHASE, FullMissionResume, last_checkpoint, node_key_of
 from service.mission.errors import MissionError
 from service.nodes.estimator import EDGES_PHASE
 
@@ -37,6 +38,8 @@ class PlannerResume:
     travel_m: float = 0.0
     checkpoints: list[dict] = field(default_factory=list, repr=False)
     """the full mission's logged checkpoint infos, in log order"""
+    images_at: dict[int, object] = field(default_factory=dict, repr=False)
+    """pose index -> the first `CameraImage` the driver took there for these planners (keyframe images)"""
 
     def full_mission(self, log_path: str = "the log") -> FullMissionResume:
         """The full mission to go on with; `MissionError` when no checkpoint was logged (the planner stopped
@@ -45,7 +48,13 @@ class PlannerResume:
         if cp is None:
             raise MissionError(f"{log_path} holds no full-mission checkpoint (the planner stopped before the room "
                                "was mapped, or ran another mission): start the mission again without --resume")
-        return FullMissionResume(cp, tuple(sorted(self.targets_declared)), self.images_taken, self.travel_m)
+        images = {}
+        for key in cp.keyframe_keys:
+            k = node_key_of(key)
+            msg = self.images_at.get(0 if k.kind is NodeKind.REFERENCE else k.index)
+            if msg is not None and k.kind in (NodeKind.ROBOT, NodeKind.REFERENCE):
+                images[key] = msg.to_array()
+        return FullMissionResume(cp, tuple(sorted(self.targets_declared)), self.images_taken, self.travel_m, images)
 
     def summary(self) -> str:
         return (f"X({self.pose_index}), targets declared {sorted(self.targets_declared) or 'none'}, "
@@ -62,7 +71,7 @@ def planner_state_from_log(path: str) -> PlannerResume:
     return _planner_state(path, stamp)
 
 
-@functools.lru_cache(maxsize=2)
+@functools.lru_cache(maxsize=1)
 def _planner_state(path: str, stamp: tuple) -> PlannerResume:
     from service.log_segments import read_run
 
@@ -86,6 +95,7 @@ def _planner_state(path: str, stamp: tuple) -> PlannerResume:
                 st.travel_m += abs(m.dist_m)
         elif lm.suffix == "camera/capture" and m.publisher in drivers and m.command_id in cmd_ids:
             st.images_taken += 1
+            st.images_at.setdefault(m.pose_index, m)
         elif lm.suffix == "meas/mission" and m.publisher in planners and isinstance(m.measurement, PoseCoincidence):
             a, b = m.measurement.from_key, m.measurement.to_key
             if b == REFERENCE and a.kind is NodeKind.ROBOT:

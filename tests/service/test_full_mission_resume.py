@@ -42,6 +42,7 @@ def _checkpoint(stage, found, connected=(), failed=(), with_image=False, seed=0)
     rng = np.random.default_rng(seed + 100)
     stops = (StopPlan(0.3, -0.2, (0.0, 0.5), (1.5, 2.0)), StopPlan(1.1, 0.7, (1.0,), (0.8,)))
     return MissionCheckpoint(stage=stage, found=tuple(found), room=_room(seed), ref_key="x3",
+                             keyframe_keys=("x1", "x2", "x9"),
                              scans=[((0.0, 0.0), rng.normal(size=(50, 3)))], scan_origins=[(0.0, 0.0)], scans_done=1,
                              stops=stops, connected=tuple(connected), failed=tuple(failed), room_images=24,
                              search_images=40, search_travel_m=7.5,
@@ -107,6 +108,17 @@ class _Log:
                  sigma_beta_rad=1e-3, sigma_dist_m=1e-3)
         self.k += 1
 
+    def capture(self) -> np.ndarray:
+        """A capture at the current pose: the planner's command and the driver's image (PNG, exact)."""
+        from service.messages.images import encode_image
+
+        self.cmd += 1
+        img = np.random.default_rng(self.cmd).integers(0, 255, (24, 32), dtype=np.uint8)
+        self.put("cmd", m.Command, PLANNER, command_id=self.cmd, kind=m.CommandKind.CAPTURE)
+        self.put("camera/capture", m.CameraImage, DRIVER, camera_id="cam", pose_index=self.k, command_id=self.cmd,
+                 format=m.ImageFormat.PNG, width_px=32, height_px=24, data=encode_image(img))
+        return img
+
     def declare(self, tid: int) -> None:
         c = PoseCoincidence(robot(self.k), target(tid), 0.0, 0.0, 0.0, np.diag([1e-4, 1e-4, 1e-4]))
         self.put("meas/mission", m.MeasurementMsg, PLANNER, pose_index=self.k, measurement=c)
@@ -123,7 +135,10 @@ def _mission_log(path, cut: str) -> None:
     lg.put("meas/mission", m.MeasurementMsg, PLANNER, pose_index=0,
            measurement=PoseCoincidence(robot(0), REFERENCE, 0.0, 0.0, 0.0, np.diag([1e-8, 1e-8, 1e-10])))
     lg.status("start", {"targets_total": 3})
+    images = {}
     for _ in range(3):
+        images[f"x{lg.k}"] = lg.capture()
+        lg.capture()  # a second image at the same pose: the keyframe is the first
         lg.move(0.0)
     lg.status(CHECKPOINT_PHASE, _checkpoint(MissionStage.SEARCH, [], with_image=True).to_info())
     lg.move(1.0)
@@ -140,19 +155,24 @@ def _mission_log(path, cut: str) -> None:
         lg.declare(3)
         lg.status(CHECKPOINT_PHASE, _checkpoint(MissionStage.GRAPH, [2, 3], connected=[(2, 3)], seed=3).to_info())
     lg.close()
+    return images
 
 
 def test_the_mission_state_is_read_back_from_a_log_cut_mid_search(tmp_path):
-    _mission_log(tmp_path / "run.mcap", "search")
+    images = _mission_log(tmp_path / "run.mcap", "search")
     st = planner_state_from_log(str(tmp_path / "run.mcap"))
-    assert (st.pose_index, st.last_command_id, st.travel_m) == (5, 5, pytest.approx(1.5))
+    assert (st.pose_index, st.last_command_id, st.travel_m) == (5, 11, pytest.approx(1.5))
     res = st.full_mission()
     cp = res.checkpoint
     assert cp.stage is MissionStage.SEARCH and cp.found == (2,)
     assert res.found() == [2, 3]  # target 3 was declared; the crash came before its checkpoint
     _rooms_equal(cp.room, _room(1))  # the last checkpoint's map
     np.testing.assert_array_equal(cp.ref_image, _checkpoint(MissionStage.SEARCH, [], with_image=True).ref_image)
-    assert (res.images_taken, res.travel_m) == (0, pytest.approx(1.5))
+    assert (res.images_taken, res.travel_m) == (6, pytest.approx(1.5))
+    # the keyframes' images: the first capture at each pose; x9 was never imaged
+    assert sorted(res.keyframe_images) == ["x1", "x2"]
+    for key, img in res.keyframe_images.items():
+        np.testing.assert_array_equal(img, images[key])
 
 
 def test_the_mission_state_is_read_back_from_a_log_cut_mid_graph(tmp_path):
@@ -243,11 +263,16 @@ def test_a_restored_mission_searches_only_for_the_targets_not_found_on_the_repla
     maps = []
     calls = []
     ctx = SimpleNamespace(map_changed=lambda room, cov: maps.append(room), progress=lambda *a, **k: None)
+    from service.mission.reloc import StopRelocaliser
+
     m = SimpleNamespace(ctx=ctx, cfg=MissionConfig(), drv=SimpleNamespace(images=0, travel_m=0.0),
+                        reloc=StopRelocaliser(ctx),
                         target_features={1: None, 2: None, 3: None}, pending_room_pairs=[],
                         rng=np.random.default_rng(0), measure_drives=lambda phase: calls.append(phase))
     m.planner = lambda sic: MissionState.planner(m, sic)
-    MissionState.restore(m, FullMissionResume(cp, declared=(1, 3), images_taken=61, travel_m=12.5))
+    MissionState.restore(m, FullMissionResume(cp, declared=(1, 3), images_taken=61, travel_m=12.5,
+                                              keyframe_images={"x2": cp.ref_image}))
+    assert [str(kf.key) for kf in m.reloc.keyframes] == ["x2"]  # x1, x9: no image logged
     assert m.room is cp.room and maps == [cp.room] and m.stops == list(cp.stops) and m.scans_done == 1
     assert str(m.ref_key) == "x3" and m.ref_features is not None and (m.drv.images, m.drv.travel_m) == (61, 12.5)
     sic = analytic_sic()
