@@ -465,8 +465,15 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({k: v for k, v in out.items() if k not in ("runs", "attacks")}, indent=2))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2, default=str))
-    figures = {k: v for k, v in out.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
-    if out["target_pos_err_m_median_faulted"] and out["target_pos_err_m_median_unfaulted"]:
+    figures = {k: v for k, v in out.items() if isinstance(v, (int, float)) and not isinstance(v, bool)
+               and not (k.startswith(("attacks", "inprocess")) and (args.no_attacks or args.no_inprocess))}
+    if args.mission == "full" and out["target_pos_err_m_median_faulted"] and out["target_pos_err_m_median_unfaulted"]:
+        write_result("faults_full", command_line("faults", argv), figures, headline(
+            figure="target error median, full mission with the planner killed (-9) mid-search and resumed", unit="m",
+            ours=out["target_pos_err_m_median_faulted"], peer_name="unfaulted run",
+            peer=out["target_pos_err_m_median_unfaulted"],
+            target="every run completes (all targets, every edge ok, one mission), ratio <= 1.5"))
+    elif out["target_pos_err_m_median_faulted"] and out["target_pos_err_m_median_unfaulted"]:
         write_result("faults", command_line("faults", argv), figures, headline(
             figure="target error median, runs with a node killed (-9) or stopped (SIGTERM) and restarted", unit="m",
             ours=out["target_pos_err_m_median_faulted"], peer_name="unfaulted run",

@@ -38,6 +38,8 @@ BENCHES = {
               "time (kill -9, then SIGTERM, of each node in turn, the node restarted with --resume) against an "
               "unfaulted run; in-process faults (a back-end failure, a stalled estimator, SIGINT) apart; attacks "
               "replayed by an unauthenticated client",
+    "faults_full": "the full small-world mission, every node its own process, the planner killed (-9) once the "
+                   "first target is found and restarted with --mission full --resume LOG, against an unfaulted run",
     "live": "image latency with the live Foxglove server (and a client) against none",
     "target_roc": "Yes / Maybe / No recognition thresholds from ROC curves over simulated (view, target) pairs",
 }
