@@ -466,7 +466,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2, default=str))
     figures = {k: v for k, v in out.items() if isinstance(v, (int, float)) and not isinstance(v, bool)
-               and not (k.startswith(("attacks", "inprocess")) and (args.no_attacks or args.no_inprocess))}
+               and not (k.startswith("attacks") and args.no_attacks)
+               and not (k.startswith("inprocess") and args.no_inprocess)}  # not run: no figure
     if args.mission == "full" and out["target_pos_err_m_median_faulted"] and out["target_pos_err_m_median_unfaulted"]:
         write_result("faults_full", command_line("faults", argv), figures, headline(
             figure="target error median, full mission with the planner killed (-9) mid-search and resumed", unit="m",
