@@ -4,11 +4,12 @@ The planner publishes a `MissionCheckpoint` (on its `status/planner` topic, phas
 log has it and the access-control list already says only the planner writes it) when the room is mapped,
 after every target found, after every frontier scan, when the search ends, after every graph edge and when
 the mission is done. It carries the room map, the scans (the next frontier scan merges them), the stops made
-(the coverage is replayed from them), the found targets, the edges done, the keys of the stop-relocalisation
-keyframes (their images are the driver's logged captures at those poses) and the reference image (only in
-the first checkpoint after it was picked: it is large and does not change). What is not in it: the homing
-and detection reports, the planner's random state and the fallback passes of the search; a resumed mission
-starts those afresh. Why a checkpoint and not the room-map Grid messages:
+(the coverage is replayed from them), the found targets, the targets a room stop recognised and the search
+has not homed onto yet, the detections, the edges done, the keys of the stop-relocalisation keyframes (their
+images are the driver's logged captures at those poses) and the reference image (only in the first
+checkpoint after it was picked: it is large and does not change). What is not in it: the homing reports,
+the planner's random state and the fallback passes of the search; a resumed mission starts those afresh.
+Why a checkpoint and not the room-map Grid messages:
 docs/decisions/0031-full-mission-checkpoint.md.
 """
 
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import base64
 import logging
+import math
 import zlib
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -24,6 +26,7 @@ import numpy as np
 
 from factors.measurements import NodeKey
 from service.mission.coverage import StopPlan
+from service.mission.results import Detection
 from service.mission.roommap import RoomMap
 from visnav.errors import VisnavError
 
@@ -90,6 +93,28 @@ def decode_room(d: dict) -> RoomMap:
         raise CheckpointError(f"mission checkpoint: bad room map ({type(e).__name__}: {e})") from None
 
 
+def _num(v: float) -> float | None:
+    return float(v) if np.isfinite(v) else None  # NaN (unobservable) as null: the wire refuses NaN
+
+
+def _detection_dict(d: Detection) -> dict:
+    return {"target_id": int(d.target_id), "stop_index": int(d.stop_index), "heading_rad": float(d.heading_rad),
+            "score": float(d.score), "level": int(d.level), "images_so_far": int(d.images_so_far),
+            "travel_so_far_m": float(d.travel_so_far_m), "pose_est": [_num(v) for v in d.pose_est],
+            "bearing_rad": _num(d.bearing_rad), "dtheta_rad": _num(d.dtheta_rad)}
+
+
+def _detection_of(d: dict) -> Detection:
+    from frontend.target_match import MatchLevel
+
+    nan = lambda v: math.nan if v is None else float(v)  # noqa: E731
+    return Detection(target_id=int(d["target_id"]), stop_index=int(d["stop_index"]),
+                     heading_rad=float(d["heading_rad"]),
+                     score=float(d["score"]), level=MatchLevel(int(d["level"])), images_so_far=int(d["images_so_far"]),
+                     travel_so_far_m=float(d["travel_so_far_m"]), pose_est=tuple(nan(v) for v in d["pose_est"]),
+                     bearing_rad=nan(d["bearing_rad"]), dtheta_rad=nan(d["dtheta_rad"]))
+
+
 def _pairs(v) -> tuple[tuple[int, int], ...]:
     return tuple(sorted((int(a), int(b)) for a, b in v))
 
@@ -113,6 +138,9 @@ class MissionCheckpoint:
     search_travel_m: float = 0.0
     keyframe_keys: tuple[str, ...] = ()
     """the stop relocalisation's keyframes (`StopRelocaliser.keyframes`), in order"""
+    pending_hits: tuple[tuple[int, float], ...] = ()
+    """(target id, heading) a room stop recognised and the search had not homed onto yet"""
+    detections: tuple[Detection, ...] = ()
     ref_image: np.ndarray | None = None
     """only in the first checkpoint after the reference image was picked (`None` in the later ones)"""
     version: int = CHECKPOINT_VERSION
@@ -129,6 +157,8 @@ class MissionCheckpoint:
                 "connected": [list(p) for p in self.connected], "failed": [list(p) for p in self.failed],
                 "room_images": int(self.room_images), "search_images": int(self.search_images),
                 "search_travel_m": float(self.search_travel_m), "keyframe_keys": list(self.keyframe_keys),
+                "pending_hits": [[int(t), float(h)] for t, h in self.pending_hits],
+                "detections": [_detection_dict(d) for d in self.detections],
                 "ref_image": encode_array(self.ref_image)}
 
     @classmethod
@@ -149,6 +179,8 @@ class MissionCheckpoint:
                        room_images=int(info["room_images"]), search_images=int(info["search_images"]),
                        search_travel_m=float(info["search_travel_m"]),
                        keyframe_keys=tuple(str(k) for k in info["keyframe_keys"]),
+                       pending_hits=tuple((int(t), float(h)) for t, h in info["pending_hits"]),
+                       detections=tuple(_detection_of(d) for d in info["detections"]),
                        ref_image=decode_array(info.get("ref_image")))
         except (KeyError, TypeError, ValueError) as e:
             if isinstance(e, CheckpointError):
@@ -220,6 +252,7 @@ class CheckpointMixin:
                                room_images=self._room_images, search_images=self._search_counts[0],
                                search_travel_m=self._search_counts[1],
                                keyframe_keys=tuple(str(kf.key) for kf in self.reloc.keyframes),
+                               pending_hits=tuple(self.pending_hits), detections=tuple(self.detections),
                                ref_image=None if self._ref_image_logged else self.ref_image)
         publish(cp.to_info())
         self._ref_image_logged = True
@@ -234,6 +267,8 @@ class CheckpointMixin:
         self.scan_origins = list(cp.scan_origins)
         self.scans_done = cp.scans_done
         self.stops = list(cp.stops)
+        self.pending_hits = list(cp.pending_hits)
+        self.detections = list(cp.detections)
         self.ref_key = node_key_of(cp.ref_key)
         self.ref_image = cp.ref_image
         self.ref_features = extract(cp.ref_image)

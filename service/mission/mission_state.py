@@ -45,6 +45,8 @@ class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStag
         self.scans_done = 0
         self.pending_room_pairs: list = []
         """stereo pairs of room-estimation scans not yet tried on the targets (`use_room_images`)."""
+        self.pending_hits: list[tuple[int, float]] = []
+        """(target id, heading) a room stop recognised and the search has not homed onto yet."""
         self.reloc = StopRelocaliser(ctx, config.reloc, config.relpose)
         self.vo: VisualOdometer | None = None
         """set: drives go through it (turns and legs measured by vision), else plain odometry."""

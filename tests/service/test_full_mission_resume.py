@@ -4,6 +4,7 @@ that drives only the edges not done, and the CLI's refusal of a log without a ch
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from factors.measurements import REFERENCE, PoseCoincidence, robot, target
+from frontend.target_match import MatchLevel
 from service import messages as m
 from service.mission.checkpoint import (
     CHECKPOINT_PHASE,
@@ -20,6 +22,7 @@ from service.mission.checkpoint import (
     last_checkpoint,
 )
 from service.mission.coverage import StopPlan
+from service.mission.results import Detection
 from service.mission.roommap import RoomMap
 from service.nodes.planner_resume import planner_state_from_log
 from service.recorder import McapRecorder
@@ -42,7 +45,10 @@ def _checkpoint(stage, found, connected=(), failed=(), with_image=False, seed=0)
     rng = np.random.default_rng(seed + 100)
     stops = (StopPlan(0.3, -0.2, (0.0, 0.5), (1.5, 2.0)), StopPlan(1.1, 0.7, (1.0,), (0.8,)))
     return MissionCheckpoint(stage=stage, found=tuple(found), room=_room(seed), ref_key="x3",
-                             keyframe_keys=("x1", "x2", "x9"),
+                             keyframe_keys=("x1", "x2", "x9"), pending_hits=((3, 0.5),),
+                             detections=(Detection(target_id=3, stop_index=0, heading_rad=0.5, score=0.9,
+                                                   level=MatchLevel.YES, images_so_far=12, travel_so_far_m=0.4,
+                                                   pose_est=(0.1, 0.2, 0.5), dtheta_rad=-0.25),),
                              scans=[((0.0, 0.0), rng.normal(size=(50, 3)))], scan_origins=[(0.0, 0.0)], scans_done=1,
                              stops=stops, connected=tuple(connected), failed=tuple(failed), room_images=24,
                              search_images=40, search_travel_m=7.5,
@@ -68,6 +74,10 @@ def test_a_checkpoint_survives_the_wire_exactly():
     assert back.stops == cp.stops and back.scan_origins == cp.scan_origins and back.scans_done == 1
     assert np.array_equal(back.scans[0][1], cp.scans[0][1]) and np.array_equal(back.ref_image, cp.ref_image)
     assert (back.room_images, back.search_images, back.search_travel_m) == (24, 40, 7.5)
+    assert back.keyframe_keys == ("x1", "x2", "x9") and back.pending_hits == ((3, 0.5),)
+    d = back.detections[0]
+    assert math.isnan(d.bearing_rad) and d.level is MatchLevel.YES  # NaN (unobservable) crosses as null
+    assert (d.target_id, d.heading_rad, d.pose_est, d.dtheta_rad) == (3, 0.5, (0.1, 0.2, 0.5), -0.25)
 
 
 def test_a_checkpoint_of_another_version_or_without_the_reference_image_is_refused():
@@ -274,6 +284,7 @@ def test_a_restored_mission_searches_only_for_the_targets_not_found_on_the_repla
                                               keyframe_images={"x2": cp.ref_image}))
     assert [str(kf.key) for kf in m.reloc.keyframes] == ["x2"]  # x1, x9: no image logged
     assert m.room is cp.room and maps == [cp.room] and m.stops == list(cp.stops) and m.scans_done == 1
+    assert m.pending_hits == [(3, 0.5)] and [d.target_id for d in m.detections] == [3]
     assert str(m.ref_key) == "x3" and m.ref_features is not None and (m.drv.images, m.drv.travel_m) == (61, 12.5)
     sic = analytic_sic()
     found, state, _ = MissionState.search(m, sic, FullMissionResume(cp, declared=(2, 3)).found())

@@ -57,6 +57,24 @@ class SearchStage:
         self.measure_drives(DrivePhase.SEARCH)
         skips = 0
         while not_found and len(self.stops) < cfg.max_stops:
+            if self.pending_hits:  # a room stop's recognised targets, one at a time (checkpointed between)
+                tid, heading = self.pending_hits.pop(0)
+                if tid not in not_found:
+                    continue
+                if cfg.home_on_targets:
+                    self.turn_to(heading)  # face the target as the scan image did, then home (slide 17)
+                    ok = (self.home_onto(HomingKind.TARGET, tid, self.target_features[tid], target(tid))
+                          or self.home_via_ray(tid))
+                    self.return_to_reference()
+                    if not ok:
+                        continue
+                not_found.discard(tid)
+                found.append(tid)
+                last_find = (self.drv.images, self.drv.travel_m)
+                self.checkpoint(MissionStage.SEARCH, found)
+                ctx.progress("target-found", target_id=tid, targets_found=len(found),
+                             targets_total=len(self.target_features), images_taken=self.drv.images)
+                continue
             if self.pending_room_pairs:
                 origin, pairs = self.pending_room_pairs.pop(0)
                 if not cfg.use_room_images or not pairs:
@@ -64,20 +82,8 @@ class SearchStage:
                 done, hit = self.room_stop(origin, pairs, not_found, room)
                 apply_stop(state, cache, done)
                 ctx.map_changed(room, coverage_on_map(state.grid, state.yes, room))
-                for tid, heading in hit:
-                    if cfg.home_on_targets:
-                        self.turn_to(heading)  # face the target as the scan image did, then home (slide 17)
-                        ok = (self.home_onto(HomingKind.TARGET, tid, self.target_features[tid], target(tid))
-                              or self.home_via_ray(tid))
-                        self.return_to_reference()
-                        if not ok:
-                            continue
-                    not_found.discard(tid)
-                    found.append(tid)
-                    last_find = (self.drv.images, self.drv.travel_m)
-                    self.checkpoint(MissionStage.SEARCH, found)
-                    ctx.progress("target-found", target_id=tid, targets_found=len(found),
-                                 targets_total=len(self.target_features), images_taken=self.drv.images)
+                self.pending_hits = list(hit)
+                self.checkpoint(MissionStage.SEARCH, found)  # the targets it recognised survive a restart
                 continue
             if since_ref > 0 and self.lost():
                 self.return_to_reference()
