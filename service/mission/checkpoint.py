@@ -233,6 +233,12 @@ class FullMissionResume:
         return out
 
 
+AT_REFERENCE_M = 0.1
+"""A resumed mission whose robot stands this close to the reference (estimates), its pose not lost, goes on
+from there; farther, it returns to the reference first (a homing onto the reference standing on it adds
+nothing; the search's room-stop headings are the scan position's)."""
+
+
 class CheckpointMixin:
     """Writing and restoring checkpoints for `MissionState` (needs `ctx`, `room`, `scans`, `stops`, ...)."""
 
@@ -256,6 +262,13 @@ class CheckpointMixin:
                                ref_image=None if self._ref_image_logged else self.ref_image)
         publish(cp.to_info())
         self._ref_image_logged = True
+
+    def standing_at_reference(self) -> bool:
+        """The robot's estimated position within `AT_REFERENCE_M` of the reference's, its pose not lost."""
+        here, ref = self.ctx.estimate(self.ctx.pose_key), self.ctx.estimate(self.ref_key)
+        if here is None or ref is None or self.lost():
+            return False
+        return math.hypot(here[0][0] - ref[0][0], here[0][1] - ref[0][1]) < AT_REFERENCE_M
 
     def restore(self, res: FullMissionResume) -> None:
         """Take up a checkpointed mission: map, scans, stops, reference, counters (see the module docstring)."""

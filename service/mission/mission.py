@@ -50,7 +50,8 @@ def _coverage_of_stops(m: MissionState, sic):
 def run_mission(ctx, config: MissionConfig | None = None, resume: FullMissionResume | None = None) -> MissionResult:
     """The whole of stage 1 and stage 2 on `ctx` (see the module docstring). `resume`: an earlier planner's
     mission goes on from its last checkpoint: the search for the targets not yet found on the restored map
-    (after a return to the reference: the pose is known there), or the graph edges not yet done."""
+    (after a return to the reference, the pose is known there, unless the robot stands at it), or the graph
+    edges not yet done."""
     cfg = config or MissionConfig()
     t0 = time.perf_counter()
     m = MissionState(ctx, cfg)
@@ -74,7 +75,8 @@ def run_mission(ctx, config: MissionConfig | None = None, resume: FullMissionRes
         m.restore(resume)
         if stage is not MissionStage.DONE:  # done: only goto is left, it relocalises by itself
             m.measure_drives(DrivePhase.SEARCH if stage is MissionStage.SEARCH else DrivePhase.GRAPH)
-            m.return_to_reference()
+            if not m.standing_at_reference():
+                m.return_to_reference()
     room_images = m._room_images
     if stage is MissionStage.SEARCH:
         found, state, (search_images, search_travel) = m.search(sic, found_before)
