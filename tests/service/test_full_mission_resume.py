@@ -295,3 +295,23 @@ def test_a_restored_mission_searches_only_for_the_targets_not_found_on_the_repla
         apply_stop(want, cache, st)
     assert state.covered_fraction() == want.covered_fraction() > 0
     assert np.array_equal(state.yes, want.yes)
+
+
+def test_a_resumed_mission_goes_on_from_the_reference_only_when_it_stands_there():
+    from types import SimpleNamespace
+
+    from service.mission.checkpoint import AT_REFERENCE_M
+    from service.mission.mission import MissionState
+
+    est = {REFERENCE: (np.array([0.0, 0.0, 0.0]), np.eye(3) * 1e-6)}
+    lost = [False]
+    m = SimpleNamespace(ctx=SimpleNamespace(pose_key=robot(74), estimate=est.get), ref_key=REFERENCE,
+                        lost=lambda: lost[0])
+    assert not MissionState.standing_at_reference(m)  # no estimate of the pose
+    est[robot(74)] = (np.array([0.6 * AT_REFERENCE_M, 0.0, 1.2]), np.eye(3) * 1e-4)  # turned in place on it
+    assert MissionState.standing_at_reference(m)
+    lost[0] = True
+    assert not MissionState.standing_at_reference(m)
+    lost[0] = False
+    est[robot(74)] = (np.array([0.0, 1.5 * AT_REFERENCE_M, 0.0]), np.eye(3) * 1e-4)
+    assert not MissionState.standing_at_reference(m)
