@@ -247,7 +247,7 @@ def test_the_planner_killed_mid_search_resumes_the_full_mission(tmp_path):
     room mapped once, resumed at the search), finds every target, every edge ok, and its target error is
     within 1.5x of the unfaulted run of the same seed (`bench.faults.restart_run`, the bench's own run).
     The ratio depends on when the kill falls (a kill mid-homing is redone from the reference: other images,
-    other links); the 1 s here falls while the robot turns at the reference (docs/decisions/0031)."""
+    other links); in the runs made, the 1 s here fell while the robot turned at the reference (docs/decisions/0031)."""
     from bench.faults import FULL_FAULT, restart_run
 
     base = restart_run(tmp_path, 0, None, mission="full")
