@@ -8,6 +8,7 @@ from factors.measurements import REFERENCE, NodeKey
 from frontend.features import Features, extract
 from frontend.target_match import TargetMatcher
 from service.mission.arrivals import ArrivalsMixin
+from service.mission.checkpoint import CheckpointMixin
 from service.mission.config import MissionConfig
 from service.mission.coverage import StopPlan
 from service.mission.drive import CountingDriver, DriveMixin
@@ -22,7 +23,8 @@ from service.mission.stages.search import SearchStage
 from service.mission.visual_odometry import VisualOdometer
 
 
-class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStage, ArrivalsMixin, DriveMixin):
+class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStage, ArrivalsMixin, DriveMixin,
+                   CheckpointMixin):
     """The state one mission (or navigation) works on; each stage adds its steps as methods."""
 
     def __init__(self, ctx, config: MissionConfig):
@@ -44,6 +46,8 @@ class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStag
         self.scans_done = 0
         self.pending_room_pairs: list = []
         """stereo pairs of room-estimation scans not yet tried on the targets (`use_room_images`)."""
+        self.pending_hits: list[tuple[int, float]] = []
+        """(target id, heading) a room stop recognised and the search has not homed onto yet."""
         self.reloc = StopRelocaliser(ctx, config.reloc, config.relpose)
         self.edge_policy = EdgePolicy.ALL
         """the pairs the graph building drives (`build_graph` resolves `MissionConfig.edges` for the targets)."""

@@ -151,12 +151,15 @@ class _FakeMission(SimpleNamespace):
         self.at = None
         return True
 
+    def checkpoint(self, stage, found, connected=(), failed=()) -> None:
+        self.checkpoints.append((sorted(connected), sorted(failed)))
+
 
 def _stage(points: dict[int, np.ndarray], blocked: set, policy: str, unreachable=()) -> _FakeMission:
     est = {target(i): (np.array([p[0], p[1], 0.0]), np.eye(3) * 1e-4) for i, p in points.items()}
     ctx = SimpleNamespace(estimate=lambda key: est.get(key), progress=lambda *a, **k: None)
     return _FakeMission(ctx=ctx, cfg=MissionConfig(edges=policy), room=None, at=None, trips=[], blocked=blocked,
-                        unreachable=set(unreachable), tries=0)
+                        unreachable=set(unreachable), tries=0, checkpoints=[])
 
 
 def test_the_stage_replaces_a_failed_edge_and_absent_pairs_are_not_failed():
@@ -168,6 +171,7 @@ def test_the_stage_replaces_a_failed_edge_and_absent_pairs_are_not_failed():
     assert blocked <= failed and not (connected & blocked)
     assert es.is_two_connected(list(pts), connected)
     assert len(connected) + len(failed) < 45
+    assert len(m.checkpoints) == len(connected) + len(failed), "a checkpoint after every edge driven"
     g = graph_from_estimates(m.ctx, sorted(pts), connected, failed)
     assert {(e.from_id, e.to_id) for e in g.edges if e.ok} == connected
     assert {(e.from_id, e.to_id) for e in g.edges if not e.ok} == failed  # a pair never planned is absent
@@ -233,3 +237,15 @@ def test_result_keys_count_the_edges_driven_and_the_graph_travel():
     met = metrics(result, None)
     assert (met["edges_ok"], met["edges_total"], met["edges_all_pairs"]) == (7, 8, 21)
     assert met["edge_policy"] == "sparse" and met["graph_travel_m"] == 42.5
+
+
+def test_a_resumed_sparse_stage_does_not_drive_the_edges_done_again():
+    rng = np.random.default_rng(3)
+    pts = {i: rng.uniform(0, 8, 2) for i in range(1, 11)}
+    first = _stage(pts, set(), "sparse")
+    connected, failed = GraphBuildingStage.build_graph(first, sorted(pts))
+    done = set(sorted(connected)[:4])
+    again = _stage(pts, set(), "sparse")
+    connected2, failed2 = GraphBuildingStage.build_graph(again, sorted(pts), connected_before=done)
+    assert connected2 == connected and not failed2
+    assert len(again.checkpoints) == len(connected) - len(done)

@@ -66,11 +66,15 @@ class GraphBuildingStage:
         if scanned:
             self.return_to_reference()  # the pose is known there (slide 30) before the graph drives start
 
-    def build_graph(self, found: list[int]):
+    def build_graph(self, found: list[int], connected_before=(), failed_before=()):
         """Slide 35: drive the planned pairs forth and back (`edge_selection`: every pair, or the sparse
         2-connected graph); failure -> back to the reference, edge N/A. A sparse plan replaces a failed
-        edge by others that keep the graph 2-connected where possible. Returns (connected, failed) pairs;
-        a pair never planned is in neither (absent from the graph, not failed)."""
+        edge by others that keep the graph 2-connected where possible. The pairs in `connected_before` /
+        `failed_before` (a resumed mission's edges done) are not driven again; a checkpoint follows every
+        edge. Returns (connected, failed) pairs; a pair never planned is in neither (absent from the
+        graph, not failed)."""
+        from service.mission.checkpoint import MissionStage
+
         ids = sorted(found)
         est = {i: self.ctx.estimate(target(i)) for i in ids}
         known = [i for i in ids if est[i] is not None]
@@ -82,8 +86,9 @@ class GraphBuildingStage:
         # a target without an estimate cannot be driven to: its pairs fail at once (as all pairs always did)
         failed = {pair(i, j) for i in ids for j in ids if i < j and (est[i] is None or est[j] is None)} \
             if not sparse else set()
-        connected: set = set()
-        pending = list(plan.drives)
+        failed |= {pair(*e) for e in failed_before}
+        connected = {pair(*e) for e in connected_before}
+        pending = [e for e in plan.drives if pair(*e) not in connected | failed]
         homing_failures: Counter = Counter()
         given_up: set[int] = set()
         log.info("graph building: %s edges, %d drives planned (%.1f m estimated) over %d targets",
@@ -99,9 +104,11 @@ class GraphBuildingStage:
             if missed is None:
                 connected.add(pair(a, b))
                 at = a
+                self.checkpoint(MissionStage.GRAPH, found, connected, failed)
                 continue
             failed.add(pair(a, b))
             self.return_to_reference()
+            self.checkpoint(MissionStage.GRAPH, found, connected, failed)
             at = None
             if not sparse:
                 continue
