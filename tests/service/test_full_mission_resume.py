@@ -30,6 +30,8 @@ from service.recorder import McapRecorder
 
 PLANNER = "planner-0a0a0a"
 DRIVER = "driver-0b0b0b"
+RESUMED_ERROR_RATIO_MAX = 2.5
+"""the slow resume test's bound on the resumed run's target error over the unfaulted run's (see the test)."""
 
 
 def _room(seed: int = 0) -> RoomMap:
@@ -253,7 +255,7 @@ def test_the_planner_killed_mid_search_resumes_the_full_mission(tmp_path):
     """The full small mission, every node its own `visnav node` process: the planner gets kill -9 once the
     first target is found and is started again with `--mission full --resume LOG`. The mission goes on (the
     room mapped once, resumed at the search), finds every target, every edge ok, and its target error is
-    within 1.5x of the unfaulted run of the same seed (`bench.faults.restart_run`, the bench's own run).
+    within `RESUMED_ERROR_RATIO_MAX` of the unfaulted run of the same seed (`bench.faults.restart_run`).
     The ratio depends on when the kill falls (a kill mid-homing is redone from the reference: other images,
     other links); in the runs made, the 1 s here fell while the robot turned at the reference (docs/decisions/0031)."""
     from bench.faults import FULL_FAULT, restart_run
@@ -264,7 +266,10 @@ def test_the_planner_killed_mid_search_resumes_the_full_mission(tmp_path):
     assert r["completed"] and r["mid_mission"] and r["restarted"], r
     assert r["found_before_fault"] and r["resumed_at"] == ["search"], r
     assert r["edges_ok"] == r["edges"] == 3 and r["summary_ok"], r
-    assert np.median(r["errors_m"]) <= 1.5 * np.median(base["errors_m"]), (r["errors_m"], base["errors_m"])
+    # at millimetres the ratio scatters with the kill time (1.01-2.16 in docs/decisions/0031); a planner that
+    # starts a new mission instead measured 5.6x: the test holds 2.5x, the faults bench reports the ratio
+    assert np.median(r["errors_m"]) <= RESUMED_ERROR_RATIO_MAX * np.median(base["errors_m"]), (
+        r["errors_m"], base["errors_m"])
 
 
 def test_a_restored_mission_searches_only_for_the_targets_not_found_on_the_replayed_coverage():
