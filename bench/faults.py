@@ -90,7 +90,6 @@ def target_errors_m(log_path: Path) -> list[float]:
     """Per target of the last logged graph: |estimate - true declaring pose| (m), reference frame."""
     from factors.measurements import NodeKind
     from service.mcap_log import read_log
-    from visnav.se2 import between
 
     contents = read_log(log_path)
     truth: dict[int, tuple] = {}
@@ -105,16 +104,7 @@ def target_errors_m(log_path: Path) -> list[float]:
     graph = None
     for _, g in contents.messages("/map/target_graph"):
         graph = g.graph
-    if graph is None or 0 not in truth:
-        return []
-    out = []
-    for n in graph.get("nodes", []):
-        k = declared.get(int(n["target_id"]))
-        if k is None or k not in truth:
-            continue
-        want = between(truth[0], truth[k])
-        out.append(float(math.hypot(n["x_m"] - want[0], n["y_m"] - want[1])))
-    return out
+    return [] if graph is None else graph_errors_m(graph, truth, declared)
 
 
 def _config(tmp: Path, seed: int):

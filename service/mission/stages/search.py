@@ -35,6 +35,17 @@ class SearchStage:
             return LawnmowerPlanner(c.lawnmower_spacing_m)
         return RandomWalkPlanner(self.rng, c.random_max_step_m, c.max_stops)
 
+    def _declare_found(self, tid: int, found: list[int], not_found: set[int]) -> tuple[int, float]:
+        """A target homed onto: into `found`, a checkpoint, the progress line; returns (images, travel_m)."""
+        from service.mission.checkpoint import MissionStage
+
+        not_found.discard(tid)
+        found.append(tid)
+        self.checkpoint(MissionStage.SEARCH, found)
+        self.ctx.progress("target-found", target_id=tid, targets_found=len(found),
+                          targets_total=len(self.target_features), images_taken=self.drv.images)
+        return self.drv.images, self.drv.travel_m
+
     def search(self, sic: SingleImageCover, found_before=()):
         """Stops until every target is found (or the planner and its fallback give up). `found_before`: a
         resumed mission's targets already found; its stops (restored) give the coverage so far. A
@@ -68,12 +79,7 @@ class SearchStage:
                     self.return_to_reference()
                     if not ok:
                         continue
-                not_found.discard(tid)
-                found.append(tid)
-                last_find = (self.drv.images, self.drv.travel_m)
-                self.checkpoint(MissionStage.SEARCH, found)
-                ctx.progress("target-found", target_id=tid, targets_found=len(found),
-                             targets_total=len(self.target_features), images_taken=self.drv.images)
+                last_find = self._declare_found(tid, found, not_found)
                 continue
             if self.pending_room_pairs:
                 origin, pairs = self.pending_room_pairs.pop(0)
@@ -149,12 +155,7 @@ class SearchStage:
                     if not (self.home_onto(HomingKind.TARGET, tid, self.target_features[tid], target(tid))
                             or self.home_via_ray(tid)):
                         continue  # seen but not reached: keep searching for it
-                not_found.discard(tid)
-                found.append(tid)
-                last_find = (self.drv.images, self.drv.travel_m)
-                self.checkpoint(MissionStage.SEARCH, found)
-                ctx.progress("target-found", target_id=tid, targets_found=len(found),
-                             targets_total=len(self.target_features), images_taken=self.drv.images)
+                last_find = self._declare_found(tid, found, not_found)
             # back to the reference after a find, or after a long excursion (drift, slide 30), whatever the planner
             if not_found and ((cfg.home_on_targets and hit) or since_ref >= cfg.max_stops_per_excursion):
                 self.return_to_reference()
