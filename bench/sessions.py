@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 import tempfile
@@ -43,8 +44,9 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from bench import map_sessions as ms
 from bench.missions import RunResult, RunSpec, run_one
-from bench.results import command_line, headline, write_result
+from bench.results import Headline, command_line, headline, write_result
 from service.mission.edge_selection import EdgePolicy, drives_travel_m, plan_edges
 from service.mission.report import pose_to_frame
 from service.mission.stages.graph_building import target_distances
@@ -114,48 +116,143 @@ def edge_comparison(world: str, seeds: list[int], nav_trials: int, timeout_s: fl
     return summarize_edges(results), [r for runs in results.values() for r in runs]
 
 
+SESSION_KEYS_PREFIXES = ("sessions", "nav_success_rate_session", "relocalise_s", "goto_s", "edges_remeasured",
+                         "map_load_s", "session_world")
+
+
+def _is_session_key(k: str) -> bool:
+    return k.startswith(SESSION_KEYS_PREFIXES)
+
+
+def session_part(world: str, seeds: list[int], nav_trials: int, timeout_s: float, work: Path,
+                 map_path: Path | None = None) -> tuple[dict, list[dict]]:
+    """Per seed: a mission (`--nav-trials 0`; or the given `map_path`), then sessions 1..4 on its stored
+    map (`bench.map_sessions`), one at a time; the session keys and every session's record."""
+    worlds = ms.write_session_worlds(world, work / "worlds")
+    results: list[ms.SessionResult] = []
+    records: list[dict] = []
+    for seed in seeds:
+        mp = map_path
+        if mp is None:
+            r = run_one(RunSpec(world, seed, "ideal", 0, tag="session1"), work, timeout_s)
+            print(f"{world} seed {seed} mission: targets {r.targets_found}/{r.targets_total}, edges "
+                  f"{r.edges_ok}/{r.edges_total}, {r.wall_s:.0f} s" + ("" if r.ok else f" ({r.phase}: {r.reason})"),
+                  flush=True)
+            records.append({"mission": asdict(r)})
+            mp = Path(r.run_dir) / "run" / "map"
+        for k, wf in enumerate(worlds, start=1):
+            if not mp.is_dir():
+                res = ms.SessionResult(k, ms.session_kinds(k), str(wf), math.nan, error=f"no map at {mp}")
+            else:
+                res = ms.run_session(k, mp, wf, nav_trials, seed, work / f"s{seed}-session{k}")
+            print(f"session {k} ({'+'.join(res.kinds) or 'no change'}): nav {res.successes}/{nav_trials}, map load "
+                  f"{res.map_load_s} s" + (f" ({res.error})" if res.error else ""), flush=True)
+            results.append(res)
+            records.append({"seed": seed, **asdict(res)})
+    return ms.summarize_sessions(results, nav_trials), records
+
+
+def _previous_envelope() -> dict:
+    from bench.results import RESULTS_DIR, ResultError, read_result
+
+    path = RESULTS_DIR / "sessions.json"
+    try:
+        return read_result(path) if path.exists() else {}
+    except ResultError as e:
+        print(f"sessions: {e}: the edge-comparison keys are not kept", file=sys.stderr)
+        return {}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", required=True, metavar="OUT", help="every run and the keys")
-    ap.add_argument("--world", default="corridor", choices=SHIPPED_WORLDS, help="mission world (default corridor)")
+    ap.add_argument("--world", choices=SHIPPED_WORLDS,
+                    help="mission world (default: corridor for the edge comparison, small for the sessions)")
     ap.add_argument("--seeds", type=int, default=1, help="seeds 0..N-1 (default 1)")
-    ap.add_argument("--nav-trials", type=int, default=10, help="navigation trials per mission (default 10)")
+    ap.add_argument("--nav-trials", type=int, default=10,
+                    help="navigation trials per mission and per session (default 10)")
     ap.add_argument("--quick", action="store_true", help="one seed, 3 navigation trials")
     ap.add_argument("--truth-only", action="store_true", help="the synthetic figure on true poses, no mission")
+    ap.add_argument("--sessions-only", action="store_true",
+                    help="only the session part; the envelope keeps the edge-comparison keys it has")
+    ap.add_argument("--map", metavar="PATH", help="sessions on this stored map instead of a new mission (one seed)")
     ap.add_argument("--timeout-s", type=float, default=3600.0, help="per-mission time limit (default 3600)")
     ap.add_argument("--work-dir", help="keep every run's output here (default: a temporary directory)")
     args = ap.parse_args(argv)
     if args.seeds < 1 or args.nav_trials < 0:
-        raise SystemExit("sessions: --seeds must be >= 1 and --nav-trials >= 0")
-    seeds = [0] if args.quick else list(range(args.seeds))
+        print("sessions: --seeds must be >= 1 and --nav-trials >= 0", file=sys.stderr)
+        return 2
+    if args.truth_only and args.sessions_only:
+        print("sessions: --truth-only and --sessions-only exclude each other", file=sys.stderr)
+        return 2
+    if args.map and not Path(args.map).is_dir():
+        print(f"sessions: --map {args.map}: no such map directory", file=sys.stderr)
+        return 2
+    seeds = [0] if args.quick or args.map else list(range(args.seeds))
     nav_trials = 3 if args.quick else args.nav_trials
+    edge_world = args.world or "corridor"
+    session_world = args.world or "small"
     t0 = time.perf_counter()
-    keys: dict = {"world": args.world}
-    keys.update(truth_edge_figures("corridor"))
-    if args.world != "corridor":
-        keys.update(truth_edge_figures(args.world))
+    keys: dict = {}
     runs: list[RunResult] = []
+    work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(prefix="visnav-sessions-"))
+    if not args.sessions_only:
+        keys["world"] = edge_world
+        keys.update(truth_edge_figures("corridor"))
+        if edge_world != "corridor":
+            keys.update(truth_edge_figures(edge_world))
+        if not args.truth_only:
+            print(f"{2 * len(seeds)} missions on {edge_world}, one at a time, outputs in {work}", flush=True)
+            cmp, runs = edge_comparison(edge_world, seeds, nav_trials, args.timeout_s, work / "edges")
+            keys.update(cmp)
+    records: list[dict] = []
     if not args.truth_only:
-        work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(prefix="visnav-sessions-"))
-        print(f"{2 * len(seeds)} missions on {args.world}, one at a time, outputs in {work}", flush=True)
-        cmp, runs = edge_comparison(args.world, seeds, nav_trials, args.timeout_s, work)
-        keys.update(cmp)
+        print(f"sessions on {session_world}: {len(seeds)} mission(s), then {ms.SESSIONS} sessions of {nav_trials} "
+              f"trials each, outputs in {work / 'sessions'}", flush=True)
+        skeys, records = session_part(session_world, seeds, nav_trials, args.timeout_s, work / "sessions",
+                                      Path(args.map) if args.map else None)
+        keys["session_world"] = session_world
+        keys.update(skeys)
     for k, v in keys.items():
-        print(f"{k}: {v}")
+        print(f"{k}: {v}{_target_note(k)}")
     out = {"bench": "sessions", "wall_s": round(time.perf_counter() - t0, 1), "seeds": seeds,
-           "nav_trials": nav_trials, **keys, "results": [asdict(r) for r in runs]}
-    Path(args.json).write_text(json.dumps(out, indent=2))
+           "nav_trials": nav_trials, **keys, "results": [asdict(r) for r in runs], "sessions_runs": records}
+    Path(args.json).write_text(json.dumps(out, indent=2, default=str))
     figures = {k: v for k, v in keys.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    command = command_line("sessions", argv)
+    prev = _previous_envelope() if args.sessions_only else {}
+    if prev:  # the edge-comparison keys of the last full run stay, with the command that measured them
+        figures = {**{k: v for k, v in prev["figures"].items() if not _is_session_key(k)}, **figures}
+        command = f"{prev['command'].split(' ; ')[0]} ; {command}"
     if keys.get("sparse_graph_travel_m") is not None and keys.get("all_pairs_graph_travel_m"):
-        hl = headline(figure=f"graph-building travel, sparse graph ({args.world})", unit="m",
+        hl = headline(figure=f"graph-building travel, sparse graph ({edge_world})", unit="m",
                       ours=keys["sparse_graph_travel_m"], peer_name="all pairs", peer=keys["all_pairs_graph_travel_m"],
                       target=f"<= {TRAVEL_RATIO_TARGET}, nav success >= all pairs - {NAV_RATE_SLACK}")
-    else:
+    elif prev:
+        hl = Headline(**prev["headline"])
+    elif "corridor_truth_sparse_travel_m" in keys:
         hl = headline(figure="graph-building travel on the corridor's true target poses, sparse graph", unit="m",
                       ours=keys["corridor_truth_sparse_travel_m"], peer_name="all pairs",
                       peer=keys["corridor_truth_all_pairs_travel_m"], target=f"<= {TRAVEL_RATIO_TARGET}")
-    write_result("sessions", command_line("sessions", argv), figures, hl)
+    else:
+        last = keys.get(f"nav_success_rate_session{ms.SESSIONS}")
+        hl = headline(figure=f"navigation success after {ms.SESSIONS - 1} change kinds ({session_world})", unit="",
+                      ours=last if last is not None else math.nan, peer_name="session 1",
+                      peer=keys.get("nav_success_rate_session1") or math.nan, target=f">= {ms.NAV_RATE_TARGET}")
+    write_result("sessions", command, figures, hl)
     return 0
+
+
+def _target_note(key: str) -> str:
+    if key.startswith("nav_success_rate_session"):
+        return f"  (target >= {ms.NAV_RATE_TARGET})"
+    if key == "map_load_s":
+        return f"  (target <= {ms.MAP_LOAD_TARGET_S})"
+    if key == "edges_remeasured":
+        return "  (re-measuring stale edges is not built)"
+    if key == "sparse_over_all_graph_travel":
+        return f"  (target <= {TRAVEL_RATIO_TARGET})"
+    return ""
 
 
 if __name__ == "__main__":

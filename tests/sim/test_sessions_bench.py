@@ -33,3 +33,48 @@ def test_on_the_corridors_true_poses_the_sparse_plan_drives_under_0_4_of_the_tra
     assert 11 <= keys["corridor_truth_sparse_edges"] <= 22
     assert keys["corridor_truth_sparse_over_all_travel"] <= sessions.TRAVEL_RATIO_TARGET
     assert keys["corridor_truth_sparse_travel_m"] < keys["corridor_truth_all_pairs_travel_m"]
+
+
+def test_a_session_k_world_has_exactly_the_first_k_minus_1_change_kinds(tmp_path):
+    from bench import map_sessions as ms
+    from service.sim.world import load_world
+
+    paths = ms.write_session_worlds("small", tmp_path)
+    assert [p.name for p in paths] == [f"small-session{k}.toml" for k in range(1, 5)]
+    base = load_world(paths[0])
+    for k, p in enumerate(paths, start=1):
+        w = load_world(p)  # loads: the texture files are found through the link
+        assert tuple(c.kind for c in w.changes) == ms.CHANGE_KINDS[:k - 1]
+        assert len(w.targets) == len(base.targets) == 3 and len(w.obstacles) == len(base.obstacles)
+        assert w.with_changes().lighting_gain == (0.85 if k >= 2 else 1.0)
+
+
+def test_a_kind_the_world_lacks_is_written_and_the_others_are_kept_as_shipped(tmp_path):
+    from bench import map_sessions as ms
+    from service.sim.world import load_world, shipped_world_path
+
+    src = shipped_world_path("l_room")  # retexture box, lighting: no moved obstacle
+    assert "move_obstacle" not in {c.kind for c in load_world(src).changes}
+    _, blocks = ms.split_changes(src.read_text())
+    assert [b.kind for b in blocks] == [c.kind for c in load_world(src).changes]
+    paths = ms.write_session_worlds("l_room", tmp_path)
+    w = load_world(paths[3])
+    assert tuple(c.kind for c in w.changes) == ms.CHANGE_KINDS
+    moved = next(c for c in w.changes if c.kind == "move_obstacle")
+    ob = next(o for o in w.obstacles if o.name == moved.obstacle)
+    assert moved.center == (round(ob.center[0] + 0.2, 3), round(ob.center[1], 3))
+    assert "no such change" in paths[3].read_text()
+
+
+def test_the_session_keys_count_missing_trials_as_failed():
+    from bench import map_sessions as ms
+
+    def trial(ok, reloc, goto):
+        return ms.Trial(1, ok, ok, "reached", 0.01, 0.5, goto, reloc)
+
+    s1 = ms.SessionResult(1, (), "w1", 0.2, [trial(True, 10.0, 30.0), trial(True, 12.0, 40.0), trial(True, 14.0, 50.0)])
+    s2 = ms.SessionResult(2, ("lighting",), "w2", 0.4, [trial(True, 20.0, 60.0)], error="RuntimeError: x")
+    keys = ms.summarize_sessions([s1, s2], 3)
+    assert keys["sessions"] == 2 and keys["nav_success_rate_session1"] == 1.0
+    assert keys["nav_success_rate_session2"] == 0.333 and keys["relocalise_s_median"] == 13.0
+    assert keys["goto_s_median"] == 45.0 and keys["map_load_s"] == 0.3 and keys["edges_remeasured"] == 0
