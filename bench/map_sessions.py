@@ -131,6 +131,7 @@ class SessionResult:
     kinds: tuple[str, ...]
     world_file: str
     map_load_s: float
+    changes_applied: int = 0  # the simulator's world changes applied before the trials
     trials: list[Trial] = field(default_factory=list)
     error: str = ""
 
@@ -164,6 +165,7 @@ def run_session(session: int, map_path: Path, world_file: Path, n_trials: int, s
         start_nodes(nodes.bus, cfg, NODE_NAMES, run_dir / "run.mcap", into=nodes, stored_map=stored,
                     on_progress=lambda phase, info: events.append((time.perf_counter(), phase)))
         nodes.robot.apply_changes()
+        out.changes_applied = len(nodes.robot.world_initial.changes) if nodes.robot.changes_applied else 0
         truth = {int(t.target_id): (t.x, t.y, t.theta) for t in nodes.robot.world.targets}
         ids = sorted(n.target_id for n in stored.graph.nodes)
         rng = np.random.default_rng([seed, 36, session])

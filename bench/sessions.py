@@ -1,6 +1,6 @@
 """Sessions bench: maps over several sessions, and graph building with all pairs against the sparse graph.
 
-So far this bench holds the all-pairs vs sparse comparison (`edge_comparison`): per seed, one
+The all-pairs vs sparse comparison (`edge_comparison`): per seed, one
 `visnav run --edges all` and one `visnav run --edges sparse` mission (each its own process, through
 `bench.missions.run_one`, one at a time), each followed by `--nav-trials` navigation trials from random
 unknown poses. Keys:
@@ -17,13 +17,34 @@ poses, travel = approach legs + 2 x each edge + the return to the reference, geo
 walls (`bench.roommap.truth_room_map`) and as straight lines: `<world>_truth_targets`,
 `<world>_truth_{all_pairs,sparse}_edges`, `<world>_truth_{all_pairs,sparse}_travel_m`,
 `<world>_truth_sparse_over_all_travel` (geodesic) and `..._straight` (straight lines).
-The session keys (stored maps, later sessions after changes) join `main`'s dict when they exist.
 
-    python -m bench.sessions --json OUT [--world corridor] [--seeds 1] [--nav-trials 10] [--quick]
-                             [--truth-only] [--timeout-s 3600] [--work-dir DIR]
+The session part (`session_part`, `bench.map_sessions`), on `--world` (default small): per seed a mission
+(`visnav run --nav-trials 0`, session 1's map), then four sessions on its stored map, each the service
+started afresh on the map (as `visnav serve --map`, in this process) in a world with one more change kind
+applied than the one before: session 1 none, 2 lighting, 3 + a retextured wall, 4 + a moved box (the
+world files are built from the shipped world's `[[changes]]`; a kind it lacks is written, see
+`bench.map_sessions`). Each session: `--nav-trials` gotos to random targets from random unknown poses,
+judged on the simulator's truth (the runner's navigation trials). Keys:
 
-`--quick`: one seed, 3 navigation trials. A corridor mission takes about 20 min (and its search finds
-5 of 11 targets today), so `--truth-only` gives the corridor's synthetic figure alone.
+    sessions                                   sessions per seed (4)
+    nav_success_rate_session1 .. _session4     truth successes / trials asked (target >= 0.95 each)
+    relocalise_s_median                        goto call -> the relocalisation's homing done (the planner's
+                                               `nav-path` progress), median over every trial that relocalised
+    goto_s_median                              the whole goto (relocalisation, path, homings)
+    map_load_s                                 `load_map` time, median over sessions (target <= 2)
+    edges_remeasured                           0: re-measuring the edges that no longer hold in a later
+                                               session is NOT built; the sessions navigate on the stored
+                                               map as it is and write nothing back
+
+`--sessions-only` runs the session part alone; `bench/results/sessions.json` then keeps the
+edge-comparison figures (and headline) it has, its command joined with ` ; `. `--map PATH`: sessions on
+an existing stored map instead of a new mission.
+
+    python -m bench.sessions --json OUT [--world W] [--seeds 1] [--nav-trials 10] [--quick]
+                             [--truth-only | --sessions-only] [--map PATH] [--timeout-s 3600] [--work-dir DIR]
+
+`--quick`: one seed, 3 navigation trials (per mission and per session). A corridor mission takes about
+20 min (and its search finds 5 of 11 targets today), so `--truth-only` gives the corridor's synthetic figure alone.
 
 Measured (`--quick`, one mission at a time on the shared 2-core machine): room (4 targets) sparse 5 edges,
 49.4 m against all pairs 6 edges, 57.7 m (0.857), navigation 3/3 each, about 5 min per mission;

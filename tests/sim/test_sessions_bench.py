@@ -72,8 +72,9 @@ def test_the_session_keys_count_missing_trials_as_failed():
     def trial(ok, reloc, goto):
         return ms.Trial(1, ok, ok, "reached", 0.01, 0.5, goto, reloc)
 
-    s1 = ms.SessionResult(1, (), "w1", 0.2, [trial(True, 10.0, 30.0), trial(True, 12.0, 40.0), trial(True, 14.0, 50.0)])
-    s2 = ms.SessionResult(2, ("lighting",), "w2", 0.4, [trial(True, 20.0, 60.0)], error="RuntimeError: x")
+    s1 = ms.SessionResult(1, (), "w1", 0.2,
+                          trials=[trial(True, 10.0, 30.0), trial(True, 12.0, 40.0), trial(True, 14.0, 50.0)])
+    s2 = ms.SessionResult(2, ("lighting",), "w2", 0.4, trials=[trial(True, 20.0, 60.0)], error="RuntimeError: x")
     keys = ms.summarize_sessions([s1, s2], 3)
     assert keys["sessions"] == 2 and keys["nav_success_rate_session1"] == 1.0
     assert keys["nav_success_rate_session2"] == 0.333 and keys["relocalise_s_median"] == 13.0
