@@ -40,8 +40,9 @@ BENCHES = {
               "replayed by an unauthenticated client",
     "live": "image latency with the live Foxglove server (and a client) against none",
     "sessions": "graph building with the sparse graph against all pairs: per seed one mission of each, the "
-                "graph-building travel and the navigation success after it; and both plans on the corridor's true "
-                "target poses",
+                "graph-building travel and the navigation success after it; both plans on the corridor's true "
+                "target poses; and a stored map over four sessions, each in a world with one more change kind "
+                "(lighting, retexture, moved box; targets: nav success >= 0.95 each, map_load_s <= 2)",
     "target_roc": "Yes / Maybe / No recognition thresholds from ROC curves over simulated (view, target) pairs",
 }
 
