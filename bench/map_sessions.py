@@ -12,10 +12,18 @@ Each trial is the runner's (`service.nodes.runner._nav_trials`): the robot reloc
 pose, `goto` a random graph target; success is the simulator's truth within the report's tolerances
 (`NAV_POS_TOL_M`, `NAV_YAW_TOL_DEG`) of the target's true pose. `relocalise_s`: from the goto call to
 the planner's `nav-path` progress (sent once the rotate-and-match homed onto a target or keyframe).
+
+Stale edges (`stale_edges`, a minimal detection in the bench; nothing is re-measured or written back): a
+goto whose homing onto a target of its path failed marks the path's edge into that target; a goto that
+reached its goal with a final estimate more than `STALE_SIGMAS` from the goal's stored pose (Mahalanobis,
+the stored covariance plus the homing's own spread `HOMING_SIGMA_M`, `HOMING_SIGMA_DEG`: a third of the
+report's success tolerances) marks the path's last edge. Each is logged; `edges_stale_detected` counts
+the distinct edges per session, summed over sessions.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import re
@@ -29,6 +37,15 @@ CHANGE_KINDS = ("lighting", "retexture", "move_obstacle")
 SESSIONS = 4
 NAV_RATE_TARGET = 0.95
 MAP_LOAD_TARGET_S = 2.0
+
+log = logging.getLogger(__name__)
+
+STALE_SIGMAS = 3.0
+HOMING_SIGMA_M = 0.10 / 3
+"""the homing's own spread: a third of the report's position tolerance `NAV_POS_TOL_M` (0.10 m)."""
+HOMING_SIGMA_DEG = 3.0 / 3
+"""... and of its heading tolerance `NAV_YAW_TOL_DEG` (3 deg)."""
+_HOMING_FAILED_RE = re.compile(r"^homing onto target (\d+) failed")
 
 _KIND_RE = re.compile(r'^\s*kind\s*=\s*"([a-z_]+)"', re.M)
 
@@ -113,6 +130,41 @@ def write_session_worlds(world_name: str, out_dir: Path, sessions: int = SESSION
     return paths
 
 
+@dataclass(frozen=True)
+class StaleEdge:
+    """An edge of the stored graph a goto found no longer holding, and why."""
+
+    from_id: int
+    to_id: int
+    why: str
+
+
+def stale_edges(graph, path: tuple[int, ...], success: bool, reason: str,
+                final_xyt: tuple[float, float, float] | None) -> list[StaleEdge]:
+    """The stored edges one goto's outcome marks stale (see the module docstring); [] when none."""
+    import numpy as np
+
+    from visnav.se2 import wrap_angle
+
+    m = _HOMING_FAILED_RE.match(reason or "")
+    if not success:
+        if m and int(m.group(1)) in path:
+            i = path.index(int(m.group(1)))
+            if i > 0:
+                return [StaleEdge(path[i - 1], path[i], "homing failed")]
+        return []
+    if len(path) < 2 or final_xyt is None:
+        return []
+    n = graph.node(path[-1])
+    d = np.asarray(final_xyt, float) - (n.x_m, n.y_m, n.theta_rad)
+    d[2] = wrap_angle(d[2])
+    cov = n.covariance_matrix + np.diag([HOMING_SIGMA_M ** 2, HOMING_SIGMA_M ** 2, math.radians(HOMING_SIGMA_DEG) ** 2])
+    sigmas = float(math.sqrt(d @ np.linalg.solve(cov, d)))
+    if sigmas > STALE_SIGMAS:
+        return [StaleEdge(path[-2], path[-1], f"ends {sigmas:.1f} sigma off the stored target")]
+    return []
+
+
 @dataclass
 class Trial:
     target_id: int
@@ -123,6 +175,9 @@ class Trial:
     yaw_err_deg: float
     goto_s: float
     relocalise_s: float | None  # None: no relocalisation
+    path: tuple[int, ...] = ()
+    final_xyt: tuple[float, float, float] | None = None  # the estimate goto ended on (reference frame)
+    stale: list[StaleEdge] = field(default_factory=list)
 
 
 @dataclass
@@ -138,6 +193,10 @@ class SessionResult:
     @property
     def successes(self) -> int:
         return sum(t.success for t in self.trials)
+
+    @property
+    def stale_edges(self) -> set[tuple[int, int]]:
+        return {(min(e.from_id, e.to_id), max(e.from_id, e.to_id)) for t in self.trials for e in t.stale}
 
 
 def run_session(session: int, map_path: Path, world_file: Path, n_trials: int, seed: int,
@@ -180,12 +239,17 @@ def run_session(session: int, map_path: Path, world_file: Path, n_trials: int, s
             got, want = tuple(nodes.robot.true_pose), truth[tid]
             e = math.hypot(got[0] - want[0], got[1] - want[1])
             y = abs(math.degrees(wrap_angle(got[2] - want[2])))
+            final = (res.x_m, res.y_m, res.theta_rad) if res.path else None
+            stale = stale_edges(stored.graph, tuple(res.path), bool(res.success), res.reason, final)
+            for st in stale:
+                log.warning("session %d: edge %d-%d no longer holds (%s)", session, st.from_id, st.to_id, st.why)
             out.trials.append(Trial(tid, bool(e <= NAV_POS_TOL_M and y <= NAV_YAW_TOL_DEG), bool(res.success),
                                     res.reason, round(e, 3), round(y, 2), round(goto_s, 1),
-                                    round(reloc, 1) if reloc is not None else None))
+                                    round(reloc, 1) if reloc is not None else None, tuple(res.path), final, stale))
             print(f"session {session} ({'+'.join(out.kinds) or 'no change'}) trial {i}: goto {tid} "
                   f"{'ok' if out.trials[-1].success else 'FAILED'} ({res.reason}; {e:.3f} m, {y:.1f} deg; "
-                  f"relocalised {out.trials[-1].relocalise_s} s, goto {goto_s:.0f} s)", flush=True)
+                  f"relocalised {out.trials[-1].relocalise_s} s, goto {goto_s:.0f} s)"
+                  + "".join(f"; edge {x.from_id}-{x.to_id} stale: {x.why}" for x in stale), flush=True)
     except Exception as e:  # boundary: a session that broke counts its missing trials as failed
         out.error = f"{type(e).__name__}: {e}"[:500]
     finally:
@@ -211,10 +275,12 @@ def summarize_sessions(sessions: list[SessionResult], n_trials: int) -> dict:
     out["relocalise_s_median"] = _median(t.relocalise_s for t in trials)
     out["goto_s_median"] = _median(t.goto_s for t in trials)
     out["edges_remeasured"] = 0  # re-measuring stale edges in later sessions is not built
+    out["edges_stale_detected"] = sum(len(s.stale_edges) for s in sessions)
     out["map_load_s"] = _median(s.map_load_s for s in sessions if math.isfinite(s.map_load_s))
     return out
 
 
-__all__ = ["CHANGE_KINDS", "MAP_LOAD_TARGET_S", "NAV_RATE_TARGET", "SESSIONS", "ChangeBlock", "SessionResult",
-           "Trial", "fallback_change", "run_session", "session_kinds", "session_world_text", "split_changes",
-           "summarize_sessions", "write_session_worlds"]
+__all__ = ["CHANGE_KINDS", "HOMING_SIGMA_DEG", "HOMING_SIGMA_M", "MAP_LOAD_TARGET_S", "NAV_RATE_TARGET", "SESSIONS",
+           "STALE_SIGMAS", "ChangeBlock", "SessionResult", "StaleEdge", "Trial", "fallback_change", "run_session",
+           "session_kinds", "session_world_text", "split_changes", "stale_edges", "summarize_sessions",
+           "write_session_worlds"]

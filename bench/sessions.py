@@ -35,6 +35,10 @@ judged on the simulator's truth (the runner's navigation trials). Keys:
     edges_remeasured                           0: re-measuring the edges that no longer hold in a later
                                                session is NOT built; the sessions navigate on the stored
                                                map as it is and write nothing back
+    edges_stale_detected                       stored edges a goto found no longer holding (a failed homing
+                                               onto a path target, or a goal reached over 3 sigma off its
+                                               stored pose; `bench.map_sessions.stale_edges`), distinct per
+                                               session, summed; logged, not re-measured
 
 `--sessions-only` runs the session part alone; `bench/results/sessions.json` then keeps the
 edge-comparison figures (and headline) it has, its command joined with ` ; `. `--map PATH`: sessions on
@@ -138,7 +142,7 @@ def edge_comparison(world: str, seeds: list[int], nav_trials: int, timeout_s: fl
 
 
 SESSION_KEYS_PREFIXES = ("sessions", "nav_success_rate_session", "relocalise_s", "goto_s", "edges_remeasured",
-                         "map_load_s", "session_world")
+                         "edges_stale", "map_load_s", "session_world")
 
 
 def _is_session_key(k: str) -> bool:
@@ -271,6 +275,8 @@ def _target_note(key: str) -> str:
         return f"  (target <= {ms.MAP_LOAD_TARGET_S})"
     if key == "edges_remeasured":
         return "  (re-measuring stale edges is not built)"
+    if key == "edges_stale_detected":
+        return "  (detected and logged only)"
     if key == "sparse_over_all_graph_travel":
         return f"  (target <= {TRAVEL_RATIO_TARGET})"
     return ""
