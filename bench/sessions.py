@@ -55,6 +55,13 @@ Measured (`--quick`, one mission at a time on the shared 2-core machine): room (
 cluttered (7 targets) sparse 12 edges driven (2 failed, one replacement), 131.7 m against all pairs
 21 edges, 304.7 m (0.432), navigation 3/3 each, about 24 min per mission. On the true poses: corridor
 0.189, cluttered 0.34 (`docs/decisions/0029-two-connected-edge-rule.md`).
+
+Sessions on small (one mission, 3 targets, then four sessions): `--sessions-only --quick` navigation 3/3
+in every session, relocalisation 5.1 s median (goto 8.4 s), map load 0.08 s; `--sessions-only` (10
+trials each) 10/10 in every session, relocalisation 8.0 s median (goto 12.9 s), map load 0.11 s. No
+stale edge was detected in either: with small's changes (gain 0.85 and offset 8, one wall of five
+retextured, the box moved 0.22 m and turned 15 deg) every `--quick` goto ended within 0.6 sigma of its
+stored goal.
 """
 
 from __future__ import annotations

@@ -1,6 +1,9 @@
-"""bench/sessions.py: the all-pairs vs sparse keys from mission runs, and the plan on true target poses."""
+"""bench/sessions.py and bench/map_sessions.py: the all-pairs vs sparse keys, the plan on true target poses, the
+changed-world files of later sessions, the session keys and the stale-edge rule; slow: one served session."""
 
 from __future__ import annotations
+
+import pytest
 
 from bench import sessions
 from bench.missions import RunResult
@@ -109,3 +112,23 @@ def test_a_goto_ending_over_3_sigma_off_the_stored_goal_marks_the_last_edge_stal
     [st] = ms.stale_edges(g, (1, 2, 3), True, "reached", (1.0 + 3.1 * sigma_m, 1.0, 0.0))
     assert (st.from_id, st.to_id) == (2, 3) and st.why == "ends 3.1 sigma off the stored target"
     assert ms.stale_edges(g, (3,), True, "reached", (2.0, 2.0, 0.0)) == []  # no edge driven
+
+
+@pytest.mark.slow
+def test_a_session_after_three_change_kinds_navigates_on_the_stored_map(tmp_path):
+    import subprocess
+    import sys
+
+    from bench import map_sessions as ms
+
+    run = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "service.cli", "run", "--world", "small", "--nav-trials", "0",
+                           "--run-dir", str(run), "--listen", "tcp/127.0.0.1:0"], capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    world = ms.write_session_worlds("small", tmp_path / "worlds")[3]
+    res = ms.run_session(4, run / "map", world, 2, 0, tmp_path / "session4")
+    assert res.error == "" and res.changes_applied == 3 and res.map_load_s < ms.MAP_LOAD_TARGET_S
+    assert [t.success for t in res.trials] == [True, True]  # the simulator's truth
+    assert all(t.relocalise_s is not None and t.relocalise_s <= t.goto_s for t in res.trials)
+    assert (tmp_path / "session4" / "run.mcap").stat().st_size > 0  # the session's own log
