@@ -62,8 +62,8 @@ class RoomMap:
     rejected_points: np.ndarray | None = None
     """(R, 3) triangulated points dropped as inconsistent with the rays of the others (phantoms, too far)."""
     futile_bumps_m: list[tuple[float, float]] = field(default_factory=list, compare=False)
-    """Contact points (x, y) of bumps that closed no cell (`mark_blocked`): a second one there closes the disc,
-    and a start off the free space never joins it by a hop past one (`plan_path`)."""
+    """Contact points (x, y) of bumps that closed no cell (`mark_blocked`): a start off the free space never
+    joins it by a hop past one (`plan_path`)."""
 
     def __post_init__(self) -> None:
         if self.free.ndim != 2 or self.free.shape != self.occupied.shape:
@@ -149,9 +149,8 @@ class RoomMap:
         becomes occupied. The update never splits the free space: when closing the disc would cut a part of
         the robot's free component off (a bumped door post must not shut the door), only the disc's cells that
         do not are closed, nearest the contact first (the passage narrows, the next path keeps off the post).
-        A bump that closes nothing leaves the next plan unchanged, so a second such bump at the same contact
-        (within the robot radius) closes the whole disc even if it splits the free space: the passage there
-        is blocked, not narrow. Returns the number of cells closed.
+        A bump that closes nothing is remembered (`futile_bumps_m`): a start off the free space never joins it
+        by a hop past one (`plan_path`). Returns the number of cells closed.
         """
         c, s = math.cos(heading_rad), math.sin(heading_rad)
         ahead_m = robot_radius_m + 0.5 * self.resolution_m
@@ -167,11 +166,7 @@ class RoomMap:
         if self.inside(ri, rj):
             cand[ri, rj] = False  # the robot stands there
         closed = 0
-        again = any(math.hypot(cx - bx, cy - by) <= robot_radius_m for bx, by in self.futile_bumps_m)
-        if cand.any() and (again or not _splits(self.free, cand, min_component_cells)):
-            if again:
-                log.info("second bump at (%.2f, %.2f) that a narrower passage cannot explain: the passage is "
-                         "closed", cx, cy)
+        if cand.any() and not _splits(self.free, cand, min_component_cells):
             self.free[cand] = False
             closed = int(cand.sum())
         elif cand.any():

@@ -292,16 +292,15 @@ def _two_halves_joined_by_one_cell():
                    origin_x_m=0.0, origin_y_m=0.0, resolution_m=0.1, points=np.zeros((0, 3)))
 
 
-def test_a_second_futile_bump_at_the_same_place_closes_the_passage():
+def test_futile_bumps_never_close_a_passage_that_splits_the_map():
+    """l_room: closing a passage after two bumps at one place cut a target off (bumps of a mislocalised
+    robot); the futile bumps are remembered instead, for the plan's start hop."""
     room = _two_halves_joined_by_one_cell()
     a, b = (0.75, 1.05), (2.25, 1.05)
+    for _ in range(3):
+        assert room.mark_blocked(1.45, 1.05, 0.0, ROBOT_RADIUS_M) == 0
     assert _passable(room, a, b)
-    x, y = 1.45, 1.05  # in the tunnel: every free cell of the contact disc is the tunnel
-    assert room.mark_blocked(x, y, 0.0, ROBOT_RADIUS_M) == 0, "one bump keeps a passage that splits the map"
-    assert _passable(room, a, b)
-    n = room.mark_blocked(x, y, 0.0, ROBOT_RADIUS_M)
-    assert n >= 1
-    assert not _passable(room, a, b), "the same futile bump twice: the passage is blocked"
+    assert len(room.futile_bumps_m) == 3
 
 
 def test_futile_bumps_at_different_places_keep_the_passage():
