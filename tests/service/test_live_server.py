@@ -60,7 +60,7 @@ def test_replay_serves_the_log_topics_and_poses_to_a_foxglove_client(scripted_lo
     log_topics = {r.topic: r.schema_name for r in contents.records}
     zcfg = tmp_path / "zenoh.json5"  # a session of its own: no hub, no other process sees the replay
     zcfg.write_text('{mode: "peer", scouting: {multicast: {enabled: false}}, listen: {endpoints: []}}')
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "replay", str(scripted_log), "--speed", "0.5",
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "replay", str(scripted_log), "--speed", "0.2",
                              "--foxglove", "127.0.0.1:0", "--zenoh-config", str(zcfg)],
                             cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
