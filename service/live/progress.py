@@ -91,8 +91,8 @@ class ProgressState:
              f"{self.travel_m - self.phase_travel0:.1f} m")
         if self.phase == "search":
             s += f", {self.targets_found}/{self.targets_total} targets"
-        elif self.phase == "graph":
-            s += f", {self.edges_done}/{self.edges_total} edges"
+        elif self.phase == "graph":  # driven, the failed ones too: the graph's ok count follows as "edges"
+            s += f", {self.edges_done}/{self.edges_total} edges driven"
         return s
 
 

@@ -71,6 +71,7 @@ def test_progress_under_a_terminal_shows_the_phases_in_order():
     assert re.search(r"room estimation \| targets 0/3 \| images \d+ \| [\d.]+ m \| edges 0/0 \| \d+s \| ", plain)
     assert re.search(r"graph \| targets 3/3 .*edges 1/3 \| \d+s \| ~\d+s left", plain)
     assert "finished in" in plain and "3/3 edges" in plain
+    assert re.search(r"graph done in \d+s: \d+ images, [\d.]+ m, \d/3 edges driven", plain), plain
 
 
 def test_progress_without_a_terminal_is_plain_lines():
