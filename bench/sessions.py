@@ -85,7 +85,7 @@ from service.mission.stages.graph_building import target_distances
 from service.sim.world import SHIPPED_WORLDS, load_world, shipped_world_path
 
 TRAVEL_RATIO_TARGET = 0.4
-"""the issue's target: sparse graph travel <= 0.4 x all pairs."""
+"""the target: sparse graph travel <= 0.4 x all pairs."""
 NAV_RATE_SLACK = 0.02
 """... with a navigation success rate at most this far below all pairs'."""
 POLICIES = {"sparse": EdgePolicy.SPARSE, "all_pairs": EdgePolicy.ALL}
