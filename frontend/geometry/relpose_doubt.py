@@ -26,13 +26,11 @@ from dataclasses import replace
 
 import numpy as np
 
+from visnav.se2 import angle_diff
+
 from .relpose_config import RelPoseConfig
 from .relpose_refine import cov_terms
 from .relpose_result import MotionModel, RelativePoseEstimate
-
-
-def _wrap(a: float) -> float:
-    return math.remainder(a, 2.0 * math.pi)
 
 
 def doubt_covariance(est: RelativePoseEstimate, f: float, config: RelPoseConfig) -> np.ndarray:
@@ -46,7 +44,7 @@ def doubt_covariance(est: RelativePoseEstimate, f: float, config: RelPoseConfig)
         return D
     lg = diag.get("local_general")
     if config.doubt_model and lg is not None and all(math.isfinite(v) for v in lg):
-        d = np.array([_wrap(est.bearing_rad - lg[0]), _wrap(est.dtheta_rad - lg[1])])
+        d = np.array([angle_diff(est.bearing_rad, lg[0]), angle_diff(est.dtheta_rad, lg[1])])
         D += np.outer(d, d)
     p, pu = config.doubt_plane_cost_p, config.doubt_plane_undecided_p
     for ev in diag.get("plane_events", ()):
@@ -54,7 +52,7 @@ def doubt_covariance(est: RelativePoseEstimate, f: float, config: RelPoseConfig)
         if not decision.startswith("cost: "):
             continue
         (b1, d1), (b2, d2) = ev["pose1"], ev["pose2"]
-        d = np.array([_wrap(b2 - b1), _wrap(d2 - d1)])
+        d = np.array([angle_diff(b2, b1), angle_diff(d2, d1)])
         if decision != "cost: 0":
             D += p * (1.0 - p) * np.outer(d, d)
         elif est.model == MotionModel.GENERAL:
