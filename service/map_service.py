@@ -88,40 +88,31 @@ def serve_map(config: ServiceConfig, stored: StoredMap, run_dir: Path, live: Any
         NODE_NAMES,
         Nodes,
         _mission_config,
-        _wait_for_signal,
         publish_room_map,
+        serve_until_signal,
         start_nodes,
     )
-    from service.signals import interrupt_on_signals
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     nodes = Nodes(Bus(config.robot_id, config.bus))
-    serving = False
-    with interrupt_on_signals() as interrupts:  # a signal while starting or placing: MissionInterrupted
-        try:
-            start_nodes(nodes.bus, config, NODE_NAMES, run_dir / "run.mcap", layers=layers, into=nodes,
-                        stored_map=stored)
-            interrupts.check()  # a signal that came while the nodes were starting
-            if live is not None:
-                live.attach(nodes.bus.node("live"))
-            if stored.room is not None:
-                publish_room_map(nodes, stored.room, None, live)
-            print(f"serving map {stored.path} ({len(stored.graph.nodes)} targets, {len(stored.keyframes)} "
-                  f"keyframes) on robot {config.robot_id}; log: {run_dir / 'run.mcap'}", file=sys.stderr, flush=True)
-            from service.map_targets import unplaced_targets
 
-            if unplaced_targets(stored):
-                place_and_store(nodes, stored, _mission_config(config, layers))
-            serving = True
-        finally:
-            if not serving:  # still inside the block: a second signal cannot cut the log's finish short
-                nodes.close()
-    try:
-        _wait_for_signal(stop)
-    finally:
-        nodes.close()
-    return 0
+    def setup(interrupts) -> None:  # a signal while starting or placing: MissionInterrupted
+        start_nodes(nodes.bus, config, NODE_NAMES, run_dir / "run.mcap", layers=layers, into=nodes,
+                    stored_map=stored)
+        interrupts.check()  # a signal that came while the nodes were starting
+        if live is not None:
+            live.attach(nodes.bus.node("live"))
+        if stored.room is not None:
+            publish_room_map(nodes, stored.room, None, live)
+        print(f"serving map {stored.path} ({len(stored.graph.nodes)} targets, {len(stored.keyframes)} "
+              f"keyframes) on robot {config.robot_id}; log: {run_dir / 'run.mcap'}", file=sys.stderr, flush=True)
+        from service.map_targets import unplaced_targets
+
+        if unplaced_targets(stored):
+            place_and_store(nodes, stored, _mission_config(config, layers))
+
+    return serve_until_signal(nodes, setup, stop)
 
 
 def place_and_store(nodes: Any, stored: StoredMap, mission_config: Any) -> StoredMap:

@@ -147,32 +147,15 @@ def _wait_for_signal(stop: threading.Event | None = None) -> None:
         pass
 
 
-def node_main(name: str, config_dict: dict, log_path: str | None = None, resume_log: str | None = None,
-              mission: str = "none", ready: Any = None, stop: Any = None, result_path: str | None = None,
-              layers: Any = None) -> int:
-    """Run one node in this process until SIGINT/SIGTERM (or `stop` is set). The planner runs `mission`
-    ("full", "scripted" or "none") first, writes a summary to `result_path`, then serves `goto`.
-    A signal during start-up or the mission raises `service.signals.MissionInterrupted` (the nodes closed,
-    the log finished); once serving, a signal ends the node normally (returns 0)."""
-    from service.log_segments import next_segment
+def serve_until_signal(nodes, setup: Callable[[Any], None], stop: threading.Event | None = None) -> int:
+    """Run `setup(interrupts)` under `interrupt_on_signals` (a signal meanwhile raises `MissionInterrupted`
+    with the nodes closed and the log finished), then serve until SIGINT/SIGTERM or `stop`; returns 0."""
     from service.signals import interrupt_on_signals
 
-    config = config_from_dict(config_dict) if isinstance(config_dict, dict) else config_dict
-    if name == "recorder" and log_path:  # a restarted recorder starts a new segment, never overwrites
-        log_path = str(next_segment(log_path))
-    nodes = Nodes(Bus(config.robot_id, config.bus))
     serving = False
     with interrupt_on_signals() as interrupts:
         try:
-            start_nodes(nodes.bus, config, (name,), Path(log_path) if log_path else None, resume_log,
-                        layers=layers, into=nodes)
-            interrupts.check()  # a signal that came while the node was starting
-            if ready is not None:
-                ready.set()
-            if name == "planner" and mission != "none":
-                result = nodes.planner.run(mission, _mission_config(config, layers))
-                if result_path:
-                    Path(result_path).write_text(json.dumps(mission_summary(result), indent=2))
+            setup(interrupts)
             serving = True
         finally:
             if not serving:  # still inside the block: a second signal cannot cut the log's finish short
@@ -182,6 +165,34 @@ def node_main(name: str, config_dict: dict, log_path: str | None = None, resume_
     finally:
         nodes.close()
     return 0
+
+
+def node_main(name: str, config_dict: dict, log_path: str | None = None, resume_log: str | None = None,
+              mission: str = "none", ready: Any = None, stop: Any = None, result_path: str | None = None,
+              layers: Any = None) -> int:
+    """Run one node in this process until SIGINT/SIGTERM (or `stop` is set). The planner runs `mission`
+    ("full", "scripted" or "none") first, writes a summary to `result_path`, then serves `goto`.
+    A signal during start-up or the mission raises `service.signals.MissionInterrupted` (the nodes closed,
+    the log finished); once serving, a signal ends the node normally (returns 0)."""
+    from service.log_segments import next_segment
+
+    config = config_from_dict(config_dict) if isinstance(config_dict, dict) else config_dict
+    if name == "recorder" and log_path:  # a restarted recorder starts a new segment, never overwrites
+        log_path = str(next_segment(log_path))
+    nodes = Nodes(Bus(config.robot_id, config.bus))
+
+    def setup(interrupts) -> None:
+        start_nodes(nodes.bus, config, (name,), Path(log_path) if log_path else None, resume_log,
+                    layers=layers, into=nodes)
+        interrupts.check()  # a signal that came while the node was starting
+        if ready is not None:
+            ready.set()
+        if name == "planner" and mission != "none":
+            result = nodes.planner.run(mission, _mission_config(config, layers))
+            if result_path:
+                Path(result_path).write_text(json.dumps(mission_summary(result), indent=2))
+
+    return serve_until_signal(nodes, setup, stop)
 
 
 def _spawned_main(name: str, config_dict: dict, **kwargs: Any) -> None:
