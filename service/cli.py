@@ -210,6 +210,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _tuned(fn):
+    from service.process_tuning import tune_process
+
+    tune_process()
+    return fn()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -223,7 +230,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
-        return ca.report_errors(f"visnav {args.command}", lambda: int(args.func(args) or 0), verbose=args.verbose)
+        return ca.report_errors(f"visnav {args.command}", lambda: _tuned(lambda: int(args.func(args) or 0)),
+                                verbose=args.verbose)
     finally:
         from service.bus import close_open_buses
 

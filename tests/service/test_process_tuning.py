@@ -1,0 +1,55 @@
+"""Process-wide CPU settings: the OpenCV thread count from the environment, glibc's freed-memory policy."""
+
+import subprocess
+import sys
+
+import cv2
+import pytest
+
+from service.process_tuning import (
+    DEFAULT_OPENCV_THREADS,
+    OPENCV_THREADS_ENV,
+    ProcessTuningError,
+    opencv_threads_from_env,
+    tune_process,
+)
+
+
+def test_thread_count_defaults_to_one_and_reads_the_environment():
+    assert opencv_threads_from_env({}) == DEFAULT_OPENCV_THREADS == 1
+    assert opencv_threads_from_env({OPENCV_THREADS_ENV: " 3 "}) == 3
+
+
+@pytest.mark.parametrize("raw", ["0", "-2", "two", "1.5"])
+def test_a_bad_thread_count_is_refused_in_one_line(raw):
+    with pytest.raises(ProcessTuningError) as e:
+        opencv_threads_from_env({OPENCV_THREADS_ENV: raw})
+    assert str(e.value) == f"VISNAV_OPENCV_THREADS must be an integer >= 1, got '{raw}'"
+
+
+def test_tune_process_sets_opencv_threads(monkeypatch):
+    before = cv2.getNumThreads()
+    try:
+        monkeypatch.setenv(OPENCV_THREADS_ENV, "2")
+        assert tune_process() == 2 and cv2.getNumThreads() == 2
+        monkeypatch.delenv(OPENCV_THREADS_ENV)
+        assert tune_process() == 1 and cv2.getNumThreads() == 1
+    finally:
+        cv2.setNumThreads(before)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc only")
+def test_freed_scale_space_is_kept_instead_of_faulted_in_again():
+    # a fresh process: after the settings, repeated 50 MB allocations touch no new pages
+    code = (
+        "import resource, numpy as np\n"
+        "from service.process_tuning import keep_freed_memory\n"
+        "assert keep_freed_memory()\n"
+        "np.ones(50_000_000 // 8)\n"
+        "r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt\n"
+        "for _ in range(5):\n"
+        "    np.ones(50_000_000 // 8)\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0)\n")
+    faults = int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
+    # measured: 0 with the settings, about 4800 without (glibc returns the block and faults it in again)
+    assert faults < 100
