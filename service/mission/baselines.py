@@ -55,6 +55,10 @@ class GreedyCoveragePlanner:
     """the search space holds the map's unknown cells (the state's grid must be built with them, see
     `ConfigGrid.from_room`); the images' scene distances then reach through them (`rays_through_unknown`)."""
     name: str = "ours"
+    last_gain_m2rad: float = 0.0
+    """Yes volume the latest stop chosen adds (0 before the first)."""
+    peak_gain_m2rad: float = 0.0
+    """the largest gain of a stop this planner chose (a new map gets a new planner)."""
 
     def next_stop(self, robot_xy, room, state):
         travel = room.geodesic_from(*robot_xy)
@@ -75,7 +79,13 @@ class GreedyCoveragePlanner:
             return None
         log.debug("greedy stop (%.2f, %.2f) gain %.3f m^2rad travel %.2f m of %d candidates",
                   ch.plan.x_m, ch.plan.y_m, ch.gain, ch.travel_m, ch.candidates)
+        self.last_gain_m2rad = float(ch.gain)
+        self.peak_gain_m2rad = max(self.peak_gain_m2rad, self.last_gain_m2rad)
         return ch.plan
+
+    def diminishing(self, fraction: float) -> bool:
+        """The latest stop gains less than `fraction` of the best one so far."""
+        return fraction > 0 and self.last_gain_m2rad < fraction * self.peak_gain_m2rad
 
 
 @dataclass

@@ -65,9 +65,16 @@ class MissionConfig:
     approach_m: float = 0.5
     """homing starts this far behind a known goal pose, facing it."""
     report_trajectory_nodes: int = 150
-    max_scans: int = 2
-    """extra room-estimation scans at exploration frontiers when the known space is covered (`planner` ours
-    explores only once the known space is exhausted: `docs/decisions/0013-search-unknown-space.md`)."""
+    max_scans: int = 6
+    """extra room-estimation scans at exploration frontiers (`explore`): a building of several rooms needs
+    one per room beyond the first (`docs/decisions/0037-explore-on-diminishing-gain.md`)."""
+    explore_gain_fraction: float = 0.1
+    """ours: a frontier scan comes before a stop that gains less than this fraction of the best stop's gain
+    on the current map (diminishing returns in the known space; 0 = only once it is exhausted,
+    `docs/decisions/0037-explore-on-diminishing-gain.md`)."""
+    off_map_m: float = 0.5
+    """the robot stands off the map when the nearest free cell is farther than this (homed onto a target in
+    an unscanned room): the next scan is made there (`explore`)."""
     frontier_radius_m: float = 1.5
     frontier_min_unknown_cells: int = 40
     sic_reach_m: float = 3.5

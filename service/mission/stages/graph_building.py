@@ -42,6 +42,9 @@ class GraphBuildingStage:
             if e is None:
                 continue
             i, j = room.cell_of(float(e[0][0]), float(e[0][1]))
+            if not room.inside(i, j):  # beyond every scan
+                out.append(tid)
+                continue
             win = room.unknown[max(i - r, 0):i + r + 1, max(j - r, 0):j + r + 1]
             if win.size and bool(win.any()):
                 out.append(tid)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import math
+from enum import Enum
 
 import numpy as np
 
@@ -18,9 +19,18 @@ from service.mission.drive import CountedContext, pose_estimate
 from service.mission.results import Detection
 from service.mission.room_config import RoomEstimationError
 from service.mission.room_scan import estimate_room
-from service.mission.roommap import RoomMap, dilate
+from service.mission.roommap import RoomMap, RoomMapError, dilate
 
 log = logging.getLogger(__name__)
+
+MAX_FRONTIER_TRIES = 6
+"""frontiers tried (unreachable ones and scans that gave no map) per `explore`."""
+
+
+class FrontierOutcome(Enum):
+    MAPPED = "mapped"
+    UNREACHABLE = "unreachable"
+    NONE = "none"
 
 
 class RoomScanStage:
@@ -58,26 +68,43 @@ class RoomScanStage:
         return est
 
     def explore(self) -> bool:
-        """Coverage of the known free space is exhausted: scan again (12 stereo pairs) at the best frontier.
+        """Scan again (12 stereo pairs) to grow the map; True when the map grew.
 
-        A frontier is a free cell next to unknown space (outside every scan's
-        star bound, e.g. through a doorway); the one with most unknown cells
-        within `frontier_radius_m` wins. Returns False when there is none. A
-        scan that cannot be mapped (too little evidence around it, e.g. in a
-        corner) is no map update: the next frontier is tried while scans remain.
+        Where: here, when the robot stands off the map's free space (homed onto a target in a room no
+        scan has mapped: the map has no path back); else the best frontier, a free cell next to unknown
+        space (outside every scan's star bound, e.g. through a doorway), the one with most unknown cells
+        within `frontier_radius_m`. A frontier the robot cannot reach costs no scan: the next one is tried.
+        A scan that cannot be mapped (too little evidence around it, e.g. in a corner) is no map update:
+        the next frontier is tried while scans remain. False when no frontier is left.
         """
-        while self.scans_done < self.cfg.max_scans:
+        for _ in range(MAX_FRONTIER_TRIES):
+            if self.scans_done >= self.cfg.max_scans:
+                return False
             try:
-                return self._explore_once()
+                outcome = self._explore_once()
             except RoomEstimationError as e:
                 log.info("frontier scan gave no map (%s): trying the next frontier", e)
+                continue
+            if outcome is not FrontierOutcome.UNREACHABLE:
+                return outcome is FrontierOutcome.MAPPED
         return False
 
-    def _explore_once(self) -> bool:
+    def off_map(self) -> bool:
+        """The robot stands more than `off_map_m` from the map's free space (or outside the grid)."""
         room = self.room
-        if room is None or room.unknown is None:
+        if room is None:
             return False
-        self.scans_done += 1
+        p = pose_estimate(self.ctx)
+        if room.is_free(p[0], p[1]):
+            return False
+        try:
+            fx, fy = room.nearest_free(p[0], p[1])
+        except RoomMapError:
+            return True
+        return math.hypot(fx - p[0], fy - p[1]) > self.cfg.off_map_m
+
+    def _frontier_goal(self, room: RoomMap) -> tuple[tuple[float, float], int] | None:
+        """(centre, unknown cells nearby) of the best frontier, None when none is left."""
         r = max(1, int(round(self.cfg.frontier_radius_m / room.resolution_m)))
         unk = room.unknown.astype(np.int32)
         # unknown cells within r of every cell (box sum via cumulative sums)
@@ -94,19 +121,43 @@ class RoomScanStage:
         frontier = room.free & dilate(room.unknown,
                                       int(math.ceil(self.cfg.room.robot_radius_m / room.resolution_m)) + 2)
         score = np.where(frontier & np.isfinite(reach), box, 0).astype(float)
-        for ox, oy in self.scan_origins:  # not where we already scanned
+        ii, jj = np.ogrid[:nx, :ny]
+        for ox, oy in list(self.scan_origins) + list(self.frontiers_unreachable):  # not there again
             oi, oj = room.cell_of(ox, oy)
-            ii, jj = np.ogrid[:nx, :ny]
             score[(ii - oi) ** 2 + (jj - oj) ** 2 < (1.0 / room.resolution_m) ** 2] = 0
         if score.max() < self.cfg.frontier_min_unknown_cells:
-            log.info("no exploration frontier left")
-            return False
+            return None
         i, j = np.unravel_index(int(np.argmax(score)), score.shape)
-        goal = room.centre_of(int(i), int(j))
-        self.ctx.progress("explore", x_m=round(goal[0], 2), y_m=round(goal[1], 2), scan=self.scans_done + 1)
-        log.info("exploring frontier at (%.2f, %.2f): %d unknown cells nearby", goal[0], goal[1], int(score[i, j]))
-        if not self.drive_to(goal):
-            return False
+        return room.centre_of(int(i), int(j)), int(score[i, j])
+
+    def frontier_left(self) -> bool:
+        """A scan could grow the map: the robot stands off it, or a frontier is left (`explore`)."""
+        room = self.room
+        return (room is not None and room.unknown is not None and self.scans_done < self.cfg.max_scans
+                and (self.off_map() or self._frontier_goal(room) is not None))
+
+    def _explore_once(self) -> FrontierOutcome:
+        room = self.room
+        if room is None or room.unknown is None:
+            return FrontierOutcome.NONE
+        if self.off_map():
+            p = pose_estimate(self.ctx)
+            log.info("the robot stands off the map's free space at (%.2f, %.2f): scanning here", p[0], p[1])
+            self.ctx.progress("explore", x_m=round(float(p[0]), 2), y_m=round(float(p[1]), 2),
+                              scan=self.scans_done + 2)
+        else:
+            best = self._frontier_goal(room)
+            if best is None:
+                log.info("no exploration frontier left")
+                return FrontierOutcome.NONE
+            goal, cells = best
+            log.info("exploring frontier at (%.2f, %.2f): %d unknown cells nearby", *goal, cells)
+            self.ctx.progress("explore", x_m=round(goal[0], 2), y_m=round(goal[1], 2), scan=self.scans_done + 2)
+            if not self.drive_to(goal):
+                log.info("frontier at (%.2f, %.2f) not reached: trying the next one", *goal)
+                self.frontiers_unreachable.append(goal)
+                return FrontierOutcome.UNREACHABLE
+        self.scans_done += 1
         p = pose_estimate(self.ctx)
         self.scan_origins.append((float(p[0]), float(p[1])))  # never this frontier again, mapped or not
         est = estimate_room(CountedContext(self.ctx, self.drv), self.cfg.room, previous_scans=self.scans,
@@ -118,7 +169,7 @@ class RoomScanStage:
         self.ctx.map_changed(self.room, None)
         for pr in est.pairs:
             self.reloc.add_keyframe(pr.key_a, pr.features_a, pr.image_a)
-        return True
+        return FrontierOutcome.MAPPED
 
     def room_stop(self, origin_xy, pairs, not_found: set[int], room: RoomMap):
         """The scan's 12 first images (slide 24) tried on every missing target, as a stop at the scan position.

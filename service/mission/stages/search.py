@@ -46,6 +46,12 @@ class SearchStage:
                           targets_total=len(self.target_features), images_taken=self.drv.images)
         return self.drv.images, self.drv.travel_m
 
+    def map_here_if_off_map(self) -> bool:
+        """After a homing into a room no scan has mapped, scan there, so the map has the way back."""
+        if self.scans_done >= self.cfg.max_scans or not self.off_map():
+            return False
+        return self.explore()
+
     def search(self, sic: SingleImageCover, found_before=()):
         """Stops until every target is found (or the planner and its fallback give up). `found_before`: a
         resumed mission's targets already found; its stops (restored) give the coverage so far. A
@@ -60,6 +66,21 @@ class SearchStage:
         for st in self.stops:  # none in a new mission; a resumed one replays its coverage
             apply_stop(state, cache, st)
         planner = self.planner(sic)
+
+        def regrid():
+            # a new scan grew the map: rebuild the grid, replay the coverage so far, go on
+            nonlocal room, grid, state, cache, planner, explore_declined
+            room = self.room
+            grid = ConfigGrid.from_room(room, cfg.search_unknown)
+            state = CoverageState.empty(grid)
+            cache = StencilCache(sic, room.resolution_m, max_radius_m=cfg.sic_reach_m)
+            for st in self.stops:
+                apply_stop(state, cache, st)
+            planner = self.planner(sic)
+            explore_declined = False
+            self.checkpoint(MissionStage.SEARCH, found)
+
+        explore_declined = False
         found: list[int] = [int(t) for t in found_before]
         not_found = set(self.target_features) - set(found)
         last_find = (self.drv.images, self.drv.travel_m)
@@ -76,6 +97,8 @@ class SearchStage:
                     self.turn_to(heading)  # face the target as the scan image did, then home (slide 17)
                     ok = (self.home_onto(HomingKind.TARGET, tid, self.target_features[tid], target(tid))
                           or self.home_via_ray(tid))
+                    if ok and self.map_here_if_off_map():
+                        regrid()
                     self.return_to_reference()
                     if not ok:
                         continue
@@ -102,15 +125,24 @@ class SearchStage:
                 since_ref = 0
                 continue
             if plan is None and self.scans_done < cfg.max_scans and self.explore():
-                # a new scan grew the map: rebuild the grid, replay the coverage so far, go on
-                room = self.room
-                grid = ConfigGrid.from_room(room, cfg.search_unknown)
-                state = CoverageState.empty(grid)
-                cache = StencilCache(sic, room.resolution_m, max_radius_m=cfg.sic_reach_m)
-                for st in self.stops:
-                    apply_stop(state, cache, st)
-                planner = self.planner(sic)
-                self.checkpoint(MissionStage.SEARCH, found)
+                regrid()
+                continue
+            if (plan is not None and not explore_declined and self.scans_done < cfg.max_scans
+                    and isinstance(planner, GreedyCoveragePlanner) and planner.diminishing(cfg.explore_gain_fraction)):
+                # the known space gives little more per stop: a frontier first, from where the pose is known
+                if not self.frontier_left():
+                    explore_declined = True
+                    continue
+                if since_ref > 0:
+                    self.return_to_reference()
+                    since_ref = 0
+                    continue
+                log.info("the next stop gains %.1f m^2rad, under %.2f of the best %.1f: exploring first",
+                         planner.last_gain_m2rad, cfg.explore_gain_fraction, planner.peak_gain_m2rad)
+                if self.explore():
+                    regrid()
+                    continue
+                explore_declined = True  # no frontier could be taken: the stops go on
                 continue
             if plan is None:
                 if fallback >= 2 or cfg.planner is not Planner.OURS:
@@ -156,6 +188,8 @@ class SearchStage:
                             or self.home_via_ray(tid)):
                         continue  # seen but not reached: keep searching for it
                 last_find = self._declare_found(tid, found, not_found)
+                if self.map_here_if_off_map():
+                    regrid()
             # back to the reference after a find, or after a long excursion (drift, slide 30), whatever the planner
             if not_found and ((cfg.home_on_targets and hit) or since_ref >= cfg.max_stops_per_excursion):
                 self.return_to_reference()
