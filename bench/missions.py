@@ -314,6 +314,17 @@ def matrix(args: argparse.Namespace) -> list[RunSpec]:
     return [RunSpec(w, s, c, args.nav_trials) for w in worlds for s in seeds for c in cameras]
 
 
+def expected_cost(spec: RunSpec) -> float:
+    """A run's expected length, for the order of the runs only: floor area times targets."""
+    import numpy as np
+
+    from service.sim.world_geometry import signed_area
+
+    w = load_world(shipped_world_path(spec.world))
+    area_m2 = sum(abs(signed_area(np.asarray(r.points, float))) for r in w.rooms)
+    return area_m2 * len(w.targets) * (1.3 if spec.camera == "realistic" else 1.0)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", required=True, metavar="OUT", help="per-run results and the summary keys")
@@ -344,8 +355,11 @@ def main(argv=None) -> int:
             print(format_row(row(r)), flush=True)
         return r
 
+    # the longest runs first (largest floor area, most targets), so no long run starts last and runs alone
+    order = sorted(range(len(specs)), key=lambda k: -expected_cost(specs[k]))
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        results = list(pool.map(job, specs))
+        done = dict(zip(order, pool.map(job, [specs[k] for k in order])))
+    results = [done[k] for k in range(len(specs))]
     s = summarize(results)
     print(summary_table(s))
     out = {"bench": "missions", "wall_s": round(time.perf_counter() - t0, 1), "jobs": args.jobs,
