@@ -42,3 +42,85 @@ def test_a_target_without_an_estimate_or_a_map_without_unknown_space_asks_for_no
     m.room = RoomMap(m.room.walls, m.room.obstacle_points, m.room.free, m.room.occupied, 0.0, 0.0, RES_M,
                      m.room.points, unknown=None)
     assert _Mission.unmapped_targets(m, [2]) == []
+
+
+def test_a_target_beyond_the_grid_is_unmapped():
+    # homed onto through a doorway into a room no scan reached: its cell lies outside the grid
+    m = _mission({6: (5.5, 1.0, 0.0), 7: (-0.5, 1.0, 0.0)})
+    assert _Mission.unmapped_targets(m, [6, 7]) == [6, 7]
+
+
+def _robot_at(m, xy):
+    m.ctx.pose_key = "x"
+    m.ctx.estimate = lambda key: (np.array([xy[0], xy[1], 0.0]), np.eye(3) * 1e-4)
+    return m
+
+
+def test_the_robot_is_off_the_map_only_beyond_off_map_m_of_the_free_space():
+    m = _mission({})
+    assert not _Mission.off_map(_robot_at(m, (1.0, 1.0)))   # on a free cell
+    assert not _Mission.off_map(_robot_at(m, (2.3, 1.0)))   # 0.35 m past the last free cell centre
+    assert _Mission.off_map(_robot_at(m, (2.8, 1.0)))       # 0.85 m past it, in the unknown room
+    assert _Mission.off_map(_robot_at(m, (6.0, 1.0)))       # beyond the grid
+
+
+class _Explorer(SimpleNamespace):
+    """A mission's explore with a fake drive and scan: records where it drove and what it scanned."""
+
+    explore = _Mission.explore
+    _explore_once = _Mission._explore_once
+    _frontier_goal = _Mission._frontier_goal
+    off_map = _Mission.off_map
+    frontier_left = _Mission.frontier_left
+
+
+def _explorer(reachable, xy=(1.0, 1.0)):
+    m = _Explorer(room=_room(), cfg=MissionConfig(), ctx=SimpleNamespace(pose_key="x", progress=lambda *a, **k: None),
+                  scans_done=0, scan_origins=[(0.5, 1.0)], frontiers_unreachable=[], drives=[], drv=None,
+                  scans=[])
+    _robot_at(m, xy)
+
+    def drive_to(goal):
+        m.drives.append(goal)
+        return reachable(goal)
+
+    m.drive_to = drive_to
+    return m
+
+
+def test_an_unreachable_frontier_costs_no_scan_and_the_next_one_is_tried(monkeypatch):
+    import service.mission.stages.scanning as scanning
+
+    scanned = []
+
+    def fake_estimate_room(ctx, cfg, previous_scans=(), relpose_config=None):
+        scanned.append(True)
+        raise scanning.RoomEstimationError("no evidence here")
+
+    monkeypatch.setattr(scanning, "estimate_room", fake_estimate_room)
+    m = _explorer(reachable=lambda goal: False)
+    assert m.frontier_left()
+    assert not m.explore()
+    # every frontier tried was unreachable: each one once, none scanned, no scan used up
+    assert m.scans_done == 0 and not scanned
+    assert len(m.drives) == scanning.MAX_FRONTIER_TRIES or not m.frontier_left()
+    assert len(set(m.drives)) == len(m.drives)
+    assert m.frontiers_unreachable == m.drives
+
+
+def test_a_robot_off_the_map_scans_where_it_stands(monkeypatch):
+    import service.mission.stages.scanning as scanning
+
+    m = _explorer(reachable=lambda goal: True, xy=(3.0, 1.0))
+
+    def fake_estimate_room(ctx, cfg, previous_scans=(), relpose_config=None):
+        m.drives.append("scan")
+        raise scanning.RoomEstimationError("no evidence here")
+
+    monkeypatch.setattr(scanning, "estimate_room", fake_estimate_room)
+    assert not m.explore()
+    # the first scan is made where the robot stands, without a drive, and only once: the next tries are
+    # frontiers, each driven to before its scan
+    assert m.drives[0] == "scan" and m.scan_origins[1] == (3.0, 1.0)
+    assert all(isinstance(d, tuple) for d in m.drives[1::2]) and all(d == "scan" for d in m.drives[2::2])
+    assert m.scans_done == m.drives.count("scan")

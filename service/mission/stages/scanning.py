@@ -140,8 +140,8 @@ class RoomScanStage:
         room = self.room
         if room is None or room.unknown is None:
             return FrontierOutcome.NONE
-        if self.off_map():
-            p = pose_estimate(self.ctx)
+        p = pose_estimate(self.ctx)
+        if self.off_map() and not any(math.hypot(p[0] - ox, p[1] - oy) < 1.0 for ox, oy in self.scan_origins):
             log.info("the robot stands off the map's free space at (%.2f, %.2f): scanning here", p[0], p[1])
             self.ctx.progress("explore", x_m=round(float(p[0]), 2), y_m=round(float(p[1]), 2),
                               scan=self.scans_done + 2)
