@@ -14,7 +14,8 @@ Commands (all accept `--config FILE`, `--robot ID` and the bus options
   replay LOG  republish a log on the bus (`--foxglove`: also on a live Foxglove server)
   report LOG  report.md and plots rebuilt from a run log (also a truncated one)
   layout      print the shipped Foxglove layout
-  reoptimize LOG  batch-solve the logged measurements; refined graph next to the online one
+  reoptimize LOG [SESSION_LOG ...]  batch-solve the logged measurements (a mission's and its later sessions'
+              on the stored map: one graph); refined graph next to the online one
   calibrate-sic, calibrate-camera  calibration hooks (mission helper / camera tilt)
   config      print visnav.toml: every default (--defaults) or a file's effective settings
   secure init [--dir D]  credentials (CA, per-role certificates and passwords) and Zenoh configs with an ACL;
@@ -177,7 +178,8 @@ def build_parser() -> argparse.ArgumentParser:
     rr.set_defaults(func=cmd_report)
 
     ro = sub.add_parser("reoptimize", help="batch re-optimise a run log; refined graph next to the online one")
-    ro.add_argument("log")
+    ro.add_argument("log", nargs="+", help="a run log; after a mission's log, the logs of later sessions on its "
+                    "map (`visnav serve --map`) give one joint graph")
     ro.add_argument("--json", metavar="OUT")
     ro.set_defaults(func=cmd_reoptimize)
 

@@ -352,14 +352,15 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_reoptimize(args: argparse.Namespace) -> int:
-    from service.nodes.offline import reoptimize_log, side_by_side
+    from service.nodes.offline import reoptimize_logs, side_by_side
 
-    r = reoptimize_log(args.log)
+    r = reoptimize_logs(args.log)
     for bad in r.bad_chunks:
         print(f"visnav reoptimize: skipped {bad}", file=sys.stderr)
     online = r.online or r.isam2
     title = "online (logged)" if r.online is not None else "online (iSAM2 replay; no graph in the log)"
-    print(f"{r.n_measurements} measurements{' (log truncated)' if r.truncated else ''}")
+    logs = f" from {len(args.log)} logs" if len(args.log) > 1 else ""
+    print(f"{r.n_measurements} measurements{logs}{' (log truncated)' if r.truncated else ''}")
     print(side_by_side(online.table(), r.batch.table(), (title, "batch LM")))
     print(f"largest target shift: {r.max_target_shift_sigma():.2f} sigma")
     if args.json:

@@ -7,6 +7,9 @@ Levenberg-Marquardt (`factors.batch.BatchSolution`); the refined target graph
 the iSAM2 replay of the same measurements when the log was cut before one).
 Works on truncated logs (the complete chunks are kept) and on damaged ones: a
 chunk whose CRC does not match its data is skipped and named in `bad_chunks`.
+`reoptimize_logs([mission, session, ...])` does the same over a mission's log
+and the logs of later sessions on its stored map, as one graph
+(`session_measurements`).
 
 `replay_log(path, bus)`: republishes every logged payload on its key at the
 logged pace (scaled by `speed`), so nodes can be run against a recorded run.
@@ -18,12 +21,13 @@ import logging
 import math
 import struct
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from factors.measurements import REFERENCE, NodeKey, NodeKind, PosePrior
 from service.log_segments import read_run_checked, read_run_contents
 from service.mcap_log import LogContents, LogRecord
 from visnav.errors import VisnavError
@@ -130,29 +134,94 @@ def read_log_checked(path: str | Path) -> tuple[LogContents, list[str]]:
     return LogContents(recs, truncated=truncated, reason=reason), bad
 
 
+SESSION_KEY_STRIDE = 1_000_000
+"""The k-th later session's robot poses and keyframes (k >= 1) become index + k * stride in the joint graph:
+every session numbers its own from X(0) and r1."""
+
+
+def _is_map_prior(m) -> bool:
+    """A prior a session on a stored map starts with: a target at its stored pose, or the reference anchor."""
+    return isinstance(m, PosePrior) and (m.key.kind is NodeKind.TARGET or m.key == REFERENCE)
+
+
+def session_measurements(ms: list, session: int) -> list:
+    """A later session's applied measurements for the joint graph with the logs before it.
+
+    The stored map's target priors and the reference anchor are dropped: they summarise the earlier logs,
+    which are in the joint graph themselves (kept, they would count that information twice). The robot
+    poses and keyframe nodes are renamed apart (`SESSION_KEY_STRIDE`); targets and r0 are shared. The
+    keyframes keep their stored priors: they hold the nodes the session relocalised on.
+    """
+    def key(k: NodeKey) -> NodeKey:
+        if k.kind is NodeKind.ROBOT or (k.kind is NodeKind.REFERENCE and k.index >= 1):
+            return NodeKey(k.kind, k.index + session * SESSION_KEY_STRIDE)
+        return k
+
+    out = []
+    for m in ms:
+        if _is_map_prior(m):
+            continue
+        out.append(replace(m, **{f.name: key(getattr(m, f.name)) for f in fields(m)
+                                 if isinstance(getattr(m, f.name), NodeKey)}))
+    return out
+
+
+def _graph_pairs(graph) -> tuple[set, set]:
+    if graph is None:
+        return set(), set()
+    return ({(min(e.from_id, e.to_id), max(e.from_id, e.to_id)) for e in graph.edges if e.ok},
+            {(min(e.from_id, e.to_id), max(e.from_id, e.to_id)) for e in graph.edges if not e.ok})
+
+
 def reoptimize_log(path: str | Path) -> ReoptimizeResult:
+    """One run's log (all its segments) re-solved in batch."""
+    return reoptimize_logs([path])
+
+
+def reoptimize_logs(paths: list[str | Path]) -> ReoptimizeResult:
+    """One joint graph from a mission's log and the logs of later sessions on its map (`visnav serve
+    --map`), in the order given: the first log as it is, each later one through `session_measurements`.
+    `online` is the last log's graph (the map as the latest session left it). A later log that did not
+    serve a stored map (no target priors) is refused: its reference would be another start pose."""
     from factors.batch import BatchSolution
     from factors.estimator import Estimator
 
-    contents, bad_chunks = read_run_checked(path, read_log_checked)
-    ms = applied_measurements(contents)
-    if not ms:
-        raise LogError(f"log {path} has no applied measurements (topic visnav/<robot>/estimator/applied)")
-    online = _last_graph(contents)
-    if online is not None:
-        connected = {(min(e.from_id, e.to_id), max(e.from_id, e.to_id)) for e in online.edges if e.ok}
-        failed = {(min(e.from_id, e.to_id), max(e.from_id, e.to_id)) for e in online.edges if not e.ok}
-        pairs: tuple[Any, Any] = (connected, failed)
-    else:
-        connected, failed = set(), set()
-        pairs = (None, set())
+    if not paths:
+        raise LogError("no log given")
+    ms: list = []
+    online = None
+    connected: set = set()
+    failed: set = set()
+    bad_chunks: list[str] = []
+    truncated = False
+    for i, path in enumerate(paths):
+        contents, bad = read_run_checked(path, read_log_checked)
+        bad_chunks += [f"{path}: {b}" for b in bad] if len(paths) > 1 else bad
+        truncated = truncated or contents.truncated
+        own = applied_measurements(contents)
+        if not own:
+            raise LogError(f"log {path} has no applied measurements (topic visnav/<robot>/estimator/applied)")
+        if i > 0:
+            if not any(isinstance(m, PosePrior) and m.key.kind is NodeKind.TARGET for m in own):
+                raise LogError(f"log {path} is not a session on a stored map (no target priors): give the "
+                               f"mission's log first, then the logs of `visnav serve --map`")
+            own = session_measurements(own, i)
+        ms += own
+        g = _last_graph(contents)
+        if g is not None:
+            online = g
+            c, f = _graph_pairs(g)
+            connected |= c
+            failed |= f
+    failed -= connected  # an edge re-measured in a later session holds
+    pairs: tuple[Any, Any] = (connected, failed) if online is not None else (None, set())
     est = Estimator()
     for m in ms:
         est.add(m)
     isam2 = est.target_graph(*pairs)
     sol, _ = BatchSolution.from_measurements(ms)
     batch = sol.target_graph(*pairs)
-    return ReoptimizeResult(online, isam2, batch, len(ms), contents.truncated, tuple(sorted(connected)),
+    return ReoptimizeResult(online, isam2, batch, len(ms), truncated, tuple(sorted(connected)),
                             tuple(sorted(failed)), bad_chunks=tuple(bad_chunks))
 
 
