@@ -50,9 +50,10 @@ def test_a_target_beyond_the_grid_is_unmapped():
     assert _Mission.unmapped_targets(m, [6, 7]) == [6, 7]
 
 
-def _robot_at(m, xy):
+def _robot_at(m, xy, sigma_m=0.01):
     m.ctx.pose_key = "x"
-    m.ctx.estimate = lambda key: (np.array([xy[0], xy[1], 0.0]), np.eye(3) * 1e-4)
+    m.ctx.estimate = lambda key: (np.array([xy[0], xy[1], 0.0]), np.diag([sigma_m ** 2, sigma_m ** 2, 1e-6]))
+    m.lost = lambda: _Mission.lost(m)
     return m
 
 
@@ -62,12 +63,15 @@ def test_the_robot_is_off_the_map_only_beyond_off_map_m_of_the_free_space():
     assert not _Mission.off_map(_robot_at(m, (2.3, 1.0)))   # 0.35 m past the last free cell centre
     assert _Mission.off_map(_robot_at(m, (2.8, 1.0)))       # 0.85 m past it, in the unknown room
     assert _Mission.off_map(_robot_at(m, (6.0, 1.0)))       # beyond the grid
+    # a lost robot's estimate says nothing about where it stands
+    assert not _Mission.off_map(_robot_at(m, (2.8, 1.0), sigma_m=2 * MissionConfig().lost_sigma_m))
 
 
 class _Explorer(SimpleNamespace):
     """A mission's explore with a fake drive and scan: records where it drove and what it scanned."""
 
     explore = _Mission.explore
+    lost = _Mission.lost
     _explore_once = _Mission._explore_once
     _frontier_goal = _Mission._frontier_goal
     off_map = _Mission.off_map

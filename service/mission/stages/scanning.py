@@ -90,9 +90,11 @@ class RoomScanStage:
         return False
 
     def off_map(self) -> bool:
-        """The robot stands more than `off_map_m` from the map's free space (or outside the grid)."""
+        """The robot stands more than `off_map_m` from the map's free space (or outside the grid), and its
+        pose is known (not `lost`): a lost robot's estimate can lie anywhere, and a scan placed there would
+        put its walls where no wall is."""
         room = self.room
-        if room is None:
+        if room is None or self.lost():
             return False
         p = pose_estimate(self.ctx)
         if room.is_free(p[0], p[1]):
