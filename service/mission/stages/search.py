@@ -69,7 +69,7 @@ class SearchStage:
 
         def regrid():
             # a new scan grew the map: rebuild the grid, replay the coverage so far, go on
-            nonlocal room, grid, state, cache, planner, explore_declined
+            nonlocal room, grid, state, cache, planner, explore_declined, explore_now
             room = self.room
             grid = ConfigGrid.from_room(room, cfg.search_unknown)
             state = CoverageState.empty(grid)
@@ -77,10 +77,13 @@ class SearchStage:
             for st in self.stops:
                 apply_stop(state, cache, st)
             planner = self.planner(sic)
-            explore_declined = False
+            explore_declined = explore_now = False
+            unreached.clear()
             self.checkpoint(MissionStage.SEARCH, found)
 
-        explore_declined = False
+        explore_declined = False  # no frontier could be taken: stops until the map grows
+        explore_now = False  # a homing onto a target seen failed: a frontier scan before the next stop
+        unreached: set[int] = set()  # targets whose homing failed since the map last grew
         found: list[int] = [int(t) for t in found_before]
         not_found = set(self.target_features) - set(found)
         last_find = (self.drv.images, self.drv.travel_m)
@@ -128,8 +131,10 @@ class SearchStage:
                 regrid()
                 continue
             if (plan is not None and not explore_declined and self.scans_done < cfg.max_scans
-                    and isinstance(planner, GreedyCoveragePlanner) and planner.diminishing(cfg.explore_gain_fraction)):
-                # the known space gives little more per stop: a frontier first, from where the pose is known
+                    and isinstance(planner, GreedyCoveragePlanner)
+                    and (explore_now or planner.diminishing(cfg.explore_gain_fraction))):
+                # the known space gives little more per stop, or a target seen could not be reached: a
+                # frontier first, from where the pose is known
                 if not self.frontier_left():
                     explore_declined = True
                     continue
@@ -137,8 +142,11 @@ class SearchStage:
                     self.return_to_reference()
                     since_ref = 0
                     continue
-                log.info("the next stop gains %.1f m^2rad, under %.2f of the best %.1f: exploring first",
-                         planner.last_gain_m2rad, cfg.explore_gain_fraction, planner.peak_gain_m2rad)
+                if explore_now:
+                    log.info("targets %s seen but not reached: exploring first", sorted(unreached))
+                else:
+                    log.info("the next stop gains %.1f m^2rad, under %.2f of the best %.1f: exploring first",
+                             planner.last_gain_m2rad, cfg.explore_gain_fraction, planner.peak_gain_m2rad)
                 if self.explore():
                     regrid()
                     continue
@@ -173,7 +181,10 @@ class SearchStage:
             plan = replace(plan, x_m=float(p[0]), y_m=float(p[1]))
             self.stops.append(plan)
             since_ref += 1
-            hit, taken = self.run_stop(plan, not_found, len(self.stops) - 1)
+            # a target whose homing failed since the map last grew is looked for again after the next scan
+            # (seen through a doorway into unmapped space, the homing's straight steps meet the wall)
+            looking = not_found - unreached if unreached and self.frontier_left() else not_found
+            hit, taken = self.run_stop(plan, looking, len(self.stops) - 1)
             # only the images actually taken cover anything (a find interrupts the stop)
             done = replace(plan, headings_rad=plan.headings_rad[:taken], dists_m=plan.dists_m[:taken])
             self.stops[-1] = done
@@ -186,7 +197,10 @@ class SearchStage:
                 if cfg.home_on_targets:
                     if not (self.home_onto(HomingKind.TARGET, tid, self.target_features[tid], target(tid))
                             or self.home_via_ray(tid)):
-                        continue  # seen but not reached: keep searching for it
+                        # seen but not reached: keep searching for it, through a frontier scan first
+                        unreached.add(tid)
+                        explore_now = cfg.home_on_targets and cfg.planner is Planner.OURS
+                        continue
                 last_find = self._declare_found(tid, found, not_found)
                 if self.map_here_if_off_map():
                     regrid()
