@@ -13,12 +13,14 @@ pose, `goto` a random graph target; success is the simulator's truth within the 
 (`NAV_POS_TOL_M`, `NAV_YAW_TOL_DEG`) of the target's true pose. `relocalise_s`: from the goto call to
 the planner's `nav-path` progress (sent once the rotate-and-match homed onto a target or keyframe).
 
-Stale edges (`stale_edges`, a minimal detection in the bench; nothing is re-measured or written back): a
-goto whose homing onto a target of its path failed marks the path's edge into that target; a goto that
-reached its goal with a final estimate more than `STALE_SIGMAS` from the goal's stored pose (Mahalanobis,
-the stored covariance plus the homing's own spread `HOMING_SIGMA_M`, `HOMING_SIGMA_DEG`: a third of the
-report's success tolerances) marks the path's last edge. Each is logged; `edges_stale_detected` counts
-the distinct edges per session, summed over sessions.
+Stale edges are the service's (`service.map_refresh`, as `visnav serve --map` runs it after each goto):
+a goto whose homing onto a target of its path failed marks the path's edge into that target; a goto that
+reached its goal more than `STALE_SIGMAS` off the goal's stored pose marks the path's last edge. The
+service re-measures each (driven forth and back, the target's node, the edge and a fresh keyframe from
+this session's measurements) and writes the map back, so the next session loads the refreshed map. After
+each trial's truth is taken the bench hands the goto's result to the service's `MapRefresher`:
+`edges_stale_detected` counts the distinct stale edges per session, `edges_remeasured` the edges the
+service re-measured (`MapRefresher.edges_remeasured`), both summed over sessions.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from service.map_refresh import HOMING_SIGMA_DEG, HOMING_SIGMA_M, STALE_SIGMAS, StaleEdge, stale_edges
+
 CHANGE_KINDS = ("lighting", "retexture", "move_obstacle")
 """The order change kinds are added in: session 2 has the first, session 3 the first two, session 4 all."""
 SESSIONS = 4
@@ -39,13 +43,6 @@ NAV_RATE_TARGET = 0.95
 MAP_LOAD_TARGET_S = 2.0
 
 log = logging.getLogger(__name__)
-
-STALE_SIGMAS = 3.0
-HOMING_SIGMA_M = 0.10 / 3
-"""the homing's own spread: a third of the report's position tolerance `NAV_POS_TOL_M` (0.10 m)."""
-HOMING_SIGMA_DEG = 3.0 / 3
-"""... and of its heading tolerance `NAV_YAW_TOL_DEG` (3 deg)."""
-_HOMING_FAILED_RE = re.compile(r"^homing onto target (\d+) failed")
 
 _KIND_RE = re.compile(r'^\s*kind\s*=\s*"([a-z_]+)"', re.M)
 
@@ -130,41 +127,6 @@ def write_session_worlds(world_name: str, out_dir: Path, sessions: int = SESSION
     return paths
 
 
-@dataclass(frozen=True)
-class StaleEdge:
-    """An edge of the stored graph a goto found no longer holding, and why."""
-
-    from_id: int
-    to_id: int
-    why: str
-
-
-def stale_edges(graph, path: tuple[int, ...], success: bool, reason: str,
-                final_xyt: tuple[float, float, float] | None) -> list[StaleEdge]:
-    """The stored edges one goto's outcome marks stale (see the module docstring); [] when none."""
-    import numpy as np
-
-    from visnav.se2 import wrap_angle
-
-    m = _HOMING_FAILED_RE.match(reason or "")
-    if not success:
-        if m and int(m.group(1)) in path:
-            i = path.index(int(m.group(1)))
-            if i > 0:
-                return [StaleEdge(path[i - 1], path[i], "homing failed")]
-        return []
-    if len(path) < 2 or final_xyt is None:
-        return []
-    n = graph.node(path[-1])
-    d = np.asarray(final_xyt, float) - (n.x_m, n.y_m, n.theta_rad)
-    d[2] = wrap_angle(d[2])
-    cov = n.covariance_matrix + np.diag([HOMING_SIGMA_M ** 2, HOMING_SIGMA_M ** 2, math.radians(HOMING_SIGMA_DEG) ** 2])
-    sigmas = float(math.sqrt(d @ np.linalg.solve(cov, d)))
-    if sigmas > STALE_SIGMAS:
-        return [StaleEdge(path[-2], path[-1], f"ends {sigmas:.1f} sigma off the stored target")]
-    return []
-
-
 @dataclass
 class Trial:
     target_id: int
@@ -178,6 +140,7 @@ class Trial:
     path: tuple[int, ...] = ()
     final_xyt: tuple[float, float, float] | None = None  # the estimate goto ended on (reference frame)
     stale: list[StaleEdge] = field(default_factory=list)
+    remeasured: list[str] = field(default_factory=list)  # per stale edge: the service's outcome
 
 
 @dataclass
@@ -187,6 +150,7 @@ class SessionResult:
     world_file: str
     map_load_s: float
     changes_applied: int = 0  # the simulator's world changes applied before the trials
+    edges_remeasured: int = 0  # the service's count (`MapRefresher.edges_remeasured`)
     trials: list[Trial] = field(default_factory=list)
     error: str = ""
 
@@ -206,9 +170,10 @@ def run_session(session: int, map_path: Path, world_file: Path, n_trials: int, s
 
     from service.bus import Bus
     from service.config import ServiceConfig
+    from service.map_refresh import MapRefresher
     from service.map_store import load_map
     from service.mission.report import NAV_POS_TOL_M, NAV_YAW_TOL_DEG
-    from service.nodes.runner import NODE_NAMES, Nodes, _free_pose, start_nodes
+    from service.nodes.runner import NODE_NAMES, Nodes, _free_pose, _mission_config, start_nodes
     from visnav.se2 import wrap_angle
 
     t0 = time.perf_counter()
@@ -223,6 +188,7 @@ def run_session(session: int, map_path: Path, world_file: Path, n_trials: int, s
     try:
         start_nodes(nodes.bus, cfg, NODE_NAMES, run_dir / "run.mcap", into=nodes, stored_map=stored,
                     on_progress=lambda phase, info: events.append((time.perf_counter(), phase)))
+        refresher = MapRefresher(nodes, stored, _mission_config(cfg), run_dir / "run.mcap")
         nodes.robot.apply_changes()
         out.changes_applied = len(nodes.robot.world_initial.changes) if nodes.robot.changes_applied else 0
         truth = {int(t.target_id): (t.x, t.y, t.theta) for t in nodes.robot.world.targets}
@@ -240,16 +206,18 @@ def run_session(session: int, map_path: Path, world_file: Path, n_trials: int, s
             e = math.hypot(got[0] - want[0], got[1] - want[1])
             y = abs(math.degrees(wrap_angle(got[2] - want[2])))
             final = (res.x_m, res.y_m, res.theta_rad) if res.path else None
-            stale = stale_edges(stored.graph, tuple(res.path), bool(res.success), res.reason, final)
-            for st in stale:
-                log.warning("session %d: edge %d-%d no longer holds (%s)", session, st.from_id, st.to_id, st.why)
+            done = refresher.after_goto(res)  # the service: stale edges re-measured, the map written back
+            out.edges_remeasured = refresher.edges_remeasured
+            stale = [r.stale for r in done]
             out.trials.append(Trial(tid, bool(e <= NAV_POS_TOL_M and y <= NAV_YAW_TOL_DEG), bool(res.success),
                                     res.reason, round(e, 3), round(y, 2), round(goto_s, 1),
-                                    round(reloc, 1) if reloc is not None else None, tuple(res.path), final, stale))
+                                    round(reloc, 1) if reloc is not None else None, tuple(res.path), final, stale,
+                                    [f"{r.outcome.value}: {r.reason}" for r in done]))
             print(f"session {session} ({'+'.join(out.kinds) or 'no change'}) trial {i}: goto {tid} "
                   f"{'ok' if out.trials[-1].success else 'FAILED'} ({res.reason}; {e:.3f} m, {y:.1f} deg; "
                   f"relocalised {out.trials[-1].relocalise_s} s, goto {goto_s:.0f} s)"
-                  + "".join(f"; edge {x.from_id}-{x.to_id} stale: {x.why}" for x in stale), flush=True)
+                  + "".join(f"; edge {r.stale.from_id}-{r.stale.to_id} stale: {r.stale.why}, {r.outcome.value}"
+                            for r in done), flush=True)
     except Exception as e:  # boundary: a session that broke counts its missing trials as failed
         out.error = f"{type(e).__name__}: {e}"[:500]
     finally:
@@ -274,7 +242,7 @@ def summarize_sessions(sessions: list[SessionResult], n_trials: int) -> dict:
     trials = [t for s in sessions for t in s.trials]
     out["relocalise_s_median"] = _median(t.relocalise_s for t in trials)
     out["goto_s_median"] = _median(t.goto_s for t in trials)
-    out["edges_remeasured"] = 0  # re-measuring stale edges in later sessions is not built
+    out["edges_remeasured"] = sum(s.edges_remeasured for s in sessions)
     out["edges_stale_detected"] = sum(len(s.stale_edges) for s in sessions)
     out["map_load_s"] = _median(s.map_load_s for s in sessions if math.isfinite(s.map_load_s))
     return out

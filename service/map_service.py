@@ -6,8 +6,9 @@ Serving: the estimator holds the map's nodes by priors (`map_priors`): each targ
 and covariance, each keyframe at its stored pose under a key of its own, `r<k>` with k >= 1 (r0 is the
 reference, anchored at the origin as in every session; the session's robot poses X(k) start again at
 X(0), so the mission's X keys cannot be reused). The `graph` queryable answers the stored graph as it
-is, so the path of least uncertainty is the mission's. Serving writes nothing into the map, except after
-placing new targets (`visnav add-target`, `service.map_targets`): the grown map is written atomically.
+is, so the path of least uncertainty is the mission's. Serving writes into the map only after placing
+new targets (`visnav add-target`, `service.map_targets`) and after re-measuring an edge a goto found no
+longer holding (`service.map_refresh`): the grown or refreshed map is written atomically.
 `goto` from an unknown pose is the thesis' rotate-and-match (`navigate_to`): a full turn of 12 images
 matched against the targets and the keyframes (`map_landmarks`), homing onto the best, then the path.
 Every measurement of the session goes to its own log in the serve run directory.
@@ -81,7 +82,8 @@ def serve_map(config: ServiceConfig, stored: StoredMap, run_dir: Path, live: Any
               stop: Any = None) -> int:
     """`visnav serve --map`: recorder, estimator (holding the map), simulator driver and planner in this
     process; places new targets if the map has any, then answers `graph` and `goto` until SIGINT/SIGTERM
-    (or `stop` is set) and returns 0. A signal while starting or placing raises
+    (or `stop` is set) and returns 0; after each goto, the edges it found stale are re-measured and the map
+    written back (`service.map_refresh`). A signal while starting or placing raises
     `service.signals.MissionInterrupted` (the nodes closed, the log finished, the map as it was)."""
     from service.bus import Bus
     from service.nodes.runner import (
@@ -107,10 +109,13 @@ def serve_map(config: ServiceConfig, stored: StoredMap, run_dir: Path, live: Any
             publish_room_map(nodes, stored.room, None, live)
         print(f"serving map {stored.path} ({len(stored.graph.nodes)} targets, {len(stored.keyframes)} "
               f"keyframes) on robot {config.robot_id}; log: {run_dir / 'run.mcap'}", file=sys.stderr, flush=True)
+        from service.map_refresh import MapRefresher
         from service.map_targets import unplaced_targets
 
-        if unplaced_targets(stored):
-            place_and_store(nodes, stored, _mission_config(config, layers))
+        mission_config = _mission_config(config, layers)
+        served = place_and_store(nodes, stored, mission_config) if unplaced_targets(stored) else stored
+        refresher = MapRefresher(nodes, served, mission_config, run_dir / "run.mcap")
+        nodes.planner.after_goto = refresher.after_goto  # stale edges re-measured, the map written back
 
     return serve_until_signal(nodes, setup, stop)
 

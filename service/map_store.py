@@ -9,6 +9,10 @@ A map is a directory (`<run dir>/map/` after `visnav run`):
     tilt.json          the tilt calibration (`service.calibration_store` format), when the camera was levelled
     targets/<id>.png   the target images the mission was given
     keyframes/<key>.png  the reference image and the relocaliser's keyframes, with their poses in the manifest
+                       (`r<n>`, n >= 1: a fresh view a later session added, `service.map_refresh`)
+
+The manifest's `updates` (optional, oldest first) says what each later session changed: when, its log,
+the edges it re-measured or found failed, the keyframes it added (`MapUpdate`).
 
 Images, not features, are stored, so a newer front end recomputes the features. Poses are in the
 reference frame of the mission (DESIGN: metres, radians). `save_map` writes into a temporary sibling
@@ -84,6 +88,22 @@ class MapSource:
     created_utc: str = ""
 
 
+@dataclass(frozen=True)
+class MapUpdate:
+    """What one later session changed in the map (`service.map_refresh`): when, the log holding its
+    measurements, the edges re-measured ("a-b") and found failed, the keyframes added."""
+
+    utc: str = ""
+    log: str = ""
+    edges_remeasured: tuple[str, ...] = ()
+    edges_failed: tuple[str, ...] = ()
+    keyframes_added: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict:
+        return {"utc": self.utc, "log": self.log, "edges_remeasured": list(self.edges_remeasured),
+                "edges_failed": list(self.edges_failed), "keyframes_added": list(self.keyframes_added)}
+
+
 @dataclass(frozen=True, eq=False)
 class StoredMap:
     """Everything `visnav serve --map` needs to navigate without exploring (no `==`: it holds images and
@@ -98,6 +118,8 @@ class StoredMap:
     source: MapSource = MapSource()
     path: Path | None = field(default=None, compare=False)
     format_version: int = MAP_FORMAT_VERSION
+    updates: tuple[MapUpdate, ...] = ()
+    """what later sessions changed, oldest first."""
 
 
 # ------------------------------------------------------------------ building
@@ -170,6 +192,8 @@ def save_map(path: str | Path, stored: StoredMap) -> Path:
                     "room": ROOM_FILE if stored.room is not None else None,
                     "tilt": TILT_FILE if stored.tilt is not None else None,
                     "targets": targets, "keyframes": keyframes}
+        if stored.updates:
+            manifest["updates"] = [u.to_dict() for u in stored.updates]
         _write_json(tmp / MANIFEST, manifest)  # last: a directory with a manifest is complete
         _swap_into_place(tmp, dest)
     except BaseException:
@@ -256,8 +280,9 @@ def load_map(path: str | Path) -> StoredMap:
     source = MapSource(world=str(src.get("world", "")), seed=int(src.get("seed", 0) or 0),
                        camera_profile=str(src.get("camera_profile", "")), robot_id=str(src.get("robot_id", "")),
                        created_utc=str(src.get("created_utc", "")))
+    updates = tuple(_load_update(root, rec) for rec in _records(root, man, "updates"))
     return StoredMap(graph=graph, target_images=targets, keyframes=keyframes, room=room, camera=camera, tilt=tilt,
-                     source=source, path=root, format_version=int(version))
+                     source=source, path=root, format_version=int(version), updates=updates)
 
 
 def _read_json(root: Path, name: str) -> Any:
@@ -318,6 +343,14 @@ def _load_keyframe(root: Path, rec: dict) -> StoredKeyframe:
     return StoredKeyframe(key, pose, _cov(cov), _load_image(root, rec.get("image")))
 
 
+def _load_update(root: Path, rec: dict) -> MapUpdate:
+    lists = ("edges_remeasured", "edges_failed", "keyframes_added")
+    if not all(isinstance(rec.get(n, []), list) for n in lists):
+        raise MapError(f"map {root}: {MANIFEST}: bad update record {_short(rec)}")
+    return MapUpdate(str(rec.get("utc", "")), str(rec.get("log", "")),
+                     *(tuple(str(v) for v in rec.get(n, [])) for n in lists))
+
+
 def _load_camera(root: Path, name: str) -> PinholeCamera:
     from frontend.camera import CameraModelError
 
@@ -370,5 +403,5 @@ def _now() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
 
 
-__all__ = ["MAP_FORMAT_VERSION", "MapError", "MapSource", "StoredKeyframe", "StoredMap", "load_map",
+__all__ = ["MAP_FORMAT_VERSION", "MapError", "MapSource", "MapUpdate", "StoredKeyframe", "StoredMap", "load_map",
            "map_from_mission", "save_map"]

@@ -76,7 +76,7 @@ def add_target(path: str | Path, target_id: int, image_file: str | Path) -> Stor
     return load_map(stored.path)
 
 
-def _room_copy(room):
+def room_copy(room):
     """The search marks unreachable cells in its room map: it gets a copy, the stored map stays as it is."""
     if room is None:
         return None
@@ -115,7 +115,7 @@ def place_new_targets(ctx, stored: StoredMap, landmarks: dict[int, tuple[NodeKey
     if stored.room is None:
         raise MapError(f"map {stored.path}: no room map: new targets cannot be searched for")
     m = MissionState(ctx, config)
-    m.room = _room_copy(stored.room)
+    m.room = room_copy(stored.room)
     m.scans_done = config.max_scans  # no room scans: the stored room map is searched
     m.ref_key, m.ref_image = REFERENCE, ref.image
     m.ref_features = next((f for node, f in landmarks.values() if node == REFERENCE), None)
@@ -171,4 +171,5 @@ def extend_graph(ctx, graph: TargetGraph, new_ids, connected, failed) -> TargetG
     return TargetGraph(nodes=tuple(nodes), edges=tuple(edges))
 
 
-__all__ = ["NEIGHBOURS", "Placement", "add_target", "extend_graph", "place_new_targets", "unplaced_targets"]
+__all__ = ["NEIGHBOURS", "Placement", "add_target", "extend_graph", "place_new_targets", "room_copy",
+           "unplaced_targets"]

@@ -115,13 +115,20 @@ class ArrivalsMixin:
                     return False
         return False
 
-    def go_to_target(self, tid: int) -> bool:
-        est = self.ctx.estimate(target(tid))
+    def go_to_target(self, tid: int, node: NodeKey | None = None) -> bool:
+        """Approach target `tid` and home onto its image (the graph building's measurement of an arrival).
+
+        `node`: the node the homing's coincidence goes to (default `T(tid)`); another node measures the
+        target afresh (`service.map_refresh`: a stored target whose pose no longer holds). It is approached
+        at its own estimate once the estimator holds it, at `T(tid)`'s before."""
+        node = target(tid) if node is None else node
+        est = self.ctx.estimate(node) if node != target(tid) else None
+        est = est if est is not None else self.ctx.estimate(target(tid))
         if est is None:
             return False
         t = np.asarray(est[0], float)
         for _ in range(self.cfg.homing_retries):
             self.approach(t)
-            if self.home_onto(HomingKind.GRAPH, tid, self.target_features[tid], target(tid)):
+            if self.home_onto(HomingKind.GRAPH, tid, self.target_features[tid], node):
                 return True
         return False

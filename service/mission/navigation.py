@@ -23,13 +23,16 @@ log = logging.getLogger(__name__)
 
 def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_config: Any = None,
                 max_random_moves: int = 8, seed: int = 0,
-                landmarks: Mapping[int, tuple[NodeKey, Features]] | None = None) -> NavResult:
+                landmarks: Mapping[int, tuple[NodeKey, Features]] | None = None,
+                target_nodes: Mapping[int, NodeKey] | None = None) -> NavResult:
     """Slide 36: rotate until a graph target is recognised (else a random move and retry), home onto it,
     then follow the lowest-cost path, homing onto each target on the way.
 
     `landmarks`: more known poses to relocalise on (id < 0 -> (node the estimator holds, image features);
     a stored map's keyframes, `service.map_service`). Homed onto one of them, the robot enters the graph at
-    the target nearest its estimate (approached and homed onto like the others)."""
+    the target nearest its estimate (approached and homed onto like the others). `target_nodes`: targets
+    the estimator holds at another node than T(i) (measured afresh on a stored map, `service.map_refresh`):
+    they are approached at and homed onto that node."""
     drv = CountingDriver(ctx)
     rng = np.random.default_rng(seed)
     ids = [n.target_id for n in graph.nodes]
@@ -43,7 +46,8 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
     m.cfg = MissionConfig(homing=homing_config)
     m.vo = None
     m.measure_drives(DrivePhase.NAV)
-    known = {i: (target(i), f) for i, f in feats.items()}
+    node_of = {i: (target_nodes or {}).get(i, target(i)) for i in ids}
+    known = {i: (node_of[i], f) for i, f in feats.items()}
     start, moves = relocalise(m, known, landmarks, rng, max_random_moves)
     if start is None:
         return NavResult(success=False, reason="no graph target recognised", goal_id=target_id, start_id=None,
@@ -52,7 +56,7 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
     first = 1  # homed onto the path's first target already
     if start not in feats:  # a landmark: the robot's pose is known, the nearest target is the way in
         log.info("relocalised on landmark %s (%s)", start, (landmarks or {})[start][0])
-        start, first = _nearest_target(ctx, graph, list(feats)), 0
+        start, first = _nearest_target(ctx, graph, list(feats), node_of), 0
     path = graph.shortest_path(start, target_id)
     if path.ok:
         ids_path = tuple(path.target_ids)
@@ -62,7 +66,7 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
         ids_path = (start, target_id)
     ctx.progress("nav-path", path=list(ids_path))
     for nxt in ids_path[first:]:
-        est = ctx.estimate(target(nxt))
+        est = ctx.estimate(node_of[nxt])
         if est is not None:
             t = np.asarray(est[0], float)
         else:
@@ -71,7 +75,7 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
         ok = False
         for _ in range(2):
             m.approach(t)
-            if m.home_onto(HomingKind.NAV, nxt, feats[nxt], target(nxt)):
+            if m.home_onto(HomingKind.NAV, nxt, feats[nxt], node_of[nxt]):
                 ok = True
                 break
         if not ok:
@@ -109,13 +113,13 @@ def relocalise(m: MissionState, known: dict[int, tuple[NodeKey, Features]],
     return None, moves
 
 
-def _nearest_target(ctx, graph, ids: list[int]) -> int:
+def _nearest_target(ctx, graph, ids: list[int], node_of: Mapping[int, NodeKey]) -> int:
     """The target whose estimate is nearest the robot's (the graph's pose when the estimator has none)."""
     e = ctx.estimate(ctx.pose_key)
     here = np.asarray(e[0], float) if e is not None else np.zeros(3)
 
     def dist(i: int) -> float:
-        est = ctx.estimate(target(i))
+        est = ctx.estimate(node_of[i])
         p = np.asarray(est[0], float) if est is not None else np.array([graph.node(i).x_m, graph.node(i).y_m])
         return math.hypot(p[0] - here[0], p[1] - here[1])
     return min(ids, key=dist)

@@ -334,6 +334,10 @@ class PlannerNode:
         self.room = None
         self.landmarks: dict = {}
         """id < 0 -> (node, features): more known poses `goto` relocalises on (a stored map's keyframes)."""
+        self.target_nodes: dict[int, NodeKey] = {}
+        """target id -> the node `goto` homes onto instead of T(id) (measured afresh: `service.map_refresh`)."""
+        self.after_goto: Callable[[GotoResult], Any] | None = None
+        """called with each `goto` query's result once it is answered (`visnav serve --map`: the map refresh)."""
         self._nav_lock = threading.Lock()
         self._goto_pub = node.publisher("goto/result")
         self._levelled_pub = node.publisher("camera/levelled")
@@ -406,6 +410,11 @@ class PlannerNode:
             self.tilt_calibration = stored.tilt
             self.landmarks = dict(landmarks)
 
+    @property
+    def nav_lock(self) -> threading.Lock:
+        """Held while the robot is driven for a request (a `goto`, placing targets, a map refresh)."""
+        return self._nav_lock
+
     def place_targets(self, stored, mission_config: Any = None):
         """Search for the stored map's unplaced targets and connect them (`service.map_targets`); `goto`
         requests wait meanwhile. Returns the `Placement`."""
@@ -425,7 +434,7 @@ class PlannerNode:
                 graph = self.ctx.target_graph()
                 homing = getattr(self.mission_config, "homing", None)  # the run's [frontend.homing]
                 res = navigate_to(self.ctx, graph, int(target_id), room=self.room, homing_config=homing, seed=seed,
-                                  landmarks=self.landmarks)
+                                  landmarks=self.landmarks, target_nodes=self.target_nodes)
                 pose = res.final_pose or (0.0, 0.0, 0.0)
                 fields = dict(target_id=int(target_id), success=bool(res.success), path=tuple(res.path),
                               x_m=float(pose[0]), y_m=float(pose[1]), theta_rad=float(pose[2]), reason=res.reason)
@@ -451,6 +460,11 @@ class PlannerNode:
                 query.reply(query.key_expr, encode(res))
             finally:
                 finish_query(query)
+            if self.after_goto is not None:
+                try:
+                    self.after_goto(res)
+                except Exception:  # boundary: a failed refresh is logged, the service goes on serving
+                    log.exception("after goto %s", tid)
 
         threading.Thread(target=work, name=f"goto-{tid}", daemon=True).start()
         return KEEP_QUERY

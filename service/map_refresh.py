@@ -1,0 +1,323 @@
+"""Later sessions on a stored map: find the edges that no longer hold, drive them again, write the map back.
+
+Stale edges (`stale_edges`, `docs/decisions/0035-stale-edge-sigmas.md`), from one goto's outcome alone:
+- a goto whose homing onto a target of its path failed marks the path's edge into that target;
+- a goto that reached its goal with a final estimate more than `STALE_SIGMAS` from the goal's stored pose
+  (Mahalanobis, the stored covariance plus the homing's own spread `HOMING_SIGMA_M`, `HOMING_SIGMA_DEG`: a
+  third of the report's success tolerances) marks the path's last edge.
+
+Re-measuring (`remeasure_edge`) drives the edge (a, b) forth and back as the mission's graph building does
+(`ArrivalsMixin.go_to_target`: a, b, a), then onto b again so the robot stands where the goto left it. The
+stored pose of b is what no longer holds, and the estimator holds it by a prior it cannot drop, so the
+homings onto b's image go to a fresh node (`r<n>`, a key no stored keyframe is held at). The new pose of b
+is a's stored pose composed with this session's relative estimate a -> fresh node (the edge measured
+again; covariances composed to first order): the session's absolute estimates are not used, the stale
+prior pulled them (the goto that found the edge stale ended on it). A fresh image taken at b becomes a
+new keyframe (the changed view, for later relocalisations), placed the same way.
+
+`MapRefresher` runs after each goto of `visnav serve --map` (and of the sessions bench): detects, re-measures,
+writes the refreshed map atomically (`refreshed_map`, `save_map`; an entry in the manifest's `updates`
+names this run's log), answers the new graph and, for the rest of the run, homes onto b at its fresh node.
+An edge is re-measured at most once per run. Every measurement goes to this run's own log.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import re
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from factors.graph import TargetEdge, TargetGraph, TargetNode
+from factors.measurements import REFERENCE, NodeKey, NodeKind, target
+from service.map_store import MapUpdate, StoredKeyframe, StoredMap, save_map
+from visnav.se2 import wrap_angle
+
+log = logging.getLogger(__name__)
+
+STALE_SIGMAS = 3.0
+"""a goto's final estimate further than this (Mahalanobis) from the goal's stored pose: the last edge is stale."""
+HOMING_SIGMA_M = 0.10 / 3
+"""the homing's own spread: a third of the report's position tolerance `NAV_POS_TOL_M` (0.10 m)."""
+HOMING_SIGMA_DEG = 3.0 / 3
+"""... and of its heading tolerance `NAV_YAW_TOL_DEG` (3 deg)."""
+_HOMING_FAILED_RE = re.compile(r"^homing onto target (\d+) failed")
+
+
+@dataclass(frozen=True)
+class StaleEdge:
+    """An edge of the stored graph a goto found no longer holding (into `to_id`), and why."""
+
+    from_id: int
+    to_id: int
+    why: str
+
+    @property
+    def pair(self) -> tuple[int, int]:
+        return min(self.from_id, self.to_id), max(self.from_id, self.to_id)
+
+
+def stale_edges(graph: TargetGraph, path: tuple[int, ...], success: bool, reason: str,
+                final_xyt: tuple[float, float, float] | None) -> list[StaleEdge]:
+    """The stored edges one goto's outcome marks stale (see the module docstring); [] when none."""
+    m = _HOMING_FAILED_RE.match(reason or "")
+    if not success:
+        if m and int(m.group(1)) in path:
+            i = path.index(int(m.group(1)))
+            if i > 0:
+                return [StaleEdge(path[i - 1], path[i], "homing failed")]
+        return []
+    if len(path) < 2 or final_xyt is None:
+        return []
+    sigmas = goal_sigmas(graph.node(path[-1]), final_xyt)
+    if sigmas > STALE_SIGMAS:
+        return [StaleEdge(path[-2], path[-1], f"ends {sigmas:.1f} sigma off the stored target")]
+    return []
+
+
+def goal_sigmas(node: TargetNode, xyt: tuple[float, float, float]) -> float:
+    """Mahalanobis distance of `xyt` from a stored target, its covariance plus the homing's own spread."""
+    d = np.asarray(xyt, float) - (node.x_m, node.y_m, node.theta_rad)
+    d[2] = wrap_angle(d[2])
+    cov = node.covariance_matrix + np.diag([HOMING_SIGMA_M ** 2, HOMING_SIGMA_M ** 2,
+                                            math.radians(HOMING_SIGMA_DEG) ** 2])
+    return float(math.sqrt(d @ np.linalg.solve(cov, d)))
+
+
+class Outcome(enum.StrEnum):
+    REMEASURED = "re-measured"
+    """driven forth and back: the target's node, the edge and a new keyframe are this session's."""
+    FAILED = "failed"
+    """a homing onto the far target (or back onto the near one) failed: the edge is N/A, as in the mission."""
+    NOT_STARTED = "not started"
+    """the homing onto the near target failed: nothing measured, the map is left as it is."""
+    SKIPPED = "skipped"
+    """re-measured already in this run."""
+
+
+@dataclass(frozen=True)
+class Remeasurement:
+    """One stale edge driven again: what came of it and, when re-measured, the map's new parts."""
+
+    stale: StaleEdge
+    outcome: Outcome
+    reason: str
+    node: TargetNode | None = None
+    """the far target's node from this session's estimate (re-measured only)."""
+    edge: TargetEdge | None = None
+    """the edge from this session's relative estimate (re-measured), N/A (failed), None (left as stored)."""
+    keyframe: StoredKeyframe | None = field(default=None, repr=False)
+    """the fresh view of the far target (re-measured only)."""
+    moved_m: float | None = None
+    """how far the far target's stored position moved."""
+
+
+def refreshed_map(stored: StoredMap, done: Sequence[Remeasurement], update: MapUpdate | None = None) -> StoredMap:
+    """`stored` with the re-measurements' nodes, edges and keyframes in place (other nodes and edges as
+    stored; a new edge where the graph had none) and `update` appended to its history."""
+    nodes = {n.target_id: n for n in stored.graph.nodes}
+    edges = list(stored.graph.edges)
+    keyframes = list(stored.keyframes)
+    for r in done:
+        if r.node is not None:
+            nodes[r.node.target_id] = r.node
+        if r.keyframe is not None:
+            keyframes.append(r.keyframe)
+        if r.edge is not None:
+            i = next((k for k, e in enumerate(edges) if {e.from_id, e.to_id} == {r.edge.from_id, r.edge.to_id}),
+                     None)
+            if i is None:
+                edges.append(r.edge)
+            else:
+                edges[i] = r.edge
+    graph = TargetGraph(nodes=tuple(nodes[n.target_id] for n in stored.graph.nodes), edges=tuple(edges))
+    updates = stored.updates + ((update,) if update is not None else ())
+    return replace(stored, graph=graph, keyframes=tuple(keyframes), updates=updates)
+
+
+def fresh_keyframe_key(stored: StoredMap) -> NodeKey:
+    """The key of a keyframe added to `stored` now: `r<n>`, n one past its keyframes (the node the next
+    session holds it at, `service.map_service.keyframe_key`)."""
+    return NodeKey(NodeKind.REFERENCE, len(stored.keyframes) + 1)
+
+
+def _cov(c: Any) -> tuple[tuple[float, ...], ...]:
+    c = np.asarray(c, float)
+    return tuple(tuple(float(v) for v in row) for row in 0.5 * (c + c.T))
+
+
+def compose_xyt(a_xyt: Any, a_cov: Any, rel_xyt: Any, rel_cov: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Pose a ⊕ rel (world frame) and its covariance over (x, y, theta) to first order: `a_cov` over the
+    world coordinates, `rel_cov` over (dx, dy, dtheta) in a's body frame (`factors.results`), independent."""
+    a, r = np.asarray(a_xyt, float), np.asarray(rel_xyt, float)
+    c, s = math.cos(a[2]), math.sin(a[2])
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    out = a + R @ r
+    out[2] = wrap_angle(out[2])
+    Ja = np.array([[1.0, 0.0, -s * r[0] - c * r[1]], [0.0, 1.0, c * r[0] - s * r[1]], [0.0, 0.0, 1.0]])
+    cov = Ja @ np.asarray(a_cov, float) @ Ja.T + R @ np.asarray(rel_cov, float) @ R.T
+    return out, 0.5 * (cov + cov.T)
+
+
+def remeasure_edge(m: Any, stale: StaleEdge, fresh: NodeKey, near_node: NodeKey, keyframe_key: NodeKey,
+                   near_stored: TargetNode, stored_node: TargetNode | None = None
+                   ) -> tuple[Remeasurement, NodeKey | None]:
+    """Drive `stale` again (see the module docstring) with `m`, a `MissionState` on the serving context.
+
+    `fresh`: the node the far target's homings go to (not held by the estimator yet); `near_node`: the
+    node the near target is held at, `near_stored` its stored node (the new poses are placed from it);
+    `keyframe_key`: the stored key of the new keyframe; `stored_node`: the far target as stored (for
+    `moved_m`). Returns the
+    outcome and the robot node the keyframe image was taken at (None unless re-measured)."""
+    ctx = m.ctx
+    a, b = stale.from_id, stale.to_id
+    ctx.progress("remeasure", edge=f"{a}-{b}")
+    lo, hi = stale.pair
+    if not m.go_to_target(a, near_node):
+        return Remeasurement(stale, Outcome.NOT_STARTED, f"homing onto target {a} failed"), None
+    if not m.go_to_target(b, fresh):
+        return Remeasurement(stale, Outcome.FAILED, f"homing onto target {b} failed",
+                             edge=TargetEdge.failed(lo, hi)), None
+    image = m.drv.capture()  # the changed view, taken where the homing onto b ended
+    view_node = ctx.pose_key
+    if not m.go_to_target(a, near_node):
+        return Remeasurement(stale, Outcome.FAILED, f"homing back onto target {a} failed",
+                             edge=TargetEdge.failed(lo, hi)), None
+    if not m.go_to_target(b, fresh):  # the robot stands on the goal again; the edge is measured either way
+        log.info("homing onto target %d again failed: the robot stays at target %d", b, a)
+    rel, rel_view = ctx.relative(near_node, fresh), ctx.relative(near_node, view_node)
+    if rel is None or rel_view is None:
+        return Remeasurement(stale, Outcome.FAILED, "the estimator holds no estimate of the fresh nodes",
+                             edge=TargetEdge.failed(lo, hi)), None
+    a_xyt, a_cov = (near_stored.x_m, near_stored.y_m, near_stored.theta_rad), near_stored.covariance_matrix
+    p, c = compose_xyt(a_xyt, a_cov, *rel)
+    node = TargetNode(int(b), float(p[0]), float(p[1]), float(p[2]), _cov(c))
+    pv, cv = compose_xyt(a_xyt, a_cov, *rel_view)
+    kf = StoredKeyframe(keyframe_key, tuple(float(v) for v in pv), _cov(cv), np.ascontiguousarray(image, np.uint8))
+    edge = TargetEdge.from_pose_cov(lo, hi, *(rel if a == lo else ctx.relative(fresh, near_node)))
+    old = stored_node
+    moved = math.hypot(node.x_m - old.x_m, node.y_m - old.y_m) if old is not None else None
+    return Remeasurement(stale, Outcome.REMEASURED, "driven forth and back", node=node,
+                         edge=edge, keyframe=kf, moved_m=moved), view_node
+
+
+class MapRefresher:
+    """After each goto on a stored map: stale edges found, re-measured, the map written (module docstring).
+
+    `nodes`: the runner's `Nodes` (planner and estimator in this process); `stored`: the map as served;
+    `mission_config`: the run's `MissionConfig` (homing, approach); `log_path`: this run's log (named in
+    the map's history)."""
+
+    def __init__(self, nodes: Any, stored: StoredMap, mission_config: Any = None, log_path: Path | None = None):
+        self.nodes = nodes
+        self.stored = stored
+        self.mission_config = mission_config
+        self.log_path = log_path
+        self.done: list[Remeasurement] = []
+        self._fresh_index = len(stored.keyframes) + 1
+        """fresh target nodes: r<n> from one past the keyframes held (r1..r<len>), counted over the run."""
+        self._state = None
+
+    @property
+    def edges_remeasured(self) -> int:
+        return sum(r.outcome is Outcome.REMEASURED for r in self.done)
+
+    def _mission(self):
+        from service.map_targets import room_copy
+        from service.mission.config import DrivePhase, MissionConfig
+        from service.mission.mission_state import MissionState
+
+        if self._state is None:
+            ctx = self.nodes.planner.ctx
+            m = MissionState(ctx, self.mission_config or MissionConfig())
+            m.room = room_copy(self.stored.room)
+            ref = next((kf for kf in self.stored.keyframes if kf.key == REFERENCE), None)
+            if ref is not None:
+                from frontend.features import extract
+
+                m.ref_key, m.ref_image, m.ref_features = REFERENCE, ref.image, extract(ref.image)
+            m.measure_drives(DrivePhase.GRAPH)
+            self._state = m
+        return self._state
+
+    def after_goto(self, res: Any) -> list[Remeasurement]:
+        """Check one goto's result (`GotoResult`), re-measure what it found stale, write the map."""
+        path = tuple(int(t) for t in res.path)
+        final = (float(res.x_m), float(res.y_m), float(res.theta_rad)) if path else None
+        found = stale_edges(self.stored.graph, path, bool(res.success), str(res.reason), final)
+        if not found:
+            return []
+        planner = self.nodes.planner
+        out: list[Remeasurement] = []
+        with planner.nav_lock:
+            for st in found:  # one at most today; each written at once, so the keyframe keys stay apart
+                log.info("edge %d-%d no longer holds: goto %d %s", st.from_id, st.to_id, res.target_id, st.why)
+                _say(f"edge {st.from_id}-{st.to_id} no longer holds ({st.why}): re-measuring it")
+                if any(r.stale.pair == st.pair and r.outcome is not Outcome.SKIPPED for r in self.done):
+                    r = Remeasurement(st, Outcome.SKIPPED, "re-measured already in this run")
+                else:
+                    r = self._remeasure(st)
+                out.append(r)
+                self.done.append(r)
+                if r.edge is not None:
+                    self._write([r])
+                moved = f", target {st.to_id} moved {r.moved_m:.3f} m" if r.moved_m is not None else ""
+                log.info("edge %d-%d %s: %s%s", st.from_id, st.to_id, r.outcome.value, r.reason, moved)
+                _say(f"edge {st.from_id}-{st.to_id} {r.outcome.value}: {r.reason}{moved}"
+                     + (f", keyframe {r.keyframe.key} added" if r.keyframe is not None else ""))
+        return out
+
+    def _remeasure(self, st: StaleEdge) -> Remeasurement:
+        planner = self.nodes.planner
+        m = self._mission()
+        fresh = NodeKey(NodeKind.REFERENCE, self._fresh_index)
+        self._fresh_index += 1
+        near = planner.target_nodes.get(st.from_id, target(st.from_id))
+        kf_key = fresh_keyframe_key(self.stored)  # the map is written after each re-measured edge
+        g = self.stored.graph
+        try:
+            r, view_node = remeasure_edge(m, st, fresh, near, kf_key, g.node(st.from_id), g.node(st.to_id))
+        except Exception as e:  # boundary: a drive that broke (bus, back end) leaves the edge as stored
+            log.exception("re-measuring edge %d-%d", st.from_id, st.to_id)
+            return Remeasurement(st, Outcome.NOT_STARTED, f"{type(e).__name__}: {e}"[:300])
+        if r.outcome is Outcome.REMEASURED:
+            from frontend.features import extract
+
+            planner.target_nodes[st.to_id] = fresh
+            planner.landmarks[-(len(self.stored.keyframes) + 1)] = (view_node, extract(r.keyframe.image))
+        return r
+
+    def _write(self, changed: list[Remeasurement]) -> None:
+        update = MapUpdate(utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                           log=str(self.log_path) if self.log_path is not None else "",
+                           edges_remeasured=tuple(f"{r.stale.pair[0]}-{r.stale.pair[1]}" for r in changed
+                                                  if r.outcome is Outcome.REMEASURED),
+                           edges_failed=tuple(f"{r.stale.pair[0]}-{r.stale.pair[1]}" for r in changed
+                                              if r.outcome is Outcome.FAILED),
+                           keyframes_added=tuple(str(r.keyframe.key) for r in changed if r.keyframe is not None))
+        new = refreshed_map(self.stored, changed, update)
+        if self.stored.path is not None:  # on disk first: what the service answers is what a restart serves
+            save_map(self.stored.path, new)
+            _say(f"map {self.stored.path} written: edges re-measured {list(update.edges_remeasured)}, failed "
+                 f"{list(update.edges_failed)}, keyframes added {list(update.keyframes_added)}")
+        self.stored = new
+        est = self.nodes.estimator
+        if est is not None:
+            est.node.call_soon(lambda: est.hold_graph(new.graph))  # on the estimator's worker, in order
+
+
+def _say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+__all__ = ["HOMING_SIGMA_DEG", "HOMING_SIGMA_M", "STALE_SIGMAS", "MapRefresher", "Outcome", "Remeasurement",
+           "StaleEdge", "compose_xyt", "fresh_keyframe_key", "goal_sigmas", "refreshed_map", "remeasure_edge",
+           "stale_edges"]
