@@ -64,3 +64,23 @@ def test_a_target_start_is_not_homed_onto_again(monkeypatch):
     monkeypatch.setattr(MissionState, "home_onto", lambda self, kind, tid, f, node: homed.append(tid) or True)
     res = navigation.navigate_to(_Ctx(), _graph(), 3)
     assert res.success and res.path == (1, 2, 3) and homed == [2, 3]
+
+
+def test_a_target_measured_afresh_is_approached_and_homed_onto_at_its_fresh_node(monkeypatch):
+    fresh = NodeKey(NodeKind.REFERENCE, 7)
+    ctx = _Ctx()
+    ctx.poses[fresh] = np.array([2.0, 3.4, 0.0])  # where target 3 was measured again; T(3) holds the old pose
+    seen = {}
+
+    def relocalise(m, known, landmarks, rng, *a, **k):
+        seen["known"] = {i: node for i, (node, _) in known.items()}
+        return 1, 0
+
+    approached, homed = [], []
+    monkeypatch.setattr(navigation, "relocalise", relocalise)
+    monkeypatch.setattr(MissionState, "approach", lambda self, t: approached.append(tuple(t)), raising=False)
+    monkeypatch.setattr(MissionState, "home_onto", lambda self, kind, tid, f, node: homed.append((tid, node)) or True)
+    res = navigation.navigate_to(ctx, _graph(), 3, target_nodes={3: fresh})
+    assert seen["known"] == {1: target(1), 2: target(2), 3: fresh}  # relocalising onto 3 also holds it there
+    assert res.success and res.path == (1, 2, 3) and homed == [(2, target(2)), (3, fresh)]
+    assert approached[-1] == (2.0, 3.4, 0.0)

@@ -195,6 +195,14 @@ def test_file_names_outside_the_map_are_refused(saved):
     assert _refused(saved) == f"map {saved}: manifest.json: bad file name '../elsewhere.png'"
 
 
+def test_a_bad_update_record_is_refused(saved):
+    _edit_manifest(saved, updates=[{"utc": "2026-12-23T23:00:00Z", "edges_remeasured": "1-2"}])
+    assert _refused(saved) == (f"map {saved}: manifest.json: bad update record "
+                               '{"utc": "2026-12-23T23:00:00Z", "edges_remeasured": "1-2"}')
+    _edit_manifest(saved, updates={"utc": "x"})
+    assert _refused(saved) == f"map {saved}: manifest.json: updates must be a list of records"
+
+
 def test_serve_refuses_a_bad_map_in_one_line(saved, capsys):
     _edit_manifest(saved, format_version=0)
     assert cli.main(["serve", "--map", str(saved)]) == 2

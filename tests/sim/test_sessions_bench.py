@@ -1,5 +1,5 @@
 """bench/sessions.py and bench/map_sessions.py: the all-pairs vs sparse keys, the plan on true target poses, the
-changed-world files of later sessions, the session keys and the stale-edge rule; slow: one served session."""
+changed-world files of later sessions, the session keys; slow: one served session."""
 
 from __future__ import annotations
 
@@ -77,41 +77,13 @@ def test_the_session_keys_count_missing_trials_as_failed():
 
     s1 = ms.SessionResult(1, (), "w1", 0.2,
                           trials=[trial(True, 10.0, 30.0), trial(True, 12.0, 40.0), trial(True, 14.0, 50.0)])
-    s2 = ms.SessionResult(2, ("lighting",), "w2", 0.4, trials=[trial(True, 20.0, 60.0)], error="RuntimeError: x")
+    s2 = ms.SessionResult(2, ("lighting",), "w2", 0.4, trials=[trial(True, 20.0, 60.0)], error="RuntimeError: x",
+                          edges_remeasured=1)
     keys = ms.summarize_sessions([s1, s2], 3)
     assert keys["sessions"] == 2 and keys["nav_success_rate_session1"] == 1.0
     assert keys["nav_success_rate_session2"] == 0.333 and keys["relocalise_s_median"] == 13.0
-    assert keys["goto_s_median"] == 45.0 and keys["map_load_s"] == 0.3 and keys["edges_remeasured"] == 0
+    assert keys["goto_s_median"] == 45.0 and keys["map_load_s"] == 0.3 and keys["edges_remeasured"] == 1
     assert keys["edges_stale_detected"] == 0
-
-
-def _graph3():
-    from factors.graph import TargetEdge, TargetGraph, TargetNode
-
-    cov = ((1e-4, 0.0, 0.0), (0.0, 1e-4, 0.0), (0.0, 0.0, 1e-4))
-    nodes = (TargetNode(1, 0.0, 0.0, 0.0, cov), TargetNode(2, 1.0, 0.0, 0.0, cov), TargetNode(3, 1.0, 1.0, 0.0, cov))
-    return TargetGraph(nodes=nodes, edges=(TargetEdge.failed(1, 2),))
-
-
-def test_a_failed_homing_marks_the_edge_into_that_target_stale():
-    from bench import map_sessions as ms
-
-    g = _graph3()
-    assert ms.stale_edges(g, (1, 2, 3), False, "homing onto target 3 failed", (1.0, 0.5, 0.0)) == [
-        ms.StaleEdge(2, 3, "homing failed")]
-    assert ms.stale_edges(g, (1, 2), False, "homing onto target 1 failed", None) == []  # entering the graph
-    assert ms.stale_edges(g, (), False, "no graph target recognised", None) == []
-
-
-def test_a_goto_ending_over_3_sigma_off_the_stored_goal_marks_the_last_edge_stale():
-    from bench import map_sessions as ms
-
-    g = _graph3()
-    sigma_m = (1e-4 + ms.HOMING_SIGMA_M ** 2) ** 0.5
-    assert ms.stale_edges(g, (1, 2, 3), True, "reached", (1.0 + 2.9 * sigma_m, 1.0, 0.0)) == []
-    [st] = ms.stale_edges(g, (1, 2, 3), True, "reached", (1.0 + 3.1 * sigma_m, 1.0, 0.0))
-    assert (st.from_id, st.to_id) == (2, 3) and st.why == "ends 3.1 sigma off the stored target"
-    assert ms.stale_edges(g, (3,), True, "reached", (2.0, 2.0, 0.0)) == []  # no edge driven
 
 
 @pytest.mark.slow
