@@ -100,6 +100,10 @@ def serve_map(config: ServiceConfig, stored: StoredMap, run_dir: Path, live: Any
     nodes = Nodes(Bus(config.robot_id, config.bus))
 
     def setup(interrupts) -> None:  # a signal while starting or placing: MissionInterrupted
+        from service.map_refresh import MapRefresher
+        from service.map_targets import unplaced_targets
+
+        mission_config = _mission_config(config, layers)  # (a second): before "serving map" says it is ready
         start_nodes(nodes.bus, config, NODE_NAMES, run_dir / "run.mcap", layers=layers, into=nodes,
                     stored_map=stored)
         interrupts.check()  # a signal that came while the nodes were starting
@@ -109,10 +113,6 @@ def serve_map(config: ServiceConfig, stored: StoredMap, run_dir: Path, live: Any
             publish_room_map(nodes, stored.room, None, live)
         print(f"serving map {stored.path} ({len(stored.graph.nodes)} targets, {len(stored.keyframes)} "
               f"keyframes) on robot {config.robot_id}; log: {run_dir / 'run.mcap'}", file=sys.stderr, flush=True)
-        from service.map_refresh import MapRefresher
-        from service.map_targets import unplaced_targets
-
-        mission_config = _mission_config(config, layers)
         served = place_and_store(nodes, stored, mission_config) if unplaced_targets(stored) else stored
         refresher = MapRefresher(nodes, served, mission_config, run_dir / "run.mcap")
         nodes.planner.after_goto = refresher.after_goto  # stale edges re-measured, the map written back

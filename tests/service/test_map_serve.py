@@ -210,3 +210,74 @@ def test_a_signal_while_placing_leaves_the_map_as_it_was(mission_map, tmp_path):
     assert err.strip().splitlines()[-1].startswith("visnav serve: SIGTERM: stopped while starting or placing")
     assert _digest(m) == before  # nothing written
     assert sorted(x.name for x in tmp_path.iterdir()) == ["map", "serve"]  # no temporary map left
+
+
+def _shifted(src: Path, dest: Path, tid: int, shift_m: float) -> None:
+    """`src`'s map with target `tid` stored `shift_m` behind where its mission measured it (along its
+    heading, as if that measurement had been wrong); its covariance and edges as stored."""
+    import dataclasses
+
+    from factors.graph import TargetGraph
+    from service.map_store import save_map
+
+    s = load_map(src)
+    nodes = tuple(dataclasses.replace(n, x_m=n.x_m - shift_m * math.cos(n.theta_rad),
+                                      y_m=n.y_m - shift_m * math.sin(n.theta_rad)) if n.target_id == tid else n
+                  for n in s.graph.nodes)
+    save_map(dest, dataclasses.replace(s, graph=TargetGraph(nodes=nodes, edges=s.graph.edges)))
+
+
+def test_a_changed_world_session_re_measures_a_stale_edge_and_writes_the_map(mission_map, tmp_path):
+    from service.mission.report import pose_to_frame
+
+    near, far = 2, 3
+    m = tmp_path / "map"
+    _shifted(mission_map, m, far, 0.4)
+    old = load_map(m)
+    assert {near, far} <= {n.target_id for n in old.graph.nodes} and old.graph.edge(near, far).ok
+    world = load_world(shipped_world_path("small"))
+    want = pose_to_frame(world.start_pose, next((t.x, t.y, t.theta) for t in world.targets if t.target_id == far))
+    stored_off = math.hypot(old.graph.node(far).x_m - want[0], old.graph.node(far).y_m - want[1])
+    assert stored_off > 0.35
+
+    serve = _Serve(m, tmp_path / "serve")
+    try:
+        serve.wait_for("serving map")
+        for tid in (near, far):  # at the near target first: the goto to the far one drives the edge between
+            proc = _cli("goto", str(tid), "--connect", serve.ep, "--timeout", "400", timeout=450)
+            assert proc.returncode == 0, (proc.stdout, proc.stderr[-2000:])
+            res = json.loads(proc.stdout)
+            assert res["success"], res
+        assert res["path"] == [near, far], res
+        serve.wait_for(f"map {m} written", timeout_s=400)  # the re-measurement runs after the goto's answer
+        graph = _graph(serve.ep)["answer"]["graph"]
+    finally:
+        code, err = serve.stop()
+    assert code == 0 and "Traceback" not in err, err[-3000:]
+    assert f"edge {near}-{far} no longer holds (ends " in err, err[-3000:]
+    assert f"edge {near}-{far} re-measured: driven forth and back, target {far} moved " in err, err[-3000:]
+
+    new = load_map(m)  # loads: the written map is a map
+    from factors.graph import TargetGraph
+
+    assert new.graph == TargetGraph.from_dict(graph)  # what the service answers is what a restart serves
+    n = new.graph.node(far)
+    assert math.hypot(n.x_m - want[0], n.y_m - want[1]) < 0.03  # back where the target truly stands
+    assert abs(math.degrees(wrap_angle(n.theta_rad - want[2]))) < 2.0
+    assert [x for x in new.graph.nodes if x.target_id != far] == [x for x in old.graph.nodes if x.target_id != far]
+    assert new.graph.edge(near, far).ok and new.graph.edge(near, far) != old.graph.edge(near, far)
+    [up] = new.updates
+    added = f"r{len(old.keyframes) + 1}"
+    assert up.edges_remeasured == (f"{near}-{far}",) and up.keyframes_added == (added,)
+    assert up.log == str(tmp_path / "serve" / "run.mcap")
+    assert [str(k.key) for k in new.keyframes] == [str(k.key) for k in old.keyframes] + [added]
+    # the measurements are this session's, in its own log: the homings onto the far target's fresh node
+    applied = [x.measurement for _, x in read_log(tmp_path / "serve" / "run.mcap").messages("/estimator/applied")]
+    assert sum(str(getattr(a, "to_key", "")) == added for a in applied) >= 2
+
+    again = _Serve(m, tmp_path / "serve-again")  # the refreshed map serves as any map
+    try:
+        assert _graph(again.ep)["answer"]["graph"] == new.graph.to_dict()
+    finally:
+        code, err = again.stop()
+    assert code == 0, err[-2000:]
