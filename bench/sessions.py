@@ -32,13 +32,13 @@ judged on the simulator's truth (the runner's navigation trials). Keys:
                                                `nav-path` progress), median over every trial that relocalised
     goto_s_median                              the whole goto (relocalisation, path, homings)
     map_load_s                                 `load_map` time, median over sessions (target <= 2)
-    edges_remeasured                           0: re-measuring the edges that no longer hold in a later
-                                               session is NOT built; the sessions navigate on the stored
-                                               map as it is and write nothing back
+    edges_remeasured                           stale edges the service re-measured (driven forth and back,
+                                               the map written back, `service.map_refresh`), summed over
+                                               sessions; each session loads the map the one before wrote
     edges_stale_detected                       stored edges a goto found no longer holding (a failed homing
                                                onto a path target, or a goal reached over 3 sigma off its
-                                               stored pose; `bench.map_sessions.stale_edges`), distinct per
-                                               session, summed; logged, not re-measured
+                                               stored pose; `service.map_refresh.stale_edges`), distinct per
+                                               session, summed
 
 `--sessions-only` runs the session part alone; `bench/results/sessions.json` then keeps the
 edge-comparison figures (and headline) it has, its command joined with ` ; `. `--map PATH`: sessions on
@@ -281,9 +281,7 @@ def _target_note(key: str) -> str:
     if key == "map_load_s":
         return f"  (target <= {ms.MAP_LOAD_TARGET_S})"
     if key == "edges_remeasured":
-        return "  (re-measuring stale edges is not built)"
-    if key == "edges_stale_detected":
-        return "  (detected and logged only)"
+        return "  (by the service, the map written back)"
     if key == "sparse_over_all_graph_travel":
         return f"  (target <= {TRAVEL_RATIO_TARGET})"
     return ""
