@@ -175,8 +175,8 @@ def remeasure_edge(m: Any, stale: StaleEdge, fresh: NodeKey, near_node: NodeKey,
     `fresh`: the node the far target's homings go to (not held by the estimator yet); `near_node`: the
     node the near target is held at, `near_stored` its stored node (the new poses are placed from it);
     `keyframe_key`: the stored key of the new keyframe; `stored_node`: the far target as stored (for
-    `moved_m`). Returns the
-    outcome and the robot node the keyframe image was taken at (None unless re-measured)."""
+    `moved_m`). Returns the outcome and the robot node the keyframe image was taken at (None unless
+    re-measured)."""
     ctx = m.ctx
     a, b = stale.from_id, stale.to_id
     ctx.progress("remeasure", edge=f"{a}-{b}")
@@ -260,19 +260,19 @@ class MapRefresher:
         with planner.nav_lock:
             for st in found:  # one at most today; each written at once, so the keyframe keys stay apart
                 log.info("edge %d-%d no longer holds: goto %d %s", st.from_id, st.to_id, res.target_id, st.why)
-                _say(f"edge {st.from_id}-{st.to_id} no longer holds ({st.why}): re-measuring it")
+                _say(f"edge {st.from_id}-{st.to_id} no longer holds ({st.why})")
                 if any(r.stale.pair == st.pair and r.outcome is not Outcome.SKIPPED for r in self.done):
                     r = Remeasurement(st, Outcome.SKIPPED, "re-measured already in this run")
                 else:
                     r = self._remeasure(st)
                 out.append(r)
                 self.done.append(r)
-                if r.edge is not None:
-                    self._write([r])
                 moved = f", target {st.to_id} moved {r.moved_m:.3f} m" if r.moved_m is not None else ""
                 log.info("edge %d-%d %s: %s%s", st.from_id, st.to_id, r.outcome.value, r.reason, moved)
                 _say(f"edge {st.from_id}-{st.to_id} {r.outcome.value}: {r.reason}{moved}"
                      + (f", keyframe {r.keyframe.key} added" if r.keyframe is not None else ""))
+                if r.edge is not None:
+                    self._write([r])
         return out
 
     def _remeasure(self, st: StaleEdge) -> Remeasurement:
@@ -305,7 +305,12 @@ class MapRefresher:
                            keyframes_added=tuple(str(r.keyframe.key) for r in changed if r.keyframe is not None))
         new = refreshed_map(self.stored, changed, update)
         if self.stored.path is not None:  # on disk first: what the service answers is what a restart serves
-            save_map(self.stored.path, new)
+            try:
+                save_map(self.stored.path, new)
+            except OSError as e:
+                log.error("the refreshed map could not be written to %s: %s; serving the map as it was",
+                          self.stored.path, e)
+                return
             _say(f"map {self.stored.path} written: edges re-measured {list(update.edges_remeasured)}, failed "
                  f"{list(update.edges_failed)}, keyframes added {list(update.keyframes_added)}")
         self.stored = new

@@ -235,3 +235,24 @@ def test_after_a_goto_the_stale_edge_is_re_measured_written_held_and_not_driven_
     [r2] = ref.after_goto(again)
     assert r2.outcome is mr.Outcome.SKIPPED and len(calls) == 1 and ref.edges_remeasured == 1
     assert load_map(tmp_path / "map").updates == back.updates  # nothing written
+
+
+def test_a_map_that_cannot_be_written_is_served_as_it_was(tmp_path, monkeypatch, caplog):
+    import dataclasses
+
+    (tmp_path / "file").write_text("not a directory")
+    stored = dataclasses.replace(_stored(), path=tmp_path / "file" / "map")
+    held = []
+    est = SimpleNamespace(node=SimpleNamespace(call_soon=lambda fn: fn()), hold_graph=held.append)
+    planner = SimpleNamespace(nav_lock=threading.Lock(), target_nodes={}, landmarks={}, ctx=None)
+    monkeypatch.setattr(mr, "remeasure_edge", lambda m, st, *a: (mr.Remeasurement(
+        st, mr.Outcome.FAILED, "homing onto target 3 failed", edge=TargetEdge.failed(2, 3)), None))
+    ref = mr.MapRefresher(SimpleNamespace(planner=planner, estimator=est), stored)
+    ref._state = object()
+    res = SimpleNamespace(target_id=3, success=False, path=(1, 2, 3), x_m=0.0, y_m=0.0, theta_rad=0.0,
+                          reason="homing onto target 3 failed")
+    [r] = ref.after_goto(res)
+    assert r.outcome is mr.Outcome.FAILED and r.stale == mr.StaleEdge(2, 3, "homing failed")
+    assert ref.stored is stored and held == [] and planner.target_nodes == {}
+    assert "the refreshed map could not be written to" in caplog.text
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["file"]
