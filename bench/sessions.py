@@ -32,13 +32,13 @@ judged on the simulator's truth (the runner's navigation trials). Keys:
                                                `nav-path` progress), median over every trial that relocalised
     goto_s_median                              the whole goto (relocalisation, path, homings)
     map_load_s                                 `load_map` time, median over sessions (target <= 2)
-    edges_remeasured                           0: re-measuring the edges that no longer hold in a later
-                                               session is NOT built; the sessions navigate on the stored
-                                               map as it is and write nothing back
+    edges_remeasured                           stale edges the service re-measured (driven forth and back,
+                                               the map written back, `service.map_refresh`), summed over
+                                               sessions; each session loads the map the one before wrote
     edges_stale_detected                       stored edges a goto found no longer holding (a failed homing
                                                onto a path target, or a goal reached over 3 sigma off its
-                                               stored pose; `bench.map_sessions.stale_edges`), distinct per
-                                               session, summed; logged, not re-measured
+                                               stored pose; `service.map_refresh.stale_edges`), distinct per
+                                               session, summed
 
 `--sessions-only` runs the session part alone; `bench/results/sessions.json` then keeps the
 edge-comparison figures (and headline) it has, its command joined with ` ; `. `--map PATH`: sessions on
@@ -61,7 +61,11 @@ in every session, relocalisation 5.1 s median (goto 8.4 s), map load 0.08 s; `--
 trials each) 10/10 in every session, relocalisation 8.0 s median (goto 12.9 s), map load 0.11 s. No
 stale edge was detected in either: with small's changes (gain 0.85 and offset 8, one wall of five
 retextured, the box moved 0.22 m and turned 15 deg) every `--quick` goto ended within 0.6 sigma of its
-stored goal.
+stored goal. With the service re-measuring stale edges, `--sessions-only --quick` again: 3/3 in every
+session, relocalisation 3.45 s median (goto 5.4 s), no stale edge, `edges_remeasured` 0. On a copy of
+a small (seed 0) mission's map with target 3 stored 0.4 m behind its true pose (`--map`): session 2's goto to 3
+ended 5.1 sigma off it, the service re-measured edge 2-3 (target 3 back within 5 mm of the truth,
+keyframe r13 added, the map written back), `edges_remeasured` 1, 3/3 in every session.
 """
 
 from __future__ import annotations
@@ -281,9 +285,7 @@ def _target_note(key: str) -> str:
     if key == "map_load_s":
         return f"  (target <= {ms.MAP_LOAD_TARGET_S})"
     if key == "edges_remeasured":
-        return "  (re-measuring stale edges is not built)"
-    if key == "edges_stale_detected":
-        return "  (detected and logged only)"
+        return "  (by the service, the map written back)"
     if key == "sparse_over_all_graph_travel":
         return f"  (target <= {TRAVEL_RATIO_TARGET})"
     return ""
