@@ -61,7 +61,7 @@ class GreedyCoveragePlanner:
     """the largest gain of a stop this planner chose (a new map gets a new planner)."""
 
     def next_stop(self, robot_xy, room, state):
-        travel = room.geodesic_from(*robot_xy)
+        travel = room.geodesic_from(*robot_xy, robot=True)
         cands = candidate_positions(room, self.spacing_m, self.rng, self.max_candidates)
         # the robot's own position is always a candidate (no travel)
         if room.is_free(*robot_xy):

@@ -189,18 +189,41 @@ class RoomMap:
         return closed
 
     # ------------------------------------------------------------ path planning
-    def geodesic_from(self, x_m: float, y_m: float, cell_weight: np.ndarray | None = None) -> np.ndarray:
+    def join_cell(self, x_m: float, y_m: float) -> tuple[int, int] | None:
+        """The free cell a robot at (x, y) starts its paths from: its own, else the nearest one whose straight
+        hop crosses no wall evidence and passes no futile bump (`plan_path`'s rule); None when none does."""
+        i, j = self.cell_of(x_m, y_m)
+        if self.inside(i, j) and self.free[i, j]:
+            return i, j
+        ii, jj = np.nonzero(self.free)
+        if ii.size == 0:
+            return None
+        cx = self.origin_x_m + (ii + 0.5) * self.resolution_m
+        cy = self.origin_y_m + (jj + 0.5) * self.resolution_m
+        k = self._join_cell((x_m, y_m), cx, cy, np.hypot(cx - x_m, cy - y_m))
+        return None if k is None else (int(ii[k]), int(jj[k]))
+
+    def geodesic_from(self, x_m: float, y_m: float, cell_weight: np.ndarray | None = None,
+                      robot: bool = False) -> np.ndarray:
         """(nx, ny) shortest 8-connected path length over free cells from (x, y), inf where unreachable.
 
         `cell_weight` (nx, ny) >= 1 multiplies the length of a step into a cell (path planning: cells at the
-        edge of the free space cost more); default: plain metres.
+        edge of the free space cost more); default: plain metres. Off the free space the field starts at the
+        nearest free cell, or with `robot` (the robot's own position) at its `join_cell`, so that what the
+        field calls reachable `plan_path` can drive to (all inf when no hop is clear).
         """
         nx, ny = self.shape
         dist = np.full((nx, ny), np.inf)
         i0, j0 = self.cell_of(x_m, y_m)
         if not self.inside(i0, j0) or not self.free[i0, j0]:
-            fx, fy = self.nearest_free(x_m, y_m)
-            i0, j0 = self.cell_of(fx, fy)
+            if robot:
+                start = self.join_cell(x_m, y_m)
+                if start is None:
+                    return dist
+                i0, j0 = start
+            else:
+                fx, fy = self.nearest_free(x_m, y_m)
+                i0, j0 = self.cell_of(fx, fy)
         r = self.resolution_m
         dist[i0, j0] = 0.0
         heap = [(0.0, i0, j0)]

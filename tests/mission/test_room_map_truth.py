@@ -341,3 +341,20 @@ def test_after_a_futile_bump_the_next_plan_does_not_hop_past_its_contact():
     assert room.mark_blocked(*start, heading, ROBOT_RADIUS_M) == 0
     again = room.plan_path(start, goal)
     assert again is None or again[1] != path[1], "the same hop into the same contact"
+
+
+def test_the_robots_distance_field_starts_where_its_paths_can_start():
+    # a robot in a pocket cut off by wall evidence: the plain field starts at the nearest free cell (across
+    # the wall), the robot's field at the join cell plan_path would use: none, so nothing is reachable
+    # and the planner proposes no stop it cannot drive to
+    room = _pocket_behind_a_wall(evidence_in_wall=True)
+    room.free[18:, :] = False
+    start = (1.95, 1.05)
+    assert room.join_cell(*start) is None and room.plan_path(start, (0.5, 1.05)) is None
+    assert np.isfinite(room.geodesic_from(*start)).any()
+    assert not np.isfinite(room.geodesic_from(*start, robot=True)).any()
+    # without the evidence the hop is clear: both fields reach the free space, and so does plan_path
+    room = _pocket_behind_a_wall(evidence_in_wall=False)
+    room.free[18:, :] = False
+    assert room.join_cell(*start) is not None and room.plan_path(start, (0.5, 1.05)) is not None
+    assert np.isfinite(room.geodesic_from(*start, robot=True)[5, 10])

@@ -118,7 +118,7 @@ class RoomScanStage:
         j1 = np.clip(np.arange(ny) + r + 1, 0, ny)
         box = c[i1][:, j1] - c[i0][:, j1] - c[i1][:, j0] + c[i0][:, j0]
         p = pose_estimate(self.ctx)
-        reach = room.geodesic_from(p[0], p[1])
+        reach = room.geodesic_from(p[0], p[1], robot=True)
         # a frontier touches unknown space directly (a free cell near a wall touches the wall's evidence first)
         frontier = room.free & dilate(room.unknown,
                                       int(math.ceil(self.cfg.room.robot_radius_m / room.resolution_m)) + 2)

@@ -17,6 +17,9 @@ from service.mission.sic import SingleImageCover
 
 log = logging.getLogger(__name__)
 
+MAX_STUCK_RETURNS = 2
+"""returns to the reference in a row for a robot the map cannot take anywhere, before the search gives up."""
+
 
 def _scaled_sic(sic: SingleImageCover, s: float) -> SingleImageCover:
     return replace(sic, u_axis=sic.u_axis * s, v_axis=sic.v_axis * s)
@@ -84,6 +87,8 @@ class SearchStage:
         explore_declined = False  # no frontier could be taken: stops until the map grows
         explore_now = False  # a homing onto a target seen failed: a frontier scan before the next stop
         unreached: set[int] = set()  # targets whose homing failed since the map last grew
+        no_path = 0  # planned stops in a row the map had no path to
+        stuck_returns = 0  # returns to the reference since the last drive that reached its stop
         found: list[int] = [int(t) for t in found_before]
         not_found = set(self.target_features) - set(found)
         last_find = (self.drv.images, self.drv.travel_m)
@@ -152,6 +157,14 @@ class SearchStage:
                     continue
                 explore_declined = True  # no frontier could be taken: the stops go on
                 continue
+            if plan is None and stuck_returns < MAX_STUCK_RETURNS and room.join_cell(p[0], p[1]) is None:
+                # no hop from here onto the free space (bumps that closed nothing all around): whatever the
+                # map still holds is out of reach, so back to the reference (or a target recognised) first
+                log.info("no clear hop from (%.2f, %.2f) onto the map's free space: back to the reference",
+                         p[0], p[1])
+                self.return_to_reference()
+                since_ref, stuck_returns = 0, stuck_returns + 1
+                continue
             if plan is None:
                 if fallback >= 2 or cfg.planner is not Planner.OURS:
                     log.info("planner %s has no stop left; %d targets not found", planner.name, len(not_found))
@@ -168,8 +181,17 @@ class SearchStage:
                 log.info("coverage exhausted with %d targets missing: fallback pass %d", len(not_found), fallback)
                 continue
             if not self.drive_to((plan.x_m, plan.y_m)):
+                no_path += 1
+                if no_path >= 2 and stuck_returns < MAX_STUCK_RETURNS:
+                    # two planned stops in a row with no path from here: the start is the trouble (the robot
+                    # stands where the map cannot take it from), not the stops; back where the pose is known
+                    log.info("no path from here to %d planned stops in a row: back to the reference", no_path)
+                    self.return_to_reference()
+                    since_ref, no_path, stuck_returns = 0, 0, stuck_returns + 1
+                    continue
                 room.free[room.cell_of(plan.x_m, plan.y_m)] = False
                 continue
+            no_path = stuck_returns = 0
             p = pose_estimate(ctx)
             if (skips < cfg.max_unreached_skips and math.hypot(p[0] - plan.x_m, p[1] - plan.y_m) > 0.5
                     and any(math.hypot(p[0] - st.x_m, p[1] - st.y_m) < 0.3 for st in self.stops)):
