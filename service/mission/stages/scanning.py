@@ -28,6 +28,8 @@ MAX_FRONTIER_TRIES = 6
 
 
 class FrontierOutcome(Enum):
+    """What one try of `explore` did: grew the map, could not reach its frontier, or found none."""
+
     MAPPED = "mapped"
     UNREACHABLE = "unreachable"
     NONE = "none"
