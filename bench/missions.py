@@ -64,8 +64,9 @@ CAMERAS = ("ideal", "realistic")
 POLL_S = 0.5
 STDERR_TAIL_LINES = 6
 PROGRESS_RE = re.compile(r"^\[([a-z0-9-]+)\]")
-NAV_TRIAL_RE = re.compile(r"^\[nav-trial\] trial=(\d+) target=(\d+) success=(True|False)")
-COVERAGE_RE = re.compile(r"^\[coverage\] stop=(\d+)")
+# progress lines (`visnav run` prints them on stderr): "[phase] summary ... (key=value ...)"
+NAV_TRIAL_RE = re.compile(r"^\[nav-trial\].*\btrial=(\d+) target=(\d+) success=(True|False)")
+COVERAGE_RE = re.compile(r"^\[coverage\].*\bstop=(\d+)")
 TARGETS_RE = re.compile(r"targets_found=(\d+) targets_total=(\d+)")
 LOG_PROBLEM_RE = re.compile(r" (WARNING|ERROR|CRITICAL) ")
 
@@ -151,11 +152,23 @@ def _read_json(path: Path) -> dict | None:
         return None
 
 
+def _progress_lines(stdout: str, stderr: str) -> list[str]:
+    """The child's progress lines, in order: on stderr (`visnav run`), or on stdout."""
+    err = [ln for ln in stderr.splitlines() if PROGRESS_RE.match(ln)]
+    return err or [ln for ln in stdout.splitlines() if PROGRESS_RE.match(ln)]
+
+
+def _short_progress(phase: str, line: str) -> str:
+    """"[phase] key=value ..." of a progress line (its summary of the whole mission left out)."""
+    kv = re.search(r"\(([^()]*)\)\s*$", line.strip())
+    return f"[{phase}] {kv.group(1)}" if kv else f"[{phase}]"
+
+
 def _diagnose(res: RunResult, summary: dict | None, stdout: str, stderr: str, timed_out: bool,
               timeout_s: float, missing: list[int], nav_fail: list[str]) -> tuple[str, str]:
     """(failing phase, reason) of a run that is not ok: the first failure in mission order."""
     if timed_out:
-        found = [m for ln in stdout.splitlines() if (m := TARGETS_RE.search(ln))]
+        found = [m for ln in _progress_lines(stdout, stderr) if (m := TARGETS_RE.search(ln))]
         seen = f"; {found[-1].group(1)}/{found[-1].group(2)} targets found" if found else ""
         return res.phase or "start", f"timeout after {timeout_s:.0f} s (last progress: {res.last_progress}{seen})"
     if res.exit_code != 0 or res.targets_total is None:
@@ -166,7 +179,7 @@ def _diagnose(res: RunResult, summary: dict | None, stdout: str, stderr: str, ti
     if res.targets_found < res.targets_total:
         phase = phase or "search"
         why = (summary or {}).get("reason") or f"{res.targets_total - res.targets_found} targets not found"
-        stops = [m.group(1) for ln in stdout.splitlines() if (m := COVERAGE_RE.match(ln))]
+        stops = [m.group(1) for ln in _progress_lines(stdout, stderr) if (m := COVERAGE_RE.match(ln))]
         parts.append(why + (f" (missing {missing})" if missing else "")
                      + (f" after {stops[-1]} coverage stops" if stops else ""))
     if res.edges_ok < res.edges_total:
@@ -198,10 +211,11 @@ def run_one(spec: RunSpec, work: Path, timeout_s: float) -> RunResult:
     # a run killed after its report keeps the report's copy of the result keys
     metrics = _read_json(out_dir / "result.json") or _read_json(out_dir / "run" / "result.json")
     summary = _read_json(out_dir / "run" / "summary.json")
-    progress = [(m.group(1), ln.strip()) for ln in stdout.splitlines() if (m := PROGRESS_RE.match(ln))]
+    lines = _progress_lines(stdout, stderr)
+    progress = [(m.group(1), _short_progress(m.group(1), ln)) for ln in lines if (m := PROGRESS_RE.match(ln))]
     last_phase, last_line = progress[-1] if progress else ("", "")
     before = next((ln for ph, ln in reversed(progress) if ph != last_phase), "")
-    nav_lines = [m for ln in stdout.splitlines() if (m := NAV_TRIAL_RE.match(ln))]
+    nav_lines = [m for ln in lines if (m := NAV_TRIAL_RE.match(ln))]
     res = RunResult(world=spec.world, seed=spec.seed, camera=spec.camera, ok=False, exit_code=code,
                     nav_trials_requested=spec.nav_trials, wall_s=round(wall_s, 1), cpu_s=round(cpu_s, 3),
                     phase=last_phase, last_progress=f"{last_line} after {before}" if before else last_line,

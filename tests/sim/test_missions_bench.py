@@ -15,20 +15,29 @@ from bench import missions
 FAKE_RUN = textwrap.dedent("""
     import json, sys, pathlib
     out = pathlib.Path(sys.argv[1])
-    print("[start] targets_total=3", flush=True)
-    print("[room-estimation]", flush=True)
+
+    def progress(line):  # as `visnav run` prints them: on stderr, key=values in parentheses
+        print(line, file=sys.stderr, flush=True)
+
+    print("a result line on stdout", flush=True)
+    progress("[start] start | targets 0/3 | images 0 (targets_total=3)")
+    progress("[room-estimation] room estimation | targets 0/3 | images 0 | 0.0 m | edges 0/0 | 1s | ? left")
     x = 0
     for i in range(300000):
         x += i * i
     if sys.argv[2] == "hang":
         import time
-        print("[target-found] target_id=1 targets_found=1 targets_total=3", flush=True)
+        progress("[target-found] search | targets 1/3 | images 12 | 2.0 m | edges 0/0 | 5s | ~1m left "
+                 "(target_id=1 targets_found=1 targets_total=3 images_taken=12)")
         time.sleep(60)
     if sys.argv[2] == "crash":
         raise RuntimeError("homing diverged")
-    print("[coverage] stop=7 targets_found=2 targets_total=3 images_taken=30", flush=True)
-    print("[nav-trial] trial=0 target=2 success=False", flush=True)
-    print("[nav-trial] trial=1 target=1 success=True", flush=True)
+    progress("[coverage] search | targets 2/3 | images 30 | 5.1 m | edges 0/0 | 9s | ~1m left "
+             "(stop=7 targets_found=2 targets_total=3 images_taken=30 covered=0.4)")
+    progress("[nav-trial] navigation | targets 2/3 | images 35 | 6.0 m | edges 1/1 | 12s | ? left "
+             "(trial=0 target=2 success=False)")
+    progress("[nav-trial] navigation | targets 2/3 | images 40 | 7.0 m | edges 1/1 | 14s | ? left "
+             "(trial=1 target=1 success=True)")
     (out / "run").mkdir(parents=True, exist_ok=True)
     (out / "run" / "summary.json").write_text(json.dumps({"ok": False, "reason": "1 of 3 targets not found",
                                                            "targets": [1, 2]}))
@@ -84,7 +93,7 @@ def test_hanging_run_is_killed_and_named(tmp_path, fake_cli):
     assert r.exit_code is None and not r.ok and r.wall_s < 30
     assert r.phase == "target-found"
     assert r.reason == ("timeout after 2 s (last progress: [target-found] target_id=1 targets_found=1 targets_total=3 "
-                        "after [room-estimation]; 1/3 targets found)")
+                        "images_taken=12 after [room-estimation]; 1/3 targets found)")
 
 
 def test_summary_splits_cameras():
