@@ -112,7 +112,27 @@ def test_an_unreachable_frontier_costs_no_scan_and_the_next_one_is_tried(monkeyp
     assert m.frontiers_unreachable == m.drives
 
 
-def test_a_robot_off_the_map_scans_where_it_stands(monkeypatch):
+def test_a_robot_homed_off_the_map_scans_where_it_stands(monkeypatch):
+    import service.mission.stages.scanning as scanning
+
+    m = _explorer(reachable=lambda goal: True, xy=(3.0, 1.0))
+
+    def fake_estimate_room(ctx, cfg, previous_scans=(), relpose_config=None):
+        m.drives.append("scan")
+        raise scanning.RoomEstimationError("no evidence here")
+
+    monkeypatch.setattr(scanning, "estimate_room", fake_estimate_room)
+    assert not m.explore(here_if_off_map=True)
+    # the first scan is made where the robot stands, without a drive, and only once: the next tries are
+    # frontiers, each driven to before its scan
+    assert m.drives[0] == "scan" and m.scan_origins[1] == (3.0, 1.0)
+    assert all(isinstance(d, tuple) for d in m.drives[1::2]) and all(d == "scan" for d in m.drives[2::2])
+    assert m.scans_done == m.drives.count("scan")
+
+
+def test_a_frontier_scan_that_is_not_after_a_homing_never_scans_off_the_map(monkeypatch):
+    # a failed homing can leave the robot off the free space with a poor estimate: the frontier scans it
+    # asks for go to frontiers, not to where the robot stands
     import service.mission.stages.scanning as scanning
 
     m = _explorer(reachable=lambda goal: True, xy=(3.0, 1.0))
@@ -123,8 +143,5 @@ def test_a_robot_off_the_map_scans_where_it_stands(monkeypatch):
 
     monkeypatch.setattr(scanning, "estimate_room", fake_estimate_room)
     assert not m.explore()
-    # the first scan is made where the robot stands, without a drive, and only once: the next tries are
-    # frontiers, each driven to before its scan
-    assert m.drives[0] == "scan" and m.scan_origins[1] == (3.0, 1.0)
-    assert all(isinstance(d, tuple) for d in m.drives[1::2]) and all(d == "scan" for d in m.drives[2::2])
-    assert m.scans_done == m.drives.count("scan")
+    assert m.drives and isinstance(m.drives[0], tuple)  # a drive to a frontier before the first scan
+    assert all(isinstance(d, tuple) for d in m.drives[0::2]) and all(d == "scan" for d in m.drives[1::2])

@@ -69,11 +69,12 @@ class RoomScanStage:
                  self.ref_key, pick.num_features_a)
         return est
 
-    def explore(self) -> bool:
+    def explore(self, here_if_off_map: bool = False) -> bool:
         """Scan again (12 stereo pairs) to grow the map; True when the map grew.
 
-        Where: here, when the robot stands off the map's free space (homed onto a target in a room no
-        scan has mapped: the map has no path back); else the best frontier, a free cell next to unknown
+        Where: with `here_if_off_map` (right after a homing onto a target), here when the robot stands
+        off the map's free space (homed into a room no scan has mapped: the map has no path back); else
+        the best frontier, a free cell next to unknown
         space (outside every scan's star bound, e.g. through a doorway), the one with most unknown cells
         within `frontier_radius_m`. A frontier the robot cannot reach costs no scan: the next one is tried.
         A scan that cannot be mapped (too little evidence around it, e.g. in a corner) is no map update:
@@ -83,7 +84,8 @@ class RoomScanStage:
             if self.scans_done >= self.cfg.max_scans:
                 return False
             try:
-                outcome = self._explore_once()
+                outcome = self._explore_once(here_if_off_map)
+                here_if_off_map = False  # once: a scan that gave no map is not repeated on the same spot
             except RoomEstimationError as e:
                 log.info("frontier scan gave no map (%s): trying the next frontier", e)
                 continue
@@ -135,17 +137,18 @@ class RoomScanStage:
         return room.centre_of(int(i), int(j)), int(score[i, j])
 
     def frontier_left(self) -> bool:
-        """A scan could grow the map: the robot stands off it, or a frontier is left (`explore`)."""
+        """A frontier scan could grow the map: a frontier is left (`explore`)."""
         room = self.room
         return (room is not None and room.unknown is not None and self.scans_done < self.cfg.max_scans
-                and (self.off_map() or self._frontier_goal(room) is not None))
+                and self._frontier_goal(room) is not None)
 
-    def _explore_once(self) -> FrontierOutcome:
+    def _explore_once(self, here_if_off_map: bool = False) -> FrontierOutcome:
         room = self.room
         if room is None or room.unknown is None:
             return FrontierOutcome.NONE
         p = pose_estimate(self.ctx)
-        if self.off_map() and not any(math.hypot(p[0] - ox, p[1] - oy) < 1.0 for ox, oy in self.scan_origins):
+        if here_if_off_map and self.off_map() and not any(math.hypot(p[0] - ox, p[1] - oy) < 1.0
+                                                          for ox, oy in self.scan_origins):
             log.info("the robot stands off the map's free space at (%.2f, %.2f): scanning here", p[0], p[1])
             self.ctx.progress("explore", x_m=round(float(p[0]), 2), y_m=round(float(p[1]), 2),
                               scan=self.scans_done + 2)

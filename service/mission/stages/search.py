@@ -53,7 +53,7 @@ class SearchStage:
         """After a homing into a room no scan has mapped, scan there, so the map has the way back."""
         if self.scans_done >= self.cfg.max_scans or not self.off_map():
             return False
-        return self.explore()
+        return self.explore(here_if_off_map=True)
 
     def search(self, sic: SingleImageCover, found_before=()):
         """Stops until every target is found (or the planner and its fallback give up). `found_before`: a
