@@ -66,10 +66,22 @@ class Nodes:
         finally:
             try:
                 if self.recorder is not None:
-                    time.sleep(0.2)  # let the last messages arrive before the log is finished
+                    _until_quiet(self.recorder)  # the last messages arrive before the log is finished
                     self.recorder.close()
             finally:
                 self.bus.close()
+
+
+def _until_quiet(recorder: Any, quiet_s: float = 0.3, max_s: float = 3.0) -> None:
+    """Wait until the recorder has logged nothing new for `quiet_s` (at most `max_s`): a fixed wait lost the
+    last message (a goto's result) on a loaded machine."""
+    t0 = last_change = time.monotonic()
+    seen = sum(recorder.logged.values())
+    while time.monotonic() - t0 < max_s and time.monotonic() - last_change < quiet_s:
+        time.sleep(0.05)
+        now = sum(recorder.logged.values())
+        if now != seen:
+            seen, last_change = now, time.monotonic()
 
 
 def start_nodes(bus: Bus, config: ServiceConfig, names: tuple[str, ...], log_path: Path | None = None,
