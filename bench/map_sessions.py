@@ -17,7 +17,7 @@ Stale edges are the service's (`service.map_refresh`, as `visnav serve --map` ru
 a goto whose homing onto a target of its path failed marks the path's edge into that target; a goto that
 reached its goal more than `STALE_SIGMAS` off the goal's stored pose marks the path's last edge. The
 service re-measures each (driven forth and back, the target's node, the edge and a fresh keyframe from
-this session's measurements) and writes the map back, so the next session loads the refreshed map. After
+this run's measurements) and writes the map back, so the next session loads the refreshed map. After
 each trial's truth is taken the bench hands the goto's result to the service's `MapRefresher`:
 `edges_stale_detected` counts the distinct stale edges per session, `edges_remeasured` the edges the
 service re-measured (`MapRefresher.edges_remeasured`), both summed over sessions.

@@ -61,11 +61,11 @@ in every session, relocalisation 5.1 s median (goto 8.4 s), map load 0.08 s; `--
 trials each) 10/10 in every session, relocalisation 8.0 s median (goto 12.9 s), map load 0.11 s. No
 stale edge was detected in either: with small's changes (gain 0.85 and offset 8, one wall of five
 retextured, the box moved 0.22 m and turned 15 deg) every `--quick` goto ended within 0.6 sigma of its
-stored goal. With the service re-measuring stale edges, `--sessions-only --quick` again: 3/3 in every
-session, relocalisation 3.45 s median (goto 5.4 s), no stale edge, `edges_remeasured` 0. On a copy of
-a small (seed 0) mission's map with target 3 stored 0.4 m behind its true pose (`--map`): session 2's goto to 3
-ended 5.1 sigma off it, the service re-measured edge 2-3 (target 3 back within 5 mm of the truth,
-keyframe r13 added, the map written back), `edges_remeasured` 1, 3/3 in every session.
+stored goal. `--sessions-only --quick` with the service re-measuring stale edges: 3/3 in every session,
+relocalisation 3.45 s median (goto 5.4 s), no stale edge, `edges_remeasured` 0. On a copy of a small
+(seed 0) mission's map with target 3 stored 0.4 m behind its true pose (`--map`): in the lighting-changed
+session the goto to 3 ended 5.1 sigma off it, the service re-measured edge 2-3 (target 3 back within 5 mm
+of the truth, keyframe r13 added, the map written back), `edges_remeasured` 1, 3/3 in every session.
 """
 
 from __future__ import annotations

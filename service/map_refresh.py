@@ -10,7 +10,7 @@ Re-measuring (`remeasure_edge`) drives the edge (a, b) forth and back as the mis
 (`ArrivalsMixin.go_to_target`: a, b, a), then onto b again so the robot stands where the goto left it. The
 stored pose of b is what no longer holds, and the estimator holds it by a prior it cannot drop, so the
 homings onto b's image go to a fresh node (`r<n>`, a key no stored keyframe is held at). The new pose of b
-is a's stored pose composed with this session's relative estimate a -> fresh node (the edge measured
+is a's stored pose composed with this run's relative estimate a -> fresh node (the edge measured
 again; covariances composed to first order): the session's absolute estimates are not used, the stale
 prior pulled them (the goto that found the edge stale ended on it). A fresh image taken at b becomes a
 new keyframe (the changed view, for later relocalisations), placed the same way.
@@ -94,7 +94,7 @@ def goal_sigmas(node: TargetNode, xyt: tuple[float, float, float]) -> float:
 
 class Outcome(enum.StrEnum):
     REMEASURED = "re-measured"
-    """driven forth and back: the target's node, the edge and a new keyframe are this session's."""
+    """driven forth and back: the target's node, the edge and a new keyframe are this run's."""
     FAILED = "failed"
     """a homing onto the far target (or back onto the near one) failed: the edge is N/A, as in the mission."""
     NOT_STARTED = "not started"
@@ -111,9 +111,9 @@ class Remeasurement:
     outcome: Outcome
     reason: str
     node: TargetNode | None = None
-    """the far target's node from this session's estimate (re-measured only)."""
+    """the far target's node from this run's estimate (re-measured only)."""
     edge: TargetEdge | None = None
-    """the edge from this session's relative estimate (re-measured), N/A (failed), None (left as stored)."""
+    """the edge from this run's relative estimate (re-measured), N/A (failed), None (left as stored)."""
     keyframe: StoredKeyframe | None = field(default=None, repr=False)
     """the fresh view of the far target (re-measured only)."""
     moved_m: float | None = None

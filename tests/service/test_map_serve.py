@@ -271,7 +271,7 @@ def test_a_changed_world_session_re_measures_a_stale_edge_and_writes_the_map(mis
     assert up.edges_remeasured == (f"{near}-{far}",) and up.keyframes_added == (added,)
     assert up.log == str(tmp_path / "serve" / "run.mcap")
     assert [str(k.key) for k in new.keyframes] == [str(k.key) for k in old.keyframes] + [added]
-    # the measurements are this session's, in its own log: the homings onto the far target's fresh node
+    # the measurements are this run's, in its own log: the homings onto the far target's fresh node
     applied = [x.measurement for _, x in read_log(tmp_path / "serve" / "run.mcap").messages("/estimator/applied")]
     assert sum(str(getattr(a, "to_key", "")) == added for a in applied) >= 2
 
