@@ -78,7 +78,11 @@ class _Explorer(SimpleNamespace):
     frontier_left = _Mission.frontier_left
 
 
-def _explorer(reachable, xy=(1.0, 1.0)):
+def _explorer(monkeypatch, reachable, xy=(1.0, 1.0)):
+    """An explorer whose drives succeed where `reachable(goal)` says and whose scans give no map; `drives`
+    records each drive's goal and each scan ("scan"), in order."""
+    import service.mission.stages.scanning as scanning
+
     m = _Explorer(room=_room(), cfg=MissionConfig(), ctx=SimpleNamespace(pose_key="x", progress=lambda *a, **k: None),
                   scans_done=0, scan_origins=[(0.5, 1.0)], frontiers_unreachable=[], drives=[], drv=None,
                   scans=[])
@@ -88,40 +92,30 @@ def _explorer(reachable, xy=(1.0, 1.0)):
         m.drives.append(goal)
         return reachable(goal)
 
+    def scan_gives_no_map(ctx, cfg, previous_scans=(), relpose_config=None):
+        m.drives.append("scan")
+        raise scanning.RoomEstimationError("no evidence here")
+
     m.drive_to = drive_to
+    monkeypatch.setattr(scanning, "estimate_room", scan_gives_no_map)
     return m
 
 
 def test_an_unreachable_frontier_costs_no_scan_and_the_next_one_is_tried(monkeypatch):
-    import service.mission.stages.scanning as scanning
+    from service.mission.stages.scanning import MAX_FRONTIER_TRIES
 
-    scanned = []
-
-    def fake_estimate_room(ctx, cfg, previous_scans=(), relpose_config=None):
-        scanned.append(True)
-        raise scanning.RoomEstimationError("no evidence here")
-
-    monkeypatch.setattr(scanning, "estimate_room", fake_estimate_room)
-    m = _explorer(reachable=lambda goal: False)
+    m = _explorer(monkeypatch, reachable=lambda goal: False)
     assert m.frontier_left()
     assert not m.explore()
     # every frontier tried was unreachable: each one once, none scanned, no scan used up
-    assert m.scans_done == 0 and not scanned
-    assert len(m.drives) == scanning.MAX_FRONTIER_TRIES or not m.frontier_left()
+    assert m.scans_done == 0 and "scan" not in m.drives
+    assert len(m.drives) == MAX_FRONTIER_TRIES or not m.frontier_left()
     assert len(set(m.drives)) == len(m.drives)
     assert m.frontiers_unreachable == m.drives
 
 
 def test_a_robot_homed_off_the_map_scans_where_it_stands(monkeypatch):
-    import service.mission.stages.scanning as scanning
-
-    m = _explorer(reachable=lambda goal: True, xy=(3.0, 1.0))
-
-    def fake_estimate_room(ctx, cfg, previous_scans=(), relpose_config=None):
-        m.drives.append("scan")
-        raise scanning.RoomEstimationError("no evidence here")
-
-    monkeypatch.setattr(scanning, "estimate_room", fake_estimate_room)
+    m = _explorer(monkeypatch, reachable=lambda goal: True, xy=(3.0, 1.0))
     assert not m.explore(here_if_off_map=True)
     # the first scan is made where the robot stands, without a drive, and only once: the next tries are
     # frontiers, each driven to before its scan
@@ -133,15 +127,7 @@ def test_a_robot_homed_off_the_map_scans_where_it_stands(monkeypatch):
 def test_a_frontier_scan_that_is_not_after_a_homing_never_scans_off_the_map(monkeypatch):
     # a failed homing can leave the robot off the free space with a poor estimate: the frontier scans it
     # asks for go to frontiers, not to where the robot stands
-    import service.mission.stages.scanning as scanning
-
-    m = _explorer(reachable=lambda goal: True, xy=(3.0, 1.0))
-
-    def fake_estimate_room(ctx, cfg, previous_scans=(), relpose_config=None):
-        m.drives.append("scan")
-        raise scanning.RoomEstimationError("no evidence here")
-
-    monkeypatch.setattr(scanning, "estimate_room", fake_estimate_room)
+    m = _explorer(monkeypatch, reachable=lambda goal: True, xy=(3.0, 1.0))
     assert not m.explore()
     assert m.drives and isinstance(m.drives[0], tuple)  # a drive to a frontier before the first scan
     assert all(isinstance(d, tuple) for d in m.drives[0::2]) and all(d == "scan" for d in m.drives[1::2])
