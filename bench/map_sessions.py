@@ -160,7 +160,7 @@ class SessionResult:
 
     @property
     def stale_edges(self) -> set[tuple[int, int]]:
-        return {(min(e.from_id, e.to_id), max(e.from_id, e.to_id)) for t in self.trials for e in t.stale}
+        return {e.pair for t in self.trials for e in t.stale}
 
 
 def run_session(session: int, map_path: Path, world_file: Path, n_trials: int, seed: int,

@@ -28,7 +28,6 @@ import logging
 import math
 import re
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -38,8 +37,8 @@ import numpy as np
 
 from factors.graph import TargetEdge, TargetGraph, TargetNode
 from factors.measurements import REFERENCE, NodeKey, NodeKind, target
-from service.map_store import MapUpdate, StoredKeyframe, StoredMap, save_map
-from visnav.se2 import wrap_angle
+from service.map_store import MapUpdate, StoredKeyframe, StoredMap, save_map, utc_now
+from visnav import se2
 
 log = logging.getLogger(__name__)
 
@@ -86,7 +85,7 @@ def stale_edges(graph: TargetGraph, path: tuple[int, ...], success: bool, reason
 def goal_sigmas(node: TargetNode, xyt: tuple[float, float, float]) -> float:
     """Mahalanobis distance of `xyt` from a stored target, its covariance plus the homing's own spread."""
     d = np.asarray(xyt, float) - (node.x_m, node.y_m, node.theta_rad)
-    d[2] = wrap_angle(d[2])
+    d[2] = se2.wrap_angle(d[2])
     cov = node.covariance_matrix + np.diag([HOMING_SIGMA_M ** 2, HOMING_SIGMA_M ** 2,
                                             math.radians(HOMING_SIGMA_DEG) ** 2])
     return float(math.sqrt(d @ np.linalg.solve(cov, d)))
@@ -160,8 +159,7 @@ def compose_xyt(a_xyt: Any, a_cov: Any, rel_xyt: Any, rel_cov: Any) -> tuple[np.
     a, r = np.asarray(a_xyt, float), np.asarray(rel_xyt, float)
     c, s = math.cos(a[2]), math.sin(a[2])
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    out = a + R @ r
-    out[2] = wrap_angle(out[2])
+    out = se2.compose(a, r)
     Ja = np.array([[1.0, 0.0, -s * r[0] - c * r[1]], [0.0, 1.0, c * r[0] - s * r[1]], [0.0, 0.0, 1.0]])
     cov = Ja @ np.asarray(a_cov, float) @ Ja.T + R @ np.asarray(rel_cov, float) @ R.T
     return out, 0.5 * (cov + cov.T)
@@ -296,7 +294,7 @@ class MapRefresher:
         return r
 
     def _write(self, changed: list[Remeasurement]) -> None:
-        update = MapUpdate(utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        update = MapUpdate(utc=utc_now(),
                            log=str(self.log_path) if self.log_path is not None else "",
                            edges_remeasured=tuple(f"{r.stale.pair[0]}-{r.stale.pair[1]}" for r in changed
                                                   if r.outcome is Outcome.REMEASURED),

@@ -151,7 +151,7 @@ def map_from_mission(result: Any, target_images: dict[int, np.ndarray], camera: 
                                                         target_images.items()},
                      keyframes=tuple(kfs), room=result.room, camera=camera,
                      tilt=tilt if tilt is not None and tilt.valid else None,
-                     source=source or MapSource(created_utc=_now()))
+                     source=source or MapSource(created_utc=utc_now()))
 
 
 # ------------------------------------------------------------------ saving
@@ -187,7 +187,7 @@ def save_map(path: str | Path, stored: StoredMap) -> Path:
         src = stored.source
         manifest = {"format_version": MAP_FORMAT_VERSION, "kind": "visnav map",
                     "source": {"world": src.world, "seed": int(src.seed), "camera_profile": src.camera_profile,
-                               "robot_id": src.robot_id, "created_utc": src.created_utc or _now()},
+                               "robot_id": src.robot_id, "created_utc": src.created_utc or utc_now()},
                     "graph": GRAPH_FILE, "camera": CAMERA_FILE,
                     "room": ROOM_FILE if stored.room is not None else None,
                     "tilt": TILT_FILE if stored.tilt is not None else None,
@@ -399,9 +399,10 @@ def _short(rec: Any) -> str:
     return t if len(t) <= 80 else t[:77] + "..."
 
 
-def _now() -> str:
+def utc_now() -> str:
+    """Now in UTC, as the map's records stamp it (ISO 8601, to the second)."""
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
 
 
 __all__ = ["MAP_FORMAT_VERSION", "MapError", "MapSource", "MapUpdate", "StoredKeyframe", "StoredMap", "load_map",
-           "map_from_mission", "save_map"]
+           "map_from_mission", "save_map", "utc_now"]

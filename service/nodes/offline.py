@@ -167,10 +167,13 @@ def session_measurements(ms: list, session: int) -> list:
 
 
 def _graph_pairs(graph) -> tuple[set, set]:
+    """(connected, failed) target pairs of a logged graph, each (low id, high id)."""
+    from service.mission.edge_selection import pair
+
     if graph is None:
         return set(), set()
-    return ({(min(e.from_id, e.to_id), max(e.from_id, e.to_id)) for e in graph.edges if e.ok},
-            {(min(e.from_id, e.to_id), max(e.from_id, e.to_id)) for e in graph.edges if not e.ok})
+    return ({pair(e.from_id, e.to_id) for e in graph.edges if e.ok},
+            {pair(e.from_id, e.to_id) for e in graph.edges if not e.ok})
 
 
 def reoptimize_log(path: str | Path) -> ReoptimizeResult:
