@@ -212,11 +212,12 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _tuned(fn):
+def _run(args: argparse.Namespace) -> int:
+    """The command, in a process with visnav's CPU settings (`service.process_tuning`)."""
     from service.process_tuning import tune_process
 
     tune_process()
-    return fn()
+    return int(args.func(args) or 0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -232,8 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
-        return ca.report_errors(f"visnav {args.command}", lambda: _tuned(lambda: int(args.func(args) or 0)),
-                                verbose=args.verbose)
+        return ca.report_errors(f"visnav {args.command}", lambda: _run(args), verbose=args.verbose)
     finally:
         from service.bus import close_open_buses
 

@@ -198,9 +198,8 @@ class RoomMap:
         ii, jj = np.nonzero(self.free)
         if ii.size == 0:
             return None
-        cx = self.origin_x_m + (ii + 0.5) * self.resolution_m
-        cy = self.origin_y_m + (jj + 0.5) * self.resolution_m
-        k = self._join_cell((x_m, y_m), cx, cy, np.hypot(cx - x_m, cy - y_m))
+        c = self.free_centres()  # the same cells, in the same order
+        k = self._join_cell((x_m, y_m), c[:, 0], c[:, 1], np.hypot(c[:, 0] - x_m, c[:, 1] - y_m))
         return None if k is None else (int(ii[k]), int(jj[k]))
 
     def geodesic_from(self, x_m: float, y_m: float, cell_weight: np.ndarray | None = None,

@@ -221,7 +221,7 @@ class SearchStage:
                             or self.home_via_ray(tid)):
                         # seen but not reached: keep searching for it, through a frontier scan first
                         unreached.add(tid)
-                        explore_now = cfg.home_on_targets and cfg.planner is Planner.OURS
+                        explore_now = True  # taken by ours only (the greedy planner's check below)
                         continue
                 last_find = self._declare_found(tid, found, not_found)
                 if self.map_here_if_off_map():
