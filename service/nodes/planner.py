@@ -97,6 +97,7 @@ class BusMissionContext:
         node.subscribe("camera/capture", self._on_reply, CameraImage)
         self._k = 0
         self._edges_seq = -1
+        self._edges_stated: tuple[Any, Any] | None = None
         self.images_taken = 0
         self.travel_m = 0.0
         self.camera, self.target_images = self._setup()
@@ -193,22 +194,38 @@ class BusMissionContext:
 
     def _ask(self, suffix: str, params: dict[str, Any]) -> dict:
         """One estimator query with this publisher's barrier. No answer (the estimator restarting, a link
-        coming back) is retried with a bounded backoff, each wait logged with what it waits for; after
-        `WAIT_TOTAL_S` the mission stops with `BusError`. An error reply is not retried."""
-        what = ";".join(f"{k}={v}" for k, v in params.items()) or "all"
+        coming back) and an answer given before the barrier was met (`barrier_met` false: the estimator had
+        not applied this planner's last measurement, odometry or edge statement within its wait) are asked
+        again with a bounded backoff, each wait logged with what it waits for; an edge statement is made
+        again first (a statement is idempotent, a lost one would otherwise leave the graph without its
+        edges). After `WAIT_TOTAL_S` the mission stops with `BusError`. An error reply is not retried."""
         deadline = time.monotonic() + WAIT_TOTAL_S
         attempt = 0
+        stale = ""  # the barrier of the last answer given before it was met
         while True:
             attempt += 1
-            replies = self.node.bus.query(suffix, {**params, **self._barrier()}, timeout_s=self.timeout_s)
-            if replies:
-                return json.loads(replies[0])
+            what = ";".join(f"{k}={v}" for k, v in params.items()) or "all"
+            barrier = self._barrier()
+            replies = self.node.bus.query(suffix, {**params, **barrier}, timeout_s=self.timeout_s)
+            answer = json.loads(replies[0]) if replies else None
+            if answer is not None and answer.get("barrier_met", True) is not False:
+                return answer
             left_s = deadline - time.monotonic()
             if left_s <= 0:
                 break
             delay_s = min(ASK_BACKOFF_MAX_S, ASK_BACKOFF_S * 2 ** min(attempt - 1, 8), left_s)
-            log.warning("waiting for the estimator (%s %s), try %d, %.0f s left", suffix, what, attempt, left_s)
+            if answer is None:
+                log.warning("waiting for the estimator (%s %s), try %d, %.0f s left", suffix, what, attempt, left_s)
+            else:
+                stale = ";".join(f"{k}={v}" for k, v in barrier.items())
+                log.warning("the estimator answered %s (%s) before applying %s: asking again, try %d, %.0f s left",
+                            suffix, what, stale, attempt, left_s)
+                if "edges_seq" in params and self._edges_stated is not None:
+                    params = {**params, "edges_seq": self.state_edges(*self._edges_stated)}
             time.sleep(delay_s)
+        if stale:
+            raise BusError(f"the estimator answered {suffix} ({what}) without applying {stale} within "
+                           f"{WAIT_TOTAL_S:.0f} s ({attempt} tries)")
         raise BusError(f"no estimator answered {suffix} ({what}) within {WAIT_TOTAL_S:.0f} s ({attempt} tries)")
 
     def estimate(self, key: NodeKey):
@@ -239,6 +256,7 @@ class BusMissionContext:
         """Tell the estimator the mission's edge sets (a publication on this node's status topic, not a
         query: reads never change the graph). Returns the statement's number for the query barrier."""
         self._edges_seq += 1
+        self._edges_stated = (connected_pairs, failed_pairs)
         info: dict[str, Any] = {"edges_seq": self._edges_seq}
         if connected_pairs is not None:
             info["connected"] = format_pairs(connected_pairs)

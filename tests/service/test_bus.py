@@ -412,6 +412,42 @@ def test_planner_queries_retry_with_backoff_until_the_estimator_is_back(bus, cap
         box["est"].close()
 
 
+def test_a_lost_edge_statement_is_made_again_before_the_graph_is_read(bus, monkeypatch, caplog):
+    """The estimator answers a graph query whose edge statement it never got after its wait (`barrier_met`
+    false): the planner does not take that graph without the edge, it states the edges again and asks again."""
+    import logging
+
+    from service.nodes import estimator as estimator_mod
+    from service.nodes.estimator import EstimatorNode
+    from service.nodes.planner import BusMissionContext
+
+    monkeypatch.setattr(estimator_mod, "QUERY_WAIT_S", 0.3)
+    est = EstimatorNode(bus.node("estimator"))
+    ctx = BusMissionContext.__new__(BusMissionContext)
+    ctx.node, ctx.timeout_s = bus.node("planner"), 2.0
+    ctx._meas = ctx.node.publisher("meas/mission")
+    ctx._status = ctx.node.publisher("status/planner")
+    ctx._k, ctx._edges_seq, ctx._edges_stated = 0, -1, None
+    try:
+        cov = np.diag([1e-6, 1e-6, 1e-7])
+        for key in (fm.REFERENCE, fm.target(1), fm.target(2)):
+            ctx.add(fm.PoseCoincidence(fm.robot(0), key, 0, 0, 0, cov))
+        sent, stated = ctx._status.send, []
+
+        def lose_the_first(cls, **fields):
+            stated.append(fields["info"]["edges_seq"])
+            return None if len(stated) == 1 else sent(cls, **fields)
+
+        monkeypatch.setattr(ctx._status, "send", lose_the_first)
+        with caplog.at_level(logging.WARNING, logger="service.nodes.planner"):
+            g = ctx.target_graph({(1, 2)}, set())
+        assert stated == [0, 1]
+        assert [(e.from_id, e.to_id, e.ok) for e in g.edges] == [(1, 2, True)]
+        assert any("before applying" in r.getMessage() for r in caplog.records)
+    finally:
+        est.close()
+
+
 def test_planner_waits_for_the_estimator_a_bounded_time(bus, monkeypatch):
     from service.bus import BusError
     from service.nodes import planner
