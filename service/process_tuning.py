@@ -19,6 +19,8 @@ import sys
 log = logging.getLogger(__name__)
 
 OPENCV_THREADS_ENV = "VISNAV_OPENCV_THREADS"
+OPENCV_OWN_THREADS_ENV = "OPENCV_FOR_THREADS_NUM"
+"""OpenCV's own setting, read when it is imported: commands that never use OpenCV do not import it."""
 DEFAULT_OPENCV_THREADS = 1
 # glibc mallopt parameters (malloc.h)
 _M_TRIM_THRESHOLD = -1
@@ -60,11 +62,14 @@ def keep_freed_memory() -> bool:
 
 
 def tune_process() -> int:
-    """Apply both settings; returns the OpenCV thread count set. OpenCV is imported here."""
+    """Apply both settings; returns the OpenCV thread count set. OpenCV is not imported here (0.14 s, which
+    `config`, `graph` and `goto` do not need): the count goes to OpenCV's own variable, or to OpenCV itself
+    when it is already loaded."""
     threads = opencv_threads_from_env()
-    import cv2
-
-    cv2.setNumThreads(threads)
+    if "cv2" in sys.modules:
+        sys.modules["cv2"].setNumThreads(threads)
+    else:
+        os.environ[OPENCV_OWN_THREADS_ENV] = str(threads)
     if not keep_freed_memory():
         log.debug("mallopt not available: freed memory goes back to the kernel")
     return threads

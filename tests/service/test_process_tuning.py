@@ -38,6 +38,18 @@ def test_tune_process_sets_opencv_threads(monkeypatch):
         cv2.setNumThreads(before)
 
 
+def test_a_command_that_never_uses_opencv_does_not_load_it_and_opencv_loaded_later_has_the_count():
+    code = ("import sys, os\n"
+            "os.environ['VISNAV_OPENCV_THREADS'] = '3'\n"
+            "from service.process_tuning import tune_process\n"
+            "tune_process()\n"
+            "print('cv2' in sys.modules)\n"
+            "import cv2\n"
+            "print(cv2.getNumThreads())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "3"]  # OpenCV's own default is the core count
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc only")
 def test_freed_scale_space_is_kept_instead_of_faulted_in_again():
     # a fresh process: after the settings, repeated 50 MB allocations touch no new pages
