@@ -72,13 +72,7 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
         else:
             n = graph.node(nxt)
             t = np.array([n.x_m, n.y_m, n.theta_rad])
-        ok = False
-        for _ in range(2):
-            m.approach(t)
-            if m.home_onto(HomingKind.NAV, nxt, feats[nxt], node_of[nxt]):
-                ok = True
-                break
-        if not ok:
+        if not m.arrive(HomingKind.NAV, nxt, node_of[nxt], t, feats[nxt]):
             e = ctx.estimate(ctx.pose_key)
             return NavResult(success=False, reason=f"homing onto target {nxt} failed", goal_id=target_id,
                              start_id=start, path=ids_path, final_pose=tuple(map(float, e[0])) if e else None,
