@@ -20,7 +20,8 @@ service re-measures each (driven forth and back, the target's node, the edge and
 this run's measurements) and writes the map back, so the next session loads the refreshed map. After
 each trial's truth is taken the bench hands the goto's result to the service's `MapRefresher`:
 `edges_stale_detected` counts the distinct stale edges per session, `edges_remeasured` the edges the
-service re-measured (`MapRefresher.edges_remeasured`), both summed over sessions.
+service re-measured (`MapRefresher.edges_remeasured`), `keyframes_retaken` the stale keyframes it took
+again (`MapRefresher.keyframes_retaken`), all summed over sessions.
 """
 
 from __future__ import annotations
@@ -151,6 +152,7 @@ class SessionResult:
     map_load_s: float
     changes_applied: int = 0  # the simulator's world changes applied before the trials
     edges_remeasured: int = 0  # the service's count (`MapRefresher.edges_remeasured`)
+    keyframes_retaken: int = 0  # the service's count (`MapRefresher.keyframes_retaken`)
     trials: list[Trial] = field(default_factory=list)
     error: str = ""
 
@@ -199,15 +201,16 @@ def run_session(session: int, map_path: Path, world_file: Path, n_trials: int, s
             nodes.planner.ctx.relocate(*_free_pose(nodes.robot, rng))
             events.clear()
             t = time.perf_counter()
-            res = nodes.planner.goto(tid, seed=seed * 1000 + 100 * session + i)
+            res, nav = nodes.planner.navigate(tid, seed=seed * 1000 + 100 * session + i)
             goto_s = time.perf_counter() - t
             reloc = next((at - t for at, phase in events if phase == "nav-path"), None)
             got, want = tuple(nodes.robot.true_pose), truth[tid]
             e = math.hypot(got[0] - want[0], got[1] - want[1])
             y = abs(math.degrees(wrap_angle(got[2] - want[2])))
             final = (res.x_m, res.y_m, res.theta_rad) if res.path else None
-            done = refresher.after_goto(res)  # the service: stale edges re-measured, the map written back
+            done = refresher.after_goto(res, nav)  # the service: stale parts measured again, the map written
             out.edges_remeasured = refresher.edges_remeasured
+            out.keyframes_retaken = len(refresher.keyframes_retaken)
             stale = [r.stale for r in done]
             out.trials.append(Trial(tid, bool(e <= NAV_POS_TOL_M and y <= NAV_YAW_TOL_DEG), bool(res.success),
                                     res.reason, round(e, 3), round(y, 2), round(goto_s, 1),
@@ -244,6 +247,7 @@ def summarize_sessions(sessions: list[SessionResult], n_trials: int) -> dict:
     out["goto_s_median"] = _median(t.goto_s for t in trials)
     out["edges_remeasured"] = sum(s.edges_remeasured for s in sessions)
     out["edges_stale_detected"] = sum(len(s.stale_edges) for s in sessions)
+    out["keyframes_retaken"] = sum(s.keyframes_retaken for s in sessions)
     out["map_load_s"] = _median(s.map_load_s for s in sessions if math.isfinite(s.map_load_s))
     return out
 

@@ -39,6 +39,9 @@ judged on the simulator's truth (the runner's navigation trials). Keys:
                                                onto a path target, or a goal reached over 3 sigma off its
                                                stored pose; `service.map_refresh.stale_edges`), distinct per
                                                session, summed
+    keyframes_retaken                          stored keyframes the service took again (a relocalisation onto
+                                               one, then a jump over 3 sigma at the first target's homing;
+                                               `service.map_refresh.stale_keyframe`), summed over sessions
 
 `--sessions-only` runs the session part alone; `bench/results/sessions.json` then keeps the
 edge-comparison figures (and headline) it has, its command joined with ` ; `. `--map PATH`: sessions on
@@ -153,7 +156,7 @@ def edge_comparison(world: str, seeds: list[int], nav_trials: int, timeout_s: fl
 
 
 SESSION_KEYS_PREFIXES = ("sessions", "nav_success_rate_session", "relocalise_s", "goto_s", "edges_remeasured",
-                         "edges_stale", "map_load_s", "session_world")
+                         "edges_stale", "keyframes_retaken", "map_load_s", "session_world")
 
 
 def _is_session_key(k: str) -> bool:

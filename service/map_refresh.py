@@ -15,10 +15,18 @@ again; covariances composed to first order): the session's absolute estimates ar
 prior pulled them (the goto that found the edge stale ended on it). A fresh image taken at b becomes a
 new keyframe (the changed view, for later relocalisations), placed the same way.
 
+Stale keyframes (`stale_keyframe`): a goto whose relocalisation homed onto a stored keyframe, and whose
+first target's homing then put the robot more than `STALE_SIGMAS` from where the keyframe's pose and the
+drive had it (`HomingEvent.jump_sigmas`), marks that keyframe: a changed view (a moved box in it) the
+homing converged on wrongly. At the end of a successful goto the robot drives to the keyframe's stored
+pose, takes its view again and goes back onto the goal (`retake_keyframe`); the new view replaces the old
+one under its key, placed from the goal's stored pose and this run's relative estimate, as above.
+
 `MapRefresher` runs after each goto of `visnav serve --map` (and of the sessions bench): detects, re-measures,
 writes the refreshed map atomically (`refreshed_map`, `save_map`; an entry in the manifest's `updates`
 names this run's log), answers the new graph and, for the rest of the run, homes onto b at its fresh node.
-An edge is re-measured at most once per run. Every measurement goes to this run's own log.
+An edge is re-measured, a keyframe taken again, at most once per run. Every measurement goes to this run's
+own log.
 """
 
 from __future__ import annotations
@@ -91,6 +99,37 @@ def goal_sigmas(node: TargetNode, xyt: tuple[float, float, float]) -> float:
     return float(math.sqrt(d @ np.linalg.solve(cov, d)))
 
 
+def stale_keyframe(nav: Any) -> int | None:
+    """Index of the stored keyframe a goto's `NavResult` marks stale (module docstring), None when none."""
+    if nav is None or nav.landmark_id is None or nav.landmark_jump_sigmas is None:
+        return None
+    return -int(nav.landmark_id) - 1 if nav.landmark_jump_sigmas > STALE_SIGMAS else None
+
+
+def retake_keyframe(m: Any, kf: StoredKeyframe, goal_id: int, goal_node: NodeKey, goal_stored: TargetNode
+                    ) -> tuple[StoredKeyframe | None, NodeKey | None]:
+    """From the goal just reached, drive to `kf`'s stored pose, take its view again and home back onto the
+    goal (`m`: a `MissionState` on the serving context). Returns the new keyframe (same key; placed from the
+    goal's stored pose and the relative estimate goal -> view) and the node its image was taken at, or
+    (None, None) when there is no path or no estimate."""
+    ctx = m.ctx
+    ctx.progress("retake-keyframe", key=str(kf.key))
+    x, y, th = kf.pose_xyt
+    if not m.drive_to((x, y), th, tol_m=0.08):
+        return None, None
+    image = m.drv.capture()
+    view_node = ctx.pose_key
+    rel = ctx.relative(goal_node, view_node)
+    if not m.go_to_target(goal_id, goal_node):
+        log.info("homing back onto target %d after taking keyframe %s again failed", goal_id, kf.key)
+    if rel is None:
+        return None, None
+    p, c = compose_xyt((goal_stored.x_m, goal_stored.y_m, goal_stored.theta_rad), goal_stored.covariance_matrix,
+                       *rel)
+    return StoredKeyframe(kf.key, tuple(float(v) for v in p), _cov(c), np.ascontiguousarray(image, np.uint8)), \
+        view_node
+
+
 class Outcome(enum.StrEnum):
     REMEASURED = "re-measured"
     """driven forth and back: the target's node, the edge and a new keyframe are this run's."""
@@ -119,12 +158,16 @@ class Remeasurement:
     """how far the far target's stored position moved."""
 
 
-def refreshed_map(stored: StoredMap, done: Sequence[Remeasurement], update: MapUpdate | None = None) -> StoredMap:
+def refreshed_map(stored: StoredMap, done: Sequence[Remeasurement], update: MapUpdate | None = None,
+                  replaced: dict[int, StoredKeyframe] | None = None) -> StoredMap:
     """`stored` with the re-measurements' nodes, edges and keyframes in place (other nodes and edges as
-    stored; a new edge where the graph had none) and `update` appended to its history."""
+    stored; a new edge where the graph had none), keyframe i replaced by `replaced[i]`, and `update`
+    appended to its history."""
     nodes = {n.target_id: n for n in stored.graph.nodes}
     edges = list(stored.graph.edges)
     keyframes = list(stored.keyframes)
+    for i, kf in (replaced or {}).items():
+        keyframes[i] = kf
     for r in done:
         if r.node is not None:
             nodes[r.node.target_id] = r.node
@@ -220,6 +263,8 @@ class MapRefresher:
         self.mission_config = mission_config
         self.log_path = log_path
         self.done: list[Remeasurement] = []
+        self.keyframes_retaken: list[int] = []
+        """indices of the stored keyframes taken again in this run."""
         self._fresh_index = len(stored.keyframes) + 1
         """fresh target nodes: r<n> from one past the keyframes held (r1..r<len>), counted over the run."""
         self._state = None
@@ -246,13 +291,50 @@ class MapRefresher:
             self._state = m
         return self._state
 
-    def after_goto(self, res: Any) -> list[Remeasurement]:
-        """Check one goto's result (`GotoResult`), re-measure what it found stale, write the map."""
+    def after_goto(self, res: Any, nav: Any = None) -> list[Remeasurement]:
+        """Check one goto's result (`GotoResult`, and its `NavResult` for the keyframe it relocalised on),
+        re-measure the edges it found stale, take a stale keyframe again, write the map. Returns the edges'
+        re-measurements."""
         path = tuple(int(t) for t in res.path)
         final = (float(res.x_m), float(res.y_m), float(res.theta_rad)) if path else None
         found = stale_edges(self.stored.graph, path, bool(res.success), str(res.reason), final)
-        if not found:
-            return []
+        out = self._edges_after_goto(res, found) if found else []
+        i = stale_keyframe(nav)
+        if i is not None and i < len(self.stored.keyframes):
+            self._keyframe_after_goto(res, nav, i)
+        return out
+
+    def _keyframe_after_goto(self, res: Any, nav: Any, i: int) -> None:
+        kf = self.stored.keyframes[i]
+        why = f"the first target's homing after it jumped {nav.landmark_jump_sigmas:.1f} sigma"
+        log.info("keyframe %s no longer holds: %s", kf.key, why)
+        _say(f"keyframe {kf.key} no longer holds ({why})")
+        if i in self.keyframes_retaken:
+            _say(f"keyframe {kf.key}: taken again already in this run")
+            return
+        if not res.success or not res.path:
+            _say(f"keyframe {kf.key}: left as stored (the goto did not reach its goal)")
+            return
+        planner = self.nodes.planner
+        goal = int(res.path[-1])
+        goal_node = planner.target_nodes.get(goal, target(goal))
+        with planner.nav_lock:
+            try:
+                new, view_node = retake_keyframe(self._mission(), kf, goal, goal_node, self.stored.graph.node(goal))
+            except Exception:  # boundary: a drive that broke (bus, back end) leaves the keyframe as stored
+                log.exception("taking keyframe %s again", kf.key)
+                new = view_node = None
+            if new is None:
+                _say(f"keyframe {kf.key}: left as stored (no path to it or no estimate)")
+                return
+            self.keyframes_retaken.append(i)
+            from frontend.features import extract
+
+            planner.landmarks[-(i + 1)] = (view_node, extract(new.image))
+            _say(f"keyframe {kf.key} taken again at ({new.pose_xyt[0]:.2f}, {new.pose_xyt[1]:.2f})")
+            self._write([], {i: new})
+
+    def _edges_after_goto(self, res: Any, found: list[StaleEdge]) -> list[Remeasurement]:
         planner = self.nodes.planner
         out: list[Remeasurement] = []
         with planner.nav_lock:
@@ -293,15 +375,17 @@ class MapRefresher:
             planner.landmarks[-(len(self.stored.keyframes) + 1)] = (view_node, extract(r.keyframe.image))
         return r
 
-    def _write(self, changed: list[Remeasurement]) -> None:
+    def _write(self, changed: list[Remeasurement], replaced: dict[int, StoredKeyframe] | None = None) -> None:
+        replaced = replaced or {}
         update = MapUpdate(utc=utc_now(),
                            log=str(self.log_path) if self.log_path is not None else "",
                            edges_remeasured=tuple(f"{r.stale.pair[0]}-{r.stale.pair[1]}" for r in changed
                                                   if r.outcome is Outcome.REMEASURED),
                            edges_failed=tuple(f"{r.stale.pair[0]}-{r.stale.pair[1]}" for r in changed
                                               if r.outcome is Outcome.FAILED),
-                           keyframes_added=tuple(str(r.keyframe.key) for r in changed if r.keyframe is not None))
-        new = refreshed_map(self.stored, changed, update)
+                           keyframes_added=tuple(str(r.keyframe.key) for r in changed if r.keyframe is not None),
+                           keyframes_replaced=tuple(str(kf.key) for kf in replaced.values()))
+        new = refreshed_map(self.stored, changed, update, replaced)
         if self.stored.path is not None:  # on disk first: what the service answers is what a restart serves
             try:
                 save_map(self.stored.path, new)
@@ -310,7 +394,8 @@ class MapRefresher:
                           self.stored.path, e)
                 return
             _say(f"map {self.stored.path} written: edges re-measured {list(update.edges_remeasured)}, failed "
-                 f"{list(update.edges_failed)}, keyframes added {list(update.keyframes_added)}")
+                 f"{list(update.edges_failed)}, keyframes added {list(update.keyframes_added)}, taken again "
+                 f"{list(update.keyframes_replaced)}")
         self.stored = new
         est = self.nodes.estimator
         if est is not None:
@@ -323,4 +408,4 @@ def _say(text: str) -> None:
 
 __all__ = ["HOMING_SIGMA_DEG", "HOMING_SIGMA_M", "STALE_SIGMAS", "MapRefresher", "Outcome", "Remeasurement",
            "StaleEdge", "compose_xyt", "fresh_keyframe_key", "goal_sigmas", "refreshed_map", "remeasure_edge",
-           "stale_edges"]
+           "retake_keyframe", "stale_edges", "stale_keyframe"]

@@ -12,7 +12,7 @@ A map is a directory (`<run dir>/map/` after `visnav run`):
                        (`r<n>`, n >= 1: a fresh view a later session added, `service.map_refresh`)
 
 The manifest's `updates` (optional, oldest first) says what each later session changed: when, its log,
-the edges it re-measured or found failed, the keyframes it added (`MapUpdate`).
+the edges it re-measured or found failed, the keyframes it added or took again (`MapUpdate`).
 
 Images, not features, are stored, so a newer front end recomputes the features. Poses are in the
 reference frame of the mission (DESIGN: metres, radians). `save_map` writes into a temporary sibling
@@ -91,17 +91,19 @@ class MapSource:
 @dataclass(frozen=True)
 class MapUpdate:
     """What one later session changed in the map (`service.map_refresh`): when, the log holding its
-    measurements, the edges re-measured ("a-b") and found failed, the keyframes added."""
+    measurements, the edges re-measured ("a-b") and found failed, the keyframes added and taken again."""
 
     utc: str = ""
     log: str = ""
     edges_remeasured: tuple[str, ...] = ()
     edges_failed: tuple[str, ...] = ()
     keyframes_added: tuple[str, ...] = ()
+    keyframes_replaced: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         return {"utc": self.utc, "log": self.log, "edges_remeasured": list(self.edges_remeasured),
-                "edges_failed": list(self.edges_failed), "keyframes_added": list(self.keyframes_added)}
+                "edges_failed": list(self.edges_failed), "keyframes_added": list(self.keyframes_added),
+                "keyframes_replaced": list(self.keyframes_replaced)}
 
 
 @dataclass(frozen=True, eq=False)
@@ -344,7 +346,7 @@ def _load_keyframe(root: Path, rec: dict) -> StoredKeyframe:
 
 
 def _load_update(root: Path, rec: dict) -> MapUpdate:
-    lists = ("edges_remeasured", "edges_failed", "keyframes_added")
+    lists = ("edges_remeasured", "edges_failed", "keyframes_added", "keyframes_replaced")
     if not all(isinstance(rec.get(n, []), list) for n in lists):
         raise MapError(f"map {root}: {MANIFEST}: bad update record {_short(rec)}")
     return MapUpdate(str(rec.get("utc", "")), str(rec.get("log", "")),

@@ -54,9 +54,10 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
                          path=(), final_pose=None, final_cov=None, images=drv.images, travel_m=drv.travel_m,
                          random_moves=moves)
     first = 1  # homed onto the path's first target already
+    landmark = None
     if start not in feats:  # a landmark: the robot's pose is known, the nearest target is the way in
         log.info("relocalised on landmark %s (%s)", start, (landmarks or {})[start][0])
-        start, first = _nearest_target(ctx, graph, list(feats), node_of), 0
+        landmark, start, first = start, _nearest_target(ctx, graph, list(feats), node_of), 0
     path = graph.shortest_path(start, target_id)
     if path.ok:
         ids_path = tuple(path.target_ids)
@@ -65,6 +66,7 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
         log.info("graph has no path %s -> %s (%s): driving on the estimates", start, target_id, path.reason)
         ids_path = (start, target_id)
     ctx.progress("nav-path", path=list(ids_path))
+    jump = None
     for nxt in ids_path[first:]:
         est = ctx.estimate(node_of[nxt])
         if est is not None:
@@ -72,16 +74,20 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
         else:
             n = graph.node(nxt)
             t = np.array([n.x_m, n.y_m, n.theta_rad])
-        if not m.arrive(HomingKind.NAV, nxt, node_of[nxt], t, feats[nxt]):
+        arrived = m.arrive(HomingKind.NAV, nxt, node_of[nxt], t, feats[nxt])
+        if landmark is not None and nxt == ids_path[first] and arrived and m.homings:
+            jump = m.homings[-1].jump_sigmas  # the keyframe's pose against the first target's
+        if not arrived:
             e = ctx.estimate(ctx.pose_key)
             return NavResult(success=False, reason=f"homing onto target {nxt} failed", goal_id=target_id,
                              start_id=start, path=ids_path, final_pose=tuple(map(float, e[0])) if e else None,
                              final_cov=e[1] if e else None, images=drv.images, travel_m=drv.travel_m,
-                             random_moves=moves)
+                             random_moves=moves, landmark_id=landmark, landmark_jump_sigmas=jump)
     e = ctx.estimate(ctx.pose_key)
     return NavResult(success=True, reason="reached", goal_id=target_id, start_id=start, path=ids_path,
                      final_pose=tuple(map(float, e[0])) if e else None, final_cov=e[1] if e else None,
-                     images=drv.images, travel_m=drv.travel_m, random_moves=moves)
+                     images=drv.images, travel_m=drv.travel_m, random_moves=moves, landmark_id=landmark,
+                     landmark_jump_sigmas=jump)
 
 
 def relocalise(m: MissionState, known: dict[int, tuple[NodeKey, Features]],

@@ -58,6 +58,9 @@ class HomingEvent:
     reason: str
     images: int
     residual: tuple[float, float, float]
+    jump_sigmas: float | None = None
+    """a successful homing: how far the pose it puts the robot at lies from where the estimate had the robot,
+    in sigmas of both (`arrivals.arrival_jump_sigmas`); a stored pose that no longer holds shows here."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kind", HomingKind(self.kind))
@@ -116,3 +119,7 @@ class NavResult:
     images: int
     travel_m: float
     random_moves: int
+    landmark_id: int | None = None
+    """the stored keyframe (id < 0, `navigate_to`'s landmarks) the relocalisation homed onto, if one was."""
+    landmark_jump_sigmas: float | None = None
+    """... and the first target's homing after it: its `HomingEvent.jump_sigmas` (the keyframe's check)."""

@@ -354,8 +354,9 @@ class PlannerNode:
         """id < 0 -> (node, features): more known poses `goto` relocalises on (a stored map's keyframes)."""
         self.target_nodes: dict[int, NodeKey] = {}
         """target id -> the node `goto` homes onto instead of T(id) (measured afresh: `service.map_refresh`)."""
-        self.after_goto: Callable[[GotoResult], Any] | None = None
-        """called with each `goto` query's result once it is answered (`visnav serve --map`: the map refresh)."""
+        self.after_goto: Callable[[GotoResult, Any], Any] | None = None
+        """called with each `goto` query's result and its `NavResult` once it is answered (`visnav serve
+        --map`: the map refresh)."""
         self._nav_lock = threading.Lock()
         self._goto_pub = node.publisher("goto/result")
         self._levelled_pub = node.publisher("camera/levelled")
@@ -445,21 +446,27 @@ class PlannerNode:
 
     def goto(self, target_id: int, seed: int = 0) -> GotoResult:
         """Navigate to a target of the current graph (slide 36) and publish the result."""
+        return self.navigate(target_id, seed)[0]
+
+    def navigate(self, target_id: int, seed: int = 0) -> tuple[GotoResult, Any]:
+        """`goto` with the navigation's own `NavResult` too (None when it raised): what `after_goto` reads."""
         from service.mission.mission import navigate_to
 
+        nav = None
         with self._nav_lock:
             try:
                 graph = self.ctx.target_graph()
                 homing = getattr(self.mission_config, "homing", None)  # the run's [frontend.homing]
-                res = navigate_to(self.ctx, graph, int(target_id), room=self.room, homing_config=homing, seed=seed,
+                nav = navigate_to(self.ctx, graph, int(target_id), room=self.room, homing_config=homing, seed=seed,
                                   landmarks=self.landmarks, target_nodes=self.target_nodes)
-                pose = res.final_pose or (0.0, 0.0, 0.0)
-                fields = dict(target_id=int(target_id), success=bool(res.success), path=tuple(res.path),
-                              x_m=float(pose[0]), y_m=float(pose[1]), theta_rad=float(pose[2]), reason=res.reason)
+                pose = nav.final_pose or (0.0, 0.0, 0.0)
+                fields = dict(target_id=int(target_id), success=bool(nav.success), path=tuple(nav.path),
+                              x_m=float(pose[0]), y_m=float(pose[1]), theta_rad=float(pose[2]), reason=nav.reason)
             except Exception as e:  # boundary: a goto request always gets its GotoResult, failed or not
                 log.exception("navigation to %s failed", target_id)
+                nav = None
                 fields = dict(target_id=int(target_id), success=False, reason=f"{type(e).__name__}: {e}"[:500])
-        return self._goto_pub.send(GotoResult, **fields)
+        return self._goto_pub.send(GotoResult, **fields), nav
 
     def _on_goto(self, query) -> None:
         params = query_params(query)
@@ -474,13 +481,13 @@ class PlannerNode:
             from service.messages import encode
 
             try:
-                res = self.goto(tid, seed)
+                res, nav = self.navigate(tid, seed)
                 query.reply(query.key_expr, encode(res))
             finally:
                 finish_query(query)
             if self.after_goto is not None:
                 try:
-                    self.after_goto(res)
+                    self.after_goto(res, nav)
                 except Exception:  # boundary: a failed refresh is logged, the service goes on serving
                     log.exception("after goto %s", tid)
 

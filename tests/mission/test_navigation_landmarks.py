@@ -8,6 +8,7 @@ from factors.graph import TargetEdge, TargetGraph, TargetNode
 from factors.measurements import NodeKey, NodeKind, robot, target
 from service.mission import navigation
 from service.mission.mission_state import MissionState
+from service.mission.results import HomingEvent
 
 COV = tuple(tuple(float(v) for v in r) for r in np.diag([1e-4, 1e-4, 1e-5]))
 
@@ -50,11 +51,18 @@ def test_a_landmark_start_enters_the_graph_at_the_nearest_target(monkeypatch):
     homed = []
     monkeypatch.setattr(navigation, "relocalise", relocalise)
     monkeypatch.setattr(MissionState, "approach", lambda self, t: None, raising=False)
-    monkeypatch.setattr(MissionState, "home_onto", lambda self, kind, tid, f, node: homed.append(tid) or True)
+    def home_onto(self, kind, tid, f, node):
+        homed.append(tid)
+        self.homings.append(HomingEvent(kind, tid, True, "within tolerance", 3, (0.0, 0.0, 0.0),
+                                        jump_sigmas=4.2 if tid == 2 else 0.5))
+        return True
+
+    monkeypatch.setattr(MissionState, "home_onto", home_onto)
     res = navigation.navigate_to(_Ctx(), _graph(), 3, landmarks={-1: (landmark, None)})
     assert seen["known"] == [1, 2, 3] and seen["landmarks"] == {-1: (landmark, None)}
     assert res.success and res.start_id == 2 and res.path == (2, 3)
     assert homed == [2, 3]  # the way in (nearest the robot's estimate) is approached and homed onto too
+    assert res.landmark_id == -1 and res.landmark_jump_sigmas == 4.2  # the first homing after the landmark
 
 
 def test_a_target_start_is_not_homed_onto_again(monkeypatch):

@@ -256,3 +256,75 @@ def test_a_map_that_cannot_be_written_is_served_as_it_was(tmp_path, monkeypatch,
     assert ref.stored is stored and held == [] and planner.target_nodes == {}
     assert "the refreshed map could not be written to" in caplog.text
     assert sorted(x.name for x in tmp_path.iterdir()) == ["file"]
+
+
+# ------------------------------------------------------------------ stale keyframes
+def _nav(landmark_id, jump):
+    return SimpleNamespace(landmark_id=landmark_id, landmark_jump_sigmas=jump)
+
+
+def test_a_relocalisation_whose_first_homing_jumps_over_3_sigma_marks_its_keyframe():
+    assert mr.stale_keyframe(_nav(-2, 3.1)) == 1  # landmark -(i + 1) is keyframe i
+    assert mr.stale_keyframe(_nav(-2, 2.9)) is None
+    assert mr.stale_keyframe(_nav(None, None)) is None and mr.stale_keyframe(None) is None  # on a target
+    assert mr.stale_keyframe(_nav(-1, None)) is None  # the first homing failed: no jump to judge
+
+
+class _Retake(_Arrivals):
+    """The goal (target 3) reached; the keyframe's stored pose driven to, its view taken there."""
+
+    def __init__(self, path_ok=True):
+        super().__init__()
+        self.path_ok, self.drives = path_ok, []
+        self.ctx.pose_key = robot(0)
+        self.poses[robot(0)] = self.poses[target(3)]
+
+    def drive_to(self, goal_xy, heading_rad=None, tol_m=0.15):
+        self.drives.append((goal_xy, heading_rad))
+        if not self.path_ok:
+            return False
+        self.k += 1
+        self.ctx.pose_key = robot(self.k)
+        self.poses[robot(self.k)] = (goal_xy[0] + 0.02, goal_xy[1], heading_rad)  # where the drive ended
+        return True
+
+
+def test_a_keyframe_is_taken_again_at_its_stored_pose_placed_from_the_goal_and_the_robot_goes_back():
+    m = _Retake()
+    kf = _stored().keyframes[1]
+    g = _graph3()
+    new, view = mr.retake_keyframe(m, kf, 3, target(3), g.node(3))
+    assert m.drives == [((0.1, 0.0), 0.5)] and view == robot(1)
+    assert m.driven == [(3, target(3))]  # back onto the goal
+    assert new.key == kf.key and new.pose_xyt == pytest.approx((0.12, 0.0, 0.5))
+    assert np.array_equal(new.image, _image(30))
+    assert mr.retake_keyframe(_Retake(path_ok=False), kf, 3, target(3), g.node(3)) == (None, None)
+
+
+def test_after_a_goto_a_stale_keyframe_is_replaced_written_held_and_taken_once(tmp_path, monkeypatch):
+    stored = load_map(save_map(tmp_path / "map", _stored()))
+    est = SimpleNamespace(node=SimpleNamespace(call_soon=lambda fn: fn()), hold_graph=lambda g: None)
+    planner = SimpleNamespace(nav_lock=threading.Lock(), target_nodes={}, landmarks={}, ctx=None)
+    calls = []
+
+    def retake(m, kf, goal_id, goal_node, goal_stored):
+        calls.append((kf.key, goal_id, goal_node))
+        return StoredKeyframe(kf.key, (0.12, 0.0, 0.5), COV, _image(41)), robot(20)
+
+    monkeypatch.setattr(mr, "retake_keyframe", retake)
+    ref = mr.MapRefresher(SimpleNamespace(planner=planner, estimator=est), stored, log_path=tmp_path / "run.mcap")
+    ref._state = object()
+    res = SimpleNamespace(target_id=3, success=True, path=(1, 3), x_m=1.0, y_m=1.0, theta_rad=0.0, reason="reached")
+    assert ref.after_goto(res, _nav(-2, 2.0)) == [] and calls == []  # within its sigmas
+    assert ref.after_goto(res, _nav(-2, 6.5)) == [] and calls == [(robot(4), 3, target(3))]
+    back = load_map(tmp_path / "map")
+    assert [str(k.key) for k in back.keyframes] == ["r0", "x4"]  # replaced in place, under its key
+    assert back.keyframes[1].pose_xyt == (0.12, 0.0, 0.5) and np.array_equal(back.keyframes[1].image, _image(41))
+    assert back.updates[-1].keyframes_replaced == ("x4",) and back.updates[-1].keyframes_added == ()
+    assert planner.landmarks[-2][0] == robot(20) and ref.keyframes_retaken == [1]
+    ref.after_goto(res, _nav(-2, 6.5))
+    assert len(calls) == 1 and len(load_map(tmp_path / "map").updates) == 1  # once per run
+    failed = SimpleNamespace(target_id=3, success=False, path=(1, 3), x_m=0.0, y_m=0.0, theta_rad=0.0,
+                             reason="homing onto target 1 failed")
+    mr.MapRefresher(SimpleNamespace(planner=planner, estimator=est), back).after_goto(failed, _nav(-1, 9.0))
+    assert len(calls) == 1  # a goto that did not reach its goal: the robot's pose is not known well enough
