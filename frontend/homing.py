@@ -122,19 +122,31 @@ class _Session:
         if self.blocked_steps % 2 == 1:
             # the last step was blocked (wall or obstacle ahead): try the other side
             off = -math.copysign(cfg.max_view_offset_rad, off if off else 1.0)
-        beta = wrap_angle(dth + off)
-        rep = self.move(beta, cfg.step_m)
+        if self.blocked_steps and self.blocked_steps % 2 == 0:
+            # both sides blocked (the robot faces what it stands against, the target's view behind it): step
+            # back instead, a half turn, the step and a turn to the target's view direction (no reverse
+            # travel needed), so b still overlaps the target image
+            rep = self.move(math.pi, cfg.step_m)
+            cmds, reps = [(math.pi, cfg.step_m)], [rep]
+            face = wrap_angle(dth - rep.beta_rad)
+            reps.append(self.move(face, 0.0))
+            cmds.append((face, 0.0))
+        else:
+            beta = wrap_angle(dth + off)
+            rep = self.move(beta, cfg.step_m)
+            cmds, reps = [(beta, cfg.step_m)], [rep]
         fb = self.capture()
         if rep.blocked and rep.dist_m < 0.5 * cfg.step_m:
             self.blocked_steps += 1
+        # camera b's centre in a's body-aligned frame, from the executed motions
         o = cam.forward_offset_m
         d, b = rep.dist_m, rep.beta_rad
-        step = ((d + o) * math.cos(b) - o, (d + o) * math.sin(b))
+        heading_b = sum(r.beta_rad for r in reps)
+        step = (d * math.cos(b) + o * math.cos(heading_b) - o, d * math.sin(b) + o * math.sin(heading_b))
         meas = measure_triplet(cam, fa, fb, ft, step, m_at, rel_at, cfg)
         tri, it = meas.distance, meas.target_idx
         if not tri.valid:
-            cmds, reps = [(beta, cfg.step_m)], [rep]
-            back = wrap_angle(dth - rep.beta_rad)
+            back = wrap_angle(dth - heading_b)
             if abs(back) > cfg.yaw_tol_rad:
                 # face the target's view direction again before the next attempt
                 reps.append(self.move(back, 0.0))
@@ -156,7 +168,7 @@ class _Session:
         for k in np.nonzero(tri.used)[0]:
             if np.isfinite(depth[k]) and depth[k] > 0.05:
                 self.map_t[int(it[k])] = depth[k] * rt[k]
-        self.records.append(HomingStep("triplet", rel_at, tri, None, t_in_b, ((beta, cfg.step_m),), (rep,)))
+        self.records.append(HomingStep("triplet", rel_at, tri, None, t_in_b, tuple(cmds), tuple(reps)))
         return "ok", fb, t_in_b
 
     def drive_to(self, t_in_body: tuple[float, float, float], kind: str,

@@ -58,6 +58,24 @@ def test_homing_from_a_small_sideways_offset_arrives(side_m):
     assert abs(math.degrees((th - t.theta + math.pi) % (2 * math.pi) - math.pi)) < FINAL_YAW_TOL_DEG
 
 
+def test_homing_with_the_target_behind_and_an_obstacle_ahead_steps_back_and_arrives():
+    """`cluttered`'s target 4 faces the east shelf from 1.4 m; the robot stands 1.1 m past it, 0.3 m from the
+    shelf, facing it: a step to either side of the view is blocked at once, so the triplet's step is made
+    backwards (a half turn, the step, a turn back) and the homing arrives."""
+    world = sim_world.load_world(sim_world.shipped_world_path("cluttered"))
+    robot = sim_robot.SimRobot(world, camera_profile="ideal", seed=1)
+    t = next(t for t in world.targets if t.target_id == 4)
+    target = extract(robot.target_images()[t.target_id])
+    robot.teleport((t.x + 1.1 * math.cos(t.theta), t.y + 1.1 * math.sin(t.theta), t.theta))
+    res = home(robot, robot.camera, target, HomingConfig())
+    x, y, th = robot.true_pose
+    assert res.success, res.reason
+    assert math.hypot(x - t.x, y - t.y) < FINAL_POS_TOL_M
+    assert abs(math.degrees((th - t.theta + math.pi) % (2 * math.pi) - math.pi)) < FINAL_YAW_TOL_DEG
+    backs = [r for r in res.records if r.kind == "triplet" and r.commands and r.commands[0] == (math.pi, 0.3)]
+    assert backs and backs[0].triplet is not None and backs[0].triplet.valid  # the step back measured it
+
+
 def test_homing_rejects_bad_input():
     with pytest.raises(HomingError, match="Features"):
         home(None, None, np.zeros((10, 10)))
