@@ -75,6 +75,8 @@ class ArrivalsMixin:
         if not res.success:
             log.info("homing onto %s failed: %s", node, res.reason)
             return False
+        if jump is not None:
+            log.info("homed onto %s: %.2f sigma from the estimate", node, jump)
         self.ctx.add(coincidence_measurement(self.ctx.pose_key, node, res.residual, res.residual_cov))
         return True
 
