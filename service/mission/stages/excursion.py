@@ -54,6 +54,20 @@ class ExcursionStage:
             self.reloc.relocalise(shots, images)
         return hits, n_taken
 
+    def face_room_hit(self, tid: int, heading_rad: float, near_m: float = 0.3) -> None:
+        """Stand where the scan image that recognised `tid` was taken (its detection's position: the scan
+        origin) and face its heading. A scan that saw several targets sends the robot to each in turn,
+        and the homing onto the first and the return to the reference take it away from the origin: the
+        next target's view is only there (two_rooms: the second target of a scan in room A was tried from
+        the reference in room B, "no matches")."""
+        det = next((d for d in reversed(self.detections) if d.target_id == tid), None)
+        if det is not None:
+            p = pose_estimate(self.ctx)
+            x, y = det.pose_est[0], det.pose_est[1]
+            if math.hypot(p[0] - x, p[1] - y) > near_m and not self.drive_to((x, y), tol_m=0.1):
+                log.info("no path back to the scan origin (%.2f, %.2f) that saw target %d", x, y, tid)
+        self.turn_to(heading_rad)
+
     def home_via_ray(self, tid: int) -> bool:
         """Homing from the detecting view failed: the target lies along the view's bearing (slides 11, 15).
 
