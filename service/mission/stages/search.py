@@ -84,6 +84,7 @@ class SearchStage:
             unreached.clear()
             self.checkpoint(MissionStage.SEARCH, found)
 
+        return_due = False  # a return to the reference put off until a scan made away from it was tried
         explore_declined = False  # no frontier could be taken: stops until the map grows
         explore_now = False  # a homing onto a target seen failed: a frontier scan before the next stop
         unreached: set[int] = set()  # targets whose homing failed since the map last grew
@@ -105,9 +106,16 @@ class SearchStage:
                     self.face_room_hit(tid, heading)  # where and as the scan image saw it, then home (slide 17)
                     ok = (self.home_onto(HomingKind.TARGET, tid, self.target_features[tid], target(tid))
                           or self.home_via_ray(tid))
-                    if ok and self.map_here_if_off_map():
+                    scanned = ok and self.map_here_if_off_map()
+                    if scanned:
                         regrid()
-                    self.return_to_reference()
+                    # the scan's other targets are seen from its origin, a scan made here from here: back to
+                    # the reference once they have been tried (or now, when the pose is lost)
+                    if scanned or (self.pending_hits and not self.lost()):
+                        return_due = True
+                    else:
+                        self.return_to_reference()
+                        since_ref, return_due = 0, False
                     if not ok:
                         continue
                 last_find = self._declare_found(tid, found, not_found)
@@ -121,6 +129,10 @@ class SearchStage:
                 ctx.map_changed(room, coverage_on_map(state.grid, state.yes, room))
                 self.pending_hits = list(hit)
                 self.checkpoint(MissionStage.SEARCH, found)  # the targets it recognised survive a restart
+                continue
+            if return_due:  # put off until the scans made away from the reference were tried on the targets
+                self.return_to_reference()
+                since_ref, return_due = 0, False
                 continue
             if since_ref > 0 and self.lost():
                 self.return_to_reference()
@@ -226,8 +238,10 @@ class SearchStage:
                 last_find = self._declare_found(tid, found, not_found)
                 if self.map_here_if_off_map():
                     regrid()
+                    return_due = True  # the scan's own images are tried on the targets here first
             # back to the reference after a find, or after a long excursion (drift, slide 30), whatever the planner
-            if not_found and ((cfg.home_on_targets and hit) or since_ref >= cfg.max_stops_per_excursion):
+            if not_found and not return_due and ((cfg.home_on_targets and hit)
+                                                 or since_ref >= cfg.max_stops_per_excursion):
                 self.return_to_reference()
                 since_ref = 0
         return found, state, last_find
