@@ -22,8 +22,7 @@ from typing import Any, TextIO
 PHASE_OF_EVENT = {
     "calibrate-tilt": "calibration", "start": "start", "room-estimation": "room estimation",
     "explore": "search", "coverage": "search", "target-found": "search", "target-approach": "search",
-    "recover": None, "look-around": None, "return-to-reference": None, "graph": "graph", "done": "done",
-    "excursion": "excursion",
+    "recover": None, "return-to-reference": None, "graph": "graph", "done": "done", "excursion": "excursion",
     "nav-trial": "navigation", "nav-scan": "navigation", "nav-path": "navigation", "plan": None,
 }
 QUIET_EVENTS = ("plan",)

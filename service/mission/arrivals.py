@@ -89,7 +89,7 @@ class ArrivalsMixin:
                 or heading_sigma_rad(e[1]) > math.radians(self.cfg.lost_sigma_deg))
 
     def scan_and_home(self, known: dict[int, tuple[NodeKey, Features]], matcher: TargetMatcher,
-                      kind: HomingKind, tid: int | None = None) -> int | None:
+                      kind: HomingKind) -> int | None:
         """Slide 36's relocalisation: a full turn of 12 images; home onto the best-recognised known pose.
 
         `known`: id -> (node, image features) of poses the estimator holds (targets, the reference);
@@ -97,8 +97,7 @@ class ArrivalsMixin:
         navigation, its search trees are not rebuilt for every scan).
         Homing works best onto an image seen nearly straight ahead, so the Yes views are ranked by
         |bearing|, then score; only the best is tried (homing moves the robot, the other views are
-        stale then). `tid`: the target id the homing reports (default: the node's, None for others). Returns
-        the id homed onto, or None.
+        stale then). Returns the id homed onto, or None.
         """
         seen = []
         for k in range(12):
@@ -116,8 +115,7 @@ class ArrivalsMixin:
         _, _, k, cand = min(seen)
         self.drv.move(wrap_angle(math.radians(30.0 * k)), 0.0)
         node, feats = known[cand]
-        if tid is None:
-            tid = node.index if node.kind is NodeKind.TARGET else None
+        tid = node.index if node.kind is NodeKind.TARGET else None
         return cand if self.home_onto(kind, tid, feats, node) else None
 
     def return_to_reference(self) -> bool:
@@ -160,28 +158,10 @@ class ArrivalsMixin:
         return self.arrive(HomingKind.GRAPH, tid, node, np.asarray(est[0], float), self.target_features[tid])
 
     def arrive(self, kind: HomingKind, tid: int, node: NodeKey, pose: np.ndarray, features: Features) -> bool:
-        """Approach an estimated target pose and home onto the target's image (`features`), `homing_retries`
-        times.
-
-        After a failed homing the robot first looks around where it stands (`look_around_and_home`): an
-        approach placed by an estimate a few tenths of a metre or degrees off faces a wall or the target's
-        edge, where every fresh image fails the same way, while a turn brings the target into view."""
-        for attempt in range(self.cfg.homing_retries):
+        """Approach an estimated target pose and home onto the target's image (`features`): `homing_retries`
+        tries (the graph building's and the navigation's arrivals)."""
+        for _ in range(self.cfg.homing_retries):
             self.approach(pose)
             if self.home_onto(kind, tid, features, node):
                 return True
-            if (attempt == 0 and self.cfg.recover_by_recognition
-                    and self.look_around_and_home(kind, tid, node, features)):
-                return True
         return False
-
-    def look_around_and_home(self, kind: HomingKind, tid: int, node: NodeKey, features: Features) -> bool:
-        """A 12-image turn matched against target `tid` alone; home onto it from the best view (as
-        `scan_and_home`). False when no image recognises it or the homing fails."""
-        known = {tid: (node, features)}
-        matcher = known_matcher(known, self.ctx.camera, self.cfg.target_thresholds, self.cfg.relpose)
-        self.ctx.progress("look-around", target_id=tid)
-        got = self.scan_and_home(known, matcher, kind, tid=tid)
-        log.info("homing onto %s failed at the approach: looked around, %s", node,
-                 "homed onto it" if got is not None else "not homed")
-        return got is not None

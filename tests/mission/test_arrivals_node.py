@@ -16,7 +16,7 @@ class _M(ArrivalsMixin):
         self.poses = poses
         self.ctx = SimpleNamespace(estimate=lambda k: (np.asarray(self.poses[k], float), np.eye(3))
                                    if k in self.poses else None)
-        self.cfg = SimpleNamespace(homing_retries=2, recover_by_recognition=False)
+        self.cfg = SimpleNamespace(homing_retries=2)
         self.target_features = {3: "features of 3"}
         self.approached, self.homed = [], []
 
