@@ -56,10 +56,8 @@ class ExcursionStage:
 
     def face_room_hit(self, tid: int, heading_rad: float, near_m: float = 0.3) -> None:
         """Stand where the scan image that recognised `tid` was taken (its detection's position: the scan
-        origin) and face its heading. A scan that saw several targets sends the robot to each in turn,
-        and the homing onto the first and the return to the reference take it away from the origin: the
-        next target's view is only there (two_rooms: the second target of a scan in room A was tried from
-        the reference in room B, "no matches")."""
+        origin) and face its heading. A scan that saw several targets sends the robot to each in turn, and
+        the homing onto one takes it away from the origin, where alone the next one was seen."""
         det = next((d for d in reversed(self.detections) if d.target_id == tid), None)
         if det is not None:
             p = pose_estimate(self.ctx)
