@@ -59,10 +59,10 @@ DERIVED_TOPICS = {"live/robot": SCENE_SCHEMA, "live/pose_sigma": SIGMA_SCHEMA, "
                   "live/frames": TRANSFORM_SCHEMA}
 _DERIVE_FROM = ("estimate/pose", "status/planner", "truth/pose", "meas/mission")
 LATCHED = ("map/target_graph", "map/room_grid", "map/room_walls", "camera/info", "camera/levelled", "live/frames",
-           "live/robot", "live/pose_sigma")
+           "live/robot", "live/pose_sigma", "estimate/pose")
 """State topics: a client that subscribes late gets the newest message again (the graph and the map change
 rarely, and the robot may stand still for long: without this a client joining mid-run would see none until
-the next change)."""
+the next change; a replay's last estimate can come before a client's subscription)."""
 _GOAL_EVENTS = ("explore", "target-approach")
 
 
