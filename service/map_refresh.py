@@ -46,6 +46,7 @@ import numpy as np
 from factors.graph import TargetEdge, TargetGraph, TargetNode
 from factors.measurements import REFERENCE, NodeKey, NodeKind, target
 from service.map_store import MapUpdate, StoredKeyframe, StoredMap, save_map, utc_now
+from service.mission.report import target_nees
 from visnav import se2
 
 log = logging.getLogger(__name__)
@@ -92,11 +93,9 @@ def stale_edges(graph: TargetGraph, path: tuple[int, ...], success: bool, reason
 
 def goal_sigmas(node: TargetNode, xyt: tuple[float, float, float]) -> float:
     """Mahalanobis distance of `xyt` from a stored target, its covariance plus the homing's own spread."""
-    d = np.asarray(xyt, float) - (node.x_m, node.y_m, node.theta_rad)
-    d[2] = se2.wrap_angle(d[2])
     cov = node.covariance_matrix + np.diag([HOMING_SIGMA_M ** 2, HOMING_SIGMA_M ** 2,
                                             math.radians(HOMING_SIGMA_DEG) ** 2])
-    return float(math.sqrt(d @ np.linalg.solve(cov, d)))
+    return math.sqrt(target_nees(xyt, cov, (node.x_m, node.y_m, node.theta_rad)))
 
 
 def stale_keyframe(nav: Any) -> int | None:

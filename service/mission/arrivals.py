@@ -13,6 +13,7 @@ from frontend.features import Features, extract
 from frontend.homing import home
 from frontend.target_match import MatchLevel, TargetMatcher
 from service.mission.reloc import heading_sigma_rad, position_sigma_m
+from service.mission.report import target_nees
 from service.mission.results import HomingEvent, HomingKind
 from visnav import se2
 from visnav.errors import VisnavError
@@ -25,22 +26,15 @@ def arrival_jump_sigmas(robot_est, node_est, residual, residual_cov) -> float | 
     """Mahalanobis distance between the robot pose a successful homing implies (the node's estimate composed
     with the inverse of the homing's residual, the node's pose in the robot's final body frame) and the robot's
     estimate before the homing's coincidence; covariances of both estimates and the residual's (in the world
-    frame) added, their correlation ignored. None without both estimates."""
+    frame) added, their correlation ignored. None without both estimates or a positive definite sum."""
     if robot_est is None or node_est is None:
         return None
     implied = se2.compose(np.asarray(node_est[0], float), se2.inverse(np.asarray(residual, float)))
-    pred = np.asarray(robot_est[0], float)
-    d = implied - pred
-    d[2] = wrap_angle(float(d[2]))
     c, s = math.cos(implied[2]), math.sin(implied[2])
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     cov = np.asarray(robot_est[1], float) + np.asarray(node_est[1], float) + rot @ np.asarray(residual_cov) @ rot.T
-    if not (np.all(np.isfinite(cov)) and np.all(np.isfinite(d))):
-        return None
-    try:
-        return float(math.sqrt(max(0.0, d @ np.linalg.solve(cov, d))))
-    except np.linalg.LinAlgError:
-        return None
+    nees = target_nees(implied, cov, np.asarray(robot_est[0], float))
+    return math.sqrt(nees) if math.isfinite(nees) else None
 
 
 def known_matcher(known: dict[int, tuple[NodeKey, Features]], camera, thresholds=None,
