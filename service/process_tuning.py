@@ -3,6 +3,9 @@
 - OpenCV runs single-threaded unless `VISNAV_OPENCV_THREADS` says otherwise. The nodes are threads of
   their own, and OpenCV's worker pool spends CPU waiting: with two workers one SIFT pass of a 640x480
   image cost 225 ms of CPU against 170 ms with one, for a few ms less wall time.
+- OpenBLAS (numpy's and scipy's) runs single-threaded unless `OPENBLAS_NUM_THREADS` is set. Its
+  threads spin while the machine is busy: one SVD of a 2542x7 Jacobian in the triplet refinement
+  took 18 ms with the default pool next to a running mission, and 0.27 ms with one thread.
 - glibc keeps freed large blocks instead of returning them to the kernel at once. SIFT allocates about
   50 MB of scale space per image; handing those pages back and faulting them in again cost 35 ms of
   system time per image, a quarter of the pass.
@@ -22,6 +25,9 @@ OPENCV_THREADS_ENV = "VISNAV_OPENCV_THREADS"
 OPENCV_OWN_THREADS_ENV = "OPENCV_FOR_THREADS_NUM"
 """OpenCV's own setting, read when it is imported: commands that never use OpenCV do not import it."""
 DEFAULT_OPENCV_THREADS = 1
+BLAS_THREADS_ENV = "OPENBLAS_NUM_THREADS"
+"""OpenBLAS's own setting, read when numpy or scipy load it; a value the user set is kept."""
+DEFAULT_BLAS_THREADS = 1
 # glibc mallopt parameters (malloc.h)
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
@@ -62,9 +68,13 @@ def keep_freed_memory() -> bool:
 
 
 def tune_process() -> int:
-    """Apply both settings; returns the OpenCV thread count set. OpenCV is not imported here (0.14 s, which
+    """Apply the settings; returns the OpenCV thread count set. OpenCV is not imported here (0.14 s, which
     `config`, `graph` and `goto` do not need): the count goes to OpenCV's own variable, or to OpenCV itself
-    when it is already loaded."""
+    when it is already loaded. The BLAS count only takes effect when numpy is not loaded yet (as in every
+    `visnav` command)."""
+    if "numpy" in sys.modules:
+        log.debug("numpy is already loaded: OpenBLAS keeps its thread count")
+    os.environ.setdefault(BLAS_THREADS_ENV, str(DEFAULT_BLAS_THREADS))
     threads = opencv_threads_from_env()
     if "cv2" in sys.modules:
         sys.modules["cv2"].setNumThreads(threads)

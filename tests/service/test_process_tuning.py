@@ -65,3 +65,27 @@ def test_freed_scale_space_is_kept_instead_of_faulted_in_again():
     faults = int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
     # measured: 0 with the settings, about 4800 without (glibc returns the block and faults it in again)
     assert faults < 100
+
+
+def _openblas_threads_code(env_line: str) -> str:
+    return ("import os, ctypes\n"
+            f"{env_line}\n"
+            "from service.process_tuning import tune_process\n"
+            "tune_process()\n"
+            "import numpy, scipy.linalg\n"
+            "libs = sorted({l.split()[-1] for l in open('/proc/self/maps') if 'openblas' in l and '.so' in l})\n"
+            "for path in libs:\n"
+            "    lib = ctypes.CDLL(path)\n"
+            "    name = next(n for n in ('scipy_openblas_get_num_threads64_', 'scipy_openblas_get_num_threads',\n"
+            "                            'openblas_get_num_threads') if hasattr(lib, n))\n"
+            "    print(getattr(lib, name)())\n")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/maps")
+def test_numpy_and_scipy_blas_run_one_thread_unless_the_user_set_a_count():
+    env = {k: v for k, v in __import__("os").environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    run = lambda code: subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,  # noqa: E731
+                                      check=True, env=env).stdout.split()
+    default = run(_openblas_threads_code("pass"))
+    assert len(default) >= 2 and set(default) == {"1"}  # numpy's and scipy's own OpenBLAS
+    assert set(run(_openblas_threads_code("os.environ['OPENBLAS_NUM_THREADS'] = '2'"))) == {"2"}
