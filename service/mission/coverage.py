@@ -226,23 +226,23 @@ def _stop_cells(state: CoverageState, cache: StencilCache, plan: StopPlan):
     return cat(yes_idx), cat(maybe_idx)
 
 
+def _maybe_counts(state: CoverageState, maybe_idx: np.ndarray) -> np.ndarray:
+    """How often the stop's SICs reach each cell as Maybe, over the whole flattened grid. A count over the
+    grid (a few hundred thousand cells) is about 6x cheaper than sorting the stop's indices (`np.unique`):
+    a stop reaches 50-300 thousand (cell, heading) entries."""
+    return np.bincount(maybe_idx, minlength=state.yes.size)
+
+
 def stop_gain(state: CoverageState, cache: StencilCache, plan: StopPlan) -> float:
     """Additional Yes volume (m^2 rad) the stop's 12 SICs would add; two Maybes make a Yes (slide 28)."""
     yes_idx, maybe_idx = _stop_cells(state, cache, plan)
     yes = state.yes.ravel()
-    if yes_idx.size:
-        u = np.unique(yes_idx)
-        new_yes = u[~yes[u]]
-    else:
-        new_yes = np.zeros(0, np.int64)
+    hit = np.zeros(yes.size, bool)
+    hit[yes_idx] = True
     if maybe_idx.size:
-        u, cnt = np.unique(maybe_idx, return_counts=True)
-        tot = state.maybe.ravel()[u].astype(int) + cnt
-        cand = u[(tot >= 2) & ~yes[u]]
-        n_new = np.union1d(new_yes, cand).size
-    else:
-        n_new = new_yes.size
-    return n_new * state.grid.cell_volume
+        cnt = _maybe_counts(state, maybe_idx)
+        hit |= (cnt > 0) & (state.maybe.ravel() + cnt >= 2)
+    return int(np.count_nonzero(hit & ~yes)) * state.grid.cell_volume
 
 
 def apply_stop(state: CoverageState, cache: StencilCache, plan: StopPlan) -> float:
@@ -252,12 +252,12 @@ def apply_stop(state: CoverageState, cache: StencilCache, plan: StopPlan) -> flo
     yes = state.yes.reshape(-1)
     maybe = state.maybe.reshape(-1)
     before = int(np.count_nonzero(yes))
-    if yes_idx.size:
-        yes[np.unique(yes_idx)] = True
+    yes[yes_idx] = True
     if maybe_idx.size:
-        u, cnt = np.unique(maybe_idx, return_counts=True)
-        maybe[u] = np.minimum(255, maybe[u].astype(int) + cnt).astype(np.uint8)
-        yes[u[maybe[u] >= 2]] = True
+        cnt = _maybe_counts(state, maybe_idx)
+        seen = np.nonzero(cnt)[0]
+        maybe[seen] = np.minimum(255, maybe[seen].astype(int) + cnt[seen]).astype(np.uint8)
+        yes[seen[maybe[seen] >= 2]] = True
     return (int(np.count_nonzero(yes)) - before) * state.grid.cell_volume
 
 

@@ -226,3 +226,28 @@ def test_search_space_with_unknown_space_draws_the_stop_to_the_doorway():
             assert stop_plan(known, 3.6, 1.5, 0.0).dists_m[0] < 1.0
     # the doorway stop wins with the unknown space, by far more than without it (A's east-facing poses only)
     assert picks[True] > DOOR_OVER_A_MIN and picks[True] > 2.0 * picks[False], picks
+
+
+def test_stop_gain_counts_each_newly_covered_cell_once_over_many_stops():
+    """The gain is the number of distinct (cell, heading) entries the stop makes Yes (a Yes entry, or a Maybe
+    seen twice, counting the earlier stops' Maybes), times the cell volume; applying the stop adds exactly it."""
+    from service.mission.coverage import _stop_cells
+
+    room = _box_room(6.0, 4.0)
+    grid = ConfigGrid.from_room(room)
+    state = CoverageState.empty(grid)
+    cache = StencilCache(analytic_sic(), RES_M)
+    rng = np.random.default_rng(3)
+    for _ in range(6):
+        plan = stop_plan(room, rng.uniform(0.8, 5.2), rng.uniform(0.8, 3.2), rng.choice([0.0, 15.0]))
+        yes_idx, maybe_idx = _stop_cells(state, cache, plan)
+        yes, maybe = state.yes.ravel(), state.maybe.ravel()
+        seen_twice: dict[int, int] = {}
+        for c in maybe_idx.tolist():
+            seen_twice[c] = seen_twice.get(c, int(maybe[c])) + 1
+        expected = {c for c in yes_idx.tolist() if not yes[c]}
+        expected |= {c for c, n in seen_twice.items() if n >= 2 and not yes[c]}
+        assert maybe_idx.size > 0 and len(expected) > 0
+        g = stop_gain(state, cache, plan)
+        assert math.isclose(g, len(expected) * grid.cell_volume, rel_tol=1e-12)
+        assert math.isclose(apply_stop(state, cache, plan), g, rel_tol=1e-12)
