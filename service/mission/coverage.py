@@ -226,23 +226,29 @@ def _stop_cells(state: CoverageState, cache: StencilCache, plan: StopPlan):
     return cat(yes_idx), cat(maybe_idx)
 
 
-def _maybe_counts(state: CoverageState, maybe_idx: np.ndarray) -> np.ndarray:
-    """How often the stop's SICs reach each cell as Maybe, over the whole flattened grid. A count over the
-    grid (a few hundred thousand cells) is about 6x cheaper than sorting the stop's indices (`np.unique`):
-    a stop reaches 50-300 thousand (cell, heading) entries."""
-    return np.bincount(maybe_idx, minlength=state.yes.size)
+def _stop_window(yes_idx: np.ndarray, maybe_idx: np.ndarray) -> tuple[slice, np.ndarray] | None:
+    """The flattened-grid window a stop reaches, and how often its SICs reach each cell there as Maybe.
+    Counting over the window is cheaper than sorting the stop's 50-300 thousand (cell, heading) entries
+    (`np.unique`: 26 ms against 4 ms per candidate on room's stops) and stays cheap for a short reach."""
+    parts = [a for a in (yes_idx, maybe_idx) if a.size]
+    if not parts:
+        return None
+    lo = min(int(a.min()) for a in parts)
+    hi = max(int(a.max()) for a in parts) + 1
+    return slice(lo, hi), np.bincount(maybe_idx - lo, minlength=hi - lo)
 
 
 def stop_gain(state: CoverageState, cache: StencilCache, plan: StopPlan) -> float:
     """Additional Yes volume (m^2 rad) the stop's 12 SICs would add; two Maybes make a Yes (slide 28)."""
     yes_idx, maybe_idx = _stop_cells(state, cache, plan)
-    yes = state.yes.ravel()
-    hit = np.zeros(yes.size, bool)
-    hit[yes_idx] = True
-    if maybe_idx.size:
-        cnt = _maybe_counts(state, maybe_idx)
-        hit |= (cnt > 0) & (state.maybe.ravel() + cnt >= 2)
-    return int(np.count_nonzero(hit & ~yes)) * state.grid.cell_volume
+    win = _stop_window(yes_idx, maybe_idx)
+    if win is None:
+        return 0.0
+    w, cnt = win
+    hit = np.zeros(w.stop - w.start, bool)
+    hit[yes_idx - w.start] = True
+    hit |= (cnt > 0) & (state.maybe.ravel()[w] + cnt >= 2)
+    return int(np.count_nonzero(hit & ~state.yes.ravel()[w])) * state.grid.cell_volume
 
 
 def apply_stop(state: CoverageState, cache: StencilCache, plan: StopPlan) -> float:
@@ -252,11 +258,12 @@ def apply_stop(state: CoverageState, cache: StencilCache, plan: StopPlan) -> flo
     yes = state.yes.reshape(-1)
     maybe = state.maybe.reshape(-1)
     before = int(np.count_nonzero(yes))
-    yes[yes_idx] = True
-    if maybe_idx.size:
-        cnt = _maybe_counts(state, maybe_idx)
-        seen = np.nonzero(cnt)[0]
-        maybe[seen] = np.minimum(255, maybe[seen].astype(int) + cnt[seen]).astype(np.uint8)
+    win = _stop_window(yes_idx, maybe_idx)
+    if win is not None:
+        w, cnt = win
+        yes[yes_idx] = True
+        seen = np.nonzero(cnt)[0] + w.start
+        maybe[seen] = np.minimum(255, maybe[seen].astype(int) + cnt[seen - w.start]).astype(np.uint8)
         yes[seen[maybe[seen] >= 2]] = True
     return (int(np.count_nonzero(yes)) - before) * state.grid.cell_volume
 
