@@ -229,7 +229,7 @@ def _stop_cells(state: CoverageState, cache: StencilCache, plan: StopPlan):
 def _stop_window(yes_idx: np.ndarray, maybe_idx: np.ndarray) -> tuple[slice, np.ndarray] | None:
     """The flattened-grid window a stop reaches, and how often its SICs reach each cell there as Maybe.
     Counting over the window is cheaper than sorting the stop's 50-300 thousand (cell, heading) entries
-    (`np.unique`: 26 ms against 4 ms per candidate on room's stops) and stays cheap for a short reach."""
+    (`np.unique`): 2 ms against 30 ms per candidate on a room mission's recorded stops."""
     parts = [a for a in (yes_idx, maybe_idx) if a.size]
     if not parts:
         return None
