@@ -236,22 +236,6 @@ def next_drive(pending: Iterable[Pair], d: Distances, at: int | None) -> tuple[i
     return best[2], best[3]
 
 
-def recovery_target(drive: tuple[int, int], missed_leg: int, at: int | None, d: Distances) -> int | None:
-    """Where a failed edge drive re-establishes the robot's pose: the target it homed onto last (the drive
-    goes first -> second -> first; before its first leg that is `at`, the end of the edge before), when
-    that target is nearer to the missed one than the reference is; None: the reference.
-
-    Homing onto any target is a measured pose; the reference is only the one the thesis returns to. On a
-    sparse graph the edge's other end is one short edge away, the reference often the building's length.
-    """
-    first, second = drive
-    missed = (first, second, first)[missed_leg]
-    last = (at, first, second)[missed_leg]
-    if last is None or last == missed or d.d(missed, last) >= d.start(missed):
-        return None
-    return last
-
-
 def order_drives(edges: Iterable[Pair], d: Distances, at: int | None = None) -> list[tuple[int, int]]:
     """Every edge oriented, in the greedy nearest-next order from `at` (None: the reference)."""
     pending = {pair(*e) for e in edges}

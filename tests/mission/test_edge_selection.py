@@ -149,10 +149,7 @@ class _FakeMission(SimpleNamespace):
 
     def return_to_reference(self) -> bool:
         self.at = None
-        self.returns += 1
         return True
-
-    _recover_after_failed_edge = GraphBuildingStage._recover_after_failed_edge
 
     def checkpoint(self, stage, found, connected=(), failed=()) -> None:
         self.checkpoints.append((sorted(connected), sorted(failed)))
@@ -162,7 +159,7 @@ def _stage(points: dict[int, np.ndarray], blocked: set, policy: str, unreachable
     est = {target(i): (np.array([p[0], p[1], 0.0]), np.eye(3) * 1e-4) for i, p in points.items()}
     ctx = SimpleNamespace(estimate=lambda key: est.get(key), progress=lambda *a, **k: None)
     return _FakeMission(ctx=ctx, cfg=MissionConfig(edges=policy), room=None, at=None, trips=[], blocked=blocked,
-                        unreachable=set(unreachable), tries=0, checkpoints=[], returns=0)
+                        unreachable=set(unreachable), tries=0, checkpoints=[])
 
 
 def test_the_stage_replaces_a_failed_edge_and_absent_pairs_are_not_failed():
@@ -252,28 +249,3 @@ def test_a_resumed_sparse_stage_does_not_drive_the_edges_done_again():
     connected2, failed2 = GraphBuildingStage.build_graph(again, sorted(pts), connected_before=done)
     assert connected2 == connected and not failed2
     assert len(again.checkpoints) == len(connected) - len(done)
-
-
-def test_a_failed_drive_re_homes_on_the_target_homed_last_when_it_is_nearer_than_the_reference():
-    pts = {1: np.array([10.0, 0.0]), 2: np.array([11.0, 0.0]), 3: np.array([1.0, 0.0])}
-    d = es.Distances.euclidean(pts)
-    # the drive 1 -> 2 -> 1: missing 2 (leg 1) re-homes on 1, missing the way back (leg 2) on 2
-    assert es.recovery_target((1, 2), 1, None, d) == 1
-    assert es.recovery_target((1, 2), 2, None, d) == 2
-    # missing the first leg: the end of the edge before (`at`), or the reference when there was none
-    assert es.recovery_target((1, 2), 0, 2, d) == 2
-    assert es.recovery_target((1, 2), 0, None, d) is None
-    # target 3 stands 1 m from the reference and 9 m from target 1: the reference is the nearer pose
-    assert es.recovery_target((1, 3), 1, None, d) is None
-
-
-def test_the_stage_re_homes_near_a_failed_edge_instead_of_driving_back_to_the_reference():
-    # ten targets in a row 10-17 m out: a blocked pair's nearest known pose is a neighbour, not the reference
-    pts = {i: np.array([10.0 + 0.8 * i, 0.1 * (i % 2)]) for i in range(1, 11)}
-    plan = es.plan_edges(es.Distances.euclidean(pts), "sparse")
-    blocked = {sorted(plan.pairs)[2]}
-    m = _stage(pts, blocked, "sparse")
-    connected, failed = GraphBuildingStage.build_graph(m, list(pts))
-    # (the fake fails every trip along the blocked pair, the next drive's approach from there too)
-    assert blocked <= failed and es.is_two_connected(list(pts), connected)
-    assert m.returns == 1, "only the return at the end: the failure re-homed on the edge's first end"

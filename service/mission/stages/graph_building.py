@@ -17,7 +17,6 @@ from service.mission.edge_selection import (
     next_drive,
     pair,
     plan_edges,
-    recovery_target,
     replacement_edges,
     resolve_policy,
 )
@@ -105,16 +104,16 @@ class GraphBuildingStage:
             done = len(connected) + len(failed)
             self.ctx.progress("graph", edge=f"{a}-{b}", edges_done=done, edges_total=done + len(pending) + 1,
                               policy=plan.policy.value)
-            leg = next((k for k, t in enumerate((a, b, a)) if not self.go_to_target(t)), None)
-            if leg is None:
+            missed = next((t for t in (a, b, a) if not self.go_to_target(t)), None)
+            if missed is None:
                 connected.add(pair(a, b))
                 at = a
                 self.checkpoint(MissionStage.GRAPH, found, connected, failed)
                 continue
-            missed = (a, b, a)[leg]
             failed.add(pair(a, b))
-            at = self._recover_after_failed_edge((a, b), leg, at, dist)
+            self.return_to_reference()
             self.checkpoint(MissionStage.GRAPH, found, connected, failed)
+            at = None
             if not sparse:
                 continue
             homing_failures[missed] += 1
@@ -131,19 +130,6 @@ class GraphBuildingStage:
                           policy=plan.policy.value)  # the last edge is done too
         self.return_to_reference()
         return connected, failed
-
-    def _recover_after_failed_edge(self, drive: tuple[int, int], leg: int, at: int | None,
-                                   dist: Distances) -> int | None:
-        """After a failed homing: home onto the target homed last (`edge_selection.recovery_target`), else
-        return to the reference. Returns where the robot stands (the target, None at the reference)."""
-        anchor = recovery_target(drive, leg, at, dist)
-        if anchor is not None:
-            if self.go_to_target(anchor):
-                log.info("edge %d-%d failed: pose re-established on target %d", *drive, anchor)
-                return anchor
-            log.info("edge %d-%d failed and target %d not reached again: back to the reference", *drive, anchor)
-        self.return_to_reference()
-        return None
 
 
 MAX_TARGET_FAILURES = 2
