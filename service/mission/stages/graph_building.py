@@ -71,8 +71,7 @@ class GraphBuildingStage:
 
     def build_graph(self, found: list[int], connected_before=(), failed_before=()):
         """Slide 35: drive the planned pairs forth and back (`edge_selection`: every pair, or the sparse
-        2-connected graph); failure -> edge N/A, the pose re-established on the target homed last (else
-        back at the reference: `_recover_after_failed_edge`). A sparse plan replaces a failed
+        2-connected graph); failure -> back to the reference, edge N/A. A sparse plan replaces a failed
         edge by others that keep the graph 2-connected where possible. The pairs in `connected_before` /
         `failed_before` (a resumed mission's edges done) are not driven again; a checkpoint follows every
         edge. Returns (connected, failed) pairs; a pair never planned is in neither (absent from the
