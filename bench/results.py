@@ -54,14 +54,19 @@ def headline(*, figure: str, unit: str, ours: float, peer_name: str, peer: float
                     ratio=float(ratio), target=target)
 
 
+PATH_PLACEHOLDERS = {"--json": "OUT", "--work-dir": "DIR"}
+"""Options naming where a run writes: shown as placeholders, the figures do not depend on them."""
+
+
 def command_line(name: str, argv: list[str] | None = None) -> str:
-    """`python -m bench.NAME ARGS` as it was run, with the value of `--json` shown as OUT."""
+    """`python -m bench.NAME ARGS` as it was run, the values of `PATH_PLACEHOLDERS`' options replaced."""
     args = list(sys.argv[1:] if argv is None else argv)
     for i, a in enumerate(args):
-        if a == "--json" and i + 1 < len(args):
-            args[i + 1] = "OUT"
-        elif a.startswith("--json="):
-            args[i] = "--json=OUT"
+        opt, eq, _ = a.partition("=")
+        if opt in PATH_PLACEHOLDERS and eq:
+            args[i] = f"{opt}={PATH_PLACEHOLDERS[opt]}"
+        elif a in PATH_PLACEHOLDERS and i + 1 < len(args):
+            args[i + 1] = PATH_PLACEHOLDERS[a]
     return shlex.join(["python", "-m", f"bench.{name}", *args])
 
 

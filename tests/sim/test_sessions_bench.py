@@ -104,3 +104,12 @@ def test_a_session_after_three_change_kinds_navigates_on_the_stored_map(tmp_path
     assert [t.success for t in res.trials] == [True, True]  # the simulator's truth
     assert all(t.relocalise_s is not None and t.relocalise_s <= t.goto_s for t in res.trials)
     assert (tmp_path / "session4" / "run.mcap").stat().st_size > 0  # the session's own log
+
+
+def test_the_recorded_command_shows_output_locations_as_placeholders():
+    from bench.results import command_line
+
+    argv = ["--sessions-only", "--json", "/tmp/s.json", "--work-dir", "/work/runs", "--seeds", "2"]
+    assert command_line("sessions", argv) == "python -m bench.sessions --sessions-only --json OUT --work-dir DIR --seeds 2"
+    assert command_line("sessions", ["--json=/tmp/s.json", "--work-dir=/w"]) == \
+        "python -m bench.sessions --json=OUT --work-dir=DIR"
