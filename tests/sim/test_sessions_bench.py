@@ -110,6 +110,7 @@ def test_the_recorded_command_shows_output_locations_as_placeholders():
     from bench.results import command_line
 
     argv = ["--sessions-only", "--json", "/tmp/s.json", "--work-dir", "/work/runs", "--seeds", "2"]
-    assert command_line("sessions", argv) == "python -m bench.sessions --sessions-only --json OUT --work-dir DIR --seeds 2"
+    assert command_line("sessions", argv) == \
+        "python -m bench.sessions --sessions-only --json OUT --work-dir DIR --seeds 2"
     assert command_line("sessions", ["--json=/tmp/s.json", "--work-dir=/w"]) == \
         "python -m bench.sessions --json=OUT --work-dir=DIR"
