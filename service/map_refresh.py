@@ -297,10 +297,6 @@ class MapRefresher:
         path = tuple(int(t) for t in res.path)
         final = (float(res.x_m), float(res.y_m), float(res.theta_rad)) if path else None
         found = stale_edges(self.stored.graph, path, bool(res.success), str(res.reason), final)
-        # a path homing that failed before the navigation relocalised again and went on marks its edge too
-        for a, b in getattr(nav, "missed_legs", ()):
-            if self.stored.graph.edge(a, b) is not None and all({a, b} != {e.from_id, e.to_id} for e in found):
-                found.append(StaleEdge(a, b, "homing failed"))
         out = self._edges_after_goto(res, found) if found else []
         i = stale_keyframe(nav)
         if i is not None and i < len(self.stored.keyframes):

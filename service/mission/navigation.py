@@ -64,7 +64,6 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
         log.info("relocalised on landmark %s (%s)", start, (landmarks or {})[start][0])
         landmark, start, first = start, _nearest_target(ctx, graph, list(feats), node_of), 0
     jump = None
-    missed_legs: list[tuple[int, int]] = []
     for entry in range(reentries + 1):
         ids_path = _path_ids(graph, start, target_id)
         ctx.progress("nav-path", path=list(ids_path))
@@ -87,12 +86,9 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
             return NavResult(success=True, reason="reached", goal_id=target_id, start_id=start, path=ids_path,
                              final_pose=tuple(map(float, e[0])) if e else None, final_cov=e[1] if e else None,
                              images=drv.images, travel_m=drv.travel_m, random_moves=moves, landmark_id=landmark,
-                             landmark_jump_sigmas=jump, missed_legs=tuple(missed_legs))
+                             landmark_jump_sigmas=jump)
         if entry == reentries:
             break
-        i = ids_path.index(missed)
-        if i > 0:
-            missed_legs.append((ids_path[i - 1], missed))
         # the robot is not where the estimate has it (the path's poses are the graph's): the targets tell
         log.info("homing onto target %d on the way to %d failed: relocalising on the graph's targets again",
                  missed, target_id)

@@ -123,5 +123,3 @@ class NavResult:
     """the stored keyframe (id < 0, `navigate_to`'s landmarks) the relocalisation homed onto, if one was."""
     landmark_jump_sigmas: float | None = None
     """... and the first target's homing after it: its `HomingEvent.jump_sigmas` (the keyframe's check)."""
-    missed_legs: tuple[tuple[int, int], ...] = ()
-    """(target before, target) of each path homing that failed before the robot relocalised again."""

@@ -237,22 +237,6 @@ def test_after_a_goto_the_stale_edge_is_re_measured_written_held_and_not_driven_
     assert load_map(tmp_path / "map").updates == back.updates  # nothing written
 
 
-
-def test_a_path_homing_that_failed_before_the_navigation_relocalised_again_marks_its_edge(tmp_path, monkeypatch):
-    stored = load_map(save_map(tmp_path / "map", _stored()))
-    est = SimpleNamespace(node=SimpleNamespace(call_soon=lambda fn: fn()), hold_graph=lambda g: None)
-    planner = SimpleNamespace(nav_lock=threading.Lock(), target_nodes={}, landmarks={}, ctx=None)
-    seen = []
-    monkeypatch.setattr(mr.MapRefresher, "_edges_after_goto", lambda self, res, found: seen.append(found) or [])
-    ref = mr.MapRefresher(SimpleNamespace(planner=planner, estimator=est), stored, log_path=tmp_path / "run.mcap")
-    # reached through 1 -> 3 after the homing onto 3 from 2 failed; the goal within its sigmas
-    ok = SimpleNamespace(target_id=3, success=True, path=(1, 3), x_m=1.0, y_m=1.02, theta_rad=0.0, reason="reached")
-    ref.after_goto(ok, SimpleNamespace(landmark_id=None, landmark_jump_sigmas=None, missed_legs=((2, 3),)))
-    assert seen == [[mr.StaleEdge(2, 3, "homing failed")]]
-    seen.clear()
-    ref.after_goto(ok, SimpleNamespace(landmark_id=None, landmark_jump_sigmas=None, missed_legs=()))
-    assert seen == []  # nothing missed, the goal within its sigmas: nothing stale
-
 def test_a_map_that_cannot_be_written_is_served_as_it_was(tmp_path, monkeypatch, caplog):
     import dataclasses
 
