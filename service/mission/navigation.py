@@ -20,18 +20,13 @@ from service.mission.roommap import RoomMap
 
 log = logging.getLogger(__name__)
 
-NAV_REENTRIES = 1
-"""relocalisations after a failed homing on the path, per navigation: a homing fails where the robot's pose
-is off (a stale keyframe, a slipped drive); the 12-image scan finds where it is."""
-
 
 def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_config: Any = None,
                 max_random_moves: int = 8, seed: int = 0,
                 landmarks: Mapping[int, tuple[NodeKey, Features]] | None = None,
-                target_nodes: Mapping[int, NodeKey] | None = None, reentries: int = NAV_REENTRIES) -> NavResult:
+                target_nodes: Mapping[int, NodeKey] | None = None) -> NavResult:
     """Slide 36: rotate until a graph target is recognised (else a random move and retry), home onto it,
-    then follow the lowest-cost path, homing onto each target on the way. When a homing on the path fails,
-    the robot relocalises on the graph's targets again and follows the path from there (`reentries` times).
+    then follow the lowest-cost path, homing onto each target on the way.
 
     `landmarks`: more known poses to relocalise on (id < 0 -> (node the estimator holds, image features);
     a stored map's keyframes, `service.map_service`). Homed onto one of them, the robot enters the graph at
@@ -63,56 +58,37 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
     if start not in feats:  # a landmark: the robot's pose is known, the nearest target is the way in
         log.info("relocalised on landmark %s (%s)", start, (landmarks or {})[start][0])
         landmark, start, first = start, _nearest_target(ctx, graph, list(feats), node_of), 0
-    jump = None
-    for entry in range(reentries + 1):
-        ids_path = _path_ids(graph, start, target_id)
-        ctx.progress("nav-path", path=list(ids_path))
-        missed = None
-        for nxt in ids_path[first:]:
-            est = ctx.estimate(node_of[nxt])
-            if est is not None:
-                t = np.asarray(est[0], float)
-            else:
-                n = graph.node(nxt)
-                t = np.array([n.x_m, n.y_m, n.theta_rad])
-            arrived = m.arrive(HomingKind.NAV, nxt, node_of[nxt], t, feats[nxt])
-            if entry == 0 and landmark is not None and nxt == ids_path[first] and arrived and m.homings:
-                jump = m.homings[-1].jump_sigmas  # the keyframe's pose against the first target's
-            if not arrived:
-                missed = nxt
-                break
-        if missed is None:
-            e = ctx.estimate(ctx.pose_key)
-            return NavResult(success=True, reason="reached", goal_id=target_id, start_id=start, path=ids_path,
-                             final_pose=tuple(map(float, e[0])) if e else None, final_cov=e[1] if e else None,
-                             images=drv.images, travel_m=drv.travel_m, random_moves=moves, landmark_id=landmark,
-                             landmark_jump_sigmas=jump)
-        if entry == reentries:
-            break
-        # the robot is not where the estimate has it (the path's poses are the graph's): the targets tell
-        log.info("homing onto target %d on the way to %d failed: relocalising on the graph's targets again",
-                 missed, target_id)
-        again, more = relocalise(m, known, None, rng, max_random_moves)
-        moves += more
-        if again is None:
-            break
-        start, first = again, 1
-    e = ctx.estimate(ctx.pose_key)
-    return NavResult(success=False, reason=f"homing onto target {missed} failed", goal_id=target_id,
-                     start_id=start, path=ids_path, final_pose=tuple(map(float, e[0])) if e else None,
-                     final_cov=e[1] if e else None, images=drv.images, travel_m=drv.travel_m,
-                     random_moves=moves, landmark_id=landmark, landmark_jump_sigmas=jump)
-
-
-
-def _path_ids(graph, start: int, target_id: int) -> tuple[int, ...]:
-    """The lowest-cost path's targets; with no connected way, straight on the estimates."""
     path = graph.shortest_path(start, target_id)
     if path.ok:
-        return tuple(path.target_ids)
-    # no connected way in the graph: go straight on the estimates (both poses are known to the back end)
-    log.info("graph has no path %s -> %s (%s): driving on the estimates", start, target_id, path.reason)
-    return (start, target_id)
+        ids_path = tuple(path.target_ids)
+    else:
+        # no connected way in the graph: go straight on the estimates (both poses are known to the back end)
+        log.info("graph has no path %s -> %s (%s): driving on the estimates", start, target_id, path.reason)
+        ids_path = (start, target_id)
+    ctx.progress("nav-path", path=list(ids_path))
+    jump = None
+    for nxt in ids_path[first:]:
+        est = ctx.estimate(node_of[nxt])
+        if est is not None:
+            t = np.asarray(est[0], float)
+        else:
+            n = graph.node(nxt)
+            t = np.array([n.x_m, n.y_m, n.theta_rad])
+        arrived = m.arrive(HomingKind.NAV, nxt, node_of[nxt], t, feats[nxt])
+        if landmark is not None and nxt == ids_path[first] and arrived and m.homings:
+            jump = m.homings[-1].jump_sigmas  # the keyframe's pose against the first target's
+        if not arrived:
+            e = ctx.estimate(ctx.pose_key)
+            return NavResult(success=False, reason=f"homing onto target {nxt} failed", goal_id=target_id,
+                             start_id=start, path=ids_path, final_pose=tuple(map(float, e[0])) if e else None,
+                             final_cov=e[1] if e else None, images=drv.images, travel_m=drv.travel_m,
+                             random_moves=moves, landmark_id=landmark, landmark_jump_sigmas=jump)
+    e = ctx.estimate(ctx.pose_key)
+    return NavResult(success=True, reason="reached", goal_id=target_id, start_id=start, path=ids_path,
+                     final_pose=tuple(map(float, e[0])) if e else None, final_cov=e[1] if e else None,
+                     images=drv.images, travel_m=drv.travel_m, random_moves=moves, landmark_id=landmark,
+                     landmark_jump_sigmas=jump)
+
 
 def relocalise(m: MissionState, known: dict[int, tuple[NodeKey, Features]],
                landmarks: Mapping[int, tuple[NodeKey, Features]] | None, rng, max_random_moves: int = 8,

@@ -92,31 +92,3 @@ def test_a_target_measured_afresh_is_approached_and_homed_onto_at_its_fresh_node
     assert seen["known"] == {1: target(1), 2: target(2), 3: fresh}  # relocalising onto 3 also holds it there
     assert res.success and res.path == (1, 2, 3) and homed == [(2, target(2)), (3, fresh)]
     assert approached[-1] == (2.0, 3.4, 0.0)
-
-
-def test_a_failed_homing_on_the_path_relocalises_on_the_targets_and_goes_on_from_there(monkeypatch):
-    landmark = NodeKey(NodeKind.REFERENCE, 4)
-    calls = []
-
-    def relocalise(m, known, landmarks, rng, *a, **k):
-        calls.append(dict(landmarks or {}))
-        return (-1, 0) if len(calls) == 1 else (2, 1)  # first the keyframe, then target 2 (one random move)
-
-    homed = []
-    monkeypatch.setattr(navigation, "relocalise", relocalise)
-    monkeypatch.setattr(MissionState, "approach", lambda self, t: None, raising=False)
-
-    def home_onto(self, kind, tid, f, node):
-        homed.append(tid)
-        return not (tid == 3 and len(calls) == 1)  # homing onto 3 fails until the robot relocalised again
-
-    monkeypatch.setattr(MissionState, "home_onto", home_onto)
-    res = navigation.navigate_to(_Ctx(), _graph(), 3, landmarks={-1: (landmark, None)})
-    assert calls == [{-1: (landmark, None)}, {}], "relocalised again on the graph's targets only"
-    assert res.success and res.start_id == 2 and res.path == (2, 3) and res.random_moves == 1
-    assert homed[0] == 2 and set(homed[1:-1]) == {3} and homed[-1] == 3 and res.landmark_id == -1
-
-    calls.clear()
-    homed.clear()
-    res = navigation.navigate_to(_Ctx(), _graph(), 3, landmarks={-1: (landmark, None)}, reentries=0)
-    assert not res.success and res.reason == "homing onto target 3 failed" and len(calls) == 1
