@@ -262,8 +262,9 @@ def apply_stop(state: CoverageState, cache: StencilCache, plan: StopPlan) -> flo
     if win is not None:
         w, cnt = win
         yes[yes_idx] = True
-        seen = np.nonzero(cnt)[0] + w.start
-        maybe[seen] = np.minimum(255, maybe[seen].astype(int) + cnt[seen - w.start]).astype(np.uint8)
+        local = np.nonzero(cnt)[0]
+        seen = local + w.start
+        maybe[seen] = np.minimum(255, maybe[seen].astype(int) + cnt[local]).astype(np.uint8)
         yes[seen[maybe[seen] >= 2]] = True
     return (int(np.count_nonzero(yes)) - before) * state.grid.cell_volume
 
