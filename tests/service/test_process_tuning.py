@@ -1,5 +1,6 @@
 """Process-wide CPU settings: the OpenCV thread count from the environment, glibc's freed-memory policy."""
 
+import os
 import subprocess
 import sys
 
@@ -83,7 +84,7 @@ def _openblas_threads_code(env_line: str) -> str:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/maps")
 def test_numpy_and_scipy_blas_run_one_thread_unless_the_user_set_a_count():
-    env = {k: v for k, v in __import__("os").environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
     run = lambda code: subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,  # noqa: E731
                                       check=True, env=env).stdout.split()
     default = run(_openblas_threads_code("pass"))
