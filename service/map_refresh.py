@@ -46,6 +46,7 @@ import numpy as np
 from factors.graph import TargetEdge, TargetGraph, TargetNode
 from factors.measurements import REFERENCE, NodeKey, NodeKind, target
 from service.map_store import MapUpdate, StoredKeyframe, StoredMap, save_map, utc_now
+from service.mission.drive import DriveOutcome
 from service.mission.report import target_nees
 from visnav import se2
 
@@ -114,7 +115,7 @@ def retake_keyframe(m: Any, kf: StoredKeyframe, goal_id: int, goal_node: NodeKey
     ctx = m.ctx
     ctx.progress("retake-keyframe", key=str(kf.key))
     x, y, th = kf.pose_xyt
-    if not m.drive_to((x, y), th, tol_m=0.08):
+    if m.drive_to((x, y), th, tol_m=0.08) is DriveOutcome.NO_PATH:
         return None, None
     image = m.drv.capture()
     view_node = ctx.pose_key

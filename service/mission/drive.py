@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+from enum import Enum
 
 import numpy as np
 
@@ -14,6 +15,17 @@ from service.mission.visual_odometry import VisualOdometer
 from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)
+
+
+class DriveOutcome(Enum):
+    """How a planned drive ended."""
+
+    REACHED = "reached"
+    """within the tolerance of the goal (by the estimate)"""
+    BLOCKED = "blocked"
+    """every attempt ended in a bump: the robot stands short of the goal"""
+    NO_PATH = "no_path"
+    """the room map has no path from here to the goal"""
 
 
 class CountingDriver:
@@ -81,17 +93,21 @@ class DriveMixin:
         if abs(b) > 1e-4:
             (self._move if measured else self.drv.move)(b, 0.0)
 
-    def drive_to(self, goal_xy: tuple[float, float], heading_rad: float | None = None, tol_m: float = 0.15) -> bool:
-        """Follow a planned path over the room map's free space to goal (estimated frame)."""
+    def drive_to(self, goal_xy: tuple[float, float], heading_rad: float | None = None,
+                 tol_m: float = 0.15) -> DriveOutcome:
+        """Follow a planned path over the room map's free space to goal (estimated frame), planning again
+        after each bump (up to four attempts); then turn to `heading_rad` unless there was no path."""
         room = self.room
+        outcome = DriveOutcome.BLOCKED
         for _attempt in range(4):
             p = pose_estimate(self.ctx)
             if math.hypot(goal_xy[0] - p[0], goal_xy[1] - p[1]) < tol_m:
+                outcome = DriveOutcome.REACHED
                 break
             path = room.plan_path((p[0], p[1]), goal_xy) if room is not None else [(p[0], p[1]), goal_xy]
             if path is None:
                 log.info("no path from (%.2f, %.2f) to (%.2f, %.2f)", p[0], p[1], *goal_xy)
-                return False
+                return DriveOutcome.NO_PATH
             self.ctx.progress("plan", waypoints=[[float(v) for v in q] for q in path])
             blocked = False
             for wp in path[1:]:
@@ -106,10 +122,13 @@ class DriveMixin:
                     blocked = True
                     break
             if not blocked:
+                outcome = DriveOutcome.REACHED
                 break
+        if outcome is DriveOutcome.BLOCKED:
+            log.info("drive to (%.2f, %.2f) blocked on every attempt", *goal_xy)
         if heading_rad is not None:
             self.turn_to(heading_rad)
-        return True
+        return outcome
 
     def approach(self, goal: np.ndarray) -> None:
         """Stand `approach_m` behind a pose, facing its heading, so homing sees the goal ahead (slide 17)."""

@@ -7,6 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from frontend.target_match import MatchLevel
+from service.mission.drive import DriveOutcome
 from service.mission.results import Detection
 from service.mission.stages.excursion import ExcursionStage
 
@@ -21,7 +22,7 @@ class _Stage(ExcursionStage):
     def drive_to(self, goal_xy, heading_rad=None, tol_m=0.15):
         self.calls.append(("drive", tuple(goal_xy)))
         self.pose[:2] = goal_xy
-        return True
+        return DriveOutcome.REACHED
 
     def turn_to(self, heading_rad, measured=True):
         self.calls.append(("turn", heading_rad))

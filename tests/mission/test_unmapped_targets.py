@@ -7,6 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from factors.measurements import target
+from service.mission.drive import DriveOutcome
 from service.mission.mission import MissionConfig, _Mission
 from service.mission.roommap import RoomMap
 
@@ -90,7 +91,7 @@ def _explorer(monkeypatch, reachable, xy=(1.0, 1.0)):
 
     def drive_to(goal):
         m.drives.append(goal)
-        return reachable(goal)
+        return DriveOutcome.REACHED if reachable(goal) else DriveOutcome.NO_PATH
 
     def scan_gives_no_map(ctx, cfg, previous_scans=(), relpose_config=None):
         m.drives.append("scan")

@@ -15,6 +15,7 @@ from factors.measurements import REFERENCE, NodeKey, NodeKind, robot, target
 from service import map_refresh as mr
 from service.map_service import keyframe_key
 from service.map_store import MapUpdate, StoredKeyframe, StoredMap, load_map, save_map
+from service.mission.drive import DriveOutcome
 
 COV = ((1e-4, 0.0, 0.0), (0.0, 1e-4, 0.0), (0.0, 0.0, 1e-4))
 
@@ -282,11 +283,11 @@ class _Retake(_Arrivals):
     def drive_to(self, goal_xy, heading_rad=None, tol_m=0.15):
         self.drives.append((goal_xy, heading_rad))
         if not self.path_ok:
-            return False
+            return DriveOutcome.NO_PATH
         self.k += 1
         self.ctx.pose_key = robot(self.k)
         self.poses[robot(self.k)] = (goal_xy[0] + 0.02, goal_xy[1], heading_rad)  # where the drive ended
-        return True
+        return DriveOutcome.REACHED
 
 
 def test_a_keyframe_is_taken_again_at_its_stored_pose_placed_from_the_goal_and_the_robot_goes_back():

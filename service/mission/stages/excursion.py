@@ -9,7 +9,7 @@ from factors.measurements import NodeKey, target
 from frontend.features import Features, extract
 from frontend.target_match import MatchLevel
 from service.mission.coverage import StopPlan
-from service.mission.drive import pose_estimate
+from service.mission.drive import DriveOutcome, pose_estimate
 from service.mission.results import Detection, HomingKind
 from visnav.se2 import wrap_angle
 
@@ -62,7 +62,7 @@ class ExcursionStage:
         if det is not None:
             p = pose_estimate(self.ctx)
             x, y = det.pose_est[0], det.pose_est[1]
-            if math.hypot(p[0] - x, p[1] - y) > near_m and not self.drive_to((x, y), tol_m=0.1):
+            if math.hypot(p[0] - x, p[1] - y) > near_m and self.drive_to((x, y), tol_m=0.1) is DriveOutcome.NO_PATH:
                 log.info("no path back to the scan origin (%.2f, %.2f) that saw target %d", x, y, tid)
         self.turn_to(heading_rad)
 

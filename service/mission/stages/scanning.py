@@ -15,7 +15,7 @@ import numpy as np
 from factors.measurements import REFERENCE, PoseCoincidence, PosePrior
 from frontend.target_match import MatchLevel
 from service.mission.coverage import StopPlan
-from service.mission.drive import CountedContext, pose_estimate
+from service.mission.drive import CountedContext, DriveOutcome, pose_estimate
 from service.mission.results import Detection
 from service.mission.room_config import RoomEstimationError
 from service.mission.room_scan import estimate_room
@@ -160,7 +160,7 @@ class RoomScanStage:
             goal, cells = best
             log.info("exploring frontier at (%.2f, %.2f): %d unknown cells nearby", *goal, cells)
             self.ctx.progress("explore", x_m=round(goal[0], 2), y_m=round(goal[1], 2), scan=self.scans_done + 2)
-            if not self.drive_to(goal):
+            if self.drive_to(goal) is DriveOutcome.NO_PATH:
                 log.info("frontier at (%.2f, %.2f) not reached: trying the next one", *goal)
                 self.frontiers_unreachable.append(goal)
                 return FrontierOutcome.UNREACHABLE

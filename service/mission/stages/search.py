@@ -11,7 +11,7 @@ from factors.measurements import target
 from service.mission.baselines import GreedyCoveragePlanner, LawnmowerPlanner, RandomWalkPlanner
 from service.mission.config import DrivePhase, Planner
 from service.mission.coverage import ConfigGrid, CoverageState, StencilCache, apply_stop, coverage_on_map
-from service.mission.drive import pose_estimate
+from service.mission.drive import DriveOutcome, pose_estimate
 from service.mission.results import HomingKind
 from service.mission.sic import SingleImageCover
 
@@ -192,7 +192,7 @@ class SearchStage:
                 cache = StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m)
                 log.info("coverage exhausted with %d targets missing: fallback pass %d", len(not_found), fallback)
                 continue
-            if not self.drive_to((plan.x_m, plan.y_m)):
+            if self.drive_to((plan.x_m, plan.y_m)) is DriveOutcome.NO_PATH:
                 no_path += 1
                 if no_path >= 2 and stuck_returns < MAX_STUCK_RETURNS:
                     # two planned stops in a row with no path from here: the start is the trouble (the robot

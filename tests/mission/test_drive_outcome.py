@@ -1,0 +1,63 @@
+"""`drive_to` says how a drive ended: reached, blocked on every attempt, or no path."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+
+from service.mission.config import MissionConfig
+from service.mission.drive import DriveMixin, DriveOutcome
+from service.mission.roommap import grid_from_segments
+
+WALLS = np.array([[0, 0, 4, 0], [4, 0, 4, 3], [4, 3, 0, 3], [0, 3, 0, 0]], float)
+
+
+class _Robot(DriveMixin):
+    """A robot on a 4 m x 3 m room map that moves exactly as told, except into an unmapped wall at x = `wall_x_m`."""
+
+    def __init__(self, wall_x_m: float = math.inf):
+        self.cfg = MissionConfig()
+        self.room = grid_from_segments(WALLS, [], (0.0, 0.0, 4.0, 3.0), 0.1, self.cfg.room.robot_radius_m, (1.0, 1.5))
+        self.vo = None
+        self.pose = np.array([1.0, 1.5, 0.0])
+        self.wall_x_m = wall_x_m
+        self.moves = 0
+        self.ctx = SimpleNamespace(pose_key="x1", estimate=lambda key: (self.pose.copy(), np.eye(3) * 1e-4),
+                                   progress=lambda *a, **k: None)
+        self.drv = self
+
+    def move(self, beta_rad: float, dist_m: float):
+        self.moves += 1
+        th = self.pose[2] + beta_rad
+        step = dist_m
+        x_end = self.pose[0] + dist_m * math.cos(th)
+        blocked = x_end > self.wall_x_m - self.cfg.room.robot_radius_m
+        if blocked:
+            step = max(0.0, (self.wall_x_m - self.cfg.room.robot_radius_m - self.pose[0]) / max(math.cos(th), 1e-9))
+        self.pose = np.array([self.pose[0] + step * math.cos(th), self.pose[1] + step * math.sin(th), th])
+        return SimpleNamespace(blocked=blocked, dist_m=step)
+
+
+def test_a_clear_drive_is_reached():
+    robot = _Robot()
+    assert robot.drive_to((3.0, 1.5)) is DriveOutcome.REACHED
+    assert math.hypot(robot.pose[0] - 3.0, robot.pose[1] - 1.5) < 0.15
+
+
+def test_a_drive_that_bumps_on_every_attempt_is_blocked_not_reached():
+    # an unmapped wall across the whole room at x = 2.5 m: every plan to x = 3.5 m ends in a bump
+    robot = _Robot(wall_x_m=2.5)
+    assert robot.drive_to((3.5, 1.5), heading_rad=0.0) is DriveOutcome.BLOCKED
+    assert robot.pose[0] < 2.5
+
+
+def test_a_goal_off_the_map_with_no_way_there_is_no_path():
+    robot = _Robot()
+    # the map's free space: a pocket round the robot and one round the goal, 2 m apart
+    robot.room.free[:, :] = False
+    robot.room.free[8:12, 13:17] = True
+    robot.room.free[30:35, 13:17] = True
+    assert robot.drive_to((3.2, 1.5)) is DriveOutcome.NO_PATH
+    assert robot.moves == 0
