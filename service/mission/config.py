@@ -64,6 +64,12 @@ class MissionConfig:
     homing_retries: int = 2
     approach_m: float = 0.5
     """homing starts this far behind a known goal pose, facing it."""
+    sidestep_offsets_m: tuple[float, ...] = (0.1, -0.1, 0.2, -0.2)
+    """after a futile bump (the map keeps the passage open, `RoomMap.mark_blocked`), the leg is tried again
+    shifted sideways by each of these in turn (left positive): the estimate is off by about its sigma, 0.1-0.2 m
+    after a long excursion, and a door leaves the robot's centre +-0.25 m (three_rooms: 131 bumps at one post)."""
+    sidestep_backoff_m: float = 0.15
+    """a sidestep first backs off this far from the contact."""
     report_trajectory_nodes: int = 150
     max_scans: int = 6
     """extra room-estimation scans at exploration frontiers (`explore`): a building of several rooms needs

@@ -118,7 +118,8 @@ class DriveMixin:
                 beta = wrap_angle(math.atan2(wp[1] - p[1], wp[0] - p[0]) - p[2])
                 rep = self._move(beta, d)
                 if rep.blocked:
-                    self._mark_blocked(wp)
+                    if self._mark_blocked(wp) == 0 and self._pass_beside(wp):
+                        continue
                     blocked = True
                     break
             if not blocked:
@@ -139,18 +140,43 @@ class DriveMixin:
                 self.drive_to((x, y), float(goal[2]), tol_m=0.08)
                 return
 
-    def _mark_blocked(self, wp) -> None:
-        """An obstacle the stereo pairs did not see: close the cells ahead of the robot in the map."""
+    def _pass_beside(self, wp) -> bool:
+        """A futile bump on the leg to `wp`: the map keeps the passage open, so the robot is likely beside
+        where it believes. Back off and drive the leg again shifted sideways by each `sidestep_offsets_m`
+        in turn; True when one shifted leg got through."""
+        p0 = pose_estimate(self.ctx)
+        phi = math.atan2(wp[1] - p0[1], wp[0] - p0[0])
+        ux, uy = math.cos(phi), math.sin(phi)
+        back = self.cfg.sidestep_backoff_m
+        for s in self.cfg.sidestep_offsets_m:
+            start = (p0[0] - back * ux - s * uy, p0[1] - back * uy + s * ux)
+            end = (wp[0] - s * uy, wp[1] + s * ux)
+            for x, y in (start, end):
+                p = pose_estimate(self.ctx)
+                d = math.hypot(x - p[0], y - p[1])
+                rep = self._move(wrap_angle(math.atan2(y - p[1], x - p[0]) - p[2]), d) if d > 1e-3 else None
+                if rep is not None and rep.blocked:
+                    break
+            else:
+                log.info("passed beside a futile bump, %+.2f m off the planned leg", s)
+                return True
+        log.info("no sidestep of %s m passed the futile bump", self.cfg.sidestep_offsets_m)
+        return False
+
+    def _mark_blocked(self, wp) -> int | None:
+        """An obstacle the stereo pairs did not see: close the cells ahead of the robot in the map. Returns the
+        number of cells closed, None when the map was left as it is (no map, or the robot is lost)."""
         if self.room is None:
-            return
+            return None
         e = self.ctx.estimate(self.ctx.pose_key)
         if e is not None and position_sigma_m(e[1]) > self.cfg.lost_sigma_m:
             # the robot does not know well where it is: closing cells there would damage the map
             log.info("blocked with a position sigma of %.2f m: map left as it is", position_sigma_m(e[1]))
-            return
+            return None
         p = pose_estimate(self.ctx)
         th = math.atan2(wp[1] - p[1], wp[0] - p[0])
         # `RoomMap.mark_blocked` never splits the free space: a bumped door post narrows the door, it
         # does not shut it (a closed disc would fail every later plan through the door)
         closed = self.room.mark_blocked(p[0], p[1], th, self.cfg.room.robot_radius_m)
         log.info("blocked near (%.2f, %.2f): %d map cells closed", p[0], p[1], closed)
+        return closed

@@ -9,7 +9,7 @@ import numpy as np
 
 from service.mission.config import MissionConfig
 from service.mission.drive import DriveMixin, DriveOutcome
-from service.mission.roommap import grid_from_segments
+from service.mission.roommap import RoomMap, grid_from_segments
 
 WALLS = np.array([[0, 0, 4, 0], [4, 0, 4, 3], [4, 3, 0, 3], [0, 3, 0, 0]], float)
 
@@ -61,3 +61,56 @@ def test_a_goal_off_the_map_with_no_way_there_is_no_path():
     robot.room.free[30:35, 13:17] = True
     assert robot.drive_to((3.2, 1.5)) is DriveOutcome.NO_PATH
     assert robot.moves == 0
+
+
+class _OffsetRobot(DriveMixin):
+    """A 4 m x 3 m room split at x = 1.8-2.2 m by a wall with a door whose free centres are y = 1.45-1.65 m
+    (the map keeps one cell of it, y = 1.5-1.6 m); the robot truly stands `offset_y_m` beside its estimate."""
+
+    def __init__(self, offset_y_m: float):
+        self.cfg = MissionConfig()
+        free = np.zeros((40, 30), bool)
+        free[2:38, 2:28] = True
+        free[18:22, :] = False
+        free[18:22, 15] = True
+        self.room = RoomMap(walls=np.zeros((0, 4)), obstacle_points=np.zeros((0, 2)), free=free, occupied=~free,
+                            origin_x_m=0.0, origin_y_m=0.0, resolution_m=0.1, points=np.zeros((0, 3)))
+        self.vo = None
+        self.pose = np.array([1.0, 1.55, 0.0])
+        self.offset_y_m = offset_y_m
+        self.bumps = 0
+        self.ctx = SimpleNamespace(pose_key="x1", estimate=lambda key: (self.pose.copy(), np.eye(3) * 1e-4),
+                                   progress=lambda *a, **k: None)
+        self.drv = self
+
+    @staticmethod
+    def _allowed(x: float, y_true: float) -> bool:
+        return not (1.8 <= x <= 2.2) or 1.45 <= y_true <= 1.65
+
+    def move(self, beta_rad: float, dist_m: float):
+        th = self.pose[2] + beta_rad
+        done = 0.0
+        for s in np.linspace(0.0, dist_m, max(2, int(dist_m / 0.005) + 1))[1:]:
+            x, y = self.pose[0] + s * math.cos(th), self.pose[1] + s * math.sin(th)
+            if not self._allowed(x, y + self.offset_y_m):
+                break
+            done = s
+        blocked = done < dist_m - 1e-9
+        self.bumps += blocked
+        self.pose = np.array([self.pose[0] + done * math.cos(th), self.pose[1] + done * math.sin(th), th])
+        return SimpleNamespace(blocked=blocked, dist_m=done)
+
+
+def test_a_futile_bump_at_a_door_post_is_passed_by_a_sidestep():
+    # the estimate is 0.12 m off, the door leaves 0.1 m: the planned leg hits the post, the map cannot
+    # close the door's last cell, and the leg shifted 0.1 m right gets through
+    robot = _OffsetRobot(offset_y_m=0.12)
+    assert robot.drive_to((3.0, 1.55)) is DriveOutcome.REACHED
+    assert robot.pose[0] > 2.2 and robot.bumps >= 2
+    assert robot.room.futile_bumps_m
+
+
+def test_a_door_the_robot_is_aligned_with_needs_no_sidestep():
+    robot = _OffsetRobot(offset_y_m=0.0)
+    assert robot.drive_to((3.0, 1.55)) is DriveOutcome.REACHED
+    assert robot.bumps == 0
