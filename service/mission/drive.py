@@ -16,6 +16,9 @@ from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)
 
+SAME_BUMP_M = 0.15
+"""a futile bump this close to one no sidestep got past is not sidestepped again (the same post)."""
+
 
 class DriveOutcome(Enum):
     """How a planned drive ended."""
@@ -71,7 +74,7 @@ def pose_estimate(ctx) -> np.ndarray:
 
 
 class DriveMixin:
-    """Turns and drives of `MissionState` (needs `ctx`, `cfg`, `drv`, `vo`, `room`)."""
+    """Turns and drives of `MissionState` (needs `ctx`, `cfg`, `drv`, `vo`, `room`, `unpassed_bumps_m`)."""
 
     def measure_drives(self, phase: DrivePhase) -> None:
         """From now on the turns and legs of `drive_to` / `turn_to` are measured by vision when `phase` is
@@ -118,13 +121,16 @@ class DriveMixin:
                 beta = wrap_angle(math.atan2(wp[1] - p[1], wp[0] - p[0]) - p[2])
                 rep = self._move(beta, d)
                 if rep.blocked:
-                    if self._mark_blocked(wp) == 0 and self._pass_beside(wp):
+                    futile = self._mark_blocked(wp) == 0
+                    if futile and self._pass_beside(wp):
                         continue
                     blocked = True
                     break
             if not blocked:
                 outcome = DriveOutcome.REACHED
                 break
+            if futile:
+                break  # the map did not change: the next plan would be the same leg into the same contact
         if outcome is DriveOutcome.BLOCKED:
             log.info("drive to (%.2f, %.2f) blocked on every attempt", *goal_xy)
         if heading_rad is not None:
@@ -145,6 +151,8 @@ class DriveMixin:
         where it believes. Back off and drive the leg again shifted sideways by each `sidestep_offsets_m`
         in turn; True when one shifted leg got through."""
         p0 = pose_estimate(self.ctx)
+        if any(math.hypot(p0[0] - x, p0[1] - y) < SAME_BUMP_M for x, y in self.unpassed_bumps_m):
+            return False
         phi = math.atan2(wp[1] - p0[1], wp[0] - p0[0])
         ux, uy = math.cos(phi), math.sin(phi)
         back = self.cfg.sidestep_backoff_m
@@ -161,6 +169,7 @@ class DriveMixin:
                 log.info("passed beside a futile bump, %+.2f m off the planned leg", s)
                 return True
         log.info("no sidestep of %s m passed the futile bump", self.cfg.sidestep_offsets_m)
+        self.unpassed_bumps_m.append((float(p0[0]), float(p0[1])))
         return False
 
     def _mark_blocked(self, wp) -> int | None:

@@ -21,6 +21,7 @@ class _Robot(DriveMixin):
         self.cfg = MissionConfig()
         self.room = grid_from_segments(WALLS, [], (0.0, 0.0, 4.0, 3.0), 0.1, self.cfg.room.robot_radius_m, (1.0, 1.5))
         self.vo = None
+        self.unpassed_bumps_m = []
         self.pose = np.array([1.0, 1.5, 0.0])
         self.wall_x_m = wall_x_m
         self.moves = 0
@@ -76,6 +77,7 @@ class _OffsetRobot(DriveMixin):
         self.room = RoomMap(walls=np.zeros((0, 4)), obstacle_points=np.zeros((0, 2)), free=free, occupied=~free,
                             origin_x_m=0.0, origin_y_m=0.0, resolution_m=0.1, points=np.zeros((0, 3)))
         self.vo = None
+        self.unpassed_bumps_m = []
         self.pose = np.array([1.0, 1.55, 0.0])
         self.offset_y_m = offset_y_m
         self.bumps = 0
@@ -114,3 +116,14 @@ def test_a_door_the_robot_is_aligned_with_needs_no_sidestep():
     robot = _OffsetRobot(offset_y_m=0.0)
     assert robot.drive_to((3.0, 1.55)) is DriveOutcome.REACHED
     assert robot.bumps == 0
+
+
+def test_a_post_no_sidestep_passes_is_blocked_once_and_not_sidestepped_again():
+    # 0.35 m off: no offset of 0.1 or 0.2 m reaches the door; the drive ends after the first futile bump
+    # (a new plan would be the same leg), and the next drive there does not try the sidesteps again
+    robot = _OffsetRobot(offset_y_m=0.35)
+    assert robot.drive_to((3.0, 1.55)) is DriveOutcome.BLOCKED
+    first = robot.bumps
+    assert len(robot.unpassed_bumps_m) == 1 and first == 1 + len(robot.cfg.sidestep_offsets_m)
+    assert robot.drive_to((3.0, 1.55)) is DriveOutcome.BLOCKED
+    assert robot.bumps == first + 1
