@@ -73,8 +73,12 @@ def pose_estimate(ctx) -> np.ndarray:
     return np.asarray(est[0], float)
 
 
+DRIVE_STATE = ("ctx", "cfg", "drv", "vo", "room", "unpassed_bumps_m")
+"""the attributes `DriveMixin` works on (a navigation builds its `MissionState` from these alone)."""
+
+
 class DriveMixin:
-    """Turns and drives of `MissionState` (needs `ctx`, `cfg`, `drv`, `vo`, `room`, `unpassed_bumps_m`)."""
+    """Turns and drives of `MissionState` (needs the attributes in `DRIVE_STATE`)."""
 
     def measure_drives(self, phase: DrivePhase) -> None:
         """From now on the turns and legs of `drive_to` / `turn_to` are measured by vision when `phase` is

@@ -53,6 +53,6 @@ class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStag
         self.edge_policy = EdgePolicy.ALL
         """the pairs the graph building drives (`build_graph` resolves `MissionConfig.edges` for the targets)."""
         self.vo: VisualOdometer | None = None
+        """set: drives go through it (turns and legs measured by vision), else plain odometry."""
         self.unpassed_bumps_m: list[tuple[float, float]] = []
         """robot positions (x, y) of futile bumps no sidestep got past (`DriveMixin.drive_to`)."""
-        """set: drives go through it (turns and legs measured by vision), else plain odometry."""

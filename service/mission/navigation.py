@@ -44,7 +44,7 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
     m = MissionState.__new__(MissionState)
     m.ctx, m.drv, m.room, m.homings = ctx, drv, room, []
     m.cfg = MissionConfig(homing=homing_config)
-    m.vo = None
+    m.vo, m.unpassed_bumps_m = None, []
     m.measure_drives(DrivePhase.NAV)
     node_of = {i: (target_nodes or {}).get(i, target(i)) for i in ids}
     known = {i: (node_of[i], f) for i, f in feats.items()}

@@ -7,6 +7,7 @@ import numpy as np
 from factors.graph import TargetEdge, TargetGraph, TargetNode
 from factors.measurements import NodeKey, NodeKind, robot, target
 from service.mission import navigation
+from service.mission.drive import DRIVE_STATE
 from service.mission.mission_state import MissionState
 from service.mission.results import HomingEvent
 
@@ -92,3 +93,15 @@ def test_a_target_measured_afresh_is_approached_and_homed_onto_at_its_fresh_node
     assert seen["known"] == {1: target(1), 2: target(2), 3: fresh}  # relocalising onto 3 also holds it there
     assert res.success and res.path == (1, 2, 3) and homed == [(2, target(2)), (3, fresh)]
     assert approached[-1] == (2.0, 3.4, 0.0)
+
+
+def test_the_navigation_state_has_everything_a_drive_works_on(monkeypatch):
+    missing = []
+
+    def relocalise(m, known, landmarks, rng, *a, **k):
+        missing.extend(a for a in DRIVE_STATE if not hasattr(m, a))
+        return None, 0
+
+    monkeypatch.setattr(navigation, "relocalise", relocalise)
+    res = navigation.navigate_to(_Ctx(), _graph(), 3)
+    assert not res.success and missing == []
