@@ -149,17 +149,22 @@ class _FakeMission(SimpleNamespace):
 
     def return_to_reference(self) -> bool:
         self.at = None
+        self.returns.append(len(self.trips))  # after how many trips
+        self.sigma_m = 0.01
         return True
+
+    def lost(self) -> bool:
+        return self.sigma_m > self.cfg.lost_sigma_m
 
     def checkpoint(self, stage, found, connected=(), failed=()) -> None:
         self.checkpoints.append((sorted(connected), sorted(failed)))
 
 
-def _stage(points: dict[int, np.ndarray], blocked: set, policy: str, unreachable=()) -> _FakeMission:
+def _stage(points: dict[int, np.ndarray], blocked: set, policy: str, unreachable=(), sigma_m=0.01) -> _FakeMission:
     est = {target(i): (np.array([p[0], p[1], 0.0]), np.eye(3) * 1e-4) for i, p in points.items()}
     ctx = SimpleNamespace(estimate=lambda key: est.get(key), progress=lambda *a, **k: None)
     return _FakeMission(ctx=ctx, cfg=MissionConfig(edges=policy), room=None, at=None, trips=[], blocked=blocked,
-                        unreachable=set(unreachable), tries=0, checkpoints=[])
+                        unreachable=set(unreachable), tries=0, checkpoints=[], sigma_m=sigma_m, returns=[])
 
 
 def test_the_stage_replaces_a_failed_edge_and_absent_pairs_are_not_failed():
@@ -189,6 +194,16 @@ def test_the_stage_with_all_pairs_drives_every_pair_in_id_order():
     connected, failed = GraphBuildingStage.build_graph(m, list(pts))
     assert connected == set(es.all_pairs(pts)) and failed == set()
     assert [t for _, t in m.trips] == [a for i, j in es.all_pairs(pts) for a in (i, j, i)]
+
+
+def test_a_lost_robot_returns_to_the_reference_before_the_first_edge():
+    pts = _random(4, 1)
+    lost = _stage(pts, set(), "all", sigma_m=0.4)
+    GraphBuildingStage.build_graph(lost, list(pts))
+    assert lost.returns[0] == 0 and len(lost.trips) == 18  # back first, then every pair forth and back
+    known = _stage(pts, set(), "all")
+    GraphBuildingStage.build_graph(known, list(pts))
+    assert known.returns == [18]  # only the return after the last edge
 
 
 def test_distances_follow_the_map_around_a_wall():

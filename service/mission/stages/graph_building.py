@@ -97,6 +97,11 @@ class GraphBuildingStage:
         log.info("graph building: %s edges, %d drives planned (%.1f m estimated) over %d targets",
                  plan.policy.value, len(pending), plan.travel_m, len(known))
         at: int | None = None  # the graph drives start at the reference
+        if pending and self.lost():
+            # the search ended far from where the pose is known (three_rooms: a 0.37 m sigma after the last
+            # stop, and the first edge's homings all failed): back to the reference first (slide 30)
+            log.info("graph building starts lost: back to the reference first")
+            self.return_to_reference()
         while pending:
             a, b = next_drive([pair(*e) for e in pending], dist, at) if sparse else pending[0]
             pending = [e for e in pending if pair(*e) != pair(a, b)]
