@@ -12,7 +12,7 @@ from factors.policy import coincidence_measurement
 from frontend.features import Features, extract
 from frontend.homing import home
 from frontend.target_match import MatchLevel, TargetMatcher
-from service.mission.reloc import heading_sigma_rad, position_sigma_m
+from service.mission.reloc import StopRelocaliser, heading_sigma_rad, position_sigma_m
 from service.mission.report import target_nees
 from service.mission.results import HomingEvent, HomingKind
 from visnav import se2
@@ -45,7 +45,7 @@ def known_matcher(known: dict[int, tuple[NodeKey, Features]], camera, thresholds
 
 class ArrivalsMixin:
     """Homing of `MissionState` (needs `ctx`, `cfg`, `drv`, `homings`, `ref_key`, `ref_features`,
-    `target_features` and the `DriveMixin`)."""
+    `target_features`, `reloc` and the `DriveMixin`)."""
 
     def home_onto(self, kind: HomingKind, tid: int | None, features: Features, node: NodeKey) -> bool:
         before = self.drv.images
@@ -83,7 +83,7 @@ class ArrivalsMixin:
                 or heading_sigma_rad(e[1]) > math.radians(self.cfg.lost_sigma_deg))
 
     def scan_and_home(self, known: dict[int, tuple[NodeKey, Features]], matcher: TargetMatcher,
-                      kind: HomingKind) -> int | None:
+                      kind: HomingKind, reloc: StopRelocaliser | None = None) -> int | None:
         """Slide 36's relocalisation: a full turn of 12 images; home onto the best-recognised known pose.
 
         `known`: id -> (node, image features) of poses the estimator holds (targets, the reference);
@@ -91,11 +91,16 @@ class ArrivalsMixin:
         navigation, its search trees are not rebuilt for every scan).
         Homing works best onto an image seen nearly straight ahead, so the Yes views are ranked by
         |bearing|, then score; only the best is tried (homing moves the robot, the other views are
-        stale then). Returns the id homed onto, or None.
+        stale then). With `reloc`, the turn's images are also matched with its keyframes, as at a stop
+        (`StopRelocaliser.relocalise`), before the homing. Returns the id homed onto, or None.
         """
         seen = []
+        shots, images = [], []
         for k in range(12):
-            f = extract(self.drv.capture())
+            img = self.drv.capture()
+            f = extract(img)
+            shots.append((self.ctx.pose_key, f))
+            images.append(img)
             for r in matcher.match(f):
                 if r.level is MatchLevel.YES:
                     rp = r.relpose
@@ -104,6 +109,8 @@ class ArrivalsMixin:
                     seen.append((abs(b) if bv and math.isfinite(b) else 0.5, -r.score, k, r.target_id))
             self.drv.move(math.radians(30.0), 0.0)
         # the robot faces heading 12 * 30 deg = its start heading again
+        if reloc is not None:
+            reloc.relocalise(shots, images)
         if not seen:
             return None
         _, _, k, cand = min(seen)
@@ -128,14 +135,22 @@ class ArrivalsMixin:
                 known.update({t: (target(t), f) for t, f in self.target_features.items()
                               if self.ctx.estimate(target(t)) is not None})
                 self.ctx.progress("recover")
+                reloc = self.reloc if self.cfg.relocalise else None
+                reports = len(reloc.reports) if reloc is not None else 0
                 got = self.scan_and_home(known, known_matcher(known, self.ctx.camera, self.cfg.target_thresholds,
-                                                                   self.cfg.relpose), HomingKind.RECOVER)
+                                                                   self.cfg.relpose), HomingKind.RECOVER, reloc)
                 log.info("reference not reached: relocalised on %s", "nothing" if got is None else
                          ("the reference" if got == -1 else f"target {got}"))
                 if got == -1:
                     return True
                 if got is None:
-                    return False
+                    # no known pose in view; the turn's keyframe links (the stops' images) may still have
+                    # fixed the estimate enough for a second approach (three_rooms: a robot lost after the
+                    # search found nothing it knew and failed every edge)
+                    rep = reloc.reports[-1] if reloc is not None and len(reloc.reports) > reports else None
+                    if rep is None or rep.keyframe_links == 0:
+                        return False
+                    log.info("reference not reached: %d keyframe links, approaching it again", rep.keyframe_links)
         return False
 
     def go_to_target(self, tid: int, node: NodeKey | None = None) -> bool:
