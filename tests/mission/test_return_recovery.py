@@ -50,3 +50,29 @@ def test_a_recovery_turn_that_links_nothing_ends_the_return(monkeypatch):
     m = _Lost(keyframe_links=0)
     assert not m.return_to_reference()
     assert m.approaches == 2
+
+
+class _Turning(ArrivalsMixin):
+    """A robot that sees nothing it knows on its 12 images; `reloc` records what it is given."""
+
+    def __init__(self):
+        self.k = 0
+        self.ctx = SimpleNamespace(pose_key="x0")
+        self.drv = SimpleNamespace(capture=self._capture, move=lambda beta, d: None)
+
+    def _capture(self):
+        self.k += 1
+        self.ctx.pose_key = f"x{self.k}"
+        return np.zeros((8, 8), np.uint8)
+
+
+def test_the_recovery_turn_gives_its_twelve_images_to_the_keyframe_relocaliser(monkeypatch):
+    monkeypatch.setattr("service.mission.arrivals.extract", lambda img: f"features {img.shape}")
+    given = []
+    reloc = SimpleNamespace(relocalise=lambda shots, images: given.append((shots, images)))
+    m = _Turning()
+    matcher = SimpleNamespace(match=lambda f: [])
+    assert m.scan_and_home({}, matcher, HomingKind.RECOVER, reloc) is None
+    (shots, images), = given
+    assert [k for k, _ in shots] == [f"x{i}" for i in range(1, 13)] and len(images) == 12
+    assert m.scan_and_home({}, matcher, HomingKind.RECOVER) is None and len(given) == 1  # navigation: none
