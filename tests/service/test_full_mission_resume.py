@@ -225,6 +225,9 @@ class _GraphStub:
     def return_to_reference(self):
         self.driven.append("r")
 
+    def lost(self):
+        return False
+
     def checkpoint(self, stage, found, connected=(), failed=()):
         self.checkpoints.append((stage, sorted(connected), sorted(failed)))
 
