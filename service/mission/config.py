@@ -66,8 +66,8 @@ class MissionConfig:
     """homing starts this far behind a known goal pose, facing it."""
     sidestep_offsets_m: tuple[float, ...] = (0.1, -0.1, 0.2, -0.2)
     """after a futile bump (the map keeps the passage open, `RoomMap.mark_blocked`), the leg is tried again
-    shifted sideways by each of these in turn (left positive): the estimate is off by about its sigma, 0.1-0.2 m
-    after a long excursion, and a door leaves the robot's centre +-0.25 m (three_rooms: 131 bumps at one post)."""
+    shifted sideways by each of these in turn (left positive): the robot stands beside the passage it planned,
+    its estimate or the map's door 0.1-0.2 m off (`docs/decisions/0041-sidestep-a-futile-bump.md`)."""
     sidestep_backoff_m: float = 0.15
     """a sidestep first backs off this far from the contact."""
     report_trajectory_nodes: int = 150

@@ -26,7 +26,8 @@ class DriveOutcome(Enum):
     REACHED = "reached"
     """within the tolerance of the goal (by the estimate)"""
     BLOCKED = "blocked"
-    """every attempt ended in a bump: the robot stands short of the goal"""
+    """the last attempt ended in a bump (the fourth, or a futile one no sidestep passed): the robot stands
+    short of the goal"""
     NO_PATH = "no_path"
     """the room map has no path from here to the goal"""
 
@@ -103,7 +104,9 @@ class DriveMixin:
     def drive_to(self, goal_xy: tuple[float, float], heading_rad: float | None = None,
                  tol_m: float = 0.15) -> DriveOutcome:
         """Follow a planned path over the room map's free space to goal (estimated frame), planning again
-        after each bump (up to four attempts); then turn to `heading_rad` unless there was no path."""
+        after each bump that changed the map (up to four attempts). A bump that closed nothing is sidestepped
+        (`_pass_beside`) and ends the drive when no sidestep passes. Then turn to `heading_rad` unless there
+        was no path."""
         room = self.room
         outcome = DriveOutcome.BLOCKED
         for _attempt in range(4):
