@@ -267,7 +267,8 @@ def main(argv=None) -> int:
     figures = {k: out[k] for k in ("ours_images", "lawnmower_images", "random_images", "ours_travel_m",
                                    "lawnmower_travel_m", "found_rate", "found_rate_changes",
                                    "images_ratio_ours_over_lawnmower", "travel_ratio_ours_over_lawnmower",
-                                   "seeds_per_world")}
+                                   "ours_images_p90", "lawnmower_images_p90", "ours_travel_m_p90",
+                                   "lawnmower_travel_m_p90", "seeds_per_world")}
     if worst is not None:
         hl = headline(figure=f"search images until every target is found ({worst['world']}, the worst world)",
                       unit="", ours=worst["ours_images"], peer_name="lawnmower", peer=worst["lawnmower_images"],
