@@ -116,10 +116,29 @@ def test_replay_serves_the_log_topics_and_poses_to_a_foxglove_client(scripted_lo
 
 
 def _collect_channels(port: int, stop, out: dict, first_data: dict) -> None:
-    """A Foxglove client: every advertised channel, subscribed; the first payload per topic."""
+    """A Foxglove client: every advertised channel, subscribed; the first payload per topic.
+
+    A channel still without data is subscribed again each second under a new subscription id: the SDK
+    server can advertise a channel to a connected client a moment before it accepts subscriptions to it
+    ("attempted to subscribe to unknown channel")."""
     with connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, open_timeout=10) as ws:
         by_sub: dict[int, str] = {}
+        next_sub, last_retry = 0, time.monotonic()
+
+        def subscribe(channels: list[dict]) -> None:
+            nonlocal next_sub
+            subs = []
+            for c in channels:
+                by_sub[next_sub] = c["topic"]
+                subs.append({"id": next_sub, "channelId": c["id"]})
+                next_sub += 1
+            if subs:
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
         while not stop.is_set():
+            if time.monotonic() - last_retry > 1.0:
+                last_retry = time.monotonic()
+                subscribe([c for t, c in out.items() if t not in first_data])
             try:
                 msg = ws.recv(timeout=0.2)
             except TimeoutError:
@@ -127,12 +146,9 @@ def _collect_channels(port: int, stop, out: dict, first_data: dict) -> None:
             if isinstance(msg, str):
                 op = json.loads(msg)
                 if op["op"] == "advertise":
-                    subs = []
                     for c in op["channels"]:
                         out[c["topic"]] = c
-                        by_sub[c["id"]] = c["topic"]
-                        subs.append({"id": c["id"], "channelId": c["id"]})
-                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                    subscribe(op["channels"])
             elif msg[0] == 0x01:
                 sub_id, _ = struct.unpack_from("<IQ", msg, 1)
                 first_data.setdefault(by_sub[sub_id], msg[13:])
