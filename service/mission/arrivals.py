@@ -136,7 +136,6 @@ class ArrivalsMixin:
                               if self.ctx.estimate(target(t)) is not None})
                 self.ctx.progress("recover")
                 reloc = self.reloc if self.cfg.relocalise else None
-                reports = len(reloc.reports) if reloc is not None else 0
                 got = self.scan_and_home(known, known_matcher(known, self.ctx.camera, self.cfg.target_thresholds,
                                                                    self.cfg.relpose), HomingKind.RECOVER, reloc)
                 log.info("reference not reached: relocalised on %s", "nothing" if got is None else
@@ -147,7 +146,7 @@ class ArrivalsMixin:
                     # no known pose in view; the turn's keyframe links (the stops' images) may still have
                     # fixed the estimate enough for a second approach (three_rooms: a robot lost after the
                     # search found nothing it knew and failed every edge)
-                    rep = reloc.reports[-1] if reloc is not None and len(reloc.reports) > reports else None
+                    rep = reloc.reports[-1] if reloc is not None else None  # the turn's (`relocalise` always reports)
                     if rep is None or rep.keyframe_links == 0:
                         return False
                     log.info("reference not reached: %d keyframe links, approaching it again", rep.keyframe_links)
