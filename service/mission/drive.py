@@ -121,13 +121,8 @@ class DriveMixin:
             self.ctx.progress("plan", waypoints=[[float(v) for v in q] for q in path])
             blocked = False
             for wp in path[1:]:
-                p = pose_estimate(self.ctx)
-                d = math.hypot(wp[0] - p[0], wp[1] - p[1])
-                if d < 1e-3:
-                    continue
-                beta = wrap_angle(math.atan2(wp[1] - p[1], wp[0] - p[0]) - p[2])
-                rep = self._move(beta, d)
-                if rep.blocked:
+                rep = self._straight_to(wp)
+                if rep is not None and rep.blocked:
                     futile = self._mark_blocked(wp) == 0
                     if futile and self._pass_beside(wp):
                         continue
@@ -143,6 +138,15 @@ class DriveMixin:
         if heading_rad is not None:
             self.turn_to(heading_rad)
         return outcome
+
+    def _straight_to(self, xy: tuple[float, float]):
+        """Turn towards `xy` and drive straight there (estimated frame); the motion's report, None when the
+        robot already stands there."""
+        p = pose_estimate(self.ctx)
+        d = math.hypot(xy[0] - p[0], xy[1] - p[1])
+        if d < 1e-3:
+            return None
+        return self._move(wrap_angle(math.atan2(xy[1] - p[1], xy[0] - p[0]) - p[2]), d)
 
     def approach(self, goal: np.ndarray) -> None:
         """Stand `approach_m` behind a pose, facing its heading, so homing sees the goal ahead (slide 17)."""
@@ -166,10 +170,8 @@ class DriveMixin:
         for s in self.cfg.sidestep_offsets_m:
             start = (p0[0] - back * ux - s * uy, p0[1] - back * uy + s * ux)
             end = (wp[0] - s * uy, wp[1] + s * ux)
-            for x, y in (start, end):
-                p = pose_estimate(self.ctx)
-                d = math.hypot(x - p[0], y - p[1])
-                rep = self._move(wrap_angle(math.atan2(y - p[1], x - p[0]) - p[2]), d) if d > 1e-3 else None
+            for xy in (start, end):
+                rep = self._straight_to(xy)
                 if rep is not None and rep.blocked:
                     break
             else:
