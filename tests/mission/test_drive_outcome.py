@@ -1,4 +1,4 @@
-"""`drive_to` says how a drive ended: reached, blocked on every attempt, or no path."""
+"""`drive_to` says how a drive ended: reached, blocked, or no path; a futile bump is sidestepped."""
 
 from __future__ import annotations
 
@@ -14,20 +14,30 @@ from service.mission.roommap import RoomMap, grid_from_segments
 WALLS = np.array([[0, 0, 4, 0], [4, 0, 4, 3], [4, 3, 0, 3], [0, 3, 0, 0]], float)
 
 
-class _Robot(DriveMixin):
-    """A robot on a 4 m x 3 m room map that moves exactly as told, except into an unmapped wall at x = `wall_x_m`."""
+class _Drives(DriveMixin):
+    """The drive state (`DRIVE_STATE`) over a room map, a pose estimate that is the commanded motion's
+    result, and the robot itself as the driver (subclasses move)."""
 
-    def __init__(self, wall_x_m: float = math.inf):
+    def __init__(self, room: RoomMap, pose: tuple[float, float, float]):
         self.cfg = MissionConfig()
-        self.room = grid_from_segments(WALLS, [], (0.0, 0.0, 4.0, 3.0), 0.1, self.cfg.room.robot_radius_m, (1.0, 1.5))
+        self.room = room
         self.vo = None
         self.unpassed_bumps_m = []
-        self.pose = np.array([1.0, 1.5, 0.0])
-        self.wall_x_m = wall_x_m
-        self.moves = 0
+        self.pose = np.array(pose, float)
         self.ctx = SimpleNamespace(pose_key="x1", estimate=lambda key: (self.pose.copy(), np.eye(3) * 1e-4),
                                    progress=lambda *a, **k: None)
         self.drv = self
+
+
+class _Robot(_Drives):
+    """A robot on a 4 m x 3 m room map that moves exactly as told, except into an unmapped wall at x = `wall_x_m`."""
+
+    def __init__(self, wall_x_m: float = math.inf):
+        radius_m = MissionConfig().room.robot_radius_m
+        super().__init__(grid_from_segments(WALLS, [], (0.0, 0.0, 4.0, 3.0), 0.1, radius_m, (1.0, 1.5)),
+                         (1.0, 1.5, 0.0))
+        self.wall_x_m = wall_x_m
+        self.moves = 0
 
     def move(self, beta_rad: float, dist_m: float):
         self.moves += 1
@@ -64,26 +74,20 @@ def test_a_goal_off_the_map_with_no_way_there_is_no_path():
     assert robot.moves == 0
 
 
-class _OffsetRobot(DriveMixin):
+class _OffsetRobot(_Drives):
     """A 4 m x 3 m room split at x = 1.8-2.2 m by a wall with a door whose free centres are y = 1.45-1.65 m
     (the map keeps one cell of it, y = 1.5-1.6 m); the robot truly stands `offset_y_m` beside its estimate."""
 
     def __init__(self, offset_y_m: float):
-        self.cfg = MissionConfig()
         free = np.zeros((40, 30), bool)
         free[2:38, 2:28] = True
         free[18:22, :] = False
         free[18:22, 15] = True
-        self.room = RoomMap(walls=np.zeros((0, 4)), obstacle_points=np.zeros((0, 2)), free=free, occupied=~free,
-                            origin_x_m=0.0, origin_y_m=0.0, resolution_m=0.1, points=np.zeros((0, 3)))
-        self.vo = None
-        self.unpassed_bumps_m = []
-        self.pose = np.array([1.0, 1.55, 0.0])
+        super().__init__(RoomMap(walls=np.zeros((0, 4)), obstacle_points=np.zeros((0, 2)), free=free,
+                                 occupied=~free, origin_x_m=0.0, origin_y_m=0.0, resolution_m=0.1,
+                                 points=np.zeros((0, 3))), (1.0, 1.55, 0.0))
         self.offset_y_m = offset_y_m
         self.bumps = 0
-        self.ctx = SimpleNamespace(pose_key="x1", estimate=lambda key: (self.pose.copy(), np.eye(3) * 1e-4),
-                                   progress=lambda *a, **k: None)
-        self.drv = self
 
     @staticmethod
     def _allowed(x: float, y_true: float) -> bool:
