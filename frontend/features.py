@@ -185,20 +185,46 @@ def extract(gray: np.ndarray, max_features: int = DEFAULT_MAX_FEATURES, downscal
                     resp[order], size[order], shape)
 
 
+KNN_BLOCK_ROWS = 1024
+"""Rows of `da` ranked per block in `_knn2`: a 1024 x 1500 float32 score block is 6 MB."""
+
+
 def _knn2(da: np.ndarray, db: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For each row of da: (best index in db, best distance, second-best distance)."""
-    # a BFMatcher is cheap to make; no module state (OpenCV releases the GIL inside)
-    res = cv2.BFMatcher(cv2.NORM_L2, crossCheck=False).knnMatch(da, db, k=2)
-    n = len(res)
+    """For each row of da: (best index in db, best distance, second-best distance); -1 and inf when db
+    has no such neighbour.
+
+    One float32 matrix product ranks db's rows (|b|^2 - 2 a.b orders them as |a - b| does), and the two
+    distances are then computed directly from the descriptors. OpenCV's brute-force matcher costs 48 ms
+    of CPU per 1500 x 1500 pair here against 14 ms (decision 0042); only rankings within float32
+    rounding can differ, where the ratio test rejects the match anyway.
+    """
+    a = np.ascontiguousarray(da, dtype=np.float32)
+    b = np.ascontiguousarray(db, dtype=np.float32)
+    n, m = a.shape[0], b.shape[0]
     best = np.full(n, -1, np.int64)
     d1 = np.full(n, np.inf)
     d2 = np.full(n, np.inf)
-    for i, r in enumerate(res):
-        if len(r) >= 1:
-            best[i] = r[0].trainIdx
-            d1[i] = r[0].distance
-        if len(r) >= 2:
-            d2[i] = r[1].distance
+    if n == 0 or m == 0:
+        return best, d1, d2
+    b_sq = np.einsum("ij,ij->i", b, b)
+    second = np.full(n, -1, np.int64)
+    for lo in range(0, n, KNN_BLOCK_ROWS):
+        rows = slice(lo, min(n, lo + KNN_BLOCK_ROWS))
+        score = a[rows] @ b.T
+        score *= -2.0
+        score += b_sq
+        idx = np.arange(score.shape[0])
+        best[rows] = np.argmin(score, axis=1)
+        if m > 1:
+            score[idx, best[rows]] = np.inf
+            second[rows] = np.argmin(score, axis=1)
+    d1[:] = np.linalg.norm(a - b[best], axis=1)
+    if m > 1:
+        d2[:] = np.linalg.norm(a - b[second], axis=1)
+        # the ranking is float32; the distances are exact, so keep the pair in order
+        swap = d2 < d1
+        best[swap], second[swap] = second[swap], best[swap]
+        d1[swap], d2[swap] = d2[swap], d1[swap]
     return best, d1, d2
 
 

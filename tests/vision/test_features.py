@@ -114,3 +114,35 @@ def test_downscaled_extraction_reports_full_resolution_pixels():
     np.testing.assert_allclose(np.median(pf[:30] - pa[:30], axis=0), (0.0, 0.0), atol=DOWNSCALED_SHIFT_TOL_PX)
     with pytest.raises(FeatureError, match="downscale"):
         extract(img, downscale=0)
+
+
+def _opencv_knn2(da, db):
+    """OpenCV's brute-force 2-NN as `_knn2` reports it (the matcher `_knn2` replaced)."""
+    res = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+    best = np.array([r[0].trainIdx if r else -1 for r in res], np.int64)
+    d1 = np.array([r[0].distance if r else np.inf for r in res])
+    d2 = np.array([r[1].distance if len(r) > 1 else np.inf for r in res])
+    return best, d1, d2
+
+
+def test_knn2_agrees_with_opencv_brute_force(pair):
+    a, b = pair
+    for da, db in ((a.descriptors, b.descriptors), (b.descriptors, a.descriptors),
+                   (a.descriptors[:5], b.descriptors[:1]), (a.descriptors, a.descriptors[::-1])):
+        ours, ref = features._knn2(da, db), _opencv_knn2(da, db)
+        np.testing.assert_array_equal(ours[0], ref[0])
+        np.testing.assert_allclose(ours[1], ref[1], rtol=1e-6)
+        np.testing.assert_allclose(ours[2], ref[2], rtol=1e-6)
+
+
+def test_knn2_blocks_give_the_same_answer(pair, monkeypatch):
+    a, b = pair
+    whole = features._knn2(a.descriptors, b.descriptors)
+    monkeypatch.setattr(features, "KNN_BLOCK_ROWS", 7)
+    for x, y in zip(whole, features._knn2(a.descriptors, b.descriptors)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_knn2_with_no_neighbours():
+    best, d1, d2 = features._knn2(np.ones((3, 128), np.float32), np.zeros((0, 128), np.float32))
+    assert best.tolist() == [-1, -1, -1] and np.all(np.isinf(d1)) and np.all(np.isinf(d2))
