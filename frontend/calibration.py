@@ -72,8 +72,17 @@ class TiltCalibration:
 def _default_matcher() -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
     from frontend import features
 
+    # each image of a spot is in up to three pairs: its features are kept by the image object (the
+    # calibration holds its images while it runs, so an id is not reused)
+    kept: dict[int, tuple[np.ndarray, features.Features]] = {}
+
+    def feats(img: np.ndarray) -> features.Features:
+        if id(img) not in kept:
+            kept[id(img)] = (img, features.extract(img))
+        return kept[id(img)][1]
+
     def match(img_a: np.ndarray, img_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        fa, fb = features.extract(img_a), features.extract(img_b)
+        fa, fb = feats(img_a), feats(img_b)
         m = features.match(fa, fb)
         return fa.keypoints_px[m.idx_a], fb.keypoints_px[m.idx_b]
     return match

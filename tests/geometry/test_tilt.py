@@ -144,3 +144,23 @@ def test_calibrate_tilt_on_simulated_realistic_camera():
     assert cal.valid and err_deg < CALIB_TOL_DEG
     # the realistic profile's 0.3 deg floor jitter (measured 0.24-0.56 deg over 3 worlds x 3 seeds; ideal 0.006-0.021)
     assert cal.floor_tilt_rad > 1.5 * MAX_PLANAR_FLOOR_TILT_RAD and not cal.planar_motion
+
+
+def test_default_matcher_extracts_each_calibration_image_once(monkeypatch):
+    import frontend.features as features
+
+    class TextureRobot(FakeRobot):
+        """Captures a new random texture every time: the count of extractions is what is checked."""
+
+        captures = 0
+
+        def capture(self):
+            self.captures += 1
+            return (self.rng.random((120, 160)) * 255).astype(np.uint8)
+
+    calls = []
+    real = features.extract
+    monkeypatch.setattr(features, "extract", lambda img, *a, **k: calls.append(id(img)) or real(img, *a, **k))
+    robot = TextureRobot(PinholeCamera(), np.random.default_rng(3))
+    calibrate_tilt(robot, PinholeCamera(), spots=2)
+    assert len(calls) == robot.captures == len(set(calls))
