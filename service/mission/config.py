@@ -70,6 +70,10 @@ class MissionConfig:
     its estimate or the map's door 0.1-0.2 m off (`docs/decisions/0041-sidestep-a-futile-bump.md`)."""
     sidestep_backoff_m: float = 0.15
     """a sidestep first backs off this far from the contact."""
+    close_passage_sigma_m: float = 0.1
+    """a futile bump again where no sidestep got past closes the passage (the free space splits) only when
+    the position sigma is below this: half the widest sidestep, so a real passage would have been found
+    (`docs/decisions/0043-close-a-passage-nothing-gets-past.md`)."""
     report_trajectory_nodes: int = 150
     max_scans: int = 6
     """extra room-estimation scans at exploration frontiers (`explore`): a building of several rooms needs

@@ -163,6 +163,7 @@ class DriveMixin:
         in turn; True when one shifted leg got through."""
         p0 = pose_estimate(self.ctx)
         if any(math.hypot(p0[0] - x, p0[1] - y) < SAME_BUMP_M for x, y in self.unpassed_bumps_m):
+            self._close_passage(wp)
             return False
         phi = math.atan2(wp[1] - p0[1], wp[0] - p0[0])
         ux, uy = math.cos(phi), math.sin(phi)
@@ -180,6 +181,20 @@ class DriveMixin:
         log.info("no sidestep of %s m passed the futile bump", self.cfg.sidestep_offsets_m)
         self.unpassed_bumps_m.append((float(p0[0]), float(p0[1])))
         return False
+
+    def _close_passage(self, wp) -> None:
+        """A futile bump where no sidestep got past before: the passage the map keeps open there is none
+        (l_room: free space leaked through a gap in a wall's evidence, and 50 stops were planned beyond it,
+        each drive ending in the same bump). Its cells are closed even though the free space splits, when
+        the robot knows well where it stands (a mislocalised robot's bumps would cut a real door)."""
+        e = self.ctx.estimate(self.ctx.pose_key)
+        if e is None or position_sigma_m(e[1]) > self.cfg.close_passage_sigma_m:
+            return
+        p = pose_estimate(self.ctx)
+        th = math.atan2(wp[1] - p[1], wp[0] - p[0])
+        closed = self.room.mark_blocked(p[0], p[1], th, self.cfg.room.robot_radius_m, split_ok=True)
+        log.info("no way past (%.2f, %.2f) again: the passage is closed (%d cells), the free space splits there",
+                 p[0], p[1], closed)
 
     def _mark_blocked(self, wp) -> int | None:
         """An obstacle the stereo pairs did not see: close the cells ahead of the robot in the map. Returns the

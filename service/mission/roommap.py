@@ -141,7 +141,7 @@ class RoomMap:
         return self.free & dilate(self.unknown, int(math.ceil(robot_radius_m / self.resolution_m)) + 2)
 
     def mark_blocked(self, x_m: float, y_m: float, heading_rad: float, robot_radius_m: float = 0.20,
-                     min_component_cells: int = 4) -> int:
+                     min_component_cells: int = 4, split_ok: bool = False) -> int:
         """The robot at (x, y) bumped into something the map does not have, driving along `heading_rad`.
 
         The contact is about one robot radius ahead of the centre; robot-centre cells within the robot
@@ -150,7 +150,9 @@ class RoomMap:
         the robot's free component off (a bumped door post must not shut the door), only the disc's cells that
         do not are closed, nearest the contact first (the passage narrows, the next path keeps off the post).
         A bump that closes nothing is remembered (`futile_bumps_m`): a start off the free space never joins it
-        by a hop past one (`plan_path`). Returns the number of cells closed.
+        by a hop past one (`plan_path`). With `split_ok` (the robot found no way past this contact, twice) the
+        whole disc is closed even when the free space splits, and becomes wall evidence, so that no start
+        hop crosses it either. Returns the number of cells closed.
         """
         c, s = math.cos(heading_rad), math.sin(heading_rad)
         ahead_m = robot_radius_m + 0.5 * self.resolution_m
@@ -166,7 +168,12 @@ class RoomMap:
         if self.inside(ri, rj):
             cand[ri, rj] = False  # the robot stands there
         closed = 0
-        if cand.any() and not _splits(self.free, cand, min_component_cells):
+        if cand.any() and split_ok:
+            self.free[cand] = False
+            closed = int(cand.sum())
+            if self.evidence is not None:
+                self.evidence[cand] = True
+        elif cand.any() and not _splits(self.free, cand, min_component_cells):
             self.free[cand] = False
             closed = int(cand.sum())
         elif cand.any():
@@ -302,12 +309,14 @@ class RoomMap:
         return None
 
     def _hop_clear(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
+        """A hop from a to b passes no futile bump's contact on its way (a hop that only leaves a contact the
+        robot stands next to is clear: it leads away from the bump) and crosses no wall evidence."""
         ax, ay = a
         vx, vy = b[0] - ax, b[1] - ay
         length = math.hypot(vx, vy)
         for bx, by in self.futile_bumps_m:
             t = 0.0 if length == 0 else max(0.0, min(1.0, ((bx - ax) * vx + (by - ay) * vy) / length ** 2))
-            if math.hypot(ax + t * vx - bx, ay + t * vy - by) < self.resolution_m * 1.5:
+            if t > 0.0 and math.hypot(ax + t * vx - bx, ay + t * vy - by) < self.resolution_m * 1.5:
                 return False
         if self.evidence is None:
             return True

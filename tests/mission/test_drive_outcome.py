@@ -83,9 +83,12 @@ class _OffsetRobot(_Drives):
         free[2:38, 2:28] = True
         free[18:22, :] = False
         free[18:22, 15] = True
+        evidence = np.zeros_like(free)
+        evidence[19:21, :] = True  # the scans saw the wall, not the door
+        evidence[19:21, 14:17] = False
         super().__init__(RoomMap(walls=np.zeros((0, 4)), obstacle_points=np.zeros((0, 2)), free=free,
                                  occupied=~free, origin_x_m=0.0, origin_y_m=0.0, resolution_m=0.1,
-                                 points=np.zeros((0, 3))), (1.0, 1.55, 0.0))
+                                 points=np.zeros((0, 3)), evidence=evidence), (1.0, 1.55, 0.0))
         self.offset_y_m = offset_y_m
         self.bumps = 0
 
@@ -131,3 +134,22 @@ def test_a_post_no_sidestep_passes_is_blocked_once_and_not_sidestepped_again():
     assert len(robot.unpassed_bumps_m) == 1 and first == 1 + len(robot.cfg.sidestep_offsets_m)
     assert robot.drive_to((3.0, 1.55)) is DriveOutcome.BLOCKED
     assert robot.bumps == first + 1
+
+
+def test_a_passage_nothing_gets_past_twice_is_closed_when_the_robot_knows_where_it_is():
+    # l_room: the map's free space leaked through a wall; every stop planned beyond ended in the same
+    # bump. The second futile bump there closes the passage, and the far side is no longer planned to.
+    robot = _OffsetRobot(offset_y_m=0.35)
+    assert robot.drive_to((3.0, 1.55)) is DriveOutcome.BLOCKED
+    assert robot.drive_to((3.0, 1.55)) is DriveOutcome.BLOCKED
+    bumps = robot.bumps
+    assert robot.drive_to((3.0, 1.55)) is DriveOutcome.NO_PATH
+    assert robot.bumps == bumps
+
+
+def test_a_lost_robot_does_not_close_a_passage():
+    # the same bumps with a position sigma of 0.2 m: the passage may be a real door the estimate misses
+    robot = _OffsetRobot(offset_y_m=0.35)
+    robot.ctx.estimate = lambda key: (robot.pose.copy(), np.diag([0.04, 0.04, 1e-4]))
+    for _ in range(3):
+        assert robot.drive_to((3.0, 1.55)) is DriveOutcome.BLOCKED

@@ -358,3 +358,26 @@ def test_the_robots_distance_field_starts_where_its_paths_can_start():
     room.free[18:, :] = False
     assert room.join_cell(*start) is not None and room.plan_path(start, (0.5, 1.05)) is not None
     assert np.isfinite(room.geodesic_from(*start, robot=True)[5, 10])
+
+
+def test_a_start_beside_a_futile_contact_hops_away_from_it_not_past_it():
+    """l_room: a robot standing 0.13 m from a futile bump's contact (inside its 0.15 m radius) found no hop at
+    all: every hop "passed" the contact at its own start, and no plan ever left the spot."""
+    from service.mission.roommap import RoomMap
+
+    free = np.zeros((30, 20), bool)
+    free[1:29, 1:19] = True
+    free[13:17, 8:12] = False  # the cells round the robot, closed by its bumps
+    room = RoomMap(np.zeros((0, 4)), np.zeros((0, 3)), free, ~free, 0.0, 0.0, 0.1, np.zeros((0, 3)))
+    start = (1.5, 1.0)
+    room.futile_bumps_m.append((1.5, 1.13))  # ahead of the robot, heading +y
+    cell = room.join_cell(*start)
+    assert cell is not None and room.plan_path(start, (1.5, 1.6)) is not None
+    # the hop comes no nearer the contact than the start is: it leaves the contact, it does not pass it
+    (ax, ay), (bx, by) = start, room.centre_of(*cell)
+    gaps = [math.hypot(ax + t * (bx - ax) - 1.5, ay + t * (by - ay) - 1.13) for t in np.linspace(0, 1, 50)]
+    assert min(gaps) >= gaps[0] - 1e-9
+    # a start beside the contact whose only joins lead past it finds none
+    room.free[:, :] = False
+    room.free[14:17, 14:18] = True  # free cells only beyond the contact
+    assert room.join_cell(*start) is None
