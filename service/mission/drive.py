@@ -8,9 +8,10 @@ from enum import Enum
 
 import numpy as np
 
-from service.mission.config import DrivePhase
+from service.mission.config import DrivePhase, MissionConfig
 from service.mission.errors import MissionError
 from service.mission.reloc import position_sigma_m
+from service.mission.roommap import RoomMap
 from service.mission.visual_odometry import VisualOdometer
 from visnav.se2 import wrap_angle
 
@@ -80,6 +81,17 @@ DRIVE_STATE = ("ctx", "cfg", "drv", "vo", "room", "unpassed_bumps_m")
 
 class DriveMixin:
     """Turns and drives of `MissionState` (needs the attributes in `DRIVE_STATE`)."""
+
+    def init_drive_state(self, ctx, config: MissionConfig, drv, room: RoomMap | None) -> None:
+        """Make the attributes in `DRIVE_STATE` (the mission's and the navigation's state both start here)."""
+        self.ctx = ctx
+        self.cfg = config
+        self.drv = drv
+        self.room = room
+        self.vo: VisualOdometer | None = None
+        """set: drives go through it (turns and legs measured by vision), else plain odometry."""
+        self.unpassed_bumps_m: list[tuple[float, float]] = []
+        """robot positions (x, y) of futile bumps no sidestep got past (`drive_to`)."""
 
     def measure_drives(self, phase: DrivePhase) -> None:
         """From now on the turns and legs of `drive_to` / `turn_to` are measured by vision when `phase` is

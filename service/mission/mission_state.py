@@ -15,12 +15,10 @@ from service.mission.drive import CountingDriver, DriveMixin
 from service.mission.edge_selection import EdgePolicy
 from service.mission.reloc import StopRelocaliser
 from service.mission.results import Detection, HomingEvent
-from service.mission.roommap import RoomMap
 from service.mission.stages.excursion import ExcursionStage
 from service.mission.stages.graph_building import GraphBuildingStage
 from service.mission.stages.scanning import RoomScanStage
 from service.mission.stages.search import SearchStage
-from service.mission.visual_odometry import VisualOdometer
 
 
 class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStage, ArrivalsMixin, DriveMixin,
@@ -28,11 +26,8 @@ class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStag
     """The state one mission (or navigation) works on; each stage adds its steps as methods."""
 
     def __init__(self, ctx, config: MissionConfig):
-        self.ctx = ctx
-        self.cfg = config
-        self.drv = CountingDriver(ctx)
+        self.init_drive_state(ctx, config, CountingDriver(ctx), None)
         self.rng = np.random.default_rng(config.seed)
-        self.room: RoomMap | None = None
         self.ref_key: NodeKey = REFERENCE
         self.ref_features: Features | None = None
         self.ref_image: np.ndarray | None = None
@@ -52,7 +47,3 @@ class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStag
         self.reloc = StopRelocaliser(ctx, config.reloc, config.relpose)
         self.edge_policy = EdgePolicy.ALL
         """the pairs the graph building drives (`build_graph` resolves `MissionConfig.edges` for the targets)."""
-        self.vo: VisualOdometer | None = None
-        """set: drives go through it (turns and legs measured by vision), else plain odometry."""
-        self.unpassed_bumps_m: list[tuple[float, float]] = []
-        """robot positions (x, y) of futile bumps no sidestep got past (`DriveMixin.drive_to`)."""

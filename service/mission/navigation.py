@@ -11,14 +11,22 @@ import numpy as np
 
 from factors.measurements import NodeKey, target
 from frontend.features import Features, extract
-from service.mission.arrivals import known_matcher
+from service.mission.arrivals import ArrivalsMixin, known_matcher
 from service.mission.config import DrivePhase, MissionConfig
-from service.mission.drive import CountingDriver
-from service.mission.mission_state import MissionState
+from service.mission.drive import CountingDriver, DriveMixin
 from service.mission.results import HomingKind, NavResult
 from service.mission.roommap import RoomMap
 
 log = logging.getLogger(__name__)
+
+
+class NavigationState(ArrivalsMixin, DriveMixin):
+    """What a navigation drives and homes with: the drive state over the room map, and its homings (no
+    search, no stops, no graph building: `MissionState` has those)."""
+
+    def __init__(self, ctx, drv, room: RoomMap | None, config: MissionConfig):
+        self.init_drive_state(ctx, config, drv, room)
+        self.homings: list = []
 
 
 def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_config: Any = None,
@@ -41,10 +49,7 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
                          start_id=None, path=(), final_pose=None, final_cov=None, images=0, travel_m=0.0,
                          random_moves=0)
     feats = {i: extract(ctx.target_images[i]) for i in ids if i in ctx.target_images}
-    m = MissionState.__new__(MissionState)
-    m.ctx, m.drv, m.room, m.homings = ctx, drv, room, []
-    m.cfg = MissionConfig(homing=homing_config)
-    m.vo, m.unpassed_bumps_m = None, []
+    m = NavigationState(ctx, drv, room, MissionConfig(homing=homing_config))
     m.measure_drives(DrivePhase.NAV)
     node_of = {i: (target_nodes or {}).get(i, target(i)) for i in ids}
     known = {i: (node_of[i], f) for i, f in feats.items()}
@@ -90,7 +95,7 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
                      landmark_jump_sigmas=jump)
 
 
-def relocalise(m: MissionState, known: dict[int, tuple[NodeKey, Features]],
+def relocalise(m: ArrivalsMixin, known: dict[int, tuple[NodeKey, Features]],
                landmarks: Mapping[int, tuple[NodeKey, Features]] | None, rng, max_random_moves: int = 8,
                kind: HomingKind = HomingKind.NAV) -> tuple[int | None, int]:
     """Slide 36's relocalisation from an unknown pose: a 12-image turn matched against `known` and

@@ -8,7 +8,7 @@ from factors.graph import TargetEdge, TargetGraph, TargetNode
 from factors.measurements import NodeKey, NodeKind, robot, target
 from service.mission import navigation
 from service.mission.drive import DRIVE_STATE
-from service.mission.mission_state import MissionState
+from service.mission.navigation import NavigationState
 from service.mission.results import HomingEvent
 
 COV = tuple(tuple(float(v) for v in r) for r in np.diag([1e-4, 1e-4, 1e-5]))
@@ -51,14 +51,14 @@ def test_a_landmark_start_enters_the_graph_at_the_nearest_target(monkeypatch):
 
     homed = []
     monkeypatch.setattr(navigation, "relocalise", relocalise)
-    monkeypatch.setattr(MissionState, "approach", lambda self, t: None, raising=False)
+    monkeypatch.setattr(NavigationState, "approach", lambda self, t: None, raising=False)
     def home_onto(self, kind, tid, f, node):
         homed.append(tid)
         self.homings.append(HomingEvent(kind, tid, True, "within tolerance", 3, (0.0, 0.0, 0.0),
                                         jump_sigmas=4.2 if tid == 2 else 0.5))
         return True
 
-    monkeypatch.setattr(MissionState, "home_onto", home_onto)
+    monkeypatch.setattr(NavigationState, "home_onto", home_onto)
     res = navigation.navigate_to(_Ctx(), _graph(), 3, landmarks={-1: (landmark, None)})
     assert seen["known"] == [1, 2, 3] and seen["landmarks"] == {-1: (landmark, None)}
     assert res.success and res.start_id == 2 and res.path == (2, 3)
@@ -69,8 +69,8 @@ def test_a_landmark_start_enters_the_graph_at_the_nearest_target(monkeypatch):
 def test_a_target_start_is_not_homed_onto_again(monkeypatch):
     homed = []
     monkeypatch.setattr(navigation, "relocalise", lambda m, known, landmarks, rng, *a, **k: (1, 0))
-    monkeypatch.setattr(MissionState, "approach", lambda self, t: None, raising=False)
-    monkeypatch.setattr(MissionState, "home_onto", lambda self, kind, tid, f, node: homed.append(tid) or True)
+    monkeypatch.setattr(NavigationState, "approach", lambda self, t: None, raising=False)
+    monkeypatch.setattr(NavigationState, "home_onto", lambda self, kind, tid, f, node: homed.append(tid) or True)
     res = navigation.navigate_to(_Ctx(), _graph(), 3)
     assert res.success and res.path == (1, 2, 3) and homed == [2, 3]
 
@@ -87,8 +87,9 @@ def test_a_target_measured_afresh_is_approached_and_homed_onto_at_its_fresh_node
 
     approached, homed = [], []
     monkeypatch.setattr(navigation, "relocalise", relocalise)
-    monkeypatch.setattr(MissionState, "approach", lambda self, t: approached.append(tuple(t)), raising=False)
-    monkeypatch.setattr(MissionState, "home_onto", lambda self, kind, tid, f, node: homed.append((tid, node)) or True)
+    monkeypatch.setattr(NavigationState, "approach", lambda self, t: approached.append(tuple(t)), raising=False)
+    monkeypatch.setattr(NavigationState, "home_onto",
+                        lambda self, kind, tid, f, node: homed.append((tid, node)) or True)
     res = navigation.navigate_to(ctx, _graph(), 3, target_nodes={3: fresh})
     assert seen["known"] == {1: target(1), 2: target(2), 3: fresh}  # relocalising onto 3 also holds it there
     assert res.success and res.path == (1, 2, 3) and homed == [(2, target(2)), (3, fresh)]
