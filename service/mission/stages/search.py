@@ -28,11 +28,13 @@ def _scaled_sic(sic: SingleImageCover, s: float) -> SingleImageCover:
 class SearchStage:
     """The search of `MissionState`."""
 
-    def planner(self, sic: SingleImageCover):
+    def planner(self, sic: SingleImageCover, stencils: StencilCache | None = None):
+        """The configured stop planner; ours over `stencils` (made for `sic` when not given)."""
         c = self.cfg
         if c.planner is Planner.OURS:
-            return GreedyCoveragePlanner(StencilCache(sic, self.room.resolution_m, max_radius_m=self.cfg.sic_reach_m),
-                                         self.rng, c.candidate_spacing_m, c.stop_cost_m,
+            if stencils is None:
+                stencils = StencilCache(sic, self.room.resolution_m, max_radius_m=c.sic_reach_m)
+            return GreedyCoveragePlanner(stencils, self.rng, c.candidate_spacing_m, c.stop_cost_m,
                                          search_unknown=c.search_unknown)
         if c.planner is Planner.LAWNMOWER:
             return LawnmowerPlanner(c.lawnmower_spacing_m)
@@ -63,12 +65,23 @@ class SearchStage:
 
         ctx, cfg = self.ctx, self.cfg
         room = self.room
+        caches: dict[tuple[int, float], tuple[SingleImageCover, StencilCache]] = {}
+
+        def stencils(s: SingleImageCover) -> StencilCache:
+            # one cache per cover and cell size for the whole search (a stencil depends on nothing else):
+            # a new cache at every regrid built the same stencils again, a sixth of a room mission's
+            # planning CPU (the cover is kept with its cache, so its id is not reused)
+            key = (id(s), room.resolution_m)
+            if key not in caches:
+                caches[key] = (s, StencilCache(s, room.resolution_m, max_radius_m=cfg.sic_reach_m))
+            return caches[key][1]
+
         grid = ConfigGrid.from_room(room, cfg.search_unknown)
         state = CoverageState.empty(grid)
-        cache = StencilCache(sic, room.resolution_m, max_radius_m=cfg.sic_reach_m)
+        cache = stencils(sic)
         for st in self.stops:  # none in a new mission; a resumed one replays its coverage
             apply_stop(state, cache, st)
-        planner = self.planner(sic)
+        planner = self.planner(sic, cache)
 
         def regrid():
             # a new scan grew the map: rebuild the grid, replay the coverage so far, go on
@@ -76,10 +89,10 @@ class SearchStage:
             room = self.room
             grid = ConfigGrid.from_room(room, cfg.search_unknown)
             state = CoverageState.empty(grid)
-            cache = StencilCache(sic, room.resolution_m, max_radius_m=cfg.sic_reach_m)
+            cache = stencils(sic)
             for st in self.stops:
                 apply_stop(state, cache, st)
-            planner = self.planner(sic)
+            planner = self.planner(sic, cache)
             explore_declined = explore_now = False
             unreached.clear()
             self.checkpoint(MissionStage.SEARCH, found)
@@ -186,10 +199,9 @@ class SearchStage:
                 small = _scaled_sic(sic, cfg.fallback_sic_scale ** fallback)
                 state = CoverageState.empty(grid)
                 state.visited_xy.extend((st.x_m, st.y_m) for st in self.stops)
-                planner = GreedyCoveragePlanner(StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m),
-                                                self.rng, cfg.candidate_spacing_m, cfg.stop_cost_m,
+                cache = stencils(small)
+                planner = GreedyCoveragePlanner(cache, self.rng, cfg.candidate_spacing_m, cfg.stop_cost_m,
                                                 search_unknown=cfg.search_unknown)
-                cache = StencilCache(small, room.resolution_m, max_radius_m=cfg.sic_reach_m)
                 log.info("coverage exhausted with %d targets missing: fallback pass %d", len(not_found), fallback)
                 continue
             if self.drive_to((plan.x_m, plan.y_m)) is DriveOutcome.NO_PATH:
