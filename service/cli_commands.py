@@ -77,13 +77,16 @@ def make_config(args: argparse.Namespace, default_listen: tuple[str, ...] = (),
 
 
 # ------------------------------------------------------------------ commands
-def _start_live(args: argparse.Namespace, cfg: ServiceConfig, command: str):
-    """The `--foxglove [HOST:PORT]` server, or None; a bad address or a taken port exits with one line."""
+def _start_live(args: argparse.Namespace, cfg: ServiceConfig, channels: dict[str, str] | None = None,
+                robot_id: str | None = None):
+    """The `--foxglove [HOST:PORT]` server, or None; a bad address or a taken port exits with one line.
+    `channels`: a replay's log topics (else the bus's fixed topics), made before a client can connect."""
     if getattr(args, "foxglove", None) is None:
         return None
     from service.live.server import LiveServer, parse_address
 
-    live = LiveServer(*parse_address(args.foxglove), robot_id=cfg.robot_id)  # LiveAddressError: one line, exit 2
+    # LiveAddressError: one line, exit 2
+    live = LiveServer(*parse_address(args.foxglove), robot_id=robot_id or cfg.robot_id, channels=channels)
     print(f"foxglove: {live.url}", file=sys.stderr, flush=True)
     return live
 
@@ -107,7 +110,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     run_dir = Path(args.run_dir) if args.run_dir else run_dir_for(cfg)
     log_to_file(run_dir / "visnav.log")
-    live = _start_live(args, cfg, "run")
+    live = _start_live(args, cfg)
     display = ProgressDisplay(sys.stderr)
     if display.live and getattr(args, "verbose", False):
         _log_through(display.console)
@@ -178,7 +181,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     ca.check_world(cfg.sim.world)
     run_dir = Path(args.run_dir) if args.run_dir else run_dir_for(cfg, "serve")
     log_to_file(run_dir / "visnav.log")
-    live = _start_live(args, cfg, "serve")
+    live = _start_live(args, cfg)
     from service.signals import MissionInterrupted
 
     try:
@@ -317,7 +320,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
     cfg = make_config(args, default_connect=(DEFAULT_HUB_ENDPOINT,))
     if not Path(args.log).is_file():
         raise ca.InputError(f"log {args.log} does not exist")
-    live = _start_live(args, cfg, "replay")
+    run = None
+    if getattr(args, "foxglove", None) is not None:
+        from service.live.replay import read_replay_log
+
+        run = read_replay_log(args.log)
+    live = _start_live(args, cfg, channels=run.topics if run else None, robot_id=run.robot_id if run else None)
     try:
         with Bus(cfg.robot_id, cfg.bus) as bus:
             if live is None:
@@ -325,7 +333,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             else:
                 from service.live.replay import replay_live
 
-                n = replay_live(args.log, bus, live, speed=args.speed).sent
+                n = replay_live(run, bus, live, speed=args.speed).sent
     finally:
         if live is not None:
             live.close()

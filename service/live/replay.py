@@ -20,19 +20,33 @@ class ReplayStats:
     topics: tuple[str, ...]
 
 
-def replay_live(path: str | Path, bus: Any, live: Any, speed: float = 1.0) -> ReplayStats:
-    """Republish every logged payload on its key (raw, like `service.nodes.offline.replay_log`) and on
-    `live` (a `LiveServer`, channels advertised up front). `speed` > 0 scales the pace, 0: at once."""
-    import zenoh
+@dataclass(frozen=True)
+class ReplayLog:
+    """A run log read for a replay: its records, its topics (topic -> schema name) and its robot (None when
+    the log has several or none)."""
 
+    contents: Any
+    topics: dict[str, str]
+    robot_id: str | None
+
+
+def read_replay_log(path: str | Path) -> ReplayLog:
+    """Every segment of the run log at `path` (FileNotFoundError if missing), with its topics and robot:
+    the live server's channels are made from them before a client can connect."""
     contents = read_run_contents(path)
-    topics = {}
+    topics: dict[str, str] = {}
     for r in contents.records:
         topics.setdefault(r.topic, r.schema_name)
     robots = {t.split("/")[1] for t in topics if t.startswith("visnav/") and t.count("/") >= 2}
-    if len(robots) == 1:  # the derived channels sit beside the log's topics
-        live.robot_id = robots.pop()
-    live.advertise(topics)
+    return ReplayLog(contents, topics, robots.pop() if len(robots) == 1 else None)
+
+
+def replay_live(run: ReplayLog, bus: Any, live: Any, speed: float = 1.0) -> ReplayStats:
+    """Republish every logged payload on its key (raw, like `service.nodes.offline.replay_log`) and on
+    `live` (a `LiveServer` made with the log's channels). `speed` > 0 scales the pace, 0: at once."""
+    import zenoh
+
+    contents = run.contents
     pubs: dict[str, Any] = {}
     t_log0 = contents.records[0].log_time_ns if contents.records else 0
     t0 = time.perf_counter()
@@ -48,4 +62,4 @@ def replay_live(path: str | Path, bus: Any, live: Any, speed: float = 1.0) -> Re
             pubs[r.topic].put(r.payload)
     for p in pubs.values():
         p.undeclare()
-    return ReplayStats(sent=len(contents.records), truncated=contents.truncated, topics=tuple(sorted(topics)))
+    return ReplayStats(sent=len(contents.records), truncated=contents.truncated, topics=tuple(sorted(run.topics)))

@@ -10,7 +10,7 @@ path, else the line from the robot to the mission's current goal) and `live/fram
 `foxglove.FrameTransform` world -> ref from the simulator truth at the pose tied to the reference, so
 truth and estimates share a frame; evaluation only, like the truth topic).
 
-Channels of the fixed topics are advertised when the server attaches to the bus (a client subscribes
+Channels of the fixed topics are advertised before the server accepts a client (a client subscribes
 before the first message); state topics (`LATCHED`) are re-sent when a client subscribes.
 
 Cost on the image path: the live node subscribes without validation (the bytes are forwarded, not
@@ -99,18 +99,27 @@ def _schema_for(topic: str, schema_name: str = "") -> tuple[str, bytes]:
 class LiveServer:
     """A Foxglove WebSocket server on its own SDK context (only what visnav publishes here goes out)."""
 
-    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, robot_id: str = "r1"):
+    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, robot_id: str = "r1",
+                 channels: dict[str, str] | None = None):
+        """The channels exist before the server accepts a client: `channels` (topic -> schema name: a
+        replay's log) and the derived ones, else the bus's fixed topics. A channel made while a client is
+        connected is advertised to it a moment before the SDK takes subscriptions to it, and a client
+        that subscribed at once was refused ("attempted to subscribe to unknown channel")."""
         self.robot_id = robot_id
         self._ctx = foxglove.Context()
         self._latest: dict[str, tuple[bytes, int]] = {}
+        self._channels: dict[str, foxglove.Channel] = {}
+        self._lock = threading.Lock()
+        if channels is None:
+            self._fixed_channels()
+        else:
+            self.advertise(channels)
         try:
             self._server = foxglove.start_server(name="visnav", host=host, port=port, context=self._ctx,
                                                  server_listener=_Listener(self))
         except RuntimeError as e:
             raise LiveAddressError(f"cannot start the Foxglove server on {host}:{port}: {e}") from None
         self.host, self.port = host, int(self._server.port)
-        self._channels: dict[str, foxglove.Channel] = {}
-        self._lock = threading.Lock()
         self._newest_robot = -1
         self._robot_xy: tuple[float, float] | None = None
         self._truth: dict[int, tuple[float, float, float]] = {}
@@ -139,7 +148,7 @@ class LiveServer:
         return ch
 
     def advertise(self, topics: dict[str, str]) -> None:
-        """Create channels up front (replay: every topic of the log, so a client sees them all at once)."""
+        """Create channels and the derived ones (a replay's server: every topic of the log)."""
         for topic, schema_name in topics.items():
             self.channel(topic, schema_name)
         for suffix, schema_name in DERIVED_TOPICS.items():
@@ -218,19 +227,24 @@ class LiveServer:
         the bytes go out as they came (the nodes that act on them validate)."""
         import time
 
-        from service.messages import TOPICS
-
-        for spec in TOPICS:  # advertised before their first message
-            if "*" not in spec.suffix:
-                self.channel(self.key(spec.suffix))
-        for suffix, schema_name in {**DERIVED_TOPICS, "map/room_grid": GRID_SCHEMA,
-                                    "map/room_walls": SCENE_SCHEMA}.items():
-            self.channel(self.key(suffix), schema_name)
+        self._fixed_channels()
 
         def on_raw(key: str, payload: bytes) -> None:
             self.publish(key, payload, time.time_ns())
 
         node.subscribe("**", on_raw, validate=False)
+
+    def _fixed_channels(self) -> None:
+        """Channels of the bus's fixed topics, the derived ones and the runner's map, before their first
+        message (a client can subscribe before anything is sent)."""
+        from service.messages import TOPICS
+
+        for spec in TOPICS:
+            if "*" not in spec.suffix:
+                self.channel(self.key(spec.suffix))
+        for suffix, schema_name in {**DERIVED_TOPICS, "map/room_grid": GRID_SCHEMA,
+                                    "map/room_walls": SCENE_SCHEMA}.items():
+            self.channel(self.key(suffix), schema_name)
 
     def close(self) -> None:
         self._server.stop()

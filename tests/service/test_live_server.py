@@ -183,3 +183,36 @@ def test_a_live_run_reaches_a_connected_client(tmp_path):
     img = json.loads(data["visnav/liverun/camera/capture"])
     assert img["frame_id"] == "cam0" and img["format"] in ("png", "jpeg")
     assert json.loads(data["visnav/liverun/live/pose_sigma"])["sigma_x_m"] >= 0.0
+
+
+def _advertised_at_connect(live) -> set[str]:
+    """The topics a client is told about within 1 s of connecting (nothing published yet)."""
+    topics: set[str] = set()
+    with connect(f"ws://127.0.0.1:{live.port}", subprotocols=SUBPROTOCOLS, open_timeout=10) as ws:
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            try:
+                msg = ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            if isinstance(msg, str) and json.loads(msg)["op"] == "advertise":
+                topics |= {c["topic"] for c in json.loads(msg)["channels"]}
+    return topics
+
+
+def test_a_live_server_advertises_its_fixed_channels_before_a_client_connects():
+    from service.live.server import LiveServer
+
+    live = LiveServer("127.0.0.1", 0, robot_id="early")
+    try:
+        topics = _advertised_at_connect(live)
+    finally:
+        live.close()
+    assert {"visnav/early/estimate/pose", "visnav/early/camera/capture", "visnav/early/map/room_grid"} <= topics
+    assert {f"visnav/early/{s}" for s in DERIVED_TOPICS} <= topics
+    replay = LiveServer("127.0.0.1", 0, robot_id="early", channels={"visnav/early/odometry": "visnav.Odometry"})
+    try:  # a replay's server: its log's topics and the derived ones, not the bus's other topics
+        expected = {"visnav/early/odometry"} | {f"visnav/early/{s}" for s in DERIVED_TOPICS}
+        assert _advertised_at_connect(replay) == expected
+    finally:
+        replay.close()
