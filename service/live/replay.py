@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from service.log_segments import read_run_contents
+from service.mcap_log import LogContents
 
 log = logging.getLogger(__name__)
 
@@ -25,7 +26,7 @@ class ReplayLog:
     """A run log read for a replay: its records, its topics (topic -> schema name) and its robot (None when
     the log has several or none)."""
 
-    contents: Any
+    contents: LogContents
     topics: dict[str, str]
     robot_id: str | None
 

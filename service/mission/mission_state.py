@@ -23,7 +23,8 @@ from service.mission.stages.search import SearchStage
 
 class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStage, ArrivalsMixin, DriveMixin,
                    CheckpointMixin):
-    """The state one mission (or navigation) works on; each stage adds its steps as methods."""
+    """The state one mission works on; each stage adds its steps as methods (a navigation's is
+    `service.mission.navigation.NavigationState`)."""
 
     def __init__(self, ctx, config: MissionConfig):
         self.init_drive_state(ctx, config, CountingDriver(ctx), None)
