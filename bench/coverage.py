@@ -270,9 +270,14 @@ def main(argv=None) -> int:
                                    "ours_images_p90", "lawnmower_images_p90", "ours_travel_m_p90",
                                    "lawnmower_travel_m_p90", "seeds_per_world")}
     if worst is not None:
-        hl = headline(figure=f"search images until every target is found ({worst['world']}, the worst world)",
-                      unit="", ours=worst["ours_images"], peer_name="lawnmower", peer=worst["lawnmower_images"],
-                      ratio=worst["images_ratio_ours_over_lawnmower"], target="<= 0.6")
+        # the headline's figures are what its ratio is of: seed means where the medians are 0 (`ratio_of`)
+        stat = "mean" if worst.get("ratio_of") == "mean" else "median"
+        sfx = "_mean" if stat == "mean" else ""
+        hl = headline(figure=f"search images until every target is found ({worst['world']}, the worst world; "
+                             f"{stat} over seeds)",
+                      unit="", ours=worst["ours_images" + sfx], peer_name="lawnmower",
+                      peer=worst["lawnmower_images" + sfx], ratio=worst["images_ratio_ours_over_lawnmower"],
+                      target="<= 0.6")
     else:
         hl = headline(figure="search images until every target is found (median over worlds)", unit="",
                       ours=out["ours_images"], peer_name="lawnmower", peer=out["lawnmower_images"] or math.nan,
