@@ -194,9 +194,9 @@ def _knn2(da: np.ndarray, db: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     has no such neighbour.
 
     One float32 matrix product ranks db's rows (|b|^2 - 2 a.b orders them as |a - b| does), and the two
-    distances are then computed directly from the descriptors. OpenCV's brute-force matcher costs 48 ms
-    of CPU per 1500 x 1500 pair here against 14 ms (decision 0042); only rankings within float32
-    rounding can differ, where the ratio test rejects the match anyway.
+    distances are then computed directly from the descriptors. OpenCV's brute-force matcher cost 44.9 ms
+    of CPU per 1500 x 1500 pair against 8.3 ms (decision 0042); only rankings within float32 rounding
+    can differ, where the ratio test rejects the match anyway.
     """
     a = np.ascontiguousarray(da, dtype=np.float32)
     b = np.ascontiguousarray(db, dtype=np.float32)

@@ -76,7 +76,8 @@ def pose_estimate(ctx) -> np.ndarray:
 
 
 DRIVE_STATE = ("ctx", "cfg", "drv", "vo", "room", "unpassed_bumps_m")
-"""the attributes `DriveMixin` works on (a navigation builds its `MissionState` from these alone)."""
+"""the attributes `DriveMixin` works on (`init_drive_state` makes them; a `NavigationState` has these and its
+homings alone)."""
 
 
 class DriveMixin:

@@ -28,12 +28,10 @@ def _scaled_sic(sic: SingleImageCover, s: float) -> SingleImageCover:
 class SearchStage:
     """The search of `MissionState`."""
 
-    def planner(self, sic: SingleImageCover, stencils: StencilCache | None = None):
-        """The configured stop planner; ours over `stencils` (made for `sic` when not given)."""
+    def planner(self, sic: SingleImageCover, stencils: StencilCache):
+        """The configured stop planner; ours over `stencils` (the search's cache for `sic`)."""
         c = self.cfg
         if c.planner is Planner.OURS:
-            if stencils is None:
-                stencils = StencilCache(sic, self.room.resolution_m, max_radius_m=c.sic_reach_m)
             return GreedyCoveragePlanner(stencils, self.rng, c.candidate_spacing_m, c.stop_cost_m,
                                          search_unknown=c.search_unknown)
         if c.planner is Planner.LAWNMOWER:
@@ -200,8 +198,7 @@ class SearchStage:
                 state = CoverageState.empty(grid)
                 state.visited_xy.extend((st.x_m, st.y_m) for st in self.stops)
                 cache = stencils(small)
-                planner = GreedyCoveragePlanner(cache, self.rng, cfg.candidate_spacing_m, cfg.stop_cost_m,
-                                                search_unknown=cfg.search_unknown)
+                planner = self.planner(small, cache)  # ours (only ours falls back)
                 log.info("coverage exhausted with %d targets missing: fallback pass %d", len(not_found), fallback)
                 continue
             if self.drive_to((plan.x_m, plan.y_m)) is DriveOutcome.NO_PATH:
