@@ -44,7 +44,7 @@ from frontend.homing_measure import (  # noqa: F401
     pose_hypotheses,
 )
 from frontend.homing_types import HomingConfig, HomingError, HomingResult, HomingStep, MapLocalization  # noqa: F401
-from frontend.target_match import relpose_between
+from frontend.target_match import relpose_between, view_overlap
 from frontend.triplet import yaw_cam
 from visnav.se2 import wrap_angle
 
@@ -61,6 +61,7 @@ class _Session:
         self.map_t: dict[int, np.ndarray] = {}
         self.blocked_steps = 0
         self.unconfirmed = 0
+        self.goal_overlap = math.nan  # of the last two-view fit of an image to the target (`view_overlap`)
 
     def confirm_at_goal(self, fc: Features, t_in_c: tuple[float, float, float]) -> str:
         """'' if the two-view pose of image c to the target image agrees with the localised target pose, else why.
@@ -71,7 +72,8 @@ class _Session:
         Why the two must agree, and the measured differences: `docs/decisions/0025-homing-goal-confirmation.md`.
         """
         cfg = self.cfg
-        _, rel = relpose_between(self.camera, fc, self.target, ratio=cfg.ratio, config=cfg.relpose_config)
+        m, rel = relpose_between(self.camera, fc, self.target, ratio=cfg.ratio, config=cfg.relpose_config)
+        self.goal_overlap = view_overlap(self.camera, fc, self.target, m, rel.inliers)
         self.records.append(HomingStep("confirm", rel, target_in_body=tuple(float(v) for v in t_in_c)))
         hyps = pose_hypotheses(rel)
         if not hyps:
@@ -103,6 +105,7 @@ class _Session:
         """
         cfg, cam, ft = self.cfg, self.camera, self.target
         m_at, rel_at = relpose_between(cam, fa, ft, ratio=cfg.ratio, config=cfg.relpose_config)
+        self.goal_overlap = view_overlap(cam, fa, ft, m_at, rel_at.inliers)
         # An image that overlaps the target image cannot be turned against it by much
         # more than the field of view: such a solution is a wrong two-view fit.
         hyps_at = [h for h in pose_hypotheses(rel_at) if abs(h[1]) <= cfg.max_abs_dtheta_rad]
@@ -241,7 +244,8 @@ def home(driver: Driver, camera: PinholeCamera, target: Features, config: Homing
     residual, residual_cov = nan3, np.full((3, 3), np.nan)
 
     def result(ok: bool, why: str) -> HomingResult:
-        return HomingResult(ok, why, s.moves, residual, residual_cov, tuple(s.records), s.images)
+        return HomingResult(ok, why, s.moves, residual, residual_cov, tuple(s.records), s.images,
+                            s.goal_overlap if ok else math.nan)
 
     fc = s.capture()
     pred: tuple[float, float, float] | None = None
@@ -300,6 +304,7 @@ def home(driver: Driver, camera: PinholeCamera, target: Features, config: Homing
         pred = s.drive_to(t_in_b, "approach", None)
         if not cfg.closed_loop:
             residual = pred
+            s.goal_overlap = math.nan  # no image at the end of an open-loop drive
             return result(math.hypot(pred[0], pred[1]) <= cfg.pos_tol_m, "open loop: drove to the first estimate")
         fc = s.capture()
     return result(False, f"no convergence within {cfg.max_moves} motions")

@@ -144,6 +144,9 @@ class HomingResult:
         residual_cov: (3, 3) covariance of `residual`.
         records: per-iteration records.
         images_taken: captures made.
+        goal_overlap: a success: the share of the target image's features above the horizon that the final
+            image's two-view fit verifies (`frontend.target_match.view_overlap`); NaN otherwise. A look-alike
+            (the same texture elsewhere) arrives with a small share.
     """
 
     success: bool
@@ -153,4 +156,5 @@ class HomingResult:
     residual_cov: np.ndarray
     records: tuple[HomingStep, ...]
     images_taken: int
+    goal_overlap: float = math.nan
 

@@ -140,6 +140,27 @@ def relpose_between(camera: PinholeCamera, fa: Features, fb: Features, matches: 
                                focal_px=camera.fx_px, noise_scale=m.noise_scale(fa, fb))
 
 
+def above_horizon(camera: PinholeCamera, pixels: np.ndarray) -> np.ndarray:
+    """(N,) bool: the pixels' rays point above the horizon by `HORIZON_MARGIN` (wall points above the camera,
+    not the floor, whose repetitive patches match other floor patches with a consistent planar motion)."""
+    return camera.pixels_to_ideal_rays(np.asarray(pixels, float).reshape(-1, 2))[:, 1] < -HORIZON_MARGIN
+
+
+def view_overlap(camera: PinholeCamera, image: Features, target: Features, matches: Matches,
+                 inliers: np.ndarray) -> float:
+    """The fraction of the target image's features above the horizon that are verified inliers (above the
+    horizon in both images) of `image` -> `target`: near 1 when the image shows the target's whole view, low
+    when only a part of it (a look-alike: the same box face seen from another side). 0 without such features."""
+    up_t = above_horizon(camera, target.keypoints_px)
+    n = int(np.count_nonzero(up_t))
+    inl = np.asarray(inliers, dtype=np.int64)
+    if n == 0 or inl.size == 0:
+        return 0.0
+    m = matches.take(inl)
+    both = up_t[m.idx_b] & above_horizon(camera, image.keypoints_px[m.idx_a])
+    return float(np.unique(m.idx_b[both]).size) / n  # a target feature matched twice counts once
+
+
 # --------------------------------------------------------------------------- target matcher
 @dataclass(frozen=True)
 class TargetMatch:
@@ -271,9 +292,7 @@ class TargetMatcher:
         if len(inliers) == 0:
             return 0
         pa, pb = m.take(np.asarray(inliers)).points(fa, fb)
-        ya = self.camera.pixels_to_ideal_rays(pa)[:, 1]
-        yb = self.camera.pixels_to_ideal_rays(pb)[:, 1]
-        return int(np.count_nonzero((ya < -HORIZON_MARGIN) & (yb < -HORIZON_MARGIN)))
+        return int(np.count_nonzero(above_horizon(self.camera, pa) & above_horizon(self.camera, pb)))
 
     def score_one(self, features: Features, target_id: int) -> TargetMatch:
         """Coarse gate, then verification, for one target."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -20,6 +21,12 @@ from visnav.errors import VisnavError
 from visnav.se2 import wrap_angle
 
 log = logging.getLogger(__name__)
+
+
+RECOGNITION_KINDS = frozenset({HomingKind.TARGET, HomingKind.RECOVER})
+"""homings started from a recognition, not from an estimate: a look-alike would put a wrong coincidence in, so
+they need the whole view (`MissionConfig.min_find_overlap`). Arrivals at an estimate (graph, navigation, the
+reference) do not: a later session's changed room may hide part of a view the estimate already places."""
 
 
 def arrival_jump_sigmas(robot_est, node_est, residual, residual_cov) -> float | None:
@@ -59,6 +66,12 @@ class ArrivalsMixin:
                                             reason=f"{type(e).__name__}: {e}", images=self.drv.images - before,
                                             residual=(math.nan,) * 3))
             return False
+        if res.success and kind in RECOGNITION_KINDS and not res.goal_overlap >= self.cfg.min_find_overlap:
+            # a look-alike: only part of the target's view is here (the same texture elsewhere); the robot's
+            # estimate alone placed nothing here, so no coincidence goes in
+            res = replace(res, success=False, reason=(
+                f"look-alike: the view verifies {res.goal_overlap:.0%} of the image's features above the horizon"
+                f" (< {self.cfg.min_find_overlap:.0%})"))
         jump = None
         if res.success:  # before the coincidence: where the estimate has the robot without it
             jump = arrival_jump_sigmas(self.ctx.estimate(self.ctx.pose_key), self.ctx.estimate(node),

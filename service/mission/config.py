@@ -74,6 +74,11 @@ class MissionConfig:
     """a futile bump again where no sidestep got past closes the passage (the free space splits) only when
     the position sigma is below this: half the widest sidestep, so a real passage would have been found
     (`docs/decisions/0043-close-a-passage-nothing-gets-past.md`)."""
+    min_find_overlap: float = 0.2
+    """a homing onto a recognised target (or, recovering, onto any known pose) counts only when its final image
+    verifies at least this share of the target image's features above the horizon (`HomingResult.goal_overlap`):
+    true arrivals measured 0.39-0.85, a box face seen from its other side 0.13
+    (`docs/decisions/0044-a-find-must-show-the-whole-view.md`)."""
     report_trajectory_nodes: int = 150
     max_scans: int = 6
     """extra room-estimation scans at exploration frontiers (`explore`): a building of several rooms needs

@@ -164,6 +164,28 @@ def test_views_from_start_and_targets_are_textured(world, camera):
         assert im.std() > MIN_IMAGE_STD_DN, f"target {tid} image std {im.std():.1f}"
 
 
+MIN_OWN_VIEW = 0.5
+"""share of a target view's columns whose texture no other object (obstacle, room) carries."""
+
+
+@pytest.mark.parametrize("name", SHIPPED_WORLDS)
+def test_no_target_view_is_a_copy_of_another_place(name):
+    # a view made only of textures another object also carries exists again elsewhere: no image can tell the
+    # two places apart, and a mission would be scored wrong for homing onto the copy
+    w = load_world(shipped_world_path(name))
+    faces = w.faces()
+    objects: dict[str, set[str]] = {}
+    for f in faces:
+        obj = f.owner if f.owner.startswith("room:") else f.owner.rsplit(":", 1)[0]
+        objects.setdefault(f.texture, set()).add(obj)
+    r = Renderer(w, w.cameras["ideal"])
+    for t in w.targets:
+        depth, face, _ = r.cast_columns((t.x, t.y, t.theta))
+        seen = [faces[i].texture for i in face[np.isfinite(depth[:, 0]), 0]]
+        own = float(np.mean([len(objects[x]) == 1 for x in seen]))
+        assert own >= MIN_OWN_VIEW, f"{name} target {t.target_id}: {own:.0%} of its view is on unshared textures"
+
+
 @pytest.mark.slow
 def test_every_target_recognised_from_behind_after_the_changes(world):
     sim = SimRobot(world, "ideal", seed=0)

@@ -1,0 +1,77 @@
+"""A find needs the target's whole view: a homing onto a recognised target that ends at a look-alike (the same box
+face seen from its other side) adds no coincidence (`MissionConfig.min_find_overlap`)."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from factors.measurements import robot, target
+from frontend.features import extract
+from frontend.homing_types import HomingResult
+from frontend.target_match import relpose_between, view_overlap
+from service.mission import arrivals
+from service.mission.arrivals import ArrivalsMixin
+from service.mission.config import MissionConfig
+from service.mission.results import HomingKind
+from service.sim.robot import SimRobot
+from service.sim.world import load_world, shipped_world_path
+
+
+class _M(ArrivalsMixin):
+    def __init__(self):
+        self.added = []
+        self.ctx = SimpleNamespace(estimate=lambda k: None, add=self.added.append, pose_key=robot(9), camera=None)
+        self.cfg = SimpleNamespace(homing=None, min_find_overlap=MissionConfig().min_find_overlap)
+        self.drv = SimpleNamespace(images=0)
+        self.homings = []
+
+
+@pytest.fixture
+def arrived(monkeypatch):
+    def at(overlap):
+        res = HomingResult(True, "within tolerance", 3, (0.01, 0.0, 0.0), np.eye(3) * 1e-4, (), 4, overlap)
+        monkeypatch.setattr(arrivals, "home", lambda *a, **k: res)
+    return at
+
+
+def test_a_find_at_a_look_alike_is_a_failed_homing_and_adds_nothing(arrived):
+    m = _M()
+    arrived(0.13)
+    assert not m.home_onto(HomingKind.TARGET, 6, None, target(6))
+    ev = m.homings[-1]
+    assert not ev.success and ev.reason == "look-alike: the view verifies 13% of the image's features above " \
+                                          "the horizon (< 20%)"
+    assert m.added == []
+    assert not m.home_onto(HomingKind.RECOVER, 6, None, target(6)) and m.added == []
+
+
+def test_an_arrival_at_an_estimate_or_a_whole_view_counts(arrived):
+    m = _M()
+    arrived(0.13)  # graph and navigation arrivals come from the estimate: a changed room may hide part of the view
+    assert m.home_onto(HomingKind.GRAPH, 6, None, target(6)) and len(m.added) == 1
+    arrived(0.5)
+    assert m.home_onto(HomingKind.TARGET, 6, None, target(6)) and len(m.added) == 2
+    arrived(math.nan)  # no overlap measured: not a find
+    assert not m.home_onto(HomingKind.TARGET, 6, None, target(6)) and len(m.added) == 2
+
+
+def test_the_overlap_tells_the_target_pose_from_its_look_alike():
+    # cluttered's target 6 faces a box whose other long side carries the same texture: seen from across the box
+    # (the pose a mission homed onto) the box face matches, the wall behind it does not
+    w = load_world(shipped_world_path("cluttered"))
+    sim = SimRobot(w, "ideal", seed=0)
+    t = next(t for t in w.targets if t.target_id == 6)
+    ft = extract(sim.target_images()[6])
+
+    def overlap(pose):
+        fc = extract(sim.render_at(pose))
+        m, rel = relpose_between(sim.camera, fc, ft)
+        return view_overlap(sim.camera, fc, ft, m, rel.inliers)
+
+    floor = MissionConfig().min_find_overlap
+    assert overlap((t.x + 0.015, t.y - 0.01, t.theta + math.radians(0.2))) > 2 * floor
+    assert overlap((6.63, 2.1, math.radians(-179.3))) < floor
