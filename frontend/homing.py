@@ -61,7 +61,7 @@ class _Session:
         self.map_t: dict[int, np.ndarray] = {}
         self.blocked_steps = 0
         self.unconfirmed = 0
-        self.goal_overlap = math.nan  # of the last two-view fit of an image to the target (`view_overlap`)
+        self.goal_overlap = math.nan  # of the last image matched with the target (`view_overlap`)
 
     def confirm_at_goal(self, fc: Features, t_in_c: tuple[float, float, float]) -> str:
         """'' if the two-view pose of image c to the target image agrees with the localised target pose, else why.
@@ -73,7 +73,7 @@ class _Session:
         """
         cfg = self.cfg
         m, rel = relpose_between(self.camera, fc, self.target, ratio=cfg.ratio, config=cfg.relpose_config)
-        self.goal_overlap = view_overlap(self.camera, fc, self.target, m, rel.inliers)
+        self.goal_overlap = view_overlap(self.camera, fc, self.target, m)
         self.records.append(HomingStep("confirm", rel, target_in_body=tuple(float(v) for v in t_in_c)))
         hyps = pose_hypotheses(rel)
         if not hyps:
@@ -105,7 +105,7 @@ class _Session:
         """
         cfg, cam, ft = self.cfg, self.camera, self.target
         m_at, rel_at = relpose_between(cam, fa, ft, ratio=cfg.ratio, config=cfg.relpose_config)
-        self.goal_overlap = view_overlap(cam, fa, ft, m_at, rel_at.inliers)
+        self.goal_overlap = view_overlap(cam, fa, ft, m_at)
         # An image that overlaps the target image cannot be turned against it by much
         # more than the field of view: such a solution is a wrong two-view fit.
         hyps_at = [h for h in pose_hypotheses(rel_at) if abs(h[1]) <= cfg.max_abs_dtheta_rad]

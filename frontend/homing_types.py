@@ -144,9 +144,9 @@ class HomingResult:
         residual_cov: (3, 3) covariance of `residual`.
         records: per-iteration records.
         images_taken: captures made.
-        goal_overlap: a success: the share of the target image's features above the horizon that the final
-            image's two-view fit verifies (`frontend.target_match.view_overlap`); NaN otherwise. A look-alike
-            (the same texture elsewhere) arrives with a small share.
+        goal_overlap: a success: the share of the target image's features above the horizon that reappear in
+            place in the final image (`frontend.target_match.view_overlap`); NaN otherwise. A look-alike (the
+            same texture elsewhere) arrives with a small share.
     """
 
     success: bool

@@ -146,19 +146,25 @@ def above_horizon(camera: PinholeCamera, pixels: np.ndarray) -> np.ndarray:
     return camera.pixels_to_ideal_rays(np.asarray(pixels, float).reshape(-1, 2))[:, 1] < -HORIZON_MARGIN
 
 
+IN_PLACE_PX = 24.0
+"""a match counts for `view_overlap` when it lies within this of its target keypoint: inside the homing's tolerance
+(2 cm, 0.3 deg) a wall point 0.8 m away moves up to ~15 px."""
+
+
 def view_overlap(camera: PinholeCamera, image: Features, target: Features, matches: Matches,
-                 inliers: np.ndarray) -> float:
-    """The fraction of the target image's features above the horizon that are verified inliers (above the
-    horizon in both images) of `image` -> `target`: near 1 when the image shows the target's whole view, low
-    when only a part of it (a look-alike: the same box face seen from another side). 0 without such features."""
+                 radius_px: float = IN_PLACE_PX) -> float:
+    """The share of the target image's features above the horizon that reappear in place in `image` (a
+    ratio-test match within `radius_px` of the same pixel, above the horizon too): near 1 when the image shows
+    the target's whole view from its pose, low when only a part of it (a look-alike: the same box face seen
+    from another side). No geometric fit is needed: at the goal the two images nearly coincide. 0 without
+    such features."""
     up_t = above_horizon(camera, target.keypoints_px)
     n = int(np.count_nonzero(up_t))
-    inl = np.asarray(inliers, dtype=np.int64)
-    if n == 0 or inl.size == 0:
+    if n == 0 or len(matches) == 0:
         return 0.0
-    m = matches.take(inl)
-    both = up_t[m.idx_b] & above_horizon(camera, image.keypoints_px[m.idx_a])
-    return float(np.unique(m.idx_b[both]).size) / n  # a target feature matched twice counts once
+    pi, pt = matches.points(image, target)
+    ok = up_t[matches.idx_b] & above_horizon(camera, pi) & (np.linalg.norm(pi - pt, axis=1) <= radius_px)
+    return float(np.unique(matches.idx_b[ok]).size) / n  # a target feature matched twice counts once
 
 
 # --------------------------------------------------------------------------- target matcher

@@ -70,7 +70,7 @@ class ArrivalsMixin:
             # a look-alike: only part of the target's view is here (the same texture elsewhere); the robot's
             # estimate alone placed nothing here, so no coincidence goes in
             res = replace(res, success=False, reason=(
-                f"look-alike: the view verifies {res.goal_overlap:.0%} of the image's features above the horizon"
+                f"look-alike: {res.goal_overlap:.0%} of the image's features above the horizon in place"
                 f" (< {self.cfg.min_find_overlap:.0%})"))
         jump = None
         if res.success:  # before the coincidence: where the estimate has the robot without it

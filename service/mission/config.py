@@ -76,9 +76,9 @@ class MissionConfig:
     (`docs/decisions/0043-close-a-passage-nothing-gets-past.md`)."""
     min_find_overlap: float = 0.2
     """a homing onto a recognised target (or, recovering, onto any known pose) counts only when its final image
-    verifies at least this share of the target image's features above the horizon (`HomingResult.goal_overlap`):
-    true arrivals measured 0.39-0.85, a box face seen from its other side 0.13
-    (`docs/decisions/0044-a-find-must-show-the-whole-view.md`)."""
+    shows at least this share of the target image's features above the horizon in place
+    (`HomingResult.goal_overlap`): arrivals inside the tolerance 0.40 and more, a box face seen from its other
+    side 0.12 (`python -m bench.find_overlap`; `docs/decisions/0044-a-find-must-show-the-whole-view.md`)."""
     report_trajectory_nodes: int = 150
     max_scans: int = 6
     """extra room-estimation scans at exploration frontiers (`explore`): a building of several rooms needs

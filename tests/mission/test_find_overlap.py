@@ -43,8 +43,8 @@ def test_a_find_at_a_look_alike_is_a_failed_homing_and_adds_nothing(arrived):
     arrived(0.13)
     assert not m.home_onto(HomingKind.TARGET, 6, None, target(6))
     ev = m.homings[-1]
-    assert not ev.success and ev.reason == "look-alike: the view verifies 13% of the image's features above " \
-                                          "the horizon (< 20%)"
+    assert not ev.success and ev.reason == "look-alike: 13% of the image's features above the horizon in place " \
+                                          "(< 20%)"
     assert m.added == []
     assert not m.home_onto(HomingKind.RECOVER, 6, None, target(6)) and m.added == []
 
@@ -61,7 +61,7 @@ def test_an_arrival_at_an_estimate_or_a_whole_view_counts(arrived):
 
 def test_the_overlap_tells_the_target_pose_from_its_look_alike():
     # cluttered's target 6 faces a box whose other long side carries the same texture: seen from across the box
-    # (the pose a mission homed onto) the box face matches, the wall behind it does not
+    # (the pose a mission homed onto) the box face reappears in place, the wall behind it does not
     w = load_world(shipped_world_path("cluttered"))
     sim = SimRobot(w, "ideal", seed=0)
     t = next(t for t in w.targets if t.target_id == 6)
@@ -70,7 +70,7 @@ def test_the_overlap_tells_the_target_pose_from_its_look_alike():
     def overlap(pose):
         fc = extract(sim.render_at(pose))
         m, rel = relpose_between(sim.camera, fc, ft)
-        return view_overlap(sim.camera, fc, ft, m, rel.inliers)
+        return view_overlap(sim.camera, fc, ft, m)
 
     floor = MissionConfig().min_find_overlap
     assert overlap((t.x + 0.015, t.y - 0.01, t.theta + math.radians(0.2))) > 2 * floor

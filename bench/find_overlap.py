@@ -1,0 +1,106 @@
+"""Bench: how much of a target's view a homing's final image verifies, at true arrivals and at look-alikes.
+
+A homing ends "within tolerance" wherever the image matches the target image well enough to localise
+against it, so also at a look-alike: the same box face seen from the box's other side. What tells the two
+apart is the share of the target image's features above the horizon that reappear in place in the final
+image (`frontend.target_match.view_overlap`): a true arrival sees the whole view again, a look-alike only the
+repeated part. This bench renders every target of every shipped world from arrivals inside the homing
+tolerance (both cameras, the realistic one with its tilt as calibrated) and from the known look-alikes, and
+prints both distributions next to `MissionConfig.min_find_overlap`
+(`docs/decisions/0044-a-find-must-show-the-whole-view.md`).
+
+    python -m bench.find_overlap --json OUT [--arrivals N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from bench.results import command_line, headline, write_result
+from frontend.features import extract
+from frontend.homing_types import HomingConfig
+from frontend.target_match import relpose_between, view_overlap
+from service.mission.config import MissionConfig
+from service.sim.robot import SimRobot
+from service.sim.world import SHIPPED_WORLDS, load_world, shipped_world_path
+
+LOOK_ALIKES = (
+    ("cluttered", 6, (6.63, 2.10, math.radians(-179.3)), "the box it faces, seen from the other long side"),
+)
+"""(world, target, pose, what): poses a mission homed onto as the target, with the same texture in view."""
+PERCENTILES = (0, 5, 50)
+
+
+def _overlap(sim: SimRobot, cam, target_features, pose) -> float:
+    fc = extract(sim.render_at(pose))
+    m, rel = relpose_between(cam, fc, target_features)
+    return view_overlap(cam, fc, target_features, m)
+
+
+def _camera(sim: SimRobot, profile: str):
+    if profile == "ideal":
+        return sim.camera
+    true = sim.profile.camera  # the tilt as calibrated (`visnav calibrate-camera` gets it to 0.03 deg)
+    return sim.camera.with_tilt(true.pitch_rad, true.roll_rad)
+
+
+def run(arrivals: int, seed: int = 0) -> dict:
+    tol = HomingConfig()
+    rng = np.random.default_rng(seed)
+    true_rows, alike_rows = [], []
+    for profile in ("ideal", "realistic"):
+        for wn in SHIPPED_WORLDS:
+            world = load_world(shipped_world_path(wn))
+            sim = SimRobot(world, profile, seed=seed)
+            cam = _camera(sim, profile)
+            feats = {tid: extract(im) for tid, im in sim.target_images().items()}
+            for t in world.targets:
+                for _ in range(arrivals):
+                    dx, dy = rng.uniform(-tol.pos_tol_m, tol.pos_tol_m, 2)
+                    dth = rng.uniform(-tol.yaw_tol_rad, tol.yaw_tol_rad)
+                    v = _overlap(sim, cam, feats[t.target_id], (t.x + dx, t.y + dy, t.theta + dth))
+                    true_rows.append({"camera": profile, "world": wn, "target": t.target_id, "overlap": v})
+            for lw, tid, pose, what in LOOK_ALIKES:
+                if lw == wn:
+                    v = _overlap(sim, cam, feats[tid], pose)
+                    alike_rows.append({"camera": profile, "world": wn, "target": tid, "what": what, "overlap": v})
+    return {"true": true_rows, "look_alike": alike_rows}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", required=True, metavar="OUT")
+    ap.add_argument("--arrivals", type=int, default=3, help="arrivals per target and camera")
+    args = ap.parse_args(argv)
+    res = run(args.arrivals)
+    floor = MissionConfig().min_find_overlap
+    t = np.array([r["overlap"] for r in res["true"]])
+    a = np.array([r["overlap"] for r in res["look_alike"]])
+    pct = dict(zip(map(str, PERCENTILES), np.percentile(t, PERCENTILES).round(3).tolist()))
+    worst = min(res["true"], key=lambda r: r["overlap"])
+    print(f"true arrivals: {t.size} ({args.arrivals} per target, {len(SHIPPED_WORLDS)} worlds, both cameras); "
+          f"overlap min {pct['0']:.2f} (world {worst['world']} target {worst['target']}, {worst['camera']}), "
+          f"p5 {pct['5']:.2f}, median {pct['50']:.2f}")
+    for r in res["look_alike"]:
+        print(f"look-alike: {r['world']} target {r['target']} ({r['what']}, {r['camera']}): {r['overlap']:.2f}")
+    print(f"min_find_overlap {floor:.2f}: true arrivals under it {int((t < floor).sum())}, "
+          f"look-alikes at or over it {int((a >= floor).sum())}")
+    Path(args.json).write_text(json.dumps(res, indent=2))
+    figures = {"true_arrivals": int(t.size), "true_overlap_min": pct["0"], "true_overlap_p5": pct["5"],
+               "true_overlap_median": pct["50"], "look_alike_overlap_max": float(a.max()),
+               "min_find_overlap": floor, "true_under_floor": int((t < floor).sum()),
+               "look_alikes_over_floor": int((a >= floor).sum())}
+    write_result("find_overlap", command_line("find_overlap", argv), figures, headline(
+        figure="share of the target's view verified: true arrival (min) vs look-alike (max)", unit="",
+        ours=pct["0"], peer_name="look-alike", peer=float(a.max()), target=f"min > {floor} > look-alike"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
