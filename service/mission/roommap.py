@@ -205,8 +205,8 @@ class RoomMap:
 
     def with_trail(self, segments, robot_radius_m: float = 0.20) -> RoomMap:
         """A copy whose free space also holds the cells the segments (x0, y0, x1, y1) cross: where the robot's
-        centre has been. Never wall evidence, an occupied cell, a cell a bump closed, or one within the robot
-        radius of a futile bump's contact."""
+        centre has been. Never a cell within the robot radius of an occupied or evidence cell, a cell a bump
+        closed, or one within the robot radius of a futile bump's contact."""
         seg = np.asarray(segments, float).reshape(-1, 4)
         if seg.size == 0:
             return self
@@ -220,10 +220,11 @@ class RoomMap:
         ok = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
         trail = np.zeros(self.shape, bool)
         trail[i[ok], j[ok]] = True
-        trail &= ~self.occupied
+        # only where the scans saw nothing: never within the robot radius of evidence, where the map keeps the
+        # centre off a post (a trail 0.1 m off beside a door post took the next plan into the post)
+        solid = self.occupied | self.evidence if self.evidence is not None else self.occupied
+        trail &= ~dilate(solid, int(math.ceil(robot_radius_m / self.resolution_m - 1e-9)))
         trail &= ~self.bump_closed
-        if self.evidence is not None:
-            trail &= ~self.evidence
         if self.futile_bumps_m:
             ii, jj = np.ogrid[:nx, :ny]
             gx = self.origin_x_m + (ii + 0.5) * self.resolution_m

@@ -38,11 +38,13 @@ def test_the_trail_joins_the_free_space_it_crossed_and_nothing_else():
     assert room.with_trail([]) is room
 
 
-def test_the_trail_never_opens_wall_evidence_a_bump_closed_cell_or_a_futile_contact():
-    for block in ("evidence", "bump", "futile"):
+def test_the_trail_never_opens_evidence_or_its_margin_a_bump_closed_cell_or_a_futile_contact():
+    for block in ("evidence", "post", "bump", "futile"):
         room = _pockets()
         if block == "evidence":
             room.evidence[20, 15] = True  # the scans saw a wall where the estimate had the robot
+        elif block == "post":
+            room.occupied[20, 17] = True  # a post 0.2 m beside the trail: its margin stays closed
         elif block == "bump":
             room.free[18:23, 15] = True
             assert room.mark_blocked(1.75, 1.4, 0.0) > 0  # contact at (2.0, 1.4): closes the trail's cell above
