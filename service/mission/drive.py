@@ -123,10 +123,10 @@ class DriveMixin:
         return (self.vo or self.drv).move(beta_rad, dist_m)
 
     def planning_room(self) -> RoomMap | None:
-        """The room map drives plan on: its free space and the cells of the driver's trail (where the robot has
-        been, well localised), less wall evidence and futile contacts. The scans' free space misses places
-        the robot reached by homing (cluttered: a target's approach pose off the free space was replaced by
-        the nearest free cell, across a divider)."""
+        """The room map drives plan on: its free space and the cells of the driver's trail where the scans saw
+        nothing (`RoomMap.with_trail`). The scans' free space misses places the robot reached by homing
+        (cluttered: a target's approach pose off the free space was replaced by the nearest free cell, across
+        a divider)."""
         if self.room is None or not getattr(self.drv, "trail", None):
             return self.room
         return self.room.with_trail(self.drv.trail)

@@ -73,8 +73,10 @@ class RoomMap:
             raise RoomMapError(f"free {self.free.shape} and occupied {self.occupied.shape} must be equal 2-D grids")
         if not self.resolution_m > 0:
             raise RoomMapError(f"resolution_m must be > 0, got {self.resolution_m}")
-        if self.bump_closed is None or self.bump_closed.shape != self.free.shape:
+        if self.bump_closed is None:
             object.__setattr__(self, "bump_closed", np.zeros(self.free.shape, bool))
+        elif self.bump_closed.shape != self.free.shape:
+            raise RoomMapError(f"bump_closed {self.bump_closed.shape} must match free {self.free.shape}")
 
     # ---------------------------------------------------------------- geometry
     @property
