@@ -77,8 +77,7 @@ def encode_room(room: RoomMap) -> dict:
             "resolution_m": float(room.resolution_m), "points": encode_array(room.points),
             "unknown": encode_array(room.unknown), "evidence": encode_array(room.evidence),
             "rejected_points": encode_array(room.rejected_points),
-            "futile_bumps_m": [[float(x), float(y)] for x, y in room.futile_bumps_m],
-            "bump_closed": encode_array(room.bump_closed)}
+            "futile_bumps_m": [[float(x), float(y)] for x, y in room.futile_bumps_m]}
 
 
 def decode_room(d: dict) -> RoomMap:
@@ -89,8 +88,7 @@ def decode_room(d: dict) -> RoomMap:
                        resolution_m=float(d["resolution_m"]), points=decode_array(d["points"]),
                        unknown=decode_array(d.get("unknown")), evidence=decode_array(d.get("evidence")),
                        rejected_points=decode_array(d.get("rejected_points")),
-                       futile_bumps_m=[(float(x), float(y)) for x, y in d.get("futile_bumps_m", [])],
-                       bump_closed=decode_array(d.get("bump_closed")))
+                       futile_bumps_m=[(float(x), float(y)) for x, y in d.get("futile_bumps_m", [])])
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"mission checkpoint: bad room map ({type(e).__name__}: {e})") from None
 
@@ -143,8 +141,6 @@ class MissionCheckpoint:
     pending_hits: tuple[tuple[int, float], ...] = ()
     """(target id, heading) a room stop recognised and the search had not homed onto yet"""
     detections: tuple[Detection, ...] = ()
-    trail: tuple[tuple[float, float, float, float], ...] = ()
-    """the driver's trail (`CountingDriver.trail`): segments (x0, y0, x1, y1) the robot travelled, localised"""
     ref_image: np.ndarray | None = None
     """only in the first checkpoint after the reference image was picked (`None` in the later ones)"""
     version: int = CHECKPOINT_VERSION
@@ -163,7 +159,6 @@ class MissionCheckpoint:
                 "search_travel_m": float(self.search_travel_m), "keyframe_keys": list(self.keyframe_keys),
                 "pending_hits": [[int(t), float(h)] for t, h in self.pending_hits],
                 "detections": [_detection_dict(d) for d in self.detections],
-                "trail": [[float(v) for v in seg] for seg in self.trail],
                 "ref_image": encode_array(self.ref_image)}
 
     @classmethod
@@ -186,19 +181,11 @@ class MissionCheckpoint:
                        keyframe_keys=tuple(str(k) for k in info["keyframe_keys"]),
                        pending_hits=tuple((int(t), float(h)) for t, h in info["pending_hits"]),
                        detections=tuple(_detection_of(d) for d in info["detections"]),
-                       trail=tuple(_trail_segment(v) for v in info.get("trail", [])),
                        ref_image=decode_array(info.get("ref_image")))
         except (KeyError, TypeError, ValueError) as e:
             if isinstance(e, CheckpointError):
                 raise
             raise CheckpointError(f"mission checkpoint: {type(e).__name__}: {e}") from None
-
-
-def _trail_segment(v) -> tuple[float, float, float, float]:
-    seg = tuple(float(x) for x in v)
-    if len(seg) != 4 or not all(math.isfinite(x) for x in seg):
-        raise CheckpointError(f"mission checkpoint: a trail segment needs 4 finite numbers, got {list(v)!r}")
-    return seg
 
 
 def node_key_of(text: str) -> NodeKey:
@@ -272,7 +259,6 @@ class CheckpointMixin:
                                search_travel_m=self._search_counts[1],
                                keyframe_keys=tuple(str(kf.key) for kf in self.reloc.keyframes),
                                pending_hits=tuple(self.pending_hits), detections=tuple(self.detections),
-                               trail=tuple(self.drv.trail),
                                ref_image=None if self._ref_image_logged else self.ref_image)
         publish(cp.to_info())
         self._ref_image_logged = True
@@ -304,7 +290,6 @@ class CheckpointMixin:
         self._search_counts = (cp.search_images, cp.search_travel_m)
         self.drv.images = res.images_taken
         self.drv.travel_m = res.travel_m
-        self.drv.trail = list(cp.trail)
         for key in cp.keyframe_keys:
             img = res.keyframe_images.get(key)
             if img is not None:

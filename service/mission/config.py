@@ -74,10 +74,6 @@ class MissionConfig:
     """a futile bump again where no sidestep got past closes the passage (the free space splits) only when
     the position sigma is below this: half the widest sidestep, so a real passage would have been found
     (`docs/decisions/0043-close-a-passage-nothing-gets-past.md`)."""
-    trail_sigma_m: float | None = 0.1
-    """a travel marks the cells it crossed free for planning when the position sigma is within this at its start
-    and end (`CountingDriver.trail`); None: no trail. The same bound as `close_passage_sigma_m`: half the
-    widest sidestep (`docs/decisions/0045-plan-over-the-trail.md`)."""
     min_find_overlap: float = 0.2
     """a homing onto a recognised target (or, recovering, onto any known pose) counts only when its final image
     shows at least this share of the target image's features above the horizon in place

@@ -34,38 +34,21 @@ class DriveOutcome(Enum):
 
 
 class CountingDriver:
-    """A Driver proxy over the context that counts images and metres (what homing drives), and keeps the
-    trail: every travel whose start and end the estimate places within `trail_sigma_m` (position sigma), as a
-    segment (x0, y0, x1, y1) in the reference frame. The robot has been there, so its centre fits
-    (`DriveMixin.planning_room`)."""
+    """A Driver proxy over the context that counts images and metres (what homing drives)."""
 
-    def __init__(self, ctx, trail_sigma_m: float | None = None):
+    def __init__(self, ctx):
         self.ctx = ctx
         self.images = 0
         self.travel_m = 0.0
-        self.trail_sigma_m = trail_sigma_m
-        self.trail: list[tuple[float, float, float, float]] = []
 
     def capture(self) -> np.ndarray:
         self.images += 1
         return self.ctx.capture()
 
     def move(self, beta_rad: float, dist_m: float):
-        before = self._located() if self.trail_sigma_m is not None and dist_m != 0.0 else None
         rep = self.ctx.move(beta_rad, dist_m)
         self.travel_m += abs(rep.dist_m)
-        if before is not None and rep.dist_m != 0.0:
-            after = self._located()
-            if after is not None:
-                self.trail.append((before[0], before[1], after[0], after[1]))
         return rep
-
-    def _located(self) -> tuple[float, float] | None:
-        """The estimated position now, when its sigma is within `trail_sigma_m`."""
-        e = self.ctx.estimate(self.ctx.pose_key)
-        if e is None or position_sigma_m(e[1]) > self.trail_sigma_m:
-            return None
-        return float(e[0][0]), float(e[0][1])
 
 
 class CountedContext:
@@ -122,15 +105,6 @@ class DriveMixin:
     def _move(self, beta_rad: float, dist_m: float):
         return (self.vo or self.drv).move(beta_rad, dist_m)
 
-    def planning_room(self) -> RoomMap | None:
-        """The room map drives plan on: its free space and the cells of the driver's trail where the scans saw
-        nothing (`RoomMap.with_trail`). The scans' free space misses places the robot reached by homing
-        (cluttered: a target's approach pose off the free space was replaced by the nearest free cell, across
-        a divider)."""
-        if self.room is None or not getattr(self.drv, "trail", None):
-            return self.room
-        return self.room.with_trail(self.drv.trail)
-
     # ------------------------------------------------------------ motion
     def turn_to(self, heading_rad: float, measured: bool = True) -> None:
         """Turn in place to a heading (estimated frame); `measured=False`: plain odometry (a stop's own
@@ -146,9 +120,9 @@ class DriveMixin:
         after each bump that changed the map (up to four attempts). A bump that closed nothing is sidestepped
         (`_pass_beside`) and ends the drive when no sidestep passes. Then turn to `heading_rad` unless there
         was no path."""
+        room = self.room
         outcome = DriveOutcome.BLOCKED
         for _attempt in range(4):
-            room = self.planning_room()  # again after a bump: it may have closed cells
             p = pose_estimate(self.ctx)
             if math.hypot(goal_xy[0] - p[0], goal_xy[1] - p[1]) < tol_m:
                 outcome = DriveOutcome.REACHED
@@ -190,10 +164,9 @@ class DriveMixin:
     def approach(self, goal: np.ndarray) -> None:
         """Stand `approach_m` behind a pose, facing its heading, so homing sees the goal ahead (slide 17)."""
         back = self.cfg.approach_m
-        room = self.planning_room()
         for d in (back, 0.6 * back, 0.0):
             x, y = goal[0] - d * math.cos(goal[2]), goal[1] - d * math.sin(goal[2])
-            if room is None or room.is_free(x, y) or d == 0.0:
+            if self.room is None or self.room.is_free(x, y) or d == 0.0:
                 self.drive_to((x, y), float(goal[2]), tol_m=0.08)
                 return
 

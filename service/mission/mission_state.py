@@ -27,7 +27,7 @@ class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStag
     `service.mission.navigation.NavigationState`)."""
 
     def __init__(self, ctx, config: MissionConfig):
-        self.init_drive_state(ctx, config, CountingDriver(ctx, config.trail_sigma_m), None)
+        self.init_drive_state(ctx, config, CountingDriver(ctx), None)
         self.rng = np.random.default_rng(config.seed)
         self.ref_key: NodeKey = REFERENCE
         self.ref_features: Features | None = None

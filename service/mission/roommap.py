@@ -13,7 +13,7 @@ from __future__ import annotations
 import heapq
 import logging
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -64,19 +64,12 @@ class RoomMap:
     futile_bumps_m: list[tuple[float, float]] = field(default_factory=list, compare=False)
     """Contact points (x, y) of bumps that closed no cell (`mark_blocked`): a start off the free space never
     joins it by a hop past one (`plan_path`)."""
-    bump_closed: np.ndarray | None = field(default=None, compare=False)
-    """(nx, ny) bool: cells bumps closed (`mark_blocked`); a trail never opens them again (`with_trail`). All
-    False when not given."""
 
     def __post_init__(self) -> None:
         if self.free.ndim != 2 or self.free.shape != self.occupied.shape:
             raise RoomMapError(f"free {self.free.shape} and occupied {self.occupied.shape} must be equal 2-D grids")
         if not self.resolution_m > 0:
             raise RoomMapError(f"resolution_m must be > 0, got {self.resolution_m}")
-        if self.bump_closed is None:
-            object.__setattr__(self, "bump_closed", np.zeros(self.free.shape, bool))
-        elif self.bump_closed.shape != self.free.shape:
-            raise RoomMapError(f"bump_closed {self.bump_closed.shape} must match free {self.free.shape}")
 
     # ---------------------------------------------------------------- geometry
     @property
@@ -175,7 +168,6 @@ class RoomMap:
         if self.inside(ri, rj):
             cand[ri, rj] = False  # the robot stands there
         closed = 0
-        was_free = self.free.copy()
         if cand.any() and split_ok:
             self.free[cand] = False
             closed = int(cand.sum())
@@ -197,45 +189,11 @@ class RoomMap:
         if closed == 0:
             # nothing changed, so the next plan would take the same leg into the same contact
             self.futile_bumps_m.append((cx, cy))
-        else:
-            np.logical_or(self.bump_closed, was_free & ~self.free, out=self.bump_closed)  # in place: frozen
         if self.inside(ci, cj) and not self.free[ci, cj]:
             self.occupied[ci, cj] = True
         log.info("bump at (%.2f, %.2f) heading %.0f deg: %d free cells closed", x_m, y_m, math.degrees(heading_rad),
                  closed)
         return closed
-
-    def with_trail(self, segments, robot_radius_m: float = 0.20) -> RoomMap:
-        """A copy whose free space also holds the cells the segments (x0, y0, x1, y1) cross: where the robot's
-        centre has been. Never a cell within the robot radius of an occupied or evidence cell, a cell a bump
-        closed, or one within the robot radius of a futile bump's contact."""
-        seg = np.asarray(segments, float).reshape(-1, 4)
-        if seg.size == 0:
-            return self
-        step = 0.5 * self.resolution_m
-        pts = [np.linspace(s[:2], s[2:], max(2, int(math.hypot(s[2] - s[0], s[3] - s[1]) / step) + 2))
-               for s in seg]
-        xy = np.concatenate(pts)
-        i = np.floor((xy[:, 0] - self.origin_x_m) / self.resolution_m).astype(int)
-        j = np.floor((xy[:, 1] - self.origin_y_m) / self.resolution_m).astype(int)
-        nx, ny = self.shape
-        ok = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
-        trail = np.zeros(self.shape, bool)
-        trail[i[ok], j[ok]] = True
-        # only where the scans saw nothing: never within the robot radius of evidence, where the map keeps the
-        # centre off a post (a trail 0.1 m off beside a door post took the next plan into the post)
-        solid = self.occupied | self.evidence if self.evidence is not None else self.occupied
-        trail &= ~dilate(solid, int(math.ceil(robot_radius_m / self.resolution_m - 1e-9)))
-        trail &= ~self.bump_closed
-        if self.futile_bumps_m:
-            ii, jj = np.ogrid[:nx, :ny]
-            gx = self.origin_x_m + (ii + 0.5) * self.resolution_m
-            gy = self.origin_y_m + (jj + 0.5) * self.resolution_m
-            for bx, by in self.futile_bumps_m:
-                trail &= (gx - bx) ** 2 + (gy - by) ** 2 > robot_radius_m ** 2
-        if not (trail & ~self.free).any():
-            return self
-        return replace(self, free=self.free | trail)
 
     # ------------------------------------------------------------ path planning
     def join_cell(self, x_m: float, y_m: float) -> tuple[int, int] | None:

@@ -41,7 +41,7 @@ def _room(seed: int = 0) -> RoomMap:
                    occupied=~free, origin_x_m=-2.0, origin_y_m=-2.25, resolution_m=0.1,
                    points=rng.normal(size=(200, 3)), unknown=rng.random((40, 45)) < 0.1,
                    evidence=rng.random((40, 45)) < 0.2, rejected_points=rng.normal(size=(5, 3)),
-                   futile_bumps_m=[(0.5, -0.25)], bump_closed=rng.random((40, 45)) < 0.05)
+                   futile_bumps_m=[(0.5, -0.25)])
 
 
 def _checkpoint(stage, found, connected=(), failed=(), with_image=False, seed=0) -> MissionCheckpoint:
@@ -54,13 +54,12 @@ def _checkpoint(stage, found, connected=(), failed=(), with_image=False, seed=0)
                                                    pose_est=(0.1, 0.2, 0.5), dtheta_rad=-0.25),),
                              scans=[((0.0, 0.0), rng.normal(size=(50, 3)))], scan_origins=[(0.0, 0.0)], scans_done=1,
                              stops=stops, connected=tuple(connected), failed=tuple(failed), room_images=24,
-                             search_images=40, search_travel_m=7.5, trail=((0.0, 0.0, 0.5, 0.1), (0.5, 0.1, 0.5, 0.9)),
+                             search_images=40, search_travel_m=7.5,
                              ref_image=rng.integers(0, 255, (48, 64), dtype=np.uint8) if with_image else None)
 
 
 def _rooms_equal(a: RoomMap, b: RoomMap) -> None:
-    for name in ("walls", "obstacle_points", "free", "occupied", "points", "unknown", "evidence", "rejected_points",
-                 "bump_closed"):
+    for name in ("walls", "obstacle_points", "free", "occupied", "points", "unknown", "evidence", "rejected_points"):
         x, y = getattr(a, name), getattr(b, name)
         assert x.dtype == y.dtype and np.array_equal(x, y), name
     assert (a.origin_x_m, a.origin_y_m, a.resolution_m, a.futile_bumps_m) == \
@@ -79,7 +78,6 @@ def test_a_checkpoint_survives_the_wire_exactly():
     assert np.array_equal(back.scans[0][1], cp.scans[0][1]) and np.array_equal(back.ref_image, cp.ref_image)
     assert (back.room_images, back.search_images, back.search_travel_m) == (24, 40, 7.5)
     assert back.keyframe_keys == ("x1", "x2", "x9") and back.pending_hits == ((3, 0.5),)
-    assert back.trail == ((0.0, 0.0, 0.5, 0.1), (0.5, 0.1, 0.5, 0.9))
     d = back.detections[0]
     assert math.isnan(d.bearing_rad) and d.level is MatchLevel.YES  # NaN (unobservable) crosses as null
     assert (d.target_id, d.heading_rad, d.pose_est, d.dtheta_rad) == (3, 0.5, (0.1, 0.2, 0.5), -0.25)
@@ -91,8 +89,6 @@ def test_a_checkpoint_of_another_version_or_without_the_reference_image_is_refus
         MissionCheckpoint.from_info({**info, "version": 2})
     with pytest.raises(CheckpointError, match="without the reference image"):
         last_checkpoint([info])
-    with pytest.raises(CheckpointError, match=r"a trail segment needs 4 finite numbers, got \[0.0, 1.0, 2.0\]"):
-        MissionCheckpoint.from_info({**info, "trail": [[0.0, 1.0, 2.0]]})
     with pytest.raises(CheckpointError, match="bad array"):
         MissionCheckpoint.from_info({**info, "room": {**info["room"], "free": {"dtype": "|b1", "shape": [3],
                                                                                  "b64": "eJw="}}})
