@@ -371,8 +371,11 @@ def main(argv=None) -> int:
 
     # the longest runs first (largest floor area, most targets), so no long run starts last and runs alone
     order = sorted(range(len(specs)), key=lambda k: -expected_cost(specs[k]))
-    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        done = dict(zip(order, pool.map(job, [specs[k] for k in order])))
+    try:
+        with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+            done = dict(zip(order, pool.map(job, [specs[k] for k in order])))
+    except OSError as e:  # the work directory unwritable or its disk full: the runs so far are in it
+        raise SystemExit(f"missions: cannot write {e.filename or work}: {e.strerror or e}") from None
     results = [done[k] for k in range(len(specs))]
     s = summarize(results)
     print(summary_table(s))

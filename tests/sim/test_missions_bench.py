@@ -138,3 +138,13 @@ def test_a_bench_run_in_a_test_leaves_the_figures_of_record_alone(tmp_path, fake
                           "ideal", "--nav-trials", "1", "--work-dir", str(tmp_path / "w")]) == 0
     assert (bench.results.RESULTS_DIR / "missions.json").is_file()
     assert (record.read_bytes() if record.exists() else None) == before
+
+
+def test_an_unwritable_work_dir_is_one_line_not_a_traceback(tmp_path, fake_cli):
+    fake_cli("ok")
+    blocker = tmp_path / "w"
+    blocker.write_text("a file where the work directory should be")
+    with pytest.raises(SystemExit) as e:
+        missions.main(["--json", str(tmp_path / "m.json"), "--worlds", "small", "--seeds", "0", "--cameras",
+                       "ideal", "--nav-trials", "1", "--work-dir", str(blocker)])
+    assert str(e.value) == f"missions: cannot write {blocker / 'small-s0-ideal'}: Not a directory"
