@@ -97,7 +97,7 @@ def main(argv=None) -> int:
                "min_find_overlap": floor, "true_under_floor": int((t < floor).sum()),
                "look_alikes_over_floor": int((a >= floor).sum())}
     write_result("find_overlap", command_line("find_overlap", argv), figures, headline(
-        figure="share of the target's view verified: true arrival (min) vs look-alike (max)", unit="",
+        figure="share of the target's view in place: true arrival (min) vs look-alike (max)", unit="",
         ours=pct["0"], peer_name="look-alike", peer=float(a.max()), target=f"min > {floor} > look-alike"))
     return 0
 
