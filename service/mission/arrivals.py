@@ -24,9 +24,10 @@ log = logging.getLogger(__name__)
 
 
 RECOGNITION_KINDS = frozenset({HomingKind.TARGET, HomingKind.RECOVER})
-"""homings started from a recognition, not from an estimate: a look-alike would put a wrong coincidence in, so
-they need the whole view (`MissionConfig.min_find_overlap`). Arrivals at an estimate (graph, navigation, the
-reference) do not: a later session's changed room may hide part of a view the estimate already places."""
+"""the mission's homings started from a recognition, not from an estimate: a look-alike would put a wrong
+coincidence in, so they need the whole view (`MissionConfig.min_find_overlap`). Arrivals at an estimate
+(graph edges, the reference) are not checked, nor is navigation (its relocalisation too): it also runs in
+later sessions, where a changed room may hide part of a stored view."""
 
 
 def arrival_jump_sigmas(robot_est, node_est, residual, residual_cov) -> float | None:
