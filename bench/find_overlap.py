@@ -7,7 +7,9 @@ image (`frontend.target_match.view_overlap`): a true arrival sees the whole view
 repeated part. This bench renders every target of every shipped world from arrivals inside the homing
 tolerance (both cameras, the realistic one with its tilt as calibrated) and from the known look-alikes, and
 prints both distributions next to `MissionConfig.min_find_overlap`
-(`docs/decisions/0044-a-find-must-show-the-whole-view.md`).
+(`docs/decisions/0044-a-find-must-show-the-whole-view.md`). The same arrivals once more after all of each
+world's `[[changes]]` (lighting, a new print, a moved box), against the images taken before: what a later
+session's navigation would see, which the rule does not check.
 
     python -m bench.find_overlap --json OUT [--arrivals N]
 """
@@ -53,7 +55,7 @@ def _camera(sim: SimRobot, profile: str):
 def run(arrivals: int, seed: int = 0) -> dict:
     tol = HomingConfig()
     rng = np.random.default_rng(seed)
-    true_rows, alike_rows = [], []
+    true_rows, alike_rows, changed_rows = [], [], []
     for profile in ("ideal", "realistic"):
         for wn in SHIPPED_WORLDS:
             world = load_world(shipped_world_path(wn))
@@ -64,13 +66,19 @@ def run(arrivals: int, seed: int = 0) -> dict:
                 for _ in range(arrivals):
                     dx, dy = rng.uniform(-tol.pos_tol_m, tol.pos_tol_m, 2)
                     dth = rng.uniform(-tol.yaw_tol_rad, tol.yaw_tol_rad)
-                    v = _overlap(sim, cam, feats[t.target_id], (t.x + dx, t.y + dy, t.theta + dth))
-                    true_rows.append({"camera": profile, "world": wn, "target": t.target_id, "overlap": v})
+                    pose = (float(t.x + dx), float(t.y + dy), float(t.theta + dth))
+                    v = _overlap(sim, cam, feats[t.target_id], pose)
+                    true_rows.append({"camera": profile, "world": wn, "target": t.target_id, "pose": pose,
+                                      "overlap": v})
             for lw, tid, pose, what in LOOK_ALIKES:
                 if lw == wn:
                     v = _overlap(sim, cam, feats[tid], pose)
                     alike_rows.append({"camera": profile, "world": wn, "target": tid, "what": what, "overlap": v})
-    return {"true": true_rows, "look_alike": alike_rows}
+            sim.apply_changes()  # the target images stay as they were taken
+            for r in [r for r in true_rows if r["camera"] == profile and r["world"] == wn]:
+                v = _overlap(sim, cam, feats[r["target"]], r["pose"])
+                changed_rows.append({**r, "overlap": v})
+    return {"true": true_rows, "look_alike": alike_rows, "changed": changed_rows}
 
 
 def main(argv=None) -> int:
@@ -89,13 +97,19 @@ def main(argv=None) -> int:
           f"p5 {pct['5']:.2f}, median {pct['50']:.2f}")
     for r in res["look_alike"]:
         print(f"look-alike: {r['world']} target {r['target']} ({r['what']}, {r['camera']}): {r['overlap']:.2f}")
+    c = np.array([r["overlap"] for r in res["changed"]])
+    cpct = dict(zip(map(str, PERCENTILES), np.percentile(c, PERCENTILES).round(3).tolist()))
     print(f"min_find_overlap {floor:.2f}: true arrivals under it {int((t < floor).sum())}, "
           f"look-alikes at or over it {int((a >= floor).sum())}")
+    print(f"the same arrivals after the worlds' changes: overlap min {cpct['0']:.2f}, p5 {cpct['5']:.2f}, "
+          f"median {cpct['50']:.2f}; under the floor {int((c < floor).sum())} of {c.size}")
     Path(args.json).write_text(json.dumps(res, indent=2))
     figures = {"true_arrivals": int(t.size), "true_overlap_min": pct["0"], "true_overlap_p5": pct["5"],
                "true_overlap_median": pct["50"], "look_alike_overlap_max": float(a.max()),
                "min_find_overlap": floor, "true_under_floor": int((t < floor).sum()),
-               "look_alikes_over_floor": int((a >= floor).sum())}
+               "look_alikes_over_floor": int((a >= floor).sum()), "changed_overlap_min": cpct["0"],
+               "changed_overlap_p5": cpct["5"], "changed_overlap_median": cpct["50"],
+               "changed_under_floor": int((c < floor).sum())}
     write_result("find_overlap", command_line("find_overlap", argv), figures, headline(
         figure="share of the target's view in place: true arrival (min) vs look-alike (max)", unit="",
         ours=pct["0"], peer_name="look-alike", peer=float(a.max()), target=f"min > {floor} > look-alike"))
