@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from bench.results import command_line, headline, write_result
-from frontend.features import extract
+from frontend.features import extract, match
 from frontend.homing_types import HomingConfig
-from frontend.target_match import relpose_between, view_overlap
+from frontend.target_match import view_overlap
 from service.mission.config import MissionConfig
 from service.sim.robot import SimRobot
 from service.sim.world import SHIPPED_WORLDS, load_world, shipped_world_path
@@ -41,8 +41,7 @@ PERCENTILES = (0, 5, 50)
 
 def _overlap(sim: SimRobot, cam, target_features, pose) -> float:
     fc = extract(sim.render_at(pose))
-    m, rel = relpose_between(cam, fc, target_features)
-    return view_overlap(cam, fc, target_features, m)
+    return view_overlap(cam, fc, target_features, match(fc, target_features, ratio=HomingConfig().ratio))
 
 
 def _camera(sim: SimRobot, profile: str):

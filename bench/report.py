@@ -24,9 +24,9 @@ BENCHES = {
            "features), measurement -> estimate latency, a long run at 30 Hz with every message logged",
     "coverage": "images and metres until every target is found: ours vs boustrophedon (lawnmower) vs random walk",
     "coverage_oracle": "true recognition from every free position of a grid: the lower bound on coverage stops",
-    "find_overlap": "the share of a target image's features a homing's final image verifies, at arrivals inside "
-                    "the tolerance (every shipped target, both cameras) against look-alikes (the same texture "
-                    "seen elsewhere)",
+    "find_overlap": "the share of a target image's features that reappear in place in a homing's final image, at "
+                    "arrivals inside the tolerance (every shipped target, both cameras, before and after the "
+                    "worlds' changes) against look-alikes (the same texture seen elsewhere)",
     "heading_links": "the room scan's heading step between two images 1-3 cm apart against truth "
                      "(the curve behind the heading-link sigma floor)",
     "homing": "homing runs from random recognisable starts with odometry noise; peer: the open loop (first triplet "

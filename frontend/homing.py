@@ -105,7 +105,6 @@ class _Session:
         """
         cfg, cam, ft = self.cfg, self.camera, self.target
         m_at, rel_at = relpose_between(cam, fa, ft, ratio=cfg.ratio, config=cfg.relpose_config)
-        self.goal_overlap = view_overlap(cam, fa, ft, m_at)
         # An image that overlaps the target image cannot be turned against it by much
         # more than the field of view: such a solution is a wrong two-view fit.
         hyps_at = [h for h in pose_hypotheses(rel_at) if abs(h[1]) <= cfg.max_abs_dtheta_rad]
@@ -116,6 +115,7 @@ class _Session:
         if rel_at.valid and not rel_at.bearing_valid:
             # zero baseline: the camera centres coincide (within the parallax threshold)
             self.records.append(HomingStep("triplet", rel_at))
+            self.goal_overlap = view_overlap(cam, fa, ft, m_at)  # only a goal's: read when the homing ends there
             return "at_goal", rel_at, "no parallax to the target image"
         bearing, dth = hyps_at[0]
         # Step towards the target (slide 17), but keep the view within
