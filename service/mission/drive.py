@@ -29,6 +29,9 @@ class DriveOutcome(Enum):
     BLOCKED = "blocked"
     """the last attempt ended in a bump (the fourth, or a futile one no sidestep passed): the robot stands
     short of the goal"""
+    OFF_MAP = "off_map"
+    """the goal lies off the map's free space: the robot stands where the path ends instead, at the free cell
+    nearest the goal on its side of any wall evidence (`RoomMap.plan_path`)"""
     NO_PATH = "no_path"
     """the room map has no path from here to the goal"""
 
@@ -142,12 +145,17 @@ class DriveMixin:
                     blocked = True
                     break
             if not blocked:
-                outcome = DriveOutcome.REACHED
+                end = path[-1]
+                off = math.hypot(goal_xy[0] - end[0], goal_xy[1] - end[1]) >= tol_m
+                outcome = DriveOutcome.OFF_MAP if off else DriveOutcome.REACHED
                 break
             if futile:
                 break  # the map did not change: the next plan would be the same leg into the same contact
         if outcome is DriveOutcome.BLOCKED:
             log.info("drive to (%.2f, %.2f) blocked on every attempt", *goal_xy)
+        elif outcome is DriveOutcome.OFF_MAP:
+            log.info("drive to (%.2f, %.2f) ends at (%.2f, %.2f): the goal lies off the map's free space",
+                     *goal_xy, *path[-1])
         if heading_rad is not None:
             self.turn_to(heading_rad)
         return outcome
@@ -162,11 +170,14 @@ class DriveMixin:
         return self._move(wrap_angle(math.atan2(xy[1] - p[1], xy[0] - p[0]) - p[2]), d)
 
     def approach(self, goal: np.ndarray) -> None:
-        """Stand `approach_m` behind a pose, facing its heading, so homing sees the goal ahead (slide 17)."""
+        """Stand `approach_m` behind a pose, facing its heading, so homing sees the goal ahead (slide 17). A
+        stand-off on free space whose straight line to the pose crosses wall evidence is across a divider
+        from it: the next nearer one is taken."""
         back = self.cfg.approach_m
         for d in (back, 0.6 * back, 0.0):
             x, y = goal[0] - d * math.cos(goal[2]), goal[1] - d * math.sin(goal[2])
-            if self.room is None or self.room.is_free(x, y) or d == 0.0:
+            if self.room is None or d == 0.0 or (self.room.is_free(x, y)
+                                                  and self.room.hop_clear((x, y), (goal[0], goal[1]))):
                 self.drive_to((x, y), float(goal[2]), tol_m=0.08)
                 return
 

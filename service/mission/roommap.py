@@ -254,10 +254,21 @@ class RoomMap:
 
         A start off the goal's free component joins it at the nearest cell that reaches the goal, when that
         is within `max_start_gap_m` or is the nearest free cell at all (two_rooms: a robot homed onto a
-        target stood on 3 cells the bumps had cut off, and "no path" ended a navigation)."""
+        target stood on 3 cells the bumps had cut off, and "no path" ended a navigation). A goal off the
+        free space is replaced by its `join_cell`, the nearest free cell on its side of any wall evidence
+        (the path then ends there; None when there is none): the plain nearest free cell of a target near
+        a divider lay across it, and the homing from there saw nothing of the target. A goal on wall
+        evidence itself has no side: its nearest free cell."""
         gx, gy = goal_xy
         if not self.is_free(gx, gy):
-            gx, gy = self.nearest_free(gx, gy)
+            gi, gj = self.cell_of(gx, gy)
+            if self.evidence is not None and self.inside(gi, gj) and self.evidence[gi, gj]:
+                gx, gy = self.nearest_free(gx, gy)
+            else:
+                cell = self.join_cell(gx, gy)
+                if cell is None:
+                    return None
+                gx, gy = self.centre_of(*cell)
         # distance-to-goal field, then descend it from the start; cells on the edge of the free space lie at the
         # bare planning radius from an obstacle, where a driver that stops a little earlier bumps (two_rooms: the
         # same door post, again and again): they cost EDGE_CELL_WEIGHT times their length
@@ -304,11 +315,11 @@ class RoomMap:
         start crosses no wall evidence and passes no futile bump's contact (`mark_blocked`): a hop into the
         same wall again would end in the same bump."""
         for k in np.argsort(d, kind="stable")[:candidates]:
-            if self._hop_clear(start_xy, (float(cx[k]), float(cy[k]))):
+            if self.hop_clear(start_xy, (float(cx[k]), float(cy[k]))):
                 return int(k)
         return None
 
-    def _hop_clear(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
+    def hop_clear(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
         """A hop from a to b passes no futile bump's contact on its way (a hop that only leaves a contact the
         robot stands next to is clear: it leads away from the bump) and crosses no wall evidence."""
         ax, ay = a

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from types import SimpleNamespace
 
@@ -10,6 +11,7 @@ import numpy as np
 from service.mission.config import MissionConfig
 from service.mission.drive import DriveMixin, DriveOutcome
 from service.mission.roommap import RoomMap, grid_from_segments
+from visnav.se2 import wrap_angle
 
 WALLS = np.array([[0, 0, 4, 0], [4, 0, 4, 3], [4, 3, 0, 3], [0, 3, 0, 0]], float)
 
@@ -153,3 +155,35 @@ def test_a_lost_robot_does_not_close_a_passage():
     robot.ctx.estimate = lambda key: (robot.pose.copy(), np.diag([0.04, 0.04, 1e-4]))
     for _ in range(3):
         assert robot.drive_to((3.0, 1.55)) is DriveOutcome.BLOCKED
+
+
+
+def _divider_room() -> _Robot:
+    """The 4 m x 3 m room with a divider at x = 2.0-2.2 m (scan evidence) from y = 0.6 m up, its free space
+    closed 0.2 m round it (the planning radius), and bumps' closed cells west of it at x = 1.4-1.8 m,
+    y = 1.0-2.0 m: the free cell nearest a goal just west of the divider lies east of it."""
+    robot = _Robot()
+    evidence = np.zeros_like(robot.room.free)
+    evidence[20:22, 6:] = True
+    robot.room = dataclasses.replace(robot.room, evidence=evidence)
+    robot.room.free[18:24, 6:] = False
+    robot.room.free[14:18, 10:20] = False
+    return robot
+
+
+def test_a_goal_off_the_map_beside_a_divider_ends_on_its_own_side():
+    robot = _divider_room()
+    goal = (1.95, 1.5)  # 0.5 m from the free cells east of the divider, 0.59 m from those west of it
+    assert not robot.room.is_free(*goal)
+    assert robot.drive_to(goal) is DriveOutcome.OFF_MAP
+    assert robot.pose[0] < 2.0, "the robot crossed to the divider's other side"
+    assert math.hypot(robot.pose[0] - goal[0], robot.pose[1] - goal[1]) < 0.7
+
+
+def test_an_approach_stands_off_on_the_poses_side_of_a_divider():
+    # a pose facing west, its back to the divider: 0.5 m behind it lies east of the divider, on free space
+    robot = _divider_room()
+    pose = np.array([1.92, 1.5, math.pi])
+    assert robot.room.is_free(pose[0] + 0.5, pose[1])
+    robot.approach(pose)
+    assert robot.pose[0] < 2.0 and abs(wrap_angle(robot.pose[2] - math.pi)) < 1e-6
