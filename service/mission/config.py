@@ -70,6 +70,9 @@ class MissionConfig:
     its estimate or the map's door 0.1-0.2 m off (`docs/decisions/0041-sidestep-a-futile-bump.md`)."""
     sidestep_backoff_m: float = 0.15
     """a sidestep first backs off this far from the contact."""
+    escape_radius_m: float = 1.0
+    """an estimate off the free space with no clear hop onto it tries the plain hops to free cells within this
+    (`DriveMixin.escape_off_map`): the robot stands on floor, so its estimate or the map is off there."""
     close_passage_sigma_m: float = 0.1
     """a futile bump again where no sidestep got past closes the passage (the free space splits) only when
     the position sigma is below this: half the widest sidestep, so a real passage would have been found

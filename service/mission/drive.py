@@ -125,12 +125,17 @@ class DriveMixin:
         was no path."""
         room = self.room
         outcome = DriveOutcome.BLOCKED
+        escaped = False
         for _attempt in range(4):
             p = pose_estimate(self.ctx)
             if math.hypot(goal_xy[0] - p[0], goal_xy[1] - p[1]) < tol_m:
                 outcome = DriveOutcome.REACHED
                 break
             path = room.plan_path((p[0], p[1]), goal_xy) if room is not None else [(p[0], p[1]), goal_xy]
+            if path is None and not escaped and room.join_cell(p[0], p[1]) is None:
+                escaped = True
+                if self.escape_off_map():
+                    continue
             if path is None:
                 log.info("no path from (%.2f, %.2f) to (%.2f, %.2f)", p[0], p[1], *goal_xy)
                 return DriveOutcome.NO_PATH
@@ -159,6 +164,33 @@ class DriveMixin:
         if heading_rad is not None:
             self.turn_to(heading_rad)
         return outcome
+
+    def escape_off_map(self) -> bool:
+        """The estimate stands off the free space and every near hop onto it crosses wall evidence or a futile
+        contact (`RoomMap.join_cell` is None), so no plan starts here. Yet the robot stands on floor: its
+        estimate or the map is off by a few decimetres (`three_rooms`: 0.3 m, in a doorway beside its post).
+        Drive the plain hops to the nearest free cell in each of eight directions within `escape_radius_m`,
+        nearest first, until one is not blocked; a bump on the way changes no map cell (the estimate is
+        what is off). True when a hop got through."""
+        p = pose_estimate(self.ctx)
+        c = self.room.free_centres()
+        d = np.hypot(c[:, 0] - p[0], c[:, 1] - p[1])
+        near = np.nonzero(d <= self.cfg.escape_radius_m)[0]
+        near = near[np.argsort(d[near], kind="stable")]
+        sector = np.floor((np.arctan2(c[near, 1] - p[1], c[near, 0] - p[0]) + math.pi) / (math.pi / 4)).astype(int)
+        hops: dict[int, int] = {}  # sector -> its nearest free cell, in order of distance
+        for k, s in zip(near.tolist(), sector.tolist()):
+            hops.setdefault(s, k)
+        for k in hops.values():
+            xy = (float(c[k, 0]), float(c[k, 1]))
+            rep = self._straight_to(xy)
+            if rep is None or not rep.blocked:
+                log.info("no clear hop from (%.2f, %.2f) onto the map's free space: the plain hop to (%.2f, %.2f) "
+                         "got through", p[0], p[1], *xy)
+                return True
+        log.info("no clear hop from (%.2f, %.2f) onto the map's free space, and none of %d plain hops within "
+                 "%.1f m got through", p[0], p[1], len(hops), self.cfg.escape_radius_m)
+        return False
 
     def _straight_to(self, xy: tuple[float, float]):
         """Turn towards `xy` and drive straight there (estimated frame); the motion's report, None when the

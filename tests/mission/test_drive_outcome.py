@@ -187,3 +187,32 @@ def test_an_approach_stands_off_on_the_poses_side_of_a_divider():
     assert robot.room.is_free(pose[0] + 0.5, pose[1])
     robot.approach(pose)
     assert robot.pose[0] < 2.0 and abs(wrap_angle(robot.pose[2] - math.pi)) < 1e-6
+
+
+def _robot_in_a_pocket(wall_x_m: float = math.inf) -> _Robot:
+    """The robot at x = 2.45 m on cells its bumps closed, behind wall evidence at x = 2.0-2.2 m that runs the
+    room's whole height: no hop onto the free space (x < 1.8 m) is clear. The robot meets a real wall at
+    `wall_x_m` (the map's evidence is where the estimate is off when there is none)."""
+    robot = _Robot(wall_x_m=wall_x_m)
+    evidence = np.zeros_like(robot.room.free)
+    evidence[20:22, :] = True
+    robot.room = dataclasses.replace(robot.room, evidence=evidence)
+    robot.room.free[18:, :] = False
+    robot.pose = np.array([2.45, 1.5, 0.0])
+    return robot
+
+
+def test_an_estimate_off_the_map_with_no_clear_hop_drives_a_plain_one():
+    robot = _robot_in_a_pocket()
+    assert robot.room.join_cell(2.45, 1.5) is None
+    assert robot.drive_to((1.0, 1.5)) is DriveOutcome.REACHED
+    assert math.hypot(robot.pose[0] - 1.0, robot.pose[1] - 1.5) < 0.15
+
+
+def test_plain_hops_that_all_bump_leave_no_path_and_the_map_as_it_was():
+    # a real wall at x = 2.2 m: every hop west bumps, and there is no free cell east
+    robot = _robot_in_a_pocket(wall_x_m=-math.inf)
+    free, occupied = robot.room.free.copy(), robot.room.occupied.copy()
+    assert robot.drive_to((1.0, 1.5)) is DriveOutcome.NO_PATH
+    assert 1 <= robot.moves <= 8
+    assert (robot.room.free == free).all() and (robot.room.occupied == occupied).all()
