@@ -242,15 +242,17 @@ class DriveMixin:
         """A futile bump where no sidestep got past before: the passage the map keeps open there is none
         (l_room: free space leaked through a gap in a wall's evidence, and 50 stops were planned beyond it,
         each drive ending in the same bump). Its cells are closed even though the free space splits, when
-        the robot knows well where it stands (a mislocalised robot's bumps would cut a real door)."""
+        the robot knows well where it stands (a mislocalised robot's bumps would cut a real door), and not
+        when that cuts the robot off from the frame's origin (`RoomMap.mark_blocked`'s `keep_xy`):
+        `three_rooms` closed its only door back to the reference that way, 0.1 m from the true pose."""
         e = self.ctx.estimate(self.ctx.pose_key)
         if e is None or position_sigma_m(e[1]) > self.cfg.close_passage_sigma_m:
             return
         p = pose_estimate(self.ctx)
         th = math.atan2(wp[1] - p[1], wp[0] - p[0])
-        closed = self.room.mark_blocked(p[0], p[1], th, self.cfg.room.robot_radius_m, split_ok=True)
-        log.info("no way past (%.2f, %.2f) again: the passage is closed (%d cells), the free space splits there",
-                 p[0], p[1], closed)
+        closed = self.room.mark_blocked(p[0], p[1], th, self.cfg.room.robot_radius_m, split_ok=True,
+                                        keep_xy=(0.0, 0.0))
+        log.info("no way past (%.2f, %.2f) again: %d cells closed there", p[0], p[1], closed)
 
     def _mark_blocked(self, wp) -> int | None:
         """An obstacle the stereo pairs did not see: close the cells ahead of the robot in the map. Returns the

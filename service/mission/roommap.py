@@ -13,7 +13,7 @@ from __future__ import annotations
 import heapq
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -129,6 +129,28 @@ class RoomMap:
         return float(s[k])
 
     # --------------------------------------------------------- map updates
+    def keeping_free(self, earlier: RoomMap, robot_radius_m: float) -> RoomMap:
+        """This map (rebuilt from every scan) with the free cells of the `earlier` one it replaces kept free,
+        except within the robot radius of this map's point evidence. A rebuild may only take free space
+        back where points now stand: a frontier scan in `three_rooms`' first room fitted a wall line across
+        its only door, and the two rooms beyond, scanned and driven through before, lost every free cell.
+        Cells the earlier map's bumps closed stay closed (they are not free there)."""
+        if earlier.resolution_m != self.resolution_m:
+            raise RoomMapError(f"resolutions differ: {earlier.resolution_m} and {self.resolution_m} m")
+        di = int(round((earlier.origin_x_m - self.origin_x_m) / self.resolution_m))
+        dj = int(round((earlier.origin_y_m - self.origin_y_m) / self.resolution_m))
+        (nx, ny), (ex, ey) = self.shape, earlier.shape
+        kept = np.zeros_like(self.free)
+        a0, b0 = max(0, di), max(0, dj)
+        a1, b1 = min(nx, di + ex), min(ny, dj + ey)
+        if a1 > a0 and b1 > b0:
+            kept[a0:a1, b0:b1] = earlier.free[a0 - di:a1 - di, b0 - dj:b1 - dj]
+        evidence = self.evidence if self.evidence is not None else self.occupied
+        kept &= ~dilate(evidence, int(math.ceil(robot_radius_m / self.resolution_m)))
+        free = self.free | kept
+        return replace(self, free=free, occupied=self.occupied & ~kept,
+                       unknown=None if self.unknown is None else self.unknown & ~free)
+
     def frontier_mask(self, robot_radius_m: float = 0.20) -> np.ndarray:
         """(nx, ny) free cells next to unknown space (exploration frontiers), False everywhere without `unknown`.
 
@@ -141,7 +163,8 @@ class RoomMap:
         return self.free & dilate(self.unknown, int(math.ceil(robot_radius_m / self.resolution_m)) + 2)
 
     def mark_blocked(self, x_m: float, y_m: float, heading_rad: float, robot_radius_m: float = 0.20,
-                     min_component_cells: int = 4, split_ok: bool = False) -> int:
+                     min_component_cells: int = 4, split_ok: bool = False,
+                     keep_xy: tuple[float, float] | None = None) -> int:
         """The robot at (x, y) bumped into something the map does not have, driving along `heading_rad`.
 
         The contact is about one robot radius ahead of the centre; robot-centre cells within the robot
@@ -152,7 +175,9 @@ class RoomMap:
         A bump that closes nothing is remembered (`futile_bumps_m`): a start off the free space never joins it
         by a hop past one (`plan_path`). With `split_ok` (the robot found no way past this contact, twice) the
         whole disc is closed even when the free space splits, and becomes wall evidence, so that no start
-        hop crosses it either. Returns the number of cells closed.
+        hop crosses it either, unless it would cut the robot off from `keep_xy` (the frame's origin, where the
+        room scan stood: the robot came from there, so a way back exists, and a passage that is the map's only
+        way is a real one whose estimate is off). Returns the number of cells closed.
         """
         c, s = math.cos(heading_rad), math.sin(heading_rad)
         ahead_m = robot_radius_m + 0.5 * self.resolution_m
@@ -168,6 +193,10 @@ class RoomMap:
         if self.inside(ri, rj):
             cand[ri, rj] = False  # the robot stands there
         closed = 0
+        if cand.any() and split_ok and keep_xy is not None and self._cuts_off((x_m, y_m), keep_xy, cand):
+            log.info("the passage at (%.2f, %.2f) is the map's only way back to (%.2f, %.2f): kept open",
+                     x_m, y_m, *keep_xy)
+            split_ok = False
         if cand.any() and split_ok:
             self.free[cand] = False
             closed = int(cand.sum())
@@ -194,6 +223,21 @@ class RoomMap:
         log.info("bump at (%.2f, %.2f) heading %.0f deg: %d free cells closed", x_m, y_m, math.degrees(heading_rad),
                  closed)
         return closed
+
+    def _cuts_off(self, a_xy: tuple[float, float], b_xy: tuple[float, float], close: np.ndarray) -> bool:
+        """True when a and b (each from its `join_cell`) share a free component now and would not once the
+        cells `close` are closed (8-connected, as the planner moves)."""
+        from scipy import ndimage
+
+        ca, cb = self.join_cell(*a_xy), self.join_cell(*b_xy)
+        if ca is None or cb is None:
+            return False
+        eight = np.ones((3, 3), bool)
+        before, _ = ndimage.label(self.free, structure=eight)
+        if before[ca] != before[cb]:
+            return False
+        after, _ = ndimage.label(self.free & ~close, structure=eight)
+        return bool(after[ca] == 0 or after[cb] == 0 or after[ca] != after[cb])
 
     # ------------------------------------------------------------ path planning
     def join_cell(self, x_m: float, y_m: float) -> tuple[int, int] | None:

@@ -157,6 +157,16 @@ def test_a_lost_robot_does_not_close_a_passage():
         assert robot.drive_to((3.0, 1.55)) is DriveOutcome.BLOCKED
 
 
+def test_a_passage_back_to_the_frame_origin_is_never_closed():
+    # three_rooms: the robot, 0.1 m from its estimate, bumped a post of the map's only door back to the room
+    # of the origin, and closing it there cut the reference off. The robot came from the origin's side:
+    # however often it bumps, the door stays in the map
+    robot = _OffsetRobot(offset_y_m=0.35)
+    robot.pose = np.array([3.0, 1.55, math.pi])
+    for _ in range(3):
+        assert robot.drive_to((1.0, 1.55)) is DriveOutcome.BLOCKED
+    assert robot.room.plan_path((3.0, 1.55), (1.0, 1.55)) is not None
+
 
 def _divider_room() -> _Robot:
     """The 4 m x 3 m room with a divider at x = 2.0-2.2 m (scan evidence) from y = 0.6 m up, its free space

@@ -381,3 +381,34 @@ def test_a_start_beside_a_futile_contact_hops_away_from_it_not_past_it():
     room.free[:, :] = False
     room.free[14:17, 14:18] = True  # free cells only beyond the contact
     assert room.join_cell(*start) is None
+
+
+def _grid(free: np.ndarray, origin_xy: tuple[float, float], evidence: np.ndarray | None = None):
+    return RoomMap(walls=np.zeros((0, 4)), obstacle_points=np.zeros((0, 2)), free=free, occupied=~free,
+                   origin_x_m=origin_xy[0], origin_y_m=origin_xy[1], resolution_m=0.1, points=np.zeros((0, 3)),
+                   unknown=np.zeros_like(free), evidence=np.zeros_like(free) if evidence is None else evidence)
+
+
+def test_a_rebuilt_map_takes_free_space_back_only_where_its_points_stand():
+    """three_rooms: a frontier scan in the first room fitted a wall line across the only door; the rebuilt map
+    had no free cell beyond it, in two rooms the robot had scanned and driven through."""
+    earlier_free = np.zeros((40, 20), bool)
+    earlier_free[2:38, 2:18] = True  # two rooms, x = 0.2-3.8 m, joined at x = 2 m
+    earlier = _grid(earlier_free, (0.0, 0.0))
+    # the rebuild's grid starts 0.5 m further west; its free space stops at the wall line x = 2 m, and a
+    # box's points now stand at (3.0, 1.0)
+    free = np.zeros((45, 20), bool)
+    free[7:25, 2:18] = True
+    evidence = np.zeros_like(free)
+    evidence[35, 10] = True
+    rebuilt = _grid(free, (-0.5, 0.0), evidence)
+    kept = rebuilt.keeping_free(earlier, robot_radius_m=0.2)
+    assert kept.is_free(3.5, 0.5) and kept.is_free(2.05, 1.05), "the far room and the door stay free"
+    assert not kept.is_free(3.05, 1.05) and not kept.is_free(3.2, 1.05), "within 0.2 m of the new points"
+    assert kept.is_free(3.35, 1.05)
+    assert not kept.occupied[kept.cell_of(3.5, 0.5)]
+    assert kept.plan_path((1.0, 1.0), (3.5, 0.5))[-1] == (3.5, 0.5)
+    assert rebuilt.plan_path((1.0, 1.0), (3.5, 0.5))[-1][0] < 2.0, "the rebuilt map alone stops at the wall line"
+    # cells the earlier map's bumps had closed stay closed
+    earlier.free[30, 15] = False
+    assert not rebuilt.keeping_free(earlier, robot_radius_m=0.2).free[35, 15]

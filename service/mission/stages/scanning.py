@@ -172,7 +172,8 @@ class RoomScanStage:
         self.scan_origins[-1] = est.origin_xy
         self.pending_room_pairs.append((est.origin_xy, est.pairs))
         self.scans.append((est.origin_xy, est.points_w))
-        self.room = est.room
+        # the rebuilt map takes free space back only where its points stand (`RoomMap.keeping_free`)
+        self.room = est.room if self.room is None else est.room.keeping_free(self.room, self.cfg.room.robot_radius_m)
         self.ctx.map_changed(self.room, None)
         for pr in est.pairs:
             self.reloc.add_keyframe(pr.key_a, pr.features_a, pr.image_a)
