@@ -173,7 +173,12 @@ class RoomScanStage:
         self.pending_room_pairs.append((est.origin_xy, est.pairs))
         self.scans.append((est.origin_xy, est.points_w))
         # the rebuilt map takes free space back only where its points stand (`RoomMap.keeping_free`)
-        self.room = est.room if self.room is None else est.room.keeping_free(self.room, self.cfg.room.robot_radius_m)
+        if self.room is None:
+            self.room = est.room
+        else:
+            self.room = est.room.keeping_free(self.room, self.cfg.room.robot_radius_m)
+            log.info("rebuilt room map: %d free cells, %d of them kept from the map before", int(self.room.free.sum()),
+                     int((self.room.free & ~est.room.free).sum()))
         self.ctx.map_changed(self.room, None)
         for pr in est.pairs:
             self.reloc.add_keyframe(pr.key_a, pr.features_a, pr.image_a)
