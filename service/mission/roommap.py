@@ -134,7 +134,7 @@ class RoomMap:
         except within the robot radius of this map's point evidence. A rebuild may only take free space
         back where points now stand: a frontier scan in `three_rooms`' first room fitted a wall line across
         its only door, and the two rooms beyond, scanned and driven through before, lost every free cell.
-        Cells the earlier map's bumps closed stay closed (they are not free there)."""
+        No cell the earlier map's bumps had closed comes back this way (the rebuild itself knows no bumps)."""
         if earlier.resolution_m != self.resolution_m:
             raise RoomMapError(f"resolutions differ: {earlier.resolution_m} and {self.resolution_m} m")
         di = int(round((earlier.origin_x_m - self.origin_x_m) / self.resolution_m))

@@ -202,7 +202,7 @@ def test_an_approach_stands_off_on_the_poses_side_of_a_divider():
 def _robot_in_a_pocket(wall_x_m: float = math.inf) -> _Robot:
     """The robot at x = 2.45 m on cells its bumps closed, behind wall evidence at x = 2.0-2.2 m that runs the
     room's whole height: no hop onto the free space (x < 1.8 m) is clear. The robot meets a real wall at
-    `wall_x_m` (the map's evidence is where the estimate is off when there is none)."""
+    `wall_x_m`; without one, the evidence between the robot and the free space is the estimate's error."""
     robot = _Robot(wall_x_m=wall_x_m)
     evidence = np.zeros_like(robot.room.free)
     evidence[20:22, :] = True
@@ -220,7 +220,7 @@ def test_an_estimate_off_the_map_with_no_clear_hop_drives_a_plain_one():
 
 
 def test_plain_hops_that_all_bump_leave_no_path_and_the_map_as_it_was():
-    # a real wall at x = 2.2 m: every hop west bumps, and there is no free cell east
+    # a robot walled in where it stands: every hop bumps at once
     robot = _robot_in_a_pocket(wall_x_m=-math.inf)
     free, occupied = robot.room.free.copy(), robot.room.occupied.copy()
     assert robot.drive_to((1.0, 1.5)) is DriveOutcome.NO_PATH
