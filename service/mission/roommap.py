@@ -227,16 +227,13 @@ class RoomMap:
     def _cuts_off(self, a_xy: tuple[float, float], b_xy: tuple[float, float], close: np.ndarray) -> bool:
         """True when a and b (each from its `join_cell`) share a free component now and would not once the
         cells `close` are closed (8-connected, as the planner moves)."""
-        from scipy import ndimage
-
         ca, cb = self.join_cell(*a_xy), self.join_cell(*b_xy)
         if ca is None or cb is None:
             return False
-        eight = np.ones((3, 3), bool)
-        before, _ = ndimage.label(self.free, structure=eight)
+        before, _ = _free_components(self.free)
         if before[ca] != before[cb]:
             return False
-        after, _ = ndimage.label(self.free & ~close, structure=eight)
+        after, _ = _free_components(self.free & ~close)
         return bool(after[ca] == 0 or after[cb] == 0 or after[ca] != after[cb])
 
     # ------------------------------------------------------------ path planning
@@ -415,14 +412,18 @@ class RoomMap:
         return out
 
 
+def _free_components(free: np.ndarray) -> tuple[np.ndarray, int]:
+    """(labels, count) of the free space's 8-connected components (as the path planner moves); 0 off it."""
+    from scipy import ndimage
+
+    return ndimage.label(free, structure=np.ones((3, 3), bool))
+
+
 def _splits(free: np.ndarray, close: np.ndarray, min_component_cells: int) -> bool:
     """True when removing `close` from `free` splits a free component into two parts of at least
     `min_component_cells` cells each (8-connected, as the path planner moves)."""
-    from scipy import ndimage
-
-    eight = np.ones((3, 3), bool)
-    before, _ = ndimage.label(free, structure=eight)
-    after, n_after = ndimage.label(free & ~close, structure=eight)
+    before, _ = _free_components(free)
+    after, n_after = _free_components(free & ~close)
     if n_after == 0:
         return False
     sizes = np.bincount(after.ravel(), minlength=n_after + 1)
