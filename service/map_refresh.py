@@ -298,6 +298,9 @@ class MapRefresher:
         path = tuple(int(t) for t in res.path)
         final = (float(res.x_m), float(res.y_m), float(res.theta_rad)) if path else None
         found = stale_edges(self.stored.graph, path, bool(res.success), str(res.reason), final)
+        for a, b in getattr(nav, "failed_legs", ()):  # arrivals that failed before a relocalisation
+            if all(st.pair != (min(a, b), max(a, b)) for st in found):
+                found.append(StaleEdge(a, b, "homing failed, then relocalised"))
         out = self._edges_after_goto(res, found) if found else []
         i = stale_keyframe(nav)
         if i is not None and i < len(self.stored.keyframes):
@@ -338,7 +341,7 @@ class MapRefresher:
         planner = self.nodes.planner
         out: list[Remeasurement] = []
         with planner.nav_lock:
-            for st in found:  # one at most today; each written at once, so the keyframe keys stay apart
+            for st in found:  # each written at once, so the keyframe keys stay apart
                 log.info("edge %d-%d no longer holds: goto %d %s", st.from_id, st.to_id, res.target_id, st.why)
                 _say(f"edge {st.from_id}-{st.to_id} no longer holds ({st.why})")
                 if any(r.stale.pair == st.pair and r.outcome is not Outcome.SKIPPED for r in self.done):

@@ -121,6 +121,10 @@ class MissionConfig:
     """phases whose drives have every turn and leg measured by vision (`VisualOdometer`; the images count):
     a 1.2 m door is missed by odometry alone after a long leg (`docs/decisions/0011-visual-odometry-legs.md`)."""
     visual_odometry: VisualOdometryConfig = field(default_factory=VisualOdometryConfig)
+    nav_relocalise_retries: int = 2
+    """a navigation whose arrival at a target on its path fails relocalises again (slide 36's turn, from where
+    the robot stands) and follows the path from the target it homes onto then, at most this many times: a
+    failed arrival leaves the robot where its estimate is least trustworthy."""
     recover_by_recognition: bool = True
     """a failed return to the reference turns around once to recognise the reference or a found target and
     homes onto it (slide 36's relocalisation), then tries the reference again (`return_to_reference`)."""

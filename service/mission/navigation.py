@@ -34,7 +34,8 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
                 landmarks: Mapping[int, tuple[NodeKey, Features]] | None = None,
                 target_nodes: Mapping[int, NodeKey] | None = None) -> NavResult:
     """Slide 36: rotate until a graph target is recognised (else a random move and retry), home onto it,
-    then follow the lowest-cost path, homing onto each target on the way.
+    then follow the lowest-cost path, homing onto each target on the way. An arrival that fails on the path
+    relocalises again and replans (`MissionConfig.nav_relocalise_retries`).
 
     `landmarks`: more known poses to relocalise on (id < 0 -> (node the estimator holds, image features);
     a stored map's keyframes, `service.map_service`). Homed onto one of them, the robot enters the graph at
@@ -54,45 +55,68 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
     node_of = {i: (target_nodes or {}).get(i, target(i)) for i in ids}
     known = {i: (node_of[i], f) for i, f in feats.items()}
     start, moves = relocalise(m, known, landmarks, rng, max_random_moves)
-    if start is None:
-        return NavResult(success=False, reason="no graph target recognised", goal_id=target_id, start_id=None,
-                         path=(), final_pose=None, final_cov=None, images=drv.images, travel_m=drv.travel_m,
-                         random_moves=moves)
-    first = 1  # homed onto the path's first target already
-    landmark = None
-    if start not in feats:  # a landmark: the robot's pose is known, the nearest target is the way in
-        log.info("relocalised on landmark %s (%s)", start, (landmarks or {})[start][0])
-        landmark, start, first = start, _nearest_target(ctx, graph, list(feats), node_of), 0
+    landmark, jump, failed, recoveries, failed_legs = None, None, None, 0, []
+    while True:
+        if start is None:
+            reason = "no graph target recognised" if recoveries == 0 else \
+                f"no graph target recognised after homing onto target {failed} failed"
+            return _nav_result(ctx, drv, False, reason, target_id, None, (), moves, recoveries, landmark, jump,
+                               failed_legs)
+        first = 1  # homed onto the path's first target already
+        landmark = jump = None
+        if start not in feats:  # a landmark: the robot's pose is known, the nearest target is the way in
+            log.info("relocalised on landmark %s (%s)", start, (landmarks or {})[start][0])
+            landmark, start, first = start, _nearest_target(ctx, graph, list(feats), node_of), 0
+        ids_path = _path_ids(graph, start, target_id)
+        ctx.progress("nav-path", path=list(ids_path))
+        failed = None
+        for nxt in ids_path[first:]:
+            est = ctx.estimate(node_of[nxt])
+            if est is not None:
+                t = np.asarray(est[0], float)
+            else:
+                n = graph.node(nxt)
+                t = np.array([n.x_m, n.y_m, n.theta_rad])
+            arrived = m.arrive(HomingKind.NAV, nxt, node_of[nxt], t, feats[nxt])
+            if landmark is not None and nxt == ids_path[first] and arrived and m.homings:
+                jump = m.homings[-1].jump_sigmas  # the keyframe's pose against the first target's
+            if not arrived:
+                failed = nxt
+                i = ids_path.index(nxt)
+                if i > 0:
+                    failed_legs.append((ids_path[i - 1], nxt))
+                break
+        if failed is None:
+            return _nav_result(ctx, drv, True, "reached", target_id, start, ids_path, moves, recoveries, landmark,
+                               jump, failed_legs)
+        if recoveries >= m.cfg.nav_relocalise_retries:
+            return _nav_result(ctx, drv, False, f"homing onto target {failed} failed", target_id, start, ids_path,
+                               moves, recoveries, landmark, jump, failed_legs)
+        recoveries += 1
+        log.info("homing onto target %d failed: relocalising again (%d of %d)", failed, recoveries,
+                 m.cfg.nav_relocalise_retries)
+        start, more = relocalise(m, known, landmarks, rng, max_random_moves)
+        moves += more
+
+
+def _path_ids(graph, start: int, target_id: int) -> tuple[int, ...]:
+    """The graph's path of least uncertainty, or straight from `start` to the goal on the estimates."""
     path = graph.shortest_path(start, target_id)
     if path.ok:
-        ids_path = tuple(path.target_ids)
-    else:
-        # no connected way in the graph: go straight on the estimates (both poses are known to the back end)
-        log.info("graph has no path %s -> %s (%s): driving on the estimates", start, target_id, path.reason)
-        ids_path = (start, target_id)
-    ctx.progress("nav-path", path=list(ids_path))
-    jump = None
-    for nxt in ids_path[first:]:
-        est = ctx.estimate(node_of[nxt])
-        if est is not None:
-            t = np.asarray(est[0], float)
-        else:
-            n = graph.node(nxt)
-            t = np.array([n.x_m, n.y_m, n.theta_rad])
-        arrived = m.arrive(HomingKind.NAV, nxt, node_of[nxt], t, feats[nxt])
-        if landmark is not None and nxt == ids_path[first] and arrived and m.homings:
-            jump = m.homings[-1].jump_sigmas  # the keyframe's pose against the first target's
-        if not arrived:
-            e = ctx.estimate(ctx.pose_key)
-            return NavResult(success=False, reason=f"homing onto target {nxt} failed", goal_id=target_id,
-                             start_id=start, path=ids_path, final_pose=tuple(map(float, e[0])) if e else None,
-                             final_cov=e[1] if e else None, images=drv.images, travel_m=drv.travel_m,
-                             random_moves=moves, landmark_id=landmark, landmark_jump_sigmas=jump)
-    e = ctx.estimate(ctx.pose_key)
-    return NavResult(success=True, reason="reached", goal_id=target_id, start_id=start, path=ids_path,
+        return tuple(path.target_ids)
+    # no connected way in the graph: go straight on the estimates (both poses are known to the back end)
+    log.info("graph has no path %s -> %s (%s): driving on the estimates", start, target_id, path.reason)
+    return (start, target_id)
+
+
+def _nav_result(ctx, drv, success: bool, reason: str, goal_id: int, start_id: int | None, path: tuple[int, ...],
+                moves: int, recoveries: int, landmark: int | None, jump: float | None,
+                failed_legs: list[tuple[int, int]]) -> NavResult:
+    e = ctx.estimate(ctx.pose_key) if start_id is not None else None
+    return NavResult(success=success, reason=reason, goal_id=goal_id, start_id=start_id, path=path,
                      final_pose=tuple(map(float, e[0])) if e else None, final_cov=e[1] if e else None,
                      images=drv.images, travel_m=drv.travel_m, random_moves=moves, landmark_id=landmark,
-                     landmark_jump_sigmas=jump)
+                     landmark_jump_sigmas=jump, relocalisations=recoveries, failed_legs=tuple(failed_legs))
 
 
 def relocalise(m: ArrivalsMixin, known: dict[int, tuple[NodeKey, Features]],

@@ -123,3 +123,8 @@ class NavResult:
     """the stored keyframe (id < 0, `navigate_to`'s landmarks) the relocalisation homed onto, if one was."""
     landmark_jump_sigmas: float | None = None
     """... and the first target's homing after it: its `HomingEvent.jump_sigmas` (the keyframe's check)."""
+    relocalisations: int = 0
+    """relocalisations after a failed arrival on the path (`MissionConfig.nav_relocalise_retries`)."""
+    failed_legs: tuple[tuple[int, int], ...] = ()
+    """(from, to) targets of the path legs whose arrival failed before such a relocalisation (a stored map's
+    edge that may no longer hold, `service.map_refresh`)."""

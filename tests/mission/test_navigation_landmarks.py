@@ -106,3 +106,47 @@ def test_the_navigation_state_has_everything_a_drive_works_on(monkeypatch):
     monkeypatch.setattr(navigation, "relocalise", relocalise)
     res = navigation.navigate_to(_Ctx(), _graph(), 3)
     assert not res.success and missing == []
+
+
+def test_a_failed_arrival_on_the_path_relocalises_again_and_replans(monkeypatch):
+    """The arrival at target 2 fails once: the robot turns again, homes onto target 2 (seen from where it
+    stands now) and follows the path from there; the failed leg is reported for the map's refresh."""
+    starts = iter([(1, 0), (2, 1)])
+    relocs = []
+
+    def relocalise(m, known, landmarks, rng, *a, **k):
+        relocs.append(m.ctx.pose_key)
+        return next(starts)
+
+    tries = {2: [False, False]}  # the first arrival at 2 fails on both of its homing tries
+    homed = []
+    monkeypatch.setattr(navigation, "relocalise", relocalise)
+    monkeypatch.setattr(NavigationState, "approach", lambda self, t: None, raising=False)
+    monkeypatch.setattr(NavigationState, "home_onto",
+                        lambda self, kind, tid, f, node: homed.append(tid) or (tries.get(tid) or [True]).pop(0))
+    res = navigation.navigate_to(_Ctx(), _graph(), 3)
+    assert len(relocs) == 2 and homed == [2, 2, 3]
+    assert res.success and res.reason == "reached" and res.start_id == 2 and res.path == (2, 3)
+    assert res.relocalisations == 1 and res.failed_legs == ((1, 2),) and res.random_moves == 1
+
+
+def test_a_navigation_gives_up_after_its_relocalisation_retries(monkeypatch):
+    relocs = []
+    monkeypatch.setattr(navigation, "relocalise", lambda m, *a, **k: relocs.append(1) or (1, 0))
+    monkeypatch.setattr(NavigationState, "approach", lambda self, t: None, raising=False)
+    monkeypatch.setattr(NavigationState, "home_onto", lambda self, kind, tid, f, node: tid != 2)
+    res = navigation.navigate_to(_Ctx(), _graph(), 3)
+    retries = navigation.MissionConfig().nav_relocalise_retries
+    assert len(relocs) == 1 + retries and res.relocalisations == retries
+    assert not res.success and res.reason == "homing onto target 2 failed" and res.path == (1, 2, 3)
+    assert res.failed_legs == ((1, 2),) * (1 + retries)
+
+
+def test_no_target_recognised_after_a_failed_arrival_says_so(monkeypatch):
+    starts = iter([(1, 0), (None, 8)])
+    monkeypatch.setattr(navigation, "relocalise", lambda m, *a, **k: next(starts))
+    monkeypatch.setattr(NavigationState, "approach", lambda self, t: None, raising=False)
+    monkeypatch.setattr(NavigationState, "home_onto", lambda self, kind, tid, f, node: False)
+    res = navigation.navigate_to(_Ctx(), _graph(), 3)
+    assert not res.success and res.reason == "no graph target recognised after homing onto target 2 failed"
+    assert res.start_id is None and res.path == () and res.random_moves == 8 and res.final_pose is None

@@ -329,3 +329,20 @@ def test_after_a_goto_a_stale_keyframe_is_replaced_written_held_and_taken_once(t
                              reason="homing onto target 1 failed")
     mr.MapRefresher(SimpleNamespace(planner=planner, estimator=est), back).after_goto(failed, _nav(-1, 9.0))
     assert len(calls) == 1  # a goto that did not reach its goal: the robot's pose is not known well enough
+
+
+def test_a_leg_that_failed_before_a_relocalisation_is_stale_too(tmp_path, monkeypatch):
+    """The goto reached its goal after relocalising, but its arrival at target 3 from 2 had failed: that
+    edge is re-measured (the goal's own check finds nothing), once even when it failed on two tries."""
+    stored = load_map(save_map(tmp_path / "map", _stored()))
+    est = SimpleNamespace(node=SimpleNamespace(call_soon=lambda fn: fn()), hold_graph=lambda g: None)
+    planner = SimpleNamespace(nav_lock=threading.Lock(), target_nodes={}, landmarks={}, ctx=None)
+    calls = []
+    monkeypatch.setattr(mr, "remeasure_edge", lambda m, st, *a: calls.append(st) or (mr.Remeasurement(
+        st, mr.Outcome.FAILED, "homing onto target 3 failed", edge=TargetEdge.failed(2, 3)), None))
+    ref = mr.MapRefresher(SimpleNamespace(planner=planner, estimator=est), stored)
+    ref._state = object()
+    res = SimpleNamespace(target_id=3, success=True, path=(3,), x_m=1.0, y_m=1.0, theta_rad=0.0, reason="reached")
+    assert ref.after_goto(res, SimpleNamespace(failed_legs=(), landmark_id=None)) == []
+    [r] = ref.after_goto(res, SimpleNamespace(failed_legs=((2, 3), (2, 3)), landmark_id=None))
+    assert r.stale == mr.StaleEdge(2, 3, "homing failed, then relocalised") and calls == [r.stale]
