@@ -58,6 +58,9 @@ class MissionConfig:
     edges: EdgePolicy = EdgePolicy.AUTO
     """which pairs the graph building drives: all (slide 35), sparse (k nearest, 2-connected, ordered for
     travel), auto (all up to 6 targets, sparse above; `service.mission.edge_selection`)."""
+    edge_retries: int = 1
+    """rounds in which the edges that failed are driven again after the planned ones: a homing that failed
+    once often succeeds from another start (`GraphBuildingStage._drive_failed_again`)."""
     edge_neighbours: int = K_NEAREST
     """sparse: nearest neighbours per target before the 2-connectivity augmentation
     (`docs/decisions/0028-sparse-edges-k.md`)."""

@@ -137,11 +137,16 @@ def test_bad_distances_and_a_bad_policy_are_refused():
 class _FakeMission(SimpleNamespace):
     """The graph-building stage over a robot that fails every homing driven along a blocked pair."""
 
+    _drive_edge, _drive_failed_again = GraphBuildingStage._drive_edge, GraphBuildingStage._drive_failed_again
+
     def go_to_target(self, t: int) -> bool:
         self.tries += 1
         if t in self.unreachable:
             return False
         if self.at is not None and es.pair(self.at, t) in self.blocked:
+            return False
+        if self.at is not None and es.pair(self.at, t) in self.blocked_once:
+            self.blocked_once.discard(es.pair(self.at, t))
             return False
         self.trips.append((self.at, t))
         self.at = t
@@ -164,7 +169,8 @@ def _stage(points: dict[int, np.ndarray], blocked: set, policy: str, unreachable
     est = {target(i): (np.array([p[0], p[1], 0.0]), np.eye(3) * 1e-4) for i, p in points.items()}
     ctx = SimpleNamespace(estimate=lambda key: est.get(key), progress=lambda *a, **k: None)
     return _FakeMission(ctx=ctx, cfg=MissionConfig(edges=policy), room=None, at=None, trips=[], blocked=blocked,
-                        unreachable=set(unreachable), tries=0, checkpoints=[], sigma_m=sigma_m, returns=[])
+                        unreachable=set(unreachable), tries=0, checkpoints=[], sigma_m=sigma_m, returns=[],
+                        blocked_once=set())
 
 
 def test_the_stage_replaces_a_failed_edge_and_absent_pairs_are_not_failed():
@@ -176,7 +182,8 @@ def test_the_stage_replaces_a_failed_edge_and_absent_pairs_are_not_failed():
     assert blocked <= failed and not (connected & blocked)
     assert es.is_two_connected(list(pts), connected)
     assert len(connected) + len(failed) < 45
-    assert len(m.checkpoints) == len(connected) + len(failed), "a checkpoint after every edge driven"
+    # a checkpoint after every edge driven, and after each failed one's second drive
+    assert len(m.checkpoints) == len(connected) + 2 * len(failed)
     g = graph_from_estimates(m.ctx, sorted(pts), connected, failed)
     assert {(e.from_id, e.to_id) for e in g.edges if e.ok} == connected
     assert {(e.from_id, e.to_id) for e in g.edges if not e.ok} == failed  # a pair never planned is absent
@@ -194,6 +201,17 @@ def test_the_stage_with_all_pairs_drives_every_pair_in_id_order():
     connected, failed = GraphBuildingStage.build_graph(m, list(pts))
     assert connected == set(es.all_pairs(pts)) and failed == set()
     assert [t for _, t in m.trips] == [a for i, j in es.all_pairs(pts) for a in (i, j, i)]
+
+
+def test_an_edge_that_failed_once_is_driven_again_after_the_others():
+    pts = _random(4, 1)
+    m = _stage(pts, set(), "all")
+    m.blocked_once = {(1, 3)}
+    connected, failed = GraphBuildingStage.build_graph(m, list(pts))
+    assert connected == set(es.all_pairs(pts)) and failed == set()
+    # the failed drive went back to the reference; 1-3 again after the last planned pair (3-4), from its end
+    assert m.trips[-6:] == [(2, 3), (3, 4), (4, 3), (3, 1), (1, 3), (3, 1)] and m.returns == [4, 19]
+    assert m.checkpoints[-1] == (sorted(es.all_pairs(pts)), [])
 
 
 def test_a_lost_robot_returns_to_the_reference_before_the_first_edge():

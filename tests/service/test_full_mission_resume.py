@@ -202,7 +202,7 @@ class _GraphStub:
 
     from service.mission.stages.graph_building import GraphBuildingStage as _Stage
 
-    build_graph = _Stage.build_graph
+    build_graph, _drive_edge, _drive_failed_again = _Stage.build_graph, _Stage._drive_edge, _Stage._drive_failed_again
     room = None  # straight-line distances between the targets
 
     def __init__(self):
@@ -210,7 +210,7 @@ class _GraphStub:
 
         self.driven, self.checkpoints = [], []
         self.ctx = self
-        self.cfg = types.SimpleNamespace(edges=EdgePolicy.AUTO, edge_neighbours=2)  # 4 targets: all pairs
+        self.cfg = types.SimpleNamespace(edges=EdgePolicy.AUTO, edge_neighbours=2, edge_retries=1)  # all pairs
 
     def estimate(self, key):
         return np.array([float(key.index), 0.0, 0.0]), 1e-4 * np.eye(3)
@@ -236,8 +236,9 @@ def test_resumed_graph_building_drives_only_the_edges_not_done():
     g = _GraphStub()
     connected, failed = g.build_graph([1, 2, 3, 4], connected_before={(1, 2), (1, 3)}, failed_before={(1, 4)})
     assert connected == {(1, 2), (1, 3), (2, 3)} and failed == {(1, 4), (2, 4), (3, 4)}
-    assert g.driven == [2, 3, 2, 2, 4, "r", 3, 4, "r", "r"]
-    assert [c[0] for c in g.checkpoints] == [MissionStage.GRAPH] * 3
+    # the edges that failed in this run are driven once more (not the resumed mission's 1-4), then home
+    assert g.driven == [2, 3, 2, 2, 4, "r", 3, 4, "r", 2, 4, "r", 3, 4, "r", "r"]
+    assert [c[0] for c in g.checkpoints] == [MissionStage.GRAPH] * 5
     assert g.checkpoints[-1][1:] == ([(1, 2), (1, 3), (2, 3)], [(1, 4), (2, 4), (3, 4)])
 
 

@@ -72,7 +72,8 @@ class GraphBuildingStage:
     def build_graph(self, found: list[int], connected_before=(), failed_before=()):
         """Slide 35: drive the planned pairs forth and back (`edge_selection`: every pair, or the sparse
         2-connected graph); failure -> back to the reference, edge N/A. A sparse plan replaces a failed
-        edge by others that keep the graph 2-connected where possible. The pairs in `connected_before` /
+        edge by others that keep the graph 2-connected where possible; the edges that failed are driven once
+        more at the end (`_drive_failed_again`). The pairs in `connected_before` /
         `failed_before` (a resumed mission's edges done) are not driven again; a checkpoint follows every
         edge. Returns (connected, failed) pairs; a pair never planned is in neither (absent from the
         graph, not failed)."""
@@ -108,7 +109,7 @@ class GraphBuildingStage:
             done = len(connected) + len(failed)
             self.ctx.progress("graph", edge=f"{a}-{b}", edges_done=done, edges_total=done + len(pending) + 1,
                               policy=plan.policy.value)
-            missed = next((t for t in (a, b, a) if not self.go_to_target(t)), None)
+            missed = self._drive_edge(a, b)
             if missed is None:
                 connected.add(pair(a, b))
                 at = a
@@ -130,10 +131,41 @@ class GraphBuildingStage:
             if extra:
                 log.info("edge %d-%d failed (homing onto %d): adding %s", a, b, missed, sorted(extra))
                 pending += sorted(extra)
+        self._drive_failed_again(est, connected, failed, {pair(*e) for e in failed_before}, found, plan.policy)
         self.ctx.progress("graph", edges_done=len(connected) + len(failed), edges_total=len(connected) + len(failed),
                           policy=plan.policy.value)  # the last edge is done too
         self.return_to_reference()
         return connected, failed
+
+    def _drive_edge(self, a: int, b: int) -> int | None:
+        """Drive a -> b -> a, homing onto each; the target whose arrival failed, or None."""
+        return next((t for t in (a, b, a) if not self.go_to_target(t)), None)
+
+    def _drive_failed_again(self, est, connected: set, failed: set, failed_before: set, found, policy) -> None:
+        """Each edge that failed in this run (both targets estimated) is driven once more after the planned
+        ones (`MissionConfig.edge_retries` rounds), from where the last drive ended (a target homed onto or
+        the reference), not from where its first drive went wrong. A resumed mission's failed edges
+        (`failed_before`) are not driven again."""
+        from service.mission.checkpoint import MissionStage
+
+        for round_ in range(self.cfg.edge_retries):
+            again = sorted(p for p in failed - failed_before if est[p[0]] is not None and est[p[1]] is not None)
+            if not again:
+                return
+            log.info("graph building: %d failed edges driven again (round %d): %s", len(again), round_ + 1,
+                     ", ".join(f"{a}-{b}" for a, b in again))
+            for a, b in again:
+                done = len(connected) + len(failed)
+                self.ctx.progress("graph", edge=f"{a}-{b}", edges_done=done - len(again),
+                                  edges_total=done, policy=policy.value, retry=round_ + 1)
+                missed = self._drive_edge(a, b)
+                if missed is None:
+                    failed.discard(pair(a, b))
+                    connected.add(pair(a, b))
+                    log.info("edge %d-%d ok when driven again", a, b)
+                else:
+                    self.return_to_reference()
+                self.checkpoint(MissionStage.GRAPH, found, connected, failed)
 
 
 MAX_TARGET_FAILURES = 2
