@@ -51,14 +51,17 @@ class LogContents:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
 
     def messages(self, topic_suffix: str | None = None) -> Iterator[tuple[str, Message]]:
-        """Decoded messages (invalid payloads skipped and logged), optionally those whose key ends with
-        `topic_suffix`."""
+        """Decoded bus messages (invalid payloads skipped and logged), optionally those whose key ends with
+        `topic_suffix`. Records on keys no bus message has (the room map's Foxglove JSON channels) are
+        not bus messages: skipped, as `read_run` does."""
         for r in self.records:
             if topic_suffix is not None and not r.topic.endswith(topic_suffix):
                 continue
             spec = spec_for_key(r.topic)
+            if spec is None:
+                continue
             try:
-                yield r.topic, decode(r.payload, spec.message if spec else None)
+                yield r.topic, decode(r.payload, spec.message)
             except MessageError as e:
                 log.warning("skipping logged message on %s: %s", r.topic, e)
 

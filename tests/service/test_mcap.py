@@ -58,6 +58,20 @@ def test_round_trip_and_schema_names(tmp_path):
             assert ch.message_encoding == "json"
 
 
+def test_the_room_maps_json_channels_are_not_read_as_bus_messages(tmp_path, caplog):
+    from service.live.scene import GRID_SCHEMA, schema_bytes
+
+    path = tmp_path / "run.mcap"
+    rec, msgs = _write(path, n_rounds=1)
+    rec.write_json("visnav/r1/map/room_grid", GRID_SCHEMA, schema_bytes(GRID_SCHEMA), b'{"cell_size": 0.1}', 5)
+    rec.close()
+    c = read_log(path)
+    assert len(c.records) == len(msgs) + 1
+    with caplog.at_level("WARNING"):
+        assert list(c.messages()) == msgs
+    assert "skipping" not in caplog.text
+
+
 def test_both_readers_agree_on_a_finished_log(tmp_path):
     path = tmp_path / "run.mcap"
     rec, _ = _write(path, n_rounds=5)
