@@ -214,6 +214,17 @@ def test_an_edge_that_failed_once_is_driven_again_after_the_others():
     assert m.checkpoints[-1] == (sorted(es.all_pairs(pts)), [])
 
 
+def test_a_target_that_fails_its_second_drive_is_not_driven_to_again():
+    pts = _random(4, 1)
+    m = _stage(pts, set(), "all", unreachable={4})
+    connected, failed = GraphBuildingStage.build_graph(m, list(pts))
+    assert failed == {(1, 4), (2, 4), (3, 4)} and connected == {(1, 2), (1, 3), (2, 3)}
+    # first round: 1-2, 1-3, 2-3 (3 trips each), and 1, 2, 3 reached on their way to 4; second round: only
+    # 1-4 (from the reference its last failure returned to), then nothing more of 4
+    assert len(m.trips) == 9 + 3 + 1 and m.trips[-1] == (None, 1) and m.returns == [7, 11, 12, 13, 13]
+    assert len(m.checkpoints) == 6 + 1
+
+
 def test_a_lost_robot_returns_to_the_reference_before_the_first_edge():
     pts = _random(4, 1)
     lost = _stage(pts, set(), "all", sigma_m=0.4)

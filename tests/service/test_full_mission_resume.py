@@ -236,9 +236,10 @@ def test_resumed_graph_building_drives_only_the_edges_not_done():
     g = _GraphStub()
     connected, failed = g.build_graph([1, 2, 3, 4], connected_before={(1, 2), (1, 3)}, failed_before={(1, 4)})
     assert connected == {(1, 2), (1, 3), (2, 3)} and failed == {(1, 4), (2, 4), (3, 4)}
-    # the edges that failed in this run are driven once more (not the resumed mission's 1-4), then home
-    assert g.driven == [2, 3, 2, 2, 4, "r", 3, 4, "r", 2, 4, "r", 3, 4, "r", "r"]
-    assert [c[0] for c in g.checkpoints] == [MissionStage.GRAPH] * 5
+    # the edges that failed in this run are driven once more (not the resumed mission's 1-4): 2-4 fails at 4
+    # again, so 3-4 is not driven a second time; then home
+    assert g.driven == [2, 3, 2, 2, 4, "r", 3, 4, "r", 2, 4, "r", "r"]
+    assert [c[0] for c in g.checkpoints] == [MissionStage.GRAPH] * 4
     assert g.checkpoints[-1][1:] == ([(1, 2), (1, 3), (2, 3)], [(1, 4), (2, 4), (3, 4)])
 
 

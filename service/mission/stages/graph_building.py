@@ -144,8 +144,9 @@ class GraphBuildingStage:
     def _drive_failed_again(self, est, connected: set, failed: set, failed_before: set, found, policy) -> None:
         """Each edge that failed in this run (both targets estimated) is driven once more after the planned
         ones (`MissionConfig.edge_retries` rounds), from where the last drive ended (a target homed onto or
-        the reference), not from where its first drive went wrong. A resumed mission's failed edges
-        (`failed_before`) are not driven again."""
+        the reference), not from where its first drive went wrong. A target whose homing fails on such a
+        second drive is not driven to again in that round (a target placed wrong fails every edge). A resumed
+        mission's failed edges (`failed_before`) are not driven again."""
         from service.mission.checkpoint import MissionStage
 
         for round_ in range(self.cfg.edge_retries):
@@ -154,7 +155,12 @@ class GraphBuildingStage:
                 return
             log.info("graph building: %d failed edges driven again (round %d): %s", len(again), round_ + 1,
                      ", ".join(f"{a}-{b}" for a, b in again))
+            missed_again: set[int] = set()
             for a, b in again:
+                if missed_again & {a, b}:  # its homing failed on a second drive already: its estimate is off
+                    log.info("edge %d-%d not driven again: target %d failed on its second drive", a, b,
+                             min(missed_again & {a, b}))
+                    continue
                 done = len(connected) + len(failed)
                 self.ctx.progress("graph", edge=f"{a}-{b}", edges_done=done - len(again),
                                   edges_total=done, policy=policy.value, retry=round_ + 1)
@@ -164,6 +170,7 @@ class GraphBuildingStage:
                     connected.add(pair(a, b))
                     log.info("edge %d-%d ok when driven again", a, b)
                 else:
+                    missed_again.add(missed)
                     self.return_to_reference()
                 self.checkpoint(MissionStage.GRAPH, found, connected, failed)
 
