@@ -9,7 +9,9 @@ tolerance (both cameras, the realistic one with its tilt as calibrated) and from
 prints both distributions next to `MissionConfig.min_find_overlap`
 (`docs/decisions/0044-a-find-must-show-the-whole-view.md`). The same arrivals once more after all of each
 world's `[[changes]]` (lighting, a new print, a moved box), against the images taken before: what a later
-session's navigation would see, which the rule does not check.
+session's navigation would see, which the rule does not check. The return to the reference is checked too
+(`docs/decisions/0046-retries-and-the-references-whole-view.md`): reference-like views, the start position at
+the room scan's 12 headings, with arrivals inside the tolerance, and the known reference look-alike.
 
     python -m bench.find_overlap --json OUT [--arrivals N]
 """
@@ -36,6 +38,13 @@ LOOK_ALIKES = (
     ("cluttered", 6, (6.63, 2.10, math.radians(-179.3)), "the box it faces, seen from the other long side"),
 )
 """(world, target, pose, what): poses a mission homed onto as the target, with the same texture in view."""
+REFERENCE_LOOK_ALIKES = (
+    ("three_rooms", (2.117, 2.011, math.radians(-145.06)), (8.061, 3.823, math.radians(-144.79)),
+     "seed 0's reference (realistic), seen from room C's stone wall at the same heading"),
+)
+"""(world, reference pose, pose, what): poses a mission's return homed onto as its reference."""
+REFERENCE_HEADINGS = 12
+"""reference-like views: the start position at the room scan's 12 headings (its reference is one of them)."""
 PERCENTILES = (0, 5, 50)
 
 
@@ -54,7 +63,7 @@ def _camera(sim: SimRobot, profile: str):
 def run(arrivals: int, seed: int = 0) -> dict:
     tol = HomingConfig()
     rng = np.random.default_rng(seed)
-    true_rows, alike_rows, changed_rows = [], [], []
+    true_rows, alike_rows, changed_rows, ref_rows, changed_ref_rows = [], [], [], [], []
     for profile in ("ideal", "realistic"):
         for wn in SHIPPED_WORLDS:
             world = load_world(shipped_world_path(wn))
@@ -69,15 +78,30 @@ def run(arrivals: int, seed: int = 0) -> dict:
                     v = _overlap(sim, cam, feats[t.target_id], pose)
                     true_rows.append({"camera": profile, "world": wn, "target": t.target_id, "pose": pose,
                                       "overlap": v})
+            x0, y0, th0 = world.start_pose
+            for k in range(REFERENCE_HEADINGS):
+                ref = (x0, y0, th0 + 2 * math.pi * k / REFERENCE_HEADINGS)
+                feats[("ref", k)] = extract(sim.render_at(ref))
+                for _ in range(arrivals):
+                    dx, dy = rng.uniform(-tol.pos_tol_m, tol.pos_tol_m, 2)
+                    dth = rng.uniform(-tol.yaw_tol_rad, tol.yaw_tol_rad)
+                    pose = (float(ref[0] + dx), float(ref[1] + dy), float(ref[2] + dth))
+                    ref_rows.append({"camera": profile, "world": wn, "target": ("ref", k), "pose": pose,
+                                     "overlap": _overlap(sim, cam, feats[("ref", k)], pose)})
             for lw, tid, pose, what in LOOK_ALIKES:
                 if lw == wn:
                     v = _overlap(sim, cam, feats[tid], pose)
                     alike_rows.append({"camera": profile, "world": wn, "target": tid, "what": what, "overlap": v})
-            sim.apply_changes()  # the target images stay as they were taken
-            for r in [r for r in true_rows if r["camera"] == profile and r["world"] == wn]:
-                v = _overlap(sim, cam, feats[r["target"]], r["pose"])
-                changed_rows.append({**r, "overlap": v})
-    return {"true": true_rows, "look_alike": alike_rows, "changed": changed_rows}
+            for lw, ref, pose, what in REFERENCE_LOOK_ALIKES:
+                if lw == wn:
+                    v = _overlap(sim, cam, extract(sim.render_at(ref)), pose)
+                    alike_rows.append({"camera": profile, "world": wn, "target": "ref", "what": what, "overlap": v})
+            sim.apply_changes()  # the target images (and the reference) stay as they were taken
+            for rows, out in ((true_rows, changed_rows), (ref_rows, changed_ref_rows)):
+                for r in [r for r in rows if r["camera"] == profile and r["world"] == wn]:
+                    out.append({**r, "overlap": _overlap(sim, cam, feats[r["target"]], r["pose"])})
+    return {"true": true_rows, "look_alike": alike_rows, "changed": changed_rows, "reference": ref_rows,
+            "reference_changed": changed_ref_rows}
 
 
 def main(argv=None) -> int:
@@ -88,7 +112,9 @@ def main(argv=None) -> int:
     res = run(args.arrivals)
     floor = MissionConfig().min_find_overlap
     t = np.array([r["overlap"] for r in res["true"]])
-    a = np.array([r["overlap"] for r in res["look_alike"]])
+    a = np.array([r["overlap"] for r in res["look_alike"] if r["target"] != "ref"])
+    ra = np.array([r["overlap"] for r in res["look_alike"] if r["target"] == "ref"])
+    rfloor = MissionConfig().min_reference_overlap
     pct = dict(zip(map(str, PERCENTILES), np.percentile(t, PERCENTILES).round(3).tolist()))
     worst = min(res["true"], key=lambda r: r["overlap"])
     print(f"true arrivals: {t.size} ({args.arrivals} per target, {len(SHIPPED_WORLDS)} worlds, both cameras); "
@@ -102,13 +128,28 @@ def main(argv=None) -> int:
           f"look-alikes at or over it {int((a >= floor).sum())}")
     print(f"the same arrivals after the worlds' changes: overlap min {cpct['0']:.2f}, p5 {cpct['5']:.2f}, "
           f"median {cpct['50']:.2f}; under the floor {int((c < floor).sum())} of {c.size}")
-    Path(args.json).write_text(json.dumps(res, indent=2))
+    rt = np.array([r["overlap"] for r in res["reference"]])
+    rc = np.array([r["overlap"] for r in res["reference_changed"]])
+    rpct = dict(zip(map(str, PERCENTILES), np.percentile(rt, PERCENTILES).round(3).tolist()))
+    rcpct = dict(zip(map(str, PERCENTILES), np.percentile(rc, PERCENTILES).round(3).tolist()))
+    rworst = min(res["reference"], key=lambda r: r["overlap"])
+    print(f"reference-like views (the start position at {REFERENCE_HEADINGS} headings), {rt.size} arrivals: overlap "
+          f"min {rpct['0']:.2f} (world {rworst['world']} heading {rworst['target'][1]}, {rworst['camera']}), "
+          f"p5 {rpct['5']:.2f}, median {rpct['50']:.2f}; after the changes: min {rcpct['0']:.2f}, p5 {rcpct['5']:.2f}")
+    print(f"min_reference_overlap {rfloor:.2f}: reference arrivals under it {int((rt < rfloor).sum())} (after the "
+          f"changes {int((rc < rfloor).sum())}), reference look-alikes at or over it {int((ra >= rfloor).sum())}")
+    Path(args.json).write_text(json.dumps(res, indent=2, default=str))
     figures = {"true_arrivals": int(t.size), "true_overlap_min": pct["0"], "true_overlap_p5": pct["5"],
                "true_overlap_median": pct["50"], "look_alike_overlap_max": float(a.max()),
                "min_find_overlap": floor, "true_under_floor": int((t < floor).sum()),
                "look_alikes_over_floor": int((a >= floor).sum()), "changed_overlap_min": cpct["0"],
                "changed_overlap_p5": cpct["5"], "changed_overlap_median": cpct["50"],
-               "changed_under_floor": int((c < floor).sum())}
+               "changed_under_floor": int((c < floor).sum()), "reference_arrivals": int(rt.size),
+               "reference_overlap_min": rpct["0"], "reference_overlap_p5": rpct["5"],
+               "reference_overlap_median": rpct["50"], "min_reference_overlap": rfloor,
+               "reference_under_floor": int((rt < rfloor).sum()), "reference_changed_overlap_min": rcpct["0"],
+               "reference_changed_under_floor": int((rc < rfloor).sum()),
+               "reference_look_alike_overlap_max": float(ra.max())}
     write_result("find_overlap", command_line("find_overlap", argv), figures, headline(
         figure="share of the target's view in place: true arrival (min) vs look-alike (max)", unit="",
         ours=pct["0"], peer_name="look-alike", peer=float(a.max()), target=f"min > {floor} > look-alike"))

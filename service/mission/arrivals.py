@@ -23,11 +23,21 @@ from visnav.se2 import wrap_angle
 log = logging.getLogger(__name__)
 
 
-RECOGNITION_KINDS = frozenset({HomingKind.TARGET, HomingKind.RECOVER})
-"""the mission's homings started from a recognition, not from an estimate: a look-alike would put a wrong
-coincidence in, so they need the whole view (`MissionConfig.min_find_overlap`). Arrivals at an estimate
-(graph edges, the reference) are not checked, nor is navigation (its relocalisation too): it also runs in
-later sessions, where a changed room may hide part of a stored view."""
+def overlap_floor(cfg, kind: HomingKind) -> float | None:
+    """The share of the goal image's view a homing of `kind` must show in place (`HomingResult.goal_overlap`),
+    or None when it is not checked. Homings started from a recognition, not from an estimate, need the whole
+    view (`MissionConfig.min_find_overlap`): a look-alike would put a wrong coincidence in. So does the return
+    to the reference, whose coincidence resets the pose (slide 30), at its own floor
+    (`MissionConfig.min_reference_overlap`): on `three_rooms` a return ended in another room, facing a stone
+    wall of the same kind, and moved the estimate 5.9 m at a millimetre sigma
+    (`docs/decisions/0046-retries-and-the-references-whole-view.md`). Graph edges are not checked, nor is
+    navigation (its relocalisation too): they also run in later sessions, where a changed room may hide part
+    of a stored view."""
+    if kind in (HomingKind.TARGET, HomingKind.RECOVER):
+        return cfg.min_find_overlap
+    if kind is HomingKind.REFERENCE:
+        return cfg.min_reference_overlap
+    return None
 
 
 def arrival_jump_sigmas(robot_est, node_est, residual, residual_cov) -> float | None:
@@ -67,12 +77,13 @@ class ArrivalsMixin:
                                             reason=f"{type(e).__name__}: {e}", images=self.drv.images - before,
                                             residual=(math.nan,) * 3))
             return False
-        if res.success and kind in RECOGNITION_KINDS and not res.goal_overlap >= self.cfg.min_find_overlap:
-            # a look-alike: only part of the target's view is here (the same texture elsewhere); the robot's
-            # estimate alone placed nothing here, so no coincidence goes in
+        floor = overlap_floor(self.cfg, kind)
+        if res.success and floor is not None and not res.goal_overlap >= floor:
+            # a look-alike: only part of the goal's view is here (the same texture elsewhere); no coincidence
+            # goes in
             res = replace(res, success=False, reason=(
                 f"look-alike: {res.goal_overlap:.0%} of the image's features above the horizon in place"
-                f" (< {self.cfg.min_find_overlap:.0%})"))
+                f" (< {floor:.0%})"))
         jump = None
         if res.success:  # before the coincidence: where the estimate has the robot without it
             jump = arrival_jump_sigmas(self.ctx.estimate(self.ctx.pose_key), self.ctx.estimate(node),
@@ -84,7 +95,8 @@ class ArrivalsMixin:
             log.info("homing onto %s failed: %s", node, res.reason)
             return False
         if jump is not None:
-            log.info("homed onto %s: %.2f sigma from the estimate", node, jump)
+            log.info("homed onto %s: %.2f sigma from the estimate, %.0f%% of its view in place", node, jump,
+                     100 * res.goal_overlap)
         self.ctx.add(coincidence_measurement(self.ctx.pose_key, node, res.residual, res.residual_cov))
         return True
 

@@ -85,6 +85,11 @@ class MissionConfig:
     shows at least this share of the target image's features above the horizon in place
     (`HomingResult.goal_overlap`): arrivals inside the tolerance 0.40 and more, a box face seen from its other
     side 0.12 (`python -m bench.find_overlap`; `docs/decisions/0044-a-find-must-show-the-whole-view.md`)."""
+    min_reference_overlap: float = 0.1
+    """... and a return to the reference at least this share of the reference image's: reference-like views
+    (the start position at the room scan's headings) show 0.21 and more at arrivals inside the tolerance, 0.20
+    after a world's changes; a return that ended in another room's look-alike 0.00 (`python -m
+    bench.find_overlap`; `docs/decisions/0046-retries-and-the-references-whole-view.md`)."""
     report_trajectory_nodes: int = 150
     max_scans: int = 6
     """extra room-estimation scans at exploration frontiers (`explore`): a building of several rooms needs

@@ -1,5 +1,6 @@
 """A find needs the target's whole view: a homing onto a recognised target that ends at a look-alike (the same box
-face seen from its other side) adds no coincidence (`MissionConfig.min_find_overlap`)."""
+face seen from its other side) adds no coincidence (`MissionConfig.min_find_overlap`); nor does a return to the
+reference that ends at one (`MissionConfig.min_reference_overlap`)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from factors.measurements import robot, target
+from factors.measurements import REFERENCE, robot, target
 from frontend.features import extract
 from frontend.homing_types import HomingResult
 from frontend.target_match import relpose_between, view_overlap
@@ -25,7 +26,9 @@ class _M(ArrivalsMixin):
     def __init__(self):
         self.added = []
         self.ctx = SimpleNamespace(estimate=lambda k: None, add=self.added.append, pose_key=robot(9), camera=None)
-        self.cfg = SimpleNamespace(homing=None, min_find_overlap=MissionConfig().min_find_overlap)
+        cfg = MissionConfig()
+        self.cfg = SimpleNamespace(homing=None, min_find_overlap=cfg.min_find_overlap,
+                                   min_reference_overlap=cfg.min_reference_overlap)
         self.drv = SimpleNamespace(images=0)
         self.homings = []
 
@@ -47,16 +50,21 @@ def test_a_find_at_a_look_alike_is_a_failed_homing_and_adds_nothing(arrived):
                                           "(< 20%)"
     assert m.added == []
     assert not m.home_onto(HomingKind.RECOVER, 6, None, target(6)) and m.added == []
+    assert m.home_onto(HomingKind.REFERENCE, None, None, REFERENCE) and len(m.added) == 1  # its own floor: 10 %
+    arrived(0.04)
+    assert not m.home_onto(HomingKind.REFERENCE, None, None, REFERENCE) and len(m.added) == 1  # resets the pose
+    assert m.homings[-1].reason == "look-alike: 4% of the image's features above the horizon in place (< 10%)"
 
 
 def test_an_arrival_at_an_estimate_or_a_whole_view_counts(arrived):
     m = _M()
     arrived(0.13)  # graph and navigation arrivals come from the estimate: a changed room may hide part of the view
     assert m.home_onto(HomingKind.GRAPH, 6, None, target(6)) and len(m.added) == 1
+    assert m.home_onto(HomingKind.NAV, 6, None, target(6)) and len(m.added) == 2
     arrived(0.5)
-    assert m.home_onto(HomingKind.TARGET, 6, None, target(6)) and len(m.added) == 2
+    assert m.home_onto(HomingKind.TARGET, 6, None, target(6)) and len(m.added) == 3
     arrived(math.nan)  # no overlap measured: not a find
-    assert not m.home_onto(HomingKind.TARGET, 6, None, target(6)) and len(m.added) == 2
+    assert not m.home_onto(HomingKind.TARGET, 6, None, target(6)) and len(m.added) == 3
 
 
 def test_the_overlap_tells_the_target_pose_from_its_look_alike():
@@ -75,3 +83,20 @@ def test_the_overlap_tells_the_target_pose_from_its_look_alike():
     floor = MissionConfig().min_find_overlap
     assert overlap((t.x + 0.015, t.y - 0.01, t.theta + math.radians(0.2))) > 2 * floor
     assert overlap((6.63, 2.1, math.radians(-179.3))) < floor
+
+
+def test_the_overlap_tells_the_reference_from_another_rooms_stone_wall():
+    # three_rooms seed 0's reference faces room A's stone wall; a return ended in room C, facing its stone wall
+    # (the same procedural kind, another seed) at the same heading
+    sim = SimRobot(load_world(shipped_world_path("three_rooms")), "ideal", seed=0)
+    ref = (2.117, 2.011, math.radians(-145.06))
+    fr = extract(sim.render_at(ref))
+
+    def overlap(pose):
+        fc = extract(sim.render_at(pose))
+        m, rel = relpose_between(sim.camera, fc, fr)
+        return view_overlap(sim.camera, fc, fr, m)
+
+    floor = MissionConfig().min_reference_overlap
+    assert overlap((ref[0] - 0.015, ref[1] + 0.01, ref[2] - math.radians(0.3))) > 2 * floor
+    assert overlap((8.061, 3.823, math.radians(-144.79))) < floor
