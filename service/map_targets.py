@@ -82,7 +82,8 @@ def room_copy(room):
         return None
     arrays = {f.name: getattr(room, f.name).copy() for f in dataclasses.fields(room)
               if isinstance(getattr(room, f.name), np.ndarray)}
-    return dataclasses.replace(room, **arrays)
+    return dataclasses.replace(room, **arrays, futile_bumps_m=list(room.futile_bumps_m),
+                               closed_passages=[ij.copy() for ij in room.closed_passages])
 
 
 def _nearest(ctx, ids: list[int], tid: int, k: int) -> list[int]:

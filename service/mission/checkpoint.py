@@ -77,7 +77,8 @@ def encode_room(room: RoomMap) -> dict:
             "resolution_m": float(room.resolution_m), "points": encode_array(room.points),
             "unknown": encode_array(room.unknown), "evidence": encode_array(room.evidence),
             "rejected_points": encode_array(room.rejected_points),
-            "futile_bumps_m": [[float(x), float(y)] for x, y in room.futile_bumps_m]}
+            "futile_bumps_m": [[float(x), float(y)] for x, y in room.futile_bumps_m],
+            "closed_passages": [encode_array(ij) for ij in room.closed_passages]}
 
 
 def decode_room(d: dict) -> RoomMap:
@@ -88,7 +89,8 @@ def decode_room(d: dict) -> RoomMap:
                        resolution_m=float(d["resolution_m"]), points=decode_array(d["points"]),
                        unknown=decode_array(d.get("unknown")), evidence=decode_array(d.get("evidence")),
                        rejected_points=decode_array(d.get("rejected_points")),
-                       futile_bumps_m=[(float(x), float(y)) for x, y in d.get("futile_bumps_m", [])])
+                       futile_bumps_m=[(float(x), float(y)) for x, y in d.get("futile_bumps_m", [])],
+                       closed_passages=[decode_array(a) for a in d.get("closed_passages", [])])
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"mission checkpoint: bad room map ({type(e).__name__}: {e})") from None
 

@@ -136,6 +136,10 @@ class DriveMixin:
                 escaped = True
                 if self.escape_off_map():
                     continue
+            if path is None and room is not None and (n := room.reopen_passage((p[0], p[1]), (0.0, 0.0))):
+                log.info("no path from (%.2f, %.2f) back to the frame's origin, though the robot came from there: "
+                         "a passage the map had closed reopened (%d cells)", p[0], p[1], n)
+                continue
             if path is None:
                 log.info("no path from (%.2f, %.2f) to (%.2f, %.2f)", p[0], p[1], *goal_xy)
                 return DriveOutcome.NO_PATH

@@ -64,6 +64,9 @@ class RoomMap:
     futile_bumps_m: list[tuple[float, float]] = field(default_factory=list, compare=False)
     """Contact points (x, y) of bumps that closed no cell (`mark_blocked`): a start off the free space never
     joins it by a hop past one (`plan_path`)."""
+    closed_passages: list[np.ndarray] = field(default_factory=list, compare=False)
+    """(N, 2) cell indices of each passage closed although the free space split (`mark_blocked`'s
+    `split_ok`), oldest first: reopened when the robot turns out to stand beyond one (`reopen_passage`)."""
 
     def __post_init__(self) -> None:
         if self.free.ndim != 2 or self.free.shape != self.occupied.shape:
@@ -202,6 +205,7 @@ class RoomMap:
             closed = int(cand.sum())
             if self.evidence is not None:
                 self.evidence[cand] = True
+            self.closed_passages.append(np.argwhere(cand))
         elif cand.any() and not _splits(self.free, cand, min_component_cells):
             self.free[cand] = False
             closed = int(cand.sum())
@@ -224,6 +228,31 @@ class RoomMap:
                  closed)
         return closed
 
+
+    def reopen_passage(self, start_xy: tuple[float, float], keep_xy: tuple[float, float]) -> int:
+        """No path leads from `start_xy` (where the robot stands) back to `keep_xy` (the frame's origin,
+        where the room scan stood), yet the robot came from there: a homing took it through a passage the map
+        had closed (`closed_passages`; `cluttered`: the robot homed onto a target beyond one, and every later
+        drive had no path). Reopen the newest closed passage whose cells give that path again (free, no wall
+        evidence). Returns the number of cells reopened, 0 when the way back is open or none gives it."""
+        if self.plan_path(start_xy, keep_xy) is not None:
+            return 0
+        for k in range(len(self.closed_passages) - 1, -1, -1):
+            ij = self.closed_passages[k]
+            cells = ij[~self.free[ij[:, 0], ij[:, 1]]]
+            if not len(cells):
+                continue
+            was_evidence = self.evidence[cells[:, 0], cells[:, 1]].copy() if self.evidence is not None else None
+            self.free[cells[:, 0], cells[:, 1]] = True
+            if self.evidence is not None:
+                self.evidence[cells[:, 0], cells[:, 1]] = False
+            if self.plan_path(start_xy, keep_xy) is not None:
+                del self.closed_passages[k]
+                return int(len(cells))
+            self.free[cells[:, 0], cells[:, 1]] = False
+            if was_evidence is not None:
+                self.evidence[cells[:, 0], cells[:, 1]] = was_evidence
+        return 0
     def _cuts_off(self, a_xy: tuple[float, float], b_xy: tuple[float, float], close: np.ndarray) -> bool:
         """True when a and b (each from its `join_cell`) share a free component now and would not once the
         cells `close` are closed (8-connected, as the planner moves)."""

@@ -149,6 +149,27 @@ def test_a_passage_nothing_gets_past_twice_is_closed_when_the_robot_knows_where_
     assert robot.bumps == bumps
 
 
+def test_a_robot_beyond_a_closed_passage_reopens_it():
+    # cluttered: after the passage was closed, a homing took the robot through it to a target beyond; every
+    # later drive from there had no path. The robot got there: the passage the map closed is reopened
+    robot = _OffsetRobot(offset_y_m=0.35)
+    for _ in range(2):
+        assert robot.drive_to((3.0, 1.55)) is DriveOutcome.BLOCKED
+    assert robot.room.plan_path((1.0, 1.55), (3.0, 1.55)) is None and len(robot.room.closed_passages) == 1
+    robot.pose, robot.offset_y_m = np.array([3.0, 1.55, math.pi]), 0.0  # homed onto a target beyond the door
+    assert robot.drive_to((1.0, 1.55)) is DriveOutcome.REACHED
+    assert robot.room.closed_passages == [] and robot.room.plan_path((3.0, 1.55), (1.0, 1.55)) is not None
+
+
+def test_no_passage_is_reopened_where_none_was_closed():
+    robot = _Robot()
+    robot.room.free[:, :] = False
+    robot.room.free[8:12, 13:17] = True
+    robot.room.free[30:35, 13:17] = True
+    assert robot.room.reopen_passage((1.0, 1.5), (3.2, 1.5)) == 0
+    assert robot.drive_to((3.2, 1.5)) is DriveOutcome.NO_PATH
+
+
 def test_a_lost_robot_does_not_close_a_passage():
     # the same bumps with a position sigma of 0.2 m: the passage may be a real door the estimate misses
     robot = _OffsetRobot(offset_y_m=0.35)

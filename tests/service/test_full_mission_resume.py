@@ -41,7 +41,7 @@ def _room(seed: int = 0) -> RoomMap:
                    occupied=~free, origin_x_m=-2.0, origin_y_m=-2.25, resolution_m=0.1,
                    points=rng.normal(size=(200, 3)), unknown=rng.random((40, 45)) < 0.1,
                    evidence=rng.random((40, 45)) < 0.2, rejected_points=rng.normal(size=(5, 3)),
-                   futile_bumps_m=[(0.5, -0.25)])
+                   futile_bumps_m=[(0.5, -0.25)], closed_passages=[np.array([[3, 4], [3, 5]]), np.array([[9, 9]])])
 
 
 def _checkpoint(stage, found, connected=(), failed=(), with_image=False, seed=0) -> MissionCheckpoint:
@@ -64,6 +64,7 @@ def _rooms_equal(a: RoomMap, b: RoomMap) -> None:
         assert x.dtype == y.dtype and np.array_equal(x, y), name
     assert (a.origin_x_m, a.origin_y_m, a.resolution_m, a.futile_bumps_m) == \
         (b.origin_x_m, b.origin_y_m, b.resolution_m, b.futile_bumps_m)
+    assert [ij.tolist() for ij in a.closed_passages] == [ij.tolist() for ij in b.closed_passages]
 
 
 def test_a_checkpoint_survives_the_wire_exactly():

@@ -312,3 +312,14 @@ def test_extend_graph_keeps_the_stored_edges_and_adds_the_new_ones():
     assert not grown.edge(3, 5).ok
     assert grown.edge(2, 5) is None  # never driven
     assert grown.shortest_path(2, 5).target_ids == (2, 1, 5)
+
+
+def test_a_room_copy_shares_no_state_with_the_stored_map():
+    from service.map_targets import room_copy
+
+    room = _room()
+    copy = room_copy(room)
+    copy.free[0, 0] = not room.free[0, 0]
+    copy.futile_bumps_m.append((1.0, 1.0))
+    copy.closed_passages.append(np.array([[1, 1]]))
+    assert copy.free[0, 0] != room.free[0, 0] and room.futile_bumps_m == [] and room.closed_passages == []
