@@ -63,6 +63,7 @@ def _camera(sim: SimRobot, profile: str):
 def run(arrivals: int, seed: int = 0) -> dict:
     tol = HomingConfig()
     rng = np.random.default_rng(seed)
+    rng_ref = np.random.default_rng(seed + 1)  # its own draws: the targets' arrivals stay those of before
     true_rows, alike_rows, changed_rows, ref_rows, changed_ref_rows = [], [], [], [], []
     for profile in ("ideal", "realistic"):
         for wn in SHIPPED_WORLDS:
@@ -83,8 +84,8 @@ def run(arrivals: int, seed: int = 0) -> dict:
                 ref = (x0, y0, th0 + 2 * math.pi * k / REFERENCE_HEADINGS)
                 feats[("ref", k)] = extract(sim.render_at(ref))
                 for _ in range(arrivals):
-                    dx, dy = rng.uniform(-tol.pos_tol_m, tol.pos_tol_m, 2)
-                    dth = rng.uniform(-tol.yaw_tol_rad, tol.yaw_tol_rad)
+                    dx, dy = rng_ref.uniform(-tol.pos_tol_m, tol.pos_tol_m, 2)
+                    dth = rng_ref.uniform(-tol.yaw_tol_rad, tol.yaw_tol_rad)
                     pose = (float(ref[0] + dx), float(ref[1] + dy), float(ref[2] + dth))
                     ref_rows.append({"camera": profile, "world": wn, "target": ("ref", k), "pose": pose,
                                      "overlap": _overlap(sim, cam, feats[("ref", k)], pose)})
