@@ -87,7 +87,7 @@ class MissionConfig:
     side 0.12 (`python -m bench.find_overlap`; `docs/decisions/0044-a-find-must-show-the-whole-view.md`)."""
     min_reference_overlap: float = 0.1
     """... and a return to the reference at least this share of the reference image's: reference-like views
-    (the start position at the room scan's headings) show 0.21 and more at arrivals inside the tolerance, 0.20
+    (the start position at the room scan's headings) show 0.24 and more at arrivals inside the tolerance, also
     after a world's changes; a return that ended in another room's look-alike 0.00 (`python -m
     bench.find_overlap`; `docs/decisions/0046-retries-and-the-references-whole-view.md`)."""
     report_trajectory_nodes: int = 150
