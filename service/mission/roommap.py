@@ -228,7 +228,6 @@ class RoomMap:
                  closed)
         return closed
 
-
     def reopen_passage(self, start_xy: tuple[float, float], keep_xy: tuple[float, float]) -> int:
         """No path leads from `start_xy` (where the robot stands) back to `keep_xy` (the frame's origin,
         where the room scan stood), yet the robot came from there: a homing took it through a passage the map
@@ -253,6 +252,7 @@ class RoomMap:
             if was_evidence is not None:
                 self.evidence[cells[:, 0], cells[:, 1]] = was_evidence
         return 0
+
     def _cuts_off(self, a_xy: tuple[float, float], b_xy: tuple[float, float], close: np.ndarray) -> bool:
         """True when a and b (each from its `join_cell`) share a free component now and would not once the
         cells `close` are closed (8-connected, as the planner moves)."""

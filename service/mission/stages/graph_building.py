@@ -161,9 +161,8 @@ class GraphBuildingStage:
                     log.info("edge %d-%d not driven again: target %d failed on its second drive", a, b,
                              min(missed_again & {a, b}))
                     continue
-                done = len(connected) + len(failed)
-                self.ctx.progress("graph", edge=f"{a}-{b}", edges_done=done - len(again),
-                                  edges_total=done, policy=policy.value, retry=round_ + 1)
+                self.ctx.progress("graph", edge=f"{a}-{b}", edges_done=len(connected),
+                                  edges_total=len(connected) + len(failed), policy=policy.value, retry=round_ + 1)
                 missed = self._drive_edge(a, b)
                 if missed is None:
                     failed.discard(pair(a, b))
