@@ -60,7 +60,8 @@ class MissionConfig:
     travel), auto (all up to 6 targets, sparse above; `service.mission.edge_selection`)."""
     edge_retries: int = 1
     """rounds in which the edges that failed are driven again after the planned ones: a homing that failed
-    once often succeeds from another start (`GraphBuildingStage._drive_failed_again`)."""
+    once can succeed from another start (`GraphBuildingStage._drive_failed_again`;
+    `docs/decisions/0046-retries-and-the-references-whole-view.md`)."""
     edge_neighbours: int = K_NEAREST
     """sparse: nearest neighbours per target before the 2-connectivity augmentation
     (`docs/decisions/0028-sparse-edges-k.md`)."""
@@ -131,8 +132,8 @@ class MissionConfig:
     visual_odometry: VisualOdometryConfig = field(default_factory=VisualOdometryConfig)
     nav_relocalise_retries: int = 2
     """a navigation whose arrival at a target on its path fails relocalises again (slide 36's turn, from where
-    the robot stands) and follows the path from the target it homes onto then, at most this many times: a
-    failed arrival leaves the robot where its estimate is least trustworthy."""
+    the robot stands) and follows the path from the target it homes onto then, at most this many times
+    (`docs/decisions/0046-retries-and-the-references-whole-view.md`)."""
     recover_by_recognition: bool = True
     """a failed return to the reference turns around once to recognise the reference or a found target and
     homes onto it (slide 36's relocalisation), then tries the reference again (`return_to_reference`)."""
@@ -150,6 +151,9 @@ class MissionConfig:
             raise MissionError(f"edges must be one of {[p.value for p in EdgePolicy]}, got {self.edges!r}") from None
         if self.edge_neighbours < 1:
             raise MissionError(f"edge_neighbours must be >= 1, got {self.edge_neighbours}")
+        for name in ("edge_retries", "nav_relocalise_retries"):
+            if getattr(self, name) < 0:
+                raise MissionError(f"{name} must be >= 0, got {getattr(self, name)}")
         try:
             object.__setattr__(self, "measured_drives", tuple(DrivePhase(p) for p in self.measured_drives))
         except ValueError:

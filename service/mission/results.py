@@ -126,5 +126,5 @@ class NavResult:
     relocalisations: int = 0
     """relocalisations after a failed arrival on the path (`MissionConfig.nav_relocalise_retries`)."""
     failed_legs: tuple[tuple[int, int], ...] = ()
-    """(from, to) targets of the path legs whose arrival failed before such a relocalisation (a stored map's
-    edge that may no longer hold, `service.map_refresh`)."""
+    """(from, to) targets of the path legs whose arrival failed, on every path tried (a stored map's edge that
+    may no longer hold, `service.map_refresh`)."""

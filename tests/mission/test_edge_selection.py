@@ -130,6 +130,10 @@ def test_bad_distances_and_a_bad_policy_are_refused():
         MissionConfig(edges="some")
     with pytest.raises(MissionError, match="edge_neighbours must be >= 1"):
         MissionConfig(edge_neighbours=0)
+    with pytest.raises(MissionError, match="^edge_retries must be >= 0, got -1$"):
+        MissionConfig(edge_retries=-1)
+    with pytest.raises(MissionError, match="^nav_relocalise_retries must be >= 0, got -2$"):
+        MissionConfig(nav_relocalise_retries=-2)
     assert MissionConfig(edges="sparse").edges is es.EdgePolicy.SPARSE
 
 
