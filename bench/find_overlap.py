@@ -60,6 +60,18 @@ def _camera(sim: SimRobot, profile: str):
     return sim.camera.with_tilt(true.pitch_rad, true.roll_rad)
 
 
+def _arrival(rng, tol: HomingConfig, pose) -> tuple[float, float, float]:
+    """A pose inside the homing tolerance of `pose` (uniform in position and heading)."""
+    dx, dy = rng.uniform(-tol.pos_tol_m, tol.pos_tol_m, 2)
+    dth = rng.uniform(-tol.yaw_tol_rad, tol.yaw_tol_rad)
+    return float(pose[0] + dx), float(pose[1] + dy), float(pose[2] + dth)
+
+
+def _percentiles(x: np.ndarray) -> dict[str, float]:
+    """PERCENTILES of `x` keyed "0", "5", "50", rounded to 3 places."""
+    return dict(zip(map(str, PERCENTILES), np.percentile(x, PERCENTILES).round(3).tolist()))
+
+
 def run(arrivals: int, seed: int = 0) -> dict:
     tol = HomingConfig()
     rng = np.random.default_rng(seed)
@@ -73,9 +85,7 @@ def run(arrivals: int, seed: int = 0) -> dict:
             feats = {tid: extract(im) for tid, im in sim.target_images().items()}
             for t in world.targets:
                 for _ in range(arrivals):
-                    dx, dy = rng.uniform(-tol.pos_tol_m, tol.pos_tol_m, 2)
-                    dth = rng.uniform(-tol.yaw_tol_rad, tol.yaw_tol_rad)
-                    pose = (float(t.x + dx), float(t.y + dy), float(t.theta + dth))
+                    pose = _arrival(rng, tol, (t.x, t.y, t.theta))
                     v = _overlap(sim, cam, feats[t.target_id], pose)
                     true_rows.append({"camera": profile, "world": wn, "target": t.target_id, "pose": pose,
                                       "overlap": v})
@@ -84,9 +94,7 @@ def run(arrivals: int, seed: int = 0) -> dict:
                 ref = (x0, y0, th0 + 2 * math.pi * k / REFERENCE_HEADINGS)
                 feats[("ref", k)] = extract(sim.render_at(ref))
                 for _ in range(arrivals):
-                    dx, dy = rng_ref.uniform(-tol.pos_tol_m, tol.pos_tol_m, 2)
-                    dth = rng_ref.uniform(-tol.yaw_tol_rad, tol.yaw_tol_rad)
-                    pose = (float(ref[0] + dx), float(ref[1] + dy), float(ref[2] + dth))
+                    pose = _arrival(rng_ref, tol, ref)
                     ref_rows.append({"camera": profile, "world": wn, "target": ("ref", k), "pose": pose,
                                      "overlap": _overlap(sim, cam, feats[("ref", k)], pose)})
             for lw, tid, pose, what in LOOK_ALIKES:
@@ -116,7 +124,7 @@ def main(argv=None) -> int:
     a = np.array([r["overlap"] for r in res["look_alike"] if r["target"] != "ref"])
     ra = np.array([r["overlap"] for r in res["look_alike"] if r["target"] == "ref"])
     rfloor = MissionConfig().min_reference_overlap
-    pct = dict(zip(map(str, PERCENTILES), np.percentile(t, PERCENTILES).round(3).tolist()))
+    pct = _percentiles(t)
     worst = min(res["true"], key=lambda r: r["overlap"])
     print(f"true arrivals: {t.size} ({args.arrivals} per target, {len(SHIPPED_WORLDS)} worlds, both cameras); "
           f"overlap min {pct['0']:.2f} (world {worst['world']} target {worst['target']}, {worst['camera']}), "
@@ -124,15 +132,15 @@ def main(argv=None) -> int:
     for r in res["look_alike"]:
         print(f"look-alike: {r['world']} target {r['target']} ({r['what']}, {r['camera']}): {r['overlap']:.2f}")
     c = np.array([r["overlap"] for r in res["changed"]])
-    cpct = dict(zip(map(str, PERCENTILES), np.percentile(c, PERCENTILES).round(3).tolist()))
+    cpct = _percentiles(c)
     print(f"min_find_overlap {floor:.2f}: true arrivals under it {int((t < floor).sum())}, "
           f"look-alikes at or over it {int((a >= floor).sum())}")
     print(f"the same arrivals after the worlds' changes: overlap min {cpct['0']:.2f}, p5 {cpct['5']:.2f}, "
           f"median {cpct['50']:.2f}; under the floor {int((c < floor).sum())} of {c.size}")
     rt = np.array([r["overlap"] for r in res["reference"]])
     rc = np.array([r["overlap"] for r in res["reference_changed"]])
-    rpct = dict(zip(map(str, PERCENTILES), np.percentile(rt, PERCENTILES).round(3).tolist()))
-    rcpct = dict(zip(map(str, PERCENTILES), np.percentile(rc, PERCENTILES).round(3).tolist()))
+    rpct = _percentiles(rt)
+    rcpct = _percentiles(rc)
     rworst = min(res["reference"], key=lambda r: r["overlap"])
     print(f"reference-like views (the start position at {REFERENCE_HEADINGS} headings), {rt.size} arrivals: overlap "
           f"min {rpct['0']:.2f} (world {rworst['world']} heading {rworst['target'][1]}, {rworst['camera']}), "

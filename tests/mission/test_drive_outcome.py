@@ -66,12 +66,17 @@ def test_a_drive_that_bumps_on_every_attempt_is_blocked_not_reached():
     assert robot.pose[0] < 2.5
 
 
-def test_a_goal_off_the_map_with_no_way_there_is_no_path():
+def _two_pockets() -> _Robot:
+    """The map's free space: a pocket round the robot at (1.0, 1.5) and one round (3.2, 1.5), 2 m apart."""
     robot = _Robot()
-    # the map's free space: a pocket round the robot and one round the goal, 2 m apart
     robot.room.free[:, :] = False
     robot.room.free[8:12, 13:17] = True
     robot.room.free[30:35, 13:17] = True
+    return robot
+
+
+def test_a_goal_off_the_map_with_no_way_there_is_no_path():
+    robot = _two_pockets()
     assert robot.drive_to((3.2, 1.5)) is DriveOutcome.NO_PATH
     assert robot.moves == 0
 
@@ -162,10 +167,7 @@ def test_a_robot_beyond_a_closed_passage_reopens_it():
 
 
 def test_no_passage_is_reopened_where_none_was_closed():
-    robot = _Robot()
-    robot.room.free[:, :] = False
-    robot.room.free[8:12, 13:17] = True
-    robot.room.free[30:35, 13:17] = True
+    robot = _two_pockets()
     assert robot.room.reopen_passage((1.0, 1.5), (3.2, 1.5)) == 0
     assert robot.drive_to((3.2, 1.5)) is DriveOutcome.NO_PATH
 

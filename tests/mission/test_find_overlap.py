@@ -67,6 +67,13 @@ def test_an_arrival_at_an_estimate_or_a_whole_view_counts(arrived):
     assert not m.home_onto(HomingKind.TARGET, 6, None, target(6)) and len(m.added) == 3
 
 
+def _overlap(sim: SimRobot, goal_features, pose) -> float:
+    """The share of the goal image's view in place in the image rendered at `pose` (as a homing ends)."""
+    fc = extract(sim.render_at(pose))
+    m, _ = relpose_between(sim.camera, fc, goal_features)
+    return view_overlap(sim.camera, fc, goal_features, m)
+
+
 def test_the_overlap_tells_the_target_pose_from_its_look_alike():
     # cluttered's target 6 faces a box whose other long side carries the same texture: seen from across the box
     # (the pose a mission homed onto) the box face reappears in place, the wall behind it does not
@@ -74,15 +81,9 @@ def test_the_overlap_tells_the_target_pose_from_its_look_alike():
     sim = SimRobot(w, "ideal", seed=0)
     t = next(t for t in w.targets if t.target_id == 6)
     ft = extract(sim.target_images()[6])
-
-    def overlap(pose):
-        fc = extract(sim.render_at(pose))
-        m, rel = relpose_between(sim.camera, fc, ft)
-        return view_overlap(sim.camera, fc, ft, m)
-
     floor = MissionConfig().min_find_overlap
-    assert overlap((t.x + 0.015, t.y - 0.01, t.theta + math.radians(0.2))) > 2 * floor
-    assert overlap((6.63, 2.1, math.radians(-179.3))) < floor
+    assert _overlap(sim, ft, (t.x + 0.015, t.y - 0.01, t.theta + math.radians(0.2))) > 2 * floor
+    assert _overlap(sim, ft, (6.63, 2.1, math.radians(-179.3))) < floor
 
 
 def test_the_overlap_tells_the_reference_from_another_rooms_stone_wall():
@@ -91,12 +92,6 @@ def test_the_overlap_tells_the_reference_from_another_rooms_stone_wall():
     sim = SimRobot(load_world(shipped_world_path("three_rooms")), "ideal", seed=0)
     ref = (2.117, 2.011, math.radians(-145.06))
     fr = extract(sim.render_at(ref))
-
-    def overlap(pose):
-        fc = extract(sim.render_at(pose))
-        m, rel = relpose_between(sim.camera, fc, fr)
-        return view_overlap(sim.camera, fc, fr, m)
-
     floor = MissionConfig().min_reference_overlap
-    assert overlap((ref[0] - 0.015, ref[1] + 0.01, ref[2] - math.radians(0.3))) > 2 * floor
-    assert overlap((8.061, 3.823, math.radians(-144.79))) < floor
+    assert _overlap(sim, fr, (ref[0] - 0.015, ref[1] + 0.01, ref[2] - math.radians(0.3))) > 2 * floor
+    assert _overlap(sim, fr, (8.061, 3.823, math.radians(-144.79))) < floor
