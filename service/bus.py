@@ -170,6 +170,14 @@ class Bus:
         self._nodes.append(n)
         return n
 
+    def sent_reliable(self, exclude: NodeBus | None = None) -> dict[tuple[str, str], int]:
+        """(key, publisher id) -> last seq sent on a reliable topic, over this process's nodes but `exclude`."""
+        sent: dict[tuple[str, str], int] = {}
+        for n in list(self._nodes):
+            if n is not exclude:
+                sent.update(n.sent_reliable())
+        return sent
+
     # ---------------------------------------------------------------- queries
     def query(self, suffix: str, params: dict[str, Any] | None = None, payload: bytes | None = None,
               timeout_s: float = 5.0) -> list[bytes]:
@@ -251,6 +259,7 @@ class TypedPublisher:
             self.key, congestion_control=cc,
             reliability=zenoh.Reliability.RELIABLE if reliable else zenoh.Reliability.BEST_EFFORT)
         self._seq = 0
+        self.last_sent_seq = -1  # the last seq handed to Zenoh (a send on a closed node takes a seq, sends nothing)
         self._lock = threading.Lock()
 
     def send(self, cls: type[Message], **fields: Any) -> Message:
@@ -263,6 +272,7 @@ class TypedPublisher:
                 return msg
             # The attachment repeats stamp_ns so a receiver can measure latency without parsing JSON.
             self._pub.put(encode(msg), attachment=struct.pack("<q", msg.stamp_ns))
+            self.last_sent_seq = msg.seq
         self.node._count_published(self.key)
         return msg
 
@@ -314,6 +324,11 @@ class NodeBus:
         claim_node(self, settle_s)
 
     # ------------------------------------------------------------- publishing
+    def sent_reliable(self) -> dict[tuple[str, str], int]:
+        """(key, publisher id) -> last seq sent, for this node's reliable publishers that sent anything."""
+        return {(p.key, self.publisher_id): p.last_sent_seq for p in list(self._publishers.values())
+                if p.reliable and p.last_sent_seq >= 0}
+
     def publisher(self, suffix: str, reliable: bool | None = None) -> TypedPublisher:
         if suffix not in self._publishers:
             if reliable is None:

@@ -23,6 +23,7 @@ class RecorderNode:
         self.node = node
         self.recorder = McapRecorder(path, flush_period_s, chunk_size_bytes, metadata)
         self.path = self.recorder.path
+        self._written_seq: dict[tuple[str, str], int] = {}  # (key, publisher id) -> last seq logged
         node.subscribe("**", self._on_message, with_payload=True)
         self._status = node.publisher(f"status/{node.name}")
         node.heartbeat(2.0, self.status)
@@ -35,6 +36,12 @@ class RecorderNode:
 
     def _on_message(self, key: str, msg: Message, payload: bytes) -> None:
         self.recorder.write_message(key, msg, payload)
+        self._written_seq[(key, msg.publisher)] = msg.seq
+
+    def not_logged(self, sent: dict[tuple[str, str], int]) -> list[str]:
+        """The keys of `sent` ((key, publisher id) -> last seq sent, `Bus.sent_reliable`) whose last message
+        is not in the log yet."""
+        return sorted({k for k, seq in sent.items() if self._written_seq.get(k, -1) < seq})
 
     @property
     def logged(self) -> dict[str, int]:

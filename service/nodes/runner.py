@@ -66,15 +66,27 @@ class Nodes:
         finally:
             try:
                 if self.recorder is not None:
-                    _until_quiet(self.recorder)  # the last messages arrive before the log is finished
+                    _until_logged(self.recorder, self.bus.sent_reliable(exclude=self.recorder.node))
+                    _until_quiet(self.recorder)  # other processes' last messages
                     self.recorder.close()
             finally:
                 self.bus.close()
 
 
+def _until_logged(recorder: Any, sent: dict[tuple[str, str], int], max_s: float = 5.0) -> None:
+    """Wait (at most `max_s`) until the recorder has logged every reliable message this process's nodes
+    sent: a goto's result published just before shutdown was lost on a loaded machine."""
+    t0 = time.monotonic()
+    while (missing := recorder.not_logged(sent)) and time.monotonic() - t0 < max_s:
+        time.sleep(0.02)
+    if missing:
+        log.warning("the log is finished without the last message on %d topic(s) sent in this process: %s",
+                    len(missing), ", ".join(key for key, _ in missing[:5]))
+
+
 def _until_quiet(recorder: Any, quiet_s: float = 0.3, max_s: float = 3.0) -> None:
-    """Wait until the recorder has logged nothing new for `quiet_s` (at most `max_s`): a fixed wait lost the
-    last message (a goto's result) on a loaded machine."""
+    """Wait until the recorder has logged nothing new for `quiet_s` (at most `max_s`): the last messages of
+    nodes in other processes, whose sequence numbers this process does not know."""
     t0 = last_change = time.monotonic()
     seen = sum(recorder.logged.values())
     while time.monotonic() - t0 < max_s and time.monotonic() - last_change < quiet_s:

@@ -139,6 +139,34 @@ def test_fuzz_every_topic_never_crashes_a_node_and_is_counted(tmp_path):
         nodes.close()
 
 
+def test_closing_waits_until_the_log_holds_every_reliable_message_sent_in_this_process(tmp_path, monkeypatch):
+    """`Nodes.close` finishes the log only after the recorder has written the last message each in-process
+    publisher sent on a reliable topic, even when the recorder falls far behind: waiting for a quiet log lost
+    a goto's result on a loaded machine."""
+    from service.mcap_log import read_log
+    from service.nodes.recorder import RecorderNode
+    from service.nodes.runner import Nodes
+    from service.recorder import McapRecorder
+
+    write = McapRecorder.write_message
+
+    def slow_write(self, key, msg, payload):
+        if key.endswith("/goto/result"):
+            time.sleep(0.4)  # longer than the quiet time the close also waits for
+        write(self, key, msg, payload)
+
+    monkeypatch.setattr(McapRecorder, "write_message", slow_write)
+    bus = Bus("r1")
+    nodes = Nodes(bus, recorder=RecorderNode(bus.node("recorder"), tmp_path / "run.mcap"))
+    pub = bus.node("planner").publisher("goto/result")
+    time.sleep(0.1)
+    for i in range(6):
+        pub.send(m.GotoResult, target_id=i, success=True, path=(1, i), reason="reached")
+    nodes.close()
+    got = [x.target_id for _, x in read_log(tmp_path / "run.mcap").messages("/goto/result")]
+    assert got == list(range(6))
+
+
 def test_estimator_barrier_orders_odometry_after_measurements(bus):
     """Odometry that overtakes the planner's measurements waits for them (deterministic iSAM2 order)."""
     from service.nodes.estimator import EstimatorNode
