@@ -210,6 +210,8 @@ def plane_curve(records):
     ev = []
     for events, (bt, dt) in records:
         for e in events:
+            if e.get("decision") == "slide":
+                continue  # no test decided it (the refinement slid back): not a point of these curves
             ok = [max(wrap_deg(b - bt), wrap_deg(d - dt)) < PLANE_RIGHT_DEG for b, d in (e["pose1"], e["pose2"])]
             if ok[0] != ok[1]:
                 ev.append((1 if ok[1] else -1, e["only2"] - e["only1"], e["only1"] + e["only2"], e["llr"]))

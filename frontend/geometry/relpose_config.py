@@ -43,7 +43,10 @@ class RelPoseConfig:
         (docs/decisions/0020-match-weights.md).
 
     Single-plane ambiguity (`relpose_plane`, docs/decisions/0017-plane-ambiguity.md):
-    plane_test_factor, plane_sign_test_z, plane_sign_test_c, plane_cost_test, plane_merge_deg.
+    plane_test_factor, plane_sign_test_z, plane_sign_test_c, plane_cost_test, plane_merge_deg;
+    plane_slide_inlier_ratio: a homography solution whose refinement slides back to the current one
+        still counts as an alternative when it explains this share of the current inliers as it is
+        (docs/decisions/0047-plane-slide-doubt.md).
 
     Planar model vs general (`relpose_model`, docs/decisions/0015-mismatch-rule.md):
     mismatch_check, mismatch_sigma_ratio, mismatch_inlier_ratio: the per-pair mismatch test.
@@ -63,6 +66,8 @@ class RelPoseConfig:
         the two solutions' difference is added per cost decision (0: off);
     doubt_plane_undecided_p: the same for a plane the test left undecided and the 5-point estimate
         picked, with this error rate (0: off);
+    doubt_plane_slide_p: the same for a homography solution that slid back (`plane_slide_inlier_ratio`),
+        with this rate of the current answer being the wrong one (0: off);
     doubt_rotation_parallax: add (median parallax / f)^2 to dtheta's variance of a pure-rotation answer.
 
     compiled: run the numba kernels (`kernels.py`); False runs their numpy/PoseLib references (same
@@ -105,6 +110,7 @@ class RelPoseConfig:
     plane_cost_test: float = 40.0
     plane_merge_deg: float = 1.0
     plane_test_factor: float = 3.0
+    plane_slide_inlier_ratio: float = 0.9
     compiled: bool = True
     match_weights: bool = True
     match_weight_min: float = 0.25
@@ -117,6 +123,7 @@ class RelPoseConfig:
     doubt_model: bool = True
     doubt_plane_cost_p: float = 0.15
     doubt_plane_undecided_p: float = 0.34
+    doubt_plane_slide_p: float = 0.15
     doubt_rotation_parallax: bool = True
 
     def __post_init__(self) -> None:

@@ -15,6 +15,9 @@ computed it anyway (docs/decisions/0032-relpose-model-doubt.md):
 - undecided plane, general answer: the same with p = `doubt_plane_undecided_p` when the plane test left
   the two solutions undecided and the 5-point estimate picked one (the 5-DOF essential matrix is
   degenerate on one plane: it picks wrongly about a third of the time);
+- slid plane: the same with p = `doubt_plane_slide_p` for a homography solution the refinement slid back
+  from to the current one while it explains the current inliers as they are (the cost between the two is
+  nearly flat; the current one is the wrong one about 1 in 7);
 - rotation only: (median parallax / f)^2 on dtheta of a pure-rotation answer (the parallax the
   rotation-only fit leaves unexplained, from the camera's mount offset or a short move).
 """
@@ -46,14 +49,16 @@ def doubt_covariance(est: RelativePoseEstimate, f: float, config: RelPoseConfig)
     if config.doubt_model and lg is not None and all(math.isfinite(v) for v in lg):
         d = np.array([angle_diff(est.bearing_rad, lg[0]), angle_diff(est.dtheta_rad, lg[1])])
         D += np.outer(d, d)
-    p, pu = config.doubt_plane_cost_p, config.doubt_plane_undecided_p
+    p, pu, ps = config.doubt_plane_cost_p, config.doubt_plane_undecided_p, config.doubt_plane_slide_p
     for ev in diag.get("plane_events", ()):
         decision = str(ev.get("decision", ""))
-        if not decision.startswith("cost: "):
+        if not (decision.startswith("cost: ") or decision == "slide"):
             continue
         (b1, d1), (b2, d2) = ev["pose1"], ev["pose2"]
         d = np.array([angle_diff(b2, b1), angle_diff(d2, d1)])
-        if decision != "cost: 0":
+        if decision == "slide":
+            D += ps * (1.0 - ps) * np.outer(d, d)
+        elif decision != "cost: 0":
             D += p * (1.0 - p) * np.outer(d, d)
         elif est.model == MotionModel.GENERAL:
             D += pu * (1.0 - pu) * np.outer(d, d)  # an undecided plane the 5-point estimate picked

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from visnav.se2 import angle_diff
+from visnav.se2 import angle_diff, wrap_angle
 
 from . import kernels
 from .planar_essential import fit_planar_homography, homography_planar_poses, transfer_errors
@@ -48,11 +48,18 @@ def resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, co
                       math.degrees(ad), math.degrees(b), math.degrees(d))
         if angle_close(ad, d) and (angle_close(ab, b) or angle_close(ab + math.pi, b)):
             continue
-        m_alt = mask | (np.abs(data.residuals(ab, ad)) < thr)
+        explained = np.abs(data.residuals(ab, ad)) < thr
+        m_alt = mask | explained
         b2, d2, mask2, fit2 = refine_rounds(ab, ad, m_alt, ra, rb, data, thr, False, config, m, rounds=2)
         merge = math.radians(config.plane_merge_deg)
         if fit2 is None or (angle_close(b2, b, merge) and angle_close(d2, d, merge)):
-            continue  # converged back to (or within the noise of) the current solution: one answer
+            # converged back to (or within the noise of) the current solution: one answer, unless the
+            # homography's own solution explains the current inliers as well (the cost between the two is
+            # nearly flat and the refinement slid over it; the slide picks the wrong one about 1 in 7)
+            slid = _slid_alternative(b, d, ab, ad, mask, explained, merge, config)
+            if slid is not None:
+                events.append(slid)
+            continue
         # sign test on the correspondences only one of the two explains (the off-plane points)
         only1, only2 = int(np.count_nonzero(mask & ~mask2)), int(np.count_nonzero(mask2 & ~mask))
         margin = config.plane_sign_test_z * math.sqrt(only1 + only2) + config.plane_sign_test_c
@@ -82,6 +89,22 @@ def resolve_plane_ambiguity(b, d, mask, fit, ra, rb, xa, xb, data, thr, f, m, co
             else:
                 ambiguous_alt = (b2, d2, mask2, fit2)
     return b, d, mask, fit, ambiguous_alt
+
+
+def _slid_alternative(b, d, ab, ad, mask, explained, merge, config: RelPoseConfig) -> dict | None:
+    """The plane event of a homography solution (ab, ad) the refinement slid back from: when it lies more than
+    `merge` from the current (b, d) and explains `plane_slide_inlier_ratio` of the current inliers unrefined.
+    Its bearing takes the sign nearer the current one (the Sampson error does not see the sign)."""
+    if abs(angle_diff(ab + math.pi, b)) < abs(angle_diff(ab, b)):
+        ab = wrap_angle(ab + math.pi)
+    if angle_close(ab, b, merge) and angle_close(ad, d, merge):
+        return None
+    n_cur = int(np.count_nonzero(mask))
+    n_alt = int(np.count_nonzero(explained & mask))
+    if n_cur == 0 or n_alt < config.plane_slide_inlier_ratio * n_cur:
+        return None
+    return {"pose1": (b, d), "pose2": (float(ab), float(ad)), "only1": n_cur - n_alt, "only2": 0, "llr": math.nan,
+            "decision": "slide"}
 
 
 def plane_homography_reference(xam: np.ndarray, xbm: np.ndarray, keep_thr: float) -> tuple[np.ndarray, np.ndarray]:

@@ -12,6 +12,7 @@ from frontend.geometry.refine import refine_rotation_only, rotation_only_errors
 from frontend.geometry.relpose import RelPoseConfig, estimate_relative_pose
 from frontend.geometry.relpose_doubt import doubt_covariance
 from frontend.geometry.relpose_planar import _rotation_only
+from frontend.geometry.relpose_plane import _slid_alternative
 from frontend.geometry.relpose_result import MotionModel, RelativePoseEstimate
 from frontend.geometry.synthetic import random_pose_pair, two_views
 
@@ -94,6 +95,12 @@ def test_doubt_terms():
     # a sign-test decision is not doubted (no wrong decision on its curve)
     ev_sign = dict(ev, decision="sign: 1")
     assert not np.any(doubt_covariance(_estimate(0.5, 0.1, 0.001, 0.001, {"plane_events": [ev_sign]}), 500.0, cfg))
+    # a homography solution the refinement slid back from: p_slide (1 - p_slide) delta delta^T
+    ev_slide = dict(ev, decision="slide")
+    ps = cfg.doubt_plane_slide_p
+    np.testing.assert_allclose(doubt_covariance(_estimate(0.5, 0.1, 0.001, 0.001, {"plane_events": [ev_slide]}),
+                                                500.0, cfg), ps * (1 - ps) * np.outer([0.4, 0.2], [0.4, 0.2]),
+                               atol=1e-12)
     # rotation only: (parallax / f)^2 on dtheta
     D = doubt_covariance(_estimate(0.0, 0.1, math.pi, 0.001, {"parallax_px_median": 0.5}, False), 500.0, cfg)
     np.testing.assert_allclose(D, [[0.0, 0.0], [0.0, (0.5 / 500.0) ** 2]], atol=1e-15)
@@ -117,3 +124,19 @@ def test_rotation_only_reselects_far_matches():
     assert _err_deg(d_rot, d_true) < 1e-6 and info > 0
     assert not kept[:5].any() and kept[5:].all()
     assert np.all(rotation_only_errors(d_true, ra[5:], rb[5:]) < 1e-9)
+
+
+def test_slid_homography_solution_is_kept_as_an_alternative_only_when_it_explains_the_inliers():
+    """The event of a homography solution the refinement slid back from: its bearing takes the sign nearer the
+    current answer; none within the merge distance or below the inlier share."""
+    cfg = RelPoseConfig()
+    merge = math.radians(cfg.plane_merge_deg)
+    mask = np.ones(100, bool)
+    explained = np.arange(100) < 95  # 95 % of the current inliers explained as it is
+    ev = _slid_alternative(0.5, 0.1, 0.6 - math.pi, 0.15, mask, explained, merge, cfg)
+    assert ev is not None and ev["decision"] == "slide"
+    np.testing.assert_allclose(ev["pose2"], (0.6, 0.15), atol=1e-12)  # the sign flipped to the nearer one
+    assert (ev["only1"], ev["only2"]) == (5, 0)
+    assert _slid_alternative(0.5, 0.1, 0.5 + 0.5 * merge, 0.1, mask, explained, merge, cfg) is None
+    few = np.arange(100) < 85
+    assert _slid_alternative(0.5, 0.1, 0.6, 0.15, mask, few, merge, cfg) is None
