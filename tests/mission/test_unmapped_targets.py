@@ -79,7 +79,7 @@ class _Explorer(SimpleNamespace):
     frontier_left = _Mission.frontier_left
 
 
-def _explorer(monkeypatch, reachable, xy=(1.0, 1.0)):
+def _explorer(monkeypatch, reachable, xy=(1.0, 1.0), blocked_at=None):
     """An explorer whose drives succeed where `reachable(goal)` says and whose scans give no map; `drives`
     records each drive's goal and each scan ("scan"), in order."""
     import service.mission.stages.scanning as scanning
@@ -91,6 +91,9 @@ def _explorer(monkeypatch, reachable, xy=(1.0, 1.0)):
 
     def drive_to(goal):
         m.drives.append(goal)
+        if blocked_at is not None:  # every drive ends in a bump, the robot at blocked_at(goal)
+            _robot_at(m, blocked_at(goal))
+            return DriveOutcome.BLOCKED
         return DriveOutcome.REACHED if reachable(goal) else DriveOutcome.NO_PATH
 
     def scan_gives_no_map(ctx, cfg, previous_scans=(), relpose_config=None):
@@ -132,3 +135,17 @@ def test_a_frontier_scan_that_is_not_after_a_homing_never_scans_off_the_map(monk
     assert not m.explore()
     assert m.drives and isinstance(m.drives[0], tuple)  # a drive to a frontier before the first scan
     assert all(isinstance(d, tuple) for d in m.drives[0::2]) and all(d == "scan" for d in m.drives[1::2])
+
+
+def test_a_frontier_drive_blocked_far_short_costs_no_scan_and_near_it_scans(monkeypatch):
+    from service.mission.stages.scanning import SCAN_REACH_M
+
+    # blocked 1.5 m short of each frontier: no scan where the robot stands, each frontier marked unreached
+    far = _explorer(monkeypatch, reachable=None, blocked_at=lambda g: (g[0] - 1.5, g[1]))
+    assert not far.explore()
+    assert "scan" not in far.drives and far.scans_done == 0 and far.frontiers_unreachable == far.drives
+    # blocked within SCAN_REACH_M of it: the scan is made there (it covers the frontier)
+    near = _explorer(monkeypatch, reachable=None, blocked_at=lambda g: (g[0] - 0.5 * SCAN_REACH_M, g[1]))
+    assert not near.explore()
+    assert near.drives[1] == "scan" and near.scans_done == near.drives.count("scan") >= 1
+    assert near.frontiers_unreachable == []

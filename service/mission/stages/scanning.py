@@ -26,6 +26,12 @@ log = logging.getLogger(__name__)
 MAX_FRONTIER_TRIES = 6
 """frontiers tried (unreachable ones and scans that gave no map) per `explore`."""
 
+SCAN_REACH_M = 1.0
+"""A scan within this distance of a frontier is its scan: no frontier is chosen again within it of a scan or
+of a frontier not reached, and a drive to a frontier that ends short (blocked) farther than this from it is
+no scan there (the scan would map where the robot stands, not the frontier, and leave the frontier to be
+chosen again)."""
+
 
 class FrontierOutcome(Enum):
     """What one try of `explore` did: grew the map, could not reach its frontier, or found none."""
@@ -130,7 +136,7 @@ class RoomScanStage:
         ii, jj = np.ogrid[:nx, :ny]
         for ox, oy in list(self.scan_origins) + list(self.frontiers_unreachable):  # not there again
             oi, oj = room.cell_of(ox, oy)
-            score[(ii - oi) ** 2 + (jj - oj) ** 2 < (1.0 / room.resolution_m) ** 2] = 0
+            score[(ii - oi) ** 2 + (jj - oj) ** 2 < (SCAN_REACH_M / room.resolution_m) ** 2] = 0
         if score.max() < self.cfg.frontier_min_unknown_cells:
             return None
         i, j = np.unravel_index(int(np.argmax(score)), score.shape)
@@ -147,7 +153,7 @@ class RoomScanStage:
         if room is None or room.unknown is None:
             return FrontierOutcome.NONE
         p = pose_estimate(self.ctx)
-        if here_if_off_map and self.off_map() and not any(math.hypot(p[0] - ox, p[1] - oy) < 1.0
+        if here_if_off_map and self.off_map() and not any(math.hypot(p[0] - ox, p[1] - oy) < SCAN_REACH_M
                                                           for ox, oy in self.scan_origins):
             log.info("the robot stands off the map's free space at (%.2f, %.2f): scanning here", p[0], p[1])
             self.ctx.progress("explore", x_m=round(float(p[0]), 2), y_m=round(float(p[1]), 2),
@@ -160,8 +166,13 @@ class RoomScanStage:
             goal, cells = best
             log.info("exploring frontier at (%.2f, %.2f): %d unknown cells nearby", *goal, cells)
             self.ctx.progress("explore", x_m=round(goal[0], 2), y_m=round(goal[1], 2), scan=self.scans_done + 2)
-            if self.drive_to(goal) is DriveOutcome.NO_PATH:
-                log.info("frontier at (%.2f, %.2f) not reached: trying the next one", *goal)
+            outcome = self.drive_to(goal)
+            here = pose_estimate(self.ctx)
+            short_m = math.hypot(here[0] - goal[0], here[1] - goal[1])
+            if outcome is DriveOutcome.NO_PATH or (outcome is not DriveOutcome.REACHED
+                                                   and short_m > SCAN_REACH_M):
+                log.info("frontier at (%.2f, %.2f) not reached (%s, %.2f m short): trying the next one",
+                         *goal, outcome.value, short_m)
                 self.frontiers_unreachable.append(goal)
                 return FrontierOutcome.UNREACHABLE
         self.scans_done += 1
