@@ -68,6 +68,23 @@ def test_the_robot_is_off_the_map_only_beyond_off_map_m_of_the_free_space():
     assert not _Mission.off_map(_robot_at(m, (2.8, 1.0), sigma_m=2 * MissionConfig().lost_sigma_m))
 
 
+def test_a_robot_behind_wall_evidence_is_off_the_map_even_next_to_free_space():
+    # the robot homed into the room behind a wall the map has, 0.3 m past the last free cell: no hop
+    # onto the free space crosses no evidence, so no path leads back, and it is off the map
+    m = _mission({})
+    evidence = np.zeros_like(m.room.free)
+    evidence[20:22, :] = True  # a wall at x = 2.0-2.2 m along the whole room
+    r = m.room
+    m.room = RoomMap(r.walls, r.obstacle_points, r.free, r.occupied, 0.0, 0.0, RES_M, r.points, unknown=r.unknown,
+                     evidence=evidence)
+    assert m.room.join_cell(2.3, 1.0) is None
+    assert _Mission.off_map(_robot_at(m, (2.3, 1.0)))
+    # the same spot with a 1 m door in the wall: the hop through it is clear, and the robot near it is on the map
+    evidence[20:22, 5:15] = False
+    assert m.room.join_cell(2.3, 1.0) is not None
+    assert not _Mission.off_map(_robot_at(m, (2.3, 1.0)))
+
+
 class _Explorer(SimpleNamespace):
     """A mission's explore with a fake drive and scan: records where it drove and what it scanned."""
 

@@ -19,7 +19,7 @@ from service.mission.drive import CountedContext, DriveOutcome, pose_estimate
 from service.mission.results import Detection
 from service.mission.room_config import RoomEstimationError
 from service.mission.room_scan import estimate_room
-from service.mission.roommap import RoomMap, RoomMapError, dilate
+from service.mission.roommap import RoomMap, dilate
 
 log = logging.getLogger(__name__)
 
@@ -100,19 +100,21 @@ class RoomScanStage:
         return False
 
     def off_map(self) -> bool:
-        """The robot stands more than `off_map_m` from the map's free space (or outside the grid), and its
-        pose is known (not `lost`): a lost robot's estimate can lie anywhere, and a scan placed there would
-        put its walls where no wall is."""
+        """The robot stands more than `off_map_m` from the free cell its paths would start from
+        (`RoomMap.join_cell`: none across wall evidence), or has none, and its pose is known (not `lost`): a
+        lost robot's estimate can lie anywhere, and a scan placed there would put its walls where no wall
+        is. A robot homed into a room behind a wall the map has stands near free space only across it, and
+        no path leads back (`corridor`: every later drive said "no path")."""
         room = self.room
         if room is None or self.lost():
             return False
         p = pose_estimate(self.ctx)
         if room.is_free(p[0], p[1]):
             return False
-        try:
-            fx, fy = room.nearest_free(p[0], p[1])
-        except RoomMapError:
+        cell = room.join_cell(p[0], p[1])
+        if cell is None:
             return True
+        fx, fy = room.centre_of(*cell)
         return math.hypot(fx - p[0], fy - p[1]) > self.cfg.off_map_m
 
     def _frontier_goal(self, room: RoomMap) -> tuple[tuple[float, float], int] | None:
