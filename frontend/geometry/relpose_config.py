@@ -67,7 +67,8 @@ class RelPoseConfig:
     doubt_plane_undecided_p: the same for a plane the test left undecided and the 5-point estimate
         picked, with this error rate (0: off);
     doubt_plane_slide_p: the same for a homography solution that slid back (`plane_slide_inlier_ratio`),
-        with this rate of the current answer being the wrong one (0: off);
+        with this rate of the current answer being the wrong one (0: off, the default; 0.15 is the
+        measured rate, but with it on a mission's room scan lost the door its search needed, decision 0047);
     doubt_rotation_parallax: add (median parallax / f)^2 to dtheta's variance of a pure-rotation answer.
 
     compiled: run the numba kernels (`kernels.py`); False runs their numpy/PoseLib references (same
@@ -123,7 +124,7 @@ class RelPoseConfig:
     doubt_model: bool = True
     doubt_plane_cost_p: float = 0.15
     doubt_plane_undecided_p: float = 0.34
-    doubt_plane_slide_p: float = 0.15
+    doubt_plane_slide_p: float = 0.0
     doubt_rotation_parallax: bool = True
 
     def __post_init__(self) -> None:

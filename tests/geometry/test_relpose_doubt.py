@@ -96,11 +96,13 @@ def test_doubt_terms():
     ev_sign = dict(ev, decision="sign: 1")
     assert not np.any(doubt_covariance(_estimate(0.5, 0.1, 0.001, 0.001, {"plane_events": [ev_sign]}), 500.0, cfg))
     # a homography solution the refinement slid back from: p_slide (1 - p_slide) delta delta^T
+    # (off by default: no term)
     ev_slide = dict(ev, decision="slide")
-    ps = cfg.doubt_plane_slide_p
-    np.testing.assert_allclose(doubt_covariance(_estimate(0.5, 0.1, 0.001, 0.001, {"plane_events": [ev_slide]}),
-                                                500.0, cfg), ps * (1 - ps) * np.outer([0.4, 0.2], [0.4, 0.2]),
-                               atol=1e-12)
+    slid = _estimate(0.5, 0.1, 0.001, 0.001, {"plane_events": [ev_slide]})
+    assert cfg.doubt_plane_slide_p == 0.0 and not np.any(doubt_covariance(slid, 500.0, cfg))
+    ps = 0.15
+    np.testing.assert_allclose(doubt_covariance(slid, 500.0, replace(cfg, doubt_plane_slide_p=ps)),
+                               ps * (1 - ps) * np.outer([0.4, 0.2], [0.4, 0.2]), atol=1e-12)
     # rotation only: (parallax / f)^2 on dtheta
     D = doubt_covariance(_estimate(0.0, 0.1, math.pi, 0.001, {"parallax_px_median": 0.5}, False), 500.0, cfg)
     np.testing.assert_allclose(D, [[0.0, 0.0], [0.0, (0.5 / 500.0) ** 2]], atol=1e-15)
