@@ -104,7 +104,7 @@ class RoomScanStage:
         (`RoomMap.join_cell`: none across wall evidence), or has none, and its pose is known (not `lost`): a
         lost robot's estimate can lie anywhere, and a scan placed there would put its walls where no wall
         is. A robot homed into a room behind a wall the map has stands near free space only across it, and
-        no path leads back (`corridor`: every later drive said "no path")."""
+        no path starts across wall evidence (decision 0048)."""
         room = self.room
         if room is None or self.lost():
             return False
