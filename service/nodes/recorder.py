@@ -38,9 +38,9 @@ class RecorderNode:
         self.recorder.write_message(key, msg, payload)
         self._written_seq[(key, msg.publisher)] = msg.seq
 
-    def not_logged(self, sent: dict[tuple[str, str], int]) -> list[str]:
-        """The keys of `sent` ((key, publisher id) -> last seq sent, `Bus.sent_reliable`) whose last message
-        is not in the log yet."""
+    def not_logged(self, sent: dict[tuple[str, str], int]) -> list[tuple[str, str]]:
+        """The (key, publisher id) entries of `sent` (-> last seq sent, `Bus.sent_reliable`) whose last
+        message is not in the log yet."""
         return sorted({k for k, seq in sent.items() if self._written_seq.get(k, -1) < seq})
 
     @property
