@@ -20,6 +20,10 @@ class RoomEstimationConfig:
 
     n_headings: int = 12
     baseline_m: float = 0.30
+    min_baseline_m: float = 0.05
+    """a pair whose sideways step (left, else right) covered less than this is not triangulated."""
+    min_left_step_fraction: float = 0.5
+    """a left step stopped short of this fraction of `baseline_m` is replaced by a step to the right."""
     resolution_m: float = 0.10
     robot_radius_m: float = 0.20
     epipolar_tol: float = 4e-3

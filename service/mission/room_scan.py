@@ -1,7 +1,8 @@
 """The room scan (seed slides 23-24): twelve stereo pairs around the start pose, driven on a `MissionContext`.
 
 At 12 headings 30 degrees apart the robot takes an image, makes a measured sideways step of `baseline_m`
-(rotate +90, travel, rotate -90: same heading), takes a second image, and steps back. Each pair is
+(rotate +90, travel, rotate -90: same heading; to the right when a wall stops the left step), takes a second
+image, and steps back. Each pair is
 triangulated (`service.mission.stereo`) with the odometry's baseline length as scale; consecutive
 heading images tie the headings together; the map is built from all the points
 (`service.mission.room_mapping`).
@@ -21,7 +22,14 @@ from frontend.features import Features, extract
 from service.mission.room_config import RoomEstimationConfig
 from service.mission.room_mapping import map_from_scans
 from service.mission.roommap import RoomMap
-from service.mission.stereo import body_to_world, rescue_rotation, rotation_only, triangulate_pair_full, usable_relpose
+from service.mission.stereo import (
+    body_to_world,
+    rescue_rotation,
+    rotation_only,
+    stereo_max_dtheta_rad,
+    triangulate_pair_full,
+    usable_relpose,
+)
 from visnav.errors import VisnavError
 from visnav.se2 import wrap_angle
 
@@ -106,28 +114,29 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
         if first is None:
             first = (key_a, fa)
         prev = (key_a, fa)
-        rep1 = ctx.move(math.pi / 2, cfg.baseline_m)
-        ctx.move(-math.pi / 2, 0.0)
+        side = _sideways_step(ctx, cfg)
         key_b = ctx.pose_key
         img_b = ctx.capture()
         images += 1
-        travel += abs(rep1.dist_m)
+        travel += side.travel_m
         fb = extract(img_b)
-        baseline = rep1.dist_m if rep1.dist_m > 0.05 else 0.0
+        baseline = side.baseline_m if side.baseline_m > cfg.min_baseline_m else 0.0
         pts_b = np.zeros((0, 3))
         n_m = 0
         rays = None
         if baseline > 0:
-            pts_b, n_m, rel, rays = triangulate_pair_full(ctx.camera, fa, fb, baseline, cfg,
-                                                          relpose_config=relpose_config)
+            pts_b, n_m, rel, rays = triangulate_pair_full(
+                ctx.camera, fa, fb, baseline, cfg, side.sign, relpose_config=relpose_config,
+                max_dtheta_rad=stereo_max_dtheta_rad(side.turns_sigma_rad))
             sol = usable_relpose(rel)
             if sol is not None and abs(abs(sol.bearing_rad) - math.pi / 2) < math.radians(25):
                 _add_relpose(ctx, key_a, key_b, sol, use_bearing=True, source=MeasurementSource.ROOM_SCAN_STEREO)
         body_pts.append(pts_b)
         pair_rays.append(rays)
-        log.info("stereo pair %d: %d features, %d epipolar matches, %d points", k, len(fa), n_m, pts_b.shape[0])
+        log.info("stereo pair %d: %.2f m to the %s, %d features, %d epipolar matches, %d points", k,
+                 side.baseline_m, "left" if side.sign > 0 else "right", len(fa), n_m, pts_b.shape[0])
         # step back and turn to the next heading
-        rep2 = ctx.move(-math.pi / 2, rep1.dist_m)
+        rep2 = ctx.move(-side.sign * math.pi / 2, side.baseline_m)
         travel += abs(rep2.dist_m)
         est_a = ctx.estimate(key_a)
         head_a = float(est_a[0][2]) if est_a else k * step
@@ -165,6 +174,40 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
     pts = np.concatenate(world_pts) if world_pts else np.zeros((0, 3))
     room = map_from_scans(list(previous_scans) + [(start_xy, pts)], cfg)
     return RoomEstimate(room, tuple(out_pairs), images, travel, start_xy, pts)
+
+
+@dataclass(frozen=True)
+class SidewaysStep:
+    """Where a pair's second image was taken: `baseline_m` (odometry) to the `sign` side (+1 left, -1 right),
+    after turns whose odometry sigmas combine to `turns_sigma_rad`."""
+
+    baseline_m: float
+    sign: float
+    travel_m: float
+    turns_sigma_rad: float
+
+
+def _sideways_step(ctx, cfg: RoomEstimationConfig) -> SidewaysStep:
+    """Step `baseline_m` to the left, or to the right when a wall stops the left step short
+    (`min_left_step_fraction` of it).
+
+    Ends at the pair's second position, facing the first image's heading. A robot that scans where a drive
+    was blocked stands at the clearance from a wall, and the left steps towards that wall lose their pairs:
+    those pairs look along the wall, where the map needs evidence most (decision 0049).
+    """
+    left = ctx.move(math.pi / 2, cfg.baseline_m)
+    if left.dist_m >= cfg.min_left_step_fraction * cfg.baseline_m:
+        back = ctx.move(-math.pi / 2, 0.0)
+        return SidewaysStep(float(left.dist_m), 1.0, abs(float(left.dist_m)), _turns_sigma_rad(left, back))
+    # turn round, back over the short left step, and on to the right
+    right = ctx.move(math.pi, left.dist_m + cfg.baseline_m)
+    back = ctx.move(math.pi / 2, 0.0)
+    return SidewaysStep(max(float(right.dist_m) - float(left.dist_m), 0.0), -1.0,
+                        abs(float(left.dist_m)) + abs(float(right.dist_m)), _turns_sigma_rad(left, right, back))
+
+
+def _turns_sigma_rad(*reports) -> float:
+    return math.sqrt(sum(float(r.sigma_beta_rad) ** 2 for r in reports))
 
 
 def _rescue_pairs(body_pts: list, pair_rays: list, poses_a: list, camera, cfg: RoomEstimationConfig) -> list:

@@ -80,8 +80,23 @@ def triangulate_pair(camera, fa: Features, fb: Features, baseline_m: float, conf
     return pts_b, n_keep, rel
 
 
+STEREO_MAX_DTHETA_RAD = math.radians(10)
+"""an image rotation between a pair's images beyond this is taken as wrong, unless the odometry's turns
+between them were that uncertain (`stereo_max_dtheta_rad`)."""
+STEREO_DTHETA_GATE_SIGMAS = 3.5
+"""the gate in sigmas of those turns: 10 deg is 3.5 of the 2.8 deg of a +90/-90 step on the shipped
+odometry, so a step to the left keeps the 10 deg gate there."""
+
+
+def stereo_max_dtheta_rad(turns_sigma_rad: float) -> float:
+    """Largest image rotation a pair accepts, given the combined sigma of the odometry's turns between its
+    images: 10 deg, or 3.5 of those sigmas when the turns were longer (a step to the right turns 360 deg)."""
+    return max(STEREO_MAX_DTHETA_RAD, STEREO_DTHETA_GATE_SIGMAS * float(turns_sigma_rad))
+
+
 def triangulate_pair_full(camera, fa: Features, fb: Features, baseline_m: float, config: RoomEstimationConfig,
-                           side_sign: float = 1.0, relpose_config=None):
+                           side_sign: float = 1.0, relpose_config=None,
+                           max_dtheta_rad: float = STEREO_MAX_DTHETA_RAD):
     """`triangulate_pair` plus the matched rays and whether the image rotation was usable (for a rescue)."""
     m = match(fa, fb, ratio=0.8)
     if len(m) < 8:
@@ -97,7 +112,7 @@ def triangulate_pair_full(camera, fa: Features, fb: Features, baseline_m: float,
         rel = estimate_relpose(ra, rb, config=relpose_config)
         # "ambiguous" (one wall plane, two near-identical planar motions) still fixes the rotation
         sol = usable_relpose(rel)
-        if sol is not None and abs(sol.dtheta_rad) < math.radians(10):
+        if sol is not None and abs(sol.dtheta_rad) < max_dtheta_rad:
             usable = True
             dtheta = float(sol.dtheta_rad)
             if abs(abs(sol.bearing_rad) - math.pi / 2) < math.radians(25):
