@@ -5,6 +5,7 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from factors.measurements import target
 from service.mission.drive import DriveOutcome
@@ -166,3 +167,29 @@ def test_a_frontier_drive_blocked_far_short_costs_no_scan_and_near_it_scans(monk
     assert not near.explore()
     assert near.drives[1] == "scan" and near.scans_done == near.drives.count("scan") >= 1
     assert near.frontiers_unreachable == []
+
+
+def test_a_frontier_drive_that_ends_lost_costs_no_scan(monkeypatch):
+    # every drive ends at its frontier with a 0.5 m position sigma (over lost_sigma_m): the scan would place
+    # its walls with that pose, so none is made and each frontier counts as not reached
+    m = _explorer(monkeypatch, reachable=None, blocked_at=lambda g: g)
+    returns = []
+    m.return_to_reference = lambda: returns.append(len(m.drives)) or _robot_at(m, (0.5, 1.0))
+
+    def drive_lost(goal):
+        m.drives.append(goal)
+        _robot_at(m, goal, sigma_m=1.5 * m.cfg.lost_sigma_m)
+        return DriveOutcome.REACHED
+
+    m.drive_to = drive_lost
+    assert not m.explore()
+    assert "scan" not in m.drives and m.scans_done == 0 and m.frontiers_unreachable == m.drives
+    # and each next frontier drive starts from the reference, where the pose is known again
+    assert len(m.drives) >= 2 and returns[:len(m.drives) - 1] == list(range(1, len(m.drives)))
+
+
+def test_a_frontier_drive_from_a_known_pose_scans_as_before(monkeypatch):
+    m = _explorer(monkeypatch, reachable=lambda goal: True)
+    m.return_to_reference = lambda: pytest.fail("no return: the pose is known")
+    assert not m.explore()
+    assert m.drives[1] == "scan" and m.scans_done == m.drives.count("scan") >= 1

@@ -16,6 +16,7 @@ from factors.measurements import REFERENCE, PoseCoincidence, PosePrior
 from frontend.target_match import MatchLevel
 from service.mission.coverage import StopPlan
 from service.mission.drive import CountedContext, DriveOutcome, pose_estimate
+from service.mission.reloc import position_sigma_m
 from service.mission.results import Detection
 from service.mission.room_config import RoomEstimationError
 from service.mission.room_scan import estimate_room
@@ -85,10 +86,15 @@ class RoomScanStage:
         within `frontier_radius_m`. A frontier the robot cannot reach costs no scan: the next one is tried.
         A scan that cannot be mapped (too little evidence around it, e.g. in a corner) is no map update:
         the next frontier is tried while scans remain. False when no frontier is left.
+        A frontier scan is made only where the pose is known: a lost robot returns to the reference before
+        a frontier drive, and a drive that ends lost costs no scan (the next frontier is tried; decision 0050).
         """
         for _ in range(MAX_FRONTIER_TRIES):
             if self.scans_done >= self.cfg.max_scans:
                 return False
+            if not here_if_off_map and self.lost():
+                log.info("lost before a frontier drive: back to the reference first")
+                self.return_to_reference()
             try:
                 outcome = self._explore_once(here_if_off_map)
                 here_if_off_map = False  # once: a scan that gave no map is not repeated on the same spot
@@ -175,6 +181,13 @@ class RoomScanStage:
                                                    and short_m > SCAN_REACH_M):
                 log.info("frontier at (%.2f, %.2f) not reached (%s, %.2f m short): trying the next one",
                          *goal, outcome.value, short_m)
+                self.frontiers_unreachable.append(goal)
+                return FrontierOutcome.UNREACHABLE
+            if self.lost():
+                # the scan's points would be placed with that pose: walls where no wall is (decision 0050)
+                e = self.ctx.estimate(self.ctx.pose_key)
+                log.info("frontier at (%.2f, %.2f) reached lost (position sigma %.2f m): no scan there",
+                         *goal, position_sigma_m(e[1]) if e is not None else math.inf)
                 self.frontiers_unreachable.append(goal)
                 return FrontierOutcome.UNREACHABLE
         self.scans_done += 1
