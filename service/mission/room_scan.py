@@ -2,10 +2,9 @@
 
 At 12 headings 30 degrees apart the robot takes an image, makes a measured sideways step of `baseline_m`
 (rotate +90, travel, rotate -90: same heading; to the right when a wall stops the left step), takes a second
-image, and steps back. Each pair is
-triangulated (`service.mission.stereo`) with the odometry's baseline length as scale; consecutive
-heading images tie the headings together; the map is built from all the points
-(`service.mission.room_mapping`).
+image, and steps back. Each pair is triangulated (`service.mission.stereo`) with the odometry's baseline
+length as scale; consecutive heading images tie the headings together; the map is built from all the
+points (`service.mission.room_mapping`).
 """
 
 from __future__ import annotations
