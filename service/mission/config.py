@@ -99,6 +99,11 @@ class MissionConfig:
     """ours: a frontier scan comes before a stop that gains less than this fraction of the best stop's gain
     on the current map (diminishing returns in the known space; 0 = only once it is exhausted,
     `docs/decisions/0037-explore-on-diminishing-gain.md`)."""
+    trail_max_sigma_m: float = 0.2
+    """a frontier scan's rebuilt map takes the robot's driven trail as free space where both ends of a step
+    had a position 1-sigma (largest axis) of at most this (`service.mission.trail`): over the poses of ten
+    logged missions, 1.4 % (realistic camera) and 4.9 % (ideal) of those kept were more than 0.3 m off,
+    half the narrowest door's clearance (`docs/decisions/0051-the-driven-trail-is-free-space.md`)."""
     off_map_m: float = 0.5
     """the robot stands off the map when the nearest free cell is farther than this (homed onto a target in
     an unscanned room): the next scan is made there (`explore`)."""

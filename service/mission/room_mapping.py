@@ -250,7 +250,8 @@ def map_from_points(points_w: np.ndarray, start_xy: tuple[float, float], config:
     return map_from_scans([(start_xy, points_w)], config, rng)
 
 
-def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator | None = None) -> RoomMap:
+def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator | None = None,
+                   trail_m: np.ndarray | None = None) -> RoomMap:
     """RoomMap from one or more scans [(origin_xy, (N, 3) points in the reference frame)].
 
     Points with floor < z < 2 m are obstacle evidence (slide 25). With
@@ -264,7 +265,10 @@ def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator
     radius, connected to the first origin. Cells outside every star bound and
     without evidence are `unknown` (exploration frontiers); with
     `unknown_reachable_only` only those the free space reaches without
-    crossing walls or evidence.
+    crossing walls or evidence. `trail_m` (K, 4) segments (x0, y0, x1, y1) the robot drove with its pose
+    known (`service.mission.trail`) are free too, except within the robot radius of point evidence: the
+    robot has been there, though no scan saw it (a homing through a room no scan mapped), and only points
+    take free space back, as in `RoomMap.keeping_free`.
     """
     rng = rng or np.random.default_rng(config.seed)
     qs = []
@@ -278,8 +282,10 @@ def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator
         raise RoomEstimationError(f"only {q.shape[0]} triangulated points between the floor and 2 m")
     res = config.resolution_m
     margin = 3 * res + config.robot_radius_m
-    xmin, ymin = q[:, 0].min() - margin, q[:, 1].min() - margin
-    xmax, ymax = q[:, 0].max() + margin, q[:, 1].max() + margin
+    trail = np.zeros((0, 4)) if trail_m is None else np.asarray(trail_m, float).reshape(-1, 4)
+    ext = np.concatenate([q[:, :2], trail[:, :2], trail[:, 2:]])
+    xmin, ymin = ext[:, 0].min() - margin, ext[:, 1].min() - margin
+    xmax, ymax = ext[:, 0].max() + margin, ext[:, 1].max() + margin
     xmin, ymin = math.floor(xmin / res) * res, math.floor(ymin / res) * res
     nx = int(math.ceil((xmax - xmin) / res))
     ny = int(math.ceil((ymax - ymin) / res))
@@ -327,8 +333,12 @@ def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator
     occ_plan = occ | ~inside | hidden
     if config.walls_block_free and long_walls.shape[0]:
         occ_plan |= rasterise_segments(long_walls, occ.shape, (xmin, ymin), res)
-    free = free_from_occupied(occ_plan, res, config.robot_radius_m, (xmin, ymin), tuple(scans[0][0]))
-    unknown = ~inside & ~occ
+    # the trail, 4-connected (the free space's flood fill) and kept off the point evidence
+    passable = (dilate(rasterise_segments(trail, occ.shape, (xmin, ymin), res), 1)
+                & ~dilate(occ, int(math.ceil(config.robot_radius_m / res))))
+    occ_plan &= ~passable
+    free = free_from_occupied(occ_plan, res, config.robot_radius_m, (xmin, ymin), tuple(scans[0][0]), passable)
+    unknown = ~inside & ~occ & ~passable
     if config.unknown_reachable_only:
         unknown = _reachable_unknown(unknown, free, occ | (ring & ~inside), np.concatenate([walls, long_walls]),
                                      (xmin, ymin), res)

@@ -72,7 +72,7 @@ def _add_relpose(ctx, a: NodeKey, b: NodeKey, rel, use_bearing: bool, source: Me
 
 
 def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scans=(),
-                  relpose_config=None) -> RoomEstimate:
+                  relpose_config=None, trail_m: np.ndarray | None = None) -> RoomEstimate:
     """Drive the 12 stereo pairs (slide 24) and build the RoomMap in the reference frame.
 
     The context's estimates must already be anchored (reference prior added).
@@ -80,7 +80,8 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
     degrees apart) give the rotation between headings and the last one closes
     the loop onto the first, so the heading stays consistent around the
     circle; points are placed with the final estimates of the A poses.
-    `previous_scans` [(origin_xy, points)] are merged into the map (exploration).
+    `previous_scans` [(origin_xy, points)] are merged into the map (exploration), and so is the driven
+    trail `trail_m` (`map_from_scans`).
     """
     cfg = config or RoomEstimationConfig()
     cam_h = getattr(ctx.camera, "height_m", None)
@@ -171,7 +172,7 @@ def estimate_room(ctx, config: RoomEstimationConfig | None = None, previous_scan
         out_pairs.append(StereoPair(pr.key_a, pr.key_b, float(pose_a[2]), pw, pr.num_matches, pr.num_features_a,
                                     pr.image_a, pr.features_a))
     pts = np.concatenate(world_pts) if world_pts else np.zeros((0, 3))
-    room = map_from_scans(list(previous_scans) + [(start_xy, pts)], cfg)
+    room = map_from_scans(list(previous_scans) + [(start_xy, pts)], cfg, trail_m=trail_m)
     return RoomEstimate(room, tuple(out_pairs), images, travel, start_xy, pts)
 
 

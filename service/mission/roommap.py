@@ -531,9 +531,13 @@ def dilate(mask: np.ndarray, radius_cells: int) -> np.ndarray:
 
 
 def free_from_occupied(occ: np.ndarray, resolution_m: float, robot_radius_m: float,
-                       origin_xy: tuple[float, float], inside_xy: tuple[float, float]) -> np.ndarray:
-    """Free cells for the robot centre: not within the robot radius of evidence, connected to `inside_xy`."""
+                       origin_xy: tuple[float, float], inside_xy: tuple[float, float],
+                       passable: np.ndarray | None = None) -> np.ndarray:
+    """Free cells for the robot centre: not within the robot radius of evidence, connected to `inside_xy`.
+    `passable` cells are free for the robot centre whatever lies near them (the robot's driven trail)."""
     blocked = dilate(occ, int(math.ceil(robot_radius_m / resolution_m)))
+    if passable is not None:
+        blocked &= ~passable
     nx, ny = occ.shape
     i0 = int(math.floor((inside_xy[0] - origin_xy[0]) / resolution_m))
     j0 = int(math.floor((inside_xy[1] - origin_xy[1]) / resolution_m))

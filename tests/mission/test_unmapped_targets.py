@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from factors.measurements import target
+from factors.measurements import robot, target
 from service.mission.drive import DriveOutcome
 from service.mission.mission import MissionConfig, _Mission
 from service.mission.roommap import RoomMap
@@ -53,7 +53,7 @@ def test_a_target_beyond_the_grid_is_unmapped():
 
 
 def _robot_at(m, xy, sigma_m=0.01):
-    m.ctx.pose_key = "x"
+    m.ctx.pose_key = robot(3)
     m.ctx.estimate = lambda key: (np.array([xy[0], xy[1], 0.0]), np.diag([sigma_m ** 2, sigma_m ** 2, 1e-6]))
     m.lost = lambda: _Mission.lost(m)
     return m
@@ -102,7 +102,7 @@ def _explorer(monkeypatch, reachable, xy=(1.0, 1.0), blocked_at=None):
     records each drive's goal and each scan ("scan"), in order."""
     import service.mission.stages.scanning as scanning
 
-    m = _Explorer(room=_room(), cfg=MissionConfig(), ctx=SimpleNamespace(pose_key="x", progress=lambda *a, **k: None),
+    m = _Explorer(room=_room(), cfg=MissionConfig(), ctx=SimpleNamespace(pose_key=robot(3), progress=lambda *a, **k: None),
                   scans_done=0, scan_origins=[(0.5, 1.0)], frontiers_unreachable=[], drives=[], drv=None,
                   scans=[])
     _robot_at(m, xy)
@@ -114,7 +114,7 @@ def _explorer(monkeypatch, reachable, xy=(1.0, 1.0), blocked_at=None):
             return DriveOutcome.BLOCKED
         return DriveOutcome.REACHED if reachable(goal) else DriveOutcome.NO_PATH
 
-    def scan_gives_no_map(ctx, cfg, previous_scans=(), relpose_config=None):
+    def scan_gives_no_map(ctx, cfg, previous_scans=(), relpose_config=None, trail_m=None):
         m.drives.append("scan")
         raise scanning.RoomEstimationError("no evidence here")
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from enum import Enum
 
 import numpy as np
@@ -21,6 +22,7 @@ from service.mission.results import Detection
 from service.mission.room_config import RoomEstimationError
 from service.mission.room_scan import estimate_room
 from service.mission.roommap import RoomMap, dilate
+from service.mission.trail import driven_trail_m
 
 log = logging.getLogger(__name__)
 
@@ -193,8 +195,11 @@ class RoomScanStage:
         self.scans_done += 1
         p = pose_estimate(self.ctx)
         self.scan_origins.append((float(p[0]), float(p[1])))  # never this frontier again, mapped or not
+        t0 = time.perf_counter()
+        trail = driven_trail_m(self.ctx, self.ctx.pose_key.index, self.cfg.trail_max_sigma_m)
+        trail_s = time.perf_counter() - t0
         est = estimate_room(CountedContext(self.ctx, self.drv), self.cfg.room, previous_scans=self.scans,
-                            relpose_config=self.cfg.relpose)
+                            relpose_config=self.cfg.relpose, trail_m=trail)
         self.scan_origins[-1] = est.origin_xy
         self.pending_room_pairs.append((est.origin_xy, est.pairs))
         self.scans.append((est.origin_xy, est.points_w))
@@ -203,8 +208,9 @@ class RoomScanStage:
             self.room = est.room
         else:
             self.room = est.room.keeping_free(self.room, self.cfg.room.robot_radius_m)
-            log.info("rebuilt room map: %d free cells, %d of them kept from the map before", int(self.room.free.sum()),
-                     int((self.room.free & ~est.room.free).sum()))
+            log.info("rebuilt room map: %d free cells, %d of them kept from the map before; driven trail: %d "
+                     "segments (%.1f s)", int(self.room.free.sum()), int((self.room.free & ~est.room.free).sum()),
+                     trail.shape[0], trail_s)
         self.ctx.map_changed(self.room, None)
         for pr in est.pairs:
             self.reloc.add_keyframe(pr.key_a, pr.features_a, pr.image_a)

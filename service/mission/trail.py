@@ -1,0 +1,31 @@
+"""The robot's driven trail: where it has been with its pose known, as free-space evidence for the room map.
+
+A homing can take the robot through a room no scan has mapped (`three_rooms`: from room A through B into C).
+The scans' free space then holds no way back, though the robot has just driven one. Each step between two
+consecutive robot poses whose position sigmas are both at most `max_sigma_m` is a stretch the robot's centre
+swept (`map_from_scans`' `trail_m`; `docs/decisions/0051-the-driven-trail-is-free-space.md`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from factors.measurements import robot
+from service.mission.reloc import position_sigma_m
+
+
+def driven_trail_m(ctx, last_index: int, max_sigma_m: float) -> np.ndarray:
+    """(K, 4) segments (x0, y0, x1, y1) in the reference frame between consecutive robot poses X(0)..X(last)
+    that the estimator holds with a position 1-sigma (largest axis) of at most `max_sigma_m`; steps that did
+    not move (turns) are left out."""
+    segs = []
+    prev = None
+    for k in range(last_index + 1):
+        e = ctx.estimate(robot(k))
+        here = None
+        if e is not None and position_sigma_m(e[1]) <= max_sigma_m:
+            here = np.asarray(e[0], float)[:2]
+        if here is not None and prev is not None and not np.allclose(here, prev):
+            segs.append((prev[0], prev[1], here[0], here[1]))
+        prev = here
+    return np.asarray(segs, float).reshape(-1, 4)
