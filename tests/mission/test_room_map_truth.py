@@ -412,3 +412,52 @@ def test_a_rebuilt_map_takes_free_space_back_only_where_its_points_stand():
     # cells the earlier map's bumps had closed stay closed
     earlier.free[30, 15] = False
     assert not rebuilt.keeping_free(earlier, robot_radius_m=0.2).free[35, 15]
+
+
+def _wall_points(rng, segs, n_per_m=60):
+    """Points on the (W, 4) wall segments at heights 0.1-1.9 m, with the scan's noise."""
+    pts = []
+    for x0, y0, x1, y1 in segs:
+        n = int(n_per_m * math.hypot(x1 - x0, y1 - y0))
+        t = rng.uniform(0, 1, n)
+        pts.append(np.stack([x0 + t * (x1 - x0), y0 + t * (y1 - y0), rng.uniform(0.1, 1.9, n)], 1))
+    p = np.concatenate(pts)
+    return p + rng.normal(0, POINT_NOISE_M, p.shape) * np.array([1, 1, 0.3])
+
+
+def _rooms_a_and_c():
+    """Scans of rooms A (x 0-5 m) and C (x 9-14 m), both 4 m deep, of three in a row; doors at y 1.4-2.6 m
+    in x = 5 and x = 9; room B between them seen by no scan."""
+    rng = np.random.default_rng(11)
+    a = _wall_points(rng, [[0, 0, 5, 0], [0, 4, 5, 4], [0, 0, 0, 4], [5, 0, 5, 1.4], [5, 2.6, 5, 4]])
+    c = _wall_points(rng, [[9, 0, 14, 0], [9, 4, 14, 4], [14, 0, 14, 4], [9, 0, 9, 1.4], [9, 2.6, 9, 4]])
+    return [((1.5, 2.0), a), ((11.5, 2.0), c)]
+
+
+def test_the_driven_trail_joins_a_room_no_scan_saw():
+    """three_rooms: a homing took the robot from room A through B into C; the scan there mapped C, but its free
+    space had no way to the first scan, and every later drive from C had no path."""
+    scans = _rooms_a_and_c()
+    cfg = RoomEstimationConfig()
+    alone = map_from_scans(scans, cfg)
+    assert not alone.is_free(11.5, 2.0), "room C's free space is cut off from the first scan's"
+    trail = np.array([[1.5, 2.0, 5.0, 2.0], [5.0, 2.0, 7.0, 2.3], [7.0, 2.3, 9.0, 2.0], [9.0, 2.0, 11.5, 2.0]])
+    joined = map_from_scans(scans, cfg, trail_m=trail)
+    assert joined.is_free(11.5, 2.0) and joined.is_free(7.0, 2.3)
+    path = joined.plan_path((11.5, 2.0), (1.5, 2.0))
+    assert path is not None and path[-1] == (1.5, 2.0)
+    assert not joined.unknown[joined.cell_of(7.0, 2.3)], "the trail is no unknown space"
+    # room B stays unknown beside the trail: a frontier for the next scan
+    assert joined.unknown[joined.cell_of(7.0, 3.5)]
+
+
+def test_the_driven_trail_is_not_free_beside_point_evidence():
+    scans = _rooms_a_and_c()
+    cfg = RoomEstimationConfig()
+    # a trail estimated through the wall between A and B, 0.4 m south of the door
+    trail = np.array([[1.5, 1.0, 11.5, 1.0]])
+    m = map_from_scans(scans, cfg, trail_m=trail)
+    for x in (4.9, 5.0, 5.1, 8.9, 9.0, 9.1):
+        assert not m.is_free(x, 1.0), f"({x}, 1.0) is within the robot radius of the wall's points"
+    assert not m.is_free(11.5, 2.0), "a trail cut by wall evidence joins nothing"
+    assert m.is_free(7.0, 1.0) is False, "trail cells cut off from the first scan are not free either"
