@@ -116,7 +116,8 @@ class EstimatorNode(GraphAnswers):
         self.used_commands: set[int] = set()
         self._odometry_sources: dict[str, bool] = {}
         self._command_sources: dict[str, bool] = {}
-        self._refused_at: dict[str, float] = {}
+        self._recheck_at: dict[tuple[str, str], float] = {}
+        """(role, publisher) -> when its answer is looked up again (`_source_ok`)."""
         self._used_since: list[int] = []
         self._dirty = False
         self.edges_seq = -1
@@ -219,25 +220,30 @@ class EstimatorNode(GraphAnswers):
         log.warning("estimator refused %s", text)
 
     def _driver_ok(self, publisher: str) -> bool:
-        """Odometry comes from the driver that claimed the robot id, when one did (a replayed log into an
-        estimator with no driver on the bus has only the logged publisher ids)."""
-        ok = self._odometry_sources.get(publisher)
-        if ok is None:
-            claimed = {i.split("-", 1)[-1] for i in self.node.bus.instances("driver", timeout_s=0.5)}
-            ok = not claimed or publisher in claimed
-            self._odometry_sources[publisher] = ok
-        return ok
+        """Odometry comes from the driver that claimed the robot id (`_source_ok`)."""
+        return self._source_ok("driver", publisher, self._odometry_sources)
 
     def _planner_ok(self, publisher: str) -> bool:
-        """Commands come from the planner that claimed the robot id, when one did (as `_driver_ok`). A refusal
-        is looked up again after `RECHECK_S` (a planner's claim may reach this node after its first command)."""
-        ok = self._command_sources.get(publisher)
-        if ok is None or (not ok and time.monotonic() - self._refused_at.get(publisher, 0.0) > RECHECK_S):
-            claimed = {i.split("-", 1)[-1] for i in self.node.bus.instances("planner", timeout_s=0.5)}
+        """Commands come from the planner that claimed the robot id (`_source_ok`)."""
+        return self._source_ok("planner", publisher, self._command_sources)
+
+    def _source_ok(self, role: str, publisher: str, answers: dict[str, bool]) -> bool:
+        """`publisher` is an instance that claimed `role` for the robot id, or none has claimed it (a replayed
+        log into an estimator with no driver on the bus has only the logged publisher ids). Only an
+        acceptance against a claim is final: a refusal, or an acceptance while nobody had claimed, is looked
+        up again after `RECHECK_S`. A claim may reach this node after the first message, and a message sent
+        before the claim was visible must not open the role to its publisher for good."""
+        ok = answers.get(publisher)
+        now = time.monotonic()
+        due = self._recheck_at.get((role, publisher))
+        if ok is None or (due is not None and now >= due):
+            claimed = {i.split("-", 1)[-1] for i in self.node.bus.instances(role, timeout_s=0.5)}
             ok = not claimed or publisher in claimed
-            self._command_sources[publisher] = ok
-            if not ok:
-                self._refused_at[publisher] = time.monotonic()
+            answers[publisher] = ok
+            if ok and claimed:
+                self._recheck_at.pop((role, publisher), None)
+            else:
+                self._recheck_at[(role, publisher)] = now + RECHECK_S
         return ok
 
     def _on_odometry(self, key: str, odo: Odometry, pump: bool = True) -> None:

@@ -555,11 +555,33 @@ def test_odometry_from_anyone_but_the_claimed_driver_is_refused(bus, monkeypatch
     est = _fresh_estimator(bus)
     drv = DriverNode(bus.node("driver"), make_sim_robot("small"))
     pln, evil = bus.node("planner"), bus.node("intruder")
-    time.sleep(0.05)
+    assert wait_until(lambda: len(est.node.bus.instances("driver")) == 1)  # the driver's claim is visible
     _anchor(pln.publisher("meas/mission"))
     pln.publisher("cmd").send(m.Command, command_id=1, kind=m.CommandKind.MOVE, dist_m=0.5, meas_seq=0)
     evil.publisher("odometry").send(m.Odometry, command_id=1, from_index=0, beta_rad=0.0, dist_m=3.0,
                                     sigma_beta_rad=0.01, sigma_dist_m=0.01)
     assert wait_until(lambda: est.node.counters.rejected.get("unknown_driver") == 1)
     assert drv.pose_index == 0 and [type(x).__name__ for x in est.applied] == ["PoseCoincidence"]
+    est.close()
+
+
+def test_odometry_accepted_before_any_driver_claimed_is_looked_up_again(bus, monkeypatch):
+    """Odometry from anyone counts while no driver has claimed the robot id (a replay has none), but only
+    until one does: an acceptance made then is no lasting pass for its publisher."""
+    from service.nodes import estimator as estmod
+
+    monkeypatch.setattr(estmod, "RECHECK_S", 0.2)
+    est = _fresh_estimator(bus)
+    early = "intruder-" + "e" * 6
+    assert est._driver_ok(early), "nobody has claimed the driver role yet"
+    drv = bus.node("driver")
+    drv.claim()
+    assert wait_until(lambda: len(est.node.bus.instances("driver")) == 1)
+    assert est._driver_ok(early), "within RECHECK_S the earlier answer stands"
+    time.sleep(0.25)
+    assert not est._driver_ok(early)
+    assert est._driver_ok(drv.publisher_id)
+    time.sleep(0.25)
+    assert est._driver_ok(drv.publisher_id) and not est._driver_ok(early)
+    drv.close()
     est.close()
