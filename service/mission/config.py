@@ -101,9 +101,8 @@ class MissionConfig:
     `docs/decisions/0037-explore-on-diminishing-gain.md`)."""
     trail_max_sigma_m: float = 0.2
     """a frontier scan's rebuilt map takes the robot's driven trail as free space where both ends of a step
-    had a position 1-sigma (largest axis) of at most this (`service.mission.trail`): over the poses of ten
-    logged missions, 1.4 % (realistic camera) and 4.9 % (ideal) of those kept were more than 0.3 m off,
-    half the narrowest door's clearance (`docs/decisions/0051-the-driven-trail-is-free-space.md`)."""
+    had a position 1-sigma (largest axis) of at most this (`service.mission.trail`): few poses kept are off
+    by more than half a 1.0 m door's clearance (`docs/decisions/0051-the-driven-trail-is-free-space.md`)."""
     off_map_m: float = 0.5
     """the robot stands off the map when the nearest free cell is farther than this (homed onto a target in
     an unscanned room): the next scan is made there (`explore`)."""
