@@ -17,7 +17,8 @@ from service.mission.reloc import position_sigma_m
 def driven_trail_m(ctx, last_index: int, max_sigma_m: float) -> np.ndarray:
     """(K, 4) segments (x0, y0, x1, y1) in the reference frame between consecutive robot poses X(0)..X(last)
     that the estimator holds with a position 1-sigma (largest axis) of at most `max_sigma_m`; steps that did
-    not move (turns) are left out."""
+    not move (turns) are left out. Every step is taken as driven: the only jumps without a drive are the
+    evaluation's kidnaps, made after the mission's scans."""
     segs = []
     prev = None
     for k in range(last_index + 1):
