@@ -12,6 +12,7 @@ from service.mission.config import DrivePhase, MissionConfig
 from service.mission.errors import MissionError
 from service.mission.reloc import position_sigma_m
 from service.mission.roommap import RoomMap
+from service.mission.trail import driven_trail_m, open_trail
 from service.mission.visual_odometry import VisualOdometer
 from visnav.se2 import wrap_angle
 
@@ -78,7 +79,7 @@ def pose_estimate(ctx) -> np.ndarray:
     return np.asarray(est[0], float)
 
 
-DRIVE_STATE = ("ctx", "cfg", "drv", "vo", "room", "unpassed_bumps_m")
+DRIVE_STATE = ("ctx", "cfg", "drv", "vo", "room", "unpassed_bumps_m", "trail_from_index")
 """the attributes `DriveMixin` works on (`init_drive_state` makes them; a `NavigationState` has these and its
 homings alone)."""
 
@@ -96,6 +97,9 @@ class DriveMixin:
         """set: drives go through it (turns and legs measured by vision), else plain odometry."""
         self.unpassed_bumps_m: list[tuple[float, float]] = []
         """robot positions (x, y) of futile bumps no sidestep got past (`drive_to`)."""
+        self.trail_from_index: int | None = None
+        """the first robot pose whose driven trail a drive with no path has not taken yet (`_open_trail`);
+        None: drives take no trail (a navigation: its kidnaps join poses no drive joined)."""
 
     def measure_drives(self, phase: DrivePhase) -> None:
         """From now on the turns and legs of `drive_to` / `turn_to` are measured by vision when `phase` is
@@ -136,6 +140,10 @@ class DriveMixin:
                 escaped = True
                 if self.escape_off_map():
                     continue
+            if path is None and room is not None and (n := self._open_trail()):
+                log.info("no path from (%.2f, %.2f) to (%.2f, %.2f): the driven trail freed %d cells", p[0], p[1],
+                         *goal_xy, n)
+                continue
             if path is None and room is not None and (n := room.reopen_passage((p[0], p[1]), (0.0, 0.0))):
                 log.info("no path from (%.2f, %.2f) back to the frame's origin, though the robot came from there: "
                          "a passage the map had closed reopened (%d cells)", p[0], p[1], n)
@@ -241,6 +249,17 @@ class DriveMixin:
         log.info("no sidestep of %s m passed the futile bump", self.cfg.sidestep_offsets_m)
         self.unpassed_bumps_m.append((float(p0[0]), float(p0[1])))
         return False
+
+    def _open_trail(self) -> int:
+        """Free the map's cells along the trail driven since the last call (`service.mission.trail`): a
+        homing may have taken the robot where the map has no path, through a door the scans did not free.
+        Returns the number of cells freed (0 without `trail_from_index`)."""
+        if self.trail_from_index is None or self.room is None:
+            return 0
+        last = self.ctx.pose_key.index
+        trail = driven_trail_m(self.ctx, last, self.cfg.trail_max_sigma_m, first_index=self.trail_from_index)
+        self.trail_from_index = last
+        return open_trail(self.room, trail, self.cfg.room.robot_radius_m)
 
     def _close_passage(self, wp) -> None:
         """A futile bump where no sidestep got past before: the passage the map keeps open there is none

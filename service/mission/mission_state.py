@@ -28,6 +28,7 @@ class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStag
 
     def __init__(self, ctx, config: MissionConfig):
         self.init_drive_state(ctx, config, CountingDriver(ctx), None)
+        self.trail_from_index = 0  # a mission's drives take the driven trail (no kidnap comes before its end)
         self.rng = np.random.default_rng(config.seed)
         self.ref_key: NodeKey = REFERENCE
         self.ref_features: Features | None = None

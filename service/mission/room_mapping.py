@@ -333,9 +333,8 @@ def map_from_scans(scans, config: RoomEstimationConfig, rng: np.random.Generator
     occ_plan = occ | ~inside | hidden
     if config.walls_block_free and long_walls.shape[0]:
         occ_plan |= rasterise_segments(long_walls, occ.shape, (xmin, ymin), res)
-    # the trail, 4-connected (the free space's flood fill) and kept off the point evidence
-    passable = (dilate(rasterise_segments(trail, occ.shape, (xmin, ymin), res), 1)
-                & ~dilate(occ, int(math.ceil(config.robot_radius_m / res))))
+    # the trail, 4-connected for the free space's flood fill
+    passable = trail_cells(trail, occ, (xmin, ymin), res, config.robot_radius_m, grow_cells=1)
     occ_plan &= ~passable
     free = free_from_occupied(occ_plan, res, config.robot_radius_m, (xmin, ymin), tuple(scans[0][0]), passable)
     unknown = ~inside & ~occ & ~passable
@@ -442,6 +441,15 @@ def rasterise_segments(segs: np.ndarray, shape: tuple[int, int], origin_xy: tupl
         ok = (ii >= 0) & (jj >= 0) & (ii < nx) & (jj < ny)
         out[ii[ok], jj[ok]] = True
     return out
+
+
+def trail_cells(trail_m: np.ndarray, evidence: np.ndarray, origin_xy: tuple[float, float], resolution_m: float,
+                robot_radius_m: float, grow_cells: int = 0) -> np.ndarray:
+    """(nx, ny) bool: the cells the (K, 4) driven-trail segments cross, grown by `grow_cells`, except within
+    the robot radius of the `evidence` cells (points): where the robot's centre has been, as far as the
+    points allow (`service.mission.trail`)."""
+    cells = dilate(rasterise_segments(trail_m, evidence.shape, origin_xy, resolution_m), grow_cells)
+    return cells & ~dilate(evidence, int(math.ceil(robot_radius_m / resolution_m)))
 
 
 def _reachable_unknown(unknown: np.ndarray, free: np.ndarray, occ: np.ndarray, walls: np.ndarray,

@@ -8,6 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from factors.measurements import robot as robot_key
 from service.mission.config import MissionConfig
 from service.mission.drive import DriveMixin, DriveOutcome
 from service.mission.roommap import RoomMap, grid_from_segments
@@ -25,6 +26,7 @@ class _Drives(DriveMixin):
         self.room = room
         self.vo = None
         self.unpassed_bumps_m = []
+        self.trail_from_index = None
         self.pose = np.array(pose, float)
         self.ctx = SimpleNamespace(pose_key="x1", estimate=lambda key: (self.pose.copy(), np.eye(3) * 1e-4),
                                    progress=lambda *a, **k: None)
@@ -79,6 +81,40 @@ def test_a_goal_off_the_map_with_no_way_there_is_no_path():
     robot = _two_pockets()
     assert robot.drive_to((3.2, 1.5)) is DriveOutcome.NO_PATH
     assert robot.moves == 0
+
+
+def _came_from_the_other_pocket(sigma_m: float) -> _Robot:
+    """`_two_pockets`, the robot having driven from (3.2, 1.5) to (1.0, 1.5) with a position sigma of
+    `sigma_m` along the way (X(0) .. X(2)), a mission's drive state (it takes the driven trail)."""
+    robot = _two_pockets()
+    trail = {0: (3.2, 1.5), 1: (2.1, 1.5)}
+    cov = np.diag([sigma_m ** 2, sigma_m ** 2, 1e-4])
+
+    def estimate(key):
+        if key.index in trail:
+            return np.array([*trail[key.index], math.pi]), cov
+        return robot.pose.copy(), np.eye(3) * 1e-4
+
+    robot.ctx = SimpleNamespace(pose_key=robot_key(2), estimate=estimate, progress=lambda *a, **k: None)
+    robot.trail_from_index = 0
+    return robot
+
+
+def test_a_drive_with_no_path_takes_the_trail_the_robot_came_by():
+    """three_rooms: a homing took the robot through a door the scans had not freed; every drive back had
+    no path."""
+    robot = _came_from_the_other_pocket(sigma_m=0.05)
+    assert robot.drive_to((3.2, 1.5)) is DriveOutcome.REACHED
+    assert math.hypot(robot.pose[0] - 3.2, robot.pose[1] - 1.5) < 0.15
+    assert robot.room.is_free(2.1, 1.55) and robot.trail_from_index == 2
+    # taken once: the same poses free nothing the next time
+    assert robot._open_trail() == 0
+
+
+def test_a_trail_driven_with_an_uncertain_pose_frees_nothing():
+    robot = _came_from_the_other_pocket(sigma_m=0.3)
+    assert robot.drive_to((3.2, 1.5)) is DriveOutcome.NO_PATH
+    assert robot.moves == 0 and not robot.room.is_free(2.1, 1.55)
 
 
 class _OffsetRobot(_Drives):
