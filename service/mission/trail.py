@@ -3,7 +3,8 @@
 A homing can take the robot through a room no scan has mapped (`three_rooms`: from room A through B into C).
 The scans' free space then holds no way back, though the robot has just driven one. Each step between two
 consecutive robot poses whose position sigmas are both at most `max_sigma_m` is a stretch the robot's centre
-swept (`map_from_scans`' `trail_m`; `docs/decisions/0051-the-driven-trail-is-free-space.md`).
+swept. A frontier scan's rebuild takes the whole trail (`map_from_scans`' `trail_m`), a mission drive with
+no path the trail driven since (`open_trail`; `docs/decisions/0051-the-driven-trail-is-free-space.md`).
 """
 
 from __future__ import annotations
