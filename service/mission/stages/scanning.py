@@ -31,9 +31,9 @@ MAX_FRONTIER_TRIES = 6
 
 SCAN_REACH_M = 1.0
 """A scan within this distance of a frontier is its scan: no frontier is chosen again within it of a scan or
-of a frontier not reached (until a drive changes a passage: `DriveMixin.paths_changed`), and a drive to a
-frontier that ends short (blocked) farther than this from it is no scan there (the scan would map where the
-robot stands, not the frontier, and leave the frontier to be chosen again)."""
+of a frontier not reached (until a drive changes a passage: `DriveMixin.paths_changed`), and a drive to a frontier that ends short (blocked) farther than this from it is
+no scan there (the scan would map where the robot stands, not the frontier, and leave the frontier to be
+chosen again)."""
 
 
 class FrontierOutcome(Enum):
