@@ -31,7 +31,7 @@ MAX_FRONTIER_TRIES = 6
 
 SCAN_REACH_M = 1.0
 """A scan within this distance of a frontier is its scan: no frontier is chosen again within it of a scan or
-of a frontier not reached (until a drive changes a passage: `DriveMixin.paths_changed`), and a drive to a frontier that ends short (blocked) farther than this from it is
+of a frontier not reached, and a drive to a frontier that ends short (blocked) farther than this from it is
 no scan there (the scan would map where the robot stands, not the frontier, and leave the frontier to be
 chosen again)."""
 
@@ -85,8 +85,7 @@ class RoomScanStage:
         off the map's free space (homed into a room no scan has mapped: the map has no path back); else
         the best frontier, a free cell next to unknown
         space (outside every scan's star bound, e.g. through a doorway), the one with most unknown cells
-        within `frontier_radius_m`. A frontier the robot cannot reach costs no scan: the next one is tried,
-        and it is tried again once a drive has changed a passage of the map.
+        within `frontier_radius_m`. A frontier the robot cannot reach costs no scan: the next one is tried.
         A scan that cannot be mapped (too little evidence around it, e.g. in a corner) is no map update:
         the next frontier is tried while scans remain. False when no frontier is left.
         A frontier scan is made only where the pose is known: a lost robot returns to the reference before
