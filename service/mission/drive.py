@@ -79,7 +79,7 @@ def pose_estimate(ctx) -> np.ndarray:
     return np.asarray(est[0], float)
 
 
-DRIVE_STATE = ("ctx", "cfg", "drv", "vo", "room", "unpassed_bumps_m", "trail_from_index", "paths_changed")
+DRIVE_STATE = ("ctx", "cfg", "drv", "vo", "room", "unpassed_bumps_m", "trail_from_index")
 """the attributes `DriveMixin` works on (`init_drive_state` makes them; a `NavigationState` has these and its
 homings alone)."""
 
@@ -97,9 +97,6 @@ class DriveMixin:
         """set: drives go through it (turns and legs measured by vision), else plain odometry."""
         self.unpassed_bumps_m: list[tuple[float, float]] = []
         """robot positions (x, y) of futile bumps no sidestep got past (`drive_to`)."""
-        self.paths_changed = 0
-        """how often a drive changed the map's passages (closed one, reopened one, freed trail cells): a goal
-        not reached before may be reachable since (`explore`'s frontiers)."""
         self.trail_from_index: int | None = None
         """the first robot pose whose driven trail a drive with no path has not taken yet (`_open_trail`);
         None: drives take no trail (a navigation: its kidnaps join poses no drive joined)."""
@@ -146,12 +143,10 @@ class DriveMixin:
             if path is None and room is not None and (n := self._open_trail()):
                 log.info("no path from (%.2f, %.2f) to (%.2f, %.2f): the driven trail freed %d cells", p[0], p[1],
                          *goal_xy, n)
-                self.paths_changed += 1
                 continue
             if path is None and room is not None and (n := room.reopen_passage((p[0], p[1]), (0.0, 0.0))):
                 log.info("no path from (%.2f, %.2f) back to the frame's origin, though the robot came from there: "
                          "a passage the map had closed reopened (%d cells)", p[0], p[1], n)
-                self.paths_changed += 1
                 continue
             if path is None:
                 log.info("no path from (%.2f, %.2f) to (%.2f, %.2f)", p[0], p[1], *goal_xy)
@@ -281,8 +276,6 @@ class DriveMixin:
         closed = self.room.mark_blocked(p[0], p[1], th, self.cfg.room.robot_radius_m, split_ok=True,
                                         keep_xy=(0.0, 0.0))
         log.info("no way past (%.2f, %.2f) again: %d cells closed there", p[0], p[1], closed)
-        if closed:
-            self.paths_changed += 1
 
     def _mark_blocked(self, wp) -> int | None:
         """An obstacle the stereo pairs did not see: close the cells ahead of the robot in the map. Returns the

@@ -41,8 +41,7 @@ class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStag
         self.scans: list = []
         self.scan_origins: list = []
         self.scans_done = 0
-        self.frontiers_unreachable: list[tuple[float, float, int]] = []
-        """(x, y, `paths_changed` then) of each frontier a drive did not reach (`explore`)."""
+        self.frontiers_unreachable: list[tuple[float, float]] = []
         self.pending_room_pairs: list = []
         """stereo pairs of room-estimation scans not yet tried on the targets (`use_room_images`)."""
         self.pending_hits: list[tuple[int, float]] = []

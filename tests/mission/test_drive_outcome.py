@@ -27,7 +27,6 @@ class _Drives(DriveMixin):
         self.vo = None
         self.unpassed_bumps_m = []
         self.trail_from_index = None
-        self.paths_changed = 0
         self.pose = np.array(pose, float)
         self.ctx = SimpleNamespace(pose_key="x1", estimate=lambda key: (self.pose.copy(), np.eye(3) * 1e-4),
                                    progress=lambda *a, **k: None)
@@ -107,7 +106,7 @@ def test_a_drive_with_no_path_takes_the_trail_the_robot_came_by():
     robot = _came_from_the_other_pocket(sigma_m=0.05)
     assert robot.drive_to((3.2, 1.5)) is DriveOutcome.REACHED
     assert math.hypot(robot.pose[0] - 3.2, robot.pose[1] - 1.5) < 0.15
-    assert robot.room.is_free(2.1, 1.55) and robot.trail_from_index == 2 and robot.paths_changed == 1
+    assert robot.room.is_free(2.1, 1.55) and robot.trail_from_index == 2
     # taken once: the same poses free nothing the next time
     assert robot._open_trail() == 0
 
@@ -187,9 +186,8 @@ def test_a_passage_nothing_gets_past_twice_is_closed_when_the_robot_knows_where_
     assert robot.drive_to((3.0, 1.55)) is DriveOutcome.BLOCKED
     assert robot.drive_to((3.0, 1.55)) is DriveOutcome.BLOCKED
     bumps = robot.bumps
-    assert robot.paths_changed == 1, "a closed passage changes the paths (frontiers are tried again)"
     assert robot.drive_to((3.0, 1.55)) is DriveOutcome.NO_PATH
-    assert robot.bumps == bumps and robot.paths_changed == 1
+    assert robot.bumps == bumps
 
 
 def test_a_robot_beyond_a_closed_passage_reopens_it():
@@ -202,7 +200,6 @@ def test_a_robot_beyond_a_closed_passage_reopens_it():
     robot.pose, robot.offset_y_m = np.array([3.0, 1.55, math.pi]), 0.0  # homed onto a target beyond the door
     assert robot.drive_to((1.0, 1.55)) is DriveOutcome.REACHED
     assert robot.room.closed_passages == [] and robot.room.plan_path((3.0, 1.55), (1.0, 1.55)) is not None
-    assert robot.paths_changed == 2  # closed, then reopened
 
 
 def test_no_passage_is_reopened_where_none_was_closed():

@@ -102,9 +102,9 @@ def _explorer(monkeypatch, reachable, xy=(1.0, 1.0), blocked_at=None):
     records each drive's goal and each scan ("scan"), in order."""
     import service.mission.stages.scanning as scanning
 
-    ctx = SimpleNamespace(pose_key=robot(3), progress=lambda *a, **k: None)
-    m = _Explorer(room=_room(), cfg=MissionConfig(), ctx=ctx, scans_done=0, scan_origins=[(0.5, 1.0)],
-                  frontiers_unreachable=[], paths_changed=0, drives=[], drv=None, scans=[])
+    m = _Explorer(room=_room(), cfg=MissionConfig(), ctx=SimpleNamespace(pose_key=robot(3), progress=lambda *a, **k: None),
+                  scans_done=0, scan_origins=[(0.5, 1.0)], frontiers_unreachable=[], drives=[], drv=None,
+                  scans=[])
     _robot_at(m, xy)
 
     def drive_to(goal):
@@ -133,22 +133,7 @@ def test_an_unreachable_frontier_costs_no_scan_and_the_next_one_is_tried(monkeyp
     assert m.scans_done == 0 and "scan" not in m.drives
     assert len(m.drives) == MAX_FRONTIER_TRIES or not m.frontier_left()
     assert len(set(m.drives)) == len(m.drives)
-    assert [(x, y) for x, y, _ in m.frontiers_unreachable] == m.drives
-
-
-def test_frontiers_not_reached_are_tried_again_once_a_drive_changed_a_passage(monkeypatch):
-    """three_rooms: four frontiers beyond a false passage through a wall were not reached, each drive ending
-    in a bump there; the passage was closed later, and with the frontiers still marked, the search ended
-    with three targets in the rooms beyond them never seen."""
-    m = _explorer(monkeypatch, reachable=lambda goal: False)
-    assert not m.explore()
-    tried = list(m.drives)
-    assert tried and not m.frontier_left()
-    m.paths_changed += 1  # e.g. `_close_passage` closed the false passage
-    assert m.frontier_left()
-    m.drives.clear()
-    assert not m.explore()
-    assert m.drives[0] == tried[0], "the best frontier first, as before"
+    assert m.frontiers_unreachable == m.drives
 
 
 def test_a_robot_homed_off_the_map_scans_where_it_stands(monkeypatch):
@@ -176,8 +161,7 @@ def test_a_frontier_drive_blocked_far_short_costs_no_scan_and_near_it_scans(monk
     # blocked 1.5 m short of each frontier: no scan where the robot stands, each frontier marked unreached
     far = _explorer(monkeypatch, reachable=None, blocked_at=lambda g: (g[0] - 1.5, g[1]))
     assert not far.explore()
-    assert "scan" not in far.drives and far.scans_done == 0
-    assert [(x, y) for x, y, _ in far.frontiers_unreachable] == far.drives
+    assert "scan" not in far.drives and far.scans_done == 0 and far.frontiers_unreachable == far.drives
     # blocked within SCAN_REACH_M of it: the scan is made there (it covers the frontier)
     near = _explorer(monkeypatch, reachable=None, blocked_at=lambda g: (g[0] - 0.5 * SCAN_REACH_M, g[1]))
     assert not near.explore()
@@ -199,7 +183,7 @@ def test_a_frontier_drive_that_ends_lost_costs_no_scan(monkeypatch):
 
     m.drive_to = drive_lost
     assert not m.explore()
-    assert "scan" not in m.drives and m.scans_done == 0 and [(x, y) for x, y, _ in m.frontiers_unreachable] == m.drives
+    assert "scan" not in m.drives and m.scans_done == 0 and m.frontiers_unreachable == m.drives
     # and each next frontier drive starts from the reference, where the pose is known again
     assert len(m.drives) >= 2 and returns[:len(m.drives) - 1] == list(range(1, len(m.drives)))
 

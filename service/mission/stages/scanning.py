@@ -144,10 +144,7 @@ class RoomScanStage:
                                       int(math.ceil(self.cfg.room.robot_radius_m / room.resolution_m)) + 2)
         score = np.where(frontier & np.isfinite(reach), box, 0).astype(float)
         ii, jj = np.ogrid[:nx, :ny]
-        # not there again: no scan's origin, no frontier not reached since the drives last changed a passage
-        # (a frontier behind a false passage is reachable once it is closed or the trail opens another way)
-        unreached = [(x, y) for x, y, at in self.frontiers_unreachable if at == self.paths_changed]
-        for ox, oy in list(self.scan_origins) + unreached:
+        for ox, oy in list(self.scan_origins) + list(self.frontiers_unreachable):  # not there again
             oi, oj = room.cell_of(ox, oy)
             score[(ii - oi) ** 2 + (jj - oj) ** 2 < (SCAN_REACH_M / room.resolution_m) ** 2] = 0
         if score.max() < self.cfg.frontier_min_unknown_cells:
@@ -186,14 +183,14 @@ class RoomScanStage:
                                                    and short_m > SCAN_REACH_M):
                 log.info("frontier at (%.2f, %.2f) not reached (%s, %.2f m short): trying the next one",
                          *goal, outcome.value, short_m)
-                self.frontiers_unreachable.append((*goal, self.paths_changed))
+                self.frontiers_unreachable.append(goal)
                 return FrontierOutcome.UNREACHABLE
             if self.lost():
                 # the scan's points would be placed with that pose: walls where no wall is (decision 0050)
                 e = self.ctx.estimate(self.ctx.pose_key)
                 log.info("frontier at (%.2f, %.2f) reached lost (position sigma %.2f m): no scan there",
                          *goal, position_sigma_m(e[1]) if e is not None else math.inf)
-                self.frontiers_unreachable.append((*goal, self.paths_changed))
+                self.frontiers_unreachable.append(goal)
                 return FrontierOutcome.UNREACHABLE
         self.scans_done += 1
         p = pose_estimate(self.ctx)
