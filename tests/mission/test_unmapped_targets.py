@@ -102,9 +102,9 @@ def _explorer(monkeypatch, reachable, xy=(1.0, 1.0), blocked_at=None):
     records each drive's goal and each scan ("scan"), in order."""
     import service.mission.stages.scanning as scanning
 
-    m = _Explorer(room=_room(), cfg=MissionConfig(), ctx=SimpleNamespace(pose_key=robot(3), progress=lambda *a, **k: None),
-                  scans_done=0, scan_origins=[(0.5, 1.0)], frontiers_unreachable=[], drives=[], drv=None,
-                  scans=[])
+    ctx = SimpleNamespace(pose_key=robot(3), progress=lambda *a, **k: None)
+    m = _Explorer(room=_room(), cfg=MissionConfig(), ctx=ctx, scans_done=0, scan_origins=[(0.5, 1.0)],
+                  frontiers_unreachable=[], drives=[], drv=None, scans=[])
     _robot_at(m, xy)
 
     def drive_to(goal):
