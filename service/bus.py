@@ -221,6 +221,11 @@ class Bus:
                 out.add(str(reply.ok.key_expr)[len(prefix):])
         return out
 
+    def claimants(self, name: str, timeout_s: float = 1.0) -> set[str]:
+        """Publisher ids of the claimed nodes called `name` visible now (`instances` without the start stamp):
+        who may speak for that role on this robot id."""
+        return {i.split("-", 1)[-1] for i in self.instances(name, timeout_s)}
+
     def wait_alive(self, names: set[str] | list[str], timeout_s: float = 10.0) -> bool:
         want = set(names)
         deadline = time.monotonic() + timeout_s

@@ -4,7 +4,8 @@ Two drivers (or estimators, planners) on one robot id would merge two robots int
 is a liveliness token `visnav/<robot>/alive/<name>/<start_ns>-<publisher id>`: a node that finds another
 instance refuses to start (`DuplicateNodeError`); if links come up later and an older instance appears,
 the newer one (later start) records `conflict`, stops handling messages and calls `on_conflict`. Other
-nodes read the claims through `Bus.instances(name)` (the driver obeys only the claimed planner).
+nodes read the claims through `Bus.instances(name)` and `Bus.claimants(name)` (the driver obeys only the
+claimed planner).
 """
 
 from __future__ import annotations

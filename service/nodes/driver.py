@@ -174,7 +174,7 @@ class DriverNode:
         if publisher in self._planners:
             return True
         if publisher not in self._refused:
-            self._planners |= {i.split("-", 1)[-1] for i in self.node.bus.instances("planner", timeout_s=0.5)}
+            self._planners |= self.node.bus.claimants("planner", timeout_s=0.5)
             if publisher in self._planners:
                 return True
             self._refused.add(publisher)

@@ -237,7 +237,7 @@ class EstimatorNode(GraphAnswers):
         now = time.monotonic()
         due = self._recheck_at.get((role, publisher))
         if ok is None or (due is not None and now >= due):
-            claimed = {i.split("-", 1)[-1] for i in self.node.bus.instances(role, timeout_s=0.5)}
+            claimed = self.node.bus.claimants(role, timeout_s=0.5)
             ok = not claimed or publisher in claimed
             answers[publisher] = ok
             if ok and claimed:

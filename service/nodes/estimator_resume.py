@@ -46,8 +46,8 @@ def resume_from_log(est, path: str) -> int:
     planners = {p for p, ok in est._command_sources.items() if ok}
     drivers = {p for p, ok in est._odometry_sources.items() if ok}
     if ckpts:
-        planners |= {i.split("-", 1)[-1] for i in est.node.bus.instances("planner", timeout_s=0.5)}
-        drivers |= {i.split("-", 1)[-1] for i in est.node.bus.instances("driver", timeout_s=0.5)}
+        planners |= est.node.bus.claimants("planner", timeout_s=0.5)
+        drivers |= est.node.bus.claimants("driver", timeout_s=0.5)
     n_tail = 0
     for lm in logged:  # the live checks, with the bookkeeping above as the filter of what is already in
         m = lm.msg
