@@ -20,7 +20,8 @@ report included; a pair a sparse graph never planned is not an edge driven), `na
 `target_pos_err_m_median` and `target_nees_median` (medians of the finished runs' medians) are over the
 ideal-camera runs; the same keys prefixed `realistic_` over the realistic-camera runs. `runs_all`,
 `runs_ok_all`, `wall_s_median` and `cpu_ms_per_image_median` (the child's user + system CPU time from
-`os.wait4`, which includes the front end's compute process, over the images the robot took) are over all runs.
+`os.wait4`, which includes the front end's compute process, over every image the robot's camera took:
+tilt calibration, mission and navigation trials) are over all runs.
 
     python -m bench.missions --json OUT [--jobs N] [--worlds W,..] [--seeds S,..]
                              [--cameras ideal,realistic] [--quick] [--nav-trials 5] [--timeout-s 1800]
@@ -107,6 +108,7 @@ class RunResult:
     target_pos_err_m_median: float | None = None
     target_nees_median: float | None = None
     images_taken: int | None = None
+    camera_images: int | None = None  # every image the run's camera took (navigation trials included)
     wall_s: float = 0.0
     cpu_s: float = 0.0
     cpu_ms_per_image: float | None = None
@@ -231,8 +233,9 @@ def run_one(spec: RunSpec, work: Path, timeout_s: float) -> RunResult:
         res.target_pos_err_m_median = metrics.get("target_pos_err_m_median")
         res.target_nees_median = metrics.get("target_nees_median")
         res.images_taken = metrics.get("images_taken")
-        if res.images_taken:
-            res.cpu_ms_per_image = round(1000.0 * cpu_s / res.images_taken, 1)
+        res.camera_images = metrics.get("camera_images") or res.images_taken
+        if res.camera_images:
+            res.cpu_ms_per_image = round(1000.0 * cpu_s / res.camera_images, 1)
         if summary is not None and summary.get("targets") is not None:
             found = {int(t) for t in summary["targets"]}
             missing = sorted(t.target_id for t in load_world(shipped_world_path(spec.world)).targets

@@ -55,3 +55,18 @@ class MissionContext(Protocol):
     def map_changed(self, room: Any, coverage_xy_fraction: np.ndarray | None) -> None:
         """The room map (a `RoomMap`) or the coverage (per free cell, fraction of headings seen) changed."""
         ...
+
+
+def target_features(ctx: MissionContext) -> dict[int, Any]:
+    """SIFT features of the context's target images, extracted once per image and kept on the context: a
+    mission and every navigation after it (a served goto) start from the same targets."""
+    from frontend.features import extract
+
+    cache: dict[int, tuple[np.ndarray, Any]] = ctx.__dict__.setdefault("_target_features", {})
+    out = {}
+    for k, img in ctx.target_images.items():
+        hit = cache.get(int(k))
+        if hit is None or hit[0] is not img:
+            hit = cache[int(k)] = (img, extract(img))
+        out[int(k)] = hit[1]
+    return out

@@ -120,10 +120,27 @@ class CoverageState:
 
 @dataclass(frozen=True)
 class Stencil:
-    """Config-grid cells one image covers, relative to the image's cell: (K, 3) int offsets and (K,) levels."""
+    """Config-grid cells one image covers, relative to the image's cell: (K, 3) int offsets (di, dj, dk; int8
+    when they fit, as 3.5 m at 10 cm does: stencils are most of a mission's memory) and (K,) levels, Maybe or
+    Yes."""
 
     offsets: np.ndarray
     levels: np.ndarray
+    _flat: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def flat(self, ny: int, nt: int, k0: int, pad: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The offsets as a grid of `ny` columns sees them, for an image in heading bin `k0`: offsets in the
+        flattened (x, y) plane, the same in the plane padded by `pad` cells on every side, absolute heading
+        bins, and Yes flags (the others are Maybe). Kept for the last grid width: every candidate stop
+        reuses them."""
+        key = (ny, nt, k0, pad)
+        hit = self._flat.get(key)
+        if hit is None:
+            di, dj, dk = (self.offsets[:, c].astype(np.int32) for c in range(3))
+            hit = (di * ny + dj, di * (ny + 2 * pad) + dj, ((k0 + dk) % nt).astype(np.int8), self.levels == YES)
+            self._flat.clear()
+            self._flat[key] = hit
+        return hit
 
 
 class StencilCache:
@@ -162,8 +179,12 @@ class StencilCache:
         rmax = min(math.hypot(umax, vmax) * d, self.max_radius_m) + self.res
         n = int(math.ceil(rmax / self.res))
         kmax = int(math.ceil(tmax / math.radians(ANGLE_RES_DEG)))
-        di, dj, dk = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), np.arange(-kmax, kmax + 1), indexing="ij")
-        di, dj, dk = di.ravel(), dj.ravel(), dk.ravel()
+        # cells within the reach (rows in (di, dj) order) x heading offsets (columns): the rotation depends on
+        # the heading offset alone, so its sines are taken once per column
+        di, dj = (a.ravel() for a in np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij"))
+        near = np.hypot(di, dj) * self.res <= self.max_radius_m
+        di, dj = di[near][:, None], dj[near][:, None]
+        dk = np.arange(-kmax, kmax + 1)[None, :]
         phi = math.radians(heading_bin * ANGLE_RES_DEG)
         dth = np.radians(dk * ANGLE_RES_DEG)
         th_t = phi + dth
@@ -172,8 +193,10 @@ class StencilCache:
         bx = c * ex + s * ey
         by = -s * ex + c * ey
         lv = sic.level(bx, by, -dth, d)
-        keep = (lv >= MAYBE) & (np.hypot(di, dj) * self.res <= self.max_radius_m)
-        return Stencil(np.stack([di[keep], dj[keep], dk[keep]], axis=1).astype(np.int32), lv[keep].astype(np.int8))
+        keep = lv >= MAYBE
+        di, dj, dk = (np.broadcast_to(a, lv.shape)[keep] for a in (di, dj, dk))
+        small = np.int8 if max(n, kmax) <= np.iinfo(np.int8).max else np.int32  # a finer grid takes int32
+        return Stencil(np.stack([di, dj, dk], axis=1).astype(small), lv[keep].astype(np.int8))
 
 
 @dataclass(frozen=True)
@@ -206,22 +229,23 @@ def _stop_cells(state: CoverageState, cache: StencilCache, plan: StopPlan):
     g = state.grid
     nx, ny, nt = g.shape
     i0, j0 = g.cell_of(plan.x_m, plan.y_m)
+    # the free plane padded by the stencils' reach (and by how far the stop stands off the grid): a cell off
+    # the grid reads as not free, with no bounds test per cell
+    pad = int(math.ceil(cache.max_radius_m / cache.res)) + 1 + max(0, -i0, i0 - nx + 1, -j0, j0 - ny + 1)
+    free_pad = np.pad(g.free, pad).ravel()
+    base, base_pad = i0 * ny + j0, (i0 + pad) * (ny + 2 * pad) + j0 + pad
     yes_idx, maybe_idx = [], []
     for h, d in zip(plan.headings_rad, plan.dists_m):
         k0 = int(round(math.degrees(h) / ANGLE_RES_DEG)) % nt
         st = cache.get(k0, d)
         if st.offsets.shape[0] == 0:
             continue
-        i = i0 + st.offsets[:, 0]
-        j = j0 + st.offsets[:, 1]
-        k = (k0 + st.offsets[:, 2]) % nt
-        ok = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
-        i, j, k, lv = i[ok], j[ok], k[ok], st.levels[ok]
-        ok = g.free[i, j]
-        lin = (i[ok] * ny + j[ok]) * nt + k[ok]
-        lv = lv[ok]
-        yes_idx.append(lin[lv == YES])
-        maybe_idx.append(lin[lv == MAYBE])
+        ij_off, ij_pad_off, k_abs, is_yes = st.flat(ny, nt, k0, pad)
+        ok = free_pad[base_pad + ij_pad_off]
+        lin = (base + ij_off[ok]) * nt + k_abs[ok]
+        yes = is_yes[ok]
+        yes_idx.append(lin[yes])
+        maybe_idx.append(lin[~yes])
     cat = lambda a: np.concatenate(a) if a else np.zeros(0, np.int64)  # noqa: E731
     return cat(yes_idx), cat(maybe_idx)
 

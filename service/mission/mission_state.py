@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 
 from factors.measurements import REFERENCE, NodeKey
-from frontend.features import Features, extract
+from frontend.features import Features
 from frontend.target_match import TargetMatcher
 from service.mission.arrivals import ArrivalsMixin
 from service.mission.checkpoint import CheckpointMixin
 from service.mission.config import MissionConfig
+from service.mission.context import target_features
 from service.mission.coverage import StopPlan
 from service.mission.drive import CountingDriver, DriveMixin
 from service.mission.edge_selection import EdgePolicy
@@ -33,7 +34,7 @@ class MissionState(RoomScanStage, SearchStage, ExcursionStage, GraphBuildingStag
         self.ref_key: NodeKey = REFERENCE
         self.ref_features: Features | None = None
         self.ref_image: np.ndarray | None = None
-        self.target_features = {int(k): extract(v) for k, v in ctx.target_images.items()}
+        self.target_features = target_features(ctx)
         self.matcher = TargetMatcher(self.target_features, ctx.camera, config.target_thresholds, config.relpose)
         self.homings: list[HomingEvent] = []
         self.detections: list[Detection] = []

@@ -10,9 +10,10 @@ from typing import Any
 import numpy as np
 
 from factors.measurements import NodeKey, target
-from frontend.features import Features, extract
+from frontend.features import Features
 from service.mission.arrivals import ArrivalsMixin, known_matcher
 from service.mission.config import DrivePhase, MissionConfig
+from service.mission.context import target_features
 from service.mission.drive import CountingDriver, DriveMixin
 from service.mission.results import HomingKind, NavResult
 from service.mission.roommap import RoomMap
@@ -49,7 +50,8 @@ def navigate_to(ctx, graph, target_id: int, room: RoomMap | None = None, homing_
         return NavResult(success=False, reason=f"target {target_id} is not in the graph", goal_id=target_id,
                          start_id=None, path=(), final_pose=None, final_cov=None, images=0, travel_m=0.0,
                          random_moves=0)
-    feats = {i: extract(ctx.target_images[i]) for i in ids if i in ctx.target_images}
+    all_feats = target_features(ctx)
+    feats = {i: all_feats[i] for i in ids if i in all_feats}
     m = NavigationState(ctx, drv, room, MissionConfig(homing=homing_config))
     m.measure_drives(DrivePhase.NAV)
     node_of = {i: (target_nodes or {}).get(i, target(i)) for i in ids}

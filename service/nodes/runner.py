@@ -399,8 +399,9 @@ def _write_report(run_dir: Path, nodes: Nodes, result: Any, nav: list, wall_s: f
     truth = truth_from_world(world, ref_wTb, traj)
     nav_truth = [(pose_to_frame(ref_wTb, got), pose_to_frame(ref_wTb, want)) if want is not None else (None, None)
                  for _, _, got, want in nav]
+    # every image the camera took: tilt calibration, mission and navigation trials (the CPU time's denominator)
     extra = {"mode": "bus, single process", "log": str(run_dir / "run.mcap"), "wall_s": round(wall_s, 2),
-             "camera": config.sim.camera}
+             "camera": config.sim.camera, "camera_images": int(nodes.robot.images_taken)}
     command = f"visnav run --world {config.sim.world} --seed {config.sim.seed}"
     if config.sim.camera != "ideal":
         command += f" --camera {config.sim.camera}"

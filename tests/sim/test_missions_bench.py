@@ -42,8 +42,9 @@ FAKE_RUN = textwrap.dedent("""
     (out / "run" / "summary.json").write_text(json.dumps({"ok": False, "reason": "1 of 3 targets not found",
                                                            "targets": [1, 2]}))
     (out / "result.json").write_text(json.dumps({
-        "targets_total": 3, "targets_found": 2, "images_taken": 40, "edges_total": 1, "edges_ok": 1,
-        "nav_trials": 2, "nav_success_rate": 0.5, "target_pos_err_m_median": 0.02, "target_nees_median": 1.9}))
+        "targets_total": 3, "targets_found": 2, "images_taken": 40, "camera_images": 50, "edges_total": 1,
+        "edges_ok": 1, "nav_trials": 2, "nav_success_rate": 0.5, "target_pos_err_m_median": 0.02,
+        "target_nees_median": 1.9}))
 """)
 
 
@@ -76,7 +77,7 @@ def test_failed_run_names_phase_and_reason(tmp_path, fake_cli):
     assert r.phase == "search"
     assert r.reason == ("1 of 3 targets not found (missing [3]) after 7 coverage stops; "
                         "1 of 2 navigation trials failed (targets 2)")
-    assert r.cpu_s > 0 and r.cpu_ms_per_image == pytest.approx(1000 * r.cpu_s / 40, abs=0.1)
+    assert r.cpu_s > 0 and r.cpu_ms_per_image == pytest.approx(1000 * r.cpu_s / 50, abs=0.1)
 
 
 def test_crash_names_last_phase_and_the_exception(tmp_path, fake_cli):
