@@ -135,11 +135,10 @@ def _rot(yaw_rad: float, pitch_rad: float = 0.0, roll_rad: float = 0.0) -> np.nd
     return r
 
 
-def _per_point(ra: np.ndarray, rb: np.ndarray, rt: np.ndarray, c_b: np.ndarray, w: np.ndarray,
-               rot_b: np.ndarray, rot_t: np.ndarray):
-    """Per-triple distances D_i, a usable mask, points, derotated t rays, a-b gaps for one rotation pair."""
+def _ab_part(ra: np.ndarray, rb: np.ndarray, c_b: np.ndarray, rot_b: np.ndarray):
+    """The a-b half of `_per_point` (it depends on b's rotation alone): midpoint points x, the usable mask so
+    far and the a-b ray gaps."""
     q = rb @ rot_b.T
-    v = rt @ rot_t.T
     p = ra
     # midpoint triangulation: s p - u q ~= c_b
     pp = np.einsum("ij,ij->i", p, p)
@@ -154,14 +153,27 @@ def _per_point(ra: np.ndarray, rb: np.ndarray, rt: np.ndarray, c_b: np.ndarray, 
     u = (pq * pc - pp * qc) / den_s
     x = 0.5 * (s[:, None] * p + (c_b[None, :] + u[:, None] * q))
     ok &= (s > 0) & (u > 0)
-    wv = np.cross(np.broadcast_to(w, v.shape), v)
-    xv = np.cross(x, v)
-    ww = np.einsum("ij,ij->i", wv, wv)
-    ok &= ww > math.sin(MIN_T_ANGLE_RAD) ** 2
-    d = np.einsum("ij,ij->i", xv, wv) / np.where(ww > 0, ww, 1.0)
-    ok &= np.isfinite(d) & (d > 0)
     # angular gap between the a and b rays at the triangulated point
     gap = np.linalg.norm(s[:, None] * p - (c_b[None, :] + u[:, None] * q), axis=1) / np.maximum(np.abs(s), 1e-9)
+    return x, ok, gap
+
+
+def _t_part(rt: np.ndarray, w: np.ndarray, rot_t: np.ndarray):
+    """The t half of `_per_point` (it depends on t's rotation alone): derotated t rays v, w x v and |w x v|^2."""
+    v = rt @ rot_t.T
+    wv = np.cross(np.broadcast_to(w, v.shape), v)
+    return v, wv, np.einsum("ij,ij->i", wv, wv)
+
+
+def _per_point(ab, t):
+    """Per-triple distances D_i, a usable mask, points, derotated t rays, a-b gaps for one rotation pair, from
+    its halves `_ab_part` and `_t_part` (a grid over both rotations computes each half once per value)."""
+    x, ok, gap = ab
+    v, wv, ww = t
+    xv = np.cross(x, v)
+    ok = ok & (ww > math.sin(MIN_T_ANGLE_RAD) ** 2)
+    d = np.einsum("ij,ij->i", xv, wv) / np.where(ww > 0, ww, 1.0)
+    ok &= np.isfinite(d) & (d > 0)
     return d, ok, x, v, gap
 
 
@@ -250,9 +262,16 @@ def distance_from_triplet(rays_a: np.ndarray, rays_b: np.ndarray, rays_t: np.nda
     c_b = _body_to_cam(step)
     w = _body_to_cam(np.array([math.cos(bearing_at_rad), math.sin(bearing_at_rad)]))
 
+    ab_parts: dict = {}
+    t_parts: dict = {}
+
     def error(d_ab: float, d_at: float, tilt: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)):
-        d, ok, x, v, gap = _per_point(ra, rb, rt, c_b, w, _rot(dtheta_ab_rad + d_ab, tilt[0], tilt[1]),
-                                      _rot(dtheta_at_rad + d_at, tilt[2], tilt[3]))
+        kb, kt = (d_ab, tilt[0], tilt[1]), (d_at, tilt[2], tilt[3])
+        if kb not in ab_parts:
+            ab_parts[kb] = _ab_part(ra, rb, c_b, _rot(dtheta_ab_rad + d_ab, tilt[0], tilt[1]))
+        if kt not in t_parts:
+            t_parts[kt] = _t_part(rt, w, _rot(dtheta_at_rad + d_at, tilt[2], tilt[3]))
+        d, ok, x, v, gap = _per_point(ab_parts[kb], t_parts[kt])
         if np.count_nonzero(ok) < cfg.min_triples:
             return math.inf, d, ok
         return _error(d, ok, x, v, gap, w), d, ok
