@@ -251,3 +251,36 @@ def test_stop_gain_counts_each_newly_covered_cell_once_over_many_stops():
         g = stop_gain(state, cache, plan)
         assert math.isclose(g, len(expected) * grid.cell_volume, rel_tol=1e-12)
         assert math.isclose(apply_stop(state, cache, plan), g, rel_tol=1e-12)
+
+
+def _cells_one_by_one(state, cache, plan):
+    """The stop's cells read offset by offset: on the grid, on a free cell, its heading bin wrapped."""
+    g = state.grid
+    nx, ny, nt = g.shape
+    i0, j0 = g.cell_of(plan.x_m, plan.y_m)
+    yes, maybe = [], []
+    for h, d in zip(plan.headings_rad, plan.dists_m):
+        k0 = int(round(math.degrees(h) / 5.0)) % nt
+        st = cache.get(k0, d)
+        for (di, dj, dk), lv in zip(st.offsets.tolist(), st.levels.tolist()):
+            i, j = i0 + di, j0 + dj
+            if 0 <= i < nx and 0 <= j < ny and g.free[i, j]:
+                (yes if lv == YES else maybe).append((i * ny + j) * nt + (k0 + dk) % nt)
+    return yes, maybe
+
+
+@pytest.mark.parametrize("xy", [(2.0, 1.5), (0.1, 0.1), (3.9, 2.9), (-0.3, 1.5), (-1.5, 1.5), (4.3, 3.2), (5.5, 1.5)])
+def test_stop_cells_are_the_offsets_read_one_by_one(xy):
+    """The shipped cover (3.5 m reach), inside the grid, at its corners and off it by up to 1.3 m (a stop
+    planned on a map that has grown since the grid was made)."""
+    from service.mission.coverage import StopPlan, _stop_cells
+    from service.mission.sic import load_sic
+
+    room = _box_room()
+    state = CoverageState.empty(ConfigGrid.from_room(room))
+    cache = StencilCache(load_sic(), RES_M)
+    plan = StopPlan(*xy, tuple(math.radians(15.0 + 120.0 * k) for k in range(3)), (6.0, 2.0, 4.0))
+    yes, maybe = _stop_cells(state, cache, plan)
+    want_yes, want_maybe = _cells_one_by_one(state, cache, plan)
+    assert yes.tolist() == want_yes and maybe.tolist() == want_maybe
+    assert len(want_yes) + len(want_maybe) > 0

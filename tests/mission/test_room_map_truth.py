@@ -461,3 +461,41 @@ def test_the_driven_trail_is_not_free_beside_point_evidence():
         assert not m.is_free(x, 1.0), f"({x}, 1.0) is within the robot radius of the wall's points"
     assert not m.is_free(11.5, 2.0), "a trail cut by wall evidence joins nothing"
     assert m.is_free(7.0, 1.0) is False, "trail cells cut off from the first scan are not free either"
+
+
+def _heap_field(free, start, res_m, weight):
+    """Shortest 8-connected path lengths by a plain heap search, cell by cell."""
+    import heapq
+
+    nx, ny = free.shape
+    dist = np.full((nx, ny), np.inf)
+    dist[start] = 0.0
+    heap = [(0.0, *start)]
+    while heap:
+        d, i, j = heapq.heappop(heap)
+        if d > dist[i, j]:
+            continue
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                a, b = i + di, j + dj
+                if (di or dj) and 0 <= a < nx and 0 <= b < ny and free[a, b]:
+                    nd = d + res_m * math.hypot(di, dj) * (1.0 if weight is None else weight[a, b])
+                    if nd < dist[a, b]:
+                        dist[a, b] = nd
+                        heapq.heappush(heap, (nd, a, b))
+    return dist
+
+
+def test_distance_field_is_the_heap_search_to_the_last_bit():
+    """Random free masks, edge weights and starts (some off the free space): the same floats, inf alike."""
+    from service.mission.roommap import _grid_dijkstra
+
+    rng = np.random.default_rng(7)
+    for _ in range(12):
+        nx, ny = (int(v) for v in rng.integers(8, 40, 2))
+        free = rng.random((nx, ny)) < 0.75
+        weight = np.where(rng.random((nx, ny)) < 0.3, 3.0, 1.0)
+        start = (int(rng.integers(nx)), int(rng.integers(ny)))
+        for w in (None, weight):
+            got = _grid_dijkstra(free, start, 0.1, w)
+            assert np.array_equal(got, _heap_field(free, start, 0.1, w))
