@@ -547,10 +547,10 @@ def free_from_occupied(occ: np.ndarray, resolution_m: float, robot_radius_m: flo
 
 def _grid_dijkstra(free: np.ndarray, start: tuple[int, int], resolution_m: float,
                    cell_weight: np.ndarray | None) -> np.ndarray:
-    """(nx, ny) shortest 8-connected path length over `free` cells from the free cell `start`, inf where
+    """(nx, ny) shortest 8-connected path length over `free` cells from the cell `start`, inf where
     unreachable; a step into cell (a, b) costs its length (times `cell_weight[a, b]`). SciPy's Dijkstra on the
-    free cells' graph: the same sums as a cell-by-cell heap search (each distance is the least d + step over
-    its neighbours, in the same floating point), 10-20x faster on a room map."""
+    free cells' graph gives the same floats as a cell-by-cell heap search (each distance is the least d + step
+    over its neighbours, added in the same order), 6.7x faster on grids of 20-120 cells a side."""
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import dijkstra
 
