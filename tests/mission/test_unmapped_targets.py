@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from factors.measurements import robot, target
+from factors.measurements import REFERENCE, robot, target
 from service.mission.drive import DriveOutcome
 from service.mission.mission import MissionConfig, _Mission
 from service.mission.roommap import RoomMap
@@ -95,6 +95,7 @@ class _Explorer(SimpleNamespace):
     _frontier_goal = _Mission._frontier_goal
     off_map = _Mission.off_map
     frontier_left = _Mission.frontier_left
+    _reference_xy = _Mission._reference_xy
 
 
 def _explorer(monkeypatch, reachable, xy=(1.0, 1.0), blocked_at=None):
@@ -104,7 +105,7 @@ def _explorer(monkeypatch, reachable, xy=(1.0, 1.0), blocked_at=None):
 
     ctx = SimpleNamespace(pose_key=robot(3), progress=lambda *a, **k: None)
     m = _Explorer(room=_room(), cfg=MissionConfig(), ctx=ctx, scans_done=0, scan_origins=[(0.5, 1.0)],
-                  frontiers_unreachable=[], drives=[], drv=None, scans=[])
+                  frontiers_unreachable=[], drives=[], drv=None, scans=[], ref_key=REFERENCE)
     _robot_at(m, xy)
 
     def drive_to(goal):
@@ -193,3 +194,28 @@ def test_a_frontier_drive_from_a_known_pose_scans_as_before(monkeypatch):
     m.return_to_reference = lambda: pytest.fail("no return: the pose is known")
     assert not m.explore()
     assert m.drives[1] == "scan" and m.scans_done == m.drives.count("scan") >= 1
+
+
+def test_no_frontier_reached_from_here_but_one_from_the_reference_returns_there_first(monkeypatch):
+    # corridor: a frontier drive through a door ended on a free cell of its own, where the scan gave no map;
+    # from there no frontier is reached, from the reference the scanned room's own frontier is
+    m = _explorer(monkeypatch, reachable=lambda goal: True, xy=(3.05, 1.05))
+    m.room.free[30, 10] = True
+    m.scan_origins.append((3.05, 1.05))
+    robot_estimate = m.ctx.estimate
+    m.ctx.estimate = lambda key: ((np.array([0.5, 1.0, 0.0]), np.eye(3) * 1e-6) if key == REFERENCE
+                                  else robot_estimate(key))
+    assert m._frontier_goal(m.room) is None and m._frontier_goal(m.room, from_reference=True) is not None
+    returns = []
+    m.return_to_reference = lambda: returns.append(len(m.drives)) or _robot_at(m, (0.5, 1.0))
+    assert m.frontier_left()
+    m.explore()
+    assert returns[:1] == [0]  # back to the reference before the first frontier drive
+    assert isinstance(m.drives[0], tuple) and m.drives[0][0] < 2.0  # a frontier of the scanned room
+
+
+def test_no_frontier_from_here_nor_from_the_reference_makes_no_return(monkeypatch):
+    m = _explorer(monkeypatch, reachable=lambda goal: True, xy=(1.0, 1.0))
+    m.room.unknown[:] = False  # everything mapped: no frontier anywhere
+    m.return_to_reference = lambda: pytest.fail("no return: no frontier from the reference either")
+    assert not m.frontier_left() and not m.explore() and m.drives == []

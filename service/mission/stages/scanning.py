@@ -125,8 +125,9 @@ class RoomScanStage:
         fx, fy = room.centre_of(*cell)
         return math.hypot(fx - p[0], fy - p[1]) > self.cfg.off_map_m
 
-    def _frontier_goal(self, room: RoomMap) -> tuple[tuple[float, float], int] | None:
-        """(centre, unknown cells nearby) of the best frontier, None when none is left."""
+    def _frontier_goal(self, room: RoomMap, from_reference: bool = False) -> tuple[tuple[float, float], int] | None:
+        """(centre, unknown cells nearby) of the best frontier the robot reaches on the map (`from_reference`:
+        that it would reach from the reference), None when none is left."""
         r = max(1, int(round(self.cfg.frontier_radius_m / room.resolution_m)))
         unk = room.unknown.astype(np.int32)
         # unknown cells within r of every cell (box sum via cumulative sums)
@@ -137,7 +138,7 @@ class RoomScanStage:
         j0 = np.clip(np.arange(ny) - r, 0, ny)
         j1 = np.clip(np.arange(ny) + r + 1, 0, ny)
         box = c[i1][:, j1] - c[i0][:, j1] - c[i1][:, j0] + c[i0][:, j0]
-        p = pose_estimate(self.ctx)
+        p = self._reference_xy() if from_reference else pose_estimate(self.ctx)
         reach = room.geodesic_from(p[0], p[1], robot=True)
         # a frontier touches unknown space directly (a free cell near a wall touches the wall's evidence first)
         frontier = room.free & dilate(room.unknown,
@@ -153,10 +154,16 @@ class RoomScanStage:
         return room.centre_of(int(i), int(j)), int(score[i, j])
 
     def frontier_left(self) -> bool:
-        """A frontier scan could grow the map: a frontier is left (`explore`)."""
+        """A frontier scan could grow the map: a frontier is left (`explore`), from here or from the reference."""
         room = self.room
         return (room is not None and room.unknown is not None and self.scans_done < self.cfg.max_scans
-                and self._frontier_goal(room) is not None)
+                and (self._frontier_goal(room) is not None or self._frontier_goal(room, from_reference=True)
+                     is not None))
+
+    def _reference_xy(self) -> tuple[float, float]:
+        """Where the reference stands on the map (the frame's origin until the estimator has it)."""
+        e = self.ctx.estimate(self.ref_key)
+        return (float(e[0][0]), float(e[0][1])) if e is not None else (0.0, 0.0)
 
     def _explore_once(self, here_if_off_map: bool = False) -> FrontierOutcome:
         room = self.room
@@ -170,6 +177,12 @@ class RoomScanStage:
                               scan=self.scans_done + 2)
         else:
             best = self._frontier_goal(room)
+            if best is None and self._frontier_goal(room, from_reference=True) is not None:
+                # a drive can end where the map reaches nothing (corridor: a frontier drive through a door
+                # ended on a free cell of its own, and the search gave up with 10 targets missing)
+                log.info("no frontier reached from (%.2f, %.2f), one from the reference: back there first", *p[:2])
+                self.return_to_reference()
+                best = self._frontier_goal(room)
             if best is None:
                 log.info("no exploration frontier left")
                 return FrontierOutcome.NONE
