@@ -74,23 +74,27 @@ class SearchStage:
                 caches[key] = (s, StencilCache(s, room.resolution_m, max_radius_m=cfg.sic_reach_m))
             return caches[key][1]
 
+        cover = sic  # the cover in use: the table, or a fallback pass's smaller one
+
+        def replay():
+            # the coverage of every stop so far under `cover`, and a planner over it
+            nonlocal state, cache, planner
+            state = CoverageState.empty(grid)
+            cache = stencils(cover)
+            for st in self.stops:  # none in a new mission; a resumed one replays its coverage
+                apply_stop(state, cache, st)
+            planner = self.planner(cover, cache)
+
         grid = ConfigGrid.from_room(room, cfg.search_unknown)
-        state = CoverageState.empty(grid)
-        cache = stencils(sic)
-        for st in self.stops:  # none in a new mission; a resumed one replays its coverage
-            apply_stop(state, cache, st)
-        planner = self.planner(sic, cache)
+        state = cache = planner = None
+        replay()
 
         def regrid():
             # a new scan grew the map: rebuild the grid, replay the coverage so far, go on
-            nonlocal room, grid, state, cache, planner, explore_declined, explore_now
+            nonlocal room, grid, explore_declined, explore_now
             room = self.room
             grid = ConfigGrid.from_room(room, cfg.search_unknown)
-            state = CoverageState.empty(grid)
-            cache = stencils(sic)
-            for st in self.stops:
-                apply_stop(state, cache, st)
-            planner = self.planner(sic, cache)
+            replay()
             explore_declined = explore_now = False
             unreached.clear()
             self.checkpoint(MissionStage.SEARCH, found)
@@ -192,14 +196,13 @@ class SearchStage:
                 if fallback >= 2 or cfg.planner is not Planner.OURS:
                     log.info("planner %s has no stop left; %d targets not found", planner.name, len(not_found))
                     break
-                # the SIC was optimistic here: re-cover with a smaller one (same shape, scaled)
+                # the SIC was optimistic here: re-cover with a smaller one (same shape, scaled). The stops so
+                # far keep what the smaller cover credits them with, so the pass fills the gaps between them
                 fallback += 1
-                small = _scaled_sic(sic, cfg.fallback_sic_scale ** fallback)
-                state = CoverageState.empty(grid)
-                state.visited_xy.extend((st.x_m, st.y_m) for st in self.stops)
-                cache = stencils(small)
-                planner = self.planner(small, cache)  # ours (only ours falls back)
-                log.info("coverage exhausted with %d targets missing: fallback pass %d", len(not_found), fallback)
+                cover = _scaled_sic(sic, cfg.fallback_sic_scale ** fallback)
+                replay()  # ours (only ours falls back)
+                log.info("coverage exhausted with %d targets missing: fallback pass %d (%.0f %% covered by the "
+                         "stops so far)", len(not_found), fallback, 100.0 * state.covered_fraction())
                 continue
             if self.drive_to((plan.x_m, plan.y_m)) is DriveOutcome.NO_PATH:
                 no_path += 1
