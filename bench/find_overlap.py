@@ -9,7 +9,8 @@ tolerance (both cameras, the realistic one with its tilt as calibrated) and from
 prints both distributions next to `MissionConfig.min_find_overlap`
 (`docs/decisions/0044-a-find-must-show-the-whole-view.md`). The same arrivals once more after all of each
 world's `[[changes]]` (lighting, a new print, a moved box), against the images taken before: what a later
-session's navigation would see, which the rule does not check. The return to the reference is checked too
+session's graph edges and navigation see, against `MissionConfig.min_arrival_overlap`, the floor of every
+arrival at an estimate (`docs/decisions/0052-every-arrival-shows-its-view.md`). The return to the reference
 (`docs/decisions/0046-retries-and-the-references-whole-view.md`): reference-like views, the start position at
 the room scan's 12 headings, with arrivals inside the tolerance, and the known reference look-alike.
 
@@ -123,7 +124,7 @@ def main(argv=None) -> int:
     t = np.array([r["overlap"] for r in res["true"]])
     a = np.array([r["overlap"] for r in res["look_alike"] if r["target"] != "ref"])
     ra = np.array([r["overlap"] for r in res["look_alike"] if r["target"] == "ref"])
-    rfloor = MissionConfig().min_reference_overlap
+    rfloor = MissionConfig().min_arrival_overlap
     pct = _percentiles(t)
     worst = min(res["true"], key=lambda r: r["overlap"])
     print(f"true arrivals: {t.size} ({args.arrivals} per target, {len(SHIPPED_WORLDS)} worlds, both cameras); "
@@ -136,7 +137,8 @@ def main(argv=None) -> int:
     print(f"min_find_overlap {floor:.2f}: true arrivals under it {int((t < floor).sum())}, "
           f"look-alikes at or over it {int((a >= floor).sum())}")
     print(f"the same arrivals after the worlds' changes: overlap min {cpct['0']:.2f}, p5 {cpct['5']:.2f}, "
-          f"median {cpct['50']:.2f}; under the floor {int((c < floor).sum())} of {c.size}")
+          f"median {cpct['50']:.2f}; under the floor {int((c < floor).sum())} of {c.size}, under "
+          f"min_arrival_overlap {int((c < rfloor).sum())}")
     rt = np.array([r["overlap"] for r in res["reference"]])
     rc = np.array([r["overlap"] for r in res["reference_changed"]])
     rpct = _percentiles(rt)
@@ -145,7 +147,7 @@ def main(argv=None) -> int:
     print(f"reference-like views (the start position at {REFERENCE_HEADINGS} headings), {rt.size} arrivals: overlap "
           f"min {rpct['0']:.2f} (world {rworst['world']} heading {rworst['target'][1]}, {rworst['camera']}), "
           f"p5 {rpct['5']:.2f}, median {rpct['50']:.2f}; after the changes: min {rcpct['0']:.2f}, p5 {rcpct['5']:.2f}")
-    print(f"min_reference_overlap {rfloor:.2f}: reference arrivals under it {int((rt < rfloor).sum())} (after the "
+    print(f"min_arrival_overlap {rfloor:.2f}: reference arrivals under it {int((rt < rfloor).sum())} (after the "
           f"changes {int((rc < rfloor).sum())}), reference look-alikes at or over it {int((ra >= rfloor).sum())}")
     Path(args.json).write_text(json.dumps(res, indent=2, default=str))
     figures = {"true_arrivals": int(t.size), "true_overlap_min": pct["0"], "true_overlap_p5": pct["5"],
@@ -153,9 +155,10 @@ def main(argv=None) -> int:
                "min_find_overlap": floor, "true_under_floor": int((t < floor).sum()),
                "look_alikes_over_floor": int((a >= floor).sum()), "changed_overlap_min": cpct["0"],
                "changed_overlap_p5": cpct["5"], "changed_overlap_median": cpct["50"],
-               "changed_under_floor": int((c < floor).sum()), "reference_arrivals": int(rt.size),
+               "changed_under_floor": int((c < floor).sum()),
+               "changed_under_arrival_floor": int((c < rfloor).sum()), "reference_arrivals": int(rt.size),
                "reference_overlap_min": rpct["0"], "reference_overlap_p5": rpct["5"],
-               "reference_overlap_median": rpct["50"], "min_reference_overlap": rfloor,
+               "reference_overlap_median": rpct["50"], "min_arrival_overlap": rfloor,
                "reference_under_floor": int((rt < rfloor).sum()), "reference_changed_overlap_min": rcpct["0"],
                "reference_changed_under_floor": int((rc < rfloor).sum()),
                "reference_look_alike_overlap_max": float(ra.max())}

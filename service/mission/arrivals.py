@@ -23,21 +23,20 @@ from visnav.se2 import wrap_angle
 log = logging.getLogger(__name__)
 
 
-def overlap_floor(cfg, kind: HomingKind) -> float | None:
-    """The share of the goal image's view a homing of `kind` must show in place (`HomingResult.goal_overlap`),
-    or None when it is not checked. Homings started from a recognition, not from an estimate, need the whole
-    view (`MissionConfig.min_find_overlap`): a look-alike would put a wrong coincidence in. So does the return
-    to the reference, whose coincidence resets the pose (slide 30), at its own floor
-    (`MissionConfig.min_reference_overlap`): on `three_rooms` a return ended in another room, facing a stone
-    wall of the same kind, and moved the estimate 5.9 m at a millimetre sigma
-    (`docs/decisions/0046-retries-and-the-references-whole-view.md`). Graph edges are not checked, nor is
-    navigation (its relocalisation too): they also run in later sessions, where a changed room may hide part
-    of a stored view."""
+def overlap_floor(cfg, kind: HomingKind) -> float:
+    """The share of the goal image's view a homing of `kind` must show in place (`HomingResult.goal_overlap`).
+    Homings started from a recognition, not from an estimate, need the whole view (`MissionConfig.min_find_overlap`):
+    a look-alike would put a wrong coincidence in. Arrivals at an estimate (the return to the reference, whose
+    coincidence resets the pose, slide 30; a graph edge's target; a navigation's) need their own, lower floor
+    (`MissionConfig.min_arrival_overlap`): they also run in later sessions, where a changed room hides part of
+    a stored view. Without it, on `three_rooms` a return ended in another room facing a stone wall of the same
+    kind, and on `corridor` a graph edge's homing ended 6 m from its target facing prints of the same kind;
+    each coincidence moved the estimate by metres at a millimetre sigma
+    (`docs/decisions/0046-retries-and-the-references-whole-view.md`,
+    `docs/decisions/0052-every-arrival-shows-its-view.md`)."""
     if kind in (HomingKind.TARGET, HomingKind.RECOVER):
         return cfg.min_find_overlap
-    if kind is HomingKind.REFERENCE:
-        return cfg.min_reference_overlap
-    return None
+    return cfg.min_arrival_overlap
 
 
 def arrival_jump_sigmas(robot_est, node_est, residual, residual_cov) -> float | None:
@@ -78,7 +77,7 @@ class ArrivalsMixin:
                                             residual=(math.nan,) * 3))
             return False
         floor = overlap_floor(self.cfg, kind)
-        if res.success and floor is not None and not res.goal_overlap >= floor:
+        if res.success and not res.goal_overlap >= floor:
             # a look-alike: only part of the goal's view is here (the same texture elsewhere); no coincidence
             # goes in
             res = replace(res, success=False, reason=(

@@ -86,11 +86,14 @@ class MissionConfig:
     shows at least this share of the target image's features above the horizon in place
     (`HomingResult.goal_overlap`): arrivals inside the tolerance 0.40 and more, a box face seen from its other
     side 0.12 (`python -m bench.find_overlap`; `docs/decisions/0044-a-find-must-show-the-whole-view.md`)."""
-    min_reference_overlap: float = 0.1
-    """... and a return to the reference at least this share of the reference image's: reference-like views
-    (the start position at the room scan's headings) show 0.24 and more at arrivals inside the tolerance, also
-    after a world's changes; a return that ended in another room's look-alike 0.00 (`python -m
-    bench.find_overlap`; `docs/decisions/0046-retries-and-the-references-whole-view.md`)."""
+    min_arrival_overlap: float = 0.1
+    """... and an arrival at an estimate (the return to the reference, a graph edge's target, a navigation's) at
+    least this share of its image's: reference-like views (the start position at the room scan's headings) show
+    0.24 and more at arrivals inside the tolerance, target views 0.25 and more after all of a world's changes
+    (a later session); a return that ended in another room's look-alike 0.00, and so did a graph edge's homing
+    on `corridor` that ended 6 m from its target (`python -m bench.find_overlap`;
+    `docs/decisions/0046-retries-and-the-references-whole-view.md`,
+    `docs/decisions/0052-every-arrival-shows-its-view.md`)."""
     report_trajectory_nodes: int = 150
     max_scans: int = 6
     """extra room-estimation scans at exploration frontiers (`explore`): a building of several rooms needs

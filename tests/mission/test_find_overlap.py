@@ -1,6 +1,6 @@
 """A find needs the target's whole view: a homing onto a recognised target that ends at a look-alike (the same box
-face seen from its other side) adds no coincidence (`MissionConfig.min_find_overlap`); nor does a return to the
-reference that ends at one (`MissionConfig.min_reference_overlap`)."""
+face seen from its other side) adds no coincidence (`MissionConfig.min_find_overlap`); nor does an arrival at
+an estimate that ends at one (the reference, a graph edge's target, a navigation's: `MissionConfig.min_arrival_overlap`)."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ class _M(ArrivalsMixin):
         self.ctx = SimpleNamespace(estimate=lambda k: None, add=self.added.append, pose_key=robot(9), camera=None)
         cfg = MissionConfig()
         self.cfg = SimpleNamespace(homing=None, min_find_overlap=cfg.min_find_overlap,
-                                   min_reference_overlap=cfg.min_reference_overlap)
+                                   min_arrival_overlap=cfg.min_arrival_overlap)
         self.drv = SimpleNamespace(images=0)
         self.homings = []
 
@@ -56,15 +56,20 @@ def test_a_find_at_a_look_alike_is_a_failed_homing_and_adds_nothing(arrived):
     assert m.homings[-1].reason == "look-alike: 4% of the image's features above the horizon in place (< 10%)"
 
 
-def test_an_arrival_at_an_estimate_or_a_whole_view_counts(arrived):
+def test_an_arrival_at_an_estimate_needs_a_tenth_of_its_view(arrived):
     m = _M()
-    arrived(0.13)  # graph and navigation arrivals come from the estimate: a changed room may hide part of the view
+    arrived(0.13)  # graph and navigation arrivals: a changed room may hide part of the view, so a lower floor
     assert m.home_onto(HomingKind.GRAPH, 6, None, target(6)) and len(m.added) == 1
     assert m.home_onto(HomingKind.NAV, 6, None, target(6)) and len(m.added) == 2
+    arrived(0.0)  # corridor: a graph edge's homing ended 6 m from its target, facing prints of the same kind
+    for kind in (HomingKind.GRAPH, HomingKind.NAV):
+        assert not m.home_onto(kind, 6, None, target(6)) and len(m.added) == 2
+        assert m.homings[-1].reason == "look-alike: 0% of the image's features above the horizon in place (< 10%)"
     arrived(0.5)
     assert m.home_onto(HomingKind.TARGET, 6, None, target(6)) and len(m.added) == 3
-    arrived(math.nan)  # no overlap measured: not a find
+    arrived(math.nan)  # no overlap measured: no arrival
     assert not m.home_onto(HomingKind.TARGET, 6, None, target(6)) and len(m.added) == 3
+    assert not m.home_onto(HomingKind.GRAPH, 6, None, target(6)) and len(m.added) == 3
 
 
 def _overlap(sim: SimRobot, goal_features, pose) -> float:
@@ -92,6 +97,6 @@ def test_the_overlap_tells_the_reference_from_another_rooms_stone_wall():
     sim = SimRobot(load_world(shipped_world_path("three_rooms")), "ideal", seed=0)
     ref = (2.117, 2.011, math.radians(-145.06))
     fr = extract(sim.render_at(ref))
-    floor = MissionConfig().min_reference_overlap
+    floor = MissionConfig().min_arrival_overlap
     assert _overlap(sim, fr, (ref[0] - 0.015, ref[1] + 0.01, ref[2] - math.radians(0.3))) > 2 * floor
     assert _overlap(sim, fr, (8.061, 3.823, math.radians(-144.79))) < floor
