@@ -1,0 +1,49 @@
+"""bench.truth_audit: measurements evaluated at the simulator's truth."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench.truth_audit import _error, world_of
+
+A = (1.0, 2.0, math.radians(30.0))
+B = (2.0, 2.5, math.radians(75.0))
+
+
+def _body(a, b):
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return c * dx + s * dy, -s * dx + c * dy, b[2] - a[2]
+
+
+def test_exact_measurements_have_zero_error_and_an_offset_its_own_chi_square():
+    x, y, th = _body(A, B)
+    cov = np.diag([0.01 ** 2, 0.02 ** 2, 0.005 ** 2])
+    kind, e, c = _error({"type": "coincidence", "from_key": "x1", "to_key": "t3", "dx_m": x, "dy_m": y,
+                         "dtheta_rad": th, "covariance": cov.tolist()}, A, B)
+    assert kind == "coincidence->t" and np.allclose(e, 0.0, atol=1e-12)
+    _, e, c = _error({"type": "coincidence", "from_key": "x1", "to_key": "t3", "dx_m": x + 0.03, "dy_m": y,
+                      "dtheta_rad": th, "covariance": cov.tolist()}, A, B)
+    assert math.isclose(float(e @ np.linalg.solve(c, e)), 9.0, rel_tol=1e-9)  # 3 sigmas in x
+    beta, dist = B[2] - A[2], math.hypot(x, y)
+    _, e, _ = _error({"type": "odometry", "from_key": "x1", "to_key": "x2", "beta_rad": beta, "dist_m": dist,
+                      "sigma_beta_rad": 0.01, "sigma_dist_m": 0.01}, A, B)
+    assert np.allclose(e, 0.0, atol=1e-12)
+    kind, e, _ = _error({"type": "relpose", "from_key": "x1", "to_key": "x2", "bearing_rad": math.atan2(y, x),
+                         "dtheta_rad": th, "sigma_bearing_rad": 0.01, "sigma_dtheta_rad": 0.01}, A, B)
+    assert kind == "relpose->x" and np.allclose(e, 0.0, atol=1e-12)
+    kind, e, _ = _error({"type": "relpose", "from_key": "x1", "to_key": "x2", "bearing_rad": 0.0,
+                         "dtheta_rad": th + 0.02, "sigma_bearing_rad": 0.01, "sigma_dtheta_rad": 0.01,
+                         "bearing_valid": False}, A, B)
+    assert kind == "relpose-rotation->x" and np.allclose(e, [-0.02])
+
+
+def test_the_world_comes_from_the_flag_or_the_missions_bench_directory():
+    assert world_of(Path("/w/three_rooms-s1-realistic/run"), None) == "three_rooms"
+    assert world_of(Path("/w/anything/run"), "small") == "small"
+    with pytest.raises(ValueError, match=r"no --world given and 'anything' is not a bench.missions run"):
+        world_of(Path("/w/anything/run"), None)
