@@ -4,9 +4,9 @@ A run's MCAP holds the true pose of every robot node (`truth/pose`, by pose inde
 sent (`meas/mission`) and the driver's odometry. Each measurement is evaluated at the truth: chi-square per
 degree of freedom, by kind (an honest measurement has a median near 0.45 and a small share over 9, three
 sigmas). Each arrival at a target (a coincidence) is paired with its log line ("homed onto tN: J sigma from the
-estimate, P% of its view in place") and called true (chi-square at most 25) or false (over 0.1 m off): the shares of
-the view in place that tell the two apart (`MissionConfig.min_arrival_overlap`,
-`docs/decisions/0052-every-arrival-shows-its-view.md`).
+estimate, P% of its view in place", or "no estimate to compare" at a first find) and called true (chi-square at
+most 25) or false (over 0.1 m off): the shares of the view in place that tell the two apart
+(`MissionConfig.min_arrival_overlap`, `docs/decisions/0052-every-arrival-shows-its-view.md`).
 
     python -m bench.truth_audit RUN_DIR [RUN_DIR ...] [--world W] [--json OUT]
 
@@ -35,7 +35,8 @@ TRUE_CHI2 = 25.0
 """an arrival within 5 sigmas (3 dof) of the truth is true..."""
 FALSE_M = 0.1
 """... one more than this from the target is false (elsewhere: a look-alike); the rest are true but overconfident."""
-ARRIVAL_LINE = re.compile(r"homed onto t(\d+): ([\d.]+) sigma from the estimate, (\d+)% of its view in place")
+ARRIVAL_LINE = re.compile(r"homed onto t(\d+): (?:([\d.]+) sigma from the estimate|no estimate to compare), "
+                          r"(\d+)% of its view in place")
 MATCH_S = 1.0
 """a log line and its coincidence message are this close in time (the line is logged as the message is sent)."""
 
@@ -141,7 +142,8 @@ def audit_run(run: Path, world_name: str) -> dict:
         near = [c for c in coincidences if c[1] == f"t{m.group(1)}" and abs(c[0] - t_s) <= MATCH_S]
         if near:
             c = min(near, key=lambda c: abs(c[0] - t_s))
-            arrivals.append({"run": str(run), "target": int(m.group(1)), "jump_sigmas": float(m.group(2)),
+            jump = float(m.group(2)) if m.group(2) else math.nan
+            arrivals.append({"run": str(run), "target": int(m.group(1)), "jump_sigmas": jump,
                              "overlap": int(m.group(3)) / 100.0, "chi2": c[2], "err_m": c[3]})
     return {"kinds": kinds, "arrivals": arrivals}
 
@@ -184,7 +186,7 @@ def main(argv=None) -> int:
     if true:
         ov = np.array([a["overlap"] for a in true])
         figures.update(true_overlap_min=float(ov.min()), true_overlap_p1=float(np.percentile(ov, 1)),
-                       true_jump_sigmas_max=max(a["jump_sigmas"] for a in true))
+                       true_jump_sigmas_max=float(np.nanmax([a["jump_sigmas"] for a in true] + [0.0])))
         print(f"true arrivals {len(true)}: view in place min {ov.min():.2f}, p1 {np.percentile(ov, 1):.2f}; "
               f"jump max {figures['true_jump_sigmas_max']:.1f} sigma")
     if false:

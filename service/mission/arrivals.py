@@ -96,6 +96,9 @@ class ArrivalsMixin:
         if jump is not None:
             log.info("homed onto %s: %.2f sigma from the estimate, %.0f%% of its view in place", node, jump,
                      100 * res.goal_overlap)
+        else:  # a first find, or a robot pose the estimator has not connected yet (a navigation's start)
+            log.info("homed onto %s: no estimate to compare, %.0f%% of its view in place", node,
+                     100 * res.goal_overlap)
         self.ctx.add(coincidence_measurement(self.ctx.pose_key, node, res.residual, res.residual_cov))
         return True
 

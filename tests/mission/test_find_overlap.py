@@ -1,6 +1,6 @@
 """A find needs the target's whole view: a homing onto a recognised target that ends at a look-alike (the same box
-face seen from its other side) adds no coincidence (`MissionConfig.min_find_overlap`); nor does an arrival at
-an estimate that ends at one (the reference, a graph edge's target, a navigation's: `MissionConfig.min_arrival_overlap`)."""
+face seen from its other side) adds no coincidence (`MissionConfig.min_find_overlap`); nor does an arrival at an
+estimate that ends at one (the reference, an edge's target, a navigation's: `MissionConfig.min_arrival_overlap`)."""
 
 from __future__ import annotations
 
