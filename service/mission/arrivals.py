@@ -25,8 +25,9 @@ log = logging.getLogger(__name__)
 
 def overlap_floor(cfg, kind: HomingKind) -> float:
     """The share of the goal image's view a homing of `kind` must show in place (`HomingResult.goal_overlap`).
-    Homings started from a recognition, not from an estimate, need the whole view (`MissionConfig.min_find_overlap`):
-    a look-alike would put a wrong coincidence in. Arrivals at an estimate (the return to the reference, whose
+    Homings started from a recognition, not from an estimate (a find, a recovery, a navigation's relocalisation
+    from an unknown pose), need the whole view (`MissionConfig.min_find_overlap`): a look-alike would put a wrong
+    coincidence in. Arrivals at an estimate (the return to the reference, whose
     coincidence resets the pose, slide 30; a graph edge's target; a navigation's) need their own, lower floor
     (`MissionConfig.min_arrival_overlap`): they also run in later sessions, where a changed room hides part of
     a stored view. Without it, on `three_rooms` a return ended in another room facing a stone wall of the same
@@ -34,7 +35,7 @@ def overlap_floor(cfg, kind: HomingKind) -> float:
     each coincidence moved the estimate by metres at a millimetre sigma
     (`docs/decisions/0046-retries-and-the-references-whole-view.md`,
     `docs/decisions/0052-every-arrival-shows-its-view.md`)."""
-    if kind in (HomingKind.TARGET, HomingKind.RECOVER):
+    if kind in (HomingKind.TARGET, HomingKind.RECOVER, HomingKind.RELOCALISE):
         return cfg.min_find_overlap
     return cfg.min_arrival_overlap
 

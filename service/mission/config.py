@@ -82,8 +82,8 @@ class MissionConfig:
     the position sigma is below this: half the widest sidestep, so a real passage would have been found
     (`docs/decisions/0043-close-a-passage-nothing-gets-past.md`)."""
     min_find_overlap: float = 0.2
-    """a homing onto a recognised target (or, recovering, onto any known pose) counts only when its final image
-    shows at least this share of the target image's features above the horizon in place
+    """a homing onto a recognised target (or, recovering or relocalising from an unknown pose, onto any known
+    pose) counts only when its final image shows at least this share of the target image's features above the horizon in place
     (`HomingResult.goal_overlap`): arrivals inside the tolerance 0.40 and more, a box face seen from its other
     side 0.12 (`python -m bench.find_overlap`; `docs/decisions/0044-a-find-must-show-the-whole-view.md`)."""
     min_arrival_overlap: float = 0.1

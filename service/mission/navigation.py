@@ -123,7 +123,7 @@ def _nav_result(ctx, drv, success: bool, reason: str, goal_id: int, start_id: in
 
 def relocalise(m: ArrivalsMixin, known: dict[int, tuple[NodeKey, Features]],
                landmarks: Mapping[int, tuple[NodeKey, Features]] | None, rng, max_random_moves: int = 8,
-               kind: HomingKind = HomingKind.NAV) -> tuple[int | None, int]:
+               kind: HomingKind = HomingKind.RELOCALISE) -> tuple[int | None, int]:
     """Slide 36's relocalisation from an unknown pose: a 12-image turn matched against `known` and
     `landmarks` (ids < 0), homing onto the best; else a random move and again. Returns (id homed onto or
     None, random moves made)."""

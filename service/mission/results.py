@@ -26,6 +26,8 @@ class HomingKind(enum.StrEnum):
     """a found target while building the graph (slide 35)."""
     NAV = "nav"
     """a graph target while navigating (slide 36)."""
+    RELOCALISE = "relocalise"
+    """a known pose recognised from an unknown pose: a navigation's start (slide 36)."""
     RECOVER = "recover"
     """any known pose after a failed return to the reference."""
 

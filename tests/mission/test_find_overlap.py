@@ -50,6 +50,9 @@ def test_a_find_at_a_look_alike_is_a_failed_homing_and_adds_nothing(arrived):
                                           "(< 20%)"
     assert m.added == []
     assert not m.home_onto(HomingKind.RECOVER, 6, None, target(6)) and m.added == []
+    # a navigation's start: recognised from an unknown pose, no estimate to check it (l_room: 1.6 m along a
+    # wall whose texture repeats, 14 % of the view)
+    assert not m.home_onto(HomingKind.RELOCALISE, 6, None, target(6)) and m.added == []
     assert m.home_onto(HomingKind.REFERENCE, None, None, REFERENCE) and len(m.added) == 1  # its own floor: 10 %
     arrived(0.04)
     assert not m.home_onto(HomingKind.REFERENCE, None, None, REFERENCE) and len(m.added) == 1  # resets the pose
@@ -100,3 +103,15 @@ def test_the_overlap_tells_the_reference_from_another_rooms_stone_wall():
     floor = MissionConfig().min_arrival_overlap
     assert _overlap(sim, fr, (ref[0] - 0.015, ref[1] + 0.01, ref[2] - math.radians(0.3))) > 2 * floor
     assert _overlap(sim, fr, (8.061, 3.823, math.radians(-144.79))) < floor
+
+
+def test_the_overlap_tells_a_target_from_its_wall_further_along():
+    # l_room seed 0: a navigation's relocalisation from an unknown pose homed onto target 5 from 1.6 m further
+    # along the wall it faces (the texture repeats), at the target's heading
+    w = load_world(shipped_world_path("l_room"))
+    sim = SimRobot(w, "ideal", seed=0)
+    t = next(t for t in w.targets if t.target_id == 5)
+    ft = extract(sim.target_images()[5])
+    floor = MissionConfig().min_find_overlap
+    assert _overlap(sim, ft, (t.x + 0.01, t.y - 0.01, t.theta + math.radians(0.2))) > 2 * floor
+    assert _overlap(sim, ft, (0.909, 3.187, 3.1366)) < floor
