@@ -83,9 +83,10 @@ class MissionConfig:
     (`docs/decisions/0043-close-a-passage-nothing-gets-past.md`)."""
     min_find_overlap: float = 0.2
     """a homing onto a recognised target (or, recovering or relocalising from an unknown pose, onto any known
-    pose) counts only when its final image shows at least this share of the target image's features above the horizon in place
-    (`HomingResult.goal_overlap`): arrivals inside the tolerance 0.40 and more, a box face seen from its other
-    side 0.12 (`python -m bench.find_overlap`; `docs/decisions/0044-a-find-must-show-the-whole-view.md`)."""
+    pose) counts only when its final image shows at least this share of the target image's features above the
+    horizon in place (`HomingResult.goal_overlap`): arrivals inside the tolerance 0.40 and more, a box face seen
+    from its other side 0.12 (`python -m bench.find_overlap`; `docs/decisions/0044-a-find-must-show-the-whole-view.md`,
+    `docs/decisions/0052-every-arrival-shows-its-view.md`)."""
     min_arrival_overlap: float = 0.1
     """... and an arrival at an estimate (the return to the reference, a graph edge's target, a navigation's) at
     least this share of its image's: reference-like views (the start position at the room scan's headings) show
