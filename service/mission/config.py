@@ -90,7 +90,7 @@ class MissionConfig:
     min_arrival_overlap: float = 0.1
     """... and an arrival at an estimate (the return to the reference, a graph edge's target, a navigation's) at
     least this share of its image's: reference-like views (the start position at the room scan's headings) show
-    0.24 and more at arrivals inside the tolerance, target views 0.25 and more after all of a world's changes
+    0.24 and more at arrivals inside the tolerance, target views 0.24 and more after all of a world's changes
     (a later session); a return that ended in another room's look-alike 0.00, and so did a graph edge's homing
     on `corridor` that ended 6 m from its target (`python -m bench.find_overlap`;
     `docs/decisions/0046-retries-and-the-references-whole-view.md`,
