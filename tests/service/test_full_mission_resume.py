@@ -300,7 +300,7 @@ def test_a_restored_mission_searches_only_for_the_targets_not_found_on_the_repla
                         reloc=StopRelocaliser(ctx),
                         target_features={1: None, 2: None, 3: None}, pending_room_pairs=[],
                         rng=np.random.default_rng(0), measure_drives=lambda phase: calls.append(phase))
-    m.planner = lambda sic, stencils, area_scale=1.0: MissionState.planner(m, sic, stencils, area_scale)
+    m.planner = lambda sic, stencils: MissionState.planner(m, sic, stencils)
     MissionState.restore(m, FullMissionResume(cp, declared=(1, 3), images_taken=61, travel_m=12.5,
                                               keyframe_images={"x2": cp.ref_image}))
     assert [str(kf.key) for kf in m.reloc.keyframes] == ["x2"]  # x1, x9: no image logged

@@ -28,14 +28,11 @@ def _scaled_sic(sic: SingleImageCover, s: float) -> SingleImageCover:
 class SearchStage:
     """The search of `MissionState`."""
 
-    def planner(self, sic: SingleImageCover, stencils: StencilCache, area_scale: float = 1.0):
-        """The configured stop planner; ours over `stencils` (the search's cache for `sic`). `area_scale`: the
-        cover's area against the table's (a fallback pass's smaller cover): the least gain worth a stop scales
-        with it, as every stop's gain does."""
+    def planner(self, sic: SingleImageCover, stencils: StencilCache):
+        """The configured stop planner; ours over `stencils` (the search's cache for `sic`)."""
         c = self.cfg
         if c.planner is Planner.OURS:
             return GreedyCoveragePlanner(stencils, self.rng, c.candidate_spacing_m, c.stop_cost_m,
-                                         min_gain_fraction=GreedyCoveragePlanner.min_gain_fraction * area_scale,
                                          search_unknown=c.search_unknown)
         if c.planner is Planner.LAWNMOWER:
             return LawnmowerPlanner(c.lawnmower_spacing_m)
@@ -77,27 +74,23 @@ class SearchStage:
                 caches[key] = (s, StencilCache(s, room.resolution_m, max_radius_m=cfg.sic_reach_m))
             return caches[key][1]
 
-        cover, cover_scale = sic, 1.0  # the cover in use: the table, or a fallback pass's smaller one
-
-        def replay():
-            # the coverage of every stop so far under `cover`, and a planner over it
-            nonlocal state, cache, planner
-            state = CoverageState.empty(grid)
-            cache = stencils(cover)
-            for st in self.stops:  # none in a new mission; a resumed one replays its coverage
-                apply_stop(state, cache, st)
-            planner = self.planner(cover, cache, area_scale=cover_scale ** 2)
-
         grid = ConfigGrid.from_room(room, cfg.search_unknown)
-        state = cache = planner = None
-        replay()
+        state = CoverageState.empty(grid)
+        cache = stencils(sic)
+        for st in self.stops:  # none in a new mission; a resumed one replays its coverage
+            apply_stop(state, cache, st)
+        planner = self.planner(sic, cache)
 
         def regrid():
             # a new scan grew the map: rebuild the grid, replay the coverage so far, go on
-            nonlocal room, grid, explore_declined, explore_now
+            nonlocal room, grid, state, cache, planner, explore_declined, explore_now
             room = self.room
             grid = ConfigGrid.from_room(room, cfg.search_unknown)
-            replay()
+            state = CoverageState.empty(grid)
+            cache = stencils(sic)
+            for st in self.stops:
+                apply_stop(state, cache, st)
+            planner = self.planner(sic, cache)
             explore_declined = explore_now = False
             unreached.clear()
             self.checkpoint(MissionStage.SEARCH, found)
@@ -199,15 +192,14 @@ class SearchStage:
                 if fallback >= 2 or cfg.planner is not Planner.OURS:
                     log.info("planner %s has no stop left; %d targets not found", planner.name, len(not_found))
                     break
-                # the SIC was optimistic here: re-cover with a smaller one (same shape, scaled). The stops so
-                # far keep what the smaller cover credits them with, so the pass fills the gaps between them;
-                # a stop there gains less, so less is worth a stop
+                # the SIC was optimistic here: re-cover with a smaller one (same shape, scaled)
                 fallback += 1
-                cover_scale = cfg.fallback_sic_scale ** fallback
-                cover = _scaled_sic(sic, cover_scale)
-                replay()  # ours (only ours falls back)
-                log.info("coverage exhausted with %d targets missing: fallback pass %d (%.0f %% covered by the "
-                         "stops so far)", len(not_found), fallback, 100.0 * state.covered_fraction())
+                small = _scaled_sic(sic, cfg.fallback_sic_scale ** fallback)
+                state = CoverageState.empty(grid)
+                state.visited_xy.extend((st.x_m, st.y_m) for st in self.stops)
+                cache = stencils(small)
+                planner = self.planner(small, cache)  # ours (only ours falls back)
+                log.info("coverage exhausted with %d targets missing: fallback pass %d", len(not_found), fallback)
                 continue
             if self.drive_to((plan.x_m, plan.y_m)) is DriveOutcome.NO_PATH:
                 no_path += 1
