@@ -82,16 +82,22 @@ def _overlap(sim: SimRobot, goal_features, pose) -> float:
     return view_overlap(sim.camera, fc, goal_features, m)
 
 
-def test_the_overlap_tells_the_target_pose_from_its_look_alike():
+@pytest.mark.parametrize("world, tid, look_alike", [
     # cluttered's target 6 faces a box whose other long side carries the same texture: seen from across the box
     # (the pose a mission homed onto) the box face reappears in place, the wall behind it does not
-    w = load_world(shipped_world_path("cluttered"))
+    ("cluttered", 6, (6.63, 2.1, math.radians(-179.3))),
+    # l_room seed 0: a navigation's relocalisation from an unknown pose homed onto target 5 from 1.6 m further
+    # along the wall it faces (the texture repeats), at the target's heading
+    ("l_room", 5, (0.909, 3.187, 3.1366)),
+])
+def test_the_overlap_tells_the_target_pose_from_its_look_alike(world, tid, look_alike):
+    w = load_world(shipped_world_path(world))
     sim = SimRobot(w, "ideal", seed=0)
-    t = next(t for t in w.targets if t.target_id == 6)
-    ft = extract(sim.target_images()[6])
+    t = next(t for t in w.targets if t.target_id == tid)
+    ft = extract(sim.target_images()[tid])
     floor = MissionConfig().min_find_overlap
     assert _overlap(sim, ft, (t.x + 0.015, t.y - 0.01, t.theta + math.radians(0.2))) > 2 * floor
-    assert _overlap(sim, ft, (6.63, 2.1, math.radians(-179.3))) < floor
+    assert _overlap(sim, ft, look_alike) < floor
 
 
 def test_the_overlap_tells_the_reference_from_another_rooms_stone_wall():
@@ -103,15 +109,3 @@ def test_the_overlap_tells_the_reference_from_another_rooms_stone_wall():
     floor = MissionConfig().min_arrival_overlap
     assert _overlap(sim, fr, (ref[0] - 0.015, ref[1] + 0.01, ref[2] - math.radians(0.3))) > 2 * floor
     assert _overlap(sim, fr, (8.061, 3.823, math.radians(-144.79))) < floor
-
-
-def test_the_overlap_tells_a_target_from_its_wall_further_along():
-    # l_room seed 0: a navigation's relocalisation from an unknown pose homed onto target 5 from 1.6 m further
-    # along the wall it faces (the texture repeats), at the target's heading
-    w = load_world(shipped_world_path("l_room"))
-    sim = SimRobot(w, "ideal", seed=0)
-    t = next(t for t in w.targets if t.target_id == 5)
-    ft = extract(sim.target_images()[5])
-    floor = MissionConfig().min_find_overlap
-    assert _overlap(sim, ft, (t.x + 0.01, t.y - 0.01, t.theta + math.radians(0.2))) > 2 * floor
-    assert _overlap(sim, ft, (0.909, 3.187, 3.1366)) < floor
