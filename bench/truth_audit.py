@@ -28,8 +28,10 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
+from factors.measurements import REFERENCE, NodeKey, NodeKind, OdometryStep, PoseCoincidence, Range, RelativePose, robot
+from service.messages.measurement_wire import measurement_from_dict
 from service.sim.world import load_world, shipped_world_path
-from visnav.se2 import wrap_angle
+from visnav import se2
 
 TRUE_CHI2 = 25.0
 """an arrival within 5 sigmas (3 dof) of the truth is true..."""
@@ -50,14 +52,9 @@ def run_dirs(paths: list[str]) -> list[Path]:
     return out
 
 
-def _rel(a, b) -> np.ndarray:
-    """Pose b in the body frame of pose a."""
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[2] - a[2])])
-
-
 def _read(mcap: Path):
+    """(true pose per pose index, [(log time s, measurement)]): the planner's measurements as the wire decodes
+    them, the driver's odometry as `OdometryStep`s (a kidnapping's step left out)."""
     truth, meas = {}, []
     with mcap.open("rb") as f:
         for _, ch, m in make_reader(f).iter_messages():
@@ -66,34 +63,37 @@ def _read(mcap: Path):
                 d = json.loads(m.data)
                 truth[d["pose_index"]] = (d["x_m"], d["y_m"], d["theta_rad"])
             elif topic.endswith("meas/mission"):
-                meas.append((m.log_time / 1e9, json.loads(m.data)["measurement"]))
+                meas.append((m.log_time / 1e9, measurement_from_dict(json.loads(m.data)["measurement"])))
             elif topic.endswith("/odometry"):
                 d = json.loads(m.data)
                 if not d.get("kidnapped"):
-                    meas.append((m.log_time / 1e9, dict(d, type="odometry", from_key=f"x{d['from_index']}",
-                                                        to_key=f"x{d['from_index'] + 1}")))
+                    k = int(d["from_index"])
+                    meas.append((m.log_time / 1e9, OdometryStep(robot(k), robot(k + 1), d["beta_rad"], d["dist_m"],
+                                                               d["sigma_beta_rad"], d["sigma_dist_m"])))
     return truth, meas
 
 
-def _error(mm: dict, a, b) -> tuple[str, np.ndarray, np.ndarray] | None:
-    """(kind, error, covariance) of one measurement at the truth, or None for a kind not audited."""
-    r = _rel(a, b)
-    t, to = mm["type"], mm["to_key"][0]
-    if t == "coincidence":
-        e = r - np.array([mm["dx_m"], mm["dy_m"], mm["dtheta_rad"]])
-        e[2] = wrap_angle(e[2])
-        return f"coincidence->{to}", e, np.asarray(mm["covariance"], float)
-    if t == "odometry":
-        e = np.array([wrap_angle(b[2] - a[2] - mm["beta_rad"]), math.hypot(r[0], r[1]) - mm["dist_m"]])
-        return "odometry", e, np.diag([mm["sigma_beta_rad"] ** 2, mm["sigma_dist_m"] ** 2])
-    if t == "relpose":
-        sb, st, rho = mm["sigma_bearing_rad"], mm["sigma_dtheta_rad"], mm.get("correlation", 0.0)
-        if mm.get("bearing_valid", True) and math.hypot(r[0], r[1]) > 1e-6:
-            e = np.array([wrap_angle(math.atan2(r[1], r[0]) - mm["bearing_rad"]), wrap_angle(r[2] - mm["dtheta_rad"])])
-            return f"relpose->{to}", e, np.array([[sb * sb, rho * sb * st], [rho * sb * st, st * st]])
-        return f"relpose-rotation->{to}", np.array([wrap_angle(r[2] - mm["dtheta_rad"])]), np.array([[st * st]])
-    if t == "range":
-        return f"range->{to}", np.array([math.hypot(r[0], r[1]) - mm["dist_m"]]), np.array([[mm["sigma_m"] ** 2]])
+def _error(mm, a, b) -> tuple[str, np.ndarray, np.ndarray] | None:
+    """(kind, error, covariance) of one measurement at the true poses `a` (its from_key) and `b` (its to_key),
+    or None for a kind not audited."""
+    r = se2.between(a, b)
+    to = mm.to_key.kind.value
+    if isinstance(mm, PoseCoincidence):
+        e = r - np.array([mm.dx_m, mm.dy_m, mm.dtheta_rad])
+        e[2] = se2.wrap_angle(e[2])
+        return f"coincidence->{to}", e, mm.covariance_matrix
+    if isinstance(mm, OdometryStep):
+        e = np.array([se2.wrap_angle(r[2] - mm.beta_rad), math.hypot(r[0], r[1]) - mm.dist_m])
+        return "odometry", e, np.diag([mm.sigma_beta_rad ** 2, mm.sigma_dist_m ** 2])
+    if isinstance(mm, RelativePose):
+        if mm.bearing_valid and math.hypot(r[0], r[1]) > 1e-6:
+            e = np.array([se2.wrap_angle(math.atan2(r[1], r[0]) - mm.bearing_rad),
+                          se2.wrap_angle(r[2] - mm.dtheta_rad)])
+            return f"relpose->{to}", e, mm.covariance
+        return f"relpose-rotation->{to}", np.array([se2.wrap_angle(r[2] - mm.dtheta_rad)]), \
+            np.array([[mm.sigma_dtheta_rad ** 2]])
+    if isinstance(mm, Range):
+        return f"range->{to}", np.array([math.hypot(r[0], r[1]) - mm.dist_m]), np.array([[mm.sigma_m ** 2]])
     return None
 
 
@@ -112,18 +112,20 @@ def audit_run(run: Path, world_name: str) -> dict:
     world = load_world(shipped_world_path(world_name))
     truth, meas = _read(run / "run.mcap")
     targets = {t.target_id: (t.x, t.y, t.theta) for t in world.targets}
-    ref = next((int(mm["from_key"][1:]) for _, mm in meas if mm.get("to_key") == "r0"), 0)
+    # the reference node is the robot pose its first coincidence ties it to
+    ref = next((mm.from_key.index for _, mm in meas if mm.to_key == REFERENCE), 0)
 
-    def pose(key: str):
-        kind, i = key[0], int(key[1:])
-        return truth.get(i) if kind == "x" else targets.get(i) if kind == "t" else truth.get(ref)
+    def pose(key: NodeKey):
+        if key.kind is NodeKind.TARGET:
+            return targets.get(key.index)
+        return truth.get(key.index if key.kind is NodeKind.ROBOT else ref)
 
     kinds: dict[str, list[float]] = defaultdict(list)
     coincidences = []
     for t_s, mm in meas:
-        if "from_key" not in mm:
+        if not hasattr(mm, "from_key"):  # a prior
             continue
-        a, b = pose(mm["from_key"]), pose(mm["to_key"])
+        a, b = pose(mm.from_key), pose(mm.to_key)
         ev = None if a is None or b is None else _error(mm, a, b)
         if ev is None:
             continue
@@ -131,7 +133,7 @@ def audit_run(run: Path, world_name: str) -> dict:
         chi2 = float(e @ np.linalg.solve(cov, e))
         kinds[kind].append(chi2 / e.size)
         if kind == "coincidence->t":
-            coincidences.append((t_s, mm["to_key"], chi2, float(math.hypot(e[0], e[1]))))
+            coincidences.append((t_s, str(mm.to_key), chi2, float(math.hypot(e[0], e[1]))))
     arrivals = []
     for line in (run / "visnav.log").read_text(errors="replace").splitlines():
         m = ARRIVAL_LINE.search(line)

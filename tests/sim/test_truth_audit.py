@@ -9,9 +9,12 @@ import numpy as np
 import pytest
 
 from bench.truth_audit import _error, world_of
+from factors.measurements import OdometryStep, PoseCoincidence, RelativePose, robot, target
+from service.messages.measurement_wire import measurement_from_dict
 
 A = (1.0, 2.0, math.radians(30.0))
 B = (2.0, 2.5, math.radians(75.0))
+X1, X2, T3 = robot(1), robot(2), target(3)
 
 
 def _body(a, b):
@@ -23,23 +26,24 @@ def _body(a, b):
 def test_exact_measurements_have_zero_error_and_an_offset_its_own_chi_square():
     x, y, th = _body(A, B)
     cov = np.diag([0.01 ** 2, 0.02 ** 2, 0.005 ** 2])
-    kind, e, c = _error({"type": "coincidence", "from_key": "x1", "to_key": "t3", "dx_m": x, "dy_m": y,
-                         "dtheta_rad": th, "covariance": cov.tolist()}, A, B)
+    kind, e, c = _error(PoseCoincidence(X1, T3, x, y, th, cov.tolist()), A, B)
     assert kind == "coincidence->t" and np.allclose(e, 0.0, atol=1e-12)
-    _, e, c = _error({"type": "coincidence", "from_key": "x1", "to_key": "t3", "dx_m": x + 0.03, "dy_m": y,
-                      "dtheta_rad": th, "covariance": cov.tolist()}, A, B)
+    _, e, c = _error(PoseCoincidence(X1, T3, x + 0.03, y, th, cov.tolist()), A, B)
     assert math.isclose(float(e @ np.linalg.solve(c, e)), 9.0, rel_tol=1e-9)  # 3 sigmas in x
-    beta, dist = B[2] - A[2], math.hypot(x, y)
-    _, e, _ = _error({"type": "odometry", "from_key": "x1", "to_key": "x2", "beta_rad": beta, "dist_m": dist,
-                      "sigma_beta_rad": 0.01, "sigma_dist_m": 0.01}, A, B)
+    _, e, _ = _error(OdometryStep(X1, X2, B[2] - A[2], math.hypot(x, y), 0.01, 0.01), A, B)
     assert np.allclose(e, 0.0, atol=1e-12)
-    kind, e, _ = _error({"type": "relpose", "from_key": "x1", "to_key": "x2", "bearing_rad": math.atan2(y, x),
-                         "dtheta_rad": th, "sigma_bearing_rad": 0.01, "sigma_dtheta_rad": 0.01}, A, B)
+    kind, e, _ = _error(RelativePose(X1, X2, math.atan2(y, x), th, 0.01, 0.01), A, B)
     assert kind == "relpose->x" and np.allclose(e, 0.0, atol=1e-12)
-    kind, e, _ = _error({"type": "relpose", "from_key": "x1", "to_key": "x2", "bearing_rad": 0.0,
-                         "dtheta_rad": th + 0.02, "sigma_bearing_rad": 0.01, "sigma_dtheta_rad": 0.01,
-                         "bearing_valid": False}, A, B)
+    kind, e, _ = _error(RelativePose(X1, X2, 0.0, th + 0.02, 0.01, 0.01, bearing_valid=False), A, B)
     assert kind == "relpose-rotation->x" and np.allclose(e, [-0.02])
+
+
+def test_logged_measurements_are_read_as_the_wire_decodes_them():
+    m = measurement_from_dict({"type": "relpose", "from_key": "x1", "to_key": "x2", "bearing_rad": 0.1,
+                               "dtheta_rad": 0.2, "sigma_bearing_rad": 0.01, "sigma_dtheta_rad": 0.02,
+                               "correlation": 0.5, "bearing_valid": True})
+    _, _, c = _error(m, A, B)
+    assert np.allclose(c, [[1e-4, 0.5 * 0.01 * 0.02], [0.5 * 0.01 * 0.02, 4e-4]])
 
 
 def test_the_world_comes_from_the_flag_or_the_missions_bench_directory():
