@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from service.mission.coverage import (
+    ANGLE_RES_DEG,
     ConfigGrid,
     CoverageState,
     StencilCache,
@@ -260,7 +261,7 @@ def _cells_one_by_one(state, cache, plan):
     i0, j0 = g.cell_of(plan.x_m, plan.y_m)
     yes, maybe = [], []
     for h, d in zip(plan.headings_rad, plan.dists_m):
-        k0 = int(round(math.degrees(h) / 5.0)) % nt
+        k0 = int(round(math.degrees(h) / ANGLE_RES_DEG)) % nt
         st = cache.get(k0, d)
         for (di, dj, dk), lv in zip(st.offsets.tolist(), st.levels.tolist()):
             i, j = i0 + di, j0 + dj
