@@ -53,6 +53,10 @@ class MissionConfig:
     max_stops: int = 80
     max_stops_per_excursion: int = 5
     fallback_sic_scale: float = 0.6
+    maybe_leads_per_target: int = 2
+    """homings a missing target gets from views that recognised it Maybe only (a part of its view, or the
+    whole at a pose the cover does not reach); 0 ignores Maybe views
+    (`docs/decisions/0053-maybe-views-are-leads.md`)."""
     home_on_targets: bool = True
     build_graph: bool = True
     edges: EdgePolicy = EdgePolicy.AUTO

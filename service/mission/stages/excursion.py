@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 
 from factors.measurements import NodeKey, target
 from frontend.features import Features, extract
@@ -16,12 +17,26 @@ from visnav.se2 import wrap_angle
 log = logging.getLogger(__name__)
 
 
+@dataclass(frozen=True)
+class StopOutcome:
+    """What a stop's images found: targets recognised Yes (at most one when homing), the images taken (a find
+    ends the stop), and the best Maybe view to follow when nothing was recognised Yes."""
+
+    hits: list[int]
+    images_taken: int
+    lead: Detection | None = None
+
+
 class ExcursionStage:
     """Stops of `MissionState`."""
 
-    def run_stop(self, plan: StopPlan, not_found: set[int], stop_index: int) -> tuple[list[int], int]:
-        """12 images at the stop -> (targets recognised Yes, images taken); homing stops the stop at the first."""
+    def run_stop(self, plan: StopPlan, not_found: set[int], stop_index: int) -> StopOutcome:
+        """12 images at the stop, every missing target tried on each; homing stops the stop at the first Yes.
+
+        A stop with no Yes keeps its best Maybe view of a target that has homings from Maybe views left
+        (`MissionConfig.maybe_leads_per_target`): the search homes from there (`follow_lead`)."""
         hits: list[int] = []
+        leads: dict[int, tuple[int, Detection]] = {}  # target -> (inliers, detection) of its best Maybe view
         shots: list[tuple[NodeKey, Features]] = []
         images = []
         n_taken = len(plan.headings_rad)
@@ -33,17 +48,14 @@ class ExcursionStage:
             images.append(img)
             for tid in sorted(not_found - set(hits)):
                 m = self.matcher.score_one(f, tid)
+                if m.level is MatchLevel.NO or (m.level is MatchLevel.MAYBE and not self.leads_left(tid)):
+                    continue
+                det = self.detection(m, stop_index, h, pose_estimate(self.ctx))
                 if m.level is MatchLevel.YES:
                     hits.append(tid)
-                    rp = m.relpose
-                    bv = rp is not None and bool(getattr(rp, "bearing_valid", False))
-                    self.detections.append(Detection(
-                        target_id=tid, stop_index=stop_index, heading_rad=h, score=float(m.score), level=m.level,
-                        images_so_far=self.drv.images, travel_so_far_m=self.drv.travel_m,
-                        pose_est=tuple(float(v) for v in pose_estimate(self.ctx)),
-                        bearing_rad=float(rp.bearing_rad) if bv else math.nan,
-                        dtheta_rad=float(rp.dtheta_rad) if rp is not None and math.isfinite(rp.dtheta_rad)
-                        else math.nan))
+                    self.detections.append(det)
+                elif tid not in leads or m.num_inliers > leads[tid][0]:
+                    leads[tid] = (m.num_inliers, det)
             if hits and self.cfg.home_on_targets:
                 hits, n_taken = hits[:1], n + 1
                 break
@@ -52,7 +64,38 @@ class ExcursionStage:
                 break
         if self.cfg.relocalise:
             self.reloc.relocalise(shots, images)
-        return hits, n_taken
+        lead = None
+        if not hits and leads and self.cfg.home_on_targets:
+            lead = max(leads.values(), key=lambda il: (il[0], -il[1].target_id))[1]
+        return StopOutcome(hits=hits, images_taken=n_taken, lead=lead)
+
+    def detection(self, m, stop_index: int, heading_rad: float, pose_est) -> Detection:
+        """The `Detection` of a target match `m` seen at `heading_rad` from `pose_est` (reference frame)."""
+        rp = m.relpose
+        bv = rp is not None and bool(getattr(rp, "bearing_valid", False))
+        return Detection(
+            target_id=m.target_id, stop_index=stop_index, heading_rad=float(heading_rad), score=float(m.score),
+            level=m.level, images_so_far=self.drv.images, travel_so_far_m=self.drv.travel_m,
+            pose_est=tuple(float(v) for v in pose_est),
+            bearing_rad=float(rp.bearing_rad) if bv else math.nan,
+            dtheta_rad=float(rp.dtheta_rad) if rp is not None and math.isfinite(rp.dtheta_rad) else math.nan)
+
+    def leads_left(self, tid: int) -> bool:
+        """Whether target `tid` has homings from Maybe views left (its Maybe detections are the ones followed)."""
+        used = sum(1 for d in self.detections if d.target_id == tid and d.level is MatchLevel.MAYBE)
+        return used < self.cfg.maybe_leads_per_target
+
+    def follow_lead(self, lead: Detection) -> bool:
+        """Home onto a target seen Maybe only: face the view that saw it from where it was taken, home, and
+        along the view's bearing when that fails (`home_via_ray`). The lead joins the detections, so it counts
+        against the target's `maybe_leads_per_target`."""
+        tid = lead.target_id
+        self.detections.append(lead)
+        log.info("target %d seen Maybe only (stop %d, heading %.0f deg): homing from that view", tid,
+                 lead.stop_index, math.degrees(lead.heading_rad))
+        self.face_room_hit(tid, lead.heading_rad)
+        return (self.home_onto(HomingKind.TARGET, tid, self.target_features[tid], target(tid))
+                or self.home_via_ray(tid))
 
     def face_room_hit(self, tid: int, heading_rad: float, near_m: float = 0.3) -> None:
         """Stand where the scan image that recognised `tid` was taken (its detection's position: the scan

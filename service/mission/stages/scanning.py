@@ -234,35 +234,34 @@ class RoomScanStage:
 
         No image is taken: they were taken (and counted) by room estimation.
         Returns the stop (for the coverage) and [(target id, heading of the
-        image that saw it)], one per target (its best-scoring view).
+        image that saw it)], one per target (its best-scoring view): the targets recognised Yes, then those
+        seen Maybe only that have homings from Maybe views left (`MissionConfig.maybe_leads_per_target`).
         """
         best: dict[int, tuple[float, float]] = {}
+        leads: dict[int, tuple[int, Detection]] = {}
         stop_index = len(self.stops)
         for pr in pairs:
             # the pair's first image: at the scan position, heading as estimated at the end of the scan
             pose = np.array([origin_xy[0], origin_xy[1], pr.heading_rad])
             for tid in sorted(not_found):
                 m = self.matcher.score_one(pr.features_a, tid)
+                if m.level is MatchLevel.MAYBE and self.cfg.home_on_targets and self.leads_left(tid):
+                    if tid not in leads or m.num_inliers > leads[tid][0]:
+                        leads[tid] = (m.num_inliers, self.detection(m, stop_index, pose[2], pose))
                 if m.level is not MatchLevel.YES:
                     continue
-                rp = m.relpose
-                bv = rp is not None and bool(getattr(rp, "bearing_valid", False))
-                det = Detection(target_id=tid, stop_index=stop_index, heading_rad=float(pose[2]), score=float(m.score),
-                                level=m.level, images_so_far=self.drv.images, travel_so_far_m=self.drv.travel_m,
-                                pose_est=tuple(float(v) for v in pose),
-                                bearing_rad=float(rp.bearing_rad) if bv else math.nan,
-                                dtheta_rad=float(rp.dtheta_rad) if rp is not None and math.isfinite(rp.dtheta_rad)
-                                else math.nan)
                 if tid not in best or m.score > best[tid][0]:
                     best[tid] = (float(m.score), float(pose[2]))
                     # home_via_ray uses the latest detection of a target: keep the best view last
                     self.detections = [d for d in self.detections if not (d.target_id == tid
                                                                           and d.stop_index == stop_index)]
-                    self.detections.append(det)
+                    self.detections.append(self.detection(m, stop_index, pose[2], pose))
+        maybe = sorted(set(leads) - set(best))
+        self.detections.extend(leads[t][1] for t in maybe)  # followed as pending hits: counted as used now
         heads = tuple(float(pr.heading_rad) for pr in pairs)
         plan = StopPlan(x_m=float(origin_xy[0]), y_m=float(origin_xy[1]), headings_rad=heads,
                         dists_m=tuple(room.ray_distance(origin_xy[0], origin_xy[1], h) for h in heads))
         self.stops.append(plan)
-        log.info("room-estimation images at (%.2f, %.2f) recognise targets %s", origin_xy[0], origin_xy[1],
-                 sorted(best))
-        return plan, [(tid, best[tid][1]) for tid in sorted(best)]
+        log.info("room-estimation images at (%.2f, %.2f) recognise targets %s%s", origin_xy[0], origin_xy[1],
+                 sorted(best), f", Maybe only {maybe}" if maybe else "")
+        return plan, [(tid, best[tid][1]) for tid in sorted(best)] + [(t, leads[t][1].heading_rad) for t in maybe]

@@ -107,6 +107,15 @@ class SearchStage:
         since_ref = 0
         fallback = 0
         self.measure_drives(DrivePhase.SEARCH)
+
+        def found_here(tid: int) -> None:
+            # a target homed onto from a stop: declared, and the room it stands in mapped when no scan has
+            nonlocal last_find, return_due
+            last_find = self._declare_found(tid, found, not_found)
+            if self.map_here_if_off_map():
+                regrid()
+                return_due = True  # the scan's own images are tried on the targets here first
+
         skips = 0
         while not_found and len(self.stops) < cfg.max_stops:
             if self.pending_hits:  # a room stop's recognised targets, one at a time (checkpointed between)
@@ -227,9 +236,11 @@ class SearchStage:
             # a target whose homing failed since the map last grew is looked for again after the next scan
             # (seen through a doorway into unmapped space, the homing's straight steps meet the wall)
             looking = not_found - unreached if unreached and self.frontier_left() else not_found
-            hit, taken = self.run_stop(plan, looking, len(self.stops) - 1)
+            shot = self.run_stop(plan, looking, len(self.stops) - 1)
+            hit = shot.hits
             # only the images actually taken cover anything (a find interrupts the stop)
-            done = replace(plan, headings_rad=plan.headings_rad[:taken], dists_m=plan.dists_m[:taken])
+            done = replace(plan, headings_rad=plan.headings_rad[:shot.images_taken],
+                           dists_m=plan.dists_m[:shot.images_taken])
             self.stops[-1] = done
             apply_stop(state, cache, done)
             ctx.map_changed(room, coverage_on_map(state.grid, state.yes, room))
@@ -244,10 +255,12 @@ class SearchStage:
                         unreached.add(tid)
                         explore_now = True  # taken by ours only (the greedy planner's check below)
                         continue
-                last_find = self._declare_found(tid, found, not_found)
-                if self.map_here_if_off_map():
-                    regrid()
-                    return_due = True  # the scan's own images are tried on the targets here first
+                found_here(tid)
+            if shot.lead is not None and self.follow_lead(shot.lead):
+                # a view that saw a target Maybe only led to it (when it does not, the target is not one seen
+                # and not reached: a Maybe is no sighting)
+                hit = [shot.lead.target_id]
+                found_here(hit[0])
             # back to the reference after a find, or after a long excursion (drift, slide 30), whatever the planner
             if not_found and not return_due and ((cfg.home_on_targets and hit)
                                                  or since_ref >= cfg.max_stops_per_excursion):
