@@ -26,9 +26,9 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
-from mcap.reader import make_reader
 
 from factors.measurements import REFERENCE, NodeKey, NodeKind, OdometryStep, PoseCoincidence, Range, RelativePose, robot
+from service.mcap_log import read_log
 from service.messages.measurement_wire import measurement_from_dict
 from service.sim.world import load_world, shipped_world_path
 from visnav import se2
@@ -56,20 +56,19 @@ def _read(mcap: Path):
     """(true pose per pose index, [(log time s, measurement)]): the planner's measurements as the wire decodes
     them, the driver's odometry as `OdometryStep`s (a kidnapping's step left out)."""
     truth, meas = {}, []
-    with mcap.open("rb") as f:
-        for _, ch, m in make_reader(f).iter_messages():
-            topic = ch.topic
-            if topic.endswith("truth/pose"):
-                d = json.loads(m.data)
-                truth[d["pose_index"]] = (d["x_m"], d["y_m"], d["theta_rad"])
-            elif topic.endswith("meas/mission"):
-                meas.append((m.log_time / 1e9, measurement_from_dict(json.loads(m.data)["measurement"])))
-            elif topic.endswith("/odometry"):
-                d = json.loads(m.data)
-                if not d.get("kidnapped"):
-                    k = int(d["from_index"])
-                    meas.append((m.log_time / 1e9, OdometryStep(robot(k), robot(k + 1), d["beta_rad"], d["dist_m"],
-                                                               d["sigma_beta_rad"], d["sigma_dist_m"])))
+    for rec in read_log(mcap).records:  # a truncated log (a run killed or still going) gives its complete chunks
+        topic, t_s = rec.topic, rec.log_time_ns / 1e9
+        if topic.endswith("truth/pose"):
+            d = json.loads(rec.payload)
+            truth[d["pose_index"]] = (d["x_m"], d["y_m"], d["theta_rad"])
+        elif topic.endswith("meas/mission"):
+            meas.append((t_s, measurement_from_dict(json.loads(rec.payload)["measurement"])))
+        elif topic.endswith("/odometry"):
+            d = json.loads(rec.payload)
+            if not d.get("kidnapped"):
+                k = int(d["from_index"])
+                meas.append((t_s, OdometryStep(robot(k), robot(k + 1), d["beta_rad"], d["dist_m"],
+                                               d["sigma_beta_rad"], d["sigma_dist_m"])))
     return truth, meas
 
 

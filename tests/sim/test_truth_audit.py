@@ -8,9 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.truth_audit import _error, world_of
+from bench.truth_audit import _error, _read, world_of
 from factors.measurements import OdometryStep, PoseCoincidence, RelativePose, robot, target
+from service import messages as msg
 from service.messages.measurement_wire import measurement_from_dict
+from service.recorder import McapRecorder
 
 A = (1.0, 2.0, math.radians(30.0))
 B = (2.0, 2.5, math.radians(75.0))
@@ -51,3 +53,21 @@ def test_the_world_comes_from_the_flag_or_the_missions_bench_directory():
     assert world_of(Path("/w/anything/run"), "small") == "small"
     with pytest.raises(ValueError, match=r"no --world given and 'anything' is not a bench.missions run"):
         world_of(Path("/w/anything/run"), None)
+
+
+def test_a_truncated_log_is_audited_from_its_complete_chunks(tmp_path):
+    hdr = dict(robot_id="r1", publisher="driver-1", seq=0, stamp_ns=1)
+    rec = McapRecorder(tmp_path / "run.mcap", chunk_size_bytes=4096)  # many chunks
+    for i in range(200):
+        t = msg.TruthPose(**hdr, pose_index=i, x_m=0.01 * i, y_m=0.0, theta_rad=0.0)
+        rec.write_message("visnav/r1/truth/pose", t, msg.encode(t))
+        o = msg.Odometry(**hdr, command_id=i, from_index=i, beta_rad=0.0, dist_m=0.01, sigma_beta_rad=0.01,
+                         sigma_dist_m=0.01, blocked=False)
+        rec.write_message("visnav/r1/odometry", o, msg.encode(o))
+    rec.close()
+    data = (tmp_path / "run.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])  # a run killed, or still being written: no footer, no summary
+    truth, meas = _read(cut)
+    assert 0 < len(truth) < 200 and truth[1] == (0.01, 0.0, 0.0)
+    assert meas and all(isinstance(m, OdometryStep) for _, m in meas)
