@@ -86,14 +86,18 @@ class ExcursionStage:
         return used < self.cfg.maybe_leads_per_target
 
     def follow_lead(self, lead: Detection) -> bool:
-        """Home onto a target seen Maybe only: face the view that saw it from where it was taken, home, and
-        along the view's bearing when that fails (`home_via_ray`). The lead joins the detections, so it counts
-        against the target's `maybe_leads_per_target`."""
+        """Home onto a target seen Maybe only, from its view (`home_from_view`). The lead joins the detections,
+        so it counts against the target's `maybe_leads_per_target`."""
         tid = lead.target_id
         self.detections.append(lead)
         log.info("target %d seen Maybe only (stop %d, heading %.0f deg): homing from that view", tid,
                  lead.stop_index, math.degrees(lead.heading_rad))
-        self.face_room_hit(tid, lead.heading_rad)
+        return self.home_from_view(tid, lead.heading_rad)
+
+    def home_from_view(self, tid: int, heading_rad: float) -> bool:
+        """Where and as a view saw target `tid` (its latest detection's position, `heading_rad`), home onto it
+        (slide 17), and along the view's bearing when that fails (`home_via_ray`)."""
+        self.face_room_hit(tid, heading_rad)
         return (self.home_onto(HomingKind.TARGET, tid, self.target_features[tid], target(tid))
                 or self.home_via_ray(tid))
 

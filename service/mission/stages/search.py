@@ -123,9 +123,7 @@ class SearchStage:
                 if tid not in not_found:
                     continue
                 if cfg.home_on_targets:
-                    self.face_room_hit(tid, heading)  # where and as the scan image saw it, then home (slide 17)
-                    ok = (self.home_onto(HomingKind.TARGET, tid, self.target_features[tid], target(tid))
-                          or self.home_via_ray(tid))
+                    ok = self.home_from_view(tid, heading)  # where and as the scan image saw it
                     scanned = ok and self.map_here_if_off_map()
                     if scanned:
                         regrid()
