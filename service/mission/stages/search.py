@@ -74,23 +74,25 @@ class SearchStage:
                 caches[key] = (s, StencilCache(s, room.resolution_m, max_radius_m=cfg.sic_reach_m))
             return caches[key][1]
 
+        def replay():
+            # the coverage of every stop so far under the table on `grid`, and a planner over it
+            nonlocal state, cache, planner
+            state = CoverageState.empty(grid)
+            cache = stencils(sic)
+            for st in self.stops:  # none in a new mission; a resumed one replays its coverage
+                apply_stop(state, cache, st)
+            planner = self.planner(sic, cache)
+
         grid = ConfigGrid.from_room(room, cfg.search_unknown)
-        state = CoverageState.empty(grid)
-        cache = stencils(sic)
-        for st in self.stops:  # none in a new mission; a resumed one replays its coverage
-            apply_stop(state, cache, st)
-        planner = self.planner(sic, cache)
+        state = cache = planner = None
+        replay()
 
         def regrid():
             # a new scan grew the map: rebuild the grid, replay the coverage so far, go on
-            nonlocal room, grid, state, cache, planner, explore_declined, explore_now
+            nonlocal room, grid, explore_declined, explore_now
             room = self.room
             grid = ConfigGrid.from_room(room, cfg.search_unknown)
-            state = CoverageState.empty(grid)
-            cache = stencils(sic)
-            for st in self.stops:
-                apply_stop(state, cache, st)
-            planner = self.planner(sic, cache)
+            replay()
             explore_declined = explore_now = False
             unreached.clear()
             self.checkpoint(MissionStage.SEARCH, found)
