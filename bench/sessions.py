@@ -43,12 +43,14 @@ judged on the simulator's truth (the runner's navigation trials). Keys:
                                                one, then a jump over 3 sigma at the first target's homing;
                                                `service.map_refresh.stale_keyframe`), summed over sessions
 
-`--sessions-only` runs the session part alone; `bench/results/sessions.json` then keeps the
-edge-comparison figures (and headline) it has, its command joined with ` ; `. `--map PATH`: sessions on
-an existing stored map instead of a new mission.
+`--sessions-only` runs the session part alone and `--edges-only` the edge comparison alone;
+`bench/results/sessions.json` then keeps the other part's figures (and the headline, when it has no new
+one) from its last run, the two commands joined with ` ; `. `--map PATH`: sessions on an existing stored
+map instead of a new mission.
 
     python -m bench.sessions --json OUT [--world W] [--seeds 1] [--nav-trials 10] [--quick]
-                             [--truth-only | --sessions-only] [--map PATH] [--timeout-s 3600] [--work-dir DIR]
+                             [--truth-only | --sessions-only | --edges-only] [--map PATH] [--timeout-s 3600]
+                             [--work-dir DIR]
 
 `--quick`: one seed, 3 navigation trials (per mission and per session). A corridor mission takes about
 20 min (and its search finds 5 of 11 targets today), so `--truth-only` gives the corridor's synthetic figure alone.
@@ -214,6 +216,8 @@ def main(argv=None) -> int:
     ap.add_argument("--truth-only", action="store_true", help="the synthetic figure on true poses, no mission")
     ap.add_argument("--sessions-only", action="store_true",
                     help="only the session part; the envelope keeps the edge-comparison keys it has")
+    ap.add_argument("--edges-only", action="store_true",
+                    help="only the edge comparison; the envelope keeps the session keys it has")
     ap.add_argument("--map", metavar="PATH", help="sessions on this stored map instead of a new mission (one seed)")
     ap.add_argument("--timeout-s", type=float, default=3600.0, help="per-mission time limit (default 3600)")
     ap.add_argument("--work-dir", help="keep every run's output here (default: a temporary directory)")
@@ -221,8 +225,8 @@ def main(argv=None) -> int:
     if args.seeds < 1 or args.nav_trials < 0:
         print("sessions: --seeds must be >= 1 and --nav-trials >= 0", file=sys.stderr)
         return 2
-    if args.truth_only and args.sessions_only:
-        print("sessions: --truth-only and --sessions-only exclude each other", file=sys.stderr)
+    if sum((args.truth_only, args.sessions_only, args.edges_only)) > 1:
+        print("sessions: --truth-only, --sessions-only and --edges-only exclude each other", file=sys.stderr)
         return 2
     if args.map and not Path(args.map).is_dir():
         print(f"sessions: --map {args.map}: no such map directory", file=sys.stderr)
@@ -245,7 +249,7 @@ def main(argv=None) -> int:
             cmp, runs = edge_comparison(edge_world, seeds, nav_trials, args.timeout_s, work / "edges")
             keys.update(cmp)
     records: list[dict] = []
-    if not args.truth_only:
+    if not (args.truth_only or args.edges_only):
         print(f"sessions on {session_world}: {len(seeds)} mission(s), then {ms.SESSIONS} sessions of {nav_trials} "
               f"trials each, outputs in {work / 'sessions'}", flush=True)
         skeys, records = session_part(session_world, seeds, nav_trials, args.timeout_s, work / "sessions",
@@ -259,10 +263,13 @@ def main(argv=None) -> int:
     Path(args.json).write_text(json.dumps(out, indent=2, default=str))
     figures = {k: v for k, v in keys.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     command = command_line("sessions", argv)
-    prev = _previous_envelope() if args.sessions_only else {}
-    if prev:  # the edge-comparison keys of the last full run stay, with the command that measured them
+    prev = _previous_envelope() if args.sessions_only or args.edges_only else {}
+    if prev and args.sessions_only:  # the edge-comparison keys of the last run stay, with their command
         figures = {**{k: v for k, v in prev["figures"].items() if not _is_session_key(k)}, **figures}
         command = f"{prev['command'].split(' ; ')[0]} ; {command}"
+    elif prev:  # --edges-only: the session keys stay, with the command that measured them
+        figures = {**{k: v for k, v in prev["figures"].items() if _is_session_key(k)}, **figures}
+        command = f"{command} ; {prev['command'].split(' ; ')[-1]}"
     if keys.get("sparse_graph_travel_m") is not None and keys.get("all_pairs_graph_travel_m"):
         hl = headline(figure=f"graph-building travel, sparse graph ({edge_world})", unit="m",
                       ours=keys["sparse_graph_travel_m"], peer_name="all pairs", peer=keys["all_pairs_graph_travel_m"],
