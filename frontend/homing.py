@@ -60,6 +60,7 @@ class _Session:
         self.records: list[HomingStep] = []
         self.map_t: dict[int, np.ndarray] = {}
         self.blocked_steps = 0
+        self.back_blocked = False  # a step back was blocked: a target behind is no longer stepped back to
         self.unconfirmed = 0
         self.goal_overlap = math.nan  # of the last image matched with the target (`view_overlap`)
 
@@ -125,10 +126,14 @@ class _Session:
         if self.blocked_steps % 2 == 1:
             # the last step was blocked (wall or obstacle ahead): try the other side
             off = -math.copysign(cfg.max_view_offset_rad, off if off else 1.0)
-        if self.blocked_steps and self.blocked_steps % 2 == 0:
-            # both sides blocked (the robot faces what it stands against, the target's view behind it): step
-            # back instead, a half turn, the step and a turn to the target's view direction (no reverse
-            # travel needed), so b still overlaps the target image
+        # The target behind the robot's view (the robot stands between the target and what it sees, e.g. a
+        # wall 0.9 m ahead): a step forward sees that wall a third nearer, too unlike the target image to
+        # match again. Both sides blocked: the robot faces what it stands against, the target's view behind
+        # it. Either way the step is made back, a half turn, the step and a turn to the target's view
+        # direction (no reverse travel needed): b then still shows the whole of the target's view.
+        behind = abs(wrap_angle(bearing - dth)) > math.pi / 2 and not self.back_blocked
+        back = behind or (self.blocked_steps > 0 and self.blocked_steps % 2 == 0)
+        if back:
             rep = self.move(math.pi, cfg.step_m)
             cmds, reps = [(math.pi, cfg.step_m)], [rep]
             face = wrap_angle(dth - rep.beta_rad)
@@ -141,6 +146,7 @@ class _Session:
         fb = self.capture()
         if rep.blocked and rep.dist_m < 0.5 * cfg.step_m:
             self.blocked_steps += 1
+            self.back_blocked |= back
         # camera b's centre in a's body-aligned frame, from the executed motions
         o = cam.forward_offset_m
         d, b = rep.dist_m, rep.beta_rad

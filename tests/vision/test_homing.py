@@ -76,6 +76,32 @@ def test_homing_with_the_target_behind_and_an_obstacle_ahead_steps_back_and_arri
     assert backs and backs[0].triplet is not None and backs[0].triplet.valid  # the step back measured it
 
 
+@pytest.mark.parametrize("camera_profile", ["ideal", "realistic"])
+@pytest.mark.parametrize("ahead_m, side_m, heading_deg", [(0.10, 0.0, 5.0), (0.03, -0.01, 3.5)])
+def test_homing_with_the_target_just_behind_steps_back_and_arrives(camera_profile, ahead_m, side_m, heading_deg):
+    """`corridor`'s target 3 faces a wall 0.9 m away. A robot a few centimetres in front of it that stepped
+    forward would see the wall a third nearer, too unlike the target image to match again (the missions'
+    homings there failed that way). With the target behind its view, the triplet's step is made backwards
+    (a half turn, the step, a turn back), which keeps all of the target's view in the image."""
+    world = sim_world.load_world(sim_world.shipped_world_path("corridor"))
+    robot = sim_robot.SimRobot(world, camera_profile=camera_profile, seed=0)
+    cam = robot.camera
+    if camera_profile == "realistic":
+        cam = cam.with_tilt(robot.profile.camera.pitch_rad, robot.profile.camera.roll_rad)
+    t = next(t for t in world.targets if t.target_id == 3)
+    target = extract(robot.target_images()[t.target_id])
+    c, s = math.cos(t.theta), math.sin(t.theta)
+    start = (t.x + ahead_m * c - side_m * s, t.y + ahead_m * s + side_m * c, t.theta + math.radians(heading_deg))
+    robot.teleport(start)
+    res = home(robot, cam, target, HomingConfig())
+    x, y, th = robot.true_pose
+    assert res.success, res.reason
+    assert math.hypot(x - t.x, y - t.y) < FINAL_POS_TOL_M
+    assert abs(math.degrees((th - t.theta + math.pi) % (2 * math.pi) - math.pi)) < FINAL_YAW_TOL_DEG
+    first = next(r for r in res.records if r.kind == "triplet" and r.commands)
+    assert first.commands[0] == (math.pi, 0.3)  # the first step was made backwards
+
+
 def test_homing_rejects_bad_input():
     with pytest.raises(HomingError, match="Features"):
         home(None, None, np.zeros((10, 10)))
