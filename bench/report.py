@@ -31,6 +31,8 @@ BENCHES = {
                      "(the curve behind the heading-link sigma floor)",
     "homing": "homing runs from random recognisable starts with odometry noise; peer: the open loop (first triplet "
               "estimate, then odometry)",
+    "homing_near": "homings from six starts round every shipped target's pose (in front of it, behind, beside), "
+                   "both cameras; peer: the thesis' forward step, from the same starts",
     "relpose": "planar relative pose on rendered pairs x 0/30/60 % outliers; ours vs OpenCV USAC_MAGSAC and "
                "PoseLib on the same matches",
     "relpose_kitti": "planar relative pose on real frames (a KITTI clip, frame gaps 1-8); ours (default camera) vs "

@@ -131,7 +131,8 @@ class _Session:
         # match again. Both sides blocked: the robot faces what it stands against, the target's view behind
         # it. Either way the step is made back, a half turn, the step and a turn to the target's view
         # direction (no reverse travel needed): b then still shows the whole of the target's view.
-        behind = abs(wrap_angle(bearing - dth)) > math.pi / 2 and not self.back_blocked
+        behind = (cfg.step_back_to_target_behind and abs(wrap_angle(bearing - dth)) > math.pi / 2
+                  and not self.back_blocked)
         back = behind or (self.blocked_steps > 0 and self.blocked_steps % 2 == 0)
         if back:
             rep = self.move(math.pi, cfg.step_m)

@@ -37,6 +37,9 @@ class HomingConfig:
         max_view_offset_rad: the triplet step's heading stays within this of the target's
             view direction (the step is towards the target when that allows).
         max_abs_dtheta_rad: a relative pose to the target turning more than this is rejected.
+        step_back_to_target_behind: a target behind the robot's view is stepped back to (a half turn, the
+            step, a turn back); False: always forward, within `max_view_offset_rad` (the thesis' step, a
+            peer for `bench.homing_near`).
         confirm_dtheta_tol_rad: a map localisation inside the tolerances is accepted only if the
             two-view pose to the target image sees no parallax or agrees on the heading change within
             this (+ 3 of its sigmas) (`_Session.confirm_at_goal`); else the map is dropped and the loop
@@ -73,6 +76,7 @@ class HomingConfig:
     max_failures: int = 3
     tilt_sigma_rad: float | None = math.radians(1.0)
     max_view_offset_rad: float = math.radians(25.0)
+    step_back_to_target_behind: bool = True
     undershoot_m: float = 0.003
     max_abs_dtheta_rad: float = math.radians(75.0)
     undershoot_frac: float = 0.04
