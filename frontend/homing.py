@@ -126,11 +126,11 @@ class _Session:
         if self.blocked_steps % 2 == 1:
             # the last step was blocked (wall or obstacle ahead): try the other side
             off = -math.copysign(cfg.max_view_offset_rad, off if off else 1.0)
-        # The target behind the robot's view (the robot stands between the target and what it sees, e.g. a
-        # wall 0.9 m ahead): a step forward sees that wall a third nearer, too unlike the target image to
-        # match again. Both sides blocked: the robot faces what it stands against, the target's view behind
-        # it. Either way the step is made back, a half turn, the step and a turn to the target's view
-        # direction (no reverse travel needed): b then still shows the whole of the target's view.
+        # The target behind (the robot stands between it and what its image shows, e.g. a wall 0.9 m ahead):
+        # a step forward sees that wall a third nearer, too unlike the target image to match again. Both
+        # sides blocked: the robot faces what it stands against. Either way the step is made back: a half
+        # turn, the step and a turn to the target's view direction (no reverse travel needed), so that b
+        # still shows all of the target's view (decision 0054).
         behind = (cfg.step_back_to_target_behind and abs(wrap_angle(bearing - dth)) > math.pi / 2
                   and not self.back_blocked)
         back = behind or (self.blocked_steps > 0 and self.blocked_steps % 2 == 0)
