@@ -114,3 +114,30 @@ def test_the_recorded_command_shows_output_locations_as_placeholders():
         "python -m bench.sessions --sessions-only --json OUT --work-dir DIR --seeds 2"
     assert command_line("sessions", ["--json=/tmp/s.json", "--work-dir=/w"]) == \
         "python -m bench.sessions --json=OUT --work-dir=DIR"
+
+
+def test_edges_only_keeps_the_session_figures_and_command_of_the_last_run(monkeypatch, tmp_path):
+    prev = {"figures": {"nav_success_rate_session1": 1.0, "map_load_s": 0.07, "sparse_graph_travel_m": 99.0},
+            "command": "python -m bench.sessions --world cluttered --quick --json OUT ; "
+                       "python -m bench.sessions --sessions-only --json OUT"}
+    written = {}
+    monkeypatch.setattr(sessions, "_previous_envelope", lambda: prev)
+    monkeypatch.setattr(sessions, "truth_edge_figures", lambda world: {f"{world}_truth_targets": 11})
+    monkeypatch.setattr(sessions, "edge_comparison", lambda *a, **k: (
+        {"sparse_graph_travel_m": 40.0, "all_pairs_graph_travel_m": 200.0, "sparse_nav_success_rate": 1.0,
+         "all_pairs_nav_success_rate": 1.0}, []))
+    monkeypatch.setattr(sessions, "session_part", lambda *a, **k: pytest.fail("--edges-only ran the sessions"))
+    monkeypatch.setattr(sessions, "write_result",
+                        lambda name, command, figures, hl: written.update(command=command, figures=figures, hl=hl))
+    assert sessions.main(["--edges-only", "--json", str(tmp_path / "s.json"), "--work-dir", str(tmp_path)]) == 0
+    assert written["command"] == ("python -m bench.sessions --edges-only --json OUT --work-dir DIR ; "
+                                  "python -m bench.sessions --sessions-only --json OUT")
+    f = written["figures"]
+    assert f["nav_success_rate_session1"] == 1.0 and f["map_load_s"] == 0.07  # the last sessions' figures stay
+    assert f["sparse_graph_travel_m"] == 40.0 and f["corridor_truth_targets"] == 11  # the new comparison's
+    assert written["hl"].ours == 40.0 and written["hl"].peer == 200.0
+
+
+def test_the_only_flags_exclude_each_other(capsys):
+    assert sessions.main(["--edges-only", "--sessions-only", "--json", "/dev/null"]) == 2
+    assert "exclude each other" in capsys.readouterr().err
