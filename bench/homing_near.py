@@ -62,9 +62,11 @@ def run_world(name: str, profiles: list[str], variants: dict[str, HomingConfig])
                 start = (t.x + ahead * c - left * s, t.y + ahead * s + left * c, heading)
                 if not world.is_free(start[0], start[1]):
                     continue
+                tf = None  # the target image's features: the same for every variant (same world and seed)
                 for variant, cfg in variants.items():
-                    robot = SimRobot(world, camera_profile=profile, seed=k)
-                    tf = extract(robot.target_images()[t.target_id])
+                    robot = SimRobot(world, camera_profile=profile, seed=k)  # a fresh robot: the same noise
+                    if tf is None:
+                        tf = extract(robot.target_images()[t.target_id])
                     r = run_one(robot, cam, t, start, tf, cfg)
                     good = r["reported_success"] and r["pos_err_m"] < POS_TOL_M and r["yaw_err_deg"] < YAW_TOL_DEG
                     rows.append(dict(world=name, camera=profile, target=t.target_id, start=k, variant=variant,
